@@ -1,0 +1,348 @@
+"""Typed, validated configuration: Scenario, SolverOptions, Study (DESIGN.md sections 1-2).
+
+A study TOML only overrides defaults.  Every problem with the input raises
+:class:`ConfigError` with one line naming the file, the key, what was given and what is
+allowed; the CLI prints it and exits 2.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """Bad input: the message is one line naming the source, the key and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Every value the model uses.  Paper Sec. V unless marked [ours] (README, DESIGN.md 2)."""
+
+    # geometry
+    H_A: float = 100.0  # UAV altitude [m]
+    H_I: float = 20.0  # IRS height [m]
+    H_U: float = 0.0  # UE height [m]
+    q_0: tuple = (0.0, 0.0)  # initial UAV position [m]
+    q_F: tuple = (100.0, 100.0)  # final UAV position [m]
+    q_U: tuple = ((10.0, 70.0), (70.0, 10.0), (90.0, 60.0))  # UE positions [m] [ours]
+    q_I: tuple = ((15.0, 75.0), (65.0, 5.0), (75.0, 5.0), (95.0, 55.0))  # IRS positions [m] [ours]
+    M: int = 500  # IRS elements per IRS [-]
+    # probabilistic LoS model, eq. (los prob)
+    a_U: float = 30.0
+    b_U: float = 0.15
+    a_I: float = 15.0
+    b_I: float = 0.18
+    theta_U: float = 60.0  # fixed average UAV-UE elevation [deg]
+    theta_I: float = 54.2  # fixed average UAV-IRS elevation [deg]
+    # channel
+    beta_0: float = 0.01  # path loss at the reference distance [-]
+    alpha_I: float = 2.2  # UAV-IRS path-loss exponent [-]
+    alpha_U: float = 2.5  # UAV-UE path-loss exponent [-]
+    alpha: float = 3.0  # IRS-UE path-loss exponent [-]
+    kappa_I: float = 30.0  # UAV-IRS Rician K-factor [-]
+    kappa_U: float = 10.0  # UAV-UE Rician K-factor [-]
+    kappa: float = 5.0  # IRS-UE Rician K-factor [-]
+    sigma2_dBm_Hz: float = -174.0  # noise spectral density [dBm/Hz]
+    B: float = 1e6  # bandwidth [Hz]
+    P_c: float = 0.1  # UAV transmit power [W] [ours: 20 dBm as in Zeng, Xu & Zhang 2019]
+    E_C2: str = "paper"  # E[C^2] option: "paper" (mu_I^2 + 1) or "exact" [ours]
+    # flight
+    Delta_max: float = 1.0  # maximum segment length [m]
+    V_max: float = 30.0  # maximum speed [m/s]
+    # rotary-wing power model, Table I
+    P_0: float = 79.86  # blade profile power [W]
+    P_i: float = 88.63  # induced power [W]
+    U_tip: float = 120.0  # rotor blade tip speed [m/s]
+    v_0: float = 4.03  # mean rotor induced velocity in hover [m/s]
+    d_0: float = 0.6  # fuselage drag ratio [-]
+    rho: float = 1.225  # air density [kg/m^3]
+    s: float = 0.05  # rotor solidity [-]
+    A_p: float = 0.503  # rotor disc area [m^2]
+
+    @property
+    def K(self) -> int:
+        return len(self.q_U)
+
+    @property
+    def W(self) -> int:
+        return len(self.q_I)
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """SCA loop settings (Algorithm 1) and path discretization."""
+
+    epsilon: float = 1e-4  # stop when E_tot decreases by a fraction below this [-]
+    max_iterations: int = 100  # SCA iteration cap [-]
+    chi_mbit: float = 0.0  # data margin chi of Sec. III-B: constraint Q + chi [Mbit]
+    N_headroom: float = 0.25  # extra segments beyond the initial path's minimum, fraction [-]
+    N_hover: int = 4  # segments per hover point of the initial path [-]
+    tsp_heuristic_above: int = 10  # exact open-path TSP up to this many points [-]
+    g_rule: str = "min_f"  # low complexity g_k(f): "min_f" = min(f_k, 1) (the paper's) [-]
+    moving_share: str = "best_rate"  # low complexity moving-time rule: "best_rate" | "equal"
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+
+@dataclass(frozen=True)
+class RateCurve:
+    """Fig. 2 (SISU rate check) settings: UAV on y = 0 between x_min and x_max."""
+
+    x_min: float = 0.0  # [m]
+    x_max: float = 500.0  # [m]
+    points: int = 51  # UAV positions [-]
+    draws: int = 2000  # Monte Carlo draws per position [-]
+    seed: int = 20210805  # Monte Carlo seed [-]
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+
+@dataclass(frozen=True)
+class Study:
+    """A study file: title, figure, techniques x sweep, and overrides (DESIGN.md 1)."""
+
+    name: str
+    title: str = ""
+    figure: str = ""
+    kind: str = "sca"  # "sca" (cases = techniques x Q sweep) or "rate" (Fig. 2)
+    techniques: tuple = ()
+    Q_mbit: tuple = ()  # per-UE data constraint, the same for all UEs [Mbit]
+    scenario: Scenario = field(default_factory=Scenario)
+    solver: SolverOptions = field(default_factory=SolverOptions)
+    rate: RateCurve = field(default_factory=RateCurve)
+    source: str = ""  # path of the study file
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+# ----------------------------------------------------------------------------- validation
+
+_POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "Delta_max",
+             "V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p", "a_U", "b_U",
+             "a_I", "b_I", "epsilon", "max_iterations", "N_hover", "points", "draws"}
+_NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom", "x_min",
+           "tsp_heuristic_above", "seed"}
+_CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
+            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate")}
+
+
+def _err(src: str, key: str, given: Any, allowed: str) -> ConfigError:
+    return ConfigError(f"{src}: {key} = {given!r} is not allowed; expected {allowed}")
+
+
+def _check_number(src, key, v, want_int: bool):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(src, key, v, "an integer" if want_int else "a number")
+    if want_int and not isinstance(v, int):
+        if float(v).is_integer():
+            v = int(v)
+        else:
+            raise _err(src, key, v, "an integer")
+    if not math.isfinite(v):
+        raise _err(src, key, v, "a finite number")
+    if key in _POSITIVE and not v > 0:
+        raise _err(src, key, v, "a value > 0")
+    if key in _NONNEG and not v >= 0:
+        raise _err(src, key, v, "a value >= 0")
+    return v
+
+
+def _check_point(src, key, v):
+    if (not isinstance(v, (list, tuple)) or len(v) != 2
+            or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)):
+        raise _err(src, key, v, "a 2-D point [x, y] in metres")
+    if not all(math.isfinite(c) for c in v):
+        raise _err(src, key, v, "a 2-D point with finite coordinates")
+    return (float(v[0]), float(v[1]))
+
+
+def _check_points(src, key, v, allow_empty: bool):
+    if not isinstance(v, (list, tuple)):
+        raise _err(src, key, v, "a list of 2-D points [[x, y], ...] in metres")
+    if not v and not allow_empty:
+        raise _err(src, key, v, "a non-empty list of 2-D points [[x, y], ...]")
+    return tuple(_check_point(src, f"{key}[{i}]", p) for i, p in enumerate(v))
+
+
+def _coerce(src: str, section: str, cls, table: dict, base):
+    names = {f.name: f for f in fields(cls)}
+    out = {}
+    for key, v in table.items():
+        full = f"{section}.{key}" if section else key
+        if key not in names:
+            near = difflib.get_close_matches(key, list(names), n=1)
+            hint = f" (did you mean {section + '.' if section else ''}{near[0]}?)" if near else ""
+            raise ConfigError(f"{src}: unknown key {full!r}{hint}")
+        default = getattr(base, key)
+        if key in ("q_0", "q_F"):
+            out[key] = _check_point(src, full, v)
+        elif key == "q_U":
+            out[key] = _check_points(src, full, v, allow_empty=False)
+        elif key == "q_I":
+            out[key] = _check_points(src, full, v, allow_empty=True)
+        elif isinstance(default, str):
+            if not isinstance(v, str):
+                raise _err(src, full, v, "a string")
+            if key in _CHOICES and v not in _CHOICES[key]:
+                raise _err(src, full, v, "one of " + ", ".join(_CHOICES[key]))
+            out[key] = v
+        elif isinstance(default, (int, float)) and not isinstance(default, bool):
+            out[key] = _check_number(src, full, v, isinstance(default, int))
+        else:  # pragma: no cover - every field is covered above
+            out[key] = v
+    return dataclasses.replace(base, **out)
+
+
+def validate_scenario(src: str, sc: Scenario) -> Scenario:
+    """Cross-field checks of the physics (LoS probabilities, heights)."""
+    from .model.channel import los_probability  # local: config must stay import-light
+
+    if sc.H_I >= sc.H_A:
+        raise _err(src, "scenario.H_I", sc.H_I, f"an IRS height below the UAV altitude H_A = {sc.H_A}")
+    if sc.H_U >= sc.H_A:
+        raise _err(src, "scenario.H_U", sc.H_U, f"a UE height below the UAV altitude H_A = {sc.H_A}")
+    for key in ("theta_U", "theta_I"):
+        th = getattr(sc, key)
+        if not 0.0 < th <= 90.0:
+            raise _err(src, f"scenario.{key}", th, "an elevation angle in (0, 90] degrees")
+    for i, (a, b, th) in enumerate(((sc.a_U, sc.b_U, sc.theta_U), (sc.a_I, sc.b_I, sc.theta_I))):
+        p = float(los_probability(th, a, b))
+        name = "U" if i == 0 else "I"
+        if not (0.0 < p <= 1.0) or not math.isfinite(p):
+            raise ConfigError(f"{src}: scenario.a_{name}/b_{name}/theta_{name} give LoS probability "
+                              f"p_{name} = {p!r}; expected a value in (0, 1]")
+    return sc
+
+
+def _parse_value(text: str, key: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        # a bare word is taken as a string: --set scenario.E_C2=exact
+        if text and all(c.isalnum() or c in "_-." for c in text):
+            return text
+        raise ConfigError(f"--set {key}={text}: the value is not valid TOML")
+
+
+def apply_overrides(doc: dict, overrides: list[str]) -> dict:
+    """Apply ``--set KEY=VALUE`` (VALUE in TOML syntax) to a parsed study document."""
+    doc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in doc.items()}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. scenario.P_c=0.05")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        value = _parse_value(text.strip(), key)
+        parts = key.split(".")
+        if len(parts) == 1:
+            doc[parts[0]] = value
+        elif len(parts) == 2:
+            doc.setdefault(parts[0], {})
+            if not isinstance(doc[parts[0]], dict):
+                raise ConfigError(f"--set {key}: {parts[0]!r} is not a table")
+            doc[parts[0]][parts[1]] = value
+        else:
+            raise ConfigError(f"--set {key}: keys have at most one dot (section.key)")
+    return doc
+
+
+_TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate"}
+
+
+def study_from_dict(doc: dict, name: str, src: str) -> Study:
+    """Build a validated :class:`Study` from a parsed TOML document."""
+    from .stage import TECHNIQUES
+
+    for key in doc:
+        if key not in _TOP:
+            near = difflib.get_close_matches(key, sorted(_TOP), n=1)
+            hint = f" (did you mean {near[0]}?)" if near else ""
+            raise ConfigError(f"{src}: unknown key {key!r}{hint}")
+    kw: dict[str, Any] = {"name": name, "source": src}
+    for key in ("title", "figure", "kind"):
+        if key in doc:
+            if not isinstance(doc[key], str):
+                raise _err(src, key, doc[key], "a string")
+            if key in _CHOICES and doc[key] not in _CHOICES[key]:
+                raise _err(src, key, doc[key], "one of " + ", ".join(_CHOICES[key]))
+            kw[key] = doc[key]
+    for section in ("scenario", "solver", "rate", "sweep"):
+        if section in doc and not isinstance(doc[section], dict):
+            raise _err(src, section, doc[section], f"a [{section}] table")
+    techniques = doc.get("techniques", [])
+    if not isinstance(techniques, list) or not all(isinstance(t, str) for t in techniques):
+        raise _err(src, "techniques", techniques, "a list of technique names")
+    for t in techniques:
+        if t not in TECHNIQUES:
+            near = difflib.get_close_matches(t, TECHNIQUES, n=1)
+            hint = f" (did you mean {near[0]}?)" if near else ""
+            raise ConfigError(f"{src}: techniques: unknown technique {t!r}{hint}; "
+                              f"allowed: {', '.join(TECHNIQUES)}")
+    kw["techniques"] = tuple(techniques)
+    sweep = doc.get("sweep", {})
+    for key in sweep:
+        if key != "Q_mbit":
+            raise ConfigError(f"{src}: unknown key 'sweep.{key}' (the sweep has Q_mbit only)")
+    Q = sweep.get("Q_mbit", [])
+    if not isinstance(Q, list):
+        Q = [Q]
+    kw["Q_mbit"] = tuple(float(_check_number(src, f"sweep.Q_mbit[{i}]", v, False)) for i, v in enumerate(Q))
+    if any(q <= 0 for q in kw["Q_mbit"]):
+        raise _err(src, "sweep.Q_mbit", Q, "data constraints > 0 Mbit")
+    kw["scenario"] = validate_scenario(src, _coerce(src, "scenario", Scenario, doc.get("scenario", {}), Scenario()))
+    kw["solver"] = _coerce(src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions())
+    rate = _coerce(src, "rate", RateCurve, doc.get("rate", {}), RateCurve())
+    if rate.x_max <= rate.x_min:
+        raise _err(src, "rate.x_max", rate.x_max, f"a value > rate.x_min = {rate.x_min}")
+    kw["rate"] = rate
+    study = Study(**kw)
+    if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
+        raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
+    return study
+
+
+STUDIES_DIR = Path(__file__).resolve().parent.parent / "studies"
+
+
+def find_study(name_or_path: str) -> Path:
+    """Resolve a study name under ``studies/`` or a path to a study file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ConfigError(f"{name_or_path}: no such study file")
+        return p
+    cand = STUDIES_DIR / f"{name_or_path}.toml"
+    if cand.is_file():
+        return cand
+    known = sorted(x.stem for x in STUDIES_DIR.glob("*.toml"))
+    raise ConfigError(f"unknown study {name_or_path!r}; studies: {', '.join(known) or '(none)'}")
+
+
+def load_study(name_or_path: str, overrides: list[str] | None = None) -> Study:
+    """Load, override and validate a study; raises :class:`ConfigError` on bad input."""
+    path = find_study(name_or_path)
+    src = str(path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{src}: malformed TOML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{src}: cannot read: {e}") from None
+    doc = apply_overrides(doc, overrides or [])
+    return study_from_dict(doc, path.stem, src)

@@ -1,0 +1,61 @@
+"""Rotary-wing UAV power model of Sec. II-B (Table I) and the energy of a discretized path."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+
+def flight_power(V, sc):
+    """P(V) [W] at speed ``V`` [m/s] (Sec. II-B, Zeng, Xu & Zhang 2019, Table I values in ``sc``).
+
+    P(V) = P_0 (1 + 3V^2/U_tip^2) + P_i (sqrt(1 + V^4/(4 v_0^4)) - V^2/(2 v_0^2))^{1/2}
+           + (1/2) d_0 rho s A_p V^3.
+    """
+    V = np.asarray(V, dtype=float)
+    blade = sc.P_0 * (1.0 + 3.0 * V**2 / sc.U_tip**2)
+    x = V**2 / (2.0 * sc.v_0**2)
+    # sqrt(1 + x^2) - x written as 1 / (sqrt(1 + x^2) + x): no cancellation at high speed
+    induced = sc.P_i * np.sqrt(1.0 / (np.sqrt(1.0 + x * x) + x))
+    parasite = 0.5 * sc.d_0 * sc.rho * sc.s * sc.A_p * V**3
+    return blade + induced + parasite
+
+
+def delta_b(sc) -> float:
+    """delta_b = 3 / U_tip^2 [s^2/m^2] of (P2)."""
+    return 3.0 / sc.U_tip**2
+
+
+def delta_p(sc) -> float:
+    """delta_p = (1/2) d_0 rho s A_p [kg/m] of (P2)."""
+    return 0.5 * sc.d_0 * sc.rho * sc.s * sc.A_p
+
+
+def max_range_speed(sc) -> float:
+    """V_e = argmin_V P(V)/V [m/s], the minimum energy per metre (Sec. IV-C)."""
+    r = minimize_scalar(lambda v: float(flight_power(v, sc)) / v, bounds=(0.5, sc.V_max),
+                        method="bounded", options={"xatol": 1e-10})
+    return float(r.x)
+
+
+def max_endurance_speed(sc) -> float:
+    """V_me = argmin_V P(V) [m/s], the minimum power speed."""
+    r = minimize_scalar(lambda v: float(flight_power(v, sc)), bounds=(0.0, sc.V_max),
+                        method="bounded", options={"xatol": 1e-10})
+    return float(r.x)
+
+
+def segment_lengths(q) -> np.ndarray:
+    """Delta_n = ||q[n+1] - q[n]|| [m] for a path q [(N+1) x 2]."""
+    return np.linalg.norm(np.diff(np.asarray(q, float), axis=0), axis=1)
+
+
+def trajectory_energy(q, T, tau, sc) -> float:
+    """E_tot = sum_n T_n P(Delta_n / T_n) + P_c sum_{n,k} tau_nk [J] (objective of (P1)/(P4)).
+
+    ``q`` [(N+1) x 2] [m], ``T`` [N] [s], ``tau`` [N x K] (or [N]) [s].  A segment with
+    T_n = 0 must have Delta_n = 0 and contributes nothing.
+    """
+    T = np.asarray(T, float)
+    D = segment_lengths(q)
+    V = np.divide(D, T, out=np.zeros_like(D), where=T > 0)
+    return float(np.sum(T * flight_power(V, sc)) + sc.P_c * np.sum(tau))

@@ -1,0 +1,1 @@
+"""Solver stages: generators that yield Iterates and then one Result (pipeline.stage)."""

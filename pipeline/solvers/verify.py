@@ -1,0 +1,61 @@
+"""Check a solution against the ORIGINAL problem (P1)/(P4)/(P6), not its convexification.
+
+Residuals are "worst violation" numbers: <= 0 means satisfied.  Tolerances live here, in
+one place, and are relative to the natural scale of each constraint.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..model.channel import link_gains
+from ..model.power import segment_lengths
+from ..model.rate import segment_rates
+
+# Interior-point solutions satisfy constraints to ~1e-8 relative (Clarabel's default
+# tol_feas); we accept violations up to 1e-6 of each constraint's scale.
+RTOL = 1e-6
+ATOL_M = 1e-6  # endpoint / length tolerance [m]
+
+
+def delivered_mbit(sc, technique: str, q, tau, eta, gains=None) -> np.ndarray:
+    """Data delivered to each UE [Mbit]: sum_n tau_nk R-hat_nk(q[n]) (general, no IRS) or
+    sum_{n,w} eta_nwk R-hat_nwk(q[n]) (matching, low complexity)."""
+    g = gains or link_gains(sc)
+    if technique == "no_irs":
+        g = g.without_irs()
+    R = segment_rates(g, sc, q, technique) / 1e6
+    if technique in ("matching", "low_complexity"):
+        return np.einsum("nwk,nwk->k", np.asarray(eta, float), R)
+    return np.einsum("nk,nk->k", np.asarray(tau, float), R)
+
+
+def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None):
+    """Return (feasible, residuals, data_mbit) of a solution of the original problem.
+
+    Checks: q[1] = q_0, q[N+1] = q_F; Delta_n <= Delta_max; Delta_n <= V_max T_n;
+    T_n >= 0, tau >= 0; sum_k tau_nk <= T_n; for matching sum_w eta_nwk <= tau_nk, eta >= 0;
+    data delivered >= Q_k per UE.
+    """
+    q = np.asarray(q, float)
+    T = np.asarray(T, float)
+    tau = np.asarray(tau, float)
+    Q = np.asarray(Q_mbit, float)
+    D = segment_lengths(q)
+    Tscale = max(float(T.max(initial=0.0)), 1e-9)
+    res = {
+        "start_m": float(np.linalg.norm(q[0] - np.asarray(sc.q_0))) - ATOL_M,
+        "end_m": float(np.linalg.norm(q[-1] - np.asarray(sc.q_F))) - ATOL_M,
+        "Delta_max_m": float((D - sc.Delta_max).max(initial=-np.inf)) - ATOL_M,
+        "V_max_m": float((D - sc.V_max * T).max(initial=-np.inf)) - ATOL_M,
+        "T_nonneg_s": float((-T).max(initial=-np.inf)) - RTOL * Tscale,
+        "tau_nonneg_s": float((-tau).max(initial=-np.inf)) - RTOL * Tscale,
+        "tdma_s": float((tau.sum(axis=1) - T).max(initial=-np.inf)) - RTOL * Tscale,
+    }
+    if technique in ("matching", "low_complexity"):
+        eta = np.asarray(eta, float)
+        res["eta_nonneg_s"] = float((-eta).max(initial=-np.inf)) - RTOL * Tscale
+        res["matching_s"] = float((eta.sum(axis=1) - tau).max(initial=-np.inf)) - RTOL * Tscale
+    data = delivered_mbit(sc, technique, q, tau, eta, gains)
+    res["data_mbit"] = float((Q - data).max(initial=-np.inf)) - RTOL * float(Q.max(initial=1.0))
+    feasible = all(np.isfinite(v) and v <= 0.0 for v in res.values())
+    return feasible, res, data

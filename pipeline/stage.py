@@ -1,0 +1,72 @@
+"""The contract between solver stages and their observers (DESIGN.md section 3).
+
+A stage is a generator: it yields one :class:`Iterate` per SCA iteration (iteration 0 is the
+initial point) and finally one :class:`Result`.  Observers (MCAP archive, Rerun live view)
+consume these records; they never call back into the solver.  This module imports nothing
+but numpy so that every layer can share it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterator, Protocol, Union
+
+import numpy as np
+
+TECHNIQUES = ("general", "matching", "no_irs", "low_complexity")
+
+
+@dataclass(frozen=True)
+class Iterate:
+    """State of one SCA iteration (channel ``/sca/iterate``).
+
+    Shapes: ``q_m`` [(N+1) x 2] [m], ``T_s`` [N] [s], ``tau_s`` [N x K] [s], ``eta_s``
+    [N x W x K] [s] or None (only the matching technique has eta), ``A`` the rate slack of
+    (P2)/(P5) [sqrt(Mbit)], same shape as the data-carrying time variable.
+    """
+
+    iteration: int
+    q_m: np.ndarray
+    T_s: np.ndarray
+    tau_s: np.ndarray
+    eta_s: np.ndarray | None
+    A: np.ndarray | None
+    objective_j: float  # value of the convex subproblem [J] (NaN at iteration 0)
+    energy_j: float  # E_tot of (q, T, tau) recomputed with P(V) [J]
+    solver_status: str
+    solve_time_s: float
+    build_time_s: float
+
+
+@dataclass(frozen=True)
+class Result:
+    """Final outcome of a stage (channel ``/run/result``), judged on the ORIGINAL problem."""
+
+    technique: str
+    Q_mbit: np.ndarray  # [K] data constraint per UE [Mbit]
+    energy_j: float  # E_tot [J]
+    q_m: np.ndarray
+    T_s: np.ndarray
+    tau_s: np.ndarray
+    eta_s: np.ndarray | None
+    data_mbit: np.ndarray  # [K] delivered, closed-form rate at q[n] [Mbit]
+    feasible: bool
+    converged: bool
+    iterations: int
+    status: str
+    wall_time_s: float
+    residuals: dict = field(default_factory=dict)  # name -> worst violation (<= 0 is OK)
+
+
+Record = Union[Iterate, Result]
+
+
+class Stage(Protocol):
+    def __call__(self) -> Iterator[Record]: ...
+
+
+class Observer(Protocol):
+    """Receives the records of one case, in order."""
+
+    def on_iterate(self, it: Iterate) -> None: ...
+
+    def on_result(self, res: Result) -> None: ...
