@@ -1,0 +1,109 @@
+"""Initial point of the SCA (Sec. V): "hover and transmit at the UE locations".
+
+The UAV visits the UEs in the shortest open-path order q_0 -> UEs -> q_F (tsp.py), flies at
+V_e and transmits on every flying segment with equal time shares, then hovers above each UE
+as long as needed to finish that UE's data.  The point is feasible for (P2)/(P5)/(P7), so
+every SCA iterate stays feasible, and every slack A^(0) is positive so that no segment is
+excluded from the first-order bound A-tilde (a segment with A^(0) = 0 would stay at zero).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.power import max_range_speed
+from ..model.rate import segment_rates
+from .tsp import open_path_order
+
+# Each hover segment flies at least this long [s]: a segment with T = 0 and y = 0 could never
+# grow again (Y-tilde = 0 forces T = 0), so hover segments start alive and the SCA shrinks
+# the ones it does not need.
+T_HOVER_MIN = 0.05
+# In a hover segment above UE k, this share of the time goes to the other UEs, so that their
+# slacks A there start positive and the SCA may re-allocate that segment's time.
+HOVER_SHARE_OTHERS = 0.1
+
+
+@dataclass(frozen=True)
+class Point:
+    """A primal point of (P4)/(P6): q [(N+1) x 2] [m], T [N] [s], tau [N x K] [s],
+    eta [N x W x K] [s] (matching only)."""
+
+    q: np.ndarray
+    T: np.ndarray
+    tau: np.ndarray
+    eta: np.ndarray | None
+
+
+def discretize_path(waypoints, Delta_max: float, headroom: float):
+    """Split a polyline into straight segments of equal length within each leg [m].
+
+    The number of segments of a leg is ceil((1 + headroom) L / Delta_max): the smallest count
+    keeping segments <= Delta_max, times (1 + headroom) so that the SCA can bend and
+    lengthen the trajectory without exceeding Delta_max.  Returns the points [(N+1) x 2] and
+    the index in it of every waypoint.
+    """
+    wp = np.asarray(waypoints, float)
+    pts = [wp[:1]]
+    at = [0]
+    for a, b in zip(wp[:-1], wp[1:]):
+        L = float(np.linalg.norm(b - a))
+        n = max(1, int(np.ceil((1.0 + headroom) * L / Delta_max - 1e-9))) if L > 0 else 0
+        if n:
+            s = np.arange(1, n + 1)[:, None] / n
+            pts.append(a + s * (b - a))
+        at.append(at[-1] + n)
+    return np.vstack(pts), at
+
+
+def initial_point(sc, technique: str, Q_mbit, options, gains) -> Point:
+    """The feasible start of Algorithm 1 for ``technique`` with data constraints ``Q_mbit``.
+
+    ``gains`` are the link gains of the technique (p_I = 0 for the no-IRS benchmark).
+    """
+    Q = np.asarray(Q_mbit, float)
+    q_U = np.asarray(sc.q_U, float)
+    K = q_U.shape[0]
+    W = np.asarray(sc.q_I, float).reshape(-1, 2).shape[0]
+    V_e = max_range_speed(sc)
+    order = open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above)
+    waypoints = np.vstack([sc.q_0, q_U[order], sc.q_F])
+    path, at = discretize_path(waypoints, sc.Delta_max, options.N_headroom)
+    # insert N_hover zero-length segments at every UE waypoint
+    hover_of = {}  # segment index -> UE k
+    pieces, n_seg = [], 0
+    for j, k in enumerate(order):
+        i = at[j + 1]
+        prev = at[j]
+        pieces.append(path[prev:i])
+        n_seg += i - prev
+        pieces.append(np.repeat(path[i:i + 1], options.N_hover, axis=0))
+        for h in range(options.N_hover):
+            hover_of[n_seg + h] = k
+        n_seg += options.N_hover
+    pieces.append(path[at[K]:])
+    q = np.vstack(pieces)
+    N = q.shape[0] - 1
+    D = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    hover = np.array([n in hover_of for n in range(N)])
+    T = np.where(hover, T_HOVER_MIN, D / V_e)
+    share = np.full((N, K), 1.0 / K)
+    for n, k in hover_of.items():
+        if K > 1:
+            share[n, :] = HOVER_SHARE_OTHERS / (K - 1)
+            share[n, k] = 1.0 - HOVER_SHARE_OTHERS
+        else:
+            share[n, k] = 1.0
+    R = segment_rates(gains, sc, q, technique) / 1e6  # [Mbit/s], [N,K] or [N,W,K]
+    # effective rate of tau_nk: matching splits tau equally over the W IRSs
+    R_eff = R.mean(axis=1) if technique == "matching" else R
+    tau = T[:, None] * share
+    missing = np.maximum(Q - np.einsum("nk,nk->k", tau, R_eff), 0.0)
+    for k in range(K):  # hover above UE k until its data is complete (others' shares add more)
+        seg = [n for n, kk in hover_of.items() if kk == k]
+        per_second = float(np.sum(share[seg, k] * R_eff[seg, k]))  # [Mbit/s] over its segments
+        T[seg] += missing[k] * (1.0 + 1e-9) / per_second
+    tau = T[:, None] * share
+    eta = np.repeat(tau[:, None, :] / W, W, axis=1) if technique == "matching" else None
+    return Point(q, T, tau, eta)

@@ -1,0 +1,253 @@
+"""Convex subproblems of Algorithm 1 in conic form for Clarabel: (P5) general IRS usage,
+(P7) IRS matching and the no-IRS benchmark (P5 with p_I = 0, no u variables).
+
+Each SCA iteration solves the problem of (P3)/(P5) with the three first-order lower bounds
+A-tilde, Y-tilde, R-tilde taken at the current point.  We assemble Clarabel's standard form
+
+    min c'x   s.t.  s = b - A x  in  K = {0} x R+ x SOC(3)... x SOC(4)... x POW(1/3)...
+
+directly with numpy/scipy.sparse: the structure is identical across iterations and building
+it costs milliseconds, where a cvxpy compile costs 0.1 s per iteration (fixed constants) or
+10-66 s once (DPP parameters).  The cvxpy formulation of the same problem is kept in the
+tests as an independent cross-check.
+
+Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened:
+  q[1] = q_0, q[N+1] = q_F                                   zero cone
+  D_n <= Delta_max, D_n <= V_max T_n                           nonnegative
+  sum_k tau_nk <= T_n, tau >= 0                                nonnegative
+  sum_w eta_nwk <= tau_nk, eta >= 0               (matching)   nonnegative
+  Q_k + chi <= sum_n A-tilde_nk (sum over n, w for matching)   nonnegative
+  ||q[n+1] - q[n]|| <= D_n                                     SOC(3)
+  ||[q[n], H_A] - [q_Iw, H_I]|| <= u_nw, same for v_nk          SOC(4)
+  D_n^2 / T_n <= t1_n                                          rotated SOC(3)
+  A_nk^2 / tau_nk <= R-tilde_nk(u, v)  (eta, A_nwk: matching)  rotated SOC(3)
+  T_n^4 / y_n^2 <= Y-tilde_n  as  T_n^2 <= y_n w_n, w_n^2 <= Y-tilde_n    rotated SOC(3) x 2
+  D_n^3 / T_n^2 <= t2_n  as  t2^(1/3) T^(2/3) >= |D|          power cone (1/3)
+with objective  sum_n P_c sum_k tau_nk + P_0 (T_n + delta_b t1_n) + delta_p t2_n + P_i y_n.
+Units: q, D, u, v [m]; T, tau, eta, y, w [s]; A [sqrt(Mbit)]; rates [Mbit/s]; energy [J].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from ..model.power import delta_b, delta_p
+
+
+@dataclass
+class Linearization:
+    """The SCA point l of (P3): values at which the lower bounds are taken.
+
+    ``A0`` [N,K] or [N,W,K]; ``y0`` [N]; ``q0`` [(N+1) x 2]; ``R0`` rates at (u0, v0) [Mbit/s]
+    with gradients ``dR_dv`` (same shape as R0) and ``dR_du`` ([N,K,W] general, [N,W,K]
+    matching); ``u0`` [N,W], ``v0`` [N,K] [m].
+    """
+
+    A0: np.ndarray
+    y0: np.ndarray
+    q0: np.ndarray
+    R0: np.ndarray
+    dR_dv: np.ndarray
+    dR_du: np.ndarray | None
+    u0: np.ndarray | None
+    v0: np.ndarray
+
+
+class _Vars:
+    def __init__(self):
+        self.n = 0
+
+    def add(self, *shape):
+        size = int(np.prod(shape))
+        idx = np.arange(self.n, self.n + size).reshape(shape)
+        self.n += size
+        return idx
+
+
+class _Rows:
+    """Collects rows of s = b - A x, one cone block at a time, in cone order."""
+
+    def __init__(self):
+        self.m = 0
+        self.r, self.c, self.v, self.b = [], [], [], []
+        self.cones = []
+
+    def block(self, comps, count: int, cone):
+        """Add ``count`` cones of dimension len(comps); component j of cone i is the affine
+        expression const_j[i] + sum coef[i] x[col[i]] given as comps[j] = (const, [(col, coef)])."""
+        d = len(comps)
+        base = self.m + np.arange(count) * d
+        for j, (const, terms) in enumerate(comps):
+            rows = base + j
+            self.b.append((rows, np.broadcast_to(np.asarray(const, float), (count,))))
+            for col, coef in terms:
+                col = np.asarray(col)
+                # a 2-D column block [count, J] adds J terms to every row of the block
+                shape = col.shape if col.ndim == 2 else (count,)
+                self.r.append(np.repeat(rows, shape[1]) if col.ndim == 2 else rows)
+                self.c.append(np.broadcast_to(col, shape).ravel())
+                self.v.append(-np.broadcast_to(np.asarray(coef, float), shape).ravel())
+        self.m += d * count
+        if cone == "zero":
+            self.cones.append(clarabel.ZeroConeT(d * count))
+        elif cone == "nonneg":
+            self.cones.append(clarabel.NonnegativeConeT(d * count))
+        elif cone == "soc":
+            self.cones.extend([clarabel.SecondOrderConeT(d)] * count)
+        elif cone == "pow":
+            self.cones.extend([clarabel.PowerConeT(1.0 / 3.0)] * count)
+
+    def rotated(self, x, z, terms_v, count):
+        """x z >= ||v||^2, x, z >= 0 as SOC (x + z, x - z, 2v); x, z, v given as (const, terms)."""
+        (cx, tx), (cz, tz), (cv, tv) = x, z, terms_v
+        self.block([
+            (np.asarray(cx) + np.asarray(cz), tx + tz),
+            (np.asarray(cx) - np.asarray(cz), tx + [(c, -np.asarray(k)) for c, k in tz]),
+            (2.0 * np.asarray(cv), [(c, 2.0 * np.asarray(k)) for c, k in tv]),
+        ], count, "soc")
+
+    def matrices(self, nvar):
+        r = np.concatenate([x.ravel() for x in self.r])
+        c = np.concatenate(self.c)
+        v = np.concatenate(self.v)
+        A = sp.csc_matrix((v, (r, c)), shape=(self.m, nvar))
+        b = np.zeros(self.m)
+        for rows, vals in self.b:
+            b[rows] += vals
+        return A, b
+
+
+@dataclass
+class Subproblem:
+    """An assembled conic program and the variable index maps to read its solution."""
+
+    P: sp.csc_matrix
+    c: np.ndarray
+    A: sp.csc_matrix
+    b: np.ndarray
+    cones: list
+    idx: dict
+
+
+def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
+    """Assemble the convex subproblem of iteration l (P3 generalised to P5 / P7)."""
+    q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
+    q_U = np.asarray(sc.q_U, float)
+    Nq = lin.q0.shape[0]
+    N, K, W = Nq - 1, q_U.shape[0], q_I.shape[0]
+    matching = technique == "matching"
+    use_u = technique != "no_irs" and W > 0
+    X = _Vars()
+    iq = X.add(Nq, 2)
+    iT = X.add(N)
+    itau = X.add(N, K)
+    ieta = X.add(N, W, K) if matching else None
+    iA = X.add(N, W, K) if matching else X.add(N, K)
+    iy = X.add(N)
+    iu = X.add(N, W) if use_u else None
+    iv = X.add(N, K)
+    iD = X.add(N)
+    it1 = X.add(N)
+    it2 = X.add(N)
+    iw = X.add(N)
+    rows = _Rows()
+    one = np.ones(N)
+
+    # q[1] = q_0, q[N+1] = q_F
+    rows.block([(-np.array([sc.q_0[0], sc.q_0[1], sc.q_F[0], sc.q_F[1]]),
+                 [(np.array([iq[0, 0], iq[0, 1], iq[-1, 0], iq[-1, 1]]), 1.0)])], 4, "zero")
+    # D_n <= Delta_max ; D_n <= V_max T_n ; sum_k tau_nk <= T_n ; tau >= 0
+    rows.block([(sc.Delta_max, [(iD, -1.0)])], N, "nonneg")
+    rows.block([(0.0, [(iT, sc.V_max), (iD, -1.0)])], N, "nonneg")
+    rows.block([(0.0, [(iT, 1.0)] + [(itau[:, k], -1.0) for k in range(K)])], N, "nonneg")
+    rows.block([(0.0, [(itau.ravel(), 1.0)])], N * K, "nonneg")
+    if matching:
+        terms = [(itau.ravel(), 1.0)] + [(ieta[:, w, :].ravel(), -1.0) for w in range(W)]
+        rows.block([(0.0, terms)], N * K, "nonneg")
+        rows.block([(0.0, [(ieta.ravel(), 1.0)])], N * W * K, "nonneg")
+    # Q_k <= sum A-tilde = sum (2 A0 A - A0^2)
+    Q = np.asarray(Q_mbit, float)
+    A0 = lin.A0
+    if matching:
+        cols = iA.transpose(2, 0, 1).reshape(K, -1)
+        coef = (2.0 * A0).transpose(2, 0, 1).reshape(K, -1)
+        const = -Q - (A0**2).sum(axis=(0, 1))
+    else:
+        cols = iA.T
+        coef = (2.0 * A0).T
+        const = -Q - (A0**2).sum(axis=0)
+    rows.block([(const, [(cols, coef)])], K, "nonneg")
+
+    # ||q[n+1] - q[n]|| <= D_n
+    rows.block([(0.0, [(iD, 1.0)]),
+                (0.0, [(iq[1:, 0], 1.0), (iq[:-1, 0], -1.0)]),
+                (0.0, [(iq[1:, 1], 1.0), (iq[:-1, 1], -1.0)])], N, "soc")
+    # d_{I_w,n} <= u_nw ; d_{U_k,n} <= v_nk  (channel of segment n at q[n])
+    if use_u:
+        qw = np.repeat(iq[:-1][:, None, :], W, axis=1)  # [N,W,2]
+        rows.block([(0.0, [(iu.ravel(), 1.0)]),
+                    (-np.tile(q_I[:, 0], N), [(qw[..., 0].ravel(), 1.0)]),
+                    (-np.tile(q_I[:, 1], N), [(qw[..., 1].ravel(), 1.0)]),
+                    (np.full(N * W, sc.H_A - sc.H_I), [])], N * W, "soc")
+    qk = np.repeat(iq[:-1][:, None, :], K, axis=1)
+    rows.block([(0.0, [(iv.ravel(), 1.0)]),
+                (-np.tile(q_U[:, 0], N), [(qk[..., 0].ravel(), 1.0)]),
+                (-np.tile(q_U[:, 1], N), [(qk[..., 1].ravel(), 1.0)]),
+                (np.full(N * K, sc.H_A - sc.H_U), [])], N * K, "soc")
+    # D^2 / T <= t1
+    rows.rotated((0.0, [(it1, one)]), (0.0, [(iT, one)]), (0.0, [(iD, one)]), N)
+    # A^2 / tau <= R-tilde = R0 + dR/dv (v - v0) + sum_w dR/du_w (u_w - u0_w)
+    if matching:
+        vcol = np.repeat(iv[:, None, :], W, axis=1)  # [N,W,K]
+        ucol = np.repeat(iu[:, :, None], K, axis=2)
+        vv0 = np.repeat(lin.v0[:, None, :], W, axis=1)
+        uu0 = np.repeat(lin.u0[:, :, None], K, axis=2)
+        constR = lin.R0 - lin.dR_dv * vv0 - lin.dR_du * uu0
+        termsR = [(vcol.ravel(), lin.dR_dv.ravel()), (ucol.ravel(), lin.dR_du.ravel())]
+        rows.rotated((0.0, [(ieta.ravel(), np.ones(N * W * K))]), (constR.ravel(), termsR),
+                     (0.0, [(iA.ravel(), np.ones(N * W * K))]), N * W * K)
+    else:
+        constR = lin.R0 - lin.dR_dv * lin.v0
+        termsR = [(iv.ravel(), lin.dR_dv.ravel())]
+        if use_u:
+            constR = constR - np.einsum("nkw,nw->nk", lin.dR_du, lin.u0)
+            for w in range(W):
+                termsR.append((np.repeat(iu[:, w:w + 1], K, axis=1).ravel(),
+                               lin.dR_du[:, :, w].ravel()))
+        rows.rotated((0.0, [(itau.ravel(), np.ones(N * K))]), (constR.ravel(), termsR),
+                     (0.0, [(iA.ravel(), np.ones(N * K))]), N * K)
+    # T^2 <= y w  and  w^2 <= Y-tilde,
+    # Y-tilde = y0^2 + 2 y0 (y - y0) - ||dq0||^2 / v0^2 + (2 / v0^2) dq0'(q[n+1] - q[n])
+    rows.rotated((0.0, [(iy, one)]), (0.0, [(iw, one)]), (0.0, [(iT, one)]), N)
+    dq0 = np.diff(lin.q0, axis=0)
+    k2 = 2.0 / sc.v_0**2
+    constY = -lin.y0**2 - (dq0**2).sum(axis=1) / sc.v_0**2
+    termsY = [(iy, 2.0 * lin.y0),
+              (iq[1:, 0], k2 * dq0[:, 0]), (iq[:-1, 0], -k2 * dq0[:, 0]),
+              (iq[1:, 1], k2 * dq0[:, 1]), (iq[:-1, 1], -k2 * dq0[:, 1])]
+    rows.rotated((constY, termsY), (np.ones(N), []), (0.0, [(iw, one)]), N)
+    # D^3 / T^2 <= t2 : (t2, T, D) in POW(1/3)
+    rows.block([(0.0, [(it2, 1.0)]), (0.0, [(iT, 1.0)]), (0.0, [(iD, 1.0)])], N, "pow")
+
+    c = np.zeros(X.n)
+    c[itau.ravel()] = sc.P_c
+    c[iT] = sc.P_0
+    c[it1] = sc.P_0 * delta_b(sc)
+    c[it2] = delta_p(sc)
+    c[iy] = sc.P_i
+    A, b = rows.matrices(X.n)
+    idx = {"q": iq, "T": iT, "tau": itau, "eta": ieta, "A": iA, "y": iy}
+    return Subproblem(sp.csc_matrix((X.n, X.n)), c, A, b, rows.cones, idx)
+
+
+def solve(sub: Subproblem, settings: clarabel.DefaultSettings | None = None):
+    """Solve with Clarabel; returns (solution, status string, solve time [s])."""
+    if settings is None:
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+    solver = clarabel.DefaultSolver(sub.P, sub.c, sub.A, sub.b, sub.cones, settings)
+    sol = solver.solve()
+    return sol, str(sol.status), float(sol.solve_time)

@@ -1,0 +1,118 @@
+"""The SCA loop of Algorithm 1 for (P5) general, (P7) matching and the no-IRS benchmark.
+
+``solve`` is a generator: it yields one Iterate per iteration (iteration 0 is the initial
+point) and then one Result.  It knows nothing of files, MCAP or Rerun.  SISU (P3) and SIMU
+(P4) are the special cases K = 1 and/or W = 1 of the same code.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from ..model.channel import distances, link_gains
+from ..model.power import segment_lengths, trajectory_energy
+from ..model.rate import segment_rates
+from ..stage import Iterate, Record, Result
+from . import problems
+from .initial import Point, initial_point
+from .verify import verify
+
+
+@dataclass
+class _State:
+    point: Point
+    lin: problems.Linearization
+    energy_j: float
+
+
+def _y_equality(T, D, v_0):
+    """The value of y_n at which T^4/y^2 = y^2 + D^2/v_0^2 holds with equality [s]:
+    y = T (sqrt(1 + V^4/(4 v_0^4)) - V^2/(2 v_0^2))^{1/2}, V = D/T (Zeng, Xu & Zhang 2019)."""
+    V = np.divide(D, T, out=np.zeros_like(D), where=T > 0)
+    x = V**2 / (2.0 * v_0**2)
+    return T * np.sqrt(1.0 / (np.sqrt(1.0 + x * x) + x))
+
+
+def tighten(sc, technique: str, gains, p: Point) -> _State:
+    """Make every slack tight at ``p`` (u, v = the distances, A^2 = tau R, y at equality) and
+    take the SCA linearization there; returns the state with its true E_tot [J]."""
+    q = p.q
+    qn = q[:-1]
+    v0 = distances(qn, sc.q_U, sc.H_A, sc.H_U)
+    q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
+    u0 = distances(qn, q_I, sc.H_A, sc.H_I) if technique != "no_irs" and len(q_I) else None
+    out = segment_rates(gains, sc, q, technique, grad=True)
+    R0, dR_dv = out[0] / 1e6, out[1] / 1e6
+    dR_du = out[2] / 1e6 if len(out) == 3 else None
+    carrier = p.eta if technique == "matching" else p.tau
+    A0 = np.sqrt(np.maximum(carrier, 0.0) * R0)
+    y0 = _y_equality(p.T, segment_lengths(q), sc.v_0)
+    lin = problems.Linearization(A0, y0, q, R0, dR_dv, dR_du, u0, v0)
+    return _State(p, lin, trajectory_energy(q, p.T, p.tau, sc))
+
+
+def _iterate(l, st: _State, objective, status, solve_s, build_s) -> Iterate:
+    p = st.point
+    return Iterate(l, p.q, p.T, p.tau, p.eta, st.lin.A0, float(objective), st.energy_j,
+                   status, float(solve_s), float(build_s))
+
+
+def _point_from(sol_x, sub: problems.Subproblem, matching: bool) -> Point:
+    x = np.asarray(sol_x)
+    ix = sub.idx
+    T = np.maximum(x[ix["T"]], 0.0)
+    tau = np.maximum(x[ix["tau"]], 0.0)
+    eta = np.maximum(x[ix["eta"]], 0.0) if matching else None
+    return Point(x[ix["q"]].copy(), T, tau, eta)
+
+
+def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
+    """Algorithm 1 for ``technique`` in {general, matching, no_irs} at data ``Q_mbit`` [Mbit].
+
+    Stops when E_tot decreases by a fraction below ``options.epsilon`` or after
+    ``options.max_iterations``.  A Clarabel status other than Solved is accepted only when it
+    is AlmostSolved and the iterate verifies against the original problem; otherwise the loop
+    stops and the last verified iterate is the result, with the status recorded.
+    """
+    t0 = time.perf_counter()
+    Q = np.asarray(Q_mbit, float)
+    Q_eff = Q + options.chi_mbit
+    gains = link_gains(sc)
+    if technique == "no_irs":
+        gains = gains.without_irs()
+    matching = technique == "matching"
+    tb = time.perf_counter()
+    st = tighten(sc, technique, gains, initial_point(sc, technique, Q_eff, options, gains))
+    yield _iterate(0, st, np.nan, "initial", 0.0, time.perf_counter() - tb)
+    status, converged, l = "initial", False, 0
+    for l in range(1, options.max_iterations + 1):
+        tb = time.perf_counter()
+        sub = problems.build(sc, technique, Q_eff, st.lin)
+        build_s = time.perf_counter() - tb
+        sol, status, solve_s = problems.solve(sub)
+        tb = time.perf_counter()
+        if status not in ("Solved", "AlmostSolved"):
+            l -= 1
+            break
+        cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching))
+        ok, _, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
+                          cand.point.eta, gains)
+        if not ok:
+            l -= 1
+            status = f"{status}, not verified"
+            break
+        build_s += time.perf_counter() - tb
+        yield _iterate(l, cand, sol.obj_val, status, solve_s, build_s)
+        gain = (st.energy_j - cand.energy_j) / st.energy_j
+        st = cand
+        if gain < options.epsilon:
+            converged = True
+            break
+    p = st.point
+    feasible, residuals, data = verify(sc, technique, Q, p.q, p.T, p.tau, p.eta,
+                                       gains if technique != "no_irs" else None)
+    yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
+                 l, status, time.perf_counter() - t0, residuals)
