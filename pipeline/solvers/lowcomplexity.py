@@ -1,0 +1,311 @@
+"""Low complexity algorithm of Sec. IV-C (Algorithm 2), technique ``low_complexity``.
+
+Steps (numbers are Algorithm 2's lines):
+
+1. Pair each UE with its closest IRS (horizontal distance; ties go to the lower IRS index).
+2. q_hat_k: the largest-rate location of UE k on the segment UE k -- paired IRS, rate through
+   that IRS only (the matching rate R-hat_wk).  q_bar_k: the closest point of the toy
+   trajectory (the segment q_0 -- q_F) to q_hat_k, i.e. the foot of the perpendicular, clipped
+   to the segment.
+3. Toy trajectory: q_0 -> q_F at V_e, tau_nk = T_n / K; f_k = delivered_k / Q_k.
+4. If every f_k >= 1 the toy trajectory is the solution.  Otherwise
+   q_star_k = q_hat_k + g_k(f) (q_bar_k - q_hat_k) (eq. find star), the shortest open path
+   q_0 -> {q_star_k} -> q_F (TSP), flown at V_e while transmitting, then a hover at each
+   q_star_k for the data still missing.
+
+Choices the paper leaves open (documented here and in the note of issue 4):
+
+* Hovering is written as zero-length segments (q[n+1] = q[n], T_n = hover time, the UE served
+  alone), so the output has the N-segment form of the SCA techniques and passes
+  :func:`pipeline.solvers.verify.verify` unchanged.  Channel of segment n at q[n].
+* Moving time: a UE gets time on a segment only while its data is still missing at the start
+  of the segment (time given to a satisfied UE costs P_c and delivers nothing useful).
+  ``equal``: each such UE gets T_n / K (the toy rule); ``best_rate``: the whole segment goes to
+  the one with the highest rate there.  A UE keeps its full share on the segment where it
+  finishes, so the moving data crosses Q_k with a margin instead of up to rounding.
+* The toy solution (all f_k >= 1) uses the toy rule ``equal`` with the same stopping, so at a
+  tiny Q its energy is the flight energy 141.42 m x P(V_e)/V_e plus P_c times one segment.
+* W = 0 (no IRS at all): no pairing is possible; every rate is the direct link only (the
+  no-IRS rate), q_hat_k is the UE itself (the direct rate falls with d_U), the Result has
+  eta = None and is verified as ``no_irs``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from ..model.channel import LinkGains, distances, link_gains
+from ..model.power import max_range_speed, segment_lengths, trajectory_energy
+from ..model.rate import segment_rates
+from ..stage import Iterate, Record, Result
+from .tsp import open_path_order
+from .verify import delivered_mbit, verify
+
+#: g_k(f) of eq. (find star), by the name of SolverOptions.g_rule: f [K] -> g [K] in [0, 1].
+G_RULES = {"min_f": lambda f: np.minimum(f, 1.0)}  # the paper's g_k(f) = min(f_k, 1)
+
+#: q_hat search: grid points on the UE--IRS segment before the Brent polish [-], and the
+#: polish tolerance as a fraction of the segment length [-] (1e-9 of ~7 m: ~1e-8 m).
+Q_HAT_GRID = 201
+Q_HAT_XATOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Every intermediate of Algorithm 2 and the final N-segment solution.
+
+    ``pair`` [K] paired IRS index (None if W = 0); ``q_hat``, ``q_bar``, ``q_star`` [K x 2]
+    [m]; ``f`` [K] toy fraction [-]; ``g`` [K] [-]; ``order`` [K] TSP visiting order ([] for
+    the toy solution); ``toy`` whether the toy trajectory is the solution; ``q`` [(N+1) x 2]
+    [m], ``T`` [N] [s], ``tau`` [N x K] [s], ``eta`` [N x W x K] [s] or None (W = 0);
+    ``hover_s`` [K] hover time at q_star_k [s]; ``V_e`` [m/s].
+    """
+
+    pair: np.ndarray | None
+    q_hat: np.ndarray
+    q_bar: np.ndarray
+    q_star: np.ndarray
+    f: np.ndarray
+    g: np.ndarray
+    order: list
+    toy: bool
+    q: np.ndarray
+    T: np.ndarray
+    tau: np.ndarray
+    eta: np.ndarray | None
+    hover_s: np.ndarray
+    V_e: float
+
+    @property
+    def technique_for_verify(self) -> str:
+        return _verify_technique(self.pair)
+
+
+def _verify_technique(pair) -> str:
+    """The rate verify() must use: the paired-IRS rate, or the direct link only if W = 0."""
+    return "no_irs" if pair is None else "low_complexity"
+
+
+def pair_irs(sc) -> np.ndarray | None:
+    """Step 1: index of the horizontally closest IRS of each UE [K], or None when W = 0."""
+    q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
+    if q_I.shape[0] == 0:
+        return None
+    d = np.linalg.norm(np.asarray(sc.q_U, float)[:, None] - q_I[None], axis=2)  # [K, W]
+    return np.argmin(d, axis=1)
+
+
+def paired_rates(g: LinkGains, sc, q, pair) -> np.ndarray:
+    """R-hat_{n, pair(k), k} at q[n] for the segments of q [(N+1) x 2] -> [N, K] [Mbit/s].
+
+    The same call as the verification's (model.rate.segment_rates, channel at q[n]), so the
+    data accounted here is the data verify() recomputes.  W = 0: the direct link only.
+    """
+    if pair is None:
+        return segment_rates(g.without_irs(), sc, q, "no_irs") / 1e6
+    R = segment_rates(g, sc, q, "low_complexity") / 1e6  # [N, W, K]
+    return R[:, pair, np.arange(R.shape[2])]
+
+
+def _rate_at(g, sc, pts, pair) -> np.ndarray:
+    """Paired rate [Mbit/s] of every UE with the UAV at each point of pts [P x 2] -> [P, K]."""
+    pts = np.asarray(pts, float).reshape(-1, 2)
+    return paired_rates(g, sc, np.vstack([pts, pts[-1:]]), pair)
+
+
+def find_q_hat(g: LinkGains, sc, pair) -> np.ndarray:
+    """Step 2: q_hat_k [K x 2] [m], the largest-rate point on the segment UE k -- IRS pair(k).
+
+    The paired rate along the segment is the sum of a direct-link term that falls and an
+    IRS term that rises towards the IRS, so it need not be unimodal: a grid of Q_HAT_GRID
+    points finds the best basin, then a bounded Brent search between the grid neighbours
+    polishes it to Q_HAT_XATOL of the segment.  W = 0: q_hat_k = q_U_k.
+    """
+    q_U = np.asarray(sc.q_U, float)
+    if pair is None:
+        return q_U.copy()
+    q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
+    out = q_U.copy()
+    t = np.linspace(0.0, 1.0, Q_HAT_GRID)
+    for k in range(q_U.shape[0]):
+        a, b = q_U[k], q_I[pair[k]]
+        if np.linalg.norm(b - a) == 0.0:
+            continue
+        R = _rate_at(g, sc, a + t[:, None] * (b - a), pair)[:, k]
+        i = int(np.argmax(R))
+        lo, hi = t[max(i - 1, 0)], t[min(i + 1, t.size - 1)]
+        r = minimize_scalar(lambda s: -_rate_at(g, sc, a + s * (b - a), pair)[0, k],
+                            bounds=(lo, hi), method="bounded", options={"xatol": Q_HAT_XATOL})
+        best = float(r.x) if -r.fun > R[i] else float(t[i])
+        out[k] = a + best * (b - a)
+    return out
+
+
+def find_q_bar(q_hat, q_0, q_F) -> np.ndarray:
+    """Step 2: q_bar_k [K x 2] [m], the closest point of the toy segment q_0 -- q_F to q_hat_k.
+
+    The paper's "landing a vertical line on the toy trajectory": the perpendicular foot,
+    clipped to the segment so q_star never leaves the span of the trajectory it bends.
+    """
+    q_0 = np.asarray(q_0, float)
+    d = np.asarray(q_F, float) - q_0
+    L2 = float(d @ d)
+    if L2 == 0.0:
+        return np.broadcast_to(q_0, np.shape(q_hat)).copy()
+    s = np.clip((np.asarray(q_hat, float) - q_0) @ d / L2, 0.0, 1.0)
+    return q_0 + s[:, None] * d
+
+
+def discretize(waypoints, Delta_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Straight legs between waypoints [P x 2] cut into ceil(length / Delta_max) equal pieces.
+
+    Returns q [(N+1) x 2] [m] and, for each waypoint, its row in q [P] (a zero-length leg
+    adds no segment).  Each waypoint is copied exactly (not a + (b - a)), so a hover segment
+    inserted at it has length 0 and the path ends at q_F to the bit.
+    """
+    wp = np.asarray(waypoints, float)
+    rows, at = [wp[:1]], [0]
+    for a, b in zip(wp[:-1], wp[1:]):
+        n = math.ceil(float(np.linalg.norm(b - a)) / Delta_max)
+        leg = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
+        leg[-1:] = b
+        rows.append(leg)
+        at.append(at[-1] + n)
+    return np.vstack(rows), np.array(at)
+
+
+def moving_shares(R, T, Q, rule: str) -> tuple[np.ndarray, np.ndarray]:
+    """Transmit times while moving, tau [N x K] [s], and the data they deliver [K] [Mbit].
+
+    R [N x K] paired rates [Mbit/s], T [N] [s], Q [K] [Mbit].  A UE is served on segment n
+    only if its data is still missing at the start of n: ``equal`` gives each such UE
+    T_n / K (the toy rule), ``best_rate`` gives T_n to the one with the highest R_nk.
+    Q = inf gives the toy trajectory's unconditional equal shares.
+    """
+    N, K = R.shape
+    tau = np.zeros((N, K))
+    got = np.zeros(K)
+    for n in range(N):
+        need = got < Q
+        if not need.any():
+            break
+        if rule == "equal":
+            tau[n, need] = T[n] / K
+        elif rule == "best_rate":
+            tau[n, int(np.argmax(np.where(need, R[n], -np.inf)))] = T[n]
+        else:
+            raise ValueError(f"moving_share must be 'equal' or 'best_rate', got {rule!r}")
+        got += tau[n] * R[n]
+    return tau, got
+
+
+def _eta(tau, pair, W: int) -> np.ndarray | None:
+    """eta [N x W x K] [s]: all of tau_nk on the paired IRS (the matching constraint of (P7))."""
+    if pair is None:
+        return None
+    N, K = tau.shape
+    eta = np.zeros((N, W, K))
+    eta[:, pair, np.arange(K)] = tau
+    return eta
+
+
+def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
+    """Algorithm 2 for per-UE data constraints Q_mbit [K] [Mbit]; see the module docstring."""
+    g = gains or link_gains(sc)
+    Q = np.asarray(Q_mbit, float).reshape(-1)
+    K, W = sc.K, sc.W
+    if Q.shape != (K,):
+        raise ValueError(f"Q_mbit has {Q.size} entries; the scenario has K = {K} UEs")
+    q_0, q_F = np.asarray(sc.q_0, float), np.asarray(sc.q_F, float)
+    V_e = max_range_speed(sc)
+    pair = pair_irs(sc)
+    q_hat = find_q_hat(g, sc, pair)
+    q_bar = find_q_bar(q_hat, q_0, q_F)
+
+    # step 3: the toy scenario, equal shares on every segment
+    q_toy, _ = discretize([q_0, q_F], sc.Delta_max)
+    T_toy = segment_lengths(q_toy) / V_e
+    R_toy = paired_rates(g, sc, q_toy, pair)
+    _, got_toy = moving_shares(R_toy, T_toy, np.full(K, np.inf), "equal")
+    f = got_toy / Q
+    gk = G_RULES[options.g_rule](f)
+    q_star = q_hat + gk[:, None] * (q_bar - q_hat)  # step 7, eq. (find star)
+    if np.all(f >= 1.0):  # steps 4-5
+        tau, _ = moving_shares(R_toy, T_toy, Q, "equal")
+        return Plan(pair, q_hat, q_bar, q_star, f, gk, [], True, q_toy, T_toy, tau,
+                    _eta(tau, pair, W), np.zeros(K), V_e)
+
+    # step 8: the shortest open path through the transmit locations, flown at V_e
+    order = open_path_order(q_0, q_star, q_F, exact_up_to=options.tsp_heuristic_above)
+    q_mov, at = discretize(np.vstack([q_0, q_star[order], q_F]), sc.Delta_max)
+    T_mov = segment_lengths(q_mov) / V_e
+    R_mov = paired_rates(g, sc, q_mov, pair)
+    tau_mov, got = moving_shares(R_mov, T_mov, Q, options.moving_share)
+
+    # hover at q_star_k for the data still missing: a zero-length segment inserted at the
+    # row of q_star_k, serving UE k alone at the rate of q_star_k
+    R_star = np.diag(_rate_at(g, sc, q_star, pair))  # [K]: UE k at its own q_star_k
+    hover = np.where(got < Q, (Q - got) / R_star, 0.0)
+    rows = np.array([at[1 + order.index(k)] for k in range(K)])  # row of q_star_k in q_mov
+    serve = [k for k in order if hover[k] > 0.0]
+    q = np.insert(q_mov, rows[serve], q_star[serve], axis=0)
+    seg = np.insert(np.arange(T_mov.size), rows[serve], -1)  # -1 marks a hover segment
+    hover_n = {k: n for k, n in zip(serve, np.flatnonzero(seg == -1))}
+    T = np.zeros(seg.size)
+    tau = np.zeros((seg.size, K))
+    T[seg >= 0], tau[seg >= 0] = T_mov, tau_mov
+    for k, n in hover_n.items():
+        T[n] = tau[n, k] = hover[k]
+    _exact_data(g, sc, pair, q, T, tau, Q, hover_n)
+    hover_s = np.array([T[hover_n[k]] if k in hover_n else 0.0 for k in range(K)])
+    return Plan(pair, q_hat, q_bar, q_star, f, gk, list(order), False, q, T, tau,
+                _eta(tau, pair, W), hover_s, V_e)
+
+
+def _exact_data(g, sc, pair, q, T, tau, Q, hover_n) -> None:
+    """Make the delivered data (as verify() sums it) >= Q_k exactly, in place.
+
+    The hover time (Q_k - moving data) / R is exact in real arithmetic; in floating point the
+    verification's sum can land an ulp or so below Q_k.  Each short UE's hover time grows by
+    its recomputed shortfall over the hover rate plus one ulp until no UE is short (in
+    practice one or two rounds; the cap only guards against a non-terminating loop).
+    """
+    technique = _verify_technique(pair)
+    R = paired_rates(g, sc, q, pair)
+    for _ in range(16):
+        data = delivered_mbit(sc, technique, q, tau, _eta(tau, pair, sc.W), g)
+        short = [k for k in hover_n if data[k] < Q[k]]
+        if not short:
+            return
+        for k in short:
+            n = hover_n[k]
+            T[n] = tau[n, k] = np.nextafter(T[n] + (Q[k] - data[k]) / R[n, k], np.inf)
+    raise RuntimeError("hover times did not reach the data constraint in 16 rounds")
+
+
+def solve(sc, Q_mbit, options) -> Iterator[Record]:
+    """Stage ``low_complexity``: one Iterate (iteration 0, the final state) and one Result.
+
+    objective_j = energy_j = E_tot of (q, T, tau) [J] (model.power.trajectory_energy);
+    feasibility, residuals and delivered data from verify() against (P6).
+    """
+    t0 = time.perf_counter()
+    g = link_gains(sc)
+    p = plan(sc, Q_mbit, options, g)
+    energy = trajectory_energy(p.q, p.T, p.tau, sc)
+    feasible, residuals, data = verify(sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau,
+                                       p.eta, g)
+    wall = time.perf_counter() - t0
+    status = "closed_form"
+    yield Iterate(iteration=0, q_m=p.q, T_s=p.T, tau_s=p.tau, eta_s=p.eta, A=None,
+                  objective_j=energy, energy_j=energy, solver_status=status,
+                  solve_time_s=wall, build_time_s=0.0)
+    yield Result(technique="low_complexity", Q_mbit=np.asarray(Q_mbit, float), energy_j=energy,
+                 q_m=p.q, T_s=p.T, tau_s=p.tau, eta_s=p.eta, data_mbit=data, feasible=feasible,
+                 converged=True, iterations=0, status=status, wall_time_s=wall,
+                 residuals=residuals)
