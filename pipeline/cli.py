@@ -1,0 +1,210 @@
+"""Command line: ``python -m pipeline {run,list,report,replay,diff,bench} ...``.
+
+Imports are lazy so that ``--help`` and configuration errors are fast.  Every user-input
+error (a :class:`pipeline.config.ConfigError`, a bad argument) prints exactly one line
+``error: <message>`` on stderr and exits 2, before anything is written under ``--out``.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+EXIT_USAGE = 2
+RERUN_MODES = ("save", "spawn", "connect", "serve", "off")
+
+
+class UsageError(Exception):
+    """A user-input error found by the CLI itself (exit 2, one line)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block), like every other input error."""
+
+    def error(self, message):  # noqa: D102 - argparse API
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m pipeline",
+                description="Reproducible study pipeline for Cho & Choi, "
+                            "'IRS-Aided Energy Efficient UAV Communication'.")
+    sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
+    sub.required = True
+
+    r = sub.add_parser("run", help="run a study (a name under studies/ or a path to a .toml)")
+    r.add_argument("study", metavar="STUDY", help="study name (studies/NAME.toml) or path")
+    r.add_argument("--out", type=Path, default=Path("artifacts"),
+                   help="artifact root (default: artifacts/)")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a study key with a TOML value, e.g. scenario.P_c=0.05 or "
+                        "'sweep.Q_mbit=[20, 100]' (repeatable)")
+    r.add_argument("--force", action="store_true", help="recompute cases already in the cache")
+    r.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="parallel cases (default: the runner's choice)")
+    r.add_argument("--rerun", choices=RERUN_MODES, default="off",
+                   help="live view of the SCA iterates (default: off)")
+    r.add_argument("--rerun-url", default=None, metavar="URL",
+                   help="viewer address for --rerun connect")
+
+    sub.add_parser("list", help="list the studies and what is archived").add_argument(
+        "--out", type=Path, default=Path("artifacts"), help="artifact root (default: artifacts/)")
+
+    rep = sub.add_parser("report", help="draw the figures and tables from the archives")
+    rep.add_argument("--out", type=Path, default=Path("artifacts"),
+                     help="artifact root (default: artifacts/)")
+    rep.add_argument("--allow-missing", action="store_true",
+                     help="skip figures whose archives are missing instead of failing")
+
+    rp = sub.add_parser("replay", help="replay an MCAP archive into Rerun")
+    rp.add_argument("archive", type=Path, metavar="ARCHIVE")
+    g = rp.add_mutually_exclusive_group()
+    g.add_argument("--save", type=Path, default=None, metavar="OUT.rrd", help="write an .rrd file")
+    g.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
+
+    d = sub.add_parser("diff", help="compare two archives (or archive trees)")
+    d.add_argument("a", type=Path, metavar="A")
+    d.add_argument("b", type=Path, metavar="B")
+    d.add_argument("--rtol", type=float, default=1e-6, metavar="R",
+                   help="relative tolerance (default: 1e-6)")
+    d.add_argument("--atol", type=float, default=1e-9, metavar="M",
+                   help="absolute tolerance (default: 1e-9)")
+
+    b = sub.add_parser("bench", help="time the solver on a reference case")
+    b.add_argument("--json", dest="as_json", action="store_true", help="machine-readable output")
+    return p
+
+
+def _optional(module: str, attr: str, what: str):
+    """``module.attr``, or a UsageError if that module is not part of this checkout yet.
+
+    Only a missing *module itself* is reported this way; an import error inside it is a bug
+    and propagates.
+    """
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name == module:
+            raise UsageError(f"{what} is not available in this version ({module} is missing)") from None
+        raise
+    fn = getattr(mod, attr, None)
+    if fn is None:
+        raise UsageError(f"{what} is not available in this version ({module}.{attr} is missing)")
+    return fn
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+
+
+def cmd_run(a) -> int:
+    from .config import load_study
+
+    if a.jobs is not None and a.jobs < 1:
+        raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
+    if a.rerun_url is not None and a.rerun != "connect":
+        raise UsageError(f"--rerun-url needs --rerun connect (got --rerun {a.rerun})")
+    _check_out(a.out)
+    study = load_study(a.study, a.overrides)  # validates everything; writes nothing
+    if study.kind == "rate":
+        return run_rate_study(study, a.out)
+    run_study = _optional("pipeline.runner", "run_study", "running SCA studies")
+    return int(run_study(study, out=a.out, force=a.force, jobs=a.jobs, rerun=a.rerun,
+                         rerun_url=a.rerun_url))
+
+
+def run_rate_study(study, out: Path) -> int:
+    """Fig. 2: compute the curve (pure), then store it and draw the figure."""
+    from .ratecurve import curve_summary, rate_curve, store_curve
+    from .report.fig2 import draw_fig2
+
+    curve = rate_curve(study)  # may still raise ConfigError: nothing written yet
+    path = store_curve(curve, out / study.name)
+    figs = draw_fig2(curve, study.scenario.to_dict(), out)
+    s = curve_summary(curve)
+    n = len(curve["uav_x_m"])
+    print(f"{study.name}: {n} positions, Monte Carlo {curve['draws']} draws/position in "
+          f"{curve['monte_carlo_time_s'] / n:.3f} s/position")
+    print(f"  closed form vs Monte Carlo: largest gap {100 * s['max_rel_gap_closed_vs_mc']:.3f} % "
+          f"at x = {s['at_x_m']:g} m ({s['max_gap_in_stderr']:.1f} standard errors at most)")
+    print(f"  E[C^2] exact vs paper: largest gap {100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
+          f"({s['max_abs_gap_exact_vs_paper_moment_mbps'] * 1e6:.0f} bit/s)")
+    print(f"  wrote {path}, " + ", ".join(str(f) for f in figs))
+    return 0
+
+
+def cmd_list(a) -> int:
+    try:
+        list_studies = _optional("pipeline.runner", "list_studies", "list")
+    except UsageError:
+        return _list_fallback()
+    return int(list_studies(a.out))
+
+
+def _list_fallback() -> int:
+    import tomllib
+
+    from .config import STUDIES_DIR
+
+    for p in sorted(STUDIES_DIR.glob("*.toml")):
+        try:
+            title = tomllib.loads(p.read_text(encoding="utf-8")).get("title", "")
+        except (tomllib.TOMLDecodeError, OSError, UnicodeDecodeError):
+            title = "(unreadable study file)"
+        print(f"{p.stem:20s} {title}")
+    return 0
+
+
+def cmd_report(a) -> int:
+    _check_out(a.out)
+    build_report = _optional("pipeline.report", "build_report", "report")
+    return int(build_report(a.out, a.allow_missing))
+
+
+def cmd_replay(a) -> int:
+    if not a.archive.is_file():
+        raise UsageError(f"{a.archive}: no such archive")
+    replay = _optional("pipeline.live", "replay", "replay")
+    return int(replay(a.archive, a.save, a.spawn))
+
+
+def cmd_diff(a) -> int:
+    import math
+
+    for name, v in (("--rtol", a.rtol), ("--atol", a.atol)):
+        if not math.isfinite(v) or v < 0:
+            raise UsageError(f"{name} {v}: expected a finite number >= 0")
+    for p in (a.a, a.b):
+        if not p.exists():
+            raise UsageError(f"{p}: no such archive or directory")
+    diff_main = _optional("pipeline.diff", "main", "diff")
+    return int(diff_main(a.a, a.b, a.rtol, a.atol))
+
+
+def cmd_bench(a) -> int:
+    bench_main = _optional("pipeline.bench", "main", "bench")
+    return int(bench_main(a.as_json))
+
+
+COMMANDS = {"run": cmd_run, "list": cmd_list, "report": cmd_report, "replay": cmd_replay,
+            "diff": cmd_diff, "bench": cmd_bench}
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(str(msg).split())
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .config import ConfigError  # light: stdlib only at import time
+
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.verb](args)
+    except (ConfigError, UsageError) as e:
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,107 @@
+"""Fig. 2 study (kind = "rate"): closed-form rate R-hat vs Monte Carlo along a line (SISU).
+
+:func:`rate_curve` is pure (study in, dict out); :func:`store_curve` writes it.  The dict has
+the fields of the ``/rate/curve`` channel of DESIGN.md section 3, so moving the store onto
+MCAP later changes only :func:`store_curve`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError
+
+CURVE_FILE = "rate_curve.json"
+
+
+def rate_curve(study) -> dict:
+    """Rate of UE 1 [Mbit/s] with the UAV at (x, 0), x on ``study.rate`` [m].
+
+    Closed form: eq. (single IRS rate) in its MIMU form (all IRSs of the scenario serve UE 1,
+    ``rate_general``), at the paper's fixed-angle LoS probabilities, with both E[C^2] options
+    (DESIGN.md section 2).  Monte Carlo (``model.montecarlo``): the same fixed-angle
+    probabilities (what the closed form assumes), and, as an extra, the per-position
+    geometric probabilities of eq. (los prob).  Returns lists of floats, keyed as
+    ``/rate/curve`` (DESIGN.md section 3) plus ``monte_carlo_geometric_los_*``, ``p_U``,
+    ``p_I`` and timing.
+    """
+    from .model.channel import distances, link_gains, los_probability
+    from .model.montecarlo import geometric_los, monte_carlo_rates
+    from .model.rate import rate_general
+
+    sc, rc = study.scenario, study.rate
+    x = np.linspace(rc.x_min, rc.x_max, rc.points)
+    q = np.column_stack([x, np.zeros_like(x)])
+    q_U = np.asarray(sc.q_U, float)[:1]
+    q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
+    d_U = distances(q, q_U, sc.H_A, sc.H_U)
+    d_I = distances(q, q_I, sc.H_A, sc.H_I)
+
+    closed = rate_general(link_gains(sc, E_C2="paper"), d_U, d_I)[:, 0]
+    closed_exact = rate_general(link_gains(sc, E_C2="exact"), d_U, d_I)[:, 0]
+
+    p_U = float(los_probability(sc.theta_U, sc.a_U, sc.b_U))
+    p_I = float(los_probability(sc.theta_I, sc.a_I, sc.b_I))
+    with np.errstate(over="ignore"):
+        pg_U, pg_I = geometric_los(sc, q)
+    if not (np.all((pg_U > 0) & (pg_U <= 1)) and np.all((pg_I > 0) & (pg_I <= 1))):
+        raise ConfigError(f"{study.source}: scenario.a_U/b_U/a_I/b_I give geometric LoS "
+                          f"probabilities outside (0, 1] along the curve; expected (0, 1]")
+    t0 = time.perf_counter()
+    mc = monte_carlo_rates(sc, q, {"fixed": (p_U, p_I), "geometric": (pg_U, pg_I)},
+                           k=0, draws=rc.draws, seed=rc.seed)
+    mc_s = time.perf_counter() - t0
+
+    def mbps(v):
+        return [float(z) / 1e6 for z in v]
+
+    return {
+        "uav_x_m": [float(z) for z in x],
+        "closed_form_mbps": mbps(closed),
+        "closed_form_exact_moment_mbps": mbps(closed_exact),
+        "monte_carlo_mbps": mbps(mc["fixed"].mean_bps),
+        "monte_carlo_stderr_mbps": mbps(mc["fixed"].stderr_bps),
+        "monte_carlo_geometric_los_mbps": mbps(mc["geometric"].mean_bps),
+        "monte_carlo_geometric_los_stderr_mbps": mbps(mc["geometric"].stderr_bps),
+        "p_U": p_U,
+        "p_I": p_I,
+        "draws": int(rc.draws),
+        "seed": int(rc.seed),
+        "monte_carlo_time_s": mc_s,
+    }
+
+
+def curve_summary(curve: dict) -> dict:
+    """Largest relative gaps [-]: closed form vs Monte Carlo, and between the E[C^2] options."""
+    cf = np.asarray(curve["closed_form_mbps"])
+    cfe = np.asarray(curve["closed_form_exact_moment_mbps"])
+    mc = np.asarray(curve["monte_carlo_mbps"])
+    se = np.asarray(curve["monte_carlo_stderr_mbps"])
+    gap = (cf - mc) / mc
+    i = int(np.argmax(np.abs(gap)))
+    return {
+        "max_rel_gap_closed_vs_mc": float(np.abs(gap[i])),
+        "at_x_m": float(curve["uav_x_m"][i]),
+        "max_gap_in_stderr": float(np.max(np.abs(cf - mc) / se)),
+        "max_rel_gap_exact_vs_paper_moment": float(np.max(np.abs(cfe - cf) / cf)),
+        "max_abs_gap_exact_vs_paper_moment_mbps": float(np.max(np.abs(cfe - cf))),
+    }
+
+
+def store_curve(curve: dict, out_dir: Path) -> Path:
+    """Write ``curve`` as JSON to ``out_dir/rate_curve.json`` (temp name, then rename)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / CURVE_FILE
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(curve, indent=1), encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def load_curve(out_dir: Path) -> dict:
+    """Read back what :func:`store_curve` wrote."""
+    return json.loads((out_dir / CURVE_FILE).read_text(encoding="utf-8"))
