@@ -39,7 +39,7 @@ from typing import Iterator
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from ..model.channel import LinkGains, distances, link_gains
+from ..model.channel import LinkGains, link_gains
 from ..model.power import max_range_speed, segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
 from ..stage import Iterate, Record, Result
