@@ -58,6 +58,10 @@ class ArchiveError(ValueError):
     """An archive cannot be used; the message is one line starting with the file's path."""
 
 
+class ArchiveBusy(RuntimeError):
+    """Another live process is writing this case (it holds the lock on ``NAME.partial``)."""
+
+
 # ------------------------------------------------------------------------- JSON encoding
 
 _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
@@ -352,7 +356,20 @@ class ArchiveWriter:
         self.kind = kind
         self.partial = partial_path(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.partial, "wb")
+        # Claim the case: an exclusive, non-blocking lock on the .partial.  The kernel drops
+        # it when the writer dies (even by SIGKILL), so a stale .partial never blocks a rerun.
+        fd = os.open(self.partial, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            import fcntl
+
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ArchiveBusy(f"{self.partial}: another process is writing this case") from None
+        except ImportError:  # pragma: no cover - non-POSIX: no claim, still atomic rename
+            pass
+        os.ftruncate(fd, 0)
+        self._fh = os.fdopen(fd, "wb")
         self._w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 24)
         self._w.start(profile="", library=f"pipeline/{package_version()}")
         meta_case = dict(case, kind=kind, schema_version=SCHEMA_VERSION)
@@ -384,12 +401,12 @@ class ArchiveWriter:
         self._add(TOPIC_RESULT, max(self._last_time, int(res.iterations)), result_message(res))
 
     def on_rate_curve(self, curve: dict) -> None:
-        """Fig. 2 data: ``curve`` maps each of :data:`RATE_FIELDS` to a 1-D array."""
+        """Fig. 2 data: ``curve`` maps each of :data:`RATE_FIELDS` to a 1-D array [m or
+        Mbit/s]; extra keys (arrays or scalars) are stored too."""
         missing = [k for k in RATE_FIELDS if k not in curve]
         if missing:
             raise ValueError(f"rate curve lacks {', '.join(missing)}")
-        msg = {k: _enc_array(curve[k]) for k in curve}
-        self._add(TOPIC_RATE, 0, msg)
+        self._add(TOPIC_RATE, 0, _plain(dict(curve)))
 
     def finish(self) -> Path:
         """Write the summary, fsync, rename ``NAME.partial`` -> ``NAME``; returns the final path."""
@@ -428,7 +445,8 @@ class Archive:
     provenance: dict
     iterates: Any = None  # pandas.DataFrame
     result: Result | None = None
-    rate_curve: Any = None  # pandas.DataFrame
+    rate_curve: Any = None  # pandas.DataFrame of the array fields of /rate/curve
+    rate_info: dict = field(default_factory=dict)  # its scalar fields (p_U, draws, seed, ...)
     topics: dict = field(default_factory=dict)  # topic -> message count
 
     records: list = field(default_factory=list, repr=False)  # the iterates as Iterate objects
@@ -531,7 +549,10 @@ def read_archive(path: Path) -> Archive:
             arch.result = _result_from_message(msgs[TOPIC_RESULT][0])
         if msgs.get(TOPIC_RATE):
             m = msgs[TOPIC_RATE][-1]
-            arch.rate_curve = pd.DataFrame({k: _dec_array(v) for k, v in m.items()})
+            arch.rate_curve = pd.DataFrame({k: _dec_array(v) for k, v in m.items()
+                                            if isinstance(v, list)})
+            arch.rate_info = {k: (_dec_float(v) if isinstance(v, (str, float)) else v)
+                              for k, v in m.items() if not isinstance(v, list)}
     except ArchiveError:
         raise
     except (KeyError, ValueError, TypeError) as e:

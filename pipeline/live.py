@@ -1,0 +1,340 @@
+"""Rerun live view of a case (an Observer), its sinks, and replay from an archive.
+
+``.rrd`` files are views, not archives (DESIGN.md 4): the MCAP is the record, and
+:func:`replay` rebuilds the same recording from it.  Logging never breaks a run: the first
+exception inside the logger is one warning, after which the logger of that case is inert.
+
+Entities (timeline ``sca_iteration`` = the SCA iteration; static entities carry no time):
+
+* ``world/ue``, ``world/irs``, ``world/endpoints``  static labelled points [m]
+* ``world/trajectory``   the trajectory q [m] (one strip)
+* ``world/scheduled``    one strip per segment, coloured by the UE with the largest tau_n,k
+  (grey: nobody is served)
+* ``profile/speed``      bar chart of V_n = |q[n+1] - q[n]| / T_n [m/s] against segment n
+* ``profile/tau/ue<k>``  bar chart of tau_n,k [s]; ``profile/eta/ue<k>`` sum over IRSs of
+  eta_n,w,k [s] (matching only); ``profile/eta_full`` the tensor eta [N x W x K] [s]
+* ``metrics/energy``, ``metrics/objective`` [J], ``metrics/flight_time`` [s]
+* ``solver/status``      text log per iteration and the final result
+
+Note: Rerun's 2-D views draw y downwards, so the map is mirrored top/bottom with respect to
+the paper's figures; coordinates are logged unchanged [m].
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .stage import Iterate, Result
+
+APP_ID = "irs_uav_pipeline"
+TIMELINE = "sca_iteration"
+SINKS = ("save", "spawn", "connect", "serve", "off")
+
+# UE colours (RGB), then IRS / endpoint / idle colours
+_UE_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+              (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207)]
+_IRS_COLOR = (120, 120, 120)
+_END_COLOR = (0, 0, 0)
+_IDLE_COLOR = (190, 190, 190)
+
+
+def _ue_color(k: int):
+    return _UE_COLORS[k % len(_UE_COLORS)]
+
+
+def blueprint(K: int):
+    """Default layout: trajectory | energy, objective, solver log | speed, tau, eta."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="trajectory [m]", origin="world"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="energy E_tot [J]", origin="metrics/energy"),
+                rrb.TimeSeriesView(name="objective [J]", origin="metrics/objective"),
+                rrb.TextLogView(name="solver", origin="solver"),
+            ),
+            rrb.Vertical(
+                rrb.BarChartView(name="speed V_n [m/s]", origin="profile/speed"),
+                rrb.BarChartView(name="tau_n,k [s]", origin="profile/tau"),
+                rrb.BarChartView(name="eta_n,k (sum over IRSs) [s]", origin="profile/eta"),
+            ),
+            column_shares=[2, 1, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
+def recording_id(case_id: str, replay: bool = False) -> str:
+    """Deterministic recording id of a case (replays get their own)."""
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, f"pipeline:{case_id}:{'replay' if replay else 'live'}"))
+
+
+def speeds(q_m: np.ndarray, T_s: np.ndarray) -> np.ndarray:
+    """V_n = |q[n+1] - q[n]| / T_n [m/s]; 0 where T_n = 0."""
+    seg = np.linalg.norm(np.diff(np.asarray(q_m, float), axis=0), axis=1)
+    T = np.asarray(T_s, float)
+    return np.divide(seg, T, out=np.zeros_like(seg), where=T > 0)
+
+
+def scheduled_ue(tau_s: np.ndarray, T_s: np.ndarray) -> np.ndarray:
+    """Index of the UE with the largest tau_n,k per segment, -1 where nobody is served."""
+    tau = np.asarray(tau_s, float)
+    k = np.argmax(tau, axis=1)
+    served = tau[np.arange(len(k)), k] > 1e-9 * np.maximum(np.asarray(T_s, float), 1e-12)
+    return np.where(served, k, -1)
+
+
+class RerunLogger:
+    """Observer that logs one case to a :class:`rerun.RecordingStream` (already given sinks).
+
+    ``scenario`` is the resolved scenario as a dict (``Scenario.to_dict()`` or the archive's
+    ``scenario`` metadata), so live and replay log identical entities.
+    """
+
+    def __init__(self, rec, scenario: dict, name: str = "case"):
+        self.rec = rec
+        self.name = name
+        self._broken = False
+        self.K = len(scenario["q_U"])
+        self._guard(self._log_static, scenario)
+
+    # -- failure policy
+    def _guard(self, fn, *args):
+        if self._broken:
+            return
+        try:
+            fn(*args)
+        except Exception as e:  # the live view must never break a run
+            self._broken = True
+            warnings.warn(f"live view of {self.name} disabled after {type(e).__name__}: {e}; "
+                          f"the archive is still written", RuntimeWarning, stacklevel=3)
+
+    def on_iterate(self, it: Iterate) -> None:
+        self._guard(self._log_iterate, it)
+
+    def on_result(self, res: Result) -> None:
+        self._guard(self._log_result, res)
+
+    # -- logging
+    def _log_static(self, sc: dict) -> None:
+        import rerun as rr
+
+        rec = self.rec
+        ue = np.asarray(sc["q_U"], float).reshape(-1, 2)
+        rec.log("world/ue", rr.Points2D(ue, radii=2.0, colors=[_ue_color(k) for k in range(len(ue))],
+                                        labels=[f"UE {k + 1}" for k in range(len(ue))],
+                                        show_labels=True), static=True)
+        irs = np.asarray(sc["q_I"], float).reshape(-1, 2)
+        if len(irs):
+            rec.log("world/irs", rr.Points2D(irs, radii=1.5, colors=_IRS_COLOR,
+                                             labels=[f"IRS {w + 1}" for w in range(len(irs))],
+                                             show_labels=True), static=True)
+        rec.log("world/endpoints", rr.Points2D([sc["q_0"], sc["q_F"]], radii=1.0, colors=_END_COLOR,
+                                               labels=["q_0", "q_F"], show_labels=True), static=True)
+        rec.log("metrics/energy", rr.SeriesLines(names="E_tot [J]", colors=(31, 119, 180)), static=True)
+        rec.log("metrics/objective", rr.SeriesLines(names="subproblem objective [J]",
+                                                    colors=(255, 127, 14)), static=True)
+        rec.log("metrics/flight_time", rr.SeriesLines(names="total flight time [s]"), static=True)
+
+    def _log_iterate(self, it: Iterate) -> None:
+        import rerun as rr
+
+        rec = self.rec
+        rec.set_time(TIMELINE, sequence=int(it.iteration))
+        q = np.asarray(it.q_m, float)
+        T = np.asarray(it.T_s, float)
+        tau = np.asarray(it.tau_s, float)
+        rec.log("world/trajectory", rr.LineStrips2D([q], radii=0.15, colors=(60, 60, 60)))
+        sched = scheduled_ue(tau, T)
+        strips = np.stack([q[:-1], q[1:]], axis=1)
+        colors = [_IDLE_COLOR if k < 0 else _ue_color(int(k)) for k in sched]
+        rec.log("world/scheduled", rr.LineStrips2D(strips, radii=0.5, colors=colors))
+        n = np.arange(len(T), dtype=float)
+        rec.log("profile/speed", rr.BarChart(speeds(q, T), abscissa=n, color=(90, 90, 90)))
+        for k in range(tau.shape[1]):
+            rec.log(f"profile/tau/ue{k + 1}", rr.BarChart(tau[:, k], abscissa=n, color=_ue_color(k)))
+        if it.eta_s is not None:
+            eta = np.asarray(it.eta_s, float)
+            for k in range(eta.shape[2]):
+                rec.log(f"profile/eta/ue{k + 1}",
+                        rr.BarChart(eta[:, :, k].sum(axis=1), abscissa=n, color=_ue_color(k)))
+            rec.log("profile/eta_full", rr.Tensor(eta, dim_names=["segment", "irs", "ue"]))
+        if np.isfinite(it.energy_j):
+            rec.log("metrics/energy", rr.Scalars(float(it.energy_j)))
+        if np.isfinite(it.objective_j):
+            rec.log("metrics/objective", rr.Scalars(float(it.objective_j)))
+        rec.log("metrics/flight_time", rr.Scalars(float(np.sum(T))))
+        rec.log("solver/status", rr.TextLog(
+            f"iteration {it.iteration}: {it.solver_status}, E_tot = {it.energy_j:.6g} J, "
+            f"objective = {it.objective_j:.6g} J, N = {len(T)}",
+            level="INFO" if it.solver_status in ("optimal", "initial", "optimal_inaccurate") else "WARN"))
+
+    def _log_result(self, res: Result) -> None:
+        import rerun as rr
+
+        self.rec.set_time(TIMELINE, sequence=int(res.iterations))
+        data = ", ".join(f"{d:.6g}" for d in np.atleast_1d(res.data_mbit))
+        self.rec.log("solver/status", rr.TextLog(
+            f"result: {res.status}; feasible = {res.feasible}, converged = {res.converged}, "
+            f"E_tot = {res.energy_j:.6g} J, data = [{data}] Mbit, {res.iterations} iterations",
+            level="INFO" if res.feasible else "ERROR"))
+
+
+def _new_stream(rid: str):
+    import rerun as rr
+
+    return rr.RecordingStream(APP_ID, recording_id=rid, send_properties=False)
+
+
+class _CaseView:
+    """The live logger of one case plus what its sink needs at the end."""
+
+    def __init__(self, logger: RerunLogger, rec, rrd: Path | None):
+        self.logger, self.rec, self.rrd = logger, rec, rrd
+
+    def on_iterate(self, it):
+        self.logger.on_iterate(it)
+
+    def on_result(self, res):
+        self.logger.on_result(res)
+
+    def _close(self) -> None:
+        try:
+            self.rec.flush(timeout_sec=30.0)
+            self.rec.disconnect()
+        except Exception as e:
+            if not self.logger._broken:
+                warnings.warn(f"live view of {self.logger.name}: closing failed: {e}", RuntimeWarning)
+
+    def finish(self) -> None:
+        self._close()
+        if self.rrd is not None:
+            part = Path(str(self.rrd) + ".partial")
+            try:
+                if part.exists():
+                    os.replace(part, self.rrd)
+            except OSError as e:
+                warnings.warn(f"live view: cannot rename {part}: {e}", RuntimeWarning)
+
+    def abort(self) -> None:
+        self._close()
+
+
+class LiveSession:
+    """The sink of a run, chosen by the CLI (``--rerun``); makes one recording per case.
+
+    ``save``: ``NAME.rrd`` beside each archive (via ``NAME.rrd.partial``); ``spawn``: a local
+    viewer; ``connect``: the gRPC proxy at ``url`` (``rerun+http://HOST:PORT/proxy``);
+    ``serve``: starts ``rerun --serve-web --bind 127.0.0.1`` (web viewer on
+    http://127.0.0.1:9090, gRPC on 127.0.0.1:9876), left running after the run.
+    """
+
+    def __init__(self, mode: str = "save", url: str | None = None,
+                 grpc_port: int = 9876, web_port: int = 9090):
+        if mode not in SINKS:
+            raise ValueError(f"--rerun {mode!r} is not allowed; expected one of {', '.join(SINKS)}")
+        if mode == "connect" and not url:
+            raise ValueError("--rerun connect needs a URL, e.g. rerun+http://127.0.0.1:9876/proxy")
+        self.mode, self.url = mode, url
+        self.grpc_port, self.web_port = grpc_port, web_port
+        self._server: subprocess.Popen | None = None
+        self._warned = False
+
+    def serve_command(self) -> list[str]:
+        """The web-viewer server command of ``serve`` (bound to 127.0.0.1 only)."""
+        exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+        return [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(self.grpc_port),
+                "--web-viewer-port", str(self.web_port)]
+
+    def _start_server(self) -> None:
+        if self._server is None:
+            self._server = subprocess.Popen(self.serve_command(), stdin=subprocess.DEVNULL,
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                            start_new_session=True)
+            time.sleep(1.0)
+            print(f"rerun web viewer: http://127.0.0.1:{self.web_port} "
+                  f"(server pid {self._server.pid}; stop it with kill {self._server.pid})")
+
+    def observer(self, case, archive_path: Path):
+        """An observer for ``case`` (a :class:`pipeline.runner.Case`), or None if the sink is
+        unusable (warned once; the run goes on)."""
+        if self.mode == "off":
+            return None
+        try:
+            rec = _new_stream(recording_id(case.case_id))
+            bp = blueprint(len(case.scenario.q_U))
+            rrd = None
+            if self.mode == "save":
+                rrd = Path(archive_path).with_suffix(".rrd")
+                rec.save(str(rrd) + ".partial", default_blueprint=bp)
+            elif self.mode == "spawn":
+                rec.spawn(default_blueprint=bp)
+            elif self.mode == "connect":
+                rec.connect_grpc(self.url, default_blueprint=bp)
+            elif self.mode == "serve":
+                self._start_server()
+                rec.connect_grpc(f"rerun+http://127.0.0.1:{self.grpc_port}/proxy", default_blueprint=bp)
+            rec.send_recording_name(f"{case.study}/{case.technique}_Q{case.Q_mbit:g}_{case.case_id}")
+            return _CaseView(RerunLogger(rec, case.scenario.to_dict(), name=case.case_id), rec, rrd)
+        except Exception as e:
+            if not self._warned:
+                self._warned = True
+                warnings.warn(f"live view ({self.mode}) unavailable: {type(e).__name__}: {e}; "
+                              f"archives are still written", RuntimeWarning)
+            return None
+
+    def close(self) -> None:
+        """Nothing to tear down: a ``serve`` server stays up for the viewer (its pid was printed)."""
+
+
+# --------------------------------------------------------------------------------- replay
+
+def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
+    """Rebuild a case's Rerun recording from its MCAP alone.  ``save``: write an .rrd there;
+    ``spawn``: stream to a local viewer; neither: ``NAME.replay.rrd`` beside the archive.
+    Returns 0, or 2 if the archive is unusable (one-line error on stderr)."""
+    from .archive import ArchiveError, read_archive
+
+    archive = Path(archive)
+    try:
+        arch = read_archive(archive)
+    except ArchiveError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if arch.case.get("kind", "sca") != "sca":
+        print(f"error: {archive}: a {arch.case.get('kind')!r} archive has no SCA iterations to "
+              f"replay", file=sys.stderr)
+        return 2
+    rec = _new_stream(recording_id(arch.case_id, replay=True))
+    bp = blueprint(len(arch.scenario["q_U"]))
+    if spawn:
+        rec.spawn(default_blueprint=bp)
+        target = None
+    else:
+        target = Path(save) if save is not None else archive.with_suffix(".replay.rrd")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(target) + ".partial", default_blueprint=bp)
+    c = arch.case
+    rec.send_recording_name(f"{c.get('study')}/{c.get('technique')} {arch.case_id} (replay)")
+    logger = RerunLogger(rec, arch.scenario, name=f"replay of {archive.name}")
+    for it in arch.records:
+        logger.on_iterate(it)
+    if arch.result is not None:
+        logger.on_result(arch.result)
+    rec.flush(timeout_sec=60.0)
+    rec.disconnect()
+    if target is not None:
+        os.replace(str(target) + ".partial", target)
+        print(f"replayed {len(arch.records)} iterations of {archive} -> {target}")
+    if logger._broken:
+        return 1
+    return 0
