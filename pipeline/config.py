@@ -133,10 +133,12 @@ def _plain(x):
 
 # ----------------------------------------------------------------------------- validation
 
+# a_U, b_U, a_I, b_I are not range-checked on their own: what must hold is that the LoS
+# probability they give is in (0, 1] (validate_scenario), which is the physical requirement.
 _POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "Delta_max",
-             "V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p", "a_U", "b_U",
-             "a_I", "b_I", "epsilon", "max_iterations", "N_hover", "points", "draws"}
-_NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom", "x_min",
+             "V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p",
+             "epsilon", "max_iterations", "N_hover", "points", "draws"}
+_NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
            "tsp_heuristic_above", "seed"}
 _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
             "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate")}
@@ -156,9 +158,10 @@ def _check_number(src, key, v, want_int: bool):
             raise _err(src, key, v, "an integer")
     if not math.isfinite(v):
         raise _err(src, key, v, "a finite number")
-    if key in _POSITIVE and not v > 0:
+    name = key.rsplit(".", 1)[-1].split("[", 1)[0]  # "scenario.M" -> "M"
+    if name in _POSITIVE and not v > 0:
         raise _err(src, key, v, "a value > 0")
-    if key in _NONNEG and not v >= 0:
+    if name in _NONNEG and not v >= 0:
         raise _err(src, key, v, "a value >= 0")
     return v
 
@@ -180,13 +183,22 @@ def _check_points(src, key, v, allow_empty: bool):
     return tuple(_check_point(src, f"{key}[{i}]", p) for i, p in enumerate(v))
 
 
+def _closest(key: str, valid: list[str]) -> list[str]:
+    """The valid key closest to ``key``: an exact case-insensitive match first, else difflib."""
+    same = [v for v in valid if v.lower() == key.lower()]
+    if same:
+        return same[:1]
+    low = {v.lower(): v for v in valid}
+    return [low[m] for m in difflib.get_close_matches(key.lower(), list(low), n=1)]
+
+
 def _coerce(src: str, section: str, cls, table: dict, base):
     names = {f.name: f for f in fields(cls)}
     out = {}
     for key, v in table.items():
         full = f"{section}.{key}" if section else key
         if key not in names:
-            near = difflib.get_close_matches(key, list(names), n=1)
+            near = _closest(key, list(names))
             hint = f" (did you mean {section + '.' if section else ''}{near[0]}?)" if near else ""
             raise ConfigError(f"{src}: unknown key {full!r}{hint}")
         default = getattr(base, key)
@@ -211,6 +223,8 @@ def _coerce(src: str, section: str, cls, table: dict, base):
 
 def validate_scenario(src: str, sc: Scenario) -> Scenario:
     """Cross-field checks of the physics (LoS probabilities, heights)."""
+    import numpy as np
+
     from .model.channel import los_probability  # local: config must stay import-light
 
     if sc.H_I >= sc.H_A:
@@ -222,7 +236,8 @@ def validate_scenario(src: str, sc: Scenario) -> Scenario:
         if not 0.0 < th <= 90.0:
             raise _err(src, f"scenario.{key}", th, "an elevation angle in (0, 90] degrees")
     for i, (a, b, th) in enumerate(((sc.a_U, sc.b_U, sc.theta_U), (sc.a_I, sc.b_I, sc.theta_I))):
-        p = float(los_probability(th, a, b))
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            p = float(los_probability(th, a, b))
         name = "U" if i == 0 else "I"
         if not (0.0 < p <= 1.0) or not math.isfinite(p):
             raise ConfigError(f"{src}: scenario.a_{name}/b_{name}/theta_{name} give LoS probability "
@@ -271,7 +286,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
 
     for key in doc:
         if key not in _TOP:
-            near = difflib.get_close_matches(key, sorted(_TOP), n=1)
+            near = _closest(key, sorted(_TOP))
             hint = f" (did you mean {near[0]}?)" if near else ""
             raise ConfigError(f"{src}: unknown key {key!r}{hint}")
     kw: dict[str, Any] = {"name": name, "source": src}
@@ -310,6 +325,9 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     rate = _coerce(src, "rate", RateCurve, doc.get("rate", {}), RateCurve())
     if rate.x_max <= rate.x_min:
         raise _err(src, "rate.x_max", rate.x_max, f"a value > rate.x_min = {rate.x_min}")
+    for key in ("points", "draws"):  # a curve needs two points, a standard error two draws
+        if getattr(rate, key) < 2:
+            raise _err(src, f"rate.{key}", getattr(rate, key), "an integer >= 2")
     kw["rate"] = rate
     study = Study(**kw)
     if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
@@ -323,7 +341,7 @@ STUDIES_DIR = Path(__file__).resolve().parent.parent / "studies"
 def find_study(name_or_path: str) -> Path:
     """Resolve a study name under ``studies/`` or a path to a study file."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
+    if p.suffix == ".toml" or p.is_file():
         if not p.is_file():
             raise ConfigError(f"{name_or_path}: no such study file")
         return p
