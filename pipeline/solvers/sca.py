@@ -60,13 +60,18 @@ def _iterate(l, st: _State, objective, status, solve_s, build_s) -> Iterate:
                    status, float(solve_s), float(build_s))
 
 
-def _point_from(sol_x, sub: problems.Subproblem, matching: bool) -> Point:
+def _point_from(sol_x, sub: problems.Subproblem, matching: bool, sc) -> Point:
+    """The primal point of a solved subproblem.  The endpoints are equality constraints that
+    an interior-point method meets to ~1e-8 relative; they are set exactly, and the tiny
+    negative values of nonnegative variables are clipped (both moves are ~1e-9 in size)."""
     x = np.asarray(sol_x)
     ix = sub.idx
+    q = x[ix["q"]].copy()
+    q[0], q[-1] = sc.q_0, sc.q_F
     T = np.maximum(x[ix["T"]], 0.0)
     tau = np.maximum(x[ix["tau"]], 0.0)
     eta = np.maximum(x[ix["eta"]], 0.0) if matching else None
-    return Point(x[ix["q"]].copy(), T, tau, eta)
+    return Point(q, T, tau, eta)
 
 
 def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
@@ -97,12 +102,13 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         if status not in ("Solved", "AlmostSolved"):
             l -= 1
             break
-        cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching))
-        ok, _, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
-                          cand.point.eta, gains)
+        cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching, sc))
+        ok, res, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
+                            cand.point.eta, gains)
         if not ok:
             l -= 1
-            status = f"{status}, not verified"
+            bad = ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
+            status = f"{status} but not verified ({bad})"
             break
         build_s += time.perf_counter() - tb
         yield _iterate(l, cand, sol.obj_val, status, solve_s, build_s)

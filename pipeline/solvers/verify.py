@@ -14,7 +14,7 @@ from ..model.rate import segment_rates
 # Interior-point solutions satisfy constraints to ~1e-8 relative (Clarabel's default
 # tol_feas); we accept violations up to 1e-6 of each constraint's scale.
 RTOL = 1e-6
-ATOL_M = 1e-6  # endpoint / length tolerance [m]
+ATOL_M = 1e-6  # endpoint tolerance [m]; segment lengths get ATOL_M + RTOL * Delta_max
 
 
 def delivered_mbit(sc, technique: str, q, tau, eta, gains=None) -> np.ndarray:
@@ -42,11 +42,12 @@ def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None):
     Q = np.asarray(Q_mbit, float)
     D = segment_lengths(q)
     Tscale = max(float(T.max(initial=0.0)), 1e-9)
+    L_tol = ATOL_M + RTOL * sc.Delta_max
     res = {
         "start_m": float(np.linalg.norm(q[0] - np.asarray(sc.q_0))) - ATOL_M,
         "end_m": float(np.linalg.norm(q[-1] - np.asarray(sc.q_F))) - ATOL_M,
-        "Delta_max_m": float((D - sc.Delta_max).max(initial=-np.inf)) - ATOL_M,
-        "V_max_m": float((D - sc.V_max * T).max(initial=-np.inf)) - ATOL_M,
+        "Delta_max_m": float((D - sc.Delta_max).max(initial=-np.inf)) - L_tol,
+        "V_max_m": float((D - sc.V_max * T).max(initial=-np.inf)) - L_tol,
         "T_nonneg_s": float((-T).max(initial=-np.inf)) - RTOL * Tscale,
         "tau_nonneg_s": float((-tau).max(initial=-np.inf)) - RTOL * Tscale,
         "tdma_s": float((tau.sum(axis=1) - T).max(initial=-np.inf)) - RTOL * Tscale,
