@@ -192,7 +192,12 @@ class RerunLogger:
 def _new_stream(rid: str):
     import rerun as rr
 
-    return rr.RecordingStream(APP_ID, recording_id=rid, send_properties=False)
+    rec = rr.RecordingStream(APP_ID, recording_id=rid, send_properties=False)
+    # only the sca_iteration timeline: no wall-clock log_time / log_tick, so identical runs
+    # log identical data
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    return rec
 
 
 class _CaseView:
@@ -297,6 +302,20 @@ class LiveSession:
 
 
 # --------------------------------------------------------------------------------- replay
+
+def rrd_summary(path: Path) -> dict[str, list[int]]:
+    """Entities of the recording in an .rrd and the ``sca_iteration`` values logged on each
+    ([] for static entities).  Used to check replay against the live recording."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, set] = {}
+    for chunk in RrdReader(str(path)).stream():
+        s = out.setdefault(chunk.entity_path, set())
+        if TIMELINE in chunk.timeline_names:
+            col = chunk.to_record_batch().column(TIMELINE).to_pylist()
+            s.update(int(v) for v in col if v is not None)
+    return {k: sorted(v) for k, v in sorted(out.items())}
+
 
 def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     """Rebuild a case's Rerun recording from its MCAP alone.  ``save``: write an .rrd there;

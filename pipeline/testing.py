@@ -62,3 +62,21 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
                  eta_s=eta, data_mbit=Q * 1.0001, feasible=True, converged=True,
                  iterations=iterations, status="converged", wall_time_s=0.01,
                  residuals={"data": -1e-6, "speed": -0.5})
+
+
+def demo_study(techniques=("matching", "general"), Q=(1.0, 2.5), name: str = "demo"):
+    """A small validated SCA study (default scenario) for tests."""
+    from .config import study_from_dict
+
+    return study_from_dict({"techniques": list(techniques), "sweep": {"Q_mbit": list(Q)}},
+                           name, f"{name}.toml")
+
+
+def install_fake_stage(stage=None) -> None:
+    """Route every technique of the runner to ``stage`` (default :func:`fake_stage`).
+    Process-global: for subprocess drivers; tests use pytest's monkeypatch instead."""
+    from . import runner, solvers
+
+    solvers.stage = stage or fake_stage
+    for t in ("general", "matching", "no_irs", "low_complexity"):
+        runner._STAGE_MODULES[t] = "pipeline.testing"
