@@ -1,0 +1,93 @@
+"""Regression diff: exit 0 agree, 1 differ (naming case and field), 2 unusable input."""
+import dataclasses
+import shutil
+
+import numpy as np
+import pytest
+
+from pipeline import diff as D
+from pipeline import runner as R
+from pipeline import solvers
+from pipeline.stage import Iterate, Result
+from pipeline.testing import demo_study, fake_stage
+
+
+def _use(monkeypatch, stage):
+    monkeypatch.setattr(solvers, "stage", stage)
+    for t in ("general", "matching", "no_irs", "low_complexity"):
+        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
+
+
+def _run(monkeypatch, out, stage=fake_stage, study=None):
+    _use(monkeypatch, stage)
+    assert R.run_study(study or demo_study(), out, rerun="off") == 0
+    return out / "demo"
+
+
+def _tweaked(**change):
+    """The fake stage with the Result (or timings) changed."""
+    def stage(*a, **k):
+        for r in fake_stage(*a, **k):
+            if isinstance(r, Result):
+                r = dataclasses.replace(r, **{k: v(r) for k, v in change.items() if hasattr(r, k)})
+            elif "solve_time_s" in change:
+                r = dataclasses.replace(r, solve_time_s=r.solve_time_s + 9.0, build_time_s=7.0)
+            yield r
+    return stage
+
+
+def test_two_runs_diff_clean(tmp_path, monkeypatch, capsys):
+    a = _run(monkeypatch, tmp_path / "a")
+    b = _run(monkeypatch, tmp_path / "b", _tweaked(solve_time_s=None, wall_time_s=lambda r: 123.0))
+    assert D.main(a, b, rtol=1e-9, atol=0.0) == 0  # timing fields and provenance ignored
+    out = capsys.readouterr().out
+    assert "4 of 4 cases agree" in out and "energy_j [J]" in out and "max |q_A - q_B| [m]" in out
+    one = next(a.glob("matching_Q1_*.mcap"))
+    assert D.main(one, b / one.name, 1e-9, 0.0) == 0
+
+
+def test_an_energy_change_is_named(tmp_path, monkeypatch, capsys):
+    a = _run(monkeypatch, tmp_path / "a")
+    b = _run(monkeypatch, tmp_path / "b", _tweaked(energy_j=lambda r: r.energy_j * (1 + 1e-6)))
+    assert D.main(a, b, rtol=1e-9, atol=0.0) == 1
+    out = capsys.readouterr().out
+    cid = next(a.glob("general_Q2.5_*.mcap")).stem.rsplit("_", 1)[1]
+    assert f"DIFF case {cid}: result.energy_j" in out
+    assert "0 of 4 cases agree" in out
+    assert D.main(a, b, rtol=1e-5, atol=0.0) == 0  # within a looser tolerance
+
+
+def test_trajectory_and_status_changes(tmp_path, monkeypatch, capsys):
+    a = _run(monkeypatch, tmp_path / "a")
+    b = _run(monkeypatch, tmp_path / "b", _tweaked(q_m=lambda r: r.q_m + 0.25, status=lambda r: "max_iterations"))
+    assert D.main(a, b, rtol=1e-9, atol=1e-12) == 1
+    out = capsys.readouterr().out
+    assert "result.q_m" in out and "result.status: 'converged' vs 'max_iterations'" in out
+    assert "0.354" in out  # largest deviation: 0.25 * sqrt(2) m
+
+
+def test_case_only_in_one_folder(tmp_path, monkeypatch, capsys):
+    a = _run(monkeypatch, tmp_path / "a")
+    b = tmp_path / "b" / "demo"
+    shutil.copytree(a, b)
+    victim = next(b.glob("general_Q1_*.mcap"))
+    victim.unlink()
+    assert D.main(a, b, 1e-9, 0.0) == 1
+    assert f"only in {a}" in capsys.readouterr().out
+
+
+def test_unusable_inputs_exit_2(tmp_path, monkeypatch, capsys):
+    a = _run(monkeypatch, tmp_path / "a")
+    one = next(a.glob("*.mcap"))
+    assert D.main(tmp_path / "nope", a, 1e-9, 0.0) == 2
+    assert D.main(one, a, 1e-9, 0.0) == 2  # archive vs folder
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(one.read_bytes()[:500])
+    assert D.main(one, bad, 1e-9, 0.0) == 2
+    b = tmp_path / "b" / "demo"
+    shutil.copytree(a, b)
+    (b / (one.name + ".partial")).write_bytes(b"")
+    assert D.main(a, b, 1e-9, 0.0) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(l.startswith("error: ") for l in err)
+    assert "no such archive" in err[0] and "corrupt or truncated" in err[2] and ".partial" in err[3]
