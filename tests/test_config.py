@@ -1,0 +1,165 @@
+"""pipeline.config: every bad-input case of issue 2 section 2 is one clear ConfigError line
+naming the file, the key, what was given and what is allowed."""
+import math
+
+import pytest
+
+from pipeline.config import (ConfigError, Scenario, apply_overrides, load_study,
+                             study_from_dict)
+
+SRC = "studies/test.toml"
+RATE = {"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]}}
+
+
+def _error(doc, *needles):
+    """Build a study from ``doc``; it must fail with one line that mentions ``needles``."""
+    with pytest.raises(ConfigError) as e:
+        study_from_dict(doc, "test", SRC)
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert msg.startswith(SRC)
+    for n in needles:
+        assert n in msg, msg
+    return msg
+
+
+def _scenario(**kw):
+    return {"kind": "rate", "scenario": dict(RATE["scenario"], **kw)}
+
+
+def test_defaults_are_the_paper_values():
+    s = study_from_dict(RATE, "test", SRC)
+    assert s.kind == "rate" and s.scenario.M == 500 and s.scenario.H_A == 100.0
+    assert s.scenario.q_U == ((250.0, 0.0),) and isinstance(s.scenario, Scenario)
+
+
+def test_malformed_toml(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text('kind = "rate"\n[scenario\nH_A = 1\n')
+    with pytest.raises(ConfigError) as e:
+        load_study(str(p))
+    assert str(p) in str(e.value) and "malformed TOML" in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_malformed_set_value():
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        apply_overrides({}, ["scenario.H_A=[1,"])
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        apply_overrides({}, ["scenario.H_A"])
+
+
+@pytest.mark.parametrize("doc,suggestion", [
+    ({"kind": "rate", "scenarios": {}}, "did you mean scenario?"),
+    (_scenario(P_C=0.1), "did you mean scenario.P_c?"),
+    (_scenario(kapa_U=10.0), "did you mean scenario.kappa_U?"),
+    ({"kind": "rate", "rate": {"draw": 10}}, "did you mean rate.draws?"),
+])
+def test_unknown_key_suggests_the_closest(doc, suggestion):
+    _error(doc, "unknown key", suggestion)
+
+
+@pytest.mark.parametrize("key,value,allowed", [
+    ("H_A", "100", "a number"),
+    ("H_A", True, "a number"),
+    ("M", 500.5, "an integer"),
+    ("E_C2", 1, "a string"),
+    ("q_U", "here", "a list of 2-D points"),
+])
+def test_wrong_type(key, value, allowed):
+    _error(_scenario(**{key: value}), f"scenario.{key}", repr(value), allowed)
+
+
+def test_wrong_type_top_level():
+    _error({"kind": 3}, "kind", "a string")
+    _error({"kind": "rate", "scenario": 3}, "scenario", "table")
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("key", ["H_A", "P_c", "sigma2_dBm_Hz", "kappa"])
+def test_nan_and_inf(key, value):
+    _error(_scenario(**{key: value}), f"scenario.{key}", "finite")
+
+
+def test_nan_in_a_point():
+    _error(_scenario(q_U=[[math.nan, 0.0]]), "scenario.q_U[0]", "finite")
+
+
+@pytest.mark.parametrize("key", ["H_A", "Delta_max", "P_c", "B", "M", "V_max"])
+@pytest.mark.parametrize("value", [0, -1])
+def test_zero_or_negative(key, value):
+    _error(_scenario(**{key: value}), f"scenario.{key}", "> 0")
+
+
+def test_negative_heights():
+    _error(_scenario(H_I=-1.0), "scenario.H_I", ">= 0")
+    _error(_scenario(H_U=-0.5), "scenario.H_U", ">= 0")
+
+
+@pytest.mark.parametrize("kw,p", [
+    ({"a_U": -0.5}, "p_U"),  # 1/(1 - 0.5 e^{-b(theta - a)}) > 1
+    ({"a_U": 800.0, "b_U": 1.0}, "p_U"),  # a e^{-b(theta - a)} overflows: p = 0
+    ({"a_I": -2.0, "b_I": -0.2}, "p_I"),  # 1 + a e^{...} < 0: p < 0
+])
+def test_los_parameters_giving_p_outside_0_1(kw, p):
+    _error(_scenario(**kw), p, "(0, 1]")
+
+
+def test_elevation_angle_range():
+    _error(_scenario(theta_U=0.0), "scenario.theta_U", "(0, 90]")
+    _error(_scenario(theta_I=95.0), "scenario.theta_I", "(0, 90]")
+
+
+@pytest.mark.parametrize("key,value", [
+    ("q_U", [[1.0, 2.0, 3.0]]),
+    ("q_U", [1.0, 2.0]),
+    ("q_U", [[1.0]]),
+    ("q_I", [[1.0, 2.0], [3.0]]),
+    ("q_I", [["a", 2.0]]),
+])
+def test_coordinates_of_the_wrong_shape(key, value):
+    _error(_scenario(**{key: value}), f"scenario.{key}[", "2-D point")
+
+
+def test_empty_ue_list():
+    _error(_scenario(q_U=[]), "scenario.q_U", "non-empty")
+    # no IRS at all is allowed (the no-IRS benchmark geometry)
+    assert study_from_dict(_scenario(q_I=[]), "t", SRC).scenario.W == 0
+
+
+@pytest.mark.parametrize("H_I", [100.0, 150.0])
+def test_irs_at_or_above_the_uav(H_I):
+    _error(_scenario(H_I=H_I), "scenario.H_I", "below the UAV altitude")
+
+
+@pytest.mark.parametrize("key", ["q_0", "q_F"])
+@pytest.mark.parametrize("value", [[1.0], [1.0, 2.0, 3.0], 5.0, [[1.0, 2.0]]])
+def test_start_and_end_not_2d(key, value):
+    _error(_scenario(**{key: value}), f"scenario.{key}", "2-D point")
+
+
+def test_unknown_study_lists_the_studies():
+    with pytest.raises(ConfigError) as e:
+        load_study("no_such_study")
+    assert "no_such_study" in str(e.value) and "fig2" in str(e.value)
+
+
+def test_rate_curve_settings():
+    _error({"kind": "rate", "rate": {"x_min": 10.0, "x_max": 5.0}}, "rate.x_max", "> rate.x_min")
+    _error({"kind": "rate", "rate": {"draws": 1}}, "rate.draws", ">= 2")
+
+
+def test_sca_study_needs_techniques_and_sweep():
+    _error({"kind": "sca", "techniques": ["general"]}, "techniques", "Q_mbit")
+    _error({"techniques": ["genral"], "sweep": {"Q_mbit": [10.0]}}, "did you mean general?")
+    _error({"techniques": ["general"], "sweep": {"Q_mbit": [-1.0]}}, "sweep.Q_mbit", "> 0")
+
+
+def test_overrides_apply_toml_values(tmp_path):
+    s = load_study("fig2", ["scenario.P_c=0.05", "scenario.E_C2=exact", "rate.points=5",
+                            "scenario.q_I=[[240, 0], [260, 0]]"])
+    assert s.scenario.P_c == 0.05 and s.scenario.E_C2 == "exact" and s.rate.points == 5
+    assert s.scenario.q_I == ((240.0, 0.0), (260.0, 0.0))
+    p = tmp_path / "mine.toml"
+    p.write_text('kind = "rate"\ntitle = "mine"\n')
+    assert load_study(str(p)).title == "mine"
