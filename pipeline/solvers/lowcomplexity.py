@@ -1,6 +1,6 @@
 """Low complexity algorithm of Sec. IV-C (Algorithm 2), technique ``low_complexity``.
 
-Steps (numbers are Algorithm 2's lines):
+Algorithm 2, by its line numbers:
 
 1. Pair each UE with its closest IRS (horizontal distance; ties go to the lower IRS index).
 2. q_hat_k: the largest-rate location of UE k on the segment UE k -- paired IRS, rate through
@@ -8,10 +8,10 @@ Steps (numbers are Algorithm 2's lines):
    trajectory (the segment q_0 -- q_F) to q_hat_k, i.e. the foot of the perpendicular, clipped
    to the segment.
 3. Toy trajectory: q_0 -> q_F at V_e, tau_nk = T_n / K; f_k = delivered_k / Q_k.
-4. If every f_k >= 1 the toy trajectory is the solution.  Otherwise
-   q_star_k = q_hat_k + g_k(f) (q_bar_k - q_hat_k) (eq. find star), the shortest open path
-   q_0 -> {q_star_k} -> q_F (TSP), flown at V_e while transmitting, then a hover at each
-   q_star_k for the data still missing.
+4-5. If every f_k >= 1 the toy trajectory is the solution.
+7-9. Otherwise q_star_k = q_hat_k + g_k(f) (q_bar_k - q_hat_k) (eq. find star), the shortest
+   open path q_0 -> {q_star_k} -> q_F (TSP), flown at V_e while transmitting, then a hover at
+   each q_star_k for the data still missing.
 
 Choices the paper leaves open (documented here and in the note of issue 4):
 
