@@ -353,7 +353,7 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     rec.disconnect()
     if target is not None:
         os.replace(str(target) + ".partial", target)
-        print(f"replayed {len(arch.records)} iterations of {archive} -> {target}")
+        print(f"replayed {len(arch.records)} iterates of {archive} -> {target}")
     if logger._broken:
         return 1
     return 0

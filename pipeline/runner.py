@@ -248,7 +248,8 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
 
     ``rerun``: live-view sink, one of ``save`` (an .rrd beside each archive), ``spawn``,
     ``connect`` (to ``rerun_url``), ``serve`` (web viewer on 127.0.0.1), ``off``.
-    ``jobs``: reserved for parallel runs (issue 6); cases currently run one after another.
+    ``jobs``: worker processes (None or 1: one case after another in this process).  With
+    ``serve``, the server is started here and the workers connect to it.
     """
     out = Path(out)
     try:
@@ -269,14 +270,18 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
     folder = out / study.name
     outcomes: list[Outcome] = []
     interrupted = False
-    print(f"study {study.name}: {len(cases)} cases -> {folder}")
+    jobs = 1 if jobs is None else max(int(jobs), 1)
+    print(f"study {study.name}: {len(cases)} cases -> {folder}" + (f" ({jobs} jobs)" if jobs > 1 else ""))
     try:
-        for i, case in enumerate(cases, 1):
-            label = f"[{i}/{len(cases)}] {case.technique} Q={_qtag(case.Q_mbit)} {case.case_id}"
-            print(f"{label} ...", flush=True)
-            o = run_case(case, out, force=force, live=live)
-            outcomes.append(o)
-            print(f"{label} {_fmt(o)}", flush=True)
+        if jobs > 1 and len(cases) > 1:
+            outcomes = _run_parallel(cases, out, force, jobs, live)
+        else:
+            for i, case in enumerate(cases, 1):
+                label = f"[{i}/{len(cases)}] {case.technique} Q={_qtag(case.Q_mbit)} {case.case_id}"
+                print(f"{label} ...", flush=True)
+                o = run_case(case, out, force=force, live=live)
+                outcomes.append(o)
+                print(f"{label} {_fmt(o)}", flush=True)
     except KeyboardInterrupt:
         interrupted = True
         print(f"interrupted: finished cases are archived; the current one is left as .partial "
@@ -292,6 +297,45 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
     if interrupted:
         return 130
     return 1 if failed else 0
+
+
+def _worker(case: Case, out: Path, force: bool, mode: str, url: str | None) -> Outcome:
+    live = None
+    if mode != "off":
+        from .live import LiveSession
+
+        live = LiveSession(mode, url)
+    return run_case(case, out, force=force, live=live)
+
+
+def _run_parallel(cases: list[Case], out: Path, force: bool, jobs: int, live) -> list[Outcome]:
+    """Cases in ``jobs`` worker processes; outcomes in case order.  Each case's archive is
+    claimed by its writer's lock, so concurrent runs never write one file twice."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    mode, url = ("off", None) if live is None else (live.mode, live.url)
+    if mode == "serve":
+        live._start_server()
+        mode, url = "connect", f"rerun+http://127.0.0.1:{live.grpc_port}/proxy"
+    results: dict[int, Outcome] = {}
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futs = {pool.submit(_worker, c, out, force, mode, url): i for i, c in enumerate(cases)}
+        try:
+            for n, fut in enumerate(as_completed(futs), 1):
+                i = futs[fut]
+                c = cases[i]
+                try:
+                    o = fut.result()
+                except Exception as e:  # a worker that died (e.g. killed) fails its case only
+                    o = Outcome(c.case_id, c.technique, c.Q_mbit, str(c.path(out)), "failed",
+                                f"worker process failed: {type(e).__name__}: {e}")
+                results[i] = o
+                print(f"[{n}/{len(cases)}] {c.technique} Q={_qtag(c.Q_mbit)} {c.case_id} {_fmt(o)}",
+                      flush=True)
+        except KeyboardInterrupt:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+    return [results[i] for i in sorted(results)]
 
 
 def list_studies(out: Path) -> int:

@@ -197,8 +197,10 @@ def test_rerun_mcap_check_accepts_archives(tmp_path):
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     p = tmp_path / "c.mcap"
     _write(p, _records())
-    out = subprocess.run([exe, "mcap", "check", str(p)], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert "/sca/iterate" in out.stdout and "/run/result" in out.stdout
-    lines = [l for l in out.stdout.splitlines() if "/sca/" in l or "/run/" in l]
-    assert all(l.split()[0] == "ok" for l in lines), out.stdout
+    ref = sorted((Path(__file__).parent / "reference" / "archives" / "study").glob("*.mcap"))[:2]
+    for f in [p] + ref:  # synthetic, and real-solver archives when present
+        out = subprocess.run([exe, "mcap", "check", str(f)], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "/sca/iterate" in out.stdout and "/run/result" in out.stdout
+        lines = [l for l in out.stdout.splitlines() if "/sca/" in l or "/run/" in l]
+        assert all(l.split()[0] == "ok" for l in lines), out.stdout

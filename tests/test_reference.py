@@ -36,3 +36,10 @@ def test_reference_study_reproduces_committed_archives(tmp_path, capsys):
     assert rc == 0, "numerical change against tests/reference (refresh on purpose: see " \
                     "tests/test_reference.py):\n" + "\n".join(l for l in out.splitlines() if l.startswith("DIFF"))
     assert f"{len(list(ARCHIVES.glob('*.mcap')))} of" in out
+
+
+@pytest.mark.skipif(not ARCHIVES.is_dir(), reason="reference archives not generated yet")
+def test_parallel_run_matches_the_reference(tmp_path, capsys):
+    study = load_study(str(STUDY))
+    assert run_study(study, tmp_path, jobs=2, rerun="off") == 0
+    assert diff.main(tmp_path / "study", ARCHIVES, rtol=RTOL, atol=ATOL) == 0

@@ -176,3 +176,14 @@ def test_list_studies(tmp_path, fake, monkeypatch, capsys):
     row = [l for l in cap.out.splitlines() if l.startswith("demo")][0].split()
     assert row[:5] == ["demo", "sca", "4", "1", "0"]
     assert "unknown technique 'nope'" in cap.err
+
+
+def test_rate_study_is_one_archive_on_the_rate_channel(tmp_path):
+    st = study_from_dict({"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
+                          "rate": {"points": 5, "draws": 50}}, "fig2", "fig2.toml")
+    assert R.run_study(st, tmp_path, rerun="off") == 0
+    (p,) = list((tmp_path / "fig2").glob("rate_curve_*.mcap"))
+    arch = A.read_archive(p)
+    assert arch.case["kind"] == "rate" and arch.result is None
+    assert list(arch.rate_curve["uav_x_m"]) == [0.0, 125.0, 250.0, 375.0, 500.0]
+    assert (arch.rate_curve["closed_form_mbps"] > 0).all() and arch.rate_info["draws"] == 50
