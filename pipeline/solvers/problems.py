@@ -28,6 +28,7 @@ Units: q, D, u, v [m]; T, tau, eta, y, w [s]; A [sqrt(Mbit)]; rates [Mbit/s]; en
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import clarabel
@@ -243,11 +244,34 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     return Subproblem(sp.csc_matrix((X.n, X.n)), c, A, b, rows.cones, idx)
 
 
-def solve(sub: Subproblem, settings: clarabel.DefaultSettings | None = None):
-    """Solve with Clarabel; returns (solution, status string, solve time [s])."""
-    if settings is None:
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-    solver = clarabel.DefaultSolver(sub.P, sub.c, sub.A, sub.b, sub.cones, settings)
-    sol = solver.solve()
-    return sol, str(sol.status), float(sol.solve_time)
+class ConicSolver:
+    """Clarabel across SCA iterations.  The subproblems of one SCA run share their sparsity
+    pattern, so after the first iteration the solver's data are updated in place
+    (``DefaultSolver.update``), which keeps the symbolic KKT factorization and costs ~10 ms
+    instead of ~60 ms for a new solver at N = 328.  A changed pattern gets a new solver."""
+
+    def __init__(self):
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        self._solver = None
+        self._pattern = None
+
+    def solve(self, sub: Subproblem):
+        """Returns (solution, status string, time spent in Clarabel [s]).
+
+        The time is the wall time of the Clarabel calls (setup or data update, and solve),
+        measured here: Clarabel's own ``solve_time`` after an update is not comparable."""
+        t0 = time.perf_counter()
+        pattern = (sub.A.shape, sub.A.indptr.tobytes(), sub.A.indices.tobytes())
+        if self._solver is not None and pattern == self._pattern:
+            self._solver.update(q=sub.c, A=sub.A, b=sub.b)
+            sol = self._solver.solve()
+            if str(sol.status) == "Solved":
+                return sol, "Solved", time.perf_counter() - t0
+            # an updated solver keeps the equilibration of its first problem; when that no
+            # longer suits the data, a new solver (fresh equilibration) is the remedy
+        self._solver = clarabel.DefaultSolver(sub.P, sub.c, sub.A, sub.b, sub.cones,
+                                              self.settings)
+        self._pattern = pattern
+        sol = self._solver.solve()
+        return sol, str(sol.status), time.perf_counter() - t0

@@ -93,18 +93,19 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     st = tighten(sc, technique, gains, initial_point(sc, technique, Q_eff, options, gains))
     yield _iterate(0, st, np.nan, "initial", 0.0, time.perf_counter() - tb)
     status, converged, l = "initial", False, 0
+    conic = problems.ConicSolver()
     for l in range(1, options.max_iterations + 1):
         tb = time.perf_counter()
         sub = problems.build(sc, technique, Q_eff, st.lin)
         build_s = time.perf_counter() - tb
-        sol, status, solve_s = problems.solve(sub)
+        sol, status, solve_s = conic.solve(sub)
         tb = time.perf_counter()
         if status not in ("Solved", "AlmostSolved"):
             l -= 1
             break
         cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching, sc))
         ok, res, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
-                            cand.point.eta, gains)
+                            cand.point.eta, R_mbps=cand.lin.R0)
         if not ok:
             l -= 1
             bad = ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)

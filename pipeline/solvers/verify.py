@@ -17,19 +17,22 @@ RTOL = 1e-6
 ATOL_M = 1e-6  # endpoint tolerance [m]; segment lengths get ATOL_M + RTOL * Delta_max
 
 
-def delivered_mbit(sc, technique: str, q, tau, eta, gains=None) -> np.ndarray:
+def delivered_mbit(sc, technique: str, q, tau, eta, gains=None, R_mbps=None) -> np.ndarray:
     """Data delivered to each UE [Mbit]: sum_n tau_nk R-hat_nk(q[n]) (general, no IRS) or
-    sum_{n,w} eta_nwk R-hat_nwk(q[n]) (matching, low complexity)."""
-    g = gains or link_gains(sc)
-    if technique == "no_irs":
-        g = g.without_irs()
-    R = segment_rates(g, sc, q, technique) / 1e6
+    sum_{n,w} eta_nwk R-hat_nwk(q[n]) (matching, low complexity).  ``R_mbps`` may pass the
+    rates at q [Mbit/s] when the caller has them already."""
+    if R_mbps is None:
+        g = gains or link_gains(sc)
+        if technique == "no_irs":
+            g = g.without_irs()
+        R_mbps = segment_rates(g, sc, q, technique) / 1e6
+    R = R_mbps
     if technique in ("matching", "low_complexity"):
         return np.einsum("nwk,nwk->k", np.asarray(eta, float), R)
     return np.einsum("nk,nk->k", np.asarray(tau, float), R)
 
 
-def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None):
+def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=None):
     """Return (feasible, residuals, data_mbit) of a solution of the original problem.
 
     Checks: q[1] = q_0, q[N+1] = q_F; Delta_n <= Delta_max; Delta_n <= V_max T_n;
@@ -56,7 +59,7 @@ def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None):
         eta = np.asarray(eta, float)
         res["eta_nonneg_s"] = float((-eta).max(initial=-np.inf)) - RTOL * Tscale
         res["matching_s"] = float((eta.sum(axis=1) - tau).max(initial=-np.inf)) - RTOL * Tscale
-    data = delivered_mbit(sc, technique, q, tau, eta, gains)
+    data = delivered_mbit(sc, technique, q, tau, eta, gains, R_mbps)
     res["data_mbit"] = float((Q - data).max(initial=-np.inf)) - RTOL * float(Q.max(initial=1.0))
     feasible = all(np.isfinite(v) and v <= 0.0 for v in res.values())
     return feasible, res, data

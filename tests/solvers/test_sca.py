@@ -109,7 +109,7 @@ def test_conic_assembly_matches_cvxpy(technique):
     Q = np.full(sc.K, 100.0)
     g = gains_for(sc, technique)
     st = sca.tighten(sc, technique, g, initial_point(sc, technique, Q, SolverOptions(), g))
-    sol, status, _ = problems.solve(problems.build(sc, technique, Q, st.lin))
+    sol, status, _ = problems.ConicSolver().solve(problems.build(sc, technique, Q, st.lin))
     assert status == "Solved"
     assert sol.obj_val == pytest.approx(cvxpy_subproblem(sc, technique, Q, st.lin), rel=1e-6)
 
@@ -196,15 +196,15 @@ def test_chi_margin_raises_delivered_data():
 
 def test_solver_failure_keeps_last_verified_iterate(monkeypatch):
     """A Clarabel failure at iteration 2 stops the loop; the result is iteration 1, verified."""
-    real = problems.solve
+    real = problems.ConicSolver.solve
     calls = {"n": 0}
 
-    def flaky(sub, settings=None):
+    def flaky(self, sub):
         calls["n"] += 1
-        sol, status, t = real(sub, settings)
+        sol, status, t = real(self, sub)
         return (sol, "NumericalError", t) if calls["n"] == 2 else (sol, status, t)
 
-    monkeypatch.setattr(problems, "solve", flaky)
+    monkeypatch.setattr(problems.ConicSolver, "solve", flaky)
     its, res = run(SMALL, "no_irs", 200.0)
     assert [it.iteration for it in its] == [0, 1]
     assert res.status == "NumericalError" and not res.converged
