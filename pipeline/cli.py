@@ -43,8 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--force", action="store_true", help="recompute cases already in the cache")
     r.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="parallel cases (default: the runner's choice)")
-    r.add_argument("--rerun", choices=RERUN_MODES, default="off",
-                   help="live view of the SCA iterates (default: off)")
+    r.add_argument("--rerun", choices=RERUN_MODES, default="save",
+                   help="live view of the SCA iterates: save an .rrd beside each archive "
+                        "(default), spawn a viewer, connect to --rerun-url, serve a web "
+                        "viewer, or off")
     r.add_argument("--rerun-url", default=None, metavar="URL",
                    help="viewer address for --rerun connect")
 
@@ -66,10 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("diff", help="compare two archives (or archive trees)")
     d.add_argument("a", type=Path, metavar="A")
     d.add_argument("b", type=Path, metavar="B")
-    d.add_argument("--rtol", type=float, default=1e-6, metavar="R",
-                   help="relative tolerance (default: 1e-6)")
-    d.add_argument("--atol", type=float, default=1e-9, metavar="M",
-                   help="absolute tolerance (default: 1e-9)")
+    d.add_argument("--rtol", type=float, default=1e-9, metavar="R",
+                   help="relative tolerance (default: 1e-9)")
+    d.add_argument("--atol", type=float, default=0.0, metavar="M",
+                   help="absolute tolerance (default: 0)")
 
     b = sub.add_parser("bench", help="time the solver on a reference case")
     b.add_argument("--json", dest="as_json", action="store_true", help="machine-readable output")
