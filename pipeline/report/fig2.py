@@ -6,8 +6,8 @@ from pathlib import Path
 COLUMN_IN = 3.5  # IEEE single column width [in]
 
 
-def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path) -> list[Path]:
-    """Draw Fig. 2 to ``out_dir/figures/fig2.png`` and ``.pdf``; returns the paths.
+def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2") -> list[Path]:
+    """Draw Fig. 2 to ``out_dir/figures/<name>.png`` and ``.pdf``; returns the paths.
 
     ``curve``: the ``/rate/curve`` fields (see :mod:`pipeline.ratecurve`), rates [Mbit/s]
     against UAV position x [m]; ``scenario_dict``: the resolved scenario, whose UE and IRS x
@@ -63,14 +63,6 @@ def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path) -> list[Path]:
     axg.set_ylim(lo, hi + 0.6 * (hi - lo))  # room for the legend above the points
     axg.legend(loc="upper center", frameon=False, ncol=2, handlelength=1.6)
 
-    fig_dir = Path(out_dir) / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for ext in ("png", "pdf"):
-        p = fig_dir / f"fig2.{ext}"
-        tmp = p.with_name(f".fig2.partial.{ext}")
-        fig.savefig(tmp, dpi=300)
-        tmp.replace(p)
-        paths.append(p)
-    plt.close(fig)
-    return paths
+    from .style import save_figure
+
+    return save_figure(fig, out_dir, name)

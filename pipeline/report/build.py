@@ -1,0 +1,206 @@
+"""``python -m pipeline report``: every paper figure, the energy table, the convergence figure
+and ``<out>/report.md`` (figures, claims vs ours, provenance of each archive), from archives.
+
+Layout under ``out``: ``figures/fig1..fig7.{png,pdf}``, ``figures/convergence.{png,pdf}``,
+``energy_table.csv``, ``energy_table.md``, ``report.md``.  A case without a complete archive
+is an error naming the study and the case (exit 2) unless ``allow_missing``; then what exists
+is drawn and what is missing is listed on stderr and in report.md.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from ..config import ConfigError
+from .sources import FIGURE_SOURCES, PAPER_FIGURES, ArchiveStore, CaseData, Missing, source_study
+
+EXIT_MISSING = 2
+
+#: the paper's caption of each figure (Sec. V), and ours for the extras
+CAPTIONS = {
+    "fig1": "Single UAV downlink system with K UEs and W IRSs (our deployment, DESIGN.md 2).",
+    "fig2": "Achievable rate: closed-form approximation vs simulation (SISU).",
+    "fig3": "UAV trajectories for the IRS matching case for different data constraints.",
+    "fig4": "UAV flight speed with respect to the path segment n for the IRS matching case "
+            "with different data constraints.",
+    "fig5": "UAV flight time with respect to the path segment n for the IRS matching case "
+            "with different data constraints.",
+    "fig6": "UAV trajectories in extreme data constraints.",
+    "fig7": "UAV energy consumption with respect to the data constraint.",
+    "convergence": "E_tot of each SCA iterate (iteration 0: hover and transmit at the UEs) "
+                   "per technique and data constraint (ours, not in the paper).",
+}
+
+
+def _matching_or_all(cases: list[CaseData]) -> list[CaseData]:
+    m = [c for c in cases if c.technique == "matching"]
+    return m or cases
+
+
+class _Report:
+    """Gathers the data of every figure once, then draws; keeps what is missing."""
+
+    def __init__(self, out: Path, studies_dir: Path | None = None):
+        self.out = Path(out)
+        self.store = ArchiveStore(self.out, studies_dir)
+        self.studies_dir = self.store.studies_dir
+        self.missing: list[Missing] = []
+        self.drawn: dict[str, list[Path]] = {}
+        self.sources: dict[str, str] = {}
+
+    def src(self, figure: str) -> str:
+        return source_study(figure, self.studies_dir)
+
+    def cases(self, figure: str) -> list[CaseData]:
+        name = self.src(figure)
+        self.sources[figure] = name
+        data = self.store.study(name)
+        for m in data.missing:
+            if m not in self.missing:
+                self.missing.append(m)
+        return data.cases
+
+    def gather(self, figures) -> dict:
+        """Data of each figure (reads every archive it needs, once)."""
+        from .sources import map_scenario
+
+        got = {}
+        for f in figures:
+            if f == "fig1":
+                got[f] = map_scenario(self.store, self.src("fig1"))
+                self.sources[f] = self.src("fig1")
+            elif f == "fig2":
+                rc, miss = self.store.rate_curve(self.src("fig2"))
+                self.sources[f] = self.src("fig2")
+                self.missing += [m for m in miss if m not in self.missing]
+                got[f] = rc
+            elif f in ("fig3", "fig4", "fig5"):
+                got[f] = _matching_or_all(self.cases(f))
+            else:
+                got[f] = self.cases(f)
+        return got
+
+    def draw(self, figure: str, data, name: str | None = None) -> list[Path]:
+        from . import energy, fig1, fig2, segments, trajectories
+        from .claims import max_range_speed
+
+        name = name or figure
+        if data is None or (isinstance(data, list) and not data):
+            return []
+        if figure == "fig1":
+            paths = fig1.draw_fig1(data, self.out, name=name)
+        elif figure == "fig2":
+            paths = fig2.draw_fig2(data.curve, data.scenario, self.out, name=name)
+        elif figure == "fig3":
+            paths = trajectories.draw_fig3(data, self.out, name=name)
+        elif figure == "fig4":
+            paths = segments.draw_fig4(data, self.out, v_e=max_range_speed(data[0].scenario),
+                                       name=name)
+        elif figure == "fig5":
+            paths = segments.draw_fig5(data, self.out, name=name)
+        elif figure == "fig6":
+            paths = trajectories.draw_fig6(data, self.out, name=name)
+        elif figure == "fig7":
+            paths = energy.draw_fig7(data, self.out, name=name)
+        elif figure == "convergence":
+            paths = energy.draw_convergence(data, self.out, name=name)
+        else:  # pragma: no cover - FIGURE_SOURCES lists every figure
+            raise KeyError(figure)
+        self.drawn[name] = paths
+        return paths
+
+
+def _error_lines(missing: list[Missing]) -> list[str]:
+    return [f"error: {m.line()}" for m in missing]
+
+
+def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | None = None) -> int:
+    """Regenerate every figure, table and ``<out>/report.md`` from the archives under ``out``.
+
+    Returns 0, or 2 if an archive (or a study file) is missing, incomplete (``.partial``) or
+    unreadable and not ``allow_missing``; nothing is written then.  ``studies_dir``: where
+    the study files are (default: the project's ``studies/``).  With ``allow_missing``
+    the figures are drawn from what exists and the missing cases are listed on stderr and in
+    report.md (exit 0).
+    """
+    from .claims import infeasible_note, paper_claims
+    from .energy import write_energy_table
+    from .markdown import write_report_md
+
+    t0 = time.perf_counter()
+    rep = _Report(out, studies_dir)
+    figures = list(PAPER_FIGURES) + ["convergence"]
+    try:
+        data = rep.gather(figures)
+    except ConfigError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_MISSING
+    if rep.missing and not allow_missing:
+        for line in _error_lines(rep.missing):
+            print(line, file=sys.stderr)
+        print(f"error: {len(rep.missing)} archive(s) missing; run the studies named above "
+              f"(python -m pipeline run STUDY --out {out}) or pass --allow-missing",
+              file=sys.stderr)
+        return EXIT_MISSING
+    for f in figures:
+        rep.draw(f, data[f])
+    sca_studies = list(dict.fromkeys(rep.sources[f] for f in ("fig3", "fig4", "fig5", "fig6", "fig7")))
+    all_cases = [c for s in sca_studies for c in rep.store.study(s).cases]
+    csv, md, table = write_energy_table(all_cases, rep.out)
+    claims = paper_claims(data["fig4"], data["fig6"], data["fig7"])
+    notes = infeasible_note(all_cases)
+    elapsed = time.perf_counter() - t0
+    report = write_report_md(rep.out, rep.drawn, rep.sources, CAPTIONS, md, csv, claims, notes,
+                             rep.missing, rep.store, data.get("fig2"), elapsed)
+    for line in rep.missing:
+        print(f"missing: {line.line()}", file=sys.stderr)
+    n_fig = sum(1 for p in rep.drawn.values() if p)
+    print(f"report: {n_fig} figures, {len(table)} cases in the energy table, "
+          f"{rep.store.n_read} archives read, {time.perf_counter() - t0:.1f} s -> {report}")
+    for c in claims:
+        print(f"  {c.verdict:<8} {c.paper}")
+    return 0
+
+
+def figures_of_study(study_name: str, studies_dir: Path | None = None) -> list[str]:
+    """The figures whose data come from study ``study_name`` (see FIGURE_SOURCES)."""
+    return [f for f in FIGURE_SOURCES if source_study(f, studies_dir) == study_name]
+
+
+def draw_study(study_name: str, out: Path, allow_missing: bool = True,
+               studies_dir: Path | None = None) -> list[Path]:
+    """Draw the figure(s) of one study from its archives under ``out``; returns the paths.
+
+    A paper study (fig1..fig7) redraws the figures that use it (e.g. ``fig3`` also draws
+    Figs. 4-5 when there is no fig4/fig5 study file).  Any other study file whose ``figure``
+    key names a paper figure is drawn as ``figures/<study>_<figure>.{png,pdf}``.  Missing
+    cases are left out with a line on stderr; with ``allow_missing=False`` they raise
+    :class:`FileNotFoundError` naming the study and case.
+    """
+    rep = _Report(out, studies_dir)
+    figs = figures_of_study(study_name, rep.studies_dir)
+    names = {f: f for f in figs}
+    if not figs:
+        study = rep.store.load(study_name)
+        fig = getattr(study, "figure", "") if study is not None else ""
+        if fig in FIGURE_SOURCES:
+            figs, names = [fig], {fig: f"{study_name}_{fig}"}
+            rep.sources[fig] = study_name
+    data = {}
+    for f in figs:
+        if names[f] != f:  # a non-paper study drawn as one figure
+            cases = rep.store.study(study_name)
+            rep.missing += cases.missing
+            data[f] = _matching_or_all(cases.cases) if f in ("fig3", "fig4", "fig5") else cases.cases
+        else:
+            data.update(rep.gather([f]))
+    if rep.missing:
+        if not allow_missing:
+            raise FileNotFoundError("; ".join(m.line() for m in rep.missing))
+        for m in rep.missing:
+            print(f"missing: {m.line()}", file=sys.stderr)
+    paths = []
+    for f in figs:
+        paths += rep.draw(f, data[f], names[f])
+    return paths

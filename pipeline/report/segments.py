@@ -1,0 +1,45 @@
+"""Figs. 4 and 5: speed V_n = Delta_n / T_n and flight time T_n against the segment n."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .geometry import speeds
+from .sources import CaseData
+from .style import COLUMN_IN, HEIGHT_IN, pyplot, q_colors, q_label, save_figure
+
+
+def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=None):
+    plt = pyplot()
+    cases = sorted(cases, key=lambda c: c.Q_mbit)
+    fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
+    for c, col in zip(cases, q_colors(len(cases))):
+        y = values(c)
+        n = np.arange(1, len(y) + 1)
+        ax.plot(n, y, "-", color=col, lw=0.9, label=q_label(c.Q_mbit))
+    if v_e is not None:
+        ax.axhline(v_e, color="k", ls=":", lw=0.7)
+        ax.annotate(f"$V_e$ = {v_e:.1f} m/s", (0.99, v_e), xycoords=("axes fraction", "data"),
+                    xytext=(0, 2), textcoords="offset points", ha="right", fontsize=6.5)
+    ax.set_xlabel("Path segment $n$")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=6, loc="best", handlelength=1.6)
+    return save_figure(fig, out, name)
+
+
+def draw_fig4(cases: list[CaseData], out: Path, v_e: float | None = None,
+              name: str = "fig4") -> list[Path]:
+    """Fig. 4: UAV speed V_n [m/s] against segment n for the IRS matching cases, one line per
+    Q [Mbit]; ``v_e`` [m/s], the maximum-range speed, is drawn as a dotted line."""
+    return _draw(cases, out, name, "UAV speed $V_n$ [m/s]",
+                 lambda c: speeds(c.result.q_m, c.result.T_s), v_e)
+
+
+def draw_fig5(cases: list[CaseData], out: Path, name: str = "fig5") -> list[Path]:
+    """Fig. 5: flight time T_n [s] of segment n for the IRS matching cases, one line per Q."""
+    return _draw(cases, out, name, "Flight time $T_n$ [s]",
+                 lambda c: np.asarray(c.result.T_s, float))

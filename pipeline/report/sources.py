@@ -1,0 +1,229 @@
+"""Where each figure's data come from: studies -> cases -> archives, each read once.
+
+A study's cases are found the way the runner names them: ``runner.expand_study`` gives the
+cases and ``Case.path(out)`` the archive of each (``<out>/<study>/<technique>_Q<Q>_<id>.mcap``
+today).  Nothing here computes a result: a case without a complete archive is a
+:class:`Missing` record naming the study and the case.  :class:`ArchiveStore` caches every
+archive it has read by resolved path, so figures that share cases (Figs. 3-5, Fig. 7) read
+each file once.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..archive import PARTIAL_SUFFIX, Archive, ArchiveError, partial_path, read_archive
+from ..config import STUDIES_DIR, Study, load_study
+
+#: the study whose archives each paper figure draws, in order of preference: Figs. 4-5 use
+#: their own study file if there is one, else the Fig. 3 cases (the paper: "the scenario
+#: equivalent to Fig. 3"); the convergence figure uses the four-technique sweep.
+FIGURE_SOURCES = {"fig1": ("fig1",), "fig2": ("fig2",), "fig3": ("fig3",),
+                  "fig4": ("fig4", "fig3"), "fig5": ("fig5", "fig3"), "fig6": ("fig6", "fig7"),
+                  "fig7": ("fig7",), "convergence": ("fig7", "fig6")}
+PAPER_FIGURES = ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "fig7")
+
+
+def source_study(figure: str, studies_dir: Path | None = None) -> str:
+    """Name of the study that ``figure`` draws: the first of its sources with a study file
+    in ``studies_dir`` (default: the project's ``studies/``)."""
+    names = FIGURE_SOURCES[figure]
+    for n in names:
+        if (Path(studies_dir or STUDIES_DIR) / f"{n}.toml").is_file():
+            return n
+    return names[0]
+
+
+@dataclass(frozen=True)
+class Missing:
+    """Something a figure needs that is not there: a study file or a case's archive."""
+
+    study: str
+    reason: str
+    technique: str | None = None
+    Q_mbit: float | None = None
+    case_id: str | None = None
+    path: Path | None = None
+
+    def line(self) -> str:
+        """One line naming the study and the case, e.g. for stderr and report.md."""
+        if self.case_id is None:
+            return f"study {self.study}: {self.reason}"
+        q = "" if self.Q_mbit is None else f" Q={self.Q_mbit:g} Mbit"
+        return (f"study {self.study}: case {self.technique}{q} (id {self.case_id}): "
+                f"{self.reason}")
+
+
+@dataclass
+class CaseData:
+    """One case of a study with its archive read back."""
+
+    study: str
+    technique: str
+    Q_mbit: float  # per-UE data constraint [Mbit]
+    case_id: str
+    path: Path
+    archive: Archive
+
+    @property
+    def result(self):
+        return self.archive.result
+
+    @property
+    def scenario(self) -> dict:
+        return self.archive.scenario
+
+
+@dataclass
+class StudyData:
+    """The archived cases of one study (``cases``) and what is missing (``missing``)."""
+
+    name: str
+    study: Study | None
+    cases: list[CaseData] = field(default_factory=list)
+    missing: list[Missing] = field(default_factory=list)
+
+    def technique(self, t: str) -> list[CaseData]:
+        """Cases of technique ``t``, by ascending Q."""
+        return sorted((c for c in self.cases if c.technique == t), key=lambda c: c.Q_mbit)
+
+    @property
+    def techniques(self) -> list[str]:
+        seen = []
+        for c in self.cases:
+            if c.technique not in seen:
+                seen.append(c.technique)
+        return seen
+
+    @property
+    def Q_values(self) -> list[float]:
+        return sorted({c.Q_mbit for c in self.cases})
+
+    def at(self, technique: str, Q: float) -> CaseData | None:
+        for c in self.cases:
+            if c.technique == technique and c.Q_mbit == Q:
+                return c
+        return None
+
+
+@dataclass
+class RateCurveData:
+    """Fig. 2 data: the ``/rate/curve`` fields, the scenario, and where they came from."""
+
+    curve: dict
+    scenario: dict
+    path: Path
+    provenance: dict
+
+
+def _missing_reason(path: Path, err: ArchiveError | None) -> str:
+    if partial_path(path).is_file() or str(path).endswith(PARTIAL_SUFFIX):
+        return f"incomplete archive {partial_path(path)} (interrupted or failed run)"
+    if err is not None and path.is_file():
+        msg = str(err)
+        return msg[len(str(path)) + 2:] if msg.startswith(str(path)) else msg
+    return f"no archive {path}"
+
+
+class ArchiveStore:
+    """Reads the archives of studies under ``out``; every file is read at most once.
+    Study files are looked up in ``studies_dir`` (default: the project's ``studies/``)."""
+
+    def __init__(self, out: Path, studies_dir: Path | None = None):
+        self.out = Path(out)
+        self.studies_dir = Path(studies_dir or STUDIES_DIR)
+        self._archives: dict[Path, Archive | ArchiveError] = {}
+        self._studies: dict[str, StudyData] = {}
+
+    def read(self, path: Path) -> Archive:
+        """The archive at ``path`` (cached); raises :class:`ArchiveError` like read_archive."""
+        key = Path(path).resolve()
+        if key not in self._archives:
+            try:
+                self._archives[key] = read_archive(path)
+            except ArchiveError as e:
+                self._archives[key] = e
+        got = self._archives[key]
+        if isinstance(got, ArchiveError):
+            raise got
+        return got
+
+    @property
+    def n_read(self) -> int:
+        """Number of distinct archive files read so far."""
+        return len(self._archives)
+
+    def load(self, name: str) -> Study | None:
+        """The study ``name`` (studies/NAME.toml), or None if there is no such file.
+        An invalid study file raises :class:`ConfigError` (bad input, exit 2)."""
+        path = self.studies_dir / f"{name}.toml"
+        if not path.is_file():
+            return None
+        return load_study(str(path))
+
+    def study(self, name: str) -> StudyData:
+        """Every case of SCA study ``name`` with its archive, plus what is missing."""
+        if name in self._studies:
+            return self._studies[name]
+        from ..runner import expand_study  # runner imports no solver at module level
+
+        study = self.load(name)
+        data = StudyData(name, study)
+        if study is None:
+            data.missing.append(Missing(name, f"no study file {self.studies_dir / (name + '.toml')}"))
+        else:
+            for case in expand_study(study):
+                path = case.path(self.out)
+                try:
+                    arch = self.read(path)
+                except ArchiveError as e:
+                    data.missing.append(Missing(name, _missing_reason(path, e), case.technique,
+                                                case.Q_mbit, case.case_id, path))
+                    continue
+                data.cases.append(CaseData(name, case.technique, case.Q_mbit, case.case_id,
+                                           path, arch))
+        self._studies[name] = data
+        return data
+
+    def rate_curve(self, name: str = "fig2") -> tuple[RateCurveData | None, list[Missing]]:
+        """Fig. 2 data: the MCAP archive of the rate case (``/rate/curve``) if there is one,
+        else the older ``<out>/<name>/rate_curve.json``."""
+        from ..runner import expand_study
+
+        study = self.load(name)
+        if study is None:
+            return None, [Missing(name, f"no study file {self.studies_dir / (name + '.toml')}")]
+        case = expand_study(study)[0]
+        path = case.path(self.out)
+        err = None
+        if path.is_file():
+            try:
+                arch = self.read(path)
+            except ArchiveError as e:
+                err = e
+            else:
+                curve = {c: arch.rate_curve[c].to_numpy() for c in arch.rate_curve.columns}
+                curve.update(arch.rate_info)
+                return RateCurveData(curve, arch.scenario, path, arch.provenance), []
+        legacy = self.out / name / "rate_curve.json"
+        if err is None and legacy.is_file():
+            curve = json.loads(legacy.read_text(encoding="utf-8"))
+            return RateCurveData(curve, study.scenario.to_dict(), legacy, {}), []
+        return None, [Missing(name, _missing_reason(path, err), case.technique, None,
+                              case.case_id, path)]
+
+    def all_archives(self) -> list[tuple[str, Path, Archive]]:
+        """(study, path, archive) of every case read so far, in study order."""
+        rows = []
+        for name, data in self._studies.items():
+            rows += [(name, c.path, c.archive) for c in data.cases]
+        return rows
+
+
+def map_scenario(store: ArchiveStore, name: str = "fig1") -> dict:
+    """Scenario of the deployment map: study ``name`` if its file exists, else the defaults."""
+    from ..config import Scenario
+
+    study = store.load(name)  # an invalid study file raises ConfigError
+    return (study.scenario if study is not None else Scenario()).to_dict()

@@ -1,0 +1,126 @@
+"""Paper-like figure style shared by every figure: IEEE column width, fonts, markers, saving.
+
+UEs are black circles and IRSs black diamonds (paper Sec. V); q_0 and q_F are marked with a
+triangle and a square.  Figures are saved as PNG (300 dpi) and PDF (Type 42 fonts) under
+``<out>/figures/`` through a temporary name, so a half-written file never has a final name.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+COLUMN_IN = 3.5  # IEEE single column width [in]
+HEIGHT_IN = 2.6  # default figure height [in]
+
+#: legend label and colour of each technique (fixed, so every figure agrees)
+TECHNIQUE_LABEL = {"general": "General IRS usage", "matching": "IRS matching",
+                   "low_complexity": "Low complexity", "no_irs": "No IRS"}
+TECHNIQUE_COLOR = {"general": "C0", "matching": "C1", "low_complexity": "C2", "no_irs": "C3"}
+TECHNIQUE_STYLE = {"general": "-", "matching": "--", "low_complexity": "-.", "no_irs": ":"}
+TECHNIQUE_MARKER = {"general": "o", "matching": "s", "low_complexity": "^", "no_irs": "v"}
+TECHNIQUE_ORDER = ("general", "matching", "low_complexity", "no_irs")
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend with the paper style applied."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 8, "axes.labelsize": 8, "axes.titlesize": 8,
+                         "legend.fontsize": 6.5, "xtick.labelsize": 7, "ytick.labelsize": 7,
+                         "lines.linewidth": 1.0, "axes.linewidth": 0.6, "pdf.fonttype": 42,
+                         "ps.fonttype": 42, "savefig.dpi": 300, "legend.framealpha": 0.85})
+    return plt
+
+
+def technique_label(t: str) -> str:
+    return TECHNIQUE_LABEL.get(t, t)
+
+
+def q_label(q_mbit: float) -> str:
+    """Legend text of a per-UE data constraint Q [Mbit]."""
+    return f"$Q$ = {q_mbit:g} Mbit"
+
+
+def q_colors(n: int):
+    """``n`` colours from light to dark (small to large Q), readable in grey print."""
+    plt = pyplot()
+    cmap = plt.get_cmap("viridis")
+    return [cmap(0.9 * i / max(n - 1, 1)) for i in range(n)]
+
+
+def _away(p, others, dist_pt: float = 6.0):
+    """Text offset [points] and alignment that put a label on the side of ``p`` facing away
+    from the nearest of ``others`` (so labels of close markers do not overlap)."""
+    import numpy as np
+
+    p = np.asarray(p, float)
+    o = np.asarray([x for x in others if not np.allclose(x, p)], float).reshape(-1, 2)
+    if len(o) == 0:
+        d = np.array([1.0, 1.0])
+    else:
+        d = p - o[np.argmin(np.linalg.norm(o - p, axis=1))]
+    d = d / max(np.linalg.norm(d), 1e-12)
+    ha = "left" if d[0] > 0.3 else ("right" if d[0] < -0.3 else "center")
+    va = "bottom" if d[1] > 0.3 else ("top" if d[1] < -0.3 else "center")
+    return (dist_pt * d[0], dist_pt * d[1]), ha, va
+
+
+def draw_deployment(ax, scenario: dict, legend: bool = True, annotate: bool = False,
+                    ms: float = 5.0) -> None:
+    """UEs (black circles), IRSs (black diamonds), q_0 and q_F on ``ax`` [m, m].
+
+    ``scenario`` is a resolved scenario dict (``q_U``, ``q_I``, ``q_0``, ``q_F`` [m]).
+    ``annotate`` writes UE/IRS numbers beside the markers, away from the nearest neighbour.
+    """
+    q_U = [tuple(p) for p in scenario.get("q_U", [])]
+    q_I = [tuple(p) for p in scenario.get("q_I", [])]
+    every = q_U + q_I
+    for i, (x, y) in enumerate(q_I):
+        ax.plot(x, y, "D", color="k", ms=ms * 0.9, mfc="k", zorder=6,
+                label="IRS" if (i == 0 and legend) else None)
+    for i, (x, y) in enumerate(q_U):
+        ax.plot(x, y, "o", color="k", ms=ms, mfc="k", zorder=6,
+                label="UE" if (i == 0 and legend) else None)
+    if annotate:
+        for name, pts in (("UE", q_U), ("IRS", q_I)):
+            for i, p in enumerate(pts):
+                off, ha, va = _away(p, every)
+                ax.annotate(f"{name} {i + 1}", p, xytext=off, textcoords="offset points",
+                            fontsize=6, ha=ha, va=va)
+    for key, marker, name in (("q_0", "^", r"$\mathbf{q}_0$"), ("q_F", "s", r"$\mathbf{q}_F$")):
+        if key in scenario:
+            x, y = scenario[key]
+            ax.plot(x, y, marker, color="k", mfc="w", ms=ms, zorder=7)
+            ax.annotate(name, (x, y), xytext=(4, 3), textcoords="offset points", fontsize=7)
+
+
+def map_axes(ax, scenario: dict, margin_m: float = 8.0) -> None:
+    """Equal-aspect x/y axes in metres covering q_0, q_F, UEs and IRSs plus ``margin_m``."""
+    pts = [scenario.get("q_0", (0, 0)), scenario.get("q_F", (0, 0))]
+    pts += list(scenario.get("q_U", [])) + list(scenario.get("q_I", []))
+    xs = [p[0] for p in pts]
+    ys = [p[1] for p in pts]
+    ax.set_xlim(min(xs) - margin_m, max(xs) + margin_m)
+    ax.set_ylim(min(ys) - margin_m, max(ys) + margin_m)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, lw=0.3, alpha=0.5)
+
+
+def save_figure(fig, out: Path, name: str) -> list[Path]:
+    """Save ``fig`` as ``<out>/figures/<name>.png`` and ``.pdf``; close it; return the paths."""
+    plt = pyplot()
+    fig_dir = Path(out) / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        p = fig_dir / f"{name}.{ext}"
+        tmp = p.with_name(f".{name}.partial.{ext}")
+        fig.savefig(tmp, dpi=300)
+        tmp.replace(p)
+        paths.append(p)
+    plt.close(fig)
+    return paths
