@@ -266,8 +266,8 @@ class ConicSolver:
         if self._solver is not None and pattern == self._pattern:
             self._solver.update(q=sub.c, A=sub.A, b=sub.b)
             sol = self._solver.solve()
-            if str(sol.status) == "Solved":
-                return sol, "Solved", time.perf_counter() - t0
+            if str(sol.status) in ("Solved", "AlmostSolved"):
+                return sol, str(sol.status), time.perf_counter() - t0
             # an updated solver keeps the equilibration of its first problem; when that no
             # longer suits the data, a new solver (fresh equilibration) is the remedy
         self._solver = clarabel.DefaultSolver(sub.P, sub.c, sub.A, sub.b, sub.cones,

@@ -61,16 +61,21 @@ def _iterate(l, st: _State, objective, status, solve_s, build_s) -> Iterate:
 
 
 def _point_from(sol_x, sub: problems.Subproblem, matching: bool, sc) -> Point:
-    """The primal point of a solved subproblem.  The endpoints are equality constraints that
-    an interior-point method meets to ~1e-8 relative; they are set exactly, and the tiny
-    negative values of nonnegative variables are clipped (both moves are ~1e-9 in size)."""
+    """The primal point of a solved subproblem, made exactly feasible for the linear
+    constraints of (P4)/(P6) that an interior-point method meets only to its tolerance
+    (~1e-8 relative): endpoints set exactly, tiny negatives clipped, then tau_nk raised to
+    sum_w eta_nwk and T_n to max(sum_k tau_nk, Delta_n / V_max).  Every move is of the size
+    of the solver's residuals; raising times never lowers the data delivered."""
     x = np.asarray(sol_x)
     ix = sub.idx
     q = x[ix["q"]].copy()
     q[0], q[-1] = sc.q_0, sc.q_F
-    T = np.maximum(x[ix["T"]], 0.0)
     tau = np.maximum(x[ix["tau"]], 0.0)
-    eta = np.maximum(x[ix["eta"]], 0.0) if matching else None
+    eta = None
+    if matching:
+        eta = np.maximum(x[ix["eta"]], 0.0)
+        tau = np.maximum(tau, eta.sum(axis=1))
+    T = np.maximum.reduce([x[ix["T"]], tau.sum(axis=1), segment_lengths(q) / sc.V_max])
     return Point(q, T, tau, eta)
 
 

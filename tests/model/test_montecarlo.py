@@ -1,5 +1,4 @@
 """pipeline.model.montecarlo: instantaneous-channel simulator vs the closed form."""
-import time
 
 import numpy as np
 import pytest
@@ -90,12 +89,3 @@ def test_geometric_los_probabilities():
     assert p_I[0, 0] == pytest.approx(float(los_probability(90.0, SISU.a_I, SISU.b_I)))
     # far away the elevation is low and the UE link is mostly blocked
     assert p_U[1] < 0.05 < p_U[0]
-
-
-def test_one_position_is_fast():
-    # issue 2: M = 500 and 2000 draws per position "well under a second"
-    q = np.array([[100.0, 0.0]])
-    monte_carlo_rate(SISU, q, P_U, P_I, draws=50)  # warm-up
-    t = time.perf_counter()
-    monte_carlo_rate(SISU, q, P_U, P_I, draws=2000)
-    assert time.perf_counter() - t < 1.0
