@@ -569,3 +569,54 @@ def _upgrade(arch: Archive, version: int) -> Archive:
 def read_iterates(path: Path) -> list[Iterate]:
     """The iterates of a complete archive as :class:`Iterate` records, in iteration order."""
     return read_archive(path).records
+
+
+def read_result(path: Path) -> tuple[dict, Result | None]:
+    """The ``case`` metadata and the ``/run/result`` of a complete archive, without decoding
+    the iterates (milliseconds instead of seconds for a 50-iteration case; the runner uses it
+    to summarise cached cases).  ``Result`` is None for a rate archive.  Raises
+    :class:`ArchiveError` like :func:`read_archive` (partial, missing, corrupt, unknown
+    version, missing channel)."""
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    if str(path).endswith(PARTIAL_SUFFIX) or not path.is_file():
+        read_archive(path)  # raises the same one-line error
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh, validate_crcs=True)
+            summary = reader.get_summary()
+            if summary is None:
+                raise _fail(path, "corrupt or truncated archive: no summary section")
+            case = None
+            for rec in reader.iter_metadata():
+                if rec.name == "case":
+                    case = _decode_meta(path, rec)
+            if case is None:
+                raise _fail(path, "not a pipeline archive: metadata record 'case' missing")
+            version = case.get("schema_version")
+            if version not in KNOWN_SCHEMA_VERSIONS:
+                raise _fail(path, f"unknown archive schema version {version!r}; this reader knows "
+                                  f"{', '.join(map(str, KNOWN_SCHEMA_VERSIONS))}")
+            kind = case.get("kind", "sca")
+            counts = {ch.topic: (summary.statistics.channel_message_counts.get(i, 0)
+                                 if summary.statistics else 0)
+                      for i, ch in summary.channels.items()}
+            for topic in REQUIRED_TOPICS.get(kind, ()):
+                if counts.get(topic, 0) == 0:
+                    raise _fail(path, f"missing channel {topic} (archive kind {kind!r})")
+            if kind != "sca":
+                return case, None
+            msgs = [json.loads(m.data) for _s, _c, m in
+                    reader.iter_messages(topics=[TOPIC_RESULT], log_time_order=False)]
+    except ArchiveError:
+        raise
+    except Exception as e:  # mcap, zstd, struct, OS and JSON errors share no narrower base
+        raise _fail(path, f"corrupt or truncated archive ({type(e).__name__}: {e})") from None
+    if len(msgs) != 1:
+        raise _fail(path, f"corrupt archive: {len(msgs)} results, expected 1")
+    try:
+        return case, _result_from_message(msgs[0])
+    except (KeyError, ValueError, TypeError) as e:
+        raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
+                          f"({type(e).__name__}: {e})") from None

@@ -66,3 +66,100 @@ def main(as_json: bool = False, techniques=("no_irs", "general", "matching")) ->
               f"{r['build_s_median']:>9.4f} {r['solve_s_median']:>9.4f} {r['iter_s_median']:>9.4f} "
               f"{r['overhead_fraction']:>9.3f} {r['wall_s']:>8.2f} {r['energy_j']:>10.2f}")
     return 0
+
+
+# ------------------------------------------------------------------ bench --studies
+
+#: issue 6 section 4 targets on the 2-core machine [s]
+TARGET_EMPTY_S = 600.0
+TARGET_FULL_S = 30.0
+
+
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in __import__("os").getloadavg()]
+    except OSError:  # pragma: no cover
+        return None
+
+
+def _timed(cmd: list[str]) -> tuple[float, int, str]:
+    """Run ``cmd``; returns (wall time [s], exit code, last lines of its output)."""
+    import subprocess
+
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    tail = "\n".join((p.stdout + p.stderr).strip().splitlines()[-4:])
+    return wall, p.returncode, tail
+
+
+def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> int:
+    """Time ``python -m pipeline run all`` then ``python -m pipeline report`` in a fresh
+    artifact root ``out`` (default: a new temporary directory, removed afterwards): first from
+    an empty cache, then again from the full cache.  Prints wall times [s] against the issue 6
+    targets (empty <= 600 s, full <= 30 s), the load average before/after (other processes
+    on the machine slow every figure down), and the slowest cases (wall and CPU time [s] from
+    the ``run.json`` of each study).  Measured figures only: the exit code is 0 unless a
+    command failed (1), whatever the times."""
+    import json as _json
+    import shutil
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    tmp = None
+    if out is None:
+        tmp = Path(tempfile.mkdtemp(prefix="pipeline-bench-"))
+        out = tmp / "artifacts"
+    out = Path(out)
+    py = [sys.executable, "-m", "pipeline"]
+    run_cmd = py + ["run", "all", "--out", str(out)] + ([] if jobs is None else ["--jobs", str(jobs)])
+    rep_cmd = py + ["report", "--out", str(out)]
+    rows, rc, slow = [], 0, []
+    try:
+        for cache in ("empty", "full"):
+            load0 = _loadavg()
+            t_run, rc_run, tail_run = _timed(run_cmd)
+            t_rep, rc_rep, tail_rep = _timed(rep_cmd)
+            rows.append({"cache": cache, "run_all_s": t_run, "report_s": t_rep,
+                         "total_s": t_run + t_rep, "run_all_rc": rc_run, "report_rc": rc_rep,
+                         "target_s": TARGET_EMPTY_S if cache == "empty" else TARGET_FULL_S,
+                         "loadavg_before": load0, "loadavg_after": _loadavg()})
+            for name, code, tail in (("run all", rc_run, tail_run), ("report", rc_rep, tail_rep)):
+                if code != 0:
+                    rc = 1
+                    print(f"{name} ({cache} cache) exited {code}:\n{tail}", file=sys.stderr)
+            if cache == "empty":
+                cases = {}
+                for log in sorted(out.glob("*/run.json")):
+                    for c in _json.loads(log.read_text(encoding="utf-8")).get("cases", []):
+                        if c.get("wall_time_s"):
+                            cases[c["case_id"]] = c
+                slow = sorted(cases.values(), key=lambda c: -c["wall_time_s"])
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    cpu_total = sum(c.get("cpu_time_s", 0.0) for c in slow)
+    wall_total = sum(c["wall_time_s"] for c in slow)
+    if as_json:
+        print(_json.dumps({"command": " ".join(run_cmd[2:]) + " ; " + " ".join(rep_cmd[2:]),
+                           "runs": rows, "cases_computed": len(slow),
+                           "case_wall_s_sum": wall_total, "case_cpu_s_sum": cpu_total,
+                           "slowest_cases": [{k: c.get(k) for k in (
+                               "technique", "Q_mbit", "case_id", "wall_time_s", "cpu_time_s",
+                               "iterations", "energy_j")} for c in slow[:8]]}, indent=2))
+        return rc
+    print(f"run all + report ({' '.join(run_cmd[2:])}; {' '.join(rep_cmd[2:])})")
+    print(f"{'cache':<6} {'run all [s]':>11} {'report [s]':>10} {'total [s]':>9} {'target [s]':>10}  load avg before -> after")
+    for r in rows:
+        ok = "ok" if r["total_s"] <= r["target_s"] else "OVER"
+        print(f"{r['cache']:<6} {r['run_all_s']:>11.1f} {r['report_s']:>10.1f} {r['total_s']:>9.1f} "
+              f"{r['target_s']:>10.0f} {ok:<4} {r['loadavg_before']} -> {r['loadavg_after']}")
+    print(f"{len(slow)} cases computed: {wall_total:.0f} s wall, {cpu_total:.0f} s CPU summed over cases")
+    print(f"{'slowest cases':<28} {'wall [s]':>8} {'CPU [s]':>8} {'iter':>5} {'E [J]':>9}")
+    for c in slow[:8]:
+        q = f"Q={c['Q_mbit']:g}" if c["technique"] != "rate_curve" else ""
+        e = f"{c['energy_j']:.1f}" if c.get("energy_j") is not None else "-"
+        print(f"{c['technique'] + ' ' + q:<28} {c['wall_time_s']:>8.1f} {c.get('cpu_time_s', 0.0):>8.1f} "
+              f"{c.get('iterations') or 0:>5} {e:>9}")
+    return rc

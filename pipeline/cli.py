@@ -33,16 +33,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
 
-    r = sub.add_parser("run", help="run a study (a name under studies/ or a path to a .toml)")
-    r.add_argument("study", metavar="STUDY", help="study name (studies/NAME.toml) or path")
+    r = sub.add_parser("run", help="run a study (a name under studies/ or a path to a .toml), "
+                                   "or 'all', then draw its figures")
+    r.add_argument("study", metavar="STUDY", help="study name (studies/NAME.toml), path, or "
+                                                  "'all' (every study, each case once)")
     r.add_argument("--out", type=Path, default=Path("artifacts"),
                    help="artifact root (default: artifacts/)")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a study key with a TOML value, e.g. scenario.P_c=0.05 or "
                         "'sweep.Q_mbit=[20, 100]' (repeatable)")
-    r.add_argument("--force", action="store_true", help="recompute cases already in the cache")
+    r.add_argument("--force", action="store_true",
+                   help="recompute cases already in the cache (and redraw the figures)")
     r.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="parallel cases (default: the runner's choice)")
+                   help="cases in parallel worker processes (default: the number of cores)")
     r.add_argument("--rerun", choices=RERUN_MODES, default="save",
                    help="live view of the SCA iterates: save an .rrd beside each archive "
                         "(default), spawn a viewer, connect to --rerun-url, serve a web "
@@ -73,8 +76,17 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--atol", type=float, default=0.0, metavar="M",
                    help="absolute tolerance (default: 0)")
 
-    b = sub.add_parser("bench", help="time the solver on a reference case")
+    b = sub.add_parser("bench", help="time the solver on a reference case, or (--studies) "
+                                     "'run all' + 'report' from an empty and a full cache")
     b.add_argument("--json", dest="as_json", action="store_true", help="machine-readable output")
+    b.add_argument("--studies", action="store_true",
+                   help="time 'run all' then 'report' in a fresh artifact root, twice (empty "
+                        "cache, full cache); takes minutes")
+    b.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="artifact root for --studies (default: a new temporary directory; "
+                        "must not exist)")
+    b.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="--jobs of 'run all' (default: the number of cores)")
     return p
 
 
@@ -109,32 +121,30 @@ def cmd_run(a) -> int:
     if a.rerun_url is not None and a.rerun != "connect":
         raise UsageError(f"--rerun-url needs --rerun connect (got --rerun {a.rerun})")
     _check_out(a.out)
-    study = load_study(a.study, a.overrides)  # validates everything; writes nothing
-    if study.kind == "rate":
-        return run_rate_study(study, a.out)
-    run_study = _optional("pipeline.runner", "run_study", "running SCA studies")
-    return int(run_study(study, out=a.out, force=a.force, jobs=a.jobs, rerun=a.rerun,
-                         rerun_url=a.rerun_url))
+    if a.study == "all":
+        if a.overrides:
+            raise UsageError("--set applies to one study, not to 'all'")
+        studies = load_all_studies()
+    else:
+        studies = [load_study(a.study, a.overrides)]  # validates everything; writes nothing
+    sweep = importlib.import_module("pipeline.sweep")
+    jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
+    rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
+                               rerun_url=a.rerun_url))
+    if rc not in (0, 1):  # bad input or interrupted: no figures
+        return rc
+    return max(rc, sweep.draw_figures(studies, a.out, redraw=a.force,
+                                      overridden=bool(a.overrides)))
 
 
-def run_rate_study(study, out: Path) -> int:
-    """Fig. 2: compute the curve (pure), then store it and draw the figure."""
-    from .ratecurve import curve_summary, rate_curve, store_curve
-    from .report.fig2 import draw_fig2
+def load_all_studies() -> list:
+    """Every study file under studies/, validated (the first bad one raises ConfigError)."""
+    from .config import STUDIES_DIR, load_study
 
-    curve = rate_curve(study)  # may still raise ConfigError: nothing written yet
-    path = store_curve(curve, out / study.name)
-    figs = draw_fig2(curve, study.scenario.to_dict(), out)
-    s = curve_summary(curve)
-    n = len(curve["uav_x_m"])
-    print(f"{study.name}: {n} positions, Monte Carlo {curve['draws']} draws/position in "
-          f"{curve['monte_carlo_time_s'] / n:.3f} s/position")
-    print(f"  closed form vs Monte Carlo: largest gap {100 * s['max_rel_gap_closed_vs_mc']:.3f} % "
-          f"at x = {s['at_x_m']:g} m ({s['max_gap_in_stderr']:.1f} standard errors at most)")
-    print(f"  E[C^2] exact vs paper: largest gap {100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
-          f"({s['max_abs_gap_exact_vs_paper_moment_mbps'] * 1e6:.0f} bit/s)")
-    print(f"  wrote {path}, " + ", ".join(str(f) for f in figs))
-    return 0
+    paths = sorted(STUDIES_DIR.glob("*.toml"))
+    if not paths:
+        raise UsageError(f"run all: no study files in {STUDIES_DIR}")
+    return [load_study(str(p)) for p in paths]
 
 
 def cmd_list(a) -> int:
@@ -186,6 +196,15 @@ def cmd_diff(a) -> int:
 
 
 def cmd_bench(a) -> int:
+    if a.studies:
+        if a.jobs is not None and a.jobs < 1:
+            raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
+        if a.out is not None and a.out.exists():
+            raise UsageError(f"--out {a.out}: exists; the benchmark needs an empty cache")
+        bench_studies = _optional("pipeline.bench", "bench_studies", "bench --studies")
+        return int(bench_studies(a.out, a.jobs, a.as_json))
+    if a.out is not None or a.jobs is not None:
+        raise UsageError("--out and --jobs apply to bench --studies")
     bench_main = _optional("pipeline.bench", "main", "bench")
     return int(bench_main(a.as_json))
 

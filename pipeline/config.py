@@ -114,7 +114,7 @@ class Study:
     name: str
     title: str = ""
     figure: str = ""
-    kind: str = "sca"  # "sca" (cases = techniques x Q sweep) or "rate" (Fig. 2)
+    kind: str = "sca"  # "sca" (cases = techniques x Q sweep), "rate" (Fig. 2) or "map" (no cases)
     techniques: tuple = ()
     Q_mbit: tuple = ()  # per-UE data constraint, the same for all UEs [Mbit]
     scenario: Scenario = field(default_factory=Scenario)
@@ -141,7 +141,7 @@ _POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "D
 _NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
            "tsp_heuristic_above", "seed"}
 _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
-            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate")}
+            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map")}
 
 
 def _err(src: str, key: str, given: Any, allowed: str) -> ConfigError:
@@ -332,6 +332,12 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     study = Study(**kw)
     if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
+    if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
+        extra = [k for k in ("techniques", "sweep", "rate", "solver") if k in doc]
+        if extra:
+            raise ConfigError(f"{src}: kind = 'map' has no cases; remove "
+                              + ", ".join(f"'{k}'" for k in extra) + " (a map study takes "
+                              "title, figure and [scenario] only)")
     return study
 
 

@@ -1,21 +1,16 @@
 """Fig. 2 study (kind = "rate"): closed-form rate R-hat vs Monte Carlo along a line (SISU).
 
-:func:`rate_curve` is pure (study in, dict out); :func:`store_curve` writes it.  The dict has
-the fields of the ``/rate/curve`` channel of DESIGN.md section 3, so moving the store onto
-MCAP later changes only :func:`store_curve`.
+:func:`rate_curve` is pure (study in, dict out).  The dict has the fields of the
+``/rate/curve`` channel of DESIGN.md section 3; the runner stores it as the study's one MCAP
+archive ``<out>/<study>/rate_curve_<case id>.mcap``.
 """
 from __future__ import annotations
 
-import json
-import os
 import time
-from pathlib import Path
 
 import numpy as np
 
 from .config import ConfigError
-
-CURVE_FILE = "rate_curve.json"
 
 
 def rate_curve(study) -> dict:
@@ -30,12 +25,12 @@ def rate_curve(study) -> dict:
     ``p_I`` and timing.
     """
     from .model.channel import distances, link_gains, los_probability
-    from .model.montecarlo import geometric_los, monte_carlo_rates
+    from .model.montecarlo import monte_carlo_rates
     from .model.rate import rate_general
 
     sc, rc = study.scenario, study.rate
-    x = np.linspace(rc.x_min, rc.x_max, rc.points)
-    q = np.column_stack([x, np.zeros_like(x)])
+    q = uav_positions(study)
+    x = q[:, 0]
     q_U = np.asarray(sc.q_U, float)[:1]
     q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
     d_U = distances(q, q_U, sc.H_A, sc.H_U)
@@ -46,11 +41,7 @@ def rate_curve(study) -> dict:
 
     p_U = float(los_probability(sc.theta_U, sc.a_U, sc.b_U))
     p_I = float(los_probability(sc.theta_I, sc.a_I, sc.b_I))
-    with np.errstate(over="ignore"):
-        pg_U, pg_I = geometric_los(sc, q)
-    if not (np.all((pg_U > 0) & (pg_U <= 1)) and np.all((pg_I > 0) & (pg_I <= 1))):
-        raise ConfigError(f"{study.source}: scenario.a_U/b_U/a_I/b_I give geometric LoS "
-                          f"probabilities outside (0, 1] along the curve; expected (0, 1]")
+    pg_U, pg_I = check_rate_study(study)
     t0 = time.perf_counter()
     mc = monte_carlo_rates(sc, q, {"fixed": (p_U, p_I), "geometric": (pg_U, pg_I)},
                            k=0, draws=rc.draws, seed=rc.seed)
@@ -75,6 +66,27 @@ def rate_curve(study) -> dict:
     }
 
 
+def uav_positions(study) -> np.ndarray:
+    """[points x 2] UAV positions (x, 0) of the curve [m]."""
+    rc = study.rate
+    x = np.linspace(rc.x_min, rc.x_max, rc.points)
+    return np.column_stack([x, np.zeros_like(x)])
+
+
+def check_rate_study(study):
+    """Raise :class:`ConfigError` (bad input, before anything is written) if the scenario
+    gives geometric LoS probabilities outside (0, 1] along the curve; else return them
+    (p_U [points x K], p_I [points x W])."""
+    from .model.montecarlo import geometric_los
+
+    with np.errstate(over="ignore"):
+        pg_U, pg_I = geometric_los(study.scenario, uav_positions(study))
+    if not (np.all((pg_U > 0) & (pg_U <= 1)) and np.all((pg_I > 0) & (pg_I <= 1))):
+        raise ConfigError(f"{study.source}: scenario.a_U/b_U/a_I/b_I give geometric LoS "
+                          f"probabilities outside (0, 1] along the curve; expected (0, 1]")
+    return pg_U, pg_I
+
+
 def curve_summary(curve: dict) -> dict:
     """Largest relative gaps [-]: closed form vs Monte Carlo, and between the E[C^2] options."""
     cf = np.asarray(curve["closed_form_mbps"])
@@ -90,18 +102,3 @@ def curve_summary(curve: dict) -> dict:
         "max_rel_gap_exact_vs_paper_moment": float(np.max(np.abs(cfe - cf) / cf)),
         "max_abs_gap_exact_vs_paper_moment_mbps": float(np.max(np.abs(cfe - cf))),
     }
-
-
-def store_curve(curve: dict, out_dir: Path) -> Path:
-    """Write ``curve`` as JSON to ``out_dir/rate_curve.json`` (temp name, then rename)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / CURVE_FILE
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(curve, indent=1), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
-
-
-def load_curve(out_dir: Path) -> dict:
-    """Read back what :func:`store_curve` wrote."""
-    return json.loads((out_dir / CURVE_FILE).read_text(encoding="utf-8"))

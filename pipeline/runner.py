@@ -1,25 +1,33 @@
-"""Case expansion, content-addressed archive names, and the loop that runs cases (DESIGN.md 1).
+"""Case expansion, content-addressed archive names, and one case's run (DESIGN.md 1).
 
 A study expands into :class:`Case` records (plain, picklable data: techniques x Q sweep for
-``kind = "sca"``, one case for ``kind = "rate"``).  :func:`run_case` runs one case's stage and
-feeds every record to the observers: the MCAP :class:`~pipeline.archive.ArchiveWriter` (the
-record; its errors fail the case) and the Rerun live view (a view; its errors are warnings).
+``kind = "sca"``, one case for ``kind = "rate"``, none for ``kind = "map"``).
+:func:`run_case` runs one case's stage and feeds every record to the observers: the MCAP
+:class:`~pipeline.archive.ArchiveWriter` (the record; its errors fail the case), the Rerun
+live view (a view; its errors are warnings) and the progress bar.
 
 Archive of a case: ``<out>/<study>/<technique>_Q<Q>_<case id>.mcap``.  The case id is the first
 12 hex digits of the sha256 of the canonical JSON of everything that determines the result:
-resolved scenario, technique, Q [Mbit] per UE, solver options, package version.  A finished
-archive is skipped unless ``force``; an interrupted case leaves ``NAME.mcap.partial`` and is
-redone by the next run.  A failing case never stops the sweep; :func:`run_study` returns 1 if
-any case failed (exception, or a Result that is not feasible), 130 on Ctrl-C, 2 on bad input.
-``<out>/<study>/run.json`` records the outcome of every case of the last run.
+resolved scenario, technique, Q [Mbit] per UE, solver options, package version.  So the same
+case in two studies has the same id and file name: a finished archive in this study's folder
+is skipped, one in another study's folder under ``<out>`` is hard-linked here (a copy where
+links are impossible), unless ``force``.  Every ``<out>/<study>/`` thus holds all archives of
+its study.  A case id is claimed (``<out>/.claims/<id>.lock``, flock) before it is computed, so
+two runs at once never compute or write one case twice.  An interrupted case leaves
+``NAME.mcap.partial`` and is redone by the next run.  Sweeps of one or several studies
+(:func:`run_study`, ``run all``) are in :mod:`pipeline.sweep`; they never stop at a failing
+case and return 1 if any case failed (exception, or a Result that is not feasible), 130 on
+Ctrl-C, 2 on bad input.  ``<out>/<study>/run.json`` records the outcome of every case of the
+last run.
 """
 from __future__ import annotations
 
 import hashlib
 import importlib.util
-import json
 import os
+import shutil
 import sys
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -35,6 +43,9 @@ from .stage import Result
 _STAGE_MODULES = {"general": "pipeline.solvers.sca", "matching": "pipeline.solvers.sca",
                   "no_irs": "pipeline.solvers.sca", "low_complexity": "pipeline.solvers.lowcomplexity",
                   "rate_curve": "pipeline.ratecurve"}
+
+#: folder under ``out`` of the per-case claim locks (hidden: not a study)
+CLAIMS_DIR = ".claims"
 
 
 @dataclass(frozen=True)
@@ -87,7 +98,10 @@ def _qtag(q: float) -> str:
 
 
 def expand_study(study: Study) -> list[Case]:
-    """The cases of a study, in run order (technique-major, then Q ascending as given)."""
+    """The cases of a study, in run order (technique-major, then Q as given).  A map study
+    (Fig. 1) has none."""
+    if study.kind == "map":
+        return []
     if study.kind == "rate":
         ident = case_identity("rate_curve", study.scenario, [], study.solver,
                               {"rate": study.rate.to_dict()})
@@ -114,11 +128,23 @@ def check_techniques_built(study: Study) -> None:
             raise ConfigError(f"{study.source or study.name}: technique {t!r} is not built yet{where}")
 
 
+def check_study(study: Study) -> None:
+    """Everything about ``study`` that can be checked before anything is written (raises
+    :class:`ConfigError`): its techniques are built; a rate study's LoS probabilities."""
+    check_techniques_built(study)
+    if study.kind == "rate":
+        from .ratecurve import check_rate_study
+
+        check_rate_study(study)
+
+
 # ---------------------------------------------------------------------------- one case
 
 @dataclass
 class Outcome:
-    """What happened to one case.  ``status``: ok | skipped | failed | infeasible | busy."""
+    """What happened to one case.  ``status``: ok | skipped (archived in this study's folder)
+    | linked (archived in another study's folder, hard-linked here) | failed | infeasible |
+    busy (another process holds the claim and we did not wait)."""
 
     case_id: str
     technique: str
@@ -128,7 +154,8 @@ class Outcome:
     message: str = ""
     energy_j: float | None = None
     iterations: int | None = None
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0  # computing the case [s]; 0 when reused
+    cpu_time_s: float = 0.0  # CPU time of the computing process for the case [s]
 
     @property
     def failed(self) -> bool:
@@ -145,41 +172,157 @@ def _stage_records(case: Case):
     return solvers.stage(case.technique, case.scenario, case.Q_vector, case.solver)
 
 
-def _summarise_existing(case: Case, path: Path) -> Outcome:
+def _summarise_existing(case: Case, path: Path, status: str = "skipped",
+                        message: str = "archived") -> Outcome:
+    """Outcome of a case whose finished archive is ``path`` (reads its result only)."""
     base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
                 archive=str(path))
     try:
-        arch = _archive.read_archive(path)
+        _meta, res = _archive.read_result(path)
     except _archive.ArchiveError as e:
         return Outcome(**base, status="failed", message=str(e))
-    res = arch.result
     if res is None:  # rate curve
-        return Outcome(**base, status="skipped", message="archived")
-    return Outcome(**base, status="skipped" if res.feasible else "infeasible",
-                   message=f"archived ({res.status})", energy_j=res.energy_j,
+        return Outcome(**base, status=status, message=message)
+    return Outcome(**base, status=status if res.feasible else "infeasible",
+                   message=f"{message} ({res.status})", energy_j=res.energy_j,
                    iterations=res.iterations)
 
 
-def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
-             log=print) -> Outcome:
-    """Run one case into its archive unless a finished archive exists (and not ``force``).
+# ------------------------------------------------------------- reuse across study folders
 
-    ``live`` is a :class:`pipeline.live.LiveSession` or None.  KeyboardInterrupt propagates
+def find_archived(case: Case, out: Path) -> Path | None:
+    """A finished archive of ``case`` (same case id, hence same file name) in this study's
+    folder, else in any other study folder under ``out``; None if there is none."""
+    own = case.path(out)
+    if own.is_file():
+        return own
+    out = Path(out)
+    if not out.is_dir():
+        return None
+    for d in sorted(out.iterdir()):
+        if d.name.startswith(".") or d.name == case.study or not d.is_dir():
+            continue
+        p = d / case.filename
+        if p.is_file():
+            return p
+    return None
+
+
+def link_archive(src: Path, dst: Path) -> str:
+    """Make ``dst`` the same finished archive as ``src``: a hard link, or a copy where links
+    are not possible (another file system); atomic (temp name, then rename), so ``dst`` is
+    always absent or complete.  An ``.rrd`` view beside ``src`` comes along.  Returns
+    ``"link"``, ``"copy"`` or ``"same"`` (``dst`` already is ``src``)."""
+    src, dst = Path(src), Path(dst)
+    how = "same"
+    for s, d in ((src, dst), (src.with_suffix(".rrd"), dst.with_suffix(".rrd"))):
+        if not s.is_file():
+            continue
+        if d.exists() and os.path.samefile(s, d):
+            continue
+        d.parent.mkdir(parents=True, exist_ok=True)
+        tmp = d.with_name(f".{d.name}.{os.getpid()}.{threading.get_ident()}.link")
+        try:
+            os.link(s, tmp)
+            h = "link"
+        except OSError:
+            shutil.copy2(s, tmp)
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            h = "copy"
+        os.replace(tmp, d)
+        if s == src:
+            how = h
+    return how
+
+
+def _reuse(case: Case, out: Path) -> Outcome | None:
+    """The outcome of ``case`` if a finished archive exists (here: skipped; in another study
+    folder: linked here), else None."""
+    src = find_archived(case, out)
+    if src is None:
+        return None
+    own = case.path(out)
+    if src == own:
+        return _summarise_existing(case, own)
+    how = link_archive(src, own)
+    return _summarise_existing(case, own, status="linked",
+                               message=f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}")
+
+
+class _Claim:
+    """Exclusive claim of one case id under ``out`` (``<out>/.claims/<case id>.lock``, an
+    ``flock``): whoever holds it computes the case; the kernel releases it when the holder
+    dies, even by SIGKILL.  Lock files are never deleted (deleting one that another process
+    waits on would let a third process claim a fresh file)."""
+
+    def __init__(self, out: Path, case_id_: str, wait: bool):
+        import fcntl
+
+        d = Path(out) / CLAIMS_DIR
+        d.mkdir(parents=True, exist_ok=True)
+        self.fd = os.open(d / f"{case_id_}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            os.close(self.fd)
+            raise _archive.ArchiveBusy(f"case {case_id_}: another process is computing it") from None
+
+    def release(self) -> None:
+        os.close(self.fd)  # closing drops the flock
+
+
+def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
+             log=print, progress=None, wait: bool = True) -> Outcome:
+    """Run one case into its archive ``case.path(out)``, unless a finished archive of the
+    same case id exists (and not ``force``): in this study's folder (``skipped``) or in
+    another study's folder under ``out`` (hard-linked here, ``linked``).
+
+    Concurrency: the case id is claimed first (:class:`_Claim`).  If another process holds
+    the claim, ``wait=False`` returns status ``busy`` at once; ``wait=True`` blocks until the
+    other process is done and then reuses its archive (or computes the case if it failed).
+    ``live`` is a :class:`pipeline.live.LiveSession` or None; ``progress`` an extra observer
+    (:class:`pipeline.progress.ProgressObserver`) or None.  KeyboardInterrupt propagates
     after the writer is closed (the ``.partial`` stays); any other exception fails the case.
     """
     path = case.path(out)
-    if path.exists() and not force:
-        return _summarise_existing(case, path)
+    if not force:
+        o = _reuse(case, out)
+        if o is not None:
+            return o
     base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
                 archive=str(path))
-    t0 = time.perf_counter()
+    try:
+        claim = _Claim(out, case.case_id, wait=False)
+    except _archive.ArchiveBusy as e:
+        if not wait:
+            return Outcome(**base, status="busy", message=str(e))
+        claim = _Claim(out, case.case_id, wait=True)
+        o = _reuse(case, out)  # what the other process made (fresh, even under --force)
+        if o is not None:
+            claim.release()
+            return o
+    try:
+        if not force:  # finished by another process between our look and our claim
+            o = _reuse(case, out)
+            if o is not None:
+                return o
+        return _compute(case, out, path, base, live, argv, log, progress)
+    finally:
+        claim.release()
+
+
+def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         writer = _archive.ArchiveWriter(path, case.meta(), case.scenario.to_dict(),
                                         _archive.provenance(argv), kind=case.kind)
     except _archive.ArchiveBusy as e:
         return Outcome(**base, status="busy", message=str(e))
     viewer = live.observer(case, path) if live is not None else None
-    observers = [writer] + ([viewer] if viewer is not None else [])
+    observers = [writer] + [o for o in (viewer, progress) if o is not None]
+    if progress is not None:
+        progress.on_start()
     result = None
     iterations = 0
     try:
@@ -211,38 +354,21 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
         tb = traceback.format_exception_only(type(e), e)[-1].strip()
         log(f"    case {case.case_id} failed at iteration {iterations}: {tb}", file=sys.stderr)
         return Outcome(**base, status="failed", message=tb, iterations=iterations,
-                       wall_time_s=time.perf_counter() - t0)
+                       wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
     if viewer is not None:
         viewer.finish()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if result is None:
-        return Outcome(**base, status="ok", wall_time_s=wall)
+        return Outcome(**base, status="ok", wall_time_s=wall, cpu_time_s=cpu)
     return Outcome(**base, status="ok" if result.feasible else "infeasible",
                    message=result.status, energy_j=float(result.energy_j),
-                   iterations=int(result.iterations), wall_time_s=wall)
+                   iterations=int(result.iterations), wall_time_s=wall, cpu_time_s=cpu)
 
 
 # ---------------------------------------------------------------------------- a study
 
-def _write_run_log(folder: Path, study: Study, outcomes: list[Outcome], interrupted: bool) -> None:
-    folder.mkdir(parents=True, exist_ok=True)
-    doc = {"study": study.name, "source": study.source, "interrupted": interrupted,
-           "cases": [o.__dict__ for o in outcomes]}
-    tmp = folder / "run.json.partial"
-    tmp.write_text(json.dumps(_archive._plain(doc), indent=1), encoding="utf-8")
-    os.replace(tmp, folder / "run.json")
-
-
-def _fmt(o: Outcome) -> str:
-    e = f"E = {o.energy_j:.6g} J" if o.energy_j is not None else ""
-    it = f"{o.iterations} it" if o.iterations is not None else ""
-    extra = ", ".join(x for x in (e, it, f"{o.wall_time_s:.2f} s" if o.status != "skipped" else "",
-                                  o.message) if x)
-    return f"{o.status:<10} {extra}"
-
-
 def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = None,
-              rerun: str = "save", rerun_url: str | None = None) -> int:
+              rerun: str = "save", rerun_url: str | None = None, progress_stream=None) -> int:
     """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
     0 all cases fine, 1 some case failed, 2 bad input, 130 interrupted (Ctrl-C).
 
@@ -251,96 +377,16 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
     ``jobs``: worker processes (None or 1: one case after another in this process).  With
     ``serve``, the server is started here and the workers connect to it.
     """
-    out = Path(out)
-    try:
-        check_techniques_built(study)
-        cases = expand_study(study)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    live = None
-    if rerun != "off":
-        from .live import LiveSession
+    from .sweep import run_studies
 
-        try:
-            live = LiveSession(rerun, rerun_url)
-        except ValueError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-    folder = out / study.name
-    outcomes: list[Outcome] = []
-    interrupted = False
-    jobs = 1 if jobs is None else max(int(jobs), 1)
-    print(f"study {study.name}: {len(cases)} cases -> {folder}" + (f" ({jobs} jobs)" if jobs > 1 else ""))
-    try:
-        if jobs > 1 and len(cases) > 1:
-            outcomes = _run_parallel(cases, out, force, jobs, live)
-        else:
-            for i, case in enumerate(cases, 1):
-                label = f"[{i}/{len(cases)}] {case.technique} Q={_qtag(case.Q_mbit)} {case.case_id}"
-                print(f"{label} ...", flush=True)
-                o = run_case(case, out, force=force, live=live)
-                outcomes.append(o)
-                print(f"{label} {_fmt(o)}", flush=True)
-    except KeyboardInterrupt:
-        interrupted = True
-        print(f"interrupted: finished cases are archived; the current one is left as .partial "
-              f"and is redone by the next run", file=sys.stderr)
-    finally:
-        if live is not None:
-            live.close()
-        _write_run_log(folder, study, outcomes, interrupted)
-    failed = [o for o in outcomes if o.failed or o.status == "busy"]
-    for o in failed:
-        print(f"FAILED {o.technique} Q={_qtag(o.Q_mbit)} {o.case_id}: {o.status}: {o.message}",
-              file=sys.stderr)
-    if interrupted:
-        return 130
-    return 1 if failed else 0
-
-
-def _worker(case: Case, out: Path, force: bool, mode: str, url: str | None) -> Outcome:
-    live = None
-    if mode != "off":
-        from .live import LiveSession
-
-        live = LiveSession(mode, url)
-    return run_case(case, out, force=force, live=live)
-
-
-def _run_parallel(cases: list[Case], out: Path, force: bool, jobs: int, live) -> list[Outcome]:
-    """Cases in ``jobs`` worker processes; outcomes in case order.  Each case's archive is
-    claimed by its writer's lock, so concurrent runs never write one file twice."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    mode, url = ("off", None) if live is None else (live.mode, live.url)
-    if mode == "serve":
-        live._start_server()
-        mode, url = "connect", f"rerun+http://127.0.0.1:{live.grpc_port}/proxy"
-    results: dict[int, Outcome] = {}
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(_worker, c, out, force, mode, url): i for i, c in enumerate(cases)}
-        try:
-            for n, fut in enumerate(as_completed(futs), 1):
-                i = futs[fut]
-                c = cases[i]
-                try:
-                    o = fut.result()
-                except Exception as e:  # a worker that died (e.g. killed) fails its case only
-                    o = Outcome(c.case_id, c.technique, c.Q_mbit, str(c.path(out)), "failed",
-                                f"worker process failed: {type(e).__name__}: {e}")
-                results[i] = o
-                print(f"[{n}/{len(cases)}] {c.technique} Q={_qtag(c.Q_mbit)} {c.case_id} {_fmt(o)}",
-                      flush=True)
-        except KeyboardInterrupt:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
-    return [results[i] for i in sorted(results)]
+    return run_studies([study], out, force, jobs, rerun, rerun_url, progress_stream)
 
 
 def list_studies(out: Path) -> int:
-    """Print every study (from ``studies/*.toml`` and from ``out``), its case count and how
-    many of its cases are archived (complete) or partial.  Returns 0, or 2 if a study file is
+    """Print every study (from ``studies/*.toml`` and from ``out``), its case count, how
+    many of its cases are archived (complete, in its folder) or partial, and how many more
+    are archived in another study's folder (``elsewhere``: reused by the next run, not
+    recomputed).  Returns 0, or 2 if a study file is
     invalid (reported, the listing goes on)."""
     from .config import STUDIES_DIR, load_study
 
@@ -359,14 +405,15 @@ def list_studies(out: Path) -> int:
         cases = expand_study(study)
         done = sum(c.path(out).is_file() for c in cases)
         part = sum(_archive.partial_path(c.path(out)).is_file() for c in cases)
-        rows.append((study.name, study.kind, len(cases), done, part, study.title))
+        other = sum(not c.path(out).is_file() and find_archived(c, out) is not None for c in cases)
+        rows.append((study.name, study.kind, len(cases), done, part, other, study.title))
     if out.is_dir():
         for d in sorted(p for p in out.iterdir() if p.is_dir() and p.name not in seen):
             done = len(list(d.glob("*.mcap")))
             part = len(list(d.glob("*.mcap" + _archive.PARTIAL_SUFFIX)))
-            if done or part:
-                rows.append((d.name, "?", None, done, part, "(no study file)"))
-    print(f"{'study':<16} {'kind':<5} {'cases':>5} {'archived':>8} {'partial':>7}  title")
-    for name, kind, n, done, part, title in rows:
-        print(f"{name:<16} {kind:<5} {'-' if n is None else n:>5} {done:>8} {part:>7}  {title}")
+            if (done or part) and not d.name.startswith("."):
+                rows.append((d.name, "?", None, done, part, "-", "(no study file)"))
+    print(f"{'study':<16} {'kind':<5} {'cases':>5} {'archived':>8} {'partial':>7} {'elsewhere':>9}  title")
+    for name, kind, n, done, part, other, title in rows:
+        print(f"{name:<16} {kind:<5} {'-' if n is None else n:>5} {done:>8} {part:>7} {other:>9}  {title}")
     return rc

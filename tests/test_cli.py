@@ -62,12 +62,13 @@ def test_list_shows_the_studies(tmp_path):
 
 
 def test_run_fig2_small(tmp_path):
-    # the whole Fig. 2 path on a coarse grid: curve stored, figure drawn
+    # the whole Fig. 2 path on a coarse grid: curve archived (MCAP, via the runner), figure drawn
     out = tmp_path / "out"
     r = _run("run", "fig2", "--out", str(out), "--set", "rate.points=3",
              "--set", "rate.draws=200")
     assert r.returncode == 0, r.stderr
-    assert (out / "fig2" / "rate_curve.json").is_file()
+    assert len(list((out / "fig2").glob("rate_curve_*.mcap"))) == 1
+    assert not (out / "fig2" / "rate_curve.json").exists()
     for ext in ("png", "pdf"):
         assert (out / "figures" / f"fig2.{ext}").stat().st_size > 1000
     assert "largest gap" in r.stdout

@@ -78,6 +78,7 @@ def test_case_only_in_one_folder(tmp_path, monkeypatch, capsys):
 
 def test_unusable_inputs_exit_2(tmp_path, monkeypatch, capsys):
     a = _run(monkeypatch, tmp_path / "a")
+    capsys.readouterr()  # the run's own output (progress on stderr) is not diff's
     one = next(a.glob("*.mcap"))
     assert D.main(tmp_path / "nope", a, 1e-9, 0.0) == 2
     assert D.main(one, a, 1e-9, 0.0) == 2  # archive vs folder

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import load_study
-from pipeline.ratecurve import curve_summary, load_curve, rate_curve, store_curve
+from pipeline.ratecurve import curve_summary, rate_curve
 
 FIELDS = ("uav_x_m", "closed_form_mbps", "closed_form_exact_moment_mbps", "monte_carlo_mbps",
           "monte_carlo_stderr_mbps")  # DESIGN.md section 3, /rate/curve
@@ -40,13 +40,18 @@ def test_curve_is_deterministic(curve):
         assert again[f] == curve[f]
 
 
-def test_store_round_trips_bit_exact(tmp_path, curve):
-    path = store_curve(curve, tmp_path / "fig2")
-    assert path.name == "rate_curve.json" and not list(tmp_path.glob("**/*.partial"))
-    back = load_curve(tmp_path / "fig2")
+def test_runner_stores_the_curve_bit_exact_on_mcap(tmp_path, curve):
+    # Fig. 2 goes through the runner like every study: one archive on /rate/curve
+    from pipeline import archive as A
+    from pipeline.runner import run_study
+
+    assert run_study(load_study("fig2", ["rate.points=3", "rate.draws=400"]), tmp_path,
+                     rerun="off") == 0
+    (path,) = (tmp_path / "fig2").glob("rate_curve_*.mcap")
+    assert not list(tmp_path.glob("fig2/*.partial")) and not list(tmp_path.glob("**/*.json.partial"))
+    back = A.read_archive(path)
     for f in FIELDS:
-        assert back[f] == curve[f]  # JSON floats are repr'd: exact
-    json.loads(path.read_text())  # plain JSON (no NaN)
+        assert back.rate_curve[f].tolist() == curve[f]  # repr'd floats: exact
 
 
 def test_summary(curve):

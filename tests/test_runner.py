@@ -187,3 +187,203 @@ def test_rate_study_is_one_archive_on_the_rate_channel(tmp_path):
     assert arch.case["kind"] == "rate" and arch.result is None
     assert list(arch.rate_curve["uav_x_m"]) == [0.0, 125.0, 250.0, 375.0, 500.0]
     assert (arch.rate_curve["closed_form_mbps"] > 0).all() and arch.rate_info["draws"] == 50
+
+
+# ------------------------------------------------------------------ issue 6 section 2
+
+from pipeline import sweep as S  # noqa: E402
+from pipeline.progress import Progress, ProgressObserver  # noqa: E402
+
+
+@pytest.fixture
+def counting(fake, monkeypatch):
+    """The fake stage, counting the cases it computes (in this process) by (technique, Q)."""
+    calls = []
+
+    def stage(technique, sc, Q, options):
+        calls.append((technique, float(Q[0])))
+        return fake_stage(technique, sc, Q, options)
+    monkeypatch.setattr(solvers, "stage", stage)
+    return calls
+
+
+def test_same_case_in_another_study_is_linked_not_recomputed(tmp_path, counting):
+    assert R.run_study(demo_study(("matching",), (1.0, 2.0), name="a"), tmp_path, rerun="off") == 0
+    assert R.run_study(demo_study(("matching",), (2.0, 3.0), name="b"), tmp_path, rerun="off") == 0
+    assert counting == [("matching", 1.0), ("matching", 2.0), ("matching", 3.0)]  # Q=2 once
+    (a2,) = (tmp_path / "a").glob("matching_Q2_*.mcap")
+    b2 = tmp_path / "b" / a2.name
+    assert os.path.samefile(a2, b2)  # a hard link: the same file in both study folders
+    assert len(list((tmp_path / "b").glob("*.mcap"))) == 2  # b's folder holds all its cases
+    log = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert [c["status"] for c in log["cases"]] == ["linked", "ok"]
+    assert log["cases"][0]["energy_j"] == A.read_archive(a2).result.energy_j
+    assert "from a" in log["cases"][0]["message"]
+    # a third run of b recomputes nothing and says "skipped" for both
+    assert R.run_study(demo_study(("matching",), (2.0, 3.0), name="b"), tmp_path, rerun="off") == 0
+    assert len(counting) == 3
+    log = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert [c["status"] for c in log["cases"]] == ["skipped", "skipped"]
+
+
+def test_link_falls_back_to_an_atomic_copy(tmp_path, monkeypatch):
+    src = tmp_path / "a" / "x.mcap"
+    src.parent.mkdir()
+    src.write_bytes(b"archive bytes")
+
+    def no_link(*a, **k):
+        raise OSError(18, "Invalid cross-device link")
+    monkeypatch.setattr(os, "link", no_link)
+    dst = tmp_path / "b" / "x.mcap"
+    assert R.link_archive(src, dst) == "copy"
+    assert dst.read_bytes() == b"archive bytes" and not os.path.samefile(src, dst)
+    assert sorted(p.name for p in dst.parent.iterdir()) == ["x.mcap"]  # no temp file left
+
+
+def test_run_all_plan_is_distinct_cases_longest_first(fake):
+    a = demo_study(("general", "matching"), (1.0, 50.0), name="a")
+    b = demo_study(("matching",), (50.0, 200.0), name="b")
+    per_study, work = S.plan([a, b], parallel=True)
+    assert [len(per_study[n]) for n in ("a", "b")] == [4, 2]
+    order = [(w.case.technique, w.case.Q_mbit) for w in work]
+    # 5 distinct cases (matching Q=50 is shared), most expensive first (a matching case
+    # costs ~9x a general one at the same Q)
+    assert order == [("matching", 200.0), ("matching", 50.0), ("matching", 1.0),
+                     ("general", 50.0), ("general", 1.0)]
+    shared = work[1]
+    assert shared.case.study == "a" and [x.study for x in shared.aliases] == ["b"]
+    costs = [S.estimated_cost_s(w.case) for w in work]
+    assert costs == sorted(costs, reverse=True)
+    # one after another: study order (a's cases as listed, then b's new one)
+    _, serial = S.plan([a, b], parallel=False)
+    assert [(w.case.study, w.case.technique, w.case.Q_mbit) for w in serial] == [
+        ("a", "general", 1.0), ("a", "general", 50.0), ("a", "matching", 1.0),
+        ("a", "matching", 50.0), ("b", "matching", 200.0)]
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_run_all_computes_each_case_once_and_fills_every_folder(tmp_path, fake, jobs, capsys):
+    a = demo_study(("matching", "general"), (1.0, 2.0), name="a")
+    b = demo_study(("matching",), (2.0, 3.0), name="b")
+    assert S.run_studies([a, b], tmp_path, jobs=jobs, rerun="off") == 0
+    logs = {n: json.loads((tmp_path / n / "run.json").read_text())["cases"] for n in "ab"}
+    statuses = [c["status"] for n in "ab" for c in logs[n]]
+    assert statuses.count("ok") == 5 and statuses.count("linked") == 1  # 6 cases, 5 distinct
+    for n, cases in logs.items():
+        for c in cases:
+            assert Path(c["archive"]).parent == tmp_path / n and Path(c["archive"]).is_file()
+    shared = [c for c in logs["b"] if c["Q_mbit"] == 2.0][0]
+    assert shared["status"] == "linked"
+    assert os.path.samefile(shared["archive"], tmp_path / "a" / Path(shared["archive"]).name)
+    out = capsys.readouterr().out
+    assert "2 studies: 6 cases, 5 distinct" in out and "(also b)" in out
+    # --force: each distinct case recomputed once, and b's link follows the new archive
+    assert S.run_studies([a, b], tmp_path, jobs=jobs, force=True, rerun="off") == 0
+    logs = {n: json.loads((tmp_path / n / "run.json").read_text())["cases"] for n in "ab"}
+    assert [c["status"] for n in "ab" for c in logs[n]].count("ok") == 5
+    shared = [c for c in logs["b"] if c["Q_mbit"] == 2.0][0]
+    assert os.path.samefile(shared["archive"], tmp_path / "a" / Path(shared["archive"]).name)
+
+
+def test_a_failing_case_is_reported_for_every_study_that_has_it(tmp_path, fake, monkeypatch, capsys):
+    monkeypatch.setenv("PIPELINE_FAKE_FAIL_Q", "2.0")
+    a = demo_study(("matching",), (1.0, 2.0), name="a")
+    b = demo_study(("matching",), (2.0,), name="b")
+    assert S.run_studies([a, b], tmp_path, rerun="off") == 1
+    assert [c["status"] for c in json.loads((tmp_path / "b" / "run.json").read_text())["cases"]] == ["failed"]
+    err = capsys.readouterr().err
+    assert "FAILED matching Q=2" in err and "(a, b)" in err
+    assert len(list((tmp_path / "a").glob("*.mcap"))) == 1  # the sweep went on
+
+
+def test_progress_observer_feeds_the_bar(tmp_path, fake):
+    import io
+
+    st = demo_study(("matching",), (1.0, 2.0), name="fig7")
+    log = io.StringIO()
+    assert R.run_study(st, tmp_path, rerun="off", progress_stream=log) == 0
+    lines = log.getvalue().splitlines()
+    q1 = [l for l in lines if "matching Q=1 " in l]
+    # not a TTY: one line per event; the iterates of the fake stage: 0..6, E = 150 * sum(T) - 1e-3 i
+    assert q1[0].startswith("fig7 0/2: matching Q=1 ") and q1[0].endswith(": started")
+    iters = [l for l in q1 if " it " in l and "(result)" not in l]
+    assert [int(l.split(" it ")[1].split()[0]) for l in iters] == list(range(7))
+    arch = A.read_archive(next((tmp_path / "fig7").glob("matching_Q1_*.mcap")))
+    assert iters[-1].endswith(f"E={arch.records[-1].energy_j:.1f} J")
+    assert lines[-1].startswith("fig7 2/2: matching Q=2 ") and lines[-1].endswith(": done")
+    # a cached case produces no progress line (its result line on stdout says it all)
+    log2 = io.StringIO()
+    assert R.run_study(st, tmp_path, rerun="off", progress_stream=log2) == 0
+    assert log2.getvalue() == ""
+
+
+def test_progress_bar_on_a_tty_redraws_one_line():
+    import io
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+    s, out = Tty(), io.StringIO()
+    p = Progress({"fig3": [("id1", "matching Q=10"), ("id2", "matching Q=300")],
+                  "fig7": [("id1", "matching Q=10"), ("id3", "general Q=10")]},
+                 stream=s, out=out, width=200)
+    assert p.tty
+    obs = ProgressObserver("id2", p.event)
+    obs.on_start()
+    obs.on_iterate(type("It", (), {"iteration": 14, "energy_j": 3401.25})())
+    p.event(("done", "id1"))
+    assert p.counts("fig3") == (1, 2) and p.counts("fig7") == (1, 2)  # a shared case
+    p.result_line("[1/3] matching Q=10 id1 ok")
+    p.close()
+    text = s.getvalue()
+    assert "\n" not in text[:-1] and text.count("\r") >= 3  # redrawn in place, newline at close
+    last = text.rsplit("\r", 1)[-1]
+    assert last.startswith("fig3 [###---] 1/2  fig7 [###---] 1/2  matching Q=300 it 14 E=3401.2 J")
+    assert out.getvalue() == "[1/3] matching Q=10 id1 ok\n"
+
+
+CONCURRENT = """
+import sys
+from pathlib import Path
+from pipeline.testing import demo_study, install_fake_stage
+from pipeline.runner import run_study
+install_fake_stage()
+name, jobs = sys.argv[2], int(sys.argv[3])
+sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0), name=name), Path(sys.argv[1]),
+                   jobs=jobs, rerun="off"))
+"""
+
+
+@pytest.mark.parametrize("names,jobs", [(("demo", "demo"), (1, 2)), (("a", "b"), (2, 1))])
+def test_two_concurrent_runs_compute_each_case_once(tmp_path, names, jobs):
+    # two real processes at once, the same study (or two studies with the same cases)
+    script = tmp_path / "driver.py"
+    script.write_text(CONCURRENT)
+    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.05", PIPELINE_FAKE_ITERATIONS="8")
+    out = tmp_path / "out"
+    procs = [subprocess.Popen([sys.executable, str(script), str(out), n, str(j)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for n, j in zip(names, jobs)]
+    res = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], res
+    stdout = "".join(o for o, _ in res)
+    computed = [l for l in stdout.splitlines() if l.startswith("[") and " ok " in l]
+    assert len(computed) == 3, stdout  # 3 distinct cases, each computed by one process
+    for n in set(names):
+        files = sorted((out / n).glob("*.mcap"))
+        assert len(files) == 3 and not list((out / n).glob("*.partial"))
+        for f in files:
+            arch = A.read_archive(f)  # complete, not corrupt
+            assert len(arch.records) == 9 and arch.result.converged
+    if names[0] != names[1]:
+        for f in (out / "a").glob("*.mcap"):
+            assert os.path.samefile(f, out / "b" / f.name)
+
+
+def test_map_study_has_no_cases(tmp_path):
+    st = study_from_dict({"kind": "map", "title": "deployment"}, "fig1", "fig1.toml")
+    assert R.expand_study(st) == []
+    assert S.run_studies([st], tmp_path, rerun="off") == 0
+    assert not (tmp_path / "fig1").exists()  # nothing to archive
+    with pytest.raises(ConfigError, match=r"fig1.toml: kind = 'map' has no cases; remove 'techniques'"):
+        study_from_dict({"kind": "map", "techniques": ["general"]}, "fig1", "fig1.toml")

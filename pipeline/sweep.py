@@ -1,0 +1,400 @@
+"""Sweeps: the cases of one or more studies, each distinct case computed once (``run all``).
+
+:func:`run_studies` plans the work (:func:`plan`: one item per distinct case id, the first
+study that has it computes it, the others get a hard link), runs it one case after another or
+in ``jobs`` worker processes (longest first, :func:`estimated_cost_s`), shows a progress bar
+per study (:mod:`pipeline.progress`, fed by an observer of every Iterate) and writes
+``<out>/<study>/run.json`` for each study.  One case is :func:`pipeline.runner.run_case`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import archive as _archive
+from .config import ConfigError, Study
+from .runner import Case, Outcome, _qtag, check_study, expand_study, link_archive, run_case
+
+
+# ---------------------------------------------------------------------------- sweeps
+
+def _write_run_log(folder: Path, study: Study, outcomes: list[Outcome], interrupted: bool) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    doc = {"study": study.name, "source": study.source, "interrupted": interrupted,
+           "cases": [o.__dict__ for o in outcomes]}
+    tmp = folder / f"run.json.{os.getpid()}.partial"
+    tmp.write_text(json.dumps(_archive._plain(doc), indent=1), encoding="utf-8")
+    os.replace(tmp, folder / "run.json")
+
+
+def _fmt(o: Outcome) -> str:
+    e = f"E = {o.energy_j:.6g} J" if o.energy_j is not None else ""
+    it = f"{o.iterations} it" if o.iterations is not None else ""
+    timed = o.status in ("ok", "failed", "infeasible") and o.wall_time_s
+    extra = ", ".join(x for x in (e, it, f"{o.wall_time_s:.2f} s" if timed else "",
+                                  o.message) if x)
+    return f"{o.status:<10} {extra}"
+
+
+#: rough cost of a case relative to its data constraint, cost ~ w * (10 + Q[Mbit]) [s]
+#: (measured on the default scenario, N = 328: matching 30 s at Q = 100, 50 s at 200;
+#: no IRS 11 s at 100; general 3 s at 100).  Only the order matters: longest first.
+_COST_WEIGHT = {"matching": 0.27, "no_irs": 0.1, "general": 0.03, "low_complexity": 0.005,
+                "rate_curve": 0.5}
+
+
+def estimated_cost_s(case: Case) -> float:
+    """Estimated wall time of a case [s] (for scheduling, longest first)."""
+    return _COST_WEIGHT.get(case.technique, 0.1) * (10.0 + case.Q_mbit)
+
+
+@dataclass
+class _Work:
+    """One distinct case id: ``case`` is computed (in the first study that has it), each of
+    ``aliases`` (the same case id in other studies) is linked to its archive."""
+
+    case: Case
+    aliases: list = field(default_factory=list)
+
+
+def plan(studies: list[Study], parallel: bool) -> tuple[dict, list[_Work]]:
+    """The cases of each study (name -> cases, study order) and the distinct work items:
+    study order when run one after another, longest first (estimated) when ``parallel``."""
+    per_study: dict[str, list[Case]] = {}
+    work: dict[str, _Work] = {}
+    for st in studies:
+        cases = []
+        for c in expand_study(st):
+            if any(x.case_id == c.case_id for x in cases):
+                continue  # a Q listed twice
+            cases.append(c)
+            if c.case_id in work:
+                work[c.case_id].aliases.append(c)
+            else:
+                work[c.case_id] = _Work(c)
+        per_study[st.name] = cases
+    items = list(work.values())
+    if parallel:
+        items.sort(key=lambda w: -estimated_cost_s(w.case))  # stable: ties keep study order
+    return per_study, items
+
+
+def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Outcome:
+    """Outcome of ``alias`` once its primary case is done: hard-link the primary's archive
+    into the alias's study folder (re-link after a recompute under ``force``)."""
+    dst = alias.path(out)
+    src = Path(primary.archive)
+    if primary.status in ("failed", "busy") or not src.is_file():
+        return Outcome(alias.case_id, alias.technique, alias.Q_mbit, str(dst), primary.status,
+                       primary.message)
+    if dst.is_file() and (os.path.samefile(src, dst) or not force):
+        status, msg = "skipped", "archived"
+    else:
+        how = link_archive(src, dst)
+        status, msg = "linked", f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}"
+    if primary.status == "infeasible":
+        status = "infeasible"
+    return Outcome(alias.case_id, alias.technique, alias.Q_mbit, str(dst), status, msg,
+                   primary.energy_j, primary.iterations, 0.0)
+
+
+def _label(c: Case) -> str:
+    return c.technique if c.kind != "sca" else f"{c.technique} Q={_qtag(c.Q_mbit)}"
+
+
+def default_jobs() -> int:
+    """Worker processes when --jobs is not given: the cores this process may use."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int | None = None,
+                rerun: str = "save", rerun_url: str | None = None, progress_stream=None) -> int:
+    """Run the cases of several studies, each distinct case id once (``run all``).
+
+    Each case is computed in the first study that has it and hard-linked into the others, so
+    every ``<out>/<study>/`` holds all archives of its study; a case archived anywhere under
+    ``out`` is reused, not recomputed, unless ``force``.  With ``jobs`` > 1 the longest cases
+    (estimated) start first.  A progress bar per study goes to ``progress_stream`` (stderr).
+    Returns 0, 1 (some case failed), 2 (bad input: nothing written) or 130 (Ctrl-C).
+    """
+    from .progress import Progress
+
+    out = Path(out)
+    jobs = 1 if jobs is None else max(int(jobs), 1)
+    try:
+        for st in studies:
+            check_study(st)
+        per_study, work = plan(studies, parallel=jobs > 1)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    live = None
+    if rerun != "off":
+        from .live import LiveSession
+
+        try:
+            live = LiveSession(rerun, rerun_url)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    n_cases = sum(len(c) for c in per_study.values())
+    par = f" ({jobs} jobs)" if jobs > 1 and len(work) > 1 else ""
+    if len(studies) == 1:
+        print(f"study {studies[0].name}: {n_cases} cases -> {out / studies[0].name}{par}", flush=True)
+    else:
+        print(f"{len(studies)} studies: {n_cases} cases, {len(work)} distinct -> {out}{par}",
+              flush=True)
+    bar = Progress({name: [(c.case_id, _label(c)) for c in cases]
+                    for name, cases in per_study.items()}, stream=progress_stream)
+    results: dict[tuple, Outcome] = {}  # (study, case id) -> outcome
+    n_done = [0]
+
+    def finished(w: _Work, o: Outcome) -> None:
+        results[(w.case.study, w.case.case_id)] = o
+        for a in w.aliases:
+            results[(a.study, a.case_id)] = _alias_outcome(o, a, out, force)
+        n_done[0] += 1
+        bar.event(("done", w.case.case_id))
+        where = f"{w.case.study}: " if len(studies) > 1 else ""
+        also = f" (also {', '.join(a.study for a in w.aliases)})" if w.aliases else ""
+        bar.result_line(f"[{n_done[0]}/{len(work)}] {where}{_label(w.case)} {w.case.case_id} "
+                        f"{_fmt(o)}{also}")
+
+    interrupted = False
+    try:
+        if jobs > 1 and len(work) > 1:
+            _run_parallel(work, out, force, jobs, live, bar, finished)
+        else:
+            from .progress import ProgressObserver
+
+            for w in work:
+                o = run_case(w.case, out, force=force, live=live,
+                             progress=ProgressObserver(w.case.case_id, bar.event))
+                finished(w, o)
+    except KeyboardInterrupt:
+        interrupted = True
+        bar.close()
+        print("interrupted: finished cases are archived; the current one is left as .partial "
+              "and is redone by the next run", file=sys.stderr)
+    finally:
+        bar.close()
+        if live is not None:
+            live.close()
+        failed = {}
+        for st in studies:
+            outs = [results[(st.name, c.case_id)] for c in per_study[st.name]
+                    if (st.name, c.case_id) in results]
+            for o in outs:
+                if o.failed or o.status == "busy":
+                    failed.setdefault(o.case_id, (o, []))[1].append(st.name)
+            if per_study[st.name]:
+                _write_run_log(out / st.name, st, outs, interrupted)
+    for o, names in failed.values():
+        print(f"FAILED {o.technique} Q={_qtag(o.Q_mbit)} {o.case_id} ({', '.join(names)}): "
+              f"{o.status}: {o.message}", file=sys.stderr)
+    if interrupted:
+        return 130
+    return 1 if failed else 0
+
+
+# worker processes: the progress queue is handed over once, at start (queues cannot be
+# pickled into each task)
+_WORKER_QUEUE = None
+
+
+def _init_worker(queue) -> None:
+    global _WORKER_QUEUE
+    _WORKER_QUEUE = queue
+
+
+def _worker(case: Case, out: Path, force: bool, mode: str, url: str | None,
+            wait: bool) -> Outcome:
+    from .progress import ProgressObserver
+
+    live = None
+    if mode != "off":
+        from .live import LiveSession
+
+        live = LiveSession(mode, url)
+    send = _WORKER_QUEUE.put if _WORKER_QUEUE is not None else (lambda ev: None)
+    return run_case(case, out, force=force, live=live,
+                    progress=ProgressObserver(case.case_id, send), wait=wait)
+
+
+def _run_parallel(work: list[_Work], out: Path, force: bool, jobs: int, live, bar,
+                  finished) -> None:
+    """The work items in ``jobs`` worker processes, in the given order (longest first).
+    Each case id is claimed before it is computed, so concurrent runs never compute one case
+    twice; a case another run is computing is retried at the end, waiting for that run."""
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    mode, url = ("off", None) if live is None else (live.mode, live.url)
+    if mode == "serve":
+        live._start_server()
+        mode, url = "connect", f"rerun+http://127.0.0.1:{live.grpc_port}/proxy"
+    queue = mp.get_context().Queue()
+    pending_busy: list[_Work] = []
+    with ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
+                             initargs=(queue,)) as pool:
+        try:
+            for wait_for_others in (False, True):
+                batch = work if not wait_for_others else pending_busy
+                futs = {pool.submit(_worker, w.case, out, force, mode, url, wait_for_others): w
+                        for w in batch}
+                todo = set(futs)
+                while todo:
+                    done, todo = wait(todo, timeout=REFRESH_S, return_when=FIRST_COMPLETED)
+                    bar.drain(queue)
+                    for fut in done:
+                        w = futs[fut]
+                        c = w.case
+                        try:
+                            o = fut.result()
+                        except Exception as e:  # a worker that died fails its case only
+                            o = Outcome(c.case_id, c.technique, c.Q_mbit, str(c.path(out)),
+                                        "failed", f"worker process failed: {type(e).__name__}: {e}")
+                        if o.status == "busy" and not wait_for_others:
+                            pending_busy.append(w)  # another run computes it: wait at the end
+                            continue
+                        finished(w, o)
+                bar.drain(queue)
+                if not pending_busy:
+                    break
+        except KeyboardInterrupt:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+
+
+#: how often the parent drains worker progress events while waiting [s]
+REFRESH_S = 0.1
+
+
+# ---------------------------------------------------------------------------- figures
+
+FIGURES_STAMP = "figures.json"
+
+
+def _archive_state(out: Path, study: Study) -> list:
+    """What a study's figures depend on: (file name, inode, size, mtime_ns) of each of its
+    archives (None where missing) and the study file's mtime_ns."""
+    rows = []
+    for c in expand_study(study):
+        p = c.path(out)
+        try:
+            st = p.stat()
+            rows.append([p.name, st.st_ino, st.st_size, st.st_mtime_ns])
+        except OSError:
+            rows.append([p.name, None])
+    try:
+        rows.append(["study file", Path(study.source).stat().st_mtime_ns])
+    except OSError:
+        pass
+    return rows
+
+
+def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
+                 overridden: bool = False) -> int:
+    """Draw each study's figure(s) with ``pipeline.report.draw_study(name, out)``; a rate
+    study (Fig. 2) is drawn from its own archive with ``report.fig2.draw_fig2``.
+
+    A study whose archives (and study file) are unchanged since its figures were last drawn,
+    and whose figure files all exist, is not redrawn unless ``redraw`` (stamp:
+    ``<out>/<study>/figures.json``).  If the report stage is not available, says so on
+    stderr and returns 0 (the archives are complete).  ``overridden``: the studies were
+    changed by ``--set``, so their cases are not those of ``studies/NAME.toml``, which is what
+    ``draw_study`` reads: SCA figures are then not drawn (said on stderr).  Returns 1 if
+    drawing a figure raised, else 0.
+    """
+    import importlib
+
+    out = Path(out)
+    try:
+        draw_study = getattr(importlib.import_module("pipeline.report"), "draw_study", None)
+    except ModuleNotFoundError:
+        draw_study = None
+    rc = 0
+    for st in studies:
+        stamp_path = out / st.name / FIGURES_STAMP
+        state = _archive_state(out, st)
+        if not redraw and stamp_path.is_file():
+            try:
+                old = json.loads(stamp_path.read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError):
+                old = {}
+            if old.get("state") == state and old.get("figures") and all(
+                    Path(f).is_file() for f in old["figures"]):
+                print(f"{st.name}: figures up to date ({', '.join(old['figures'])})")
+                continue
+        try:
+            if st.kind == "rate":
+                paths = _draw_fig2(st, out)
+            elif overridden and st.kind == "sca":
+                print(f"note: {st.name}: figure not drawn: --set changed its cases, and the "
+                      f"report draws studies/{st.name}.toml as written", file=sys.stderr)
+                continue
+            elif draw_study is not None:
+                paths = draw_study(st.name, out)
+            else:
+                print(f"note: {st.name}: figure not drawn: pipeline.report.draw_study does not "
+                      f"exist yet; the archives are complete under {out / st.name}",
+                      file=sys.stderr)
+                continue
+        except Exception as e:  # a figure that cannot be drawn fails the command, not the data
+            print(f"error: {st.name}: drawing its figure failed: {type(e).__name__}: "
+                  f"{' '.join(str(e).split())}", file=sys.stderr)
+            rc = 1
+            continue
+        paths = [str(p) for p in (paths or [])]
+        if paths:
+            print(f"{st.name}: drew {', '.join(paths)}")
+            stamp_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = stamp_path.with_name(f"{FIGURES_STAMP}.{os.getpid()}.partial")
+            tmp.write_text(json.dumps({"state": state, "figures": paths}, indent=1), encoding="utf-8")
+            os.replace(tmp, stamp_path)
+        if st.kind == "rate":
+            _print_rate_summary(st, out)
+    return rc
+
+
+def _rate_archive(st: Study, out: Path):
+    (case,) = expand_study(st)
+    return _archive.read_archive(case.path(out))
+
+
+def _draw_fig2(st: Study, out: Path) -> list:
+    """Fig. 2 from this study's own archive (also right under --set, unlike a lookup by name)."""
+    from .report.fig2 import draw_fig2
+
+    arch = _rate_archive(st, out)
+    curve = {c: arch.rate_curve[c].to_numpy() for c in arch.rate_curve.columns}
+    curve.update(arch.rate_info)
+    name = "fig2" if st.name == "fig2" else st.name
+    return draw_fig2(curve, arch.scenario, out, **({} if name == "fig2" else {"name": name}))
+
+
+def _print_rate_summary(st: Study, out: Path) -> None:
+    """Fig. 2 in numbers: closed form vs Monte Carlo, and the two E[C^2] options."""
+    from .ratecurve import curve_summary
+
+    try:
+        arch = _rate_archive(st, out)
+    except _archive.ArchiveError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return
+    curve, info = arch.rate_curve, arch.rate_info
+    s = curve_summary(curve)
+    n = len(curve["uav_x_m"])
+    mc_s = info.get("monte_carlo_time_s")
+    per = f" in {mc_s / n:.3f} s/position" if isinstance(mc_s, float) else ""
+    print(f"{st.name}: {n} positions, Monte Carlo {info.get('draws')} draws/position{per}")
+    print(f"  closed form vs Monte Carlo: largest gap {100 * s['max_rel_gap_closed_vs_mc']:.3f} % "
+          f"at x = {s['at_x_m']:g} m ({s['max_gap_in_stderr']:.1f} standard errors at most)")
+    print(f"  E[C^2] exact vs paper: largest gap {100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
+          f"({s['max_abs_gap_exact_vs_paper_moment_mbps'] * 1e6:.0f} bit/s)")
