@@ -168,9 +168,12 @@ def figures_of_study(study_name: str, studies_dir: Path | None = None) -> list[s
     return [f for f in FIGURE_SOURCES if source_study(f, studies_dir) == study_name]
 
 
-def draw_study(study_name: str, out: Path, allow_missing: bool = True,
+def draw_study(study_name, out: Path, allow_missing: bool = True,
                studies_dir: Path | None = None) -> list[Path]:
     """Draw the figure(s) of one study from its archives under ``out``; returns the paths.
+
+    ``study_name``: a study name (its file is read from ``studies_dir``) or a
+    :class:`pipeline.config.Study` (its cases are used as given, e.g. after ``--set``).
 
     A paper study (fig1..fig7) redraws the figures that use it (e.g. ``fig3`` also draws
     Figs. 4-5 when there is no fig4/fig5 study file).  Any other study file whose ``figure``
@@ -178,11 +181,16 @@ def draw_study(study_name: str, out: Path, allow_missing: bool = True,
     cases are left out with a line on stderr; with ``allow_missing=False`` they raise
     :class:`FileNotFoundError` naming the study and case.
     """
+    given = None
+    if not isinstance(study_name, str):
+        given, study_name = study_name, study_name.name
     rep = _Report(out, studies_dir)
+    if given is not None and given.kind == "sca":
+        rep.store.study(study_name, given)  # cached: every figure of it uses these cases
     figs = figures_of_study(study_name, rep.studies_dir)
     names = {f: f for f in figs}
     if not figs:
-        study = rep.store.load(study_name)
+        study = given if given is not None else rep.store.load(study_name)
         fig = getattr(study, "figure", "") if study is not None else ""
         if fig in FIGURE_SOURCES:
             figs, names = [fig], {fig: f"{study_name}_{fig}"}
@@ -190,9 +198,12 @@ def draw_study(study_name: str, out: Path, allow_missing: bool = True,
     data = {}
     for f in figs:
         if names[f] != f:  # a non-paper study drawn as one figure
-            cases = rep.store.study(study_name)
+            cases = rep.store.study(study_name, given)
             rep.missing += cases.missing
             data[f] = _matching_or_all(cases.cases) if f in ("fig3", "fig4", "fig5") else cases.cases
+        elif f == "fig1" and given is not None:
+            data[f] = given.scenario.to_dict()
+            rep.sources[f] = study_name
         else:
             data.update(rep.gather([f]))
     if rep.missing:

@@ -106,31 +106,28 @@ def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, ob
 
 def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence") -> list[Path]:
     """E_tot [kJ] of every SCA iterate (``/sca/iterate``; iteration 0 = the initial point,
-    hover and transmit at the UEs) against the iteration, one panel per technique, one line
-    per Q [Mbit], to ``<out>/figures/convergence.{png,pdf}``."""
+    hover and transmit at the UEs) against the iteration, one panel per SCA technique, one
+    line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``.  A technique whose archives hold
+    a single iterate (low complexity: no SCA loop) has no panel."""
     plt = pyplot()
-    techniques = _ordered(c.technique for c in cases)
+    techniques = [t for t in _ordered(c.technique for c in cases)
+                  if any(len(c.archive.iterates) > 1 for c in cases if c.technique == t)]
     n = max(len(techniques), 1)
-    ncol = 2 if n > 1 else 1
-    nrow = (n + ncol - 1) // ncol
-    fig, axes = plt.subplots(nrow, ncol, figsize=(COLUMN_IN * (2 if ncol > 1 else 1) * 0.8,
-                                                  1.9 * nrow + 0.5),
-                             constrained_layout=True, squeeze=False, sharex=True)
+    fig, axes = plt.subplots(n, 1, figsize=(COLUMN_IN, 1.25 * n + 0.7), sharex=True,
+                             constrained_layout=True, squeeze=False)
     Qs = sorted({c.Q_mbit for c in cases})
     colors = dict(zip(Qs, q_colors(len(Qs))))
-    for ax, t in zip(axes.flat, techniques):
+    for ax, t in zip(axes[:, 0], techniques):
         for c in sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit):
             it = c.archive.iterates
-            ax.plot(it["iteration"], it["energy_j"] / 1e3, "-o", ms=2, lw=0.8,
+            ax.plot(it["iteration"], it["energy_j"] / 1e3, "-o", ms=1.8, lw=0.8,
                     color=colors[c.Q_mbit], label=q_label(c.Q_mbit))
-        ax.set_title(technique_label(t))
-        ax.set_yscale("log")
-        ax.grid(True, lw=0.3, alpha=0.5, which="both")
+        ax.text(0.98, 0.92, technique_label(t), transform=ax.transAxes, ha="right", va="top",
+                fontsize=7)
+        ax.grid(True, lw=0.3, alpha=0.5)
         ax.set_ylabel("$E_{tot}$ [kJ]")
-    for ax in axes.flat[len(techniques):]:
-        ax.set_visible(False)
-    for ax in axes[-1]:
-        ax.set_xlabel("SCA iteration")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside right center", fontsize=6, handlelength=1.4)
+    axes[-1, 0].set_xlabel("SCA iteration (0: hover at the UEs)")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside upper center", ncol=min(len(labels), 4),
+               fontsize=6, frameon=False, handlelength=1.4, columnspacing=0.8)
     return save_figure(fig, out, name)

@@ -16,11 +16,11 @@ def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2
     The Monte Carlo run with geometric LoS probabilities, if present, is data only: on the
     same axes it would hide the comparison the paper's figure makes.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+
+    from .style import pyplot
+
+    plt = pyplot()
 
     x = np.asarray(curve["uav_x_m"])
     cf = np.asarray(curve["closed_form_mbps"])
@@ -28,7 +28,7 @@ def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2
     mc = np.asarray(curve["monte_carlo_mbps"])
     se = np.asarray(curve["monte_carlo_stderr_mbps"])
     plt.rcParams.update({"font.size": 8, "axes.labelsize": 8, "legend.fontsize": 6.5,
-                         "xtick.labelsize": 7, "ytick.labelsize": 7, "pdf.fonttype": 42})
+                         "xtick.labelsize": 7, "ytick.labelsize": 7})
     fig, (ax, axg) = plt.subplots(2, 1, figsize=(COLUMN_IN, 3.6), sharex=True,
                                   gridspec_kw={"height_ratios": [2.2, 1]},
                                   constrained_layout=True)

@@ -19,14 +19,16 @@ def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=
         n = np.arange(1, len(y) + 1)
         ax.plot(n, y, "-", color=col, lw=0.9, label=q_label(c.Q_mbit))
     if v_e is not None:
-        ax.axhline(v_e, color="k", ls=":", lw=0.7)
-        ax.annotate(f"$V_e$ = {v_e:.1f} m/s", (0.99, v_e), xycoords=("axes fraction", "data"),
-                    xytext=(0, 2), textcoords="offset points", ha="right", fontsize=6.5)
+        ax.axhline(v_e, color="0.4", ls=(0, (1, 2)), lw=0.8, zorder=0)
+        ax.annotate(f"$V_e$ = {v_e:.1f} m/s", (0.01, v_e), xycoords=("axes fraction", "data"),
+                    xytext=(0, 3), textcoords="offset points", ha="left", fontsize=6.5)
     ax.set_xlabel("Path segment $n$")
     ax.set_ylabel(ylabel)
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.set_xlim(left=0)
-    ax.set_ylim(bottom=0)
+    top = max([float(np.nanmax(values(c))) for c in cases if np.isfinite(values(c)).any()]
+              + ([v_e] if v_e is not None else []) + [0.0])
+    ax.set_ylim(0, 1.12 * top if top > 0 else 1.0)
     ax.legend(fontsize=6, loc="best", handlelength=1.6)
     return save_figure(fig, out, name)
 

@@ -4,12 +4,14 @@ A study's cases are found the way the runner names them: ``runner.expand_study``
 cases and ``Case.path(out)`` the archive of each (``<out>/<study>/<technique>_Q<Q>_<id>.mcap``
 today).  Nothing here computes a result: a case without a complete archive is a
 :class:`Missing` record naming the study and the case.  :class:`ArchiveStore` caches every
-archive it has read by resolved path, so figures that share cases (Figs. 3-5, Fig. 7) read
-each file once.
+archive it has read by file identity (device, inode), so figures that share cases (Figs. 3-5,
+Fig. 7) read each file once, also when the runner hard-links a shared case into several
+study folders.
 """
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -137,8 +139,13 @@ class ArchiveStore:
         self._studies: dict[str, StudyData] = {}
 
     def read(self, path: Path) -> Archive:
-        """The archive at ``path`` (cached); raises :class:`ArchiveError` like read_archive."""
-        key = Path(path).resolve()
+        """The archive at ``path`` (cached by file identity, so hard links of one archive are
+        read once); raises :class:`ArchiveError` like read_archive."""
+        try:
+            st = os.stat(path)
+            key = (st.st_dev, st.st_ino)
+        except OSError:
+            key = Path(path).resolve()
         if key not in self._archives:
             try:
                 self._archives[key] = read_archive(path)
@@ -162,13 +169,14 @@ class ArchiveStore:
             return None
         return load_study(str(path))
 
-    def study(self, name: str) -> StudyData:
-        """Every case of SCA study ``name`` with its archive, plus what is missing."""
-        if name in self._studies:
+    def study(self, name: str, study: Study | None = None) -> StudyData:
+        """Every case of SCA study ``name`` with its archive, plus what is missing.  ``study``:
+        use this Study (e.g. one changed by ``--set``) instead of the study file."""
+        if name in self._studies and study is None:
             return self._studies[name]
         from ..runner import expand_study  # runner imports no solver at module level
 
-        study = self.load(name)
+        study = study if study is not None else self.load(name)
         data = StudyData(name, study)
         if study is None:
             data.missing.append(Missing(name, f"no study file {self.studies_dir / (name + '.toml')}"))
