@@ -42,12 +42,16 @@ def _fmt(o: Outcome) -> str:
 #: rough cost of a case relative to its data constraint, cost ~ w * (10 + Q[Mbit]) [s]
 #: (measured on the default scenario, N = 328: matching 30 s at Q = 100, 50 s at 200;
 #: no IRS 11 s at 100; general 3 s at 100).  Only the order matters: longest first.
-_COST_WEIGHT = {"matching": 0.27, "no_irs": 0.1, "general": 0.03, "low_complexity": 0.005,
-                "rate_curve": 0.5}
+_COST_WEIGHT = {"matching": 0.27, "no_irs": 0.1, "general": 0.03, "low_complexity": 0.005}
+#: Monte Carlo cost of the Fig. 2 curve per position and draw [s] (13 s for 51 x 2000)
+_RATE_COST_S = 1.3e-4
 
 
 def estimated_cost_s(case: Case) -> float:
     """Estimated wall time of a case [s] (for scheduling, longest first)."""
+    if case.kind == "rate":
+        rc = case.study_obj.rate
+        return _RATE_COST_S * rc.points * rc.draws
     return _COST_WEIGHT.get(case.technique, 0.1) * (10.0 + case.Q_mbit)
 
 

@@ -387,3 +387,11 @@ def test_map_study_has_no_cases(tmp_path):
     assert not (tmp_path / "fig1").exists()  # nothing to archive
     with pytest.raises(ConfigError, match=r"fig1.toml: kind = 'map' has no cases; remove 'techniques'"):
         study_from_dict({"kind": "map", "techniques": ["general"]}, "fig1", "fig1.toml")
+
+
+def test_rate_case_cost_scales_with_positions_times_draws():
+    small = study_from_dict({"kind": "rate", "rate": {"points": 5, "draws": 50}}, "f", "f.toml")
+    full = study_from_dict({"kind": "rate"}, "f", "f.toml")  # 51 x 2000: ~13 s measured
+    (c_small,), (c_full,) = R.expand_study(small), R.expand_study(full)
+    assert S.estimated_cost_s(c_full) == pytest.approx(13.26)
+    assert S.estimated_cost_s(c_small) == pytest.approx(13.26 * 250 / 102000)

@@ -1,0 +1,76 @@
+"""The paper's study files (issue 6 section 1): what each must contain, and that Figs. 3-6
+reuse Fig. 7's cases.  The full run is behind the slow marker (minutes of CPU)."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline import runner as R
+from pipeline.config import STUDIES_DIR, load_study
+
+ROOT = Path(__file__).resolve().parent.parent
+TECHNIQUES = {"general", "matching", "low_complexity", "no_irs"}
+
+
+def _ids(name):
+    return {c.case_id for c in R.expand_study(load_study(name))}
+
+
+def test_every_paper_study_is_there_and_valid():
+    names = sorted(p.stem for p in STUDIES_DIR.glob("fig*.toml"))
+    assert names == [f"fig{i}" for i in range(1, 8)]
+    kinds = {n: load_study(n).kind for n in names}
+    assert kinds == {"fig1": "map", "fig2": "rate", **{f"fig{i}": "sca" for i in range(3, 8)}}
+    assert R.expand_study(load_study("fig1")) == []
+
+
+def test_sweeps_match_the_issue():
+    f3, f6, f7 = load_study("fig3"), load_study("fig6"), load_study("fig7")
+    assert f3.techniques == ("matching",) and len(f3.Q_mbit) >= 5
+    # "from straight line" (SCA reaches the V_e line for Q <= ~30) "to hovering"
+    assert min(f3.Q_mbit) <= 30 and max(f3.Q_mbit) >= 200
+    for n in ("fig4", "fig5"):
+        assert _ids(n) == _ids("fig3")  # the same cases as Fig. 3
+    assert set(f6.techniques) == TECHNIQUES and len(f6.Q_mbit) == 2
+    assert set(f7.techniques) == TECHNIQUES and len(f7.Q_mbit) >= 8
+    assert sorted(f7.Q_mbit) == list(f7.Q_mbit)
+
+
+def test_figs_3_to_6_are_fig7_cases_computed_once():
+    from pipeline.sweep import plan
+
+    f7 = _ids("fig7")
+    for n in ("fig3", "fig4", "fig5", "fig6"):
+        assert _ids(n) <= f7, n
+    studies = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
+    per_study, work = plan(studies, parallel=True)
+    assert len(work) == len(f7) + 1  # + the Fig. 2 rate curve
+    assert sum(len(c) for c in per_study.values()) == 59
+
+
+@pytest.mark.slow
+def test_run_all_then_report_from_scratch(tmp_path):
+    """The whole paper: every study, every figure (minutes: run with -m slow)."""
+    out = tmp_path / "artifacts"
+    env = dict(os.environ)
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
+                        "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for n in [f"fig{i}" for i in range(2, 8)]:
+        st = load_study(n)
+        for c in R.expand_study(st):
+            assert c.path(out).is_file(), c.path(out)  # every study folder holds all its cases
+    f3 = R.expand_study(load_study("fig3"))[0]
+    assert os.path.samefile(f3.path(out), out / "fig7" / f3.filename)
+    for f in [f"fig{i}" for i in range(1, 8)]:
+        assert (out / "figures" / f"{f}.png").stat().st_size > 1000
+    r = subprocess.run([sys.executable, "-m", "pipeline", "report", "--out", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (out / "report.md").is_file()
+    # a second run all computes nothing
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
+                        "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r.returncode == 0 and " ok " not in r.stdout
