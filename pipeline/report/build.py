@@ -83,7 +83,7 @@ class _Report:
 
     def draw(self, figure: str, data, name: str | None = None) -> list[Path]:
         from . import energy, fig1, fig2, segments, trajectories
-        from .claims import max_range_speed
+        from .claims import max_endurance_speed, max_range_speed
 
         name = name or figure
         if data is None or (isinstance(data, list) and not data):
@@ -95,8 +95,9 @@ class _Report:
         elif figure == "fig3":
             paths = trajectories.draw_fig3(data, self.out, name=name)
         elif figure == "fig4":
-            paths = segments.draw_fig4(data, self.out, v_e=max_range_speed(data[0].scenario),
-                                       name=name)
+            sc = data[0].scenario
+            paths = segments.draw_fig4(data, self.out, v_e=max_range_speed(sc), name=name,
+                                       v_me=max_endurance_speed(sc))
         elif figure == "fig5":
             paths = segments.draw_fig5(data, self.out, name=name)
         elif figure == "fig6":

@@ -8,8 +8,9 @@ Every threshold below is fixed in advance with its reason and never adjusted to 
 * straight line: every vertex within ``Delta_max`` (the path discretisation step) of q_0 -> q_F.
 * trajectory shift: the mean distance to the UEs may not grow by more than Delta_max / 2
   from one Q to the next, and must fall by more than Delta_max from the lowest to the highest Q.
-* slowing down / hovering: at the highest Q the mean speed is below that at the lowest Q and
-  at least half of the mission time is flown at V < V_e / 4 ("slow").
+* slowing down: the mean speed (path length / mission time) at the highest Q is below that at
+  the lowest Q.  Hovering: at the highest Q at least half of the mission time is flown at
+  V < V_e / 4 (a UAV that "communicates on a fixed location").
 * all techniques equal at low Q: energies within ``EQUAL_RTOL = 1 %`` of each other.
 * ordering general <= matching <= no IRS: up to the SCA stopping tolerance epsilon (relative),
   read from the archived solver options.
@@ -50,6 +51,13 @@ def max_range_speed(scenario: dict) -> float:
     from ..model.power import max_range_speed as _ve
 
     return _ve(SimpleNamespace(**scenario))
+
+
+def max_endurance_speed(scenario: dict) -> float:
+    """V_me = argmin P(V) [m/s] of the archived scenario's power model."""
+    from ..model.power import max_endurance_speed as _vme
+
+    return _vme(SimpleNamespace(**scenario))
 
 
 def _verdict(ok: bool) -> str:
@@ -97,12 +105,9 @@ def shift_towards_ues(matching: list[CaseData]) -> Claim:
     return Claim("fig3", paper, ours, _verdict(ok))
 
 
-def slows_down_and_hovers(matching: list[CaseData]) -> Claim:
-    """Figs. 4-5 text: as Q grows the UAV slows down and communicates from fixed locations."""
-    paper = "Fig. 4-5: as Q grows the UAV slows down and hovers to communicate"
-    cs = _by_q(matching, "matching")
-    if len(cs) < 2:
-        return Claim("fig4-5", paper, f"{len(cs)} archived IRS matching case(s); need 2", NO_DATA)
+def _speed_profile(cs: list[CaseData]):
+    """Per case: mean speed (path length / mission time) [m/s] and the share of the mission
+    time flown below V_e / 4 [-]."""
     v_e = max_range_speed(cs[0].scenario)
     mean_v, slow_share = [], []
     for c in cs:
@@ -111,12 +116,36 @@ def slows_down_and_hovers(matching: list[CaseData]) -> Claim:
         mean_v.append(float(segment_lengths(c.result.q_m).sum() / T.sum()))
         slow = np.nan_to_num(V, nan=0.0) < SLOW_FRACTION_OF_VE * v_e
         slow_share.append(float(T[slow].sum() / T.sum()))
-    ok = mean_v[-1] < mean_v[0] and slow_share[-1] >= SLOW_TIME_SHARE
-    series = "; ".join(f"{c.Q_mbit:g} Mbit: {v:.1f} m/s, {100 * s:.0f} %"
-                       for c, v, s in zip(cs, mean_v, slow_share))
-    ours = (f"mean speed and share of mission time below V_e/4 = {v_e / 4:.1f} m/s: {series} "
-            f"(PASS needs a lower mean speed at the highest Q and >= {100 * SLOW_TIME_SHARE:g} % slow)")
-    return Claim("fig4-5", paper, ours, _verdict(ok))
+    return v_e, mean_v, slow_share
+
+
+def slows_down(matching: list[CaseData]) -> Claim:
+    """Figs. 4-5 text: as Q grows the UAV slows down."""
+    paper = "Fig. 4-5: as Q grows the UAV slows down"
+    cs = _by_q(matching, "matching")
+    if len(cs) < 2:
+        return Claim("fig4-5", paper, f"{len(cs)} archived IRS matching case(s); need 2", NO_DATA)
+    v_e, mean_v, _ = _speed_profile(cs)
+    v_me = max_endurance_speed(cs[0].scenario)
+    rises = max(mean_v[i + 1] - mean_v[i] for i in range(len(mean_v) - 1))
+    series = ", ".join(f"{c.Q_mbit:g}: {v:.2f}" for c, v in zip(cs, mean_v))
+    ours = (f"mean speed (path length / mission time) [m/s] by Q [Mbit]: {series}; "
+            f"V_e = {v_e:.2f}, V_me (minimum power) = {v_me:.2f} m/s; largest rise between "
+            f"consecutive Q {rises:+.2f} m/s (PASS: lower at the highest Q than at the lowest)")
+    return Claim("fig4-5", paper, ours, _verdict(mean_v[-1] < mean_v[0]))
+
+
+def hovers(matching: list[CaseData]) -> Claim:
+    """Figs. 4-5 text: at high Q the UAV communicates from fixed locations (hovers)."""
+    paper = "Fig. 4-5: at high Q the UAV communicates on a fixed location (hovers)"
+    cs = _by_q(matching, "matching")
+    if not cs:
+        return Claim("fig4-5", paper, "no archived IRS matching case", NO_DATA)
+    v_e, _, slow_share = _speed_profile(cs)
+    series = ", ".join(f"{c.Q_mbit:g}: {100 * s:.0f} %" for c, s in zip(cs, slow_share))
+    ours = (f"share of mission time below V_e/4 = {v_e / 4:.1f} m/s by Q [Mbit]: {series} "
+            f"(PASS: >= {100 * SLOW_TIME_SHARE:g} % at the highest Q)")
+    return Claim("fig4-5", paper, ours, _verdict(slow_share[-1] >= SLOW_TIME_SHARE))
 
 
 def equal_at_low_q(cases: list[CaseData]) -> Claim:
@@ -188,7 +217,7 @@ def paper_claims(matching: list[CaseData], low_high: list[CaseData],
     """Every claim: ``matching`` = the Fig. 3-5 cases, ``low_high`` = the Fig. 6 cases,
     ``sweep`` = the Fig. 7 cases (any may be empty: the claim then says NO DATA)."""
     return [straight_line_at_ve(matching), shift_towards_ues(matching),
-            slows_down_and_hovers(matching), equal_at_low_q(low_high), ordering(sweep),
+            slows_down(matching), hovers(matching), equal_at_low_q(low_high), ordering(sweep),
             low_complexity_gap(sweep)]
 
 

@@ -7,10 +7,11 @@ import numpy as np
 
 from .geometry import speeds
 from .sources import CaseData
-from .style import COLUMN_IN, HEIGHT_IN, pyplot, q_colors, q_label, save_figure
+from .style import COLUMN_IN, HEIGHT_IN, legend_above, pyplot, q_colors, q_label, save_figure
 
 
-def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=None):
+def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=None,
+          v_me=None):
     plt = pyplot()
     cases = sorted(cases, key=lambda c: c.Q_mbit)
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
@@ -18,9 +19,11 @@ def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=
         y = values(c)
         n = np.arange(1, len(y) + 1)
         ax.plot(n, y, "-", color=col, lw=0.9, label=q_label(c.Q_mbit))
-    if v_e is not None:
-        ax.axhline(v_e, color="0.4", ls=(0, (1, 2)), lw=0.8, zorder=0)
-        ax.annotate(f"$V_e$ = {v_e:.1f} m/s", (0.01, v_e), xycoords=("axes fraction", "data"),
+    for v, tag in ((v_e, "V_e"), (v_me, "V_{me}")):
+        if v is None:
+            continue
+        ax.axhline(v, color="0.4", ls=(0, (1, 2)), lw=0.8, zorder=0)
+        ax.annotate(f"${tag}$ = {v:.1f} m/s", (0.01, v), xycoords=("axes fraction", "data"),
                     xytext=(0, 3), textcoords="offset points", ha="left", fontsize=6.5)
     ax.set_xlabel("Path segment $n$")
     ax.set_ylabel(ylabel)
@@ -29,16 +32,17 @@ def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=
     top = max([float(np.nanmax(values(c))) for c in cases if np.isfinite(values(c)).any()]
               + ([v_e] if v_e is not None else []) + [0.0])
     ax.set_ylim(0, 1.12 * top if top > 0 else 1.0)
-    ax.legend(fontsize=6, loc="best", handlelength=1.6)
+    legend_above(fig, ax)
     return save_figure(fig, out, name)
 
 
 def draw_fig4(cases: list[CaseData], out: Path, v_e: float | None = None,
-              name: str = "fig4") -> list[Path]:
+              name: str = "fig4", v_me: float | None = None) -> list[Path]:
     """Fig. 4: UAV speed V_n [m/s] against segment n for the IRS matching cases, one line per
-    Q [Mbit]; ``v_e`` [m/s], the maximum-range speed, is drawn as a dotted line."""
+    Q [Mbit]; ``v_e`` (maximum-range) and ``v_me`` (maximum-endurance, minimum-power) speeds
+    [m/s] are drawn as dotted lines."""
     return _draw(cases, out, name, "UAV speed $V_n$ [m/s]",
-                 lambda c: speeds(c.result.q_m, c.result.T_s), v_e)
+                 lambda c: speeds(c.result.q_m, c.result.T_s), v_e, v_me)
 
 
 def draw_fig5(cases: list[CaseData], out: Path, name: str = "fig5") -> list[Path]:

@@ -112,6 +112,13 @@ def map_axes(ax, scenario: dict, margin_m: float = 8.0) -> None:
     ax.grid(True, lw=0.3, alpha=0.5)
 
 
+def legend_above(fig, ax, ncol: int = 3) -> None:
+    """One legend for ``ax``'s lines above the axes, outside the data (constrained layout)."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside upper center", ncol=ncol, fontsize=6,
+               frameon=False, handlelength=1.8, columnspacing=1.0)
+
+
 def save_figure(fig, out: Path, name: str) -> list[Path]:
     """Save ``fig`` as ``<out>/figures/<name>.png`` and ``.pdf``; close it; return the paths."""
     plt = pyplot()

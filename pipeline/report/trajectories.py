@@ -7,7 +7,7 @@ import numpy as np
 
 from .sources import CaseData
 from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE,
-                    draw_deployment, map_axes, pyplot, q_colors, q_label, save_figure,
+                    draw_deployment, legend_above, map_axes, pyplot, q_colors, q_label, save_figure,
                     technique_label)
 
 
@@ -16,14 +16,14 @@ def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path
     [Mbit] (small Q light, large Q dark), to ``<out>/figures/fig3.{png,pdf}``."""
     plt = pyplot()
     cases = sorted(cases, key=lambda c: c.Q_mbit)
-    fig, ax = plt.subplots(figsize=(COLUMN_IN, COLUMN_IN * 0.98), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(COLUMN_IN, COLUMN_IN * 1.08), constrained_layout=True)
     for c, col in zip(cases, q_colors(len(cases))):
         q = np.asarray(c.result.q_m)
         ax.plot(q[:, 0], q[:, 1], "-", color=col, lw=1.0, label=q_label(c.Q_mbit))
     if cases:
         draw_deployment(ax, cases[0].scenario)
         map_axes(ax, cases[0].scenario)
-    ax.legend(loc="upper left", fontsize=6, ncol=1, handlelength=1.6)
+    legend_above(fig, ax, ncol=4)
     return save_figure(fig, out, name)
 
 

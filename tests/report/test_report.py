@@ -69,7 +69,7 @@ def test_report_md_embeds_figures_claims_and_provenance(built):
         assert f"(figures/{f}.png)" in md and (out / "figures" / f"{f}.png").is_file()
     claims = md.split("## The paper's claims vs ours")[1].split("## Provenance")[0]
     rows = [l for l in claims.splitlines() if l.startswith("| fig")]
-    assert len(rows) == 6 and all(("**PASS**" in r) or ("**DIFFERS**" in r) for r in rows)
+    assert len(rows) == 7 and all(("**PASS**" in r) or ("**DIFFERS**" in r) for r in rows)
     prov = md.split("## Provenance")[1]
     some = read_archive(next((out / "fig7").glob("general_Q2_*.mcap")))
     assert some.provenance["package_version"] in prov
@@ -216,7 +216,9 @@ def test_claim_shift_and_hover():
     cs = [_case("matching", 1, q1, T1), _case("matching", 100, q2, T2)]
     shift = C.shift_towards_ues(cs)
     assert shift.verdict == C.PASS and "1: 30.0" in shift.ours and "100: 5.0" in shift.ours
-    assert C.slows_down_and_hovers(cs).verdict == C.PASS
+    assert C.slows_down(cs).verdict == C.PASS and C.hovers(cs).verdict == C.PASS
+    flying = [cs[0], _case("matching", 100, *_line(10.2))]  # slower, but never below V_e / 4
+    assert C.slows_down(flying).verdict == C.PASS and C.hovers(flying).verdict == C.DIFFERS
     assert C.shift_towards_ues(cs[::-1][:1] + [_case("matching", 200, q1, T1)]).verdict == C.DIFFERS
 
 
