@@ -47,7 +47,7 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
     studies = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
     per_study, work = plan(studies, parallel=True)
     assert len(work) == len(f7) + 1  # + the Fig. 2 rate curve
-    assert sum(len(c) for c in per_study.values()) == 59
+    assert sum(len(c) for c in per_study.values()) == 63
 
 
 @pytest.mark.slow
