@@ -120,8 +120,8 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     for ax, t in zip(axes[:, 0], techniques):
         for c in sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit):
             it = c.archive.iterates
-            ax.plot(it["iteration"], it["energy_j"] / 1e3, "-o", ms=1.8, lw=0.8,
-                    color=colors[c.Q_mbit], label=q_label(c.Q_mbit))
+            ax.plot(it["iteration"], it["energy_j"] / 1e3, "-o" if len(it) <= 20 else "-",
+                    ms=1.8, lw=0.9, color=colors[c.Q_mbit], label=q_label(c.Q_mbit))
         ax.text(0.98, 0.92, technique_label(t), transform=ax.transAxes, ha="right", va="top",
                 fontsize=7)
         ax.grid(True, lw=0.3, alpha=0.5)

@@ -17,11 +17,20 @@ def _cell(x) -> str:
     return str(x).replace("|", "\\|").replace("\n", " ")
 
 
+def _identity(path: Path):
+    """(device, inode): a case hard-linked into several study folders is one archive."""
+    try:
+        st = os.stat(path)
+        return (st.st_dev, st.st_ino)
+    except OSError:
+        return Path(path).resolve()
+
+
 def _provenance_rows(store, rate, root: Path) -> list[str]:
     """One Markdown row per distinct archive read (studies sharing a file are listed)."""
-    seen: dict[Path, dict] = {}
+    seen: dict = {}
     for study, path, arch in store.all_archives():
-        key = Path(path).resolve()
+        key = _identity(path)
         if key in seen:
             if study not in seen[key]["studies"]:
                 seen[key]["studies"].append(study)
@@ -31,8 +40,8 @@ def _provenance_rows(store, rate, root: Path) -> list[str]:
         q = f"{q[0]:g}" if isinstance(q, list) and q else "-"
         seen[key] = {"studies": [study], "technique": case.get("technique", "?"), "Q": q,
                      "id": case.get("case_id", "?"), "prov": arch.provenance, "path": path}
-    if rate is not None and Path(rate.path).resolve() not in seen:
-        seen[Path(rate.path).resolve()] = {"studies": ["fig2"], "technique": "rate_curve", "Q": "-",
+    if rate is not None and _identity(rate.path) not in seen:
+        seen[_identity(rate.path)] = {"studies": ["fig2"], "technique": "rate_curve", "Q": "-",
                                            "id": "-", "prov": rate.provenance, "path": rate.path}
     rows = []
     for r in seen.values():

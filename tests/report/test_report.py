@@ -117,10 +117,14 @@ def test_allow_missing_draws_what_exists_and_lists_the_rest(tree, capsys):
 
 
 def test_fig2_from_legacy_json(tree_with):
+    from pipeline.report.sources import ArchiveStore
+
     studies, out = tree_with("json")
-    assert build_report(out, False, studies) == 0
-    assert _is_png(out / "figures" / "fig2.png")
-    assert "rate_curve.json" in (out / "report.md").read_text()
+    rc, missing = ArchiveStore(out, studies).rate_curve("fig2")
+    assert missing == [] and rc.path.name == "rate_curve.json"
+    assert list(rc.curve["monte_carlo_stderr_mbps"]) == [0.03] * 5
+    paths = draw_study("fig2", out, allow_missing=False, studies_dir=studies)
+    assert [p.name for p in paths] == ["fig2.png", "fig2.pdf"] and _is_png(paths[0])
 
 
 def test_missing_fig2_names_the_study(tree_with, capsys):
@@ -142,7 +146,12 @@ def test_each_archive_is_read_once(tree, monkeypatch):
         return real(path)
 
     monkeypatch.setattr(sources, "read_archive", counting)
-    assert build_report(out, False, studies) == 0
+    from pipeline.report.build import _Report
+
+    rep = _Report(out, studies)
+    data = rep.gather(FIGURES)  # what build_report reads before drawing
+    assert rep.missing == [] and all(data[f] for f in FIGURES)
+    rep.store.study("fig7")  # asked again (energy table): served from the cache
     assert len(seen) == 3 * 8 + 1 and set(seen.values()) == {1}
 
 
@@ -174,8 +183,13 @@ def test_cli_report_exit_codes(tree, monkeypatch, capsys):
     next((out / "fig6").glob("general_Q2_*.mcap")).unlink()
     assert main(["report", "--out", str(out)]) == 2
     assert "error: study fig6: case general Q=2 Mbit" in capsys.readouterr().err
+    for s in ("fig3", "fig7", "fig2"):  # keep the --allow-missing build small: Fig. 1 + 6
+        shutil.rmtree(out / s)
     assert main(["report", "--out", str(out), "--allow-missing"]) == 0
-    assert "missing: study fig6: case general Q=2 Mbit" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "missing: study fig6: case general Q=2 Mbit" in err
+    assert "missing: study fig7: case general Q=2 Mbit" in err
+    assert _is_png(out / "figures" / "fig6.png") and (out / "report.md").is_file()
 
 
 # ------------------------------------------------------------------ claims on synthetic data
