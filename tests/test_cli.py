@@ -34,6 +34,8 @@ def test_help_lists_the_verbs():
     (["run", "fig2", "--jobs", "0"], "--jobs"),
     (["run", "fig2", "--rerun", "bogus"], "invalid choice"),
     (["run"], "STUDY"),
+    (["run", "all", "--set", "scenario.P_c=0.05"], "not to 'all'"),
+    (["bench", "--jobs", "2"], "apply to bench --studies"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args, needle):
     out = tmp_path / "out"
