@@ -311,10 +311,10 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
     A study whose archives (and study file) are unchanged since its figures were last drawn,
     and whose figure files all exist, is not redrawn unless ``redraw`` (stamp:
     ``<out>/<study>/figures.json``).  If the report stage is not available, says so on
-    stderr and returns 0 (the archives are complete).  ``overridden``: the studies were
-    changed by ``--set``, so their cases are not those of ``studies/NAME.toml``, which is what
-    ``draw_study`` reads: SCA figures are then not drawn (said on stderr).  Returns 1 if
-    drawing a figure raised, else 0.
+    stderr and returns 0 (the archives are complete).  ``draw_study`` gets the Study object,
+    so a study changed by ``--set`` is drawn from its own cases; ``overridden`` then says so
+    on stdout (the figure file has the study's usual name).  Returns 1 if drawing a figure
+    raised, else 0.
     """
     import importlib
 
@@ -339,12 +339,8 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
         try:
             if st.kind == "rate":
                 paths = _draw_fig2(st, out)
-            elif overridden and st.kind == "sca":
-                print(f"note: {st.name}: figure not drawn: --set changed its cases, and the "
-                      f"report draws studies/{st.name}.toml as written", file=sys.stderr)
-                continue
             elif draw_study is not None:
-                paths = draw_study(st.name, out)
+                paths = draw_study(st, out)  # the Study itself: its cases, also after --set
             else:
                 print(f"note: {st.name}: figure not drawn: pipeline.report.draw_study does not "
                       f"exist yet; the archives are complete under {out / st.name}",
@@ -357,7 +353,8 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
             continue
         paths = [str(p) for p in (paths or [])]
         if paths:
-            print(f"{st.name}: drew {', '.join(paths)}")
+            note = " (with the --set changes)" if overridden else ""
+            print(f"{st.name}: drew {', '.join(paths)}{note}")
             stamp_path.parent.mkdir(parents=True, exist_ok=True)
             tmp = stamp_path.with_name(f"{FIGURES_STAMP}.{os.getpid()}.partial")
             tmp.write_text(json.dumps({"state": state, "figures": paths}, indent=1), encoding="utf-8")
