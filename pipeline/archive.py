@@ -26,6 +26,7 @@ in :func:`_upgrade`.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -296,6 +297,28 @@ def package_version() -> str:
 
 _GIT_CACHE: list = []
 
+# The sources that determine a case's numbers: the model, the solvers, the configuration and
+# the stage contract, and the Fig. 2 curve.  Their hash is the archive's code fingerprint.
+_CODE_PATHS = ("model", "solvers", "config.py", "stage.py", "ratecurve.py")
+_CODE_CACHE: list = []
+
+
+def code_fingerprint() -> str:
+    """sha256 (16 hex) of the sources that determine results (``_CODE_PATHS``).
+
+    Kept in the provenance, not in the case id: ids stay stable across code versions so that
+    ``diff`` can match the cases of an old and a new run, while the runner recomputes an
+    archive whose fingerprint differs from the running code instead of serving it stale."""
+    if not _CODE_CACHE:
+        root = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        for name in _CODE_PATHS:
+            p = root / name
+            for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+                h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+        _CODE_CACHE.append(h.hexdigest()[:16])
+    return _CODE_CACHE[0]
+
 
 def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:
     """Provenance record of a run (DESIGN.md 3).  The git commit is looked up once per process."""
@@ -305,6 +328,7 @@ def provenance(argv: list[str] | None = None, start: datetime | None = None) -> 
         "package": "pipeline",
         "package_version": package_version(),
         "git_commit": _GIT_CACHE[0],
+        "code_fingerprint": code_fingerprint(),
         "python": platform.python_version(),
         "numpy": _version("numpy"),
         "cvxpy": _version("cvxpy"),
@@ -620,3 +644,21 @@ def read_result(path: Path) -> tuple[dict, Result | None]:
     except (KeyError, ValueError, TypeError) as e:
         raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
                           f"({type(e).__name__}: {e})") from None
+
+
+def read_provenance(path: Path) -> dict:
+    """The ``provenance`` metadata of an archive ({} if it has none); cheap (summary only).
+    Raises :class:`ArchiveError` for a file that is not a readable MCAP."""
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            for rec in make_reader(fh).iter_metadata():
+                if rec.name == "provenance":
+                    return _decode_meta(path, rec)
+    except ArchiveError:
+        raise
+    except Exception as e:  # mcap, zstd, struct and OS errors share no narrower base
+        raise _fail(path, f"corrupt or truncated archive ({type(e).__name__}: {e})") from None
+    return {}

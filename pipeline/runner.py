@@ -190,11 +190,21 @@ def _summarise_existing(case: Case, path: Path, status: str = "skipped",
 
 # ------------------------------------------------------------- reuse across study folders
 
+def is_current(path: Path) -> bool:
+    """Whether a finished archive was computed by the running code (same code fingerprint);
+    an unreadable archive is not current."""
+    try:
+        return _archive.read_provenance(path).get("code_fingerprint") == _archive.code_fingerprint()
+    except _archive.ArchiveError:
+        return False
+
+
 def find_archived(case: Case, out: Path) -> Path | None:
-    """A finished archive of ``case`` (same case id, hence same file name) in this study's
-    folder, else in any other study folder under ``out``; None if there is none."""
+    """A finished archive of ``case`` (same case id, hence same file name) computed by the
+    running code, in this study's folder, else in any other study folder under ``out``; None
+    if there is none.  An archive of older code is stale: the case is computed again."""
     own = case.path(out)
-    if own.is_file():
+    if own.is_file() and is_current(own):
         return own
     out = Path(out)
     if not out.is_dir():
@@ -203,7 +213,7 @@ def find_archived(case: Case, out: Path) -> Path | None:
         if d.name.startswith(".") or d.name == case.study or not d.is_dir():
             continue
         p = d / case.filename
-        if p.is_file():
+        if p.is_file() and is_current(p):
             return p
     return None
 

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from . import archive as _archive
 from .config import ConfigError, Study
-from .runner import Case, Outcome, _qtag, check_study, expand_study, link_archive, run_case
+from .runner import (Case, Outcome, _qtag, check_study, expand_study, is_current, link_archive,
+                     run_case)
 
 
 # ---------------------------------------------------------------------------- sweeps
@@ -94,7 +95,7 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
     if primary.status in ("failed", "busy") or not src.is_file():
         return Outcome(alias.case_id, alias.technique, alias.Q_mbit, str(dst), primary.status,
                        primary.message)
-    if dst.is_file() and (os.path.samefile(src, dst) or not force):
+    if dst.is_file() and (os.path.samefile(src, dst) or (not force and is_current(dst))):
         status, msg = "skipped", "archived"
     else:
         how = link_archive(src, dst)

@@ -395,3 +395,32 @@ def test_rate_case_cost_scales_with_positions_times_draws():
     (c_small,), (c_full,) = R.expand_study(small), R.expand_study(full)
     assert S.estimated_cost_s(c_full) == pytest.approx(13.26)
     assert S.estimated_cost_s(c_small) == pytest.approx(13.26 * 250 / 102000)
+
+
+def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
+    """An archive whose code fingerprint differs from the running code is stale: the case is
+    computed again (a cache keyed on inputs alone would serve old numbers after a solver
+    change), while the case id, which diff matches on, stays the same."""
+    from pipeline import archive as arch
+    from pipeline import runner
+
+    study = _stale_study(tmp_path)
+    (case,) = runner.expand_study(study)[:1]
+    out = tmp_path / "out"
+    first = runner.run_case(case, out, log=lambda *a, **k: None)
+    assert first.status == "ok"
+    assert runner.run_case(case, out, log=lambda *a, **k: None).status == "skipped"
+    monkeypatch.setattr(arch, "_CODE_CACHE", ["0000000000000000"])  # "new code"
+    again = runner.run_case(case, out, log=lambda *a, **k: None)
+    assert again.status == "ok" and again.case_id == first.case_id
+    assert arch.read_provenance(case.path(out))["code_fingerprint"] == "0000000000000000"
+
+
+def _stale_study(tmp_path):
+    import dataclasses
+
+    from pipeline.config import Scenario, SolverOptions, Study
+
+    sc = dataclasses.replace(Scenario(), Delta_max=20.0, q_U=((10.0, 70.0),), q_I=((15.0, 75.0),))
+    return Study(name="stale", techniques=("no_irs",), Q_mbit=(50.0,), scenario=sc,
+                 solver=SolverOptions(max_iterations=3))

@@ -8,6 +8,7 @@ for every file and tripled the report's drawing time (measured: 0.94 vs 0.39 s a
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 COLUMN_IN = 3.5  # IEEE single column width [in]
@@ -127,7 +128,7 @@ def save_figure(fig, out: Path, name: str) -> list[Path]:
     paths = []
     for ext in ("png", "pdf"):
         p = fig_dir / f"{name}.{ext}"
-        tmp = p.with_name(f".{name}.partial.{ext}")
+        tmp = p.with_name(f".{name}.{os.getpid()}.partial.{ext}")  # per process: concurrent runs
         fig.savefig(tmp, dpi=300)
         tmp.replace(p)
         paths.append(p)
