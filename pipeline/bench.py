@@ -65,7 +65,39 @@ def main(as_json: bool = False, techniques=("no_irs", "general", "matching")) ->
         print(f"{r['technique']:<10} {r['N']:>4} {r['K']:>2} {r['W']:>2} {r['iterations']:>5} "
               f"{r['build_s_median']:>9.4f} {r['solve_s_median']:>9.4f} {r['iter_s_median']:>9.4f} "
               f"{r['overhead_fraction']:>9.3f} {r['wall_s']:>8.2f} {r['energy_j']:>10.2f}")
+    _print_fast_parts(sc, options)
     return 0
+
+
+def _median_wall_s(fn, repeat: int) -> tuple[float, float]:
+    t = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        t.append(time.perf_counter() - t0)
+    return float(np.median(t)), float(np.max(t))
+
+
+def _print_fast_parts(sc: Scenario, options: SolverOptions, repeat: int = 10) -> None:
+    """Wall time of Algorithm 2 (issue 4 target: < 1 s for K = 3) and of the Monte Carlo
+    simulator per UAV position (issue 2 target: well under 1 s at M = 500, 2000 draws)."""
+    from .model.channel import los_probability
+    from .model.montecarlo import monte_carlo_rate
+    from .solvers import stage
+
+    for Q in (BENCH_Q_MBIT, 3 * BENCH_Q_MBIT):
+        med, worst = _median_wall_s(lambda: list(stage("low_complexity", sc, np.full(sc.K, Q),
+                                                       options)), repeat)
+        print(f"low complexity (Alg. 2), K = {sc.K}, W = {sc.W}, Q = {Q:g} Mbit: "
+              f"median {med * 1e3:.1f} ms, max {worst * 1e3:.1f} ms over {repeat} solves")
+    sisu = Scenario(q_U=((250.0, 0.0),), q_I=((245.0, 0.0),))
+    p_U = float(los_probability(sisu.theta_U, sisu.a_U, sisu.b_U))
+    p_I = float(los_probability(sisu.theta_I, sisu.a_I, sisu.b_I))
+    q = np.array([[100.0, 0.0]])
+    monte_carlo_rate(sisu, q, p_U, p_I, draws=50)  # warm-up
+    med, worst = _median_wall_s(lambda: monte_carlo_rate(sisu, q, p_U, p_I, draws=2000), repeat)
+    print(f"Monte Carlo rate (Fig. 2), M = {sisu.M}, 2000 draws: median {med:.3f} s, "
+          f"max {worst:.3f} s per UAV position")
 
 
 # ------------------------------------------------------------------ bench --studies
