@@ -19,7 +19,7 @@ BENCH_Q_MBIT = 100.0  # per-UE data constraint of the benchmark case [Mbit]
 
 
 def bench_technique(technique: str, sc: Scenario, Q_mbit: float, options: SolverOptions) -> dict:
-    from .solvers import stage
+    from .solvers import lowcomplexity, sca, stage  # noqa: F401  (imports are not the case's)
 
     t0 = time.perf_counter()
     its, stamps, res = [], [], None
