@@ -332,6 +332,9 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     study = Study(**kw)
     if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
+    if "matching" in study.techniques and study.scenario.W == 0:
+        raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but scenario.q_I "
+                          f"is empty (use 'no_irs' for the benchmark without IRSs)")
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver") if k in doc]
         if extra:

@@ -163,3 +163,13 @@ def test_overrides_apply_toml_values(tmp_path):
     p = tmp_path / "mine.toml"
     p.write_text('kind = "rate"\ntitle = "mine"\n')
     assert load_study(str(p)).title == "mine"
+
+
+def test_matching_without_irs_is_an_input_error():
+    """(P7) serves every UE through one IRS: with no IRS there is no matching variable at all
+    (the solver would fail mid-sweep), so the study is rejected before anything runs."""
+    doc = {"techniques": ["matching", "no_irs"], "sweep": {"Q_mbit": [10.0]},
+           "scenario": {"q_I": []}}
+    _error(doc, "techniques", "'matching' needs at least one IRS", "scenario.q_I")
+    doc["techniques"] = ["general", "no_irs", "low_complexity"]  # these reduce to the direct link
+    assert study_from_dict(doc, "t", SRC).scenario.W == 0
