@@ -15,10 +15,8 @@ Durability: the writer writes ``NAME.mcap.partial`` and finishes one chunk per i
 recovering reader); :meth:`ArchiveWriter.finish` writes the summary, fsyncs and renames
 atomically to ``NAME.mcap``.  A file without ``.partial`` is therefore always complete.
 
-Floats: JSON numbers use Python's shortest round-trip ``repr``, so every finite float64 reads
-back bit-identical (including ``-0.0``).  JSON has no NaN/inf: they are written as the strings
-``"NaN"``, ``"Infinity"`` and ``"-Infinity"`` (the schemas allow ``number | string``) and decoded
-back to floats.  Arrays are nested lists of float64.
+Floats read back bit-identical; NaN and inf are strings (:mod:`pipeline.messages` holds the
+codecs and the JSON schemas; :mod:`pipeline.provenance` the provenance record).
 
 Schema versions: :data:`SCHEMA_VERSION` is stored in the ``case`` metadata.  Additions to a
 message keep the version; renames or changed meaning bump it and add a reader for the old one
@@ -26,30 +24,22 @@ in :func:`_upgrade`.
 """
 from __future__ import annotations
 
-import hashlib
 import json
-import math
 import os
-import platform
-import subprocess
-import sys
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
-from importlib import metadata as _md
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from .messages import (RATE_FIELDS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, _SCHEMAS,  # noqa: F401
+                       _dec_array, _dec_float, _iterate_from_message, _plain, _result_from_message,
+                       dumps, iterate_message, result_message)
+from .provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
 from .stage import Iterate, Result
 
 SCHEMA_VERSION = 1
 KNOWN_SCHEMA_VERSIONS = (1,)
 PARTIAL_SUFFIX = ".partial"
 
-TOPIC_ITERATE = "/sca/iterate"
-TOPIC_RESULT = "/run/result"
-TOPIC_RATE = "/rate/curve"
 
 #: channels a complete archive of each kind must contain
 REQUIRED_TOPICS = {"sca": (TOPIC_ITERATE, TOPIC_RESULT), "rate": (TOPIC_RATE,)}
@@ -61,284 +51,6 @@ class ArchiveError(ValueError):
 
 class ArchiveBusy(RuntimeError):
     """Another live process is writing this case (it holds the lock on ``NAME.partial``)."""
-
-
-# ------------------------------------------------------------------------- JSON encoding
-
-_NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
-
-
-def _enc_float(x: float):
-    x = float(x)
-    if math.isfinite(x):
-        return x
-    return "NaN" if math.isnan(x) else ("Infinity" if x > 0 else "-Infinity")
-
-
-def _enc_array(a) -> Any:
-    """numpy array (any shape) -> nested lists of JSON numbers/strings; None stays None."""
-    if a is None:
-        return None
-    arr = np.asarray(a, dtype=np.float64)
-    if np.all(np.isfinite(arr)):
-        return arr.tolist()
-    return _map_nested(arr.tolist(), _enc_float)
-
-
-def _map_nested(x, f):
-    if isinstance(x, list):
-        return [_map_nested(v, f) for v in x]
-    return f(x)
-
-
-def _dec_float(x) -> float:
-    if isinstance(x, str):
-        if x not in _NONFINITE:
-            raise ValueError(f"bad float token {x!r}")
-        return _NONFINITE[x]
-    if x is None:
-        raise ValueError("null where a number was expected")
-    return float(x)
-
-
-def _dec_array(x) -> np.ndarray | None:
-    if x is None:
-        return None
-    try:
-        return np.asarray(x, dtype=np.float64)
-    except (ValueError, TypeError):
-        return np.asarray(_map_nested(x, _dec_float), dtype=np.float64)
-
-
-def dumps(obj) -> str:
-    """Canonical JSON: sorted keys, no spaces, repr floats, no NaN literals (they are strings)."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def _plain(x):
-    """Scenario/option values -> JSON-safe (tuples -> lists, numpy -> Python, nonfinite -> str)."""
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _enc_array(x)
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return _enc_float(x)
-    return x
-
-
-# ------------------------------------------------------------------------------- schemas
-
-_NUM = {"type": ["number", "string"], "description": "float64; 'NaN'/'Infinity'/'-Infinity' for non-finite"}
-
-
-def _arr(desc: str, nullable: bool = False) -> dict:
-    s = {"type": ["array", "null"] if nullable else "array", "items": {}, "description": desc}
-    return s
-
-
-ITERATE_SCHEMA = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "pipeline.sca_iterate",
-    "description": "One SCA iteration; iteration 0 is the initial point (DESIGN.md 3)",
-    "type": "object",
-    "properties": {
-        "iteration": {"type": "integer", "minimum": 0},
-        "q_m": _arr("trajectory [(N+1) x 2] [m]"),
-        "T_s": _arr("segment durations [N] [s]"),
-        "tau_s": _arr("transmission time per segment and UE [N x K] [s]"),
-        "eta_s": _arr("IRS-assisted time [N x W x K] [s] (matching only)", nullable=True),
-        "A": _arr("rate slack [sqrt(Mbit)]", nullable=True),
-        "objective_j": dict(_NUM, description="convex subproblem value [J] (NaN at iteration 0)"),
-        "energy_j": dict(_NUM, description="E_tot of (q, T, tau) recomputed with P(V) [J]"),
-        "solver_status": {"type": "string"},
-        "solve_time_s": dict(_NUM, description="subproblem solve time [s] (ignored by diff)"),
-        "build_time_s": dict(_NUM, description="subproblem build time [s] (ignored by diff)"),
-    },
-    "required": ["iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
-                 "solver_status", "solve_time_s", "build_time_s"],
-}
-
-RESULT_SCHEMA = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "pipeline.run_result",
-    "description": "Final outcome of a case, judged on the original problem (DESIGN.md 3)",
-    "type": "object",
-    "properties": {
-        "technique": {"type": "string"},
-        "Q_mbit": _arr("data constraint per UE [K] [Mbit]"),
-        "energy_j": dict(_NUM, description="E_tot [J]"),
-        "q_m": _arr("trajectory [(N+1) x 2] [m]"),
-        "T_s": _arr("segment durations [N] [s]"),
-        "tau_s": _arr("[N x K] [s]"),
-        "eta_s": _arr("[N x W x K] [s]", nullable=True),
-        "data_mbit": _arr("delivered data per UE [K] [Mbit] (closed-form rate at q[n])"),
-        "feasible": {"type": "boolean"},
-        "converged": {"type": "boolean"},
-        "iterations": {"type": "integer", "minimum": 0},
-        "status": {"type": "string"},
-        "wall_time_s": dict(_NUM, description="[s] (ignored by diff)"),
-        "residuals": {"type": "object", "additionalProperties": _NUM,
-                      "description": "worst violation per constraint of the original problem"},
-    },
-    "required": ["technique", "Q_mbit", "energy_j", "q_m", "T_s", "tau_s", "eta_s", "data_mbit",
-                 "feasible", "converged", "iterations", "status", "wall_time_s"],
-}
-
-RATE_SCHEMA = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "pipeline.rate_curve",
-    "description": "Fig. 2: SISU expected rate along y = 0 (DESIGN.md 2-3)",
-    "type": "object",
-    "properties": {
-        "uav_x_m": _arr("UAV x position [m]"),
-        "closed_form_mbps": _arr("closed-form expected rate, the paper's E[C^2] [Mbit/s]"),
-        "closed_form_exact_moment_mbps": _arr("closed form with the exact E[C^2] [Mbit/s]"),
-        "monte_carlo_mbps": _arr("Monte Carlo mean rate [Mbit/s]"),
-        "monte_carlo_stderr_mbps": _arr("standard error of the Monte Carlo mean [Mbit/s]"),
-    },
-    "required": ["uav_x_m", "closed_form_mbps", "closed_form_exact_moment_mbps",
-                 "monte_carlo_mbps", "monte_carlo_stderr_mbps"],
-}
-
-_SCHEMAS = {TOPIC_ITERATE: ITERATE_SCHEMA, TOPIC_RESULT: RESULT_SCHEMA, TOPIC_RATE: RATE_SCHEMA}
-
-RATE_FIELDS = tuple(RATE_SCHEMA["required"])
-
-
-def iterate_message(it: Iterate) -> dict:
-    return {
-        "iteration": int(it.iteration),
-        "q_m": _enc_array(it.q_m),
-        "T_s": _enc_array(it.T_s),
-        "tau_s": _enc_array(it.tau_s),
-        "eta_s": _enc_array(it.eta_s),
-        "A": _enc_array(it.A),
-        "objective_j": _enc_float(it.objective_j),
-        "energy_j": _enc_float(it.energy_j),
-        "solver_status": str(it.solver_status),
-        "solve_time_s": _enc_float(it.solve_time_s),
-        "build_time_s": _enc_float(it.build_time_s),
-    }
-
-
-def result_message(res: Result) -> dict:
-    return {
-        "technique": str(res.technique),
-        "Q_mbit": _enc_array(res.Q_mbit),
-        "energy_j": _enc_float(res.energy_j),
-        "q_m": _enc_array(res.q_m),
-        "T_s": _enc_array(res.T_s),
-        "tau_s": _enc_array(res.tau_s),
-        "eta_s": _enc_array(res.eta_s),
-        "data_mbit": _enc_array(res.data_mbit),
-        "feasible": bool(res.feasible),
-        "converged": bool(res.converged),
-        "iterations": int(res.iterations),
-        "status": str(res.status),
-        "wall_time_s": _enc_float(res.wall_time_s),
-        "residuals": {str(k): _enc_float(v) for k, v in (res.residuals or {}).items()},
-    }
-
-
-def _iterate_from_message(m: dict) -> Iterate:
-    return Iterate(
-        iteration=int(m["iteration"]), q_m=_dec_array(m["q_m"]), T_s=_dec_array(m["T_s"]),
-        tau_s=_dec_array(m["tau_s"]), eta_s=_dec_array(m["eta_s"]), A=_dec_array(m["A"]),
-        objective_j=_dec_float(m["objective_j"]), energy_j=_dec_float(m["energy_j"]),
-        solver_status=str(m["solver_status"]), solve_time_s=_dec_float(m["solve_time_s"]),
-        build_time_s=_dec_float(m["build_time_s"]))
-
-
-def _result_from_message(m: dict) -> Result:
-    return Result(
-        technique=str(m["technique"]), Q_mbit=_dec_array(m["Q_mbit"]),
-        energy_j=_dec_float(m["energy_j"]), q_m=_dec_array(m["q_m"]), T_s=_dec_array(m["T_s"]),
-        tau_s=_dec_array(m["tau_s"]), eta_s=_dec_array(m["eta_s"]),
-        data_mbit=_dec_array(m["data_mbit"]), feasible=bool(m["feasible"]),
-        converged=bool(m["converged"]), iterations=int(m["iterations"]), status=str(m["status"]),
-        wall_time_s=_dec_float(m["wall_time_s"]),
-        residuals={k: _dec_float(v) for k, v in m.get("residuals", {}).items()})
-
-
-# ---------------------------------------------------------------------------- provenance
-
-def _version(dist: str) -> str | None:
-    try:
-        return _md.version(dist)
-    except _md.PackageNotFoundError:
-        return None
-
-
-def _git_commit() -> str | None:
-    root = Path(__file__).resolve().parent.parent
-    try:
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5)
-        if out.returncode != 0:
-            return None
-        commit = out.stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
-        return commit + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def package_version() -> str:
-    """Version of this package (part of every case id)."""
-    return _version("pipeline") or "0+unknown"
-
-
-_GIT_CACHE: list = []
-
-# The sources that determine a case's numbers: the model, the solvers, the configuration and
-# the stage contract, and the Fig. 2 curve.  Their hash is the archive's code fingerprint.
-_CODE_PATHS = ("model", "solvers", "config.py", "stage.py", "ratecurve.py")
-_CODE_CACHE: list = []
-
-
-def code_fingerprint() -> str:
-    """sha256 (16 hex) of the sources that determine results (``_CODE_PATHS``).
-
-    Kept in the provenance, not in the case id: ids stay stable across code versions so that
-    ``diff`` can match the cases of an old and a new run, while the runner recomputes an
-    archive whose fingerprint differs from the running code instead of serving it stale."""
-    if not _CODE_CACHE:
-        root = Path(__file__).resolve().parent
-        h = hashlib.sha256()
-        for name in _CODE_PATHS:
-            p = root / name
-            for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-                h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
-        _CODE_CACHE.append(h.hexdigest()[:16])
-    return _CODE_CACHE[0]
-
-
-def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:
-    """Provenance record of a run (DESIGN.md 3).  The git commit is looked up once per process."""
-    if not _GIT_CACHE:
-        _GIT_CACHE.append(_git_commit())
-    return {
-        "package": "pipeline",
-        "package_version": package_version(),
-        "git_commit": _GIT_CACHE[0],
-        "code_fingerprint": code_fingerprint(),
-        "python": platform.python_version(),
-        "numpy": _version("numpy"),
-        "cvxpy": _version("cvxpy"),
-        "clarabel": _version("clarabel"),
-        "rerun_sdk": _version("rerun-sdk"),
-        "mcap": _version("mcap"),
-        "platform": platform.platform(),
-        "command_line": list(sys.argv if argv is None else argv),
-        "utc_start": (start or datetime.now(timezone.utc)).isoformat(timespec="seconds"),
-    }
 
 
 # --------------------------------------------------------------------------------- writer

@@ -36,6 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from . import archive as _archive
+from . import provenance as _provenance
+from .messages import _plain, dumps
 from .config import ConfigError, Scenario, SolverOptions, Study
 from .stage import Result
 
@@ -82,7 +84,7 @@ def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOpti
     """Everything that determines a case's result (hashed into its id)."""
     d = {"technique": technique, "scenario": scenario.to_dict(),
          "Q_mbit": [float(q) for q in np.atleast_1d(Q_mbit)], "solver": solver.to_dict(),
-         "package_version": _archive.package_version()}
+         "package_version": _provenance.package_version()}
     if extra:
         d.update(extra)
     return d
@@ -90,7 +92,7 @@ def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOpti
 
 def case_id(identity: dict) -> str:
     """12 hex digits of sha256 over canonical JSON (sorted keys, repr floats)."""
-    return hashlib.sha256(_archive.dumps(_archive._plain(identity)).encode()).hexdigest()[:12]
+    return hashlib.sha256(dumps(_plain(identity)).encode()).hexdigest()[:12]
 
 
 def _qtag(q: float) -> str:
@@ -194,7 +196,7 @@ def is_current(path: Path) -> bool:
     """Whether a finished archive was computed by the running code (same code fingerprint);
     an unreadable archive is not current."""
     try:
-        return _archive.read_provenance(path).get("code_fingerprint") == _archive.code_fingerprint()
+        return _archive.read_provenance(path).get("code_fingerprint") == _provenance.code_fingerprint()
     except _archive.ArchiveError:
         return False
 
@@ -326,7 +328,7 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         writer = _archive.ArchiveWriter(path, case.meta(), case.scenario.to_dict(),
-                                        _archive.provenance(argv), kind=case.kind)
+                                        _provenance.provenance(argv), kind=case.kind)
     except _archive.ArchiveBusy as e:
         return Outcome(**base, status="busy", message=str(e))
     viewer = live.observer(case, path) if live is not None else None

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import archive as _archive
+from .messages import _plain
 from .config import ConfigError, Study
 from .runner import (Case, Outcome, _qtag, check_study, expand_study, is_current, link_archive,
                      run_case)
@@ -27,7 +28,7 @@ def _write_run_log(folder: Path, study: Study, outcomes: list[Outcome], interrup
     doc = {"study": study.name, "source": study.source, "interrupted": interrupted,
            "cases": [o.__dict__ for o in outcomes]}
     tmp = folder / f"run.json.{os.getpid()}.partial"
-    tmp.write_text(json.dumps(_archive._plain(doc), indent=1), encoding="utf-8")
+    tmp.write_text(json.dumps(_plain(doc), indent=1), encoding="utf-8")
     os.replace(tmp, folder / "run.json")
 
 

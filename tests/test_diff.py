@@ -2,13 +2,10 @@
 import dataclasses
 import shutil
 
-import numpy as np
-import pytest
-
 from pipeline import diff as D
 from pipeline import runner as R
 from pipeline import solvers
-from pipeline.stage import Iterate, Result
+from pipeline.stage import Result
 from pipeline.testing import demo_study, fake_stage
 
 

@@ -1,5 +1,4 @@
-"""pipeline.ratecurve: the Fig. 2 curve (pure) and its store."""
-import json
+"""pipeline.ratecurve: the Fig. 2 curve (pure)."""
 
 import numpy as np
 import pytest

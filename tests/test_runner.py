@@ -402,7 +402,7 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     computed again (a cache keyed on inputs alone would serve old numbers after a solver
     change), while the case id, which diff matches on, stays the same."""
     from pipeline import archive as arch
-    from pipeline import runner
+    from pipeline import provenance, runner
 
     study = _stale_study(tmp_path)
     (case,) = runner.expand_study(study)[:1]
@@ -410,7 +410,7 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     first = runner.run_case(case, out, log=lambda *a, **k: None)
     assert first.status == "ok"
     assert runner.run_case(case, out, log=lambda *a, **k: None).status == "skipped"
-    monkeypatch.setattr(arch, "_CODE_CACHE", ["0000000000000000"])  # "new code"
+    monkeypatch.setattr(provenance, "_CODE_CACHE", ["0000000000000000"])  # "new code"
     again = runner.run_case(case, out, log=lambda *a, **k: None)
     assert again.status == "ok" and again.case_id == first.case_id
     assert arch.read_provenance(case.path(out))["code_fingerprint"] == "0000000000000000"

@@ -6,7 +6,7 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ..archive import package_version
+from ..provenance import package_version
 
 
 def _rel(p: Path, root: Path) -> str:

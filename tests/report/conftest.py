@@ -21,6 +21,7 @@ SCA_STUDIES = ("fig3", "fig6", "fig7")
 def make_tree(root: Path, rate: str = "mcap") -> tuple[Path, Path]:
     """(studies dir, out dir) under ``root``; ``rate``: "mcap", "json" or "none" (Fig. 2 data)."""
     from pipeline import archive
+    from pipeline.provenance import provenance
     from pipeline.config import load_study
     from pipeline.runner import expand_study
 
@@ -43,7 +44,7 @@ def make_tree(root: Path, rate: str = "mcap") -> tuple[Path, Path]:
     case = expand_study(study)[0]
     if rate == "mcap":
         w = archive.ArchiveWriter(case.path(out), case.meta(), study.scenario.to_dict(),
-                                  archive.provenance(["test"]), kind="rate")
+                                  provenance(["test"]), kind="rate")
         w.on_rate_curve(curve)
         w.finish()
     elif rate == "json":
