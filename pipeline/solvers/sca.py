@@ -83,9 +83,9 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     """Algorithm 1 for ``technique`` in {general, matching, no_irs} at data ``Q_mbit`` [Mbit].
 
     Stops when E_tot decreases by a fraction below ``options.epsilon`` or after
-    ``options.max_iterations``.  A Clarabel status other than Solved is accepted only when it
-    is AlmostSolved and the iterate verifies against the original problem; otherwise the loop
-    stops and the last verified iterate is the result, with the status recorded.
+    ``options.max_iterations``.  Every iterate is verified against the original problem; a
+    Clarabel status other than Solved or AlmostSolved, or an iterate that fails verification,
+    stops the loop, and the last verified iterate is the result, with the status recorded.
     """
     t0 = time.perf_counter()
     Q = np.asarray(Q_mbit, float)
@@ -125,6 +125,6 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
             break
     p = st.point
     feasible, residuals, data = verify(sc, technique, Q, p.q, p.T, p.tau, p.eta,
-                                       gains if technique != "no_irs" else None)
+                                       R_mbps=st.lin.R0)
     yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
                  l, status, time.perf_counter() - t0, residuals)
