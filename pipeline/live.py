@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .model.power import speeds
 from .stage import Iterate, Result
 
 APP_ID = "irs_uav_pipeline"
@@ -76,13 +77,6 @@ def blueprint(K: int):
 def recording_id(case_id: str, replay: bool = False) -> str:
     """Deterministic recording id of a case (replays get their own)."""
     return str(uuid.uuid5(uuid.NAMESPACE_URL, f"pipeline:{case_id}:{'replay' if replay else 'live'}"))
-
-
-def speeds(q_m: np.ndarray, T_s: np.ndarray) -> np.ndarray:
-    """V_n = |q[n+1] - q[n]| / T_n [m/s]; 0 where T_n = 0."""
-    seg = np.linalg.norm(np.diff(np.asarray(q_m, float), axis=0), axis=1)
-    T = np.asarray(T_s, float)
-    return np.divide(seg, T, out=np.zeros_like(seg), where=T > 0)
 
 
 def scheduled_ue(tau_s: np.ndarray, T_s: np.ndarray) -> np.ndarray:

@@ -49,6 +49,14 @@ def segment_lengths(q) -> np.ndarray:
     return np.linalg.norm(np.diff(np.asarray(q, float), axis=0), axis=1)
 
 
+def speeds(q, T) -> np.ndarray:
+    """V_n = Delta_n / T_n [m/s] for a path q [(N+1) x 2] [m] and durations T [N] [s];
+    0 where T_n = 0 (a segment with no time has no length either)."""
+    D = segment_lengths(q)
+    T = np.asarray(T, float)
+    return np.divide(D, T, out=np.zeros_like(D), where=T > 0)
+
+
 def trajectory_energy(q, T, tau, sc) -> float:
     """E_tot = sum_n T_n P(Delta_n / T_n) + P_c sum_{n,k} tau_nk [J] (objective of (P1)/(P4)).
 
@@ -56,6 +64,4 @@ def trajectory_energy(q, T, tau, sc) -> float:
     T_n = 0 must have Delta_n = 0 and contributes nothing.
     """
     T = np.asarray(T, float)
-    D = segment_lengths(q)
-    V = np.divide(D, T, out=np.zeros_like(D), where=T > 0)
-    return float(np.sum(T * flight_power(V, sc)) + sc.P_c * np.sum(tau))
+    return float(np.sum(T * flight_power(speeds(q, T), sc)) + sc.P_c * np.sum(tau))

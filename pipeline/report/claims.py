@@ -24,7 +24,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .geometry import distance_from_line, distance_to_points, hausdorff, segment_lengths, speeds
+from ..model.power import segment_lengths
+from .geometry import distance_from_line, distance_to_points, hausdorff, speeds
 from .sources import CaseData
 
 SPEED_RTOL = 0.05

@@ -1,4 +1,5 @@
-"""Derived quantities of an archived trajectory (pure numpy, no model or solver imports).
+"""Derived quantities of an archived trajectory (pure numpy; segment lengths come from
+the model, which imports nothing of the solvers).
 
 ``q`` is the path [(N+1) x 2] [m], ``T`` the segment durations [N] [s] of a Result.
 """
@@ -6,14 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def segment_lengths(q) -> np.ndarray:
-    """Delta_n = ||q[n+1] - q[n]|| [m], n = 1..N."""
-    return np.linalg.norm(np.diff(np.asarray(q, float), axis=0), axis=1)
+from ..model.power import segment_lengths
 
 
 def speeds(q, T) -> np.ndarray:
-    """V_n = Delta_n / T_n [m/s]; a segment with T_n = 0 (no time spent) is NaN."""
+    """V_n = Delta_n / T_n [m/s] for plotting; a segment with T_n = 0 (no time spent) is NaN,
+    a gap in a speed profile (model.power.speeds gives 0 there)."""
     D = segment_lengths(q)
     T = np.asarray(T, float)
     V = np.full_like(D, np.nan)
