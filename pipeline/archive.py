@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -222,14 +223,15 @@ def iterates_frame(iterates: list[Iterate]):
     return df
 
 
-def read_archive(path: Path) -> Archive:
-    """Read a complete archive.  Raises :class:`ArchiveError` (one line, naming the file) for a
-    missing file, a ``.partial`` file, a truncated or corrupt file, a missing channel or an
-    unknown schema version."""
-    import pandas as pd
+@contextmanager
+def _opened(path: Path):
+    """Open a complete archive and check it: not ``.partial``, present, with a summary, the
+    three metadata records, a known schema version and the channels of its kind.  Yields
+    ``(reader, meta, counts)`` (decoded metadata by name; message count by topic).  Any
+    failure inside the ``with`` block, here or in the caller's decoding, becomes one
+    :class:`ArchiveError` naming the file."""
     from mcap.reader import make_reader
 
-    path = Path(path)
     if str(path).endswith(PARTIAL_SUFFIX):
         raise _fail(path, "incomplete archive (.partial): its run was interrupted or failed; "
                           "run the study again to redo this case")
@@ -243,32 +245,41 @@ def read_archive(path: Path) -> Archive:
             summary = reader.get_summary()
             if summary is None:
                 raise _fail(path, "corrupt or truncated archive: no summary section")
-            meta = {}
-            for rec in reader.iter_metadata():
-                meta[rec.name] = _decode_meta(path, rec)
+            meta = {rec.name: _decode_meta(path, rec) for rec in reader.iter_metadata()}
             for name in ("case", "scenario", "provenance"):
                 if name not in meta:
                     raise _fail(path, f"not a pipeline archive: metadata record {name!r} missing")
-            case = meta["case"]
-            version = case.get("schema_version")
+            version = meta["case"].get("schema_version")
             if version not in KNOWN_SCHEMA_VERSIONS:
                 raise _fail(path, f"unknown archive schema version {version!r}; this reader knows "
                                   f"{', '.join(map(str, KNOWN_SCHEMA_VERSIONS))}")
-            kind = case.get("kind", "sca")
-            counts = {}
-            for ch_id, ch in summary.channels.items():
-                n = summary.statistics.channel_message_counts.get(ch_id, 0) if summary.statistics else 0
-                counts[ch.topic] = n
+            kind = meta["case"].get("kind", "sca")
+            counts = {ch.topic: (summary.statistics.channel_message_counts.get(i, 0)
+                                 if summary.statistics else 0)
+                      for i, ch in summary.channels.items()}
             for topic in REQUIRED_TOPICS.get(kind, ()):
                 if counts.get(topic, 0) == 0:
                     raise _fail(path, f"missing channel {topic} (archive kind {kind!r})")
-            msgs: dict[str, list] = {t: [] for t in counts}
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                msgs[channel.topic].append(json.loads(message.data))
+            yield reader, meta, counts
     except ArchiveError:
         raise
     except Exception as e:  # mcap, zstd, struct, OS and JSON errors share no narrower base
         raise _fail(path, f"corrupt or truncated archive ({type(e).__name__}: {e})") from None
+
+
+def read_archive(path: Path) -> Archive:
+    """Read a complete archive.  Raises :class:`ArchiveError` (one line, naming the file) for a
+    missing file, a ``.partial`` file, a truncated or corrupt file, a missing channel or an
+    unknown schema version."""
+    import pandas as pd
+
+    path = Path(path)
+    with _opened(path) as (reader, meta, counts):
+        msgs: dict[str, list] = {t: [] for t in counts}
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            msgs[channel.topic].append(json.loads(message.data))
+    case = meta["case"]
+    version = case["schema_version"]
 
     arch = Archive(path=path, case=case, scenario=meta["scenario"], provenance=meta["provenance"],
                    topics=counts)
@@ -313,42 +324,14 @@ def read_result(path: Path) -> tuple[dict, Result | None]:
     to summarise cached cases).  ``Result`` is None for a rate archive.  Raises
     :class:`ArchiveError` like :func:`read_archive` (partial, missing, corrupt, unknown
     version, missing channel)."""
-    from mcap.reader import make_reader
-
     path = Path(path)
-    if str(path).endswith(PARTIAL_SUFFIX) or not path.is_file():
-        read_archive(path)  # raises the same one-line error
-    try:
-        with open(path, "rb") as fh:
-            reader = make_reader(fh, validate_crcs=True)
-            summary = reader.get_summary()
-            if summary is None:
-                raise _fail(path, "corrupt or truncated archive: no summary section")
-            case = None
-            for rec in reader.iter_metadata():
-                if rec.name == "case":
-                    case = _decode_meta(path, rec)
-            if case is None:
-                raise _fail(path, "not a pipeline archive: metadata record 'case' missing")
-            version = case.get("schema_version")
-            if version not in KNOWN_SCHEMA_VERSIONS:
-                raise _fail(path, f"unknown archive schema version {version!r}; this reader knows "
-                                  f"{', '.join(map(str, KNOWN_SCHEMA_VERSIONS))}")
-            kind = case.get("kind", "sca")
-            counts = {ch.topic: (summary.statistics.channel_message_counts.get(i, 0)
-                                 if summary.statistics else 0)
-                      for i, ch in summary.channels.items()}
-            for topic in REQUIRED_TOPICS.get(kind, ()):
-                if counts.get(topic, 0) == 0:
-                    raise _fail(path, f"missing channel {topic} (archive kind {kind!r})")
-            if kind != "sca":
-                return case, None
-            msgs = [json.loads(m.data) for _s, _c, m in
-                    reader.iter_messages(topics=[TOPIC_RESULT], log_time_order=False)]
-    except ArchiveError:
-        raise
-    except Exception as e:  # mcap, zstd, struct, OS and JSON errors share no narrower base
-        raise _fail(path, f"corrupt or truncated archive ({type(e).__name__}: {e})") from None
+    with _opened(path) as (reader, meta, _counts):
+        case = meta["case"]
+        if case.get("kind", "sca") != "sca":
+            return case, None
+        msgs = [json.loads(m.data) for _s, _c, m in
+                reader.iter_messages(topics=[TOPIC_RESULT], log_time_order=False)]
+    version = case["schema_version"]
     if len(msgs) != 1:
         raise _fail(path, f"corrupt archive: {len(msgs)} results, expected 1")
     try:
@@ -359,18 +342,8 @@ def read_result(path: Path) -> tuple[dict, Result | None]:
 
 
 def read_provenance(path: Path) -> dict:
-    """The ``provenance`` metadata of an archive ({} if it has none); cheap (summary only).
-    Raises :class:`ArchiveError` for a file that is not a readable MCAP."""
-    from mcap.reader import make_reader
-
+    """The ``provenance`` metadata of a complete archive (summary only, no messages).
+    Raises :class:`ArchiveError` like :func:`read_archive`."""
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            for rec in make_reader(fh).iter_metadata():
-                if rec.name == "provenance":
-                    return _decode_meta(path, rec)
-    except ArchiveError:
-        raise
-    except Exception as e:  # mcap, zstd, struct and OS errors share no narrower base
-        raise _fail(path, f"corrupt or truncated archive ({type(e).__name__}: {e})") from None
-    return {}
+    with _opened(path) as (_reader, meta, _counts):
+        return meta["provenance"]

@@ -62,16 +62,14 @@ def _rel(a: float, b: float) -> float:
 def compare(a: Archive, b: Archive, rtol: float, atol: float) -> tuple[list[str], list[tuple]]:
     """Differences (one line each, naming the field) and the table rows of one case pair."""
     diffs: list[str] = []
-    for key in sorted(set(a.case) | set(b.case)):
-        if key in ("study",):  # the same case may live in differently named study folders
-            continue
-        ok, why = _close(a.case.get(key), b.case.get(key), rtol, atol)
-        if not ok:
-            diffs.append(f"case.{key}: {why}")
-    for key in sorted(set(a.scenario) | set(b.scenario)):
-        ok, why = _close(a.scenario.get(key), b.scenario.get(key), rtol, atol)
-        if not ok:
-            diffs.append(f"scenario.{key}: {why}")
+    for section in ("case", "scenario"):
+        da, db = getattr(a, section), getattr(b, section)
+        for key in sorted(set(da) | set(db)):
+            if section == "case" and key == "study":  # a case may live in several study folders
+                continue
+            ok, why = _close(da.get(key), db.get(key), rtol, atol)
+            if not ok:
+                diffs.append(f"{section}.{key}: {why}")
     rows: list[tuple] = []
     ra, rb = a.result, b.result
     if ra is not None and rb is not None:
