@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import os
-from contextlib import contextmanager
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,11 +34,15 @@ from typing import Any
 from .messages import (RATE_FIELDS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, _SCHEMAS,  # noqa: F401
                        _dec_array, _dec_float, _iterate_from_message, _plain, _result_from_message,
                        dumps, iterate_message, result_message)
+from .integrity import COVERS, INTEGRITY_RECORD, ContentDigest, IntegrityError, check_file_crcs
 from .provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
+from . import safeio
 from .stage import Iterate, Result
 
-SCHEMA_VERSION = 1
-KNOWN_SCHEMA_VERSIONS = (1,)
+#: 2: whole-file CRCs and the ``integrity`` record (version 1 archives carry neither and are
+#: refused: nothing proves what they hold; the runner recomputes them)
+SCHEMA_VERSION = 2
+KNOWN_SCHEMA_VERSIONS = (2,)
 PARTIAL_SUFFIX = ".partial"
 
 
@@ -60,17 +64,49 @@ def partial_path(path: Path) -> Path:
     return Path(str(path) + PARTIAL_SUFFIX)
 
 
-def _fsync_dir(d: Path) -> None:
-    try:
-        fd = os.open(str(d), os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+def _open_partial(partial: Path) -> int:
+    """Open ``NAME.partial`` for writing, empty, and claim it: an exclusive, non-blocking
+    ``flock``, which the kernel drops when the writer dies (even by SIGKILL), so a stale
+    ``.partial`` never blocks a rerun.  Raises :class:`ArchiveBusy` if a live writer holds it.
+
+    Links are never followed: a symlink at the name is removed and a fresh file created
+    exclusively; an existing regular file (a stale ``.partial`` of a killed run) is reused
+    only if it has no other hard link, else it is replaced too."""
+    import fcntl
+
+    while True:
+        try:
+            fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_EXCL | safeio.O_NOFOLLOW
+                         | safeio.O_CLOEXEC, safeio.FILE_MODE)
+        except FileExistsError:
+            try:
+                fd = os.open(partial, os.O_RDWR | safeio.O_NOFOLLOW | safeio.O_CLOEXEC)
+            except FileNotFoundError:
+                continue  # removed meanwhile: create it
+            except OSError:
+                if not os.path.islink(partial):
+                    raise
+                safeio.clear_name(partial)  # a symlink: removed, never followed
+                continue
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+                os.close(fd)  # not ours to truncate (another name of some file)
+                safeio.clear_name(partial)
+                continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ArchiveBusy(f"{partial}: another process is writing this case") from None
+        try:
+            here = os.lstat(partial)
+        except FileNotFoundError:
+            here = None
+        if here is None or here.st_ino != os.fstat(fd).st_ino:
+            os.close(fd)  # replaced between open and lock: claim what is there now
+            continue
+        os.ftruncate(fd, 0)
+        return fd
 
 
 class ArchiveWriter:
@@ -79,11 +115,12 @@ class ArchiveWriter:
     ``case`` must hold ``study``, ``case_id``, ``technique``, ``Q_mbit`` (and may hold more);
     ``kind`` is ``"sca"`` (iterates + result) or ``"rate"`` (Fig. 2 curve).  The file is created
     in the constructor; :meth:`finish` makes it final; :meth:`abort` closes it and leaves the
-    ``.partial`` behind (an interrupted or failed case).
+    ``.partial`` behind (an interrupted or failed case).  ``root``: the artifact root; the
+    archive's folder must resolve inside it (:func:`pipeline.safeio.ensure_dir`).
     """
 
     def __init__(self, path: Path, case: dict, scenario: dict, provenance_: dict,
-                 kind: str = "sca"):
+                 kind: str = "sca", root: Path | None = None):
         from mcap.writer import CompressionType, Writer
         from mcap.well_known import MessageEncoding, SchemaEncoding
 
@@ -92,32 +129,28 @@ class ArchiveWriter:
         self.path = Path(path)
         self.kind = kind
         self.partial = partial_path(self.path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # Claim the case: an exclusive, non-blocking lock on the .partial.  The kernel drops
-        # it when the writer dies (even by SIGKILL), so a stale .partial never blocks a rerun.
-        fd = os.open(self.partial, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            import fcntl
-
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise ArchiveBusy(f"{self.partial}: another process is writing this case") from None
-        except ImportError:  # pragma: no cover - non-POSIX: no claim, still atomic rename
-            pass
-        os.ftruncate(fd, 0)
-        self._fh = os.fdopen(fd, "wb")
-        self._w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 24)
+        safeio.check_target(self.path, root)
+        self._fh = os.fdopen(_open_partial(self.partial), "wb")
+        # enable_data_crcs: the DataEnd record gets the CRC-32 of the data section, so that
+        # every byte of the file is covered by a CRC (pipeline.integrity.check_file_crcs)
+        self._w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 24,
+                         enable_crcs=True, enable_data_crcs=True)
         self._w.start(profile="", library=f"pipeline/{package_version()}")
+        self._digest = ContentDigest()
         meta_case = dict(case, kind=kind, schema_version=SCHEMA_VERSION)
         for name, rec in (("case", meta_case), ("scenario", scenario), ("provenance", provenance_)):
-            self._w.add_metadata(name, {str(k): dumps(_plain(v)) for k, v in rec.items()})
+            record = {str(k): dumps(_plain(v)) for k, v in rec.items()}
+            self._w.add_metadata(name, record)
+            self._digest.metadata(name, record)
         self._channels = {}
         for topic in REQUIRED_TOPICS[kind]:
-            sid = self._w.register_schema(_SCHEMAS[topic]["title"], SchemaEncoding.JSONSchema,
-                                          dumps(_SCHEMAS[topic]).encode())
-            self._channels[topic] = self._w.register_channel(
-                topic, MessageEncoding.JSON, sid, metadata={"schema_version": str(SCHEMA_VERSION)})
+            title, schema = _SCHEMAS[topic]["title"], dumps(_SCHEMAS[topic]).encode()
+            sid = self._w.register_schema(title, SchemaEncoding.JSONSchema, schema)
+            ch_meta = {"schema_version": str(SCHEMA_VERSION)}
+            self._channels[topic] = self._w.register_channel(topic, MessageEncoding.JSON, sid,
+                                                             metadata=ch_meta)
+            self._digest.channel(topic, MessageEncoding.JSON, ch_meta, title,
+                                 SchemaEncoding.JSONSchema, schema)
         self._last_time = 0
         self._done = False
         self._w.flush()
@@ -126,8 +159,10 @@ class ArchiveWriter:
         if self._done:
             raise RuntimeError(f"{self.partial}: archive already closed")
         t = max(int(t), 0)
-        self._w.add_message(self._channels[topic], log_time=t, publish_time=t,
-                            data=dumps(msg).encode(), sequence=0)
+        data = dumps(msg).encode()
+        self._w.add_message(self._channels[topic], log_time=t, publish_time=t, data=data,
+                            sequence=0)
+        self._digest.message(topic, t, t, 0, data)
         self._last_time = max(self._last_time, t)
         self._w.flush()  # one chunk per message, handed to the OS (survives kill -9)
 
@@ -146,14 +181,20 @@ class ArchiveWriter:
         self._add(TOPIC_RATE, 0, _plain(dict(curve)))
 
     def finish(self) -> Path:
-        """Write the summary, fsync, rename ``NAME.partial`` -> ``NAME``; returns the final path."""
+        """Write the content digest and the summary, fsync, rename ``NAME.partial`` -> ``NAME``;
+        returns the final path."""
+        if self._done:
+            raise RuntimeError(f"{self.partial}: archive already closed")
+        self._w.add_metadata(INTEGRITY_RECORD, {
+            "algorithm": dumps("sha256"), "sha256": dumps(self._digest.hexdigest()),
+            "messages": dumps(self._digest.messages), "covers": dumps(COVERS)})
         self._w.finish()
         self._fh.flush()
         os.fsync(self._fh.fileno())
         self._fh.close()
         self._done = True
         os.replace(self.partial, self.path)
-        _fsync_dir(self.path.parent)
+        safeio.fsync_dir(self.path.parent)
         return self.path
 
     def abort(self) -> None:
@@ -223,14 +264,45 @@ def iterates_frame(iterates: list[Iterate]):
     return df
 
 
-@contextmanager
-def _opened(path: Path):
-    """Open a complete archive and check it: not ``.partial``, present, with a summary, the
-    three metadata records, a known schema version and the channels of its kind.  Yields
-    ``(reader, meta, counts)`` (decoded metadata by name; message count by topic).  Any
-    failure inside the ``with`` block, here or in the caller's decoding, becomes one
-    :class:`ArchiveError` naming the file."""
+class ArchiveMismatch(ArchiveError):
+    """An intact archive that is not the case its file name (or its own metadata) says."""
+
+
+@dataclass
+class _Verified:
+    """An archive file whose bytes, content digest and identity were all checked."""
+
+    meta: dict  # decoded metadata by record name
+    messages: dict  # topic -> list of raw message data (bytes), in file order
+    counts: dict  # topic -> message count
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as e:
+        raise _fail(path, f"cannot read the archive ({e.strerror or type(e).__name__})") from None
+
+
+def _verified(path: Path, check_identity: bool = True) -> _Verified:
+    """Read ``path`` once and prove what it is, or raise :class:`ArchiveError` (one line,
+    naming the file):
+
+    1. not a ``.partial``, present;
+    2. every byte matches the file's CRCs (:func:`pipeline.integrity.check_file_crcs`);
+    3. the ``case``, ``scenario``, ``provenance`` and ``integrity`` metadata records, a known
+       schema version, and the channels of its kind;
+    4. the content digest recomputed from every metadata record, channel and message equals the
+       stored one, as does the message count;
+    5. with ``check_identity`` (every reader that serves a result): the id in the file name,
+       the stored id and the id recomputed from its metadata are equal
+       (:func:`pipeline.cases.identity_problem`; :class:`ArchiveMismatch` otherwise).
+    """
+    import io
+
     from mcap.reader import make_reader
+
+    from .cases import identity_problem
 
     if str(path).endswith(PARTIAL_SUFFIX):
         raise _fail(path, "incomplete archive (.partial): its run was interrupted or failed; "
@@ -239,51 +311,86 @@ def _opened(path: Path):
         if partial_path(path).is_file():
             raise _fail(path, "incomplete archive: only the .partial exists (interrupted run)")
         raise _fail(path, "no such archive")
+    buf = _read_bytes(path)
     try:
-        with open(path, "rb") as fh:
-            reader = make_reader(fh, validate_crcs=True)
-            summary = reader.get_summary()
-            if summary is None:
-                raise _fail(path, "corrupt or truncated archive: no summary section")
-            meta = {rec.name: _decode_meta(path, rec) for rec in reader.iter_metadata()}
-            for name in ("case", "scenario", "provenance"):
-                if name not in meta:
-                    raise _fail(path, f"not a pipeline archive: metadata record {name!r} missing")
-            version = meta["case"].get("schema_version")
-            if version not in KNOWN_SCHEMA_VERSIONS:
-                raise _fail(path, f"unknown archive schema version {version!r}; this reader knows "
-                                  f"{', '.join(map(str, KNOWN_SCHEMA_VERSIONS))}")
-            kind = meta["case"].get("kind", "sca")
-            counts = {ch.topic: (summary.statistics.channel_message_counts.get(i, 0)
-                                 if summary.statistics else 0)
-                      for i, ch in summary.channels.items()}
-            for topic in REQUIRED_TOPICS.get(kind, ()):
-                if counts.get(topic, 0) == 0:
-                    raise _fail(path, f"missing channel {topic} (archive kind {kind!r})")
-            yield reader, meta, counts
+        check_file_crcs(buf)
+    except IntegrityError as e:
+        raise _fail(path, f"corrupt archive: {e}") from None
+    try:
+        reader = make_reader(io.BytesIO(buf), validate_crcs=True)
+        summary = reader.get_summary()
+        if summary is None:
+            raise _fail(path, "corrupt or truncated archive: no summary section")
+        digest = ContentDigest()
+        raw_meta = {}
+        for rec in reader.iter_metadata():
+            if rec.name in raw_meta:
+                raise _fail(path, f"corrupt archive: metadata record {rec.name!r} appears twice")
+            raw_meta[rec.name] = rec
+            digest.metadata(rec.name, rec.metadata)
+        for name in ("case", "scenario", "provenance"):
+            if name not in raw_meta:
+                raise _fail(path, f"not a pipeline archive: metadata record {name!r} missing")
+        meta = {name: _decode_meta(path, rec) for name, rec in raw_meta.items()}
+        version = meta["case"].get("schema_version")
+        if version not in KNOWN_SCHEMA_VERSIONS:
+            old = " (written before archives carried checksums; recompute it)" if version == 1 else ""
+            raise _fail(path, f"unknown archive schema version {version!r}; this reader knows "
+                              f"{', '.join(map(str, KNOWN_SCHEMA_VERSIONS))}{old}")
+        if INTEGRITY_RECORD not in meta:
+            raise _fail(path, "corrupt archive: no integrity record (content digest)")
+        for ch in summary.channels.values():
+            sc = summary.schemas.get(ch.schema_id)
+            if sc is None:
+                raise _fail(path, f"corrupt archive: channel {ch.topic} has no schema")
+            digest.channel(ch.topic, ch.message_encoding, dict(ch.metadata), sc.name,
+                           sc.encoding, bytes(sc.data))
+        messages: dict[str, list] = {ch.topic: [] for ch in summary.channels.values()}
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            digest.message(channel.topic, message.log_time, message.publish_time,
+                           message.sequence, bytes(message.data))
+            messages[channel.topic].append(message.data)
     except ArchiveError:
         raise
-    except Exception as e:  # mcap, zstd, struct, OS and JSON errors share no narrower base
+    except Exception as e:  # mcap, zstd, struct and JSON errors share no narrower base
         raise _fail(path, f"corrupt or truncated archive ({type(e).__name__}: {e})") from None
+    integ = meta[INTEGRITY_RECORD]
+    if integ.get("sha256") != digest.hexdigest() or integ.get("messages") != digest.messages:
+        raise _fail(path, "corrupt archive: its content does not match its sha256 digest")
+    counts = {t: len(m) for t, m in messages.items()}
+    kind = meta["case"].get("kind", "sca")
+    for topic in REQUIRED_TOPICS.get(kind, ()):
+        if counts.get(topic, 0) == 0:
+            raise _fail(path, f"missing channel {topic} (archive kind {kind!r})")
+    if check_identity:
+        why = identity_problem(path, meta["case"], meta["scenario"], meta["provenance"])
+        if why is not None:
+            raise ArchiveMismatch(f"{path}: {why}")
+    return _Verified(meta, messages, counts)
 
 
-def read_archive(path: Path) -> Archive:
-    """Read a complete archive.  Raises :class:`ArchiveError` (one line, naming the file) for a
-    missing file, a ``.partial`` file, a truncated or corrupt file, a missing channel or an
-    unknown schema version."""
+def verify_archive(path: Path) -> dict:
+    """Check an archive completely (bytes, content digest, identity; see :func:`_verified`)
+    and return its decoded metadata by record name.  Raises :class:`ArchiveError`."""
+    return _verified(Path(path)).meta
+
+
+def read_archive(path: Path, check_identity: bool = True) -> Archive:
+    """Read a complete, verified archive (see :func:`_verified` for what is checked).  Raises
+    :class:`ArchiveError` (one line, naming the file) for a missing file, a ``.partial`` file,
+    a truncated or corrupt file, a missing channel, an unknown schema version, and
+    (:class:`ArchiveMismatch`) an archive that is not the case its name says.
+    ``check_identity=False`` is for archives outside a study folder (tests of the container)."""
     import pandas as pd
 
     path = Path(path)
-    with _opened(path) as (reader, meta, counts):
-        msgs: dict[str, list] = {t: [] for t in counts}
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            msgs[channel.topic].append(json.loads(message.data))
-    case = meta["case"]
+    v = _verified(path, check_identity)
+    case = v.meta["case"]
     version = case["schema_version"]
-
-    arch = Archive(path=path, case=case, scenario=meta["scenario"], provenance=meta["provenance"],
-                   topics=counts)
+    arch = Archive(path=path, case=case, scenario=v.meta["scenario"],
+                   provenance=v.meta["provenance"], topics=v.counts)
     try:
+        msgs = {t: [json.loads(d) for d in ds] for t, ds in v.messages.items()}
         arch = _upgrade(arch, version)
         if TOPIC_ITERATE in msgs:
             its = sorted((_iterate_from_message(m) for m in msgs[TOPIC_ITERATE]),
@@ -309,7 +416,8 @@ def read_archive(path: Path) -> Archive:
 
 
 def _upgrade(arch: Archive, version: int) -> Archive:
-    """Hook for readers of older schema versions (none yet: version 1 is the first)."""
+    """Hook for readers of older schema versions (none: version 1 carried no checksums and
+    is refused, see :data:`SCHEMA_VERSION`)."""
     return arch
 
 
@@ -320,30 +428,24 @@ def read_iterates(path: Path) -> list[Iterate]:
 
 def read_result(path: Path) -> tuple[dict, Result | None]:
     """The ``case`` metadata and the ``/run/result`` of a complete archive, without decoding
-    the iterates (milliseconds instead of seconds for a 50-iteration case; the runner uses it
-    to summarise cached cases).  ``Result`` is None for a rate archive.  Raises
-    :class:`ArchiveError` like :func:`read_archive` (partial, missing, corrupt, unknown
-    version, missing channel)."""
+    the iterates (the runner uses it to summarise cached cases).  The whole file is verified
+    first, like :func:`read_archive`.  ``Result`` is None for a rate archive."""
     path = Path(path)
-    with _opened(path) as (reader, meta, _counts):
-        case = meta["case"]
-        if case.get("kind", "sca") != "sca":
-            return case, None
-        msgs = [json.loads(m.data) for _s, _c, m in
-                reader.iter_messages(topics=[TOPIC_RESULT], log_time_order=False)]
+    v = _verified(path)
+    case = v.meta["case"]
+    if case.get("kind", "sca") != "sca":
+        return case, None
+    msgs = v.messages.get(TOPIC_RESULT, [])
     version = case["schema_version"]
     if len(msgs) != 1:
         raise _fail(path, f"corrupt archive: {len(msgs)} results, expected 1")
     try:
-        return case, _result_from_message(msgs[0])
+        return case, _result_from_message(json.loads(msgs[0]))
     except (KeyError, ValueError, TypeError) as e:
         raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
                           f"({type(e).__name__}: {e})") from None
 
 
 def read_provenance(path: Path) -> dict:
-    """The ``provenance`` metadata of a complete archive (summary only, no messages).
-    Raises :class:`ArchiveError` like :func:`read_archive`."""
-    path = Path(path)
-    with _opened(path) as (_reader, meta, _counts):
-        return meta["provenance"]
+    """The ``provenance`` metadata of a complete, verified archive."""
+    return _verified(Path(path)).meta["provenance"]

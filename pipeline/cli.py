@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import stat
 import sys
 from pathlib import Path
 
 EXIT_USAGE = 2
+EXIT_ENVIRONMENT = 1
 RERUN_MODES = ("save", "spawn", "connect", "serve", "off")
 
 
@@ -26,6 +29,13 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
 
+def _path(s: str) -> Path:
+    """argparse type of a path argument: not empty (``Path('')`` would be the current folder)."""
+    if not s:
+        raise argparse.ArgumentTypeError("expected a path, got an empty string")
+    return Path(s)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m pipeline",
                 description="Reproducible study pipeline for Cho & Choi, "
@@ -37,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "or 'all', then draw its figures")
     r.add_argument("study", metavar="STUDY", help="study name (studies/NAME.toml), path, or "
                                                   "'all' (every study, each case once)")
-    r.add_argument("--out", type=Path, default=Path("artifacts"),
+    r.add_argument("--out", type=_path, default=Path("artifacts"),
                    help="artifact root (default: artifacts/)")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a study key with a TOML value, e.g. scenario.P_c=0.05 or "
@@ -54,10 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="viewer address for --rerun connect")
 
     sub.add_parser("list", help="list the studies and what is archived").add_argument(
-        "--out", type=Path, default=Path("artifacts"), help="artifact root (default: artifacts/)")
+        "--out", type=_path, default=Path("artifacts"), help="artifact root (default: artifacts/)")
 
     rep = sub.add_parser("report", help="draw the figures and tables from the archives")
-    rep.add_argument("--out", type=Path, default=Path("artifacts"),
+    rep.add_argument("--out", type=_path, default=Path("artifacts"),
                      help="artifact root (default: artifacts/)")
     rep.add_argument("--allow-missing", action="store_true",
                      help="skip figures whose archives are missing instead of failing")
@@ -65,16 +75,19 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="replay an MCAP archive into Rerun")
     rp.add_argument("archive", type=Path, metavar="ARCHIVE")
     g = rp.add_mutually_exclusive_group()
-    g.add_argument("--save", type=Path, default=None, metavar="OUT.rrd", help="write an .rrd file")
+    g.add_argument("--save", type=_path, default=None, metavar="OUT.rrd", help="write an .rrd file")
     g.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
 
     d = sub.add_parser("diff", help="compare two archives (or archive trees)")
     d.add_argument("a", type=Path, metavar="A")
     d.add_argument("b", type=Path, metavar="B")
-    d.add_argument("--rtol", type=float, default=1e-9, metavar="R",
-                   help="relative tolerance (default: 1e-9)")
-    d.add_argument("--atol", type=float, default=0.0, metavar="M",
-                   help="absolute tolerance (default: 0)")
+    d.add_argument("--profile", choices=("physical", "exact"), default=None,
+                   help="tolerance profile: physical (default; what an interior-point solution "
+                        "determines, holds across machines) or exact (bit identity)")
+    d.add_argument("--rtol", type=float, default=None, metavar="R",
+                   help="custom relative tolerance for every number (instead of a profile)")
+    d.add_argument("--atol", type=float, default=None, metavar="M",
+                   help="custom absolute tolerance for every number (instead of a profile)")
 
     b = sub.add_parser("bench", help="time the solver on a reference case, or (--studies) "
                                      "'run all' + 'report' from an empty and a full cache")
@@ -82,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--studies", action="store_true",
                    help="time 'run all' then 'report' in a fresh artifact root, twice (empty "
                         "cache, full cache); takes minutes")
-    b.add_argument("--out", type=Path, default=None, metavar="DIR",
+    b.add_argument("--out", type=_path, default=None, metavar="DIR",
                    help="artifact root for --studies (default: a new temporary directory; "
                         "must not exist)")
     b.add_argument("--jobs", type=int, default=None, metavar="N",
@@ -108,9 +121,62 @@ def _optional(module: str, attr: str, what: str):
     return fn
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory")
+def _existing_ancestor(flag: str, path: Path) -> Path:
+    """The nearest existing one of ``path`` and its parents, which must be a directory (else a
+    UsageError naming ``flag``: a path under a regular file, a symlink loop)."""
+    p = path
+    while True:
+        try:
+            st = os.stat(p)
+        except (FileNotFoundError, NotADirectoryError):
+            if p.parent == p:
+                return p
+            p = p.parent
+            continue
+        except OSError as e:
+            raise UsageError(f"{flag} {path}: {p}: {e.strerror}") from None
+        if not stat.S_ISDIR(st.st_mode):
+            what = "exists and is not a directory" if p == path else f"{p} is not a directory"
+            raise UsageError(f"{flag} {path}: {what}")
+        return p
+
+
+def _check_writable(d: Path) -> None:
+    """An OSError (exit 1) if this process cannot create files in directory ``d``."""
+    import errno
+
+    try:
+        read_only = bool(os.statvfs(d).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        read_only = False
+    if read_only:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(d))
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(d))
+
+
+def _check_out(out: Path, folders=(), write: bool = True) -> None:
+    """Before anything is written: ``--out`` is a directory or can be created as one (else
+    UsageError, exit 2); if ``write``, its nearest existing folder is writable (else OSError,
+    exit 1); each of ``folders`` under it (study folders, ``figures``, ``.claims``) that exists
+    is a directory inside ``--out`` (a symlink loop or a link to elsewhere: OSError, exit 1)."""
+    from . import safeio
+
+    anc = _existing_ancestor("--out", out)
+    if write:
+        _check_writable(anc)
+    if anc == out:
+        for f in folders:
+            safeio.check_folder(out / f, out)
+
+
+def _check_save(path: Path) -> None:
+    """``replay --save PATH``: a file path whose folder is (or can be) a directory."""
+    if os.path.isdir(path):
+        raise UsageError(f"--save {path}: is a directory; expected a file name such as "
+                         f"{path / 'replay.rrd'}")
+    anc = _existing_ancestor("--save", path.parent)
+    _check_writable(anc)
 
 
 def cmd_run(a) -> int:
@@ -120,13 +186,18 @@ def cmd_run(a) -> int:
         raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
     if a.rerun_url is not None and a.rerun != "connect":
         raise UsageError(f"--rerun-url needs --rerun connect (got --rerun {a.rerun})")
-    _check_out(a.out)
+    if a.rerun_url is not None:
+        check_rerun_url(a.rerun_url)
+    _check_out(a.out, write=False)
     if a.study == "all":
         if a.overrides:
             raise UsageError("--set applies to one study, not to 'all'")
         studies = load_all_studies()
     else:
         studies = [load_study(a.study, a.overrides)]  # validates everything; writes nothing
+    from .runner import CLAIMS_DIR
+
+    _check_out(a.out, [s.name for s in studies] + ["figures", CLAIMS_DIR])
     sweep = importlib.import_module("pipeline.sweep")
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
     rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
@@ -135,6 +206,32 @@ def cmd_run(a) -> int:
         return rc
     return max(rc, sweep.draw_figures(studies, a.out, redraw=a.force,
                                       overridden=bool(a.overrides)))
+
+
+#: URL schemes of a Rerun gRPC proxy (RecordingStream.connect_grpc); the path is /proxy
+RERUN_URL_SCHEMES = ("rerun", "rerun+http", "rerun+https")
+
+
+def check_rerun_url(url: str) -> None:
+    """A UsageError unless ``url`` is a Rerun gRPC proxy address,
+    ``rerun+http://HOST:PORT/proxy`` (or ``rerun://``, ``rerun+https://``)."""
+    from urllib.parse import urlsplit
+
+    example = "e.g. rerun+http://127.0.0.1:9876/proxy"
+    try:
+        u = urlsplit(url)
+        port = u.port  # a malformed port raises ValueError
+    except ValueError as e:
+        raise UsageError(f"--rerun-url {url!r}: not a URL ({e}); expected {example}") from None
+    if u.scheme not in RERUN_URL_SCHEMES:
+        raise UsageError(f"--rerun-url {url!r}: the scheme must be one of "
+                         f"{', '.join(s + '://' for s in RERUN_URL_SCHEMES)}; {example}")
+    if not u.hostname:
+        raise UsageError(f"--rerun-url {url!r}: no host; expected {example}")
+    if u.path != "/proxy" or u.query or u.fragment:
+        raise UsageError(f"--rerun-url {url!r}: the path must be /proxy; {example}")
+    if port == 0:
+        raise UsageError(f"--rerun-url {url!r}: port 0 is not a port to connect to; {example}")
 
 
 def load_all_studies() -> list:
@@ -170,7 +267,7 @@ def _list_fallback() -> int:
 
 
 def cmd_report(a) -> int:
-    _check_out(a.out)
+    _check_out(a.out, ["figures"])
     build_report = _optional("pipeline.report", "build_report", "report")
     return int(build_report(a.out, a.allow_missing))
 
@@ -178,6 +275,8 @@ def cmd_report(a) -> int:
 def cmd_replay(a) -> int:
     if not a.archive.is_file():
         raise UsageError(f"{a.archive}: no such archive")
+    if a.save is not None:
+        _check_save(a.save)
     replay = _optional("pipeline.live", "replay", "replay")
     return int(replay(a.archive, a.save, a.spawn))
 
@@ -186,13 +285,17 @@ def cmd_diff(a) -> int:
     import math
 
     for name, v in (("--rtol", a.rtol), ("--atol", a.atol)):
-        if not math.isfinite(v) or v < 0:
+        if v is not None and (not math.isfinite(v) or v < 0):
             raise UsageError(f"{name} {v}: expected a finite number >= 0")
+    custom = a.rtol is not None or a.atol is not None
+    if custom and a.profile is not None:
+        raise UsageError(f"--profile {a.profile} and --rtol/--atol exclude each other "
+                         f"(--rtol/--atol define a custom profile)")
     for p in (a.a, a.b):
         if not p.exists():
             raise UsageError(f"{p}: no such archive or directory")
     diff_main = _optional("pipeline.diff", "main", "diff")
-    return int(diff_main(a.a, a.b, a.rtol, a.atol))
+    return int(diff_main(a.a, a.b, a.rtol, a.atol, profile=a.profile or "physical"))
 
 
 def cmd_bench(a) -> int:
@@ -222,10 +325,27 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         args = build_parser().parse_args(argv)
-        return COMMANDS[args.verb](args)
+        rc = COMMANDS[args.verb](args)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler below
+        return rc
     except (ConfigError, UsageError) as e:
         print(f"error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of our output went away (``diff A B | head``): no traceback; point stdout
+        # at /dev/null so that the interpreter's final flush cannot raise again
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a process killed by the signal reports
+    except BrokenPipeError:
+        raise
+    except OSError as e:  # the environment: disk full, read-only folder, a link in the way
+        from .safeio import describe
+
+        print(f"error: {describe(e)}", file=sys.stderr)
+        return EXIT_ENVIRONMENT

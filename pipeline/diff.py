@@ -1,29 +1,124 @@
-"""Regression diff of archives: ``python -m pipeline diff A B [--rtol R] [--atol M]``.
+"""Regression diff of archives: ``python -m pipeline diff A B [--profile P | --rtol R --atol M]``.
 
 A and B are two archives, or two study folders whose cases are matched by case id.  For each
 case a table: energy [J] (both, relative change), data delivered [Mbit], largest trajectory
-deviation [m], iterations, status.  Beyond the table every non-timing field of the result and
-of every iterate, and the ``case`` and ``scenario`` metadata, are compared; timing fields
-(``*_time_s``) and provenance are ignored.  Numbers agree when
-``|a - b| <= atol + rtol * |b|`` (NaN equals NaN); strings, booleans, integers and shapes must
-be equal.
+deviation [m], largest T / tau deviations [s], iterations, status; then one ``DIFF`` line per
+field that differs beyond the tolerance profile.  Timing fields (``*_time_s``) and provenance
+are never compared.  The ``case`` and ``scenario`` metadata (the inputs) must be equal.
+
+Tolerance profiles (the profile and its figures are printed in the output):
+
+* ``exact``: bit identity of every field of the result and of every iterate.  Holds for two
+  runs on one machine with one set of package versions.
+* ``physical`` (the default): what an interior-point solution determines, judged on the
+  original problem.  An SCA run is determined only to the solver's tolerance, so two machines
+  (other SIMD code paths in numpy and Clarabel, same package versions) agree in the physics, not
+  in the last bits; see :data:`PHYSICAL` for each figure and the measurements behind it.
+* ``custom``: ``--rtol R --atol M``: ``|a - b| <= M + R |b|`` for every number of the result
+  and of every iterate (the pre-profile behaviour).
 
 Exit code: 0 everything agrees, 1 something differs (each difference names the case and the
-field), 2 unusable input (missing, ``.partial``, corrupt, or a file against a folder).
+field), 2 unusable input (missing, ``.partial``, corrupt, not the case its name says, or a
+file against a folder).
 """
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .archive import PARTIAL_SUFFIX, Archive, ArchiveError, read_archive
 
-_RESULT_FIELDS = ("technique", "Q_mbit", "energy_j", "q_m", "T_s", "tau_s", "eta_s", "data_mbit",
-                  "feasible", "converged", "iterations", "status")
-_ITERATE_FIELDS = ("iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
-                   "solver_status")
+
+@dataclass(frozen=True)
+class Profile:
+    """How close two archives of one case must be.  Absolute tolerances in the field's unit
+    ([J], [Mbit], [m], [s]); ``None`` means the field is compared with ``rtol``/``atol``."""
+
+    name: str
+    rtol: float = 0.0  # default for every number not named below [-]
+    atol: float = 0.0  # default absolute tolerance [field's unit]
+    energy_rtol: float | None = None  # E_tot [-]
+    data_atol: float | None = None  # data delivered per UE [Mbit]
+    q_atol: float | None = None  # trajectory, per coordinate [m]
+    time_atol: float | None = None  # T, tau, eta per segment [s]
+    rate_rtol: float | None = None  # Fig. 2 curve [-]
+    iterations_within: int = 0  # |iterations A - iterations B| allowed [-]
+    residuals_by_sign: bool = False  # compare residuals only as satisfied (<= 0) or violated
+    every_iterate: bool = True  # compare every iterate (else iteration 0 and the common last)
+    solved_alike: bool = False  # Clarabel's Solved and AlmostSolved count as one status
+
+    def tol(self, field: str) -> tuple[float, float]:
+        """(rtol, atol) of one field of a result or iterate."""
+        if field in ("energy_j", "objective_j") and self.energy_rtol is not None:
+            return self.energy_rtol, 0.0
+        if field == "data_mbit" and self.data_atol is not None:
+            return 0.0, self.data_atol
+        if field == "q_m" and self.q_atol is not None:
+            return 0.0, self.q_atol
+        if field in ("T_s", "tau_s", "eta_s") and self.time_atol is not None:
+            return 0.0, self.time_atol
+        if field == "rate" and self.rate_rtol is not None:
+            return self.rate_rtol, 0.0
+        return self.rtol, self.atol
+
+    def describe(self) -> str:
+        if self.name != "physical":
+            return f"profile {self.name}: rtol = {self.rtol:g}, atol = {self.atol:g}"
+        return (f"profile physical: energy rtol {self.energy_rtol:g} (+ epsilon per iteration of "
+                f"difference), data atol {self.data_atol:g} Mbit, q atol {self.q_atol:g} m, "
+                f"T/tau/eta atol {self.time_atol:g} s, iterations within +-{self.iterations_within}, "
+                f"feasibility and status equal, residuals by sign, rate curve rtol {self.rate_rtol:g}")
+
+
+EXACT = Profile("exact")
+
+#: The default profile.  Every figure comes from measuring two "machines" with the pinned
+#: package versions (tests/reference/constraints.txt):
+#:
+#: * M1: the reduced reference study (tests/reference/study.toml, 8 cases) rerun on an
+#:   AVX-512 machine against the committed archives made on another x86-64 machine;
+#: * M2: the paper's default scenario (N = 328), general / no IRS / matching at Q = 100 and
+#:   300 Mbit, run twice on one machine, once with numpy's SIMD dispatch disabled
+#:   (NPY_DISABLE_CPU_FEATURES="AVX512_SPR AVX512_ICL X86_V4 X86_V3"), which reproduces M1's
+#:   reference archives to 1e-8 (the other machine lacked AVX-512).
+#:
+#: Largest differences measured, cases with equal iteration counts (M1 | M2):
+#:   energy 1.5e-8 | 3.5e-7 relative (matching Q = 100, Clarabel AlmostSolved)
+#:     -> energy_rtol 1e-5: 28x the worst, 100x below the SCA's own stopping threshold
+#:        epsilon = 1e-4, and every model or algorithm change we made moved E by >= 1e-3;
+#:   data delivered 5.9e-4 | 5.1e-5 Mbit (M1: Q = 2, on a UE whose constraint is slack, where
+#:     tau sits in a flat direction of E_tot and only the sign of the residual is physical)
+#:     -> data_atol 2e-3 Mbit (3.4x; 2 kbit of a >= 2 Mbit constraint);
+#:   trajectory 2.5e-4 | 7.3e-4 m (largest |q_A[n] - q_B[n]|) -> q_atol 1e-2 m (14x);
+#:   T, tau, eta 6.1e-6 | 2.2e-5 s per segment -> time_atol 2e-4 s (9x);
+#:   iteration counts: equal in 13 of 14 cases; general Q = 100 stopped after 13 iterations on
+#:   one and 14 on the other, because the relative decrease of E_tot at iteration 13 was
+#:   1.0002e-4 against epsilon = 1e-4.  One more iteration lowers E_tot by less than
+#:   epsilon (measured 9.7e-5, 0.16 J) and moves the trajectory by up to 0.10 m, so when the
+#:   counts differ by d (<= iterations_within = 2) the energy tolerance grows by d * epsilon,
+#:   and q, T, tau, eta are compared at the last iteration both runs have (measured there:
+#:   1.6e-4 m, 1.3e-6 s, 6.9e-8 relative in E) instead of at their different ends;
+#:   residuals: every constraint kept its sign (feasible stays feasible) in all 14 cases;
+#:   rate curve (Fig. 2): closed form and Monte Carlo are numpy only -> rate_rtol 1e-6.
+PHYSICAL = Profile("physical", rtol=1e-6, atol=0.0, energy_rtol=1e-5, data_atol=2e-3,
+                   q_atol=1e-2, time_atol=2e-4, rate_rtol=1e-6, iterations_within=2,
+                   residuals_by_sign=True, every_iterate=False, solved_alike=True)
+
+PROFILES = {"exact": EXACT, "physical": PHYSICAL}
+
+
+def custom(rtol: float, atol: float) -> Profile:
+    """One uniform tolerance for every number (``--rtol/--atol``)."""
+    return Profile("custom", rtol=float(rtol), atol=float(atol))
+
+
+_RESULT_NUMBERS = ("Q_mbit", "energy_j", "q_m", "T_s", "tau_s", "eta_s", "data_mbit")
+_RESULT_EXACT = ("technique", "feasible", "converged")
+_ITERATE_FIELDS = ("q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j")
+_SOLVED = ("Solved", "AlmostSolved")
 
 
 class Unusable(Exception):
@@ -49,8 +144,8 @@ def _close(a, b, rtol: float, atol: float) -> tuple[bool, str]:
     idx = np.unravel_index(np.argmax(~ok), A.shape) if A.ndim else ()
     av, bv = (float(A[idx]), float(B[idx])) if A.ndim else (float(A), float(B))
     where = f" at {tuple(int(i) for i in idx)}" if A.ndim else ""
-    rel = abs(av - bv) / abs(bv) if bv else float("inf")
-    return False, f"{av!r} vs {bv!r}{where} (rel. change {rel:.3g})"
+    dev = f"abs. change {abs(av - bv):.3g}" + (f", rel. {abs(av - bv) / abs(bv):.3g}" if bv else "")
+    return False, f"{av!r} vs {bv!r}{where} ({dev}; tolerance rtol {rtol:g}, atol {atol:g})"
 
 
 def _rel(a: float, b: float) -> float:
@@ -59,26 +154,80 @@ def _rel(a: float, b: float) -> float:
     return (b - a) / abs(a) if a else float("inf")
 
 
-def compare(a: Archive, b: Archive, rtol: float, atol: float) -> tuple[list[str], list[tuple]]:
-    """Differences (one line each, naming the field) and the table rows of one case pair."""
+def _status(s: str, p: Profile) -> str:
+    return "Solved or AlmostSolved" if p.solved_alike and s in _SOLVED else s
+
+
+def _max_abs(x, y) -> str:
+    if x is None or y is None:
+        return "-" if x is None and y is None else "one is None"
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if x.shape != y.shape:
+        return "shape differs"
+    return f"{float(np.max(np.abs(x - y), initial=0.0)):.3g}"
+
+
+def _compare_iterates(ia, ib, label: str, p: Profile, diffs: list[str]) -> None:
+    """One DIFF line at most: the first field of iterate ``ia`` vs ``ib`` beyond tolerance.
+    The rate slack ``A`` [sqrt(Mbit)] is a variable of the convex subproblem, not of the
+    original problem: only bit-level profiles (exact, custom) compare it."""
+    for f in _ITERATE_FIELDS:
+        if f == "A" and not p.every_iterate:
+            continue
+        ok, why = _close(getattr(ia, f), getattr(ib, f), *p.tol(f))
+        if not ok:
+            diffs.append(f"{label}.{f}: {why}")
+            return
+
+
+def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], list[tuple]]:
+    """Differences (one line each, naming the field) and the table rows of one case pair,
+    under tolerance profile ``p``."""
     diffs: list[str] = []
-    for section in ("case", "scenario"):
+    for section in ("case", "scenario"):  # the inputs: equal in every profile
         da, db = getattr(a, section), getattr(b, section)
         for key in sorted(set(da) | set(db)):
             if section == "case" and key == "study":  # a case may live in several study folders
                 continue
-            ok, why = _close(da.get(key), db.get(key), rtol, atol)
+            ok, why = _close(da.get(key), db.get(key), 0.0, 0.0)
             if not ok:
                 diffs.append(f"{section}.{key}: {why}")
     rows: list[tuple] = []
     ra, rb = a.result, b.result
+    d_it = 0
     if ra is not None and rb is not None:
-        for f in _RESULT_FIELDS:
+        d_it = abs(int(ra.iterations) - int(rb.iterations))
+        if d_it > p.iterations_within:
+            diffs.append(f"result.iterations: {ra.iterations} vs {rb.iterations} (allowed: within "
+                         f"+-{p.iterations_within})")
+        for f in _RESULT_EXACT:
+            ok, why = _close(getattr(ra, f), getattr(rb, f), 0.0, 0.0)
+            if not ok:
+                diffs.append(f"result.{f}: {why}")
+        if _status(ra.status, p) != _status(rb.status, p):
+            diffs.append(f"result.status: {ra.status!r} vs {rb.status!r}")
+        # a different iteration count ends on another SCA iterate: compare E_tot with the
+        # stopping threshold added per iteration of difference, the rest at a common iterate
+        eps = float((a.case.get("solver") or {}).get("epsilon", 0.0))
+        same_end = d_it == 0 or p.every_iterate
+        for f in _RESULT_NUMBERS:
+            if not same_end and f in ("q_m", "T_s", "tau_s", "eta_s", "data_mbit"):
+                continue
+            rtol, atol = p.tol(f)
+            if f == "energy_j" and d_it and not p.every_iterate:
+                rtol += d_it * eps
             ok, why = _close(getattr(ra, f), getattr(rb, f), rtol, atol)
             if not ok:
                 diffs.append(f"result.{f}: {why}")
         for k in sorted(set(ra.residuals) | set(rb.residuals)):
-            ok, why = _close(ra.residuals.get(k), rb.residuals.get(k), rtol, atol)
+            va, vb = ra.residuals.get(k), rb.residuals.get(k)
+            if p.residuals_by_sign:
+                sa = None if va is None else ("satisfied" if va <= 0 else "violated")
+                sb = None if vb is None else ("satisfied" if vb <= 0 else "violated")
+                if sa != sb:
+                    diffs.append(f"result.residuals.{k}: {sa} ({va!r}) vs {sb} ({vb!r})")
+                continue
+            ok, why = _close(va, vb, p.rtol, p.atol)
             if not ok:
                 diffs.append(f"result.residuals.{k}: {why}")
         dq = (float(np.max(np.linalg.norm(ra.q_m - rb.q_m, axis=1)))
@@ -88,24 +237,32 @@ def compare(a: Archive, b: Archive, rtol: float, atol: float) -> tuple[list[str]
             ("data_mbit [Mbit]", _vec(ra.data_mbit), _vec(rb.data_mbit),
              f"{_maxrel(ra.data_mbit, rb.data_mbit):+.3g}"),
             ("max |q_A - q_B| [m]", "", "", "shape differs" if np.isnan(dq) else f"{dq:.3g}"),
-            ("iterations", str(ra.iterations), str(rb.iterations), ""),
+            ("max |T_A - T_B| [s]", "", "", _max_abs(ra.T_s, rb.T_s)),
+            ("max |tau_A - tau_B| [s]", "", "", _max_abs(ra.tau_s, rb.tau_s)),
+            ("iterations", str(ra.iterations), str(rb.iterations), f"{rb.iterations - ra.iterations:+d}"),
             ("status", ra.status, rb.status, ""),
         ]
     elif (ra is None) != (rb is None):
         diffs.append("result: present in one archive only")
     if a.iterates is not None and b.iterates is not None:
-        if len(a.records) != len(b.records):
-            diffs.append(f"iterates: {len(a.records)} vs {len(b.records)} iterations")
-        bad = []
-        for ia, ib in zip(a.records, b.records):
-            for f in _ITERATE_FIELDS:
-                ok, why = _close(getattr(ia, f), getattr(ib, f), rtol, atol)
-                if not ok:
-                    bad.append(f"iterate[{ia.iteration}].{f}: {why}")
-                    break
-        if bad:
-            more = f" (and {len(bad) - 1} later iterates differ)" if len(bad) > 1 else ""
-            diffs.append(bad[0] + more)
+        if p.every_iterate:
+            if len(a.records) != len(b.records):
+                diffs.append(f"iterates: {len(a.records)} vs {len(b.records)} iterations")
+            bad: list[str] = []
+            for ia, ib in zip(a.records, b.records):
+                _compare_iterates(ia, ib, f"iterate[{ia.iteration}]", p, bad)
+            if bad:
+                more = f" (and {len(bad) - 1} later iterates differ)" if len(bad) > 1 else ""
+                diffs.append(bad[0] + more)
+        elif a.records and b.records:
+            # iteration 0 (the initial point: no solver involved) and the last iteration both
+            # runs have (their ends, when the counts are equal)
+            common = min(a.records[-1].iteration, b.records[-1].iteration)
+            by_a = {r.iteration: r for r in a.records}
+            by_b = {r.iteration: r for r in b.records}
+            for i in sorted({0, common}):
+                if i in by_a and i in by_b:
+                    _compare_iterates(by_a[i], by_b[i], f"iterate[{i}]", p, diffs)
     if a.rate_curve is not None or b.rate_curve is not None:
         if a.rate_curve is None or b.rate_curve is None:
             diffs.append("rate_curve: present in one archive only")
@@ -115,7 +272,7 @@ def compare(a: Archive, b: Archive, rtol: float, atol: float) -> tuple[list[str]
                     continue
                 va = a.rate_curve[col].to_numpy() if col in a.rate_curve else None
                 vb = b.rate_curve[col].to_numpy() if col in b.rate_curve else None
-                ok, why = _close(va, vb, rtol, atol)
+                ok, why = _close(va, vb, *p.tol("rate"))
                 if not ok:
                     diffs.append(f"rate_curve.{col}: {why}")
     return diffs, rows
@@ -171,16 +328,24 @@ def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[str]]:
     return [(c, fa[c], fb[c]) for c in sorted(set(fa) & set(fb))], only
 
 
-def main(a: Path, b: Path, rtol: float = 1e-9, atol: float = 0.0, out=None) -> int:
-    """Compare A and B; print a table per case and every difference.  Returns 0, 1 or 2."""
+def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None, out=None,
+         profile: str | Profile = "physical") -> int:
+    """Compare A and B; print the profile, a table per case and every difference.  ``rtol``
+    or ``atol`` given: the ``custom`` profile with those values (the other one 0); else the
+    named ``profile``.  Returns 0, 1 or 2."""
     out = out or sys.stdout
     a, b = Path(a), Path(b)
+    if rtol is not None or atol is not None:
+        prof = custom(rtol or 0.0, atol or 0.0)
+    else:
+        prof = profile if isinstance(profile, Profile) else PROFILES[profile]
     try:
         pairs, only = _pairs(a, b)
         loaded = [(c, _load(pa), _load(pb)) for c, pa, pb in pairs]
     except Unusable as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    print(prof.describe(), file=out)
     n_diff = len(only)
     for line in only:
         print(f"DIFF {line}", file=out)
@@ -189,15 +354,15 @@ def main(a: Path, b: Path, rtol: float = 1e-9, atol: float = 0.0, out=None) -> i
         label = f"case {cid} ({A.case.get('technique')}, Q = {_vec(A.case.get('Q_mbit') or [])} Mbit)"
         if A.case_id != B.case_id:
             label = f"case {A.case_id} vs {B.case_id} ({A.case.get('technique')})"
-        diffs, rows = compare(A, B, rtol, atol)
-        print(f"{label}: {'differs' if diffs else 'agrees'} (rtol = {rtol:g}, atol = {atol:g})", file=out)
+        diffs, rows = compare(A, B, prof)
+        print(f"{label}: {'differs' if diffs else 'agrees'} (profile {prof.name})", file=out)
         if rows:
-            print(f"  {'field':<22} {'A':>24} {'B':>24} {'change':>12}", file=out)
+            print(f"  {'field':<24} {'A':>24} {'B':>24} {'change':>12}", file=out)
             for r in rows:
-                print(f"  {r[0]:<22} {r[1]:>24} {r[2]:>24} {r[3]:>12}", file=out)
+                print(f"  {r[0]:<24} {r[1]:>24} {r[2]:>24} {r[3]:>12}", file=out)
         for d in diffs:
             print(f"DIFF case {cid}: {d}", file=out)
         n_diff += bool(diffs)
     total = len(loaded) + len(only)
-    print(f"{total - n_diff} of {total} cases agree", file=out)
+    print(f"{total - n_diff} of {total} cases agree (profile {prof.name})", file=out)
     return 1 if n_diff else 0

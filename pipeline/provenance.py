@@ -73,6 +73,7 @@ def provenance(argv: list[str] | None = None, start: datetime | None = None) -> 
         "code_fingerprint": code_fingerprint(),
         "python": platform.python_version(),
         "numpy": _version("numpy"),
+        "scipy": _version("scipy"),
         "cvxpy": _version("cvxpy"),
         "clarabel": _version("clarabel"),
         "rerun_sdk": _version("rerun-sdk"),

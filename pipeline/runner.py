@@ -16,18 +16,18 @@ its study.  A case id is claimed (``<out>/.claims/<id>.lock``, flock) before it 
 two runs at once never compute or write one case twice.  An interrupted case leaves
 ``NAME.mcap.partial`` and is redone by the next run.  Sweeps of one or several studies
 (:func:`run_study`, ``run all``) are in :mod:`pipeline.sweep`; they never stop at a failing
-case and return 1 if any case failed (exception, or a Result that is not feasible), 130 on
-Ctrl-C, 2 on bad input.  ``<out>/<study>/run.json`` records the outcome of every case of the
-last run.
+case and return 0 only when every case converged to a feasible result, else 1 (an outcome
+of :mod:`pipeline.outcomes` other than ``converged``, also one read from a reused archive),
+130 on Ctrl-C, 2 on bad input.  ``<out>/<study>/run.json`` records the outcome of every case
+of the last run and how it was obtained (computed, archived, linked).
 """
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
 import shutil
+import stat
 import sys
-import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -36,8 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from . import archive as _archive
+from . import outcomes as _outcomes
+from . import cases as _cases
 from . import provenance as _provenance
-from .messages import _plain, dumps
+from . import safeio
 from .config import ConfigError, Scenario, SolverOptions, Study
 from .stage import Result
 
@@ -73,26 +75,21 @@ class Case:
         """The ``case`` metadata record of the archive."""
         return {"study": self.study, "case_id": self.case_id, "technique": self.technique,
                 "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
-                "solver": self.solver.to_dict()}
+                "solver": self.solver.to_dict(),
+                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {})}
 
     def path(self, out: Path) -> Path:
         return Path(out) / self.study / self.filename
 
 
 def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions,
-                  extra: dict | None = None) -> dict:
-    """Everything that determines a case's result (hashed into its id)."""
-    d = {"technique": technique, "scenario": scenario.to_dict(),
-         "Q_mbit": [float(q) for q in np.atleast_1d(Q_mbit)], "solver": solver.to_dict(),
-         "package_version": _provenance.package_version()}
-    if extra:
-        d.update(extra)
-    return d
+                  rate: dict | None = None) -> dict:
+    """Everything that determines a case's result (hashed into its id; :mod:`pipeline.cases`)."""
+    return _cases.identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(),
+                           _provenance.package_version(), rate=rate)
 
 
-def case_id(identity: dict) -> str:
-    """12 hex digits of sha256 over canonical JSON (sorted keys, repr floats)."""
-    return hashlib.sha256(dumps(_plain(identity)).encode()).hexdigest()[:12]
+case_id = _cases.case_id
 
 
 def _qtag(q: float) -> str:
@@ -106,7 +103,7 @@ def expand_study(study: Study) -> list[Case]:
         return []
     if study.kind == "rate":
         ident = case_identity("rate_curve", study.scenario, [], study.solver,
-                              {"rate": study.rate.to_dict()})
+                              rate=study.rate.to_dict())
         cid = case_id(ident)
         return [Case(study.name, "rate_curve", 0.0, study.scenario, study.solver, cid,
                      f"rate_curve_{cid}.mcap", kind="rate", study_obj=study)]
@@ -144,24 +141,55 @@ def check_study(study: Study) -> None:
 
 @dataclass
 class Outcome:
-    """What happened to one case.  ``status``: ok | skipped (archived in this study's folder)
-    | linked (archived in another study's folder, hard-linked here) | failed | infeasible |
-    busy (another process holds the claim and we did not wait)."""
+    """What happened to one case (one entry of ``run.json``).
+
+    ``outcome``: converged | not_converged | solver_stopped | infeasible | failed
+    (:mod:`pipeline.outcomes`), None while ``busy``; ``obtained``: computed | archived (its
+    finished archive was in this study's folder) | linked (from another study's folder) |
+    busy (another process holds the claim and we did not wait).  A reused archive reports
+    the outcome of the result stored in it.  ``message``: the outcome in words
+    (:meth:`pipeline.outcomes.Verdict.detail`); ``origin``: where a linked archive came from
+    (``linked from fig3``, ``copied from fig3``); ``solver_status``: the stage's last status
+    (Clarabel's, ``closed_form``) or the exception; ``violations``: constraint of the
+    original problem -> amount missed, for an infeasible result."""
 
     case_id: str
     technique: str
     Q_mbit: float
     archive: str
-    status: str
+    outcome: str | None
+    obtained: str = _outcomes.COMPUTED
     message: str = ""
+    origin: str = ""
     energy_j: float | None = None
     iterations: int | None = None
+    solver_status: str = ""
+    violations: dict = field(default_factory=dict)
     wall_time_s: float = 0.0  # computing the case [s]; 0 when reused
     cpu_time_s: float = 0.0  # CPU time of the computing process for the case [s]
 
     @property
-    def failed(self) -> bool:
-        return self.status in ("failed", "infeasible")
+    def ok(self) -> bool:
+        """Converged to a feasible result: the only outcome that keeps the exit code 0."""
+        return self.outcome == _outcomes.CONVERGED
+
+    @property
+    def outcome_text(self) -> str:
+        return _outcomes.TEXT.get(self.outcome, self.obtained)
+
+
+def judged(base: dict, verdict: _outcomes.Verdict, obtained: str = _outcomes.COMPUTED,
+           origin: str = "", **numbers) -> Outcome:
+    """The Outcome of a case (``base``: case_id, technique, Q_mbit, archive) judged
+    ``verdict``; ``numbers``: energy_j, iterations, wall_time_s, cpu_time_s."""
+    return Outcome(**base, outcome=verdict.outcome, obtained=obtained, message=verdict.detail(),
+                   origin=origin, solver_status=verdict.solver_status,
+                   violations=dict(verdict.violations), **numbers)
+
+
+def busy(base: dict, message: str) -> Outcome:
+    """Another process computes the case and we did not wait: no outcome yet."""
+    return Outcome(**base, outcome=None, obtained=_outcomes.BUSY, message=message)
 
 
 def _stage_records(case: Case):
@@ -174,39 +202,65 @@ def _stage_records(case: Case):
     return solvers.stage(case.technique, case.scenario, case.Q_vector, case.solver)
 
 
-def _summarise_existing(case: Case, path: Path, status: str = "skipped",
-                        message: str = "archived") -> Outcome:
-    """Outcome of a case whose finished archive is ``path`` (reads its result only)."""
+def _summarise_existing(case: Case, path: Path, obtained: str = _outcomes.ARCHIVED,
+                        origin: str = "") -> Outcome:
+    """Outcome of a case whose finished archive is ``path`` (reads its result only): the
+    outcome of the stored result, ``obtained`` archived or linked (``origin``: from where)."""
     base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
                 archive=str(path))
     try:
         _meta, res = _archive.read_result(path)
     except _archive.ArchiveError as e:
-        return Outcome(**base, status="failed", message=str(e))
+        return judged(base, _outcomes.failure(str(e)), obtained)
     if res is None:  # rate curve
-        return Outcome(**base, status=status, message=message)
-    return Outcome(**base, status=status if res.feasible else "infeasible",
-                   message=f"{message} ({res.status})", energy_j=res.energy_j,
-                   iterations=res.iterations)
+        return judged(base, _outcomes.finished(), obtained, origin)
+    return judged(base, _outcomes.judge_result(res), obtained, origin,
+                  energy_j=float(res.energy_j), iterations=int(res.iterations))
 
 
 # ------------------------------------------------------------- reuse across study folders
 
+REJECTED_SUFFIX = ".rejected"
+
+
 def is_current(path: Path) -> bool:
-    """Whether a finished archive was computed by the running code (same code fingerprint);
-    an unreadable archive is not current."""
+    """Whether a finished archive is verified (every byte, its content digest, and its case
+    id against its file name and its own metadata: :func:`pipeline.archive.verify_archive`)
+    and was computed by the running code (same code fingerprint).  Reads only."""
     try:
-        return _archive.read_provenance(path).get("code_fingerprint") == _provenance.code_fingerprint()
+        meta = _archive.verify_archive(path)
     except _archive.ArchiveError:
         return False
+    return meta["provenance"].get("code_fingerprint") == _provenance.code_fingerprint()
 
 
-def find_archived(case: Case, out: Path) -> Path | None:
-    """A finished archive of ``case`` (same case id, hence same file name) computed by the
-    running code, in this study's folder, else in any other study folder under ``out``; None
-    if there is none.  An archive of older code is stale: the case is computed again."""
+def _usable(path: Path, log=print) -> bool:
+    """:func:`is_current`, but an archive that fails verification (corrupt, or not the case
+    its name says) is never left to be served: it is moved aside to ``NAME.rejected``, with
+    one line on stderr, and the case is computed again."""
+    try:
+        meta = _archive.verify_archive(path)
+    except _archive.ArchiveError as e:
+        aside = Path(str(path) + REJECTED_SUFFIX)
+        try:
+            os.replace(path, aside)
+            moved = f"moved aside to {aside.name}"
+        except OSError as oe:
+            moved = f"could not move it aside ({oe.strerror})"
+        log(f"rejected {e}; {moved}; the case is computed again", file=sys.stderr)
+        return False
+    return meta["provenance"].get("code_fingerprint") == _provenance.code_fingerprint()
+
+
+def find_archived(case: Case, out: Path, log=print, reject: bool = True) -> Path | None:
+    """A finished, verified archive of ``case`` (same case id, hence same file name) computed
+    by the running code, in this study's folder, else in any other study folder under
+    ``out``; None if there is none.  An archive of older code is stale: the case is computed
+    again; one that fails verification is moved aside (:func:`_usable`), unless not
+    ``reject`` (a read-only look, for ``list``)."""
+    usable = (lambda p: _usable(p, log)) if reject else is_current
     own = case.path(out)
-    if own.is_file() and is_current(own):
+    if _safe_source(own, out) and usable(own):
         return own
     out = Path(out)
     if not out.is_dir():
@@ -215,37 +269,82 @@ def find_archived(case: Case, out: Path) -> Path | None:
         if d.name.startswith(".") or d.name == case.study or not d.is_dir():
             continue
         p = d / case.filename
-        if p.is_file() and is_current(p):
+        if _safe_source(p, out) and usable(p):
             return p
     return None
 
 
-def link_archive(src: Path, dst: Path) -> str:
+def _safe_source(p: Path, out: Path) -> bool:
+    """Whether ``p`` may serve as a finished archive: a regular file, not a symlink, that
+    resolves inside the artifact root ``out`` (a study folder linked to elsewhere does not)."""
+    try:
+        st = os.lstat(p)
+    except OSError:
+        return False
+    return stat.S_ISREG(st.st_mode) and safeio.is_inside(p, out)
+
+
+def link_archive(src: Path, dst: Path, root: Path | None = None) -> str:
     """Make ``dst`` the same finished archive as ``src``: a hard link, or a copy where links
-    are not possible (another file system); atomic (temp name, then rename), so ``dst`` is
-    always absent or complete.  An ``.rrd`` view beside ``src`` comes along.  Returns
+    are not possible (another file system); atomic (an exclusively created temporary, then
+    rename), so ``dst`` is always absent or complete, and a symlink at ``dst`` is replaced,
+    not followed.  An ``.rrd`` view beside ``src`` comes along (unless it is a link).
+    ``root``: the artifact root; ``src`` must be a regular file (not a symlink) inside it and
+    ``dst`` must resolve inside it, else :class:`pipeline.safeio.UnsafePath`.  Returns
     ``"link"``, ``"copy"`` or ``"same"`` (``dst`` already is ``src``)."""
     src, dst = Path(src), Path(dst)
     how = "same"
     for s, d in ((src, dst), (src.with_suffix(".rrd"), dst.with_suffix(".rrd"))):
-        if not s.is_file():
+        if not os.path.lexists(s):
             continue
-        if d.exists() and os.path.samefile(s, d):
+        if not _safe_source(s, root if root is not None else s.parent):
+            if s == src:
+                raise safeio.UnsafePath(f"{s}: not a regular file inside {root}; not used as "
+                                        f"a cached archive")
+            continue  # a linked .rrd view is left out
+        if _same_file(s, d):
             continue
-        d.parent.mkdir(parents=True, exist_ok=True)
-        tmp = d.with_name(f".{d.name}.{os.getpid()}.{threading.get_ident()}.link")
+        safeio.check_target(d, root)
+        tmp = safeio.temp_name(d)
         try:
-            os.link(s, tmp)
+            os.link(s, tmp)  # link(2) never follows or overwrites anything at tmp
             h = "link"
         except OSError:
-            shutil.copy2(s, tmp)
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
+            _copy_exclusive(s, tmp)
             h = "copy"
-        os.replace(tmp, d)
+        try:
+            os.replace(tmp, d)
+        except OSError:
+            os.unlink(tmp)
+            raise
         if s == src:
             how = h
     return how
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether names ``a`` and ``b`` are one file (links not followed)."""
+    try:
+        sa, sb = os.lstat(a), os.lstat(b)
+    except OSError:
+        return False
+    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
+
+
+def _copy_exclusive(src: Path, tmp: Path) -> None:
+    """Copy ``src`` (data and times) into ``tmp``, created exclusively; fsynced.  On an error
+    ``tmp`` is removed."""
+    with open(os.open(src, os.O_RDONLY | safeio.O_NOFOLLOW | safeio.O_CLOEXEC), "rb") as fi:
+        fo = os.fdopen(safeio.create_exclusive(tmp), "wb")
+        try:
+            with fo:
+                shutil.copyfileobj(fi, fo, 1 << 20)
+                fo.flush()
+                os.fsync(fo.fileno())
+            shutil.copystat(src, tmp)
+        except BaseException:
+            os.unlink(tmp)
+            raise
 
 
 def _reuse(case: Case, out: Path) -> Outcome | None:
@@ -257,9 +356,9 @@ def _reuse(case: Case, out: Path) -> Outcome | None:
     own = case.path(out)
     if src == own:
         return _summarise_existing(case, own)
-    how = link_archive(src, own)
-    return _summarise_existing(case, own, status="linked",
-                               message=f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}")
+    how = link_archive(src, own, out)
+    return _summarise_existing(case, own, obtained=_outcomes.LINKED,
+                               origin=f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}")
 
 
 class _Claim:
@@ -271,9 +370,8 @@ class _Claim:
     def __init__(self, out: Path, case_id_: str, wait: bool):
         import fcntl
 
-        d = Path(out) / CLAIMS_DIR
-        d.mkdir(parents=True, exist_ok=True)
-        self.fd = os.open(d / f"{case_id_}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        d = safeio.ensure_dir(Path(out) / CLAIMS_DIR, out)
+        self.fd = _open_lock(d / f"{case_id_}.lock")
         try:
             fcntl.flock(self.fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
@@ -284,6 +382,24 @@ class _Claim:
         os.close(self.fd)  # closing drops the flock
 
 
+def _open_lock(path: Path) -> int:
+    """Open (create) a claim lock file without following a link: a symlink at its name is
+    removed (no process holds a lock through a link) and a regular file created."""
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | safeio.O_NOFOLLOW | safeio.O_CLOEXEC,
+                         safeio.FILE_MODE)
+        except OSError:
+            if not os.path.islink(path):
+                raise
+            safeio.clear_name(path)
+            continue
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise safeio.UnsafePath(f"{path}: not a regular file; cannot claim the case")
+        return fd
+
+
 def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
              log=print, progress=None, wait: bool = True) -> Outcome:
     """Run one case into its archive ``case.path(out)``, unless a finished archive of the
@@ -291,7 +407,7 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
     another study's folder under ``out`` (hard-linked here, ``linked``).
 
     Concurrency: the case id is claimed first (:class:`_Claim`).  If another process holds
-    the claim, ``wait=False`` returns status ``busy`` at once; ``wait=True`` blocks until the
+    the claim, ``wait=False`` returns an Outcome obtained ``busy`` at once; ``wait=True`` blocks until the
     other process is done and then reuses its archive (or computes the case if it failed).
     ``live`` is a :class:`pipeline.live.LiveSession` or None; ``progress`` an extra observer
     (:class:`pipeline.progress.ProgressObserver`) or None.  KeyboardInterrupt propagates
@@ -308,7 +424,7 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
         claim = _Claim(out, case.case_id, wait=False)
     except _archive.ArchiveBusy as e:
         if not wait:
-            return Outcome(**base, status="busy", message=str(e))
+            return busy(base, str(e))
         claim = _Claim(out, case.case_id, wait=True)
         o = _reuse(case, out)  # what the other process made (fresh, even under --force)
         if o is not None:
@@ -328,9 +444,9 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         writer = _archive.ArchiveWriter(path, case.meta(), case.scenario.to_dict(),
-                                        _provenance.provenance(argv), kind=case.kind)
+                                        _provenance.provenance(argv), kind=case.kind, root=out)
     except _archive.ArchiveBusy as e:
-        return Outcome(**base, status="busy", message=str(e))
+        return busy(base, str(e))
     viewer = live.observer(case, path) if live is not None else None
     observers = [writer] + [o for o in (viewer, progress) if o is not None]
     if progress is not None:
@@ -365,16 +481,15 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
             viewer.abort()
         tb = traceback.format_exception_only(type(e), e)[-1].strip()
         log(f"    case {case.case_id} failed at iteration {iterations}: {tb}", file=sys.stderr)
-        return Outcome(**base, status="failed", message=tb, iterations=iterations,
-                       wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
+        return judged(base, _outcomes.failure(tb, iterations), iterations=iterations,
+                      wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
     if viewer is not None:
         viewer.finish()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    if result is None:
-        return Outcome(**base, status="ok", wall_time_s=wall, cpu_time_s=cpu)
-    return Outcome(**base, status="ok" if result.feasible else "infeasible",
-                   message=result.status, energy_j=float(result.energy_j),
-                   iterations=int(result.iterations), wall_time_s=wall, cpu_time_s=cpu)
+    if result is None:  # rate curve
+        return judged(base, _outcomes.finished(), wall_time_s=wall, cpu_time_s=cpu)
+    return judged(base, _outcomes.judge_result(result), energy_j=float(result.energy_j),
+                  iterations=int(result.iterations), wall_time_s=wall, cpu_time_s=cpu)
 
 
 # ---------------------------------------------------------------------------- a study
@@ -382,7 +497,8 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
 def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = None,
               rerun: str = "save", rerun_url: str | None = None, progress_stream=None) -> int:
     """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
-    0 all cases fine, 1 some case failed, 2 bad input, 130 interrupted (Ctrl-C).
+    0 every case converged to a feasible result, 1 some case did not (or failed), 2 bad
+    input, 130 interrupted (Ctrl-C).
 
     ``rerun``: live-view sink, one of ``save`` (an .rrd beside each archive), ``spawn``,
     ``connect`` (to ``rerun_url``), ``serve`` (web viewer on 127.0.0.1), ``off``.
@@ -396,9 +512,10 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
 
 def list_studies(out: Path) -> int:
     """Print every study (from ``studies/*.toml`` and from ``out``), its case count, how
-    many of its cases are archived (complete, in its folder) or partial, and how many more
+    many of its cases are archived (complete, in its folder) or partial, how many more
     are archived in another study's folder (``elsewhere``: reused by the next run, not
-    recomputed).  Returns 0, or 2 if a study file is
+    recomputed), and the outcomes of its archived cases (:mod:`pipeline.outcomes`, e.g.
+    ``6 converged, 2 not converged``).  Returns 0, or 2 if a study file is
     invalid (reported, the listing goes on)."""
     from .config import STUDIES_DIR, load_study
 
@@ -415,17 +532,59 @@ def list_studies(out: Path) -> int:
             continue
         seen.add(study.name)
         cases = expand_study(study)
-        done = sum(c.path(out).is_file() for c in cases)
+        done, rejected = _verified_counts([c.path(out) for c in cases])
         part = sum(_archive.partial_path(c.path(out)).is_file() for c in cases)
-        other = sum(not c.path(out).is_file() and find_archived(c, out) is not None for c in cases)
-        rows.append((study.name, study.kind, len(cases), done, part, other, study.title))
+        other = sum(not c.path(out).is_file() and find_archived(c, out, reject=False) is not None
+                    for c in cases)
+        rows.append((study.name, study.kind, len(cases), done, part, rejected, other,
+                     _outcome_counts(c.path(out) for c in cases), study.title))
     if out.is_dir():
         for d in sorted(p for p in out.iterdir() if p.is_dir() and p.name not in seen):
-            done = len(list(d.glob("*.mcap")))
+            done, rejected = _verified_counts(sorted(d.glob("*.mcap")))
             part = len(list(d.glob("*.mcap" + _archive.PARTIAL_SUFFIX)))
-            if (done or part) and not d.name.startswith("."):
-                rows.append((d.name, "?", None, done, part, "-", "(no study file)"))
-    print(f"{'study':<16} {'kind':<5} {'cases':>5} {'archived':>8} {'partial':>7} {'elsewhere':>9}  title")
-    for name, kind, n, done, part, other, title in rows:
-        print(f"{name:<16} {kind:<5} {'-' if n is None else n:>5} {done:>8} {part:>7} {other:>9}  {title}")
+            if (done or part or rejected) and not d.name.startswith("."):
+                rows.append((d.name, "?", None, done, part, rejected, "-",
+                             _outcome_counts(d.glob("*.mcap")), "(no study file)"))
+    w = max([len("outcomes")] + [len(r[7]) for r in rows])
+    print(f"{'study':<16} {'kind':<5} {'cases':>5} {'archived':>8} {'partial':>7} {'rejected':>8} "
+          f"{'elsewhere':>9}  {'outcomes':<{w}}  title")
+    for name, kind, n, done, part, rejected, other, outs, title in rows:
+        print(f"{name:<16} {kind:<5} {'-' if n is None else n:>5} {done:>8} {part:>7} {rejected:>8} "
+              f"{other:>9}  {outs:<{w}}  {title}")
     return rc
+
+
+def _verified_counts(paths: list[Path]) -> tuple[int, int]:
+    """(archived, rejected) among the archive paths of one study folder: archived = verified
+    (:func:`pipeline.archive.verify_archive`); rejected = present but failing verification
+    (corrupt, or not the case its name says), plus files a run already moved aside
+    (``NAME.rejected``).  Reads only."""
+    done = rejected = 0
+    for p in paths:
+        p = Path(p)
+        if Path(str(p) + REJECTED_SUFFIX).is_file():
+            rejected += 1
+        if not p.is_file():
+            continue
+        try:
+            _archive.verify_archive(p)
+            done += 1
+        except _archive.ArchiveError:
+            rejected += 1
+    return done, rejected
+
+
+def _outcome_counts(paths) -> str:
+    """Outcomes of the finished archives among ``paths``, e.g. ``6 converged, 2 not
+    converged`` (``-`` if none); an unreadable archive is not counted here."""
+    got = []
+    for p in paths:
+        if not Path(p).is_file():
+            continue
+        try:
+            _meta, res = _archive.read_result(p)
+        except _archive.ArchiveError:
+            continue
+        got.append((_outcomes.finished() if res is None else _outcomes.judge_result(res)).outcome)
+    n = _outcomes.counts(got)
+    return ", ".join(f"{k} {_outcomes.TEXT[o]}" for o, k in n.items() if k) or "-"

@@ -35,6 +35,12 @@ def _write(path, records, case=CASE, finish=True):
     return w
 
 
+def _read(path):
+    """Read a container-level test archive: these files are named freely (c.mcap), so the
+    case-id check of study archives (tests/test_integrity.py) is off here."""
+    return A.read_archive(path, check_identity=False)
+
+
 def _same(x, y):
     if x is None or y is None:
         return x is None and y is None
@@ -52,7 +58,7 @@ def test_round_trip_is_bit_identical(tmp_path):
     recs = [awkward] + recs[1:]
     p = tmp_path / "c.mcap"
     _write(p, recs)
-    arch = A.read_archive(p)
+    arch = _read(p)
     assert [r.iteration for r in arch.records] == [r.iteration for r in recs[:-1]]
     for a, b in zip(recs[:-1], arch.records):
         for f in ("q_m", "T_s", "tau_s", "eta_s", "A"):
@@ -79,7 +85,7 @@ def test_metadata_and_layout(tmp_path):
     p = tmp_path / "c.mcap"
     recs = _records(iterations=4)
     _write(p, recs)
-    arch = A.read_archive(p)
+    arch = _read(p)
     assert arch.case["schema_version"] == A.SCHEMA_VERSION and arch.case["kind"] == "sca"
     assert arch.case["Q_mbit"] == [2.0, 2.0, 2.0] and arch.case_id == "0123456789ab"
     assert arch.scenario["q_U"] == [list(u) for u in SC.q_U] and arch.scenario["M"] == 500
@@ -121,9 +127,9 @@ def test_unfinished_is_partial_and_rejected(tmp_path):
     w.abort()
     assert not p.exists() and A.partial_path(p).exists()
     with pytest.raises(A.ArchiveError, match=r"c\.mcap: incomplete archive"):
-        A.read_archive(p)
+        _read(p)
     with pytest.raises(A.ArchiveError, match=r"c\.mcap\.partial: incomplete archive \(\.partial\)"):
-        A.read_archive(A.partial_path(p))
+        _read(A.partial_path(p))
 
 
 def test_a_second_writer_of_the_same_case_is_refused(tmp_path):
@@ -153,17 +159,17 @@ def test_corrupt_files_raise_archive_error(tmp_path, damage):
     else:
         data = b""
     p.write_bytes(bytes(data))
-    with pytest.raises(A.ArchiveError, match=r"c\.mcap: corrupt or truncated archive"):
-        A.read_archive(p)
+    with pytest.raises(A.ArchiveError, match=r"c\.mcap: corrupt"):
+        _read(p)
 
 
 def test_missing_file_and_missing_channel(tmp_path):
     with pytest.raises(A.ArchiveError, match="no such archive"):
-        A.read_archive(tmp_path / "nope.mcap")
+        _read(tmp_path / "nope.mcap")
     p = tmp_path / "c.mcap"
     _write(p, _records()[:-1])  # no Result: /run/result has no message
     with pytest.raises(A.ArchiveError, match=r"c\.mcap: missing channel /run/result"):
-        A.read_archive(p)
+        _read(p)
 
 
 def test_unknown_schema_version(tmp_path, monkeypatch):
@@ -171,7 +177,7 @@ def test_unknown_schema_version(tmp_path, monkeypatch):
     monkeypatch.setattr(A, "SCHEMA_VERSION", 99)
     _write(p, _records())
     with pytest.raises(A.ArchiveError, match=r"c\.mcap: unknown archive schema version 99"):
-        A.read_archive(p)
+        _read(p)
 
 
 def test_rate_curve_channel(tmp_path):
@@ -183,18 +189,23 @@ def test_rate_curve_channel(tmp_path):
                         A.provenance(), kind="rate")
     w.on_rate_curve(curve)
     w.finish()
-    arch = A.read_archive(p)
+    arch = _read(p)
     for k in A.RATE_FIELDS:
         assert arch.rate_curve[k].to_numpy().tobytes() == np.asarray(curve[k]).tobytes()
     assert arch.rate_info == {"p_U": 0.75} and arch.result is None
 
 
-@pytest.mark.skipif(shutil.which("rerun") is None and not Path("/work/venv/bin/rerun").exists(),
-                    reason="rerun CLI not installed")
-def test_rerun_mcap_check_accepts_archives(tmp_path):
+def _rerun_exe():
+    """The ``rerun`` CLI of the installed rerun-sdk (beside this interpreter), else on PATH."""
     import sys
 
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else shutil.which("rerun")
+
+
+@pytest.mark.skipif(_rerun_exe() is None, reason="rerun CLI not installed")
+def test_rerun_mcap_check_accepts_archives(tmp_path):
+    exe = _rerun_exe()
     p = tmp_path / "c.mcap"
     _write(p, _records())
     ref = sorted((Path(__file__).parent / "reference" / "archives" / "study").glob("*.mcap"))[:2]

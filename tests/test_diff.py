@@ -59,7 +59,7 @@ def test_trajectory_and_status_changes(tmp_path, monkeypatch, capsys):
     b = _run(monkeypatch, tmp_path / "b", _tweaked(q_m=lambda r: r.q_m + 0.25, status=lambda r: "max_iterations"))
     assert D.main(a, b, rtol=1e-9, atol=1e-12) == 1
     out = capsys.readouterr().out
-    assert "result.q_m" in out and "result.status: 'converged' vs 'max_iterations'" in out
+    assert "result.q_m" in out and "result.status: 'Solved' vs 'max_iterations'" in out
     assert "0.354" in out  # largest deviation: 0.25 * sqrt(2) m
 
 
@@ -88,4 +88,4 @@ def test_unusable_inputs_exit_2(tmp_path, monkeypatch, capsys):
     assert D.main(a, b, 1e-9, 0.0) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and all(l.startswith("error: ") for l in err)
-    assert "no such archive" in err[0] and "corrupt or truncated" in err[2] and ".partial" in err[3]
+    assert "no such archive" in err[0] and "corrupt archive" in err[2] and ".partial" in err[3]

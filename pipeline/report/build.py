@@ -112,6 +112,21 @@ class _Report:
         return paths
 
 
+def hollow_cases(data: dict) -> dict[str, list[str]]:
+    """Figure -> one line per case drawn hollow in it (its result did not converge to a
+    feasible result): technique, Q, id, outcome in words and E_tot [J]."""
+    out = {}
+    for f, cases in data.items():
+        if not isinstance(cases, list):
+            continue
+        lines = [f"{c.label()}: {c.verdict.detail()}; E_tot = {c.result.energy_j:.6g} J"
+                 for c in sorted(cases, key=lambda c: (c.technique, c.Q_mbit))
+                 if isinstance(c, CaseData) and not c.ok]
+        if lines:
+            out[f] = lines
+    return out
+
+
 def _error_lines(missing: list[Missing]) -> list[str]:
     return [f"error: {m.line()}" for m in missing]
 
@@ -125,7 +140,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     the figures are drawn from what exists and the missing cases are listed on stderr and in
     report.md (exit 0).
     """
-    from .claims import infeasible_note, paper_claims
+    from .claims import outcome_notes, paper_claims
     from .energy import write_energy_table
     from .markdown import write_report_md
 
@@ -136,6 +151,14 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
         data = rep.gather(figures)
     except ConfigError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_MISSING
+    rejected = [m for m in rep.missing if m.rejected]
+    if rejected:  # a corrupt archive, or one that is another case, is never served
+        for line in _error_lines(rejected):
+            print(line, file=sys.stderr)
+        print(f"error: {len(rejected)} archive(s) failed verification; rerun their studies "
+              f"(python -m pipeline run STUDY --out {out}) to move them aside and recompute",
+              file=sys.stderr)
         return EXIT_MISSING
     if rep.missing and not allow_missing:
         for line in _error_lines(rep.missing):
@@ -150,10 +173,11 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     all_cases = [c for s in sca_studies for c in rep.store.study(s).cases]
     csv, md, table = write_energy_table(all_cases, rep.out)
     claims = paper_claims(data["fig4"], data["fig6"], data["fig7"])
-    notes = infeasible_note(all_cases)
+    notes = outcome_notes(all_cases)
     elapsed = time.perf_counter() - t0
     report = write_report_md(rep.out, rep.drawn, rep.sources, CAPTIONS, md, csv, claims, notes,
-                             rep.missing, rep.store, data.get("fig2"), elapsed)
+                             rep.missing, rep.store, data.get("fig2"), elapsed,
+                             hollow=hollow_cases(data))
     for line in rep.missing:
         print(f"missing: {line.line()}", file=sys.stderr)
     n_fig = sum(1 for p in rep.drawn.values() if p)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..archive import PARTIAL_SUFFIX, Archive, ArchiveError, partial_path, read_archive
 from ..config import STUDIES_DIR, Study, load_study
+from ..outcomes import Verdict, judge_result
 
 #: the study whose archives each paper figure draws, in order of preference: Figs. 4-5 use
 #: their own study file if there is one, else the Fig. 3 cases (the paper: "the scenario
@@ -47,6 +48,7 @@ class Missing:
     Q_mbit: float | None = None
     case_id: str | None = None
     path: Path | None = None
+    rejected: bool = False  # the file exists but fails verification: corrupt or another case
 
     def line(self) -> str:
         """One line naming the study and the case, e.g. for stderr and report.md."""
@@ -71,6 +73,21 @@ class CaseData:
     @property
     def result(self):
         return self.archive.result
+
+    @property
+    def verdict(self) -> Verdict:
+        """The outcome of the archived result (:mod:`pipeline.outcomes`)."""
+        return judge_result(self.archive.result)
+
+    @property
+    def ok(self) -> bool:
+        """Converged and feasible: drawn with filled markers; any other case is hollow and
+        listed under its figure."""
+        return self.verdict.ok
+
+    def label(self) -> str:
+        """``matching Q = 40 Mbit (id d2b6d60384b5)``."""
+        return f"{self.technique} Q = {self.Q_mbit:g} Mbit (id {self.case_id})"
 
     @property
     def scenario(self) -> dict:
@@ -122,10 +139,16 @@ class RateCurveData:
 def _missing_reason(path: Path, err: ArchiveError | None) -> str:
     if partial_path(path).is_file() or str(path).endswith(PARTIAL_SUFFIX):
         return f"incomplete archive {partial_path(path)} (interrupted or failed run)"
-    if err is not None and path.is_file():
+    if err is not None and os.path.lexists(path):
         msg = str(err)
         return msg[len(str(path)) + 2:] if msg.startswith(str(path)) else msg
     return f"no archive {path}"
+
+
+def _is_rejected(path: Path) -> bool:
+    """Whether the archive at ``path`` exists (a file, or anything that is not absent) but
+    could not be verified: never drawn, and an error even with ``--allow-missing``."""
+    return os.path.lexists(path) and not str(path).endswith(PARTIAL_SUFFIX)
 
 
 class ArchiveStore:
@@ -144,8 +167,10 @@ class ArchiveStore:
         try:
             st = os.stat(path)
             key = (st.st_dev, st.st_ino)
-        except OSError:
-            key = Path(path).resolve()
+        except FileNotFoundError:
+            key = os.path.abspath(path)
+        except OSError as e:  # a symlink loop, a folder that is a file: unreadable, not absent
+            raise ArchiveError(f"{path}: cannot read ({e.strerror})") from None
         if key not in self._archives:
             try:
                 self._archives[key] = read_archive(path)
@@ -187,7 +212,8 @@ class ArchiveStore:
                     arch = self.read(path)
                 except ArchiveError as e:
                     data.missing.append(Missing(name, _missing_reason(path, e), case.technique,
-                                                case.Q_mbit, case.case_id, path))
+                                                case.Q_mbit, case.case_id, path,
+                                                rejected=_is_rejected(path)))
                     continue
                 data.cases.append(CaseData(name, case.technique, case.Q_mbit, case.case_id,
                                            path, arch))
@@ -205,7 +231,7 @@ class ArchiveStore:
         case = expand_study(study)[0]
         path = case.path(self.out)
         err = None
-        if path.is_file():
+        if os.path.lexists(path):
             try:
                 arch = self.read(path)
             except ArchiveError as e:
@@ -219,7 +245,7 @@ class ArchiveStore:
             curve = json.loads(legacy.read_text(encoding="utf-8"))
             return RateCurveData(curve, study.scenario.to_dict(), legacy, {}), []
         return None, [Missing(name, _missing_reason(path, err), case.technique, None,
-                              case.case_id, path)]
+                              case.case_id, path, rejected=_is_rejected(path))]
 
     def all_archives(self) -> list[tuple[str, Path, Archive]]:
         """(study, path, archive) of every case read so far, in study order."""
