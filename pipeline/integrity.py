@@ -15,8 +15,10 @@ built on it: the cache check of ``run``, ``list``, ``report``, ``replay``, ``dif
   are laid out in chunks, so it identifies what an archive says, not how it is framed; it
   catches a file that was rewritten with consistent CRCs but other content.
 
-Cost (measured with ``python -m pipeline bench``-sized archives): see the note in
-``docs``-free form in README's "Archives" paragraph; both checks together read the file once.
+Cost, measured on a 1.5 MB archive of the paper's scale (general, Q = 300 Mbit, 55 SCA
+iterations, N = 328): the CRC-32 of every byte 0.5 ms; the whole verification (CRCs,
+decompressing every chunk, sha256 of every record) 11-15 ms, against 90 ms to decode the
+archive; about 1 ms for the reference archives (tests/reference).
 """
 from __future__ import annotations
 

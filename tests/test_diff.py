@@ -89,3 +89,67 @@ def test_unusable_inputs_exit_2(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and all(l.startswith("error: ") for l in err)
     assert "no such archive" in err[0] and "corrupt archive" in err[2] and ".partial" in err[3]
+
+
+def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, monkeypatch, capsys):
+    """Differences of the size two machines produce (measured in pipeline/diff.py) agree under
+    the default profile and differ under exact; physical still names a real change."""
+    a = _run(monkeypatch, tmp_path / "a")
+    tiny = _tweaked(energy_j=lambda r: r.energy_j * (1 + 3e-7), q_m=lambda r: r.q_m + 4e-4,
+                    T_s=lambda r: r.T_s + 2e-5, iterations=lambda r: r.iterations + 1,
+                    status=lambda r: "AlmostSolved",
+                    residuals=lambda r: {k: v * 1.5 if v < 0 else v for k, v in r.residuals.items()})
+    b = _run(monkeypatch, tmp_path / "b", tiny)
+    capsys.readouterr()
+    assert D.main(a, b) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].startswith("profile physical: energy rtol 1e-05")
+    assert "4 of 4 cases agree (profile physical)" in out
+    assert D.main(a, b, profile="exact") == 1
+    out = capsys.readouterr().out
+    assert out.startswith("profile exact: rtol = 0, atol = 0") and "0 of 4 cases agree" in out
+    for name, change in (("energy_j", dict(energy_j=lambda r: r.energy_j * (1 + 1e-3))),
+                         ("q_m", dict(q_m=lambda r: r.q_m + 0.05)),
+                         ("T_s", dict(T_s=lambda r: r.T_s + 1e-3)),
+                         ("iterations", dict(iterations=lambda r: r.iterations + 3)),
+                         ("feasible", dict(feasible=lambda r: False)),
+                         ("residuals.data_mbit",
+                          dict(residuals=lambda r: dict(r.residuals, data_mbit=0.5)))):
+        _use(monkeypatch, _tweaked(**change))
+        R.run_study(demo_study(), tmp_path / f"c_{name}", rerun="off")  # exit 1 for infeasible
+        c = tmp_path / f"c_{name}" / "demo"
+        capsys.readouterr()
+        assert D.main(a, c) == 1, name
+        assert f"result.{name}" in capsys.readouterr().out, name
+
+
+def test_cli_profile_flags(tmp_path, monkeypatch, capsys):
+    from pipeline import cli
+
+    a = _run(monkeypatch, tmp_path / "a")
+    b = _run(monkeypatch, tmp_path / "b", _tweaked(energy_j=lambda r: r.energy_j * (1 + 3e-7)))
+    capsys.readouterr()
+    assert cli.main(["diff", str(a), str(b)]) == 0
+    assert cli.main(["diff", str(a), str(b), "--profile", "exact"]) == 1
+    assert cli.main(["diff", str(a), str(b), "--rtol", "1e-6"]) == 0
+    assert "profile custom: rtol = 1e-06, atol = 0" in capsys.readouterr().out
+    assert cli.main(["diff", str(a), str(b), "--profile", "exact", "--atol", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exclude each other" in err[0]
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path, monkeypatch):
+    """``diff A B | head``: the reader goes away; no BrokenPipeError traceback."""
+    import subprocess
+    import sys
+
+    a = _run(monkeypatch, tmp_path / "a")
+    b = tmp_path / "b" / "demo"
+    shutil.copytree(a, b)
+    p = subprocess.Popen([sys.executable, "-m", "pipeline", "diff", str(a), str(b)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # nobody reads: every write fails with EPIPE
+    err = p.stderr.read().decode()
+    rc = p.wait(timeout=120)
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+    assert rc == 141
