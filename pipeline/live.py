@@ -14,7 +14,10 @@ Entities (timeline ``sca_iteration`` = the SCA iteration; static entities carry 
 * ``profile/tau/ue<k>``  bar chart of tau_n,k [s]; ``profile/eta/ue<k>`` sum over IRSs of
   eta_n,w,k [s] (matching only); ``profile/eta_full`` the tensor eta [N x W x K] [s]
 * ``metrics/energy``, ``metrics/objective`` [J], ``metrics/flight_time`` [s]
-* ``solver/status``      text log per iteration and the final result
+* ``solver/status``      text log per iteration (INFO for Clarabel's Solved/AlmostSolved, the
+  initial point and a closed form, WARN for a status that stops the SCA) and the final
+  result (its outcome, :mod:`pipeline.outcomes`: INFO converged, WARN not converged, ERROR
+  solver stopped or infeasible)
 
 Note: Rerun's 2-D views draw y downwards, so the map is mirrored top/bottom with respect to
 the paper's figures; coordinates are logged unchanged [m].
@@ -32,7 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+from . import safeio
 from .model.power import speeds
+from .outcomes import iterate_level, judge_result
 from .stage import Iterate, Result
 
 APP_ID = "irs_uav_pipeline"
@@ -170,17 +175,17 @@ class RerunLogger:
         rec.log("solver/status", rr.TextLog(
             f"iteration {it.iteration}: {it.solver_status}, E_tot = {it.energy_j:.6g} J, "
             f"objective = {it.objective_j:.6g} J, N = {len(T)}",
-            level="INFO" if it.solver_status in ("optimal", "initial", "optimal_inaccurate") else "WARN"))
+            level=iterate_level(it.solver_status)))
 
     def _log_result(self, res: Result) -> None:
         import rerun as rr
 
         self.rec.set_time(TIMELINE, sequence=int(res.iterations))
         data = ", ".join(f"{d:.6g}" for d in np.atleast_1d(res.data_mbit))
+        verdict = judge_result(res)
         self.rec.log("solver/status", rr.TextLog(
-            f"result: {res.status}; feasible = {res.feasible}, converged = {res.converged}, "
-            f"E_tot = {res.energy_j:.6g} J, data = [{data}] Mbit, {res.iterations} iterations",
-            level="INFO" if res.feasible else "ERROR"))
+            f"result: {verdict.detail()}; status {res.status}, E_tot = {res.energy_j:.6g} J, "
+            f"data = [{data}] Mbit", level=verdict.level))
 
 
 def _new_stream(rid: str):
@@ -274,7 +279,10 @@ class LiveSession:
             rrd = None
             if self.mode == "save":
                 rrd = Path(archive_path).with_suffix(".rrd")
-                rec.save(str(rrd) + ".partial", default_blueprint=bp)
+                part = Path(str(rrd) + ".partial")
+                safeio.clear_name(part)  # stale, or a symlink: removed, never followed
+                os.close(safeio.create_exclusive(part))
+                rec.save(str(part), default_blueprint=bp)
             elif self.mode == "spawn":
                 rec.spawn(default_blueprint=bp)
             elif self.mode == "connect":
@@ -314,7 +322,9 @@ def rrd_summary(path: Path) -> dict[str, list[int]]:
 def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     """Rebuild a case's Rerun recording from its MCAP alone.  ``save``: write an .rrd there;
     ``spawn``: stream to a local viewer; neither: ``NAME.replay.rrd`` beside the archive.
-    Returns 0, or 2 if the archive is unusable (one-line error on stderr)."""
+    The file is written to an exclusively created temporary and renamed at the end.
+    Returns 0, or 2 if the archive is unusable (one-line error on stderr); an OSError while
+    writing (disk full, read-only folder) propagates after the temporary is removed."""
     from .archive import ArchiveError, read_archive
 
     archive = Path(archive)
@@ -331,11 +341,20 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     bp = blueprint(len(arch.scenario["q_U"]))
     if spawn:
         rec.spawn(default_blueprint=bp)
-        target = None
+        logger = _replay_into(rec, arch, archive)
     else:
         target = Path(save) if save is not None else archive.with_suffix(".replay.rrd")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(target) + ".partial", default_blueprint=bp)
+        with safeio.atomic_path(target) as tmp:  # an error leaves neither target nor temporary
+            rec.save(str(tmp), default_blueprint=bp)
+            logger = _replay_into(rec, arch, archive)
+        print(f"replayed {len(arch.records)} iterates of {archive} -> {target}")
+    if logger._broken:
+        return 1
+    return 0
+
+
+def _replay_into(rec, arch, archive: Path) -> RerunLogger:
+    """Log every iterate and the result of ``arch`` to ``rec``; flush and disconnect."""
     c = arch.case
     rec.send_recording_name(f"{c.get('study')}/{c.get('technique')} {arch.case_id} (replay)")
     logger = RerunLogger(rec, arch.scenario, name=f"replay of {archive.name}")
@@ -345,9 +364,4 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
         logger.on_result(arch.result)
     rec.flush(timeout_sec=60.0)
     rec.disconnect()
-    if target is not None:
-        os.replace(str(target) + ".partial", target)
-        print(f"replayed {len(arch.records)} iterates of {archive} -> {target}")
-    if logger._broken:
-        return 1
-    return 0
+    return logger

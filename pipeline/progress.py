@@ -22,13 +22,16 @@ import sys
 import threading
 import time
 
+from .outcomes import judge_result
+
 #: TTY redraws at most this often [s] (iteration events can come faster)
 REDRAW_S = 0.1
 
 
 class ProgressObserver:
     """Observer of one case: sends ``("iter", case_id, iteration, energy_j)`` for each Iterate
-    and ``("result", case_id, iterations, energy_j)`` for the Result to ``send``."""
+    and ``("result", case_id, iterations, energy_j, outcome)`` for the Result to ``send``
+    (``outcome``: :meth:`pipeline.outcomes.Verdict.detail` of the Result)."""
 
     def __init__(self, case_id: str, send):
         self.case_id = case_id
@@ -42,7 +45,8 @@ class ProgressObserver:
         self.send(("iter", self.case_id, int(it.iteration), float(it.energy_j)))
 
     def on_result(self, res) -> None:
-        self.send(("result", self.case_id, int(res.iterations), float(res.energy_j)))
+        self.send(("result", self.case_id, int(res.iterations), float(res.energy_j),
+                   judge_result(res).detail()))
 
 
 class Progress:
@@ -68,8 +72,8 @@ class Progress:
 
     # ------------------------------------------------------------------- events
     def event(self, ev: tuple) -> None:
-        """Handle ``("start", cid)``, ``("iter", cid, l, E)``, ``("result", cid, l, E)``,
-        ``("done", cid)``."""
+        """Handle ``("start", cid)``, ``("iter", cid, l, E)``, ``("result", cid, l, E,
+        outcome)``, ``("done", cid)``."""
         kind, cid = ev[0], ev[1]
         with self._lock:
             if kind != "done" and cid in self.done:
@@ -79,7 +83,7 @@ class Progress:
                 self._emit(cid, "started", force=True)
             elif kind in ("iter", "result"):
                 it, e = ev[2], ev[3]
-                state = f"it {it} E={e:.1f} J" + (" (result)" if kind == "result" else "")
+                state = f"it {it} E={e:.1f} J" + (f" (result: {ev[4]})" if kind == "result" else "")
                 self.running[cid] = state
                 self._emit(cid, state, force=kind == "result")
             elif kind == "done":

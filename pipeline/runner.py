@@ -348,8 +348,8 @@ def _copy_exclusive(src: Path, tmp: Path) -> None:
 
 
 def _reuse(case: Case, out: Path) -> Outcome | None:
-    """The outcome of ``case`` if a finished archive exists (here: skipped; in another study
-    folder: linked here), else None."""
+    """The outcome of ``case`` if a finished archive exists (here: obtained ``archived``; in
+    another study folder: linked here, ``linked``), else None."""
     src = find_archived(case, out)
     if src is None:
         return None
@@ -403,8 +403,9 @@ def _open_lock(path: Path) -> int:
 def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
              log=print, progress=None, wait: bool = True) -> Outcome:
     """Run one case into its archive ``case.path(out)``, unless a finished archive of the
-    same case id exists (and not ``force``): in this study's folder (``skipped``) or in
-    another study's folder under ``out`` (hard-linked here, ``linked``).
+    same case id exists (and not ``force``): in this study's folder (obtained ``archived``)
+    or in another study's folder under ``out`` (hard-linked here, ``linked``); either way
+    the Outcome is that of the archived result.
 
     Concurrency: the case id is claimed first (:class:`_Claim`).  If another process holds
     the claim, ``wait=False`` returns an Outcome obtained ``busy`` at once; ``wait=True`` blocks until the

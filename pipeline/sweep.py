@@ -8,6 +8,7 @@ per study (:mod:`pipeline.progress`, fed by an observer of every Iterate) and wr
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -15,30 +16,37 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import archive as _archive
+from . import outcomes as _outcomes
+from . import safeio
 from .messages import _plain
 from .config import ConfigError, Study
-from .runner import (Case, Outcome, _qtag, check_study, expand_study, is_current, link_archive,
-                     run_case)
+from .runner import (Case, Outcome, _qtag, _safe_source, check_study, expand_study, is_current,
+                     judged, link_archive, run_case)
 
 
 # ---------------------------------------------------------------------------- sweeps
 
-def _write_run_log(folder: Path, study: Study, outcomes: list[Outcome], interrupted: bool) -> None:
-    folder.mkdir(parents=True, exist_ok=True)
+def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted: bool) -> None:
+    """``<out>/<study>/run.json``, atomically (:mod:`pipeline.safeio`)."""
     doc = {"study": study.name, "source": study.source, "interrupted": interrupted,
-           "cases": [o.__dict__ for o in outcomes]}
-    tmp = folder / f"run.json.{os.getpid()}.partial"
-    tmp.write_text(json.dumps(_plain(doc), indent=1), encoding="utf-8")
-    os.replace(tmp, folder / "run.json")
+           "all_converged": bool(outcomes) and all(o.ok for o in outcomes) and not interrupted,
+           "outcomes": _outcomes.counts(o.outcome for o in outcomes),
+           "cases": [dict(o.__dict__, outcome_text=o.outcome_text) for o in outcomes]}
+    safeio.atomic_write_text(out / study.name / "run.json", json.dumps(_plain(doc), indent=1),
+                             root=out)
 
 
 def _fmt(o: Outcome) -> str:
-    e = f"E = {o.energy_j:.6g} J" if o.energy_j is not None else ""
-    it = f"{o.iterations} it" if o.iterations is not None else ""
-    timed = o.status in ("ok", "failed", "infeasible") and o.wall_time_s
-    extra = ", ".join(x for x in (e, it, f"{o.wall_time_s:.2f} s" if timed else "",
-                                  o.message) if x)
-    return f"{o.status:<10} {extra}"
+    """A finished case in one line: its outcome in words, how it was obtained, E_tot [J] and
+    the time to compute it [s], e.g. ``solver stopped (InsufficientProgress) at iteration 0
+    [computed]: E = 2.3e+10 J, 0.41 s``."""
+    nums = ", ".join(x for x in (
+        f"E = {o.energy_j:.6g} J" if o.energy_j is not None else "",
+        f"{o.wall_time_s:.2f} s" if o.obtained == _outcomes.COMPUTED and o.wall_time_s else "")
+        if x)
+    if o.obtained == _outcomes.BUSY:
+        return f"busy: {o.message}"
+    return f"{o.message} [{o.origin or o.obtained}]" + (f": {nums}" if nums else "")
 
 
 #: rough cost of a case relative to its data constraint, cost ~ w * (10 + Q[Mbit]) [s]
@@ -93,18 +101,18 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
     into the alias's study folder (re-link after a recompute under ``force``)."""
     dst = alias.path(out)
     src = Path(primary.archive)
-    if primary.status in ("failed", "busy") or not src.is_file():
-        return Outcome(alias.case_id, alias.technique, alias.Q_mbit, str(dst), primary.status,
-                       primary.message)
-    if dst.is_file() and (os.path.samefile(src, dst) or (not force and is_current(dst))):
-        status, msg = "skipped", "archived"
+    same = dict(case_id=alias.case_id, technique=alias.technique, Q_mbit=alias.Q_mbit,
+                archive=str(dst), wall_time_s=0.0, cpu_time_s=0.0)
+    if primary.obtained == _outcomes.BUSY or primary.outcome == _outcomes.FAILED \
+            or not src.is_file():
+        return dataclasses.replace(primary, **same)
+    if _safe_source(dst, out) and (os.path.samefile(src, dst) or (not force and is_current(dst))):
+        obtained, origin = _outcomes.ARCHIVED, ""
     else:
-        how = link_archive(src, dst)
-        status, msg = "linked", f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}"
-    if primary.status == "infeasible":
-        status = "infeasible"
-    return Outcome(alias.case_id, alias.technique, alias.Q_mbit, str(dst), status, msg,
-                   primary.energy_j, primary.iterations, 0.0)
+        how = link_archive(src, dst, out)
+        obtained = _outcomes.LINKED
+        origin = f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}"
+    return dataclasses.replace(primary, **same, obtained=obtained, origin=origin)
 
 
 def _label(c: Case) -> str:
@@ -125,9 +133,11 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
 
     Each case is computed in the first study that has it and hard-linked into the others, so
     every ``<out>/<study>/`` holds all archives of its study; a case archived anywhere under
-    ``out`` is reused, not recomputed, unless ``force``.  With ``jobs`` > 1 the longest cases
-    (estimated) start first.  A progress bar per study goes to ``progress_stream`` (stderr).
-    Returns 0, 1 (some case failed), 2 (bad input: nothing written) or 130 (Ctrl-C).
+    ``out`` is reused, not recomputed, unless ``force``.  With ``jobs`` > 1 (capped at the
+    number of distinct cases) the longest cases (estimated) start first.  A progress bar per study goes to ``progress_stream`` (stderr).
+    Returns 0 (every case converged to a feasible result), 1 (some case did not: not
+    converged, solver stopped, infeasible, failed, or still busy in another run; also when
+    read from a reused archive), 2 (bad input: nothing written) or 130 (Ctrl-C).
     """
     from .progress import Progress
 
@@ -150,7 +160,9 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
             print(f"error: {e}", file=sys.stderr)
             return 2
     n_cases = sum(len(c) for c in per_study.values())
-    par = f" ({jobs} jobs)" if jobs > 1 and len(work) > 1 else ""
+    capped = jobs > len(work) > 1
+    jobs = max(min(jobs, len(work)), 1)  # no more workers than distinct cases
+    par = f" ({jobs} jobs{', one per distinct case' if capped else ''})" if jobs > 1 else ""
     if len(studies) == 1:
         print(f"study {studies[0].name}: {n_cases} cases -> {out / studies[0].name}{par}", flush=True)
     else:
@@ -192,21 +204,33 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         bar.close()
         if live is not None:
             live.close()
-        failed = {}
+        not_ok = {}  # case id -> (outcome, studies): every case that did not converge
+        outs_of = {}
         for st in studies:
-            outs = [results[(st.name, c.case_id)] for c in per_study[st.name]
-                    if (st.name, c.case_id) in results]
+            outs_of[st.name] = outs = [results[(st.name, c.case_id)] for c in per_study[st.name]
+                                       if (st.name, c.case_id) in results]
             for o in outs:
-                if o.failed or o.status == "busy":
-                    failed.setdefault(o.case_id, (o, []))[1].append(st.name)
+                if not o.ok:
+                    not_ok.setdefault(o.case_id, (o, []))[1].append(st.name)
             if per_study[st.name]:
-                _write_run_log(out / st.name, st, outs, interrupted)
-    for o, names in failed.values():
-        print(f"FAILED {o.technique} Q={_qtag(o.Q_mbit)} {o.case_id} ({', '.join(names)}): "
-              f"{o.status}: {o.message}", file=sys.stderr)
+                _write_run_log(out, st, outs, interrupted)
+    for name, outs in outs_of.items():
+        if outs:
+            print(f"study {name}: {_count_line(outs)}")
+    for o, names in not_ok.values():
+        print(f"{(o.outcome or o.obtained).upper()} {o.technique} Q={_qtag(o.Q_mbit)} "
+              f"{o.case_id} ({', '.join(names)}): {o.message}", file=sys.stderr)
     if interrupted:
         return 130
-    return 1 if failed else 0
+    return 1 if not_ok else 0
+
+
+def _count_line(outs: list[Outcome]) -> str:
+    """Cases per outcome, e.g. ``34 converged, 2 not converged``."""
+    n = _outcomes.counts(o.outcome for o in outs)
+    busy = sum(o.obtained == _outcomes.BUSY for o in outs)
+    return ", ".join([f"{k} {_outcomes.TEXT[o]}" for o, k in n.items() if k]
+                     + ([f"{busy} busy"] if busy else []))
 
 
 # worker processes: the progress queue is handed over once, at start (queues cannot be
@@ -264,9 +288,11 @@ def _run_parallel(work: list[_Work], out: Path, force: bool, jobs: int, live, ba
                         try:
                             o = fut.result()
                         except Exception as e:  # a worker that died fails its case only
-                            o = Outcome(c.case_id, c.technique, c.Q_mbit, str(c.path(out)),
-                                        "failed", f"worker process failed: {type(e).__name__}: {e}")
-                        if o.status == "busy" and not wait_for_others:
+                            o = judged(dict(case_id=c.case_id, technique=c.technique,
+                                            Q_mbit=c.Q_mbit, archive=str(c.path(out))),
+                                       _outcomes.failure(f"worker process failed: "
+                                                         f"{type(e).__name__}: {e}"))
+                        if o.obtained == _outcomes.BUSY and not wait_for_others:
                             pending_busy.append(w)  # another run computes it: wait at the end
                             continue
                         finished(w, o)
@@ -357,10 +383,8 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
         if paths:
             note = " (with the --set changes)" if overridden else ""
             print(f"{st.name}: drew {', '.join(paths)}{note}")
-            stamp_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = stamp_path.with_name(f"{FIGURES_STAMP}.{os.getpid()}.partial")
-            tmp.write_text(json.dumps({"state": state, "figures": paths}, indent=1), encoding="utf-8")
-            os.replace(tmp, stamp_path)
+            safeio.atomic_write_text(stamp_path, json.dumps({"state": state, "figures": paths},
+                                                            indent=1), root=out)
         if st.kind == "rate":
             _print_rate_summary(st, out)
     return rc

@@ -1,7 +1,8 @@
 """A synthetic stage for tests and benchmarks of the observers (archive, live view, runner).
 
 It follows the stage contract of :mod:`pipeline.stage` with plausible shapes and values but
-solves nothing.  Behaviour is controlled by arguments or, for subprocess tests, by the
+solves nothing; its statuses are the real ones (``initial``, then Clarabel's ``Solved``) and
+its Result converges and is feasible.  Behaviour is controlled by arguments or, for subprocess tests, by the
 environment: ``PIPELINE_FAKE_SLEEP_S`` (seconds per iteration), ``PIPELINE_FAKE_FAIL_Q``
 (raise at this Q [Mbit]), ``PIPELINE_FAKE_ITERATIONS``.
 """
@@ -54,14 +55,14 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
             raise FloatingPointError(f"synthetic numerical failure at Q = {fail_q} Mbit")
         yield Iterate(iteration=i, q_m=q, T_s=T, tau_s=tau, eta_s=eta, A=A,
                       objective_j=np.nan if i == 0 else energy - 1.0, energy_j=energy,
-                      solver_status="initial" if i == 0 else "optimal",
+                      solver_status="initial" if i == 0 else "Solved",
                       solve_time_s=0.001 * i, build_time_s=0.002)
         if sleep_s:
             time.sleep(sleep_s)
     yield Result(technique=technique, Q_mbit=Q, energy_j=energy, q_m=q, T_s=T, tau_s=tau,
                  eta_s=eta, data_mbit=Q * 1.0001, feasible=True, converged=True,
-                 iterations=iterations, status="converged", wall_time_s=0.01,
-                 residuals={"data": -1e-6, "speed": -0.5})
+                 iterations=iterations, status="Solved", wall_time_s=0.01,
+                 residuals={"data_mbit": -1e-6, "V_max_m": -0.5})
 
 
 def demo_study(techniques=("matching", "general"), Q=(1.0, 2.5), name: str = "demo"):

@@ -56,12 +56,13 @@ def test_run_skip_and_force(tmp_path, fake, capsys):
     mtimes = {p: p.stat().st_mtime_ns for p in files}
     assert R.run_study(st, tmp_path, rerun="off") == 0
     assert {p: p.stat().st_mtime_ns for p in files} == mtimes  # finished cases skipped
-    assert capsys.readouterr().out.count("skipped") == 4
+    assert capsys.readouterr().out.count("converged at iteration 6 [archived]") == 4
     time.sleep(0.01)
     assert R.run_study(st, tmp_path, force=True, rerun="off") == 0
     assert all(p.stat().st_mtime_ns != mtimes[p] for p in files)
     log = json.loads((tmp_path / "demo" / "run.json").read_text())
-    assert [c["status"] for c in log["cases"]] == ["ok"] * 4
+    assert [(c["outcome"], c["obtained"]) for c in log["cases"]] == [("converged", "computed")] * 4
+    assert log["all_converged"] and log["outcomes"]["converged"] == 4
 
 
 def test_a_failing_case_does_not_stop_the_sweep(tmp_path, fake, monkeypatch, capsys):
@@ -72,8 +73,9 @@ def test_a_failing_case_does_not_stop_the_sweep(tmp_path, fake, monkeypatch, cap
     assert len(list(folder.glob("matching_Q2.5_*.mcap"))) == 1
     assert len(list(folder.glob("matching_Q1_*.mcap.partial"))) == 1
     log = json.loads((folder / "run.json").read_text())
-    assert [c["status"] for c in log["cases"]] == ["failed", "ok"]
+    assert [c["outcome"] for c in log["cases"]] == ["failed", "converged"]
     assert "synthetic numerical failure" in log["cases"][0]["message"]
+    assert not log["all_converged"] and log["outcomes"]["failed"] == 1
     assert "FAILED matching Q=1" in capsys.readouterr().err
     monkeypatch.delenv("PIPELINE_FAKE_FAIL_Q")
     assert R.run_study(st, tmp_path, rerun="off") == 0  # redoes only the failed case
@@ -159,7 +161,8 @@ def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, s
     assert done[0].stat().st_mtime_ns == mtime
     assert len(list(folder.glob("*.mcap"))) == 3 and not list(folder.glob("*.partial"))
     log = json.loads((folder / "run.json").read_text())
-    assert [c["status"] for c in log["cases"]] == ["skipped", "ok", "ok"]
+    assert [(c["outcome"], c["obtained"]) for c in log["cases"]] == [
+        ("converged", "archived"), ("converged", "computed"), ("converged", "computed")]
 
 
 def test_list_studies(tmp_path, fake, monkeypatch, capsys):
@@ -171,10 +174,13 @@ def test_list_studies(tmp_path, fake, monkeypatch, capsys):
     monkeypatch.setattr(C, "STUDIES_DIR", studies)
     out = tmp_path / "out"
     R.run_study(demo_study(("matching",), (1.0,)), out, rerun="off")
+    capsys.readouterr()
     assert R.list_studies(out) == 2  # the bad study file is reported
     cap = capsys.readouterr()
     row = [l for l in cap.out.splitlines() if l.startswith("demo")][0].split()
     assert row[:5] == ["demo", "sca", "4", "1", "0"]
+    col = cap.out.splitlines()[0].split().index("outcomes")
+    assert row[col:col + 2] == ["1", "converged"]  # outcomes of its archived cases
     assert "unknown technique 'nope'" in cap.err
 
 
@@ -216,14 +222,15 @@ def test_same_case_in_another_study_is_linked_not_recomputed(tmp_path, counting)
     assert os.path.samefile(a2, b2)  # a hard link: the same file in both study folders
     assert len(list((tmp_path / "b").glob("*.mcap"))) == 2  # b's folder holds all its cases
     log = json.loads((tmp_path / "b" / "run.json").read_text())
-    assert [c["status"] for c in log["cases"]] == ["linked", "ok"]
+    assert [c["obtained"] for c in log["cases"]] == ["linked", "computed"]
+    assert log["cases"][0]["outcome"] == "converged"  # the outcome stored in the archive
     assert log["cases"][0]["energy_j"] == A.read_archive(a2).result.energy_j
-    assert "from a" in log["cases"][0]["message"]
-    # a third run of b recomputes nothing and says "skipped" for both
+    assert "from a" in log["cases"][0]["origin"]
+    # a third run of b recomputes nothing and says "archived" for both
     assert R.run_study(demo_study(("matching",), (2.0, 3.0), name="b"), tmp_path, rerun="off") == 0
     assert len(counting) == 3
     log = json.loads((tmp_path / "b" / "run.json").read_text())
-    assert [c["status"] for c in log["cases"]] == ["skipped", "skipped"]
+    assert [c["obtained"] for c in log["cases"]] == ["archived", "archived"]
 
 
 def test_link_falls_back_to_an_atomic_copy(tmp_path, monkeypatch):
@@ -267,20 +274,21 @@ def test_run_all_computes_each_case_once_and_fills_every_folder(tmp_path, fake, 
     b = demo_study(("matching",), (2.0, 3.0), name="b")
     assert S.run_studies([a, b], tmp_path, jobs=jobs, rerun="off") == 0
     logs = {n: json.loads((tmp_path / n / "run.json").read_text())["cases"] for n in "ab"}
-    statuses = [c["status"] for n in "ab" for c in logs[n]]
-    assert statuses.count("ok") == 5 and statuses.count("linked") == 1  # 6 cases, 5 distinct
+    how = [c["obtained"] for n in "ab" for c in logs[n]]
+    assert how.count("computed") == 5 and how.count("linked") == 1  # 6 cases, 5 distinct
+    assert all(c["outcome"] == "converged" for n in "ab" for c in logs[n])
     for n, cases in logs.items():
         for c in cases:
             assert Path(c["archive"]).parent == tmp_path / n and Path(c["archive"]).is_file()
     shared = [c for c in logs["b"] if c["Q_mbit"] == 2.0][0]
-    assert shared["status"] == "linked"
+    assert shared["obtained"] == "linked"
     assert os.path.samefile(shared["archive"], tmp_path / "a" / Path(shared["archive"]).name)
     out = capsys.readouterr().out
     assert "2 studies: 6 cases, 5 distinct" in out and "(also b)" in out
     # --force: each distinct case recomputed once, and b's link follows the new archive
     assert S.run_studies([a, b], tmp_path, jobs=jobs, force=True, rerun="off") == 0
     logs = {n: json.loads((tmp_path / n / "run.json").read_text())["cases"] for n in "ab"}
-    assert [c["status"] for n in "ab" for c in logs[n]].count("ok") == 5
+    assert [c["obtained"] for n in "ab" for c in logs[n]].count("computed") == 5
     shared = [c for c in logs["b"] if c["Q_mbit"] == 2.0][0]
     assert os.path.samefile(shared["archive"], tmp_path / "a" / Path(shared["archive"]).name)
 
@@ -290,7 +298,7 @@ def test_a_failing_case_is_reported_for_every_study_that_has_it(tmp_path, fake, 
     a = demo_study(("matching",), (1.0, 2.0), name="a")
     b = demo_study(("matching",), (2.0,), name="b")
     assert S.run_studies([a, b], tmp_path, rerun="off") == 1
-    assert [c["status"] for c in json.loads((tmp_path / "b" / "run.json").read_text())["cases"]] == ["failed"]
+    assert [c["outcome"] for c in json.loads((tmp_path / "b" / "run.json").read_text())["cases"]] == ["failed"]
     err = capsys.readouterr().err
     assert "FAILED matching Q=2" in err and "(a, b)" in err
     assert len(list((tmp_path / "a").glob("*.mcap"))) == 1  # the sweep went on
@@ -306,7 +314,8 @@ def test_progress_observer_feeds_the_bar(tmp_path, fake):
     q1 = [l for l in lines if "matching Q=1 " in l]
     # not a TTY: one line per event; the iterates of the fake stage: 0..6, E = 150 * sum(T) - 1e-3 i
     assert q1[0].startswith("fig7 0/2: matching Q=1 ") and q1[0].endswith(": started")
-    iters = [l for l in q1 if " it " in l and "(result)" not in l]
+    iters = [l for l in q1 if " it " in l and "(result" not in l]
+    assert [l for l in q1 if "(result: converged at iteration 6)" in l]  # its outcome
     assert [int(l.split(" it ")[1].split()[0]) for l in iters] == list(range(7))
     arch = A.read_archive(next((tmp_path / "fig7").glob("matching_Q1_*.mcap")))
     assert iters[-1].endswith(f"E={arch.records[-1].energy_j:.1f} J")
@@ -367,7 +376,7 @@ def test_two_concurrent_runs_compute_each_case_once(tmp_path, names, jobs):
     res = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], res
     stdout = "".join(o for o, _ in res)
-    computed = [l for l in stdout.splitlines() if l.startswith("[") and " ok " in l]
+    computed = [l for l in stdout.splitlines() if l.startswith("[") and "[computed]" in l]
     assert len(computed) == 3, stdout  # 3 distinct cases, each computed by one process
     for n in set(names):
         files = sorted((out / n).glob("*.mcap"))
@@ -408,11 +417,11 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     (case,) = runner.expand_study(study)[:1]
     out = tmp_path / "out"
     first = runner.run_case(case, out, log=lambda *a, **k: None)
-    assert first.status == "ok"
-    assert runner.run_case(case, out, log=lambda *a, **k: None).status == "skipped"
+    assert (first.outcome, first.obtained) == ("converged", "computed")
+    assert runner.run_case(case, out, log=lambda *a, **k: None).obtained == "archived"
     monkeypatch.setattr(provenance, "_CODE_CACHE", ["0000000000000000"])  # "new code"
     again = runner.run_case(case, out, log=lambda *a, **k: None)
-    assert again.status == "ok" and again.case_id == first.case_id
+    assert again.obtained == "computed" and again.case_id == first.case_id
     assert arch.read_provenance(case.path(out))["code_fingerprint"] == "0000000000000000"
 
 

@@ -222,13 +222,14 @@ def paper_claims(matching: list[CaseData], low_high: list[CaseData],
             low_complexity_gap(sweep)]
 
 
-def infeasible_note(cases: list[CaseData]) -> list[str]:
-    """One line per case whose result is not feasible on the original problem."""
+def outcome_notes(cases: list[CaseData]) -> list[str]:
+    """One line per distinct case whose result did not converge to a feasible result
+    (:mod:`pipeline.outcomes`): its outcome in words, e.g. which constraint of the original
+    problem it misses and by how much."""
     seen, out = set(), []
     for c in cases:
-        if c.case_id in seen or c.result.feasible:
+        if c.case_id in seen or c.ok:
             continue
         seen.add(c.case_id)
-        out.append(f"{c.study}: {c.technique} Q = {c.Q_mbit:g} Mbit (id {c.case_id}) is not "
-                   f"feasible ({c.result.status})")
+        out.append(f"{c.study}: {c.label()}: {c.verdict.detail()}")
     return out

@@ -5,9 +5,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import safeio
+from ..outcomes import CONVERGED, TEXT
 from .sources import CaseData
-from .style import (COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER,
-                    TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure, technique_label)
+from .style import (COLUMN_IN, HEIGHT_IN, HOLLOW_LABEL, TECHNIQUE_COLOR, TECHNIQUE_MARKER,
+                    TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure,
+                    technique_label)
 
 
 def _ordered(techniques) -> list[str]:
@@ -15,23 +18,47 @@ def _ordered(techniques) -> list[str]:
     return [t for t in TECHNIQUE_ORDER if t in ts] + [t for t in ts if t not in TECHNIQUE_ORDER]
 
 
+#: hollow points of Fig. 7 farther than this factor from the converged energies do not set
+#: the energy axis [-]
+OFF_SCALE = 10.0
+
+
 def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path]:
     """Fig. 7: total energy E_tot [kJ] against the per-UE data constraint Q [Mbit], one line
-    per technique.  An infeasible case (judged on the original problem) is an open marker."""
+    per technique through its converged, feasible cases (filled markers).  Any other case
+    (not converged, solver stopped, infeasible: :mod:`pipeline.outcomes`) is a hollow marker
+    off the line; report.md lists them under the figure.  The energy axis covers the
+    converged cases and the hollow ones within a factor :data:`OFF_SCALE` of them: a solver
+    that stopped at E_tot = 1e34 J would flatten every other point (it is listed, not
+    drawn)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
+    any_hollow = False
+    good = [c.result.energy_j / 1e3 for c in cases if c.ok]
+    span = (min(good) / OFF_SCALE, max(good) * OFF_SCALE) if good else (-np.inf, np.inf)
+    shown = []
     for t in _ordered(c.technique for c in cases):
         cs = sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit)
         Q = np.array([c.Q_mbit for c in cs])
         E = np.array([c.result.energy_j for c in cs]) / 1e3
-        ok = np.array([bool(c.result.feasible) for c in cs])
+        ok = np.array([c.ok for c in cs], dtype=bool)
         col = TECHNIQUE_COLOR.get(t)
         mk = TECHNIQUE_MARKER.get(t, "o")
-        ax.plot(Q, E, TECHNIQUE_STYLE.get(t, "-"), color=col, lw=1.0, marker=mk, ms=3.2,
-                label=technique_label(t))
+        if ok.any():
+            ax.plot(Q[ok], E[ok], TECHNIQUE_STYLE.get(t, "-"), color=col, lw=1.0, marker=mk,
+                    ms=3.2, label=technique_label(t))
         if (~ok).any():
-            ax.plot(Q[~ok], E[~ok], mk, ms=6, mfc="none", mec="r", mew=0.8,
-                    label=f"{technique_label(t)}: infeasible")
+            any_hollow = True
+            ax.plot(Q[~ok], E[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col, mew=0.8,
+                    label=None if ok.any() else f"{technique_label(t)} (hollow)")
+        shown += [e for e, g in zip(E, ok) if g or span[0] <= e <= span[1]]
+    if any_hollow:
+        ax.plot([], [], "o", ls="none", ms=4.5, mfc="none", mec="0.3", mew=0.8,
+                label=HOLLOW_LABEL)
+        if good:  # else every point is hollow: matplotlib's own range
+            lo, hi = min(shown), max(shown)
+            pad = 0.06 * (hi - lo) if hi > lo else 0.05 * abs(hi) + 1e-9
+            ax.set_ylim(lo - pad, hi + pad)
     ax.set_xlabel("Data constraint $Q$ [Mbit]")
     ax.set_ylabel("UAV energy consumption [kJ]")
     ax.grid(True, lw=0.3, alpha=0.5)
@@ -41,7 +68,9 @@ def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path
 
 def energy_table(cases: list[CaseData]):
     """Long table, one row per distinct case (by case id): technique, Q [Mbit], E_tot [J],
-    feasible, converged, iterations, status, studies sharing it, case id."""
+    feasible, converged, iterations, status, outcome (:mod:`pipeline.outcomes` machine
+    name) and outcome_detail (in words: which constraint is missed by how much, where the
+    solver stopped), studies sharing it, case id."""
     import pandas as pd
 
     rows: dict[str, dict] = {}
@@ -51,13 +80,17 @@ def energy_table(cases: list[CaseData]):
                 rows[c.case_id]["studies"] += f",{c.study}"
             continue
         r = c.result
+        v = c.verdict
         rows[c.case_id] = {"technique": c.technique, "Q_mbit": c.Q_mbit,
                            "energy_j": float(r.energy_j), "feasible": bool(r.feasible),
                            "converged": bool(r.converged), "iterations": int(r.iterations),
-                           "status": r.status, "studies": c.study, "case_id": c.case_id}
+                           "status": r.status, "outcome": v.outcome,
+                           "outcome_detail": v.detail(), "studies": c.study,
+                           "case_id": c.case_id}
     df = pd.DataFrame(list(rows.values()), columns=["technique", "Q_mbit", "energy_j", "feasible",
                                                     "converged", "iterations", "status",
-                                                    "studies", "case_id"])
+                                                    "outcome", "outcome_detail", "studies",
+                                                    "case_id"])
     order = {t: i for i, t in enumerate(TECHNIQUE_ORDER)}
     if len(df):
         df = df.assign(_o=df["technique"].map(lambda t: order.get(t, 99)))
@@ -67,15 +100,17 @@ def energy_table(cases: list[CaseData]):
 
 def markdown_table(df) -> str:
     """Markdown pivot of :func:`energy_table`: rows Q [Mbit], columns technique, cells
-    ``E_tot [J] (iterations)``; an infeasible case is marked ``infeasible``."""
+    ``E_tot [J] (iterations)``; a case that did not converge to a feasible result has its
+    outcome in the cell (e.g. ``not converged``) and, in the last column (``outcome``), in
+    words; that column says ``all converged`` for a row without such a case."""
     if not len(df):
         return "(no archived cases)\n"
     techniques = _ordered(df["technique"])
     head = "| Q [Mbit] | " + " | ".join(f"{technique_label(t)}: E_tot [J] (iterations)"
-                                        for t in techniques) + " |"
-    lines = [head, "|---:|" + "---:|" * len(techniques)]
+                                        for t in techniques) + " | outcome |"
+    lines = [head, "|---:|" + "---:|" * len(techniques) + "---|"]
     for Q in sorted(df["Q_mbit"].unique()):
-        cells = []
+        cells, notes = [], []
         for t in techniques:
             r = df[(df["technique"] == t) & (df["Q_mbit"] == Q)]
             if not len(r):
@@ -83,10 +118,12 @@ def markdown_table(df) -> str:
                 continue
             r = r.iloc[0]
             cell = f"{r['energy_j']:.2f} ({r['iterations']})"
-            if not r["feasible"]:
-                cell += " infeasible"
+            if r["outcome"] != CONVERGED:
+                cell += f" {TEXT[r['outcome']]}"
+                notes.append(f"{technique_label(t)}: {r['outcome_detail']}")
             cells.append(cell)
-        lines.append(f"| {Q:g} | " + " | ".join(cells) + " |")
+        note = "; ".join(notes) if notes else "all converged"
+        lines.append(f"| {Q:g} | " + " | ".join(cells) + f" | {note.replace('|', '/')} |")
     return "\n".join(lines) + "\n"
 
 
@@ -94,21 +131,20 @@ def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, ob
     """``<out>/energy_table.csv`` (long, full precision) and ``<out>/energy_table.md``."""
     df = energy_table(cases)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     csv = out / "energy_table.csv"
     md = out / "energy_table.md"
-    tmp = csv.with_name(".energy_table.partial.csv")
-    df.to_csv(tmp, index=False, float_format="%.17g")
-    tmp.replace(csv)
-    md.write_text(markdown_table(df), encoding="utf-8")
+    safeio.atomic_write_text(csv, df.to_csv(index=False, float_format="%.17g"), root=out)
+    safeio.atomic_write_text(md, markdown_table(df), root=out)
     return csv, md, df
 
 
 def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence") -> list[Path]:
     """E_tot [kJ] of every SCA iterate (``/sca/iterate``; iteration 0 = the initial point,
     hover and transmit at the UEs) against the iteration, one panel per SCA technique, one
-    line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``.  A technique whose archives hold
-    a single iterate (low complexity: no SCA loop) has no panel."""
+    line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``.  The last iterate (the
+    result) is a filled marker for a case that converged to a feasible result, a hollow one
+    (and every iterate marker hollow) for any other.  A technique
+    whose archives hold a single iterate (low complexity: no SCA loop) has no panel."""
     plt = pyplot()
     techniques = [t for t in _ordered(c.technique for c in cases)
                   if any(len(c.archive.iterates) > 1 for c in cases if c.technique == t)]
@@ -120,14 +156,23 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     for ax, t in zip(axes[:, 0], techniques):
         for c in sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit):
             it = c.archive.iterates
-            ax.plot(it["iteration"], it["energy_j"] / 1e3, "-o" if len(it) <= 20 else "-",
-                    ms=1.8, lw=0.9, color=colors[c.Q_mbit], label=q_label(c.Q_mbit))
+            col = colors[c.Q_mbit]
+            face = col if c.ok else "none"
+            x, y = it["iteration"].to_numpy(), it["energy_j"].to_numpy() / 1e3
+            ax.plot(x, y, "-o" if len(it) <= 20 else "-", ms=1.8, lw=0.9, color=col, mfc=face)
+            ax.plot(x[-1:], y[-1:], "o", ms=3.5, color=col, mfc=face, mew=0.7)
         ax.text(0.98, 0.92, technique_label(t), transform=ax.transAxes, ha="right", va="top",
                 fontsize=7)
         ax.grid(True, lw=0.3, alpha=0.5)
         ax.set_ylabel("$E_{tot}$ [kJ]")
     axes[-1, 0].set_xlabel("SCA iteration (0: hover at the UEs)")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=colors[q], lw=0.9, marker="o", ms=1.8) for q in Qs]
+    labels = [q_label(q) for q in Qs]
+    if any(not c.ok for c in cases if c.technique in techniques):
+        handles.append(Line2D([], [], ls="none", marker="o", ms=3.5, mfc="none", mec="0.3"))
+        labels.append(HOLLOW_LABEL)
     fig.legend(handles, labels, loc="outside upper center", ncol=min(len(labels), 4),
                fontsize=6, frameon=False, handlelength=1.4, columnspacing=0.8)
     return save_figure(fig, out, name)

@@ -6,6 +6,7 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
+from .. import safeio
 from ..provenance import package_version
 
 
@@ -55,9 +56,11 @@ def _provenance_rows(store, rate, root: Path) -> list[str]:
 
 def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table_md: Path,
                     table_csv: Path, claims: list, notes: list[str], missing: list, store,
-                    rate, elapsed_s: float) -> Path:
+                    rate, elapsed_s: float, hollow: dict | None = None) -> Path:
     """Write ``<out>/report.md`` and return its path.  ``drawn``: figure name -> [png, pdf];
-    ``sources``: figure -> study it was drawn from; ``elapsed_s``: time to read and draw [s]."""
+    ``sources``: figure -> study it was drawn from; ``elapsed_s``: time to read and draw [s];
+    ``hollow``: figure -> lines naming the cases drawn hollow in it (not converged, solver
+    stopped, infeasible), listed under the figure; ``notes``: every such case."""
     out = Path(out)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     L = ["# Reproduction report: Cho & Choi, \"IRS-Aided Energy Efficient UAV Communication\"",
@@ -86,9 +89,12 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
         L.append("")
         extra = f" [PDF]({_rel(pdf, out)})." if pdf else ""
         L += [f"{title}: {captions.get(f, '')} Data: study `{src}`.{extra}", ""]
+        if (hollow or {}).get(f):
+            L += ["Drawn hollow (the result did not converge to a feasible result):", ""]
+            L += [f"- {_cell(x)}" for x in hollow[f]] + [""]
     L += ["## Energy table", "",
           f"E_tot [J] (SCA iterations) per technique and per-UE data constraint Q. Full "
-          f"precision, with feasibility and case ids: [{_rel(table_csv, out)}]({_rel(table_csv, out)}).",
+          f"precision, with feasibility, outcome and case ids: [{_rel(table_csv, out)}]({_rel(table_csv, out)}).",
           "", table_md.read_text(encoding="utf-8"), ""]
     L += ["## The paper's claims vs ours", "",
           "Computed from the archives by `pipeline/report/claims.py`; thresholds are fixed there "
@@ -97,7 +103,8 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     L += [f"| {c.figure} | {_cell(c.paper)} | {_cell(c.ours)} | **{c.verdict}** |" for c in claims]
     L.append("")
     if notes:
-        L += ["Cases not feasible on the original problem:", ""] + [f"- {n}" for n in notes] + [""]
+        L += ["Cases that did not converge to a feasible result (pipeline/outcomes.py):", ""]
+        L += [f"- {_cell(n)}" for n in notes] + [""]
     L += ["## Provenance", "",
           "Each archive's `provenance` metadata record (DESIGN.md 3).", "",
           "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",
@@ -105,7 +112,5 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     L += _provenance_rows(store, rate, out)
     L.append("")
     path = out / "report.md"
-    tmp = out / ".report.partial.md"
-    tmp.write_text("\n".join(L), encoding="utf-8")
-    tmp.replace(path)
+    safeio.atomic_write_text(path, "\n".join(L), root=out)
     return path

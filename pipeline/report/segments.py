@@ -1,4 +1,7 @@
-"""Figs. 4 and 5: speed V_n = Delta_n / T_n and flight time T_n against the segment n."""
+"""Figs. 4 and 5: speed V_n = Delta_n / T_n and flight time T_n against the segment n.
+
+A case that did not converge to a feasible result has hollow markers along its line and its
+outcome in the legend (report.md lists it under the figure)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,7 +10,8 @@ import numpy as np
 
 from .geometry import speeds
 from .sources import CaseData
-from .style import COLUMN_IN, HEIGHT_IN, legend_above, pyplot, q_colors, q_label, save_figure
+from .style import (COLUMN_IN, HEIGHT_IN, hollow, legend_above, outcome_label, pyplot, q_colors,
+                    q_label, save_figure)
 
 
 def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=None,
@@ -18,7 +22,8 @@ def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=
     for c, col in zip(cases, q_colors(len(cases))):
         y = values(c)
         n = np.arange(1, len(y) + 1)
-        ax.plot(n, y, "-", color=col, lw=0.9, label=q_label(c.Q_mbit))
+        ax.plot(n, y, "-", color=col, lw=0.9, label=outcome_label(q_label(c.Q_mbit), c),
+                **({} if c.ok else hollow(col, len(y))))
     for v, tag in ((v_e, "V_e"), (v_me, "V_{me}")):
         if v is None:
             continue

@@ -2,14 +2,16 @@
 
 UEs are black circles and IRSs black diamonds (paper Sec. V); q_0 and q_F are marked with a
 triangle and a square.  Figures are saved as PNG (300 dpi) and PDF (Type 42 fonts) under
-``<out>/figures/`` through a temporary name, so a half-written file never has a final name.
+``<out>/figures/`` through an exclusively created temporary (:mod:`pipeline.safeio`), so a
+half-written file never has a final name.
 PDF fonts are Type 3 (matplotlib's default): Type 42 embedding re-parses the TrueType font
 for every file and tripled the report's drawing time (measured: 0.94 vs 0.39 s a figure).
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
+
+from .. import safeio
 
 COLUMN_IN = 3.5  # IEEE single column width [in]
 HEIGHT_IN = 2.6  # default figure height [in]
@@ -35,6 +37,24 @@ def pyplot():
                          "lines.linewidth": 1.0, "axes.linewidth": 0.6, "pdf.fonttype": 3,
                          "savefig.dpi": 300, "legend.framealpha": 0.85})
     return plt
+
+
+#: legend text of the hollow markers: cases whose result did not converge or is infeasible
+#: (each is listed under its figure in report.md)
+HOLLOW_LABEL = "hollow: not converged or infeasible"
+
+
+def hollow(color, n_points: int = 1, ms: float = 3.5) -> dict:
+    """Line keywords of a case that did not converge to a feasible result: hollow markers
+    in ``color`` along the line (about ten of ``n_points``).  Converged, feasible cases are
+    drawn without them (and filled where a figure marks points)."""
+    return dict(marker="o", ms=ms, mfc="none", mec=color, mew=0.7,
+                markevery=max(int(n_points) // 10, 1))
+
+
+def outcome_label(label: str, case) -> str:
+    """``label``, with the outcome appended for a case that is not converged and feasible."""
+    return label if case.ok else f"{label} ({case.verdict.text})"
 
 
 def technique_label(t: str) -> str:
@@ -121,16 +141,14 @@ def legend_above(fig, ax, ncol: int = 3) -> None:
 
 
 def save_figure(fig, out: Path, name: str) -> list[Path]:
-    """Save ``fig`` as ``<out>/figures/<name>.png`` and ``.pdf``; close it; return the paths."""
+    """Save ``fig`` as ``<out>/figures/<name>.png`` and ``.pdf``; close it; return the paths.
+    Each file is written atomically, never through a link (:mod:`pipeline.safeio`)."""
     plt = pyplot()
-    fig_dir = Path(out) / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    fig_dir = safeio.ensure_dir(Path(out) / "figures", out)
     paths = []
-    for ext in ("png", "pdf"):
-        p = fig_dir / f"{name}.{ext}"
-        tmp = p.with_name(f".{name}.{os.getpid()}.partial.{ext}")  # per process: concurrent runs
-        fig.savefig(tmp, dpi=300)
-        tmp.replace(p)
-        paths.append(p)
-    plt.close(fig)
+    try:
+        for ext in ("png", "pdf"):
+            paths.append(safeio.save_figure_atomic(fig, fig_dir / f"{name}.{ext}", out, dpi=300))
+    finally:
+        plt.close(fig)
     return paths

@@ -7,19 +7,22 @@ import numpy as np
 
 from .sources import CaseData
 from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE,
-                    draw_deployment, legend_above, map_axes, pyplot, q_colors, q_label, save_figure,
-                    technique_label)
+                    draw_deployment, hollow, legend_above, map_axes, outcome_label, pyplot,
+                    q_colors, q_label, save_figure, technique_label)
 
 
 def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path]:
     """Fig. 3: trajectory q [m] of the IRS matching cases, one line per data constraint Q
-    [Mbit] (small Q light, large Q dark), to ``<out>/figures/fig3.{png,pdf}``."""
+    [Mbit] (small Q light, large Q dark), to ``<out>/figures/fig3.{png,pdf}``.  A case that
+    did not converge to a feasible result has hollow markers along its line and its outcome
+    in the legend."""
     plt = pyplot()
     cases = sorted(cases, key=lambda c: c.Q_mbit)
     fig, ax = plt.subplots(figsize=(COLUMN_IN, COLUMN_IN * 1.08), constrained_layout=True)
     for c, col in zip(cases, q_colors(len(cases))):
         q = np.asarray(c.result.q_m)
-        ax.plot(q[:, 0], q[:, 1], "-", color=col, lw=1.0, label=q_label(c.Q_mbit))
+        ax.plot(q[:, 0], q[:, 1], "-", color=col, lw=1.0, label=outcome_label(q_label(c.Q_mbit), c),
+                **({} if c.ok else hollow(col, len(q))))
     if cases:
         draw_deployment(ax, cases[0].scenario)
         map_axes(ax, cases[0].scenario)
@@ -30,7 +33,8 @@ def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path
 def draw_fig6(cases: list[CaseData], out: Path, name: str = "fig6") -> list[Path]:
     """Fig. 6: trajectories q [m] of every technique at the lowest and the highest data
     constraint Q [Mbit] of ``cases`` (two panels side by side, one legend above), to
-    ``<out>/figures/<name>.{png,pdf}``."""
+    ``<out>/figures/<name>.{png,pdf}``.  A case that did not converge to a feasible result
+    has hollow markers along its line and its outcome in the legend."""
     plt = pyplot()
     Qs = sorted({c.Q_mbit for c in cases})
     panels = [Qs[0], Qs[-1]] if len(Qs) > 1 else Qs
@@ -42,8 +46,10 @@ def draw_fig6(cases: list[CaseData], out: Path, name: str = "fig6") -> list[Path
         for t in order + sorted({c.technique for c in here} - set(order)):
             c = next(c for c in here if c.technique == t)
             q = np.asarray(c.result.q_m)
-            ax.plot(q[:, 0], q[:, 1], TECHNIQUE_STYLE.get(t, "-"), color=TECHNIQUE_COLOR.get(t),
-                    lw=1.0, label=technique_label(t))
+            col = TECHNIQUE_COLOR.get(t)
+            ax.plot(q[:, 0], q[:, 1], TECHNIQUE_STYLE.get(t, "-"), color=col, lw=1.0,
+                    label=outcome_label(technique_label(t), c),
+                    **({} if c.ok else hollow(col, len(q))))
         draw_deployment(ax, here[0].scenario, ms=4.0)
         map_axes(ax, here[0].scenario)
         level = "" if len(panels) == 1 else ("low, " if Q == panels[0] else "high, ")

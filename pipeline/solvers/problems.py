@@ -36,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model.power import delta_b, delta_p
+from ..outcomes import SOLVED_STATUSES
 
 
 @dataclass
@@ -266,7 +267,7 @@ class ConicSolver:
         if self._solver is not None and pattern == self._pattern:
             self._solver.update(q=sub.c, A=sub.A, b=sub.b)
             sol = self._solver.solve()
-            if str(sol.status) in ("Solved", "AlmostSolved"):
+            if str(sol.status) in SOLVED_STATUSES:
                 return sol, str(sol.status), time.perf_counter() - t0
             # an updated solver keeps the equilibration of its first problem; when that no
             # longer suits the data, a new solver (fresh equilibration) is the remedy

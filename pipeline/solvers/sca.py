@@ -15,6 +15,7 @@ import numpy as np
 from ..model.channel import distances, link_gains
 from ..model.power import segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
+from ..outcomes import SOLVED_STATUSES
 from ..stage import Iterate, Record, Result
 from . import problems
 from .initial import Point, initial_point
@@ -82,10 +83,12 @@ def _point_from(sol_x, sub: problems.Subproblem, matching: bool, sc) -> Point:
 def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     """Algorithm 1 for ``technique`` in {general, matching, no_irs} at data ``Q_mbit`` [Mbit].
 
-    Stops when E_tot decreases by a fraction below ``options.epsilon`` or after
-    ``options.max_iterations``.  Every iterate is verified against the original problem; a
+    Stops when E_tot decreases by a fraction below ``options.epsilon`` (``converged``) or
+    after ``options.max_iterations`` (not converged; ``status`` is then the last subproblem's
+    Solved/AlmostSolved).  Every iterate is verified against the original problem; a
     Clarabel status other than Solved or AlmostSolved, or an iterate that fails verification,
-    stops the loop, and the last verified iterate is the result, with the status recorded.
+    stops the loop, and the last verified iterate is the result, with that status recorded
+    (``pipeline.outcomes.judge`` tells the three apart).
     """
     t0 = time.perf_counter()
     Q = np.asarray(Q_mbit, float)
@@ -105,7 +108,7 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         build_s = time.perf_counter() - tb
         sol, status, solve_s = conic.solve(sub)
         tb = time.perf_counter()
-        if status not in ("Solved", "AlmostSolved"):
+        if status not in SOLVED_STATUSES:
             l -= 1
             break
         cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching, sc))
