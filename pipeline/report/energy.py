@@ -143,7 +143,7 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     hover and transmit at the UEs) against the iteration, one panel per SCA technique, one
     line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``.  The last iterate (the
     result) is a filled marker for a case that converged to a feasible result, a hollow one
-    (and every iterate marker hollow) for any other.  A technique
+    (and no iterate markers) for any other.  A technique
     whose archives hold a single iterate (low complexity: no SCA loop) has no panel."""
     plt = pyplot()
     techniques = [t for t in _ordered(c.technique for c in cases)
@@ -157,10 +157,11 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
         for c in sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit):
             it = c.archive.iterates
             col = colors[c.Q_mbit]
-            face = col if c.ok else "none"
             x, y = it["iteration"].to_numpy(), it["energy_j"].to_numpy() / 1e3
-            ax.plot(x, y, "-o" if len(it) <= 20 else "-", ms=1.8, lw=0.9, color=col, mfc=face)
-            ax.plot(x[-1:], y[-1:], "o", ms=3.5, color=col, mfc=face, mew=0.7)
+            dots = len(it) <= 20 and c.ok  # small filled dots only on a converged case
+            ax.plot(x, y, "-o" if dots else "-", ms=1.8, lw=0.9, color=col)
+            ax.plot(x[-1:], y[-1:], "o", ms=3.5 if c.ok else 4.5, color=col,
+                    mfc=col if c.ok else "white", mew=0.8, zorder=3)
         ax.text(0.98, 0.92, technique_label(t), transform=ax.transAxes, ha="right", va="top",
                 fontsize=7)
         ax.grid(True, lw=0.3, alpha=0.5)
@@ -171,8 +172,9 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     handles = [Line2D([], [], color=colors[q], lw=0.9, marker="o", ms=1.8) for q in Qs]
     labels = [q_label(q) for q in Qs]
     if any(not c.ok for c in cases if c.technique in techniques):
-        handles.append(Line2D([], [], ls="none", marker="o", ms=3.5, mfc="none", mec="0.3"))
+        handles.append(Line2D([], [], ls="none", marker="o", ms=4.5, mfc="white", mec="0.3"))
         labels.append(HOLLOW_LABEL)
-    fig.legend(handles, labels, loc="outside upper center", ncol=min(len(labels), 4),
+    fig.legend(handles, labels, loc="outside upper center",
+               ncol=min(len(labels), 3 if len(labels) > len(Qs) else 4),
                fontsize=6, frameon=False, handlelength=1.4, columnspacing=0.8)
     return save_figure(fig, out, name)

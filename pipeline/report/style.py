@@ -44,11 +44,12 @@ def pyplot():
 HOLLOW_LABEL = "hollow: not converged or infeasible"
 
 
-def hollow(color, n_points: int = 1, ms: float = 3.5) -> dict:
+def hollow(color, n_points: int = 1, ms: float = 4.0) -> dict:
     """Line keywords of a case that did not converge to a feasible result: hollow markers
-    in ``color`` along the line (about ten of ``n_points``).  Converged, feasible cases are
-    drawn without them (and filled where a figure marks points)."""
-    return dict(marker="o", ms=ms, mfc="none", mec=color, mew=0.7,
+    (white inside, so the line through them does not fill them) in ``color`` along the line
+    (about ten of ``n_points``).  Converged, feasible cases are drawn without them (and
+    filled where a figure marks points)."""
+    return dict(marker="o", ms=ms, mfc="white", mec=color, mew=0.8,
                 markevery=max(int(n_points) // 10, 1))
 
 
@@ -133,11 +134,19 @@ def map_axes(ax, scenario: dict, margin_m: float = 8.0) -> None:
     ax.grid(True, lw=0.3, alpha=0.5)
 
 
+def legend_columns(labels, ncol: int, width_chars: int = 80) -> int:
+    """At most ``ncol`` legend columns, fewer when the labels are long (e.g. with an outcome
+    appended), so that a row of a 6 pt legend fits a column-wide figure (~``width_chars``
+    characters, handle and spacing counted as 6 per entry)."""
+    longest = max((len(str(x)) for x in labels), default=1)
+    return max(1, min(int(ncol), width_chars // (longest + 6)))
+
+
 def legend_above(fig, ax, ncol: int = 3) -> None:
     """One legend for ``ax``'s lines above the axes, outside the data (constrained layout)."""
     handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncol=ncol, fontsize=6,
-               frameon=False, handlelength=1.8, columnspacing=1.0)
+    fig.legend(handles, labels, loc="outside upper center", ncol=legend_columns(labels, ncol),
+               fontsize=6, frameon=False, handlelength=1.8, columnspacing=1.0)
 
 
 def save_figure(fig, out: Path, name: str) -> list[Path]:

@@ -7,8 +7,8 @@ import numpy as np
 
 from .sources import CaseData
 from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE,
-                    draw_deployment, hollow, legend_above, map_axes, outcome_label, pyplot,
-                    q_colors, q_label, save_figure, technique_label)
+                    draw_deployment, hollow, legend_above, legend_columns, map_axes,
+                    outcome_label, pyplot, q_colors, q_label, save_figure, technique_label)
 
 
 def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path]:
@@ -57,6 +57,6 @@ def draw_fig6(cases: list[CaseData], out: Path, name: str = "fig6") -> list[Path
         if ax is not axes[0][0]:
             ax.set_ylabel("")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncol=3, fontsize=6,
-               frameon=False, handlelength=2.2, columnspacing=1.0)
+    fig.legend(handles, labels, loc="outside upper center", ncol=legend_columns(labels, 3),
+               fontsize=6, frameon=False, handlelength=2.2, columnspacing=1.0)
     return save_figure(fig, out, name)

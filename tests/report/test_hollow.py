@@ -38,7 +38,9 @@ def _capture(monkeypatch, module):
 
 
 def _hollow(line) -> bool:
-    return str(line.get_markerfacecolor()) == "none" and line.get_marker() not in ("", "None", None)
+    """A line whose markers are hollow (no face, or white inside the edge colour)."""
+    face = str(line.get_markerfacecolor())
+    return face in ("none", "white") and line.get_marker() not in ("", "None", None)
 
 
 def test_fig7_draws_converged_points_filled_and_the_others_hollow(monkeypatch, tmp_path):
