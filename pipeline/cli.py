@@ -121,10 +121,11 @@ def _optional(module: str, attr: str, what: str):
     return fn
 
 
-def _existing_ancestor(flag: str, path: Path) -> Path:
-    """The nearest existing one of ``path`` and its parents, which must be a directory (else a
-    UsageError naming ``flag``: a path under a regular file, a symlink loop)."""
-    p = path
+def _existing_ancestor(flag: str, path: Path, start: Path | None = None) -> Path:
+    """The nearest existing one of ``start`` (default ``path``) and its parents, which must be
+    a directory (else a UsageError naming ``flag`` and ``path``: a path under a regular file,
+    a symlink loop)."""
+    p = path if start is None else start
     while True:
         try:
             st = os.stat(p)
@@ -175,7 +176,7 @@ def _check_save(path: Path) -> None:
     if os.path.isdir(path):
         raise UsageError(f"--save {path}: is a directory; expected a file name such as "
                          f"{path / 'replay.rrd'}")
-    anc = _existing_ancestor("--save", path.parent)
+    anc = _existing_ancestor("--save", path, path.parent)
     _check_writable(anc)
 
 

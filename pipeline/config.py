@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -280,10 +281,23 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
 _TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate"}
 
 
+#: a study's name is its folder under --out: letters, digits, '_', '.', '-', and not '.' or '..'
+_STUDY_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def check_study_name(name: str, src: str) -> None:
+    """A study name (the file stem) that is a safe folder name under ``--out``, else
+    :class:`ConfigError`."""
+    if not _STUDY_NAME.fullmatch(name) or name in (".", ".."):
+        raise ConfigError(f"{src}: study name {name!r} (the file name without .toml) is not "
+                          f"allowed; expected letters, digits, '_', '.' or '-', not '.' or '..'")
+
+
 def study_from_dict(doc: dict, name: str, src: str) -> Study:
     """Build a validated :class:`Study` from a parsed TOML document."""
     from .stage import TECHNIQUES
 
+    check_study_name(name, src)
     for key in doc:
         if key not in _TOP:
             near = _closest(key, sorted(_TOP))

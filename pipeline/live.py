@@ -322,7 +322,8 @@ def rrd_summary(path: Path) -> dict[str, list[int]]:
 def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     """Rebuild a case's Rerun recording from its MCAP alone.  ``save``: write an .rrd there;
     ``spawn``: stream to a local viewer; neither: ``NAME.replay.rrd`` beside the archive.
-    The file is written to an exclusively created temporary and renamed at the end.
+    The recording is encoded in memory and written through an exclusively created temporary,
+    renamed at the end.
     Returns 0, or 2 if the archive is unusable (one-line error on stderr); an OSError while
     writing (disk full, read-only folder) propagates after the temporary is removed."""
     from .archive import ArchiveError, read_archive
@@ -344,9 +345,14 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
         logger = _replay_into(rec, arch, archive)
     else:
         target = Path(save) if save is not None else archive.with_suffix(".replay.rrd")
-        with safeio.atomic_path(target) as tmp:  # an error leaves neither target nor temporary
-            rec.save(str(tmp), default_blueprint=bp)
-            logger = _replay_into(rec, arch, archive)
+        safeio.check_target(target)
+        # encoded in memory, then written by us: an OSError (disk full) is ours to report,
+        # and the file is created exclusively and renamed (never through a link)
+        stream = rec.binary_stream()
+        rec.send_blueprint(bp, make_active=False, make_default=True)
+        logger = _replay_into(rec, arch, archive)
+        data = b"".join(iter(lambda: stream.read(flush=True) or b"", b""))
+        safeio.atomic_write_bytes(target, data)
         print(f"replayed {len(arch.records)} iterates of {archive} -> {target}")
     if logger._broken:
         return 1

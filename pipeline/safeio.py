@@ -1,0 +1,227 @@
+"""Safe file creation under the artifact root ``--out``: exclusive temporaries, atomic renames,
+no links followed, nothing written outside the root.  Standard library only; used by every
+module that writes a file (archive writer, live view, sweep, runner, report).
+
+The rules:
+
+* A file is written to a temporary that this process creates exclusively
+  (``O_CREAT | O_EXCL | O_NOFOLLOW``: a symlink or any other file already at that name is
+  never opened), then renamed over the final name.  ``rename`` replaces a symlink at the
+  final name instead of following it, so the final name is always absent, old or complete.
+* On any error the temporary is removed and the :class:`OSError` propagates (the command
+  line turns it into one line and exit 1: disk full, read-only directory).
+* A directory written into must resolve (``realpath``) inside the resolved root: a study
+  folder that is a symlink to elsewhere is refused (:class:`UnsafePath`), a symlink loop or a
+  regular file where a directory belongs is an :class:`OSError` naming it.
+* A fixed working name that the pipeline owns (``NAME.mcap.partial``, ``NAME.rrd.partial``,
+  a claim lock) is cleared with :func:`clear_name` when it holds a symlink: the link is
+  removed, never followed.
+
+The checks read the file tree and then write, so a process that swaps a directory for a link
+in between can still win the race; they protect against links left in ``--out`` (by a user,
+another tool or an earlier run), not against a concurrent attacker with write access to it.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import secrets
+import stat
+from contextlib import contextmanager
+from pathlib import Path
+
+O_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+O_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+#: flags of an exclusively created file: fails on any existing name, link or not
+EXCLUSIVE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | O_NOFOLLOW | O_CLOEXEC
+FILE_MODE = 0o644
+
+
+class UnsafePath(OSError):
+    """A write that would leave the artifact root or go through a link; refused.  The message
+    is one line naming the path."""
+
+
+def describe(e: OSError) -> str:
+    """One line for an :class:`OSError`: ``PATH: strerror`` (or its message)."""
+    if e.strerror and e.filename is not None:
+        return f"{os.fsdecode(e.filename)}: {e.strerror}"
+    return " ".join(str(e).split())
+
+
+def _real(p: Path) -> str:
+    return os.path.realpath(os.path.abspath(p))
+
+
+def is_inside(path: Path, root: Path) -> bool:
+    """Whether ``path`` resolves (following every link) to ``root`` (resolved) or below it."""
+    r, p = _real(root), _real(path)
+    return p == r or p.startswith(r.rstrip(os.sep) + os.sep)
+
+
+def _check_dir(d: Path) -> None:
+    """``d`` exists and is a directory (following links); else an OSError naming it."""
+    st = os.stat(d)  # a symlink loop raises ELOOP naming d
+    if not stat.S_ISDIR(st.st_mode):
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(d))
+
+
+def ensure_dir(d: Path, root: Path | None = None) -> Path:
+    """Create directory ``d`` (and its parents) if needed and return it.
+
+    With ``root``: ``d`` must lie under ``root`` (created too if needed), and every component
+    from ``root`` down to ``d`` must resolve inside the resolved ``root`` (a symlinked folder
+    pointing elsewhere raises :class:`UnsafePath`).  A regular file or a symlink loop where a
+    directory belongs raises an :class:`OSError` naming that component."""
+    d = Path(d)
+    if root is None:
+        _mkdirs(d)
+        return d
+    root = Path(root)
+    _mkdirs(root)
+    try:
+        rel = d.relative_to(root)
+    except ValueError:
+        try:
+            rel = Path(os.path.abspath(d)).relative_to(os.path.abspath(root))
+        except ValueError:
+            raise UnsafePath(f"{d}: outside the artifact root {root}; refused") from None
+    if ".." in rel.parts:
+        raise UnsafePath(f"{d}: '..' in a path under the artifact root {root}; refused")
+    p = root
+    for part in rel.parts:
+        p = p / part
+        try:
+            os.mkdir(p)
+        except FileExistsError:
+            pass
+        check_folder(p, root)
+    return d
+
+
+def check_folder(d: Path, root: Path) -> None:
+    """If anything exists at ``d``: it is a directory (links followed) that resolves inside
+    ``root``; else an :class:`OSError` (symlink loop, not a directory) or :class:`UnsafePath`
+    naming ``d``.  Writes nothing."""
+    if not os.path.lexists(d):
+        return
+    _check_dir(d)
+    if not is_inside(d, root):
+        raise UnsafePath(f"{d}: links to {_real(d)}, outside the artifact root {_real(root)}; "
+                         f"refused")
+
+
+def _mkdirs(d: Path) -> None:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        pass  # a file or a link loop: _check_dir names it
+    except NotADirectoryError:
+        for a in [d, *d.parents]:  # name the component that is not a directory
+            if os.path.lexists(a):
+                _check_dir(a)
+        raise
+    _check_dir(d)
+
+
+def check_target(path: Path, root: Path | None = None) -> Path:
+    """A file may be written at ``path``: its folder is a directory (inside ``root`` if
+    given) and ``path`` is not a directory.  Creates the folder; returns ``path``."""
+    path = Path(path)
+    ensure_dir(path.parent, root)
+    if os.path.isdir(path) and not os.path.islink(path):
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+    return path
+
+
+def temp_name(path: Path) -> Path:
+    """A fresh hidden name beside ``path`` for its temporary (``.NAME.<pid><random>.partial``)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.{os.getpid()}{secrets.token_hex(4)}.partial")
+
+
+def create_exclusive(path: Path, mode: int = FILE_MODE) -> int:
+    """Create ``path`` for writing, failing if anything (a file, a link, a dangling link)
+    exists at that name; returns the file descriptor."""
+    return os.open(path, EXCLUSIVE, mode)
+
+
+def clear_name(path: Path) -> None:
+    """Remove a symlink or a stale regular file at ``path`` (never following a link) so that
+    :func:`create_exclusive` can create it; a directory there is an OSError naming it."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+def fsync_dir(d: Path) -> None:
+    """Make a rename in ``d`` durable (best effort: some file systems cannot fsync a folder)."""
+    try:
+        fd = os.open(str(d), os.O_RDONLY | O_CLOEXEC)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _unlink_quietly(p: Path) -> None:
+    try:
+        os.unlink(p)
+    except OSError:
+        pass
+
+
+@contextmanager
+def atomic_file(path: Path, root: Path | None = None, durable: bool = True):
+    """``with atomic_file(p) as fh: fh.write(b"...")``: a binary file object on an exclusively
+    created temporary beside ``p``, renamed to ``p`` when the block ends without error (after
+    an fsync if ``durable``); on any error the temporary is removed and the error raised."""
+    path = check_target(path, root)
+    tmp = temp_name(path)
+    fh = os.fdopen(create_exclusive(tmp), "wb")
+    try:
+        try:
+            yield fh
+            fh.flush()
+            if durable:
+                os.fsync(fh.fileno())
+        finally:
+            fh.close()
+        os.replace(tmp, path)
+    except BaseException:
+        _unlink_quietly(tmp)
+        raise
+    if durable:
+        fsync_dir(path.parent)
+
+
+def atomic_write_bytes(path: Path, data: bytes, root: Path | None = None) -> Path:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_file`)."""
+    with atomic_file(path, root) as fh:
+        fh.write(data)
+    return Path(path)
+
+
+def atomic_write_text(path: Path, text: str, root: Path | None = None,
+                      encoding: str = "utf-8") -> Path:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_file`)."""
+    return atomic_write_bytes(path, text.encode(encoding), root)
+
+
+def save_figure_atomic(fig, path: Path, root: Path | None = None, **savefig_kw) -> Path:
+    """``fig.savefig`` to ``path`` atomically; the format is the suffix of ``path``."""
+    path = Path(path)
+    with atomic_file(path, root) as fh:
+        fig.savefig(fh, format=path.suffix.lstrip("."), **savefig_kw)
+    return path
