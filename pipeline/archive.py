@@ -131,29 +131,45 @@ class ArchiveWriter:
         self.partial = partial_path(self.path)
         safeio.check_target(self.path, root)
         self._fh = os.fdopen(_open_partial(self.partial), "wb")
-        # enable_data_crcs: the DataEnd record gets the CRC-32 of the data section, so that
-        # every byte of the file is covered by a CRC (pipeline.integrity.check_file_crcs)
-        self._w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 24,
-                         enable_crcs=True, enable_data_crcs=True)
-        self._w.start(profile="", library=f"pipeline/{package_version()}")
-        self._digest = ContentDigest()
-        meta_case = dict(case, kind=kind, schema_version=SCHEMA_VERSION)
-        for name, rec in (("case", meta_case), ("scenario", scenario), ("provenance", provenance_)):
-            record = {str(k): dumps(_plain(v)) for k, v in rec.items()}
-            self._w.add_metadata(name, record)
-            self._digest.metadata(name, record)
-        self._channels = {}
-        for topic in REQUIRED_TOPICS[kind]:
-            title, schema = _SCHEMAS[topic]["title"], dumps(_SCHEMAS[topic]).encode()
-            sid = self._w.register_schema(title, SchemaEncoding.JSONSchema, schema)
-            ch_meta = {"schema_version": str(SCHEMA_VERSION)}
-            self._channels[topic] = self._w.register_channel(topic, MessageEncoding.JSON, sid,
-                                                             metadata=ch_meta)
-            self._digest.channel(topic, MessageEncoding.JSON, ch_meta, title,
-                                 SchemaEncoding.JSONSchema, schema)
-        self._last_time = 0
-        self._done = False
-        self._w.flush()
+        try:
+            # enable_data_crcs: the DataEnd record gets the CRC-32 of the data section, so that
+            # every byte of the file is covered by a CRC (pipeline.integrity.check_file_crcs)
+            self._w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 24,
+                             enable_crcs=True, enable_data_crcs=True)
+            self._w.start(profile="", library=f"pipeline/{package_version()}")
+            self._digest = ContentDigest()
+            meta_case = dict(case, kind=kind, schema_version=SCHEMA_VERSION)
+            for name, rec in (("case", meta_case), ("scenario", scenario),
+                              ("provenance", provenance_)):
+                record = {str(k): dumps(_plain(v)) for k, v in rec.items()}
+                self._w.add_metadata(name, record)
+                self._digest.metadata(name, record)
+            self._channels = {}
+            for topic in REQUIRED_TOPICS[kind]:
+                title, schema = _SCHEMAS[topic]["title"], dumps(_SCHEMAS[topic]).encode()
+                sid = self._w.register_schema(title, SchemaEncoding.JSONSchema, schema)
+                ch_meta = {"schema_version": str(SCHEMA_VERSION)}
+                self._channels[topic] = self._w.register_channel(topic, MessageEncoding.JSON, sid,
+                                                                 metadata=ch_meta)
+                self._digest.channel(topic, MessageEncoding.JSON, ch_meta, title,
+                                     SchemaEncoding.JSONSchema, schema)
+            self._last_time = 0
+            self._done = False
+            self._w.flush()
+        except OSError as e:  # a full disk: no half-written header is left
+            self._discard()
+            raise safeio.named(e, self.partial) from None
+
+    def _discard(self) -> None:
+        """Close and remove the ``.partial`` (its writer could not even start)."""
+        try:
+            self._fh.close()
+        except OSError:
+            pass
+        try:
+            os.unlink(self.partial)
+        except OSError:
+            pass
 
     def _add(self, topic: str, t: int, msg: dict) -> None:
         if self._done:

@@ -49,6 +49,13 @@ def describe(e: OSError) -> str:
     return " ".join(str(e).split())
 
 
+def named(e: OSError, path: Path) -> OSError:
+    """``e`` if it names a file, else the same error naming ``path`` (for one-line messages)."""
+    if e.filename is not None or e.errno is None:
+        return e
+    return type(e)(e.errno, e.strerror or os.strerror(e.errno), str(path))
+
+
 def _real(p: Path) -> str:
     return os.path.realpath(os.path.abspath(p))
 
@@ -199,6 +206,9 @@ def atomic_file(path: Path, root: Path | None = None, durable: bool = True):
         finally:
             fh.close()
         os.replace(tmp, path)
+    except OSError as e:
+        _unlink_quietly(tmp)
+        raise named(e, path) from None
     except BaseException:
         _unlink_quietly(tmp)
         raise

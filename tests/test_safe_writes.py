@@ -255,9 +255,10 @@ def test_full_disk_is_exit_1_and_leaves_no_temporary(setup, full_disk, capsys):
     study, case, out, victim = setup
     out = full_disk / "out"
     assert _run(study, out) == 1
-    assert "No space left on device" in _one_error_line(capsys.readouterr().err)
-    assert not _leftovers(out)
+    line = _one_error_line(capsys.readouterr().err)
+    assert "No space left on device" in line and str(out / "demo") in line  # names the file
     assert not (out / "demo" / "run.json").exists()  # no half-written log under its name
+    assert not _leftovers(out) and not list(out.rglob("*.mcap*"))  # nor a header-only .partial
 
 
 def test_atomic_write_removes_its_temporary_when_the_write_fails(tmp_path, monkeypatch):
