@@ -145,13 +145,35 @@ _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
             "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map")}
 
 
+def _show(v: Any) -> str:
+    """repr of a given value, with an integer of more than 20 digits shortened."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**20:
+        digits = len(str(abs(v)))
+        return f"{'-' if v < 0 else ''}{str(abs(v))[:3]}...({digits} digits)"
+    if isinstance(v, (list, tuple)):
+        shown = [_show(x) for x in v[:3]] + ([f"... ({len(v)} items)"] if len(v) > 4 else
+                                            [_show(x) for x in v[3:]])
+        return f"[{', '.join(shown)}]"  # as written in TOML
+    return repr(v)
+
+
 def _err(src: str, key: str, given: Any, allowed: str) -> ConfigError:
-    return ConfigError(f"{src}: {key} = {given!r} is not allowed; expected {allowed}")
+    return ConfigError(f"{src}: {key} = {_show(given)} is not allowed; expected {allowed}")
+
+
+def _as_float(src, key, v, given=None) -> float:
+    """float(v), or a ConfigError for an integer beyond the float range (about 1.8e308)."""
+    try:
+        return float(v)
+    except OverflowError:
+        raise _err(src, key, v if given is None else given,
+                   "a number within the float range (magnitude below 1.8e308)") from None
 
 
 def _check_number(src, key, v, want_int: bool):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise _err(src, key, v, "an integer" if want_int else "a number")
+    _as_float(src, key, v)
     if want_int and not isinstance(v, int):
         if float(v).is_integer():
             v = int(v)
@@ -171,7 +193,7 @@ def _check_point(src, key, v):
     if (not isinstance(v, (list, tuple)) or len(v) != 2
             or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)):
         raise _err(src, key, v, "a 2-D point [x, y] in metres")
-    if not all(math.isfinite(c) for c in v):
+    if not all(math.isfinite(_as_float(src, key, c, given=v)) for c in v):
         raise _err(src, key, v, "a 2-D point with finite coordinates")
     return (float(v[0]), float(v[1]))
 
@@ -243,21 +265,67 @@ def validate_scenario(src: str, sc: Scenario) -> Scenario:
         if not (0.0 < p <= 1.0) or not math.isfinite(p):
             raise ConfigError(f"{src}: scenario.a_{name}/b_{name}/theta_{name} give LoS probability "
                               f"p_{name} = {p!r}; expected a value in (0, 1]")
+    from .physics_checks import physics_problem
+
+    problem = physics_problem(sc, _cause_finder(sc, SolverOptions()))
+    if problem is not None:
+        raise ConfigError(f"{src}: {problem}; expected values for which the model's quantities "
+                          f"are finite and > 0")
     return sc
 
 
+def _cause_finder(sc: Scenario, opt: SolverOptions):
+    """``cause(fails, keys)`` for the load-time checks (physics_checks.py, limits.py): the keys
+    among ``keys`` ("scenario.X", "solver.X") that differ from their default and whose reset
+    to the default alone makes ``fails(scenario, solver)`` false, as "key = value, ...";
+    failing that, every key of ``keys`` that differs from its default."""
+    objs = {"scenario": sc, "solver": opt}
+    defaults = {"scenario": Scenario(), "solver": SolverOptions()}
+
+    def cause(fails, keys) -> str:
+        changed = [k for k in keys if getattr(objs[k.split(".")[0]], k.split(".")[1])
+                   != getattr(defaults[k.split(".")[0]], k.split(".")[1])]
+        fixing = []
+        for key in changed:
+            sec, name = key.split(".")
+            trial = dict(objs)
+            trial[sec] = dataclasses.replace(objs[sec], **{name: getattr(defaults[sec], name)})
+            try:
+                still = fails(trial["scenario"], trial["solver"])
+            except Exception:  # noqa: BLE001 - a reset that breaks the model fixes nothing
+                still = True
+            if not still:
+                fixing.append(key)
+        chosen = fixing or changed or list(keys)
+        return ", ".join(f"{k} = {_show(getattr(objs[k.split('.')[0]], k.split('.')[1]))}"
+                         for k in chosen)
+
+    return cause
+
+
 def _parse_value(text: str, key: str):
+    """The one TOML value of ``--set KEY=TEXT``; anything after it (a second line, a second
+    key) is an error, not silently dropped."""
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        parsed = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
         # a bare word is taken as a string: --set scenario.E_C2=exact
         if text and all(c.isalnum() or c in "_-." for c in text):
             return text
-        raise ConfigError(f"--set {key}={text}: the value is not valid TOML")
+        raise ConfigError(f"--set {key}={text!r}: the value is not valid TOML") from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"--set {key}=...: the value is not usable ({str(e).split(';')[0]})") from None
+    if set(parsed) != {"v"}:
+        raise ConfigError(f"--set {key}={text!r}: expected one TOML value, but there is more "
+                          f"after it (one --set per key)")
+    return parsed["v"]
 
 
 def apply_overrides(doc: dict, overrides: list[str]) -> dict:
-    """Apply ``--set KEY=VALUE`` (VALUE in TOML syntax) to a parsed study document."""
+    """Apply ``--set KEY=VALUE`` (VALUE in TOML syntax) to a parsed study document.
+
+    A table value merges key by key into the study's table of that name
+    (``--set 'scenario={M=100}'`` changes M only); every key is validated as usual."""
     doc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in doc.items()}
     for item in overrides:
         if "=" not in item:
@@ -267,7 +335,10 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
         value = _parse_value(text.strip(), key)
         parts = key.split(".")
         if len(parts) == 1:
-            doc[parts[0]] = value
+            if isinstance(value, dict) and isinstance(doc.get(parts[0]), dict):
+                doc[parts[0]].update(value)
+            else:
+                doc[parts[0]] = value
         elif len(parts) == 2:
             doc.setdefault(parts[0], {})
             if not isinstance(doc[parts[0]], dict):
@@ -279,6 +350,24 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
 
 
 _TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate"}
+
+#: the figures the report can draw (pipeline/report: FIGURE_SOURCES, kept equal by a test),
+#: each with the kind of study it is drawn from.  A study's ``figure`` is one of them or "".
+FIGURES = {"fig1": "map", "fig2": "rate", "fig3": "sca", "fig4": "sca", "fig5": "sca",
+           "fig6": "sca", "fig7": "sca", "convergence": "sca"}
+
+
+def _check_figure(src: str, figure: str, kind: str) -> None:
+    if not figure:
+        return
+    if figure not in FIGURES:
+        near = difflib.get_close_matches(figure, list(FIGURES), n=1)
+        hint = f" (did you mean {near[0]}?)" if near else ""
+        raise ConfigError(f"{src}: figure = {figure!r} is not a figure the report draws{hint}; "
+                          f"allowed: {', '.join(FIGURES)}, or none (leave it out)")
+    if FIGURES[figure] != kind:
+        raise ConfigError(f"{src}: figure = {figure!r} is drawn from a kind = "
+                          f"{FIGURES[figure]!r} study, but this study has kind = {kind!r}")
 
 
 #: a study's name is its folder under --out: letters, digits, '_', '.', '-', and not '.' or '..'
@@ -334,7 +423,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     kw["Q_mbit"] = tuple(float(_check_number(src, f"sweep.Q_mbit[{i}]", v, False)) for i, v in enumerate(Q))
     if any(q <= 0 for q in kw["Q_mbit"]):
         raise _err(src, "sweep.Q_mbit", Q, "data constraints > 0 Mbit")
-    kw["scenario"] = validate_scenario(src, _coerce(src, "scenario", Scenario, doc.get("scenario", {}), Scenario()))
+    kw["scenario"] = _coerce(src, "scenario", Scenario, doc.get("scenario", {}), Scenario())
     kw["solver"] = _coerce(src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions())
     rate = _coerce(src, "rate", RateCurve, doc.get("rate", {}), RateCurve())
     if rate.x_max <= rate.x_min:
@@ -344,8 +433,14 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
             raise _err(src, f"rate.{key}", getattr(rate, key), "an integer >= 2")
     kw["rate"] = rate
     study = Study(**kw)
+    _check_figure(src, study.figure, study.kind)
     if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
+    from .limits import check_study_size  # local: config must stay import-light
+
+    # the size first: it bounds K and W, which the physics checks loop over
+    check_study_size(study, _cause_finder(study.scenario, study.solver))
+    validate_scenario(src, study.scenario)
     if "matching" in study.techniques and study.scenario.W == 0:
         raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but scenario.q_I "
                           f"is empty (use 'no_irs' for the benchmark without IRSs)")
@@ -381,9 +476,9 @@ def load_study(name_or_path: str, overrides: list[str] | None = None) -> Study:
     src = str(path)
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{src}: malformed TOML: {e}") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"{src}: cannot read: {e}") from None
+    except ValueError as e:  # TOMLDecodeError, or an integer of more than 4300 digits
+        raise ConfigError(f"{src}: malformed TOML: {str(e).split(';')[0]}") from None
     doc = apply_overrides(doc, overrides or [])
     return study_from_dict(doc, path.stem, src)

@@ -74,3 +74,71 @@ def test_run_fig2_small(tmp_path):
     for ext in ("png", "pdf"):
         assert (out / "figures" / f"fig2.{ext}").stat().st_size > 1000
     assert "largest gap" in r.stdout
+
+
+# ------------------------------------------------- hostile input, in process (cli.main)
+
+BIG = "1" + "0" * 400
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--set", f"scenario.H_A={BIG}"], "float range"),
+    (["--set", f"sweep.Q_mbit=[{BIG}]"], "sweep.Q_mbit[0]"),
+    (["--set", "scenario.P_c=0.1\nscenario.M=-5"], "one TOML value"),
+    (["--set", 'figure="fig99"'], "figure = 'fig99'"),
+    (["--set", "scenario.H_A=1e308"], "scenario.H_A = 1e+308"),
+    (["--set", "scenario.P_c=1e300"], "scenario.P_c = 1e+300"),
+    (["--set", "scenario.H_I=0", "--set", "scenario.q_I=[[10, 70]]"], "IRS-UE distance is 0"),
+    (["--set", "scenario.Delta_max=1e-4"], "exceeds the limit of 20,000"),
+    (["--set", "scenario.q_U=[[1e5,1e5]]"], "segments (estimate)"),
+    (["--set", "solver.tsp_heuristic_above=26"], "at most 14"),
+    (["--rerun", "connect", "--rerun-url", "not a url"], "--rerun-url 'not a url'"),
+    (["--rerun", "connect", "--rerun-url", "http://127.0.0.1:9876/proxy"], "rerun+http://"),
+    (["--rerun", "connect", "--rerun-url", "rerun+http://127.0.0.1:9876"], "path must be /proxy"),
+    (["--rerun", "connect", "--rerun-url", "rerun+http://127.0.0.1:99999/proxy"], "Port"),
+])
+def test_hostile_run_input_is_one_line_exit_2(tmp_path, capsys, args, needle):
+    from pipeline.cli import main
+
+    out = tmp_path / "out"
+    assert main(["run", "fig7", "--out", str(out), *args]) == 2
+    err = capsys.readouterr()
+    lines = err.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], err.err
+    assert err.out == ""
+    assert not out.exists()
+
+
+def test_rerun_url_forms_rerun_accepts():
+    from pipeline.cli import check_rerun_url
+
+    for url in ("rerun+http://127.0.0.1:9876/proxy", "rerun://localhost/proxy",
+                "rerun+https://[::1]:9876/proxy"):
+        check_rerun_url(url)  # no UsageError
+
+
+def test_jobs_are_capped_at_the_distinct_cases(tmp_path, monkeypatch, capsys):
+    """--jobs 1000 for two cases starts two workers (the pool is recorded, not forked)."""
+    import concurrent.futures as cf
+
+    from pipeline import runner, solvers, sweep
+    from pipeline.testing import demo_study, fake_stage
+
+    monkeypatch.setattr(solvers, "stage", fake_stage)
+    for t in ("general", "matching", "no_irs", "low_complexity"):
+        monkeypatch.setitem(runner._STAGE_MODULES, t, "pipeline.testing")
+    monkeypatch.setattr(sweep, "_WORKER_QUEUE", None)
+    workers = []
+
+    class RecordingPool(cf.ThreadPoolExecutor):
+        def __init__(self, max_workers=None, initializer=None, initargs=()):
+            workers.append(max_workers)
+            super().__init__(max_workers, initializer=initializer, initargs=initargs)
+
+    monkeypatch.setattr(cf, "ProcessPoolExecutor", RecordingPool)
+    st = demo_study(("general",), (1.0, 2.0))
+    assert sweep.run_studies([st], tmp_path, jobs=1000, rerun="off") == 0
+    assert workers == [2]
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "(2 jobs, one per distinct case)" in head and "1000" not in head
+    assert len(list((tmp_path / "demo").glob("*.mcap"))) == 2

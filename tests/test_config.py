@@ -1,5 +1,6 @@
 """pipeline.config: every bad-input case of issue 2 section 2 is one clear ConfigError line
 naming the file, the key, what was given and what is allowed."""
+import dataclasses
 import math
 
 import pytest
@@ -173,3 +174,142 @@ def test_matching_without_irs_is_an_input_error():
     _error(doc, "techniques", "'matching' needs at least one IRS", "scenario.q_I")
     doc["techniques"] = ["general", "no_irs", "low_complexity"]  # these reduce to the direct link
     assert study_from_dict(doc, "t", SRC).scenario.W == 0
+
+
+# ------------------------------------------------------------------- hostile values, --set
+
+BIG = "1" + "0" * 400  # an integer beyond the float range
+
+
+@pytest.mark.parametrize("override,key", [
+    (f"scenario.H_A={BIG}", "scenario.H_A"),
+    (f"sweep.Q_mbit=[10, {BIG}]", "sweep.Q_mbit[1]"),
+    (f"sweep.Q_mbit={BIG}", "sweep.Q_mbit[0]"),
+    (f"scenario.q_U=[[{BIG}, 0]]", "scenario.q_U[0]"),
+    (f"scenario.M={BIG}", "scenario.M"),
+])
+def test_integer_beyond_the_float_range(override, key):
+    with pytest.raises(ConfigError) as e:
+        load_study("fig7", [override])
+    msg = str(e.value)
+    assert key in msg and "float range" in msg and "(401 digits)" in msg and len(msg) < 300
+
+
+def test_integer_beyond_python_conversion_limit():
+    with pytest.raises(ConfigError, match="scenario.H_A.*not usable.*4300 digits"):
+        load_study("fig7", ["scenario.H_A=1" + "0" * 5000])
+
+
+def test_study_file_with_an_integer_beyond_python_conversion_limit(tmp_path):
+    p = tmp_path / "huge.toml"
+    p.write_text('kind = "rate"\n[scenario]\nM = 1' + "0" * 5000 + "\n")
+    with pytest.raises(ConfigError, match="malformed TOML"):
+        load_study(str(p))
+
+
+@pytest.mark.parametrize("value", ["0.1\nscenario.M=-5", '0.1\n[solver]\nepsilon = 1',
+                                   "0.1 # a comment\nM = 3"])
+def test_text_after_a_set_value_is_an_error(value):
+    with pytest.raises(ConfigError, match="one TOML value"):
+        apply_overrides({}, [f"scenario.P_c={value}"])
+    # a value over several lines is still one value
+    assert apply_overrides({}, ["sweep.Q_mbit=[1,\n2]"])["sweep"]["Q_mbit"] == [1, 2]
+
+
+def test_set_table_merges_key_by_key():
+    ref = "tests/reference/study.toml"
+    base = load_study(ref)
+    s = load_study(ref, ["scenario={M=100}", "solver={epsilon=1e-5}"])
+    assert s.scenario.M == 100 and s.solver.epsilon == 1e-5
+    assert base.scenario.M == 500 and base.scenario.Delta_max == 2.0
+    assert dataclasses.replace(s.scenario, M=500) == base.scenario  # only M changed
+    assert dataclasses.replace(s.solver, epsilon=base.solver.epsilon) == base.solver
+    assert base.scenario.q_U != Scenario().q_U  # so a replaced table would show
+    # every merged key is validated as usual
+    with pytest.raises(ConfigError, match=r"scenario\.M = -1 .*> 0"):
+        load_study(ref, ["scenario={M=-1}"])
+    with pytest.raises(ConfigError, match="did you mean scenario.kappa"):
+        load_study(ref, ["scenario={kapa=1}"])
+
+
+def test_figure_must_be_one_the_report_draws():
+    sca = {"techniques": ["general"], "sweep": {"Q_mbit": [10.0]}}
+    _error(dict(sca, figure="fig99"), "figure = 'fig99'", "fig7", "convergence")
+    _error(dict(sca, figure="fig2"), "figure = 'fig2'", "kind = 'rate'")
+    _error(dict(RATE, figure="fig7"), "figure = 'fig7'", "kind = 'sca'")
+    assert study_from_dict(dict(sca, figure="fig7"), "t", SRC).figure == "fig7"
+    assert study_from_dict(sca, "t", SRC).figure == ""  # no figure (the reference study)
+
+
+def test_known_figures_are_those_the_report_draws():
+    from pipeline.config import FIGURES
+    from pipeline.report.sources import FIGURE_SOURCES
+
+    assert set(FIGURES) == set(FIGURE_SOURCES)
+    for fig, kind in FIGURES.items():  # each paper study has the kind its figure needs
+        if fig != "convergence":
+            assert load_study(fig).kind == kind
+
+
+# --------------------------------------------------------------- physics and problem size
+
+@pytest.mark.parametrize("overrides,key,needle", [
+    (["scenario.H_A=1e308"], "scenario.H_A = 1e+308", "rates"),
+    (["scenario.P_c=1e300"], "scenario.P_c = 1e+300", "link gains"),
+    (["scenario.M=1e200"], "scenario.M = ", "link gains"),
+    (["scenario.beta_0=1e-300"], "scenario.beta_0 = 1e-300", "link gain"),
+    (["scenario.sigma2_dBm_Hz=4000"], "scenario.sigma2_dBm_Hz = 4000", "noise power"),
+    (["scenario.sigma2_dBm_Hz=-4000"], "scenario.sigma2_dBm_Hz = -4000", ""),
+    (["scenario.alpha_U=1000"], "scenario.alpha_U = 1000", "direct-link rate of UE 0"),
+    (["scenario.V_max=1e200"], "scenario.V_max = 1e+200", "flight power"),
+    (["scenario.V_max=0.3"], "scenario.V_max = 0.3", "V_e"),
+    (["scenario.U_tip=1e-160"], "scenario.U_tip", "flight power"),
+    # an IRS at a UE's position and height: the IRS-UE distance is 0 (NaN energies before)
+    (["scenario.H_I=0", "scenario.q_I=[[90, 60]]"], "scenario.H_I = 0", "IRS 0 at (90.0, 60.0) "
+                                                    "and UE 2 at (90.0, 60.0)"),
+])
+def test_degenerate_physics_names_the_value(overrides, key, needle):
+    with pytest.raises(ConfigError) as e:
+        load_study("fig7", overrides)
+    msg = str(e.value)
+    assert "\n" not in msg and key in msg and needle in msg, msg
+    assert "finite and > 0" in msg
+
+
+def test_the_irs_may_share_a_ue_position_at_another_height():
+    s = load_study("fig7", ["scenario.q_I=[[90, 60]]"])  # H_I = 20 m above the UE
+    assert s.scenario.q_I == ((90.0, 60.0),)
+
+
+@pytest.mark.parametrize("overrides,needles", [
+    (["scenario.Delta_max=1e-4"], ["scenario.Delta_max = 0.0001", "N >= 1,767,779", "20,000"]),
+    (["scenario.q_U=[[1e5,1e5]]"], ["scenario.q_U = [[100000.0, 100000.0]]", "(estimate)",
+                                    "limit of 20,000"]),
+    (["solver.N_hover=30000"], ["solver.N_hover = 30000", "N >="]),
+    (["solver.tsp_heuristic_above=26"], ["solver.tsp_heuristic_above = 26", "at most 14"]),
+    (["scenario.q_I=" + str([[i, i] for i in range(20)])],
+     ["scenario.q_I = [[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], ... (20 items)]", "'general'",
+      "GiB (estimate)", "4.0 GiB"]),
+    (["scenario.q_U=" + str([[i % 100, i // 100] for i in range(200)])],
+     ["K = 200 UEs", "cones (estimate)", "1,000,000"]),
+])
+def test_problem_size_beyond_the_limits(overrides, needles):
+    with pytest.raises(ConfigError) as e:
+        load_study("fig7", overrides)
+    msg = str(e.value)
+    assert "\n" not in msg and ("README, Limits" in msg or "at most" in msg)
+    for n in needles:
+        assert n in msg, msg
+
+
+def test_monte_carlo_beyond_the_limits():
+    with pytest.raises(ConfigError, match=r"scenario.M = 100000000.*GiB per position"):
+        load_study("fig2", ["scenario.M=100000000"])
+    with pytest.raises(ConfigError, match=r"rate.points = 100000.*amplitudes"):
+        load_study("fig2", ["rate.points=100000"])
+
+
+def test_sizes_within_the_limits_load():
+    assert load_study("fig7", ["solver.N_headroom=1.0"]).solver.N_headroom == 1.0
+    assert load_study("fig7", ["scenario.Delta_max=0.05"]).scenario.Delta_max == 0.05
+    assert load_study("fig7", ["solver.tsp_heuristic_above=14"]).solver.tsp_heuristic_above == 14

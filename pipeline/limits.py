@@ -1,0 +1,215 @@
+"""Problem-size limits: the work a study asks for, estimated from its scenario before anything
+is solved, and the limits it must stay within (README, "Limits").
+
+Pure computation on :class:`~pipeline.config.Scenario` / :class:`~pipeline.config.SolverOptions`
+(no solver import).  The estimates follow the construction of the solvers:
+
+* N, the segments of the SCA initial point (solvers/initial.py): every leg of the path
+  q_0 -> UEs -> q_F gets ceil((1 + N_headroom) L_leg / Delta_max) segments, and each UE
+  N_hover hover segments.  The visiting order is the shortest open path (solvers/tsp.py); we
+  take the nearest-neighbour order instead, which is never shorter than the path the solver
+  flies (the exact order is the shortest; the heuristic improves on this very order), so
+  ``segments_bound`` is an upper bound: N <= ceil((1 + h) L_nn / Delta_max) + (K + 1) + N_hover K.
+* The conic program of one SCA iteration (solvers/problems.py): ``conic_size`` counts its
+  variables, rows of s = b - A x, cones and nonzeros of A exactly.
+* Memory: measured peak RSS of one SCA run (Clarabel's KKT factor, the assembled problem, the
+  iterates) is a 90 MB base plus 530-600 bytes per nonzero of A, for every technique and N from
+  328 to 6280 (matching: 110 MB at 60 k nonzeros, 395 MB at 576 k, 714 MB at 1.15 M); we use
+  100 MB + 600 B per nonzero.  The general technique also evaluates its rate as a sum over
+  the 2^(W+1) LoS states (model/rate.py), about six [N x 2^(W+1)] float arrays at once.
+* Time (for the choice of N_MAX, not checked): one Clarabel solve costs about 10-25 us per
+  nonzero of A (matching: 0.37 s at N = 328, 4.1 s at 1268, 14 s at 3147 and 6280), so a
+  matching case at N = 20,000 (3.7 M nonzeros) takes about a minute per SCA iteration, an
+  hour for a case of 50 iterations.
+* The exact open-path TSP (Held-Karp, solvers/tsp.py) keeps two [2^P x P] tables of 8-byte
+  entries and takes O(2^P P^2) Python steps: measured 0.3 s at P = 12 (0.8 MiB), 1.5 s at 14
+  (3.5 MiB), 7.7 s at 16 (16 MiB); 20 points take about a minute and 26 points 13 GiB.
+* The Monte Carlo of a rate study (model/montecarlo.py) draws [draws x W x M] amplitudes per
+  position, about six such float arrays at once, and costs about 2.5e-7 s per draw and IRS
+  element (Fig. 2: 51 positions x 2000 draws x M = 500 in 13 s).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: largest number of SCA segments N [-]: the paper's scale is 328 (515 with N_headroom = 1)
+N_MAX = 20_000
+#: largest number of cones of one SCA subproblem [-] (matching at N_MAX, K = 3, W = 4: 480 k)
+CONES_MAX = 1_000_000
+#: largest estimated memory of one case [bytes]
+MEMORY_MAX = 4 * 2**30
+#: largest tsp_heuristic_above: the exact TSP costs 1.5 s and 3.5 MiB at 14 points
+TSP_EXACT_MAX = 14
+#: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
+MC_WORK_MAX = 10**10
+
+_BASE_BYTES = 100 * 2**20  # interpreter, numpy, scipy, clarabel, cvxpy-free solver stage
+_BYTES_PER_NNZ = 600
+_STATE_ARRAYS = 6  # [N x states] float arrays alive at once in model.rate.expected_rate
+_MC_ARRAYS = 6  # [draws x W x M] float arrays alive at once in model.montecarlo
+
+
+@dataclass(frozen=True)
+class ConicSize:
+    """Size of the conic program of one SCA iteration (solvers/problems.py build)."""
+
+    variables: int
+    rows: int
+    cones: int
+    nnz: int
+
+
+def nearest_neighbour_length(sc) -> float:
+    """Length [m] of the open path q_0 -> UEs in nearest-neighbour order -> q_F, starting at
+    the UE nearest to q_0 (an upper bound on the length of the SCA initial path)."""
+    pts = np.asarray(sc.q_U, float).reshape(-1, 2)
+    here = np.asarray(sc.q_0, float)
+    left = np.ones(len(pts), bool)
+    total = 0.0
+    for _ in range(len(pts)):
+        d = np.where(left, np.linalg.norm(pts - here, axis=1), np.inf)
+        j = int(np.argmin(d))
+        total += float(d[j])
+        left[j] = False
+        here = pts[j]
+    return total + float(np.linalg.norm(np.asarray(sc.q_F, float) - here))
+
+
+def segments_bound(sc, options, length_m: float | None = None) -> int:
+    """Upper bound on the number of segments N of the SCA initial point [-]."""
+    L = nearest_neighbour_length(sc) if length_m is None else length_m
+    K = len(sc.q_U)
+    return int(math.ceil((1.0 + options.N_headroom) * L / sc.Delta_max)) + (K + 1) \
+        + options.N_hover * K
+
+
+def segments_lower_bound(sc, options) -> int:
+    """N is at least this [-]: the straight line q_0 -> q_F, plus the hover segments."""
+    L = float(np.linalg.norm(np.asarray(sc.q_F, float) - np.asarray(sc.q_0, float)))
+    return int(math.ceil((1.0 + options.N_headroom) * L / sc.Delta_max - 1e-9)) \
+        + options.N_hover * len(sc.q_U)
+
+
+def conic_size(N: int, K: int, W: int, technique: str) -> ConicSize:
+    """Variables, rows, cones and nonzeros of the subproblem (P5)/(P7) with N segments.
+
+    ``technique``: ``general``, ``matching`` or ``no_irs`` (low complexity solves no conic
+    program: zeros).  The counts follow solvers/problems.py block by block.
+    """
+    if technique not in ("general", "matching", "no_irs"):
+        return ConicSize(0, 0, 0, 0)
+    matching = technique == "matching"
+    use_u = technique != "no_irs" and W > 0
+    NK, NW, NWK = N * K, N * W, N * W * K
+    nA = NWK if matching else NK
+    variables = 2 * (N + 1) + 6 * N + 2 * NK + nA + (NWK if matching else 0) \
+        + (NW if use_u else 0)
+    nonneg = 3 * N + NK + K + ((NK + NWK) if matching else 0)
+    rows = (4 + nonneg + 3 * N + (4 * NW if use_u else 0) + 4 * NK + 3 * N + 3 * nA
+            + 6 * N + 3 * N)
+    n_nonneg_blocks = 7 if matching else 5
+    cones = 1 + n_nonneg_blocks + N + (NW if use_u else 0) + NK + N + nA + 2 * N + N
+    # nonzeros: bounds and sums, data constraint, SOC of D, distances u/v, D^2/T, rate,
+    # the two cones of y, the power cone
+    nnz = 4 + N + 2 * N + N * (1 + K) + NK + ((NK * (1 + W) + NWK) if matching else 0) + nA
+    nnz += 5 * N + (3 * NW if use_u else 0) + 3 * NK + 5 * N
+    if matching:
+        nnz += 7 * NWK  # (eta, R-tilde(v, u), A)
+    else:
+        nnz += NK * (2 * (2 + (W if use_u else 0)) + 1)  # (tau, R-tilde(v, u_1..u_W), A)
+    nnz += 5 * N + 11 * N + 3 * N
+    return ConicSize(int(variables), int(rows), int(cones), int(nnz))
+
+
+def memory_bytes(N: int, K: int, W: int, technique: str) -> int:
+    """Estimated peak memory of one case [bytes] (see the module docstring)."""
+    size = conic_size(N, K, W, technique)
+    states = 2 ** (W + 1) if technique == "general" else 4
+    return int(_BASE_BYTES + _BYTES_PER_NNZ * size.nnz + _STATE_ARRAYS * 8 * N * states)
+
+
+def monte_carlo_bytes(sc, draws: int) -> int:
+    """Estimated peak memory of the Monte Carlo at one position [bytes]."""
+    return int(_BASE_BYTES + _MC_ARRAYS * 8 * draws * max(len(sc.q_I), 1) * sc.M)
+
+
+def _num(x) -> str:
+    return f"{x:,}"
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2**30:.1f} GiB"
+
+
+def check_study_size(study, cause) -> None:
+    """Raise :class:`pipeline.config.ConfigError` if ``study`` exceeds a limit.
+
+    ``cause(fails, keys)`` names the study keys among ``keys`` that make the predicate
+    ``fails(scenario, solver)`` true (config.py), for the message.
+    """
+    from .config import ConfigError
+
+    src = study.source or study.name
+    opt = study.solver
+    if opt.tsp_heuristic_above > TSP_EXACT_MAX:
+        raise ConfigError(f"{src}: solver.tsp_heuristic_above = {opt.tsp_heuristic_above} is "
+                          f"not allowed; expected at most {TSP_EXACT_MAX} (the exact TSP keeps "
+                          f"2^P x P tables and takes O(2^P P^2) steps: 1.5 s at 14 points, "
+                          f"about a minute at 20, 13 GiB at 26)")
+    if study.kind == "rate":
+        _check_monte_carlo(src, study)
+    if study.kind != "sca":
+        return
+    sc, K, W = study.scenario, len(study.scenario.q_U), len(study.scenario.q_I)
+    path_keys = ("scenario.Delta_max", "solver.N_headroom", "solver.N_hover", "scenario.q_U",
+                 "scenario.q_0", "scenario.q_F")
+    low = segments_lower_bound(sc, opt)
+    if low > N_MAX:  # hopeless already: skip the path estimate (it is O(K^2))
+        blame = cause(lambda s, o: segments_lower_bound(s, o) > N_MAX, path_keys)
+        raise ConfigError(f"{src}: {blame}: N >= {_num(low)} segments (the straight line "
+                          f"q_0 -> q_F and the hover segments) exceeds the limit of "
+                          f"{_num(N_MAX)} (README, Limits); raise scenario.Delta_max or "
+                          f"shrink the flight path")
+    N = segments_bound(sc, opt)
+    if N > N_MAX:
+        blame = cause(lambda s, o: segments_bound(s, o) > N_MAX, path_keys)
+        raise ConfigError(f"{src}: {blame}: N = {_num(N)} segments (estimate) exceeds the "
+                          f"limit of {_num(N_MAX)} (README, Limits); raise scenario.Delta_max "
+                          f"or shrink the flight path")
+    size_keys = path_keys + ("scenario.q_I",)
+    for t in study.techniques:
+        cones = conic_size(N, K, W, t).cones
+        if cones > CONES_MAX:
+            blame = cause(lambda s, o: conic_size(segments_bound(s, o), len(s.q_U), len(s.q_I),
+                                                  t).cones > CONES_MAX, size_keys)
+            raise ConfigError(f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
+                              f"K = {K} UEs, W = {W} IRSs has {_num(cones)} cones (estimate), "
+                              f"more than the limit of {_num(CONES_MAX)} (README, Limits)")
+        mem = memory_bytes(N, K, W, t)
+        if mem > MEMORY_MAX:
+            blame = cause(lambda s, o: memory_bytes(segments_bound(s, o), len(s.q_U),
+                                                    len(s.q_I), t) > MEMORY_MAX, size_keys)
+            raise ConfigError(f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
+                              f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "
+                              f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+
+
+def _check_monte_carlo(src, study) -> None:
+    from .config import ConfigError
+
+    sc, rc = study.scenario, study.rate
+    W = max(len(sc.q_I), 1)
+    mem = monte_carlo_bytes(sc, rc.draws)
+    if mem > MEMORY_MAX:
+        raise ConfigError(f"{src}: rate.draws = {rc.draws}, scenario.M = {sc.M}, W = {W} IRSs: "
+                          f"the Monte Carlo needs about {_gib(mem)} per position (estimate), "
+                          f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+    work = rc.points * rc.draws * W * sc.M
+    if work > MC_WORK_MAX:
+        raise ConfigError(f"{src}: rate.points = {rc.points}, rate.draws = {rc.draws}, "
+                          f"scenario.M = {sc.M}, W = {W} IRSs: the Monte Carlo draws "
+                          f"{work:.3g} amplitudes, more than the limit of {MC_WORK_MAX:.0e} "
+                          f"(about 40 minutes; README, Limits)")

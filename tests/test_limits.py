@@ -1,0 +1,72 @@
+"""pipeline.limits: the problem-size estimates agree with what the solvers build, and the
+limits admit every study of the project with margin."""
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import limits as L
+from pipeline.config import STUDIES_DIR, Scenario, SolverOptions, load_study
+from pipeline.model.channel import link_gains
+from pipeline.solvers import problems
+from pipeline.solvers.initial import initial_point
+from pipeline.solvers.sca import tighten
+
+REFERENCE = Path(__file__).resolve().parent / "reference" / "study.toml"
+STUDIES = sorted(STUDIES_DIR.glob("*.toml")) + [REFERENCE]
+
+
+@pytest.mark.parametrize("technique,q_I", [("matching", None), ("general", None),
+                                           ("no_irs", None), ("general", ())])
+def test_conic_size_counts_what_the_solver_builds(technique, q_I):
+    sc = dataclasses.replace(Scenario(), Delta_max=10.0)
+    if q_I is not None:
+        sc = dataclasses.replace(sc, q_I=q_I)
+    gains = link_gains(sc)
+    if technique == "no_irs":
+        gains = gains.without_irs()
+    Q = np.full(sc.K, 20.0)
+    st = tighten(sc, technique, gains, initial_point(sc, technique, Q, SolverOptions(), gains))
+    sub = problems.build(sc, technique, Q, st.lin)
+    N = st.point.T.shape[0]
+    size = L.conic_size(N, sc.K, sc.W, technique)
+    assert (size.variables, size.rows, size.cones, size.nnz) == (
+        sub.A.shape[1], sub.A.shape[0], len(sub.cones), sub.A.nnz)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("headroom,hover", [(0.25, 4), (1.0, 1), (0.0, 7)])
+def test_segment_estimate_is_an_upper_bound_of_the_initial_path(seed, headroom, hover):
+    rng = np.random.default_rng(seed)
+    K = int(rng.integers(1, 13))  # up to 12 UEs: both the exact and the heuristic TSP
+    sc = dataclasses.replace(Scenario(), q_U=tuple(map(tuple, rng.uniform(0, 100, (K, 2)))),
+                             Delta_max=float(rng.uniform(0.5, 5.0)))
+    opt = SolverOptions(N_headroom=headroom, N_hover=hover)
+    N = initial_point(sc, "no_irs", np.full(K, 1.0), opt, link_gains(sc).without_irs()).T.shape[0]
+    assert L.segments_lower_bound(sc, opt) <= N <= L.segments_bound(sc, opt)
+
+
+def test_default_scenario_estimate():
+    """The paper's scale: N = 328; the estimate (nearest-neighbour order) is within 20 %."""
+    est = L.segments_bound(Scenario(), SolverOptions())
+    assert 328 <= est <= 1.2 * 328
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=lambda p: p.stem)
+def test_every_study_is_far_within_the_limits(path):
+    """Tenfold margin on every limit, also with twice the default segment headroom."""
+    st = load_study(str(path))
+    if st.kind == "map":  # nothing is solved
+        return
+    if st.kind == "rate":
+        assert 10 * L.monte_carlo_bytes(st.scenario, st.rate.draws) <= L.MEMORY_MAX
+        assert 10 * st.rate.points * st.rate.draws * st.scenario.M <= L.MC_WORK_MAX
+        return
+    for opt in (st.solver, dataclasses.replace(st.solver, N_headroom=1.0)):
+        assert opt.tsp_heuristic_above <= L.TSP_EXACT_MAX
+        N = L.segments_bound(st.scenario, opt)
+        assert 10 * N <= L.N_MAX
+        for t in st.techniques:
+            assert 10 * L.conic_size(N, st.scenario.K, st.scenario.W, t).cones <= L.CONES_MAX
+            assert 10 * L.memory_bytes(N, st.scenario.K, st.scenario.W, t) <= L.MEMORY_MAX
