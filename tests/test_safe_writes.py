@@ -195,7 +195,7 @@ def read_only_dir(tmp_path):
             pytest.skip("cannot remount read-only here")
         yield ro
     finally:
-        subprocess.run(["umount", str(ro)], capture_output=True)
+        subprocess.run(["umount", "-l", str(ro)], capture_output=True)
 
 
 def test_read_only_out_is_exit_1_before_the_run(setup, read_only_dir, capsys):
@@ -210,14 +210,14 @@ def test_read_only_study_folder_is_exit_1_mid_run(setup, tmp_path, capsys):
     (out / "demo").mkdir(parents=True)
     if not _mount("--bind", str(tmp_path), str(out / "demo")) or not _mount(
             "-o", "remount,bind,ro", str(out / "demo")):
-        subprocess.run(["umount", str(out / "demo")], capture_output=True)
+        subprocess.run(["umount", "-l", str(out / "demo")], capture_output=True)
         pytest.skip("cannot make a read-only bind mount here")
     try:
         assert _run(study, out) == 1
         line = _one_error_line(capsys.readouterr().err)
         assert "Read-only file system" in line and str(out / "demo") in line
     finally:
-        subprocess.run(["umount", str(out / "demo")], capture_output=True)
+        subprocess.run(["umount", "-l", str(out / "demo")], capture_output=True)
     assert os.listdir(out / "demo") == []
 
 
@@ -248,7 +248,7 @@ def full_disk(tmp_path):
                 assert e.errno == errno.ENOSPC
         yield d
     finally:
-        subprocess.run(["umount", str(d)], capture_output=True)
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)
 
 
 def test_full_disk_is_exit_1_and_leaves_no_temporary(setup, full_disk, capsys):
