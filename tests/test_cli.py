@@ -97,9 +97,14 @@ BIG = "1" + "0" * 400
     (["--rerun", "connect", "--rerun-url", "rerun+http://127.0.0.1:9876"], "path must be /proxy"),
     (["--rerun", "connect", "--rerun-url", "rerun+http://127.0.0.1:99999/proxy"], "Port"),
 ])
-def test_hostile_run_input_is_one_line_exit_2(tmp_path, capsys, args, needle):
+def test_hostile_run_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, args, needle):
+    from pipeline import sweep
     from pipeline.cli import main
 
+    def must_not_run(*a, **k):  # a regression fails here at once instead of solving fig7
+        raise AssertionError("the bad input reached the sweep")
+
+    monkeypatch.setattr(sweep, "run_studies", must_not_run)
     out = tmp_path / "out"
     assert main(["run", "fig7", "--out", str(out), *args]) == 2
     err = capsys.readouterr()
