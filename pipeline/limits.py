@@ -16,7 +16,8 @@ Pure computation on :class:`~pipeline.config.Scenario` / :class:`~pipeline.confi
   iterates) is a 90 MB base plus 530-600 bytes per nonzero of A, for every technique and N from
   328 to 6280 (matching: 110 MB at 60 k nonzeros, 395 MB at 576 k, 714 MB at 1.15 M); we use
   100 MB + 600 B per nonzero.  The general technique also evaluates its rate as a sum over
-  the 2^(W+1) LoS states (model/rate.py), about six [N x 2^(W+1)] float arrays at once.
+  the 2^(W+1) LoS states (model/rate.py), about six [N x 2^(W+1)] float arrays at once
+  (measured: 424 MB for the rates and gradients at N = 328, W = 14; six arrays are 492 MB).
 * Time (for the choice of N_MAX, not checked): one Clarabel solve costs about 10-25 us per
   nonzero of A (matching: 0.37 s at N = 328, 4.1 s at 1268, 14 s at 3147 and 6280), so a
   matching case at N = 20,000 (3.7 M nonzeros) takes about a minute per SCA iteration, an
