@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .archive import PARTIAL_SUFFIX, Archive, ArchiveError, read_archive
+from .outcomes import SOLVED_STATUSES, TEXT, judge_result
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,8 @@ class Profile:
         return (f"profile physical: energy rtol {self.energy_rtol:g} (+ epsilon per iteration of "
                 f"difference), data atol {self.data_atol:g} Mbit, q atol {self.q_atol:g} m, "
                 f"T/tau/eta atol {self.time_atol:g} s, iterations within +-{self.iterations_within}, "
-                f"feasibility and status equal, residuals by sign, rate curve rtol {self.rate_rtol:g}")
+                f"feasibility, status and outcome equal, residuals by sign, rate curve rtol "
+                f"{self.rate_rtol:g}")
 
 
 EXACT = Profile("exact")
@@ -118,7 +120,6 @@ def custom(rtol: float, atol: float) -> Profile:
 _RESULT_NUMBERS = ("Q_mbit", "energy_j", "q_m", "T_s", "tau_s", "eta_s", "data_mbit")
 _RESULT_EXACT = ("technique", "feasible", "converged")
 _ITERATE_FIELDS = ("q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j")
-_SOLVED = ("Solved", "AlmostSolved")
 
 
 class Unusable(Exception):
@@ -155,7 +156,7 @@ def _rel(a: float, b: float) -> float:
 
 
 def _status(s: str, p: Profile) -> str:
-    return "Solved or AlmostSolved" if p.solved_alike and s in _SOLVED else s
+    return "Solved or AlmostSolved" if p.solved_alike and s in SOLVED_STATUSES else s
 
 
 def _max_abs(x, y) -> str:
@@ -206,6 +207,9 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
                 diffs.append(f"result.{f}: {why}")
         if _status(ra.status, p) != _status(rb.status, p):
             diffs.append(f"result.status: {ra.status!r} vs {rb.status!r}")
+        oa, ob = judge_result(ra), judge_result(rb)
+        if oa.outcome != ob.outcome:  # converged, not converged, solver stopped, infeasible
+            diffs.append(f"outcome: {TEXT[oa.outcome]} vs {TEXT[ob.outcome]}")
         # a different iteration count ends on another SCA iterate: compare E_tot with the
         # stopping threshold added per iteration of difference, the rest at a common iterate
         eps = float((a.case.get("solver") or {}).get("epsilon", 0.0))
@@ -241,6 +245,7 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
             ("max |tau_A - tau_B| [s]", "", "", _max_abs(ra.tau_s, rb.tau_s)),
             ("iterations", str(ra.iterations), str(rb.iterations), f"{rb.iterations - ra.iterations:+d}"),
             ("status", ra.status, rb.status, ""),
+            ("outcome", TEXT[oa.outcome], TEXT[ob.outcome], ""),
         ]
     elif (ra is None) != (rb is None):
         diffs.append("result: present in one archive only")
