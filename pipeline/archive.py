@@ -442,26 +442,29 @@ def read_iterates(path: Path) -> list[Iterate]:
     return read_archive(path).records
 
 
-def read_result(path: Path) -> tuple[dict, Result | None]:
-    """The ``case`` metadata and the ``/run/result`` of a complete archive, without decoding
-    the iterates (the runner uses it to summarise cached cases).  The whole file is verified
-    first, like :func:`read_archive`.  ``Result`` is None for a rate archive."""
+def read_verified(path: Path) -> tuple[dict, Result | None]:
+    """One verified pass (:func:`_verified`: bytes, content digest, identity) that returns the
+    decoded metadata by record name and the ``/run/result`` (None for a rate archive), without
+    decoding the iterates.  The runner's cache check and ``list`` use it, so that a reused
+    archive is read and verified once."""
     path = Path(path)
     v = _verified(path)
     case = v.meta["case"]
     if case.get("kind", "sca") != "sca":
-        return case, None
+        return v.meta, None
     msgs = v.messages.get(TOPIC_RESULT, [])
     version = case["schema_version"]
     if len(msgs) != 1:
         raise _fail(path, f"corrupt archive: {len(msgs)} results, expected 1")
     try:
-        return case, _result_from_message(json.loads(msgs[0]))
+        return v.meta, _result_from_message(json.loads(msgs[0]))
     except (KeyError, ValueError, TypeError) as e:
         raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
                           f"({type(e).__name__}: {e})") from None
 
 
-def read_provenance(path: Path) -> dict:
-    """The ``provenance`` metadata of a complete, verified archive."""
-    return _verified(Path(path)).meta["provenance"]
+def read_result(path: Path) -> tuple[dict, Result | None]:
+    """The ``case`` metadata and the ``/run/result`` of a complete, verified archive (see
+    :func:`read_verified`).  ``Result`` is None for a rate archive."""
+    meta, res = read_verified(path)
+    return meta["case"], res

@@ -374,12 +374,21 @@ def _check_figure(src: str, figure: str, kind: str) -> None:
 _STUDY_NAME = re.compile(r"[A-Za-z0-9_.-]+")
 
 
+#: names under ``--out`` that are not study folders: the figures folder and the report's files
+#: (the claim locks live in ``.claims``, excluded with every name starting with a dot)
+RESERVED_NAMES = ("figures", "report.md", "energy_table.md", "energy_table.csv")
+
+
 def check_study_name(name: str, src: str) -> None:
     """A study name (the file stem) that is a safe folder name under ``--out``, else
     :class:`ConfigError`."""
-    if not _STUDY_NAME.fullmatch(name) or name in (".", ".."):
+    if not _STUDY_NAME.fullmatch(name) or name.startswith("."):
         raise ConfigError(f"{src}: study name {name!r} (the file name without .toml) is not "
-                          f"allowed; expected letters, digits, '_', '.' or '-', not '.' or '..'")
+                          f"allowed; expected letters, digits, '_', '.' or '-', not starting "
+                          f"with '.' (hidden folders such as .claims are the pipeline's)")
+    if name in RESERVED_NAMES:
+        raise ConfigError(f"{src}: study name {name!r} is reserved: <out>/{name} holds the "
+                          f"pipeline's own output ({', '.join(RESERVED_NAMES)})")
 
 
 def study_from_dict(doc: dict, name: str, src: str) -> Study:

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .archive import PARTIAL_SUFFIX, Archive, ArchiveError, read_archive
+from .cases import id_from_filename
 from .outcomes import SOLVED_STATUSES, TEXT, judge_result
 
 
@@ -49,7 +50,10 @@ class Profile:
     iterations_within: int = 0  # |iterations A - iterations B| allowed [-]
     residuals_by_sign: bool = False  # compare residuals only as satisfied (<= 0) or violated
     every_iterate: bool = True  # compare every iterate (else iteration 0 and the common last)
-    solved_alike: bool = False  # Clarabel's Solved and AlmostSolved count as one status
+    # Clarabel's Solved and AlmostSolved count as one status: both are accepted by the SCA
+    # (pipeline.outcomes.SOLVED_STATUSES), and which one the last subproblem reaches depends
+    # on its last-digit accuracy (AlmostSolved = met the reduced tolerances only)
+    solved_alike: bool = False
 
     def tol(self, field: str) -> tuple[float, float]:
         """(rtol, atol) of one field of a result or iterate."""
@@ -211,11 +215,13 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
         if oa.outcome != ob.outcome:  # converged, not converged, solver stopped, infeasible
             diffs.append(f"outcome: {TEXT[oa.outcome]} vs {TEXT[ob.outcome]}")
         # a different iteration count ends on another SCA iterate: compare E_tot with the
-        # stopping threshold added per iteration of difference, the rest at a common iterate
+        # stopping threshold added per iteration of difference, and the trajectory and times
+        # at the last iterate both runs have (below); data delivered is compared as always
+        # (measured with one iteration of difference: 1.5e-4 Mbit)
         eps = float((a.case.get("solver") or {}).get("epsilon", 0.0))
         same_end = d_it == 0 or p.every_iterate
         for f in _RESULT_NUMBERS:
-            if not same_end and f in ("q_m", "T_s", "tau_s", "eta_s", "data_mbit"):
+            if not same_end and f in ("q_m", "T_s", "tau_s", "eta_s"):
                 continue
             rtol, atol = p.tol(f)
             if f == "energy_j" and d_it and not p.every_iterate:
@@ -310,7 +316,7 @@ def _folder(d: Path) -> dict[str, Path]:
         raise Unusable(f"{partial[0]}: incomplete archive (.partial) in {d}; finish or remove the run")
     out: dict[str, Path] = {}
     for p in sorted(d.glob("*.mcap")):
-        cid = p.stem.rsplit("_", 1)[-1]
+        cid = id_from_filename(p) or p.stem  # a name without an id is refused when read
         if cid in out:
             raise Unusable(f"{p}: case id {cid} appears twice in {d}")
         out[cid] = p

@@ -202,16 +202,22 @@ def _stage_records(case: Case):
     return solvers.stage(case.technique, case.scenario, case.Q_vector, case.solver)
 
 
+_UNREAD = object()
+
+
 def _summarise_existing(case: Case, path: Path, obtained: str = _outcomes.ARCHIVED,
-                        origin: str = "") -> Outcome:
-    """Outcome of a case whose finished archive is ``path`` (reads its result only): the
-    outcome of the stored result, ``obtained`` archived or linked (``origin``: from where)."""
+                        origin: str = "", result=_UNREAD) -> Outcome:
+    """Outcome of a case whose finished archive is ``path``: the outcome of the stored result
+    (``result``, when the caller has verified and read it already; else read here), obtained
+    archived or linked (``origin``: from where)."""
     base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
                 archive=str(path))
-    try:
-        _meta, res = _archive.read_result(path)
-    except _archive.ArchiveError as e:
-        return judged(base, _outcomes.failure(str(e)), obtained)
+    res = result
+    if res is _UNREAD:
+        try:
+            _meta, res = _archive.read_verified(path)
+        except _archive.ArchiveError as e:
+            return judged(base, _outcomes.failure(str(e)), obtained)
     if res is None:  # rate curve
         return judged(base, _outcomes.finished(), obtained, origin)
     return judged(base, _outcomes.judge_result(res), obtained, origin,
@@ -223,45 +229,59 @@ def _summarise_existing(case: Case, path: Path, obtained: str = _outcomes.ARCHIV
 REJECTED_SUFFIX = ".rejected"
 
 
-def is_current(path: Path) -> bool:
-    """Whether a finished archive is verified (every byte, its content digest, and its case
-    id against its file name and its own metadata: :func:`pipeline.archive.verify_archive`)
-    and was computed by the running code (same code fingerprint).  Reads only."""
+def _file_state(path: Path):
     try:
-        meta = _archive.verify_archive(path)
-    except _archive.ArchiveError:
-        return False
-    return meta["provenance"].get("code_fingerprint") == _provenance.code_fingerprint()
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
 
 
-def _usable(path: Path, log=print) -> bool:
-    """:func:`is_current`, but an archive that fails verification (corrupt, or not the case
-    its name says) is never left to be served: it is moved aside to ``NAME.rejected``, with
-    one line on stderr, and the case is computed again."""
+def _checked(path: Path, reject: bool = False, log=print):
+    """``(metadata, result)`` of a finished archive that is verified (every byte, its content
+    digest, its case id against its file name and its own metadata:
+    :func:`pipeline.archive.read_verified`) and was computed by the running code (same code
+    fingerprint); None otherwise (an archive of older code is stale: the case is computed
+    again).  With ``reject``, an archive that fails verification is never left to be served:
+    it is moved aside to ``NAME.rejected`` with one line on stderr, provided it is still the
+    file that failed (a run that has just renamed a fresh archive into place keeps it)."""
+    before = _file_state(path)
     try:
-        meta = _archive.verify_archive(path)
+        meta, res = _archive.read_verified(path)
     except _archive.ArchiveError as e:
-        aside = Path(str(path) + REJECTED_SUFFIX)
-        try:
-            os.replace(path, aside)
-            moved = f"moved aside to {aside.name}"
-        except OSError as oe:
-            moved = f"could not move it aside ({oe.strerror})"
-        log(f"rejected {e}; {moved}; the case is computed again", file=sys.stderr)
-        return False
-    return meta["provenance"].get("code_fingerprint") == _provenance.code_fingerprint()
+        if reject:
+            aside = Path(str(path) + REJECTED_SUFFIX)
+            if _file_state(path) != before:
+                moved = "not moved aside: it was replaced while being checked"
+            else:
+                try:
+                    os.replace(path, aside)
+                    moved = f"moved aside to {aside.name}"
+                except OSError as oe:
+                    moved = f"could not move it aside ({oe.strerror})"
+            log(f"rejected {e}; {moved}; the case is computed again", file=sys.stderr)
+        return None
+    if meta["provenance"].get("code_fingerprint") != _provenance.code_fingerprint():
+        return None
+    return meta, res
 
 
-def find_archived(case: Case, out: Path, log=print, reject: bool = True) -> Path | None:
-    """A finished, verified archive of ``case`` (same case id, hence same file name) computed
-    by the running code, in this study's folder, else in any other study folder under
-    ``out``; None if there is none.  An archive of older code is stale: the case is computed
-    again; one that fails verification is moved aside (:func:`_usable`), unless not
-    ``reject`` (a read-only look, for ``list``)."""
-    usable = (lambda p: _usable(p, log)) if reject else is_current
+def is_current(path: Path) -> bool:
+    """Whether ``path`` is a verified archive of the running code (:func:`_checked`); reads
+    only."""
+    return _checked(path) is not None
+
+
+def _find(case: Case, out: Path, log=print, reject: bool = True):
+    """``(path, result)`` of a finished, verified archive of ``case`` (same case id, hence
+    same file name) computed by the running code, in this study's folder, else in any other
+    study folder under ``out``; None if there is none.  With ``reject``, archives that fail
+    verification on the way are moved aside (:func:`_checked`)."""
     own = case.path(out)
-    if _safe_source(own, out) and usable(own):
-        return own
+    if _safe_source(own, out):
+        got = _checked(own, reject, log)
+        if got is not None:
+            return own, got[1]
     out = Path(out)
     if not out.is_dir():
         return None
@@ -269,9 +289,18 @@ def find_archived(case: Case, out: Path, log=print, reject: bool = True) -> Path
         if d.name.startswith(".") or d.name == case.study or not d.is_dir():
             continue
         p = d / case.filename
-        if _safe_source(p, out) and usable(p):
-            return p
+        if _safe_source(p, out):
+            got = _checked(p, reject, log)
+            if got is not None:
+                return p, got[1]
     return None
+
+
+def find_archived(case: Case, out: Path, log=print, reject: bool = True) -> Path | None:
+    """The path of :func:`_find`: a verified archive of ``case`` of the running code, here or
+    in another study folder under ``out``; ``reject=False`` for a read-only look (``list``)."""
+    found = _find(case, out, log, reject)
+    return None if found is None else found[0]
 
 
 def _safe_source(p: Path, out: Path) -> bool:
@@ -350,14 +379,15 @@ def _copy_exclusive(src: Path, tmp: Path) -> None:
 def _reuse(case: Case, out: Path) -> Outcome | None:
     """The outcome of ``case`` if a finished archive exists (here: obtained ``archived``; in
     another study folder: linked here, ``linked``), else None."""
-    src = find_archived(case, out)
-    if src is None:
+    found = _find(case, out)
+    if found is None:
         return None
+    src, res = found
     own = case.path(out)
     if src == own:
-        return _summarise_existing(case, own)
+        return _summarise_existing(case, own, result=res)
     how = link_archive(src, own, out)
-    return _summarise_existing(case, own, obtained=_outcomes.LINKED,
+    return _summarise_existing(case, own, obtained=_outcomes.LINKED, result=res,
                                origin=f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}")
 
 
@@ -533,19 +563,19 @@ def list_studies(out: Path) -> int:
             continue
         seen.add(study.name)
         cases = expand_study(study)
-        done, rejected = _verified_counts([c.path(out) for c in cases])
+        done, rejected, outs = _folder_state([c.path(out) for c in cases])
         part = sum(_archive.partial_path(c.path(out)).is_file() for c in cases)
         other = sum(not c.path(out).is_file() and find_archived(c, out, reject=False) is not None
                     for c in cases)
-        rows.append((study.name, study.kind, len(cases), done, part, rejected, other,
-                     _outcome_counts(c.path(out) for c in cases), study.title))
+        rows.append((study.name, study.kind, len(cases), done, part, rejected, other, outs,
+                     study.title))
     if out.is_dir():
         for d in sorted(p for p in out.iterdir() if p.is_dir() and p.name not in seen):
-            done, rejected = _verified_counts(sorted(d.glob("*.mcap")))
+            done, rejected, outs = _folder_state(sorted(d.glob("*.mcap")))
             part = len(list(d.glob("*.mcap" + _archive.PARTIAL_SUFFIX)))
             if (done or part or rejected) and not d.name.startswith("."):
-                rows.append((d.name, "?", None, done, part, rejected, "-",
-                             _outcome_counts(d.glob("*.mcap")), "(no study file)"))
+                rows.append((d.name, "?", None, done, part, rejected, "-", outs,
+                             "(no study file)"))
     w = max([len("outcomes")] + [len(r[7]) for r in rows])
     print(f"{'study':<16} {'kind':<5} {'cases':>5} {'archived':>8} {'partial':>7} {'rejected':>8} "
           f"{'elsewhere':>9}  {'outcomes':<{w}}  title")
@@ -555,12 +585,14 @@ def list_studies(out: Path) -> int:
     return rc
 
 
-def _verified_counts(paths: list[Path]) -> tuple[int, int]:
-    """(archived, rejected) among the archive paths of one study folder: archived = verified
-    (:func:`pipeline.archive.verify_archive`); rejected = present but failing verification
-    (corrupt, or not the case its name says), plus files a run already moved aside
-    (``NAME.rejected``).  Reads only."""
+def _folder_state(paths) -> tuple[int, int, str]:
+    """(archived, rejected, outcomes) of the archive paths of one study folder, each file read
+    and verified once (:func:`pipeline.archive.read_verified`): archived = verified; rejected
+    = present but failing verification (corrupt, or not the case its name says), plus files a
+    run already moved aside (``NAME.rejected``); outcomes of the archived ones, e.g. ``6
+    converged, 2 not converged`` (``-`` if none).  Reads only."""
     done = rejected = 0
+    got = []
     for p in paths:
         p = Path(p)
         if Path(str(p) + REJECTED_SUFFIX).is_file():
@@ -568,24 +600,11 @@ def _verified_counts(paths: list[Path]) -> tuple[int, int]:
         if not p.is_file():
             continue
         try:
-            _archive.verify_archive(p)
-            done += 1
+            _meta, res = _archive.read_verified(p)
         except _archive.ArchiveError:
             rejected += 1
-    return done, rejected
-
-
-def _outcome_counts(paths) -> str:
-    """Outcomes of the finished archives among ``paths``, e.g. ``6 converged, 2 not
-    converged`` (``-`` if none); an unreadable archive is not counted here."""
-    got = []
-    for p in paths:
-        if not Path(p).is_file():
             continue
-        try:
-            _meta, res = _archive.read_result(p)
-        except _archive.ArchiveError:
-            continue
+        done += 1
         got.append((_outcomes.finished() if res is None else _outcomes.judge_result(res)).outcome)
     n = _outcomes.counts(got)
-    return ", ".join(f"{k} {_outcomes.TEXT[o]}" for o, k in n.items() if k) or "-"
+    return done, rejected, ", ".join(f"{k} {_outcomes.TEXT[o]}" for o, k in n.items() if k) or "-"

@@ -26,10 +26,14 @@ from .runner import (Case, Outcome, _qtag, _safe_source, check_study, expand_stu
 
 # ---------------------------------------------------------------------------- sweeps
 
-def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted: bool) -> None:
-    """``<out>/<study>/run.json``, atomically (:mod:`pipeline.safeio`)."""
+def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted: bool,
+                   n_cases: int) -> None:
+    """``<out>/<study>/run.json``, atomically (:mod:`pipeline.safeio`).  ``all_converged``
+    only when every one of the study's ``n_cases`` cases has an outcome and converged."""
+    complete = len(outcomes) == n_cases and not interrupted
     doc = {"study": study.name, "source": study.source, "interrupted": interrupted,
-           "all_converged": bool(outcomes) and all(o.ok for o in outcomes) and not interrupted,
+           "complete": complete, "cases_with_outcome": len(outcomes), "cases_in_study": n_cases,
+           "all_converged": complete and all(o.ok for o in outcomes),
            "outcomes": _outcomes.counts(o.outcome for o in outcomes),
            "cases": [dict(o.__dict__, outcome_text=o.outcome_text) for o in outcomes]}
     safeio.atomic_write_text(out / study.name / "run.json", json.dumps(_plain(doc), indent=1),
@@ -192,8 +196,11 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
             from .progress import ProgressObserver
 
             for w in work:
-                o = run_case(w.case, out, force=force, live=live,
-                             progress=ProgressObserver(w.case.case_id, bar.event))
+                try:
+                    o = run_case(w.case, out, force=force, live=live,
+                                 progress=ProgressObserver(w.case.case_id, bar.event))
+                except Exception as e:  # e.g. OSError writing its archive: this case only,
+                    o = _crashed(w.case, out, e, "")  # as a dead worker with --jobs N
                 finished(w, o)
     except KeyboardInterrupt:
         interrupted = True
@@ -213,7 +220,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
                 if not o.ok:
                     not_ok.setdefault(o.case_id, (o, []))[1].append(st.name)
             if per_study[st.name]:
-                _write_run_log(out, st, outs, interrupted)
+                _write_run_log(out, st, outs, interrupted, len(per_study[st.name]))
     for name, outs in outs_of.items():
         if outs:
             print(f"study {name}: {_count_line(outs)}")
@@ -223,6 +230,14 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     if interrupted:
         return 130
     return 1 if not_ok else 0
+
+
+def _crashed(c: Case, out: Path, e: Exception, prefix: str) -> Outcome:
+    """The ``failed`` outcome of a case whose run raised ``e`` outside the stage (its archive
+    could not be written, its worker died): the sweep goes on with the next case."""
+    return judged(dict(case_id=c.case_id, technique=c.technique, Q_mbit=c.Q_mbit,
+                       archive=str(c.path(out))),
+                  _outcomes.failure(f"{prefix}{type(e).__name__}: {e}"))
 
 
 def _count_line(outs: list[Outcome]) -> str:
@@ -288,10 +303,7 @@ def _run_parallel(work: list[_Work], out: Path, force: bool, jobs: int, live, ba
                         try:
                             o = fut.result()
                         except Exception as e:  # a worker that died fails its case only
-                            o = judged(dict(case_id=c.case_id, technique=c.technique,
-                                            Q_mbit=c.Q_mbit, archive=str(c.path(out))),
-                                       _outcomes.failure(f"worker process failed: "
-                                                         f"{type(e).__name__}: {e}"))
+                            o = _crashed(c, out, e, "worker process failed: ")
                         if o.obtained == _outcomes.BUSY and not wait_for_others:
                             pending_busy.append(w)  # another run computes it: wait at the end
                             continue

@@ -200,3 +200,27 @@ def test_reference_archives_carry_an_integrity_record():
     meta = A.verify_archive(ref)
     assert {"case", "scenario", "provenance", "integrity"} <= set(meta)
     assert len(meta["integrity"]["sha256"]) == 64 and meta["integrity"]["messages"] >= 2
+
+
+def test_a_file_replaced_while_being_checked_is_not_moved_aside(small, monkeypatch, capsys):
+    """Two runs at once: ours reads a corrupt file while the other renames a fresh archive into
+    place; ours must not move the fresh one aside."""
+    import os
+
+    _study, _out, path = small
+    good = path.read_bytes()
+    path.write_bytes(_flipped(good, 8 * 100))
+    real = A.read_verified
+
+    def racing(p):
+        try:
+            return real(p)
+        finally:  # the other run finishes meanwhile
+            tmp = p.with_name(p.name + ".fresh")
+            tmp.write_bytes(good)
+            os.replace(tmp, p)
+
+    monkeypatch.setattr(A, "read_verified", racing)
+    assert R._checked(path, reject=True) is None
+    assert "not moved aside: it was replaced while being checked" in capsys.readouterr().err
+    assert path.read_bytes() == good and not Path(str(path) + ".rejected").exists()

@@ -3,7 +3,7 @@ run.json, the progress line, list, the exit code and the live view.
 
 The real-solver cases use the reduced reference scenario (2 UEs, 2 IRSs, 40 m x 40 m), where
 a solve takes well under a second: Q = 1e9 Mbit makes Clarabel stop at the first subproblem
-(InsufficientProgress), max_iterations = 1 stops the SCA at its iteration limit.
+(InsufficientProgress on the machines we measured), max_iterations = 1 stops the SCA at its iteration limit.
 """
 import dataclasses
 import json
@@ -93,17 +93,21 @@ def test_solver_stop_at_iteration_0_is_reported_and_fails_the_run(tmp_path, caps
     st = _small(Q=1e9)
     assert R.run_study(st, tmp_path, rerun="off") == 1
     (case,) = _log(tmp_path)["cases"]
-    assert (case["outcome"], case["obtained"], case["solver_status"], case["iterations"]) == \
-        ("solver_stopped", "computed", "InsufficientProgress", 0)
-    assert case["message"] == "solver stopped (InsufficientProgress) at iteration 0"
+    # Clarabel's exact word for giving up (InsufficientProgress here) may differ on another
+    # CPU (NumericalError was seen on a similar input): any status it does not call solved
+    status = case["solver_status"]
+    assert status not in O.SOLVED_STATUSES + O.NO_SOLVER_STATUSES
+    assert (case["outcome"], case["obtained"], case["iterations"]) == \
+        ("solver_stopped", "computed", 0)
+    assert case["message"] == f"solver stopped ({status}) at iteration 0"
     assert _log(tmp_path)["outcomes"]["solver_stopped"] == 1
     assert not _log(tmp_path)["all_converged"]
     cap = capsys.readouterr()
-    assert "solver stopped (InsufficientProgress) at iteration 0 [computed]" in cap.out
+    assert f"solver stopped ({status}) at iteration 0 [computed]" in cap.out
     assert "SOLVER_STOPPED general Q=1e+09" in cap.err
     # the archived result is what the outcome rests on: feasible, not converged
     _meta, res = A.read_result(Path(case["archive"]))
-    assert res.feasible and not res.converged and res.status == "InsufficientProgress"
+    assert res.feasible and not res.converged and res.status == status
     # reused from the cache, it is still not converged: exit 1 again
     assert R.run_study(st, tmp_path, rerun="off") == 1
     (case,) = _log(tmp_path)["cases"]
@@ -190,3 +194,23 @@ def test_fake_stage_emits_the_real_statuses():
     assert [r.solver_status for r in recs[:-1]] == ["initial"] + ["Solved"] * (len(recs) - 2)
     assert O.judge_result(recs[-1]).outcome == "converged"
     assert set(recs[-1].residuals) <= set(O.CONSTRAINTS)
+
+
+def test_a_case_whose_archive_cannot_be_written_fails_alone(tmp_path, monkeypatch, capsys):
+    """A directory where a case's .partial must go: that case fails (one line naming it), the
+    sweep goes on with the next case, run.json is complete and does not claim all converged,
+    and the exit code is 1; the same with --jobs 1 as with worker processes."""
+    monkeypatch.setattr(solvers, "stage", fake_stage)
+    for t in ("general", "matching"):
+        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
+    study = demo_study()
+    cases = R.expand_study(study)
+    blocked = A.partial_path(cases[1].path(tmp_path))
+    blocked.mkdir(parents=True)
+    assert R.run_study(study, tmp_path, rerun="off") == 1
+    log = _log(tmp_path, "demo")
+    assert log["complete"] and not log["all_converged"] and len(log["cases"]) == len(cases)
+    by_id = {c["case_id"]: c for c in log["cases"]}
+    assert by_id[cases[1].case_id]["outcome"] == "failed"
+    assert all(by_id[c.case_id]["outcome"] == "converged" for c in cases if c is not cases[1])
+    assert "FAILED" in capsys.readouterr().err

@@ -149,7 +149,8 @@ def test_cache_sources_outside_out_are_not_linked(setup, tmp_path, capsys):
 
 # ----------------------------------------------------------------------- study names
 
-@pytest.mark.parametrize("filename", ["..toml", "...toml", "a b.toml", "x$y.toml"])
+@pytest.mark.parametrize("filename", ["..toml", "...toml", "a b.toml", "x$y.toml", ".claims.toml",
+                                      "figures.toml", "report.md.toml", ".hidden.toml"])
 def test_study_name_must_be_a_plain_folder_name(tmp_path, filename, capsys):
     p = tmp_path / "studies" / filename
     p.parent.mkdir()

@@ -10,12 +10,13 @@ study folders.
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..archive import PARTIAL_SUFFIX, Archive, ArchiveError, partial_path, read_archive
+from ..archive import (PARTIAL_SUFFIX, Archive, ArchiveError, ArchiveMismatch, partial_path,
+                       read_archive)
+from ..cases import identity_problem
 from ..config import STUDIES_DIR, Study, load_study
 from ..outcomes import Verdict, judge_result
 
@@ -179,6 +180,11 @@ class ArchiveStore:
         got = self._archives[key]
         if isinstance(got, ArchiveError):
             raise got
+        # the file was verified once, under its first name; every other name of it (a hard
+        # link) must carry the same case id, else it is another case's archive
+        why = identity_problem(Path(path), got.case, got.scenario, got.provenance)
+        if why is not None:
+            raise ArchiveMismatch(f"{path}: {why}")
         return got
 
     @property
@@ -221,8 +227,8 @@ class ArchiveStore:
         return data
 
     def rate_curve(self, name: str = "fig2") -> tuple[RateCurveData | None, list[Missing]]:
-        """Fig. 2 data: the MCAP archive of the rate case (``/rate/curve``) if there is one,
-        else the older ``<out>/<name>/rate_curve.json``."""
+        """Fig. 2 data: the verified MCAP archive of the rate case (``/rate/curve``).  The
+        unverifiable ``rate_curve.json`` of early versions is not read."""
         from ..runner import expand_study
 
         study = self.load(name)
@@ -240,10 +246,6 @@ class ArchiveStore:
                 curve = {c: arch.rate_curve[c].to_numpy() for c in arch.rate_curve.columns}
                 curve.update(arch.rate_info)
                 return RateCurveData(curve, arch.scenario, path, arch.provenance), []
-        legacy = self.out / name / "rate_curve.json"
-        if err is None and legacy.is_file():
-            curve = json.loads(legacy.read_text(encoding="utf-8"))
-            return RateCurveData(curve, study.scenario.to_dict(), legacy, {}), []
         return None, [Missing(name, _missing_reason(path, err), case.technique, None,
                               case.case_id, path, rejected=_is_rejected(path))]
 

@@ -115,15 +115,15 @@ def test_allow_missing_draws_what_exists_and_lists_the_rest(tree, capsys):
     assert len(df) == 8  # fig3 still holds the matching Q=40 case
 
 
-def test_fig2_from_legacy_json(tree_with):
+def test_an_unverifiable_legacy_json_curve_is_not_served(tree_with):
+    """Early versions stored Fig. 2 as rate_curve.json, which carries no checksum or case id:
+    it is not read; Fig. 2 is missing until the study is run again."""
     from pipeline.report.sources import ArchiveStore
 
     studies, out = tree_with("json")
+    assert (out / "fig2" / "rate_curve.json").is_file()
     rc, missing = ArchiveStore(out, studies).rate_curve("fig2")
-    assert missing == [] and rc.path.name == "rate_curve.json"
-    assert list(rc.curve["monte_carlo_stderr_mbps"]) == [0.03] * 5
-    paths = draw_study("fig2", out, allow_missing=False, studies_dir=studies)
-    assert [p.name for p in paths] == ["fig2.png", "fig2.pdf"] and _is_png(paths[0])
+    assert rc is None and len(missing) == 1 and "no archive" in missing[0].reason
 
 
 def test_missing_fig2_names_the_study(tree_with, capsys):
