@@ -6,7 +6,7 @@ UE, solver options, package version, and for a rate case its ``[rate]`` settings
 inputs give the same id in every study, on every machine.
 
 An archive proves what it is (:func:`pipeline.archive.read_archive` calls
-:func:`check_identity`): the id in its file name (``<technique>_Q<Q>_<id>.mcap``), the id
+:func:`identity_problem`): the id in its file name (``<technique>_Q<Q>_<id>.mcap``), the id
 stored in its ``case`` metadata, and the id recomputed here from its own ``case``,
 ``scenario`` and ``provenance`` metadata must all be equal.  A copied or renamed file, or one
 whose metadata was edited, is therefore never served as another case.

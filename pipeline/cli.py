@@ -246,6 +246,7 @@ def load_all_studies() -> list:
 
 
 def cmd_list(a) -> int:
+    _check_out(a.out, write=False)  # reads only; an --out under a file is still bad input
     try:
         list_studies = _optional("pipeline.runner", "list_studies", "list")
     except UsageError:
@@ -338,13 +339,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         # the reader of our output went away (``diff A B | head``): no traceback; point stdout
         # at /dev/null so that the interpreter's final flush cannot raise again
-        import os
-
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, as a process killed by the signal reports
-    except BrokenPipeError:
-        raise
     except OSError as e:  # the environment: disk full, read-only folder, a link in the way
         from .safeio import describe
 

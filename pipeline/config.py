@@ -445,10 +445,12 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     _check_figure(src, study.figure, study.kind)
     if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
-    from .limits import check_study_size  # local: config must stay import-light
+    from .limits import study_size_problem  # local: config must stay import-light
 
     # the size first: it bounds K and W, which the physics checks loop over
-    check_study_size(study, _cause_finder(study.scenario, study.solver))
+    too_big = study_size_problem(study, _cause_finder(study.scenario, study.solver))
+    if too_big is not None:
+        raise ConfigError(too_big)
     validate_scenario(src, study.scenario)
     if "matching" in study.techniques and study.scenario.W == 0:
         raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but scenario.q_I "

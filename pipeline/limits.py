@@ -145,72 +145,71 @@ def _gib(b: float) -> str:
     return f"{b / 2**30:.1f} GiB"
 
 
-def check_study_size(study, cause) -> None:
-    """Raise :class:`pipeline.config.ConfigError` if ``study`` exceeds a limit.
+def study_size_problem(study, cause) -> str | None:
+    """The one-line reason why ``study`` exceeds a limit, or None (config.py raises it as a
+    :class:`pipeline.config.ConfigError`; this module imports nothing of config).
 
     ``cause(fails, keys)`` names the study keys among ``keys`` that make the predicate
     ``fails(scenario, solver)`` true (config.py), for the message.
     """
-    from .config import ConfigError
-
     src = study.source or study.name
     opt = study.solver
     if opt.tsp_heuristic_above > TSP_EXACT_MAX:
-        raise ConfigError(f"{src}: solver.tsp_heuristic_above = {opt.tsp_heuristic_above} is "
-                          f"not allowed; expected at most {TSP_EXACT_MAX} (the exact TSP keeps "
-                          f"2^P x P tables and takes O(2^P P^2) steps: 1.5 s at 14 points, "
-                          f"about a minute at 20, 13 GiB at 26)")
+        return (f"{src}: solver.tsp_heuristic_above = {opt.tsp_heuristic_above} is "
+                f"not allowed; expected at most {TSP_EXACT_MAX} (the exact TSP keeps "
+                f"2^P x P tables and takes O(2^P P^2) steps: 1.5 s at 14 points, "
+                f"about a minute at 20, 13 GiB at 26)")
     if study.kind == "rate":
-        _check_monte_carlo(src, study)
+        return _monte_carlo_problem(src, study)
     if study.kind != "sca":
-        return
+        return None
     sc, K, W = study.scenario, len(study.scenario.q_U), len(study.scenario.q_I)
     path_keys = ("scenario.Delta_max", "solver.N_headroom", "solver.N_hover", "scenario.q_U",
                  "scenario.q_0", "scenario.q_F")
     low = segments_lower_bound(sc, opt)
     if low > N_MAX:  # hopeless already: skip the path estimate (it is O(K^2))
         blame = cause(lambda s, o: segments_lower_bound(s, o) > N_MAX, path_keys)
-        raise ConfigError(f"{src}: {blame}: N >= {_num(low)} segments (the straight line "
-                          f"q_0 -> q_F and the hover segments) exceeds the limit of "
-                          f"{_num(N_MAX)} (README, Limits); raise scenario.Delta_max or "
-                          f"shrink the flight path")
+        return (f"{src}: {blame}: N >= {_num(low)} segments (the straight line "
+                f"q_0 -> q_F and the hover segments) exceeds the limit of "
+                f"{_num(N_MAX)} (README, Limits); raise scenario.Delta_max or "
+                f"shrink the flight path")
     N = segments_bound(sc, opt)
     if N > N_MAX:
         blame = cause(lambda s, o: segments_bound(s, o) > N_MAX, path_keys)
-        raise ConfigError(f"{src}: {blame}: N = {_num(N)} segments (estimate) exceeds the "
-                          f"limit of {_num(N_MAX)} (README, Limits); raise scenario.Delta_max "
-                          f"or shrink the flight path")
+        return (f"{src}: {blame}: N = {_num(N)} segments (estimate) exceeds the "
+                f"limit of {_num(N_MAX)} (README, Limits); raise scenario.Delta_max "
+                f"or shrink the flight path")
     size_keys = path_keys + ("scenario.q_I",)
     for t in study.techniques:
         cones = conic_size(N, K, W, t).cones
         if cones > CONES_MAX:
             blame = cause(lambda s, o: conic_size(segments_bound(s, o), len(s.q_U), len(s.q_I),
                                                   t).cones > CONES_MAX, size_keys)
-            raise ConfigError(f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
-                              f"K = {K} UEs, W = {W} IRSs has {_num(cones)} cones (estimate), "
-                              f"more than the limit of {_num(CONES_MAX)} (README, Limits)")
+            return (f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
+                    f"K = {K} UEs, W = {W} IRSs has {_num(cones)} cones (estimate), "
+                    f"more than the limit of {_num(CONES_MAX)} (README, Limits)")
         mem = memory_bytes(N, K, W, t)
         if mem > MEMORY_MAX:
             blame = cause(lambda s, o: memory_bytes(segments_bound(s, o), len(s.q_U),
                                                     len(s.q_I), t) > MEMORY_MAX, size_keys)
-            raise ConfigError(f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
-                              f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "
-                              f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+            return (f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
+                    f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "
+                    f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+    return None
 
 
-def _check_monte_carlo(src, study) -> None:
-    from .config import ConfigError
-
+def _monte_carlo_problem(src, study) -> str | None:
     sc, rc = study.scenario, study.rate
     W = max(len(sc.q_I), 1)
     mem = monte_carlo_bytes(sc, rc.draws)
     if mem > MEMORY_MAX:
-        raise ConfigError(f"{src}: rate.draws = {rc.draws}, scenario.M = {sc.M}, W = {W} IRSs: "
-                          f"the Monte Carlo needs about {_gib(mem)} per position (estimate), "
-                          f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+        return (f"{src}: rate.draws = {rc.draws}, scenario.M = {sc.M}, W = {W} IRSs: "
+                f"the Monte Carlo needs about {_gib(mem)} per position (estimate), "
+                f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
     work = rc.points * rc.draws * W * sc.M
     if work > MC_WORK_MAX:
-        raise ConfigError(f"{src}: rate.points = {rc.points}, rate.draws = {rc.draws}, "
-                          f"scenario.M = {sc.M}, W = {W} IRSs: the Monte Carlo draws "
-                          f"{work:.3g} amplitudes, more than the limit of {MC_WORK_MAX:.0e} "
-                          f"(about 40 minutes; README, Limits)")
+        return (f"{src}: rate.points = {rc.points}, rate.draws = {rc.draws}, "
+                f"scenario.M = {sc.M}, W = {W} IRSs: the Monte Carlo draws "
+                f"{work:.3g} amplitudes, more than the limit of {MC_WORK_MAX:.0e} "
+                f"(about 40 minutes; README, Limits)")
+    return None

@@ -9,7 +9,8 @@ Checked in this order, each naming the study keys that cause a failure:
 3. the link gains of eqs. (gam1)-(gam4) (``model.channel.link_gains``, both E[C^2] options);
 4. the rotary-wing power model: P(0), P(V_max) [W], delta_b, delta_p of (P2) and V_e [m/s];
 5. the closed-form rates (no IRS and IRS matching, with their distance gradients) at q_0, q_F
-   and above every UE and IRS: finite, and each UE's own direct-link rate above it > 0.
+   and above every UE and IRS: finite, and each UE's own direct-link rate above it at least
+   :data:`MIN_RATE_BPS`.
 
 Everything is evaluated with numpy floating-point errors raised (underflow excepted), so an
 overflow inside the model is caught even where its result would look finite.
@@ -21,6 +22,11 @@ import numpy as np
 from .model.channel import distances, link_gains, noise_power_w
 from .model.power import delta_b, delta_p, flight_power, max_range_speed
 from .model.rate import segment_rates
+
+#: the smallest direct-link rate of a UE with the UAV right above it that is a UAV problem at
+#: all [bit/s]: Q = 1 Mbit would take 11 days of hovering; the paper's scenario gives ~2e7
+#: (sigma2_dBm_Hz = 200 gives 1e-24 and E_tot = 8.6e33 J from Algorithm 2 before this check)
+MIN_RATE_BPS = 1.0
 
 _POWER_KEYS = ("V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p")
 _GAIN_KEYS = ("P_c", "beta_0", "B", "sigma2_dBm_Hz", "alpha", "M", "kappa_U", "kappa_I", "kappa",
@@ -100,6 +106,11 @@ def _rates(sc) -> str | None:
         k = int(np.argmax(~(np.isfinite(own) & (own > 0))))
         return (f"the direct-link rate of UE {k} with the UAV right above it is {float(own[k])!r} "
                 f"bit/s (H_A - H_U = {sc.H_A - sc.H_U} m), not > 0")
+    if np.min(own) < MIN_RATE_BPS:
+        k = int(np.argmin(own))
+        return (f"the direct-link rate of UE {k} with the UAV right above it is "
+                f"{float(own[k]):.3g} bit/s, below {MIN_RATE_BPS:g} bit/s: no flight could "
+                f"deliver its data (the paper's scenario gives about 2e7 bit/s)")
     return None
 
 

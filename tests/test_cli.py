@@ -147,3 +147,13 @@ def test_jobs_are_capped_at_the_distinct_cases(tmp_path, monkeypatch, capsys):
     head = capsys.readouterr().out.splitlines()[0]
     assert "(2 jobs, one per distinct case)" in head and "1000" not in head
     assert len(list((tmp_path / "demo").glob("*.mcap"))) == 2
+
+
+def test_list_out_under_a_regular_file_is_exit_2(tmp_path, capsys):
+    from pipeline.cli import main
+
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["list", "--out", str(f / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --out") and "not a directory" in err[0]

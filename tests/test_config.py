@@ -260,6 +260,9 @@ def test_known_figures_are_those_the_report_draws():
     (["scenario.beta_0=1e-300"], "scenario.beta_0 = 1e-300", "link gain"),
     (["scenario.sigma2_dBm_Hz=4000"], "scenario.sigma2_dBm_Hz = 4000", "noise power"),
     (["scenario.sigma2_dBm_Hz=-4000"], "scenario.sigma2_dBm_Hz = -4000", ""),
+    # finite but absurd: Algorithm 2 reported "converged, E = 8.6e33 J" before the rate floor
+    (["scenario.sigma2_dBm_Hz=200"], "scenario.sigma2_dBm_Hz = 200", "below 1 bit/s"),
+    (["scenario.P_c=1e-30"], "scenario.P_c = 1e-30", "below 1 bit/s"),
     (["scenario.alpha_U=1000"], "scenario.alpha_U = 1000", "direct-link rate of UE 0"),
     (["scenario.V_max=1e200"], "scenario.V_max = 1e+200", "flight power"),
     (["scenario.V_max=0.3"], "scenario.V_max = 0.3", "V_e"),

@@ -41,7 +41,7 @@ def pyplot():
 
 #: legend text of the hollow markers: cases whose result did not converge or is infeasible
 #: (each is listed under its figure in report.md)
-HOLLOW_LABEL = "hollow: not converged or infeasible"
+HOLLOW_LABEL = "hollow: did not converge"  # not converged, solver stopped or infeasible
 
 
 def hollow(color, n_points: int = 1, ms: float = 4.0) -> dict:

@@ -57,7 +57,7 @@ def test_fig7_draws_converged_points_filled_and_the_others_hollow(monkeypatch, t
     assert hollow == [100, 100]
     # a stopped solver's 2.3e13 J does not set the axis: the converged points stay readable
     assert 1.6 < ax.get_ylim()[1] < 10.0  # [kJ]; the hollow 1600 J point is on the axes
-    assert "hollow: not converged or infeasible" in [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "hollow: did not converge" in [t.get_text() for t in ax.get_legend().get_texts()]
 
 
 def test_line_figures_and_convergence_mark_unconverged_cases_hollow(monkeypatch, tmp_path):
