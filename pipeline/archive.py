@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,47 +65,16 @@ def partial_path(path: Path) -> Path:
 
 def _open_partial(partial: Path) -> int:
     """Open ``NAME.partial`` for writing, empty, and claim it: an exclusive, non-blocking
-    ``flock``, which the kernel drops when the writer dies (even by SIGKILL), so a stale
-    ``.partial`` never blocks a rerun.  Raises :class:`ArchiveBusy` if a live writer holds it.
-
-    Links are never followed: a symlink at the name is removed and a fresh file created
-    exclusively; an existing regular file (a stale ``.partial`` of a killed run) is reused
-    only if it has no other hard link, else it is replaced too."""
-    import fcntl
-
-    while True:
-        try:
-            fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_EXCL | safeio.O_NOFOLLOW
-                         | safeio.O_CLOEXEC, safeio.FILE_MODE)
-        except FileExistsError:
-            try:
-                fd = os.open(partial, os.O_RDWR | safeio.O_NOFOLLOW | safeio.O_CLOEXEC)
-            except FileNotFoundError:
-                continue  # removed meanwhile: create it
-            except OSError:
-                if not os.path.islink(partial):
-                    raise
-                safeio.clear_name(partial)  # a symlink: removed, never followed
-                continue
-            st = os.fstat(fd)
-            if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
-                os.close(fd)  # not ours to truncate (another name of some file)
-                safeio.clear_name(partial)
-                continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise ArchiveBusy(f"{partial}: another process is writing this case") from None
-        try:
-            here = os.lstat(partial)
-        except FileNotFoundError:
-            here = None
-        if here is None or here.st_ino != os.fstat(fd).st_ino:
-            os.close(fd)  # replaced between open and lock: claim what is there now
-            continue
-        os.ftruncate(fd, 0)
-        return fd
+    ``flock`` (:func:`pipeline.safeio.open_locked`), which the kernel drops when the writer
+    dies, so a stale ``.partial`` never blocks a rerun.  Raises :class:`ArchiveBusy` if a live
+    writer holds it.  A symlink, a non-regular file or a file with another hard link at the
+    name is replaced; a stale ``.partial`` of a killed run is reused."""
+    try:
+        fd = safeio.open_locked(partial, private=True)
+    except BlockingIOError:
+        raise ArchiveBusy(f"{partial}: another process is writing this case") from None
+    os.ftruncate(fd, 0)
+    return fd
 
 
 class ArchiveWriter:

@@ -57,9 +57,12 @@ OBTAINED = (COMPUTED, ARCHIVED, LINKED, BUSY)
 
 #: conic solver (Clarabel) statuses whose solution the SCA accepts and iterates on
 SOLVED_STATUSES = ("Solved", "AlmostSolved")
-#: statuses of iterates that no conic solver produced: the initial point of Algorithm 1, the
-#: closed form of Algorithm 2
-NO_SOLVER_STATUSES = ("initial", "closed_form")
+#: status of the iterate that no conic solver produced: the initial point of Algorithm 1
+INITIAL = "initial"
+#: status of the closed form of Algorithm 2 (its one iterate and its result)
+CLOSED_FORM = "closed_form"
+#: statuses of iterates that no conic solver produced
+NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM)
 
 #: the constraint of the original problem behind each residual of
 #: :func:`pipeline.solvers.verify.verify` (unit from the name's suffix)
@@ -142,7 +145,7 @@ class Verdict:
     def _how(self, outcome: str) -> str:
         at = f" at iteration {self.iterations}" if self.iterations is not None else ""
         if outcome == CONVERGED:
-            return "converged (closed form)" if self.solver_status == "closed_form" else f"converged{at}"
+            return "converged (closed form)" if self.solver_status == CLOSED_FORM else f"converged{at}"
         if outcome == NOT_CONVERGED:
             return f"not converged: iteration limit reached{at}"
         if outcome == SOLVER_STOPPED:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import shutil
 import stat
 import sys
 import time
@@ -314,10 +313,9 @@ def _safe_source(p: Path, out: Path) -> bool:
 
 
 def link_archive(src: Path, dst: Path, root: Path | None = None) -> str:
-    """Make ``dst`` the same finished archive as ``src``: a hard link, or a copy where links
-    are not possible (another file system); atomic (an exclusively created temporary, then
-    rename), so ``dst`` is always absent or complete, and a symlink at ``dst`` is replaced,
-    not followed.  An ``.rrd`` view beside ``src`` comes along (unless it is a link).
+    """Make ``dst`` the same finished archive as ``src`` (:func:`pipeline.safeio.link_or_copy`:
+    a hard link, or a copy where links are not possible; atomic, a symlink at ``dst`` is
+    replaced, not followed).  An ``.rrd`` view beside ``src`` comes along (unless it is a link).
     ``root``: the artifact root; ``src`` must be a regular file (not a symlink) inside it and
     ``dst`` must resolve inside it, else :class:`pipeline.safeio.UnsafePath`.  Returns
     ``"link"``, ``"copy"`` or ``"same"`` (``dst`` already is ``src``)."""
@@ -333,19 +331,7 @@ def link_archive(src: Path, dst: Path, root: Path | None = None) -> str:
             continue  # a linked .rrd view is left out
         if _same_file(s, d):
             continue
-        safeio.check_target(d, root)
-        tmp = safeio.temp_name(d)
-        try:
-            os.link(s, tmp)  # link(2) never follows or overwrites anything at tmp
-            h = "link"
-        except OSError:
-            _copy_exclusive(s, tmp)
-            h = "copy"
-        try:
-            os.replace(tmp, d)
-        except OSError:
-            os.unlink(tmp)
-            raise
+        h = safeio.link_or_copy(s, d, root)
         if s == src:
             how = h
     return how
@@ -358,22 +344,6 @@ def _same_file(a: Path, b: Path) -> bool:
     except OSError:
         return False
     return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
-
-
-def _copy_exclusive(src: Path, tmp: Path) -> None:
-    """Copy ``src`` (data and times) into ``tmp``, created exclusively; fsynced.  On an error
-    ``tmp`` is removed."""
-    with open(os.open(src, os.O_RDONLY | safeio.O_NOFOLLOW | safeio.O_CLOEXEC), "rb") as fi:
-        fo = os.fdopen(safeio.create_exclusive(tmp), "wb")
-        try:
-            with fo:
-                shutil.copyfileobj(fi, fo, 1 << 20)
-                fo.flush()
-                os.fsync(fo.fileno())
-            shutil.copystat(src, tmp)
-        except BaseException:
-            os.unlink(tmp)
-            raise
 
 
 def _reuse(case: Case, out: Path) -> Outcome | None:
@@ -398,36 +368,14 @@ class _Claim:
     waits on would let a third process claim a fresh file)."""
 
     def __init__(self, out: Path, case_id_: str, wait: bool):
-        import fcntl
-
         d = safeio.ensure_dir(Path(out) / CLAIMS_DIR, out)
-        self.fd = _open_lock(d / f"{case_id_}.lock")
         try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            self.fd = safeio.open_locked(d / f"{case_id_}.lock", wait=wait)
         except BlockingIOError:
-            os.close(self.fd)
             raise _archive.ArchiveBusy(f"case {case_id_}: another process is computing it") from None
 
     def release(self) -> None:
         os.close(self.fd)  # closing drops the flock
-
-
-def _open_lock(path: Path) -> int:
-    """Open (create) a claim lock file without following a link: a symlink at its name is
-    removed (no process holds a lock through a link) and a regular file created."""
-    while True:
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | safeio.O_NOFOLLOW | safeio.O_CLOEXEC,
-                         safeio.FILE_MODE)
-        except OSError:
-            if not os.path.islink(path):
-                raise
-            safeio.clear_name(path)
-            continue
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            os.close(fd)
-            raise safeio.UnsafePath(f"{path}: not a regular file; cannot claim the case")
-        return fd
 
 
 def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,

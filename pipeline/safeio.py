@@ -15,7 +15,7 @@ The rules:
   regular file where a directory belongs is an :class:`OSError` naming it.
 * A fixed working name that the pipeline owns (``NAME.mcap.partial``, ``NAME.rrd.partial``,
   a claim lock) is cleared with :func:`clear_name` when it holds a symlink: the link is
-  removed, never followed.
+  removed, never followed (:func:`open_locked` opens and locks the archive's and the claim's).
 
 The checks read the file tree and then write, so a process that swaps a directory for a link
 in between can still win the race; they protect against links left in ``--out`` (by a user,
@@ -166,6 +166,86 @@ def clear_name(path: Path) -> None:
         os.unlink(path)
     except FileNotFoundError:
         pass
+
+
+def open_locked(path: Path, wait: bool = False, private: bool = False) -> int:
+    """Open (create if needed) ``path`` read-write and take an exclusive ``flock`` on it;
+    returns the file descriptor.  The kernel drops the lock when the holder dies (even by
+    SIGKILL), so the lock of a killed process never blocks.  ``wait``: block until the lock is
+    free; else :class:`BlockingIOError` if another process holds it.
+
+    Links are never followed: a symlink at the name is removed and a fresh file created
+    exclusively.  Another existing file that is not a regular file raises
+    :class:`UnsafePath`, unless ``private`` (the caller will write into the file, so it must
+    be this name's alone): then it is replaced, and so is a regular file with another hard
+    link.  A name replaced between the open and the lock is opened again, so the lock is held
+    on the file that is at ``path``."""
+    import fcntl
+
+    path = Path(path)
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | O_NOFOLLOW | O_CLOEXEC,
+                         FILE_MODE)
+        except FileExistsError:
+            try:
+                fd = os.open(path, os.O_RDWR | O_NOFOLLOW | O_CLOEXEC)
+            except FileNotFoundError:
+                continue  # removed meanwhile: create it
+            except OSError:
+                if not os.path.islink(path):
+                    raise
+                clear_name(path)  # a symlink: removed, never followed
+                continue
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode) or (private and st.st_nlink != 1):
+                os.close(fd)
+                if not private:
+                    raise UnsafePath(f"{path}: not a regular file; cannot take its lock")
+                clear_name(path)  # not ours to write into (another name of some file)
+                continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            here = os.lstat(path)
+        except FileNotFoundError:
+            here = None
+        if here is None or here.st_ino != os.fstat(fd).st_ino:
+            os.close(fd)  # replaced between open and lock: lock what is there now
+            continue
+        return fd
+
+
+def link_or_copy(src: Path, dst: Path, root: Path | None = None) -> str:
+    """Make ``dst`` the same file as ``src``: a hard link, or a copy (data, mode and times;
+    fsynced) where links are not possible (another file system).  Atomic (an exclusively
+    created temporary, then rename), so ``dst`` is always absent, old or complete, and a
+    symlink at ``dst`` is replaced, not followed; ``src`` is never read through a link.
+    ``root`` as in :func:`check_target`.  Returns ``"link"`` or ``"copy"``."""
+    import shutil
+
+    dst = check_target(dst, root)
+    tmp = temp_name(dst)
+    try:
+        os.link(src, tmp)  # link(2) never follows or overwrites anything at tmp
+    except OSError:
+        with open(os.open(src, os.O_RDONLY | O_NOFOLLOW | O_CLOEXEC), "rb") as fi, \
+                atomic_file(dst, root) as fo:
+            shutil.copyfileobj(fi, fo, 1 << 20)
+            fo.flush()  # before the times are set: no write may follow
+            st = os.fstat(fi.fileno())
+            os.fchmod(fo.fileno(), stat.S_IMODE(st.st_mode))
+            os.utime(fo.fileno(), ns=(st.st_atime_ns, st.st_mtime_ns))
+        return "copy"
+    try:
+        os.replace(tmp, dst)
+    except OSError as e:
+        _unlink_quietly(tmp)
+        raise named(e, dst) from None
+    return "link"
 
 
 def fsync_dir(d: Path) -> None:

@@ -13,6 +13,7 @@ from typing import Iterator
 
 import numpy as np
 
+from .outcomes import INITIAL
 from .stage import Iterate, Record, Result
 
 
@@ -55,7 +56,7 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
             raise FloatingPointError(f"synthetic numerical failure at Q = {fail_q} Mbit")
         yield Iterate(iteration=i, q_m=q, T_s=T, tau_s=tau, eta_s=eta, A=A,
                       objective_j=np.nan if i == 0 else energy - 1.0, energy_j=energy,
-                      solver_status="initial" if i == 0 else "Solved",
+                      solver_status=INITIAL if i == 0 else "Solved",
                       solve_time_s=0.001 * i, build_time_s=0.002)
         if sleep_s:
             time.sleep(sleep_s)
@@ -73,11 +74,16 @@ def demo_study(techniques=("matching", "general"), Q=(1.0, 2.5), name: str = "de
                            name, f"{name}.toml")
 
 
+#: the techniques whose stage :func:`install_fake_stage` (and the tests' ``fake_solver``
+#: fixture) replaces
+TECHNIQUES = ("general", "matching", "no_irs", "low_complexity")
+
+
 def install_fake_stage(stage=None) -> None:
     """Route every technique of the runner to ``stage`` (default :func:`fake_stage`).
-    Process-global: for subprocess drivers; tests use pytest's monkeypatch instead."""
+    Process-global: for subprocess drivers; tests use the ``fake_solver`` fixture instead."""
     from . import runner, solvers
 
     solvers.stage = stage or fake_stage
-    for t in ("general", "matching", "no_irs", "low_complexity"):
+    for t in TECHNIQUES:
         runner._STAGE_MODULES[t] = "pipeline.testing"

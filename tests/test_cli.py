@@ -122,16 +122,13 @@ def test_rerun_url_forms_rerun_accepts():
         check_rerun_url(url)  # no UsageError
 
 
-def test_jobs_are_capped_at_the_distinct_cases(tmp_path, monkeypatch, capsys):
+def test_jobs_are_capped_at_the_distinct_cases(tmp_path, fake_solver, monkeypatch, capsys):
     """--jobs 1000 for two cases starts two workers (the pool is recorded, not forked)."""
     import concurrent.futures as cf
 
-    from pipeline import runner, solvers, sweep
-    from pipeline.testing import demo_study, fake_stage
+    from pipeline import sweep
+    from pipeline.testing import demo_study
 
-    monkeypatch.setattr(solvers, "stage", fake_stage)
-    for t in ("general", "matching", "no_irs", "low_complexity"):
-        monkeypatch.setitem(runner._STAGE_MODULES, t, "pipeline.testing")
     monkeypatch.setattr(sweep, "_WORKER_QUEUE", None)
     workers = []
 

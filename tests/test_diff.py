@@ -4,19 +4,12 @@ import shutil
 
 from pipeline import diff as D
 from pipeline import runner as R
-from pipeline import solvers
 from pipeline.stage import Result
 from pipeline.testing import demo_study, fake_stage
 
 
-def _use(monkeypatch, stage):
-    monkeypatch.setattr(solvers, "stage", stage)
-    for t in ("general", "matching", "no_irs", "low_complexity"):
-        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
-
-
-def _run(monkeypatch, out, stage=fake_stage, study=None):
-    _use(monkeypatch, stage)
+def _run(fake_solver, out, stage=fake_stage, study=None):
+    fake_solver(stage)
     assert R.run_study(study or demo_study(), out, rerun="off") == 0
     return out / "demo"
 
@@ -33,9 +26,9 @@ def _tweaked(**change):
     return stage
 
 
-def test_two_runs_diff_clean(tmp_path, monkeypatch, capsys):
-    a = _run(monkeypatch, tmp_path / "a")
-    b = _run(monkeypatch, tmp_path / "b", _tweaked(solve_time_s=None, wall_time_s=lambda r: 123.0))
+def test_two_runs_diff_clean(tmp_path, fake_solver, capsys):
+    a = _run(fake_solver, tmp_path / "a")
+    b = _run(fake_solver, tmp_path / "b", _tweaked(solve_time_s=None, wall_time_s=lambda r: 123.0))
     assert D.main(a, b, rtol=1e-9, atol=0.0) == 0  # timing fields and provenance ignored
     out = capsys.readouterr().out
     assert "4 of 4 cases agree" in out and "energy_j [J]" in out and "max |q_A - q_B| [m]" in out
@@ -43,9 +36,9 @@ def test_two_runs_diff_clean(tmp_path, monkeypatch, capsys):
     assert D.main(one, b / one.name, 1e-9, 0.0) == 0
 
 
-def test_an_energy_change_is_named(tmp_path, monkeypatch, capsys):
-    a = _run(monkeypatch, tmp_path / "a")
-    b = _run(monkeypatch, tmp_path / "b", _tweaked(energy_j=lambda r: r.energy_j * (1 + 1e-6)))
+def test_an_energy_change_is_named(tmp_path, fake_solver, capsys):
+    a = _run(fake_solver, tmp_path / "a")
+    b = _run(fake_solver, tmp_path / "b", _tweaked(energy_j=lambda r: r.energy_j * (1 + 1e-6)))
     assert D.main(a, b, rtol=1e-9, atol=0.0) == 1
     out = capsys.readouterr().out
     cid = next(a.glob("general_Q2.5_*.mcap")).stem.rsplit("_", 1)[1]
@@ -54,17 +47,17 @@ def test_an_energy_change_is_named(tmp_path, monkeypatch, capsys):
     assert D.main(a, b, rtol=1e-5, atol=0.0) == 0  # within a looser tolerance
 
 
-def test_trajectory_and_status_changes(tmp_path, monkeypatch, capsys):
-    a = _run(monkeypatch, tmp_path / "a")
-    b = _run(monkeypatch, tmp_path / "b", _tweaked(q_m=lambda r: r.q_m + 0.25, status=lambda r: "max_iterations"))
+def test_trajectory_and_status_changes(tmp_path, fake_solver, capsys):
+    a = _run(fake_solver, tmp_path / "a")
+    b = _run(fake_solver, tmp_path / "b", _tweaked(q_m=lambda r: r.q_m + 0.25, status=lambda r: "max_iterations"))
     assert D.main(a, b, rtol=1e-9, atol=1e-12) == 1
     out = capsys.readouterr().out
     assert "result.q_m" in out and "result.status: 'Solved' vs 'max_iterations'" in out
     assert "0.354" in out  # largest deviation: 0.25 * sqrt(2) m
 
 
-def test_case_only_in_one_folder(tmp_path, monkeypatch, capsys):
-    a = _run(monkeypatch, tmp_path / "a")
+def test_case_only_in_one_folder(tmp_path, fake_solver, capsys):
+    a = _run(fake_solver, tmp_path / "a")
     b = tmp_path / "b" / "demo"
     shutil.copytree(a, b)
     victim = next(b.glob("general_Q1_*.mcap"))
@@ -73,8 +66,8 @@ def test_case_only_in_one_folder(tmp_path, monkeypatch, capsys):
     assert f"only in {a}" in capsys.readouterr().out
 
 
-def test_unusable_inputs_exit_2(tmp_path, monkeypatch, capsys):
-    a = _run(monkeypatch, tmp_path / "a")
+def test_unusable_inputs_exit_2(tmp_path, fake_solver, capsys):
+    a = _run(fake_solver, tmp_path / "a")
     capsys.readouterr()  # the run's own output (progress on stderr) is not diff's
     one = next(a.glob("*.mcap"))
     assert D.main(tmp_path / "nope", a, 1e-9, 0.0) == 2
@@ -91,15 +84,15 @@ def test_unusable_inputs_exit_2(tmp_path, monkeypatch, capsys):
     assert "no such archive" in err[0] and "corrupt archive" in err[2] and ".partial" in err[3]
 
 
-def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, monkeypatch, capsys):
+def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, fake_solver, capsys):
     """Differences of the size two machines produce (measured in pipeline/diff.py) agree under
     the default profile and differ under exact; physical still names a real change."""
-    a = _run(monkeypatch, tmp_path / "a")
+    a = _run(fake_solver, tmp_path / "a")
     tiny = _tweaked(energy_j=lambda r: r.energy_j * (1 + 3e-7), q_m=lambda r: r.q_m + 4e-4,
                     T_s=lambda r: r.T_s + 2e-5, iterations=lambda r: r.iterations + 1,
                     status=lambda r: "AlmostSolved",
                     residuals=lambda r: {k: v * 1.5 if v < 0 else v for k, v in r.residuals.items()})
-    b = _run(monkeypatch, tmp_path / "b", tiny)
+    b = _run(fake_solver, tmp_path / "b", tiny)
     capsys.readouterr()
     assert D.main(a, b) == 0
     out = capsys.readouterr().out
@@ -115,7 +108,7 @@ def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, monk
                          ("feasible", dict(feasible=lambda r: False)),
                          ("residuals.data_mbit",
                           dict(residuals=lambda r: dict(r.residuals, data_mbit=0.5)))):
-        _use(monkeypatch, _tweaked(**change))
+        fake_solver(_tweaked(**change))
         R.run_study(demo_study(), tmp_path / f"c_{name}", rerun="off")  # exit 1 for infeasible
         c = tmp_path / f"c_{name}" / "demo"
         capsys.readouterr()
@@ -123,11 +116,11 @@ def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, monk
         assert f"result.{name}" in capsys.readouterr().out, name
 
 
-def test_cli_profile_flags(tmp_path, monkeypatch, capsys):
+def test_cli_profile_flags(tmp_path, fake_solver, capsys):
     from pipeline import cli
 
-    a = _run(monkeypatch, tmp_path / "a")
-    b = _run(monkeypatch, tmp_path / "b", _tweaked(energy_j=lambda r: r.energy_j * (1 + 3e-7)))
+    a = _run(fake_solver, tmp_path / "a")
+    b = _run(fake_solver, tmp_path / "b", _tweaked(energy_j=lambda r: r.energy_j * (1 + 3e-7)))
     capsys.readouterr()
     assert cli.main(["diff", str(a), str(b)]) == 0
     assert cli.main(["diff", str(a), str(b), "--profile", "exact"]) == 1
@@ -138,12 +131,12 @@ def test_cli_profile_flags(tmp_path, monkeypatch, capsys):
     assert len(err) == 1 and "exclude each other" in err[0]
 
 
-def test_a_closed_pipe_ends_quietly(tmp_path, monkeypatch):
+def test_a_closed_pipe_ends_quietly(tmp_path, fake_solver):
     """``diff A B | head``: the reader goes away; no BrokenPipeError traceback."""
     import subprocess
     import sys
 
-    a = _run(monkeypatch, tmp_path / "a")
+    a = _run(fake_solver, tmp_path / "a")
     b = tmp_path / "b" / "demo"
     shutil.copytree(a, b)
     p = subprocess.Popen([sys.executable, "-m", "pipeline", "diff", str(a), str(b)],

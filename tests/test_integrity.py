@@ -11,22 +11,13 @@ import pytest
 from pipeline import archive as A
 from pipeline import cli
 from pipeline import runner as R
-from pipeline import solvers
-from pipeline.config import load_study
 from pipeline.integrity import IntegrityError, check_file_crcs
-from pipeline.testing import demo_study, fake_stage
-
-
-def _use_fake(monkeypatch):
-    monkeypatch.setattr(solvers, "stage", fake_stage)
-    for t in ("general", "matching", "no_irs", "low_complexity"):
-        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
+from pipeline.testing import demo_study
 
 
 @pytest.fixture
-def small(tmp_path, monkeypatch):
+def small(tmp_path, fake_solver):
     """A real study archive of the fake stage (a few KB): (study, out, path of one case)."""
-    _use_fake(monkeypatch)
     study = demo_study()
     out = tmp_path / "out"
     assert R.run_study(study, out, rerun="off") == 0

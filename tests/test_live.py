@@ -11,21 +11,13 @@ import pytest
 from pipeline import archive as A
 from pipeline import live as L
 from pipeline import runner as R
-from pipeline import solvers
 from pipeline.testing import demo_study, fake_stage
 
 RERUN = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
 
 @pytest.fixture
-def fake(monkeypatch):
-    monkeypatch.setattr(solvers, "stage", fake_stage)
-    for t in ("general", "matching", "no_irs", "low_complexity"):
-        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
-
-
-@pytest.fixture
-def live_case(tmp_path, fake):
+def live_case(tmp_path, fake_solver):
     """One matching case run with the default sink (save): archive + live .rrd."""
     assert R.run_study(demo_study(("matching",), (2.0,)), tmp_path, rerun="save") == 0
     mcap = next((tmp_path / "demo").glob("*.mcap"))
@@ -91,7 +83,7 @@ def test_logger_failure_is_one_warning_and_then_inert():
     assert len(rec) == 1 and _Broken.calls == 1
 
 
-def test_a_broken_live_view_never_breaks_the_archive(tmp_path, fake, monkeypatch):
+def test_a_broken_live_view_never_breaks_the_archive(tmp_path, fake_solver, monkeypatch):
     import rerun as rr
 
     def boom(*a, **k):

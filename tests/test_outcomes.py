@@ -11,12 +11,10 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from pipeline import archive as A
 from pipeline import outcomes as O
 from pipeline import runner as R
-from pipeline import solvers
 from pipeline.config import study_from_dict
 from pipeline.stage import Result
 from pipeline.testing import demo_study, fake_stage
@@ -133,15 +131,14 @@ def test_iteration_limit_is_not_converged_and_fails_the_run(tmp_path, capsys, mo
     assert row and "1 not converged" in row[0]
 
 
-def test_infeasible_result_names_the_constraint_in_run_json(tmp_path, monkeypatch):
+def test_infeasible_result_names_the_constraint_in_run_json(tmp_path, fake_solver):
     def short_of_data(*a, **k):
         for r in fake_stage(*a, **k):
             if isinstance(r, Result):
                 r = dataclasses.replace(r, feasible=False,
                                         residuals=dict(r.residuals, data_mbit=3.2))
             yield r
-    monkeypatch.setattr(solvers, "stage", short_of_data)
-    monkeypatch.setitem(R._STAGE_MODULES, "general", "pipeline.testing")
+    fake_solver(short_of_data)
     assert R.run_study(demo_study(("general",), (3.0,)), tmp_path, rerun="off") == 1
     (case,) = json.loads((tmp_path / "demo" / "run.json").read_text())["cases"]
     assert case["outcome"] == "infeasible" and case["violations"] == {"data_mbit": 3.2}
@@ -196,13 +193,10 @@ def test_fake_stage_emits_the_real_statuses():
     assert set(recs[-1].residuals) <= set(O.CONSTRAINTS)
 
 
-def test_a_case_whose_archive_cannot_be_written_fails_alone(tmp_path, monkeypatch, capsys):
+def test_a_case_whose_archive_cannot_be_written_fails_alone(tmp_path, fake_solver, capsys):
     """A directory where a case's .partial must go: that case fails (one line naming it), the
     sweep goes on with the next case, run.json is complete and does not claim all converged,
     and the exit code is 1; the same with --jobs 1 as with worker processes."""
-    monkeypatch.setattr(solvers, "stage", fake_stage)
-    for t in ("general", "matching"):
-        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
     study = demo_study()
     cases = R.expand_study(study)
     blocked = A.partial_path(cases[1].path(tmp_path))

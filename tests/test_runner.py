@@ -12,16 +12,8 @@ import pytest
 
 from pipeline import archive as A
 from pipeline import runner as R
-from pipeline import solvers
 from pipeline.config import ConfigError, study_from_dict
 from pipeline.testing import demo_study, fake_stage
-
-
-@pytest.fixture
-def fake(monkeypatch):
-    monkeypatch.setattr(solvers, "stage", fake_stage)
-    for t in ("general", "matching", "no_irs", "low_complexity"):
-        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
 
 
 def test_cases_are_techniques_times_sweep_with_content_ids():
@@ -46,7 +38,7 @@ def test_cases_are_techniques_times_sweep_with_content_ids():
     assert R.expand_study(solver)[0].case_id != cases[4].case_id
 
 
-def test_run_skip_and_force(tmp_path, fake, capsys):
+def test_run_skip_and_force(tmp_path, fake_solver, capsys):
     st = demo_study()
     assert R.run_study(st, tmp_path, rerun="off") == 0
     files = sorted((tmp_path / "demo").glob("*.mcap"))
@@ -65,7 +57,7 @@ def test_run_skip_and_force(tmp_path, fake, capsys):
     assert log["all_converged"] and log["outcomes"]["converged"] == 4
 
 
-def test_a_failing_case_does_not_stop_the_sweep(tmp_path, fake, monkeypatch, capsys):
+def test_a_failing_case_does_not_stop_the_sweep(tmp_path, fake_solver, monkeypatch, capsys):
     monkeypatch.setenv("PIPELINE_FAKE_FAIL_Q", "1.0")
     st = demo_study(("matching",), (1.0, 2.5))
     assert R.run_study(st, tmp_path, rerun="off") == 1
@@ -82,14 +74,13 @@ def test_a_failing_case_does_not_stop_the_sweep(tmp_path, fake, monkeypatch, cap
     assert not list(folder.glob("*.partial"))
 
 
-def test_infeasible_result_is_archived_but_fails_the_exit_code(tmp_path, monkeypatch):
+def test_infeasible_result_is_archived_but_fails_the_exit_code(tmp_path, fake_solver):
     import dataclasses
 
     def infeasible(*a, **k):
         for r in fake_stage(*a, **k):
             yield dataclasses.replace(r, feasible=False, status="infeasible") if isinstance(r, A.Result) else r
-    monkeypatch.setattr(solvers, "stage", infeasible)
-    monkeypatch.setitem(R._STAGE_MODULES, "general", "pipeline.testing")
+    fake_solver(infeasible)
     st = demo_study(("general",), (3.0,))
     assert R.run_study(st, tmp_path, rerun="off") == 1
     assert len(list((tmp_path / "demo").glob("*.mcap"))) == 1
@@ -136,7 +127,7 @@ def _wait_for(cond, proc, timeout=60.0):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
-def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, sig, fake):
+def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, sig, fake_solver):
     folder = tmp_path / "out" / "demo"
     proc = _start_driver(tmp_path, sleep_s=0.1)
     # kill once case 1 is finished and case 2 has written a few iterations
@@ -165,7 +156,7 @@ def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, s
         ("converged", "archived"), ("converged", "computed"), ("converged", "computed")]
 
 
-def test_list_studies(tmp_path, fake, monkeypatch, capsys):
+def test_list_studies(tmp_path, fake_solver, monkeypatch, capsys):
     studies = tmp_path / "studies"
     studies.mkdir()
     (studies / "demo.toml").write_text('techniques = ["matching", "general"]\n[sweep]\nQ_mbit = [1.0, 2.5]\n')
@@ -202,14 +193,14 @@ from pipeline.progress import Progress, ProgressObserver  # noqa: E402
 
 
 @pytest.fixture
-def counting(fake, monkeypatch):
+def counting(fake_solver):
     """The fake stage, counting the cases it computes (in this process) by (technique, Q)."""
     calls = []
 
     def stage(technique, sc, Q, options):
         calls.append((technique, float(Q[0])))
         return fake_stage(technique, sc, Q, options)
-    monkeypatch.setattr(solvers, "stage", stage)
+    fake_solver(stage)
     return calls
 
 
@@ -247,7 +238,7 @@ def test_link_falls_back_to_an_atomic_copy(tmp_path, monkeypatch):
     assert sorted(p.name for p in dst.parent.iterdir()) == ["x.mcap"]  # no temp file left
 
 
-def test_run_all_plan_is_distinct_cases_longest_first(fake):
+def test_run_all_plan_is_distinct_cases_longest_first(fake_solver):
     a = demo_study(("general", "matching"), (1.0, 50.0), name="a")
     b = demo_study(("matching",), (50.0, 200.0), name="b")
     per_study, work = S.plan([a, b], parallel=True)
@@ -269,7 +260,7 @@ def test_run_all_plan_is_distinct_cases_longest_first(fake):
 
 
 @pytest.mark.parametrize("jobs", [1, 2])
-def test_run_all_computes_each_case_once_and_fills_every_folder(tmp_path, fake, jobs, capsys):
+def test_run_all_computes_each_case_once_and_fills_every_folder(tmp_path, fake_solver, jobs, capsys):
     a = demo_study(("matching", "general"), (1.0, 2.0), name="a")
     b = demo_study(("matching",), (2.0, 3.0), name="b")
     assert S.run_studies([a, b], tmp_path, jobs=jobs, rerun="off") == 0
@@ -293,7 +284,7 @@ def test_run_all_computes_each_case_once_and_fills_every_folder(tmp_path, fake, 
     assert os.path.samefile(shared["archive"], tmp_path / "a" / Path(shared["archive"]).name)
 
 
-def test_a_failing_case_is_reported_for_every_study_that_has_it(tmp_path, fake, monkeypatch, capsys):
+def test_a_failing_case_is_reported_for_every_study_that_has_it(tmp_path, fake_solver, monkeypatch, capsys):
     monkeypatch.setenv("PIPELINE_FAKE_FAIL_Q", "2.0")
     a = demo_study(("matching",), (1.0, 2.0), name="a")
     b = demo_study(("matching",), (2.0,), name="b")
@@ -304,7 +295,7 @@ def test_a_failing_case_is_reported_for_every_study_that_has_it(tmp_path, fake, 
     assert len(list((tmp_path / "a").glob("*.mcap"))) == 1  # the sweep went on
 
 
-def test_progress_observer_feeds_the_bar(tmp_path, fake):
+def test_progress_observer_feeds_the_bar(tmp_path, fake_solver):
     import io
 
     st = demo_study(("matching",), (1.0, 2.0), name="fig7")

@@ -10,10 +10,10 @@ import pytest
 
 from pipeline import archive as A
 from pipeline import runner as R
-from pipeline import safeio, solvers
+from pipeline import safeio
 from pipeline.cli import main
 from pipeline.config import ConfigError, load_study
-from pipeline.testing import demo_study, fake_stage
+from pipeline.testing import demo_study
 
 STUDY = """techniques = ["matching"]
 figure = "fig7"
@@ -23,14 +23,7 @@ Q_mbit = [1.0]
 
 
 @pytest.fixture
-def fake(monkeypatch):
-    monkeypatch.setattr(solvers, "stage", fake_stage)
-    for t in ("general", "matching", "no_irs", "low_complexity"):
-        monkeypatch.setitem(R._STAGE_MODULES, t, "pipeline.testing")
-
-
-@pytest.fixture
-def setup(tmp_path, fake):
+def setup(tmp_path, fake_solver):
     """A one-case study file ``demo.toml`` (drawn as figures/demo_fig7), its case, an empty
     --out and a victim file outside --out that no write may touch."""
     study = tmp_path / "demo.toml"
@@ -145,6 +138,50 @@ def test_cache_sources_outside_out_are_not_linked(setup, tmp_path, capsys):
     assert src.read_bytes() == before and "computed" in capsys.readouterr().out
     with pytest.raises(safeio.UnsafePath):  # never a link or copy source
         R.link_archive(out / "other" / src.name, out / "x" / src.name, out)
+
+
+def test_a_lock_keeps_a_shared_file_and_a_private_one_replaces_it(tmp_path):
+    """A claim lock (not written into) keeps a hard-linked file and refuses a FIFO; a
+    ``private`` one (the archive's .partial, written into) replaces both; a held lock is
+    BlockingIOError."""
+    victim = tmp_path / "victim"
+    victim.write_bytes(b"not yours\n")
+    shared = tmp_path / "shared.lock"
+    os.link(victim, shared)
+    fd = safeio.open_locked(shared)
+    os.close(fd)
+    assert os.path.samefile(victim, shared)
+    fd = safeio.open_locked(shared, private=True)
+    with pytest.raises(BlockingIOError):
+        safeio.open_locked(shared, private=True)
+    os.close(fd)
+    assert not os.path.samefile(victim, shared) and victim.read_bytes() == b"not yours\n"
+    fifo = tmp_path / "fifo.lock"
+    os.mkfifo(fifo)
+    with pytest.raises(safeio.UnsafePath, match="fifo.lock: not a regular file"):
+        safeio.open_locked(fifo)
+    os.close(safeio.open_locked(fifo, private=True))
+    assert fifo.is_file()
+
+
+def test_a_copy_in_place_of_a_link_keeps_data_mode_and_times(tmp_path, monkeypatch):
+    src = tmp_path / "a" / "x.mcap"
+    src.parent.mkdir()
+    src.write_bytes(b"archive bytes" * 1000)
+    os.chmod(src, 0o600)
+    os.utime(src, ns=(1_000_000_000, 2_000_000_123))
+
+    def no_link(*a, **k):
+        raise OSError(errno.EXDEV, "Invalid cross-device link")
+    monkeypatch.setattr(os, "link", no_link)
+    dst = tmp_path / "b" / "x.mcap"
+    dst.parent.mkdir()
+    dst.symlink_to(src)
+    assert safeio.link_or_copy(src, dst, tmp_path) == "copy"
+    st = os.lstat(dst)
+    assert not dst.is_symlink() and dst.read_bytes() == src.read_bytes()
+    assert (st.st_mode & 0o777, st.st_mtime_ns) == (0o600, 2_000_000_123)
+    assert not _leftovers(tmp_path)
 
 
 # ----------------------------------------------------------------------- study names
@@ -307,7 +344,7 @@ def test_symlink_loop_at_figures_is_exit_1(setup, capsys):
 # ------------------------------------------------------------------------ replay --save
 
 @pytest.fixture
-def archive(tmp_path, fake):
+def archive(tmp_path, fake_solver):
     assert R.run_study(demo_study(("matching",), (2.0,)), tmp_path / "a", rerun="off") == 0
     return next((tmp_path / "a" / "demo").glob("*.mcap"))
 

@@ -42,6 +42,7 @@ from scipy.optimize import minimize_scalar
 from ..model.channel import LinkGains, link_gains
 from ..model.power import max_range_speed, segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
+from ..outcomes import CLOSED_FORM
 from ..stage import Iterate, Record, Result
 from .tsp import open_path_order
 from .verify import delivered_mbit, verify
@@ -301,7 +302,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     feasible, residuals, data = verify(sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau,
                                        p.eta, g)
     wall = time.perf_counter() - t0
-    status = "closed_form"
+    status = CLOSED_FORM
     yield Iterate(iteration=0, q_m=p.q, T_s=p.T, tau_s=p.tau, eta_s=p.eta, A=None,
                   objective_j=energy, energy_j=energy, solver_status=status,
                   solve_time_s=wall, build_time_s=0.0)

@@ -15,7 +15,7 @@ import numpy as np
 from ..model.channel import distances, link_gains
 from ..model.power import segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
-from ..outcomes import SOLVED_STATUSES
+from ..outcomes import INITIAL, SOLVED_STATUSES
 from ..stage import Iterate, Record, Result
 from . import problems
 from .initial import Point, initial_point
@@ -99,8 +99,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     matching = technique == "matching"
     tb = time.perf_counter()
     st = tighten(sc, technique, gains, initial_point(sc, technique, Q_eff, options, gains))
-    yield _iterate(0, st, np.nan, "initial", 0.0, time.perf_counter() - tb)
-    status, converged, l = "initial", False, 0
+    yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
+    status, converged, l = INITIAL, False, 0
     conic = problems.ConicSolver()
     for l in range(1, options.max_iterations + 1):
         tb = time.perf_counter()

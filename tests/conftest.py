@@ -1,0 +1,20 @@
+"""Fixtures shared by the tests."""
+import pytest
+
+from pipeline import runner, solvers
+from pipeline.testing import TECHNIQUES, fake_stage
+
+
+@pytest.fixture
+def fake_solver(monkeypatch):
+    """The runner solves every technique with :func:`pipeline.testing.fake_stage` during the
+    test (undone after it).  Returns ``use(stage)``, which puts another stage in its place
+    (a wrapper of the fake stage that changes its records, say) and returns it."""
+    def use(stage=fake_stage):
+        monkeypatch.setattr(solvers, "stage", stage)
+        for t in TECHNIQUES:
+            monkeypatch.setitem(runner._STAGE_MODULES, t, "pipeline.testing")
+        return stage
+
+    use()
+    return use
