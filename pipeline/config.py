@@ -491,5 +491,11 @@ def load_study(name_or_path: str, overrides: list[str] | None = None) -> Study:
         raise ConfigError(f"{src}: cannot read: {e}") from None
     except ValueError as e:  # TOMLDecodeError, or an integer of more than 4300 digits
         raise ConfigError(f"{src}: malformed TOML: {str(e).split(';')[0]}") from None
-    doc = apply_overrides(doc, overrides or [])
-    return study_from_dict(doc, path.stem, src)
+    except RecursionError:
+        raise ConfigError(f"{src}: malformed TOML: arrays or tables nested too deeply") from None
+    try:
+        doc = apply_overrides(doc, overrides or [])
+        return study_from_dict(doc, path.stem, src)
+    except RecursionError:  # a --set value nested thousands deep; no study key is nested so
+        raise ConfigError(f"{src}: a value is nested too deeply (arrays of arrays of ...); "
+                          f"no study key takes more than two levels") from None

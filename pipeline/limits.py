@@ -79,19 +79,36 @@ def nearest_neighbour_length(sc) -> float:
     return total + float(np.linalg.norm(np.asarray(sc.q_F, float) - here))
 
 
+#: what the segment estimates return for a path whose length or count overflows a float
+#: (e.g. q_0 = (-1e308, 0), q_F = (1e308, 0), or Delta_max = 1e-308): "more than any limit"
+_UNBOUNDED = 10 ** 18
+
+
+def _segments(path_m: float, headroom: float, Delta_max: float, offset: float = 0.0) -> int:
+    """ceil((1 + headroom) path / Delta_max - offset) [-], or :data:`_UNBOUNDED` where that
+    is not a finite number below it."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        x = (1.0 + headroom) * np.float64(path_m) / Delta_max - offset
+    if not math.isfinite(x) or x >= _UNBOUNDED:
+        return _UNBOUNDED
+    return int(math.ceil(x))
+
+
 def segments_bound(sc, options, length_m: float | None = None) -> int:
     """Upper bound on the number of segments N of the SCA initial point [-]."""
-    L = nearest_neighbour_length(sc) if length_m is None else length_m
+    with np.errstate(over="ignore", invalid="ignore"):
+        L = nearest_neighbour_length(sc) if length_m is None else length_m
     K = len(sc.q_U)
-    return int(math.ceil((1.0 + options.N_headroom) * L / sc.Delta_max)) + (K + 1) \
-        + options.N_hover * K
+    return min(_segments(L, options.N_headroom, sc.Delta_max) + (K + 1) + options.N_hover * K,
+               _UNBOUNDED)
 
 
 def segments_lower_bound(sc, options) -> int:
     """N is at least this [-]: the straight line q_0 -> q_F, plus the hover segments."""
-    L = float(np.linalg.norm(np.asarray(sc.q_F, float) - np.asarray(sc.q_0, float)))
-    return int(math.ceil((1.0 + options.N_headroom) * L / sc.Delta_max - 1e-9)) \
-        + options.N_hover * len(sc.q_U)
+    with np.errstate(over="ignore", invalid="ignore"):
+        L = float(np.linalg.norm(np.asarray(sc.q_F, float) - np.asarray(sc.q_0, float)))
+    return min(_segments(L, options.N_headroom, sc.Delta_max, 1e-9)
+               + options.N_hover * len(sc.q_U), _UNBOUNDED)
 
 
 def conic_size(N: int, K: int, W: int, technique: str) -> ConicSize:
@@ -138,7 +155,7 @@ def monte_carlo_bytes(sc, draws: int) -> int:
 
 
 def _num(x) -> str:
-    return f"{x:,}"
+    return "an overflowing number of" if x >= _UNBOUNDED else f"{x:,}"
 
 
 def _gib(b: float) -> str:

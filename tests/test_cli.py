@@ -154,3 +154,19 @@ def test_list_out_under_a_regular_file_is_exit_2(tmp_path, capsys):
     assert main(["list", "--out", str(f / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: --out") and "not a directory" in err[0]
+
+
+@pytest.mark.parametrize("fd", [1, 2])
+def test_a_closed_standard_stream_is_no_traceback(tmp_path, fd):
+    """``python -m pipeline ... >&-`` (or ``2>&-``): output goes nowhere, the command still
+    does its work and exits as usual."""
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "pipeline", "run", "tests/reference/study.toml", "--out",
+           str(out), "--rerun", "off", "--set", 'techniques=["low_complexity"]', "--set",
+           "sweep.Q_mbit=[2]"]
+    keep = {1: subprocess.PIPE, 2: subprocess.PIPE}
+    p = subprocess.run(cmd, preexec_fn=lambda: os.close(fd), stdout=keep[1], stderr=keep[2],
+                       text=True, timeout=300)
+    assert p.returncode == 0, (p.stdout, p.stderr)
+    assert "Traceback" not in (p.stdout or "") + (p.stderr or "")
+    assert len(list((out / "study").glob("*.mcap"))) == 1

@@ -2,6 +2,7 @@
 naming the file, the key, what was given and what is allowed."""
 import dataclasses
 import math
+from pathlib import Path
 
 import pytest
 
@@ -316,3 +317,15 @@ def test_sizes_within_the_limits_load():
     assert load_study("fig7", ["solver.N_headroom=1.0"]).solver.N_headroom == 1.0
     assert load_study("fig7", ["scenario.Delta_max=0.05"]).scenario.Delta_max == 0.05
     assert load_study("fig7", ["solver.tsp_heuristic_above=14"]).solver.tsp_heuristic_above == 14
+
+
+def test_values_nested_thousands_deep_are_one_error(tmp_path):
+    """A RecursionError of the TOML parser is bad input, not a traceback: in a --set value and
+    in a study file."""
+    deep = "[" * 3000 + "]" * 3000
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_study(str(Path(__file__).parent / "reference" / "study.toml"), [f"sweep.Q_mbit={deep}"])
+    p = tmp_path / "deep.toml"
+    p.write_text(f"techniques = {'[' * 5000}{']' * 5000}\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_study(str(p))

@@ -70,3 +70,18 @@ def test_every_study_is_far_within_the_limits(path):
         for t in st.techniques:
             assert 10 * L.conic_size(N, st.scenario.K, st.scenario.W, t).cones <= L.CONES_MAX
             assert 10 * L.memory_bytes(N, st.scenario.K, st.scenario.W, t) <= L.MEMORY_MAX
+
+
+@pytest.mark.parametrize("overrides", [
+    ["solver.N_headroom=1e308"], ["scenario.Delta_max=1e-308"],
+    ["scenario.q_0=[-1e308, 0]", "scenario.q_F=[1e308, 0]"], ["scenario.q_0=[1e300, 1e300]"]])
+def test_overflowing_path_estimates_are_one_line(overrides, tmp_path, capsys):
+    """The segment estimate of a path whose length or count overflows a float is "more than
+    any limit", not an OverflowError traceback."""
+    from pipeline.cli import main
+
+    args = [a for o in overrides for a in ("--set", o)]
+    assert main(["run", "tests/reference/study.toml", "--out", str(tmp_path / "o"), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "segments" in err[0] and "exceeds the limit" in err[0]
+    assert not (tmp_path / "o").exists()
