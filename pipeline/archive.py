@@ -261,11 +261,24 @@ class _Verified:
     counts: dict  # topic -> message count
 
 
+#: no archive of this pipeline is larger [bytes]: one at the problem-size limits (20,000
+#: segments, 100 iterations; README, Limits) is about 200 MB (estimated from 5.5 MB for the
+#: largest Fig. 7 case, N = 328, 56 iterations); a larger file is refused unread, so that a
+#: huge (or sparse) file at an archive's name is rejected instead of exhausting memory
+ARCHIVE_MAX_BYTES = 2 * 2**30
+
+
 def _read_bytes(path: Path) -> bytes:
     try:
+        size = path.stat().st_size
+        if size > ARCHIVE_MAX_BYTES:
+            raise _fail(path, f"corrupt archive: {size:,} bytes, more than any archive of this "
+                              f"pipeline ({ARCHIVE_MAX_BYTES:,} bytes at most)")
         return path.read_bytes()
     except OSError as e:
         raise _fail(path, f"cannot read the archive ({e.strerror or type(e).__name__})") from None
+    except MemoryError:
+        raise _fail(path, "cannot read the archive (out of memory)") from None
 
 
 def _verified(path: Path, check_identity: bool = True) -> _Verified:

@@ -138,6 +138,13 @@ def check_target(path: Path, root: Path | None = None) -> Path:
     ensure_dir(path.parent, root)
     if os.path.isdir(path) and not os.path.islink(path):
         raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return path
+    if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):  # a device, FIFO or socket: never
+        raise FileExistsError(errno.EEXIST, "exists and is not a regular file; not replaced",
+                              str(path))
     return path
 
 

@@ -215,3 +215,19 @@ def test_a_file_replaced_while_being_checked_is_not_moved_aside(small, monkeypat
     assert R._checked(path, reject=True) is None
     assert "not moved aside: it was replaced while being checked" in capsys.readouterr().err
     assert path.read_bytes() == good and not Path(str(path) + ".rejected").exists()
+
+
+def test_a_huge_file_at_an_archive_name_is_rejected_unread(small, capsys):
+    """A 40 GB sparse file where an archive should be: run rejects it and recomputes, list
+    counts it, diff exits 2 (before: MemoryError tracebacks)."""
+    study, out, path = small
+    path.unlink()
+    with open(path, "wb") as fh:
+        fh.truncate(40 * 2**30)
+    with pytest.raises(A.ArchiveError, match="more than any archive"):
+        A.read_archive(path)
+    capsys.readouterr()
+    assert cli.main(["diff", str(path), str(path)]) == 2
+    assert R.run_study(study, out, rerun="off") == 0
+    assert "rejected" in capsys.readouterr().err
+    assert path.stat().st_size < 2**20 and A.read_archive(path).result is not None

@@ -4,6 +4,7 @@ import errno
 import json
 import os
 import subprocess
+import stat
 from pathlib import Path
 
 import pytest
@@ -373,3 +374,15 @@ def test_replay_save_through_a_link_and_on_a_full_disk(archive, tmp_path, full_d
     assert main(["replay", str(archive), "--save", str(full_disk / "r.rrd")]) == 1
     assert "No space left on device" in _one_error_line(capsys.readouterr().err)
     assert sorted(os.listdir(full_disk)) == ["filler"]
+
+
+def test_replay_save_onto_a_fifo_or_device_is_refused(tmp_path, capsys):
+    """``replay --save /dev/full`` renamed a temporary over the device node; a name that holds
+    a device, FIFO or socket is never replaced (exit 1, one line)."""
+    ref = sorted((Path(__file__).parent / "reference" / "archives" / "study").glob("general_*.mcap"))[0]
+    fifo = tmp_path / "pipe.rrd"
+    os.mkfifo(fifo)
+    assert main(["replay", str(ref), "--save", str(fifo)]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert str(fifo) in line and "not a regular file" in line
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and os.listdir(tmp_path) == ["pipe.rrd"]
