@@ -304,8 +304,10 @@ def cmd_bench(a) -> int:
     if a.studies:
         if a.jobs is not None and a.jobs < 1:
             raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
-        if a.out is not None and a.out.exists():
+        if a.out is not None and os.path.lexists(a.out):
             raise UsageError(f"--out {a.out}: exists; the benchmark needs an empty cache")
+        if a.out is not None:
+            _check_out(a.out)  # under a file (exit 2), a loop or read-only above it (exit 1)
         bench_studies = _optional("pipeline.bench", "bench_studies", "bench --studies")
         return int(bench_studies(a.out, a.jobs, a.as_json))
     if a.out is not None or a.jobs is not None:

@@ -339,6 +339,14 @@ def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[str]]:
     return [(c, fa[c], fb[c]) for c in sorted(set(fa) & set(fb))], only
 
 
+def only_paths(a: Path, b: Path, pairs) -> list[Path]:
+    """The archives of folders ``a`` and ``b`` that have no partner (empty for two files)."""
+    if not a.is_dir():
+        return []
+    paired = {p for _c, pa, pb in pairs for p in (pa, pb)}
+    return [p for d in (a, b) for p in _folder(d).values() if p not in paired]
+
+
 def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None, out=None,
          profile: str | Profile = "physical") -> int:
     """Compare A and B; print the profile, a table per case and every difference.  ``rtol``
@@ -353,6 +361,8 @@ def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None,
     try:
         pairs, only = _pairs(a, b)
         loaded = [(c, _load(pa), _load(pb)) for c, pa, pb in pairs]
+        for p in only_paths(a, b, pairs):  # a case in one folder only must still be sound
+            _load(p)
     except Unusable as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

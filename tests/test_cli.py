@@ -170,3 +170,15 @@ def test_a_closed_standard_stream_is_no_traceback(tmp_path, fd):
     assert p.returncode == 0, (p.stdout, p.stderr)
     assert "Traceback" not in (p.stdout or "") + (p.stderr or "")
     assert len(list((out / "study").glob("*.mcap"))) == 1
+
+
+def test_bench_studies_out_under_a_file_is_one_line(tmp_path, capsys):
+    """bench --studies checks --out before any phase runs (it printed a table of failed
+    phases before)."""
+    from pipeline.cli import main
+
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["bench", "--studies", "--out", str(f / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --out") and "not a directory" in err[0]

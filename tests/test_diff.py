@@ -146,3 +146,16 @@ def test_a_closed_pipe_ends_quietly(tmp_path, fake_solver):
     rc = p.wait(timeout=120)
     assert "Traceback" not in err and "BrokenPipe" not in err, err
     assert rc == 141
+
+
+def test_a_corrupt_case_in_one_folder_only_is_unusable(tmp_path, fake_solver, capsys):
+    """A case present only in B is still read and verified: garbage there is exit 2, not a
+    'DIFF only in' line."""
+    a = _run(fake_solver, tmp_path / "a")
+    b = tmp_path / "b" / "demo"
+    shutil.copytree(a, b)
+    (b / "matching_Q7_abcdefabcdef.mcap").write_bytes(b"not an archive")
+    capsys.readouterr()
+    assert D.main(a, b) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "matching_Q7_abcdefabcdef.mcap" in err[0]

@@ -142,7 +142,7 @@ def _missing_reason(path: Path, err: ArchiveError | None) -> str:
         return f"incomplete archive {partial_path(path)} (interrupted or failed run)"
     if err is not None and os.path.lexists(path):
         msg = str(err)
-        return msg[len(str(path)) + 2:] if msg.startswith(str(path)) else msg
+        return msg if msg.startswith(str(path)) else f"{path}: {msg}"  # names the file
     return f"no archive {path}"
 
 

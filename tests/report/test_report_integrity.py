@@ -27,4 +27,5 @@ def test_report_exits_2_on_a_swapped_archive_even_with_allow_missing(tree, capsy
         assert build_report(out, allow_missing=allow, studies_dir=studies) == 2
         err = capsys.readouterr().err
         assert cases[0].case_id in err and cases[1].case_id in err and "mismatch" in err
+        assert str(victim) in err  # the file is named
     assert not (out / "report.md").exists()
