@@ -154,6 +154,15 @@ def monte_carlo_bytes(sc, draws: int) -> int:
     return int(_BASE_BYTES + _MC_ARRAYS * 8 * draws * max(len(sc.q_I), 1) * sc.M)
 
 
+#: Fig. 2 positions per rate study [-]: every per-position array is allocated at once (a
+#: billion positions took 10 GB within 31 s); Fig. 2 uses 51
+RATE_POINTS_MAX = 100_000
+#: largest length [m] the model takes: Delta_max, and the UAV positions of a rate study
+#: (Delta_max = 1e308 made Clarabel fail on overflowing data; 1e6 m solves; the paper's
+#: scenario is 100 m x 100 m)
+LENGTH_MAX_M = 1e6
+
+
 def _num(x) -> str:
     return "an overflowing number of" if x >= _UNBOUNDED else f"{x:,}"
 
@@ -181,6 +190,10 @@ def study_size_problem(study, cause) -> str | None:
     if study.kind != "sca":
         return None
     sc, K, W = study.scenario, len(study.scenario.q_U), len(study.scenario.q_I)
+    if sc.Delta_max > LENGTH_MAX_M:
+        return (f"{src}: scenario.Delta_max = {sc.Delta_max:g} m is not allowed; expected at "
+                f"most {LENGTH_MAX_M:g} m (larger values overflow the conic program's data; "
+                f"README, Limits)")
     path_keys = ("scenario.Delta_max", "solver.N_headroom", "solver.N_hover", "scenario.q_U",
                  "scenario.q_0", "scenario.q_F")
     low = segments_lower_bound(sc, opt)
@@ -217,6 +230,13 @@ def study_size_problem(study, cause) -> str | None:
 
 def _monte_carlo_problem(src, study) -> str | None:
     sc, rc = study.scenario, study.rate
+    if rc.points > RATE_POINTS_MAX:
+        return (f"{src}: rate.points = {rc.points:,} is not allowed; expected at most "
+                f"{RATE_POINTS_MAX:,} positions (Fig. 2 uses 51; README, Limits)")
+    span = max(abs(rc.x_min), abs(rc.x_max))
+    if span > LENGTH_MAX_M:
+        return (f"{src}: rate.x_min = {rc.x_min:g}, rate.x_max = {rc.x_max:g} is not allowed; "
+                f"expected UAV positions within {LENGTH_MAX_M:g} m of the origin (README, Limits)")
     W = max(len(sc.q_I), 1)
     mem = monte_carlo_bytes(sc, rc.draws)
     if mem > MEMORY_MAX:

@@ -85,3 +85,22 @@ def test_overflowing_path_estimates_are_one_line(overrides, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "segments" in err[0] and "exceeds the limit" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("text,needle", [
+    ('techniques = ["general"]\n[sweep]\nQ_mbit = [2]\n[scenario]\nDelta_max = 1e308\n',
+     "scenario.Delta_max = 1e+308 m is not allowed"),
+    ('kind = "rate"\n[rate]\npoints = 1000000000\ndraws = 2\n[scenario]\nq_I = []\nM = 1\n',
+     "rate.points = 1,000,000,000 is not allowed"),
+    ('kind = "rate"\n[rate]\nx_min = -1.7e308\nx_max = 1.7e308\npoints = 2\ndraws = 2\n',
+     "rate.x_min = -1.7e+308, rate.x_max = 1.7e+308 is not allowed"),
+])
+def test_lengths_and_positions_beyond_the_limits(tmp_path, text, needle):
+    """Values that passed the size estimate and then failed in Clarabel (Delta_max = 1e308) or
+    exhausted memory (a billion Fig. 2 positions) are refused at load."""
+    from pipeline.config import ConfigError
+
+    p = tmp_path / "s.toml"
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(ConfigError, match=needle.replace("+", r"\+").replace(".", r"\.")):
+        load_study(str(p))
