@@ -427,6 +427,11 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
     except _archive.ArchiveBusy as e:
         return busy(base, str(e))
     viewer = live.observer(case, path) if live is not None else None
+    if getattr(viewer, "rrd", None) is None:  # no .rrd this time: drop an interrupted one's
+        try:                                   # .partial (we hold the case's claim)
+            safeio.clear_name(Path(str(path.with_suffix(".rrd")) + _archive.PARTIAL_SUFFIX))
+        except OSError:
+            pass  # a directory there: left alone, it is not ours to remove
     observers = [writer] + [o for o in (viewer, progress) if o is not None]
     if progress is not None:
         progress.on_start()

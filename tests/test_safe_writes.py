@@ -386,3 +386,17 @@ def test_replay_save_onto_a_fifo_or_device_is_refused(tmp_path, capsys):
     line = _one_error_line(capsys.readouterr().err)
     assert str(fifo) in line and "not a regular file" in line
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and os.listdir(tmp_path) == ["pipe.rrd"]
+
+
+def test_a_stale_rrd_partial_is_removed_by_a_run_without_rerun(tmp_path, fake_solver):
+    """Ctrl-C during ``--rerun save`` leaves NAME.rrd.partial; the next run with --rerun off
+    recomputes the case and removes it (it stayed behind before)."""
+    from pipeline.testing import demo_study
+
+    study = demo_study()
+    case = R.expand_study(study)[0]
+    stale = Path(str(case.path(tmp_path).with_suffix(".rrd")) + ".partial")
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(b"half a recording")
+    assert R.run_study(study, tmp_path, rerun="off") == 0
+    assert not os.path.lexists(stale) and case.path(tmp_path).is_file()
