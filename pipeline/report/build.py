@@ -222,13 +222,14 @@ def draw_study(study_name, out: Path, allow_missing: bool = True,
             rep.sources[fig] = study_name
     data = {}
     for f in figs:
-        if names[f] != f:  # a non-paper study drawn as one figure
+        if f == "fig1" and (given is not None or names[f] != f):  # a map of this scenario
+            study = given if given is not None else rep.store.load(study_name)
+            data[f] = study.scenario.to_dict()
+            rep.sources[f] = study_name
+        elif names[f] != f:  # a non-paper study drawn as one figure
             cases = rep.store.study(study_name, given)
             rep.missing += cases.missing
             data[f] = _matching_or_all(cases.cases) if f in ("fig3", "fig4", "fig5") else cases.cases
-        elif f == "fig1" and given is not None:
-            data[f] = given.scenario.to_dict()
-            rep.sources[f] = study_name
         else:
             data.update(rep.gather([f]))
     if rep.missing:

@@ -286,3 +286,14 @@ def test_hard_linked_archives_are_read_once(tree, monkeypatch):
     store = sources.ArchiveStore(out, studies)
     n = sum(len(store.study(s).cases) for s in ("fig3", "fig6", "fig7"))
     assert n == 24 and len(calls) == 8
+
+
+def test_a_custom_map_study_draws_its_own_map(tmp_path):
+    """A study file of kind "map" other than fig1 is drawn as <study>_fig1 from its own
+    scenario (it drew nothing, silently, before)."""
+    from pipeline.config import load_study
+
+    p = tmp_path / "mymap.toml"
+    p.write_text('kind = "map"\nfigure = "fig1"\n[scenario]\nq_U = [[50.0, 50.0]]\n', encoding="utf-8")
+    paths = draw_study(load_study(str(p)), tmp_path / "out")
+    assert [x.name for x in paths] == ["mymap_fig1.png", "mymap_fig1.pdf"] and _is_png(paths[0])
