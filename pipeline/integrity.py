@@ -15,10 +15,10 @@ built on it: the cache check of ``run``, ``list``, ``report``, ``replay``, ``dif
   are laid out in chunks, so it identifies what an archive says, not how it is framed; it
   catches a file that was rewritten with consistent CRCs but other content.
 
-Cost, measured on a 1.5 MB archive of the paper's scale (general, Q = 300 Mbit, 55 SCA
-iterations, N = 328): the CRC-32 of every byte 0.5 ms; the whole verification (CRCs,
-decompressing every chunk, sha256 of every record) 11-15 ms, against 90 ms to decode the
-archive; about 1 ms for the reference archives (tests/reference).
+Cost, measured on the Fig. 7 archives (36 files, 44 MB): the largest (matching, Q = 300 Mbit,
+5.5 MB) takes 1.3 ms for the CRC-32 of every byte and 35 ms for the whole verification with
+its result decoded (decompressing every chunk, sha256 of every record), against 300 ms to
+decode all of it; a 0.6 MB archive 6 ms; all 36 in 0.37 s; the reference archives about 1 ms.
 """
 from __future__ import annotations
 
