@@ -43,10 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
 
-    r = sub.add_parser("run", help="run a study (a name under studies/ or a path to a .toml), "
-                                   "or 'all', then draw its figures")
-    r.add_argument("study", metavar="STUDY", help="study name (studies/NAME.toml), path, or "
-                                                  "'all' (every study, each case once)")
+    r = sub.add_parser("run", help="run a study (a bundled study's name, see list, or a path "
+                                   "to a .toml), or 'all', then draw its figures")
+    r.add_argument("study", metavar="STUDY", help="study name (pipeline/studies/NAME.toml), "
+                                                  "path, or 'all' (every study, each case once)")
     r.add_argument("--out", type=_path, default=Path("artifacts"),
                    help="artifact root (default: artifacts/)")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -236,7 +236,8 @@ def check_rerun_url(url: str) -> None:
 
 
 def load_all_studies() -> list:
-    """Every study file under studies/, validated (the first bad one raises ConfigError)."""
+    """Every bundled study file (``pipeline/studies/``), validated (the first bad one raises
+    ConfigError)."""
     from .config import STUDIES_DIR, load_study
 
     paths = sorted(STUDIES_DIR.glob("*.toml"))

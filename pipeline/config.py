@@ -12,6 +12,7 @@ import math
 import re
 import tomllib
 from dataclasses import dataclass, field, fields
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -464,11 +465,22 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     return study
 
 
-STUDIES_DIR = Path(__file__).resolve().parent.parent / "studies"
+def _bundled_studies() -> Path:
+    """The folder of the study files shipped as package data, ``pipeline/studies/``.
+
+    Found through :mod:`importlib.resources`, so an editable install and an installed wheel
+    read the same files.  A package imported from a zip file has no such folder: the name
+    then resolves to nothing and a study is given by its path."""
+    res = resources.files(__package__ or "pipeline").joinpath("studies")
+    return res if isinstance(res, Path) else Path(str(res))
+
+
+STUDIES_DIR = _bundled_studies()
 
 
 def find_study(name_or_path: str) -> Path:
-    """Resolve a study name under ``studies/`` or a path to a study file."""
+    """Resolve the name of a bundled study (``pipeline/studies/NAME.toml``) or a path to a
+    study file."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.is_file():
         if not p.is_file():

@@ -495,12 +495,12 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
 
 
 def list_studies(out: Path) -> int:
-    """Print every study (from ``studies/*.toml`` and from ``out``), its case count, how
-    many of its cases are archived (complete, in its folder) or partial, how many more
-    are archived in another study's folder (``elsewhere``: reused by the next run, not
-    recomputed), and the outcomes of its archived cases (:mod:`pipeline.outcomes`, e.g.
-    ``6 converged, 2 not converged``).  Returns 0, or 2 if a study file is
-    invalid (reported, the listing goes on)."""
+    """Print every study (the bundled ``pipeline/studies/*.toml``, then those in ``out``),
+    its case count, how many of its cases are archived (complete, in its folder) or
+    partial, how many more are archived in another study's folder (``elsewhere``: reused
+    by the next run, not recomputed), and the outcomes of its archived cases
+    (:mod:`pipeline.outcomes`, e.g. ``6 converged, 2 not converged``).  Returns 0, or 2 if
+    a study file is invalid (reported, the listing goes on)."""
     from .config import STUDIES_DIR, load_study
 
     out = Path(out)

@@ -136,7 +136,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
 
     Returns 0, or 2 if an archive (or a study file) is missing, incomplete (``.partial``) or
     unreadable and not ``allow_missing``; nothing is written then.  ``studies_dir``: where
-    the study files are (default: the project's ``studies/``).  With ``allow_missing``
+    the study files are (default: the bundled ``pipeline/studies/``).  With ``allow_missing``
     the figures are drawn from what exists and the missing cases are listed on stderr and in
     report.md (exit 0).
     """

@@ -31,7 +31,7 @@ PAPER_FIGURES = ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "fig7")
 
 def source_study(figure: str, studies_dir: Path | None = None) -> str:
     """Name of the study that ``figure`` draws: the first of its sources with a study file
-    in ``studies_dir`` (default: the project's ``studies/``)."""
+    in ``studies_dir`` (default: the bundled ``pipeline/studies/``)."""
     names = FIGURE_SOURCES[figure]
     for n in names:
         if (Path(studies_dir or STUDIES_DIR) / f"{n}.toml").is_file():
@@ -154,7 +154,7 @@ def _is_rejected(path: Path) -> bool:
 
 class ArchiveStore:
     """Reads the archives of studies under ``out``; every file is read at most once.
-    Study files are looked up in ``studies_dir`` (default: the project's ``studies/``)."""
+    Study files are looked up in ``studies_dir`` (default: the bundled ``pipeline/studies/``)."""
 
     def __init__(self, out: Path, studies_dir: Path | None = None):
         self.out = Path(out)
@@ -193,7 +193,7 @@ class ArchiveStore:
         return len(self._archives)
 
     def load(self, name: str) -> Study | None:
-        """The study ``name`` (studies/NAME.toml), or None if there is no such file.
+        """The study ``name`` (``<studies_dir>/NAME.toml``), or None if there is no such file.
         An invalid study file raises :class:`ConfigError` (bad input, exit 2)."""
         path = self.studies_dir / f"{name}.toml"
         if not path.is_file():
