@@ -1,4 +1,4 @@
-"""Command line: ``python -m pipeline {run,list,report,replay,diff,bench} ...``.
+"""Command line: ``python -m pipeline {run,list,report,replay,diff,bench,export} ...``.
 
 Imports are lazy so that ``--help`` and configuration errors are fast.  Every user-input
 error (a :class:`pipeline.config.ConfigError`, a bad argument) prints exactly one line
@@ -100,6 +100,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "must not exist)")
     b.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="--jobs of 'run all' (default: the number of cores)")
+
+    e = sub.add_parser("export", help="write a study's results, iterates and trajectories "
+                                      "as tables (<out>/<study>/export/)")
+    e.add_argument("study", metavar="STUDY", help="study name or path to a .toml (an SCA study)")
+    e.add_argument("--format", dest="fmt", choices=("csv", "parquet"), default="csv",
+                   help="table format (default: csv; parquet needs pyarrow)")
+    e.add_argument("--out", type=_path, default=Path("artifacts"),
+                   help="artifact root the study was run into, and where the tables go "
+                        "(default: artifacts/)")
     return p
 
 
@@ -317,8 +326,27 @@ def cmd_bench(a) -> int:
     return int(bench_main(a.as_json))
 
 
+def cmd_export(a) -> int:
+    """``export STUDY``: every archive of the study verified and present (else exit 2 naming
+    them), then results/iterates/trajectories.<fmt> in <out>/<study>/export/."""
+    from .api import EXPORT_DIR, open_study, parquet_problem
+    from .archive import ArchiveError
+
+    if a.fmt == "parquet" and parquet_problem():
+        raise UsageError(parquet_problem())
+    _check_out(a.out, write=False)
+    try:
+        tables = open_study(a.study, out=a.out, allow_missing=False)
+    except ArchiveError as err:
+        raise UsageError(str(err)) from None
+    _check_out(a.out, [tables.name, f"{tables.name}/{EXPORT_DIR}"])
+    for path in tables.export(a.fmt):
+        print(path)
+    return 0
+
+
 COMMANDS = {"run": cmd_run, "list": cmd_list, "report": cmd_report, "replay": cmd_replay,
-            "diff": cmd_diff, "bench": cmd_bench}
+            "diff": cmd_diff, "bench": cmd_bench, "export": cmd_export}
 
 
 def _one_line(msg: str) -> str:
