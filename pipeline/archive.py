@@ -1,4 +1,4 @@
-"""MCAP archive of one case: writer (an Observer) and reader (DESIGN.md section 3).
+"""MCAP archive of one case: writer (an Observer) and reader (docs/design.md section 3).
 
 One file per case, zstd-compressed, JSON messages described by JSON schemas:
 
@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from .messages import (RATE_FIELDS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, _SCHEMAS,  # noqa: F401
-                       _dec_array, _dec_float, _iterate_from_message, _plain, _result_from_message,
+                       _dec_array, _dec_float, _iterate_from_message, plain, _result_from_message,
                        dumps, iterate_message, result_message)
 from .integrity import COVERS, INTEGRITY_RECORD, ContentDigest, IntegrityError, check_file_crcs
 from .provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
@@ -109,7 +109,7 @@ class ArchiveWriter:
             meta_case = dict(case, kind=kind, schema_version=SCHEMA_VERSION)
             for name, rec in (("case", meta_case), ("scenario", scenario),
                               ("provenance", provenance_)):
-                record = {str(k): dumps(_plain(v)) for k, v in rec.items()}
+                record = {str(k): dumps(plain(v)) for k, v in rec.items()}
                 self._w.add_metadata(name, record)
                 self._digest.metadata(name, record)
             self._channels = {}
@@ -162,7 +162,7 @@ class ArchiveWriter:
         missing = [k for k in RATE_FIELDS if k not in curve]
         if missing:
             raise ValueError(f"rate curve lacks {', '.join(missing)}")
-        self._add(TOPIC_RATE, 0, _plain(dict(curve)))
+        self._add(TOPIC_RATE, 0, plain(dict(curve)))
 
     def finish(self) -> Path:
         """Write the content digest and the summary, fsync, rename ``NAME.partial`` -> ``NAME``;

@@ -79,8 +79,8 @@ def _median_wall_s(fn, repeat: int) -> tuple[float, float]:
 
 
 def _print_fast_parts(sc: Scenario, options: SolverOptions, repeat: int = 10) -> None:
-    """Wall time of Algorithm 2 (issue 4 target: < 1 s for K = 3) and of the Monte Carlo
-    simulator per UAV position (issue 2 target: well under 1 s at M = 500, 2000 draws)."""
+    """Wall time of Algorithm 2 (target: < 1 s for K = 3) and of the Monte Carlo
+    simulator per UAV position (target: well under 1 s at M = 500, 2000 draws)."""
     from .model.channel import los_probability
     from .model.montecarlo import monte_carlo_rate
     from .solvers import stage
@@ -102,7 +102,7 @@ def _print_fast_parts(sc: Scenario, options: SolverOptions, repeat: int = 10) ->
 
 # ------------------------------------------------------------------ bench --studies
 
-#: issue 6 section 4 targets on the 2-core machine [s]
+#: targets of run all + report on the 2-core machine [s]
 TARGET_EMPTY_S = 600.0
 TARGET_FULL_S = 30.0
 
@@ -128,7 +128,7 @@ def _timed(cmd: list[str]) -> tuple[float, int, str]:
 def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> int:
     """Time ``python -m pipeline run all`` then ``python -m pipeline report`` in a fresh
     artifact root ``out`` (default: a new temporary directory, removed afterwards): first from
-    an empty cache, then again from the full cache.  Prints wall times [s] against the issue 6
+    an empty cache, then again from the full cache.  Prints wall times [s] against the
     targets (empty <= 600 s, full <= 30 s), the load average before/after (other processes
     on the machine slow every figure down), and the slowest cases (wall and CPU time [s] from
     the ``run.json`` of each study).  Measured figures only: the exit code is 0 unless a

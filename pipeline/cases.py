@@ -11,18 +11,23 @@ stored in its ``case`` metadata, and the id recomputed here from its own ``case`
 ``scenario`` and ``provenance`` metadata must all be equal.  A copied or renamed file, or one
 whose metadata was edited, is therefore never served as another case.
 
-This module sits just above ``config`` (it imports only ``messages`` and numpy) so that the
-archive reader, the runner and the report share one definition.
+It also holds what a study expands into: :class:`Case` (one technique at one data
+constraint, with its id and archive file name) and :func:`expand_study`.  This module sits just
+above ``config`` (it imports config, ``messages`` and ``provenance``) so that the archive
+reader, the runner, the sweep and the report share one definition.
 """
 from __future__ import annotations
 
 import hashlib
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .messages import _plain, dumps
+from .config import Scenario, SolverOptions, Study
+from .messages import plain, dumps
+from .provenance import package_version
 
 #: ``<anything>_<12 hex digits>.mcap``: the case id carried by an archive's file name
 _NAME_ID = re.compile(r"_([0-9a-f]{12})\.mcap$")
@@ -46,7 +51,7 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict, package_versi
 
 def case_id(identity_: dict) -> str:
     """12 hex digits of sha256 over the canonical JSON of ``identity_``."""
-    return hashlib.sha256(dumps(_plain(identity_)).encode()).hexdigest()[:12]
+    return hashlib.sha256(dumps(plain(identity_)).encode()).hexdigest()[:12]
 
 
 def id_from_filename(path: Path) -> str | None:
@@ -84,3 +89,65 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
         return (f"case id mismatch: the archive says {stored}, but its own case, scenario and "
                 f"solver metadata give {recomputed} (edited metadata)")
     return None
+
+
+@dataclass(frozen=True)
+class Case:
+    """One technique at one data constraint.  ``Q_mbit`` is per UE [Mbit], the same for all K."""
+
+    study: str
+    technique: str
+    Q_mbit: float
+    scenario: Scenario
+    solver: SolverOptions
+    case_id: str
+    filename: str
+    kind: str = "sca"
+    study_obj: Study | None = field(default=None, compare=False, repr=False)  # rate cases only
+
+    @property
+    def Q_vector(self) -> np.ndarray:
+        """[K] data constraint per UE [Mbit]."""
+        return np.full(len(self.scenario.q_U), float(self.Q_mbit))
+
+    def meta(self) -> dict:
+        """The ``case`` metadata record of the archive."""
+        return {"study": self.study, "case_id": self.case_id, "technique": self.technique,
+                "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
+                "solver": self.solver.to_dict(),
+                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {})}
+
+    def path(self, out: Path) -> Path:
+        return Path(out) / self.study / self.filename
+
+
+def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions,
+                  rate: dict | None = None) -> dict:
+    """Everything that determines a case's result (hashed into its id; :mod:`pipeline.cases`)."""
+    return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(),
+                    package_version(), rate=rate)
+
+
+def _qtag(q: float) -> str:
+    return f"{q:g}"
+
+
+def expand_study(study: Study) -> list[Case]:
+    """The cases of a study, in run order (technique-major, then Q as given).  A map study
+    (Fig. 1) has none."""
+    if study.kind == "map":
+        return []
+    if study.kind == "rate":
+        ident = case_identity("rate_curve", study.scenario, [], study.solver,
+                              rate=study.rate.to_dict())
+        cid = case_id(ident)
+        return [Case(study.name, "rate_curve", 0.0, study.scenario, study.solver, cid,
+                     f"rate_curve_{cid}.mcap", kind="rate", study_obj=study)]
+    K = len(study.scenario.q_U)
+    cases = []
+    for t in study.techniques:
+        for q in study.Q_mbit:
+            cid = case_id(case_identity(t, study.scenario, np.full(K, float(q)), study.solver))
+            cases.append(Case(study.name, t, float(q), study.scenario, study.solver, cid,
+                              f"{t}_Q{_qtag(float(q))}_{cid}.mcap"))
+    return cases

@@ -214,7 +214,9 @@ def cmd_run(a) -> int:
                                rerun_url=a.rerun_url))
     if rc not in (0, 1):  # bad input or interrupted: no figures
         return rc
-    return max(rc, sweep.draw_figures(studies, a.out, redraw=a.force,
+    from .report.run_figures import draw_figures
+
+    return max(rc, draw_figures(studies, a.out, redraw=a.force,
                                       overridden=bool(a.overrides)))
 
 

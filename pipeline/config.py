@@ -1,4 +1,4 @@
-"""Typed, validated configuration: Scenario, SolverOptions, Study (DESIGN.md sections 1-2).
+"""Typed, validated configuration: Scenario, SolverOptions, Study (docs/design.md sections 1-2).
 
 A study TOML only overrides defaults.  Every problem with the input raises
 :class:`ConfigError` with one line naming the file, the key, what was given and what is
@@ -23,7 +23,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Scenario:
-    """Every value the model uses.  Paper Sec. V unless marked [ours] (README, DESIGN.md 2)."""
+    """Every value the model uses.  Paper Sec. V unless marked [ours] (README, docs/design.md section 2)."""
 
     # geometry
     H_A: float = 100.0  # UAV altitude [m]
@@ -111,7 +111,7 @@ class RateCurve:
 
 @dataclass(frozen=True)
 class Study:
-    """A study file: title, figure, techniques x sweep, and overrides (DESIGN.md 1)."""
+    """A study file: title, figure, techniques x sweep, and overrides (docs/design.md section 1)."""
 
     name: str
     title: str = ""

@@ -1,6 +1,6 @@
 """Rerun live view of a case (an Observer), its sinks, and replay from an archive.
 
-``.rrd`` files are views, not archives (DESIGN.md 4): the MCAP is the record, and
+``.rrd`` files are views, not archives (docs/design.md section 4): the MCAP is the record, and
 :func:`replay` rebuilds the same recording from it.  Logging never breaks a run: the first
 exception inside the logger is one warning, after which the logger of that case is inert.
 
@@ -56,7 +56,7 @@ def _ue_color(k: int):
     return _UE_COLORS[k % len(_UE_COLORS)]
 
 
-def blueprint(K: int):
+def blueprint():
     """Default layout: trajectory | energy, objective, solver log | speed, tau, eta."""
     import rerun.blueprint as rrb
 
@@ -275,7 +275,7 @@ class LiveSession:
             return None
         try:
             rec = _new_stream(recording_id(case.case_id))
-            bp = blueprint(len(case.scenario.q_U))
+            bp = blueprint()
             rrd = None
             if self.mode == "save":
                 rrd = Path(archive_path).with_suffix(".rrd")
@@ -339,7 +339,7 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
               f"replay", file=sys.stderr)
         return 2
     rec = _new_stream(recording_id(arch.case_id, replay=True))
-    bp = blueprint(len(arch.scenario["q_U"]))
+    bp = blueprint()
     if spawn:
         rec.spawn(default_blueprint=bp)
         logger = _replay_into(rec, arch, archive)

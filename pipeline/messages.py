@@ -1,4 +1,4 @@
-"""JSON codecs and JSON schemas of the archive messages (DESIGN.md section 3).
+"""JSON codecs and JSON schemas of the archive messages (docs/design.md section 3).
 
 Floats: JSON numbers use Python's shortest round-trip ``repr``, so every finite float64 reads
 back bit-identical (including ``-0.0``).  JSON has no NaN/inf: they are written as the strings
@@ -71,12 +71,12 @@ def dumps(obj) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
-def _plain(x):
+def plain(x):
     """Scenario/option values -> JSON-safe (tuples -> lists, numpy -> Python, nonfinite -> str)."""
     if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
+        return {str(k): plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
+        return [plain(v) for v in x]
     if isinstance(x, np.ndarray):
         return _enc_array(x)
     if isinstance(x, (bool, np.bool_)):
@@ -101,7 +101,7 @@ def _arr(desc: str, nullable: bool = False) -> dict:
 ITERATE_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.sca_iterate",
-    "description": "One SCA iteration; iteration 0 is the initial point (DESIGN.md 3)",
+    "description": "One SCA iteration; iteration 0 is the initial point (docs/design.md section 3)",
     "type": "object",
     "properties": {
         "iteration": {"type": "integer", "minimum": 0},
@@ -123,7 +123,7 @@ ITERATE_SCHEMA = {
 RESULT_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.run_result",
-    "description": "Final outcome of a case, judged on the original problem (DESIGN.md 3)",
+    "description": "Final outcome of a case, judged on the original problem (docs/design.md section 3)",
     "type": "object",
     "properties": {
         "technique": {"type": "string"},
@@ -149,7 +149,7 @@ RESULT_SCHEMA = {
 RATE_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.rate_curve",
-    "description": "Fig. 2: SISU expected rate along y = 0 (DESIGN.md 2-3)",
+    "description": "Fig. 2: SISU expected rate along y = 0 (docs/design.md sections 2-3)",
     "type": "object",
     "properties": {
         "uav_x_m": _arr("UAV x position [m]"),

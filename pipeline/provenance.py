@@ -1,4 +1,4 @@
-"""Provenance of a run (DESIGN.md section 3): versions, git commit, code fingerprint."""
+"""Provenance of a run (docs/design.md section 3): versions, git commit, code fingerprint."""
 from __future__ import annotations
 
 import hashlib
@@ -63,7 +63,7 @@ def code_fingerprint() -> str:
 
 
 def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:
-    """Provenance record of a run (DESIGN.md 3).  The git commit is looked up once per process."""
+    """Provenance record of a run (docs/design.md section 3).  The git commit is looked up once per process."""
     if not _GIT_CACHE:
         _GIT_CACHE.append(_git_commit())
     return {

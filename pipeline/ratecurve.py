@@ -1,7 +1,7 @@
 """Fig. 2 study (kind = "rate"): closed-form rate R-hat vs Monte Carlo along a line (SISU).
 
 :func:`rate_curve` is pure (study in, dict out).  The dict has the fields of the
-``/rate/curve`` channel of DESIGN.md section 3; the runner stores it as the study's one MCAP
+``/rate/curve`` channel of docs/design.md section 3; the runner stores it as the study's one MCAP
 archive ``<out>/<study>/rate_curve_<case id>.mcap``.
 """
 from __future__ import annotations
@@ -18,10 +18,10 @@ def rate_curve(study) -> dict:
 
     Closed form: eq. (single IRS rate) in its MIMU form (all IRSs of the scenario serve UE 1,
     ``rate_general``), at the paper's fixed-angle LoS probabilities, with both E[C^2] options
-    (DESIGN.md section 2).  Monte Carlo (``model.montecarlo``): the same fixed-angle
+    (docs/design.md section 2).  Monte Carlo (``model.montecarlo``): the same fixed-angle
     probabilities (what the closed form assumes), and, as an extra, the per-position
     geometric probabilities of eq. (los prob).  Returns lists of floats, keyed as
-    ``/rate/curve`` (DESIGN.md section 3) plus ``monte_carlo_geometric_los_*``, ``p_U``,
+    ``/rate/curve`` (docs/design.md section 3) plus ``monte_carlo_geometric_los_*``, ``p_U``,
     ``p_I`` and timing.
     """
     from .model.channel import distances, link_gains, los_probability
@@ -85,20 +85,3 @@ def check_rate_study(study):
         raise ConfigError(f"{study.source}: scenario.a_U/b_U/a_I/b_I give geometric LoS "
                           f"probabilities outside (0, 1] along the curve; expected (0, 1]")
     return pg_U, pg_I
-
-
-def curve_summary(curve: dict) -> dict:
-    """Largest relative gaps [-]: closed form vs Monte Carlo, and between the E[C^2] options."""
-    cf = np.asarray(curve["closed_form_mbps"])
-    cfe = np.asarray(curve["closed_form_exact_moment_mbps"])
-    mc = np.asarray(curve["monte_carlo_mbps"])
-    se = np.asarray(curve["monte_carlo_stderr_mbps"])
-    gap = (cf - mc) / mc
-    i = int(np.argmax(np.abs(gap)))
-    return {
-        "max_rel_gap_closed_vs_mc": float(np.abs(gap[i])),
-        "at_x_m": float(curve["uav_x_m"][i]),
-        "max_gap_in_stderr": float(np.max(np.abs(cf - mc) / se)),
-        "max_rel_gap_exact_vs_paper_moment": float(np.max(np.abs(cfe - cf) / cf)),
-        "max_abs_gap_exact_vs_paper_moment_mbps": float(np.max(np.abs(cfe - cf))),
-    }

@@ -1,4 +1,4 @@
-"""Case expansion, content-addressed archive names, and one case's run (DESIGN.md 1).
+"""Case expansion, content-addressed archive names, and one case's run (docs/design.md section 1).
 
 A study expands into :class:`Case` records (plain, picklable data: techniques x Q sweep for
 ``kind = "sca"``, one case for ``kind = "rate"``, none for ``kind = "map"``).
@@ -32,14 +32,13 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from . import archive as _archive
 from . import outcomes as _outcomes
-from . import cases as _cases
+from .cases import Case, _qtag, case_id, case_identity, expand_study  # noqa: F401 (API)
 from . import provenance as _provenance
 from . import safeio
-from .config import ConfigError, Scenario, SolverOptions, Study
+from .config import ConfigError, Study
 from .stage import Result
 
 #: the module that implements each technique's stage (see pipeline/solvers/__init__.py)
@@ -49,71 +48,6 @@ _STAGE_MODULES = {"general": "pipeline.solvers.sca", "matching": "pipeline.solve
 
 #: folder under ``out`` of the per-case claim locks (hidden: not a study)
 CLAIMS_DIR = ".claims"
-
-
-@dataclass(frozen=True)
-class Case:
-    """One technique at one data constraint.  ``Q_mbit`` is per UE [Mbit], the same for all K."""
-
-    study: str
-    technique: str
-    Q_mbit: float
-    scenario: Scenario
-    solver: SolverOptions
-    case_id: str
-    filename: str
-    kind: str = "sca"
-    study_obj: Study | None = field(default=None, compare=False, repr=False)  # rate cases only
-
-    @property
-    def Q_vector(self) -> np.ndarray:
-        """[K] data constraint per UE [Mbit]."""
-        return np.full(len(self.scenario.q_U), float(self.Q_mbit))
-
-    def meta(self) -> dict:
-        """The ``case`` metadata record of the archive."""
-        return {"study": self.study, "case_id": self.case_id, "technique": self.technique,
-                "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
-                "solver": self.solver.to_dict(),
-                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {})}
-
-    def path(self, out: Path) -> Path:
-        return Path(out) / self.study / self.filename
-
-
-def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions,
-                  rate: dict | None = None) -> dict:
-    """Everything that determines a case's result (hashed into its id; :mod:`pipeline.cases`)."""
-    return _cases.identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(),
-                           _provenance.package_version(), rate=rate)
-
-
-case_id = _cases.case_id
-
-
-def _qtag(q: float) -> str:
-    return f"{q:g}"
-
-
-def expand_study(study: Study) -> list[Case]:
-    """The cases of a study, in run order (technique-major, then Q as given).  A map study
-    (Fig. 1) has none."""
-    if study.kind == "map":
-        return []
-    if study.kind == "rate":
-        ident = case_identity("rate_curve", study.scenario, [], study.solver,
-                              rate=study.rate.to_dict())
-        cid = case_id(ident)
-        return [Case(study.name, "rate_curve", 0.0, study.scenario, study.solver, cid,
-                     f"rate_curve_{cid}.mcap", kind="rate", study_obj=study)]
-    K = len(study.scenario.q_U)
-    cases = []
-    for t in study.techniques:
-        for q in study.Q_mbit:
-            cid = case_id(case_identity(t, study.scenario, np.full(K, float(q)), study.solver))
-            cases.append(Case(study.name, t, float(q), study.scenario, study.solver, cid,
-                              f"{t}_Q{_qtag(float(q))}_{cid}.mcap"))
-    return cases
 
 
 def check_techniques_built(study: Study) -> None:
@@ -477,22 +411,6 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
 
 
 # ---------------------------------------------------------------------------- a study
-
-def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = None,
-              rerun: str = "save", rerun_url: str | None = None, progress_stream=None) -> int:
-    """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
-    0 every case converged to a feasible result, 1 some case did not (or failed), 2 bad
-    input, 130 interrupted (Ctrl-C).
-
-    ``rerun``: live-view sink, one of ``save`` (an .rrd beside each archive), ``spawn``,
-    ``connect`` (to ``rerun_url``), ``serve`` (web viewer on 127.0.0.1), ``off``.
-    ``jobs``: worker processes (None or 1: one case after another in this process).  With
-    ``serve``, the server is started here and the workers connect to it.
-    """
-    from .sweep import run_studies
-
-    return run_studies([study], out, force, jobs, rerun, rerun_url, progress_stream)
-
 
 def list_studies(out: Path) -> int:
     """Print every study (the bundled ``pipeline/studies/*.toml``, then those in ``out``),

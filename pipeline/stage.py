@@ -1,4 +1,4 @@
-"""The contract between solver stages and their observers (DESIGN.md section 3).
+"""The contract between solver stages and their observers (docs/design.md section 3).
 
 A stage is a generator: it yields one :class:`Iterate` per SCA iteration (iteration 0 is the
 initial point) and finally one :class:`Result`.  Observers (MCAP archive, Rerun live view)

@@ -18,7 +18,7 @@ from pathlib import Path
 from . import archive as _archive
 from . import outcomes as _outcomes
 from . import safeio
-from .messages import _plain
+from .messages import plain
 from .config import ConfigError, Study
 from .runner import (Case, Outcome, _qtag, _safe_source, check_study, expand_study, is_current,
                      judged, link_archive, run_case)
@@ -36,7 +36,7 @@ def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted
            "all_converged": complete and all(o.ok for o in outcomes),
            "outcomes": _outcomes.counts(o.outcome for o in outcomes),
            "cases": [dict(o.__dict__, outcome_text=o.outcome_text) for o in outcomes]}
-    safeio.atomic_write_text(out / study.name / "run.json", json.dumps(_plain(doc), indent=1),
+    safeio.atomic_write_text(out / study.name / "run.json", json.dumps(plain(doc), indent=1),
                              root=out)
 
 
@@ -129,6 +129,20 @@ def default_jobs() -> int:
         return max(len(os.sched_getaffinity(0)), 1)
     except AttributeError:  # pragma: no cover - not Linux
         return max(os.cpu_count() or 1, 1)
+
+
+def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = None,
+              rerun: str = "save", rerun_url: str | None = None, progress_stream=None) -> int:
+    """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
+    0 every case converged to a feasible result, 1 some case did not (or failed), 2 bad
+    input, 130 interrupted (Ctrl-C).
+
+    ``rerun``: live-view sink, one of ``save`` (an .rrd beside each archive), ``spawn``,
+    ``connect`` (to ``rerun_url``), ``serve`` (web viewer on 127.0.0.1), ``off``.
+    ``jobs``: worker processes (None or 1: one case after another in this process).  With
+    ``serve``, the server is started here and the workers connect to it.
+    """
+    return run_studies([study], out, force, jobs, rerun, rerun_url, progress_stream)
 
 
 def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int | None = None,
@@ -318,122 +332,3 @@ def _run_parallel(work: list[_Work], out: Path, force: bool, jobs: int, live, ba
 
 #: how often the parent drains worker progress events while waiting [s]
 REFRESH_S = 0.1
-
-
-# ---------------------------------------------------------------------------- figures
-
-FIGURES_STAMP = "figures.json"
-
-
-def _archive_state(out: Path, study: Study) -> list:
-    """What a study's figures depend on: (file name, inode, size, mtime_ns) of each of its
-    archives (None where missing) and the study file's mtime_ns."""
-    rows = []
-    for c in expand_study(study):
-        p = c.path(out)
-        try:
-            st = p.stat()
-            rows.append([p.name, st.st_ino, st.st_size, st.st_mtime_ns])
-        except OSError:
-            rows.append([p.name, None])
-    try:
-        rows.append(["study file", Path(study.source).stat().st_mtime_ns])
-    except OSError:
-        pass
-    return rows
-
-
-def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
-                 overridden: bool = False) -> int:
-    """Draw each study's figure(s) with ``pipeline.report.draw_study(name, out)``; a rate
-    study (Fig. 2) is drawn from its own archive with ``report.fig2.draw_fig2``.
-
-    A study whose archives (and study file) are unchanged since its figures were last drawn,
-    and whose figure files all exist, is not redrawn unless ``redraw`` (stamp:
-    ``<out>/<study>/figures.json``).  If the report stage is not available, says so on
-    stderr and returns 0 (the archives are complete).  ``draw_study`` gets the Study object,
-    so a study changed by ``--set`` is drawn from its own cases; ``overridden`` then says so
-    on stdout (the figure file has the study's usual name).  Returns 1 if drawing a figure
-    raised, else 0.
-    """
-    import importlib
-
-    out = Path(out)
-    try:
-        draw_study = getattr(importlib.import_module("pipeline.report"), "draw_study", None)
-    except ModuleNotFoundError:
-        draw_study = None
-    rc = 0
-    for st in studies:
-        stamp_path = out / st.name / FIGURES_STAMP
-        state = _archive_state(out, st)
-        if not redraw and stamp_path.is_file():
-            try:
-                old = json.loads(stamp_path.read_text(encoding="utf-8"))
-            except (OSError, json.JSONDecodeError):
-                old = {}
-            if old.get("state") == state and old.get("figures") and all(
-                    Path(f).is_file() for f in old["figures"]):
-                print(f"{st.name}: figures up to date ({', '.join(old['figures'])})")
-                continue
-        try:
-            if st.kind == "rate":
-                paths = _draw_fig2(st, out)
-            elif draw_study is not None:
-                paths = draw_study(st, out)  # the Study itself: its cases, also after --set
-            else:
-                print(f"note: {st.name}: figure not drawn: pipeline.report.draw_study does not "
-                      f"exist yet; the archives are complete under {out / st.name}",
-                      file=sys.stderr)
-                continue
-        except Exception as e:  # a figure that cannot be drawn fails the command, not the data
-            print(f"error: {st.name}: drawing its figure failed: {type(e).__name__}: "
-                  f"{' '.join(str(e).split())}", file=sys.stderr)
-            rc = 1
-            continue
-        paths = [str(p) for p in (paths or [])]
-        if paths:
-            note = " (with the --set changes)" if overridden else ""
-            print(f"{st.name}: drew {', '.join(paths)}{note}")
-            safeio.atomic_write_text(stamp_path, json.dumps({"state": state, "figures": paths},
-                                                            indent=1), root=out)
-        if st.kind == "rate":
-            _print_rate_summary(st, out)
-    return rc
-
-
-def _rate_archive(st: Study, out: Path):
-    (case,) = expand_study(st)
-    return _archive.read_archive(case.path(out))
-
-
-def _draw_fig2(st: Study, out: Path) -> list:
-    """Fig. 2 from this study's own archive (also right under --set, unlike a lookup by name)."""
-    from .report.fig2 import draw_fig2
-
-    arch = _rate_archive(st, out)
-    curve = {c: arch.rate_curve[c].to_numpy() for c in arch.rate_curve.columns}
-    curve.update(arch.rate_info)
-    name = "fig2" if st.name == "fig2" else st.name
-    return draw_fig2(curve, arch.scenario, out, **({} if name == "fig2" else {"name": name}))
-
-
-def _print_rate_summary(st: Study, out: Path) -> None:
-    """Fig. 2 in numbers: closed form vs Monte Carlo, and the two E[C^2] options."""
-    from .ratecurve import curve_summary
-
-    try:
-        arch = _rate_archive(st, out)
-    except _archive.ArchiveError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return
-    curve, info = arch.rate_curve, arch.rate_info
-    s = curve_summary(curve)
-    n = len(curve["uav_x_m"])
-    mc_s = info.get("monte_carlo_time_s")
-    per = f" in {mc_s / n:.3f} s/position" if isinstance(mc_s, float) else ""
-    print(f"{st.name}: {n} positions, Monte Carlo {info.get('draws')} draws/position{per}")
-    print(f"  closed form vs Monte Carlo: largest gap {100 * s['max_rel_gap_closed_vs_mc']:.3f} % "
-          f"at x = {s['at_x_m']:g} m ({s['max_gap_in_stderr']:.1f} standard errors at most)")
-    print(f"  E[C^2] exact vs paper: largest gap {100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
-          f"({s['max_abs_gap_exact_vs_paper_moment_mbps'] * 1e6:.0f} bit/s)")

@@ -1,4 +1,4 @@
-"""MCAP archive contract (DESIGN.md 3): round trip, durability, and one clear error type."""
+"""MCAP archive contract (docs/design.md section 3): round trip, durability, and one clear error type."""
 import json
 import math
 import shutil

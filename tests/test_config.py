@@ -1,4 +1,4 @@
-"""pipeline.config: every bad-input case of issue 2 section 2 is one clear ConfigError line
+"""pipeline.config: every bad-input case is one clear ConfigError line
 naming the file, the key, what was given and what is allowed."""
 import dataclasses
 import math

@@ -4,13 +4,14 @@ import shutil
 
 from pipeline import diff as D
 from pipeline import runner as R
+from pipeline import sweep as S
 from pipeline.stage import Result
 from pipeline.testing import demo_study, fake_stage
 
 
 def _run(fake_solver, out, stage=fake_stage, study=None):
     fake_solver(stage)
-    assert R.run_study(study or demo_study(), out, rerun="off") == 0
+    assert S.run_study(study or demo_study(), out, rerun="off") == 0
     return out / "demo"
 
 
@@ -109,7 +110,7 @@ def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, fake
                          ("residuals.data_mbit",
                           dict(residuals=lambda r: dict(r.residuals, data_mbit=0.5)))):
         fake_solver(_tweaked(**change))
-        R.run_study(demo_study(), tmp_path / f"c_{name}", rerun="off")  # exit 1 for infeasible
+        S.run_study(demo_study(), tmp_path / f"c_{name}", rerun="off")  # exit 1 for infeasible
         c = tmp_path / f"c_{name}" / "demo"
         capsys.readouterr()
         assert D.main(a, c) == 1, name

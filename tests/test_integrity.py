@@ -11,6 +11,7 @@ import pytest
 from pipeline import archive as A
 from pipeline import cli
 from pipeline import runner as R
+from pipeline import sweep as S
 from pipeline.integrity import IntegrityError, check_file_crcs
 from pipeline.testing import demo_study
 
@@ -20,7 +21,7 @@ def small(tmp_path, fake_solver):
     """A real study archive of the fake stage (a few KB): (study, out, path of one case)."""
     study = demo_study()
     out = tmp_path / "out"
-    assert R.run_study(study, out, rerun="off") == 0
+    assert S.run_study(study, out, rerun="off") == 0
     case = R.expand_study(study)[0]
     return study, out, case.path(out)
 
@@ -133,7 +134,7 @@ def test_a_copied_archive_is_not_served_as_another_case(small, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and named in err[0] and held in err[0]
     # run says so in one line, moves it aside and recomputes
-    assert R.run_study(study, out, rerun="off") == 0
+    assert S.run_study(study, out, rerun="off") == 0
     err = capsys.readouterr().err
     rejected_lines = [l for l in err.splitlines() if l.startswith("rejected ")]
     assert len(rejected_lines) == 1 and named in rejected_lines[0] and ".rejected" in rejected_lines[0]
@@ -170,7 +171,7 @@ def test_a_cache_hit_verifies_the_whole_file(small, capsys):
     bit = 8 * (ci.chunk_start_offset + ci.chunk_length // 2)
     path.write_bytes(_flipped(data, bit))
     capsys.readouterr()
-    assert R.run_study(study, out, rerun="off") == 0
+    assert S.run_study(study, out, rerun="off") == 0
     cap = capsys.readouterr()
     assert "rejected" in cap.err and "CRC" in cap.err
     assert A.read_archive(path).records[1].iteration == 1  # recomputed, verified
@@ -228,6 +229,6 @@ def test_a_huge_file_at_an_archive_name_is_rejected_unread(small, capsys):
         A.read_archive(path)
     capsys.readouterr()
     assert cli.main(["diff", str(path), str(path)]) == 2
-    assert R.run_study(study, out, rerun="off") == 0
+    assert S.run_study(study, out, rerun="off") == 0
     assert "rejected" in capsys.readouterr().err
     assert path.stat().st_size < 2**20 and A.read_archive(path).result is not None

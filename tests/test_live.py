@@ -11,6 +11,7 @@ import pytest
 from pipeline import archive as A
 from pipeline import live as L
 from pipeline import runner as R
+from pipeline import sweep as S
 from pipeline.testing import demo_study, fake_stage
 
 RERUN = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
@@ -19,7 +20,7 @@ RERUN = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 @pytest.fixture
 def live_case(tmp_path, fake_solver):
     """One matching case run with the default sink (save): archive + live .rrd."""
-    assert R.run_study(demo_study(("matching",), (2.0,)), tmp_path, rerun="save") == 0
+    assert S.run_study(demo_study(("matching",), (2.0,)), tmp_path, rerun="save") == 0
     mcap = next((tmp_path / "demo").glob("*.mcap"))
     return mcap, mcap.with_suffix(".rrd")
 
@@ -90,7 +91,7 @@ def test_a_broken_live_view_never_breaks_the_archive(tmp_path, fake_solver, monk
         raise RuntimeError("rerun exploded")
     monkeypatch.setattr(rr, "LineStrips2D", boom)
     with pytest.warns(RuntimeWarning, match="rerun exploded"):
-        assert R.run_study(demo_study(("general",), (1.0,)), tmp_path, rerun="save") == 0
+        assert S.run_study(demo_study(("general",), (1.0,)), tmp_path, rerun="save") == 0
     arch = A.read_archive(next((tmp_path / "demo").glob("*.mcap")))
     assert len(arch.records) == 7 and arch.result is not None
 

@@ -15,6 +15,7 @@ import numpy as np
 from pipeline import archive as A
 from pipeline import outcomes as O
 from pipeline import runner as R
+from pipeline import sweep as S
 from pipeline.config import study_from_dict
 from pipeline.stage import Result
 from pipeline.testing import demo_study, fake_stage
@@ -89,7 +90,7 @@ def test_solver_stop_at_iteration_0_is_reported_and_fails_the_run(tmp_path, caps
     """Q = 1e9 Mbit: the first subproblem ends InsufficientProgress; the result is the
     (feasible) initial point, which used to be reported "ok" with exit 0."""
     st = _small(Q=1e9)
-    assert R.run_study(st, tmp_path, rerun="off") == 1
+    assert S.run_study(st, tmp_path, rerun="off") == 1
     (case,) = _log(tmp_path)["cases"]
     # Clarabel's exact word for giving up (InsufficientProgress here) may differ on another
     # CPU (NumericalError was seen on a similar input): any status it does not call solved
@@ -107,14 +108,14 @@ def test_solver_stop_at_iteration_0_is_reported_and_fails_the_run(tmp_path, caps
     _meta, res = A.read_result(Path(case["archive"]))
     assert res.feasible and not res.converged and res.status == status
     # reused from the cache, it is still not converged: exit 1 again
-    assert R.run_study(st, tmp_path, rerun="off") == 1
+    assert S.run_study(st, tmp_path, rerun="off") == 1
     (case,) = _log(tmp_path)["cases"]
     assert (case["outcome"], case["obtained"]) == ("solver_stopped", "archived")
 
 
 def test_iteration_limit_is_not_converged_and_fails_the_run(tmp_path, capsys, monkeypatch):
     st = _small(Q=2.0, max_iterations=1)
-    assert R.run_study(st, tmp_path, rerun="off") == 1
+    assert S.run_study(st, tmp_path, rerun="off") == 1
     (case,) = _log(tmp_path)["cases"]
     assert (case["outcome"], case["solver_status"], case["iterations"]) == \
         ("not_converged", "Solved", 1)
@@ -139,7 +140,7 @@ def test_infeasible_result_names_the_constraint_in_run_json(tmp_path, fake_solve
                                         residuals=dict(r.residuals, data_mbit=3.2))
             yield r
     fake_solver(short_of_data)
-    assert R.run_study(demo_study(("general",), (3.0,)), tmp_path, rerun="off") == 1
+    assert S.run_study(demo_study(("general",), (3.0,)), tmp_path, rerun="off") == 1
     (case,) = json.loads((tmp_path / "demo" / "run.json").read_text())["cases"]
     assert case["outcome"] == "infeasible" and case["violations"] == {"data_mbit": 3.2}
     assert "data delivered >= Q_k (data_mbit) missed by 3.2 Mbit" in case["message"]
@@ -173,14 +174,14 @@ def _flat(x):
 def test_live_view_logs_solved_iterates_as_info(tmp_path):
     """A real small case: Clarabel's Solved is INFO (it was WARN: the check expected cvxpy's
     'optimal'); a solver stop is an ERROR result."""
-    assert R.run_study(_small(Q=2.0), tmp_path, rerun="save") == 0
+    assert S.run_study(_small(Q=2.0), tmp_path, rerun="save") == 0
     logs = _levels(next((tmp_path / "small").glob("*.rrd")))
     iterates = [l for l in logs if l[1].startswith("iteration ")]
     assert len(iterates) >= 3 and any(": Solved," in t for _l, t in iterates)
     assert {lv for lv, _t in logs} == {"INFO"}
     assert [t for _l, t in logs if t.startswith("result: converged at iteration")]
     out = tmp_path / "stopped"
-    assert R.run_study(_small(Q=1e9), out, rerun="save") == 1
+    assert S.run_study(_small(Q=1e9), out, rerun="save") == 1
     logs = _levels(next((out / "small").glob("*.rrd")))
     assert logs[-1][0] == "ERROR"
     assert logs[-1][1].startswith("result: solver stopped (InsufficientProgress) at iteration 0")
@@ -201,7 +202,7 @@ def test_a_case_whose_archive_cannot_be_written_fails_alone(tmp_path, fake_solve
     cases = R.expand_study(study)
     blocked = A.partial_path(cases[1].path(tmp_path))
     blocked.mkdir(parents=True)
-    assert R.run_study(study, tmp_path, rerun="off") == 1
+    assert S.run_study(study, tmp_path, rerun="off") == 1
     log = _log(tmp_path, "demo")
     assert log["complete"] and not log["all_converged"] and len(log["cases"]) == len(cases)
     by_id = {c["case_id"]: c for c in log["cases"]}

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from pipeline.config import load_study
-from pipeline.ratecurve import curve_summary, rate_curve
+from pipeline.ratecurve import rate_curve
+from pipeline.report.fig2 import curve_summary
 
 FIELDS = ("uav_x_m", "closed_form_mbps", "closed_form_exact_moment_mbps", "monte_carlo_mbps",
-          "monte_carlo_stderr_mbps")  # DESIGN.md section 3, /rate/curve
+          "monte_carlo_stderr_mbps")  # docs/design.md section 3, /rate/curve
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def test_curve_is_deterministic(curve):
 def test_runner_stores_the_curve_bit_exact_on_mcap(tmp_path, curve):
     # Fig. 2 goes through the runner like every study: one archive on /rate/curve
     from pipeline import archive as A
-    from pipeline.runner import run_study
+    from pipeline.sweep import run_study
 
     assert run_study(load_study("fig2", ["rate.points=3", "rate.draws=400"]), tmp_path,
                      rerun="off") == 0

@@ -21,7 +21,8 @@ import pytest
 from pipeline import diff
 from pipeline.archive import read_archive
 from pipeline.config import load_study
-from pipeline.runner import expand_study, run_study
+from pipeline.cases import expand_study
+from pipeline.sweep import run_study
 
 HERE = Path(__file__).resolve().parent / "reference"
 STUDY = HERE / "study.toml"

@@ -40,17 +40,17 @@ def test_cases_are_techniques_times_sweep_with_content_ids():
 
 def test_run_skip_and_force(tmp_path, fake_solver, capsys):
     st = demo_study()
-    assert R.run_study(st, tmp_path, rerun="off") == 0
+    assert S.run_study(st, tmp_path, rerun="off") == 0
     files = sorted((tmp_path / "demo").glob("*.mcap"))
     assert len(files) == 4 and not list((tmp_path / "demo").glob("*.partial"))
     arch = A.read_archive(files[0])
     assert arch.case["study"] == "demo" and len(arch.records) == 7 and arch.result.converged
     mtimes = {p: p.stat().st_mtime_ns for p in files}
-    assert R.run_study(st, tmp_path, rerun="off") == 0
+    assert S.run_study(st, tmp_path, rerun="off") == 0
     assert {p: p.stat().st_mtime_ns for p in files} == mtimes  # finished cases skipped
     assert capsys.readouterr().out.count("converged at iteration 6 [archived]") == 4
     time.sleep(0.01)
-    assert R.run_study(st, tmp_path, force=True, rerun="off") == 0
+    assert S.run_study(st, tmp_path, force=True, rerun="off") == 0
     assert all(p.stat().st_mtime_ns != mtimes[p] for p in files)
     log = json.loads((tmp_path / "demo" / "run.json").read_text())
     assert [(c["outcome"], c["obtained"]) for c in log["cases"]] == [("converged", "computed")] * 4
@@ -60,7 +60,7 @@ def test_run_skip_and_force(tmp_path, fake_solver, capsys):
 def test_a_failing_case_does_not_stop_the_sweep(tmp_path, fake_solver, monkeypatch, capsys):
     monkeypatch.setenv("PIPELINE_FAKE_FAIL_Q", "1.0")
     st = demo_study(("matching",), (1.0, 2.5))
-    assert R.run_study(st, tmp_path, rerun="off") == 1
+    assert S.run_study(st, tmp_path, rerun="off") == 1
     folder = tmp_path / "demo"
     assert len(list(folder.glob("matching_Q2.5_*.mcap"))) == 1
     assert len(list(folder.glob("matching_Q1_*.mcap.partial"))) == 1
@@ -70,7 +70,7 @@ def test_a_failing_case_does_not_stop_the_sweep(tmp_path, fake_solver, monkeypat
     assert not log["all_converged"] and log["outcomes"]["failed"] == 1
     assert "FAILED matching Q=1" in capsys.readouterr().err
     monkeypatch.delenv("PIPELINE_FAKE_FAIL_Q")
-    assert R.run_study(st, tmp_path, rerun="off") == 0  # redoes only the failed case
+    assert S.run_study(st, tmp_path, rerun="off") == 0  # redoes only the failed case
     assert not list(folder.glob("*.partial"))
 
 
@@ -82,15 +82,15 @@ def test_infeasible_result_is_archived_but_fails_the_exit_code(tmp_path, fake_so
             yield dataclasses.replace(r, feasible=False, status="infeasible") if isinstance(r, A.Result) else r
     fake_solver(infeasible)
     st = demo_study(("general",), (3.0,))
-    assert R.run_study(st, tmp_path, rerun="off") == 1
+    assert S.run_study(st, tmp_path, rerun="off") == 1
     assert len(list((tmp_path / "demo").glob("*.mcap"))) == 1
-    assert R.run_study(st, tmp_path, rerun="off") == 1  # still reported when skipped
+    assert S.run_study(st, tmp_path, rerun="off") == 1  # still reported when skipped
 
 
 def test_unbuilt_technique_is_an_error_before_anything_runs(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(R._STAGE_MODULES, "no_irs", "pipeline.solvers.not_built_yet")
     st = demo_study(("no_irs",), (1.0,))
-    assert R.run_study(st, tmp_path, rerun="off") == 2
+    assert S.run_study(st, tmp_path, rerun="off") == 2
     assert "technique 'no_irs' is not built yet" in capsys.readouterr().err
     assert not (tmp_path / "demo").exists()
     with pytest.raises(ConfigError, match="not built yet"):
@@ -101,7 +101,7 @@ DRIVER = """
 import sys
 from pathlib import Path
 from pipeline.testing import demo_study, install_fake_stage
-from pipeline.runner import run_study
+from pipeline.sweep import run_study
 install_fake_stage()
 sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), Path(sys.argv[1]), rerun="off"))
 """
@@ -148,7 +148,7 @@ def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, s
         A.read_archive(partial[0])
     mtime = done[0].stat().st_mtime_ns
     # rerun (in process, no sleep): case 1 skipped, case 2 redone, case 3 done
-    assert R.run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), tmp_path / "out", rerun="off") == 0
+    assert S.run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), tmp_path / "out", rerun="off") == 0
     assert done[0].stat().st_mtime_ns == mtime
     assert len(list(folder.glob("*.mcap"))) == 3 and not list(folder.glob("*.partial"))
     log = json.loads((folder / "run.json").read_text())
@@ -164,7 +164,7 @@ def test_list_studies(tmp_path, fake_solver, monkeypatch, capsys):
     import pipeline.config as C
     monkeypatch.setattr(C, "STUDIES_DIR", studies)
     out = tmp_path / "out"
-    R.run_study(demo_study(("matching",), (1.0,)), out, rerun="off")
+    S.run_study(demo_study(("matching",), (1.0,)), out, rerun="off")
     capsys.readouterr()
     assert R.list_studies(out) == 2  # the bad study file is reported
     cap = capsys.readouterr()
@@ -178,7 +178,7 @@ def test_list_studies(tmp_path, fake_solver, monkeypatch, capsys):
 def test_rate_study_is_one_archive_on_the_rate_channel(tmp_path):
     st = study_from_dict({"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
                           "rate": {"points": 5, "draws": 50}}, "fig2", "fig2.toml")
-    assert R.run_study(st, tmp_path, rerun="off") == 0
+    assert S.run_study(st, tmp_path, rerun="off") == 0
     (p,) = list((tmp_path / "fig2").glob("rate_curve_*.mcap"))
     arch = A.read_archive(p)
     assert arch.case["kind"] == "rate" and arch.result is None
@@ -186,7 +186,7 @@ def test_rate_study_is_one_archive_on_the_rate_channel(tmp_path):
     assert (arch.rate_curve["closed_form_mbps"] > 0).all() and arch.rate_info["draws"] == 50
 
 
-# ------------------------------------------------------------------ issue 6 section 2
+# --------------------------------------------------- run all: each distinct case once
 
 from pipeline import sweep as S  # noqa: E402
 from pipeline.progress import Progress, ProgressObserver  # noqa: E402
@@ -205,8 +205,8 @@ def counting(fake_solver):
 
 
 def test_same_case_in_another_study_is_linked_not_recomputed(tmp_path, counting):
-    assert R.run_study(demo_study(("matching",), (1.0, 2.0), name="a"), tmp_path, rerun="off") == 0
-    assert R.run_study(demo_study(("matching",), (2.0, 3.0), name="b"), tmp_path, rerun="off") == 0
+    assert S.run_study(demo_study(("matching",), (1.0, 2.0), name="a"), tmp_path, rerun="off") == 0
+    assert S.run_study(demo_study(("matching",), (2.0, 3.0), name="b"), tmp_path, rerun="off") == 0
     assert counting == [("matching", 1.0), ("matching", 2.0), ("matching", 3.0)]  # Q=2 once
     (a2,) = (tmp_path / "a").glob("matching_Q2_*.mcap")
     b2 = tmp_path / "b" / a2.name
@@ -218,7 +218,7 @@ def test_same_case_in_another_study_is_linked_not_recomputed(tmp_path, counting)
     assert log["cases"][0]["energy_j"] == A.read_archive(a2).result.energy_j
     assert "from a" in log["cases"][0]["origin"]
     # a third run of b recomputes nothing and says "archived" for both
-    assert R.run_study(demo_study(("matching",), (2.0, 3.0), name="b"), tmp_path, rerun="off") == 0
+    assert S.run_study(demo_study(("matching",), (2.0, 3.0), name="b"), tmp_path, rerun="off") == 0
     assert len(counting) == 3
     log = json.loads((tmp_path / "b" / "run.json").read_text())
     assert [c["obtained"] for c in log["cases"]] == ["archived", "archived"]
@@ -300,7 +300,7 @@ def test_progress_observer_feeds_the_bar(tmp_path, fake_solver):
 
     st = demo_study(("matching",), (1.0, 2.0), name="fig7")
     log = io.StringIO()
-    assert R.run_study(st, tmp_path, rerun="off", progress_stream=log) == 0
+    assert S.run_study(st, tmp_path, rerun="off", progress_stream=log) == 0
     lines = log.getvalue().splitlines()
     q1 = [l for l in lines if "matching Q=1 " in l]
     # not a TTY: one line per event; the iterates of the fake stage: 0..6, E = 150 * sum(T) - 1e-3 i
@@ -313,7 +313,7 @@ def test_progress_observer_feeds_the_bar(tmp_path, fake_solver):
     assert lines[-1].startswith("fig7 2/2: matching Q=2 ") and lines[-1].endswith(": done")
     # a cached case produces no progress line (its result line on stdout says it all)
     log2 = io.StringIO()
-    assert R.run_study(st, tmp_path, rerun="off", progress_stream=log2) == 0
+    assert S.run_study(st, tmp_path, rerun="off", progress_stream=log2) == 0
     assert log2.getvalue() == ""
 
 
@@ -346,7 +346,7 @@ CONCURRENT = """
 import sys
 from pathlib import Path
 from pipeline.testing import demo_study, install_fake_stage
-from pipeline.runner import run_study
+from pipeline.sweep import run_study
 install_fake_stage()
 name, jobs = sys.argv[2], int(sys.argv[3])
 sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0), name=name), Path(sys.argv[1]),

@@ -11,6 +11,7 @@ import pytest
 
 from pipeline import archive as A
 from pipeline import runner as R
+from pipeline import sweep as S
 from pipeline import safeio
 from pipeline.cli import main
 from pipeline.config import ConfigError, load_study
@@ -346,7 +347,7 @@ def test_symlink_loop_at_figures_is_exit_1(setup, capsys):
 
 @pytest.fixture
 def archive(tmp_path, fake_solver):
-    assert R.run_study(demo_study(("matching",), (2.0,)), tmp_path / "a", rerun="off") == 0
+    assert S.run_study(demo_study(("matching",), (2.0,)), tmp_path / "a", rerun="off") == 0
     return next((tmp_path / "a" / "demo").glob("*.mcap"))
 
 
@@ -398,5 +399,5 @@ def test_a_stale_rrd_partial_is_removed_by_a_run_without_rerun(tmp_path, fake_so
     stale = Path(str(case.path(tmp_path).with_suffix(".rrd")) + ".partial")
     stale.parent.mkdir(parents=True)
     stale.write_bytes(b"half a recording")
-    assert R.run_study(study, tmp_path, rerun="off") == 0
+    assert S.run_study(study, tmp_path, rerun="off") == 0
     assert not os.path.lexists(stale) and case.path(tmp_path).is_file()

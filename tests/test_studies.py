@@ -1,4 +1,4 @@
-"""The paper's study files (issue 6 section 1): what each must contain, and that Figs. 3-6
+"""The paper's study files: what each must contain, and that Figs. 3-6
 reuse Fig. 7's cases.  The full run is behind the slow marker (minutes of CPU)."""
 import os
 import subprocess

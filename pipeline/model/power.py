@@ -49,12 +49,13 @@ def segment_lengths(q) -> np.ndarray:
     return np.linalg.norm(np.diff(np.asarray(q, float), axis=0), axis=1)
 
 
-def speeds(q, T) -> np.ndarray:
+def speeds(q, T, idle: float = 0.0) -> np.ndarray:
     """V_n = Delta_n / T_n [m/s] for a path q [(N+1) x 2] [m] and durations T [N] [s];
-    0 where T_n = 0 (a segment with no time has no length either)."""
+    ``idle`` where T_n = 0: 0 for the energy (a segment with no time has no length either),
+    NaN for a plotted speed profile (a gap, not a stop)."""
     D = segment_lengths(q)
     T = np.asarray(T, float)
-    return np.divide(D, T, out=np.zeros_like(D), where=T > 0)
+    return np.divide(D, T, out=np.full_like(D, idle), where=T > 0)
 
 
 def trajectory_energy(q, T, tau, sc) -> float:

@@ -127,7 +127,7 @@ def rate_no_irs(g: LinkGains, d_U, grad: bool = False):
 
 
 def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
-    """Closed-form rates of each segment n, with its channel taken at q[n] (DESIGN.md 2).
+    """Closed-form rates of each segment n, with its channel taken at q[n] (docs/design.md section 2).
 
     ``q`` [(N+1) x 2] [m]: segments n = 0..N-1 use q[n].  Returns [N,K] [bit/s] for
     ``general`` and ``no_irs``, [N,W,K] for ``matching`` and ``low_complexity`` (one IRS per

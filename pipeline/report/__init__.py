@@ -1,4 +1,4 @@
-"""Figures and tables, drawn from stored data only (DESIGN.md section 4).
+"""Figures and tables, drawn from stored data only (docs/design.md section 1).
 
 Modules here never import ``pipeline.solvers`` or cvxpy; each figure is one function:
 

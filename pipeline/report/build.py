@@ -19,7 +19,7 @@ EXIT_MISSING = 2
 
 #: the paper's caption of each figure (Sec. V), and ours for the extras
 CAPTIONS = {
-    "fig1": "Single UAV downlink system with K UEs and W IRSs (our deployment, DESIGN.md 2).",
+    "fig1": "Single UAV downlink system with K UEs and W IRSs (our deployment, README).",
     "fig2": "Achievable rate: closed-form approximation vs simulation (SISU).",
     "fig3": "UAV trajectories for the IRS matching case for different data constraints.",
     "fig4": "UAV flight speed with respect to the path segment n for the IRS matching case "

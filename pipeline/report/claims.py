@@ -25,7 +25,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..model.power import segment_lengths
-from .geometry import distance_from_line, distance_to_points, hausdorff, speeds
+from ..model.power import speeds
+from .geometry import distance_from_line, distance_to_points, hausdorff
 from .sources import CaseData
 
 SPEED_RTOL = 0.05
@@ -78,7 +79,7 @@ def straight_line_at_ve(matching: list[CaseData]) -> Claim:
     c = cs[0]
     sc = c.scenario
     v_e = max_range_speed(sc)
-    V = speeds(c.result.q_m, c.result.T_s)
+    V = speeds(c.result.q_m, c.result.T_s, idle=np.nan)
     moving = np.isfinite(V) & (segment_lengths(c.result.q_m) > 0)
     dev = float(np.max(np.abs(V[moving] - v_e))) if moving.any() else float("nan")
     lateral = float(np.max(distance_from_line(c.result.q_m, sc["q_0"], sc["q_F"])))
@@ -113,7 +114,7 @@ def _speed_profile(cs: list[CaseData]):
     mean_v, slow_share = [], []
     for c in cs:
         T = np.asarray(c.result.T_s, float)
-        V = speeds(c.result.q_m, T)
+        V = speeds(c.result.q_m, T, idle=np.nan)
         mean_v.append(float(segment_lengths(c.result.q_m).sum() / T.sum()))
         slow = np.nan_to_num(V, nan=0.0) < SLOW_FRACTION_OF_VE * v_e
         slow_share.append(float(T[slow].sum() / T.sum()))

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-COLUMN_IN = 3.5  # IEEE single column width [in]
+import numpy as np
+
+from .style import COLUMN_IN
 
 
 def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2") -> list[Path]:
@@ -66,3 +68,20 @@ def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2
     from .style import save_figure
 
     return save_figure(fig, out_dir, name)
+
+
+def curve_summary(curve: dict) -> dict:
+    """Largest relative gaps [-]: closed form vs Monte Carlo, and between the E[C^2] options."""
+    cf = np.asarray(curve["closed_form_mbps"])
+    cfe = np.asarray(curve["closed_form_exact_moment_mbps"])
+    mc = np.asarray(curve["monte_carlo_mbps"])
+    se = np.asarray(curve["monte_carlo_stderr_mbps"])
+    gap = (cf - mc) / mc
+    i = int(np.argmax(np.abs(gap)))
+    return {
+        "max_rel_gap_closed_vs_mc": float(np.abs(gap[i])),
+        "at_x_m": float(curve["uav_x_m"][i]),
+        "max_gap_in_stderr": float(np.max(np.abs(cf - mc) / se)),
+        "max_rel_gap_exact_vs_paper_moment": float(np.max(np.abs(cfe - cf) / cf)),
+        "max_abs_gap_exact_vs_paper_moment_mbps": float(np.max(np.abs(cfe - cf))),
+    }

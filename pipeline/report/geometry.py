@@ -1,23 +1,11 @@
-"""Derived quantities of an archived trajectory (pure numpy; segment lengths come from
-the model, which imports nothing of the solvers).
+"""Distances of an archived trajectory (pure numpy); speeds come from the model
+(:func:`pipeline.model.power.speeds` with ``idle=nan`` for plotting).
 
-``q`` is the path [(N+1) x 2] [m], ``T`` the segment durations [N] [s] of a Result.
+``q`` is the path [(N+1) x 2] [m] of a Result.
 """
 from __future__ import annotations
 
 import numpy as np
-
-from ..model.power import segment_lengths
-
-
-def speeds(q, T) -> np.ndarray:
-    """V_n = Delta_n / T_n [m/s] for plotting; a segment with T_n = 0 (no time spent) is NaN,
-    a gap in a speed profile (model.power.speeds gives 0 there)."""
-    D = segment_lengths(q)
-    T = np.asarray(T, float)
-    V = np.full_like(D, np.nan)
-    np.divide(D, T, out=V, where=T > 0)
-    return V
 
 
 def distance_to_points(q, points) -> np.ndarray:

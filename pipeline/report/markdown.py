@@ -106,7 +106,7 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
         L += ["Cases that did not converge to a feasible result (pipeline/outcomes.py):", ""]
         L += [f"- {_cell(n)}" for n in notes] + [""]
     L += ["## Provenance", "",
-          "Each archive's `provenance` metadata record (DESIGN.md 3).", "",
+          "Each archive's `provenance` metadata record (docs/design.md section 3).", "",
           "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",
           "|---|---|---:|---|---|---|---|---|"]
     L += _provenance_rows(store, rate, out)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import speeds
+from ..model.power import speeds
 from .sources import CaseData
 from .style import (COLUMN_IN, HEIGHT_IN, hollow, legend_above, outcome_label, pyplot, q_colors,
                     q_label, save_figure)
@@ -47,7 +47,7 @@ def draw_fig4(cases: list[CaseData], out: Path, v_e: float | None = None,
     Q [Mbit]; ``v_e`` (maximum-range) and ``v_me`` (maximum-endurance, minimum-power) speeds
     [m/s] are drawn as dotted lines."""
     return _draw(cases, out, name, "UAV speed $V_n$ [m/s]",
-                 lambda c: speeds(c.result.q_m, c.result.T_s), v_e, v_me)
+                 lambda c: speeds(c.result.q_m, c.result.T_s, idle=np.nan), v_e, v_me)
 
 
 def draw_fig5(cases: list[CaseData], out: Path, name: str = "fig5") -> list[Path]:

@@ -1,6 +1,6 @@
 """Where each figure's data come from: studies -> cases -> archives, each read once.
 
-A study's cases are found the way the runner names them: ``runner.expand_study`` gives the
+A study's cases are found the way the runner names them: ``cases.expand_study`` gives the
 cases and ``Case.path(out)`` the archive of each (``<out>/<study>/<technique>_Q<Q>_<id>.mcap``
 today).  Nothing here computes a result: a case without a complete archive is a
 :class:`Missing` record naming the study and the case.  :class:`ArchiveStore` caches every
@@ -205,7 +205,7 @@ class ArchiveStore:
         use this Study (e.g. one changed by ``--set``) instead of the study file."""
         if name in self._studies and study is None:
             return self._studies[name]
-        from ..runner import expand_study  # runner imports no solver at module level
+        from ..cases import expand_study
 
         study = study if study is not None else self.load(name)
         data = StudyData(name, study)
@@ -229,7 +229,7 @@ class ArchiveStore:
     def rate_curve(self, name: str = "fig2") -> tuple[RateCurveData | None, list[Missing]]:
         """Fig. 2 data: the verified MCAP archive of the rate case (``/rate/curve``).  The
         unverifiable ``rate_curve.json`` of early versions is not read."""
-        from ..runner import expand_study
+        from ..cases import expand_study
 
         study = self.load(name)
         if study is None:

@@ -13,7 +13,7 @@ Algorithm 2, by its line numbers:
    open path q_0 -> {q_star_k} -> q_F (TSP), flown at V_e while transmitting, then a hover at
    each q_star_k for the data still missing.
 
-Choices the paper leaves open (documented here and in the note of issue 4):
+Choices the paper leaves open (documented here):
 
 * Hovering is written as zero-length segments (q[n+1] = q[n], T_n = hover time, the UE served
   alone), so the output has the N-segment form of the SCA techniques and passes

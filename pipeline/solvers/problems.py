@@ -41,21 +41,22 @@ from ..outcomes import SOLVED_STATUSES
 
 @dataclass
 class Linearization:
-    """The SCA point l of (P3): values at which the lower bounds are taken.
+    """The SCA point l of (P3): values at which the lower bounds are taken (the paper's
+    superscript (l); ``_l`` here, so they never clash with the scenario's q_0 and v_0).
 
-    ``A0`` [N,K] or [N,W,K]; ``y0`` [N]; ``q0`` [(N+1) x 2]; ``R0`` rates at (u0, v0) [Mbit/s]
-    with gradients ``dR_dv`` (same shape as R0) and ``dR_du`` ([N,K,W] general, [N,W,K]
-    matching); ``u0`` [N,W], ``v0`` [N,K] [m].
+    ``A_l`` [N,K] or [N,W,K] [sqrt(Mbit)]; ``y_l`` [N] [s]; ``q_l`` [(N+1) x 2] [m]; ``R_l``
+    rates at (u_l, v_l) [Mbit/s] with gradients ``dR_dv`` (same shape as R_l) and ``dR_du``
+    ([N,K,W] general, [N,W,K] matching); ``u_l`` [N,W], ``v_l`` [N,K] distances [m].
     """
 
-    A0: np.ndarray
-    y0: np.ndarray
-    q0: np.ndarray
-    R0: np.ndarray
+    A_l: np.ndarray
+    y_l: np.ndarray
+    q_l: np.ndarray
+    R_l: np.ndarray
     dR_dv: np.ndarray
     dR_du: np.ndarray | None
-    u0: np.ndarray | None
-    v0: np.ndarray
+    u_l: np.ndarray | None
+    v_l: np.ndarray
 
 
 class _Vars:
@@ -138,7 +139,7 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     """Assemble the convex subproblem of iteration l (P3 generalised to P5 / P7)."""
     q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
     q_U = np.asarray(sc.q_U, float)
-    Nq = lin.q0.shape[0]
+    Nq = lin.q_l.shape[0]
     N, K, W = Nq - 1, q_U.shape[0], q_I.shape[0]
     matching = technique == "matching"
     use_u = technique != "no_irs" and W > 0
@@ -170,17 +171,17 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
         terms = [(itau.ravel(), 1.0)] + [(ieta[:, w, :].ravel(), -1.0) for w in range(W)]
         rows.block([(0.0, terms)], N * K, "nonneg")
         rows.block([(0.0, [(ieta.ravel(), 1.0)])], N * W * K, "nonneg")
-    # Q_k <= sum A-tilde = sum (2 A0 A - A0^2)
+    # Q_k <= sum A-tilde = sum (2 A_l A - A_l^2)
     Q = np.asarray(Q_mbit, float)
-    A0 = lin.A0
+    A_l = lin.A_l
     if matching:
         cols = iA.transpose(2, 0, 1).reshape(K, -1)
-        coef = (2.0 * A0).transpose(2, 0, 1).reshape(K, -1)
-        const = -Q - (A0**2).sum(axis=(0, 1))
+        coef = (2.0 * A_l).transpose(2, 0, 1).reshape(K, -1)
+        const = -Q - (A_l**2).sum(axis=(0, 1))
     else:
         cols = iA.T
-        coef = (2.0 * A0).T
-        const = -Q - (A0**2).sum(axis=0)
+        coef = (2.0 * A_l).T
+        const = -Q - (A_l**2).sum(axis=0)
     rows.block([(const, [(cols, coef)])], K, "nonneg")
 
     # ||q[n+1] - q[n]|| <= D_n
@@ -201,35 +202,35 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
                 (np.full(N * K, sc.H_A - sc.H_U), [])], N * K, "soc")
     # D^2 / T <= t1
     rows.rotated((0.0, [(it1, one)]), (0.0, [(iT, one)]), (0.0, [(iD, one)]), N)
-    # A^2 / tau <= R-tilde = R0 + dR/dv (v - v0) + sum_w dR/du_w (u_w - u0_w)
+    # A^2 / tau <= R-tilde = R_l + dR/dv (v - v_l) + sum_w dR/du_w (u_w - u_l,w)
     if matching:
         vcol = np.repeat(iv[:, None, :], W, axis=1)  # [N,W,K]
         ucol = np.repeat(iu[:, :, None], K, axis=2)
-        vv0 = np.repeat(lin.v0[:, None, :], W, axis=1)
-        uu0 = np.repeat(lin.u0[:, :, None], K, axis=2)
-        constR = lin.R0 - lin.dR_dv * vv0 - lin.dR_du * uu0
+        vv_l = np.repeat(lin.v_l[:, None, :], W, axis=1)
+        uu_l = np.repeat(lin.u_l[:, :, None], K, axis=2)
+        constR = lin.R_l - lin.dR_dv * vv_l - lin.dR_du * uu_l
         termsR = [(vcol.ravel(), lin.dR_dv.ravel()), (ucol.ravel(), lin.dR_du.ravel())]
         rows.rotated((0.0, [(ieta.ravel(), np.ones(N * W * K))]), (constR.ravel(), termsR),
                      (0.0, [(iA.ravel(), np.ones(N * W * K))]), N * W * K)
     else:
-        constR = lin.R0 - lin.dR_dv * lin.v0
+        constR = lin.R_l - lin.dR_dv * lin.v_l
         termsR = [(iv.ravel(), lin.dR_dv.ravel())]
         if use_u:
-            constR = constR - np.einsum("nkw,nw->nk", lin.dR_du, lin.u0)
+            constR = constR - np.einsum("nkw,nw->nk", lin.dR_du, lin.u_l)
             for w in range(W):
                 termsR.append((np.repeat(iu[:, w:w + 1], K, axis=1).ravel(),
                                lin.dR_du[:, :, w].ravel()))
         rows.rotated((0.0, [(itau.ravel(), np.ones(N * K))]), (constR.ravel(), termsR),
                      (0.0, [(iA.ravel(), np.ones(N * K))]), N * K)
     # T^2 <= y w  and  w^2 <= Y-tilde,
-    # Y-tilde = y0^2 + 2 y0 (y - y0) - ||dq0||^2 / v0^2 + (2 / v0^2) dq0'(q[n+1] - q[n])
+    # Y-tilde = y_l^2 + 2 y_l (y - y_l) - ||dq_l||^2 / v_0^2 + (2 / v_0^2) dq_l'(q[n+1] - q[n])
     rows.rotated((0.0, [(iy, one)]), (0.0, [(iw, one)]), (0.0, [(iT, one)]), N)
-    dq0 = np.diff(lin.q0, axis=0)
+    dq_l = np.diff(lin.q_l, axis=0)
     k2 = 2.0 / sc.v_0**2
-    constY = -lin.y0**2 - (dq0**2).sum(axis=1) / sc.v_0**2
-    termsY = [(iy, 2.0 * lin.y0),
-              (iq[1:, 0], k2 * dq0[:, 0]), (iq[:-1, 0], -k2 * dq0[:, 0]),
-              (iq[1:, 1], k2 * dq0[:, 1]), (iq[:-1, 1], -k2 * dq0[:, 1])]
+    constY = -lin.y_l**2 - (dq_l**2).sum(axis=1) / sc.v_0**2
+    termsY = [(iy, 2.0 * lin.y_l),
+              (iq[1:, 0], k2 * dq_l[:, 0]), (iq[:-1, 0], -k2 * dq_l[:, 0]),
+              (iq[1:, 1], k2 * dq_l[:, 1]), (iq[:-1, 1], -k2 * dq_l[:, 1])]
     rows.rotated((constY, termsY), (np.ones(N), []), (0.0, [(iw, one)]), N)
     # D^3 / T^2 <= t2 : (t2, T, D) in POW(1/3)
     rows.block([(0.0, [(it2, 1.0)]), (0.0, [(iT, 1.0)]), (0.0, [(iD, 1.0)])], N, "pow")

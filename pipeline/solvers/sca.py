@@ -42,22 +42,22 @@ def tighten(sc, technique: str, gains, p: Point) -> _State:
     take the SCA linearization there; returns the state with its true E_tot [J]."""
     q = p.q
     qn = q[:-1]
-    v0 = distances(qn, sc.q_U, sc.H_A, sc.H_U)
+    v_l = distances(qn, sc.q_U, sc.H_A, sc.H_U)
     q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
-    u0 = distances(qn, q_I, sc.H_A, sc.H_I) if technique != "no_irs" and len(q_I) else None
+    u_l = distances(qn, q_I, sc.H_A, sc.H_I) if technique != "no_irs" and len(q_I) else None
     out = segment_rates(gains, sc, q, technique, grad=True)
-    R0, dR_dv = out[0] / 1e6, out[1] / 1e6
+    R_l, dR_dv = out[0] / 1e6, out[1] / 1e6
     dR_du = out[2] / 1e6 if len(out) == 3 else None
     carrier = p.eta if technique == "matching" else p.tau
-    A0 = np.sqrt(np.maximum(carrier, 0.0) * R0)
-    y0 = _y_equality(p.T, segment_lengths(q), sc.v_0)
-    lin = problems.Linearization(A0, y0, q, R0, dR_dv, dR_du, u0, v0)
+    A_l = np.sqrt(np.maximum(carrier, 0.0) * R_l)
+    y_l = _y_equality(p.T, segment_lengths(q), sc.v_0)
+    lin = problems.Linearization(A_l, y_l, q, R_l, dR_dv, dR_du, u_l, v_l)
     return _State(p, lin, trajectory_energy(q, p.T, p.tau, sc))
 
 
 def _iterate(l, st: _State, objective, status, solve_s, build_s) -> Iterate:
     p = st.point
-    return Iterate(l, p.q, p.T, p.tau, p.eta, st.lin.A0, float(objective), st.energy_j,
+    return Iterate(l, p.q, p.T, p.tau, p.eta, st.lin.A_l, float(objective), st.energy_j,
                    status, float(solve_s), float(build_s))
 
 
@@ -113,7 +113,7 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
             break
         cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching, sc))
         ok, res, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
-                            cand.point.eta, R_mbps=cand.lin.R0)
+                            cand.point.eta, R_mbps=cand.lin.R_l)
         if not ok:
             l -= 1
             bad = ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
@@ -128,6 +128,6 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
             break
     p = st.point
     feasible, residuals, data = verify(sc, technique, Q, p.q, p.T, p.tau, p.eta,
-                                       R_mbps=st.lin.R0)
+                                       R_mbps=st.lin.R_l)
     yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
                  l, status, time.perf_counter() - t0, residuals)

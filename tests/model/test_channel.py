@@ -10,7 +10,7 @@ SC = Scenario()
 
 
 def test_fixed_angle_los_probabilities():
-    # DESIGN.md section 2 sanity figures p_U = 0.750, p_I = 0.987 (Sec. V parameters);
+    # docs/design.md section 2 sanity figures p_U = 0.750, p_I = 0.987 (Sec. V parameters);
     # quoted to 3 decimals, so the tolerance is half a unit in the last digit.
     assert los_probability(SC.theta_U, SC.a_U, SC.b_U) == pytest.approx(0.750, abs=5e-4)
     assert los_probability(SC.theta_I, SC.a_I, SC.b_I) == pytest.approx(0.987, abs=5e-4)
@@ -25,7 +25,7 @@ def test_los_probability_from_geometry():
 
 
 def test_rician_mean_golden_values():
-    # DESIGN.md section 2: mean of a unit-power Rician amplitude at kappa = 10 is 0.9776
+    # docs/design.md section 2: mean of a unit-power Rician amplitude at kappa = 10 is 0.9776
     # (4 decimals quoted -> tolerance 5e-5).
     assert rician_mean(10.0) == pytest.approx(0.9776, abs=5e-5)
     # kappa = 0 is Rayleigh with E|g|^2 = 1: mean sqrt(pi)/2 exactly (up to rounding)

@@ -10,7 +10,7 @@ from pipeline.model.montecarlo import (geometric_los, monte_carlo_rate, monte_ca
                                        rician_amplitude)
 from pipeline.model.rate import rate_general
 
-# Fig. 2 geometry (DESIGN.md section 2): UE at (250, 0), IRS at (245, 0)
+# Fig. 2 geometry (docs/design.md section 2): UE at (250, 0), IRS at (245, 0)
 SISU = Scenario(q_U=((250.0, 0.0),), q_I=((245.0, 0.0),))
 P_U = float(los_probability(SISU.theta_U, SISU.a_U, SISU.b_U))
 P_I = float(los_probability(SISU.theta_I, SISU.a_I, SISU.b_I))

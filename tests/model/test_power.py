@@ -10,13 +10,13 @@ SC = Scenario()
 
 
 def test_hover_power():
-    # P(0) = P_0 + P_i = 79.86 + 88.63 = 168.49 W (Table I; DESIGN.md section 2).  Exact
+    # P(0) = P_0 + P_i = 79.86 + 88.63 = 168.49 W (Table I; docs/design.md section 2).  Exact
     # arithmetic on the table values, so only floating-point rounding is tolerated.
     assert float(flight_power(0.0, SC)) == pytest.approx(168.49, abs=1e-9)
 
 
 def test_maximum_range_speed():
-    # DESIGN.md section 2: V_e = argmin P(V)/V = 18.30 m/s at 8.83 J/m (the paper's Sec. V
+    # docs/design.md section 2: V_e = argmin P(V)/V = 18.30 m/s at 8.83 J/m (the paper's Sec. V
     # uses V_e = 18.3 m/s).  Quoted to 2 decimals -> tolerance half a unit: 0.005.
     V_e = max_range_speed(SC)
     assert V_e == pytest.approx(18.30, abs=5e-3)
@@ -27,7 +27,7 @@ def test_maximum_range_speed():
 
 
 def test_maximum_endurance_speed():
-    # DESIGN.md section 2: V_me = argmin P(V) = 10.21 m/s (2 decimals -> 0.005) with
+    # docs/design.md section 2: V_me = argmin P(V) = 10.21 m/s (2 decimals -> 0.005) with
     # P = 126.0 W (1 decimal -> 0.05).
     V_me = max_endurance_speed(SC)
     assert V_me == pytest.approx(10.21, abs=5e-3)

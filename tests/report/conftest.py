@@ -23,7 +23,7 @@ def make_tree(root: Path, rate: str = "mcap") -> tuple[Path, Path]:
     from pipeline import archive
     from pipeline.provenance import provenance
     from pipeline.config import load_study
-    from pipeline.runner import expand_study
+    from pipeline.cases import expand_study
 
     studies, out = root / "studies", root / "out"
     studies.mkdir(parents=True)

@@ -1,4 +1,4 @@
-"""pipeline.report: figures, table, report.md and the missing-archive contract (issue 6 s. 3)."""
+"""pipeline.report: figures, table, report.md and the missing-archive contract."""
 from __future__ import annotations
 
 import shutil
@@ -212,7 +212,7 @@ def _line(v, n=100):
 
 def test_claim_straight_line_at_ve():
     v_e = C.max_range_speed(SC)
-    assert abs(v_e - 18.30) < 0.01  # DESIGN.md 2: maximum-range speed 18.30 m/s
+    assert abs(v_e - 18.30) < 0.01  # docs/design.md section 2: maximum-range speed 18.30 m/s
     assert C.straight_line_at_ve([_case("matching", 1, *_line(v_e))]).verdict == C.PASS
     assert C.straight_line_at_ve([_case("matching", 1, *_line(0.9 * v_e))]).verdict == C.DIFFERS
     q, T = _line(v_e)

@@ -84,7 +84,7 @@ def test_tiny_Q_is_the_straight_line_at_V_e():
     # flight energy L P(V_e)/V_e exactly, plus P_c for the transmit time actually used
     expected = L * float(flight_power(p.V_e, SC)) / p.V_e + SC.P_c * res.tau_s.sum()
     assert res.energy_j == pytest.approx(expected, rel=1e-12)
-    # DESIGN.md sect. 2 / issue 4: 141.42 m x 8.83 J/m ~ 1249 J.  8.83 J/m is rounded to
+    # docs/design.md section 2: 141.42 m x 8.83 J/m ~ 1249 J.  8.83 J/m is rounded to
     # 3 significant figures (+-0.005 J/m x 141.42 m = +-0.71 J), so tolerance 1 J.
     assert res.energy_j == pytest.approx(141.42 * 8.83, abs=1.0)
     # only the UEs' first segment is used: at most P_c x one segment time
@@ -180,7 +180,7 @@ def test_moving_shares_rules_and_satisfied_ue_gets_no_time():
 
 
 def test_best_rate_default_is_the_better_rule_on_the_default_scenario():
-    # the comparison of issue 4 that chose the default (SolverOptions.moving_share)
+    # the comparison that chose the default (SolverOptions.moving_share)
     assert SolverOptions().moving_share == "best_rate"
     for Q in (100.0, 300.0, 1000.0):
         assert run(SC, Q, "best_rate")[-1].energy_j <= run(SC, Q, "equal")[-1].energy_j

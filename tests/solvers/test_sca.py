@@ -35,7 +35,7 @@ def gains_for(sc, technique):
 
 def cvxpy_subproblem(sc, technique, Q, lin):
     """The convex subproblem (P3)/(P5)/(P7) written independently with cvxpy atoms."""
-    N = lin.q0.shape[0] - 1
+    N = lin.q_l.shape[0] - 1
     K, W = sc.K, sc.W
     q_U, q_I = np.array(sc.q_U), np.array(sc.q_I)
     q = cp.Variable((N + 1, 2))
@@ -47,7 +47,7 @@ def cvxpy_subproblem(sc, technique, Q, lin):
     v = cp.Variable((N, K))
     dq = q[1:] - q[:-1]
     D = cp.norm(dq, 2, axis=1)
-    dq0 = np.diff(lin.q0, axis=0)
+    dq0 = np.diff(lin.q_l, axis=0)
     cons = [q[0] == sc.q_0, q[N] == sc.q_F, D <= sc.Delta_max, D <= sc.V_max * T,
             cp.sum(tau, axis=1) <= T]
     cons += [cp.norm(cp.hstack([q[n] - q_U[k], sc.H_A - sc.H_U]), 2) <= v[n, k]
@@ -61,26 +61,26 @@ def cvxpy_subproblem(sc, technique, Q, lin):
         A = cp.Variable((N, W * K))
         for k in range(K):
             cons.append(cp.sum(eta[:, [j * K + k for j in range(W)]], axis=1) <= tau[:, k])
-            Atil = sum(2 * lin.A0[:, j, k] @ A[:, j * K + k] - lin.A0[:, j, k] @ lin.A0[:, j, k]
+            Atil = sum(2 * lin.A_l[:, j, k] @ A[:, j * K + k] - lin.A_l[:, j, k] @ lin.A_l[:, j, k]
                        for j in range(W))
             cons.append(Q[k] <= Atil)
         for n in range(N):
             for j in range(W):
                 for k in range(K):
-                    Rt = (lin.R0[n, j, k] + lin.dR_dv[n, j, k] * (v[n, k] - lin.v0[n, k])
-                          + lin.dR_du[n, j, k] * (u[n, j] - lin.u0[n, j]))
+                    Rt = (lin.R_l[n, j, k] + lin.dR_dv[n, j, k] * (v[n, k] - lin.v_l[n, k])
+                          + lin.dR_du[n, j, k] * (u[n, j] - lin.u_l[n, j]))
                     cons.append(cp.quad_over_lin(A[n, j * K + k], eta[n, j * K + k]) <= Rt)
     else:
         A = cp.Variable((N, K))
         for k in range(K):
-            cons.append(Q[k] <= 2 * lin.A0[:, k] @ A[:, k] - lin.A0[:, k] @ lin.A0[:, k])
+            cons.append(Q[k] <= 2 * lin.A_l[:, k] @ A[:, k] - lin.A_l[:, k] @ lin.A_l[:, k])
         for n in range(N):
             for k in range(K):
-                Rt = lin.R0[n, k] + lin.dR_dv[n, k] * (v[n, k] - lin.v0[n, k])
+                Rt = lin.R_l[n, k] + lin.dR_dv[n, k] * (v[n, k] - lin.v_l[n, k])
                 if technique == "general":
-                    Rt = Rt + lin.dR_du[n, k, :] @ (u[n, :] - lin.u0[n, :])
+                    Rt = Rt + lin.dR_du[n, k, :] @ (u[n, :] - lin.u_l[n, :])
                 cons.append(cp.quad_over_lin(A[n, k], tau[n, k]) <= Rt)
-    Ytil = (lin.y0**2 + cp.multiply(2 * lin.y0, y - lin.y0) - np.sum(dq0**2, axis=1) / sc.v_0**2
+    Ytil = (lin.y_l**2 + cp.multiply(2 * lin.y_l, y - lin.y_l) - np.sum(dq0**2, axis=1) / sc.v_0**2
             + (2 / sc.v_0**2) * cp.sum(cp.multiply(dq0, dq), axis=1))
     Dv = cp.Variable(N)  # epigraph of the segment length, for the power cone
     cons.append(D <= Dv)
@@ -155,7 +155,7 @@ def test_small_instance_pinned_monotone_verified(technique):
 @pytest.mark.parametrize("technique", TECHS)
 def test_tiny_Q_is_the_straight_line_at_V_e(technique):
     """Default scenario (N = 328, the paper's scale): at a tiny Q the optimum is the straight
-    line q_0 -> q_F at V_e = argmin P(V)/V: E = 141.42 m x 8.829 J/m = 1248.6 J (DESIGN.md 2).
+    line q_0 -> q_F at V_e = argmin P(V)/V: E = 141.42 m x 8.829 J/m = 1248.6 J (docs/design.md section 2).
     The 0.05 % tolerance covers P_c tau (0.1 W x ~1 s) and the discretization."""
     sc = Scenario()
     its, res = run(sc, technique, 1e-3)
