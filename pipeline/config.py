@@ -394,7 +394,7 @@ def check_study_name(name: str, src: str) -> None:
 
 def study_from_dict(doc: dict, name: str, src: str) -> Study:
     """Build a validated :class:`Study` from a parsed TOML document."""
-    from .stage import TECHNIQUES
+    from .techniques import NAMES as TECHNIQUES
 
     check_study_name(name, src)
     for key in doc:

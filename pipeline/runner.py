@@ -23,7 +23,6 @@ of the last run and how it was obtained (computed, archived, linked).
 """
 from __future__ import annotations
 
-import importlib.util
 import os
 import stat
 import sys
@@ -41,29 +40,13 @@ from . import safeio
 from .config import ConfigError, Study
 from .stage import Result
 
-#: the module that implements each technique's stage (see pipeline/solvers/__init__.py)
-_STAGE_MODULES = {"general": "pipeline.solvers.sca", "matching": "pipeline.solvers.sca",
-                  "no_irs": "pipeline.solvers.sca", "low_complexity": "pipeline.solvers.lowcomplexity",
-                  "rate_curve": "pipeline.ratecurve"}
-
 #: folder under ``out`` of the per-case claim locks (hidden: not a study)
 CLAIMS_DIR = ".claims"
 
 
-def check_techniques_built(study: Study) -> None:
-    """A technique whose stage is not implemented yet is an error before anything runs."""
-    techniques = ("rate_curve",) if study.kind == "rate" else study.techniques
-    for t in techniques:
-        mod = _STAGE_MODULES.get(t)
-        if mod is None or importlib.util.find_spec(mod) is None:
-            where = f" ({mod.replace('.', '/')}.py is missing)" if mod else ""
-            raise ConfigError(f"{study.source or study.name}: technique {t!r} is not built yet{where}")
-
-
 def check_study(study: Study) -> None:
-    """Everything about ``study`` that can be checked before anything is written (raises
-    :class:`ConfigError`): its techniques are built; a rate study's LoS probabilities."""
-    check_techniques_built(study)
+    """What the executor checks before anything is written beyond the study's own validation
+    (raises :class:`ConfigError`): a rate study's LoS probabilities."""
     if study.kind == "rate":
         from .ratecurve import check_rate_study
 

@@ -12,9 +12,6 @@ from typing import Iterator, Protocol, Union
 
 import numpy as np
 
-TECHNIQUES = ("general", "matching", "no_irs", "low_complexity")
-
-
 @dataclass(frozen=True)
 class Iterate:
     """State of one SCA iteration (channel ``/sca/iterate``).

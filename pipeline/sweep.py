@@ -18,6 +18,7 @@ from pathlib import Path
 from . import archive as _archive
 from . import outcomes as _outcomes
 from . import safeio
+from .techniques import REGISTRY
 from .messages import plain
 from .config import ConfigError, Study
 from .runner import (Case, Outcome, _qtag, _safe_source, check_study, expand_study, is_current,
@@ -53,10 +54,6 @@ def _fmt(o: Outcome) -> str:
     return f"{o.message} [{o.origin or o.obtained}]" + (f": {nums}" if nums else "")
 
 
-#: rough cost of a case relative to its data constraint, cost ~ w * (10 + Q[Mbit]) [s]
-#: (measured on the default scenario, N = 328: matching 30 s at Q = 100, 50 s at 200;
-#: no IRS 11 s at 100; general 3 s at 100).  Only the order matters: longest first.
-_COST_WEIGHT = {"matching": 0.27, "no_irs": 0.1, "general": 0.03, "low_complexity": 0.005}
 #: Monte Carlo cost of the Fig. 2 curve per position and draw [s] (13 s for 51 x 2000)
 _RATE_COST_S = 1.3e-4
 
@@ -66,7 +63,7 @@ def estimated_cost_s(case: Case) -> float:
     if case.kind == "rate":
         rc = case.study_obj.rate
         return _RATE_COST_S * rc.points * rc.draws
-    return _COST_WEIGHT.get(case.technique, 0.1) * (10.0 + case.Q_mbit)
+    return REGISTRY[case.technique].cost_weight * (10.0 + case.Q_mbit)
 
 
 @dataclass

@@ -74,16 +74,9 @@ def demo_study(techniques=("matching", "general"), Q=(1.0, 2.5), name: str = "de
                            name, f"{name}.toml")
 
 
-#: the techniques whose stage :func:`install_fake_stage` (and the tests' ``fake_solver``
-#: fixture) replaces
-TECHNIQUES = ("general", "matching", "no_irs", "low_complexity")
-
-
 def install_fake_stage(stage=None) -> None:
     """Route every technique of the runner to ``stage`` (default :func:`fake_stage`).
     Process-global: for subprocess drivers; tests use the ``fake_solver`` fixture instead."""
-    from . import runner, solvers
+    from . import solvers
 
     solvers.stage = stage or fake_stage
-    for t in TECHNIQUES:
-        runner._STAGE_MODULES[t] = "pipeline.testing"

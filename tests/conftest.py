@@ -1,8 +1,8 @@
 """Fixtures shared by the tests."""
 import pytest
 
-from pipeline import runner, solvers
-from pipeline.testing import TECHNIQUES, fake_stage
+from pipeline import solvers
+from pipeline.testing import fake_stage
 
 
 @pytest.fixture
@@ -12,8 +12,6 @@ def fake_solver(monkeypatch):
     (a wrapper of the fake stage that changes its records, say) and returns it."""
     def use(stage=fake_stage):
         monkeypatch.setattr(solvers, "stage", stage)
-        for t in TECHNIQUES:
-            monkeypatch.setitem(runner._STAGE_MODULES, t, "pipeline.testing")
         return stage
 
     use()

@@ -87,16 +87,6 @@ def test_infeasible_result_is_archived_but_fails_the_exit_code(tmp_path, fake_so
     assert S.run_study(st, tmp_path, rerun="off") == 1  # still reported when skipped
 
 
-def test_unbuilt_technique_is_an_error_before_anything_runs(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(R._STAGE_MODULES, "no_irs", "pipeline.solvers.not_built_yet")
-    st = demo_study(("no_irs",), (1.0,))
-    assert S.run_study(st, tmp_path, rerun="off") == 2
-    assert "technique 'no_irs' is not built yet" in capsys.readouterr().err
-    assert not (tmp_path / "demo").exists()
-    with pytest.raises(ConfigError, match="not built yet"):
-        R.check_techniques_built(st)
-
-
 DRIVER = """
 import sys
 from pathlib import Path

@@ -12,17 +12,18 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import safeio
+from ..techniques import NAMES, REGISTRY
 
 COLUMN_IN = 3.5  # IEEE single column width [in]
 HEIGHT_IN = 2.6  # default figure height [in]
 
-#: legend label and colour of each technique (fixed, so every figure agrees)
-TECHNIQUE_LABEL = {"general": "General IRS usage", "matching": "IRS matching",
-                   "low_complexity": "Low complexity", "no_irs": "No IRS"}
-TECHNIQUE_COLOR = {"general": "C0", "matching": "C1", "low_complexity": "C2", "no_irs": "C3"}
-TECHNIQUE_STYLE = {"general": "-", "matching": "--", "low_complexity": "-.", "no_irs": ":"}
-TECHNIQUE_MARKER = {"general": "o", "matching": "s", "low_complexity": "^", "no_irs": "v"}
-TECHNIQUE_ORDER = ("general", "matching", "low_complexity", "no_irs")
+#: legend label, colour, line style and marker of each technique, from the one registry
+#: (pipeline/techniques.py), so every figure agrees
+TECHNIQUE_LABEL = {n: t.label for n, t in REGISTRY.items()}
+TECHNIQUE_COLOR = {n: t.color for n, t in REGISTRY.items()}
+TECHNIQUE_STYLE = {n: t.linestyle for n, t in REGISTRY.items()}
+TECHNIQUE_MARKER = {n: t.marker for n, t in REGISTRY.items()}
+TECHNIQUE_ORDER = NAMES
 
 
 def pyplot():

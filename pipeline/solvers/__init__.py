@@ -10,13 +10,13 @@ from ..stage import Record
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
-    """The stage of one case: ``technique`` at per-UE data constraints ``Q_mbit`` [Mbit] [K]."""
-    if technique == "low_complexity":
-        from .lowcomplexity import solve as solve_lc
+    """The stage of one case: ``technique`` at per-UE data constraints ``Q_mbit`` [Mbit] [K],
+    from the module the registry names (:mod:`pipeline.techniques`)."""
+    import importlib
 
-        return solve_lc(sc, Q_mbit, options)
-    if technique in ("general", "matching", "no_irs"):
-        from .sca import solve
+    from ..techniques import REGISTRY
 
-        return solve(sc, technique, Q_mbit, options)
-    raise ValueError(f"unknown technique {technique!r}")
+    if technique not in REGISTRY:
+        raise ValueError(f"unknown technique {technique!r}")
+    module = importlib.import_module(REGISTRY[technique].stage_module)
+    return module.stage(technique, sc, Q_mbit, options)

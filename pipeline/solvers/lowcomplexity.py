@@ -310,3 +310,8 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
                  q_m=p.q, T_s=p.T, tau_s=p.tau, eta_s=p.eta, data_mbit=data, feasible=feasible,
                  converged=True, iterations=0, status=status, wall_time_s=wall,
                  residuals=residuals)
+
+
+def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
+    """The registry's entry point (:mod:`pipeline.techniques`): :func:`solve`."""
+    return solve(sc, Q_mbit, options)

@@ -131,3 +131,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
                                        R_mbps=st.lin.R_l)
     yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
                  l, status, time.perf_counter() - t0, residuals)
+
+
+def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
+    """The registry's entry point (:mod:`pipeline.techniques`): :func:`solve`."""
+    return solve(sc, technique, Q_mbit, options)
