@@ -7,7 +7,6 @@ error (a :class:`pipeline.config.ConfigError`, a bad argument) prints exactly on
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import stat
 import sys
@@ -112,24 +111,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _optional(module: str, attr: str, what: str):
-    """``module.attr``, or a UsageError if that module is not part of this checkout yet.
-
-    Only a missing *module itself* is reported this way; an import error inside it is a bug
-    and propagates.
-    """
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as e:
-        if e.name == module:
-            raise UsageError(f"{what} is not available in this version ({module} is missing)") from None
-        raise
-    fn = getattr(mod, attr, None)
-    if fn is None:
-        raise UsageError(f"{what} is not available in this version ({module}.{attr} is missing)")
-    return fn
-
-
 def _existing_ancestor(flag: str, path: Path, start: Path | None = None) -> Path:
     """The nearest existing one of ``start`` (default ``path``) and its parents, which must be
     a directory (else a UsageError naming ``flag`` and ``path``: a path under a regular file,
@@ -208,7 +189,7 @@ def cmd_run(a) -> int:
     from .runner import CLAIMS_DIR
 
     _check_out(a.out, [s.name for s in studies] + ["figures", CLAIMS_DIR])
-    sweep = importlib.import_module("pipeline.sweep")
+    from . import sweep
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
     rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
                                rerun_url=a.rerun_url))
@@ -259,30 +240,14 @@ def load_all_studies() -> list:
 
 def cmd_list(a) -> int:
     _check_out(a.out, write=False)  # reads only; an --out under a file is still bad input
-    try:
-        list_studies = _optional("pipeline.runner", "list_studies", "list")
-    except UsageError:
-        return _list_fallback()
+    from .runner import list_studies
+
     return int(list_studies(a.out))
-
-
-def _list_fallback() -> int:
-    import tomllib
-
-    from .config import STUDIES_DIR
-
-    for p in sorted(STUDIES_DIR.glob("*.toml")):
-        try:
-            title = tomllib.loads(p.read_text(encoding="utf-8")).get("title", "")
-        except (tomllib.TOMLDecodeError, OSError, UnicodeDecodeError):
-            title = "(unreadable study file)"
-        print(f"{p.stem:20s} {title}")
-    return 0
 
 
 def cmd_report(a) -> int:
     _check_out(a.out, ["figures"])
-    build_report = _optional("pipeline.report", "build_report", "report")
+    from .report import build_report
     return int(build_report(a.out, a.allow_missing))
 
 
@@ -291,7 +256,7 @@ def cmd_replay(a) -> int:
         raise UsageError(f"{a.archive}: no such archive")
     if a.save is not None:
         _check_save(a.save)
-    replay = _optional("pipeline.live", "replay", "replay")
+    from .live import replay
     return int(replay(a.archive, a.save, a.spawn))
 
 
@@ -308,7 +273,7 @@ def cmd_diff(a) -> int:
     for p in (a.a, a.b):
         if not p.exists():
             raise UsageError(f"{p}: no such archive or directory")
-    diff_main = _optional("pipeline.diff", "main", "diff")
+    from .diff import main as diff_main
     return int(diff_main(a.a, a.b, a.rtol, a.atol, profile=a.profile or "physical"))
 
 
@@ -320,11 +285,11 @@ def cmd_bench(a) -> int:
             raise UsageError(f"--out {a.out}: exists; the benchmark needs an empty cache")
         if a.out is not None:
             _check_out(a.out)  # under a file (exit 2), a loop or read-only above it (exit 1)
-        bench_studies = _optional("pipeline.bench", "bench_studies", "bench --studies")
+        from .bench import bench_studies
         return int(bench_studies(a.out, a.jobs, a.as_json))
     if a.out is not None or a.jobs is not None:
         raise UsageError("--out and --jobs apply to bench --studies")
-    bench_main = _optional("pipeline.bench", "main", "bench")
+    from .bench import main as bench_main
     return int(bench_main(a.as_json))
 
 
