@@ -181,6 +181,14 @@ class ArchiveWriter:
         safeio.fsync_dir(self.path.parent)
         return self.path
 
+    def close(self, completed: bool) -> None:
+        """The :class:`pipeline.stage.Observer` end: :meth:`finish` if ``completed``, else
+        :meth:`abort`."""
+        if completed:
+            self.finish()
+        else:
+            self.abort()
+
     def abort(self) -> None:
         """Close without finishing: the ``.partial`` stays (interrupted or failed case)."""
         if self._done:

@@ -232,6 +232,14 @@ class _CaseView:
     def abort(self) -> None:
         self._close()
 
+    def close(self, completed: bool) -> None:
+        """The :class:`pipeline.stage.Observer` end: the ``.rrd`` is renamed into place only
+        for a completed case."""
+        if completed:
+            self.finish()
+        else:
+            self.abort()
+
 
 class LiveSession:
     """The sink of a run, chosen by the CLI (``--rerun``); makes one recording per case.

@@ -349,9 +349,9 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
             safeio.clear_name(Path(str(path.with_suffix(".rrd")) + _archive.PARTIAL_SUFFIX))
         except OSError:
             pass  # a directory there: left alone, it is not ours to remove
+    # every sink is a pipeline.stage.Observer: the writer first (it is the record: an error
+    # of its close fails the case), then the views
     observers = [writer] + [o for o in (viewer, progress) if o is not None]
-    if progress is not None:
-        progress.on_start()
     result = None
     iterations = 0
     try:
@@ -370,22 +370,20 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
                         o.on_iterate(rec)
             if result is None:
                 raise RuntimeError("the stage ended without a Result")
-        writer.finish()
+        writer.close(True)
     except KeyboardInterrupt:
-        writer.abort()
-        if viewer is not None:
-            viewer.abort()
+        for o in observers:
+            o.close(False)
         raise
     except Exception as e:  # a numerical failure of one case never kills the sweep
-        writer.abort()
-        if viewer is not None:
-            viewer.abort()
+        for o in observers:
+            o.close(False)
         tb = traceback.format_exception_only(type(e), e)[-1].strip()
         log(f"    case {case.case_id} failed at iteration {iterations}: {tb}", file=sys.stderr)
         return judged(base, _outcomes.failure(tb, iterations), iterations=iterations,
                       wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
-    if viewer is not None:
-        viewer.finish()
+    for o in observers[1:]:
+        o.close(True)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if result is None:  # rate curve
         return judged(base, _outcomes.finished(), wall_time_s=wall, cpu_time_s=cpu)

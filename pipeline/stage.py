@@ -58,12 +58,18 @@ Record = Union[Iterate, Result]
 
 
 class Stage(Protocol):
-    def __call__(self) -> Iterator[Record]: ...
+    """A technique's stage (:mod:`pipeline.techniques`): yields Iterates, then one Result."""
+
+    def __call__(self, technique: str, sc, Q_mbit, options) -> Iterator[Record]: ...
 
 
 class Observer(Protocol):
-    """Receives the records of one case, in order."""
+    """A sink of one case: the archive writer, the Rerun view, the progress bar.  Receives
+    the records of the case in order, then ``close(completed)`` once: ``completed`` is False
+    when the case failed or was interrupted (the archive then stays ``.partial``)."""
 
     def on_iterate(self, it: Iterate) -> None: ...
 
     def on_result(self, res: Result) -> None: ...
+
+    def close(self, completed: bool) -> None: ...

@@ -319,7 +319,6 @@ def test_progress_bar_on_a_tty_redraws_one_line():
                  stream=s, out=out, width=200)
     assert p.tty
     obs = ProgressObserver("id2", p.event)
-    obs.on_start()
     obs.on_iterate(type("It", (), {"iteration": 14, "energy_j": 3401.25})())
     p.event(("done", "id1"))
     assert p.counts("fig3") == (1, 2) and p.counts("fig7") == (1, 2)  # a shared case

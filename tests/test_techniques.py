@@ -39,3 +39,21 @@ def test_a_new_entry_is_all_it_takes(monkeypatch):
         study_from_dict({"techniques": ["nope"], "sweep": {"Q_mbit": [1.0]}}, "t", "t.toml")
     with pytest.raises(ValueError, match="unknown technique"):
         solvers.stage("nope", Scenario(), np.full(3, 1.0), SolverOptions())
+
+
+def test_every_sink_is_one_observer_protocol():
+    """The archive writer, the Rerun view and the progress bar offer the same three methods
+    (pipeline.stage.Observer), which the runner calls alike."""
+    import inspect
+
+    from pipeline.archive import ArchiveWriter
+    from pipeline.live import _CaseView
+    from pipeline.progress import ProgressObserver
+    from pipeline.stage import Observer
+
+    wanted = {n for n, _ in inspect.getmembers(Observer, inspect.isfunction) if not n.startswith("_")}
+    assert wanted == {"on_iterate", "on_result", "close"}
+    for cls in (ArchiveWriter, _CaseView, ProgressObserver):
+        for name in wanted:
+            params = list(inspect.signature(getattr(cls, name)).parameters)
+            assert params[:1] == ["self"] and len(params) == 2, (cls.__name__, name, params)
