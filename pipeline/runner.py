@@ -38,6 +38,7 @@ from .cases import Case, _qtag, case_id, case_identity, expand_study  # noqa: F4
 from . import provenance as _provenance
 from . import safeio
 from .config import ConfigError, Study
+from .model.power import reference_speeds
 from .stage import Result
 
 #: folder under ``out`` of the per-case claim locks (hidden: not a study)
@@ -339,8 +340,9 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
 def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        writer = _archive.ArchiveWriter(path, case.meta(), case.scenario.to_dict(),
-                                        _provenance.provenance(argv), kind=case.kind, root=out)
+        prov = dict(_provenance.provenance(argv), model=reference_speeds(case.scenario))
+        writer = _archive.ArchiveWriter(path, case.meta(), case.scenario.to_dict(), prov,
+                                        kind=case.kind, root=out)
     except _archive.ArchiveBusy as e:
         return busy(base, str(e))
     viewer = live.observer(case, path) if live is not None else None

@@ -413,3 +413,13 @@ def _stale_study(tmp_path):
     sc = dataclasses.replace(Scenario(), Delta_max=20.0, q_U=((10.0, 70.0),), q_I=((15.0, 75.0),))
     return Study(name="stale", techniques=("no_irs",), Q_mbit=(50.0,), scenario=sc,
                  solver=SolverOptions(max_iterations=3))
+
+
+def test_an_archive_records_the_reference_speeds_of_its_model(tmp_path, fake_solver):
+    """The provenance keeps V_e, V_me and P(0) of the model that computed the case, so the
+    report shows an old archive's own values (docs/design.md section 3)."""
+    study = demo_study(("general",), (1.0,))
+    assert S.run_study(study, tmp_path, rerun="off") == 0
+    model = A.read_archive(R.expand_study(study)[0].path(tmp_path)).provenance["model"]
+    assert abs(model["V_e_mps"] - 18.30) < 0.01 and abs(model["V_me_mps"] - 10.21) < 0.01
+    assert abs(model["P_hover_w"] - 168.49) < 0.01

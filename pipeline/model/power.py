@@ -66,3 +66,12 @@ def trajectory_energy(q, T, tau, sc) -> float:
     """
     T = np.asarray(T, float)
     return float(np.sum(T * flight_power(speeds(q, T), sc)) + sc.P_c * np.sum(tau))
+
+
+def reference_speeds(sc) -> dict:
+    """The speeds the figures and claims compare against, of scenario ``sc``: V_e = argmin
+    P(V)/V and V_me = argmin P(V) [m/s], and the hovering power P(0) [W].  The runner stores
+    them in each archive's provenance, so an archive reports the values of the model that made
+    it."""
+    return {"V_e_mps": max_range_speed(sc), "V_me_mps": max_endurance_speed(sc),
+            "P_hover_w": float(flight_power(0.0, sc))}

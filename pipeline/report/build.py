@@ -95,9 +95,8 @@ class _Report:
         elif figure == "fig3":
             paths = trajectories.draw_fig3(data, self.out, name=name)
         elif figure == "fig4":
-            sc = data[0].scenario
-            paths = segments.draw_fig4(data, self.out, v_e=max_range_speed(sc), name=name,
-                                       v_me=max_endurance_speed(sc))
+            paths = segments.draw_fig4(data, self.out, v_e=max_range_speed(data[0]), name=name,
+                                       v_me=max_endurance_speed(data[0]))
         elif figure == "fig5":
             paths = segments.draw_fig5(data, self.out, name=name)
         elif figure == "fig6":

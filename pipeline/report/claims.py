@@ -48,18 +48,26 @@ class Claim:
     verdict: str  # PASS | DIFFERS | NO DATA
 
 
-def max_range_speed(scenario: dict) -> float:
-    """V_e [m/s] of the archived scenario's power model (pipeline.model.power, pure numpy)."""
-    from ..model.power import max_range_speed as _ve
+def _reference_speed(case: CaseData, key: str) -> float:
+    """A speed [m/s] the archive of ``case`` recorded (its provenance's ``model`` record,
+    written by the code that computed it), so an old archive reports its own value; computed
+    from its archived scenario only where the archive predates that record."""
+    model = case.archive.provenance.get("model") or {}
+    if key in model:
+        return float(model[key])
+    from ..model.power import reference_speeds
 
-    return _ve(SimpleNamespace(**scenario))
+    return float(reference_speeds(SimpleNamespace(**case.scenario))[key])
 
 
-def max_endurance_speed(scenario: dict) -> float:
-    """V_me = argmin P(V) [m/s] of the archived scenario's power model."""
-    from ..model.power import max_endurance_speed as _vme
+def max_range_speed(case: CaseData) -> float:
+    """V_e = argmin P(V)/V [m/s] of the archive of ``case``."""
+    return _reference_speed(case, "V_e_mps")
 
-    return _vme(SimpleNamespace(**scenario))
+
+def max_endurance_speed(case: CaseData) -> float:
+    """V_me = argmin P(V) [m/s] of the archive of ``case``."""
+    return _reference_speed(case, "V_me_mps")
 
 
 def _verdict(ok: bool) -> str:
@@ -78,7 +86,7 @@ def straight_line_at_ve(matching: list[CaseData]) -> Claim:
         return Claim("fig4", paper, "no archived IRS matching case", NO_DATA)
     c = cs[0]
     sc = c.scenario
-    v_e = max_range_speed(sc)
+    v_e = max_range_speed(c)
     V = speeds(c.result.q_m, c.result.T_s, idle=np.nan)
     moving = np.isfinite(V) & (segment_lengths(c.result.q_m) > 0)
     dev = float(np.max(np.abs(V[moving] - v_e))) if moving.any() else float("nan")
@@ -110,7 +118,7 @@ def shift_towards_ues(matching: list[CaseData]) -> Claim:
 def _speed_profile(cs: list[CaseData]):
     """Per case: mean speed (path length / mission time) [m/s] and the share of the mission
     time flown below V_e / 4 [-]."""
-    v_e = max_range_speed(cs[0].scenario)
+    v_e = max_range_speed(cs[0])
     mean_v, slow_share = [], []
     for c in cs:
         T = np.asarray(c.result.T_s, float)
@@ -128,7 +136,7 @@ def slows_down(matching: list[CaseData]) -> Claim:
     if len(cs) < 2:
         return Claim("fig4-5", paper, f"{len(cs)} archived IRS matching case(s); need 2", NO_DATA)
     v_e, mean_v, _ = _speed_profile(cs)
-    v_me = max_endurance_speed(cs[0].scenario)
+    v_me = max_endurance_speed(cs[0])
     rises = max(mean_v[i + 1] - mean_v[i] for i in range(len(mean_v) - 1))
     series = ", ".join(f"{c.Q_mbit:g}: {v:.2f}" for c, v in zip(cs, mean_v))
     ours = (f"mean speed (path length / mission time) [m/s] by Q [Mbit]: {series}; "

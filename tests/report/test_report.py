@@ -198,10 +198,11 @@ SC = {"q_0": [0.0, 0.0], "q_F": [100.0, 0.0], "q_U": [[50.0, 30.0]], "q_I": [[55
       "rho": 1.225, "s": 0.05, "A_p": 0.503, "V_max": 30.0}
 
 
-def _case(technique, Q, q, T, energy=1000.0, eps=1e-4):
+def _case(technique, Q, q, T, energy=1000.0, eps=1e-4, provenance=None):
     res = SimpleNamespace(q_m=np.asarray(q, float), T_s=np.asarray(T, float), energy_j=energy,
                           feasible=True, status="Solved", iterations=3)
-    arch = SimpleNamespace(scenario=SC, result=res, case={"solver": {"epsilon": eps}})
+    arch = SimpleNamespace(scenario=SC, result=res, case={"solver": {"epsilon": eps}},
+                           provenance=provenance or {})
     return CaseData("t", technique, Q, f"{technique}{Q}", Path("x"), arch)
 
 
@@ -210,8 +211,19 @@ def _line(v, n=100):
     return q, np.full(n, 100.0 / n / v)
 
 
+def test_claim_speeds_come_from_the_archive():
+    """V_e and V_me are the ones the archive recorded (the model of the code that made it);
+    only an archive without that record has them computed from its scenario."""
+    q, T = _line(18.3)
+    own = _case("matching", 1, q, T, provenance={"model": {"V_e_mps": 12.5, "V_me_mps": 7.25}})
+    assert C.max_range_speed(own) == 12.5 and C.max_endurance_speed(own) == 7.25
+    bare = _case("matching", 1, q, T)
+    assert abs(C.max_range_speed(bare) - 18.30) < 0.01  # docs/design.md section 2
+    assert abs(C.max_endurance_speed(bare) - 10.21) < 0.01
+
+
 def test_claim_straight_line_at_ve():
-    v_e = C.max_range_speed(SC)
+    v_e = C.max_range_speed(_case("matching", 1, *_line(18.3)))
     assert abs(v_e - 18.30) < 0.01  # docs/design.md section 2: maximum-range speed 18.30 m/s
     assert C.straight_line_at_ve([_case("matching", 1, *_line(v_e))]).verdict == C.PASS
     assert C.straight_line_at_ve([_case("matching", 1, *_line(0.9 * v_e))]).verdict == C.DIFFERS
