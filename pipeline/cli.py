@@ -12,9 +12,10 @@ import stat
 import sys
 from pathlib import Path
 
+from .sinks import RERUN_SINKS
+
 EXIT_USAGE = 2
 EXIT_ENVIRONMENT = 1
-RERUN_MODES = ("save", "spawn", "connect", "serve", "off")
 
 
 class UsageError(Exception):
@@ -55,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recompute cases already in the cache (and redraw the figures)")
     r.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="cases in parallel worker processes (default: the number of cores)")
-    r.add_argument("--rerun", choices=RERUN_MODES, default="save",
+    r.add_argument("--rerun", choices=RERUN_SINKS, default="save",
                    help="live view of the SCA iterates: save an .rrd beside each archive "
                         "(default), spawn a viewer, connect to --rerun-url, serve a web "
                         "viewer, or off")

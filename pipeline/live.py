@@ -38,11 +38,11 @@ import numpy as np
 from . import safeio
 from .model.power import speeds
 from .outcomes import iterate_level, judge_result
+from .sinks import RERUN_SINKS as SINKS
 from .stage import Iterate, Result
 
 APP_ID = "irs_uav_pipeline"
 TIMELINE = "sca_iteration"
-SINKS = ("save", "spawn", "connect", "serve", "off")
 
 # UE colours (RGB), then IRS / endpoint / idle colours
 _UE_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),

@@ -36,13 +36,16 @@ class Point:
     eta: np.ndarray | None
 
 
-def discretize_path(waypoints, Delta_max: float, headroom: float):
-    """Split a polyline into straight segments of equal length within each leg [m].
+def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0):
+    """Split a polyline [P x 2] [m] into straight segments of equal length within each leg:
+    the path discretization of Algorithm 1's initial point and of Algorithm 2.
 
-    The number of segments of a leg is ceil((1 + headroom) L / Delta_max): the smallest count
-    keeping segments <= Delta_max, times (1 + headroom) so that the SCA can bend and
-    lengthen the trajectory without exceeding Delta_max.  Returns the points [(N+1) x 2] and
-    the index in it of every waypoint.
+    A leg of length L gets ceil((1 + headroom) L / Delta_max) segments: the smallest count
+    keeping segments <= Delta_max, times (1 + headroom) so that the SCA can bend and lengthen
+    the trajectory without exceeding Delta_max (Algorithm 2 uses headroom 0).  A zero-length
+    leg adds no segment.  Each waypoint is copied exactly (not a + (b - a)), so a hover
+    segment inserted at it has length 0 and the path ends at q_F to the bit.  Returns the
+    points [(N+1) x 2] and, for each waypoint, its row in them [P].
     """
     wp = np.asarray(waypoints, float)
     pts = [wp[:1]]
@@ -51,10 +54,11 @@ def discretize_path(waypoints, Delta_max: float, headroom: float):
         L = float(np.linalg.norm(b - a))
         n = max(1, int(np.ceil((1.0 + headroom) * L / Delta_max - 1e-9))) if L > 0 else 0
         if n:
-            s = np.arange(1, n + 1)[:, None] / n
-            pts.append(a + s * (b - a))
+            leg = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
+            leg[-1] = b
+            pts.append(leg)
         at.append(at[-1] + n)
-    return np.vstack(pts), at
+    return np.vstack(pts), np.array(at)
 
 
 def initial_point(sc, technique: str, Q_mbit, options, gains) -> Point:

@@ -31,7 +31,6 @@ Choices the paper leaves open (documented here):
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Iterator
@@ -44,6 +43,7 @@ from ..model.power import max_range_speed, segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
 from ..outcomes import CLOSED_FORM
 from ..stage import Iterate, Record, Result
+from .initial import discretize_path
 from .tsp import open_path_order
 from .verify import delivered_mbit, verify
 
@@ -162,24 +162,6 @@ def find_q_bar(q_hat, q_0, q_F) -> np.ndarray:
     return q_0 + s[:, None] * d
 
 
-def discretize(waypoints, Delta_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """Straight legs between waypoints [P x 2] cut into ceil(length / Delta_max) equal pieces.
-
-    Returns q [(N+1) x 2] [m] and, for each waypoint, its row in q [P] (a zero-length leg
-    adds no segment).  Each waypoint is copied exactly (not a + (b - a)), so a hover segment
-    inserted at it has length 0 and the path ends at q_F to the bit.
-    """
-    wp = np.asarray(waypoints, float)
-    rows, at = [wp[:1]], [0]
-    for a, b in zip(wp[:-1], wp[1:]):
-        n = math.ceil(float(np.linalg.norm(b - a)) / Delta_max)
-        leg = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
-        leg[-1:] = b
-        rows.append(leg)
-        at.append(at[-1] + n)
-    return np.vstack(rows), np.array(at)
-
-
 def moving_shares(R, T, Q, rule: str) -> tuple[np.ndarray, np.ndarray]:
     """Transmit times while moving, tau [N x K] [s], and the data they deliver [K] [Mbit].
 
@@ -229,7 +211,7 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
     q_bar = find_q_bar(q_hat, q_0, q_F)
 
     # step 3: the toy scenario, equal shares on every segment
-    q_toy, _ = discretize([q_0, q_F], sc.Delta_max)
+    q_toy, _ = discretize_path([q_0, q_F], sc.Delta_max)
     T_toy = segment_lengths(q_toy) / V_e
     R_toy = paired_rates(g, sc, q_toy, pair)
     _, got_toy = moving_shares(R_toy, T_toy, np.full(K, np.inf), "equal")
@@ -243,7 +225,7 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
 
     # step 8: the shortest open path through the transmit locations, flown at V_e
     order = open_path_order(q_0, q_star, q_F, exact_up_to=options.tsp_heuristic_above)
-    q_mov, at = discretize(np.vstack([q_0, q_star[order], q_F]), sc.Delta_max)
+    q_mov, at = discretize_path(np.vstack([q_0, q_star[order], q_F]), sc.Delta_max)
     T_mov = segment_lengths(q_mov) / V_e
     R_mov = paired_rates(g, sc, q_mov, pair)
     tau_mov, got = moving_shares(R_mov, T_mov, Q, options.moving_share)
