@@ -181,6 +181,9 @@ class ArchiveWriter:
         safeio.fsync_dir(self.path.parent)
         return self.path
 
+    def on_start(self) -> None:
+        """The :class:`pipeline.stage.Observer` start: the file exists from the constructor."""
+
     def close(self, completed: bool) -> None:
         """The :class:`pipeline.stage.Observer` end: :meth:`finish` if ``completed``, else
         :meth:`abort`."""

@@ -232,6 +232,9 @@ class _CaseView:
     def abort(self) -> None:
         self._close()
 
+    def on_start(self) -> None:
+        """The :class:`pipeline.stage.Observer` start: the recording is open already."""
+
     def close(self, completed: bool) -> None:
         """The :class:`pipeline.stage.Observer` end: the ``.rrd`` is renamed into place only
         for a completed case."""
@@ -277,9 +280,10 @@ class LiveSession:
                   f"(server pid {self._server.pid}; stop it with kill {self._server.pid})")
 
     def observer(self, case, archive_path: Path):
-        """An observer for ``case`` (a :class:`pipeline.runner.Case`), or None if the sink is
-        unusable (warned once; the run goes on)."""
-        if self.mode == "off":
+        """An observer for ``case`` (a :class:`pipeline.cases.Case`), or None if the sink is
+        off, the case has no SCA iterations to show (a rate curve), or the sink is unusable
+        (warned once; the run goes on)."""
+        if self.mode == "off" or getattr(case, "kind", "sca") != "sca":
             return None
         try:
             rec = _new_stream(recording_id(case.case_id))

@@ -36,19 +36,15 @@ class ProgressObserver:
     def __init__(self, case_id: str, send):
         self.case_id = case_id
         self.send = send
-        self._started = False
 
-    def _start(self) -> None:
-        if not self._started:  # the case is being computed (not found in the cache)
-            self._started = True
-            self.send(("start", self.case_id))
+    def on_start(self) -> None:
+        """The case is being computed (not found in the cache)."""
+        self.send(("start", self.case_id))
 
     def on_iterate(self, it) -> None:
-        self._start()
         self.send(("iter", self.case_id, int(it.iteration), float(it.energy_j)))
 
     def on_result(self, res) -> None:
-        self._start()
         self.send(("result", self.case_id, int(res.iterations), float(res.energy_j),
                    judge_result(res).detail()))
 

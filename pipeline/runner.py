@@ -1,25 +1,16 @@
-"""Case expansion, content-addressed archive names, and one case's run (docs/design.md section 1).
+"""One case's run (docs/design.md section 1): cache check, claim, compute, outcome.
 
-A study expands into :class:`Case` records (plain, picklable data: techniques x Q sweep for
-``kind = "sca"``, one case for ``kind = "rate"``, none for ``kind = "map"``).
-:func:`run_case` runs one case's stage and feeds every record to the observers: the MCAP
-:class:`~pipeline.archive.ArchiveWriter` (the record; its errors fail the case), the Rerun
-live view (a view; its errors are warnings) and the progress bar.
-
-Archive of a case: ``<out>/<study>/<technique>_Q<Q>_<case id>.mcap``.  The case id is the first
-12 hex digits of the sha256 of the canonical JSON of everything that determines the result:
-resolved scenario, technique, Q [Mbit] per UE, solver options, package version.  So the same
-case in two studies has the same id and file name: a finished archive in this study's folder
-is skipped, one in another study's folder under ``<out>`` is hard-linked here (a copy where
-links are impossible), unless ``force``.  Every ``<out>/<study>/`` thus holds all archives of
-its study.  A case id is claimed (``<out>/.claims/<id>.lock``, flock) before it is computed, so
-two runs at once never compute or write one case twice.  An interrupted case leaves
-``NAME.mcap.partial`` and is redone by the next run.  Sweeps of one or several studies
-(:func:`run_study`, ``run all``) are in :mod:`pipeline.sweep`; they never stop at a failing
-case and return 0 only when every case converged to a feasible result, else 1 (an outcome
-of :mod:`pipeline.outcomes` other than ``converged``, also one read from a reused archive),
-130 on Ctrl-C, 2 on bad input.  ``<out>/<study>/run.json`` records the outcome of every case
-of the last run and how it was obtained (computed, archived, linked).
+:func:`run_case` runs one :class:`pipeline.cases.Case` into its archive
+``<out>/<study>/<technique>_Q<Q>_<case id>.mcap`` and feeds every record to the observers: the
+MCAP :class:`~pipeline.archive.ArchiveWriter` (the record; its errors fail the case), the
+Rerun live view and the progress bar (views; their errors are warnings).  A finished,
+verified archive of the same case id made by the running code is reused: in this study's
+folder it is ``archived``, in another study's folder under ``<out>`` it is hard-linked here
+(a copy where links are impossible), ``linked``, unless ``force``.  A case id is claimed
+(``<out>/.claims/<id>.lock``, flock) before it is computed, so two runs at once never
+compute or write one case twice.  An interrupted case leaves ``NAME.mcap.partial`` and is
+redone by the next run.  Sweeps of one or several studies (``run_study``, ``run all``) are
+in :mod:`pipeline.sweep`; ``list_studies`` (the ``list`` verb) is here.
 """
 from __future__ import annotations
 
@@ -34,7 +25,7 @@ from pathlib import Path
 
 from . import archive as _archive
 from . import outcomes as _outcomes
-from .cases import Case, _qtag, case_id, case_identity, expand_study  # noqa: F401 (API)
+from .cases import Case, expand_study
 from . import provenance as _provenance
 from . import safeio
 from .config import ConfigError, Study
@@ -337,6 +328,19 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
         claim.release()
 
 
+def _notify(views, method: str, *args) -> None:
+    """Call ``method`` of every view (an Observer other than the archive writer); an error of
+    a view is one warning and never fails the case (docs/design.md section 4)."""
+    import warnings
+
+    for v in views:
+        try:
+            getattr(v, method)(*args)
+        except Exception as e:  # a view's failure of any kind
+            warnings.warn(f"{type(v).__name__}.{method} failed: {type(e).__name__}: {e}",
+                          RuntimeWarning, stacklevel=2)
+
+
 def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
@@ -351,41 +355,41 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
             safeio.clear_name(Path(str(path.with_suffix(".rrd")) + _archive.PARTIAL_SUFFIX))
         except OSError:
             pass  # a directory there: left alone, it is not ours to remove
-    # every sink is a pipeline.stage.Observer: the writer first (it is the record: an error
-    # of its close fails the case), then the views
-    observers = [writer] + [o for o in (viewer, progress) if o is not None]
+    # every sink is a pipeline.stage.Observer, called alike: the writer first (it is the
+    # record: its errors fail the case), then the views, whose errors are one warning each
+    views = [o for o in (viewer, progress) if o is not None]
+    _notify(views, "on_start")
     result = None
     iterations = 0
     try:
-        if case.kind == "rate":
+        if case.kind == "rate":  # one curve, no iterations: the archive is its only sink
             curve = _stage_records(case)
             writer.on_rate_curve(curve)
         else:
             for rec in _stage_records(case):
                 if isinstance(rec, Result):
                     result = rec
-                    for o in observers:
-                        o.on_result(rec)
+                    writer.on_result(rec)
+                    _notify(views, "on_result", rec)
                 else:
                     iterations = rec.iteration
-                    for o in observers:
-                        o.on_iterate(rec)
+                    writer.on_iterate(rec)
+                    _notify(views, "on_iterate", rec)
             if result is None:
                 raise RuntimeError("the stage ended without a Result")
         writer.close(True)
     except KeyboardInterrupt:
-        for o in observers:
-            o.close(False)
+        writer.close(False)
+        _notify(views, "close", False)
         raise
     except Exception as e:  # a numerical failure of one case never kills the sweep
-        for o in observers:
-            o.close(False)
+        writer.close(False)
+        _notify(views, "close", False)
         tb = traceback.format_exception_only(type(e), e)[-1].strip()
         log(f"    case {case.case_id} failed at iteration {iterations}: {tb}", file=sys.stderr)
         return judged(base, _outcomes.failure(tb, iterations), iterations=iterations,
                       wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
-    for o in observers[1:]:
-        o.close(True)
+    _notify(views, "close", True)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if result is None:  # rate curve
         return judged(base, _outcomes.finished(), wall_time_s=wall, cpu_time_s=cpu)

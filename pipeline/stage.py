@@ -64,9 +64,12 @@ class Stage(Protocol):
 
 
 class Observer(Protocol):
-    """A sink of one case: the archive writer, the Rerun view, the progress bar.  Receives
-    the records of the case in order, then ``close(completed)`` once: ``completed`` is False
-    when the case failed or was interrupted (the archive then stays ``.partial``)."""
+    """A sink of one case: the archive writer, the Rerun view, the progress bar.  Told that
+    the case is computed (``on_start``), receives its records in order, then
+    ``close(completed)`` once: ``completed`` is False when the case failed or was interrupted
+    (the archive then stays ``.partial``)."""
+
+    def on_start(self) -> None: ...
 
     def on_iterate(self, it: Iterate) -> None: ...
 

@@ -21,8 +21,9 @@ from . import safeio
 from .techniques import REGISTRY
 from .messages import plain
 from .config import ConfigError, Study
-from .runner import (Case, Outcome, _qtag, _safe_source, check_study, expand_study, is_current,
-                     judged, link_archive, run_case)
+from .cases import Case, _qtag, expand_study
+from .runner import (Outcome, _safe_source, check_study, is_current, judged, link_archive,
+                     run_case)
 
 
 # ---------------------------------------------------------------------------- sweeps

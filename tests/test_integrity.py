@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from pipeline import cases as C
 from pipeline import archive as A
 from pipeline import cli
 from pipeline import runner as R
@@ -22,7 +23,7 @@ def small(tmp_path, fake_solver):
     study = demo_study()
     out = tmp_path / "out"
     assert S.run_study(study, out, rerun="off") == 0
-    case = R.expand_study(study)[0]
+    case = C.expand_study(study)[0]
     return study, out, case.path(out)
 
 
@@ -103,7 +104,7 @@ def test_content_digest_catches_consistent_rewrite(small):
 
 def _swap_q(out: Path, study) -> tuple[Path, Path]:
     """Copy the archive of one Q over the name of another (same technique): (victim, source)."""
-    cases = [c for c in R.expand_study(study) if c.technique == "general"]
+    cases = [c for c in C.expand_study(study) if c.technique == "general"]
     lo, hi = cases[0], cases[1]
     assert lo.Q_mbit != hi.Q_mbit
     victim, source = lo.path(out), hi.path(out)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline import cases as C
 from pipeline import archive as A
 from pipeline import outcomes as O
 from pipeline import runner as R
@@ -199,7 +200,7 @@ def test_a_case_whose_archive_cannot_be_written_fails_alone(tmp_path, fake_solve
     sweep goes on with the next case, run.json is complete and does not claim all converged,
     and the exit code is 1; the same with --jobs 1 as with worker processes."""
     study = demo_study()
-    cases = R.expand_study(study)
+    cases = C.expand_study(study)
     blocked = A.partial_path(cases[1].path(tmp_path))
     blocked.mkdir(parents=True)
     assert S.run_study(study, tmp_path, rerun="off") == 1

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline import cases as C
 from pipeline import archive as A
 from pipeline import runner as R
 from pipeline.config import ConfigError, study_from_dict
@@ -18,7 +19,7 @@ from pipeline.testing import demo_study, fake_stage
 
 def test_cases_are_techniques_times_sweep_with_content_ids():
     st = demo_study(("matching", "general"), (1.0, 2.5, 4.0))
-    cases = R.expand_study(st)
+    cases = C.expand_study(st)
     assert [(c.technique, c.Q_mbit) for c in cases] == [
         ("matching", 1.0), ("matching", 2.5), ("matching", 4.0),
         ("general", 1.0), ("general", 2.5), ("general", 4.0)]
@@ -27,15 +28,15 @@ def test_cases_are_techniques_times_sweep_with_content_ids():
     assert len(set(ids)) == 6 and all(len(i) == 12 for i in ids)
     assert cases[1].filename == f"matching_Q2.5_{ids[1]}.mcap"
     # stable: same inputs, same id, whatever the study is called or which other cases it has
-    again = R.expand_study(demo_study(("general",), (2.5,), name="other"))
+    again = C.expand_study(demo_study(("general",), (2.5,), name="other"))
     assert again[0].case_id == cases[4].case_id
     # anything that determines the result changes the id
     changed = study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [2.5]},
                                "scenario": {"P_c": 0.05}}, "x", "x.toml")
-    assert R.expand_study(changed)[0].case_id != cases[4].case_id
+    assert C.expand_study(changed)[0].case_id != cases[4].case_id
     solver = study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [2.5]},
                               "solver": {"epsilon": 1e-5}}, "x", "x.toml")
-    assert R.expand_study(solver)[0].case_id != cases[4].case_id
+    assert C.expand_study(solver)[0].case_id != cases[4].case_id
 
 
 def test_run_skip_and_force(tmp_path, fake_solver, capsys):
@@ -319,6 +320,7 @@ def test_progress_bar_on_a_tty_redraws_one_line():
                  stream=s, out=out, width=200)
     assert p.tty
     obs = ProgressObserver("id2", p.event)
+    obs.on_start()
     obs.on_iterate(type("It", (), {"iteration": 14, "energy_j": 3401.25})())
     p.event(("done", "id1"))
     assert p.counts("fig3") == (1, 2) and p.counts("fig7") == (1, 2)  # a shared case
@@ -371,7 +373,7 @@ def test_two_concurrent_runs_compute_each_case_once(tmp_path, names, jobs):
 
 def test_map_study_has_no_cases(tmp_path):
     st = study_from_dict({"kind": "map", "title": "deployment"}, "fig1", "fig1.toml")
-    assert R.expand_study(st) == []
+    assert C.expand_study(st) == []
     assert S.run_studies([st], tmp_path, rerun="off") == 0
     assert not (tmp_path / "fig1").exists()  # nothing to archive
     with pytest.raises(ConfigError, match=r"fig1.toml: kind = 'map' has no cases; remove 'techniques'"):
@@ -381,7 +383,7 @@ def test_map_study_has_no_cases(tmp_path):
 def test_rate_case_cost_scales_with_positions_times_draws():
     small = study_from_dict({"kind": "rate", "rate": {"points": 5, "draws": 50}}, "f", "f.toml")
     full = study_from_dict({"kind": "rate"}, "f", "f.toml")  # 51 x 2000: ~13 s measured
-    (c_small,), (c_full,) = R.expand_study(small), R.expand_study(full)
+    (c_small,), (c_full,) = C.expand_study(small), C.expand_study(full)
     assert S.estimated_cost_s(c_full) == pytest.approx(13.26)
     assert S.estimated_cost_s(c_small) == pytest.approx(13.26 * 250 / 102000)
 
@@ -394,7 +396,7 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     from pipeline import provenance, runner
 
     study = _stale_study(tmp_path)
-    (case,) = runner.expand_study(study)[:1]
+    (case,) = C.expand_study(study)[:1]
     out = tmp_path / "out"
     first = runner.run_case(case, out, log=lambda *a, **k: None)
     assert (first.outcome, first.obtained) == ("converged", "computed")
@@ -420,6 +422,6 @@ def test_an_archive_records_the_reference_speeds_of_its_model(tmp_path, fake_sol
     report shows an old archive's own values (docs/design.md section 3)."""
     study = demo_study(("general",), (1.0,))
     assert S.run_study(study, tmp_path, rerun="off") == 0
-    model = A.read_archive(R.expand_study(study)[0].path(tmp_path)).provenance["model"]
+    model = A.read_archive(C.expand_study(study)[0].path(tmp_path)).provenance["model"]
     assert abs(model["V_e_mps"] - 18.30) < 0.01 and abs(model["V_me_mps"] - 10.21) < 0.01
     assert abs(model["P_hover_w"] - 168.49) < 0.01

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from pipeline import cases as C
 from pipeline import archive as A
 from pipeline import runner as R
 from pipeline import sweep as S
@@ -30,7 +31,7 @@ def setup(tmp_path, fake_solver):
     --out and a victim file outside --out that no write may touch."""
     study = tmp_path / "demo.toml"
     study.write_text(STUDY)
-    (case,) = R.expand_study(load_study(str(study)))
+    (case,) = C.expand_study(load_study(str(study)))
     out = tmp_path / "out"
     victim = tmp_path / "victim.txt"
     victim.write_bytes(b"not yours\n")
@@ -323,7 +324,7 @@ def _loop(p: Path) -> None:
 
 def test_symlink_loop_at_an_archive_in_report_is_exit_2_naming_it(tmp_path, capsys):
     out = tmp_path / "out"
-    case = R.expand_study(load_study("fig7"))[0]
+    case = C.expand_study(load_study("fig7"))[0]
     _loop(case.path(out))
     assert main(["report", "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -395,7 +396,7 @@ def test_a_stale_rrd_partial_is_removed_by_a_run_without_rerun(tmp_path, fake_so
     from pipeline.testing import demo_study
 
     study = demo_study()
-    case = R.expand_study(study)[0]
+    case = C.expand_study(study)[0]
     stale = Path(str(case.path(tmp_path).with_suffix(".rrd")) + ".partial")
     stale.parent.mkdir(parents=True)
     stale.write_bytes(b"half a recording")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from pipeline import cases as C
 from pipeline import runner as R
 from pipeline.config import STUDIES_DIR, load_study
 
@@ -15,7 +16,7 @@ TECHNIQUES = {"general", "matching", "low_complexity", "no_irs"}
 
 
 def _ids(name):
-    return {c.case_id for c in R.expand_study(load_study(name))}
+    return {c.case_id for c in C.expand_study(load_study(name))}
 
 
 def test_every_paper_study_is_there_and_valid():
@@ -23,7 +24,7 @@ def test_every_paper_study_is_there_and_valid():
     assert names == [f"fig{i}" for i in range(1, 8)]
     kinds = {n: load_study(n).kind for n in names}
     assert kinds == {"fig1": "map", "fig2": "rate", **{f"fig{i}": "sca" for i in range(3, 8)}}
-    assert R.expand_study(load_study("fig1")) == []
+    assert C.expand_study(load_study("fig1")) == []
 
 
 def test_sweeps_match_the_issue():
@@ -60,9 +61,9 @@ def test_run_all_then_report_from_scratch(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     for n in [f"fig{i}" for i in range(2, 8)]:
         st = load_study(n)
-        for c in R.expand_study(st):
+        for c in C.expand_study(st):
             assert c.path(out).is_file(), c.path(out)  # every study folder holds all its cases
-    f3 = R.expand_study(load_study("fig3"))[0]
+    f3 = C.expand_study(load_study("fig3"))[0]
     assert os.path.samefile(f3.path(out), out / "fig7" / f3.filename)
     for f in [f"fig{i}" for i in range(1, 8)]:
         assert (out / "figures" / f"{f}.png").stat().st_size > 1000

@@ -5,18 +5,24 @@ import importlib
 import numpy as np
 import pytest
 
+from pipeline import cases as C
 from pipeline import solvers, techniques
 from pipeline.config import ConfigError, Scenario, SolverOptions, study_from_dict
 from pipeline.report import style
 from pipeline.stage import Result
 
 
-def test_every_entry_has_a_stage_and_a_style():
+def test_every_entry_has_a_stage_in_the_solvers_layer():
+    """solvers.stage imports the module by name, which import-linter cannot see: every
+    registered stage must be a module of pipeline.solvers (the layer of the stages)."""
     assert techniques.NAMES == ("general", "matching", "low_complexity", "no_irs")
     for name, t in techniques.REGISTRY.items():
+        assert t.stage_module.startswith("pipeline.solvers."), name
         assert callable(importlib.import_module(t.stage_module).stage), name
-        assert style.TECHNIQUE_LABEL[name] == t.label and style.TECHNIQUE_COLOR[name] == t.color
         assert t.cost_weight > 0
+    # the legends read the registry's labels
+    assert [style.technique_label(n) for n in techniques.NAMES] == [
+        "General IRS usage", "IRS matching", "Low complexity", "No IRS"]
 
 
 def test_a_new_entry_is_all_it_takes(monkeypatch):
@@ -51,9 +57,45 @@ def test_every_sink_is_one_observer_protocol():
     from pipeline.progress import ProgressObserver
     from pipeline.stage import Observer
 
-    wanted = {n for n, _ in inspect.getmembers(Observer, inspect.isfunction) if not n.startswith("_")}
-    assert wanted == {"on_iterate", "on_result", "close"}
+    wanted = {n: len(inspect.signature(f).parameters)
+              for n, f in inspect.getmembers(Observer, inspect.isfunction) if not n.startswith("_")}
+    assert wanted == {"on_start": 1, "on_iterate": 2, "on_result": 2, "close": 2}
     for cls in (ArchiveWriter, _CaseView, ProgressObserver):
-        for name in wanted:
+        for name, n in wanted.items():
             params = list(inspect.signature(getattr(cls, name)).parameters)
-            assert params[:1] == ["self"] and len(params) == 2, (cls.__name__, name, params)
+            assert params[:1] == ["self"] and len(params) == n, (cls.__name__, name, params)
+
+
+def test_a_failing_view_never_fails_the_case(tmp_path, fake_solver, recwarn):
+    """A view (not the archive) that raises in every call is one warning per call; the case
+    still converges and its archive is complete."""
+    from pipeline import archive as A
+    from pipeline import runner as R
+    from pipeline.testing import demo_study
+
+    class Broken:
+        def __getattr__(self, name):
+            def fail(*a):
+                raise RuntimeError(f"view broke in {name}")
+            return fail
+
+    case = C.expand_study(demo_study(("general",), (1.0,)))[0]
+    o = R.run_case(case, tmp_path, progress=Broken(), log=lambda *a, **k: None)
+    assert o.outcome == "converged" and A.read_archive(case.path(tmp_path)).result is not None
+    msgs = [str(w.message) for w in recwarn if "view broke" in str(w.message)]
+    assert any("on_start" in m for m in msgs) and any("close" in m for m in msgs)
+
+
+def test_one_path_discretizer_for_both_algorithms():
+    """solvers.initial.discretize_path: equal segments per leg, at most Delta_max (times the
+    headroom), zero-length legs add none, every waypoint copied exactly."""
+    from pipeline.solvers.initial import discretize_path
+
+    wp = np.array([[0.0, 0.0], [0.3, 0.4], [0.3, 0.4], [3.3, 4.4]])
+    q, at = discretize_path(wp, Delta_max=1.0)
+    assert list(at) == [0, 1, 1, 6] and q.shape == (7, 2)
+    assert all((q[i] == wp[k]).all() for k, i in enumerate(at))  # bit-exact waypoints
+    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    assert seg.max() <= 1.0 + 1e-12 and np.allclose(seg[1:], 1.0)
+    q2, at2 = discretize_path(wp, Delta_max=1.0, headroom=1.0)
+    assert list(at2) == [0, 1, 1, 11]  # ceil(2 x 5 m / 1 m): twice as many on the long leg

@@ -4,6 +4,7 @@ import shutil
 
 import pytest
 
+from pipeline import cases as C
 from pipeline import runner as R
 from pipeline.config import load_study
 from pipeline.report import build_report
@@ -15,7 +16,7 @@ def test_report_exits_2_on_a_swapped_archive_even_with_allow_missing(tree, capsy
     Q = 20 archive under the name of another case is never drawn or tabled."""
     studies, out = tree
     fig7 = load_study(str(studies / "fig7.toml"))
-    cases = [c for c in R.expand_study(fig7) if c.technique == "general"]
+    cases = [c for c in C.expand_study(fig7) if c.technique == "general"]
     victim = cases[0].path(out)
     if how == "copy":
         shutil.copyfile(cases[1].path(out), victim)
