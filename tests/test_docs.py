@@ -13,6 +13,8 @@ def _sources():
             if p.suffix in (".py", ".toml") and p.is_file() and p.name != "test_docs.py":
                 yield p
     yield ROOT / "README.md"
+    yield ROOT / "pyproject.toml"
+    yield from (ROOT / "docs").glob("*.md")
 
 
 def test_every_design_citation_resolves():
@@ -34,4 +36,4 @@ def test_no_citation_of_files_or_issues_outside_the_repository():
     for p in _sources():
         text = p.read_text(encoding="utf-8")
         assert "DESIGN.md" not in text, p
-        assert not re.search(r"\bissue \d", text), p
+        assert not re.search(r"\bissue \d", text, flags=re.I), p
