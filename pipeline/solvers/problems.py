@@ -159,10 +159,11 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     rows = _Rows()
     one = np.ones(N)
 
-    # q[1] = q_0, q[N+1] = q_F
+    # (P3) eq. (41), (P5) eq. (57): q[1] = q_0, q[N+1] = q_F
     rows.block([(-np.array([sc.q_0[0], sc.q_0[1], sc.q_F[0], sc.q_F[1]]),
                  [(np.array([iq[0, 0], iq[0, 1], iq[-1, 0], iq[-1, 1]]), 1.0)])], 4, "zero")
-    # D_n <= Delta_max ; D_n <= V_max T_n ; sum_k tau_nk <= T_n ; tau >= 0
+    # (P3) eqs. (42)-(43), (P5) eqs. (58)-(59): D_n <= Delta_max ; D_n <= V_max T_n ;
+    # sum_k tau_nk <= T_n ; tau >= 0  (matching: (P7) eq. (72), sum_w eta <= tau, eta >= 0)
     rows.block([(sc.Delta_max, [(iD, -1.0)])], N, "nonneg")
     rows.block([(0.0, [(iT, sc.V_max), (iD, -1.0)])], N, "nonneg")
     rows.block([(0.0, [(iT, 1.0)] + [(itau[:, k], -1.0) for k in range(K)])], N, "nonneg")
@@ -171,6 +172,7 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
         terms = [(itau.ravel(), 1.0)] + [(ieta[:, w, :].ravel(), -1.0) for w in range(W)]
         rows.block([(0.0, terms)], N * K, "nonneg")
         rows.block([(0.0, [(ieta.ravel(), 1.0)])], N * W * K, "nonneg")
+    # (P3) eq. (45) with A-tilde of eq. (47), (P5) eq. (61) linearized:
     # Q_k <= sum A-tilde = sum (2 A_l A - A_l^2)
     Q = np.asarray(Q_mbit, float)
     A_l = lin.A_l
@@ -184,11 +186,12 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
         const = -Q - (A_l**2).sum(axis=0)
     rows.block([(const, [(cols, coef)])], K, "nonneg")
 
-    # ||q[n+1] - q[n]|| <= D_n
+    # ||q[n+1] - q[n]|| <= D_n  (Delta_n of eqs. (42), (58))
     rows.block([(0.0, [(iD, 1.0)]),
                 (0.0, [(iq[1:, 0], 1.0), (iq[:-1, 0], -1.0)]),
                 (0.0, [(iq[1:, 1], 1.0), (iq[:-1, 1], -1.0)])], N, "soc")
-    # d_{I_w,n} <= u_nw ; d_{U_k,n} <= v_nk  (channel of segment n at q[n])
+    # (P3) eq. (44), (P5) eq. (60): d_{I_w,n} <= u_nw ; d_{U_k,n} <= v_nk  (channel of
+    # segment n at q[n], eqs. (36)-(37))
     if use_u:
         qw = np.repeat(iq[:-1][:, None, :], W, axis=1)  # [N,W,2]
         rows.block([(0.0, [(iu.ravel(), 1.0)]),
@@ -200,8 +203,9 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
                 (-np.tile(q_U[:, 0], N), [(qk[..., 0].ravel(), 1.0)]),
                 (-np.tile(q_U[:, 1], N), [(qk[..., 1].ravel(), 1.0)]),
                 (np.full(N * K, sc.H_A - sc.H_U), [])], N * K, "soc")
-    # D^2 / T <= t1
+    # D^2 / T <= t1  (the delta_b term of the objective of (P2), (P3), (P5))
     rows.rotated((0.0, [(it1, one)]), (0.0, [(iT, one)]), (0.0, [(iD, one)]), N)
+    # (P3) eq. (45) with R-tilde of eq. (49), (P5) eq. (62) linearized:
     # A^2 / tau <= R-tilde = R_l + dR/dv (v - v_l) + sum_w dR/du_w (u_w - u_l,w)
     if matching:
         vcol = np.repeat(iv[:, None, :], W, axis=1)  # [N,W,K]
@@ -222,6 +226,7 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
                                lin.dR_du[:, :, w].ravel()))
         rows.rotated((0.0, [(itau.ravel(), np.ones(N * K))]), (constR.ravel(), termsR),
                      (0.0, [(iA.ravel(), np.ones(N * K))]), N * K)
+    # (P3) eq. (46) with Y-tilde of eq. (48), (P5) eq. (63) linearized:
     # T^2 <= y w  and  w^2 <= Y-tilde,
     # Y-tilde = y_l^2 + 2 y_l (y - y_l) - ||dq_l||^2 / v_0^2 + (2 / v_0^2) dq_l'(q[n+1] - q[n])
     rows.rotated((0.0, [(iy, one)]), (0.0, [(iw, one)]), (0.0, [(iT, one)]), N)
@@ -232,7 +237,7 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
               (iq[1:, 0], k2 * dq_l[:, 0]), (iq[:-1, 0], -k2 * dq_l[:, 0]),
               (iq[1:, 1], k2 * dq_l[:, 1]), (iq[:-1, 1], -k2 * dq_l[:, 1])]
     rows.rotated((constY, termsY), (np.ones(N), []), (0.0, [(iw, one)]), N)
-    # D^3 / T^2 <= t2 : (t2, T, D) in POW(1/3)
+    # D^3 / T^2 <= t2 : (t2, T, D) in POW(1/3)  (the delta_p term of the objective)
     rows.block([(0.0, [(it2, 1.0)]), (0.0, [(iT, 1.0)]), (0.0, [(iD, 1.0)])], N, "pow")
 
     c = np.zeros(X.n)
