@@ -377,12 +377,6 @@ def _verified(path: Path, check_identity: bool = True) -> _Verified:
     return _Verified(meta, messages, counts)
 
 
-def verify_archive(path: Path) -> dict:
-    """Check an archive completely (bytes, content digest, identity; see :func:`_verified`)
-    and return its decoded metadata by record name.  Raises :class:`ArchiveError`."""
-    return _verified(Path(path)).meta
-
-
 def read_archive(path: Path, check_identity: bool = True) -> Archive:
     """Read a complete, verified archive (see :func:`_verified` for what is checked).  Raises
     :class:`ArchiveError` (one line, naming the file) for a missing file, a ``.partial`` file,
@@ -429,11 +423,6 @@ def _upgrade(arch: Archive, version: int) -> Archive:
     return arch
 
 
-def read_iterates(path: Path) -> list[Iterate]:
-    """The iterates of a complete archive as :class:`Iterate` records, in iteration order."""
-    return read_archive(path).records
-
-
 def read_verified(path: Path) -> tuple[dict, Result | None]:
     """One verified pass (:func:`_verified`: bytes, content digest, identity) that returns the
     decoded metadata by record name and the ``/run/result`` (None for a rate archive), without
@@ -453,10 +442,3 @@ def read_verified(path: Path) -> tuple[dict, Result | None]:
     except (KeyError, ValueError, TypeError) as e:
         raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
                           f"({type(e).__name__}: {e})") from None
-
-
-def read_result(path: Path) -> tuple[dict, Result | None]:
-    """The ``case`` metadata and the ``/run/result`` of a complete, verified archive (see
-    :func:`read_verified`).  ``Result`` is None for a rate archive."""
-    meta, res = read_verified(path)
-    return meta["case"], res

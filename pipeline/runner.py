@@ -110,22 +110,13 @@ def _stage_records(case: Case):
     return solvers.stage(case.technique, case.scenario, case.Q_vector, case.solver)
 
 
-_UNREAD = object()
-
-
-def _summarise_existing(case: Case, path: Path, obtained: str = _outcomes.ARCHIVED,
-                        origin: str = "", result=_UNREAD) -> Outcome:
-    """Outcome of a case whose finished archive is ``path``: the outcome of the stored result
-    (``result``, when the caller has verified and read it already; else read here), obtained
-    archived or linked (``origin``: from where)."""
+def _summarise_existing(case: Case, path: Path, res, obtained: str = _outcomes.ARCHIVED,
+                        origin: str = "") -> Outcome:
+    """Outcome of a case whose finished archive ``path`` was verified and read (``res``: its
+    Result, None for a rate curve): the outcome of the stored result, obtained archived or
+    linked (``origin``: from where)."""
     base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
                 archive=str(path))
-    res = result
-    if res is _UNREAD:
-        try:
-            _meta, res = _archive.read_verified(path)
-        except _archive.ArchiveError as e:
-            return judged(base, _outcomes.failure(str(e)), obtained)
     if res is None:  # rate curve
         return judged(base, _outcomes.finished(), obtained, origin)
     return judged(base, _outcomes.judge_result(res), obtained, origin,
@@ -264,9 +255,9 @@ def _reuse(case: Case, out: Path) -> Outcome | None:
     src, res = found
     own = case.path(out)
     if src == own:
-        return _summarise_existing(case, own, result=res)
+        return _summarise_existing(case, own, res)
     how = link_archive(src, own, out)
-    return _summarise_existing(case, own, obtained=_outcomes.LINKED, result=res,
+    return _summarise_existing(case, own, res, obtained=_outcomes.LINKED,
                                origin=f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}")
 
 

@@ -190,7 +190,7 @@ def test_schema_1_archives_are_refused(tmp_path):
 
 def test_reference_archives_carry_an_integrity_record():
     ref = sorted((Path(__file__).parent / "reference" / "archives" / "study").glob("*.mcap"))[0]
-    meta = A.verify_archive(ref)
+    meta, _res = A.read_verified(ref)
     assert {"case", "scenario", "provenance", "integrity"} <= set(meta)
     assert len(meta["integrity"]["sha256"]) == 64 and meta["integrity"]["messages"] >= 2
 

@@ -106,7 +106,7 @@ def test_solver_stop_at_iteration_0_is_reported_and_fails_the_run(tmp_path, caps
     assert f"solver stopped ({status}) at iteration 0 [computed]" in cap.out
     assert "SOLVER_STOPPED general Q=1e+09" in cap.err
     # the archived result is what the outcome rests on: feasible, not converged
-    _meta, res = A.read_result(Path(case["archive"]))
+    _meta, res = A.read_verified(Path(case["archive"]))
     assert res.feasible and not res.converged and res.status == status
     # reused from the cache, it is still not converged: exit 1 again
     assert S.run_study(st, tmp_path, rerun="off") == 1

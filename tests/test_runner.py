@@ -404,7 +404,7 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     monkeypatch.setattr(provenance, "_CODE_CACHE", ["0000000000000000"])  # "new code"
     again = runner.run_case(case, out, log=lambda *a, **k: None)
     assert again.obtained == "computed" and again.case_id == first.case_id
-    assert arch.verify_archive(case.path(out))["provenance"]["code_fingerprint"] == "0000000000000000"
+    assert arch.read_verified(case.path(out))[0]["provenance"]["code_fingerprint"] == "0000000000000000"
 
 
 def _stale_study(tmp_path):
