@@ -325,7 +325,9 @@ def _folder(d: Path) -> dict[str, Path]:
     return out
 
 
-def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[str]]:
+def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[tuple[Path, Path]]]:
+    """The archives matched by case id, and the unmatched ones as (archive, folder it is the
+    only one in)."""
     for p in (a, b):
         if not p.exists():
             raise Unusable(f"{p}: no such archive or study folder")
@@ -334,17 +336,9 @@ def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[str]]:
     if not a.is_dir():
         return [("", a, b)], []
     fa, fb = _folder(a), _folder(b)
-    only = [f"case {c}: only in {a} ({fa[c].name})" for c in sorted(set(fa) - set(fb))]
-    only += [f"case {c}: only in {b} ({fb[c].name})" for c in sorted(set(fb) - set(fa))]
+    only = [(fa[c], a) for c in sorted(set(fa) - set(fb))]
+    only += [(fb[c], b) for c in sorted(set(fb) - set(fa))]
     return [(c, fa[c], fb[c]) for c in sorted(set(fa) & set(fb))], only
-
-
-def only_paths(a: Path, b: Path, pairs) -> list[Path]:
-    """The archives of folders ``a`` and ``b`` that have no partner (empty for two files)."""
-    if not a.is_dir():
-        return []
-    paired = {p for _c, pa, pb in pairs for p in (pa, pb)}
-    return [p for d in (a, b) for p in _folder(d).values() if p not in paired]
 
 
 def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None, out=None,
@@ -361,15 +355,14 @@ def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None,
     try:
         pairs, only = _pairs(a, b)
         loaded = [(c, _load(pa), _load(pb)) for c, pa, pb in pairs]
-        for p in only_paths(a, b, pairs):  # a case in one folder only must still be sound
-            _load(p)
+        only = [(_load(p), d) for p, d in only]  # a case in one folder only must be sound too
     except Unusable as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(prof.describe(), file=out)
     n_diff = len(only)
-    for line in only:
-        print(f"DIFF {line}", file=out)
+    for arch, d in only:
+        print(f"DIFF case {arch.case_id}: only in {d} ({arch.path.name})", file=out)
     for _c, A, B in loaded:
         cid = A.case_id
         label = f"case {cid} ({A.case.get('technique')}, Q = {_vec(A.case.get('Q_mbit') or [])} Mbit)"
