@@ -30,9 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .messages import (RATE_FIELDS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, _SCHEMAS,  # noqa: F401
-                       _dec_array, _dec_float, _iterate_from_message, plain, _result_from_message,
-                       dumps, iterate_message, result_message)
+from .jsonvalues import dumps, plain
+from .messages import (RATE_FIELDS, SCHEMAS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, dec_array,  # noqa: F401
+                       dec_float, iterate_from_message, iterate_message, result_from_message,
+                       result_message)
 from .integrity import COVERS, INTEGRITY_RECORD, ContentDigest, IntegrityError, check_file_crcs
 from .provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
 from . import safeio
@@ -114,7 +115,7 @@ class ArchiveWriter:
                 self._digest.metadata(name, record)
             self._channels = {}
             for topic in REQUIRED_TOPICS[kind]:
-                title, schema = _SCHEMAS[topic]["title"], dumps(_SCHEMAS[topic]).encode()
+                title, schema = SCHEMAS[topic]["title"], dumps(SCHEMAS[topic]).encode()
                 sid = self._w.register_schema(title, SchemaEncoding.JSONSchema, schema)
                 ch_meta = {"schema_version": str(SCHEMA_VERSION)}
                 self._channels[topic] = self._w.register_channel(topic, MessageEncoding.JSON, sid,
@@ -395,19 +396,19 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
         msgs = {t: [json.loads(d) for d in ds] for t, ds in v.messages.items()}
         arch = _upgrade(arch, version)
         if TOPIC_ITERATE in msgs:
-            its = sorted((_iterate_from_message(m) for m in msgs[TOPIC_ITERATE]),
+            its = sorted((iterate_from_message(m) for m in msgs[TOPIC_ITERATE]),
                          key=lambda it: it.iteration)
             arch.records = its
             arch.iterates = iterates_frame(its)
         if msgs.get(TOPIC_RESULT):
             if len(msgs[TOPIC_RESULT]) != 1:
                 raise _fail(path, f"corrupt archive: {len(msgs[TOPIC_RESULT])} results, expected 1")
-            arch.result = _result_from_message(msgs[TOPIC_RESULT][0])
+            arch.result = result_from_message(msgs[TOPIC_RESULT][0])
         if msgs.get(TOPIC_RATE):
             m = msgs[TOPIC_RATE][-1]
-            arch.rate_curve = pd.DataFrame({k: _dec_array(v) for k, v in m.items()
+            arch.rate_curve = pd.DataFrame({k: dec_array(v) for k, v in m.items()
                                             if isinstance(v, list)})
-            arch.rate_info = {k: (_dec_float(v) if isinstance(v, (str, float)) else v)
+            arch.rate_info = {k: (dec_float(v) if isinstance(v, (str, float)) else v)
                               for k, v in m.items() if not isinstance(v, list)}
     except ArchiveError:
         raise
@@ -438,7 +439,7 @@ def read_verified(path: Path) -> tuple[dict, Result | None]:
     if len(msgs) != 1:
         raise _fail(path, f"corrupt archive: {len(msgs)} results, expected 1")
     try:
-        return v.meta, _result_from_message(json.loads(msgs[0]))
+        return v.meta, result_from_message(json.loads(msgs[0]))
     except (KeyError, ValueError, TypeError) as e:
         raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
                           f"({type(e).__name__}: {e})") from None

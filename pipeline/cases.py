@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import Scenario, SolverOptions, Study
-from .messages import plain, dumps
+from .jsonvalues import dumps, plain
 from .provenance import package_version
 
 #: ``<anything>_<12 hex digits>.mcap``: the case id carried by an archive's file name

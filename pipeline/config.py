@@ -16,6 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .jsonvalues import plain
+
 
 class ConfigError(ValueError):
     """Bad input: the message is one line naming the source, the key and what is allowed."""
@@ -34,7 +36,7 @@ class Scenario:
     q_U: tuple = ((10.0, 70.0), (70.0, 10.0), (90.0, 60.0))  # UE positions [m] [ours]
     q_I: tuple = ((15.0, 75.0), (65.0, 5.0), (75.0, 5.0), (95.0, 55.0))  # IRS positions [m] [ours]
     M: int = 500  # IRS elements per IRS [-]
-    # probabilistic LoS model, eq. (los prob)
+    # probabilistic LoS model, eq. (6)
     a_U: float = 30.0
     b_U: float = 0.15
     a_I: float = 15.0
@@ -75,7 +77,7 @@ class Scenario:
         return len(self.q_I)
 
     def to_dict(self) -> dict:
-        return _plain(dataclasses.asdict(self))
+        return plain(dataclasses.asdict(self))
 
 
 @dataclass(frozen=True)
@@ -92,7 +94,7 @@ class SolverOptions:
     moving_share: str = "best_rate"  # low complexity moving-time rule: "best_rate" | "equal"
 
     def to_dict(self) -> dict:
-        return _plain(dataclasses.asdict(self))
+        return plain(dataclasses.asdict(self))
 
 
 @dataclass(frozen=True)
@@ -106,7 +108,7 @@ class RateCurve:
     seed: int = 20210805  # Monte Carlo seed [-]
 
     def to_dict(self) -> dict:
-        return _plain(dataclasses.asdict(self))
+        return plain(dataclasses.asdict(self))
 
 
 @dataclass(frozen=True)
@@ -123,14 +125,6 @@ class Study:
     solver: SolverOptions = field(default_factory=SolverOptions)
     rate: RateCurve = field(default_factory=RateCurve)
     source: str = ""  # path of the study file
-
-
-def _plain(x):
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    return x
 
 
 # ----------------------------------------------------------------------------- validation

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from .jsonvalues import enc_array, enc_float, map_nested
 from .stage import Iterate, Result
 
 TOPIC_ITERATE = "/sca/iterate"
@@ -24,30 +25,7 @@ TOPIC_RATE = "/rate/curve"
 _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 
 
-def _enc_float(x: float):
-    x = float(x)
-    if math.isfinite(x):
-        return x
-    return "NaN" if math.isnan(x) else ("Infinity" if x > 0 else "-Infinity")
-
-
-def _enc_array(a) -> Any:
-    """numpy array (any shape) -> nested lists of JSON numbers/strings; None stays None."""
-    if a is None:
-        return None
-    arr = np.asarray(a, dtype=np.float64)
-    if np.all(np.isfinite(arr)):
-        return arr.tolist()
-    return _map_nested(arr.tolist(), _enc_float)
-
-
-def _map_nested(x, f):
-    if isinstance(x, list):
-        return [_map_nested(v, f) for v in x]
-    return f(x)
-
-
-def _dec_float(x) -> float:
+def dec_float(x) -> float:
     if isinstance(x, str):
         if x not in _NONFINITE:
             raise ValueError(f"bad float token {x!r}")
@@ -57,35 +35,13 @@ def _dec_float(x) -> float:
     return float(x)
 
 
-def _dec_array(x) -> np.ndarray | None:
+def dec_array(x) -> np.ndarray | None:
     if x is None:
         return None
     try:
         return np.asarray(x, dtype=np.float64)
     except (ValueError, TypeError):
-        return np.asarray(_map_nested(x, _dec_float), dtype=np.float64)
-
-
-def dumps(obj) -> str:
-    """Canonical JSON: sorted keys, no spaces, repr floats, no NaN literals (they are strings)."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def plain(x):
-    """Scenario/option values -> JSON-safe (tuples -> lists, numpy -> Python, nonfinite -> str)."""
-    if isinstance(x, dict):
-        return {str(k): plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _enc_array(x)
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return _enc_float(x)
-    return x
+        return np.asarray(map_nested(x, dec_float), dtype=np.float64)
 
 
 # ------------------------------------------------------------------------------- schemas
@@ -162,7 +118,7 @@ RATE_SCHEMA = {
                  "monte_carlo_mbps", "monte_carlo_stderr_mbps"],
 }
 
-_SCHEMAS = {TOPIC_ITERATE: ITERATE_SCHEMA, TOPIC_RESULT: RESULT_SCHEMA, TOPIC_RATE: RATE_SCHEMA}
+SCHEMAS = {TOPIC_ITERATE: ITERATE_SCHEMA, TOPIC_RESULT: RESULT_SCHEMA, TOPIC_RATE: RATE_SCHEMA}
 
 RATE_FIELDS = tuple(RATE_SCHEMA["required"])
 
@@ -170,53 +126,53 @@ RATE_FIELDS = tuple(RATE_SCHEMA["required"])
 def iterate_message(it: Iterate) -> dict:
     return {
         "iteration": int(it.iteration),
-        "q_m": _enc_array(it.q_m),
-        "T_s": _enc_array(it.T_s),
-        "tau_s": _enc_array(it.tau_s),
-        "eta_s": _enc_array(it.eta_s),
-        "A": _enc_array(it.A),
-        "objective_j": _enc_float(it.objective_j),
-        "energy_j": _enc_float(it.energy_j),
+        "q_m": enc_array(it.q_m),
+        "T_s": enc_array(it.T_s),
+        "tau_s": enc_array(it.tau_s),
+        "eta_s": enc_array(it.eta_s),
+        "A": enc_array(it.A),
+        "objective_j": enc_float(it.objective_j),
+        "energy_j": enc_float(it.energy_j),
         "solver_status": str(it.solver_status),
-        "solve_time_s": _enc_float(it.solve_time_s),
-        "build_time_s": _enc_float(it.build_time_s),
+        "solve_time_s": enc_float(it.solve_time_s),
+        "build_time_s": enc_float(it.build_time_s),
     }
 
 
 def result_message(res: Result) -> dict:
     return {
         "technique": str(res.technique),
-        "Q_mbit": _enc_array(res.Q_mbit),
-        "energy_j": _enc_float(res.energy_j),
-        "q_m": _enc_array(res.q_m),
-        "T_s": _enc_array(res.T_s),
-        "tau_s": _enc_array(res.tau_s),
-        "eta_s": _enc_array(res.eta_s),
-        "data_mbit": _enc_array(res.data_mbit),
+        "Q_mbit": enc_array(res.Q_mbit),
+        "energy_j": enc_float(res.energy_j),
+        "q_m": enc_array(res.q_m),
+        "T_s": enc_array(res.T_s),
+        "tau_s": enc_array(res.tau_s),
+        "eta_s": enc_array(res.eta_s),
+        "data_mbit": enc_array(res.data_mbit),
         "feasible": bool(res.feasible),
         "converged": bool(res.converged),
         "iterations": int(res.iterations),
         "status": str(res.status),
-        "wall_time_s": _enc_float(res.wall_time_s),
-        "residuals": {str(k): _enc_float(v) for k, v in (res.residuals or {}).items()},
+        "wall_time_s": enc_float(res.wall_time_s),
+        "residuals": {str(k): enc_float(v) for k, v in (res.residuals or {}).items()},
     }
 
 
-def _iterate_from_message(m: dict) -> Iterate:
+def iterate_from_message(m: dict) -> Iterate:
     return Iterate(
-        iteration=int(m["iteration"]), q_m=_dec_array(m["q_m"]), T_s=_dec_array(m["T_s"]),
-        tau_s=_dec_array(m["tau_s"]), eta_s=_dec_array(m["eta_s"]), A=_dec_array(m["A"]),
-        objective_j=_dec_float(m["objective_j"]), energy_j=_dec_float(m["energy_j"]),
-        solver_status=str(m["solver_status"]), solve_time_s=_dec_float(m["solve_time_s"]),
-        build_time_s=_dec_float(m["build_time_s"]))
+        iteration=int(m["iteration"]), q_m=dec_array(m["q_m"]), T_s=dec_array(m["T_s"]),
+        tau_s=dec_array(m["tau_s"]), eta_s=dec_array(m["eta_s"]), A=dec_array(m["A"]),
+        objective_j=dec_float(m["objective_j"]), energy_j=dec_float(m["energy_j"]),
+        solver_status=str(m["solver_status"]), solve_time_s=dec_float(m["solve_time_s"]),
+        build_time_s=dec_float(m["build_time_s"]))
 
 
-def _result_from_message(m: dict) -> Result:
+def result_from_message(m: dict) -> Result:
     return Result(
-        technique=str(m["technique"]), Q_mbit=_dec_array(m["Q_mbit"]),
-        energy_j=_dec_float(m["energy_j"]), q_m=_dec_array(m["q_m"]), T_s=_dec_array(m["T_s"]),
-        tau_s=_dec_array(m["tau_s"]), eta_s=_dec_array(m["eta_s"]),
-        data_mbit=_dec_array(m["data_mbit"]), feasible=bool(m["feasible"]),
+        technique=str(m["technique"]), Q_mbit=dec_array(m["Q_mbit"]),
+        energy_j=dec_float(m["energy_j"]), q_m=dec_array(m["q_m"]), T_s=dec_array(m["T_s"]),
+        tau_s=dec_array(m["tau_s"]), eta_s=dec_array(m["eta_s"]),
+        data_mbit=dec_array(m["data_mbit"]), feasible=bool(m["feasible"]),
         converged=bool(m["converged"]), iterations=int(m["iterations"]), status=str(m["status"]),
-        wall_time_s=_dec_float(m["wall_time_s"]),
-        residuals={k: _dec_float(v) for k, v in m.get("residuals", {}).items()})
+        wall_time_s=dec_float(m["wall_time_s"]),
+        residuals={k: dec_float(v) for k, v in m.get("residuals", {}).items()})

@@ -3,10 +3,10 @@ positive, so that a study that passes validation cannot give NaN or infinite ene
 
 Checked in this order, each naming the study keys that cause a failure:
 
-1. no IRS-UE distance d_wk is zero (the IRS-UE path loss d_wk^-alpha of eq. (gam3) would be
+1. no IRS-UE distance d_wk is zero (the IRS-UE path loss d_wk^-alpha of eq. (23) would be
    infinite);
 2. the noise power B sigma^2 [W];
-3. the link gains of eqs. (gam1)-(gam4) (``model.channel.link_gains``, both E[C^2] options);
+3. the link gains of eqs. (21)-(24) (``model.channel.link_gains``, both E[C^2] options);
 4. the rotary-wing power model: P(0), P(V_max) [W], delta_b, delta_p of (P2) and V_e [m/s];
 5. the closed-form rates (no IRS and IRS matching, with their distance gradients) at q_0, q_F
    and above every UE and IRS: finite, and each UE's own direct-link rate above it at least

@@ -16,11 +16,11 @@ from .config import ConfigError
 def rate_curve(study) -> dict:
     """Rate of UE 1 [Mbit/s] with the UAV at (x, 0), x on ``study.rate`` [m].
 
-    Closed form: eq. (single IRS rate) in its MIMU form (all IRSs of the scenario serve UE 1,
+    Closed form: eqs. (55)-(56), the MIMU form of eq. (19) (all IRSs of the scenario serve UE 1,
     ``rate_general``), at the paper's fixed-angle LoS probabilities, with both E[C^2] options
     (docs/design.md section 2).  Monte Carlo (``model.montecarlo``): the same fixed-angle
     probabilities (what the closed form assumes), and, as an extra, the per-position
-    geometric probabilities of eq. (los prob).  Returns lists of floats, keyed as
+    geometric probabilities of eq. (6).  Returns lists of floats, keyed as
     ``/rate/curve`` (docs/design.md section 3) plus ``monte_carlo_geometric_los_*``, ``p_U``,
     ``p_I`` and timing.
     """

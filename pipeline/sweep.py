@@ -19,7 +19,7 @@ from . import archive as _archive
 from . import outcomes as _outcomes
 from . import safeio
 from .techniques import REGISTRY
-from .messages import plain
+from .jsonvalues import plain
 from .config import ConfigError, Study
 from .cases import Case, _qtag, expand_study
 from .runner import (Outcome, _safe_source, check_study, is_current, judged, link_archive,

@@ -12,7 +12,7 @@ from scipy.special import i0e, i1e
 
 
 def los_probability(theta_deg, a: float, b: float):
-    """LoS existence probability, eq. (los prob): p = 1 / (1 + a exp(-b (theta - a))).
+    """LoS existence probability, eq. (6): p = 1 / (1 + a exp(-b (theta - a))).
 
     ``theta_deg`` is the elevation angle [deg]; ``a``, ``b`` the environment parameters [-].
     """
@@ -42,7 +42,8 @@ def noise_power_w(sc) -> float:
 
 
 def distances(q, points, h_uav: float, h_points) -> np.ndarray:
-    """3-D distances [m] between UAV positions ``q`` [N x 2] at ``h_uav`` and ``points`` [P x 2].
+    """3-D distances [m] (d_{I,n}, d_{U,n} of eqs. (36)-(37)) between UAV
+    positions ``q`` [N x 2] at ``h_uav`` and ``points`` [P x 2].
 
     Returns [N x P]; ``h_points`` is a scalar or [P] height [m].
     """
@@ -55,7 +56,7 @@ def distances(q, points, h_uav: float, h_points) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LinkGains:
-    """Time-independent link constants of eqs. (gam1)-(gam4).
+    """Time-independent link constants of eqs. (21)-(24).
 
     Rate-model form: a link i with distance d_i contributes eps_i d_i^{-alpha_i} to the
     expected SNR and zeta_i d_i^{-alpha_i/2} to the coherent cross terms.
@@ -81,7 +82,7 @@ class LinkGains:
 
 
 def E_C2_factor(M: int, kappa_I: float, kappa: float, option: str) -> float:
-    """E[C^2] / (M mu(kappa_I) mu(kappa))^2 scale: returns E[C^2] itself (C of eq. channel gain).
+    """E[C^2] / (M mu(kappa_I) mu(kappa))^2 scale: returns E[C^2] itself (C of eq. (18)).
 
     ``paper``: mu_I^2 + 1 (as printed under eq. gam4); ``exact``: mu_I^2 + M (1 - mu_I1^2 mu^2),
     the second moment of a sum of M i.i.d. products of unit-power Rician amplitudes.
@@ -96,7 +97,7 @@ def E_C2_factor(M: int, kappa_I: float, kappa: float, option: str) -> float:
 
 
 def link_gains(sc, E_C2: str | None = None) -> LinkGains:
-    """Link constants (eqs. gam1-gam4) for every IRS-UE pair of scenario ``sc``.
+    """Link constants (eqs. (21)-(24)) for every IRS-UE pair of scenario ``sc``.
 
     The LoS probabilities are taken at the paper's fixed average elevation angles theta_U,
     theta_I (Sec. III-A, "fix the probabilities with the average elevation angles").

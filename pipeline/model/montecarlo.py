@@ -1,10 +1,10 @@
 """Instantaneous-channel Monte Carlo simulator of the achievable rate (Fig. 2, verification).
 
-Draws the small-scale channels of eq. (small scale channel) -- unit-power Rician with random
+Draws the small-scale channels of eqs. (4)-(5) -- unit-power Rician with random
 LoS phases psi and CN(0, 1) scattering -- for the UAV-UE link and for the M elements of every
 UAV-IRS and IRS-UE link, draws the LoS states s_U ~ Bernoulli(p_U), s_I,w ~ Bernoulli(p_I,w)
-(nu_i = 0, Sec. II-A), applies the optimal phase shifts of eq. (phase shift), so that
-eq. (channel const) holds:
+(nu_i = 0, Sec. II-A), applies the optimal phase shifts of eq. (13), so that
+eq. (17) holds:
 
     |h| = s_U |h_U| + sum_w s_I,w sum_m |h_I,w,m| |h_w,m|,
 
@@ -34,7 +34,7 @@ class MonteCarloRate:
 
 
 def rician_amplitude(kappa: float, shape, rng: np.random.Generator) -> np.ndarray:
-    """|g| of unit-power Rician samples, eq. (small scale channel) [-]:
+    """|g| of unit-power Rician samples, eqs. (4)-(5) [-]:
 
     g = sqrt(kappa/(kappa+1)) exp(j psi) + sqrt(1/(kappa+1)) g_bar, psi ~ U[0, 2 pi) (random
     LoS phase), g_bar ~ CN(0, 1); E|g|^2 = 1.  Computed in real arithmetic.
@@ -53,8 +53,8 @@ def draw_amplitudes(sc, d_U: float, d_I, d_wk, draws: int, rng: np.random.Genera
     """Fading amplitudes at one UAV position with every LoS path present [-]:
 
     returns |h_U| [draws] and C_w = sum_m |h_I,w,m| |h_w,m| [draws x W] (eq. channel const,
-    the optimal phases of eq. (phase shift) make the M reflected terms add coherently to the
-    direct one).  Large-scale fading eq. (channel): h = sqrt(beta_0 d^-alpha_i) g, with
+    the optimal phases of eq. (13) make the M reflected terms add coherently to the
+    direct one).  Large-scale fading eqs. (1)-(3): h = sqrt(beta_0 d^-alpha_i) g, with
     ``d_U`` [m], ``d_I`` [W] UAV-IRS and ``d_wk`` [W] IRS-UE distances [m]; M = ``sc.M``.
     """
     d_I = np.atleast_1d(np.asarray(d_I, float))
@@ -93,7 +93,7 @@ def instantaneous_rates(sc, d_U: float, d_I, d_wk, p_U: float, p_I, draws: int,
 
 
 def geometric_los(sc, q, k: int = 0, irs=None):
-    """Per-position LoS probabilities from the elevation angle, eq. (los prob) [-].
+    """Per-position LoS probabilities from the elevation angle, eq. (6) [-].
 
     theta_i = (180/pi) asin((H_A - H_i)/d_i).  ``q`` [N x 2] UAV positions [m]; returns
     p_U [N] for UE ``k`` and p_I [N x W] for the IRSs ``irs`` (indices; default all).

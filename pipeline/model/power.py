@@ -6,7 +6,8 @@ from scipy.optimize import minimize_scalar
 
 
 def flight_power(V, sc):
-    """P(V) [W] at speed ``V`` [m/s] (Sec. II-B, Zeng, Xu & Zhang 2019, Table I values in ``sc``).
+    """P(V) [W] at speed ``V`` [m/s], eq. (11) (Sec. II-B, Zeng, Xu & Zhang 2019,
+    Table I values in ``sc``).
 
     P(V) = P_0 (1 + 3V^2/U_tip^2) + P_i (sqrt(1 + V^4/(4 v_0^4)) - V^2/(2 v_0^2))^{1/2}
            + (1/2) d_0 rho s A_p V^3.
@@ -59,7 +60,8 @@ def speeds(q, T, idle: float = 0.0) -> np.ndarray:
 
 
 def trajectory_energy(q, T, tau, sc) -> float:
-    """E_tot = sum_n T_n P(Delta_n / T_n) + P_c sum_{n,k} tau_nk [J] (objective of (P1)/(P4)).
+    """E_tot = sum_n T_n P(Delta_n / T_n) + P_c sum_{n,k} tau_nk [J] (eq. (12) on the
+    discretized path; the objective of (P1)/(P4)).
 
     ``q`` [(N+1) x 2] [m], ``T`` [N] [s], ``tau`` [N x K] (or [N]) [s].  A segment with
     T_n = 0 must have Delta_n = 0 and contributes nothing.

@@ -1,9 +1,10 @@
-"""Closed-form expected rate R-hat (Jensen + CLT, eq. single IRS rate and its MIMU form).
+"""Closed-form expected rate R-hat (Jensen + CLT): eqs. (19)-(20), and their MIMU
+form, eqs. (55)-(56).
 
 One function, :func:`expected_rate`, evaluates the state sum over s in {0,1}^L for any set of
 L links (the direct UAV-UE link plus any subset of IRSs) and its gradient with respect to the
-link distances (Appendix B).  The general (all IRSs), matching (one IRS) and no-IRS (p_I = 0)
-rates of the paper are thin wrappers around it.  Rates are in [bit/s] (B included).
+link distances (Appendix B, eqs. (77)-(81)).  The general (all IRSs), matching (one IRS) and
+no-IRS (p_I = 0) rates of the paper are thin wrappers around it.  Rates are in [bit/s] (B included).
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ def _states(p: np.ndarray):
 
 
 def expected_rate(d, p, eps, zeta, alpha, B: float, grad: bool = False):
-    """R-hat = B sum_s prod_i p_i^{s_i} (1-p_i)^{1-s_i} log2(1 + gamma_s)  [bit/s].
+    """R-hat = B sum_s prod_i p_i^{s_i} (1-p_i)^{1-s_i} log2(1 + gamma_s)  [bit/s], eqs. (38)-(39).
 
     gamma_s = sum_i s_i eps_i d_i^{-alpha_i} + sum_i sum_{j != i} s_i s_j zeta_i zeta_j
     d_i^{-alpha_i/2} d_j^{-alpha_j/2}.  ``d`` [..., L] distances [m] (or their slack upper
@@ -51,7 +52,8 @@ def expected_rate(d, p, eps, zeta, alpha, B: float, grad: bool = False):
 
 
 def rate_general(g: LinkGains, d_U, d_I, grad: bool = False):
-    """General IRS usage (Sec. IV-A): all W IRSs serve UE k.  d_U [N,K], d_I [N,W] [m].
+    """General IRS usage (Sec. IV-A, eqs. (55)-(56)): all W IRSs serve UE k.
+    d_U [N,K], d_I [N,W] [m].
 
     Returns R [N,K] [bit/s]; with ``grad`` also dR/dd_U [N,K] and dR/dd_I [N,K,W].
     """
@@ -78,7 +80,8 @@ def rate_general(g: LinkGains, d_U, d_I, grad: bool = False):
 
 
 def rate_matching(g: LinkGains, d_U, d_I, grad: bool = False):
-    """IRS matching (Sec. IV-B): R-hat_{nwk}, UE k served through IRS w only (plus direct).
+    """IRS matching (Sec. IV-B, (P6)-(P7)): R-hat_{nwk} = eq. (19) for IRS w alone: UE k
+    served through IRS w only (plus direct).
 
     d_U [N,K], d_I [N,W] [m].  Returns R [N,W,K] [bit/s]; with ``grad`` also dR/dd_U and
     dR/dd_I, both [N,W,K] (the rate of pair (w,k) depends on d_U[:,k] and d_I[:,w] only).
@@ -107,7 +110,8 @@ def rate_matching(g: LinkGains, d_U, d_I, grad: bool = False):
 
 
 def rate_no_irs(g: LinkGains, d_U, grad: bool = False):
-    """No-IRS benchmark (Sec. V, p_I = 0): R = B p_U log2(1 + gamma_U^2 d_U^{-alpha_U}).
+    """No-IRS benchmark (Sec. V; eq. (19) with p_I = 0):
+    R = B p_U log2(1 + gamma_U^2 d_U^{-alpha_U}).
 
     Evaluated through the same state sum with the direct link only.  d_U [N,K] [m].
     """
@@ -127,7 +131,8 @@ def rate_no_irs(g: LinkGains, d_U, grad: bool = False):
 
 
 def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
-    """Closed-form rates of each segment n, with its channel taken at q[n] (docs/design.md section 2).
+    """Closed-form rates R-hat_nk of each segment n (eqs. (36)-(39)), with its channel taken at
+    q[n] (docs/design.md section 2).
 
     ``q`` [(N+1) x 2] [m]: segments n = 0..N-1 use q[n].  Returns [N,K] [bit/s] for
     ``general`` and ``no_irs``, [N,W,K] for ``matching`` and ``low_complexity`` (one IRS per

@@ -9,7 +9,7 @@ Algorithm 2, by its line numbers:
    to the segment.
 3. Toy trajectory: q_0 -> q_F at V_e, tau_nk = T_n / K; f_k = delivered_k / Q_k.
 4-5. If every f_k >= 1 the toy trajectory is the solution.
-7-9. Otherwise q_star_k = q_hat_k + g_k(f) (q_bar_k - q_hat_k) (eq. find star), the shortest
+7-9. Otherwise q_star_k = q_hat_k + g_k(f) (q_bar_k - q_hat_k) (eq. (76)), the shortest
    open path q_0 -> {q_star_k} -> q_F (TSP), flown at V_e while transmitting, then a hover at
    each q_star_k for the data still missing.
 
@@ -47,7 +47,7 @@ from .initial import discretize_path
 from .tsp import open_path_order
 from .verify import delivered_mbit, verify
 
-#: g_k(f) of eq. (find star), by the name of SolverOptions.g_rule: f [K] -> g [K] in [0, 1].
+#: g_k(f) of eq. (76), by the name of SolverOptions.g_rule: f [K] -> g [K] in [0, 1].
 G_RULES = {"min_f": lambda f: np.minimum(f, 1.0)}  # the paper's g_k(f) = min(f_k, 1)
 
 #: q_hat search: grid points on the UE--IRS segment before the Brent polish [-], and the
@@ -217,7 +217,7 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
     _, got_toy = moving_shares(R_toy, T_toy, np.full(K, np.inf), "equal")
     f = got_toy / Q
     gk = G_RULES[options.g_rule](f)
-    q_star = q_hat + gk[:, None] * (q_bar - q_hat)  # step 7, eq. (find star)
+    q_star = q_hat + gk[:, None] * (q_bar - q_hat)  # step 7, eq. (76)
     if np.all(f >= 1.0):  # steps 4-5
         tau, _ = moving_shares(R_toy, T_toy, Q, "equal")
         return Plan(pair, q_hat, q_bar, q_star, f, gk, [], True, q_toy, T_toy, tau,

@@ -30,7 +30,7 @@ class _State:
 
 
 def _y_equality(T, D, v_0):
-    """The value of y_n at which T^4/y^2 = y^2 + D^2/v_0^2 holds with equality [s]:
+    """The value of y_n at which T^4/y^2 = y^2 + D^2/v_0^2 (eq. (35)) holds with equality [s]:
     y = T (sqrt(1 + V^4/(4 v_0^4)) - V^2/(2 v_0^2))^{1/2}, V = D/T (Zeng, Xu & Zhang 2019)."""
     V = np.divide(D, T, out=np.zeros_like(D), where=T > 0)
     x = V**2 / (2.0 * v_0**2)
@@ -39,7 +39,8 @@ def _y_equality(T, D, v_0):
 
 def tighten(sc, technique: str, gains, p: Point) -> _State:
     """Make every slack tight at ``p`` (u, v = the distances, A^2 = tau R, y at equality) and
-    take the SCA linearization there; returns the state with its true E_tot [J]."""
+    take the SCA linearization there (the local point l of eqs. (47)-(49));
+    returns the state with its true E_tot [J]."""
     q = p.q
     qn = q[:-1]
     v_l = distances(qn, sc.q_U, sc.H_A, sc.H_U)

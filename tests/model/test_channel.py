@@ -62,7 +62,7 @@ def test_link_gains_match_eqs_gam1_to_gam4():
     assert noise_power_w(SC) == pytest.approx(10 ** -14.4, rel=1e-12)
     g = link_gains(SC)
     snr0 = SC.beta_0 * SC.P_c / 10 ** -14.4
-    assert g.eps_U == pytest.approx(snr0, rel=1e-12)  # gamma_U^2, eq. (gam1)
+    assert g.eps_U == pytest.approx(snr0, rel=1e-12)  # gamma_U^2, eq. (21)
     assert g.zeta_U == pytest.approx(np.sqrt(snr0) * rician_mean(SC.kappa_U), rel=1e-12)
     # IRS 0 at (15, 75, 20), UE 0 at (10, 70, 0): d_wk^2 = 25 + 25 + 400
     d = np.sqrt(450.0)

@@ -47,7 +47,7 @@ def test_exact_second_moment_of_C():
 
 
 def test_monte_carlo_agrees_with_closed_form_sisu():
-    # The closed form is the Jensen upper bound of eq. (jensen) (with a CLT approximation
+    # The closed form is the Jensen upper bound of eq. (16) (with a CLT approximation
     # of C, exact in the first two moments): Monte Carlo may exceed it only by noise
     # (Z standard errors), and the issue requires the bound to be within 1 % of it.
     x = np.array([0.0, 120.0, 245.0, 500.0])

@@ -35,7 +35,7 @@ def test_maximum_endurance_speed():
 
 
 def test_power_formula_at_speed():
-    # eq. (P(V)) evaluated term by term at V = 20 m/s
+    # eq. (11) evaluated term by term at V = 20 m/s
     V = 20.0
     ref = (SC.P_0 * (1 + 3 * V**2 / SC.U_tip**2)
            + SC.P_i * np.sqrt(np.sqrt(1 + V**4 / (4 * SC.v_0**4)) - V**2 / (2 * SC.v_0**2))
