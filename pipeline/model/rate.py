@@ -11,7 +11,7 @@ import itertools
 
 import numpy as np
 
-from .channel import LinkGains
+from .channel import LinkGains, link_gains
 
 LN2 = np.log(2.0)
 
@@ -145,3 +145,25 @@ def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
     if technique in ("matching", "low_complexity"):
         return rate_matching(g, d_U, d_I, grad)
     raise ValueError(f"unknown technique {technique!r}")
+
+
+def carrier_technique(technique: str, eta) -> str:
+    """The closed-form rate that counts a stored solution's data: the technique's own, except
+    a low-complexity plan without eta (W = 0: Algorithm 2 had no IRS to pair), whose data goes
+    over the direct link only (``no_irs``)."""
+    return "no_irs" if technique == "low_complexity" and eta is None else technique
+
+
+def delivered_mbit(sc, technique: str, q, tau, eta, gains=None, R_mbps=None) -> np.ndarray:
+    """Data delivered to each UE [Mbit], the left side of eqs. (53)/(73): sum_n tau_nk R-hat_nk(q[n]) (general, no IRS) or
+    sum_{n,w} eta_nwk R-hat_nwk(q[n]) (matching, low complexity).  ``R_mbps`` may pass the
+    rates at q [Mbit/s] when the caller has them already."""
+    if R_mbps is None:
+        g = gains or link_gains(sc)
+        if technique == "no_irs":
+            g = g.without_irs()
+        R_mbps = segment_rates(g, sc, q, technique) / 1e6
+    R = R_mbps
+    if technique in ("matching", "low_complexity"):
+        return np.einsum("nwk,nwk->k", np.asarray(eta, float), R)
+    return np.einsum("nk,nk->k", np.asarray(tau, float), R)

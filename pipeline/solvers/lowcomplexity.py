@@ -40,12 +40,12 @@ from scipy.optimize import minimize_scalar
 
 from ..model.channel import LinkGains, link_gains
 from ..model.power import max_range_speed, segment_lengths, trajectory_energy
-from ..model.rate import segment_rates
+from ..model.rate import delivered_mbit, segment_rates
 from ..outcomes import CLOSED_FORM
 from ..stage import Iterate, Record, Result
 from .initial import discretize_path
 from .tsp import open_path_order
-from .verify import delivered_mbit, verify
+from .verify import verify
 
 #: g_k(f) of eq. (find star), by the name of SolverOptions.g_rule: f [K] -> g [K] in [0, 1].
 G_RULES = {"min_f": lambda f: np.minimum(f, 1.0)}  # the paper's g_k(f) = min(f_k, 1)

@@ -7,29 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.channel import link_gains
 from ..model.power import segment_lengths
-from ..model.rate import segment_rates
+from ..model.rate import delivered_mbit
 
 # Interior-point solutions satisfy constraints to ~1e-8 relative (Clarabel's default
 # tol_feas); we accept violations up to 1e-6 of each constraint's scale.
 RTOL = 1e-6
 ATOL_M = 1e-6  # endpoint tolerance [m]; segment lengths get ATOL_M + RTOL * Delta_max
-
-
-def delivered_mbit(sc, technique: str, q, tau, eta, gains=None, R_mbps=None) -> np.ndarray:
-    """Data delivered to each UE [Mbit]: sum_n tau_nk R-hat_nk(q[n]) (general, no IRS) or
-    sum_{n,w} eta_nwk R-hat_nwk(q[n]) (matching, low complexity).  ``R_mbps`` may pass the
-    rates at q [Mbit/s] when the caller has them already."""
-    if R_mbps is None:
-        g = gains or link_gains(sc)
-        if technique == "no_irs":
-            g = g.without_irs()
-        R_mbps = segment_rates(g, sc, q, technique) / 1e6
-    R = R_mbps
-    if technique in ("matching", "low_complexity"):
-        return np.einsum("nwk,nwk->k", np.asarray(eta, float), R)
-    return np.einsum("nk,nk->k", np.asarray(tau, float), R)
 
 
 def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=None):
