@@ -30,9 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .messages import (RATE_FIELDS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, _SCHEMAS,  # noqa: F401
-                       _dec_array, _dec_float, _iterate_from_message, plain, _result_from_message,
-                       dumps, iterate_message, result_message)
+from .messages import (RATE_FIELDS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, TOPIC_VERIFY,  # noqa: F401
+                       _SCHEMAS, _dec_array, _dec_float, _iterate_from_message, plain,
+                       _result_from_message, dumps, iterate_message, result_message,
+                       verification_from_message)
 from .integrity import COVERS, INTEGRITY_RECORD, ContentDigest, IntegrityError, check_file_crcs
 from .provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
 from . import safeio
@@ -46,7 +47,8 @@ PARTIAL_SUFFIX = ".partial"
 
 
 #: channels a complete archive of each kind must contain
-REQUIRED_TOPICS = {"sca": (TOPIC_ITERATE, TOPIC_RESULT), "rate": (TOPIC_RATE,)}
+REQUIRED_TOPICS = {"sca": (TOPIC_ITERATE, TOPIC_RESULT), "rate": (TOPIC_RATE,),
+                   "verify": (TOPIC_VERIFY,)}
 
 
 class ArchiveError(ValueError):
@@ -164,6 +166,11 @@ class ArchiveWriter:
             raise ValueError(f"rate curve lacks {', '.join(missing)}")
         self._add(TOPIC_RATE, 0, plain(dict(curve)))
 
+    def on_verification(self, message: dict) -> None:
+        """The one ``/verify/delivered`` message of a verification archive
+        (:func:`pipeline.messages.verification_message`)."""
+        self._add(TOPIC_VERIFY, 0, message)
+
     def finish(self) -> Path:
         """Write the content digest and the summary, fsync, rename ``NAME.partial`` -> ``NAME``;
         returns the final path."""
@@ -220,6 +227,8 @@ class Archive:
     result: Result | None = None
     rate_curve: Any = None  # pandas.DataFrame of the array fields of /rate/curve
     rate_info: dict = field(default_factory=dict)  # its scalar fields (p_U, draws, seed, ...)
+    verification: dict | None = None  # /verify/delivered decoded (verification archives)
+    integrity: dict = field(default_factory=dict)  # the integrity record (its sha256 digest)
     topics: dict = field(default_factory=dict)  # topic -> message count
 
     records: list = field(default_factory=list, repr=False)  # the iterates as Iterate objects
@@ -390,7 +399,8 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
     case = v.meta["case"]
     version = case["schema_version"]
     arch = Archive(path=path, case=case, scenario=v.meta["scenario"],
-                   provenance=v.meta["provenance"], topics=v.counts)
+                   provenance=v.meta["provenance"], topics=v.counts,
+                   integrity=v.meta[INTEGRITY_RECORD])
     try:
         msgs = {t: [json.loads(d) for d in ds] for t, ds in v.messages.items()}
         arch = _upgrade(arch, version)
@@ -409,6 +419,11 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
                                             if isinstance(v, list)})
             arch.rate_info = {k: (_dec_float(v) if isinstance(v, (str, float)) else v)
                               for k, v in m.items() if not isinstance(v, list)}
+        if msgs.get(TOPIC_VERIFY):
+            if len(msgs[TOPIC_VERIFY]) != 1:
+                raise _fail(path, f"corrupt archive: {len(msgs[TOPIC_VERIFY])} verifications, "
+                                  f"expected 1")
+            arch.verification = verification_from_message(msgs[TOPIC_VERIFY][0])
     except ArchiveError:
         raise
     except (KeyError, ValueError, TypeError) as e:

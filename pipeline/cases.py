@@ -65,10 +65,13 @@ def id_from_metadata(case: dict, scenario: dict, provenance: dict) -> str:
     metadata records (raises KeyError/TypeError/ValueError if a needed field is missing or
     malformed)."""
     kind = case.get("kind", "sca")
-    Q = case["Q_mbit"] if kind == "sca" else []
-    return case_id(identity(case["technique"], scenario, Q, case["solver"],
-                            provenance["package_version"],
-                            rate=case["rate"] if kind == "rate" else None))
+    Q = case["Q_mbit"] if kind in ("sca", "verify") else []
+    cid = case_id(identity(case["technique"], scenario, Q, case["solver"],
+                           provenance["package_version"],
+                           rate=case["rate"] if kind == "rate" else None))
+    if kind == "verify":  # the id of the verification of case cid with these settings
+        return case_id(verification_identity(cid, case["settings"]))
+    return cid
 
 
 def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -> str | None:
@@ -89,6 +92,25 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
         return (f"case id mismatch: the archive says {stored}, but its own case, scenario and "
                 f"solver metadata give {recomputed} (edited metadata)")
     return None
+
+
+def verification_identity(source_case_id: str, settings: dict) -> dict:
+    """What determines a verification (``python -m pipeline verify``): the verified case's id
+    and the settings of :meth:`pipeline.config.VerifySettings.settings` (hashed into its id)."""
+    return {"verifies": str(source_case_id), "settings": dict(settings)}
+
+
+#: the folder of a study's verification archives, ``<out>/<study>/verify/``
+VERIFY_DIR = "verify"
+
+
+def verification_filename(technique: str, Q_mbit: float, settings: dict, vid: str) -> str:
+    """``<technique>_Q<Q>_<los>-<blockage>[<cell>m]_<id>.mcap``: the file of one
+    verification (its id last, as for every archive)."""
+    tag = f"{settings['los']}-{settings['blockage']}"
+    if settings.get("blockage_cell_m") is not None:
+        tag += f"{settings['blockage_cell_m']:g}m"
+    return f"{technique}_Q{_qtag(float(Q_mbit))}_{tag}_{vid}.mcap"
 
 
 @dataclass(frozen=True)

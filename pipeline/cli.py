@@ -1,4 +1,4 @@
-"""Command line: ``python -m pipeline {run,list,report,replay,diff,bench,export} ...``.
+"""Command line: ``python -m pipeline {run,list,report,replay,diff,bench,export,verify} ...``.
 
 Imports are lazy so that ``--help`` and configuration errors are fast.  Every user-input
 error (a :class:`pipeline.config.ConfigError`, a bad argument) prints exactly one line
@@ -12,6 +12,7 @@ import stat
 import sys
 from pathlib import Path
 
+from .config import VERIFY_MODELS
 from .sinks import RERUN_SINKS
 
 EXIT_USAGE = 2
@@ -109,6 +110,29 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=_path, default=Path("artifacts"),
                    help="artifact root the study was run into, and where the tables go "
                         "(default: artifacts/)")
+
+    v = sub.add_parser("verify", help="fly every finished case of a study through "
+                                      "instantaneous channels: is Q really met? "
+                                      "(<out>/<study>/verify/)")
+    v.add_argument("study", metavar="STUDY", help="study name or path to a .toml (an SCA study)")
+    v.add_argument("--flights", type=int, default=None, metavar="F",
+                   help="simulated flights per case (default: the study's [verify] flights, "
+                        "1000)")
+    v.add_argument("--los", action="append", choices=VERIFY_MODELS["los"], default=None,
+                   help="LoS probability: fixed (the closed form's p_U, p_I) or geometric "
+                        "(eq. (6) at q[n]); repeat for both (default: the study's [verify] los)")
+    v.add_argument("--blockage", action="append", choices=VERIFY_MODELS["blockage"],
+                   default=None,
+                   help="LoS states drawn per segment (independent) or once per flight and "
+                        "grid cell (static); repeatable (default: the study's [verify] blockage)")
+    v.add_argument("--blockage-cell-m", type=float, default=None, metavar="M",
+                   help="side of a static-blockage cell [m] (default 10)")
+    v.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="seed of the flights (default: the study's [verify] seed)")
+    v.add_argument("--force", action="store_true",
+                   help="recompute verifications already archived")
+    v.add_argument("--out", type=_path, default=Path("artifacts"),
+                   help="artifact root the study was run into (default: artifacts/)")
     return p
 
 
@@ -313,8 +337,33 @@ def cmd_export(a) -> int:
     return 0
 
 
+def cmd_verify(a) -> int:
+    """``verify STUDY``: the study's [verify] settings, replaced by those given on the command
+    line (each checked like the study's keys: exit 2, one line), then every finished case."""
+    import dataclasses
+
+    from .cases import VERIFY_DIR
+    from .config import load_study, verify_from_dict
+
+    study = load_study(a.study)
+    if study.kind != "sca":
+        raise UsageError(f"verify {a.study}: a kind = {study.kind!r} study has no trajectories "
+                         f"to verify (verify reads SCA studies)")
+    given = {k: v for k, v in (("flights", a.flights), ("los", a.los), ("blockage", a.blockage),
+                               ("blockage_cell_m", a.blockage_cell_m), ("seed", a.seed))
+             if v is not None}
+    current = {k: list(v) if isinstance(v, tuple) else v
+               for k, v in dataclasses.asdict(study.verify).items()}
+    settings = verify_from_dict(f"{study.source} [verify] with the command line",
+                                dict(current, **given))
+    _check_out(a.out, [study.name, f"{study.name}/{VERIFY_DIR}"])
+    from .verify_study import verify_study
+
+    return int(verify_study(study, a.out, settings.settings(), force=a.force))
+
+
 COMMANDS = {"run": cmd_run, "list": cmd_list, "report": cmd_report, "replay": cmd_replay,
-            "diff": cmd_diff, "bench": cmd_bench, "export": cmd_export}
+            "diff": cmd_diff, "bench": cmd_bench, "export": cmd_export, "verify": cmd_verify}
 
 
 def _one_line(msg: str) -> str:

@@ -110,6 +110,29 @@ class RateCurve:
 
 
 @dataclass(frozen=True)
+class VerifySettings:
+    """``[verify]``: how ``python -m pipeline verify`` flies each plan through instantaneous
+    channels (:mod:`pipeline.delivery`).  ``los`` and ``blockage`` list the models; every
+    combination is one verification of each case."""
+
+    flights: int = 1000  # simulated flights per case [-]
+    los: tuple = ("fixed",)  # "fixed" (p_U, p_I at theta_U, theta_I) | "geometric" (eq. (6) at q[n])
+    blockage: tuple = ("independent",)  # "independent" (per segment) | "static" (per grid cell)
+    blockage_cell_m: float = 10.0  # side of a static-blockage cell [m]
+    seed: int = 20210806  # [-] flights of block b use child b of SeedSequence(seed)
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+    def settings(self) -> list[dict]:
+        """One dict per verification (los x blockage), the settings its id hashes; the cell
+        size only where blockage is static (it changes nothing else)."""
+        return [{"flights": self.flights, "los": los, "blockage": bl, "seed": self.seed,
+                 "blockage_cell_m": self.blockage_cell_m if bl == "static" else None}
+                for los in self.los for bl in self.blockage]
+
+
+@dataclass(frozen=True)
 class Study:
     """A study file: title, figure, techniques x sweep, and overrides (docs/design.md section 1)."""
 
@@ -122,6 +145,7 @@ class Study:
     scenario: Scenario = field(default_factory=Scenario)
     solver: SolverOptions = field(default_factory=SolverOptions)
     rate: RateCurve = field(default_factory=RateCurve)
+    verify: VerifySettings = field(default_factory=VerifySettings)
     source: str = ""  # path of the study file
 
 
@@ -350,7 +374,38 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
     return doc
 
 
-_TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate"}
+_TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate", "verify"}
+
+#: the models of [verify] los and blockage (pipeline.delivery.LOS_MODELS, BLOCKAGE_MODELS,
+#: kept equal by a test; config stays import-light)
+VERIFY_MODELS = {"los": ("fixed", "geometric"), "blockage": ("independent", "static")}
+
+
+def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) -> VerifySettings:
+    """A validated :class:`VerifySettings` from a ``[verify]`` table (or the command line's
+    settings, ``src`` naming where they came from); ``los``/``blockage`` take one model name
+    or a list of them."""
+    from .limits import MAX_FLIGHTS  # local: config must stay import-light
+
+    table = dict(table)
+    models = {}
+    for key, allowed in VERIFY_MODELS.items():
+        if key in table:
+            v = table.pop(key)
+            vals = [v] if isinstance(v, str) else v
+            if (not isinstance(vals, list) or not vals
+                    or not all(isinstance(x, str) and x in allowed for x in vals)
+                    or len(set(vals)) != len(vals)):
+                raise _err(src, f"verify.{key}", v, f"one of {', '.join(allowed)}, or a list of "
+                                                    f"distinct ones")
+            models[key] = tuple(vals)
+    out = _coerce(src, "verify", VerifySettings, table, base or VerifySettings())
+    if out.flights < 2 or out.flights > MAX_FLIGHTS:
+        raise _err(src, "verify.flights", out.flights,
+                   f"an integer from 2 to {MAX_FLIGHTS:,} (a standard error needs two flights)")
+    if not out.blockage_cell_m > 0:
+        raise _err(src, "verify.blockage_cell_m", out.blockage_cell_m, "a value > 0 [m]")
+    return dataclasses.replace(out, **models)
 
 #: the figures the report can draw (pipeline/report: FIGURE_SOURCES, kept equal by a test),
 #: each with the kind of study it is drawn from.  A study's ``figure`` is one of them or "".
@@ -410,7 +465,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
             if key in _CHOICES and doc[key] not in _CHOICES[key]:
                 raise _err(src, key, doc[key], "one of " + ", ".join(_CHOICES[key]))
             kw[key] = doc[key]
-    for section in ("scenario", "solver", "rate", "sweep"):
+    for section in ("scenario", "solver", "rate", "sweep", "verify"):
         if section in doc and not isinstance(doc[section], dict):
             raise _err(src, section, doc[section], f"a [{section}] table")
     techniques = doc.get("techniques", [])
@@ -442,6 +497,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         if getattr(rate, key) < 2:
             raise _err(src, f"rate.{key}", getattr(rate, key), "an integer >= 2")
     kw["rate"] = rate
+    kw["verify"] = verify_from_dict(src, doc.get("verify", {}))
     study = Study(**kw)
     _check_figure(src, study.figure, study.kind)
     if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
@@ -457,7 +513,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but scenario.q_I "
                           f"is empty (use 'no_irs' for the benchmark without IRSs)")
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
-        extra = [k for k in ("techniques", "sweep", "rate", "solver") if k in doc]
+        extra = [k for k in ("techniques", "sweep", "rate", "solver", "verify") if k in doc]
         if extra:
             raise ConfigError(f"{src}: kind = 'map' has no cases; remove "
                               + ", ".join(f"'{k}'" for k in extra) + " (a map study takes "

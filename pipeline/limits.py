@@ -46,6 +46,12 @@ MEMORY_MAX = 4 * 2**30
 TSP_EXACT_MAX = 14
 #: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
 MC_WORK_MAX = 10**10
+#: most simulated flights of one verification (pipeline/delivery.py) [-]: the flights go in
+#: blocks of 100, so memory stays a few MB at any F; the time is linear in F, measured 0.13 s
+#: (general) to 0.25 s (matching) per 1,000 flights at N = 328, K = 3, W = 4 (contended), so
+#: 100,000 flights take about 25 s per case and setting, and the standard error of P(Q met)
+#: is then at most 0.0016
+MAX_FLIGHTS = 100_000
 
 _BASE_BYTES = 100 * 2**20  # interpreter, numpy, scipy, clarabel, cvxpy-free solver stage
 _BYTES_PER_NNZ = 600

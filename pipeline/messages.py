@@ -18,6 +18,7 @@ from .stage import Iterate, Result
 TOPIC_ITERATE = "/sca/iterate"
 TOPIC_RESULT = "/run/result"
 TOPIC_RATE = "/rate/curve"
+TOPIC_VERIFY = "/verify/delivered"
 
 # ------------------------------------------------------------------------- JSON encoding
 
@@ -162,7 +163,37 @@ RATE_SCHEMA = {
                  "monte_carlo_mbps", "monte_carlo_stderr_mbps"],
 }
 
-_SCHEMAS = {TOPIC_ITERATE: ITERATE_SCHEMA, TOPIC_RESULT: RESULT_SCHEMA, TOPIC_RATE: RATE_SCHEMA}
+VERIFY_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "pipeline.verify_delivered",
+    "description": "Data a plan delivers under instantaneous channels, over simulated flights "
+                   "(pipeline/delivery.py; docs/design.md section 3)",
+    "type": "object",
+    "properties": {
+        "technique": {"type": "string"},
+        "Q_mbit": _arr("data constraint per UE [K] [Mbit]"),
+        "chi_mbit": dict(_NUM, description="the plan's data margin chi [Mbit]"),
+        "energy_j": dict(_NUM, description="E_tot of the plan [J]"),
+        "planned_mbit": _arr("closed-form data of the plan, sum tau R-hat, per UE [K] [Mbit]"),
+        "delivered_mbit": _arr("data delivered in each flight [F x K] [Mbit]"),
+        "mean_mbit": _arr("mean delivered [K] [Mbit]"),
+        "mean_se_mbit": _arr("its Monte Carlo standard error [K] [Mbit]"),
+        "p5_mbit": _arr("5th percentile of the delivered data [K] [Mbit]"),
+        "p5_se_mbit": _arr("its standard error (order statistics) [K] [Mbit]"),
+        "p_met": _arr("P(delivered >= Q) [K] [-]"),
+        "p_met_se": _arr("its binomial standard error [K] [-]"),
+        "p_all_met": dict(_NUM, description="P(every UE gets Q in the same flight) [-]"),
+        "settings": {"type": "object", "description": "flights, los, blockage, "
+                                                      "blockage_cell_m, seed"},
+        "wall_time_s": dict(_NUM, description="[s] (ignored by diff)"),
+    },
+    "required": ["technique", "Q_mbit", "chi_mbit", "energy_j", "planned_mbit",
+                 "delivered_mbit", "mean_mbit", "mean_se_mbit", "p5_mbit", "p5_se_mbit",
+                 "p_met", "p_met_se", "p_all_met", "settings", "wall_time_s"],
+}
+
+_SCHEMAS = {TOPIC_ITERATE: ITERATE_SCHEMA, TOPIC_RESULT: RESULT_SCHEMA, TOPIC_RATE: RATE_SCHEMA,
+            TOPIC_VERIFY: VERIFY_SCHEMA}
 
 RATE_FIELDS = tuple(RATE_SCHEMA["required"])
 
@@ -200,6 +231,36 @@ def result_message(res: Result) -> dict:
         "wall_time_s": _enc_float(res.wall_time_s),
         "residuals": {str(k): _enc_float(v) for k, v in (res.residuals or {}).items()},
     }
+
+
+def verification_message(d, technique: str, chi_mbit: float, energy_j: float, settings: dict,
+                         wall_time_s: float) -> dict:
+    """The ``/verify/delivered`` message of a :class:`pipeline.delivery.Delivery` ``d``."""
+    return {"technique": str(technique), "Q_mbit": _enc_array(d.Q_mbit),
+            "chi_mbit": _enc_float(chi_mbit), "energy_j": _enc_float(energy_j),
+            "planned_mbit": _enc_array(d.planned_mbit),
+            "delivered_mbit": _enc_array(d.delivered_mbit),
+            "mean_mbit": _enc_array(d.mean_mbit), "mean_se_mbit": _enc_array(d.mean_se_mbit),
+            "p5_mbit": _enc_array(d.p5_mbit), "p5_se_mbit": _enc_array(d.p5_se_mbit),
+            "p_met": _enc_array(d.p_met), "p_met_se": _enc_array(d.p_met_se),
+            "p_all_met": _enc_float(d.p_all_met), "settings": plain(settings),
+            "wall_time_s": _enc_float(wall_time_s)}
+
+
+def verification_from_message(m: dict) -> dict:
+    """A ``/verify/delivered`` message decoded: arrays as numpy, numbers as floats."""
+    out = {}
+    for key in VERIFY_SCHEMA["required"]:
+        v = m[key]
+        if key in ("technique",):
+            out[key] = str(v)
+        elif key == "settings":
+            out[key] = dict(v)
+        elif VERIFY_SCHEMA["properties"][key].get("type") == "array":
+            out[key] = _dec_array(v)
+        else:
+            out[key] = _dec_float(v)
+    return out
 
 
 def _iterate_from_message(m: dict) -> Iterate:

@@ -42,7 +42,28 @@ _GIT_CACHE: list = []
 # The sources that determine a case's numbers: the model, the solvers, the configuration and
 # the stage contract, and the Fig. 2 curve.  Their hash is the archive's code fingerprint.
 _CODE_PATHS = ("model", "solvers", "config.py", "stage.py", "ratecurve.py")
+#: the sources that determine a verification's numbers (pipeline/delivery.py and the model)
+_VERIFIER_PATHS = ("model", "delivery.py")
 _CODE_CACHE: list = []
+_VERIFIER_CACHE: list = []
+
+
+def _fingerprint(paths) -> str:
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in paths:
+        p = root / name
+        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+            h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def verifier_fingerprint() -> str:
+    """sha256 (16 hex) of the sources of a verification (``_VERIFIER_PATHS``), kept in a
+    verification archive's provenance: ``verify`` recomputes one made by other code."""
+    if not _VERIFIER_CACHE:
+        _VERIFIER_CACHE.append(_fingerprint(_VERIFIER_PATHS))
+    return _VERIFIER_CACHE[0]
 
 
 def code_fingerprint() -> str:
@@ -52,13 +73,7 @@ def code_fingerprint() -> str:
     ``diff`` can match the cases of an old and a new run, while the runner recomputes an
     archive whose fingerprint differs from the running code instead of serving it stale."""
     if not _CODE_CACHE:
-        root = Path(__file__).resolve().parent
-        h = hashlib.sha256()
-        for name in _CODE_PATHS:
-            p = root / name
-            for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-                h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
-        _CODE_CACHE.append(h.hexdigest()[:16])
+        _CODE_CACHE.append(_fingerprint(_CODE_PATHS))
     return _CODE_CACHE[0]
 
 

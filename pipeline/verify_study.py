@@ -1,0 +1,133 @@
+"""``python -m pipeline verify STUDY``: every finished case of an SCA study flown through
+instantaneous channels (:mod:`pipeline.delivery`), one verification archive per case and
+setting (docs/design.md section 3).
+
+A verification archive is an MCAP file of kind ``verify`` under ``<out>/<study>/verify/``,
+named ``<technique>_Q<Q>_<los>-<blockage>[<cell>m]_<id>.mcap``, with the same integrity rules
+as every archive (CRCs, content digest, identity): its id is the hash of the verified case's
+id and the settings (:func:`pipeline.cases.verification_identity`), recomputed by every reader
+from its own metadata.  Its one message on ``/verify/delivered``
+(:func:`pipeline.messages.verification_message`) holds the data delivered in every flight and
+the statistics.  Its ``case`` record also names the source archive and that archive's sha256
+content digest, so a rerun reuses a verification only when it verified the archive that is
+there now, with the same verifier code (:func:`pipeline.provenance.verifier_fingerprint`).
+Each archive is written through ``NAME.mcap.partial`` and renamed when complete, so an
+interrupted run loses no finished verification.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from . import archive as _archive
+from .cases import (VERIFY_DIR, Case, case_id, expand_study, verification_filename,
+                    verification_identity)
+from .config import Study
+from .delivery import verify_plan
+from .messages import verification_message
+from .provenance import provenance, verifier_fingerprint
+
+EXIT_OK, EXIT_INCOMPLETE = 0, 1
+
+
+def verification_path(case: Case, settings: dict, out: Path) -> Path:
+    """Where the verification of ``case`` with ``settings`` lives."""
+    vid = case_id(verification_identity(case.case_id, settings))
+    return Path(out) / case.study / VERIFY_DIR / verification_filename(
+        case.technique, case.Q_mbit, settings, vid)
+
+
+def _current(path: Path, source_sha256: str) -> dict | None:
+    """The verification message at ``path`` if it is a verified archive of the running
+    verifier that verified the source archive with digest ``source_sha256``; else None."""
+    if not path.is_file():
+        return None
+    try:
+        arch = _archive.read_archive(path)
+    except _archive.ArchiveError:
+        return None
+    if (arch.case.get("source_sha256") != source_sha256
+            or arch.provenance.get("verifier_fingerprint") != verifier_fingerprint()):
+        return None
+    return arch.verification
+
+
+def verify_case(case: Case, meta: dict, res, settings: dict, out: Path,
+                force: bool = False, argv=None) -> tuple[dict, str]:
+    """Verify one archived case (its verified metadata ``meta`` and Result ``res``) with one
+    setting; returns (the verification message, ``"computed"`` or ``"cached"``)."""
+    path = verification_path(case, settings, out)
+    source_sha = meta[_archive.INTEGRITY_RECORD]["sha256"]
+    if not force:
+        got = _current(path, source_sha)
+        if got is not None:
+            return got, "cached"
+    t0 = time.perf_counter()
+    d = verify_plan(case.scenario, res.technique, res.q_m, res.tau_s, res.eta_s, res.Q_mbit,
+                    flights=settings["flights"], los=settings["los"],
+                    blockage=settings["blockage"],
+                    blockage_cell_m=settings["blockage_cell_m"] or 0.0, seed=settings["seed"])
+    msg = verification_message(d, res.technique, case.solver.chi_mbit, res.energy_j, settings,
+                               time.perf_counter() - t0)
+    vid = case_id(verification_identity(case.case_id, settings))
+    rec = {"study": case.study, "case_id": vid, "technique": case.technique,
+           "Q_mbit": case.Q_vector.tolist(), "solver": case.solver.to_dict(),
+           "settings": dict(settings), "source_case_id": case.case_id,
+           "source_archive": case.filename, "source_sha256": source_sha}
+    prov = dict(provenance(argv), verifier_fingerprint=verifier_fingerprint())
+    w = _archive.ArchiveWriter(path, rec, case.scenario.to_dict(), prov, kind="verify", root=out)
+    try:
+        w.on_verification(msg)
+    except BaseException:
+        w.abort()
+        raise
+    w.finish()
+    return _archive.verification_from_message(msg), "computed"
+
+
+def _fmt(v, digits: int = 4) -> str:
+    return "[" + ", ".join(f"{x:.{digits}g}" for x in v) + "]"
+
+
+def verify_study(study: Study, out: Path, settings: list[dict], force: bool = False,
+                 log=print) -> int:
+    """Verify every finished case of ``study`` under ``out`` with each of ``settings``
+    (:meth:`pipeline.config.VerifySettings.settings`).  Prints one line per case and
+    setting.  Returns 0 when every case was verified, 1 when some case has no finished,
+    verified archive (each named on stderr)."""
+    cases = expand_study(study)
+    missing = []
+    n = len(cases) * len(settings)
+    i = 0
+    log(f"verify {study.name}: {len(cases)} cases x {len(settings)} settings -> "
+        f"{Path(out) / study.name / VERIFY_DIR}")
+    for case in cases:
+        src = case.path(out)
+        try:
+            meta, res = _archive.read_verified(src)
+        except _archive.ArchiveError as e:
+            missing.append(str(e))
+            i += len(settings)
+            continue
+        for s in settings:
+            i += 1
+            msg, how = verify_case(case, meta, res, s, out, force)
+            tag = f"{s['los']}/{s['blockage']}"
+            log(f"[{i}/{n}] {case.technique} Q={case.Q_mbit:g} {tag} [{how}]: planned "
+                f"{_fmt(msg['planned_mbit'])} Mbit, mean {_fmt(msg['mean_mbit'])} "
+                f"(se {_fmt(msg['mean_se_mbit'], 2)}), 5th pct {_fmt(msg['p5_mbit'])}, "
+                f"P(>= Q) {_fmt(msg['p_met'], 3)}")
+    if missing and len(missing) == len(cases):
+        log(f"verify {study.name}: none of its {len(cases)} cases has a finished archive under "
+            f"{out}; run the study first (python -m pipeline run {study.name} --out {out})",
+            file=sys.stderr)
+        return EXIT_INCOMPLETE
+    for line in missing:
+        log(f"not verified: {line}", file=sys.stderr)
+    if missing:
+        log(f"verify {study.name}: {len(missing)} of {len(cases)} cases have no finished "
+            f"archive; run the study first (python -m pipeline run {study.name} --out {out})",
+            file=sys.stderr)
+        return EXIT_INCOMPLETE
+    return EXIT_OK
