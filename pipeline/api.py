@@ -27,6 +27,8 @@ the study gives it):
 ``case_id``          12 hex digits (the archive's case id)
 ``technique``        ``general``, ``matching``, ``no_irs`` or ``low_complexity``
 ``Q_mbit``           per-UE data constraint Q [Mbit] (the same for every UE)
+``<section>.<key>``  one column per other ``[sweep]`` axis of the study, e.g.
+                     ``solver.N_headroom``: the case's value of that key
 ``energy_j``         E_tot of the result [J]
 ``outcome``          :mod:`pipeline.outcomes`: ``converged``, ``not_converged``,
                      ``solver_stopped`` or ``infeasible``
@@ -102,6 +104,12 @@ class StudyTables:
         """Number of UEs of the study's scenario [-]."""
         return len(self.study.scenario.q_U)
 
+    @property
+    def axes(self) -> list[str]:
+        """The study's ``[sweep]`` keys other than Q_mbit (``solver.N_headroom``, ...): one
+        column each in :attr:`results`, after ``Q_mbit``."""
+        return [k for k, _ in self.study.axes]
+
     # ------------------------------------------------------------------ results, iterates
 
     @cached_property
@@ -110,7 +118,7 @@ class StudyTables:
         import pandas as pd
 
         rows = [self._result_row(c) for c in self.cases]
-        cols = ["study", "case_id", "technique", "Q_mbit", "energy_j", "outcome",
+        cols = ["study", "case_id", "technique", "Q_mbit", *self.axes, "energy_j", "outcome",
                 "outcome_detail", "iterations", "feasible", "converged", "solver_status",
                 *[f"data_ue{k + 1}_mbit" for k in range(self.K)], "N", "flight_time_s",
                 "path_length_m", "wall_time_s", "archive"]
@@ -123,7 +131,8 @@ class StudyTables:
         v = c.verdict
         T = np.asarray(r.T_s, float)
         row = {"study": self.name, "case_id": c.case_id, "technique": c.technique,
-               "Q_mbit": float(c.Q_mbit), "energy_j": float(r.energy_j), "outcome": v.outcome,
+               "Q_mbit": float(c.Q_mbit), **{k: c.value(k) for k in self.axes},
+               "energy_j": float(r.energy_j), "outcome": v.outcome,
                "outcome_detail": v.detail(), "iterations": int(r.iterations),
                "feasible": bool(r.feasible), "converged": bool(r.converged),
                "solver_status": str(r.status), "N": int(T.size),
@@ -180,9 +189,13 @@ class StudyTables:
                 Q = float(Q)
             except (TypeError, ValueError):
                 raise KeyError(f"study {self.name}: Q must be a number [Mbit], got {Q!r}") from None
-            for c in self.cases:
-                if c.technique == technique and c.Q_mbit == Q:
-                    return c
+            same = [c for c in self.cases if c.technique == technique and c.Q_mbit == Q]
+            if len(same) > 1:
+                raise KeyError(f"study {self.name}: {len(same)} cases are {technique} at Q = "
+                               f"{Q:g} Mbit (one per point of the sweep axes "
+                               f"{', '.join(self.axes)}); give a case id or a row of results")
+            if same:
+                return same[0]
             hit = [m for m in self.missing if m.technique == technique and m.Q_mbit == Q]
         else:
             raise KeyError(f"study {self.name}: a case is a case id or (technique, Q), "

@@ -104,6 +104,13 @@ class Case:
     filename: str
     kind: str = "sca"
     study_obj: Study | None = field(default=None, compare=False, repr=False)  # rate cases only
+    #: the point of the study's ``[sweep]`` axes other than Q_mbit: ``(("solver.N_headroom",
+    #: 0.5), ...)``; empty for a study without axes
+    axes: tuple = ()
+
+    def axes_label(self) -> str:
+        """The swept keys and values of this case, e.g. ``solver.N_headroom = 0.5``."""
+        return axes_label(self.axes)
 
     @property
     def Q_vector(self) -> np.ndarray:
@@ -132,22 +139,54 @@ def _qtag(q: float) -> str:
     return f"{q:g}"
 
 
+def axes_label(axes) -> str:
+    """``key = value, ...`` of a point of a sweep (``((key, value), ...)``); "" for none."""
+    return ", ".join(f"{k} = {axes_value_text(v)}" for k, v in axes)
+
+
+def axes_value_text(v) -> str:
+    """A swept value as text: ``0.5``, ``paper``, ``[[10, 70], [70, 10]]``."""
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(axes_value_text(x) for x in v) + "]"
+    return str(v)
+
+
+def sca_case(study_name: str, technique: str, Q_mbit: float, scenario: Scenario,
+             solver: SolverOptions, axes: tuple = ()) -> Case:
+    """The SCA case of ``technique`` at per-UE data constraint ``Q_mbit`` [Mbit] on
+    ``scenario`` with ``solver``, its id and archive file name; ``axes``: its point of the
+    study's sweep (a label only: the id depends on the values, not on which were swept)."""
+    K = len(scenario.q_U)
+    q = float(Q_mbit)
+    cid = case_id(case_identity(technique, scenario, np.full(K, q), solver))
+    return Case(study_name, technique, q, scenario, solver, cid,
+                f"{technique}_Q{_qtag(q)}_{cid}.mcap", axes=tuple(axes))
+
+
+def _rate_cases(study: Study) -> list[Case]:
+    ident = case_identity("rate_curve", study.scenario, [], study.solver,
+                          rate=study.rate.to_dict())
+    cid = case_id(ident)
+    return [Case(study.name, "rate_curve", 0.0, study.scenario, study.solver, cid,
+                 f"rate_curve_{cid}.mcap", kind="rate", study_obj=study)]
+
+
+def _sca_cases(study: Study) -> list[Case]:
+    """techniques x the sweep's axes (``Study.grid``) x Q_mbit."""
+    return [sca_case(study.name, t, q, sc, opt, axes)
+            for t in study.techniques
+            for axes, sc, opt in study.grid()
+            for q in study.Q_mbit]
+
+
+#: how each kind of study expands into cases (docs/design.md section 7: a new kind adds its
+#: expansion here); a map study (Fig. 1) has none
+_EXPANSIONS = {"map": lambda study: [], "rate": _rate_cases, "sca": _sca_cases}
+
+
 def expand_study(study: Study) -> list[Case]:
-    """The cases of a study, in run order (technique-major, then Q as given).  A map study
-    (Fig. 1) has none."""
-    if study.kind == "map":
-        return []
-    if study.kind == "rate":
-        ident = case_identity("rate_curve", study.scenario, [], study.solver,
-                              rate=study.rate.to_dict())
-        cid = case_id(ident)
-        return [Case(study.name, "rate_curve", 0.0, study.scenario, study.solver, cid,
-                     f"rate_curve_{cid}.mcap", kind="rate", study_obj=study)]
-    K = len(study.scenario.q_U)
-    cases = []
-    for t in study.techniques:
-        for q in study.Q_mbit:
-            cid = case_id(case_identity(t, study.scenario, np.full(K, float(q)), study.solver))
-            cases.append(Case(study.name, t, float(q), study.scenario, study.solver, cid,
-                              f"{t}_Q{_qtag(float(q))}_{cid}.mcap"))
-    return cases
+    """The cases of a study, in run order: for an SCA study technique-major, then the
+    points of its ``[sweep]`` axes (the last axis fastest), then Q as given."""
+    return _EXPANSIONS[study.kind](study)

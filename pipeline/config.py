@@ -123,6 +123,24 @@ class Study:
     solver: SolverOptions = field(default_factory=SolverOptions)
     rate: RateCurve = field(default_factory=RateCurve)
     source: str = ""  # path of the study file
+    #: the ``[sweep]`` axes other than Q_mbit, in file order: ``(("solver.N_headroom",
+    #: (0.0, 0.5)), ...)``, each value validated like the key itself
+    axes: tuple = ()
+
+    def grid(self) -> list[tuple[tuple, Scenario, SolverOptions]]:
+        """Every point of the product of :attr:`axes` (the last axis varies fastest): its
+        ``((key, value), ...)`` and the scenario and solver options it gives.  One point,
+        ``((), scenario, solver)``, for a study without axes."""
+        import itertools
+
+        points = []
+        for combo in itertools.product(*(vals for _, vals in self.axes)):
+            chosen = tuple(zip((k for k, _ in self.axes), combo))
+            sc = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("scenario.")}
+            opt = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("solver.")}
+            points.append((chosen, dataclasses.replace(self.scenario, **sc),
+                           dataclasses.replace(self.solver, **opt)))
+        return points
 
 
 def _plain(x):
@@ -238,8 +256,10 @@ def _coerce(src: str, section: str, cls, table: dict, base):
             if key in _CHOICES and v not in _CHOICES[key]:
                 raise _err(src, full, v, "one of " + ", ".join(_CHOICES[key]))
             out[key] = v
-        elif isinstance(default, (int, float)) and not isinstance(default, bool):
-            out[key] = _check_number(src, full, v, isinstance(default, int))
+        elif isinstance(default, int) and not isinstance(default, bool):
+            out[key] = _check_number(src, full, v, True)
+        elif isinstance(default, float):  # 0 and 0.0 are one value (and one case id)
+            out[key] = float(_check_number(src, full, v, False))
         else:  # pragma: no cover - every field is covered above
             out[key] = v
     return dataclasses.replace(base, **out)
@@ -345,8 +365,17 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
             if not isinstance(doc[parts[0]], dict):
                 raise ConfigError(f"--set {key}: {parts[0]!r} is not a table")
             doc[parts[0]][parts[1]] = value
+        elif len(parts) == 3 and parts[0] == "sweep":  # sweep.solver.N_headroom=[0, 1]
+            doc.setdefault("sweep", {})
+            if not isinstance(doc["sweep"], dict):
+                raise ConfigError(f"--set {key}: 'sweep' is not a table")
+            sec = doc["sweep"].setdefault(parts[1], {})
+            if not isinstance(sec, dict):
+                raise ConfigError(f"--set {key}: 'sweep.{parts[1]}' is not a table")
+            sec[parts[2]] = value
         else:
-            raise ConfigError(f"--set {key}: keys have at most one dot (section.key)")
+            raise ConfigError(f"--set {key}: keys have at most one dot (section.key), or two "
+                              f"for a sweep axis (sweep.solver.KEY, sweep.scenario.KEY)")
     return doc
 
 
@@ -424,9 +453,6 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
                               f"allowed: {', '.join(TECHNIQUES)}")
     kw["techniques"] = tuple(techniques)
     sweep = doc.get("sweep", {})
-    for key in sweep:
-        if key != "Q_mbit":
-            raise ConfigError(f"{src}: unknown key 'sweep.{key}' (the sweep has Q_mbit only)")
     Q = sweep.get("Q_mbit", [])
     if not isinstance(Q, list):
         Q = [Q]
@@ -435,6 +461,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         raise _err(src, "sweep.Q_mbit", Q, "data constraints > 0 Mbit")
     kw["scenario"] = _coerce(src, "scenario", Scenario, doc.get("scenario", {}), Scenario())
     kw["solver"] = _coerce(src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions())
+    kw["axes"] = _sweep_axes(src, sweep, doc, kw["scenario"], kw["solver"])
     rate = _coerce(src, "rate", RateCurve, doc.get("rate", {}), RateCurve())
     if rate.x_max <= rate.x_min:
         raise _err(src, "rate.x_max", rate.x_max, f"a value > rate.x_min = {rate.x_min}")
@@ -446,16 +473,18 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     _check_figure(src, study.figure, study.kind)
     if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
-    from .limits import study_size_problem  # local: config must stay import-light
+    if study.axes and study.kind != "sca":
+        raise ConfigError(f"{src}: sweep.{study.axes[0][0]}: only a kind = 'sca' study sweeps "
+                          f"keys other than Q_mbit (this one has kind = {study.kind!r})")
+    from .limits import cases_problem, study_size_problem  # local: config must stay import-light
 
-    # the size first: it bounds K and W, which the physics checks loop over
-    too_big = study_size_problem(study, _cause_finder(study.scenario, study.solver))
-    if too_big is not None:
-        raise ConfigError(too_big)
-    validate_scenario(src, study.scenario)
-    if "matching" in study.techniques and study.scenario.W == 0:
-        raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but scenario.q_I "
-                          f"is empty (use 'no_irs' for the benchmark without IRSs)")
+    too_many = cases_problem(src, len(study.techniques), len(study.Q_mbit),
+                             [(k, len(v)) for k, v in study.axes])
+    if too_many is not None:
+        raise ConfigError(too_many)
+    for axes, sc, opt in study.grid():  # every point of the sweep is checked like a study
+        point = dataclasses.replace(study, scenario=sc, solver=opt, axes=())
+        _check_point_of(point, axes)
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver") if k in doc]
         if extra:
@@ -463,6 +492,84 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
                               + ", ".join(f"'{k}'" for k in extra) + " (a map study takes "
                               "title, figure and [scenario] only)")
     return study
+
+
+def _check_point_of(study: Study, axes: tuple) -> None:
+    """The size limits and physics checks of one point of a study's sweep (``axes``: its
+    ``((key, value), ...)``, empty without axes); a problem names the swept key(s) that
+    cause it (raises :class:`ConfigError`)."""
+    from .limits import study_size_problem
+
+    src = study.source or study.name
+    where = "" if not axes else (" (at " + ", ".join(f"sweep.{k} = {_show(v)}" for k, v in axes)
+                                 + ")")
+    try:
+        # the size first: it bounds K and W, which the physics checks loop over
+        too_big = study_size_problem(study, _cause_finder(study.scenario, study.solver))
+        if too_big is not None:
+            raise ConfigError(too_big)
+        validate_scenario(src, study.scenario)
+        if "matching" in study.techniques and study.scenario.W == 0:
+            raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but "
+                              f"scenario.q_I is empty (use 'no_irs' for the benchmark without "
+                              f"IRSs)")
+    except ConfigError as e:
+        if not where:
+            raise
+        raise ConfigError(f"{e}{where}") from None
+
+
+#: the sections whose keys ``[sweep]`` may sweep, with the dataclass of each
+_SWEPT = {"scenario": Scenario, "solver": SolverOptions}
+
+
+def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
+                solver: SolverOptions) -> tuple:
+    """The ``[sweep]`` axes other than ``Q_mbit``: ``scenario.KEY = [v, ...]`` or
+    ``solver.KEY = [v, ...]`` (a dotted TOML key, so ``sweep = {"solver": {"KEY": [...]}}``,
+    or a quoted one, ``"solver.KEY"``).  Every value is validated like ``[scenario] KEY`` /
+    ``[solver] KEY``; a key may not be both swept and set in its own table, and a value may
+    not repeat.  Returns ``((full key, (value, ...)), ...)`` in file order."""
+    flat: list[tuple[str, str, Any]] = []
+    for key, v in sweep.items():
+        if key == "Q_mbit":
+            continue
+        section, _, name = key.partition(".")
+        if section in _SWEPT and isinstance(v, dict) and not name:
+            flat += [(section, n, vals) for n, vals in v.items()]
+        elif section in _SWEPT and name:
+            flat.append((section, name, v))
+        else:
+            near = _closest(key, ["Q_mbit", *_SWEPT])
+            hint = f" (did you mean sweep.{near[0]}?)" if near else ""
+            raise ConfigError(f"{src}: unknown key 'sweep.{key}'{hint}; the sweep takes "
+                              f"Q_mbit and scenario.KEY or solver.KEY lists")
+    axes, seen = [], set()
+    for section, name, vals in flat:
+        full = f"{section}.{name}"
+        cls = _SWEPT[section]
+        if name not in {f.name for f in fields(cls)}:
+            near = _closest(name, [f.name for f in fields(cls)])
+            hint = f" (did you mean sweep.{section}.{near[0]}?)" if near else ""
+            raise ConfigError(f"{src}: unknown key 'sweep.{full}'{hint}")
+        if full in seen:
+            raise ConfigError(f"{src}: sweep.{full} is given twice")
+        seen.add(full)
+        if name in doc.get(section, {}):
+            raise ConfigError(f"{src}: sweep.{full} is swept and also set in [{section}]; "
+                              f"keep one of them")
+        if not isinstance(vals, list) or not vals:
+            raise _err(src, f"sweep.{full}", vals, f"a non-empty list of values of {full}")
+        base = scenario if section == "scenario" else solver
+        checked = []
+        for i, v in enumerate(vals):
+            one = _coerce(src, f"sweep.{section}", cls, {name: v}, base)
+            value = getattr(one, name)
+            if value in checked:
+                raise _err(src, f"sweep.{full}[{i}]", v, "values that do not repeat")
+            checked.append(value)
+        axes.append((full, tuple(checked)))
+    return tuple(axes)
 
 
 def _bundled_studies() -> Path:

@@ -46,6 +46,10 @@ MEMORY_MAX = 4 * 2**30
 TSP_EXACT_MAX = 14
 #: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
 MC_WORK_MAX = 10**10
+#: largest number of cases of one study, techniques x Q_mbit x every other [sweep] axis [-].
+#: Fig. 7 is 36 cases in about 7 CPU-minutes, so 2,000 such cases are about 6.5 CPU-hours;
+#: the bound is checked before the product is formed (a 10^9-point grid is refused at once)
+CASES_MAX = 2_000
 
 _BASE_BYTES = 100 * 2**20  # interpreter, numpy, scipy, clarabel, cvxpy-free solver stage
 _BYTES_PER_NNZ = 600
@@ -226,6 +230,18 @@ def study_size_problem(study, cause) -> str | None:
                     f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "
                     f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
     return None
+
+
+def cases_problem(src: str, n_techniques: int, n_Q: int, axes) -> str | None:
+    """The one-line reason why a study of ``n_techniques`` x ``n_Q`` x the ``axes``
+    (``[(key, number of values), ...]``) has more than :data:`CASES_MAX` cases, or None."""
+    n = n_techniques * n_Q * math.prod(k for _, k in axes)
+    if n <= CASES_MAX:
+        return None
+    sizes = " x ".join([f"{n_techniques} techniques", f"{n_Q} Q_mbit"]
+                       + [f"{k} {key}" for key, k in axes])
+    return (f"{src}: sweep: {sizes} = {_num(n)} cases exceeds the limit of {_num(CASES_MAX)} "
+            f"cases per study (README, Limits); sweep fewer values")
 
 
 def _monte_carlo_problem(src, study) -> str | None:

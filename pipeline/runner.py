@@ -417,21 +417,32 @@ def list_studies(out: Path) -> int:
         other = sum(not c.path(out).is_file() and find_archived(c, out, reject=False) is not None
                     for c in cases)
         rows.append((study.name, study.kind, len(cases), done, part, rejected, other, outs,
-                     study.title))
+                     sweep_text(study), study.title))
     if out.is_dir():
         for d in sorted(p for p in out.iterdir() if p.is_dir() and p.name not in seen):
             done, rejected, outs = _folder_state(sorted(d.glob("*.mcap")))
             part = len(list(d.glob("*.mcap" + _archive.PARTIAL_SUFFIX)))
             if (done or part or rejected) and not d.name.startswith("."):
-                rows.append((d.name, "?", None, done, part, rejected, "-", outs,
+                rows.append((d.name, "?", None, done, part, rejected, "-", outs, "-",
                              "(no study file)"))
     w = max([len("outcomes")] + [len(r[7]) for r in rows])
+    ws = max([len("sweep")] + [len(r[8]) for r in rows])
     print(f"{'study':<16} {'kind':<5} {'cases':>5} {'archived':>8} {'partial':>7} {'rejected':>8} "
-          f"{'elsewhere':>9}  {'outcomes':<{w}}  title")
-    for name, kind, n, done, part, rejected, other, outs, title in rows:
+          f"{'elsewhere':>9}  {'outcomes':<{w}}  {'sweep':<{ws}}  title")
+    for name, kind, n, done, part, rejected, other, outs, sweep, title in rows:
         print(f"{name:<16} {kind:<5} {'-' if n is None else n:>5} {done:>8} {part:>7} {rejected:>8} "
-              f"{other:>9}  {outs:<{w}}  {title}")
+              f"{other:>9}  {outs:<{w}}  {sweep:<{ws}}  {title}")
     return rc
+
+
+def sweep_text(study) -> str:
+    """The axes of an SCA study and their sizes, e.g. ``4 techniques x 3 Q_mbit x 5
+    solver.N_headroom``; ``-`` for a study without cases to sweep (map, rate)."""
+    if study.kind != "sca":
+        return "-"
+    n = len(study.techniques)
+    return " x ".join([f"{n} technique{'s' if n != 1 else ''}", f"{len(study.Q_mbit)} Q_mbit"]
+                      + [f"{len(v)} {k}" for k, v in study.axes])
 
 
 def _folder_state(paths) -> tuple[int, int, str]:

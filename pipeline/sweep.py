@@ -118,7 +118,11 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
 
 
 def _label(c: Case) -> str:
-    return c.technique if c.kind != "sca" else f"{c.technique} Q={_qtag(c.Q_mbit)}"
+    """``matching Q=300``, with the case's point of the other sweep axes if any
+    (``matching Q=300 solver.N_headroom = 1``)."""
+    if c.kind != "sca":
+        return c.technique
+    return " ".join(filter(None, (f"{c.technique} Q={_qtag(c.Q_mbit)}", c.axes_label())))
 
 
 def default_jobs() -> int:

@@ -7,6 +7,7 @@ import numpy as np
 
 from .. import safeio
 from ..outcomes import CONVERGED, TEXT
+from ..cases import axes_label, axes_value_text
 from .sources import CaseData
 from .style import (COLUMN_IN, HEIGHT_IN, HOLLOW_LABEL, TECHNIQUE_COLOR, TECHNIQUE_MARKER,
                     TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure,
@@ -37,20 +38,19 @@ def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path
     good = [c.result.energy_j / 1e3 for c in cases if c.ok]
     span = (min(good) / OFF_SCALE, max(good) * OFF_SCALE) if good else (-np.inf, np.inf)
     shown = []
-    for t in _ordered(c.technique for c in cases):
-        cs = sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit)
+    for t, axes, cs, col in _lines(cases):
         Q = np.array([c.Q_mbit for c in cs])
         E = np.array([c.result.energy_j for c in cs]) / 1e3
         ok = np.array([c.ok for c in cs], dtype=bool)
-        col = TECHNIQUE_COLOR.get(t)
         mk = TECHNIQUE_MARKER.get(t, "o")
+        line = technique_label(t) + (f", {axes_label(axes)}" if axes else "")
         if ok.any():
             ax.plot(Q[ok], E[ok], TECHNIQUE_STYLE.get(t, "-"), color=col, lw=1.0, marker=mk,
-                    ms=3.2, label=technique_label(t))
+                    ms=3.2, label=line)
         if (~ok).any():
             any_hollow = True
             ax.plot(Q[~ok], E[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col, mew=0.8,
-                    label=None if ok.any() else f"{technique_label(t)} (hollow)")
+                    label=None if ok.any() else f"{line} (hollow)")
         shown += [e for e, g in zip(E, ok) if g or span[0] <= e <= span[1]]
     if any_hollow:
         ax.plot([], [], "o", ls="none", ms=4.5, mfc="none", mec="0.3", mew=0.8,
@@ -66,6 +66,29 @@ def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path
     return save_figure(fig, out, name)
 
 
+def _lines(cases: list[CaseData]):
+    """The curves of an energy-against-Q figure: one per technique and point of the study's
+    other ``[sweep]`` axes, as (technique, axes, cases by ascending Q, colour).  The points
+    of one technique share its colour, from dark (first) to light (last)."""
+    from matplotlib.colors import to_rgb
+
+    out = []
+    for t in _ordered(c.technique for c in cases):
+        points = list(dict.fromkeys(c.axes for c in cases if c.technique == t))
+        base = np.array(to_rgb(TECHNIQUE_COLOR.get(t) or "0.2"))
+        for i, axes in enumerate(points):
+            mix = 0.6 * i / max(len(points) - 1, 1)  # towards white
+            cs = sorted((c for c in cases if c.technique == t and c.axes == axes),
+                        key=lambda c: c.Q_mbit)
+            out.append((t, axes, cs, tuple(base + (1.0 - base) * mix)))
+    return out
+
+
+def swept_keys(cases: list[CaseData]) -> list[str]:
+    """The keys swept by the studies of ``cases`` (other than Q), in order of appearance."""
+    return list(dict.fromkeys(k for c in cases for k, _ in c.axes))
+
+
 def energy_table(cases: list[CaseData]):
     """Long table, one row per distinct case (by case id): technique, Q [Mbit], E_tot [J],
     feasible, converged, iterations, status, outcome (:mod:`pipeline.outcomes` machine
@@ -74,6 +97,7 @@ def energy_table(cases: list[CaseData]):
     import pandas as pd
 
     rows: dict[str, dict] = {}
+    keys = swept_keys(cases)
     for c in cases:
         if c.case_id in rows:
             if c.study not in rows[c.case_id]["studies"].split(","):
@@ -82,20 +106,28 @@ def energy_table(cases: list[CaseData]):
         r = c.result
         v = c.verdict
         rows[c.case_id] = {"technique": c.technique, "Q_mbit": c.Q_mbit,
+                           **{k: _cell(c.value(k)) for k in keys},
                            "energy_j": float(r.energy_j), "feasible": bool(r.feasible),
                            "converged": bool(r.converged), "iterations": int(r.iterations),
                            "status": r.status, "outcome": v.outcome,
                            "outcome_detail": v.detail(), "studies": c.study,
                            "case_id": c.case_id}
-    df = pd.DataFrame(list(rows.values()), columns=["technique", "Q_mbit", "energy_j", "feasible",
+    df = pd.DataFrame(list(rows.values()), columns=["technique", "Q_mbit", *keys, "energy_j",
+                                                    "feasible",
                                                     "converged", "iterations", "status",
                                                     "outcome", "outcome_detail", "studies",
                                                     "case_id"])
     order = {t: i for i, t in enumerate(TECHNIQUE_ORDER)}
     if len(df):
         df = df.assign(_o=df["technique"].map(lambda t: order.get(t, 99)))
-        df = df.sort_values(["_o", "technique", "Q_mbit"]).drop(columns="_o").reset_index(drop=True)
+        df = df.sort_values(["_o", "technique", *keys, "Q_mbit"], kind="stable")
+        df = df.drop(columns="_o").reset_index(drop=True)
     return df
+
+
+def _cell(v):
+    """A swept value as a table cell: numbers and strings as they are, points as text."""
+    return v if isinstance(v, (int, float, str)) else axes_value_text(v)
 
 
 def markdown_table(df) -> str:
@@ -106,13 +138,17 @@ def markdown_table(df) -> str:
     if not len(df):
         return "(no archived cases)\n"
     techniques = _ordered(df["technique"])
-    head = "| Q [Mbit] | " + " | ".join(f"{technique_label(t)}: E_tot [J] (iterations)"
-                                        for t in techniques) + " | outcome |"
-    lines = [head, "|---:|" + "---:|" * len(techniques) + "---|"]
-    for Q in sorted(df["Q_mbit"].unique()):
+    keys = [k for k in df.columns if k.startswith(("scenario.", "solver."))]
+    head = ("| " + "".join(f"{k} | " for k in keys) + "Q [Mbit] | "
+            + " | ".join(f"{technique_label(t)}: E_tot [J] (iterations)" for t in techniques)
+            + " | outcome |")
+    lines = [head, "|" + "---:|" * (len(keys) + 1 + len(techniques)) + "---|"]
+    for row in df[keys + ["Q_mbit"]].drop_duplicates().sort_values(keys + ["Q_mbit"]).itertuples(index=False):
+        *point, Q = row
+        here = df[(df[keys + ["Q_mbit"]] == list(row)).all(axis=1)] if keys else df[df["Q_mbit"] == Q]
         cells, notes = [], []
         for t in techniques:
-            r = df[(df["technique"] == t) & (df["Q_mbit"] == Q)]
+            r = here[here["technique"] == t]
             if not len(r):
                 cells.append("-")
                 continue
@@ -123,8 +159,13 @@ def markdown_table(df) -> str:
                 notes.append(f"{technique_label(t)}: {r['outcome_detail']}")
             cells.append(cell)
         note = "; ".join(notes) if notes else "all converged"
-        lines.append(f"| {Q:g} | " + " | ".join(cells) + f" | {note.replace('|', '/')} |")
+        lines.append("| " + "".join(f"{_text(v)} | " for v in point) + f"{Q:g} | "
+                     + " | ".join(cells) + f" | {note.replace('|', '/')} |")
     return "\n".join(lines) + "\n"
+
+
+def _text(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
 
 
 def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, object]:

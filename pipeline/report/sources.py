@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..archive import (PARTIAL_SUFFIX, Archive, ArchiveError, ArchiveMismatch, partial_path,
                        read_archive)
-from ..cases import identity_problem
+from ..cases import axes_label, identity_problem
 from ..config import STUDIES_DIR, Study, load_study
 from ..outcomes import Verdict, judge_result
 
@@ -70,6 +70,18 @@ class CaseData:
     case_id: str
     path: Path
     archive: Archive
+    #: the case's point of its study's ``[sweep]`` axes other than Q (``cases.Case.axes``)
+    axes: tuple = ()
+
+    def value(self, key: str):
+        """The archived value of a study key ``scenario.X`` or ``solver.X`` of this case (a
+        solver key absent from an older archive has its default)."""
+        section, name = key.split(".", 1)
+        if section == "scenario":
+            return self.archive.scenario[name]
+        from ..config import SolverOptions
+
+        return (self.archive.case.get("solver") or {}).get(name, getattr(SolverOptions(), name))
 
     @property
     def result(self):
@@ -87,8 +99,10 @@ class CaseData:
         return self.verdict.ok
 
     def label(self) -> str:
-        """``matching Q = 40 Mbit (id d2b6d60384b5)``."""
-        return f"{self.technique} Q = {self.Q_mbit:g} Mbit (id {self.case_id})"
+        """``matching Q = 40 Mbit (id d2b6d60384b5)``, with the sweep point of a study with
+        axes: ``matching Q = 40 Mbit, solver.N_headroom = 1 (id ...)``."""
+        axes = f", {axes_label(self.axes)}" if self.axes else ""
+        return f"{self.technique} Q = {self.Q_mbit:g} Mbit{axes} (id {self.case_id})"
 
     @property
     def scenario(self) -> dict:
@@ -222,7 +236,7 @@ class ArchiveStore:
                                                 rejected=_is_rejected(path)))
                     continue
                 data.cases.append(CaseData(name, case.technique, case.Q_mbit, case.case_id,
-                                           path, arch))
+                                           path, arch, case.axes))
         self._studies[name] = data
         return data
 
