@@ -140,8 +140,10 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     report.md (exit 0).
     """
     from .claims import outcome_notes, paper_claims
+    from .delivery import (ROBUSTNESS_STUDY, delivery_section, draw_robustness,
+                           read_verifications, robustness_section)
     from .energy import write_energy_table
-    from .markdown import write_report_md
+    from .markdown import relative, write_report_md
 
     t0 = time.perf_counter()
     rep = _Report(out, studies_dir)
@@ -166,8 +168,22 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
               f"(python -m pipeline run STUDY --out {out}) or pass --allow-missing",
               file=sys.stderr)
         return EXIT_MISSING
+    verifs, v_left_out = read_verifications(rep.out)  # `verify` archives, when present
+    v_rejected = [p for p in v_left_out if p.startswith("rejected: ")]
+    if v_rejected:  # a corrupt verification archive is never served either
+        for line in v_rejected:
+            print(f"error: {line}", file=sys.stderr)
+        print(f"error: {len(v_rejected)} verification archive(s) failed verification; rerun "
+              f"python -m pipeline verify STUDY --out {out} --force", file=sys.stderr)
+        return EXIT_MISSING
     for f in figures:
         rep.draw(f, data[f])
+    robust = [x for x in verifs if x.study == ROBUSTNESS_STUDY]
+    robust_drawn = draw_robustness(robust, rep.out) if robust else {}
+    rep.drawn.update(robust_drawn)
+    verification_md = (delivery_section(verifs, v_left_out)
+                       + robustness_section(robust, robust_drawn,
+                                            lambda p: relative(p, rep.out)))
     sca_studies = list(dict.fromkeys(rep.sources[f] for f in ("fig3", "fig4", "fig5", "fig6", "fig7")))
     all_cases = [c for s in sca_studies for c in rep.store.study(s).cases]
     csv, md, table = write_energy_table(all_cases, rep.out)
@@ -176,12 +192,13 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     elapsed = time.perf_counter() - t0
     report = write_report_md(rep.out, rep.drawn, rep.sources, CAPTIONS, md, csv, claims, notes,
                              rep.missing, rep.store, data.get("fig2"), elapsed,
-                             hollow=hollow_cases(data))
+                             hollow=hollow_cases(data), sections=verification_md)
     for line in rep.missing:
         print(f"missing: {line.line()}", file=sys.stderr)
     n_fig = sum(1 for p in rep.drawn.values() if p)
     print(f"report: {n_fig} figures, {len(table)} cases in the energy table, "
-          f"{rep.store.n_read} archives read, {time.perf_counter() - t0:.1f} s -> {report}")
+          f"{rep.store.n_read} archives read, {len(verifs)} verifications, "
+          f"{time.perf_counter() - t0:.1f} s -> {report}")
     for c in claims:
         print(f"  {c.verdict:<8} {c.paper}")
     return 0

@@ -10,7 +10,8 @@ from .. import safeio
 from ..provenance import package_version
 
 
-def _rel(p: Path, root: Path) -> str:
+def relative(p: Path, root: Path) -> str:
+    """``p`` relative to ``root`` (the report's folder), as a Markdown link target."""
     return os.path.relpath(p, root).replace(os.sep, "/")
 
 
@@ -50,17 +51,19 @@ def _provenance_rows(store, rate, root: Path) -> list[str]:
         rows.append("| " + " | ".join(_cell(x) for x in (
             ", ".join(r["studies"]), r["technique"], r["Q"], r["id"],
             p.get("package_version", "(none recorded)"), p.get("git_commit") or "-",
-            p.get("utc_start", "-"), f"`{_rel(r['path'], root)}`")) + " |")
+            p.get("utc_start", "-"), f"`{relative(r['path'], root)}`")) + " |")
     return rows
 
 
 def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table_md: Path,
                     table_csv: Path, claims: list, notes: list[str], missing: list, store,
-                    rate, elapsed_s: float, hollow: dict | None = None) -> Path:
+                    rate, elapsed_s: float, hollow: dict | None = None,
+                    sections: list[str] | None = None) -> Path:
     """Write ``<out>/report.md`` and return its path.  ``drawn``: figure name -> [png, pdf];
     ``sources``: figure -> study it was drawn from; ``elapsed_s``: time to read and draw [s];
     ``hollow``: figure -> lines naming the cases drawn hollow in it (not converged, solver
-    stopped, infeasible), listed under the figure; ``notes``: every such case."""
+    stopped, infeasible), listed under the figure; ``notes``: every such case; ``sections``:
+    more Markdown lines (the verification sections), placed before the provenance."""
     out = Path(out)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     L = ["# Reproduction report: Cho & Choi, \"IRS-Aided Energy Efficient UAV Communication\"",
@@ -85,16 +88,16 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
             continue
         png = next(p for p in paths if p.suffix == ".png")
         pdf = next((p for p in paths if p.suffix == ".pdf"), None)
-        L.append(f"![{title}]({_rel(png, out)})")
+        L.append(f"![{title}]({relative(png, out)})")
         L.append("")
-        extra = f" [PDF]({_rel(pdf, out)})." if pdf else ""
+        extra = f" [PDF]({relative(pdf, out)})." if pdf else ""
         L += [f"{title}: {captions.get(f, '')} Data: study `{src}`.{extra}", ""]
         if (hollow or {}).get(f):
             L += ["Drawn hollow (the result did not converge to a feasible result):", ""]
             L += [f"- {_cell(x)}" for x in hollow[f]] + [""]
     L += ["## Energy table", "",
           f"E_tot [J] (SCA iterations) per technique and per-UE data constraint Q. Full "
-          f"precision, with feasibility, outcome and case ids: [{_rel(table_csv, out)}]({_rel(table_csv, out)}).",
+          f"precision, with feasibility, outcome and case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
           "", table_md.read_text(encoding="utf-8"), ""]
     L += ["## The paper's claims vs ours", "",
           "Computed from the archives by `pipeline/report/claims.py`; thresholds are fixed there "
@@ -105,6 +108,7 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     if notes:
         L += ["Cases that did not converge to a feasible result (pipeline/outcomes.py):", ""]
         L += [f"- {_cell(n)}" for n in notes] + [""]
+    L += list(sections or [])
     L += ["## Provenance", "",
           "Each archive's `provenance` metadata record (docs/design.md section 3).", "",
           "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",

@@ -1,0 +1,327 @@
+"""Is Q really met? The verification archives of ``python -m pipeline verify`` in the report.
+
+Reads ``<out>/<study>/verify/*.mcap`` only (verified like every archive,
+:func:`pipeline.archive.read_archive`), never a solver.  A verification whose source archive
+is gone or was recomputed since (its sha256 digest differs from the one the verification
+recorded) is stale: it is listed, not drawn.
+
+* :func:`delivery_section`: per study, P(delivered >= Q) of the worst UE per case and
+  setting, with its standard error.
+* For the ``robustness`` study (:data:`ROBUSTNESS_STUDY`), three figures and the table behind
+  the second: (a) P(Q met) against Q per technique at chi = 0, one panel per LoS/blockage
+  setting; (b) the smallest swept chi with P(Q met) >= :data:`TARGET` for every UE, per
+  technique and Q, with its energy cost; (c) the ECDF of the data delivered to the worst UE
+  in one high-Q case per technique at chi = 0, with Q marked.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import archive as _archive
+from ..cases import VERIFY_DIR
+from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER,
+                    TECHNIQUE_STYLE, pyplot, save_figure, technique_label)
+
+#: the study whose verifications make the robustness figures
+ROBUSTNESS_STUDY = "robustness"
+#: the P(Q met) a margin chi must reach for every UE [-]
+TARGET = 0.95
+#: the setting of the headline numbers (the issue's: LoS and blockage both realistic)
+HEADLINE = ("geometric", "static")
+SETTINGS_ORDER = [("fixed", "independent"), ("fixed", "static"), ("geometric", "independent"),
+                  ("geometric", "static")]
+
+
+@dataclass
+class Verification:
+    """One verification archive read back (``v`` is its ``/verify/delivered`` message)."""
+
+    study: str
+    path: Path
+    case: dict
+    v: dict
+
+    @property
+    def technique(self) -> str:
+        return self.v["technique"]
+
+    @property
+    def Q(self) -> float:
+        return float(np.max(self.v["Q_mbit"]))
+
+    @property
+    def chi(self) -> float:
+        return float(self.v["chi_mbit"])
+
+    @property
+    def setting(self) -> tuple[str, str]:
+        return (self.v["settings"]["los"], self.v["settings"]["blockage"])
+
+    @property
+    def worst(self) -> int:
+        """The UE with the lowest P(Q met) (ties: the lowest mean / Q)."""
+        v = self.v
+        return int(np.lexsort((v["mean_mbit"] / v["Q_mbit"], v["p_met"]))[0])
+
+    @property
+    def p_min(self) -> float:
+        return float(self.v["p_met"][self.worst])
+
+    @property
+    def p_min_se(self) -> float:
+        return float(self.v["p_met_se"][self.worst])
+
+
+def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
+    """Every verification archive under ``out`` that verifies and whose source archive is
+    the one it verified; and one line per archive left out (rejected or stale)."""
+    out = Path(out)
+    found, problems = [], []
+    digests: dict[Path, str | None] = {}
+    for path in sorted(out.glob(f"*/{VERIFY_DIR}/*.mcap")):
+        try:
+            arch = _archive.read_archive(path)
+        except _archive.ArchiveError as e:
+            problems.append(f"rejected: {e}")
+            continue
+        src = path.parent.parent / str(arch.case.get("source_archive", ""))
+        if src not in digests:
+            try:
+                meta, _res = _archive.read_verified(src)
+                digests[src] = meta[_archive.INTEGRITY_RECORD]["sha256"]
+            except _archive.ArchiveError:
+                digests[src] = None
+        if digests[src] is None or digests[src] != arch.case.get("source_sha256"):
+            problems.append(f"stale: {path}: its source archive {src.name} is missing or was "
+                            f"recomputed since; run verify again")
+            continue
+        found.append(Verification(path.parent.parent.name, path, arch.case, arch.verification))
+    return found, problems
+
+
+def _pct(p: float, se: float) -> str:
+    return f"{p:.3f} ± {se:.3f}"
+
+
+def delivery_section(verifs: list[Verification], problems: list[str]) -> list[str]:
+    """The report.md section on every verified study (empty if there are none)."""
+    if not verifs and not problems:
+        return []
+    L = ["## Is Q really met? Delivered data under instantaneous channels", "",
+         "Each plan flown through random channels by `python -m pipeline verify` "
+         "(pipeline/delivery.py): small-scale fading per segment with the optimal phases, LoS "
+         "probability `fixed` (the closed form's p_U, p_I) or `geometric` (eq. (6) at q[n]), "
+         "blockage `independent` per segment or `static` per 10 m grid cell and flight. "
+         "P(Q met) is the fraction of flights that delivered at least Q to the UE with the "
+         "lowest such fraction (± its binomial standard error); mean/plan is that UE's mean "
+         "delivered data over its closed-form plan.", ""]
+    for study in sorted({x.study for x in verifs}):
+        vs = [x for x in verifs if x.study == study]
+        settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
+        flights = sorted({int(x.v["settings"]["flights"]) for x in vs})
+        L += [f"### Study `{study}`", "",
+              f"{len(vs)} verifications, {', '.join(map(str, flights))} flights each.", "",
+              "| technique | Q [Mbit] | chi [Mbit] | " + " | ".join(
+                  f"{los}/{bl}: P(Q met), mean/plan" for los, bl in settings) + " |",
+              "|---|---:|---:|" + "---|" * len(settings)]
+        keys = sorted({(TECHNIQUE_ORDER.index(x.technique) if x.technique in TECHNIQUE_ORDER
+                        else 99, x.technique, x.Q, x.chi) for x in vs})
+        for _o, t, Q, chi in keys:
+            cells = []
+            for s in settings:
+                m = [x for x in vs if (x.technique, x.Q, x.chi, x.setting) == (t, Q, chi, s)]
+                if not m:
+                    cells.append("-")
+                    continue
+                x = m[0]
+                k = x.worst
+                ratio = x.v["mean_mbit"][k] / x.v["planned_mbit"][k]
+                cells.append(f"{_pct(x.p_min, x.p_min_se)}, {ratio:.4f}")
+            L.append(f"| {technique_label(t)} | {Q:g} | {chi:g} | " + " | ".join(cells) + " |")
+        L.append("")
+    if problems:
+        L += ["Left out:", ""] + [f"- {p}" for p in problems] + [""]
+    return L
+
+
+# ------------------------------------------------------------------------- robustness
+
+
+def _by(vs, **kw):
+    return [x for x in vs if all(getattr(x, k) == v for k, v in kw.items())]
+
+
+def chi_needed(vs: list[Verification], technique: str, Q: float, setting) -> dict:
+    """The smallest swept chi whose plan meets Q with P >= TARGET for every UE under
+    ``setting``: chi [Mbit] (None if no swept chi does), its P(Q met) (worst UE), the energies
+    at chi = 0 and at chi [J] and the energy cost [%]; ``max_chi``: the largest chi swept."""
+    xs = sorted(_by(vs, technique=technique, Q=Q, setting=setting), key=lambda x: x.chi)
+    base = next((x for x in xs if x.chi == 0.0), None)
+    hit = next((x for x in xs if x.p_min >= TARGET), None)
+    e0 = float(base.v["energy_j"]) if base else float("nan")
+    e = float(hit.v["energy_j"]) if hit else float("nan")
+    return {"chi": hit.chi if hit else None, "p": hit.p_min if hit else None,
+            "p0": base.p_min if base else None, "p0_se": base.p_min_se if base else None,
+            "E0": e0, "E": e, "cost_pct": 100.0 * (e / e0 - 1.0) if hit and base else None,
+            "max_chi": xs[-1].chi if xs else None}
+
+
+def _techniques(vs):
+    return [t for t in TECHNIQUE_ORDER if any(x.technique == t for x in vs)]
+
+
+def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
+    """Figures (a), (b), (c) of the robustness study (module docstring); returns name -> paths."""
+    plt = pyplot()
+    drawn = {}
+    Qs = sorted({x.Q for x in vs})
+    techs = _techniques(vs)
+    settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
+    # (a) P(Q met) against Q at chi = 0, one panel per setting
+    ncol = 2 if len(settings) > 1 else 1
+    nrow = (len(settings) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2 * COLUMN_IN, 1.9 * nrow + 0.5), sharex=True,
+                             sharey=True, layout="constrained", squeeze=False)
+    for ax, s in zip(axes.flat, settings):
+        for t in techs:
+            pts = [(x.Q, x.p_min, x.p_min_se) for Q in Qs
+                   for x in _by(vs, technique=t, Q=Q, chi=0.0, setting=s)]
+            if pts:
+                q, p, se = map(np.array, zip(*pts))
+                ax.errorbar(q, p, yerr=se, color=TECHNIQUE_COLOR[t], ls=TECHNIQUE_STYLE[t],
+                            marker=TECHNIQUE_MARKER[t], ms=3, capsize=2, label=technique_label(t))
+        ax.axhline(TARGET, color="0.5", lw=0.6, ls=":")
+        ax.set_title(f"LoS {s[0]}, blockage {s[1]}")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("Data constraint $Q$ [Mbit]")
+    for ax in axes[:, 0]:
+        ax.set_ylabel(r"P(Q met), worst UE, $\chi$ = 0")
+    for ax in list(axes.flat)[len(settings):]:
+        ax.set_visible(False)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside upper center", ncol=len(techs), fontsize=6,
+               frameon=False)
+    drawn["robustness_a"] = save_figure(fig, out, "robustness_a")
+    # (b) chi needed for P >= TARGET under the headline setting, with the energy cost
+    s = HEADLINE if HEADLINE in settings else settings[-1]
+    fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.6), layout="constrained")
+    width = 0.8 / max(len(techs), 1)
+    max_chi = max(x.chi for x in vs)
+    for i, t in enumerate(techs):
+        for j, Q in enumerate(Qs):
+            r = chi_needed(vs, t, Q, s)
+            x = j + (i - (len(techs) - 1) / 2) * width
+            h = r["chi"] if r["chi"] is not None else max(max_chi, 1.0) * 1.1
+            ax.bar(x, h, width * 0.9, color=TECHNIQUE_COLOR[t], hatch=None if r["chi"] is not None
+                   else "//", edgecolor="white" if r["chi"] is not None else "k",
+                   label=technique_label(t) if j == 0 else None)
+            txt = (f"{r['cost_pct']:+.1f}%" if r["cost_pct"] is not None
+                   else f">{max_chi:g}")
+            ax.text(x, h, txt, ha="center", va="bottom", fontsize=4.5, rotation=90)
+    ax.set_xticks(range(len(Qs)), [f"{Q:g}" for Q in Qs])
+    ax.set_xlabel("Data constraint $Q$ [Mbit]")
+    ax.set_ylabel(rf"$\chi$ for P(Q met) $\geq$ {TARGET:g} [Mbit]")
+    ax.set_ylim(0, max(max_chi, 1.0) * 1.45)
+    ax.set_title(f"LoS {s[0]}, blockage {s[1]}; label: energy cost", fontsize=7)
+    ax.legend(fontsize=5.5, ncol=2, loc="upper left")
+    drawn["robustness_b"] = save_figure(fig, out, "robustness_b")
+    # (c) ECDF of the worst UE's delivered data in the highest-Q case at chi = 0
+    Qmax = Qs[-1]
+    fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.4), layout="constrained")
+    for t in techs:
+        for x in _by(vs, technique=t, Q=Qmax, chi=0.0, setting=s):
+            d = np.sort(x.v["delivered_mbit"][:, x.worst])
+            ax.step(d, np.arange(1, d.size + 1) / d.size, where="post", color=TECHNIQUE_COLOR[t],
+                    ls=TECHNIQUE_STYLE[t], label=f"{technique_label(t)} (UE {x.worst + 1})")
+    ax.axvline(Qmax, color="k", lw=0.8)
+    ax.text(Qmax, 0.02, f" Q = {Qmax:g}", fontsize=6)
+    ax.set_xlabel("Delivered data [Mbit]")
+    ax.set_ylabel("ECDF over flights")
+    ax.set_title(rf"$Q$ = {Qmax:g} Mbit, $\chi$ = 0, LoS {s[0]}, blockage {s[1]}", fontsize=7)
+    ax.legend(fontsize=5.5)
+    ax.grid(alpha=0.3)
+    drawn["robustness_c"] = save_figure(fig, out, "robustness_c")
+    return drawn
+
+
+def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
+    """report.md: the robustness figures, the table behind (b) and the plain statement."""
+    if not vs:
+        return []
+    Qs = sorted({x.Q for x in vs})
+    techs = _techniques(vs)
+    settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
+    L = [f"## Robustness: the data margin chi (study `{ROBUSTNESS_STUDY}`)", ""]
+    captions = {"robustness_a": "(a) P(Q met) of the worst UE against Q at chi = 0, per "
+                                "technique; one panel per LoS/blockage setting.",
+                "robustness_b": f"(b) The smallest swept chi with P(Q met) >= {TARGET:g} "
+                                f"for every UE, per technique and Q, labelled with its energy "
+                                f"cost over chi = 0 (hatched: no swept chi suffices).",
+                "robustness_c": "(c) ECDF of the data delivered to the worst UE in the "
+                                "highest-Q case at chi = 0, per technique; Q marked."}
+    for name, paths in drawn.items():
+        png = next(p for p in paths if p.suffix == ".png")
+        L += [f"![{name}]({rel(png)})", "", captions[name], ""]
+    L += ["Table behind (b), every setting: chi [Mbit] needed (the smallest swept value), "
+          "P(Q met) of the worst UE at chi = 0 and at that chi, E_tot at chi = 0 and the energy "
+          "cost of the margin.", "",
+          "| LoS/blockage | technique | Q [Mbit] | P(Q met) at chi = 0 | chi needed [Mbit] | "
+          "P at chi | E_tot(chi = 0) [J] | energy cost [%] |",
+          "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for s in settings:
+        for t in techs:
+            for Q in Qs:
+                r = chi_needed(vs, t, Q, s)
+                p0 = "-" if r["p0"] is None else _pct(r["p0"], r["p0_se"])
+                chi = f"> {r['max_chi']:g}" if r["chi"] is None else f"{r['chi']:g}"
+                p = "-" if r["p"] is None else f"{r['p']:.3f}"
+                cost = "-" if r["cost_pct"] is None else f"{r['cost_pct']:+.2f}"
+                L.append(f"| {s[0]}/{s[1]} | {technique_label(t)} | {Q:g} | {p0} | {chi} | {p} "
+                         f"| {r['E0']:.1f} | {cost} |")
+    L += ["", robustness_statement(vs), ""]
+    return L
+
+
+def robustness_statement(vs: list[Verification]) -> str:
+    """Whether the IRS techniques are more robust than no IRS under the headline setting,
+    in numbers: P(Q met) at chi = 0 and the chi needed, per technique and Q.  'More robust'
+    means: at every Q, each IRS technique's P(Q met) at chi = 0 is at least no IRS's, and
+    it needs no more margin."""
+    settings = {x.setting for x in vs}
+    s = HEADLINE if HEADLINE in settings else sorted(settings)[-1]
+    Qs = sorted({x.Q for x in vs})
+    techs = _techniques(vs)
+    if "no_irs" not in techs or len(techs) < 2:
+        return "(No IRS and an IRS technique are both needed for the comparison.)"
+    rows = {t: [chi_needed(vs, t, Q, s) for Q in Qs] for t in techs}
+
+    def fmt(t):
+        parts = []
+        for Q, r in zip(Qs, rows[t]):
+            chi = f"> {r['max_chi']:g}" if r["chi"] is None else f"{r['chi']:g}"
+            p0 = "-" if r["p0"] is None else f"{r['p0']:.3f}"
+            parts.append(f"Q = {Q:g}: P = {p0}, chi = {chi}")
+        return f"{technique_label(t)} ({'; '.join(parts)})"
+
+    def worse(a, b):  # a needs more margin than b (None = more than any swept chi)
+        ca = float("inf") if a["chi"] is None else a["chi"]
+        cb = float("inf") if b["chi"] is None else b["chi"]
+        return ca > cb
+
+    irs = [t for t in techs if t != "no_irs"]
+    ok = all((a["p0"] or 0.0) >= (b["p0"] or 0.0) and not worse(a, b)
+             for t in irs for a, b in zip(rows[t], rows["no_irs"]))
+    some = [t for t in irs if all(not worse(a, b) for a, b in zip(rows[t], rows["no_irs"]))]
+    verdict = ("Yes: every IRS technique meets Q at least as often as no IRS at chi = 0 and "
+               "needs no more margin, at every Q." if ok else
+               "Not uniformly: " + (", ".join(technique_label(t) for t in some) or "no IRS "
+                                    "technique") + " needs no more margin than no IRS at every "
+               "Q; the others need more at some Q, or meet Q less often at chi = 0.")
+    return (f"**Are the IRS techniques more robust than no IRS?** Under LoS {s[0]}, blockage "
+            f"{s[1]} (P(Q met) of the worst UE at chi = 0; chi needed for {TARGET:g} [Mbit]): "
+            + "; ".join(fmt(t) for t in techs) + f". {verdict}")

@@ -1,0 +1,166 @@
+"""``python -m pipeline verify STUDY``: one verification archive per case and setting, cached
+on rerun, verified like every archive, read by ``report``; bad settings exit 2 with one line
+and nothing written.  Runs on a copy of the reference archives (tests/reference: 4
+techniques x Q = 2, 40 Mbit, K = 2 UEs, W = 2 IRSs), with few flights to stay fast."""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import archive
+from pipeline.cases import VERIFY_DIR, expand_study
+from pipeline.config import load_study
+
+ROOT = Path(__file__).resolve().parent.parent
+STUDY = ROOT / "tests" / "reference" / "study.toml"
+ARCHIVES = ROOT / "tests" / "reference" / "archives" / "study"
+
+
+def _run(*args):
+    env = dict(os.environ, PYTHONWARNINGS="default")
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True,
+                          text=True, cwd=ROOT, env=env, timeout=300)
+
+
+@pytest.fixture
+def out(tmp_path):
+    """An artifact root with a copy of the reference study's archives."""
+    o = tmp_path / "out"
+    shutil.copytree(ARCHIVES, o / "study")
+    return o
+
+
+def _verifications(out, study="study"):
+    return sorted((out / study / VERIFY_DIR).glob("*.mcap"))
+
+
+def test_one_archive_per_case_and_setting_then_cached(out):
+    r = _run("verify", str(STUDY), "--out", str(out), "--flights", "40",
+             "--los", "fixed", "--los", "geometric")
+    assert r.returncode == 0, r.stderr
+    files = _verifications(out)
+    cases = expand_study(load_study(str(STUDY)))
+    assert len(files) == 2 * len(cases) == 16
+    assert r.stdout.count("[computed]") == 16
+    for f in files:
+        a = archive.read_archive(f)  # CRCs, digest and identity, like every archive
+        v = a.verification
+        assert a.case["kind"] == "verify" and a.topics == {"/verify/delivered": 1}
+        assert v["delivered_mbit"].shape == (40, 2)
+        assert v["settings"]["los"] in f.name and v["settings"]["flights"] == 40
+        np.testing.assert_allclose(v["mean_mbit"], v["delivered_mbit"].mean(axis=0))
+        src = archive.read_archive(out / "study" / a.case["source_archive"])
+        assert a.case["source_case_id"] == src.case_id
+        assert a.case["source_sha256"] == src.integrity["sha256"]
+        np.testing.assert_allclose(v["planned_mbit"], src.result.data_mbit, rtol=1e-9)
+    stamps = {f: f.stat().st_ino for f in files}
+    again = _run("verify", str(STUDY), "--out", str(out), "--flights", "40",
+                 "--los", "fixed", "--los", "geometric")
+    assert again.returncode == 0 and again.stdout.count("[cached]") == 16
+    assert {f: f.stat().st_ino for f in _verifications(out)} == stamps
+    # another setting is another archive; the first ones stay
+    other = _run("verify", str(STUDY), "--out", str(out), "--flights", "40",
+                 "--blockage", "static", "--blockage-cell-m", "5")
+    assert other.returncode == 0 and other.stdout.count("[computed]") == 8
+    assert len(_verifications(out)) == 24
+    assert len(list((out / "study" / VERIFY_DIR).glob("*static5m_*.mcap"))) == 8
+
+
+def test_a_damaged_or_renamed_verification_is_never_served(out):
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "20").returncode == 0
+    files = _verifications(out)
+    a, b = files[0], files[1]
+    data = bytearray(a.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    a.write_bytes(bytes(data))
+    with pytest.raises(archive.ArchiveError):
+        archive.read_archive(a)
+    fake = a.parent / (a.name.rsplit("_", 1)[0] + "_" + "0" * 12 + ".mcap")
+    shutil.copy(b, fake)  # another verification's content under a name with another id
+    with pytest.raises(archive.ArchiveMismatch):
+        archive.read_archive(fake)
+    fake.unlink()
+    r = _run("verify", str(STUDY), "--out", str(out), "--flights", "20")
+    assert r.returncode == 0 and r.stdout.count("[computed]") == 1  # the damaged one only
+    archive.read_archive(a)
+
+
+def test_a_recomputed_source_invalidates_its_verification(out):
+    from pipeline.verify_study import verify_case
+
+    study = load_study(str(STUDY))
+    case = expand_study(study)[0]
+    meta, res = archive.read_verified(case.path(out))
+    s = dict(study.verify.settings()[0], flights=10)
+    _, how = verify_case(case, meta, res, s, out)
+    assert how == "computed"
+    assert verify_case(case, meta, res, s, out)[1] == "cached"
+    other = dict(meta, integrity=dict(meta["integrity"], sha256="0" * 64))
+    assert verify_case(case, other, res, s, out)[1] == "computed"
+
+
+def test_missing_cases_are_named_and_exit_1(out):
+    victim = sorted((out / "study").glob("matching_*.mcap"))[0]
+    victim.unlink()
+    r = _run("verify", str(STUDY), "--out", str(out), "--flights", "10")
+    assert r.returncode == 1
+    assert victim.name in r.stderr and "no such archive" in r.stderr
+    assert len(_verifications(out)) == 7
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--flights", "1"], "verify.flights = 1"),
+    (["--flights", "1000001"], "verify.flights"),
+    (["--blockage-cell-m", "0"], "verify.blockage_cell_m"),
+    (["--blockage-cell-m", "nan"], "verify.blockage_cell_m"),
+    (["--los", "sometimes"], "invalid choice"),
+    (["--blockage", "buildings"], "invalid choice"),
+    (["--los", "fixed", "--los", "fixed"], "verify.los"),
+    (["--flights", "many"], "invalid int value"),
+])
+def test_bad_settings_exit_2_with_one_line_and_nothing_written(tmp_path, args, needle):
+    o = tmp_path / "out"
+    r = _run("verify", str(STUDY), "--out", str(o), *args)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], r.stderr
+    assert r.stdout == "" and not o.exists()
+
+
+def test_bad_verify_table_in_a_study_exits_2(tmp_path):
+    p = tmp_path / "v.toml"
+    p.write_text(STUDY.read_text() + "\n[verify]\nblockage = ['static', 'sometimes']\n")
+    o = tmp_path / "out"
+    r = _run("verify", str(p), "--out", str(o))
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1
+    assert "verify.blockage" in r.stderr and not o.exists()
+    r = _run("verify", "fig2", "--out", str(o))  # a rate study has no plan to verify
+    assert r.returncode == 2 and "SCA" in r.stderr and not o.exists()
+
+
+def test_report_reads_the_verifications_and_draws_robustness(tmp_path):
+    """A study named robustness (here the reference study's cases, chi = 0 only) gets its
+    figures (a)-(c), the table behind (b) and the statement; every verified study its table."""
+    from pipeline.report import build_report
+
+    o = tmp_path / "out"
+    shutil.copytree(ARCHIVES, o / "robustness")
+    study = tmp_path / "robustness.toml"
+    shutil.copy(STUDY, study)
+    r = _run("verify", str(study), "--out", str(o), "--flights", "40", "--los", "fixed",
+             "--los", "geometric", "--blockage", "independent", "--blockage", "static")
+    assert r.returncode == 0, r.stderr
+    assert build_report(o, allow_missing=True) == 0
+    md = (o / "report.md").read_text()
+    assert "## Is Q really met?" in md and "### Study `robustness`" in md
+    assert "## Robustness: the data margin chi" in md
+    assert "**Are the IRS techniques more robust than no IRS?**" in md
+    for name in ("robustness_a", "robustness_b", "robustness_c"):
+        assert (o / "figures" / f"{name}.png").stat().st_size > 0
+    table = [ln for ln in md.splitlines() if ln.startswith("| fixed/") or
+             ln.startswith("| geometric/")]
+    assert len(table) == 4 * 4 * 2  # settings x techniques x Q
