@@ -98,6 +98,35 @@ def _print_fast_parts(sc: Scenario, options: SolverOptions, repeat: int = 10) ->
     med, worst = _median_wall_s(lambda: monte_carlo_rate(sisu, q, p_U, p_I, draws=2000), repeat)
     print(f"Monte Carlo rate (Fig. 2), M = {sisu.M}, 2000 draws: median {med:.3f} s, "
           f"max {worst:.3f} s per UAV position")
+    bench_verifier(sc, options)
+
+
+def bench_verifier(sc: Scenario, options: SolverOptions, flights: int = 1000,
+                   repeat: int = 3) -> int:
+    """Wall time of the delivery verifier (pipeline/delivery.py) on a plan of the paper's
+    scale: the SCA initial point of general, matching and no IRS at Q = BENCH_Q_MBIT (the
+    same N, K, W as a solved case; the verifier's work does not depend on the values), every
+    LoS x blockage model, ``flights`` flights; median of ``repeat``.  The one-off pool of
+    cascaded IRS amplitudes (once per process) is timed apart."""
+    from .delivery import BLOCKAGE_MODELS, LOS_MODELS, c_pool, verify_plan
+    from .model.channel import link_gains
+    from .solvers.initial import initial_point
+
+    t0 = time.perf_counter()
+    c_pool(sc.M, sc.kappa_I, sc.kappa, 0)
+    print(f"delivery verifier: pool of cascaded IRS amplitudes (once per process, M = {sc.M}): "
+          f"{time.perf_counter() - t0:.2f} s")
+    Q = np.full(sc.K, BENCH_Q_MBIT)
+    g = link_gains(sc)
+    for t in ("general", "matching", "no_irs"):
+        p = initial_point(sc, t, Q, options, g.without_irs() if t == "no_irs" else g)
+        for los in LOS_MODELS:
+            for bl in BLOCKAGE_MODELS:
+                med, worst = _median_wall_s(lambda: verify_plan(
+                    sc, t, p.q, p.tau, p.eta, Q, flights, los, bl, 10.0, 0), repeat)
+                print(f"delivery verifier, {t}, N = {p.T.shape[0]}, K = {sc.K}, W = {sc.W}, "
+                      f"F = {flights}, {los}/{bl}: median {med:.3f} s, max {worst:.3f} s")
+    return 0
 
 
 # ------------------------------------------------------------------ bench --studies

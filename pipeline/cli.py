@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "must not exist)")
     b.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="--jobs of 'run all' (default: the number of cores)")
+    b.add_argument("--verifier", action="store_true",
+                   help="time only the delivery verifier of 'verify' (N = 328, K = 3, W = 4, "
+                        "F = 1000; seconds)")
 
     e = sub.add_parser("export", help="write a study's results, iterates and trajectories "
                                       "as tables (<out>/<study>/export/)")
@@ -314,6 +317,10 @@ def cmd_bench(a) -> int:
         return int(bench_studies(a.out, a.jobs, a.as_json))
     if a.out is not None or a.jobs is not None:
         raise UsageError("--out and --jobs apply to bench --studies")
+    if a.verifier:
+        from .bench import bench_verifier
+        from .config import Scenario, SolverOptions
+        return int(bench_verifier(Scenario(), SolverOptions()))
     from .bench import main as bench_main
     return int(bench_main(a.as_json))
 

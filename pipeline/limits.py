@@ -47,9 +47,10 @@ TSP_EXACT_MAX = 14
 #: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
 MC_WORK_MAX = 10**10
 #: most simulated flights of one verification (pipeline/delivery.py) [-]: the flights go in
-#: blocks of 100, so memory stays a few MB at any F; the time is linear in F, measured 0.13 s
-#: (general) to 0.25 s (matching) per 1,000 flights at N = 328, K = 3, W = 4 (contended), so
-#: 100,000 flights take about 25 s per case and setting, and the standard error of P(Q met)
+#: blocks of 100, so memory stays a few MB at any F; the time is linear in F, measured per
+#: 1,000 flights at N = 328, K = 3, W = 4 on 2 shared cores: 0.13 s (general) to 0.25 s
+#: (matching) at load ~3, 0.5-1.7 s at load ~8 (python -m pipeline bench --verifier), so
+#: 100,000 flights take 15 s to 3 min per case and setting; the standard error of P(Q met)
 #: is then at most 0.0016
 MAX_FLIGHTS = 100_000
 #: largest number of cases of one study, techniques x Q_mbit x every other [sweep] axis [-].

@@ -95,7 +95,8 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
     """Verify every finished case of ``study`` under ``out`` with each of ``settings``
     (:meth:`pipeline.config.VerifySettings.settings`).  Prints one line per case and
     setting.  Returns 0 when every case was verified, 1 when some case has no finished,
-    verified archive (each named on stderr)."""
+    verified archive, or another process was writing one of its verifications (each named
+    on stderr)."""
     cases = expand_study(study)
     missing = []
     n = len(cases) * len(settings)
@@ -112,7 +113,11 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
             continue
         for s in settings:
             i += 1
-            msg, how = verify_case(case, meta, res, s, out, force)
+            try:
+                msg, how = verify_case(case, meta, res, s, out, force)
+            except _archive.ArchiveBusy as e:  # another `verify` is writing this one now
+                missing.append(f"{e}; verify again when it is done")
+                continue
             tag = f"{s['los']}/{s['blockage']}"
             log(f"[{i}/{n}] {case.technique} Q={case.Q_mbit:g} {tag} [{how}]: planned "
                 f"{_fmt(msg['planned_mbit'])} Mbit, mean {_fmt(msg['mean_mbit'])} "
@@ -126,8 +131,8 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
     for line in missing:
         log(f"not verified: {line}", file=sys.stderr)
     if missing:
-        log(f"verify {study.name}: {len(missing)} of {len(cases)} cases have no finished "
-            f"archive; run the study first (python -m pipeline run {study.name} --out {out})",
+        log(f"verify {study.name}: {len(missing)} case(s) or verification(s) not done; run the "
+            f"study first (python -m pipeline run {study.name} --out {out}), then verify again",
             file=sys.stderr)
         return EXIT_INCOMPLETE
     return EXIT_OK
