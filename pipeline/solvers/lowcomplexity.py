@@ -275,11 +275,13 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     """Stage ``low_complexity``: one Iterate (iteration 0, the final state) and one Result.
 
     objective_j = energy_j = E_tot of (q, T, tau) [J] (model.power.trajectory_energy);
-    feasibility, residuals and delivered data from verify() against (P6).
+    feasibility, residuals and delivered data from verify() against (P6).  The plan is made
+    for Q + chi (``options.chi_mbit``, the data margin of Sec. III-B, as the SCA techniques
+    plan it) and judged against Q.
     """
     t0 = time.perf_counter()
     g = link_gains(sc)
-    p = plan(sc, Q_mbit, options, g)
+    p = plan(sc, np.asarray(Q_mbit, float) + options.chi_mbit, options, g)
     energy = trajectory_energy(p.q, p.T, p.tau, sc)
     feasible, residuals, data = verify(sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau,
                                        p.eta, g)

@@ -219,3 +219,14 @@ def test_edge_scenarios_verify(sc, Q):
     if sc.W == 0:
         assert res.eta_s is None
         np.testing.assert_array_equal(plan(sc, [Q] * sc.K, SolverOptions()).q_hat, sc.q_U)
+
+
+def test_the_data_margin_chi_is_planned_and_q_is_judged():
+    """solver.chi_mbit (Sec. III-B) makes Algorithm 2 plan for Q + chi, as it does the SCA;
+    the result is judged against Q (feasible) and delivers Q + chi in closed form."""
+    sc, Q = Scenario(), np.full(3, 100.0)
+    base = list(stage("low_complexity", sc, Q, SolverOptions()))[-1]
+    more = list(stage("low_complexity", sc, Q, SolverOptions(chi_mbit=20.0)))[-1]
+    assert more.feasible and np.allclose(more.Q_mbit, Q)
+    np.testing.assert_allclose(more.data_mbit, Q + 20.0, rtol=1e-9)
+    assert more.energy_j > base.energy_j
