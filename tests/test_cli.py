@@ -19,7 +19,7 @@ def _run(*args, cwd=None):
 def test_help_lists_the_verbs():
     r = _run("--help")
     assert r.returncode == 0
-    for verb in ("run", "list", "report", "replay", "diff", "bench"):
+    for verb in ("run", "list", "report", "replay", "diff", "bench", "export", "verify"):
         assert verb in r.stdout
 
 

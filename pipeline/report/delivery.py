@@ -157,14 +157,18 @@ def _by(vs, **kw):
 def chi_needed(vs: list[Verification], technique: str, Q: float, setting) -> dict:
     """The smallest swept chi whose plan meets Q with P >= TARGET for every UE under
     ``setting``: chi [Mbit] (None if no swept chi does), its P(Q met) (worst UE), the energies
-    at chi = 0 and at chi [J] and the energy cost [%]; ``max_chi``: the largest chi swept."""
+    at chi = 0 and at chi [J] and the energy cost [%]; ``p5_0``: the lowest 5th percentile
+    over the UEs at chi = 0, as a fraction of Q [-]; ``max_chi``: the largest chi swept.  The
+    swept chi are a grid, so the chi found bounds the margin needed from above."""
     xs = sorted(_by(vs, technique=technique, Q=Q, setting=setting), key=lambda x: x.chi)
     base = next((x for x in xs if x.chi == 0.0), None)
     hit = next((x for x in xs if x.p_min >= TARGET), None)
+    p5 = float(np.min(base.v["p5_mbit"] / base.v["Q_mbit"])) if base else None
     e0 = float(base.v["energy_j"]) if base else float("nan")
     e = float(hit.v["energy_j"]) if hit else float("nan")
     return {"chi": hit.chi if hit else None, "p": hit.p_min if hit else None,
             "p0": base.p_min if base else None, "p0_se": base.p_min_se if base else None,
+            "p5_0": p5,
             "E0": e0, "E": e, "cost_pct": 100.0 * (e / e0 - 1.0) if hit and base else None,
             "max_chi": xs[-1].chi if xs else None}
 
@@ -222,6 +226,9 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
                    label=technique_label(t) if j == 0 else None)
             txt = (f"{r['cost_pct']:+.1f}%" if r["cost_pct"] is not None
                    else f">{max_chi:g}")
+            if h == 0.0:  # chi = 0 suffices: a mark on the axis instead of an empty bar
+                ax.plot([x], [0.0], marker=TECHNIQUE_MARKER[t], color=TECHNIQUE_COLOR[t], ms=3,
+                        clip_on=False)
             ax.text(x, h, txt, ha="center", va="bottom", fontsize=4.5, rotation=90)
     ax.set_xticks(range(len(Qs)), [f"{Q:g}" for Q in Qs])
     ax.set_xlabel("Data constraint $Q$ [Mbit]")
@@ -267,12 +274,13 @@ def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
     for name, paths in drawn.items():
         png = next(p for p in paths if p.suffix == ".png")
         L += [f"![{name}]({rel(png)})", "", captions[name], ""]
-    L += ["Table behind (b), every setting: chi [Mbit] needed (the smallest swept value), "
-          "P(Q met) of the worst UE at chi = 0 and at that chi, E_tot at chi = 0 and the energy "
-          "cost of the margin.", "",
-          "| LoS/blockage | technique | Q [Mbit] | P(Q met) at chi = 0 | chi needed [Mbit] | "
-          "P at chi | E_tot(chi = 0) [J] | energy cost [%] |",
-          "|---|---|---:|---:|---:|---:|---:|---:|"]
+    L += ["Table behind (b), every setting: P(Q met) of the worst UE and the lowest 5th "
+          "percentile of the delivered data over Q at chi = 0; the chi needed [Mbit] (the "
+          "smallest swept value that reaches the target, so an upper bound of the margin "
+          "needed), P(Q met) there, E_tot at chi = 0 and the energy cost of the margin.", "",
+          "| LoS/blockage | technique | Q [Mbit] | P(Q met) at chi = 0 | 5th pct / Q at chi = 0 "
+          "| chi needed [Mbit] | P at chi | E_tot(chi = 0) [J] | energy cost [%] |",
+          "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for s in settings:
         for t in techs:
             for Q in Qs:
@@ -281,8 +289,9 @@ def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
                 chi = f"> {r['max_chi']:g}" if r["chi"] is None else f"{r['chi']:g}"
                 p = "-" if r["p"] is None else f"{r['p']:.3f}"
                 cost = "-" if r["cost_pct"] is None else f"{r['cost_pct']:+.2f}"
-                L.append(f"| {s[0]}/{s[1]} | {technique_label(t)} | {Q:g} | {p0} | {chi} | {p} "
-                         f"| {r['E0']:.1f} | {cost} |")
+                p5 = "-" if r["p5_0"] is None else f"{r['p5_0']:.3f}"
+                L.append(f"| {s[0]}/{s[1]} | {technique_label(t)} | {Q:g} | {p0} | {p5} | {chi} "
+                         f"| {p} | {r['E0']:.1f} | {cost} |")
     L += ["", robustness_statement(vs), ""]
     return L
 
@@ -305,7 +314,8 @@ def robustness_statement(vs: list[Verification]) -> str:
         for Q, r in zip(Qs, rows[t]):
             chi = f"> {r['max_chi']:g}" if r["chi"] is None else f"{r['chi']:g}"
             p0 = "-" if r["p0"] is None else f"{r['p0']:.3f}"
-            parts.append(f"Q = {Q:g}: P = {p0}, chi = {chi}")
+            p5 = "-" if r["p5_0"] is None else f"{100 * r['p5_0']:.1f} %"
+            parts.append(f"Q = {Q:g}: P = {p0}, 5th pct {p5} of Q, chi = {chi}")
         return f"{technique_label(t)} ({'; '.join(parts)})"
 
     def worse(a, b):  # a needs more margin than b (None = more than any swept chi)
@@ -322,6 +332,11 @@ def robustness_statement(vs: list[Verification]) -> str:
                "Not uniformly: " + (", ".join(technique_label(t) for t in some) or "no IRS "
                                     "technique") + " needs no more margin than no IRS at every "
                "Q; the others need more at some Q, or meet Q less often at chi = 0.")
+    spread = [t for t in irs if all((a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0)
+                                    for a, b in zip(rows[t], rows["no_irs"]))]
+    tail = (" In the spread, " + (", ".join(technique_label(t) for t in spread) or "no IRS "
+                                  "technique") + " has a 5th percentile at least as close to "
+            "Q as no IRS at every Q.")
     return (f"**Are the IRS techniques more robust than no IRS?** Under LoS {s[0]}, blockage "
-            f"{s[1]} (P(Q met) of the worst UE at chi = 0; chi needed for {TARGET:g} [Mbit]): "
-            + "; ".join(fmt(t) for t in techs) + f". {verdict}")
+            f"{s[1]} (P(Q met) and 5th percentile of the worst UE at chi = 0; chi needed for "
+            f"{TARGET:g} [Mbit]): " + "; ".join(fmt(t) for t in techs) + f". {verdict}{tail}")
