@@ -327,16 +327,27 @@ def robustness_statement(vs: list[Verification]) -> str:
     ok = all((a["p0"] or 0.0) >= (b["p0"] or 0.0) and not worse(a, b)
              for t in irs for a, b in zip(rows[t], rows["no_irs"]))
     some = [t for t in irs if all(not worse(a, b) for a, b in zip(rows[t], rows["no_irs"]))]
+    def names(ts):
+        return ", ".join(technique_label(t) for t in ts) or "no IRS technique"
+
+    def verb(ts, one, many):
+        return one if len(ts) <= 1 else many
+
+    p_worse = [t for t in irs if any((a["p0"] or 0.0) < (b["p0"] or 0.0)
+                                     for a, b in zip(rows[t], rows["no_irs"]))]
     verdict = ("Yes: every IRS technique meets Q at least as often as no IRS at chi = 0 and "
                "needs no more margin, at every Q." if ok else
-               "Not uniformly: " + (", ".join(technique_label(t) for t in some) or "no IRS "
-                                    "technique") + " needs no more margin than no IRS at every "
-               "Q; the others need more at some Q, or meet Q less often at chi = 0.")
+               f"Not uniformly: {names(some)} {verb(some, 'needs', 'need')} no more margin "
+               f"than no IRS at every Q, and {names(p_worse)} {verb(p_worse, 'meets', 'meet')} "
+               f"Q less often than no IRS at chi = 0 at some Q.")
     spread = [t for t in irs if all((a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0)
                                     for a, b in zip(rows[t], rows["no_irs"]))]
-    tail = (" In the spread, " + (", ".join(technique_label(t) for t in spread) or "no IRS "
-                                  "technique") + " has a 5th percentile at least as close to "
-            "Q as no IRS at every Q.")
+    low = [Q for Q, a in zip(Qs, rows["no_irs"])
+           if all((r[Qs.index(Q)]["p5_0"] or 0.0) >= (a["p5_0"] or 0.0) for t, r in rows.items()
+                  if t != "no_irs")]
+    tail = (f" 5th percentile at chi = 0: {names(spread)} {verb(spread, 'is', 'are')} at least "
+            f"as high as no IRS at every Q; every IRS technique is at Q = "
+            f"{', '.join(f'{Q:g}' for Q in low) or '(none)'} Mbit.")
     return (f"**Are the IRS techniques more robust than no IRS?** Under LoS {s[0]}, blockage "
             f"{s[1]} (P(Q met) and 5th percentile of the worst UE at chi = 0; chi needed for "
             f"{TARGET:g} [Mbit]): " + "; ".join(fmt(t) for t in techs) + f". {verdict}{tail}")
