@@ -97,8 +97,10 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
     setting.  Returns 0 when every case was verified, 1 when some case has no finished,
     verified archive, or another process was writing one of its verifications (each named
     on stderr)."""
+    t0 = time.perf_counter()
     cases = expand_study(study)
     missing = []
+    hows = []
     n = len(cases) * len(settings)
     i = 0
     log(f"verify {study.name}: {len(cases)} cases x {len(settings)} settings -> "
@@ -118,11 +120,14 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
             except _archive.ArchiveBusy as e:  # another `verify` is writing this one now
                 missing.append(f"{e}; verify again when it is done")
                 continue
+            hows.append(how)
             tag = f"{s['los']}/{s['blockage']}"
             log(f"[{i}/{n}] {case.technique} Q={case.Q_mbit:g} {tag} [{how}]: planned "
                 f"{_fmt(msg['planned_mbit'])} Mbit, mean {_fmt(msg['mean_mbit'])} "
                 f"(se {_fmt(msg['mean_se_mbit'], 2)}), 5th pct {_fmt(msg['p5_mbit'])}, "
                 f"P(>= Q) {_fmt(msg['p_met'], 3)}")
+    log(f"verify {study.name}: {hows.count('computed')} computed, {hows.count('cached')} "
+        f"cached, {time.perf_counter() - t0:.1f} s")
     if missing and len(missing) == len(cases):
         log(f"verify {study.name}: none of its {len(cases)} cases has a finished archive under "
             f"{out}; run the study first (python -m pipeline run {study.name} --out {out})",
