@@ -164,3 +164,17 @@ def test_report_reads_the_verifications_and_draws_robustness(tmp_path):
     table = [ln for ln in md.splitlines() if ln.startswith("| fixed/") or
              ln.startswith("| geometric/")]
     assert len(table) == 4 * 4 * 2  # settings x techniques x Q
+
+
+def test_a_verification_whose_source_is_gone_is_stale_not_drawn(out):
+    from pipeline.report.delivery import delivery_section, read_verifications
+
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
+    found, left_out = read_verifications(out)
+    assert len(found) == 8 and left_out == []
+    victim = sorted((out / "study").glob("no_irs_*.mcap"))[0]
+    victim.unlink()
+    found, left_out = read_verifications(out)
+    assert len(found) == 7 and len(left_out) == 1
+    assert left_out[0].startswith("stale: ") and victim.name in left_out[0]
+    assert any("stale" in line for line in delivery_section(found, left_out))
