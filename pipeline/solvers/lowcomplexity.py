@@ -40,12 +40,12 @@ from scipy.optimize import minimize_scalar
 
 from ..model.channel import LinkGains, link_gains
 from ..model.power import max_range_speed, segment_lengths, trajectory_energy
-from ..model.rate import segment_rates
+from ..model.rate import delivered_mbit, segment_rates
 from ..outcomes import CLOSED_FORM
 from ..stage import Iterate, Record, Result
 from .initial import discretize_path
 from .tsp import open_path_order
-from .verify import delivered_mbit, verify
+from .verify import verify
 
 #: g_k(f) of eq. (76), by the name of SolverOptions.g_rule: f [K] -> g [K] in [0, 1].
 G_RULES = {"min_f": lambda f: np.minimum(f, 1.0)}  # the paper's g_k(f) = min(f_k, 1)
@@ -275,11 +275,13 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     """Stage ``low_complexity``: one Iterate (iteration 0, the final state) and one Result.
 
     objective_j = energy_j = E_tot of (q, T, tau) [J] (model.power.trajectory_energy);
-    feasibility, residuals and delivered data from verify() against (P6).
+    feasibility, residuals and delivered data from verify() against (P6).  The plan is made
+    for Q + chi (``options.chi_mbit``, the data margin of Sec. III-B, as the SCA techniques
+    plan it) and judged against Q.
     """
     t0 = time.perf_counter()
     g = link_gains(sc)
-    p = plan(sc, Q_mbit, options, g)
+    p = plan(sc, np.asarray(Q_mbit, float) + options.chi_mbit, options, g)
     energy = trajectory_energy(p.q, p.T, p.tau, sc)
     feasible, residuals, data = verify(sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau,
                                        p.eta, g)
