@@ -90,6 +90,15 @@ class SolverOptions:
     tsp_heuristic_above: int = 10  # exact open-path TSP up to this many points [-]
     g_rule: str = "min_f"  # low complexity g_k(f): "min_f" = min(f_k, 1) (the paper's) [-]
     moving_share: str = "best_rate"  # low complexity moving-time rule: "best_rate" | "equal"
+    #: formulation of the SCA subproblems: "direct" (Clarabel's standard form assembled by
+    #: hand, solvers/problems.py) or "cvxpy" (cvxpy atoms, solvers/cvxpy_problems.py)
+    backend: str = "direct"
+    #: start of Algorithm 1: "paper" (hover and transmit at the UEs, Sec. V) or
+    #: "low_complexity" (Algorithm 2's plan resampled onto the N segments)
+    initial: str = "paper"
+    #: circular no-fly zones, each (x [m], y [m], radius [m]); cvxpy backend only
+    #: (docs/design.md section 8)
+    no_fly: tuple = ()
 
     def to_dict(self) -> dict:
         return _plain(dataclasses.asdict(self))
@@ -143,7 +152,8 @@ _POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "D
 _NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
            "tsp_heuristic_above", "seed"}
 _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
-            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map")}
+            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map"),
+            "backend": ("direct", "cvxpy"), "initial": ("paper", "low_complexity")}
 
 
 def _show(v: Any) -> str:
@@ -207,6 +217,43 @@ def _check_points(src, key, v, allow_empty: bool):
     return tuple(_check_point(src, f"{key}[{i}]", p) for i, p in enumerate(v))
 
 
+def _check_zones(src, key, v):
+    """solver.no_fly: a list of circles [[x, y, r], ...] [m], r > 0."""
+    if not isinstance(v, (list, tuple)):
+        raise _err(src, key, v, "a list of circles [[x, y, radius], ...] in metres")
+    zones = []
+    for i, z in enumerate(v):
+        if (not isinstance(z, (list, tuple)) or len(z) != 3
+                or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in z)
+                or not all(math.isfinite(_as_float(src, f"{key}[{i}]", c, given=z)) for c in z)
+                or not z[2] > 0):
+            raise _err(src, f"{key}[{i}]", z, "a circle [x, y, radius] in metres, finite, "
+                       "radius > 0")
+        zones.append(tuple(float(c) for c in z))
+    return tuple(zones)
+
+
+def check_no_fly(src: str, study: "Study") -> None:
+    """solver.no_fly needs the cvxpy backend, SCA techniques only, and q_0, q_F outside
+    every zone (the SCA keeps the whole trajectory out of it, docs/design.md section 8)."""
+    zones = study.solver.no_fly
+    if not zones:
+        return
+    if study.solver.backend != "cvxpy":
+        raise _err(src, "solver.no_fly", [list(z) for z in zones],
+                   "no zone with solver.backend = 'direct' (a no-fly zone is a constraint of "
+                   "the cvxpy backend: set solver.backend = 'cvxpy')")
+    if "low_complexity" in study.techniques:
+        raise ConfigError(f"{src}: techniques: 'low_complexity' (Algorithm 2) ignores "
+                          f"solver.no_fly; remove it or the zones")
+    for i, (x, y, r) in enumerate(zones):
+        for name in ("q_0", "q_F"):
+            p = getattr(study.scenario, name)
+            if math.hypot(p[0] - x, p[1] - y) <= r:
+                raise _err(src, f"solver.no_fly[{i}]", [x, y, r],
+                           f"a zone that leaves scenario.{name} = {list(p)} outside")
+
+
 def _closest(key: str, valid: list[str]) -> list[str]:
     """The valid key closest to ``key``: an exact case-insensitive match first, else difflib."""
     same = [v for v in valid if v.lower() == key.lower()]
@@ -232,6 +279,8 @@ def _coerce(src: str, section: str, cls, table: dict, base):
             out[key] = _check_points(src, full, v, allow_empty=False)
         elif key == "q_I":
             out[key] = _check_points(src, full, v, allow_empty=True)
+        elif key == "no_fly":
+            out[key] = _check_zones(src, full, v)
         elif isinstance(default, str):
             if not isinstance(v, str):
                 raise _err(src, full, v, "a string")
@@ -453,6 +502,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     if too_big is not None:
         raise ConfigError(too_big)
     validate_scenario(src, study.scenario)
+    check_no_fly(src, study)
     if "matching" in study.techniques and study.scenario.W == 0:
         raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but scenario.q_I "
                           f"is empty (use 'no_irs' for the benchmark without IRSs)")

@@ -77,6 +77,7 @@ CONSTRAINTS = {
     "eta_nonneg_s": "eta_nwk >= 0",
     "matching_s": "IRS matching sum_w eta_nwk <= tau_nk",
     "data_mbit": "data delivered >= Q_k",
+    "no_fly_m": "trajectory outside every no-fly zone (solver.no_fly)",
 }
 _UNITS = (("_mbit", "Mbit"), ("_m", "m"), ("_s", "s"))
 

@@ -335,7 +335,9 @@ def _notify(views, method: str, *args) -> None:
 def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        prov = dict(_provenance.provenance(argv), model=reference_speeds(case.scenario))
+        # the subproblem formulation that computed it (also in the case's solver options)
+        prov = dict(_provenance.provenance(argv), model=reference_speeds(case.scenario),
+                    solver_backend=case.solver.backend)
         writer = _archive.ArchiveWriter(path, case.meta(), case.scenario.to_dict(), prov,
                                         kind=case.kind, root=out)
     except _archive.ArchiveBusy as e:

@@ -1,8 +1,17 @@
-"""Initial point of the SCA (Sec. V): "hover and transmit at the UE locations".
+"""Initial points of the SCA (Algorithm 1), by ``solver.initial``.
 
-The UAV visits the UEs in the shortest open-path order q_0 -> UEs -> q_F (tsp.py), flies at
-V_e and transmits on every flying segment with equal time shares, then hovers above each UE
-as long as needed to finish that UE's data.  The point is feasible for (P2)/(P5)/(P7), so
+``paper`` (Sec. V): "hover and transmit at the UE locations".  The UAV visits the UEs in the
+shortest open-path order q_0 -> UEs -> q_F (tsp.py), flies at V_e and transmits on every
+flying segment with equal time shares, then hovers above each UE as long as needed to finish
+that UE's data.
+
+``low_complexity``: Algorithm 2's plan for the same case (solvers/lowcomplexity.plan): its
+transmit points q_star_k in its TSP order, and its hover times, resampled onto the N
+segments of the paper's start (the same N, so both starts solve problems of one size), then
+made feasible for the technique the same way: hover at q_star_k longer where the
+technique's own rates leave data missing.
+
+Either point is feasible for (P2)/(P5)/(P7) (sca.solve verifies it like any iterate), so
 every SCA iterate stays feasible, and every slack A^(0) is positive so that no segment is
 excluded from the first-order bound A-tilde (a segment with A^(0) = 0 would stay at zero).
 """
@@ -36,7 +45,7 @@ class Point:
     eta: np.ndarray | None
 
 
-def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0):
+def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments=None):
     """Split a polyline [P x 2] [m] into straight segments of equal length within each leg:
     the path discretization of Algorithm 1's initial point and of Algorithm 2.
 
@@ -46,13 +55,25 @@ def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0):
     leg adds no segment.  Each waypoint is copied exactly (not a + (b - a)), so a hover
     segment inserted at it has length 0 and the path ends at q_F to the bit.  Returns the
     points [(N+1) x 2] and, for each waypoint, its row in them [P].
+
+    ``segments``: a given total N instead, shared by the legs in proportion to their lengths
+    (at least one per leg of nonzero length, largest remainders first); used only if no
+    segment then exceeds Delta_max, else the rule above applies.
     """
     wp = np.asarray(waypoints, float)
+    L_leg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    counts = [max(1, int(np.ceil((1.0 + headroom) * L / Delta_max - 1e-9))) if L > 0 else 0
+              for L in L_leg]
+    if segments is not None and L_leg.sum() > 0:
+        share = segments * L_leg / L_leg.sum()
+        given = np.where(L_leg > 0, np.maximum(np.floor(share), 1), 0).astype(int)
+        for i in np.argsort(-(share - np.floor(share)))[:max(segments - given.sum(), 0)]:
+            given[i] += 1 if L_leg[i] > 0 else 0
+        if given.sum() == segments and np.all(L_leg <= given * Delta_max):
+            counts = list(given)
     pts = [wp[:1]]
     at = [0]
-    for a, b in zip(wp[:-1], wp[1:]):
-        L = float(np.linalg.norm(b - a))
-        n = max(1, int(np.ceil((1.0 + headroom) * L / Delta_max - 1e-9))) if L > 0 else 0
+    for (a, b), n in zip(zip(wp[:-1], wp[1:]), counts):
         if n:
             leg = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
             leg[-1] = b
@@ -62,18 +83,41 @@ def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0):
 
 
 def initial_point(sc, technique: str, Q_mbit, options, gains) -> Point:
-    """The feasible start of Algorithm 1 for ``technique`` with data constraints ``Q_mbit``.
+    """The feasible start of Algorithm 1 for ``technique`` with data constraints ``Q_mbit``,
+    as ``options.initial`` says (module docstring).
 
     ``gains`` are the link gains of the technique (p_I = 0 for the no-IRS benchmark).
     """
+    q_U = np.asarray(sc.q_U, float)
+    order = open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above)
+    paper = hover_and_transmit(sc, technique, Q_mbit, options, gains, q_U, order)
+    if options.initial == "paper":
+        return paper
+    from .lowcomplexity import plan  # lowcomplexity imports discretize_path from here
+
+    p = plan(sc, Q_mbit, options)
+    order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F,
+                                             options.tsp_heuristic_above)
+    return hover_and_transmit(sc, technique, Q_mbit, options, gains, p.q_star, order,
+                              hover_s=p.hover_s, segments=paper.T.size)
+
+
+def hover_and_transmit(sc, technique: str, Q_mbit, options, gains, stops, order,
+                       hover_s=None, segments=None) -> Point:
+    """Fly q_0 -> stops[order] -> q_F at V_e, transmitting with equal shares, and hover
+    N_hover segments at stop k (serving UE k, the others get HOVER_SHARE_OTHERS) for
+    ``hover_s[k]`` [s] (default 0), lengthened until every UE has its data ``Q_mbit`` at the
+    technique's rates.  ``stops`` [K x 2] [m]; ``segments``: the total N wanted, including
+    the K N_hover hover segments (:func:`discretize_path`)."""
     Q = np.asarray(Q_mbit, float)
     q_U = np.asarray(sc.q_U, float)
+    stops = np.asarray(stops, float)
     K = q_U.shape[0]
     W = np.asarray(sc.q_I, float).reshape(-1, 2).shape[0]
     V_e = max_range_speed(sc)
-    order = open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above)
-    waypoints = np.vstack([sc.q_0, q_U[order], sc.q_F])
-    path, at = discretize_path(waypoints, sc.Delta_max, options.N_headroom)
+    waypoints = np.vstack([sc.q_0, stops[order], sc.q_F])
+    moving = None if segments is None else segments - K * options.N_hover
+    path, at = discretize_path(waypoints, sc.Delta_max, options.N_headroom, moving)
     # insert N_hover zero-length segments at every UE waypoint
     hover_of = {}  # segment index -> UE k
     pieces, n_seg = [], 0
@@ -92,6 +136,9 @@ def initial_point(sc, technique: str, Q_mbit, options, gains) -> Point:
     D = np.linalg.norm(np.diff(q, axis=0), axis=1)
     hover = np.array([n in hover_of for n in range(N)])
     T = np.where(hover, T_HOVER_MIN, D / V_e)
+    if hover_s is not None:
+        for n, k in hover_of.items():
+            T[n] += hover_s[k] / options.N_hover
     share = np.full((N, K), 1.0 / K)
     for n, k in hover_of.items():
         if K > 1:

@@ -7,9 +7,10 @@ A-tilde, Y-tilde, R-tilde taken at the current point.  We assemble Clarabel's st
     min c'x   s.t.  s = b - A x  in  K = {0} x R+ x SOC(3)... x SOC(4)... x POW(1/3)...
 
 directly with numpy/scipy.sparse: the structure is identical across iterations and building
-it costs milliseconds, where a cvxpy compile costs 0.1 s per iteration (fixed constants) or
-10-66 s once (DPP parameters).  The cvxpy formulation of the same problem is kept in the
-tests as an independent cross-check.
+it costs milliseconds, where a cvxpy compile costs far more (measured in
+solvers/cvxpy_problems.py, the readable formulation of the same problems, ``solver.backend =
+"cvxpy"``).  Both backends return a :class:`Step`; tests/solvers/test_backends.py checks that
+their SCA iterates agree.
 
 Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened:
   q[1] = q_0, q[N+1] = q_F                                   zero cone
@@ -37,6 +38,12 @@ import scipy.sparse as sp
 
 from ..model.power import delta_b, delta_p
 from ..outcomes import SOLVED_STATUSES
+
+
+#: Clarabel settings that differ from its defaults (tolerances 1e-8), read by both backends
+#: (:class:`ConicSolver` and solvers/cvxpy_problems.py); empty in the pipeline.  The backend
+#: parity test tightens the tolerances here for both alike.
+CLARABEL_SETTINGS: dict = {}
 
 
 @dataclass
@@ -251,6 +258,40 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     return Subproblem(sp.csc_matrix((X.n, X.n)), c, A, b, rows.cones, idx)
 
 
+@dataclass
+class Step:
+    """One solved SCA subproblem, as either backend returns it: the primal values ``q``
+    [(N+1) x 2] [m], ``T`` [N] [s], ``tau`` [N x K] [s], ``eta`` [N x W x K] [s] or None; the
+    subproblem's optimal value [J]; the conic solver's status (Clarabel's names, e.g.
+    "Solved"); the time to build/compile the problem and the time spent solving it [s]."""
+
+    values: dict
+    objective_j: float
+    status: str
+    build_s: float
+    solve_s: float
+
+
+class DirectBackend:
+    """``solver.backend = "direct"``: :func:`build` then :class:`ConicSolver`, per iteration."""
+
+    def __init__(self, sc, technique: str, Q_mbit):
+        self.sc, self.technique, self.Q = sc, technique, Q_mbit
+        self.conic = ConicSolver()
+
+    def step(self, lin: Linearization) -> Step:
+        tb = time.perf_counter()
+        sub = build(self.sc, self.technique, self.Q, lin)
+        build_s = time.perf_counter() - tb
+        sol, status, solve_s = self.conic.solve(sub)
+        if status not in SOLVED_STATUSES:
+            return Step({}, float("nan"), status, build_s, solve_s)
+        x = np.asarray(sol.x)
+        values = {k: (None if sub.idx[k] is None else x[sub.idx[k]])
+                  for k in ("q", "T", "tau", "eta")}
+        return Step(values, float(sol.obj_val), status, build_s, solve_s)
+
+
 class ConicSolver:
     """Clarabel across SCA iterations.  The subproblems of one SCA run share their sparsity
     pattern, so after the first iteration the solver's data are updated in place
@@ -260,6 +301,8 @@ class ConicSolver:
     def __init__(self):
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
+        for key, value in CLARABEL_SETTINGS.items():
+            setattr(self.settings, key, value)
         self._solver = None
         self._pattern = None
 

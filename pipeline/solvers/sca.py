@@ -61,22 +61,20 @@ def _iterate(l, st: _State, objective, status, solve_s, build_s) -> Iterate:
                    status, float(solve_s), float(build_s))
 
 
-def _point_from(sol_x, sub: problems.Subproblem, matching: bool, sc) -> Point:
+def _point_from(values: dict, matching: bool, sc) -> Point:
     """The primal point of a solved subproblem, made exactly feasible for the linear
     constraints of (P4)/(P6) that an interior-point method meets only to its tolerance
     (~1e-8 relative): endpoints set exactly, tiny negatives clipped, then tau_nk raised to
     sum_w eta_nwk and T_n to max(sum_k tau_nk, Delta_n / V_max).  Every move is of the size
     of the solver's residuals; raising times never lowers the data delivered."""
-    x = np.asarray(sol_x)
-    ix = sub.idx
-    q = x[ix["q"]].copy()
+    q = np.array(values["q"], float)
     q[0], q[-1] = sc.q_0, sc.q_F
-    tau = np.maximum(x[ix["tau"]], 0.0)
+    tau = np.maximum(values["tau"], 0.0)
     eta = None
     if matching:
-        eta = np.maximum(x[ix["eta"]], 0.0)
+        eta = np.maximum(values["eta"], 0.0)
         tau = np.maximum(tau, eta.sum(axis=1))
-    T = np.maximum.reduce([x[ix["T"]], tau.sum(axis=1), segment_lengths(q) / sc.V_max])
+    T = np.maximum.reduce([values["T"], tau.sum(axis=1), segment_lengths(q) / sc.V_max])
     return Point(q, T, tau, eta)
 
 
@@ -99,28 +97,33 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     matching = technique == "matching"
     tb = time.perf_counter()
     st = tighten(sc, technique, gains, initial_point(sc, technique, Q_eff, options, gains))
+    p = st.point  # verified like any iterate: a start that misses a constraint is a bug
+    ok, res, _ = verify(sc, technique, Q_eff, p.q, p.T, p.tau, p.eta, R_mbps=st.lin.R_l,
+                        no_fly=options.no_fly)
+    if not ok:
+        bad = ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
+        raise ValueError(f"the initial point (solver.initial = {options.initial!r}) misses "
+                         f"a constraint: {bad}")
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
     status, converged, l = INITIAL, False, 0
-    conic = problems.ConicSolver()
+    backend = _backend(sc, technique, Q_eff, options)
     for l in range(1, options.max_iterations + 1):
-        tb = time.perf_counter()
-        sub = problems.build(sc, technique, Q_eff, st.lin)
-        build_s = time.perf_counter() - tb
-        sol, status, solve_s = conic.solve(sub)
+        step = backend.step(st.lin)
+        status, solve_s, build_s = step.status, step.solve_s, step.build_s
         tb = time.perf_counter()
         if status not in SOLVED_STATUSES:
             l -= 1
             break
-        cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching, sc))
+        cand = tighten(sc, technique, gains, _point_from(step.values, matching, sc))
         ok, res, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
-                            cand.point.eta, R_mbps=cand.lin.R_l)
+                            cand.point.eta, R_mbps=cand.lin.R_l, no_fly=options.no_fly)
         if not ok:
             l -= 1
             bad = ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
             status = f"{status} but not verified ({bad})"
             break
         build_s += time.perf_counter() - tb
-        yield _iterate(l, cand, sol.obj_val, status, solve_s, build_s)
+        yield _iterate(l, cand, step.objective_j, status, solve_s, build_s)
         gain = (st.energy_j - cand.energy_j) / st.energy_j
         st = cand
         if gain < options.epsilon:
@@ -128,9 +131,20 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
             break
     p = st.point
     feasible, residuals, data = verify(sc, technique, Q, p.q, p.T, p.tau, p.eta,
-                                       R_mbps=st.lin.R_l)
+                                       R_mbps=st.lin.R_l, no_fly=options.no_fly)
     yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
                  l, status, time.perf_counter() - t0, residuals)
+
+
+def _backend(sc, technique: str, Q_eff, options):
+    """The subproblem formulation of ``options.backend`` (docs/design.md section 8)."""
+    if options.backend == "cvxpy":
+        from .cvxpy_problems import CvxpyBackend  # cvxpy is imported only when chosen
+
+        return CvxpyBackend(sc, technique, Q_eff, options.no_fly)
+    if options.no_fly:
+        raise ValueError("solver.no_fly needs solver.backend = 'cvxpy'")
+    return problems.DirectBackend(sc, technique, Q_eff)
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:

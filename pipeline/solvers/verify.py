@@ -32,12 +32,30 @@ def delivered_mbit(sc, technique: str, q, tau, eta, gains=None, R_mbps=None) -> 
     return np.einsum("nk,nk->k", np.asarray(tau, float), R)
 
 
-def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=None):
+def no_fly_margin_m(q, zones) -> float:
+    """How far the flown polyline q [(N+1) x 2] [m] enters the deepest no-fly zone
+    (x, y, r) [m]: max over zones of r - (distance from the centre to the nearest point of
+    any segment); <= 0 means the whole trajectory stays outside every zone [m]."""
+    q = np.asarray(q, float)
+    a, d = q[:-1], np.diff(q, axis=0)
+    L2 = np.einsum("ni,ni->n", d, d)
+    worst = -np.inf
+    for x, y, r in zones:
+        c = np.array([x, y])
+        s = np.clip(np.einsum("ni,ni->n", c - a, d) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+        dist = np.linalg.norm(a + s[:, None] * d - c, axis=1)
+        worst = max(worst, float(r - dist.min(initial=np.inf)))
+    return worst
+
+
+def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=None,
+           no_fly=()):
     """Return (feasible, residuals, data_mbit) of a solution of the original problem.
 
     Checks: q[1] = q_0, q[N+1] = q_F; Delta_n <= Delta_max; Delta_n <= V_max T_n;
     T_n >= 0, tau >= 0; sum_k tau_nk <= T_n; for matching sum_w eta_nwk <= tau_nk, eta >= 0;
-    data delivered >= Q_k per UE.
+    data delivered >= Q_k per UE; with ``no_fly`` zones (x, y, r) [m] (``solver.no_fly``),
+    every segment of the trajectory outside every zone.
     """
     q = np.asarray(q, float)
     T = np.asarray(T, float)
@@ -59,6 +77,8 @@ def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=N
         eta = np.asarray(eta, float)
         res["eta_nonneg_s"] = float((-eta).max(initial=-np.inf)) - RTOL * Tscale
         res["matching_s"] = float((eta.sum(axis=1) - tau).max(initial=-np.inf)) - RTOL * Tscale
+    if no_fly:
+        res["no_fly_m"] = no_fly_margin_m(q, no_fly) - ATOL_M
     data = delivered_mbit(sc, technique, q, tau, eta, gains, R_mbps)
     res["data_mbit"] = float((Q - data).max(initial=-np.inf)) - RTOL * float(Q.max(initial=1.0))
     feasible = all(np.isfinite(v) and v <= 0.0 for v in res.values())

@@ -3,13 +3,12 @@ from __future__ import annotations
 
 import dataclasses
 
-import cvxpy as cp
 import numpy as np
 import pytest
 
 from pipeline.config import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
-from pipeline.model.power import delta_b, delta_p, max_range_speed, segment_lengths
+from pipeline.model.power import max_range_speed, segment_lengths
 from pipeline.solvers import problems, sca
 from pipeline.solvers.initial import initial_point
 from pipeline.solvers.verify import verify
@@ -31,87 +30,6 @@ def run(sc, technique, Q, **opts):
 def gains_for(sc, technique):
     g = link_gains(sc)
     return g.without_irs() if technique == "no_irs" else g
-
-
-def cvxpy_subproblem(sc, technique, Q, lin):
-    """The convex subproblem (P3)/(P5)/(P7) written independently with cvxpy atoms."""
-    N = lin.q_l.shape[0] - 1
-    K, W = sc.K, sc.W
-    q_U, q_I = np.array(sc.q_U), np.array(sc.q_I)
-    q = cp.Variable((N + 1, 2))
-    T = cp.Variable(N)
-    tau = cp.Variable((N, K), nonneg=True)
-    y = cp.Variable(N)
-    t2 = cp.Variable(N)
-    w = cp.Variable(N)
-    v = cp.Variable((N, K))
-    dq = q[1:] - q[:-1]
-    D = cp.norm(dq, 2, axis=1)
-    dq0 = np.diff(lin.q_l, axis=0)
-    cons = [q[0] == sc.q_0, q[N] == sc.q_F, D <= sc.Delta_max, D <= sc.V_max * T,
-            cp.sum(tau, axis=1) <= T]
-    cons += [cp.norm(cp.hstack([q[n] - q_U[k], sc.H_A - sc.H_U]), 2) <= v[n, k]
-             for n in range(N) for k in range(K)]
-    if technique != "no_irs":
-        u = cp.Variable((N, W))
-        cons += [cp.norm(cp.hstack([q[n] - q_I[j], sc.H_A - sc.H_I]), 2) <= u[n, j]
-                 for n in range(N) for j in range(W)]
-    if technique == "matching":
-        eta = cp.Variable((N, W * K), nonneg=True)
-        A = cp.Variable((N, W * K))
-        for k in range(K):
-            cons.append(cp.sum(eta[:, [j * K + k for j in range(W)]], axis=1) <= tau[:, k])
-            Atil = sum(2 * lin.A_l[:, j, k] @ A[:, j * K + k] - lin.A_l[:, j, k] @ lin.A_l[:, j, k]
-                       for j in range(W))
-            cons.append(Q[k] <= Atil)
-        for n in range(N):
-            for j in range(W):
-                for k in range(K):
-                    Rt = (lin.R_l[n, j, k] + lin.dR_dv[n, j, k] * (v[n, k] - lin.v_l[n, k])
-                          + lin.dR_du[n, j, k] * (u[n, j] - lin.u_l[n, j]))
-                    cons.append(cp.quad_over_lin(A[n, j * K + k], eta[n, j * K + k]) <= Rt)
-    else:
-        A = cp.Variable((N, K))
-        for k in range(K):
-            cons.append(Q[k] <= 2 * lin.A_l[:, k] @ A[:, k] - lin.A_l[:, k] @ lin.A_l[:, k])
-        for n in range(N):
-            for k in range(K):
-                Rt = lin.R_l[n, k] + lin.dR_dv[n, k] * (v[n, k] - lin.v_l[n, k])
-                if technique == "general":
-                    Rt = Rt + lin.dR_du[n, k, :] @ (u[n, :] - lin.u_l[n, :])
-                cons.append(cp.quad_over_lin(A[n, k], tau[n, k]) <= Rt)
-    Ytil = (lin.y_l**2 + cp.multiply(2 * lin.y_l, y - lin.y_l) - np.sum(dq0**2, axis=1) / sc.v_0**2
-            + (2 / sc.v_0**2) * cp.sum(cp.multiply(dq0, dq), axis=1))
-    Dv = cp.Variable(N)  # epigraph of the segment length, for the power cone
-    cons.append(D <= Dv)
-    t1 = []
-    for n in range(N):
-        cons.append(cp.quad_over_lin(T[n], y[n]) <= w[n])
-        cons.append(cp.square(w[n]) <= Ytil[n])
-        cons.append(cp.PowCone3D(t2[n], T[n], Dv[n], 1.0 / 3.0))  # Dv^3 / T^2 <= t2
-        t1.append(cp.quad_over_lin(dq[n], T[n]))
-    obj = (sc.P_c * cp.sum(tau) + sc.P_0 * (cp.sum(T) + delta_b(sc) * cp.sum(cp.hstack(t1)))
-           + delta_p(sc) * cp.sum(t2) + sc.P_i * cp.sum(y))
-    prob = cp.Problem(cp.Minimize(obj), cons)
-    prob.solve(solver=cp.CLARABEL)
-    return prob.value
-
-
-@pytest.mark.parametrize("technique", TECHS)
-def test_conic_assembly_matches_cvxpy(technique):
-    """Our direct Clarabel assembly solves the same subproblem as a cvxpy formulation.
-
-    Small instance (Delta_max = 25 m, N = 23) at Q = 100 Mbit, first SCA iteration from the
-    initial point; both are solved by Clarabel to its default 1e-8 gap, so 1e-6 relative
-    agreement of the optimal values leaves room only for solver noise.
-    """
-    sc = dataclasses.replace(Scenario(), Delta_max=25.0)
-    Q = np.full(sc.K, 100.0)
-    g = gains_for(sc, technique)
-    st = sca.tighten(sc, technique, g, initial_point(sc, technique, Q, SolverOptions(), g))
-    sol, status, _ = problems.ConicSolver().solve(problems.build(sc, technique, Q, st.lin))
-    assert status == "Solved"
-    assert sol.obj_val == pytest.approx(cvxpy_subproblem(sc, technique, Q, st.lin), rel=1e-6)
 
 
 @pytest.mark.parametrize("technique", TECHS)

@@ -1,0 +1,100 @@
+"""The two formulations of the SCA subproblems (solver.backend): the hand-assembled standard
+form (solvers/problems.py) and the cvxpy atoms (solvers/cvxpy_problems.py) solve the same
+problems, so the SCA iterates of the two agree."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.config import Scenario, SolverOptions
+from pipeline.model.channel import link_gains
+from pipeline.solvers import cvxpy_problems, problems, sca
+from pipeline.solvers.initial import initial_point
+from pipeline.stage import Iterate, Result
+
+TECHS = ("general", "matching", "no_irs")
+# The small instance: the default deployment with 10-m segments (N = 45 instead of 328).
+SMALL = dataclasses.replace(Scenario(), Delta_max=10.0)
+Q_MBIT = 100.0
+# Clarabel's default tolerances (1e-8) fix the subproblem's optimal VALUE to ~1e-9, but its
+# optimal point only in the directions the objective sees: E_tot at the tightened point
+# (sca.tighten) then differs between two formulations by up to ~2e-5 relative (measured on
+# this instance).  At 1e-10 for both backends the first three iterates agree to < 7e-7
+# (measured), inside the issue's 1e-6.
+TIGHT = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "tol_ktratio": 1e-10}
+
+
+def run(backend: str, technique: str, **opts):
+    records = list(sca.solve(SMALL, technique, np.full(SMALL.K, Q_MBIT),
+                             SolverOptions(backend=backend, **opts)))
+    its = [r for r in records if isinstance(r, Iterate)]
+    (res,) = [r for r in records if isinstance(r, Result)]
+    return its, res
+
+
+@pytest.mark.parametrize("technique", TECHS)
+def test_sca_iterates_of_both_backends_agree(technique, monkeypatch):
+    """First 3 iterates' E_tot within 1e-6 relative, the final energies within 1e-5, and both
+    results verified on the original problem."""
+    monkeypatch.setattr(problems, "CLARABEL_SETTINGS", TIGHT)
+    its_d, res_d = run("direct", technique)
+    its_c, res_c = run("cvxpy", technique)
+    E_d = np.array([it.energy_j for it in its_d[:4]])
+    E_c = np.array([it.energy_j for it in its_c[:4]])
+    assert len(E_d) == len(E_c) == 4
+    np.testing.assert_allclose(E_c, E_d, rtol=1e-6, atol=0.0)
+    assert res_c.energy_j == pytest.approx(res_d.energy_j, rel=1e-5)
+    for res in (res_d, res_c):
+        assert res.feasible and res.converged, (res.status, res.residuals)
+
+
+@pytest.mark.parametrize("technique", TECHS)
+def test_direct_assembly_and_cvxpy_have_the_same_optimum(technique):
+    """One subproblem (first SCA iteration from the initial point, Delta_max = 25 m, N = 23):
+    both solved by Clarabel to its default 1e-8 gap, so 1e-6 relative agreement of the
+    optimal values leaves room only for solver noise.  The cvxpy side is the backend itself
+    (no loop formulation of its own)."""
+    sc = dataclasses.replace(Scenario(), Delta_max=25.0)
+    Q = np.full(sc.K, 100.0)
+    g = link_gains(sc)
+    g = g.without_irs() if technique == "no_irs" else g
+    st = sca.tighten(sc, technique, g, initial_point(sc, technique, Q, SolverOptions(), g))
+    direct = problems.DirectBackend(sc, technique, Q).step(st.lin)
+    cvx = cvxpy_problems.CvxpyBackend(sc, technique, Q).step(st.lin)
+    assert direct.status == cvx.status == "Solved"
+    assert cvx.objective_j == pytest.approx(direct.objective_j, rel=1e-6)
+    assert cvx.values.keys() == direct.values.keys()
+    assert cvx.values["tau"].shape == direct.values["tau"].shape
+    N = st.lin.q_l.shape[0] - 1
+    assert cvx.values["tau"].shape == (N, sc.K)
+    if technique == "matching":
+        assert cvx.values["eta"].shape == direct.values["eta"].shape == (N, sc.W, sc.K)
+        # the same layout: eta[n, w, k] of one backend is eta[n, w, k] of the other
+        np.testing.assert_allclose(cvx.values["eta"].sum(axis=0),
+                                   direct.values["eta"].sum(axis=0), rtol=1e-3, atol=1e-6)
+
+
+def test_dpp_and_constants_give_the_same_iterates():
+    """The DPP variant (compiled once, parameters refilled) solves the same problems as the
+    constants variant: two SCA iterations of no_irs on a coarse instance."""
+    sc = dataclasses.replace(Scenario(), Delta_max=25.0)
+    Q = np.full(sc.K, 100.0)
+    g = link_gains(sc).without_irs()
+    st = sca.tighten(sc, "no_irs", g, initial_point(sc, "no_irs", Q, SolverOptions(), g))
+    both = [cvxpy_problems.CvxpyBackend(sc, "no_irs", Q, dpp=dpp) for dpp in (False, True)]
+    for _ in range(2):
+        steps = [b.step(st.lin) for b in both]
+        assert steps[1].objective_j == pytest.approx(steps[0].objective_j, rel=1e-6)
+        st = sca.tighten(sc, "no_irs", g, sca._point_from(steps[0].values, False, sc))
+    assert both[1]._data.params, "the DPP variant must hold parameters"
+
+
+def test_backend_is_part_of_the_case_identity():
+    from pipeline.cases import case_id, identity
+
+    ids = {b: case_id(identity("general", Scenario().to_dict(), [100.0] * 3,
+                               SolverOptions(backend=b).to_dict(), "0"))
+           for b in ("direct", "cvxpy")}
+    assert ids["direct"] != ids["cvxpy"]

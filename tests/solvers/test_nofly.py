@@ -1,0 +1,66 @@
+"""The worked example of docs/design.md section 8: a circular no-fly zone added to the cvxpy
+backend (solver.no_fly), judged on the returned trajectory, not on the solver's status."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.config import ConfigError, Scenario, SolverOptions, load_study
+from pipeline.solvers import sca
+from pipeline.stage import Result
+
+ZONE = (50.0, 50.0, 10.0)  # on the straight line q_0 -> q_F of the small-Q optimum [m]
+# 5-m segments (N = 77): a run takes seconds, and the zone (radius 10 m) spans 4 segments
+SC = dataclasses.replace(Scenario(), Delta_max=5.0)
+
+
+def _min_distance_to_polyline(q, c, samples: int = 201) -> float:
+    """Distance [m] from c to the flown polyline q, by sampling every segment densely (an
+    independent check of solvers/verify.no_fly_margin_m, which projects exactly)."""
+    s = np.linspace(0.0, 1.0, samples)[None, :, None]
+    pts = q[:-1, None, :] + s * np.diff(q, axis=0)[:, None, :]
+    return float(np.linalg.norm(pts - np.asarray(c), axis=2).min())
+
+
+def test_trajectory_stays_outside_the_zone():
+    recs = list(sca.solve(SC, "general", np.full(SC.K, 10.0),
+                          SolverOptions(backend="cvxpy", no_fly=(ZONE,))))
+    res = recs[-1]
+    assert isinstance(res, Result) and res.feasible and res.converged, res.residuals
+    x, y, r = ZONE
+    # every segment outside the circle (sampling resolution 5 m / 200 = 2.5 cm; the
+    # restriction's margin is r_safe - r = 0.31 m at the points, >= 0 on the chords)
+    assert _min_distance_to_polyline(res.q_m, (x, y)) >= r
+    assert res.residuals["no_fly_m"] <= 0.0
+    # the zone is what shapes the path: it passes close to the circle, and the energy is
+    # above the straight line at V_e (1248.6 J, docs/design.md section 2)
+    assert _min_distance_to_polyline(res.q_m, (x, y)) < r + 1.0
+    assert res.energy_j > 1248.6 * 1.001
+    np.testing.assert_allclose(res.q_m[[0, -1]], [SC.q_0, SC.q_F], atol=1e-9)
+    assert np.all(res.data_mbit >= 10.0 * (1 - 1e-6))
+
+
+def test_without_the_zone_the_path_crosses_it():
+    """The control: the same case without no_fly flies through the circle."""
+    res = list(sca.solve(SC, "general", np.full(SC.K, 10.0), SolverOptions(backend="cvxpy")))[-1]
+    assert _min_distance_to_polyline(res.q_m, ZONE[:2]) < 1.0
+
+
+def test_the_nofly_study_loads():
+    st = load_study("nofly")
+    assert st.solver.backend == "cvxpy" and st.solver.no_fly == ((50.0, 50.0, 10.0),)
+
+
+@pytest.mark.parametrize("overrides,word", [
+    (["solver.backend=direct"], "backend"),
+    (["techniques=['general', 'low_complexity']"], "low_complexity"),
+    (["solver.no_fly=[[0.0, 0.0, 5.0]]"], "q_0"),
+    (["solver.no_fly=[[50.0, 50.0, -1.0]]"], "radius > 0"),
+    (["solver.no_fly=[[50.0, 50.0]]"], "[x, y, radius]"),
+])
+def test_bad_no_fly_is_one_line(overrides, word):
+    with pytest.raises(ConfigError) as e:
+        load_study("nofly", overrides)
+    assert word in str(e.value) and "\n" not in str(e.value)
