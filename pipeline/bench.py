@@ -1,9 +1,13 @@
 """``python -m pipeline bench``: per-iteration cost of the SCA stages at the paper's scale.
 
-Runs each SCA technique once on the default scenario (N ~ 330, K = 3, W = 4) at one data
-constraint and prints N, K, W, iterations, the median build / Clarabel solve / whole
-iteration times and the overhead fraction 1 - (sum of Clarabel solve times) / (wall time of
-the case, from the initial point to the Result).  Measured figures only: no assertions.
+Runs each SCA technique once per backend (``solver.backend``: direct, then cvxpy) on the
+default scenario (N ~ 330, K = 3, W = 4) at one data constraint and prints, side by side, N,
+K, W, iterations, the first and the median build (cvxpy: formulate + compile) time, the
+median solve time, the median whole-iteration wall time, the ratio of cvxpy's per-iteration
+wall to direct's, and each backend's overhead fraction 1 - (sum of solve times) / (wall time
+of the case, from the initial point to the Result).  Measured figures only: no assertions.
+The issue's targets are printed beside them: direct >= 1.3x faster per iteration than
+cvxpy, direct's overhead <= 3 %.
 """
 from __future__ import annotations
 
@@ -39,6 +43,8 @@ def bench_technique(technique: str, sc: Scenario, Q_mbit: float, options: Solver
         "K": sc.K,
         "W": sc.W,
         "iterations": int(res.iterations),
+        "backend": options.backend,
+        "build_s_first": float(build[0]),
         "build_s_median": float(np.median(build)),
         "solve_s_median": float(np.median(solve)),
         "iter_s_median": float(np.median(per_iter)) if per_iter.size else 0.0,
@@ -49,22 +55,42 @@ def bench_technique(technique: str, sc: Scenario, Q_mbit: float, options: Solver
     }
 
 
-def main(as_json: bool = False, techniques=("no_irs", "general", "matching")) -> int:
+#: the issue's targets, reported beside the measurements (never asserted)
+TARGET_ITER_RATIO = 1.3  # cvxpy's per-iteration wall / direct's, at least
+TARGET_OVERHEAD = 0.03  # direct's overhead fraction, at most
+
+
+def main(as_json: bool = False, techniques=("no_irs", "general", "matching"),
+         backends=("direct", "cvxpy")) -> int:
+    import dataclasses
+
     sc, options = Scenario(), SolverOptions()
-    rows = [bench_technique(t, sc, BENCH_Q_MBIT, options) for t in techniques]
+    rows = []
+    for t in techniques:
+        for b in backends:
+            rows.append(bench_technique(t, sc, BENCH_Q_MBIT, dataclasses.replace(options, backend=b)))
+            direct = next(r for r in rows if r["technique"] == t and r["backend"] == backends[0])
+            rows[-1]["iter_ratio_vs_direct"] = (rows[-1]["iter_s_median"] / direct["iter_s_median"]
+                                                if direct["iter_s_median"] > 0 else float("nan"))
     if as_json:
-        keys = ("technique", "N", "K", "W", "iterations", "build_s_median", "solve_s_median",
-                "iter_s_median", "overhead_fraction")
+        keys = ("technique", "backend", "N", "K", "W", "iterations", "build_s_first",
+                "build_s_median", "solve_s_median", "iter_s_median", "iter_ratio_vs_direct",
+                "overhead_fraction", "wall_s", "energy_j")
         print(json.dumps([{k: r[k] for k in keys} for r in rows], indent=2))
         return 0
-    print(f"SCA benchmark: default scenario, Q = {BENCH_Q_MBIT:g} Mbit per UE")
-    head = (f"{'technique':<10} {'N':>4} {'K':>2} {'W':>2} {'iter':>5} {'build_s':>9} "
-            f"{'solve_s':>9} {'iter_s':>9} {'overhead':>9} {'wall_s':>8} {'E [J]':>10}")
+    print(f"SCA benchmark: default scenario, Q = {BENCH_Q_MBIT:g} Mbit per UE; targets: direct "
+          f">= {TARGET_ITER_RATIO:g}x faster per iteration than cvxpy, direct overhead <= "
+          f"{100 * TARGET_OVERHEAD:g} %")
+    head = (f"{'technique':<10} {'backend':<7} {'N':>4} {'K':>2} {'W':>2} {'iter':>5} "
+            f"{'build1_s':>9} {'build_s':>9} {'solve_s':>9} {'iter_s':>9} {'ratio':>6} "
+            f"{'overhead':>9} {'wall_s':>8} {'E [J]':>10}")
     print(head)
     for r in rows:
-        print(f"{r['technique']:<10} {r['N']:>4} {r['K']:>2} {r['W']:>2} {r['iterations']:>5} "
-              f"{r['build_s_median']:>9.4f} {r['solve_s_median']:>9.4f} {r['iter_s_median']:>9.4f} "
-              f"{r['overhead_fraction']:>9.3f} {r['wall_s']:>8.2f} {r['energy_j']:>10.2f}")
+        print(f"{r['technique']:<10} {r['backend']:<7} {r['N']:>4} {r['K']:>2} {r['W']:>2} "
+              f"{r['iterations']:>5} {r['build_s_first']:>9.4f} {r['build_s_median']:>9.4f} "
+              f"{r['solve_s_median']:>9.4f} {r['iter_s_median']:>9.4f} "
+              f"{r['iter_ratio_vs_direct']:>6.2f} {r['overhead_fraction']:>9.3f} "
+              f"{r['wall_s']:>8.2f} {r['energy_j']:>10.2f}")
     _print_fast_parts(sc, options)
     return 0
 
@@ -195,3 +221,66 @@ def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> i
         print(f"{c['technique'] + ' ' + q:<28} {c['wall_time_s']:>8.1f} {c.get('cpu_time_s', 0.0):>8.1f} "
               f"{c.get('iterations') or 0:>5} {e:>9}")
     return rc
+
+
+# ------------------------------------------------------------------ bench --initial
+
+#: the rule for the default of solver.initial: low_complexity becomes the default only if no
+#: fig7 energy is worse than with paper by more than this fraction ...
+INITIAL_MAX_WORSE = 1e-3
+#: ... and the total SCA iterations drop by at least this fraction
+INITIAL_MIN_ITER_DROP = 0.25
+
+
+def bench_initial(study: str = "fig7", as_json: bool = False) -> int:
+    """Every SCA case of ``study`` from both starts (``solver.initial`` = paper and
+    low_complexity, the study's other settings unchanged), one after the other in this
+    process: SCA iterations, wall time [s] and energy [J] per case, the totals, and the
+    decision of the rule above.  Measured figures only: exit 0 whatever they are."""
+    import dataclasses
+
+    from .config import load_study
+    from .solvers import stage
+
+    st = load_study(study)
+    rows = []
+    for technique in st.techniques:
+        if technique == "low_complexity":
+            continue
+        for Q in st.Q_mbit:
+            row = {"technique": technique, "Q_mbit": Q}
+            for initial in ("paper", "low_complexity"):
+                options = dataclasses.replace(st.solver, initial=initial)
+                t0 = time.perf_counter()
+                res = [r for r in stage(technique, st.scenario, np.full(st.scenario.K, Q),
+                                        options) if isinstance(r, Result)][0]
+                row[initial] = {"iterations": int(res.iterations), "energy_j": res.energy_j,
+                                "wall_s": time.perf_counter() - t0,
+                                "feasible": bool(res.feasible), "converged": bool(res.converged)}
+            row["energy_change"] = row["low_complexity"]["energy_j"] / row["paper"]["energy_j"] - 1
+            rows.append(row)
+            if not as_json:
+                p, w = row["paper"], row["low_complexity"]
+                print(f"{technique:<9} Q={Q:>5g}  paper: {p['iterations']:>3} it {p['wall_s']:>6.1f} s "
+                      f"{p['energy_j']:>9.2f} J   low_complexity: {w['iterations']:>3} it "
+                      f"{w['wall_s']:>6.1f} s {w['energy_j']:>9.2f} J   "
+                      f"{100 * row['energy_change']:+.3f} %", flush=True)
+    tot = {i: {"iterations": sum(r[i]["iterations"] for r in rows),
+               "wall_s": sum(r[i]["wall_s"] for r in rows)} for i in ("paper", "low_complexity")}
+    drop = 1.0 - tot["low_complexity"]["iterations"] / max(tot["paper"]["iterations"], 1)
+    worst = max((r["energy_change"] for r in rows), default=0.0)
+    all_ok = all(r[i]["feasible"] and r[i]["converged"] for r in rows for i in ("paper", "low_complexity"))
+    default = ("low_complexity" if worst <= INITIAL_MAX_WORSE and drop >= INITIAL_MIN_ITER_DROP
+               and all_ok else "paper")
+    summary = {"study": study, "total": tot, "iteration_drop": drop,
+               "worst_energy_change": worst, "all_converged": all_ok, "rule_default": default}
+    if as_json:
+        print(json.dumps({"cases": rows, **summary}, indent=2))
+        return 0
+    print(f"total: paper {tot['paper']['iterations']} iterations {tot['paper']['wall_s']:.0f} s; "
+          f"low_complexity {tot['low_complexity']['iterations']} iterations "
+          f"{tot['low_complexity']['wall_s']:.0f} s; iterations {-100 * drop:+.1f} %, "
+          f"worst energy change {100 * worst:+.3f} %, all converged: {all_ok}")
+    print(f"rule (no energy worse by > {100 * INITIAL_MAX_WORSE:g} %, iterations down >= "
+          f"{100 * INITIAL_MIN_ITER_DROP:g} %): default = {default}")
+    return 0

@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--studies", action="store_true",
                    help="time 'run all' then 'report' in a fresh artifact root, twice (empty "
                         "cache, full cache); takes minutes")
+    b.add_argument("--initial", action="store_true",
+                   help="every SCA case of fig7 from both starts, solver.initial = paper and "
+                        "low_complexity: iterations, wall time, energy; takes many minutes")
     b.add_argument("--out", type=_path, default=None, metavar="DIR",
                    help="artifact root for --studies (default: a new temporary directory; "
                         "must not exist)")
@@ -279,6 +282,11 @@ def cmd_diff(a) -> int:
 
 
 def cmd_bench(a) -> int:
+    if a.initial:
+        if a.studies or a.out is not None or a.jobs is not None:
+            raise UsageError("--initial takes no --studies, --out or --jobs")
+        from .bench import bench_initial
+        return int(bench_initial("fig7", a.as_json))
     if a.studies:
         if a.jobs is not None and a.jobs < 1:
             raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
