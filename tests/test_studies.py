@@ -45,10 +45,13 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
     f7 = _ids("fig7")
     for n in ("fig3", "fig4", "fig5", "fig6"):
         assert _ids(n) <= f7, n
-    studies = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
-    per_study, work = plan(studies, parallel=True)
+    paper = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("fig*.toml"))]
+    per_study, work = plan(paper, parallel=True)
     assert len(work) == len(f7) + 1  # + the Fig. 2 rate curve
     assert sum(len(c) for c in per_study.values()) == 63
+    # run all also runs the no-fly example (its own solver options: 2 more cases)
+    everything = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
+    assert len(plan(everything, parallel=True)[1]) == len(f7) + 1 + len(_ids("nofly"))
 
 
 @pytest.mark.slow
