@@ -219,8 +219,12 @@ def _check_points(src, key, v, allow_empty: bool):
 
 def _check_zones(src, key, v):
     """solver.no_fly: a list of circles [[x, y, r], ...] [m], r > 0."""
+    from .limits import NO_FLY_MAX  # local: config must stay import-light
+
     if not isinstance(v, (list, tuple)):
         raise _err(src, key, v, "a list of circles [[x, y, radius], ...] in metres")
+    if len(v) > NO_FLY_MAX:
+        raise _err(src, key, v, f"at most {NO_FLY_MAX} zones (pipeline/limits.py)")
     zones = []
     for i, z in enumerate(v):
         if (not isinstance(z, (list, tuple)) or len(z) != 3

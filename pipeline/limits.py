@@ -44,6 +44,9 @@ CONES_MAX = 1_000_000
 MEMORY_MAX = 4 * 2**30
 #: largest tsp_heuristic_above: the exact TSP costs 1.5 s and 3.5 MiB at 14 points
 TSP_EXACT_MAX = 14
+#: most no-fly zones (solver.no_fly): each adds N + 1 linear rows to every subproblem, so 16
+#: zones at N = 328 add ~5,000 rows, less than the matching problem's cones (7,880)
+NO_FLY_MAX = 16
 #: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
 MC_WORK_MAX = 10**10
 

@@ -243,9 +243,10 @@ class CvxpyBackend:
         self._N = None
 
     def step(self, lin: Linearization) -> Step:
-        """Solve the subproblem at ``lin``.  ``build_s``: formulation and cvxpy's compile
-        (``Problem.compilation_time``) [s]; ``solve_s``: the rest of ``Problem.solve``, i.e.
-        Clarabel's setup and solve and cvxpy's unpacking of the solution [s]."""
+        """Solve the subproblem at ``lin``.  ``solve_s``: the solver call of
+        ``Problem.solve`` as cvxpy times it (Clarabel's setup and solve) [s]; ``build_s``:
+        everything else, i.e. the formulation, cvxpy's checks and compile, and the unpacking
+        of the solution [s]."""
         tb = time.perf_counter()
         N = lin.q_l.shape[0] - 1
         point = point_data(self.sc, self.technique, lin, self.no_fly)
@@ -267,16 +268,19 @@ class CvxpyBackend:
             return Step({}, float("nan"), f"SolverError: {e}".splitlines()[0],
                         formulate_s, time.perf_counter() - ts)
         total = time.perf_counter() - ts
-        compile_s = min(float(self._problem.compilation_time or 0.0), total)
+        # the solver call as cvxpy times it (Clarabel's setup and solve, and the interface);
+        # everything else of Problem.solve (checks, compile, unpacking) is cvxpy's build
+        solve_s = min(float(getattr(self._problem, "_solve_time", None)
+                            or self._problem.solver_stats.solve_time or 0.0), total)
+        build_s = formulate_s + total - solve_s
         status = _STATUS.get(self._problem.status, str(self._problem.status))
         if self._problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return Step({}, float("nan"), status, formulate_s + compile_s, total - compile_s)
+            return Step({}, float("nan"), status, build_s, solve_s)
         values = {k: None if x is None else np.asarray(x.value, float)
                   for k, x in self._vars.items()}
         if values["eta"] is not None:
             values["eta"] = values["eta"].reshape(N, -1, values["tau"].shape[1])
-        return Step(values, float(self._problem.value), status, formulate_s + compile_s,
-                    total - compile_s)
+        return Step(values, float(self._problem.value), status, build_s, solve_s)
 
 
 def _measure_compile(N_scale: float = 1.0) -> None:  # pragma: no cover - a measurement

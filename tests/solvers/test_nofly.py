@@ -59,6 +59,7 @@ def test_the_nofly_study_loads():
     (["solver.no_fly=[[0.0, 0.0, 5.0]]"], "q_0"),
     (["solver.no_fly=[[50.0, 50.0, -1.0]]"], "radius > 0"),
     (["solver.no_fly=[[50.0, 50.0]]"], "[x, y, radius]"),
+    (["solver.no_fly=" + str([[50.0, 50.0, 1.0]] * 17)], "at most 16 zones"),
 ])
 def test_bad_no_fly_is_one_line(overrides, word):
     with pytest.raises(ConfigError) as e:
