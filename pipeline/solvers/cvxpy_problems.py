@@ -14,19 +14,23 @@ Layout of the variables (numpy/cvxpy 2-D, C order):
 **DPP or constants.**  The problem of one SCA run keeps its structure; only the
 linearization point l changes.  With DPP (cp.Parameter for every array of the point) cvxpy
 compiles once and each iteration only refills the parameters; with constants it compiles a
-new problem every iteration.  Measured at N = 328 (default scenario, Q = 100 Mbit, one SCA
-iteration from the paper's initial point; this 2-core machine shared with 4 other jobs,
-so contended; re-measure with ``python -m pipeline.solvers.cvxpy_problems``):
+new problem every iteration.  Measured at N = 328 (default scenario, Q = 100 Mbit, two
+iterations at the paper's initial point; ``python -m pipeline.solvers.cvxpy_problems``), on
+the 2-core machine shared with four other jobs (load average 2.6 in run 1, 6-8 in run 2), so
+contended.  Build: run 1 counted the formulation and cvxpy's ``compilation_time``; run 2
+(the code now) everything of the step but the solver call (also cvxpy's checks, unpacking):
 
-  technique  constants: compile/iter   DPP: first compile   DPP: later iterations
-  no_irs     0.15 s                    6.1 s                0.03 s
-  general    0.21 s                    20.9 s               0.06 s
-  matching   0.47 s                    91.2 s               0.18 s
+  technique  constants: build/iter   DPP: first compile   DPP: build of later iterations
+             run 1    run 2          run 1    run 2       run 1    run 2
+  no_irs     0.05 s   0.14 s         9.8 s    21.4 s      0.002 s  0.020 s
+  general    0.03 s   0.26 s         26.4 s   61.9 s      0.007 s  0.013 s
+  matching   0.14 s   0.17 s         75.5 s   218.4 s     0.003 s  0.023 s
 
-A fig7 case takes 5-40 iterations, so DPP's one-time compile (6-91 s) costs more than it
-saves ((compile_const - refill_dpp) x iterations: 0.12 x 40 = 5 s for no_irs) for every
-technique: :data:`USE_DPP` is False for all three.  The option stays so that a study with many
-more iterations, or a cached compile, can switch it per technique.
+(Clarabel's solve time per iteration is the same for both variants within the noise of the
+contended machine: 0.1-1.3 s either way.)  DPP saves at most 0.25 s of build per iteration,
+so its first compile pays off only after 180 (no_irs) to 550 (matching) iterations, while
+a fig7 case takes 5-66 and the cap is 100: :data:`USE_DPP` is False for every technique.
+The switch stays, per technique, for a use with many more iterations per compile.
 """
 from __future__ import annotations
 
@@ -283,7 +287,7 @@ class CvxpyBackend:
         return Step(values, float(self._problem.value), status, build_s, solve_s)
 
 
-def _measure_compile(N_scale: float = 1.0) -> None:  # pragma: no cover - a measurement
+def _measure_compile() -> None:  # pragma: no cover - a measurement
     """Print the compile / per-iteration times behind :data:`USE_DPP` (default scenario,
     Q = 100 Mbit, from the paper's initial point): ``python -m pipeline.solvers.cvxpy_problems``."""
     from ..config import Scenario, SolverOptions
