@@ -11,6 +11,14 @@ segments of the paper's start (the same N, so both starts solve problems of one 
 made feasible for the technique the same way: hover at q_star_k longer where the
 technique's own rates leave data missing.
 
+``paper`` is the default.  Measured on the 27 SCA cases of fig7 (``python -m pipeline bench
+--initial``, contended machine): the warm start took 814 SCA iterations in all against 833
+(-2.3 %), 587 s against 581 s of wall time, and its energies lay within -0.013 % ... +0.25 %
+of the paper start's (worst: no IRS at Q = 100 Mbit, 2405.58 J against 2399.54 J).  The
+rule for making it the default (no energy worse by more than 0.1 %, at least 25 % fewer
+iterations) fails on both counts: Algorithm 2's plan shortens the straight-line cases
+(3 iterations instead of 5) but not the long ones, where most iterations are spent.
+
 Either point is feasible for (P2)/(P5)/(P7) (sca.solve verifies it like any iterate), so
 every SCA iterate stays feasible, and every slack A^(0) is positive so that no segment is
 excluded from the first-order bound A-tilde (a segment with A^(0) = 0 would stay at zero).
