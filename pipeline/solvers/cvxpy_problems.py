@@ -120,7 +120,7 @@ def point_data(sc, technique: str, lin: Linearization, no_fly) -> dict:
         A_l = lin.A_l
         d["dR_dv"] = lin.dR_dv
         R_0 = lin.R_l - lin.dR_dv * lin.v_l
-        if lin.dR_du is not None and technique == "general":
+        if technique == "general" and lin.u_l is not None:  # W > 0: the u_nw terms
             R_0 = R_0 - np.einsum("nkw,nw->nk", lin.dR_du, lin.u_l)
             # [N, K, W] -> [N, W K], block w = columns w K ... (w + 1) K - 1
             d["dR_du"] = lin.dR_du.transpose(0, 2, 1).reshape(N, -1)

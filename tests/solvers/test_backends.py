@@ -98,3 +98,18 @@ def test_backend_is_part_of_the_case_identity():
                                SolverOptions(backend=b).to_dict(), "0"))
            for b in ("direct", "cvxpy")}
     assert ids["direct"] != ids["cvxpy"]
+
+
+@pytest.mark.parametrize("K,W", [(1, 1), (2, 1), (1, 2), (3, 0)])
+def test_cvxpy_backend_on_the_special_cases(K, W):
+    """SISU (P3), SIMU (P4) and no IRS at all (W = 0): the cvxpy backend's final energy is the
+    direct one's within 1e-5 (measured: <= 2e-7) for every technique that applies."""
+    sc = dataclasses.replace(SMALL, q_U=Scenario().q_U[:K], q_I=Scenario().q_I[:W])
+    for technique in TECHS if W else ("general", "no_irs"):
+        E = []
+        for backend in ("direct", "cvxpy"):
+            res = list(sca.solve(sc, technique, np.full(K, 150.0),
+                                 SolverOptions(backend=backend)))[-1]
+            assert res.feasible and res.converged, (technique, backend, res.status)
+            E.append(res.energy_j)
+        assert E[1] == pytest.approx(E[0], rel=1e-5), technique
