@@ -102,8 +102,9 @@ def test_backend_is_part_of_the_case_identity():
 
 @pytest.mark.parametrize("K,W", [(1, 1), (3, 0)])
 def test_cvxpy_backend_on_the_special_cases(K, W):
-    """SISU (P3) and no IRS at all (W = 0; the main parity test has K = 3, W = 4): the cvxpy backend's final energy is the
-    direct one's within 1e-5 (measured: <= 2e-7) for every technique that applies."""
+    """SISU (P3) and no IRS at all (W = 0; the main parity test has K = 3, W = 4): the
+    cvxpy backend's final energy is the direct one's within 1e-5 (measured: <= 2e-7) for
+    every technique that applies."""
     sc = dataclasses.replace(SMALL, q_U=Scenario().q_U[:K], q_I=Scenario().q_I[:W])
     for technique in TECHS if W else ("general", "no_irs"):
         E = []
