@@ -408,7 +408,7 @@ def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) 
     """A validated :class:`VerifySettings` from a ``[verify]`` table (or the command line's
     settings, ``src`` naming where they came from); ``los``/``blockage`` take one model name
     or a list of them."""
-    from .limits import MAX_FLIGHTS  # local: config must stay import-light
+    from .limits import BLOCKAGE_CELL_MIN_M, MAX_FLIGHTS  # local: config stays import-light
 
     table = dict(table)
     models = {}
@@ -426,8 +426,9 @@ def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) 
     if out.flights < 2 or out.flights > MAX_FLIGHTS:
         raise _err(src, "verify.flights", out.flights,
                    f"an integer from 2 to {MAX_FLIGHTS:,} (a standard error needs two flights)")
-    if not out.blockage_cell_m > 0:
-        raise _err(src, "verify.blockage_cell_m", out.blockage_cell_m, "a value > 0 [m]")
+    if not out.blockage_cell_m >= BLOCKAGE_CELL_MIN_M:
+        raise _err(src, "verify.blockage_cell_m", out.blockage_cell_m,
+                   f"a value >= {BLOCKAGE_CELL_MIN_M:g} [m]")
     return dataclasses.replace(out, **models)
 
 #: the figures the report can draw (pipeline/report: FIGURE_SOURCES, kept equal by a test),

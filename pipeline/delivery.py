@@ -175,8 +175,13 @@ def c_pool(M: int, kappa_I: float, kappa: float, seed: int) -> np.ndarray:
 
 
 def _cells(q: np.ndarray, cell_m: float) -> np.ndarray:
-    """Index [N] of the square cell of side ``cell_m`` [m] that contains each q[n]."""
-    ij = np.floor(q / cell_m).astype(np.int64)
+    """Index [N] of the square cell of side ``cell_m`` [m] that contains each q[n].  The cell
+    coordinates stay floats: an integer cast would overflow for a small cell and merge
+    every segment into one cell."""
+    ij = np.floor(q / cell_m)
+    if not np.all(np.isfinite(ij)):
+        raise ValueError(f"blockage_cell_m = {cell_m!r} is too small for positions up to "
+                         f"{np.max(np.abs(q)):g} m")
     return np.unique(ij, axis=0, return_inverse=True)[1].reshape(-1)
 
 

@@ -53,6 +53,11 @@ MC_WORK_MAX = 10**10
 #: 100,000 flights take 15 s to 3 min per case and setting; the standard error of P(Q met)
 #: is then at most 0.0016
 MAX_FLIGHTS = 100_000
+#: smallest side of a static-blockage cell [m]: far below any building (a cell this small
+#: already gives every segment its own LoS state, i.e. ``independent`` blockage), and it keeps
+#: q / cell a plain number (a 1e-300 m cell once overflowed the cell index and put every
+#: segment into one cell, the opposite of what was asked)
+BLOCKAGE_CELL_MIN_M = 0.01
 #: largest number of cases of one study, techniques x Q_mbit x every other [sweep] axis [-].
 #: Fig. 7 is 36 cases in about 7 CPU-minutes, so 2,000 such cases are about 6.5 CPU-hours;
 #: the bound is checked before the product is formed (a 10^9-point grid is refused at once)

@@ -83,16 +83,19 @@ def test_static_blockage_in_one_cell_is_bernoulli(los):
                                                                   d.mean_se_mbit[0])
 
 
-def test_static_cells_share_states_and_separate_cells_do_not():
+@pytest.mark.parametrize("cell_m", [10.0, 1e-300])
+def test_static_cells_share_states_and_separate_cells_do_not(cell_m):
     """Two hover points 50 m apart (two cells of 10 m): the states of the two halves are
-    independent, so P(nothing at all) = (1 - p)^2; within a half they are one state."""
+    independent, so P(nothing at all) = (1 - p)^2; within a half they are one state.  A tiny
+    cell gives the same two cells (the positions of a half are equal); an integer cell index
+    once overflowed there and merged both halves into one cell (P = 1 - p)."""
     q1, tau1 = _hover_plan(10, point=(30.0, 40.0))
     q2, tau2 = _hover_plan(10, point=(80.0, 40.0))
     q = np.vstack([q1[:-1], q2])
     tau = np.vstack([tau1, tau2])
     F = 4000
     d = verify_plan(SC, "no_irs", q, tau, None, np.full(SC.K, 1.0), flights=F, los="fixed",
-                    blockage="static", seed=5)
+                    blockage="static", blockage_cell_m=cell_m, seed=5)
     p = float(link_gains(SC).p_U[0])
     zero = (d.delivered_mbit[:, 0] == 0.0).mean()
     assert abs(zero - (1 - p) ** 2) <= 4 * np.sqrt((1 - p) ** 2 * (1 - (1 - p) ** 2) / F)

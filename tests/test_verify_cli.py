@@ -117,6 +117,7 @@ def test_missing_cases_are_named_and_exit_1(out):
     (["--flights", "1000001"], "verify.flights"),
     (["--blockage-cell-m", "0"], "verify.blockage_cell_m"),
     (["--blockage-cell-m", "nan"], "verify.blockage_cell_m"),
+    (["--blockage-cell-m", "1e-300"], "verify.blockage_cell_m"),
     (["--los", "sometimes"], "invalid choice"),
     (["--blockage", "buildings"], "invalid choice"),
     (["--los", "fixed", "--los", "fixed"], "verify.los"),
