@@ -179,3 +179,23 @@ def test_a_verification_whose_source_is_gone_is_stale_not_drawn(out):
     assert len(found) == 7 and len(left_out) == 1
     assert left_out[0].startswith("stale: ") and victim.name in left_out[0]
     assert any("stale" in line for line in delivery_section(found, left_out))
+
+
+def test_verifying_again_with_other_settings_draws_one_per_case_and_setting(out):
+    """verify with 10 flights, then again with 30 (another seed): both sets of archives stay,
+    but the report draws one per case and LoS/blockage setting -- the one with more flights
+    -- and lists the other; before, a table cell took whichever file sorted first and the
+    robustness figures drew both."""
+    from pipeline.report.delivery import delivery_section, read_verifications
+
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "30",
+                "--seed", "5").returncode == 0
+    assert len(_verifications(out)) == 16
+    found, left_out = read_verifications(out)
+    assert len(found) == 8 and len({(x.technique, x.Q, x.chi, x.setting) for x in found}) == 8
+    assert {int(x.v["settings"]["flights"]) for x in found} == {30}
+    assert len(left_out) == 8 and all(p.startswith("superseded: ") and "(10 flights, seed "
+                                      in p for p in left_out)
+    md = "\n".join(delivery_section(found, left_out))
+    assert "8 verifications, 30 flights each." in md and md.count("- superseded: ") == 8

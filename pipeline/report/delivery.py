@@ -77,7 +77,8 @@ class Verification:
 
 def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
     """Every verification archive under ``out`` that verifies and whose source archive is
-    the one it verified; and one line per archive left out (rejected or stale)."""
+    the one it verified, one per case and setting (:func:`_one_per_key`); and one line per
+    archive left out (rejected, stale or superseded)."""
     out = Path(out)
     found, problems = [], []
     digests: dict[Path, str | None] = {}
@@ -99,7 +100,33 @@ def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
                             f"recomputed since; run verify again")
             continue
         found.append(Verification(path.parent.parent.name, path, arch.case, arch.verification))
-    return found, problems
+    return _one_per_key(found, problems)
+
+
+def _describe(x: Verification) -> str:
+    s = x.v["settings"]
+    cell = f", {s['blockage_cell_m']:g} m cells" if s.get("blockage_cell_m") is not None else ""
+    return f"{x.path.name} ({int(s['flights'])} flights, seed {s['seed']}{cell})"
+
+
+def _one_per_key(found: list[Verification], problems: list[str]):
+    """One verification per study, technique, Q, chi and LoS/blockage setting, the key every
+    table and figure uses: of several (``verify`` run again with other flights, seed or cell
+    size) the one with the most flights, then the newest; the others are listed, not drawn
+    (drawing all of them would double points and fill table cells from whichever file sorts
+    first)."""
+    groups: dict[tuple, list] = {}
+    for x in found:
+        groups.setdefault((x.study, x.technique, x.Q, x.chi, x.setting), []).append(x)
+    kept = []
+    for xs in groups.values():
+        xs.sort(key=lambda x: (int(x.v["settings"]["flights"]), x.path.stat().st_mtime_ns,
+                               x.path.name), reverse=True)
+        kept.append(xs[0])
+        problems += [f"superseded: {_describe(x)}: the report draws {_describe(xs[0])}"
+                     for x in xs[1:]]
+    kept.sort(key=lambda x: x.path)
+    return kept, problems
 
 
 def _pct(p: float, se: float) -> str:
@@ -114,7 +141,8 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
          "Each plan flown through random channels by `python -m pipeline verify` "
          "(pipeline/delivery.py): small-scale fading per segment with the optimal phases, LoS "
          "probability `fixed` (the closed form's p_U, p_I) or `geometric` (eq. (6) at q[n]), "
-         "blockage `independent` per segment or `static` per 10 m grid cell and flight. "
+         "blockage `independent` per segment or `static` per flight and cell of a square grid "
+         "(its side is given per study). "
          "P(Q met) is the fraction of flights that delivered at least Q to the UE with the "
          "lowest such fraction (± its binomial standard error); mean/plan is that UE's mean "
          "delivered data over its closed-form plan.", ""]
@@ -122,8 +150,13 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
         vs = [x for x in verifs if x.study == study]
         settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
         flights = sorted({int(x.v["settings"]["flights"]) for x in vs})
+        cells = sorted({float(x.v["settings"]["blockage_cell_m"]) for x in vs
+                        if x.v["settings"].get("blockage_cell_m") is not None})
+        cell_txt = (f"; static blockage cells of {', '.join(f'{c:g}' for c in cells)} m"
+                    if cells else "")
         L += [f"### Study `{study}`", "",
-              f"{len(vs)} verifications, {', '.join(map(str, flights))} flights each.", "",
+              f"{len(vs)} verifications, {', '.join(map(str, flights))} flights each"
+              f"{cell_txt}.", "",
               "| technique | Q [Mbit] | chi [Mbit] | " + " | ".join(
                   f"{los}/{bl}: P(Q met), mean/plan" for los, bl in settings) + " |",
               "|---|---:|---:|" + "---|" * len(settings)]
