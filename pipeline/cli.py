@@ -363,6 +363,10 @@ def cmd_verify(a) -> int:
                for k, v in dataclasses.asdict(study.verify).items()}
     settings = verify_from_dict(f"{study.source} [verify] with the command line",
                                 dict(current, **given))
+    if a.blockage_cell_m is not None and "static" not in settings.blockage:
+        raise UsageError(f"--blockage-cell-m applies to static blockage only, and this "
+                         f"verification uses blockage {', '.join(settings.blockage)} "
+                         f"(add --blockage static)")
     _check_out(a.out, [study.name, f"{study.name}/{VERIFY_DIR}"])
     from .verify_study import verify_study
 

@@ -122,6 +122,7 @@ def test_missing_cases_are_named_and_exit_1(out):
     (["--blockage", "buildings"], "invalid choice"),
     (["--los", "fixed", "--los", "fixed"], "verify.los"),
     (["--flights", "many"], "invalid int value"),
+    (["--blockage-cell-m", "5"], "applies to static blockage only"),  # would be ignored
 ])
 def test_bad_settings_exit_2_with_one_line_and_nothing_written(tmp_path, args, needle):
     o = tmp_path / "out"
