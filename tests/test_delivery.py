@@ -154,3 +154,30 @@ def test_no_irs_scenario_is_verified_on_the_direct_link():
     q, tau = _hover_plan(4)
     d = verify_plan(sc, "general", q, tau, None, np.full(sc.K, 1.0), flights=20, seed=1)
     assert d.delivered_mbit.shape == (20, sc.K) and np.all(d.delivered_mbit >= 0)
+    # the direct link alone: the same flights as the no-IRS benchmark, and UE 1 got data
+    direct = verify_plan(sc, "no_irs", q, tau, None, np.full(sc.K, 1.0), flights=20, seed=1)
+    np.testing.assert_array_equal(d.delivered_mbit, direct.delivered_mbit)
+    assert d.mean_mbit[0] > 0 and np.all(d.delivered_mbit[:, 1:] == 0.0)
+
+
+def test_statistics_of_a_known_sample():
+    """The statistics of Delivery on data whose answers are known by construction: UE 1
+    delivers 1..1000 Mbit (one flight each), UE 2 exactly Q in every flight."""
+    from pipeline.delivery import MET_RTOL, Delivery
+
+    F = 1000
+    x = np.arange(1.0, F + 1.0)
+    Q = np.array([900.5, 7.0])
+    d = Delivery(np.column_stack([x, np.full(F, 7.0 * (1 - MET_RTOL / 2))]), Q.copy(), Q)
+    assert d.flights == F
+    np.testing.assert_allclose(d.mean_mbit, [500.5, 7.0 * (1 - MET_RTOL / 2)])
+    np.testing.assert_allclose(d.mean_se_mbit[0], np.std(x, ddof=1) / np.sqrt(F))
+    assert d.mean_se_mbit[1] <= 1e-12  # a constant sample (up to the rounding of std)
+    # 5th percentile of 1..1000 (linear interpolation: 1 + 0.05 * 999); for a uniform sample
+    # its standard error is about sqrt(F p (1 - p)) order statistics = 6.9 Mbit here
+    assert d.p5_mbit[0] == pytest.approx(50.95)
+    assert d.p5_se_mbit[0] == pytest.approx(np.sqrt(F * 0.05 * 0.95), rel=0.1)
+    # UE 1 meets 900.5 in flights 901..1000; UE 2 meets Q within the solver's tolerance
+    np.testing.assert_allclose(d.p_met, [0.1, 1.0])
+    np.testing.assert_allclose(d.p_met_se, [np.sqrt(0.1 * 0.9 / F), 0.0])
+    assert d.p_all_met == pytest.approx(0.1)
