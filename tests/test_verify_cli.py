@@ -200,3 +200,27 @@ def test_verifying_again_with_other_settings_draws_one_per_case_and_setting(out)
                                       in p for p in left_out)
     md = "\n".join(delivery_section(found, left_out))
     assert "8 verifications, 30 flights each." in md and md.count("- superseded: ") == 8
+
+
+def test_the_verification_of_an_infeasible_plan_is_listed_not_drawn(out, monkeypatch):
+    """A plan that misses Q in closed form (outcome infeasible) fails in every flight for a
+    reason that is not the channel; the report names it instead of counting it as a
+    P(Q met) of the technique.  (The reference archives are all converged, so the judgement
+    of the no-IRS ones is replaced here.)"""
+    from pipeline import outcomes
+    from pipeline.report import delivery
+
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
+    real = outcomes.judge_result
+
+    def judge(res):
+        if res.technique != "no_irs":
+            return real(res)
+        return outcomes.judge(False, True, "Solved", 3, {"data_mbit": 1.5})
+
+    monkeypatch.setattr(delivery, "judge_result", judge)
+    found, left_out = delivery.read_verifications(out)
+    assert len(found) == 6 and {x.technique for x in found} == {"general", "matching",
+                                                                "low_complexity"}
+    assert len(left_out) == 2 and all(p.startswith("infeasible plan: ") and "no_irs_Q" in p
+                                      and "infeasible: " in p for p in left_out)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import archive as _archive
+from ..outcomes import INFEASIBLE, judge_result
 from ..cases import VERIFY_DIR
 from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER,
                     TECHNIQUE_STYLE, pyplot, save_figure, technique_label)
@@ -78,10 +79,11 @@ class Verification:
 def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
     """Every verification archive under ``out`` that verifies and whose source archive is
     the one it verified, one per case and setting (:func:`_one_per_key`); and one line per
-    archive left out (rejected, stale or superseded)."""
+    archive left out (rejected, stale, superseded, or the verification of an infeasible
+    plan: one that misses Q in closed form already says nothing about the channel)."""
     out = Path(out)
     found, problems = [], []
-    digests: dict[Path, str | None] = {}
+    sources: dict[Path, tuple] = {}  # source archive -> (sha256 digest, its Verdict)
     for path in sorted(out.glob(f"*/{VERIFY_DIR}/*.mcap")):
         try:
             arch = _archive.read_archive(path)
@@ -89,15 +91,20 @@ def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
             problems.append(f"rejected: {e}")
             continue
         src = path.parent.parent / str(arch.case.get("source_archive", ""))
-        if src not in digests:
+        if src not in sources:
             try:
-                meta, _res = _archive.read_verified(src)
-                digests[src] = meta[_archive.INTEGRITY_RECORD]["sha256"]
+                meta, res = _archive.read_verified(src)
+                sources[src] = (meta[_archive.INTEGRITY_RECORD]["sha256"], judge_result(res))
             except _archive.ArchiveError:
-                digests[src] = None
-        if digests[src] is None or digests[src] != arch.case.get("source_sha256"):
+                sources[src] = (None, None)
+        digest, verdict = sources[src]
+        if digest is None or digest != arch.case.get("source_sha256"):
             problems.append(f"stale: {path}: its source archive {src.name} is missing or was "
                             f"recomputed since; run verify again")
+            continue
+        if verdict.outcome == INFEASIBLE:  # misses Q in closed form: not a robustness datum
+            problems.append(f"infeasible plan: {path}: its source case {src.name} misses a "
+                            f"constraint of the original problem ({verdict.detail()}); not drawn")
             continue
         found.append(Verification(path.parent.parent.name, path, arch.case, arch.verification))
     return _one_per_key(found, problems)
