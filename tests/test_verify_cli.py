@@ -117,10 +117,12 @@ def test_missing_cases_are_named_and_exit_1(out):
     (["--flights", "1000001"], "verify.flights"),
     (["--blockage-cell-m", "0"], "verify.blockage_cell_m"),
     (["--blockage-cell-m", "nan"], "verify.blockage_cell_m"),
+    (["--blockage-cell-m", "1e-300"], "verify.blockage_cell_m"),
     (["--los", "sometimes"], "invalid choice"),
     (["--blockage", "buildings"], "invalid choice"),
     (["--los", "fixed", "--los", "fixed"], "verify.los"),
     (["--flights", "many"], "invalid int value"),
+    (["--blockage-cell-m", "5"], "applies to static blockage only"),  # would be ignored
 ])
 def test_bad_settings_exit_2_with_one_line_and_nothing_written(tmp_path, args, needle):
     o = tmp_path / "out"
@@ -178,3 +180,47 @@ def test_a_verification_whose_source_is_gone_is_stale_not_drawn(out):
     assert len(found) == 7 and len(left_out) == 1
     assert left_out[0].startswith("stale: ") and victim.name in left_out[0]
     assert any("stale" in line for line in delivery_section(found, left_out))
+
+
+def test_verifying_again_with_other_settings_draws_one_per_case_and_setting(out):
+    """verify with 10 flights, then again with 30 (another seed): both sets of archives stay,
+    but the report draws one per case and LoS/blockage setting -- the one with more flights
+    -- and lists the other; before, a table cell took whichever file sorted first and the
+    robustness figures drew both."""
+    from pipeline.report.delivery import delivery_section, read_verifications
+
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "30",
+                "--seed", "5").returncode == 0
+    assert len(_verifications(out)) == 16
+    found, left_out = read_verifications(out)
+    assert len(found) == 8 and len({(x.technique, x.Q, x.chi, x.setting) for x in found}) == 8
+    assert {int(x.v["settings"]["flights"]) for x in found} == {30}
+    assert len(left_out) == 8 and all(p.startswith("superseded: ") and "(10 flights, seed "
+                                      in p for p in left_out)
+    md = "\n".join(delivery_section(found, left_out))
+    assert "8 verifications, 30 flights each." in md and md.count("- superseded: ") == 8
+
+
+def test_the_verification_of_an_infeasible_plan_is_listed_not_drawn(out, monkeypatch):
+    """A plan that misses Q in closed form (outcome infeasible) fails in every flight for a
+    reason that is not the channel; the report names it instead of counting it as a
+    P(Q met) of the technique.  (The reference archives are all converged, so the judgement
+    of the no-IRS ones is replaced here.)"""
+    from pipeline import outcomes
+    from pipeline.report import delivery
+
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
+    real = outcomes.judge_result
+
+    def judge(res):
+        if res.technique != "no_irs":
+            return real(res)
+        return outcomes.judge(False, True, "Solved", 3, {"data_mbit": 1.5})
+
+    monkeypatch.setattr(delivery, "judge_result", judge)
+    found, left_out = delivery.read_verifications(out)
+    assert len(found) == 6 and {x.technique for x in found} == {"general", "matching",
+                                                                "low_complexity"}
+    assert len(left_out) == 2 and all(p.startswith("infeasible plan: ") and "no_irs_Q" in p
+                                      and "infeasible: " in p for p in left_out)
