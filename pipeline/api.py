@@ -39,6 +39,7 @@ the study gives it):
 ``solver_status``    Clarabel's status of the last subproblem, or ``closed_form``
 ``data_ue<k>_mbit``  data delivered to UE k [Mbit], one column per UE
 ``N``                path segments [-]
+``refinements``      path refinements of ``solver.discretization = "converged"`` [-]
 ``flight_time_s``    mission time sum_n T_n [s]
 ``path_length_m``    path length sum_n Delta_n [m]
 ``wall_time_s``      wall time of the stage [s]
@@ -49,7 +50,8 @@ the study gives it):
 has only iteration 0; ``sum(results.iterations + 1)`` rows): ``study``, ``case_id``,
 ``technique``, ``Q_mbit``, ``iteration``, ``energy_j`` (E_tot recomputed with P(V) [J]),
 ``objective_j`` (value of the convex subproblem [J], NaN at iteration 0),
-``solver_status``, ``N``, ``flight_time_s`` (sum_n T_n [s]), ``tau_total_s`` (sum of tau
+``solver_status`` (``refined``: the start of a refinement), ``N``, ``refinement`` (how
+many refinements came before it), ``flight_time_s`` (sum_n T_n [s]), ``tau_total_s`` (sum of tau
 over segments and UEs [s]), ``path_length_m`` [m], ``solve_time_s``, ``build_time_s`` [s].
 
 :meth:`StudyTables.trajectory`, one row per path segment: see its docstring.
@@ -69,8 +71,8 @@ from .report.sources import ArchiveStore, CaseData, Missing
 
 #: columns of :attr:`StudyTables.iterates`
 ITERATE_COLUMNS = ("study", "case_id", "technique", "Q_mbit", "iteration", "energy_j",
-                   "objective_j", "solver_status", "N", "flight_time_s", "tau_total_s",
-                   "path_length_m", "solve_time_s", "build_time_s")
+                   "objective_j", "solver_status", "N", "refinement", "flight_time_s",
+                   "tau_total_s", "path_length_m", "solve_time_s", "build_time_s")
 
 #: formats of :meth:`StudyTables.export` (``python -m pipeline export --format``)
 EXPORT_FORMATS = ("csv", "parquet")
@@ -120,7 +122,8 @@ class StudyTables:
         rows = [self._result_row(c) for c in self.cases]
         cols = ["study", "case_id", "technique", "Q_mbit", *self.axes, "energy_j", "outcome",
                 "outcome_detail", "iterations", "feasible", "converged", "solver_status",
-                *[f"data_ue{k + 1}_mbit" for k in range(self.K)], "N", "flight_time_s",
+                *[f"data_ue{k + 1}_mbit" for k in range(self.K)], "N", "refinements",
+                "flight_time_s",
                 "path_length_m", "wall_time_s", "archive"]
         df = pd.DataFrame(rows, columns=cols)
         return df.astype({"Q_mbit": "float64", "energy_j": "float64", "iterations": "int64",
@@ -136,6 +139,7 @@ class StudyTables:
                "outcome_detail": v.detail(), "iterations": int(r.iterations),
                "feasible": bool(r.feasible), "converged": bool(r.converged),
                "solver_status": str(r.status), "N": int(T.size),
+               "refinements": int(r.refinements),
                "flight_time_s": float(T.sum()),
                "path_length_m": float(segment_lengths(r.q_m).sum()),
                "wall_time_s": float(r.wall_time_s), "archive": str(c.path)}
@@ -158,6 +162,7 @@ class StudyTables:
                              "Q_mbit": float(c.Q_mbit), "iteration": int(it.iteration),
                              "energy_j": float(it.energy_j), "objective_j": float(it.objective_j),
                              "solver_status": str(it.solver_status), "N": int(T.size),
+                             "refinement": int(it.refinement),
                              "flight_time_s": float(T.sum()),
                              "tau_total_s": float(np.sum(it.tau_s)),
                              "path_length_m": float(segment_lengths(it.q_m).sum()),

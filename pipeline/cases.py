@@ -43,10 +43,24 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict, package_versi
     case (Fig. 2)."""
     d = {"technique": str(technique), "scenario": scenario,
          "Q_mbit": [float(q) for q in np.atleast_1d(np.asarray(Q_mbit, dtype=float))],
-         "solver": solver, "package_version": str(package_version)}
+         "solver": determining_solver(solver), "package_version": str(package_version)}
     if rate is not None:
         d["rate"] = rate
     return d
+
+
+#: solver keys that only the "converged" discretization reads (solvers/refine.py): with the
+#: paper's discretization they do not determine the result, so they are left out of the
+#: identity, and every case id of the paper's discretization is what it was before they existed
+_REFINEMENT_KEYS = ("discretization", "N_max")
+
+
+def determining_solver(solver: dict) -> dict:
+    """The solver options that determine a result (``solver`` as stored: ``to_dict()``); an
+    archive written before a key existed and one with that key at the paper's value agree."""
+    if solver.get("discretization", "paper") == "paper":
+        return {k: v for k, v in solver.items() if k not in _REFINEMENT_KEYS}
+    return solver
 
 
 def case_id(identity_: dict) -> str:

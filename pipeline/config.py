@@ -90,6 +90,11 @@ class SolverOptions:
     tsp_heuristic_above: int = 10  # exact open-path TSP up to this many points [-]
     g_rule: str = "min_f"  # low complexity g_k(f): "min_f" = min(f_k, 1) (the paper's) [-]
     moving_share: str = "best_rate"  # low complexity moving-time rule: "best_rate" | "equal"
+    #: path discretization of Algorithm 1: "paper" solves at the initial N only; "converged"
+    #: refines N (x1.5) until the path budget N Delta_max is slack and E_tot settles
+    #: (solvers/refine.py, docs/design.md section 5)
+    discretization: str = "paper"
+    N_max: int = 2500  # largest N a "converged" refinement may reach [-] (README, Limits)
 
     def to_dict(self) -> dict:
         return _plain(dataclasses.asdict(self))
@@ -157,11 +162,12 @@ def _plain(x):
 # probability they give is in (0, 1] (validate_scenario), which is the physical requirement.
 _POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "Delta_max",
              "V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p",
-             "epsilon", "max_iterations", "N_hover", "points", "draws"}
+             "epsilon", "max_iterations", "N_hover", "points", "draws", "N_max"}
 _NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
            "tsp_heuristic_above", "seed"}
 _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
-            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map")}
+            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map"),
+            "discretization": ("paper", "converged")}
 
 
 def _show(v: Any) -> str:
@@ -384,7 +390,8 @@ _TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", 
 #: the figures the report can draw (pipeline/report: FIGURE_SOURCES, kept equal by a test),
 #: each with the kind of study it is drawn from.  A study's ``figure`` is one of them or "".
 FIGURES = {"fig1": "map", "fig2": "rate", "fig3": "sca", "fig4": "sca", "fig5": "sca",
-           "fig6": "sca", "fig7": "sca", "convergence": "sca"}
+           "fig6": "sca", "fig7": "sca", "convergence": "sca", "discretization": "sca",
+           "fig7_converged": "sca"}
 
 
 def _check_figure(src: str, figure: str, kind: str) -> None:

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .archive import PARTIAL_SUFFIX, Archive, ArchiveError, read_archive
-from .cases import id_from_filename
+from .cases import determining_solver, id_from_filename
 from .outcomes import SOLVED_STATUSES, TEXT, judge_result
 
 
@@ -194,7 +194,10 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
         for key in sorted(set(da) | set(db)):
             if section == "case" and key == "study":  # a case may live in several study folders
                 continue
-            ok, why = _close(da.get(key), db.get(key), 0.0, 0.0)
+            va, vb = da.get(key), db.get(key)
+            if section == "case" and key == "solver" and isinstance(va, dict) and isinstance(vb, dict):
+                va, vb = determining_solver(va), determining_solver(vb)  # cases.identity
+            ok, why = _close(va, vb, 0.0, 0.0)
             if not ok:
                 diffs.append(f"{section}.{key}: {why}")
     rows: list[tuple] = []

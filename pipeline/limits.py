@@ -213,6 +213,11 @@ def study_size_problem(study, cause) -> str | None:
         return (f"{src}: {blame}: N = {_num(N)} segments (estimate) exceeds the "
                 f"limit of {_num(N_MAX)} (README, Limits); raise scenario.Delta_max "
                 f"or shrink the flight path")
+    if opt.discretization == "converged":
+        if opt.N_max > N_MAX:
+            return (f"{src}: solver.N_max = {opt.N_max:,} is not allowed; expected at most "
+                    f"{_num(N_MAX)} segments (README, Limits)")
+        N = max(N, opt.N_max)  # a refinement may reach N_max: size the problem there
     size_keys = path_keys + ("scenario.q_I",)
     for t in study.techniques:
         cones = conic_size(N, K, W, t).cones

@@ -13,7 +13,9 @@ Entities (timeline ``sca_iteration`` = the SCA iteration; static entities carry 
 * ``profile/speed``      bar chart of V_n = |q[n+1] - q[n]| / T_n [m/s] against segment n
 * ``profile/tau/ue<k>``  bar chart of tau_n,k [s]; ``profile/eta/ue<k>`` sum over IRSs of
   eta_n,w,k [s] (matching only); ``profile/eta_full`` the tensor eta [N x W x K] [s]
-* ``metrics/energy``, ``metrics/objective`` [J], ``metrics/flight_time`` [s]
+* ``metrics/energy``, ``metrics/objective`` [J], ``metrics/flight_time`` [s], ``metrics/N``
+  (path segments of the iterate [-]: it steps up at each refinement of the "converged"
+  discretization, on the same timeline, which runs on across refinements)
 * ``solver/status``      text log per iteration (INFO for Clarabel's Solved/AlmostSolved, the
   initial point and a closed form, WARN for a status that stops the SCA) and the final
   result (its outcome, :mod:`pipeline.outcomes`: INFO converged, WARN not converged, ERROR
@@ -66,6 +68,7 @@ def blueprint():
             rrb.Vertical(
                 rrb.TimeSeriesView(name="energy E_tot [J]", origin="metrics/energy"),
                 rrb.TimeSeriesView(name="objective [J]", origin="metrics/objective"),
+                rrb.TimeSeriesView(name="segments N", origin="metrics/N"),
                 rrb.TextLogView(name="solver", origin="solver"),
             ),
             rrb.Vertical(
@@ -143,6 +146,7 @@ class RerunLogger:
         rec.log("metrics/objective", rr.SeriesLines(names="subproblem objective [J]",
                                                     colors=(255, 127, 14)), static=True)
         rec.log("metrics/flight_time", rr.SeriesLines(names="total flight time [s]"), static=True)
+        rec.log("metrics/N", rr.SeriesLines(names="path segments N"), static=True)
 
     def _log_iterate(self, it: Iterate) -> None:
         import rerun as rr
@@ -172,9 +176,11 @@ class RerunLogger:
         if np.isfinite(it.objective_j):
             rec.log("metrics/objective", rr.Scalars(float(it.objective_j)))
         rec.log("metrics/flight_time", rr.Scalars(float(np.sum(T))))
+        rec.log("metrics/N", rr.Scalars(float(len(T))))
+        refined = f", refinement {it.refinement}" if it.refinement else ""
         rec.log("solver/status", rr.TextLog(
             f"iteration {it.iteration}: {it.solver_status}, E_tot = {it.energy_j:.6g} J, "
-            f"objective = {it.objective_j:.6g} J, N = {len(T)}",
+            f"objective = {it.objective_j:.6g} J, N = {len(T)}{refined}",
             level=iterate_level(it.solver_status)))
 
     def _log_result(self, res: Result) -> None:

@@ -115,6 +115,9 @@ ITERATE_SCHEMA = {
         "solver_status": {"type": "string"},
         "solve_time_s": dict(_NUM, description="subproblem solve time [s] (ignored by diff)"),
         "build_time_s": dict(_NUM, description="subproblem build time [s] (ignored by diff)"),
+        "N": {"type": "integer", "minimum": 0, "description": "path segments [-]"},
+        "refinement": {"type": "integer", "minimum": 0,
+                       "description": "path refinements before this iterate [-] (absent: 0)"},
     },
     "required": ["iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
                  "solver_status", "solve_time_s", "build_time_s"],
@@ -141,6 +144,11 @@ RESULT_SCHEMA = {
         "wall_time_s": dict(_NUM, description="[s] (ignored by diff)"),
         "residuals": {"type": "object", "additionalProperties": _NUM,
                       "description": "worst violation per constraint of the original problem"},
+        "refinements": {"type": "integer", "minimum": 0,
+                        "description": "path refinements [-] (absent: 0)"},
+        "discretization_converged": {
+            "type": ["boolean", "null"],
+            "description": "the 'converged' discretization's verdict; null (or absent): not judged"},
     },
     "required": ["technique", "Q_mbit", "energy_j", "q_m", "T_s", "tau_s", "eta_s", "data_mbit",
                  "feasible", "converged", "iterations", "status", "wall_time_s"],
@@ -180,6 +188,8 @@ def iterate_message(it: Iterate) -> dict:
         "solver_status": str(it.solver_status),
         "solve_time_s": _enc_float(it.solve_time_s),
         "build_time_s": _enc_float(it.build_time_s),
+        "N": it.N,
+        "refinement": int(it.refinement),
     }
 
 
@@ -199,6 +209,9 @@ def result_message(res: Result) -> dict:
         "status": str(res.status),
         "wall_time_s": _enc_float(res.wall_time_s),
         "residuals": {str(k): _enc_float(v) for k, v in (res.residuals or {}).items()},
+        "refinements": int(res.refinements),
+        "discretization_converged": (None if res.discretization_converged is None
+                                     else bool(res.discretization_converged)),
     }
 
 
@@ -208,7 +221,7 @@ def _iterate_from_message(m: dict) -> Iterate:
         tau_s=_dec_array(m["tau_s"]), eta_s=_dec_array(m["eta_s"]), A=_dec_array(m["A"]),
         objective_j=_dec_float(m["objective_j"]), energy_j=_dec_float(m["energy_j"]),
         solver_status=str(m["solver_status"]), solve_time_s=_dec_float(m["solve_time_s"]),
-        build_time_s=_dec_float(m["build_time_s"]))
+        build_time_s=_dec_float(m["build_time_s"]), refinement=int(m.get("refinement", 0)))
 
 
 def _result_from_message(m: dict) -> Result:
@@ -219,4 +232,7 @@ def _result_from_message(m: dict) -> Result:
         data_mbit=_dec_array(m["data_mbit"]), feasible=bool(m["feasible"]),
         converged=bool(m["converged"]), iterations=int(m["iterations"]), status=str(m["status"]),
         wall_time_s=_dec_float(m["wall_time_s"]),
-        residuals={k: _dec_float(v) for k, v in m.get("residuals", {}).items()})
+        residuals={k: _dec_float(v) for k, v in m.get("residuals", {}).items()},
+        refinements=int(m.get("refinements", 0)),
+        discretization_converged=(None if m.get("discretization_converged") is None
+                                  else bool(m["discretization_converged"])))

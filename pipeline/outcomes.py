@@ -11,6 +11,12 @@ machine name       human text           meaning
                                         epsilon (Algorithm 1), or a closed form (Algorithm 2)
                                         gave the result; the result meets every constraint of
                                         the original problem (P1)/(P4)/(P6)
+``not_discretiza-  not discretization-  (``solver.discretization = "converged"`` only) the
+tion_converged``   converged            SCA converged at every N it tried, but the N limit
+                                        ``solver.N_max`` stopped the refinement while the
+                                        path still used its budget N Delta_max or E_tot still
+                                        changed by 0.1 % or more (solvers/refine.py); the
+                                        result meets every constraint of the original problem
 ``not_converged``  not converged        the iteration limit ``max_iterations`` was reached
                                         with E_tot still falling by more than epsilon
 ``solver_stopped`` solver stopped       the conic solver (Clarabel) returned a status other
@@ -39,14 +45,17 @@ import math
 from dataclasses import dataclass, field
 
 CONVERGED = "converged"
+NOT_DISCRETIZATION_CONVERGED = "not_discretization_converged"
 NOT_CONVERGED = "not_converged"
 SOLVER_STOPPED = "solver_stopped"
 INFEASIBLE = "infeasible"
 FAILED = "failed"
 
 #: every outcome, best first
-OUTCOMES = (CONVERGED, NOT_CONVERGED, SOLVER_STOPPED, INFEASIBLE, FAILED)
-TEXT = {CONVERGED: "converged", NOT_CONVERGED: "not converged", SOLVER_STOPPED: "solver stopped",
+OUTCOMES = (CONVERGED, NOT_DISCRETIZATION_CONVERGED, NOT_CONVERGED, SOLVER_STOPPED, INFEASIBLE,
+            FAILED)
+TEXT = {CONVERGED: "converged", NOT_DISCRETIZATION_CONVERGED: "not discretization-converged",
+        NOT_CONVERGED: "not converged", SOLVER_STOPPED: "solver stopped",
         INFEASIBLE: "infeasible", FAILED: "failed"}
 
 #: how a case's result was obtained: computed by this run, its finished archive found in this
@@ -61,8 +70,11 @@ SOLVED_STATUSES = ("Solved", "AlmostSolved")
 INITIAL = "initial"
 #: status of the closed form of Algorithm 2 (its one iterate and its result)
 CLOSED_FORM = "closed_form"
+#: status of the iterate that starts a refinement: the converged path resampled to 1.5 N
+#: segments (solvers/refine.py), before the SCA goes on from it
+REFINED = "refined"
 #: statuses of iterates that no conic solver produced
-NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM)
+NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, REFINED)
 
 #: the constraint of the original problem behind each residual of
 #: :func:`pipeline.solvers.verify.verify` (unit from the name's suffix)
@@ -82,8 +94,8 @@ _UNITS = (("_mbit", "Mbit"), ("_m", "m"), ("_s", "s"))
 
 #: Rerun text-log levels
 INFO, WARN, ERROR = "INFO", "WARN", "ERROR"
-_LEVEL = {CONVERGED: INFO, NOT_CONVERGED: WARN, SOLVER_STOPPED: ERROR, INFEASIBLE: ERROR,
-          FAILED: ERROR}
+_LEVEL = {CONVERGED: INFO, NOT_DISCRETIZATION_CONVERGED: WARN, NOT_CONVERGED: WARN,
+          SOLVER_STOPPED: ERROR, INFEASIBLE: ERROR, FAILED: ERROR}
 
 
 def _unit(name: str) -> str:
@@ -131,6 +143,8 @@ class Verdict:
     iterations: int | None = None
     violations: dict = field(default_factory=dict)
     stopped_by: str = ""
+    N: int | None = None  # path segments of the result [-] (for the refinement's detail)
+    refinements: int = 0  # path refinements of the "converged" discretization [-]
 
     @property
     def ok(self) -> bool:
@@ -144,8 +158,15 @@ class Verdict:
 
     def _how(self, outcome: str) -> str:
         at = f" at iteration {self.iterations}" if self.iterations is not None else ""
+        refined = (f" after {self.refinements} refinement{'s' if self.refinements != 1 else ''}"
+                   f" (N = {self.N})" if self.refinements else "")
         if outcome == CONVERGED:
-            return "converged (closed form)" if self.solver_status == CLOSED_FORM else f"converged{at}"
+            return ("converged (closed form)" if self.solver_status == CLOSED_FORM
+                    else f"converged{at}{refined}")
+        if outcome == NOT_DISCRETIZATION_CONVERGED:
+            return (f"not discretization-converged: the N limit solver.N_max stopped the "
+                    f"refinement at N = {self.N} with the path budget N Delta_max still used "
+                    f"or E_tot still changing; SCA converged{at}")
         if outcome == NOT_CONVERGED:
             return f"not converged: iteration limit reached{at}"
         if outcome == SOLVER_STOPPED:
@@ -178,7 +199,8 @@ class Verdict:
 
 
 def judge(feasible: bool, converged: bool, status: str, iterations: int,
-          residuals: dict | None = None) -> Verdict:
+          residuals: dict | None = None, discretization_converged: bool | None = None,
+          N: int | None = None, refinements: int = 0) -> Verdict:
     """The outcome of a stage's result from its archived fields (``/run/result``).
 
     Algorithm 1 leaves its loop in one of three ways: E_tot fell by less than epsilon
@@ -186,10 +208,13 @@ def judge(feasible: bool, converged: bool, status: str, iterations: int,
     or a solved iterate failed verification (``status`` holds that status; the result is
     the last verified iterate); or the iteration limit was reached (``converged`` false and
     ``status`` the last subproblem's Solved/AlmostSolved).  Then feasibility on the original
-    problem overrides all of these.
+    problem overrides all of these.  A converged SCA whose "converged" discretization hit its
+    N limit (``discretization_converged`` False) is ``not_discretization_converged``.
     """
     status = str(status)
-    if converged:
+    if converged and discretization_converged is False:
+        how = NOT_DISCRETIZATION_CONVERGED
+    elif converged:
         how = CONVERGED
     elif status in SOLVED_STATUSES or status in NO_SOLVER_STATUSES:
         how = NOT_CONVERGED
@@ -198,13 +223,17 @@ def judge(feasible: bool, converged: bool, status: str, iterations: int,
     its = int(iterations)
     if not feasible:
         missed = violations(residuals)
-        return Verdict(INFEASIBLE, status, its, missed, stopped_by=how)
-    return Verdict(how, status, its)
+        return Verdict(INFEASIBLE, status, its, missed, stopped_by=how, N=N,
+                       refinements=refinements)
+    return Verdict(how, status, its, N=N, refinements=refinements)
 
 
 def judge_result(res) -> Verdict:
     """:func:`judge` of a :class:`pipeline.stage.Result`."""
-    return judge(res.feasible, res.converged, res.status, res.iterations, res.residuals)
+    T = getattr(res, "T_s", None)
+    return judge(res.feasible, res.converged, res.status, res.iterations, res.residuals,
+                 getattr(res, "discretization_converged", None),
+                 None if T is None else len(T), getattr(res, "refinements", 0))
 
 
 def failure(message: str, iterations: int | None = None) -> Verdict:

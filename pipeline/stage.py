@@ -32,6 +32,14 @@ class Iterate:
     solver_status: str
     solve_time_s: float
     build_time_s: float
+    #: how many times the path was refined before this iterate (0: the initial N; the
+    #: "converged" discretization, solvers/refine.py)
+    refinement: int = 0
+
+    @property
+    def N(self) -> int:
+        """Number of path segments of this iterate [-]."""
+        return int(np.asarray(self.T_s).shape[0])
 
 
 @dataclass(frozen=True)
@@ -52,6 +60,11 @@ class Result:
     status: str
     wall_time_s: float
     residuals: dict = field(default_factory=dict)  # name -> worst violation (<= 0 is OK)
+    refinements: int = 0  # path refinements of the "converged" discretization [-]
+    #: the "converged" discretization's verdict: True when the path budget N Delta_max was
+    #: slack and E_tot settled, False when the N limit stopped it, None when not judged (the
+    #: paper's discretization, Algorithm 2, or an SCA that did not converge)
+    discretization_converged: bool | None = None
 
 
 Record = Union[Iterate, Result]

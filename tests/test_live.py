@@ -32,7 +32,7 @@ def test_live_recording_has_the_documented_entities(live_case):
     iters = list(range(7))  # fake stage: iterations 0..6
     for e in ("world/trajectory", "world/scheduled", "profile/speed", "profile/tau/ue1",
               "profile/tau/ue3", "profile/eta/ue2", "profile/eta_full", "metrics/energy",
-              "metrics/flight_time", "solver/status"):
+              "metrics/flight_time", "metrics/N", "solver/status"):
         assert s["/" + e] == iters, e
     assert s["/metrics/objective"] == iters[1:]  # NaN at iteration 0 is not plotted
     for e in ("world/ue", "world/irs", "world/endpoints"):

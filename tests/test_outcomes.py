@@ -54,7 +54,18 @@ def test_judge_tells_the_ways_out_of_the_sca_loop_apart():
     assert v.outcome == "solver_stopped" and "not verified" in v.detail()
     # Algorithm 2 (closed form) is converged when feasible
     assert O.judge(True, True, "closed_form", 0, ok).detail() == "converged (closed form)"
-    assert [O.TEXT[o] for o in O.OUTCOMES] == ["converged", "not converged", "solver stopped",
+    # the "converged" discretization: refined and settled, or stopped by the N limit
+    v = O.judge(True, True, "Solved", 40, ok, discretization_converged=True, N=1107, refinements=3)
+    assert v.ok and v.detail() == "converged at iteration 40 after 3 refinements (N = 1107)"
+    v = O.judge(True, True, "Solved", 90, ok, discretization_converged=False, N=2492, refinements=5)
+    assert v.outcome == "not_discretization_converged" and not v.ok and v.level == "WARN"
+    assert v.detail().startswith("not discretization-converged: the N limit solver.N_max "
+                                 "stopped the refinement at N = 2492")
+    # an infeasible result stays infeasible whatever its discretization
+    assert O.judge(False, True, "Solved", 9, {"data_mbit": 0.5},
+                   discretization_converged=False).outcome == "infeasible"
+    assert [O.TEXT[o] for o in O.OUTCOMES] == ["converged", "not discretization-converged",
+                                               "not converged", "solver stopped",
                                                "infeasible", "failed"]
 
 

@@ -19,8 +19,17 @@ def _ids(name):
     return {c.case_id for c in C.expand_study(load_study(name))}
 
 
+def test_the_discretization_studies_sweep_what_the_readme_says():
+    d, c = load_study("discretization"), load_study("fig7_converged")
+    assert d.techniques == ("general", "matching") and d.Q_mbit == (100.0, 300.0, 600.0)
+    assert d.axes == (("solver.N_headroom", (0.0, 0.25, 0.5, 1.0, 2.0)),)
+    assert d.solver.discretization == "paper" and c.solver.discretization == "converged"
+    f7 = load_study("fig7")
+    assert (c.techniques, c.Q_mbit) == (f7.techniques, f7.Q_mbit)
+
+
 def test_every_paper_study_is_there_and_valid():
-    names = sorted(p.stem for p in STUDIES_DIR.glob("fig*.toml"))
+    names = sorted(p.stem for p in STUDIES_DIR.glob("fig?.toml"))
     assert names == [f"fig{i}" for i in range(1, 8)]
     kinds = {n: load_study(n).kind for n in names}
     assert kinds == {"fig1": "map", "fig2": "rate", **{f"fig{i}": "sca" for i in range(3, 8)}}
@@ -47,8 +56,11 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
         assert _ids(n) <= f7, n
     studies = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
     per_study, work = plan(studies, parallel=True)
-    assert len(work) == len(f7) + 1  # + the Fig. 2 rate curve
-    assert sum(len(c) for c in per_study.values()) == 63
+    ours = _ids("discretization") | _ids("fig7_converged")  # the studies on N
+    assert len(f7 & _ids("discretization")) == 6  # N_headroom = 0.25 at Q = 100, 300, 600
+    assert not f7 & _ids("fig7_converged")  # another discretization: other cases
+    assert len(work) == len(f7 | ours) + 1 == 97  # + the Fig. 2 rate curve
+    assert sum(len(c) for c in per_study.values()) == 63 + 30 + 36
 
 
 @pytest.mark.slow

@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 from ..config import ConfigError
-from .sources import FIGURE_SOURCES, PAPER_FIGURES, ArchiveStore, CaseData, Missing, source_study
+from .sources import (COMPANION_STUDY, DISCRETIZATION_FIGURES, FIGURE_SOURCES, PAPER_FIGURES,
+                      ArchiveStore, CaseData, Missing, source_study)
 
 EXIT_MISSING = 2
 
@@ -30,6 +31,11 @@ CAPTIONS = {
     "fig7": "UAV energy consumption with respect to the data constraint.",
     "convergence": "E_tot of each SCA iterate (iteration 0: hover and transmit at the UEs) "
                    "per technique and data constraint (ours, not in the paper).",
+    "discretization": "E_tot against the path budget N Delta_max under the paper's "
+                      "discretization at five N_headroom values, per data constraint; the "
+                      "star is the converged discretization's result (ours, not in the paper).",
+    "fig7_converged": "Fig. 7 under the paper's discretization (dashed) and the converged one "
+                      "(solid) (ours, not in the paper).",
 }
 
 
@@ -55,6 +61,10 @@ class _Report:
     def cases(self, figure: str) -> list[CaseData]:
         name = self.src(figure)
         self.sources[figure] = name
+        return self.study_cases(name)
+
+    def study_cases(self, name: str) -> list[CaseData]:
+        """The archived cases of study ``name``; what is missing is kept."""
         data = self.store.study(name)
         for m in data.missing:
             if m not in self.missing:
@@ -77,12 +87,17 @@ class _Report:
                 got[f] = rc
             elif f in ("fig3", "fig4", "fig5"):
                 got[f] = _matching_or_all(self.cases(f))
+            elif f in COMPANION_STUDY:  # this study's cases and its companion's alike
+                own = self.cases(f)
+                keys = {(c.technique, c.Q_mbit) for c in own}
+                got[f] = own + [c for c in self.study_cases(COMPANION_STUDY[f])
+                                if (c.technique, c.Q_mbit) in keys]
             else:
                 got[f] = self.cases(f)
         return got
 
     def draw(self, figure: str, data, name: str | None = None) -> list[Path]:
-        from . import energy, fig1, fig2, segments, trajectories
+        from . import discretization, energy, fig1, fig2, segments, trajectories
         from .claims import max_endurance_speed, max_range_speed
 
         name = name or figure
@@ -105,6 +120,10 @@ class _Report:
             paths = energy.draw_fig7(data, self.out, name=name)
         elif figure == "convergence":
             paths = energy.draw_convergence(data, self.out, name=name)
+        elif figure == "discretization":
+            paths = discretization.draw_discretization(data, self.out, name=name)
+        elif figure == "fig7_converged":
+            paths = discretization.draw_fig7_converged(data, self.out, name=name)
         else:  # pragma: no cover - FIGURE_SOURCES lists every figure
             raise KeyError(figure)
         self.drawn[name] = paths
@@ -140,13 +159,17 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     report.md (exit 0).
     """
     from .claims import outcome_notes, paper_claims
+    from .discretization import discretization_section
     from .energy import write_energy_table
     from .markdown import write_report_md
 
     t0 = time.perf_counter()
     rep = _Report(out, studies_dir)
-    figures = list(PAPER_FIGURES) + ["convergence"]
+    # ours on the discretization N are drawn when their studies are there (a studies folder
+    # of the paper's studies alone draws the paper's figures, as before)
     try:
+        figures = list(PAPER_FIGURES) + ["convergence"] + [
+            f for f in DISCRETIZATION_FIGURES if rep.store.load(rep.src(f)) is not None]
         data = rep.gather(figures)
     except ConfigError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
@@ -169,14 +192,17 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     for f in figures:
         rep.draw(f, data[f])
     sca_studies = list(dict.fromkeys(rep.sources[f] for f in ("fig3", "fig4", "fig5", "fig6", "fig7")))
-    all_cases = [c for s in sca_studies for c in rep.store.study(s).cases]
+    sca_studies += [rep.sources[f] for f in DISCRETIZATION_FIGURES if f in rep.sources]
+    all_cases = [c for s in dict.fromkeys(sca_studies) for c in rep.store.study(s).cases]
     csv, md, table = write_energy_table(all_cases, rep.out)
     claims = paper_claims(data["fig4"], data["fig6"], data["fig7"])
+    section = discretization_section(data, claims, rep.drawn, rep.sources, rep.out) \
+        if all(f in data for f in DISCRETIZATION_FIGURES) else []
     notes = outcome_notes(all_cases)
     elapsed = time.perf_counter() - t0
     report = write_report_md(rep.out, rep.drawn, rep.sources, CAPTIONS, md, csv, claims, notes,
                              rep.missing, rep.store, data.get("fig2"), elapsed,
-                             hollow=hollow_cases(data))
+                             hollow=hollow_cases(data), discretization=section)
     for line in rep.missing:
         print(f"missing: {line.line()}", file=sys.stderr)
     n_fig = sum(1 for p in rep.drawn.values() if p)

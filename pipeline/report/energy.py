@@ -85,8 +85,18 @@ def _lines(cases: list[CaseData]):
 
 
 def swept_keys(cases: list[CaseData]) -> list[str]:
-    """The keys swept by the studies of ``cases`` (other than Q), in order of appearance."""
-    return list(dict.fromkeys(k for c in cases for k, _ in c.axes))
+    """The study keys that tell ``cases`` apart besides technique and Q: the keys their
+    studies sweep (in order of appearance), then every other ``scenario.X`` or ``solver.X``
+    whose archived value differs between them (e.g. ``solver.discretization`` when the
+    cases of fig7 and fig7_converged are tabulated together)."""
+    keys = list(dict.fromkeys(k for c in cases for k, _ in c.axes))
+    if cases:
+        names = [f"scenario.{k}" for k in cases[0].scenario] + \
+            [f"solver.{k}" for k in (cases[0].archive.case.get("solver") or {})]
+        for k in names:
+            if k not in keys and len({repr(c.value(k)) for c in cases}) > 1:
+                keys.append(k)
+    return keys
 
 
 def energy_table(cases: list[CaseData]):

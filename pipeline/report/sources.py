@@ -25,7 +25,13 @@ from ..outcomes import Verdict, judge_result
 #: equivalent to Fig. 3"); the convergence figure uses the four-technique sweep.
 FIGURE_SOURCES = {"fig1": ("fig1",), "fig2": ("fig2",), "fig3": ("fig3",),
                   "fig4": ("fig4", "fig3"), "fig5": ("fig5", "fig3"), "fig6": ("fig6", "fig7"),
-                  "fig7": ("fig7",), "convergence": ("fig7", "fig6")}
+                  "fig7": ("fig7",), "convergence": ("fig7", "fig6"),
+                  "discretization": ("discretization",), "fig7_converged": ("fig7_converged",)}
+#: figures drawn from two studies: figure -> the other study whose cases it draws too (the
+#: ``converged`` results marked on the N sweep; the paper's Fig. 7 beside the converged one)
+COMPANION_STUDY = {"discretization": "fig7_converged", "fig7_converged": "fig7"}
+#: our figures on the discretization (report/discretization.py), after the paper's
+DISCRETIZATION_FIGURES = ("discretization", "fig7_converged")
 PAPER_FIGURES = ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "fig7")
 
 

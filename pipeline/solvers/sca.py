@@ -15,9 +15,9 @@ import numpy as np
 from ..model.channel import distances, link_gains
 from ..model.power import segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
-from ..outcomes import INITIAL, SOLVED_STATUSES
+from ..outcomes import INITIAL, REFINED, SOLVED_STATUSES
 from ..stage import Iterate, Record, Result
-from . import problems
+from . import problems, refine
 from .initial import Point, initial_point
 from .verify import verify
 
@@ -55,10 +55,10 @@ def tighten(sc, technique: str, gains, p: Point) -> _State:
     return _State(p, lin, trajectory_energy(q, p.T, p.tau, sc))
 
 
-def _iterate(l, st: _State, objective, status, solve_s, build_s) -> Iterate:
+def _iterate(l, st: _State, objective, status, solve_s, build_s, refinement=0) -> Iterate:
     p = st.point
     return Iterate(l, p.q, p.T, p.tau, p.eta, st.lin.A_l, float(objective), st.energy_j,
-                   status, float(solve_s), float(build_s))
+                   status, float(solve_s), float(build_s), refinement)
 
 
 def _point_from(sol_x, sub: problems.Subproblem, matching: bool, sc) -> Point:
@@ -80,6 +80,42 @@ def _point_from(sol_x, sub: problems.Subproblem, matching: bool, sc) -> Point:
     return Point(q, T, tau, eta)
 
 
+def _sca(sc, technique: str, Q_eff, gains, options, conic, st: _State, l: int,
+         refinement: int):
+    """Algorithm 1's loop from the state ``st`` (iterate ``l``): at most
+    ``options.max_iterations`` SCA steps, numbered on from ``l``, each yielded.  Returns
+    (last verified state, its iteration, status, converged)."""
+    matching = technique == "matching"
+    status, converged = INITIAL, False
+    for _ in range(options.max_iterations):
+        tb = time.perf_counter()
+        sub = problems.build(sc, technique, Q_eff, st.lin)
+        build_s = time.perf_counter() - tb
+        sol, status, solve_s = conic.solve(sub)
+        tb = time.perf_counter()
+        if status not in SOLVED_STATUSES:
+            break
+        cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching, sc))
+        ok, res, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
+                            cand.point.eta, R_mbps=cand.lin.R_l)
+        if not ok:
+            status = f"{status} but not verified ({_bad(res)})"
+            break
+        build_s += time.perf_counter() - tb
+        l += 1
+        yield _iterate(l, cand, sol.obj_val, status, solve_s, build_s, refinement)
+        gain = (st.energy_j - cand.energy_j) / st.energy_j
+        st = cand
+        if gain < options.epsilon:
+            converged = True
+            break
+    return st, l, status, converged
+
+
+def _bad(res: dict) -> str:
+    return ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
+
+
 def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     """Algorithm 1 for ``technique`` in {general, matching, no_irs} at data ``Q_mbit`` [Mbit].
 
@@ -89,6 +125,17 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     Clarabel status other than Solved or AlmostSolved, or an iterate that fails verification,
     stops the loop, and the last verified iterate is the result, with that status recorded
     (``pipeline.outcomes.judge`` tells the three apart).
+
+    With ``options.discretization == "converged"``, a converged SCA whose path budget
+    N Delta_max binds goes on from its point resampled to 1.5 N segments (solvers/refine.py:
+    one iterate with status ``refined``, verified like every other; iteration numbers run
+    on, each iterate records its refinement), until the budget is slack and E_tot changed by
+    less than 0.1 % (``discretization_converged``) or the next N would exceed
+    ``options.N_max`` (not discretization-converged).  ``max_iterations`` bounds each
+    refinement's SCA run.  A subproblem that Clarabel cannot solve accurately while the
+    budget binds (every segment at Delta_max: measured, matching at Q = 600 Mbit and
+    N = 492 returned AlmostSolved with a segment 7.6e-6 m too long) is refined from the
+    last verified iterate too; with a slack budget it ends the run like any solver stop.
     """
     t0 = time.perf_counter()
     Q = np.asarray(Q_mbit, float)
@@ -96,41 +143,46 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     gains = link_gains(sc)
     if technique == "no_irs":
         gains = gains.without_irs()
-    matching = technique == "matching"
     tb = time.perf_counter()
     st = tighten(sc, technique, gains, initial_point(sc, technique, Q_eff, options, gains))
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
-    status, converged, l = INITIAL, False, 0
     conic = problems.ConicSolver()
-    for l in range(1, options.max_iterations + 1):
-        tb = time.perf_counter()
-        sub = problems.build(sc, technique, Q_eff, st.lin)
-        build_s = time.perf_counter() - tb
-        sol, status, solve_s = conic.solve(sub)
-        tb = time.perf_counter()
-        if status not in SOLVED_STATUSES:
-            l -= 1
+    refining = options.discretization == "converged"
+    l, refinement, previous_E, disc_converged = 0, 0, None, None
+    while True:
+        st, l, status, converged = yield from _sca(sc, technique, Q_eff, gains, options, conic,
+                                                   st, l, refinement)
+        if not refining:
             break
-        cand = tighten(sc, technique, gains, _point_from(sol.x, sub, matching, sc))
-        ok, res, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
-                            cand.point.eta, R_mbps=cand.lin.R_l)
-        if not ok:
-            l -= 1
-            bad = ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
-            status = f"{status} but not verified ({bad})"
+        binds = refine.budget_binds(st.point.q, sc.Delta_max)
+        stopped = not converged and status not in SOLVED_STATUSES
+        if not (converged or (stopped and binds)):  # an SCA stop with a slack budget, or
+            break  # the iteration limit: the outcome says so
+        settled = previous_E is not None and abs(previous_E - st.energy_j) < \
+            refine.ENERGY_RTOL * abs(st.energy_j)
+        if converged and not binds and (refinement == 0 or settled):
+            disc_converged = True
             break
-        build_s += time.perf_counter() - tb
-        yield _iterate(l, cand, sol.obj_val, status, solve_s, build_s)
-        gain = (st.energy_j - cand.energy_j) / st.energy_j
+        M = refine.next_N(st.point.T.size)
+        if M > options.N_max:
+            disc_converged = False if converged else None
+            break
+        tb = time.perf_counter()
+        cand = tighten(sc, technique, gains,
+                       refine.resample(sc, technique, st.point, M, Q_eff, gains))
+        p = cand.point
+        ok, res, _ = verify(sc, technique, Q_eff, p.q, p.T, p.tau, p.eta, R_mbps=cand.lin.R_l)
+        if not ok:  # the last verified iterate is the result; it stopped short of converging
+            status, converged = f"{REFINED} but not verified ({_bad(res)})", False
+            break
+        previous_E, refinement, l = st.energy_j, refinement + 1, l + 1
         st = cand
-        if gain < options.epsilon:
-            converged = True
-            break
+        yield _iterate(l, st, np.nan, REFINED, 0.0, time.perf_counter() - tb, refinement)
     p = st.point
     feasible, residuals, data = verify(sc, technique, Q, p.q, p.T, p.tau, p.eta,
                                        R_mbps=st.lin.R_l)
     yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
-                 l, status, time.perf_counter() - t0, residuals)
+                 l, status, time.perf_counter() - t0, residuals, refinement, disc_converged)
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
