@@ -82,7 +82,7 @@ def draw_fig7_converged(cases: list[CaseData], out: Path, name: str = "fig7_conv
     and thin, the converged one solid; one colour per technique.  Cases that did not end
     ``converged`` are hollow markers."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(COLUMN_IN, 1.35 * HEIGHT_IN), constrained_layout=True)
     for t in _ordered(c.technique for c in cases):
         col = TECHNIQUE_COLOR.get(t)
         mk = TECHNIQUE_MARKER.get(t, "o")
@@ -100,7 +100,7 @@ def draw_fig7_converged(cases: list[CaseData], out: Path, name: str = "fig7_conv
     ax.set_xlabel("Data constraint $Q$ [Mbit]")
     ax.set_ylabel("UAV energy consumption [kJ]")
     ax.grid(True, lw=0.3, alpha=0.5)
-    ax.legend(fontsize=5.5, loc="upper left", ncol=2)
+    fig.legend(loc="outside lower center", ncol=2, fontsize=5.5, frameon=False)
     return save_figure(fig, out, name)
 
 
