@@ -70,7 +70,16 @@ def test_run_all_then_report_from_scratch(tmp_path):
     env = dict(os.environ)
     r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
                         "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-2000:]
+    # every case of the paper's studies and of fig7_converged converges; the N_headroom sweep
+    # has three matching cases at Q = 100 that Clarabel stops (README, "The paper's studies")
+    import json
+
+    for n in [f"fig{i}" for i in range(2, 8)] + ["fig7_converged"]:
+        assert json.loads((out / n / "run.json").read_text())["all_converged"], n
+    stopped = [c for c in json.loads((out / "discretization" / "run.json").read_text())["cases"]
+               if c["outcome"] != "converged"]
+    assert r.returncode == (1 if stopped else 0), r.stderr[-2000:]
+    assert all(c["technique"] == "matching" and c["Q_mbit"] == 100 for c in stopped), stopped
     for n in [f"fig{i}" for i in range(2, 8)]:
         st = load_study(n)
         for c in C.expand_study(st):
@@ -86,4 +95,4 @@ def test_run_all_then_report_from_scratch(tmp_path):
     # a second run all computes nothing
     r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
                         "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
-    assert r.returncode == 0 and " ok " not in r.stdout
+    assert r.returncode == (1 if stopped else 0) and "[computed]" not in r.stdout

@@ -149,6 +149,61 @@ def _cell(x) -> str:
     return str(x).replace("|", "\\|").replace("\n", " ")
 
 
+def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
+    """Plain-words lines on the three observations the N most affects, with numbers from
+    both discretizations at the highest Q both have: hovering (IRS matching), the gap of low
+    complexity to matching, and the order general <= matching <= no IRS."""
+    from .claims import SLOW_FRACTION_OF_VE, _speed_profile
+
+    def at(cases, t, Q):
+        return next((c for c in cases if c.technique == t and c.Q_mbit == Q), None)
+
+    Qs = sorted({c.Q_mbit for c in paper} & {c.Q_mbit for c in conv})
+    if not Qs:
+        return []
+    Q = Qs[-1]
+    out = []
+    mp, mc = at(paper, "matching", Q), at(conv, "matching", Q)
+    if mp is not None and mc is not None:
+        v_e, (vp,), (sp,) = _speed_profile([mp])
+        _, (vc,), (scv,) = _speed_profile([mc])
+        from .claims import max_endurance_speed
+
+        finite = scv < 0.5 * sp
+        out.append(
+            f"- Hovering at high Q (Figs. 3-5): at Q = {Q:g} Mbit IRS matching spends "
+            f"{100 * sp:.0f} % of the mission below V_e/{1 / SLOW_FRACTION_OF_VE:g} with the "
+            f"paper's N = {np.asarray(mp.result.T_s).size} (path {path_m(mp):.0f} m, the whole "
+            f"budget {budget_m(mp):.0f} m: mean speed {vp:.2f} m/s) and {100 * scv:.0f} % with "
+            f"the converged N = {np.asarray(mc.result.T_s).size} (path {path_m(mc):.0f} m, mean "
+            f"speed {vc:.2f} m/s; V_me = {max_endurance_speed(mc):.2f} m/s). "
+            + ("The hovering comes from the finite N: given a longer path, the UAV keeps "
+               "flying near the UEs at about V_me instead of hovering, at "
+               f"{100 * (mc.result.energy_j - mp.result.energy_j) / mp.result.energy_j:+.1f} % "
+               "energy." if finite else "The hovering does not come from the finite N."))
+    lp, lc = at(paper, "low_complexity", Q), at(conv, "low_complexity", Q)
+    if None not in (mp, mc, lp, lc):
+        gp = (lp.result.energy_j - mp.result.energy_j) / mp.result.energy_j
+        gc = (lc.result.energy_j - mc.result.energy_j) / mc.result.energy_j
+        out.append(
+            f"- Low complexity against IRS matching at Q = {Q:g} Mbit: {100 * gp:+.1f} % with "
+            f"the paper's N, {100 * gc:+.1f} % with the converged N. Algorithm 2 places its own "
+            f"segments (its path, {path_m(lc):.0f} m, is not held by N), so the smaller gap "
+            "with the paper's N " + ("is an effect of the finite N holding back matching."
+                                     if gc > gp else "is not an effect of the finite N."))
+    order = []
+    for name, cases in (("paper", paper), ("converged", conv)):
+        e = [at(cases, t, Q) for t in ("general", "matching", "no_irs")]
+        if None not in e:
+            g, m, z = (c.result.energy_j for c in e)
+            order.append(f"{name} N: {g:.0f} <= {m:.0f} <= {z:.0f} J"
+                         + ("" if g <= m * (1 + 1e-4) and m <= z * (1 + 1e-4) else " (violated)"))
+    if order:
+        out.append(f"- General <= matching <= no IRS at Q = {Q:g} Mbit: " + "; ".join(order)
+                   + " (every Q: the claims table).")
+    return out
+
+
 def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
                            out: Path) -> list[str]:
     """The lines of report.md's section on the discretization: what it is, both figures,
@@ -204,6 +259,8 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
             continue
         (changed if p.verdict != c.verdict else same).append((p, c))
     L += ["", "### In plain words", ""]
+    L += _observations(data.get("fig7") or [], conv)
+    L.append("")
     if changed:
         for p, c in changed:
             how = ("holds only because N is finite: with a converged N it does not"
@@ -211,7 +268,8 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
                    "converged N it holds")
             L.append(f"- \"{_cell(p.paper)}\" {how}.")
     else:
-        L.append("- No checked claim changes its verdict with the discretization.")
+        L.append("- No checked claim changes its verdict with the discretization (the "
+                 "numbers behind them do, above).")
     if same:
         L.append("- The same verdict under both: "
                  + "; ".join(f"\"{_cell(p.paper)}\" ({p.verdict})" for p, _ in same) + ".")

@@ -1,7 +1,7 @@
 """Discretization convergence of Algorithm 1: when the path budget binds, resample to 1.5 N.
 
 The paper fixes Delta_max but never states N, and every segment is at most Delta_max long
-(constraint (12) of (P1)), so the path of Algorithm 1 is at most N Delta_max long.  With
+(eq. (27) of (P1)), so the path of Algorithm 1 is at most N Delta_max long [m].  With
 ``solver.discretization = "converged"`` the SCA (solvers/sca.py) runs to convergence at the
 initial N, then asks :func:`budget_binds`: when the path uses more than
 :data:`BUDGET_SHARE` of N Delta_max, or a segment is at Delta_max, the path budget shapes the
@@ -73,11 +73,11 @@ def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains) -> Point:
     one: q'[j] is the old path at index j N / M (on the old segment's straight line), and
     T, tau, eta are the integrals of the old per-segment values over the interval.  Hence
     (triangle inequality) Delta'_j <= sum of the covered parts of the old segments, which
-    keeps Delta'_j <= (N / M) Delta_max (eq. (12)) and Delta'_j <= V_max T'_j, and the TDMA
+    keeps Delta'_j <= (N / M) Delta_max and Delta'_j <= V_max T'_j (eq. (27)), and the TDMA
     and matching sums stay within T'_j and tau'_j.  Then :data:`SHARE_ALL` of every segment's
     time goes to every UE (and IRS), T' is at least :data:`T_MIN_S`, and since the rate is
     evaluated at the new q'[j], every time is scaled by the smallest factor >= 1 that
-    delivers ``Q_mbit`` [Mbit] per UE again (slower flight: eqs. (12)-(13) still hold).
+    delivers ``Q_mbit`` [Mbit] per UE again (eq. (28); slower flight keeps eq. (27)).
     """
     q, T, tau = np.asarray(p.q, float), np.asarray(p.T, float), np.asarray(p.tau, float)
     N = T.size
