@@ -491,7 +491,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         raise ConfigError(too_many)
     for axes, sc, opt in study.grid():  # every point of the sweep is checked like a study
         point = dataclasses.replace(study, scenario=sc, solver=opt, axes=())
-        _check_point_of(point, axes)
+        _check_sweep_point(point, axes)
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver") if k in doc]
         if extra:
@@ -501,7 +501,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     return study
 
 
-def _check_point_of(study: Study, axes: tuple) -> None:
+def _check_sweep_point(study: Study, axes: tuple) -> None:
     """The size limits and physics checks of one point of a study's sweep (``axes``: its
     ``((key, value), ...)``, empty without axes); a problem names the swept key(s) that
     cause it (raises :class:`ConfigError`)."""
