@@ -101,6 +101,11 @@ class SolverOptions:
     #: circular no-fly zones, each (x [m], y [m], radius [m]); cvxpy backend only
     #: (docs/design.md section 9)
     no_fly: tuple = ()
+    #: path discretization of Algorithm 1: "paper" solves at the initial N only; "converged"
+    #: refines N (x1.5) until the path budget N Delta_max is slack and E_tot settles
+    #: (solvers/refine.py, docs/design.md section 5)
+    discretization: str = "paper"
+    N_max: int = 2500  # largest N a "converged" refinement may reach [-] (README, Limits)
 
     def to_dict(self) -> dict:
         return plain(dataclasses.asdict(self))
@@ -184,12 +189,13 @@ class Study:
 # probability they give is in (0, 1] (validate_scenario), which is the physical requirement.
 _POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "Delta_max",
              "V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p",
-             "epsilon", "max_iterations", "N_hover", "points", "draws"}
+             "epsilon", "max_iterations", "N_hover", "points", "draws", "N_max"}
 _NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
            "tsp_heuristic_above", "seed"}
 _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
             "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map"),
-            "backend": ("direct", "cvxpy"), "initial": ("paper", "low_complexity")}
+            "backend": ("direct", "cvxpy"), "initial": ("paper", "low_complexity"),
+            "discretization": ("paper", "converged")}
 
 
 def _show(v: Any) -> str:
@@ -487,7 +493,8 @@ def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) 
 #: the figures the report can draw (pipeline/report: FIGURE_SOURCES, kept equal by a test),
 #: each with the kind of study it is drawn from.  A study's ``figure`` is one of them or "".
 FIGURES = {"fig1": "map", "fig2": "rate", "fig3": "sca", "fig4": "sca", "fig5": "sca",
-           "fig6": "sca", "fig7": "sca", "convergence": "sca"}
+           "fig6": "sca", "fig7": "sca", "convergence": "sca", "discretization": "sca",
+           "fig7_converged": "sca"}
 
 
 def _check_figure(src: str, figure: str, kind: str) -> None:
@@ -588,7 +595,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         raise ConfigError(too_many)
     for axes, sc, opt in study.grid():  # every point of the sweep is checked like a study
         point = dataclasses.replace(study, scenario=sc, solver=opt, axes=())
-        _check_point_of(point, axes)
+        _check_sweep_point(point, axes)
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver", "verify") if k in doc]
         if extra:
@@ -598,7 +605,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     return study
 
 
-def _check_point_of(study: Study, axes: tuple) -> None:
+def _check_sweep_point(study: Study, axes: tuple) -> None:
     """The size limits and physics checks of one point of a study's sweep (``axes``: its
     ``((key, value), ...)``, empty without axes); a problem names the swept key(s) that
     cause it (raises :class:`ConfigError`)."""

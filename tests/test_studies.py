@@ -19,8 +19,17 @@ def _ids(name):
     return {c.case_id for c in C.expand_study(load_study(name))}
 
 
+def test_the_discretization_studies_sweep_what_the_readme_says():
+    d, c = load_study("discretization"), load_study("fig7_converged")
+    assert d.techniques == ("general", "matching") and d.Q_mbit == (100.0, 300.0, 600.0)
+    assert d.axes == (("solver.N_headroom", (0.0, 0.25, 0.5, 1.0, 2.0)),)
+    assert d.solver.discretization == "paper" and c.solver.discretization == "converged"
+    f7 = load_study("fig7")
+    assert (c.techniques, c.Q_mbit) == (f7.techniques, f7.Q_mbit)
+
+
 def test_every_paper_study_is_there_and_valid():
-    names = sorted(p.stem for p in STUDIES_DIR.glob("fig*.toml"))
+    names = sorted(p.stem for p in STUDIES_DIR.glob("fig?.toml"))
     assert names == [f"fig{i}" for i in range(1, 8)]
     kinds = {n: load_study(n).kind for n in names}
     assert kinds == {"fig1": "map", "fig2": "rate", **{f"fig{i}": "sca" for i in range(3, 8)}}
@@ -45,10 +54,13 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
     f7 = _ids("fig7")
     for n in ("fig3", "fig4", "fig5", "fig6"):
         assert _ids(n) <= f7, n
-    paper = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("fig*.toml"))]
-    per_study, work = plan(paper, parallel=True)
-    assert len(work) == len(f7) + 1  # + the Fig. 2 rate curve
-    assert sum(len(c) for c in per_study.values()) == 63
+    studies = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
+    per_study, work = plan(studies, parallel=True)
+    ours = _ids("discretization") | _ids("fig7_converged")  # the studies on N
+    assert len(f7 & _ids("discretization")) == 6  # N_headroom = 0.25 at Q = 100, 300, 600
+    assert not f7 & _ids("fig7_converged")  # another discretization: other cases
+    assert len(work) == len(f7 | ours) + 1 == 97  # + the Fig. 2 rate curve
+    assert sum(len(c) for c in per_study.values()) == 63 + 30 + 36
 
 
 @pytest.mark.slow
@@ -58,7 +70,16 @@ def test_run_all_then_report_from_scratch(tmp_path):
     env = dict(os.environ)
     r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
                         "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-2000:]
+    # every case of the paper's studies and of fig7_converged converges; the N_headroom sweep
+    # has three matching cases at Q = 100 that Clarabel stops (README, "The paper's studies")
+    import json
+
+    for n in [f"fig{i}" for i in range(2, 8)] + ["fig7_converged"]:
+        assert json.loads((out / n / "run.json").read_text())["all_converged"], n
+    stopped = [c for c in json.loads((out / "discretization" / "run.json").read_text())["cases"]
+               if c["outcome"] != "converged"]
+    assert r.returncode == (1 if stopped else 0), r.stderr[-2000:]
+    assert all(c["technique"] == "matching" and c["Q_mbit"] == 100 for c in stopped), stopped
     for n in [f"fig{i}" for i in range(2, 8)]:
         st = load_study(n)
         for c in C.expand_study(st):
@@ -74,4 +95,4 @@ def test_run_all_then_report_from_scratch(tmp_path):
     # a second run all computes nothing
     r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
                         "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
-    assert r.returncode == 0 and " ok " not in r.stdout
+    assert r.returncode == (1 if stopped else 0) and "[computed]" not in r.stdout

@@ -63,7 +63,9 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     ``sources``: figure -> study it was drawn from; ``elapsed_s``: time to read and draw [s];
     ``hollow``: figure -> lines naming the cases drawn hollow in it (not converged, solver
     stopped, infeasible), listed under the figure; ``notes``: every such case; ``sections``:
-    more Markdown lines (the verification sections), placed before the provenance."""
+    more Markdown lines, placed after the claims and before the provenance: the section
+    on the discretization N (pipeline/report/discretization.py), then the verification
+    sections (pipeline/report/delivery.py)."""
     out = Path(out)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     L = ["# Reproduction report: Cho & Choi, \"IRS-Aided Energy Efficient UAV Communication\"",
