@@ -157,7 +157,7 @@ def bench_verifier(sc: Scenario, options: SolverOptions, flights: int = 1000,
 
 # ------------------------------------------------------------------ bench --studies
 
-#: targets of run all + report on the 2-core machine [s]
+#: targets of run paper + report on the 2-core machine [s]
 TARGET_EMPTY_S = 600.0
 TARGET_FULL_S = 30.0
 
@@ -181,7 +181,7 @@ def _timed(cmd: list[str]) -> tuple[float, int, str]:
 
 
 def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> int:
-    """Time ``python -m pipeline run all`` then ``python -m pipeline report`` in a fresh
+    """Time ``python -m pipeline run paper`` then ``python -m pipeline report`` in a fresh
     artifact root ``out`` (default: a new temporary directory, removed afterwards): first from
     an empty cache, then again from the full cache.  Prints wall times [s] against the
     targets (empty <= 600 s, full <= 30 s), the load average before/after (other processes
@@ -200,7 +200,7 @@ def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> i
         out = tmp / "artifacts"
     out = Path(out)
     py = [sys.executable, "-m", "pipeline"]
-    run_cmd = py + ["run", "all", "--out", str(out)] + ([] if jobs is None else ["--jobs", str(jobs)])
+    run_cmd = py + ["run", "paper", "--out", str(out)] + ([] if jobs is None else ["--jobs", str(jobs)])
     rep_cmd = py + ["report", "--out", str(out)]
     rows, rc, slow = [], 0, []
     try:
@@ -208,11 +208,11 @@ def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> i
             load0 = _loadavg()
             t_run, rc_run, tail_run = _timed(run_cmd)
             t_rep, rc_rep, tail_rep = _timed(rep_cmd)
-            rows.append({"cache": cache, "run_all_s": t_run, "report_s": t_rep,
-                         "total_s": t_run + t_rep, "run_all_rc": rc_run, "report_rc": rc_rep,
+            rows.append({"cache": cache, "run_paper_s": t_run, "report_s": t_rep,
+                         "total_s": t_run + t_rep, "run_paper_rc": rc_run, "report_rc": rc_rep,
                          "target_s": TARGET_EMPTY_S if cache == "empty" else TARGET_FULL_S,
                          "loadavg_before": load0, "loadavg_after": _loadavg()})
-            for name, code, tail in (("run all", rc_run, tail_run), ("report", rc_rep, tail_rep)):
+            for name, code, tail in (("run paper", rc_run, tail_run), ("report", rc_rep, tail_rep)):
                 if code != 0:
                     rc = 1
                     print(f"{name} ({cache} cache) exited {code}:\n{tail}", file=sys.stderr)
@@ -236,11 +236,11 @@ def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> i
                                "technique", "Q_mbit", "case_id", "wall_time_s", "cpu_time_s",
                                "iterations", "energy_j")} for c in slow[:8]]}, indent=2))
         return rc
-    print(f"run all + report ({' '.join(run_cmd[2:])}; {' '.join(rep_cmd[2:])})")
-    print(f"{'cache':<6} {'run all [s]':>11} {'report [s]':>10} {'total [s]':>9} {'target [s]':>10}  load avg before -> after")
+    print(f"run paper + report ({' '.join(run_cmd[2:])}; {' '.join(rep_cmd[2:])})")
+    print(f"{'cache':<6} {'run paper [s]':>13} {'report [s]':>10} {'total [s]':>9} {'target [s]':>10}  load avg before -> after")
     for r in rows:
         ok = "ok" if r["total_s"] <= r["target_s"] else "OVER"
-        print(f"{r['cache']:<6} {r['run_all_s']:>11.1f} {r['report_s']:>10.1f} {r['total_s']:>9.1f} "
+        print(f"{r['cache']:<6} {r['run_paper_s']:>13.1f} {r['report_s']:>10.1f} {r['total_s']:>9.1f} "
               f"{r['target_s']:>10.0f} {ok:<4} {r['loadavg_before']} -> {r['loadavg_after']}")
     print(f"{len(slow)} cases computed: {wall_total:.0f} s wall, {cpu_total:.0f} s CPU summed over cases")
     print(f"{'slowest cases':<28} {'wall [s]':>8} {'CPU [s]':>8} {'iter':>5} {'E [J]':>9}")

@@ -45,9 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     r = sub.add_parser("run", help="run a study (a bundled study's name, see list, or a path "
-                                   "to a .toml), or 'all', then draw its figures")
+                                   "to a .toml), 'paper' or 'all', then draw its figures")
     r.add_argument("study", metavar="STUDY", help="study name (pipeline/studies/NAME.toml), "
-                                                  "path, or 'all' (every study, each case once)")
+                                                  "path, 'paper' (the studies of Figs. 1-7) or "
+                                                  "'all' (every bundled study: hours); each case "
+                                                  "once")
     r.add_argument("--out", type=_path, default=Path("artifacts"),
                    help="artifact root (default: artifacts/)")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -91,10 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="custom absolute tolerance for every number (instead of a profile)")
 
     b = sub.add_parser("bench", help="time the solver on a reference case, or (--studies) "
-                                     "'run all' + 'report' from an empty and a full cache")
+                                     "'run paper' + 'report' from an empty and a full cache")
     b.add_argument("--json", dest="as_json", action="store_true", help="machine-readable output")
     b.add_argument("--studies", action="store_true",
-                   help="time 'run all' then 'report' in a fresh artifact root, twice (empty "
+                   help="time 'run paper' then 'report' in a fresh artifact root, twice (empty "
                         "cache, full cache); takes minutes")
     b.add_argument("--initial", action="store_true",
                    help="every SCA case of fig7 from both starts, solver.initial = paper and "
@@ -103,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="artifact root for --studies (default: a new temporary directory; "
                         "must not exist)")
     b.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="--jobs of 'run all' (default: the number of cores)")
+                   help="--jobs of 'run paper' (default: the number of cores)")
     b.add_argument("--verifier", action="store_true",
                    help="time only the delivery verifier of 'verify' (N = 328, K = 3, W = 4, "
                         "F = 1000; seconds)")
@@ -211,10 +213,10 @@ def cmd_run(a) -> int:
     if a.rerun_url is not None:
         check_rerun_url(a.rerun_url)
     _check_out(a.out, write=False)
-    if a.study == "all":
+    if a.study in ("all", "paper"):
         if a.overrides:
-            raise UsageError("--set applies to one study, not to 'all'")
-        studies = load_all_studies()
+            raise UsageError(f"--set applies to one study, not to '{a.study}'")
+        studies = load_bundled_studies(paper_only=a.study == "paper")
     else:
         studies = [load_study(a.study, a.overrides)]  # validates everything; writes nothing
     from .runner import CLAIMS_DIR
@@ -258,14 +260,17 @@ def check_rerun_url(url: str) -> None:
         raise UsageError(f"--rerun-url {url!r}: port 0 is not a port to connect to; {example}")
 
 
-def load_all_studies() -> list:
-    """Every bundled study file (``pipeline/studies/``), validated (the first bad one raises
+def load_bundled_studies(paper_only: bool = False) -> list:
+    """Every bundled study file (``pipeline/studies/``), or with ``paper_only`` those of the
+    paper's Figs. 1-7 (``config.PAPER_STUDIES``), validated (the first bad one raises
     ConfigError)."""
-    from .config import STUDIES_DIR, load_study
+    from .config import PAPER_STUDIES, STUDIES_DIR, load_study
 
     paths = sorted(STUDIES_DIR.glob("*.toml"))
+    if paper_only:
+        paths = [p for p in paths if p.stem in PAPER_STUDIES]
     if not paths:
-        raise UsageError(f"run all: no study files in {STUDIES_DIR}")
+        raise UsageError(f"run {'paper' if paper_only else 'all'}: no study files in {STUDIES_DIR}")
     return [load_study(str(p)) for p in paths]
 
 

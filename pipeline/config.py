@@ -696,6 +696,10 @@ def _bundled_studies() -> Path:
 
 STUDIES_DIR = _bundled_studies()
 
+#: the studies of the paper's Figs. 1-7 (``run paper``); ``run all`` adds ours beyond the paper
+#: (robustness, nofly, discretization, fig7_converged, ...), which take hours on 2 cores
+PAPER_STUDIES = tuple(f"fig{i}" for i in range(1, 8))
+
 
 def find_study(name_or_path: str) -> Path:
     """Resolve the name of a bundled study (``pipeline/studies/NAME.toml``) or a path to a

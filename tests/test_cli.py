@@ -35,6 +35,7 @@ def test_help_lists_the_verbs():
     (["run", "fig2", "--rerun", "bogus"], "invalid choice"),
     (["run"], "STUDY"),
     (["run", "all", "--set", "scenario.P_c=0.05"], "not to 'all'"),
+    (["run", "paper", "--set", "scenario.P_c=0.05"], "not to 'paper'"),
     (["bench", "--jobs", "2"], "apply to bench --studies"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args, needle):

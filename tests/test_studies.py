@@ -54,32 +54,34 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
     f7 = _ids("fig7")
     for n in ("fig3", "fig4", "fig5", "fig6"):
         assert _ids(n) <= f7, n
-    studies = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
-    per_study, work = plan(studies, parallel=True)
-    ours = _ids("discretization") | _ids("fig7_converged")  # the studies on N
+    from pipeline.cli import load_bundled_studies
+
+    paper = load_bundled_studies(paper_only=True)  # run paper
+    assert [s.name for s in paper] == [f"fig{i}" for i in range(1, 8)]
+    per_study, work = plan(paper, parallel=True)
+    assert len(work) == len(f7) + 1 == 37  # + the Fig. 2 rate curve
+    assert sum(len(c) for c in per_study.values()) == 63
+    # run all: every bundled study, each distinct case once
+    everything = load_bundled_studies()
+    distinct = set().union(*(_ids(s.name) for s in everything if s.kind == "sca"))
+    assert len(plan(everything, parallel=True)[1]) == len(distinct) + 1
     assert len(f7 & _ids("discretization")) == 6  # N_headroom = 0.25 at Q = 100, 300, 600
     assert not f7 & _ids("fig7_converged")  # another discretization: other cases
-    assert len(work) == len(f7 | ours) + 1 == 97  # + the Fig. 2 rate curve
-    assert sum(len(c) for c in per_study.values()) == 63 + 30 + 36
+    assert len(f7 & _ids("robustness")) == 12  # chi = 0 at Q = 50, 100, 300
 
 
 @pytest.mark.slow
-def test_run_all_then_report_from_scratch(tmp_path):
-    """The whole paper: every study, every figure (minutes: run with -m slow)."""
+def test_run_paper_then_report_from_scratch(tmp_path):
+    """The whole paper: every study of Figs. 1-7, every figure (minutes: run with -m slow)."""
     out = tmp_path / "artifacts"
     env = dict(os.environ)
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "paper", "--out", str(out),
                         "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
-    # every case of the paper's studies and of fig7_converged converges; the N_headroom sweep
-    # has three matching cases at Q = 100 that Clarabel stops (README, "The paper's studies")
+    assert r.returncode == 0, r.stderr[-2000:]  # every case of the paper's studies converges
     import json
 
-    for n in [f"fig{i}" for i in range(2, 8)] + ["fig7_converged"]:
+    for n in [f"fig{i}" for i in range(2, 8)]:
         assert json.loads((out / n / "run.json").read_text())["all_converged"], n
-    stopped = [c for c in json.loads((out / "discretization" / "run.json").read_text())["cases"]
-               if c["outcome"] != "converged"]
-    assert r.returncode == (1 if stopped else 0), r.stderr[-2000:]
-    assert all(c["technique"] == "matching" and c["Q_mbit"] == 100 for c in stopped), stopped
     for n in [f"fig{i}" for i in range(2, 8)]:
         st = load_study(n)
         for c in C.expand_study(st):
@@ -92,7 +94,7 @@ def test_run_all_then_report_from_scratch(tmp_path):
                        cwd=ROOT, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
     assert (out / "report.md").is_file()
-    # a second run all computes nothing
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "all", "--out", str(out),
+    # a second run paper computes nothing
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "paper", "--out", str(out),
                         "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
-    assert r.returncode == (1 if stopped else 0) and "[computed]" not in r.stdout
+    assert r.returncode == 0 and "[computed]" not in r.stdout

@@ -167,11 +167,13 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
 
     t0 = time.perf_counter()
     rep = _Report(out, studies_dir)
-    # ours on the discretization N are drawn when their studies are there (a studies folder
-    # of the paper's studies alone draws the paper's figures, as before)
+    # ours on the discretization N are drawn when their studies are there and have been run
+    # (`run paper` then `report` draws the paper's figures alone, as before; a study of ours
+    # that has a folder under --out but not all its archives is reported missing)
     try:
         figures = list(PAPER_FIGURES) + ["convergence"] + [
-            f for f in DISCRETIZATION_FIGURES if rep.store.load(rep.src(f)) is not None]
+            f for f in DISCRETIZATION_FIGURES
+            if rep.store.load(rep.src(f)) is not None and (rep.out / rep.src(f)).is_dir()]
         data = rep.gather(figures)
     except ConfigError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
