@@ -292,9 +292,10 @@ def _read_bytes(path: Path) -> bytes:
         raise _fail(path, "cannot read the archive (out of memory)") from None
 
 
-def _verified(path: Path, check_identity: bool = True) -> _Verified:
+def _verified(path: Path, check_identity: bool = True, data: bytes | None = None) -> _Verified:
     """Read ``path`` once and prove what it is, or raise :class:`ArchiveError` (one line,
-    naming the file):
+    naming the file).  ``data``: the archive's bytes, checked as if they were the file at
+    ``path`` (an archive a worker sent, before it is written there); step 1 is then skipped:
 
     1. not a ``.partial``, present;
     2. every byte matches the file's CRCs (:func:`pipeline.integrity.check_file_crcs`);
@@ -312,14 +313,17 @@ def _verified(path: Path, check_identity: bool = True) -> _Verified:
 
     from .cases import identity_problem
 
-    if str(path).endswith(PARTIAL_SUFFIX):
+    if data is not None:
+        buf = data
+    elif str(path).endswith(PARTIAL_SUFFIX):
         raise _fail(path, "incomplete archive (.partial): its run was interrupted or failed; "
                           "run the study again to redo this case")
-    if not path.is_file():
+    elif not path.is_file():
         if partial_path(path).is_file():
             raise _fail(path, "incomplete archive: only the .partial exists (interrupted run)")
         raise _fail(path, "no such archive")
-    buf = _read_bytes(path)
+    else:
+        buf = _read_bytes(path)
     try:
         check_file_crcs(buf)
     except IntegrityError as e:
@@ -423,13 +427,17 @@ def _upgrade(arch: Archive, version: int) -> Archive:
     return arch
 
 
-def read_verified(path: Path) -> tuple[dict, Result | None]:
+def read_verified(path: Path, data: bytes | None = None) -> tuple[dict, Result | None]:
     """One verified pass (:func:`_verified`: bytes, content digest, identity) that returns the
     decoded metadata by record name and the ``/run/result`` (None for a rate archive), without
     decoding the iterates.  The runner's cache check and ``list`` use it, so that a reused
-    archive is read and verified once."""
+    archive is read and verified once.  ``data``: the bytes of an archive to be written at
+    ``path`` (what a worker sent), verified as that file before anything is written."""
     path = Path(path)
-    v = _verified(path)
+    if data is not None and len(data) > ARCHIVE_MAX_BYTES:
+        raise _fail(path, f"corrupt archive: {len(data):,} bytes, more than any archive of this "
+                          f"pipeline ({ARCHIVE_MAX_BYTES:,} bytes at most)")
+    v = _verified(path, data=data)
     case = v.meta["case"]
     if case.get("kind", "sca") != "sca":
         return v.meta, None

@@ -55,7 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--force", action="store_true",
                    help="recompute cases already in the cache (and redraw the figures)")
     r.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="cases in parallel worker processes (default: the number of cores)")
+                   help="cases in parallel on an embedded Dask LocalCluster of N worker "
+                        "processes, one thread each (default: the number of cores); --jobs 1 "
+                        "computes one case after another in this process (for debugging)")
+    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the cases on a running Dask scheduler, e.g. tcp://host:8786 "
+                        "(default: $PIPELINE_SCHEDULER; none: the embedded cluster); workers "
+                        "need no shared file system, archives are written here")
     r.add_argument("--rerun", choices=RERUN_SINKS, default="save",
                    help="live view of the SCA iterates: save an .rrd beside each archive "
                         "(default), spawn a viewer, connect to --rerun-url, serve a web "
@@ -176,6 +182,16 @@ def cmd_run(a) -> int:
 
     if a.jobs is not None and a.jobs < 1:
         raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
+    from .executor import SCHEDULER_ENV, scheduler_address
+
+    try:
+        scheduler = scheduler_address(a.scheduler)
+    except ValueError as e:
+        where = "--scheduler" if a.scheduler is not None else f"${SCHEDULER_ENV}"
+        raise UsageError(f"{where}: {e}") from None
+    if scheduler is not None and a.jobs is not None:
+        raise UsageError(f"--jobs {a.jobs} and a Dask scheduler ({scheduler}) exclude each "
+                         f"other: the scheduler's workers run the cases")
     if a.rerun_url is not None and a.rerun != "connect":
         raise UsageError(f"--rerun-url needs --rerun connect (got --rerun {a.rerun})")
     if a.rerun_url is not None:
@@ -193,7 +209,7 @@ def cmd_run(a) -> int:
     from . import sweep
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
     rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
-                               rerun_url=a.rerun_url))
+                               rerun_url=a.rerun_url, scheduler=scheduler))
     if rc not in (0, 1):  # bad input or interrupted: no figures
         return rc
     from .report.run_figures import draw_figures

@@ -358,17 +358,38 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     else:
         target = Path(save) if save is not None else archive.with_suffix(".replay.rrd")
         safeio.check_target(target)
-        # encoded in memory, then written by us: an OSError (disk full) is ours to report,
-        # and the file is created exclusively and renamed (never through a link)
-        stream = rec.binary_stream()
-        rec.send_blueprint(bp, make_active=False, make_default=True)
-        logger = _replay_into(rec, arch, archive)
-        data = b"".join(iter(lambda: stream.read(flush=True) or b"", b""))
+        logger, data = _encoded(rec, bp, arch, archive)
         safeio.atomic_write_bytes(target, data)
         print(f"replayed {len(arch.records)} iterates of {archive} -> {target}")
     if logger._broken:
         return 1
     return 0
+
+
+def _encoded(rec, bp, arch, archive: Path) -> tuple[RerunLogger, bytes]:
+    """The recording of ``arch`` encoded in memory (then written by the caller, so an OSError
+    such as a full disk is ours to report, and the file is created exclusively and renamed,
+    never through a link)."""
+    stream = rec.binary_stream()
+    rec.send_blueprint(bp, make_active=False, make_default=True)
+    logger = _replay_into(rec, arch, archive)
+    return logger, b"".join(iter(lambda: stream.read(flush=True) or b"", b""))
+
+
+def rebuild_rrd(archive: Path, root: Path | None = None) -> Path | None:
+    """The ``save`` sink of a case computed elsewhere (a Dask worker): ``NAME.rrd`` beside the
+    verified archive ``NAME.mcap``, rebuilt from the archive alone (the replay is
+    deterministic) under the live recording id, atomically (:mod:`pipeline.safeio`).
+    Returns the path, or None for an archive with no SCA iterations (a rate curve)."""
+    from .archive import read_archive
+
+    archive = Path(archive)
+    arch = read_archive(archive)
+    if arch.case.get("kind", "sca") != "sca":
+        return None
+    rec = _new_stream(recording_id(arch.case_id))
+    _logger, data = _encoded(rec, blueprint(), arch, archive)
+    return safeio.atomic_write_bytes(archive.with_suffix(".rrd"), data, root)
 
 
 def _replay_into(rec, arch, archive: Path) -> RerunLogger:

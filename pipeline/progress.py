@@ -10,10 +10,10 @@ ended.  On a terminal (stderr is a TTY) it redraws one plain-text line with ``\\
 otherwise (a log file, CI) it writes one line per event.  The one-line result of each finished
 case goes to stdout through :meth:`Progress.result_line`, which clears the bar first.
 
-Worker processes cannot call the parent's object: :class:`ProgressObserver` (an Observer of
+Worker processes cannot call the client's object: :class:`ProgressObserver` (an Observer of
 ``pipeline.stage``) sends the events to a callable, which is either :meth:`Progress.event`
-(same process) or ``queue.put`` (a worker; the parent drains the queue with
-:meth:`Progress.drain`).
+(same process) or a Dask worker's ``log_event`` on the run's topic, which the scheduler
+forwards to the client's :meth:`Progress.event` (:mod:`pipeline.executor`).
 """
 from __future__ import annotations
 
@@ -94,17 +94,6 @@ class Progress:
                 self.done.add(cid)
                 if was_running or self.tty:  # a cached case: its result line says it all
                     self._emit(cid, "done", force=True)
-
-    def drain(self, queue) -> None:
-        """Handle every event waiting in ``queue`` (non-blocking)."""
-        import queue as _q
-
-        while True:
-            try:
-                ev = queue.get_nowait()
-            except (_q.Empty, EOFError, OSError):
-                return
-            self.event(ev)
 
     def result_line(self, text: str) -> None:
         """Print a finished case's line to ``out`` (stdout), keeping the bar below it."""

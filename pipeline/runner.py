@@ -75,6 +75,9 @@ class Outcome:
     violations: dict = field(default_factory=dict)
     wall_time_s: float = 0.0  # computing the case [s]; 0 when reused
     cpu_time_s: float = 0.0  # CPU time of the computing process for the case [s]
+    attempts: int = 0  # times a worker started computing it (> 1: a worker was lost); 0 reused
+    worker: str = ""  # the Dask worker that computed it ("" in this process)
+    client_time_s: float = 0.0  # verifying and writing a worker's archive here [s]
 
     @property
     def ok(self) -> bool:
@@ -379,13 +382,15 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
         tb = traceback.format_exception_only(type(e), e)[-1].strip()
         log(f"    case {case.case_id} failed at iteration {iterations}: {tb}", file=sys.stderr)
         return judged(base, _outcomes.failure(tb, iterations), iterations=iterations,
-                      wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0)
+                      wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0,
+                      attempts=1)
     _notify(views, "close", True)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if result is None:  # rate curve
-        return judged(base, _outcomes.finished(), wall_time_s=wall, cpu_time_s=cpu)
+        return judged(base, _outcomes.finished(), wall_time_s=wall, cpu_time_s=cpu, attempts=1)
     return judged(base, _outcomes.judge_result(result), energy_j=float(result.energy_j),
-                  iterations=int(result.iterations), wall_time_s=wall, cpu_time_s=cpu)
+                  iterations=int(result.iterations), wall_time_s=wall, cpu_time_s=cpu,
+                  attempts=1)
 
 
 # ---------------------------------------------------------------------------- a study

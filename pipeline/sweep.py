@@ -1,10 +1,12 @@
 """Sweeps: the cases of one or more studies, each distinct case computed once (``run all``).
 
 :func:`run_studies` plans the work (:func:`plan`: one item per distinct case id, the first
-study that has it computes it, the others get a hard link), runs it one case after another or
-in ``jobs`` worker processes (longest first, :func:`estimated_cost_s`), shows a progress bar
-per study (:mod:`pipeline.progress`, fed by an observer of every Iterate) and writes
-``<out>/<study>/run.json`` for each study.  One case is :func:`pipeline.runner.run_case`.
+study that has it computes it, the others get a hard link), runs it one case after another in
+this process (``jobs`` 1) or on dask.distributed (:mod:`pipeline.executor`: an embedded
+LocalCluster of ``jobs`` workers, or a running scheduler), longest first
+(:func:`estimated_cost_s`), shows a progress bar per study (:mod:`pipeline.progress`, fed by
+an observer of every Iterate, here or on the workers) and writes ``<out>/<study>/run.json``
+for each study.  One case is :func:`pipeline.runner.run_case`.
 """
 from __future__ import annotations
 
@@ -130,27 +132,33 @@ def default_jobs() -> int:
 
 
 def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = None,
-              rerun: str = "save", rerun_url: str | None = None, progress_stream=None) -> int:
+              rerun: str = "save", rerun_url: str | None = None, progress_stream=None,
+              scheduler: str | None = None) -> int:
     """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
     0 every case converged to a feasible result, 1 some case did not (or failed), 2 bad
     input, 130 interrupted (Ctrl-C).
 
     ``rerun``: live-view sink, one of ``save`` (an .rrd beside each archive), ``spawn``,
     ``connect`` (to ``rerun_url``), ``serve`` (web viewer on 127.0.0.1), ``off``.
-    ``jobs``: worker processes (None or 1: one case after another in this process).  With
-    ``serve``, the server is started here and the workers connect to it.
+    ``jobs``: Dask worker processes of an embedded LocalCluster (None or 1: one case after
+    another in this process); ``scheduler``: the address of a running Dask scheduler instead.
+    With ``serve``, the server is started here and the workers connect to it.
     """
-    return run_studies([study], out, force, jobs, rerun, rerun_url, progress_stream)
+    return run_studies([study], out, force, jobs, rerun, rerun_url, progress_stream, scheduler)
 
 
 def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int | None = None,
-                rerun: str = "save", rerun_url: str | None = None, progress_stream=None) -> int:
+                rerun: str = "save", rerun_url: str | None = None, progress_stream=None,
+                scheduler: str | None = None) -> int:
     """Run the cases of several studies, each distinct case id once (``run all``).
 
     Each case is computed in the first study that has it and hard-linked into the others, so
     every ``<out>/<study>/`` holds all archives of its study; a case archived anywhere under
-    ``out`` is reused, not recomputed, unless ``force``.  With ``jobs`` > 1 (capped at the
-    number of distinct cases) the longest cases (estimated) start first.  A progress bar per study goes to ``progress_stream`` (stderr).
+    ``out`` is reused, not recomputed, unless ``force``.  With ``jobs`` > 1 (an embedded
+    LocalCluster, capped at the number of distinct cases) or a ``scheduler`` address
+    (:mod:`pipeline.executor`) the longest cases (estimated) start first.  A progress bar per
+    study goes to ``progress_stream`` (stderr).  A scheduler that does not answer is an
+    OSError (exit 1), raised before anything is written.
     Returns 0 (every case converged to a feasible result), 1 (some case did not: not
     converged, solver stopped, infeasible, failed, or still busy in another run; also when
     read from a reused archive), 2 (bad input: nothing written) or 130 (Ctrl-C).
@@ -162,10 +170,20 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     try:
         for st in studies:
             check_study(st)
-        per_study, work = plan(studies, parallel=jobs > 1)
+        per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    n_cases = sum(len(c) for c in per_study.values())
+    capped = jobs > len(work) > 1
+    jobs = max(min(jobs, len(work)), 1)  # no more workers than distinct cases
+    session = None
+    if scheduler is not None or (jobs > 1 and len(work) > 1):
+        from .executor import DaskSession, open_client
+
+        # a scheduler is connected to before anything is written (an OSError if it does not
+        # answer); an embedded cluster starts with the first case that is not archived
+        session = open_client(jobs, scheduler) if scheduler else DaskSession(lazy=jobs)
     live = None
     if rerun != "off":
         from .live import LiveSession
@@ -173,12 +191,14 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         try:
             live = LiveSession(rerun, rerun_url)
         except ValueError as e:
+            if session is not None:
+                session.close()
             print(f"error: {e}", file=sys.stderr)
             return 2
-    n_cases = sum(len(c) for c in per_study.values())
-    capped = jobs > len(work) > 1
-    jobs = max(min(jobs, len(work)), 1)  # no more workers than distinct cases
-    par = f" ({jobs} jobs{', one per distinct case' if capped else ''})" if jobs > 1 else ""
+    if scheduler is not None:
+        par = f" (Dask scheduler {scheduler}, {session.threads()} worker threads now)"
+    else:
+        par = f" ({jobs} jobs{', one per distinct case' if capped else ''})" if jobs > 1 else ""
     if len(studies) == 1:
         print(f"study {studies[0].name}: {n_cases} cases -> {out / studies[0].name}{par}", flush=True)
     else:
@@ -202,8 +222,10 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
 
     interrupted = False
     try:
-        if jobs > 1 and len(work) > 1:
-            _run_parallel(work, out, force, jobs, live, bar, finished)
+        if session is not None:
+            from .executor import run_on_dask
+
+            run_on_dask(work, out, force, session, live, bar, finished, estimated_cost_s)
         else:
             from .progress import ProgressObserver
 
@@ -212,7 +234,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
                     o = run_case(w.case, out, force=force, live=live,
                                  progress=ProgressObserver(w.case.case_id, bar.event))
                 except Exception as e:  # e.g. OSError writing its archive: this case only,
-                    o = _crashed(w.case, out, e, "")  # as a dead worker with --jobs N
+                    o = _crashed(w.case, out, e)
                 finished(w, o)
     except KeyboardInterrupt:
         interrupted = True
@@ -220,6 +242,8 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         print("interrupted: finished cases are archived; the current one is left as .partial "
               "and is redone by the next run", file=sys.stderr)
     finally:
+        if session is not None:
+            session.close(fast=interrupted)
         bar.close()
         if live is not None:
             live.close()
@@ -244,12 +268,12 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     return 1 if not_ok else 0
 
 
-def _crashed(c: Case, out: Path, e: Exception, prefix: str) -> Outcome:
+def _crashed(c: Case, out: Path, e: Exception) -> Outcome:
     """The ``failed`` outcome of a case whose run raised ``e`` outside the stage (its archive
-    could not be written, its worker died): the sweep goes on with the next case."""
+    could not be written): the sweep goes on with the next case."""
     return judged(dict(case_id=c.case_id, technique=c.technique, Q_mbit=c.Q_mbit,
                        archive=str(c.path(out))),
-                  _outcomes.failure(f"{prefix}{type(e).__name__}: {e}"))
+                  _outcomes.failure(f"{type(e).__name__}: {e}"))
 
 
 def _count_line(outs: list[Outcome]) -> str:
@@ -258,75 +282,3 @@ def _count_line(outs: list[Outcome]) -> str:
     busy = sum(o.obtained == _outcomes.BUSY for o in outs)
     return ", ".join([f"{k} {_outcomes.TEXT[o]}" for o, k in n.items() if k]
                      + ([f"{busy} busy"] if busy else []))
-
-
-# worker processes: the progress queue is handed over once, at start (queues cannot be
-# pickled into each task)
-_WORKER_QUEUE = None
-
-
-def _init_worker(queue) -> None:
-    global _WORKER_QUEUE
-    _WORKER_QUEUE = queue
-
-
-def _worker(case: Case, out: Path, force: bool, mode: str, url: str | None,
-            wait: bool) -> Outcome:
-    from .progress import ProgressObserver
-
-    live = None
-    if mode != "off":
-        from .live import LiveSession
-
-        live = LiveSession(mode, url)
-    send = _WORKER_QUEUE.put if _WORKER_QUEUE is not None else (lambda ev: None)
-    return run_case(case, out, force=force, live=live,
-                    progress=ProgressObserver(case.case_id, send), wait=wait)
-
-
-def _run_parallel(work: list[_Work], out: Path, force: bool, jobs: int, live, bar,
-                  finished) -> None:
-    """The work items in ``jobs`` worker processes, in the given order (longest first).
-    Each case id is claimed before it is computed, so concurrent runs never compute one case
-    twice; a case another run is computing is retried at the end, waiting for that run."""
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    mode, url = ("off", None) if live is None else (live.mode, live.url)
-    if mode == "serve":
-        live._start_server()
-        mode, url = "connect", f"rerun+http://127.0.0.1:{live.grpc_port}/proxy"
-    queue = mp.get_context().Queue()
-    pending_busy: list[_Work] = []
-    with ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
-                             initargs=(queue,)) as pool:
-        try:
-            for wait_for_others in (False, True):
-                batch = work if not wait_for_others else pending_busy
-                futs = {pool.submit(_worker, w.case, out, force, mode, url, wait_for_others): w
-                        for w in batch}
-                todo = set(futs)
-                while todo:
-                    done, todo = wait(todo, timeout=REFRESH_S, return_when=FIRST_COMPLETED)
-                    bar.drain(queue)
-                    for fut in done:
-                        w = futs[fut]
-                        c = w.case
-                        try:
-                            o = fut.result()
-                        except Exception as e:  # a worker that died fails its case only
-                            o = _crashed(c, out, e, "worker process failed: ")
-                        if o.obtained == _outcomes.BUSY and not wait_for_others:
-                            pending_busy.append(w)  # another run computes it: wait at the end
-                            continue
-                        finished(w, o)
-                bar.drain(queue)
-                if not pending_busy:
-                    break
-        except KeyboardInterrupt:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
-
-
-#: how often the parent drains worker progress events while waiting [s]
-REFRESH_S = 0.1

@@ -4,7 +4,8 @@ It follows the stage contract of :mod:`pipeline.stage` with plausible shapes and
 solves nothing; its statuses are the real ones (``initial``, then Clarabel's ``Solved``) and
 its Result converges and is feasible.  Behaviour is controlled by arguments or, for subprocess tests, by the
 environment: ``PIPELINE_FAKE_SLEEP_S`` (seconds per iteration), ``PIPELINE_FAKE_FAIL_Q``
-(raise at this Q [Mbit]), ``PIPELINE_FAKE_ITERATIONS``.
+(raise at this Q [Mbit]), ``PIPELINE_FAKE_KILL_Q`` (the process computing this Q [Mbit] kills
+itself with SIGKILL at iteration 2, as an out-of-memory kill would), ``PIPELINE_FAKE_ITERATIONS``.
 """
 from __future__ import annotations
 
@@ -54,6 +55,11 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
         energy = float(np.sum(T) * 150.0 - 1e-3 * i)
         if fail_q is not None and abs(float(Q[0]) - fail_q) < 1e-12 and i == 2:
             raise FloatingPointError(f"synthetic numerical failure at Q = {fail_q} Mbit")
+        kill_q = os.environ.get("PIPELINE_FAKE_KILL_Q")
+        if kill_q and abs(float(Q[0]) - float(kill_q)) < 1e-12 and i == 2:
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)
         yield Iterate(iteration=i, q_m=q, T_s=T, tau_s=tau, eta_s=eta, A=A,
                       objective_j=np.nan if i == 0 else energy - 1.0, energy_j=energy,
                       solver_status=INITIAL if i == 0 else "Solved",

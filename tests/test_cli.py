@@ -123,27 +123,27 @@ def test_rerun_url_forms_rerun_accepts():
 
 
 def test_jobs_are_capped_at_the_distinct_cases(tmp_path, fake_solver, monkeypatch, capsys):
-    """--jobs 1000 for two cases starts two workers (the pool is recorded, not forked)."""
-    import concurrent.futures as cf
-
-    from pipeline import sweep
+    """--jobs 1000 for two cases starts an embedded cluster of two workers."""
+    from pipeline import executor, sweep
     from pipeline.testing import demo_study
 
-    monkeypatch.setattr(sweep, "_WORKER_QUEUE", None)
-    workers = []
+    started = []
+    real = executor.open_client
 
-    class RecordingPool(cf.ThreadPoolExecutor):
-        def __init__(self, max_workers=None, initializer=None, initargs=()):
-            workers.append(max_workers)
-            super().__init__(max_workers, initializer=initializer, initargs=initargs)
+    def recording(jobs, scheduler=None):
+        started.append(jobs)
+        return real(jobs, scheduler)
 
-    monkeypatch.setattr(cf, "ProcessPoolExecutor", RecordingPool)
+    monkeypatch.setattr(executor, "open_client", recording)
     st = demo_study(("general",), (1.0, 2.0))
     assert sweep.run_studies([st], tmp_path, jobs=1000, rerun="off") == 0
-    assert workers == [2]
+    assert started == [2]
     head = capsys.readouterr().out.splitlines()[0]
     assert "(2 jobs, one per distinct case)" in head and "1000" not in head
     assert len(list((tmp_path / "demo").glob("*.mcap"))) == 2
+    # all archived: the second run starts no cluster at all
+    assert sweep.run_studies([st], tmp_path, jobs=1000, rerun="off") == 0
+    assert started == [2]
 
 
 def test_list_out_under_a_regular_file_is_exit_2(tmp_path, capsys):

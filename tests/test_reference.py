@@ -44,10 +44,16 @@ def _diff_lines(out: str) -> str:
     return "\n".join(l for l in out.splitlines() if l.startswith("DIFF"))
 
 
+#: pinned in constraints.txt for the executor's fault handling, not for numbers: archives
+#: do not record them (pipeline/provenance.py)
+EXECUTOR_PINS = ("dask", "distributed")
+
+
 def test_committed_archives_are_the_reference_study_made_with_the_pinned_versions():
     """Every case of the reference study has a committed, verified archive (integrity and case
-    id checked by read_archive), and its provenance records the versions of constraints.txt."""
-    pins = _pins()
+    id checked by read_archive), and its provenance records the versions of constraints.txt
+    that determine numbers."""
+    pins = {k: v for k, v in _pins().items() if k not in EXECUTOR_PINS}
     assert {"numpy", "scipy", "clarabel"} <= set(pins)
     cases = expand_study(load_study(str(STUDY)))
     assert sorted(p.name for p in ARCHIVES.glob("*.mcap")) == sorted(c.filename for c in cases)

@@ -338,10 +338,11 @@ import sys
 from pathlib import Path
 from pipeline.testing import demo_study, install_fake_stage
 from pipeline.sweep import run_study
-install_fake_stage()
-name, jobs = sys.argv[2], int(sys.argv[3])
-sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0), name=name), Path(sys.argv[1]),
-                   jobs=jobs, rerun="off"))
+if __name__ == "__main__":  # the Dask workers of jobs > 1 are spawned: they import this file
+    install_fake_stage()
+    name, jobs = sys.argv[2], int(sys.argv[3])
+    sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0), name=name), Path(sys.argv[1]),
+                       jobs=jobs, rerun="off"))
 """
 
 

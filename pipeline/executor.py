@@ -1,0 +1,427 @@
+"""Cases on dask.distributed: an embedded LocalCluster or a running scheduler (docs/design.md
+section 8).
+
+:func:`open_client` starts a ``LocalCluster`` of ``jobs`` worker processes, one thread each
+(Clarabel and numpy are not to be oversubscribed), or connects to a scheduler
+(``tcp://host:8786``).  :func:`run_on_dask` computes the distinct cases of a sweep there:
+
+* the cache check and the claim of each case id (``<out>/.claims/<id>.lock``) happen here, in
+  the client, before a case is submitted, so two runs into one ``--out`` never compute a case
+  twice; a case another run holds is waited for at the end;
+* a worker computes the case in a private temporary folder (:func:`compute_on_worker`: no
+  shared file system) and returns the archive's bytes with its outcome; the client verifies
+  them as the file they will be (CRCs, content digest, case id, code fingerprint:
+  :func:`pipeline.archive.read_verified`) and only then writes them atomically under ``out``
+  (:mod:`pipeline.safeio`); the outcome is judged again from the verified archive;
+* ``--rerun save``: the ``.rrd`` is rebuilt here from the archive
+  (:func:`pipeline.live.rebuild_rrd`); ``spawn``/``connect`` stream from the workers;
+* progress events go from the workers through the scheduler (``Worker.log_event`` on a topic
+  of this run, ``Client.subscribe_topic``) to the bar, on a LocalCluster and a remote
+  scheduler alike; every ``start`` event counts an attempt;
+* a worker lost mid-case (``kill -9``, out of memory) makes the scheduler run the case again
+  on another worker, up to :data:`WORKER_LOSSES_ALLOWED` losses; one more and the case is
+  recorded ``failed`` with that reason (``KilledWorker``), and the others go on;
+* the longest cases (estimated) are submitted first, with that priority, and at most a few
+  per worker thread are in flight, so Ctrl-C cancels the pending futures, starts no new case
+  and stops at once.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import secrets
+import signal
+import time
+import warnings
+from collections import Counter, deque
+from contextlib import contextmanager
+from pathlib import Path
+
+from . import archive as _archive
+from . import outcomes as _outcomes
+from . import provenance as _provenance
+from . import safeio
+from .cases import Case
+from .runner import Outcome, _Claim, _reuse, _summarise_existing, judged, run_case
+
+#: the environment variable read when ``--scheduler`` is not given
+SCHEDULER_ENV = "PIPELINE_SCHEDULER"
+
+#: worker losses a case may cause before it is recorded failed: the scheduler's
+#: ``distributed.scheduler.allowed-failures``, set on the embedded LocalCluster; a remote
+#: scheduler uses its own (Dask's default is 3; start it with
+#: ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=2`` for this limit)
+WORKER_LOSSES_ALLOWED = 2
+
+#: how long to wait for a scheduler to answer [s]
+CONNECT_TIMEOUT_S = 10.0
+
+#: cases in flight per worker thread: enough to keep every worker busy while the client
+#: installs a result, few enough that Ctrl-C has little to cancel and claims stay few
+IN_FLIGHT_PER_THREAD = 2
+
+#: how often the client looks at its futures while waiting [s]
+POLL_S = 0.1
+
+_ADDRESS = re.compile(r"^(tcp|tls)://[^\s/:]+(:\d{1,5})?$|^[^\s/:]+:\d{1,5}$")
+
+
+def check_address(address: str) -> str:
+    """A scheduler address ``tcp://HOST:PORT`` (or ``tls://``, or ``HOST:PORT``); raises
+    ValueError naming the value otherwise."""
+    if not isinstance(address, str) or not _ADDRESS.match(address.strip()):
+        raise ValueError(f"scheduler address {address!r}: expected tcp://HOST:PORT, e.g. "
+                         f"tcp://127.0.0.1:8786")
+    return address.strip()
+
+
+@contextmanager
+def _sigint_ignored():
+    """Worker processes started here inherit an ignored SIGINT (it survives exec, and Python
+    then installs no KeyboardInterrupt handler): Ctrl-C in a terminal reaches the whole
+    process group, and only the client is to act on it (cancel, then close the cluster)."""
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: nothing to protect
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+class DaskSession:
+    """A Dask client with the cluster it started (None for a remote scheduler).  ``lazy``:
+    a LocalCluster of that many workers started only when the first case is submitted, so a
+    run whose cases are all archived starts no processes."""
+
+    def __init__(self, client=None, cluster=None, where: str = "", lazy: int | None = None):
+        self._client, self.cluster, self.where, self.lazy = client, cluster, where, lazy
+
+    @property
+    def client(self):
+        if self._client is None:
+            started = open_client(self.lazy)
+            self._client, self.cluster, self.where = started._client, started.cluster, started.where
+        return self._client
+
+    def threads(self) -> int:
+        """Worker threads known to the scheduler now (at least 1); the workers to be started
+        of a lazy LocalCluster not yet started."""
+        if self._client is None:
+            return max(self.lazy or 1, 1)
+        try:
+            return max(sum(self.client.nthreads().values()), 1)
+        except Exception:  # the scheduler is going away
+            return 1
+
+    def close(self, fast: bool = False) -> None:
+        """Disconnect; stop an embedded cluster (``fast``: after Ctrl-C, not waiting for
+        running cases, which are cancelled)."""
+        if self._client is None:
+            return
+        if fast and self.cluster is not None:
+            self._kill_local_workers()
+        timeout = 2 if fast else 20
+        try:
+            self._client.close(timeout=timeout)
+        except Exception:
+            pass
+        if self.cluster is not None:
+            try:
+                self.cluster.close(timeout=timeout)
+            except Exception:
+                pass
+
+    def _kill_local_workers(self) -> None:
+        """SIGKILL the worker processes of the embedded cluster, which this process started
+        (their nannies run here and are told not to restart them): their cases are cancelled,
+        and a running SCA step does not stop for a cancel.  The temporary case folders they
+        leave are in the system's temporary directory, never under ``--out``."""
+        import psutil
+        from distributed.core import Status
+
+        for nanny in getattr(self.cluster, "workers", {}).values():
+            nanny.status = Status.closing_gracefully  # it closes, not restarts, when killed
+        try:
+            procs = [p for p in psutil.Process().children(recursive=True)
+                     if "spawn_main" in " ".join(p.cmdline())]  # not the resource tracker
+        except psutil.Error:
+            return
+        for p in procs:
+            try:
+                p.kill()
+            except psutil.Error:
+                pass
+        psutil.wait_procs(procs, timeout=1.0)
+
+
+def open_client(jobs: int, scheduler: str | None = None) -> DaskSession:
+    """Connect to ``scheduler``, else start an embedded LocalCluster of ``jobs`` worker
+    processes with one thread each.  Raises OSError naming the address when a scheduler does
+    not answer within :data:`CONNECT_TIMEOUT_S`."""
+    import logging
+
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            raise OSError(f"cannot connect to the Dask scheduler {scheduler} within "
+                          f"{CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
+        return DaskSession(client, None, f"scheduler {scheduler}")
+    with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED}), \
+            _sigint_ignored():
+        # dashboard on a free port (it needs bokeh, which is not installed: nothing is served)
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+        client = Client(cluster, set_as_default=False)
+    return DaskSession(client, cluster, f"{jobs} local workers")
+
+
+# ---------------------------------------------------------------------------- on a worker
+
+def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None,
+                      topic: str) -> dict:
+    """Run on a Dask worker: compute ``case`` in a private temporary folder and return
+    ``{"outcome": <Outcome fields>, "archive": <the archive's bytes or None>, "worker":
+    <address>}``.  ``stage`` is the client's :func:`pipeline.solvers.stage` (the real
+    dispatcher, pickled by reference, or a test's fake stage).  ``rerun``: ``spawn`` and
+    ``connect`` stream from here to ``rerun_url``; other modes log nothing here (``save`` is
+    rebuilt by the client).  Progress events go to the scheduler's ``topic``."""
+    import shutil
+    import tempfile
+
+    from . import solvers
+    from .progress import ProgressObserver
+
+    solvers.stage = stage
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+        where = worker.address
+
+        def send(ev):
+            worker.log_event(topic, list(ev))
+    except (ImportError, ValueError):  # called outside a worker (tests of this function)
+        where = ""
+
+        def send(ev):
+            return None
+    live = None
+    if rerun in ("spawn", "connect"):
+        from .live import LiveSession
+
+        live = LiveSession(rerun, rerun_url)
+    tmp = Path(tempfile.mkdtemp(prefix="pipeline-case-"))
+    try:
+        o = run_case(case, tmp, force=True, live=live,
+                     progress=ProgressObserver(case.case_id, send))
+        path = case.path(tmp)
+        data = path.read_bytes() if path.is_file() else None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"outcome": dataclasses.asdict(o), "archive": data, "worker": where}
+
+
+# ---------------------------------------------------------------------------- the client
+
+def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) -> Outcome:
+    """What a worker sent for ``case``, checked and written under ``out``: the archive is
+    verified as the file it will be (bytes, digest, identity, and made by the code running
+    here), written atomically, and the outcome judged from it; a case that failed on the
+    worker has no archive and keeps the worker's ``failed`` outcome."""
+    t0 = time.perf_counter()
+    path = case.path(out)
+    sent = Outcome(**got["outcome"])
+    times = dict(wall_time_s=sent.wall_time_s, cpu_time_s=sent.cpu_time_s,
+                 attempts=max(attempts, 1), worker=str(got.get("worker", "")))
+    data = got.get("archive")
+    if data is None:
+        return dataclasses.replace(sent, archive=str(path), **times)
+    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
+                archive=str(path))
+    try:
+        meta, res = _archive.read_verified(path, data=data)
+    except _archive.ArchiveError as e:
+        return judged(base, _outcomes.failure(f"the archive sent by worker {times['worker']} "
+                                              f"failed verification: {e}"), **times)
+    if meta["provenance"].get("code_fingerprint") != _provenance.code_fingerprint():
+        return judged(base, _outcomes.failure(
+            f"worker {times['worker']} runs other pipeline code (code fingerprint "
+            f"{meta['provenance'].get('code_fingerprint')}, here "
+            f"{_provenance.code_fingerprint()}); install the same version on every worker"),
+            **times)
+    safeio.atomic_write_bytes(path, data, root=out)
+    for stale in (_archive.partial_path(path),  # of an interrupted earlier run (we hold the claim)
+                  Path(str(path.with_suffix(".rrd")) + _archive.PARTIAL_SUFFIX)):
+        try:
+            safeio.clear_name(stale)
+        except OSError:
+            pass
+    client_s = time.perf_counter() - t0
+    if save_rrd:
+        try:
+            from .live import rebuild_rrd
+
+            rebuild_rrd(path, out)
+        except Exception as e:  # a view: one warning, the archive is the record
+            warnings.warn(f"{path.with_suffix('.rrd')}: not rebuilt ({type(e).__name__}: {e})",
+                          RuntimeWarning)
+    summary = _summarise_existing(case, path, res, obtained=_outcomes.COMPUTED)
+    return dataclasses.replace(summary, client_time_s=client_s, **times)
+
+
+def _lost(case: Case, out: Path, e: BaseException, attempts: int) -> Outcome:
+    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
+                archive=str(case.path(out)))
+    from distributed import KilledWorker
+
+    if isinstance(e, KilledWorker):
+        died = int(getattr(e, "allowed_failures", WORKER_LOSSES_ALLOWED)) + 1
+        why = (f"its worker died {died} times while computing it (a crash or out of memory); "
+               f"not retried further")
+        attempts = died
+    else:
+        why = f"worker error: {type(e).__name__}: {e}"
+    return judged(base, _outcomes.failure(why), attempts=attempts)
+
+
+def _losses(dask_scheduler, key: str) -> int:
+    """Run on the scheduler: how many workers died while computing task ``key``."""
+    ts = dask_scheduler.tasks.get(key)
+    return 0 if ts is None else int(ts.suspicious)
+
+
+def _attempts(session: DaskSession, fut, started: int) -> int:
+    """Times a case was started on a worker: the ``start`` events that reached us, or one
+    more than the workers lost while computing it (a worker killed at once may never have
+    sent its event)."""
+    try:
+        lost = session.client.run_on_scheduler(_losses, key=fut.key)
+    except Exception:  # an old or locked-down scheduler: the events alone
+        lost = 0
+    return max(started, lost + 1)
+
+
+def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, bar,
+                finished, cost) -> None:
+    """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
+    ``finished(work, outcome)`` is called for each as it ends.  ``live``: the run's
+    :class:`pipeline.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
+    (the scheduler's priority).  KeyboardInterrupt cancels every pending future, releases
+    the claims and propagates."""
+    from . import solvers
+
+    mode, url = ("off", None) if live is None else (live.mode, live.url)
+    if mode == "serve":
+        live._start_server()
+        mode, url = "connect", f"rerun+http://127.0.0.1:{live.grpc_port}/proxy"
+    topic = f"pipeline-progress-{secrets.token_hex(6)}"
+    starts: Counter = Counter()
+
+    def on_event(event) -> None:
+        msg = tuple(event[1])
+        if msg and msg[0] == "start":
+            starts[msg[1]] += 1
+        bar.event(msg)
+
+    subscribed: list = []
+    queue, waiting = deque(work), []  # waiting: cases another run holds
+    inflight: dict = {}  # future -> (work item, claim)
+
+    def submit(w, claim) -> None:
+        c = w.case
+        client = session.client  # an embedded cluster starts with the first case to compute
+        if not subscribed:
+            client.subscribe_topic(topic, on_event)
+            subscribed.append(topic)
+        fut = client.submit(compute_on_worker, c, solvers.stage, mode, url, topic,
+                            key=f"{c.technique}-{c.case_id}-{secrets.token_hex(4)}",
+                            priority=int(cost(c)), pure=False)
+        inflight[fut] = (w, claim)
+
+    def admit(w, block: bool) -> None:
+        c = w.case
+        if not force or block:
+            o = _reuse(c, out)
+            if o is not None:
+                finished(w, o)
+                return
+        try:
+            claim = _Claim(out, c.case_id, wait=block)
+        except _archive.ArchiveBusy as e:
+            waiting.append((w, str(e)))
+            return
+        if not force or block:
+            o = _reuse(c, out)  # finished by another run between our look and our claim
+            if o is not None:
+                claim.release()
+                finished(w, o)
+                return
+        submit(w, claim)
+
+    try:
+        window = IN_FLIGHT_PER_THREAD * session.threads()
+        while queue or inflight or waiting:
+            while queue and len(inflight) < window:
+                admit(queue.popleft(), block=False)
+            if not queue and not inflight and waiting:
+                w, _msg = waiting.pop(0)
+                admit(w, block=True)  # wait for the other run, then reuse (or compute)
+                continue
+            if not inflight:
+                continue
+            done = [f for f in inflight if f.done()]
+            if not done:
+                time.sleep(POLL_S)
+            for fut in done:
+                w, claim = inflight.pop(fut)
+                c = w.case
+                try:
+                    tries = _attempts(session, fut, starts[c.case_id])
+                    try:
+                        got = fut.result()
+                    except Exception as e:  # KilledWorker, or an error outside run_case
+                        o = _lost(c, out, e, tries)
+                    else:
+                        try:
+                            o = _install(c, got, out, mode == "save", tries)
+                        except OSError as e:  # its archive cannot be written here: this case only
+                            o = judged(dict(case_id=c.case_id, technique=c.technique,
+                                            Q_mbit=c.Q_mbit, archive=str(c.path(out))),
+                                       _outcomes.failure(f"{type(e).__name__}: {e}"))
+                finally:
+                    claim.release()
+                fut.release()
+                finished(w, o)
+            if done:
+                window = IN_FLIGHT_PER_THREAD * session.threads()
+    except KeyboardInterrupt:
+        futs = list(inflight)
+        try:
+            if futs:
+                session.client.cancel(futs, force=True)
+        except Exception:
+            pass
+        for _w, claim in inflight.values():
+            claim.release()
+        raise
+    finally:
+        if subscribed:
+            try:
+                session.client.unsubscribe_topic(topic)
+            except Exception:
+                pass
+
+
+def scheduler_address(flag: str | None) -> str | None:
+    """``--scheduler`` if given, else ``$PIPELINE_SCHEDULER`` (empty: none), checked."""
+    value = flag if flag is not None else os.environ.get(SCHEDULER_ENV) or None
+    return None if value is None else check_address(value)
+

@@ -1,0 +1,263 @@
+"""The Dask executor (pipeline/executor.py): a real scheduler and workers on 127.0.0.1, a
+killed worker, a case that kills every worker it meets, Ctrl-C, and the client's checks of
+what a worker sends.  The fake stage (pipeline/testing.py) stands in for the solvers: what is
+tested is where cases run and what comes back, not the SCA."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline import archive as A
+from pipeline import cases as C
+from pipeline import executor as X
+from pipeline import sweep as S
+from pipeline.testing import demo_study
+
+STUDY = """title = "executor test"
+techniques = ["matching", "general"]
+[sweep]
+Q_mbit = [1, 2, 3]
+"""
+
+# the client as a user runs it, with the fake stage in place of the solvers (the workers get
+# the client's stage with each case, so they solve with it too)
+DRIVER = """
+import signal, sys
+from pipeline.testing import install_fake_stage
+from pipeline.cli import main
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # started in the background
+    install_fake_stage()
+    sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _log(out: Path, name: str) -> dict:
+    return json.loads((out / name / "run.json").read_text())
+
+
+def _driver(tmp_path: Path) -> Path:
+    p = tmp_path / "driver.py"
+    p.write_text(DRIVER)
+    return p
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real ``dask scheduler`` and two ``dask worker`` processes (one thread each) on
+    127.0.0.1, stopped at the end.  Yields (address, worker Popens, env)."""
+    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.25", PIPELINE_FAKE_ITERATIONS="6",
+               DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=str(X.WORKER_LOSSES_ALLOWED))
+    bindir = Path(sys.executable).parent
+    sfile = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sfile)],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)]
+    try:
+        for _ in range(300):
+            if sfile.exists() and sfile.stat().st_size:
+                break
+            time.sleep(0.1)
+        address = json.loads(sfile.read_text())["address"]
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                [str(bindir / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
+                 "--no-dashboard", "--host", "127.0.0.1"], env=env, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL, start_new_session=True, cwd=tmp_path))
+        from distributed import Client
+
+        with Client(address, timeout=30, set_as_default=False) as c:
+            c.wait_for_workers(2, timeout=60)
+        yield address, procs[1:], env
+    finally:
+        for p in reversed(procs):
+            try:
+                os.killpg(p.pid, signal.SIGKILL)  # its session: the worker under its nanny too
+            except ProcessLookupError:
+                pass
+            p.wait(timeout=30)
+
+
+def _kill_mid_case(address: str, run: subprocess.Popen, lines: list) -> str:
+    """Wait until the client's progress shows a case at SCA iteration 2 (so its worker is
+    computing it), SIGKILL that worker's process (not its nanny, which starts a new one);
+    returns the case id.  ``lines`` collects the run's stderr."""
+    import psutil
+    import re
+    import threading
+    from distributed import Client
+
+    threading.Thread(target=lambda: lines.extend(iter(run.stderr.readline, "")),
+                     daemon=True).start()
+    pattern = re.compile(r": \S+ Q=\S+ ([0-9a-f]{12}): it 2 E=")
+    for _ in range(1200):
+        hits = [m.group(1) for m in map(pattern.search, list(lines)) if m]
+        if hits:
+            break
+        time.sleep(0.05)
+    assert hits, "no case reached iteration 2: " + "".join(lines)
+    cid = hits[0]
+    with Client(address, timeout=30, set_as_default=False) as c:
+        worker = next(w for w, keys in c.processing().items()
+                      if any(cid in str(k) for k in keys))
+        pid = c.run(os.getpid, workers=[worker])[worker]
+    psutil.Process(pid).kill()
+    return cid
+
+
+def test_scheduler_run_survives_a_killed_worker_and_matches_a_local_run(tmp_path, dask_cluster):
+    """A study through --scheduler (a separately started scheduler and two workers): one
+    worker is killed mid-case, every case still converges, the killed case was computed
+    again (attempts >= 2 in run.json), the workers' progress reached the client's bar, and
+    the archives diff clean (physical profile) against an embedded LocalCluster run."""
+    address, _workers, env = dask_cluster
+    study = tmp_path / "ex.toml"
+    study.write_text(STUDY)
+    driver = _driver(tmp_path)
+    a, b = tmp_path / "a", tmp_path / "b"
+    run = subprocess.Popen([sys.executable, str(driver), "run", str(study), "--out", str(a),
+                            "--scheduler", address, "--rerun", "save"], env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           cwd=tmp_path)
+    lines: list = []
+    killed = _kill_mid_case(address, run, lines)
+    out = run.stdout.read()
+    run.wait(timeout=300)
+    err = "".join(lines)
+    assert run.returncode == 0, out + err
+    log = _log(a, "ex")
+    assert log["complete"] and log["all_converged"] and len(log["cases"]) == 6
+    by_id = {c["case_id"]: c for c in log["cases"]}
+    assert by_id[killed]["attempts"] >= 2, by_id[killed]
+    assert all(c["obtained"] == "computed" and c["worker"].startswith("tcp://127.0.0.1")
+               for c in log["cases"])
+    assert " it 3 E=" in err  # iteration events from the workers, through the scheduler
+    for f in sorted((a / "ex").glob("*.mcap")):
+        A.read_archive(f)  # written by the client, verified
+        assert f.with_suffix(".rrd").is_file()  # rebuilt by the client from the archive
+    assert not list(a.rglob("*.partial"))
+    local = subprocess.run([sys.executable, str(driver), "run", str(study), "--out", str(b),
+                            "--jobs", "2", "--rerun", "off"], env=env, capture_output=True,
+                           text=True, timeout=300, cwd=tmp_path)
+    assert local.returncode == 0, local.stdout + local.stderr
+    diff = subprocess.run([sys.executable, "-m", "pipeline", "diff", str(a / "ex"), str(b / "ex")],
+                          capture_output=True, text=True, timeout=120)
+    assert diff.returncode == 0, diff.stdout + diff.stderr
+    assert "DIFF" not in diff.stdout
+
+
+def test_a_case_that_kills_every_worker_fails_with_that_reason(tmp_path, fake_solver,
+                                                               monkeypatch, capsys):
+    """The case at Q = 2 kills its worker process each time (as an out-of-memory kill
+    would): after WORKER_LOSSES_ALLOWED retries it is recorded failed, naming the reason,
+    and every other case converges."""
+    monkeypatch.setenv("PIPELINE_FAKE_KILL_Q", "2")
+    study = demo_study(("matching",), (1.0, 2.0, 3.0))
+    assert S.run_study(study, tmp_path, jobs=2, rerun="off") == 1
+    log = _log(tmp_path, "demo")
+    assert log["complete"] and len(log["cases"]) == 3
+    by_q = {c["Q_mbit"]: c for c in log["cases"]}
+    assert by_q[2.0]["outcome"] == "failed"
+    assert f"died {X.WORKER_LOSSES_ALLOWED + 1} times" in by_q[2.0]["message"]
+    assert by_q[2.0]["attempts"] == X.WORKER_LOSSES_ALLOWED + 1
+    assert by_q[1.0]["outcome"] == by_q[3.0]["outcome"] == "converged"
+    assert "FAILED" in capsys.readouterr().err
+
+
+def test_ctrl_c_cancels_and_run_json_lists_every_finished_case(tmp_path):
+    """SIGINT to the run's process group (as Ctrl-C in a terminal) while cases run on the
+    embedded cluster: exit 130, no worker process left, and run.json lists exactly the cases
+    whose archives are complete.  (How fast it stops is measured, not asserted: see the
+    README, Executor.)"""
+    study = tmp_path / "ex.toml"
+    study.write_text(STUDY)
+    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.4", PIPELINE_FAKE_ITERATIONS="6")
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, str(_driver(tmp_path)), "run", str(study), "--out",
+                          str(out), "--jobs", "2", "--rerun", "off"], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    import psutil
+
+    try:
+        for _ in range(1200):  # until the first two cases are archived and two more run
+            if len(list((out / "ex").glob("*.mcap"))) >= 2:
+                break
+            time.sleep(0.05)
+        time.sleep(0.5)
+        children = psutil.Process(p.pid).children(recursive=True)
+        os.killpg(p.pid, signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, stdout + stderr
+    log = _log(out, "ex")
+    assert log["interrupted"] and not log["complete"]
+    archived = {C.id_from_filename(f) for f in (out / "ex").glob("*.mcap")}
+    assert {c["case_id"] for c in log["cases"]} == archived and 2 <= len(archived) < 6
+    psutil.wait_procs(children, timeout=10)
+    assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+
+
+def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solver):
+    """What a worker sends is verified as the file it will be before anything is written: a
+    flipped byte, or the archive of another case, fails the case and writes nothing."""
+    study = demo_study(("matching",), (1.0, 2.0))
+    c1, c2 = C.expand_study(study)
+    got1 = X.compute_on_worker(c1, fake_solver(), "off", None, "t")
+    got2 = X.compute_on_worker(c2, fake_solver(), "off", None, "t")
+    assert got1["outcome"]["outcome"] == "converged" and got1["archive"]
+    ok = X._install(c1, got1, tmp_path, False, 1)
+    assert ok.outcome == "converged" and A.read_archive(c1.path(tmp_path)).result.converged
+    bad = bytearray(got2["archive"])
+    bad[len(bad) // 2] ^= 0x01
+    o = X._install(c2, dict(got2, archive=bytes(bad)), tmp_path, False, 1)
+    assert o.outcome == "failed" and "failed verification" in o.message
+    o = X._install(c2, dict(got2, archive=got1["archive"]), tmp_path, False, 1)
+    assert o.outcome == "failed" and "case id mismatch" in o.message
+    assert not c2.path(tmp_path).exists()
+
+
+@pytest.mark.parametrize("bad", ["8786", "http://h:8786", "tcp://h:8786/x", "tcp:// h:1"])
+def test_a_bad_scheduler_address_is_one_line_exit_2(tmp_path, bad, capsys):
+    from pipeline.cli import main
+
+    assert main(["run", "fig7", "--out", str(tmp_path / "o"), "--scheduler", bad]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scheduler" in err and "tcp://HOST:PORT" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_scheduler_and_jobs_exclude_each_other_and_env_is_read(tmp_path, monkeypatch, capsys):
+    from pipeline.cli import main
+
+    monkeypatch.setenv(X.SCHEDULER_ENV, "nonsense")
+    assert main(["run", "fig7", "--out", str(tmp_path / "o")]) == 2
+    assert "$PIPELINE_SCHEDULER" in capsys.readouterr().err
+    monkeypatch.setenv(X.SCHEDULER_ENV, "tcp://127.0.0.1:8786")
+    assert main(["run", "fig7", "--out", str(tmp_path / "o"), "--jobs", "2"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_no_scheduler_there_is_exit_1_and_nothing_written(tmp_path, monkeypatch, capsys):
+    import socket
+
+    from pipeline.cli import main
+
+    monkeypatch.setattr(X, "CONNECT_TIMEOUT_S", 2.0)
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc = main(["run", "fig7", "--out", str(tmp_path / "o"), "--scheduler",
+               f"tcp://127.0.0.1:{port}"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "cannot connect to the Dask scheduler" in err and err.count("\n") == 1
+    assert not (tmp_path / "o" / "fig7").exists()
