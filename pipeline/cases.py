@@ -104,6 +104,7 @@ class Case:
     filename: str
     kind: str = "sca"
     study_obj: Study | None = field(default=None, compare=False, repr=False)  # rate cases only
+    deployment: int | None = None  # its deployment in a kind = "deployments" study
 
     @property
     def Q_vector(self) -> np.ndarray:
@@ -115,7 +116,8 @@ class Case:
         return {"study": self.study, "case_id": self.case_id, "technique": self.technique,
                 "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
                 "solver": self.solver.to_dict(),
-                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {})}
+                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {}),
+                **({"deployment": self.deployment} if self.deployment is not None else {})}
 
     def path(self, out: Path) -> Path:
         return Path(out) / self.study / self.filename
@@ -143,11 +145,21 @@ def expand_study(study: Study) -> list[Case]:
         cid = case_id(ident)
         return [Case(study.name, "rate_curve", 0.0, study.scenario, study.solver, cid,
                      f"rate_curve_{cid}.mcap", kind="rate", study_obj=study)]
-    K = len(study.scenario.q_U)
+    if study.kind == "deployments":  # deployment-major, then as below (pipeline/deployments.py)
+        from .deployments import scenarios
+
+        return [c for i, sc in enumerate(scenarios(study))
+                for c in _sca_cases(study, sc, deployment=i)]
+    return _sca_cases(study, study.scenario)
+
+
+def _sca_cases(study: Study, scenario: Scenario, deployment: int | None = None) -> list[Case]:
+    """The techniques x Q cases of ``study`` on ``scenario``."""
+    K = len(scenario.q_U)
     cases = []
     for t in study.techniques:
         for q in study.Q_mbit:
-            cid = case_id(case_identity(t, study.scenario, np.full(K, float(q)), study.solver))
-            cases.append(Case(study.name, t, float(q), study.scenario, study.solver, cid,
-                              f"{t}_Q{_qtag(float(q))}_{cid}.mcap"))
+            cid = case_id(case_identity(t, scenario, np.full(K, float(q)), study.solver))
+            cases.append(Case(study.name, t, float(q), scenario, study.solver, cid,
+                              f"{t}_Q{_qtag(float(q))}_{cid}.mcap", deployment=deployment))
     return cases

@@ -245,14 +245,15 @@ def check_rerun_url(url: str) -> None:
 
 
 def load_all_studies() -> list:
-    """Every bundled study file (``pipeline/studies/``), validated (the first bad one raises
-    ConfigError)."""
+    """Every bundled study file (``pipeline/studies/``) but the random-deployment studies
+    (kind = "deployments": hundreds of cases, run by name), validated (the first bad one
+    raises ConfigError)."""
     from .config import STUDIES_DIR, load_study
 
     paths = sorted(STUDIES_DIR.glob("*.toml"))
     if not paths:
         raise UsageError(f"run all: no study files in {STUDIES_DIR}")
-    return [load_study(str(p)) for p in paths]
+    return [st for st in (load_study(str(p)) for p in paths) if st.kind != "deployments"]
 
 
 def cmd_list(a) -> int:

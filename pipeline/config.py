@@ -110,6 +110,24 @@ class RateCurve:
 
 
 @dataclass(frozen=True)
+class Deployments:
+    """``[deployments]`` of a ``kind = "deployments"`` study: ``count`` random layouts of K UEs
+    and W IRSs in the area [0, area_m[0]] x [0, area_m[1]] (pipeline/deployments.py draws
+    deployment i from ``numpy.random.default_rng([seed, i])``)."""
+
+    count: int = 20  # deployments [-]
+    seed: int = 1  # [-]
+    K: int = 3  # UEs per deployment [-]
+    W: int = 4  # IRSs per deployment [-]
+    area_m: tuple = (100.0, 100.0)  # [m] width (x) and depth (y) of the area, from the origin
+    placement: str = "near_ue"  # "near_ue": each IRS within near_ue_radius_m of a random UE; "uniform"
+    near_ue_radius_m: float = 15.0  # [m]
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+
+@dataclass(frozen=True)
 class Study:
     """A study file: title, figure, techniques x sweep, and overrides (docs/design.md section 1)."""
 
@@ -122,6 +140,7 @@ class Study:
     scenario: Scenario = field(default_factory=Scenario)
     solver: SolverOptions = field(default_factory=SolverOptions)
     rate: RateCurve = field(default_factory=RateCurve)
+    deployments: Deployments = field(default_factory=Deployments)  # kind = "deployments" only
     source: str = ""  # path of the study file
 
 
@@ -143,7 +162,8 @@ _POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "D
 _NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
            "tsp_heuristic_above", "seed"}
 _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
-            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map")}
+            "moving_share": ("best_rate", "equal"),
+            "kind": ("sca", "rate", "map", "deployments"), "placement": ("near_ue", "uniform")}
 
 
 def _show(v: Any) -> str:
@@ -350,7 +370,8 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
     return doc
 
 
-_TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate"}
+_TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate",
+        "deployments"}
 
 #: the figures the report can draw (pipeline/report: FIGURE_SOURCES, kept equal by a test),
 #: each with the kind of study it is drawn from.  A study's ``figure`` is one of them or "".
@@ -410,7 +431,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
             if key in _CHOICES and doc[key] not in _CHOICES[key]:
                 raise _err(src, key, doc[key], "one of " + ", ".join(_CHOICES[key]))
             kw[key] = doc[key]
-    for section in ("scenario", "solver", "rate", "sweep"):
+    for section in ("scenario", "solver", "rate", "sweep", "deployments"):
         if section in doc and not isinstance(doc[section], dict):
             raise _err(src, section, doc[section], f"a [{section}] table")
     techniques = doc.get("techniques", [])
@@ -442,10 +463,14 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         if getattr(rate, key) < 2:
             raise _err(src, f"rate.{key}", getattr(rate, key), "an integer >= 2")
     kw["rate"] = rate
+    kw["deployments"] = _deployments(src, doc, kw.get("kind", "sca"))
     study = Study(**kw)
     _check_figure(src, study.figure, study.kind)
-    if study.kind == "sca" and (not study.techniques or not study.Q_mbit):
+    if study.kind in ("sca", "deployments") and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
+    if study.kind == "deployments":
+        _check_deployment_study(src, study)
+        return study
     from .limits import study_size_problem  # local: config must stay import-light
 
     # the size first: it bounds K and W, which the physics checks loop over
@@ -463,6 +488,69 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
                               + ", ".join(f"'{k}'" for k in extra) + " (a map study takes "
                               "title, figure and [scenario] only)")
     return study
+
+
+def _deployments(src: str, doc: dict, kind: str) -> Deployments:
+    """The checked ``[deployments]`` table (only with kind = "deployments", where it is
+    required; q_U and q_I are then drawn, not given)."""
+    from .limits import DEPLOYMENTS_MAX, LENGTH_MAX_M
+
+    table = doc.get("deployments")
+    if kind != "deployments":
+        if table is not None:
+            raise ConfigError(f"{src}: [deployments] needs kind = \"deployments\" (this study has "
+                              f"kind = {kind!r})")
+        return Deployments()
+    if table is None:
+        raise ConfigError(f"{src}: kind = \"deployments\" needs a [deployments] table (count, "
+                          f"seed, K, W, area_m, placement)")
+    given = [k for k in ("q_U", "q_I") if k in doc.get("scenario", {})]
+    if given:
+        raise ConfigError(f"{src}: scenario.{given[0]} is drawn per deployment in a kind = "
+                          f"\"deployments\" study; remove it (K and W are set in [deployments])")
+    table = dict(table)
+    area = table.pop("area_m", None)
+    dep = _coerce(src, "deployments", Deployments, table, Deployments())
+    if area is not None:
+        if (not isinstance(area, list) or len(area) != 2
+                or any(isinstance(a, bool) or not isinstance(a, (int, float)) for a in area)):
+            raise _err(src, "deployments.area_m", area, "[width, depth] in metres")
+        if not all(math.isfinite(_as_float(src, "deployments.area_m", a, area)) and
+                   0 < float(a) <= LENGTH_MAX_M for a in area):
+            raise _err(src, "deployments.area_m", area,
+                       f"two numbers > 0 and at most {LENGTH_MAX_M:g} m")
+        dep = dataclasses.replace(dep, area_m=(float(area[0]), float(area[1])))
+    if not 1 <= dep.count <= DEPLOYMENTS_MAX:
+        raise _err(src, "deployments.count", dep.count,
+                   f"an integer from 1 to {DEPLOYMENTS_MAX:,} (README, Limits)")
+    if dep.seed < 0:
+        raise _err(src, "deployments.seed", dep.seed, "an integer >= 0")
+    if dep.K < 1:
+        raise _err(src, "deployments.K", dep.K, "an integer >= 1")
+    if dep.W < 0:
+        raise _err(src, "deployments.W", dep.W, "an integer >= 0")
+    if not dep.near_ue_radius_m > 0:
+        raise _err(src, "deployments.near_ue_radius_m", dep.near_ue_radius_m, "a value > 0 [m]")
+    return dep
+
+
+def _check_deployment_study(src: str, study: Study) -> None:
+    """Every deployment of the study checked like the scenario of an SCA study: the
+    problem-size limits (K, W and the flight path of each drawn layout) and the physics."""
+    from .deployments import scenarios
+    from .limits import study_size_problem
+
+    if "matching" in study.techniques and study.deployments.W == 0:
+        raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but "
+                          f"deployments.W = 0")
+    for i, sc in enumerate(scenarios(study)):
+        one = dataclasses.replace(study, kind="sca", scenario=sc)
+        too_big = study_size_problem(one, lambda fails, keys: (
+            f"deployment {i} (deployments.K = {sc.K}, deployments.W = {sc.W}, "
+            f"deployments.area_m)"))
+        if too_big is not None:
+            raise ConfigError(too_big)
+        validate_scenario(f"{src}: deployment {i}", sc)
 
 
 def _bundled_studies() -> Path:

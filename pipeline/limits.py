@@ -46,6 +46,10 @@ MEMORY_MAX = 4 * 2**30
 TSP_EXACT_MAX = 14
 #: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
 MC_WORK_MAX = 10**10
+#: deployments of one kind = "deployments" study: each is drawn and checked at load (measured
+#: on 2 busy cores: 1,000 in 4 s, so 10,000 in about 40 s) and has techniques x Q cases of
+#: 3-50 s each; 10,000 x 8 cases is about 4 CPU-days, a cluster's job, not an accident
+DEPLOYMENTS_MAX = 10_000
 
 _BASE_BYTES = 100 * 2**20  # interpreter, numpy, scipy, clarabel, cvxpy-free solver stage
 _BYTES_PER_NNZ = 600

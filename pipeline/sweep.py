@@ -120,7 +120,10 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
 
 
 def _label(c: Case) -> str:
-    return c.technique if c.kind != "sca" else f"{c.technique} Q={_qtag(c.Q_mbit)}"
+    if c.kind != "sca":
+        return c.technique
+    where = f"d{c.deployment} " if c.deployment is not None else ""
+    return f"{where}{c.technique} Q={_qtag(c.Q_mbit)}"
 
 
 def default_jobs() -> int:

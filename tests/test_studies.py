@@ -45,7 +45,10 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
     f7 = _ids("fig7")
     for n in ("fig3", "fig4", "fig5", "fig6"):
         assert _ids(n) <= f7, n
-    studies = [load_study(str(p)) for p in sorted(STUDIES_DIR.glob("*.toml"))]
+    from pipeline.cli import load_all_studies
+
+    studies = load_all_studies()  # `run all`: the paper's studies, not the random deployments
+    assert {s.name for s in studies} == {p.stem for p in STUDIES_DIR.glob("fig*.toml")}
     per_study, work = plan(studies, parallel=True)
     assert len(work) == len(f7) + 1  # + the Fig. 2 rate curve
     assert sum(len(c) for c in per_study.values()) == 63

@@ -87,7 +87,8 @@ def test_wheel_install_lists_studies_and_draws_fig1(tmp_path):
     module, studies = (Path(x) for x in where.stdout.split())
     venv = py.parent.parent
     assert module.is_relative_to(venv) and studies.is_relative_to(venv), where.stdout
-    assert sorted(p.name for p in studies.glob("*.toml")) == [f"fig{i}.toml" for i in range(1, 8)]
+    assert sorted(p.name for p in studies.glob("*.toml")) == (
+        ["deployments.toml"] + [f"fig{i}.toml" for i in range(1, 8)])
 
     listed = _run([py, "-m", "pipeline", "list", "--out", tmp_path / "out"], cwd=elsewhere)
     assert listed.returncode == 0, listed.stdout + listed.stderr

@@ -173,10 +173,11 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     csv, md, table = write_energy_table(all_cases, rep.out)
     claims = paper_claims(data["fig4"], data["fig6"], data["fig7"])
     notes = outcome_notes(all_cases)
+    sections = _deployment_sections(rep)
     elapsed = time.perf_counter() - t0
     report = write_report_md(rep.out, rep.drawn, rep.sources, CAPTIONS, md, csv, claims, notes,
                              rep.missing, rep.store, data.get("fig2"), elapsed,
-                             hollow=hollow_cases(data))
+                             hollow=hollow_cases(data), sections=sections)
     for line in rep.missing:
         print(f"missing: {line.line()}", file=sys.stderr)
     n_fig = sum(1 for p in rep.drawn.values() if p)
@@ -185,6 +186,23 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     for c in claims:
         print(f"  {c.verdict:<8} {c.paper}")
     return 0
+
+
+def _deployment_sections(rep: _Report) -> list[str]:
+    """Figures and report.md lines of every random-deployment study (kind = "deployments")
+    that has been run into ``rep.out`` (its folder exists: ``run all`` does not run them)."""
+    from . import deployments as D
+
+    lines = []
+    for path in sorted(rep.studies_dir.glob("*.toml")):
+        if not (rep.out / path.stem).is_dir():
+            continue
+        study = rep.store.load(path.stem)
+        if study is None or study.kind != "deployments":
+            continue
+        de = D.load(study, rep.out, rep.store)
+        lines += D.section(de, D.draw(de, rep.out), rep.out)
+    return lines
 
 
 def figures_of_study(study_name: str, studies_dir: Path | None = None) -> list[str]:

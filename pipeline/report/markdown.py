@@ -56,11 +56,13 @@ def _provenance_rows(store, rate, root: Path) -> list[str]:
 
 def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table_md: Path,
                     table_csv: Path, claims: list, notes: list[str], missing: list, store,
-                    rate, elapsed_s: float, hollow: dict | None = None) -> Path:
+                    rate, elapsed_s: float, hollow: dict | None = None,
+                    sections: list[str] | None = None) -> Path:
     """Write ``<out>/report.md`` and return its path.  ``drawn``: figure name -> [png, pdf];
     ``sources``: figure -> study it was drawn from; ``elapsed_s``: time to read and draw [s];
     ``hollow``: figure -> lines naming the cases drawn hollow in it (not converged, solver
-    stopped, infeasible), listed under the figure; ``notes``: every such case."""
+    stopped, infeasible), listed under the figure; ``notes``: every such case; ``sections``:
+    more lines before the provenance (the random-deployment studies)."""
     out = Path(out)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     L = ["# Reproduction report: Cho & Choi, \"IRS-Aided Energy Efficient UAV Communication\"",
@@ -105,6 +107,7 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     if notes:
         L += ["Cases that did not converge to a feasible result (pipeline/outcomes.py):", ""]
         L += [f"- {_cell(n)}" for n in notes] + [""]
+    L += list(sections or [])
     L += ["## Provenance", "",
           "Each archive's `provenance` metadata record (docs/design.md section 3).", "",
           "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",

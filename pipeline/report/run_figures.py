@@ -67,6 +67,8 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
         try:
             if st.kind == "rate":
                 paths = _draw_fig2(st, out)
+            elif st.kind == "deployments":
+                paths = _draw_deployments(st, out)
             else:
                 paths = draw_study(st, out)  # the Study itself: its cases, also after --set
         except Exception as e:  # a figure that cannot be drawn fails the command, not the data
@@ -83,6 +85,27 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
         if st.kind == "rate":
             _print_rate_summary(st, out)
     return rc
+
+
+def _draw_deployments(st: Study, out: Path) -> list:
+    """The savings figures of a deployments study, its report section as
+    ``<out>/<study>/summary.md`` (the same lines ``report`` puts in report.md) and the median
+    savings on stdout."""
+    from . import deployments as D
+
+    de = D.load(st, out)
+    paths = D.draw(de, out)
+    safeio.atomic_write_text(out / st.name / "summary.md", "\n".join(D.section(de, paths, out)),
+                             root=out)
+    for (t, Q), m in D.medians(de).items():
+        n = len(de.saving(t, Q))
+        med = "-" if m is None else f"{100 * m:.2f} %"
+        print(f"{st.name}: {t} Q={Q:g}: median saving vs no IRS {med} over {n} deployments")
+    for Q in de.Q_values:
+        holds, fails, _ = de.ordering(Q)
+        print(f"{st.name}: Q={Q:g}: general <= matching <= no IRS in {len(holds)} of "
+              f"{len(holds) + len(fails)} deployments")
+    return paths + [out / st.name / "summary.md"]
 
 
 def _rate_archive(st: Study, out: Path):

@@ -1,0 +1,142 @@
+"""kind = "deployments": validation, the draw of each deployment, its cases, and the report
+section and figures drawn from its archives (fake stage: the numbers are set by the test)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline import cases as C
+from pipeline import sweep as S
+from pipeline.config import ConfigError, Deployments, load_study, study_from_dict
+from pipeline.deployments import positions
+from pipeline.limits import DEPLOYMENTS_MAX
+from pipeline.report import deployments as D
+from pipeline.stage import Result
+from pipeline.testing import fake_stage
+
+
+def _doc(**dep):
+    d = {"count": 3, "seed": 7, "K": 2, "W": 2, "area_m": [100, 80], "placement": "near_ue",
+         "near_ue_radius_m": 10}
+    d.update(dep)
+    return {"kind": "deployments", "techniques": ["general", "matching", "no_irs", "low_complexity"],
+            "sweep": {"Q_mbit": [5, 20]}, "deployments": d}
+
+
+def _study(name="dep", **dep):
+    return study_from_dict(_doc(**dep), name, f"{name}.toml")
+
+
+def test_the_shipped_study_is_the_issue_s():
+    st = load_study("deployments")
+    d = st.deployments
+    assert (st.kind, d.count, d.seed, d.K, d.W, d.area_m, d.placement, d.near_ue_radius_m) == (
+        "deployments", 20, 1, 3, 4, (100.0, 100.0), "near_ue", 15.0)
+    assert st.techniques == ("general", "matching", "no_irs", "low_complexity")
+    assert st.Q_mbit == (100.0, 300.0)
+    assert len(C.expand_study(st)) == 20 * 4 * 2
+
+
+def test_deployment_i_depends_on_seed_and_i_only_and_lies_in_the_area():
+    small, big = _study(count=3), _study(count=9)
+    a, b = C.expand_study(small), C.expand_study(big)
+    assert [c.case_id for c in a] == [c.case_id for c in b[:len(a)]]  # more deployments: same first
+    for i in range(9):
+        q_U, q_I = positions(big.deployments, i)
+        r = np.random.default_rng([7, i])  # the documented generator, first draws = the UEs
+        assert np.array_equal(q_U, r.uniform(0, 1, size=(2, 2)) * [100, 80])
+        assert np.all((q_I >= 0) & (q_I <= [100, 80]))
+        # near_ue: each IRS within the radius of some UE
+        assert np.all(np.min(np.linalg.norm(q_I[:, None] - q_U[None], axis=2), axis=1) <= 10 + 1e-9)
+    other_seed = C.expand_study(_study(count=3, seed=8))
+    assert not {c.case_id for c in a} & {c.case_id for c in other_seed}
+    uni = positions(Deployments(W=50, placement="uniform", area_m=(100.0, 80.0)), 0)[1]
+    assert np.all((uni >= 0) & (uni <= [100, 80])) and np.ptp(uni[:, 0]) > 50  # spread out
+    ids = [c.case_id for c in a]
+    assert len(set(ids)) == len(ids) == 3 * 4 * 2
+    assert [c.deployment for c in a[:8]] == [0] * 8 and a[0].meta()["deployment"] == 0
+
+
+@pytest.mark.parametrize("change,needle", [
+    (dict(count=0), "deployments.count = 0"),
+    (dict(count=DEPLOYMENTS_MAX + 1), "an integer from 1 to"),
+    (dict(K=0), "deployments.K = 0"),
+    (dict(W=-1), "deployments.W = -1"),
+    (dict(area_m=[100]), "deployments.area_m"),
+    (dict(area_m=[100, -5]), "two numbers > 0"),
+    (dict(area_m=[1e300, 100]), "two numbers > 0"),
+    (dict(placement="grid"), "one of near_ue, uniform"),
+    (dict(near_ue_radius_m=0), "deployments.near_ue_radius_m = 0"),
+    (dict(W=0), "'matching' needs at least one IRS"),
+    (dict(K=3000), "deployment 0"),  # beyond the problem-size limits: named per deployment
+    (dict(colour=1), "unknown key 'deployments.colour'"),
+])
+def test_bad_deployments_are_one_clear_error(change, needle):
+    with pytest.raises(ConfigError, match=needle.replace("(", r"\(")):
+        _study(**change)
+
+
+def test_positions_are_drawn_not_given_and_the_table_needs_its_kind():
+    doc = _doc()
+    doc["scenario"] = {"q_U": [[1, 2]]}
+    with pytest.raises(ConfigError, match="scenario.q_U is drawn per deployment"):
+        study_from_dict(doc, "dep", "dep.toml")
+    doc = _doc()
+    del doc["deployments"]
+    with pytest.raises(ConfigError, match=r"needs a \[deployments\] table"):
+        study_from_dict(doc, "dep", "dep.toml")
+    with pytest.raises(ConfigError, match=r"\[deployments\] needs kind"):
+        study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [1]},
+                         "deployments": {"count": 2}}, "x", "x.toml")
+
+
+#: E_tot the test's stage reports [J]: general < matching < no IRS, low complexity above
+#: matching; at deployment 1 matching is made worse than no IRS (the ordering fails there),
+#: and general at deployment 2, Q = 20 does not converge
+FACTOR = {"general": 0.90, "matching": 0.95, "no_irs": 1.00, "low_complexity": 0.97}
+
+
+def _stage_for(study):
+    from pipeline.deployments import scenarios
+
+    first_ue = {sc.q_U[0]: i for i, sc in enumerate(scenarios(study))}
+
+    def stage(technique, sc, Q, options):
+        d = first_ue[sc.q_U[0]]
+        for r in fake_stage(technique, sc, Q, options):
+            if isinstance(r, Result):
+                f = FACTOR[technique] * (1.0 + 0.1 * d)
+                if d == 1 and technique == "matching":
+                    f = 1.05 * (1.0 + 0.1 * d)
+                r = dataclasses.replace(r, energy_j=1000.0 * f * float(Q[0]),
+                                        converged=not (d == 2 and technique == "general"
+                                                       and float(Q[0]) == 20.0))
+            yield r
+    return stage
+
+
+def test_report_section_and_figures_from_the_archives(tmp_path, fake_solver):
+    study = _study()
+    fake_solver(_stage_for(study))
+    assert S.run_study(study, tmp_path, rerun="off") == 1  # one case did not converge
+    de = D.load(study, tmp_path)
+    assert sorted(de.techniques) == ["general", "low_complexity", "matching", "no_irs"]
+    s = de.saving("general", 5.0)
+    assert s == pytest.approx({d: 0.10 for d in range(3)})  # (E_no - E_t) / E_no
+    assert sorted(de.saving("general", 20.0)) == [0, 1]  # deployment 2 left out, not averaged
+    assert de.saving("matching", 5.0)[1] == pytest.approx(-0.05)
+    assert de.gap(5.0)[0] == pytest.approx(0.97 / 0.95 - 1)
+    holds, fails, unjudged = de.ordering(20.0)
+    assert (holds, fails, unjudged) == ([0], [1], [2])
+    paths = D.draw(de, tmp_path)
+    assert sorted(p.name for p in paths) == ["dep_lc_gap.pdf", "dep_lc_gap.png",
+                                             "dep_savings.pdf", "dep_savings.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)
+    text = "\n".join(D.section(de, paths, tmp_path))
+    assert "| general | 20 | 2 | 1 | 10.00 | 10.00 | 10.00 |" in text
+    assert "holds in 1 of 2 deployments (50 %); 1 not judged" in text
+    bad = [c for c in C.expand_study(study) if c.deployment == 1 and c.Q_mbit == 20.0]
+    lines = [l for l in text.splitlines() if "fails at deployment 1" in l]
+    assert len(lines) == 2  # at both Q, naming the three cases of that deployment and Q
+    assert any(all(c.case_id in l for c in bad if c.technique != "low_complexity") for l in lines)
+    assert "deployment 2, general Q = 20: not converged" in text
