@@ -195,3 +195,91 @@ def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> i
         print(f"{c['technique'] + ' ' + q:<28} {c['wall_time_s']:>8.1f} {c.get('cpu_time_s', 0.0):>8.1f} "
               f"{c.get('iterations') or 0:>5} {e:>9}")
     return rc
+
+
+# ------------------------------------------------------------------ bench --executor
+
+#: the projection of ``bench --executor``: deployments x techniques x Q cases on workers
+PROJECT_DEPLOYMENTS, PROJECT_WORKERS = 1000, 64
+#: targets from 1 to 2 local workers on the 2-core machine, and of the client's own work
+TARGET_SCALING, TARGET_CLIENT_FRACTION = 0.90, 0.02
+
+
+def bench_executor(study: str = "deployments", overrides=(), jobs=(1, 2),
+                   as_json: bool = False) -> int:
+    """Run ``study`` (default the random deployments; ``overrides``: ``--set`` values, e.g.
+    ``deployments.count=2``) from an empty cache once per entry of ``jobs`` (1: in this
+    process, one case after another; N > 1: an embedded Dask LocalCluster of N workers), each
+    as ``python -m pipeline run STUDY --rerun off`` in a fresh temporary artifact root.
+    Prints cases per minute for each (cases / wall time of the run command, cluster start
+    included), the scaling efficiency (rate with N workers / N / rate with 1), the client's
+    overhead per case (verifying and writing a worker's archive, ``client_time_s`` of
+    run.json, against the case's wall time), and the wall time projected for
+    1,000 deployments x the study's techniques x its Q on 64 workers from the measured
+    per-case wall times at 1 worker and the measured efficiency.  Measured figures only: exit
+    0 unless a run failed (1).  Timings depend on what else the machine runs: the load
+    average before and after each run is printed."""
+    import json as _json
+    import shutil
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from .config import load_study
+
+    st = load_study(study, list(overrides))
+    n_dep = st.deployments.count if st.kind == "deployments" else 1
+    rows, rc = [], 0
+    for n in jobs:
+        tmp = Path(tempfile.mkdtemp(prefix="pipeline-bench-executor-"))
+        cmd = [sys.executable, "-m", "pipeline", "run", study, "--out", str(tmp / "a"),
+               "--rerun", "off", "--jobs", str(n)] + [x for o in overrides for x in ("--set", o)]
+        try:
+            load0 = _loadavg()
+            wall, code, tail = _timed(cmd)
+            if code != 0:
+                rc = 1
+                print(f"run --jobs {n} exited {code}:\n{tail}", file=sys.stderr)
+            log = _json.loads((tmp / "a" / st.name / "run.json").read_text(encoding="utf-8"))
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        cases = [c for c in log["cases"] if c.get("obtained") == "computed"]
+        case_s = sum(c["wall_time_s"] for c in cases)
+        client_s = sum(c.get("client_time_s", 0.0) for c in cases)
+        rows.append({"jobs": n, "cases": len(cases), "wall_s": wall,
+                     "cases_per_min": 60.0 * len(cases) / wall if wall else None,
+                     "case_wall_s_sum": case_s, "client_s_sum": client_s,
+                     "client_fraction": client_s / case_s if case_s else None,
+                     "loadavg_before": load0, "loadavg_after": _loadavg()})
+    base = rows[0]
+    for r in rows:
+        r["scaling_efficiency"] = (r["cases_per_min"] / r["jobs"] / base["cases_per_min"]
+                                   if base["cases_per_min"] else None)
+    best = rows[-1]
+    per_deployment_s = base["case_wall_s_sum"] / n_dep if n_dep else 0.0
+    eff = best["scaling_efficiency"] or 1.0
+    projected = PROJECT_DEPLOYMENTS * per_deployment_s / (PROJECT_WORKERS * min(eff, 1.0))
+    summary = {"study": study, "overrides": list(overrides), "deployments": n_dep,
+               "techniques": list(st.techniques), "Q_mbit": list(st.Q_mbit), "runs": rows,
+               "case_s_per_deployment": per_deployment_s,
+               "projected_wall_s": projected,
+               "projection": f"{PROJECT_DEPLOYMENTS} deployments x {len(st.techniques)} "
+                             f"techniques x {len(st.Q_mbit)} Q on {PROJECT_WORKERS} workers"}
+    if as_json:
+        print(_json.dumps(summary, indent=2))
+        return rc
+    print(f"executor benchmark: run {study} {' '.join('--set ' + o for o in overrides)} "
+          f"({n_dep} deployments, {len(st.techniques)} techniques x {len(st.Q_mbit)} Q)")
+    print(f"{'jobs':>4} {'cases':>5} {'wall [s]':>9} {'cases/min':>9} {'scaling':>8} "
+          f"{'client/case':>11}  load avg before -> after")
+    for r in rows:
+        cf = "-" if r["client_fraction"] is None or r["jobs"] == 1 else f"{100 * r['client_fraction']:.2f} %"
+        print(f"{r['jobs']:>4} {r['cases']:>5} {r['wall_s']:>9.1f} {r['cases_per_min']:>9.2f} "
+              f"{100 * r['scaling_efficiency']:>7.0f}% {cf:>11}  "
+              f"{r['loadavg_before']} -> {r['loadavg_after']}")
+    print(f"targets: scaling >= {100 * TARGET_SCALING:.0f} % from 1 to 2 workers, client "
+          f"<= {100 * TARGET_CLIENT_FRACTION:.0f} % of case time (meaningless on a busy machine)")
+    print(f"projected: {summary['projection']}: {per_deployment_s:.0f} s of cases per "
+          f"deployment (1 worker) -> {projected / 3600:.2f} h wall at {100 * min(eff, 1):.0f} % "
+          f"efficiency")
+    return rc

@@ -106,6 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "must not exist)")
     b.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="--jobs of 'run all' (default: the number of cores)")
+    b.add_argument("--executor", metavar="STUDY", nargs="?", const="deployments", default=None,
+                   help="time STUDY (default: deployments) from an empty cache with 1 (in "
+                        "process) and 2 local Dask workers: cases per minute, scaling "
+                        "efficiency, client overhead per case, projected time of 1,000 "
+                        "deployments on 64 workers")
+    b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --executor: override a study key, e.g. deployments.count=2")
 
     e = sub.add_parser("export", help="write a study's results, iterates and trajectories "
                                       "as tables (<out>/<study>/export/)")
@@ -296,6 +303,17 @@ def cmd_diff(a) -> int:
 
 
 def cmd_bench(a) -> int:
+    if a.executor is not None:
+        if a.studies or a.out is not None or a.jobs is not None:
+            raise UsageError("--executor takes no --studies, --out or --jobs (it runs 1 and 2 "
+                             "workers in temporary folders)")
+        from .config import load_study
+
+        load_study(a.executor, a.overrides)  # bad input: exit 2 before anything runs
+        from .bench import bench_executor
+        return int(bench_executor(a.executor, a.overrides, as_json=a.as_json))
+    if a.overrides:
+        raise UsageError("--set applies to bench --executor")
     if a.studies:
         if a.jobs is not None and a.jobs < 1:
             raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")

@@ -36,6 +36,11 @@ def test_help_lists_the_verbs():
     (["run"], "STUDY"),
     (["run", "all", "--set", "scenario.P_c=0.05"], "not to 'all'"),
     (["bench", "--jobs", "2"], "apply to bench --studies"),
+    (["bench", "--set", "deployments.count=2"], "--set applies to bench --executor"),
+    (["bench", "--executor"], "--executor takes no"),  # with the --out added below
+    (["run", "deployments", "--set", "deployments.count=0"], "deployments.count = 0"),
+    (["run", "deployments", "--set", "deployments.placement='grid'"], "near_ue, uniform"),
+    (["run", "fig2", "--scheduler", "localhost"], "tcp://HOST:PORT"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args, needle):
     out = tmp_path / "out"
