@@ -261,3 +261,21 @@ def test_no_scheduler_there_is_exit_1_and_nothing_written(tmp_path, monkeypatch,
     err = capsys.readouterr().err
     assert rc == 1 and "cannot connect to the Dask scheduler" in err and err.count("\n") == 1
     assert not (tmp_path / "o" / "fig7").exists()
+
+
+def test_the_client_rebuilt_rrd_shows_what_the_live_view_showed(tmp_path, fake_solver):
+    """--rerun save on a worker: the client rebuilds NAME.rrd from the archive alone; it
+    holds the same entities at the same SCA iterations as the live recording of the case."""
+    import shutil
+
+    from pipeline.live import LiveSession, rebuild_rrd, rrd_summary
+    from pipeline.runner import run_case
+
+    (case,) = C.expand_study(demo_study(("matching",), (2.0,)))
+    assert run_case(case, tmp_path / "live", live=LiveSession("save")).ok
+    live = case.path(tmp_path / "live")
+    there = case.path(tmp_path / "rebuilt")
+    there.parent.mkdir(parents=True)
+    shutil.copy(live, there)
+    assert rebuild_rrd(there, tmp_path / "rebuilt") == there.with_suffix(".rrd")
+    assert rrd_summary(there.with_suffix(".rrd")) == rrd_summary(live.with_suffix(".rrd"))
