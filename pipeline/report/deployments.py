@@ -27,6 +27,9 @@ from .style import (COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECH
 #: differ by about that much; a smaller tolerance would call SCA stopping noise a violation
 ORDER_RTOL = 1e-4
 
+#: cases without an archive named in the section (the rest are counted)
+MISSING_LISTED = 10
+
 #: percentiles of the saving reported per technique and Q [%]
 PERCENTILES = (10, 50, 90)
 
@@ -188,8 +191,11 @@ def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]
         L += [f"- deployment {d}, {t} Q = {Q:g}: {why} (id {de.case_ids[(d, t, Q)]})"
               for (d, t, Q), why in sorted(de.excluded.items())] + [""]
     if de.missing:
-        L += ["Left out (no verified archive):", ""]
-        L += [f"- {m.line()}" for m in de.missing] + [""]
+        shown = de.missing[:MISSING_LISTED]
+        L += [f"Left out: {len(de.missing)} cases have no verified archive (run the study to "
+              f"compute them)" + (f"; the first {len(shown)}:" if len(shown) < len(de.missing)
+                                  else ":"), ""]
+        L += [f"- {m.line()}" for m in shown] + [""]
     return L
 
 
