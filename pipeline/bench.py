@@ -217,7 +217,8 @@ def bench_executor(study: str = "deployments", overrides=(), jobs=(1, 2),
     run.json, against the case's wall time), and the wall time projected for
     1,000 deployments x the study's techniques x its Q on 64 workers from the measured
     per-case wall times at 1 worker and the measured efficiency.  Measured figures only: exit
-    0 unless a run failed (1).  Timings depend on what else the machine runs: the load
+    0 unless a run failed (1; a run whose cases did not all converge, exit 1, is measured like
+    any other).  Timings depend on what else the machine runs: the load
     average before and after each run is printed."""
     import json as _json
     import shutil
@@ -237,7 +238,7 @@ def bench_executor(study: str = "deployments", overrides=(), jobs=(1, 2),
         try:
             load0 = _loadavg()
             wall, code, tail = _timed(cmd)
-            if code != 0:
+            if code not in (0, 1):  # 1: some case did not converge, which is measured alike
                 rc = 1
                 print(f"run --jobs {n} exited {code}:\n{tail}", file=sys.stderr)
             log = _json.loads((tmp / "a" / st.name / "run.json").read_text(encoding="utf-8"))
