@@ -118,17 +118,21 @@ def draw(de: DeploymentEnergies, out: Path) -> list[Path]:
     fig, axes = plt.subplots(1, len(Qs), figsize=(COLUMN_IN * max(len(Qs), 1), HEIGHT_IN),
                              constrained_layout=True, squeeze=False, sharey=True)
     for ax, Q in zip(axes[0], Qs):
+        counts = []
         for t in de.techniques:
             if t == "no_irs":
                 continue
             s = de.saving(t, Q)
+            counts.append(str(len(s)))
             _ecdf(ax, [100 * x for x in s.values()], color=TECHNIQUE_COLOR[t],
-                  linestyle=TECHNIQUE_STYLE[t], label=f"{technique_label(t)} ({len(s)})")
+                  linestyle=TECHNIQUE_STYLE[t], label=technique_label(t))
         ax.axvline(0.0, color="0.6", lw=0.6)
         ax.set_xlabel("energy saving vs no IRS [%]")
-        ax.set_title(q_label(Q), fontsize=8)
-        ax.legend(fontsize=6, loc="lower right")
+        # deployments counted per technique (legend order): the others did not converge
+        ax.set_title(f"{q_label(Q)}  (n = {' / '.join(counts)})", fontsize=8)
     axes[0][0].set_ylabel("share of deployments")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=6)
     paths += save_figure(fig, out, f"{de.study}_savings")
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
     for Q, color in zip(Qs, q_colors(len(Qs))):
