@@ -143,6 +143,7 @@ class Case:
     #: the point of the study's ``[sweep]`` axes other than Q_mbit: ``(("solver.N_headroom",
     #: 0.5), ...)``; empty for a study without axes
     axes: tuple = ()
+    deployment: int | None = None  # its deployment in a kind = "deployments" study
 
     def axes_label(self) -> str:
         """The swept keys and values of this case, e.g. ``solver.N_headroom = 0.5``."""
@@ -158,7 +159,8 @@ class Case:
         return {"study": self.study, "case_id": self.case_id, "technique": self.technique,
                 "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
                 "solver": self.solver.to_dict(),
-                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {})}
+                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {}),
+                **({"deployment": self.deployment} if self.deployment is not None else {})}
 
     def path(self, out: Path) -> Path:
         return Path(out) / self.study / self.filename
@@ -190,7 +192,7 @@ def axes_value_text(v) -> str:
 
 
 def sca_case(study_name: str, technique: str, Q_mbit: float, scenario: Scenario,
-             solver: SolverOptions, axes: tuple = ()) -> Case:
+             solver: SolverOptions, axes: tuple = (), deployment: int | None = None) -> Case:
     """The SCA case of ``technique`` at per-UE data constraint ``Q_mbit`` [Mbit] on
     ``scenario`` with ``solver``, its id and archive file name; ``axes``: its point of the
     study's sweep (a label only: the id depends on the values, not on which were swept)."""
@@ -198,7 +200,7 @@ def sca_case(study_name: str, technique: str, Q_mbit: float, scenario: Scenario,
     q = float(Q_mbit)
     cid = case_id(case_identity(technique, scenario, np.full(K, q), solver))
     return Case(study_name, technique, q, scenario, solver, cid,
-                f"{technique}_Q{_qtag(q)}_{cid}.mcap", axes=tuple(axes))
+                f"{technique}_Q{_qtag(q)}_{cid}.mcap", axes=tuple(axes), deployment=deployment)
 
 
 def _rate_cases(study: Study) -> list[Case]:
@@ -217,9 +219,21 @@ def _sca_cases(study: Study) -> list[Case]:
             for q in study.Q_mbit]
 
 
+def _deployment_cases(study: Study) -> list[Case]:
+    """Deployment-major, then techniques x Q_mbit on each drawn layout (pipeline/deployments.py:
+    deployment i from default_rng([seed, i])); the layout is in the case's scenario, so in its
+    id, and its index is a label only."""
+    from .deployments import scenarios
+
+    return [sca_case(study.name, t, q, sc, study.solver, deployment=i)
+            for i, sc in enumerate(scenarios(study))
+            for t in study.techniques for q in study.Q_mbit]
+
+
 #: how each kind of study expands into cases (docs/design.md section 7: a new kind adds its
 #: expansion here); a map study (Fig. 1) has none
-_EXPANSIONS = {"map": lambda study: [], "rate": _rate_cases, "sca": _sca_cases}
+_EXPANSIONS = {"map": lambda study: [], "rate": _rate_cases, "sca": _sca_cases,
+               "deployments": _deployment_cases}
 
 
 def expand_study(study: Study) -> list[Case]:

@@ -58,7 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--force", action="store_true",
                    help="recompute cases already in the cache (and redraw the figures)")
     r.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="cases in parallel worker processes (default: the number of cores)")
+                   help="cases in parallel on an embedded Dask LocalCluster of N worker "
+                        "processes, one thread each (default: the number of cores); --jobs 1 "
+                        "computes one case after another in this process (for debugging)")
+    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the cases on a running Dask scheduler, e.g. tcp://host:8786 "
+                        "(default: $PIPELINE_SCHEDULER; none: the embedded cluster); workers "
+                        "need no shared file system, archives are written here")
     r.add_argument("--rerun", choices=RERUN_SINKS, default="save",
                    help="live view of the SCA iterates: save an .rrd beside each archive "
                         "(default), spawn a viewer, connect to --rerun-url, serve a web "
@@ -109,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--verifier", action="store_true",
                    help="time only the delivery verifier of 'verify' (N = 328, K = 3, W = 4, "
                         "F = 1000; seconds)")
+    b.add_argument("--executor", metavar="STUDY", nargs="?", const="deployments", default=None,
+                   help="time STUDY (default: deployments) from an empty cache with 1 (in "
+                        "process) and 2 local Dask workers: cases per minute, scaling "
+                        "efficiency, client overhead per case, projected time of 1,000 "
+                        "deployments on 64 workers")
+    b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --executor: override a study key, e.g. deployments.count=2")
 
     e = sub.add_parser("export", help="write a study's results, iterates and trajectories "
                                       "as tables (<out>/<study>/export/)")
@@ -208,6 +221,16 @@ def cmd_run(a) -> int:
 
     if a.jobs is not None and a.jobs < 1:
         raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
+    from .executor import SCHEDULER_ENV, scheduler_address
+
+    try:
+        scheduler = scheduler_address(a.scheduler)
+    except ValueError as e:
+        where = "--scheduler" if a.scheduler is not None else f"${SCHEDULER_ENV}"
+        raise UsageError(f"{where}: {e}") from None
+    if scheduler is not None and a.jobs is not None:
+        raise UsageError(f"--jobs {a.jobs} and a Dask scheduler ({scheduler}) exclude each "
+                         f"other: the scheduler's workers run the cases")
     if a.rerun_url is not None and a.rerun != "connect":
         raise UsageError(f"--rerun-url needs --rerun connect (got --rerun {a.rerun})")
     if a.rerun_url is not None:
@@ -225,7 +248,7 @@ def cmd_run(a) -> int:
     from . import sweep
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
     rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
-                               rerun_url=a.rerun_url))
+                               rerun_url=a.rerun_url, scheduler=scheduler))
     if rc not in (0, 1):  # bad input or interrupted: no figures
         return rc
     from .report.run_figures import draw_figures
@@ -319,6 +342,17 @@ def cmd_bench(a) -> int:
             raise UsageError("--initial takes no --studies, --out or --jobs")
         from .bench import bench_initial
         return int(bench_initial("fig7", a.as_json))
+    if a.executor is not None:
+        if a.studies or a.out is not None or a.jobs is not None:
+            raise UsageError("--executor takes no --studies, --out or --jobs (it runs 1 and 2 "
+                             "workers in temporary folders)")
+        from .config import load_study
+
+        load_study(a.executor, a.overrides)  # bad input: exit 2 before anything runs
+        from .bench import bench_executor
+        return int(bench_executor(a.executor, a.overrides, as_json=a.as_json))
+    if a.overrides:
+        raise UsageError("--set applies to bench --executor")
     if a.studies:
         if a.jobs is not None and a.jobs < 1:
             raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")

@@ -65,6 +65,10 @@ BLOCKAGE_CELL_MIN_M = 0.01
 #: Fig. 7 is 36 cases in about 7 CPU-minutes, so 2,000 such cases are about 6.5 CPU-hours;
 #: the bound is checked before the product is formed (a 10^9-point grid is refused at once)
 CASES_MAX = 2_000
+#: deployments of one kind = "deployments" study: each is drawn and checked at load (measured
+#: on 2 busy cores: 1,000 in 4 s, so 10,000 in about 40 s) and has techniques x Q cases of
+#: 3-50 s each; 10,000 x 8 cases is about 4 CPU-days, a cluster's job, not an accident
+DEPLOYMENTS_MAX = 10_000
 
 _BASE_BYTES = 100 * 2**20  # interpreter, numpy, scipy, clarabel, cvxpy-free solver stage
 _BYTES_PER_NNZ = 600

@@ -89,7 +89,7 @@ def test_wheel_install_lists_studies_and_draws_fig1(tmp_path):
     assert module.is_relative_to(venv) and studies.is_relative_to(venv), where.stdout
     shipped = {p.name for p in studies.glob("*.toml")}
     assert {f"fig{i}.toml" for i in range(1, 8)} | {"robustness.toml", "nofly.toml", "discretization.toml",
-                                                    "fig7_converged.toml"} <= shipped, shipped
+                                                    "fig7_converged.toml", "deployments.toml"} <= shipped, shipped
 
     listed = _run([py, "-m", "pipeline", "list", "--out", tmp_path / "out"], cwd=elsewhere)
     assert listed.returncode == 0, listed.stdout + listed.stderr

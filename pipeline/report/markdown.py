@@ -65,7 +65,8 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     stopped, infeasible), listed under the figure; ``notes``: every such case; ``sections``:
     more Markdown lines, placed after the claims and before the provenance: the section
     on the discretization N (pipeline/report/discretization.py), then the verification
-    sections (pipeline/report/delivery.py)."""
+    sections (pipeline/report/delivery.py), then the random-deployment studies
+    (pipeline/report/deployments.py)."""
     out = Path(out)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     L = ["# Reproduction report: Cho & Choi, \"IRS-Aided Energy Efficient UAV Communication\"",
