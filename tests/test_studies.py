@@ -63,7 +63,7 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
     assert sum(len(c) for c in per_study.values()) == 63
     # run all: every bundled study, each distinct case once
     everything = load_bundled_studies()
-    distinct = set().union(*(_ids(s.name) for s in everything if s.kind == "sca"))
+    distinct = set().union(*(_ids(s.name) for s in everything if s.kind in ("sca", "deployments")))
     assert len(plan(everything, parallel=True)[1]) == len(distinct) + 1
     assert len(f7 & _ids("discretization")) == 6  # N_headroom = 0.25 at Q = 100, 300, 600
     assert not f7 & _ids("fig7_converged")  # another discretization: other cases
