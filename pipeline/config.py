@@ -279,9 +279,19 @@ def _check_zones(src, key, v):
     return tuple(zones)
 
 
+def no_fly_safe_radius(r: float, Delta_max: float) -> float:
+    """r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m]: the distance from a no-fly zone's centre
+    that the cvxpy backend asks of every trajectory point, so that a chord of length <=
+    Delta_max [m] between two such points stays outside the circle of radius r [m]
+    (docs/design.md section 9)."""
+    return math.hypot(r, Delta_max / 2.0)
+
+
 def check_no_fly(src: str, study: "Study") -> None:
-    """solver.no_fly needs the cvxpy backend, SCA techniques only, and q_0, q_F outside
-    every zone (the SCA keeps the whole trajectory out of it, docs/design.md section 9)."""
+    """solver.no_fly needs the cvxpy backend, SCA techniques only, and q_0, q_F at least
+    r_safe (:func:`no_fly_safe_radius`) from every zone's centre: they are fixed points of
+    the trajectory, and the restriction asks r_safe of every point, so a q_0 or q_F nearer
+    than that makes every subproblem infeasible (docs/design.md section 9)."""
     zones = study.solver.no_fly
     if not zones:
         return
@@ -293,11 +303,14 @@ def check_no_fly(src: str, study: "Study") -> None:
         raise ConfigError(f"{src}: techniques: 'low_complexity' (Algorithm 2) ignores "
                           f"solver.no_fly; remove it or the zones")
     for i, (x, y, r) in enumerate(zones):
+        r_safe = no_fly_safe_radius(r, study.scenario.Delta_max)
         for name in ("q_0", "q_F"):
             p = getattr(study.scenario, name)
-            if math.hypot(p[0] - x, p[1] - y) <= r:
+            if math.hypot(p[0] - x, p[1] - y) < r_safe:
                 raise _err(src, f"solver.no_fly[{i}]", [x, y, r],
-                           f"a zone that leaves scenario.{name} = {list(p)} outside")
+                           f"a zone whose centre is at least sqrt(r^2 + (Delta_max/2)^2) = "
+                           f"{r_safe:.4g} m from scenario.{name} = {list(p)} (the trajectory's "
+                           f"points keep that distance, docs/design.md section 9)")
 
 
 def _closest(key: str, valid: list[str]) -> list[str]:

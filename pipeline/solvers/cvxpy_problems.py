@@ -41,6 +41,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
+from ..config import no_fly_safe_radius
 from ..model.power import delta_b, delta_p
 from . import problems
 from .problems import Linearization, Step
@@ -223,7 +224,7 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
     # <= Delta_max) outside the circle of radius r.
     for i, (x, yc, r) in enumerate(no_fly):
         g = data(f"nofly_{i}")
-        r_safe = float(np.hypot(r, sc.Delta_max / 2.0))
+        r_safe = no_fly_safe_radius(r, sc.Delta_max)
         centre = np.tile([x, yc], (N + 1, 1))
         cons.append(cp.sum(cp.multiply(g, q - centre), axis=1) >= r_safe)
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import ConfigError, Scenario, SolverOptions, load_study
+from pipeline.outcomes import SOLVED_STATUSES
 from pipeline.solvers import sca
 from pipeline.stage import Result
 
@@ -65,3 +66,27 @@ def test_bad_no_fly_is_one_line(overrides, word):
     with pytest.raises(ConfigError) as e:
         load_study("nofly", overrides)
     assert word in str(e.value) and "\n" not in str(e.value)
+
+
+# 5.3 m from q_0 = (0, 0): outside the radius 5 m, inside r_safe = sqrt(5^2 + 2.5^2) = 5.59 m
+# at Delta_max = 5 m, and behind q_0, off the path of the paper's start
+NEAR_Q0 = (-5.3, 0.0, 5.0)
+
+
+def test_a_zone_within_r_safe_of_q0_cannot_be_solved():
+    """Why config refuses it: q_0 is a fixed point of every iterate and the restriction asks
+    ||q[n] - c|| >= r_safe of every point, so the first subproblem is already infeasible."""
+    recs = list(sca.solve(SC, "general", np.full(SC.K, 10.0),
+                          SolverOptions(backend="cvxpy", no_fly=(NEAR_Q0,))))
+    assert recs[-1].iterations == 0 and recs[-1].status not in SOLVED_STATUSES
+
+
+def test_a_zone_within_r_safe_of_q0_is_bad_input():
+    with pytest.raises(ConfigError) as e:
+        load_study("nofly", ["scenario.Delta_max=5.0", f"solver.no_fly=[{list(NEAR_Q0)}]"])
+    msg = str(e.value)
+    assert "solver.no_fly[0]" in msg and "scenario.q_0" in msg and "5.59 m" in msg
+    assert "\n" not in msg
+    # just beyond r_safe the zone is accepted
+    st = load_study("nofly", ["scenario.Delta_max=5.0", "solver.no_fly=[[-5.6, 0.0, 5.0]]"])
+    assert st.solver.no_fly == ((-5.6, 0.0, 5.0),)
