@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Scenario, SolverOptions, Study
+from .config import REFINEMENT_KEYS, Scenario, SolverOptions, Study
 from .jsonvalues import dumps, plain
 from .provenance import package_version
 
@@ -49,17 +49,13 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict, package_versi
     return d
 
 
-#: solver keys that only the "converged" discretization reads (solvers/refine.py): with the
-#: paper's discretization they do not determine the result, so they are left out of the
-#: identity, and every case id of the paper's discretization is what it was before they existed
-_REFINEMENT_KEYS = ("discretization", "N_max")
-
-
 def determining_solver(solver: dict) -> dict:
     """The solver options that determine a result (``solver`` as stored: ``to_dict()``); an
-    archive written before a key existed and one with that key at the paper's value agree."""
+    archive written before a key existed and one with that key at the paper's value agree:
+    with the paper's discretization, :data:`pipeline.config.REFINEMENT_KEYS` are left out,
+    so every case id of the paper's discretization is what it was before they existed."""
     if solver.get("discretization", "paper") == "paper":
-        return {k: v for k, v in solver.items() if k not in _REFINEMENT_KEYS}
+        return {k: v for k, v in solver.items() if k not in REFINEMENT_KEYS}
     return solver
 
 

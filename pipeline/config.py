@@ -609,6 +609,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     for axes, sc, opt in study.grid():  # every point of the sweep is checked like a study
         point = dataclasses.replace(study, scenario=sc, solver=opt, axes=())
         _check_sweep_point(point, axes)
+    _check_refinement_axes(src, study)
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver", "verify") if k in doc]
         if extra:
@@ -642,6 +643,24 @@ def _check_sweep_point(study: Study, axes: tuple) -> None:
         if not where:
             raise
         raise ConfigError(f"{e}{where}") from None
+
+
+#: solver keys that only the "converged" discretization reads (solvers/refine.py); with the
+#: paper's discretization they do not determine a result (nor a case id, pipeline/cases.py)
+REFINEMENT_KEYS = ("discretization", "N_max")
+
+
+def _check_refinement_axes(src: str, study: Study) -> None:
+    """A swept key that only the "converged" discretization reads, in a study none of whose
+    points has it, would give one case per value, all the same (one id, one result):
+    :class:`ConfigError` naming the key instead of silently running one case."""
+    if any(opt.discretization != "paper" for _, _, opt in study.grid()):
+        return
+    for key, _ in study.axes:
+        if key.split(".", 1)[1] in REFINEMENT_KEYS[1:]:  # the keys beside discretization
+            raise ConfigError(f"{src}: sweep.{key}: only solver.discretization = 'converged' "
+                              f"reads it, and no point of this study has that (its values "
+                              f"would all be one case); set or sweep solver.discretization")
 
 
 #: the sections whose keys ``[sweep]`` may sweep, with the dataclass of each

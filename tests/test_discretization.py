@@ -87,3 +87,20 @@ def test_bad_discretization_settings_are_one_line_naming_the_key():
                                          "solver": s}, "x", "x.toml"))[0].case_id
            for s in ({}, {"N_max": 100}, {"discretization": "converged"})]
     assert ids[0] == ids[1] != ids[2]
+
+
+def test_a_swept_N_max_without_the_converged_discretization_is_bad_input():
+    """Every N_max of a paper-discretization study is one case (N_max is not in its id):
+    the sweep would silently run one case, so it is refused, naming the key."""
+    import pytest
+
+    from pipeline.cases import expand_study
+    from pipeline.config import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        _study(solver={"N_max": [100, 200]})
+    msg = str(e.value)
+    assert "sweep.solver.N_max" in msg and "discretization" in msg and "\n" not in msg
+    # with the converged discretization at some point of the sweep, every N_max counts there
+    st = _study(solver={"discretization": ["paper", "converged"], "N_max": [100, 200]})
+    assert len({c.case_id for c in expand_study(st)}) == 3
