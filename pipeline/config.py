@@ -584,7 +584,8 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         raise _err(src, "sweep.Q_mbit", Q, "data constraints > 0 Mbit")
     kw["scenario"] = _coerce(src, "scenario", Scenario, doc.get("scenario", {}), Scenario())
     kw["solver"] = _coerce(src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions())
-    kw["axes"] = _sweep_axes(src, sweep, doc, kw["scenario"], kw["solver"])
+    kw["axes"] = _sweep_axes(src, sweep, doc, kw["scenario"], kw["solver"],
+                             (len(kw["techniques"]), len(kw["Q_mbit"])))
     rate = _coerce(src, "rate", RateCurve, doc.get("rate", {}), RateCurve())
     if rate.x_max <= rate.x_min:
         raise _err(src, "rate.x_max", rate.x_max, f"a value > rate.x_min = {rate.x_min}")
@@ -668,12 +669,16 @@ _SWEPT = {"scenario": Scenario, "solver": SolverOptions}
 
 
 def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
-                solver: SolverOptions) -> tuple:
+                solver: SolverOptions, sizes: tuple = (1, 1)) -> tuple:
     """The ``[sweep]`` axes other than ``Q_mbit``: ``scenario.KEY = [v, ...]`` or
     ``solver.KEY = [v, ...]`` (a dotted TOML key, so ``sweep = {"solver": {"KEY": [...]}}``,
     or a quoted one, ``"solver.KEY"``).  Every value is validated like ``[scenario] KEY`` /
     ``[solver] KEY``; a key may not be both swept and set in its own table, and a value may
-    not repeat.  Returns ``((full key, (value, ...)), ...)`` in file order."""
+    not repeat.  ``sizes``: (techniques, Q values); an axis that would take the study beyond
+    the cases limit is refused before its values are checked (that check is quadratic in
+    their number).  Returns ``((full key, (value, ...)), ...)`` in file order."""
+    from .limits import cases_problem  # local: config must stay import-light
+
     flat: list[tuple[str, str, Any]] = []
     for key, v in sweep.items():
         if key == "Q_mbit":
@@ -704,6 +709,10 @@ def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
                               f"keep one of them")
         if not isinstance(vals, list) or not vals:
             raise _err(src, f"sweep.{full}", vals, f"a non-empty list of values of {full}")
+        too_many = cases_problem(src, max(sizes[0], 1), max(sizes[1], 1),
+                                 [(k, len(v)) for k, v in axes] + [(full, len(vals))])
+        if too_many is not None:
+            raise ConfigError(too_many)
         base = scenario if section == "scenario" else solver
         checked = []
         for i, v in enumerate(vals):

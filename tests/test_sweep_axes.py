@@ -83,6 +83,21 @@ def test_a_bad_axis_is_one_line_naming_the_key(sweep, doc, needles):
         assert n in msg, msg
 
 
+def test_an_axis_beyond_the_cases_limit_is_refused_before_its_values_are_checked():
+    """The duplicate check of an axis's values is quadratic in their number (40,000 values
+    took 7 s, a million would take hours): the number of cases is checked first, so an
+    over-long axis is refused on its length even when a later value is bad."""
+    values = [0.1 + 1e-6 * i for i in range(1000)] + ["bad"]  # 2 x 1 x 1001 > 2,000 cases
+    with pytest.raises(ConfigError) as e:
+        _study({"Q_mbit": [10], "solver": {"N_headroom": values}})
+    msg = str(e.value)
+    assert "1001 solver.N_headroom" in msg and "limit of 2,000 cases" in msg, msg
+    # within the limit, the same bad value is what is named
+    with pytest.raises(ConfigError) as e:
+        _study({"Q_mbit": [10], "solver": {"N_headroom": values[-3:]}})
+    assert "sweep.solver.N_headroom = 'bad'" in str(e.value), str(e.value)
+
+
 def test_only_sca_studies_sweep_other_keys():
     with pytest.raises(ConfigError, match="only a kind = 'sca' study"):
         study_from_dict({"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
