@@ -688,6 +688,8 @@ def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
             flat += [(section, n, vals) for n, vals in v.items()]
         elif section in _SWEPT and name:
             flat.append((section, name, v))
+        elif section in _SWEPT:  # sweep.scenario = 5: the section, but not a table
+            raise _err(src, f"sweep.{key}", v, f"a table of lists, sweep.{key}.KEY = [v, ...]")
         else:
             near = _closest(key, ["Q_mbit", *_SWEPT])
             hint = f" (did you mean sweep.{near[0]}?)" if near else ""

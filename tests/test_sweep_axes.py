@@ -66,6 +66,7 @@ def test_quoted_dotted_keys_are_the_same_axis():
     ({"scenario": {"q_U": [[[1, 2, 3]]]}}, {}, ["sweep.scenario.q_U[0]", "2-D point"]),
     ({"foo": [1]}, {}, ["unknown key 'sweep.foo'"]),
     ({"rate": {"points": [3]}}, {}, ["unknown key 'sweep.rate'"]),
+    ({"scenario": 5}, {}, ["sweep.scenario = 5", "a table of lists"]),  # not "did you mean"
     ({"solver": {"N_headroom": [1]}}, {"solver": {"N_headroom": 0.5}},
      ["sweep.solver.N_headroom is swept and also set in [solver]"]),
     # every point is checked like a study: the physics and the size limits name the point
