@@ -574,6 +574,9 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
             hint = f" (did you mean {near[0]}?)" if near else ""
             raise ConfigError(f"{src}: techniques: unknown technique {t!r}{hint}; "
                               f"allowed: {', '.join(TECHNIQUES)}")
+    if len(set(techniques)) != len(techniques):  # a repeat would be the same cases again
+        t = next(t for i, t in enumerate(techniques) if t in techniques[:i])
+        raise ConfigError(f"{src}: techniques: {t!r} is given twice")
     kw["techniques"] = tuple(techniques)
     sweep = doc.get("sweep", {})
     Q = sweep.get("Q_mbit", [])
@@ -582,6 +585,11 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     kw["Q_mbit"] = tuple(float(_check_number(src, f"sweep.Q_mbit[{i}]", v, False)) for i, v in enumerate(Q))
     if any(q <= 0 for q in kw["Q_mbit"]):
         raise _err(src, "sweep.Q_mbit", Q, "data constraints > 0 Mbit")
+    seen: set = set()
+    for i, q in enumerate(kw["Q_mbit"]):  # as for every axis: a repeat is the same case again
+        if q in seen:
+            raise _err(src, f"sweep.Q_mbit[{i}]", Q[i], "values that do not repeat")
+        seen.add(q)
     kw["scenario"] = _coerce(src, "scenario", Scenario, doc.get("scenario", {}), Scenario())
     kw["solver"] = _coerce(src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions())
     kw["axes"] = _sweep_axes(src, sweep, doc, kw["scenario"], kw["solver"],

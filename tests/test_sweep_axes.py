@@ -99,6 +99,19 @@ def test_an_axis_beyond_the_cases_limit_is_refused_before_its_values_are_checked
     assert "sweep.solver.N_headroom = 'bad'" in str(e.value), str(e.value)
 
 
+@pytest.mark.parametrize("doc,needle", [
+    ({"techniques": ["general", "general"], "sweep": {"Q_mbit": [10]}},
+     "techniques: 'general' is given twice"),
+    ({"techniques": ["general"], "sweep": {"Q_mbit": [10, 20, 10.0]}},
+     "sweep.Q_mbit[2] = 10.0 is not allowed; expected values that do not repeat"),
+])
+def test_repeated_techniques_or_Q_are_refused_like_a_repeated_axis_value(doc, needle):
+    """A repeat would be the same case again (one id), run once without a word."""
+    with pytest.raises(ConfigError) as e:
+        study_from_dict(doc, "axes", SRC)
+    assert needle in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
 def test_only_sca_studies_sweep_other_keys():
     with pytest.raises(ConfigError, match="only a kind = 'sca' study"):
         study_from_dict({"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
