@@ -261,7 +261,7 @@ def _check_points(src, key, v, allow_empty: bool):
 
 def _check_zones(src, key, v):
     """solver.no_fly: a list of circles [[x, y, r], ...] [m], r > 0."""
-    from .limits import NO_FLY_MAX  # local: config must stay import-light
+    from .limits import LENGTH_MAX_M, NO_FLY_MAX  # local: config must stay import-light
 
     if not isinstance(v, (list, tuple)):
         raise _err(src, key, v, "a list of circles [[x, y, radius], ...] in metres")
@@ -272,9 +272,10 @@ def _check_zones(src, key, v):
         if (not isinstance(z, (list, tuple)) or len(z) != 3
                 or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in z)
                 or not all(math.isfinite(_as_float(src, f"{key}[{i}]", c, given=z)) for c in z)
-                or not z[2] > 0):
-            raise _err(src, f"{key}[{i}]", z, "a circle [x, y, radius] in metres, finite, "
-                       "radius > 0")
+                or not z[2] > 0
+                or not all(abs(c) <= LENGTH_MAX_M for c in z)):  # else the margins overflow
+            raise _err(src, f"{key}[{i}]", z, f"a circle [x, y, radius] in metres, finite, "
+                       f"radius > 0, each within {LENGTH_MAX_M:g} m (README, Limits)")
         zones.append(tuple(float(c) for c in z))
     return tuple(zones)
 

@@ -176,7 +176,8 @@ def monte_carlo_bytes(sc, draws: int) -> int:
 #: Fig. 2 positions per rate study [-]: every per-position array is allocated at once (a
 #: billion positions took 10 GB within 31 s); Fig. 2 uses 51
 RATE_POINTS_MAX = 100_000
-#: largest length [m] the model takes: Delta_max, and the UAV positions of a rate study
+#: largest length [m] the model takes: Delta_max, the UAV positions of a rate study, and the
+#: centres and radii of solver.no_fly (a centre at 1e300 m overflowed the no-fly margin)
 #: (Delta_max = 1e308 made Clarabel fail on overflowing data; 1e6 m solves; the paper's
 #: scenario is 100 m x 100 m)
 LENGTH_MAX_M = 1e6

@@ -60,6 +60,9 @@ def test_the_nofly_study_loads():
     (["solver.no_fly=[[0.0, 0.0, 5.0]]"], "q_0"),
     (["solver.no_fly=[[50.0, 50.0, -1.0]]"], "radius > 0"),
     (["solver.no_fly=[[50.0, 50.0]]"], "[x, y, radius]"),
+    # a centre at 1e300 m overflowed the no-fly margin (NaN): the case failed at its start
+    (["solver.no_fly=[[1e300, 0.0, 1.0]]"], "within 1e+06 m"),
+    (["solver.no_fly=[[50.0, 50.0, 2e6]]"], "within 1e+06 m"),
     (["solver.no_fly=" + str([[50.0, 50.0, 1.0]] * 17)], "at most 16 zones"),
 ])
 def test_bad_no_fly_is_one_line(overrides, word):
