@@ -281,7 +281,7 @@ def _check_points(src, key, v, allow_empty: bool):
 
 def _check_zones(src, key, v):
     """solver.no_fly: a list of circles [[x, y, r], ...] [m], r > 0."""
-    from .limits import NO_FLY_MAX  # local: config must stay import-light
+    from .limits import LENGTH_MAX_M, NO_FLY_MAX  # local: config must stay import-light
 
     if not isinstance(v, (list, tuple)):
         raise _err(src, key, v, "a list of circles [[x, y, radius], ...] in metres")
@@ -292,16 +292,27 @@ def _check_zones(src, key, v):
         if (not isinstance(z, (list, tuple)) or len(z) != 3
                 or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in z)
                 or not all(math.isfinite(_as_float(src, f"{key}[{i}]", c, given=z)) for c in z)
-                or not z[2] > 0):
-            raise _err(src, f"{key}[{i}]", z, "a circle [x, y, radius] in metres, finite, "
-                       "radius > 0")
+                or not z[2] > 0
+                or not all(abs(c) <= LENGTH_MAX_M for c in z)):  # else the margins overflow
+            raise _err(src, f"{key}[{i}]", z, f"a circle [x, y, radius] in metres, finite, "
+                       f"radius > 0, each within {LENGTH_MAX_M:g} m (README, Limits)")
         zones.append(tuple(float(c) for c in z))
     return tuple(zones)
 
 
+def no_fly_safe_radius(r: float, Delta_max: float) -> float:
+    """r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m]: the distance from a no-fly zone's centre
+    that the cvxpy backend asks of every trajectory point, so that a chord of length <=
+    Delta_max [m] between two such points stays outside the circle of radius r [m]
+    (docs/design.md section 9)."""
+    return math.hypot(r, Delta_max / 2.0)
+
+
 def check_no_fly(src: str, study: "Study") -> None:
-    """solver.no_fly needs the cvxpy backend, SCA techniques only, and q_0, q_F outside
-    every zone (the SCA keeps the whole trajectory out of it, docs/design.md section 9)."""
+    """solver.no_fly needs the cvxpy backend, SCA techniques only, and q_0, q_F at least
+    r_safe (:func:`no_fly_safe_radius`) from every zone's centre: they are fixed points of
+    the trajectory, and the restriction asks r_safe of every point, so a q_0 or q_F nearer
+    than that makes every subproblem infeasible (docs/design.md section 9)."""
     zones = study.solver.no_fly
     if not zones:
         return
@@ -313,11 +324,14 @@ def check_no_fly(src: str, study: "Study") -> None:
         raise ConfigError(f"{src}: techniques: 'low_complexity' (Algorithm 2) ignores "
                           f"solver.no_fly; remove it or the zones")
     for i, (x, y, r) in enumerate(zones):
+        r_safe = no_fly_safe_radius(r, study.scenario.Delta_max)
         for name in ("q_0", "q_F"):
             p = getattr(study.scenario, name)
-            if math.hypot(p[0] - x, p[1] - y) <= r:
+            if math.hypot(p[0] - x, p[1] - y) < r_safe:
                 raise _err(src, f"solver.no_fly[{i}]", [x, y, r],
-                           f"a zone that leaves scenario.{name} = {list(p)} outside")
+                           f"a zone whose centre is at least sqrt(r^2 + (Delta_max/2)^2) = "
+                           f"{r_safe:.4g} m from scenario.{name} = {list(p)} (the trajectory's "
+                           f"points keep that distance, docs/design.md section 9)")
 
 
 def _closest(key: str, valid: list[str]) -> list[str]:
@@ -582,6 +596,9 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
             hint = f" (did you mean {near[0]}?)" if near else ""
             raise ConfigError(f"{src}: techniques: unknown technique {t!r}{hint}; "
                               f"allowed: {', '.join(TECHNIQUES)}")
+    if len(set(techniques)) != len(techniques):  # a repeat would be the same cases again
+        t = next(t for i, t in enumerate(techniques) if t in techniques[:i])
+        raise ConfigError(f"{src}: techniques: {t!r} is given twice")
     kw["techniques"] = tuple(techniques)
     sweep = doc.get("sweep", {})
     Q = sweep.get("Q_mbit", [])
@@ -590,9 +607,15 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     kw["Q_mbit"] = tuple(float(_check_number(src, f"sweep.Q_mbit[{i}]", v, False)) for i, v in enumerate(Q))
     if any(q <= 0 for q in kw["Q_mbit"]):
         raise _err(src, "sweep.Q_mbit", Q, "data constraints > 0 Mbit")
+    seen: set = set()
+    for i, q in enumerate(kw["Q_mbit"]):  # as for every axis: a repeat is the same case again
+        if q in seen:
+            raise _err(src, f"sweep.Q_mbit[{i}]", Q[i], "values that do not repeat")
+        seen.add(q)
     kw["scenario"] = _coerce(src, "scenario", Scenario, doc.get("scenario", {}), Scenario())
     kw["solver"] = _coerce(src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions())
-    kw["axes"] = _sweep_axes(src, sweep, doc, kw["scenario"], kw["solver"])
+    kw["axes"] = _sweep_axes(src, sweep, doc, kw["scenario"], kw["solver"],
+                             (len(kw["techniques"]), len(kw["Q_mbit"])))
     rate = _coerce(src, "rate", RateCurve, doc.get("rate", {}), RateCurve())
     if rate.x_max <= rate.x_min:
         raise _err(src, "rate.x_max", rate.x_max, f"a value > rate.x_min = {rate.x_min}")
@@ -621,6 +644,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     for axes, sc, opt in study.grid():  # every point of the sweep is checked like a study
         point = dataclasses.replace(study, scenario=sc, solver=opt, axes=())
         _check_sweep_point(point, axes)
+    _check_refinement_axes(src, study)
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver", "verify") if k in doc]
         if extra:
@@ -656,17 +680,39 @@ def _check_sweep_point(study: Study, axes: tuple) -> None:
         raise ConfigError(f"{e}{where}") from None
 
 
+#: solver keys that only the "converged" discretization reads (solvers/refine.py); with the
+#: paper's discretization they do not determine a result (nor a case id, pipeline/cases.py)
+REFINEMENT_KEYS = ("discretization", "N_max")
+
+
+def _check_refinement_axes(src: str, study: Study) -> None:
+    """A swept key that only the "converged" discretization reads, in a study none of whose
+    points has it, would give one case per value, all the same (one id, one result):
+    :class:`ConfigError` naming the key instead of silently running one case."""
+    if any(opt.discretization != "paper" for _, _, opt in study.grid()):
+        return
+    for key, _ in study.axes:
+        if key.split(".", 1)[1] in REFINEMENT_KEYS[1:]:  # the keys beside discretization
+            raise ConfigError(f"{src}: sweep.{key}: only solver.discretization = 'converged' "
+                              f"reads it, and no point of this study has that (its values "
+                              f"would all be one case); set or sweep solver.discretization")
+
+
 #: the sections whose keys ``[sweep]`` may sweep, with the dataclass of each
 _SWEPT = {"scenario": Scenario, "solver": SolverOptions}
 
 
 def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
-                solver: SolverOptions) -> tuple:
+                solver: SolverOptions, sizes: tuple = (1, 1)) -> tuple:
     """The ``[sweep]`` axes other than ``Q_mbit``: ``scenario.KEY = [v, ...]`` or
     ``solver.KEY = [v, ...]`` (a dotted TOML key, so ``sweep = {"solver": {"KEY": [...]}}``,
     or a quoted one, ``"solver.KEY"``).  Every value is validated like ``[scenario] KEY`` /
     ``[solver] KEY``; a key may not be both swept and set in its own table, and a value may
-    not repeat.  Returns ``((full key, (value, ...)), ...)`` in file order."""
+    not repeat.  ``sizes``: (techniques, Q values); an axis that would take the study beyond
+    the cases limit is refused before its values are checked (that check is quadratic in
+    their number).  Returns ``((full key, (value, ...)), ...)`` in file order."""
+    from .limits import cases_problem  # local: config must stay import-light
+
     flat: list[tuple[str, str, Any]] = []
     for key, v in sweep.items():
         if key == "Q_mbit":
@@ -676,6 +722,8 @@ def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
             flat += [(section, n, vals) for n, vals in v.items()]
         elif section in _SWEPT and name:
             flat.append((section, name, v))
+        elif section in _SWEPT:  # sweep.scenario = 5: the section, but not a table
+            raise _err(src, f"sweep.{key}", v, f"a table of lists, sweep.{key}.KEY = [v, ...]")
         else:
             near = _closest(key, ["Q_mbit", *_SWEPT])
             hint = f" (did you mean sweep.{near[0]}?)" if near else ""
@@ -697,6 +745,10 @@ def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
                               f"keep one of them")
         if not isinstance(vals, list) or not vals:
             raise _err(src, f"sweep.{full}", vals, f"a non-empty list of values of {full}")
+        too_many = cases_problem(src, max(sizes[0], 1), max(sizes[1], 1),
+                                 [(k, len(v)) for k, v in axes] + [(full, len(vals))])
+        if too_many is not None:
+            raise ConfigError(too_many)
         base = scenario if section == "scenario" else solver
         checked = []
         for i, v in enumerate(vals):

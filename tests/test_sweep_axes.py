@@ -66,6 +66,7 @@ def test_quoted_dotted_keys_are_the_same_axis():
     ({"scenario": {"q_U": [[[1, 2, 3]]]}}, {}, ["sweep.scenario.q_U[0]", "2-D point"]),
     ({"foo": [1]}, {}, ["unknown key 'sweep.foo'"]),
     ({"rate": {"points": [3]}}, {}, ["unknown key 'sweep.rate'"]),
+    ({"scenario": 5}, {}, ["sweep.scenario = 5", "a table of lists"]),  # not "did you mean"
     ({"solver": {"N_headroom": [1]}}, {"solver": {"N_headroom": 0.5}},
      ["sweep.solver.N_headroom is swept and also set in [solver]"]),
     # every point is checked like a study: the physics and the size limits name the point
@@ -81,6 +82,34 @@ def test_a_bad_axis_is_one_line_naming_the_key(sweep, doc, needles):
     assert "\n" not in msg and msg.startswith(SRC)
     for n in needles:
         assert n in msg, msg
+
+
+def test_an_axis_beyond_the_cases_limit_is_refused_before_its_values_are_checked():
+    """The duplicate check of an axis's values is quadratic in their number (40,000 values
+    took 7 s, a million would take hours): the number of cases is checked first, so an
+    over-long axis is refused on its length even when a later value is bad."""
+    values = [0.1 + 1e-6 * i for i in range(1000)] + ["bad"]  # 2 x 1 x 1001 > 2,000 cases
+    with pytest.raises(ConfigError) as e:
+        _study({"Q_mbit": [10], "solver": {"N_headroom": values}})
+    msg = str(e.value)
+    assert "1001 solver.N_headroom" in msg and "limit of 2,000 cases" in msg, msg
+    # within the limit, the same bad value is what is named
+    with pytest.raises(ConfigError) as e:
+        _study({"Q_mbit": [10], "solver": {"N_headroom": values[-3:]}})
+    assert "sweep.solver.N_headroom = 'bad'" in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("doc,needle", [
+    ({"techniques": ["general", "general"], "sweep": {"Q_mbit": [10]}},
+     "techniques: 'general' is given twice"),
+    ({"techniques": ["general"], "sweep": {"Q_mbit": [10, 20, 10.0]}},
+     "sweep.Q_mbit[2] = 10.0 is not allowed; expected values that do not repeat"),
+])
+def test_repeated_techniques_or_Q_are_refused_like_a_repeated_axis_value(doc, needle):
+    """A repeat would be the same case again (one id), run once without a word."""
+    with pytest.raises(ConfigError) as e:
+        study_from_dict(doc, "axes", SRC)
+    assert needle in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
 def test_only_sca_studies_sweep_other_keys():
