@@ -147,7 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="LoS states drawn per segment (independent) or once per flight and "
                         "grid cell (static); repeatable (default: the study's [verify] blockage)")
     v.add_argument("--blockage-cell-m", type=float, default=None, metavar="M",
-                   help="side of a static-blockage cell [m] (default 10)")
+                   help="side of a static-blockage cell [m] (default: the study's [verify] "
+                        "blockage_cell_m, 10 unless set)")
     v.add_argument("--seed", type=int, default=None, metavar="S",
                    help="seed of the flights (default: the study's [verify] seed)")
     v.add_argument("--force", action="store_true",
