@@ -224,3 +224,12 @@ def test_the_verification_of_an_infeasible_plan_is_listed_not_drawn(out, monkeyp
                                                                 "low_complexity"}
     assert len(left_out) == 2 and all(p.startswith("infeasible plan: ") and "no_irs_Q" in p
                                       and "infeasible: " in p for p in left_out)
+
+
+def test_p_q_met_of_0_or_1_shows_its_wilson_bound_not_a_zero_standard_error():
+    from pipeline.report.delivery import _pct
+
+    assert _pct(0.9, 0.0095, 1000) == "0.900 ± 0.009"
+    # Wilson score interval at p-hat = 1 with F = 1000: lower bound 1 / (1 + 1.96^2/1000)
+    assert _pct(1.0, 0.0, 1000) == "1.000 (95 % >= 0.996)"
+    assert _pct(0.0, 0.0, 20) == "0.000 (95 % <= 0.161)"  # 3.84/20 / (1 + 3.84/20)

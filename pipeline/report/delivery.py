@@ -75,6 +75,10 @@ class Verification:
     def p_min_se(self) -> float:
         return float(self.v["p_met_se"][self.worst])
 
+    @property
+    def flights(self) -> int:
+        return int(self.v["settings"]["flights"])
+
 
 def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
     """Every verification archive under ``out`` that verifies and whose source archive is
@@ -136,8 +140,18 @@ def _one_per_key(found: list[Verification], problems: list[str]):
     return kept, problems
 
 
-def _pct(p: float, se: float) -> str:
-    return f"{p:.3f} ± {se:.3f}"
+#: z of the two-sided 95 % interval the report gives where the binomial standard error is 0
+_Z95_REPORT = 1.959964
+
+
+def _pct(p: float, se: float, flights: int) -> str:
+    """P(Q met) with its binomial standard error.  At p = 0 or 1 the standard error is 0,
+    which would claim certainty from F flights; the report then gives the Wilson score bound
+    of the 95 % interval instead (at p = 1: 1 / (1 + z^2/F); at p = 0: its complement)."""
+    if 0.0 < p < 1.0:
+        return f"{p:.3f} ± {se:.3f}"
+    bound = 1.0 / (1.0 + _Z95_REPORT ** 2 / flights)
+    return f"1.000 (95 % >= {bound:.3f})" if p >= 1.0 else f"0.000 (95 % <= {1.0 - bound:.3f})"
 
 
 def delivery_section(verifs: list[Verification], problems: list[str]) -> list[str]:
@@ -151,7 +165,8 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
          "blockage `independent` per segment or `static` per flight and cell of a square grid "
          "(its side is given per study). "
          "P(Q met) is the fraction of flights that delivered at least Q to the UE with the "
-         "lowest such fraction (± its binomial standard error); mean/plan is that UE's mean "
+         "lowest such fraction (± its binomial standard error; at 0 or 1, where that is 0, "
+         "the Wilson bound of its 95 % interval); mean/plan is that UE's mean "
          "delivered data over its closed-form plan.", ""]
     for study in sorted({x.study for x in verifs}):
         vs = [x for x in verifs if x.study == study]
@@ -179,7 +194,7 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
                 x = m[0]
                 k = x.worst
                 ratio = x.v["mean_mbit"][k] / x.v["planned_mbit"][k]
-                cells.append(f"{_pct(x.p_min, x.p_min_se)}, {ratio:.4f}")
+                cells.append(f"{_pct(x.p_min, x.p_min_se, x.flights)}, {ratio:.4f}")
             L.append(f"| {technique_label(t)} | {Q:g} | {chi:g} | " + " | ".join(cells) + " |")
         L.append("")
     if problems:
@@ -208,6 +223,7 @@ def chi_needed(vs: list[Verification], technique: str, Q: float, setting) -> dic
     e = float(hit.v["energy_j"]) if hit else float("nan")
     return {"chi": hit.chi if hit else None, "p": hit.p_min if hit else None,
             "p0": base.p_min if base else None, "p0_se": base.p_min_se if base else None,
+            "p0_flights": base.flights if base else None,
             "p5_0": p5,
             "E0": e0, "E": e, "cost_pct": 100.0 * (e / e0 - 1.0) if hit and base else None,
             "max_chi": xs[-1].chi if xs else None}
@@ -325,7 +341,7 @@ def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
         for t in techs:
             for Q in Qs:
                 r = chi_needed(vs, t, Q, s)
-                p0 = "-" if r["p0"] is None else _pct(r["p0"], r["p0_se"])
+                p0 = "-" if r["p0"] is None else _pct(r["p0"], r["p0_se"], r["p0_flights"])
                 chi = f"> {r['max_chi']:g}" if r["chi"] is None else f"{r['chi']:g}"
                 p = "-" if r["p"] is None else f"{r['p']:.3f}"
                 cost = "-" if r["cost_pct"] is None else f"{r['cost_pct']:+.2f}"
