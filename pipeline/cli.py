@@ -101,10 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the solver on a reference case, or (--studies) "
                                      "'run paper' + 'report' from an empty and a full cache")
     b.add_argument("--json", dest="as_json", action="store_true", help="machine-readable output")
-    b.add_argument("--studies", action="store_true",
+    mode = b.add_mutually_exclusive_group()  # one benchmark per call; none: the solver's
+    mode.add_argument("--studies", action="store_true",
                    help="time 'run paper' then 'report' in a fresh artifact root, twice (empty "
                         "cache, full cache); takes minutes")
-    b.add_argument("--initial", action="store_true",
+    mode.add_argument("--initial", action="store_true",
                    help="every SCA case of fig7 from both starts, solver.initial = paper and "
                         "low_complexity: iterations, wall time, energy; takes many minutes")
     b.add_argument("--out", type=_path, default=None, metavar="DIR",
@@ -112,10 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "must not exist)")
     b.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="--jobs of 'run paper' (default: the number of cores)")
-    b.add_argument("--verifier", action="store_true",
+    mode.add_argument("--verifier", action="store_true",
                    help="time only the delivery verifier of 'verify' (N = 328, K = 3, W = 4, "
                         "F = 1000; seconds)")
-    b.add_argument("--executor", metavar="STUDY", nargs="?", const="deployments", default=None,
+    mode.add_argument("--executor", metavar="STUDY", nargs="?", const="deployments", default=None,
                    help="time STUDY (default: deployments) from an empty cache with 1 (in "
                         "process) and 2 local Dask workers: cases per minute, scaling "
                         "efficiency, client overhead per case, projected time of 1,000 "
@@ -339,14 +340,14 @@ def cmd_diff(a) -> int:
 
 def cmd_bench(a) -> int:
     if a.initial:
-        if a.studies or a.out is not None or a.jobs is not None:
-            raise UsageError("--initial takes no --studies, --out or --jobs")
+        if a.out is not None or a.jobs is not None:
+            raise UsageError("--initial takes no --out or --jobs")
         from .bench import bench_initial
         return int(bench_initial("fig7", a.as_json))
     if a.executor is not None:
-        if a.studies or a.out is not None or a.jobs is not None:
-            raise UsageError("--executor takes no --studies, --out or --jobs (it runs 1 and 2 "
-                             "workers in temporary folders)")
+        if a.out is not None or a.jobs is not None:
+            raise UsageError("--executor takes no --out or --jobs (it runs 1 and 2 workers in "
+                             "temporary folders)")
         from .config import load_study
 
         load_study(a.executor, a.overrides)  # bad input: exit 2 before anything runs

@@ -39,6 +39,8 @@ def test_help_lists_the_verbs():
     (["bench", "--jobs", "2"], "apply to bench --studies"),
     (["bench", "--set", "deployments.count=2"], "--set applies to bench --executor"),
     (["bench", "--executor"], "--executor takes no"),  # with the --out added below
+    (["bench", "--initial", "--verifier"], "not allowed with argument"),  # one benchmark a call
+    (["bench", "--studies", "--executor"], "not allowed with argument"),
     (["run", "deployments", "--set", "deployments.count=0"], "deployments.count = 0"),
     (["run", "deployments", "--set", "deployments.placement='grid'"], "near_ue, uniform"),
     (["run", "fig2", "--scheduler", "localhost"], "tcp://HOST:PORT"),
