@@ -162,9 +162,6 @@ class Deployments:
     placement: str = "near_ue"  # "near_ue": each IRS within near_ue_radius_m of a random UE; "uniform"
     near_ue_radius_m: float = 15.0  # [m]
 
-    def to_dict(self) -> dict:
-        return _plain(dataclasses.asdict(self))
-
 
 @dataclass(frozen=True)
 class Study:
