@@ -632,7 +632,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     if study.kind == "deployments":
         _check_deployment_study(src, study)
         return study
-    from .limits import cases_problem, study_size_problem  # local: config must stay import-light
+    from .limits import cases_problem  # local: config must stay import-light
 
     too_many = cases_problem(src, len(study.techniques), len(study.Q_mbit),
                              [(k, len(v)) for k, v in study.axes])
