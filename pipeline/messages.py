@@ -7,9 +7,7 @@ back to floats.  Arrays are nested lists of float64.
 """
 from __future__ import annotations
 
-import json
 import math
-from typing import Any
 
 import numpy as np
 
