@@ -13,7 +13,7 @@ whose metadata was edited, is therefore never served as another case.
 
 It also holds what a study expands into: :class:`Case` (one technique at one data
 constraint, with its id and archive file name) and :func:`expand_study`.  This module sits just
-above ``config`` (it imports config, ``messages`` and ``provenance``) so that the archive
+above ``config`` (it imports config, ``jsonvalues`` and ``provenance``) so that the archive
 reader, the runner, the sweep and the report share one definition.
 """
 from __future__ import annotations
