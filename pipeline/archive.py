@@ -288,12 +288,16 @@ class _Verified:
 ARCHIVE_MAX_BYTES = 2 * 2**30
 
 
+def _check_size(path: Path, size: int) -> None:
+    """:class:`ArchiveError` for an archive of ``size`` bytes beyond :data:`ARCHIVE_MAX_BYTES`."""
+    if size > ARCHIVE_MAX_BYTES:
+        raise _fail(path, f"corrupt archive: {size:,} bytes, more than any archive of this "
+                          f"pipeline ({ARCHIVE_MAX_BYTES:,} bytes at most)")
+
+
 def _read_bytes(path: Path) -> bytes:
     try:
-        size = path.stat().st_size
-        if size > ARCHIVE_MAX_BYTES:
-            raise _fail(path, f"corrupt archive: {size:,} bytes, more than any archive of this "
-                              f"pipeline ({ARCHIVE_MAX_BYTES:,} bytes at most)")
+        _check_size(path, path.stat().st_size)
         return path.read_bytes()
     except OSError as e:
         raise _fail(path, f"cannot read the archive ({e.strerror or type(e).__name__})") from None
@@ -323,6 +327,7 @@ def _verified(path: Path, check_identity: bool = True, data: bytes | None = None
     from .cases import identity_problem
 
     if data is not None:
+        _check_size(path, len(data))
         buf = data
     elif str(path).endswith(PARTIAL_SUFFIX):
         raise _fail(path, "incomplete archive (.partial): its run was interrupted or failed; "
@@ -449,9 +454,6 @@ def read_verified(path: Path, data: bytes | None = None) -> tuple[dict, Result |
     archive is read and verified once.  ``data``: the bytes of an archive to be written at
     ``path`` (what a worker sent), verified as that file before anything is written."""
     path = Path(path)
-    if data is not None and len(data) > ARCHIVE_MAX_BYTES:
-        raise _fail(path, f"corrupt archive: {len(data):,} bytes, more than any archive of this "
-                          f"pipeline ({ARCHIVE_MAX_BYTES:,} bytes at most)")
     v = _verified(path, data=data)
     case = v.meta["case"]
     if case.get("kind", "sca") != "sca":
