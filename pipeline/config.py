@@ -162,9 +162,6 @@ class Deployments:
     placement: str = "near_ue"  # "near_ue": each IRS within near_ue_radius_m of a random UE; "uniform"
     near_ue_radius_m: float = 15.0  # [m]
 
-    def to_dict(self) -> dict:
-        return _plain(dataclasses.asdict(self))
-
 
 @dataclass(frozen=True)
 class Study:
@@ -635,7 +632,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     if study.kind == "deployments":
         _check_deployment_study(src, study)
         return study
-    from .limits import cases_problem, study_size_problem  # local: config must stay import-light
+    from .limits import cases_problem  # local: config must stay import-light
 
     too_many = cases_problem(src, len(study.techniques), len(study.Q_mbit),
                              [(k, len(v)) for k, v in study.axes])
