@@ -19,6 +19,7 @@ import numpy as np
 
 from ..model.power import segment_lengths
 from .energy import _ordered
+from .markdown import cell, relative
 from .sources import COMPANION_STUDY, DISCRETIZATION_FIGURES, CaseData
 from .style import (COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, pyplot,
                     save_figure, technique_label)
@@ -139,16 +140,6 @@ def measured_table(cases: list[CaseData], Qs=None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _rel(p: Path, root: Path) -> str:
-    import os
-
-    return os.path.relpath(p, root).replace(os.sep, "/")
-
-
-def _cell(x) -> str:
-    return str(x).replace("|", "\\|").replace("\n", " ")
-
-
 def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
     """Plain-words lines on the three observations the N most affects, with numbers from
     both discretizations at the highest Q both have: hovering (IRS matching), the gap of low
@@ -229,7 +220,7 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
         if png is None:
             L += [f"*{f}: not drawn: no archived data (study `{sources.get(f, f)}`).*", ""]
             continue
-        L += [f"![{f}]({_rel(png, out)})", "", f"Data: studies `{sources.get(f, f)}` and "
+        L += [f"![{f}]({relative(png, out)})", "", f"Data: studies `{sources.get(f, f)}` and "
               f"`{COMPANION}`." if f == "discretization" else
               f"Data: studies `fig7` and `{sources.get(f, f)}`.", ""]
     both = (data.get("fig7_converged") or [])
@@ -253,8 +244,8 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
           "|---|---|---|---|---|"]
     changed, same = [], []
     for p, c in zip(claims, conv_claims):
-        L.append(f"| {p.figure} | {_cell(p.paper)} | **{p.verdict}** | **{c.verdict}** | "
-                 f"{_cell(c.ours)} |")
+        L.append(f"| {p.figure} | {cell(p.paper)} | **{p.verdict}** | **{c.verdict}** | "
+                 f"{cell(c.ours)} |")
         if NO_DATA in (p.verdict, c.verdict):
             continue
         (changed if p.verdict != c.verdict else same).append((p, c))
@@ -266,12 +257,12 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
             how = ("holds only because N is finite: with a converged N it does not"
                    if p.verdict == PASS else "fails only because N is finite: with a "
                    "converged N it holds")
-            L.append(f"- \"{_cell(p.paper)}\" {how}.")
+            L.append(f"- \"{cell(p.paper)}\" {how}.")
     else:
         L.append("- No checked claim changes its verdict with the discretization (the "
                  "numbers behind them do, above).")
     if same:
         L.append("- The same verdict under both: "
-                 + "; ".join(f"\"{_cell(p.paper)}\" ({p.verdict})" for p, _ in same) + ".")
+                 + "; ".join(f"\"{cell(p.paper)}\" ({p.verdict})" for p, _ in same) + ".")
     L.append("")
     return L

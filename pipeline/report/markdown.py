@@ -15,7 +15,8 @@ def relative(p: Path, root: Path) -> str:
     return os.path.relpath(p, root).replace(os.sep, "/")
 
 
-def _cell(x) -> str:
+def cell(x) -> str:
+    """``x`` as one Markdown table cell or list item: ``|`` escaped, newlines as spaces."""
     return str(x).replace("|", "\\|").replace("\n", " ")
 
 
@@ -48,7 +49,7 @@ def _provenance_rows(store, rate, root: Path) -> list[str]:
     rows = []
     for r in seen.values():
         p = r["prov"] or {}
-        rows.append("| " + " | ".join(_cell(x) for x in (
+        rows.append("| " + " | ".join(cell(x) for x in (
             ", ".join(r["studies"]), r["technique"], r["Q"], r["id"],
             p.get("package_version", "(none recorded)"), p.get("git_commit") or "-",
             p.get("utc_start", "-"), f"`{relative(r['path'], root)}`")) + " |")
@@ -77,7 +78,7 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     if missing:
         L += ["## Missing", "",
               "Drawn with `--allow-missing`: these are not in the figures, tables or claims.", ""]
-        L += [f"- {_cell(m.line())}" for m in missing] + [""]
+        L += [f"- {cell(m.line())}" for m in missing] + [""]
     L += ["## Figures", ""]
     order = [f"fig{i}" for i in range(1, 8)] + ["convergence"]
     for f in order:
@@ -97,7 +98,7 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
         L += [f"{title}: {captions.get(f, '')} Data: study `{src}`.{extra}", ""]
         if (hollow or {}).get(f):
             L += ["Drawn hollow (the result did not converge to a feasible result):", ""]
-            L += [f"- {_cell(x)}" for x in hollow[f]] + [""]
+            L += [f"- {cell(x)}" for x in hollow[f]] + [""]
     L += ["## Energy table", "",
           f"E_tot [J] (SCA iterations) per technique and per-UE data constraint Q. Full "
           f"precision, with feasibility, outcome and case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
@@ -106,11 +107,11 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
           "Computed from the archives by `pipeline/report/claims.py`; thresholds are fixed there "
           "in advance, with their reasons, and are not tuned to the data.", "",
           "| Figure | The paper says | Ours | Verdict |", "|---|---|---|---|"]
-    L += [f"| {c.figure} | {_cell(c.paper)} | {_cell(c.ours)} | **{c.verdict}** |" for c in claims]
+    L += [f"| {c.figure} | {cell(c.paper)} | {cell(c.ours)} | **{c.verdict}** |" for c in claims]
     L.append("")
     if notes:
         L += ["Cases that did not converge to a feasible result (pipeline/outcomes.py):", ""]
-        L += [f"- {_cell(n)}" for n in notes] + [""]
+        L += [f"- {cell(n)}" for n in notes] + [""]
     L += list(sections or [])
     L += ["## Provenance", "",
           "Each archive's `provenance` metadata record (docs/design.md section 3).", "",
