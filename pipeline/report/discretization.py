@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.power import segment_lengths
+from .deployments import ORDER_RTOL
 from .energy import _ordered
 from .markdown import cell, relative
 from .sources import COMPANION_STUDY, DISCRETIZATION_FIGURES, CaseData
@@ -188,7 +189,8 @@ def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
         if None not in e:
             g, m, z = (c.result.energy_j for c in e)
             order.append(f"{name} N: {g:.0f} <= {m:.0f} <= {z:.0f} J"
-                         + ("" if g <= m * (1 + 1e-4) and m <= z * (1 + 1e-4) else " (violated)"))
+                         + ("" if g <= m * (1 + ORDER_RTOL) and m <= z * (1 + ORDER_RTOL)
+                            else " (violated)"))
     if order:
         out.append(f"- General <= matching <= no IRS at Q = {Q:g} Mbit: " + "; ".join(order)
                    + " (every Q: the claims table).")
