@@ -118,8 +118,7 @@ def _draw_fig2(st: Study, out: Path) -> list:
     arch = _rate_archive(st, out)
     curve = {c: arch.rate_curve[c].to_numpy() for c in arch.rate_curve.columns}
     curve.update(arch.rate_info)
-    name = "fig2" if st.name == "fig2" else st.name
-    return draw_fig2(curve, arch.scenario, out, **({} if name == "fig2" else {"name": name}))
+    return draw_fig2(curve, arch.scenario, out, name=st.name)
 
 
 def _print_rate_summary(st: Study, out: Path) -> None:
