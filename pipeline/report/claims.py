@@ -24,8 +24,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..model.power import segment_lengths
-from ..model.power import speeds
+from ..model.power import segment_lengths, speeds
 from .geometry import distance_from_line, distance_to_points, hausdorff
 from .sources import CaseData
 
