@@ -99,7 +99,8 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
     on stderr)."""
     t0 = time.perf_counter()
     cases = expand_study(study)
-    missing = []
+    missing = []  # a line per case without a finished archive, or busy verification
+    unread = 0  # cases without a finished, verified archive
     hows = []
     n = len(cases) * len(settings)
     i = 0
@@ -111,6 +112,7 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
             meta, res = _archive.read_verified(src)
         except _archive.ArchiveError as e:
             missing.append(str(e))
+            unread += 1
             i += len(settings)
             continue
         for s in settings:
@@ -128,7 +130,7 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
                 f"P(>= Q) {_fmt(msg['p_met'], 3)}")
     log(f"verify {study.name}: {hows.count('computed')} computed, {hows.count('cached')} "
         f"cached, {time.perf_counter() - t0:.1f} s")
-    if missing and len(missing) == len(cases):
+    if cases and unread == len(cases):
         log(f"verify {study.name}: none of its {len(cases)} cases has a finished archive under "
             f"{out}; run the study first (python -m pipeline run {study.name} --out {out})",
             file=sys.stderr)
