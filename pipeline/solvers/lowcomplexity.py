@@ -40,7 +40,7 @@ from scipy.optimize import minimize_scalar
 
 from ..model.channel import LinkGains, link_gains
 from ..model.power import max_range_speed, segment_lengths, trajectory_energy
-from ..model.rate import delivered_mbit, segment_rates
+from ..model.rate import carrier_technique, delivered_mbit, segment_rates
 from ..outcomes import CLOSED_FORM
 from ..stage import Iterate, Record, Result
 from .initial import discretize_path
@@ -84,12 +84,9 @@ class Plan:
 
     @property
     def technique_for_verify(self) -> str:
-        return _verify_technique(self.pair)
-
-
-def _verify_technique(pair) -> str:
-    """The rate verify() must use: the paired-IRS rate, or the direct link only if W = 0."""
-    return "no_irs" if pair is None else "low_complexity"
+        """The rate verify() must use: the paired-IRS rate, or the direct link only if W = 0
+        (eta is None; :func:`pipeline.model.rate.carrier_technique`)."""
+        return carrier_technique("low_complexity", self.eta)
 
 
 def pair_irs(sc) -> np.ndarray | None:
@@ -258,10 +255,10 @@ def _exact_data(g, sc, pair, q, T, tau, Q, hover_n) -> None:
     its recomputed shortfall over the hover rate plus one ulp until no UE is short (in
     practice one or two rounds; the cap only guards against a non-terminating loop).
     """
-    technique = _verify_technique(pair)
     R = paired_rates(g, sc, q, pair)
     for _ in range(16):
-        data = delivered_mbit(sc, technique, q, tau, _eta(tau, pair, sc.W), g)
+        eta = _eta(tau, pair, sc.W)
+        data = delivered_mbit(sc, carrier_technique("low_complexity", eta), q, tau, eta, g)
         short = [k for k in hover_n if data[k] < Q[k]]
         if not short:
             return
