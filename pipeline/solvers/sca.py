@@ -94,8 +94,7 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         if status not in SOLVED_STATUSES:
             break
         cand = tighten(sc, technique, gains, _point_from(step.values, matching, sc))
-        ok, res, _ = verify(sc, technique, Q_eff, cand.point.q, cand.point.T, cand.point.tau,
-                            cand.point.eta, R_mbps=cand.lin.R_l, no_fly=options.no_fly)
+        ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
         if not ok:
             status = f"{status} but not verified ({_bad(res)})"
             break
@@ -108,6 +107,14 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
             converged = True
             break
     return st, l, status, converged
+
+
+def _verify(sc, technique: str, Q_mbit, st: _State, options):
+    """:func:`verify` of the state's point against data ``Q_mbit`` [Mbit], with the rates
+    :func:`tighten` took at it and the no-fly zones of ``options``."""
+    p = st.point
+    return verify(sc, technique, Q_mbit, p.q, p.T, p.tau, p.eta, R_mbps=st.lin.R_l,
+                  no_fly=options.no_fly)
 
 
 def _bad(res: dict) -> str:
@@ -143,9 +150,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         gains = gains.without_irs()
     tb = time.perf_counter()
     st = tighten(sc, technique, gains, initial_point(sc, technique, Q_eff, options, gains))
-    p = st.point  # verified like any iterate: a start that misses a constraint is a bug
-    ok, res, _ = verify(sc, technique, Q_eff, p.q, p.T, p.tau, p.eta, R_mbps=st.lin.R_l,
-                        no_fly=options.no_fly)
+    # verified like any iterate: a start that misses a constraint is a bug
+    ok, res, _ = _verify(sc, technique, Q_eff, st, options)
     if not ok:
         raise ValueError(f"the initial point (solver.initial = {options.initial!r}) misses "
                          f"a constraint: {_bad(res)}")
@@ -174,9 +180,7 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         tb = time.perf_counter()
         cand = tighten(sc, technique, gains,
                        refine.resample(sc, technique, st.point, M, Q_eff, gains))
-        p = cand.point
-        ok, res, _ = verify(sc, technique, Q_eff, p.q, p.T, p.tau, p.eta, R_mbps=cand.lin.R_l,
-                            no_fly=options.no_fly)
+        ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
         if not ok:  # the last verified iterate is the result; it stopped short of converging
             status, converged = f"{REFINED} but not verified ({_bad(res)})", False
             break
@@ -184,8 +188,7 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         st = cand
         yield _iterate(l, st, np.nan, REFINED, 0.0, time.perf_counter() - tb, refinement)
     p = st.point
-    feasible, residuals, data = verify(sc, technique, Q, p.q, p.T, p.tau, p.eta,
-                                       R_mbps=st.lin.R_l, no_fly=options.no_fly)
+    feasible, residuals, data = _verify(sc, technique, Q, st, options)
     yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
                  l, status, time.perf_counter() - t0, residuals, refinement, disc_converged)
 
