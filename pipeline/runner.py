@@ -282,15 +282,15 @@ class _Claim:
 
 
 def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
-             log=print, progress=None, wait: bool = True) -> Outcome:
+             log=print, progress=None) -> Outcome:
     """Run one case into its archive ``case.path(out)``, unless a finished archive of the
     same case id exists (and not ``force``): in this study's folder (obtained ``archived``)
     or in another study's folder under ``out`` (hard-linked here, ``linked``); either way
     the Outcome is that of the archived result.
 
     Concurrency: the case id is claimed first (:class:`_Claim`).  If another process holds
-    the claim, ``wait=False`` returns an Outcome obtained ``busy`` at once; ``wait=True`` blocks until the
-    other process is done and then reuses its archive (or computes the case if it failed).
+    the claim, this blocks until the other process is done and then reuses its archive (or
+    computes the case if it failed).
     ``live`` is a :class:`pipeline.live.LiveSession` or None; ``progress`` an extra observer
     (:class:`pipeline.progress.ProgressObserver`) or None.  KeyboardInterrupt propagates
     after the writer is closed (the ``.partial`` stays); any other exception fails the case.
@@ -304,9 +304,7 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
                 archive=str(path))
     try:
         claim = _Claim(out, case.case_id, wait=False)
-    except _archive.ArchiveBusy as e:
-        if not wait:
-            return busy(base, str(e))
+    except _archive.ArchiveBusy:
         claim = _Claim(out, case.case_id, wait=True)
         o = _reuse(case, out)  # what the other process made (fresh, even under --force)
         if o is not None:
