@@ -43,7 +43,7 @@ from . import outcomes as _outcomes
 from . import provenance as _provenance
 from . import safeio
 from .cases import Case
-from .runner import Outcome, _Claim, _reuse, _summarise_existing, judged, run_case
+from .runner import Outcome, _Claim, _reuse, _summarise_existing, crashed, judged, run_case
 
 #: the environment variable read when ``--scheduler`` is not given
 SCHEDULER_ENV = "PIPELINE_SCHEDULER"
@@ -393,9 +393,7 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
                         try:
                             o = _install(c, got, out, mode == "save", tries)
                         except OSError as e:  # its archive cannot be written here: this case only
-                            o = judged(dict(case_id=c.case_id, technique=c.technique,
-                                            Q_mbit=c.Q_mbit, archive=str(c.path(out))),
-                                       _outcomes.failure(f"{type(e).__name__}: {e}"))
+                            o = crashed(c, out, e)
                 finally:
                     claim.release()
                 fut.release()

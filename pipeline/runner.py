@@ -103,6 +103,14 @@ def busy(base: dict, message: str) -> Outcome:
     return Outcome(**base, outcome=None, obtained=_outcomes.BUSY, message=message)
 
 
+def crashed(c: Case, out: Path, e: Exception) -> Outcome:
+    """The ``failed`` outcome of a case whose run raised ``e`` outside the stage (its archive
+    could not be written): the sweep goes on with the next case."""
+    return judged(dict(case_id=c.case_id, technique=c.technique, Q_mbit=c.Q_mbit,
+                       archive=str(c.path(out))),
+                  _outcomes.failure(f"{type(e).__name__}: {e}"))
+
+
 def _stage_records(case: Case):
     if case.kind == "rate":
         from .ratecurve import rate_curve

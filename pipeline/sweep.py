@@ -24,7 +24,7 @@ from .techniques import REGISTRY
 from .jsonvalues import plain
 from .config import ConfigError, Study
 from .cases import Case, _qtag, expand_study
-from .runner import (Outcome, _safe_source, check_study, is_current, judged, link_archive,
+from .runner import (Outcome, _safe_source, check_study, crashed, is_current, link_archive,
                      run_case)
 
 
@@ -239,7 +239,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
                     o = run_case(w.case, out, force=force, live=live,
                                  progress=ProgressObserver(w.case.case_id, bar.event))
                 except Exception as e:  # e.g. OSError writing its archive: this case only,
-                    o = _crashed(w.case, out, e)
+                    o = crashed(w.case, out, e)
                 finished(w, o)
     except KeyboardInterrupt:
         interrupted = True
@@ -271,14 +271,6 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     if interrupted:
         return 130
     return 1 if not_ok else 0
-
-
-def _crashed(c: Case, out: Path, e: Exception) -> Outcome:
-    """The ``failed`` outcome of a case whose run raised ``e`` outside the stage (its archive
-    could not be written): the sweep goes on with the next case."""
-    return judged(dict(case_id=c.case_id, technique=c.technique, Q_mbit=c.Q_mbit,
-                       archive=str(c.path(out))),
-                  _outcomes.failure(f"{type(e).__name__}: {e}"))
 
 
 def _count_line(outs: list[Outcome]) -> str:
