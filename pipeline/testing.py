@@ -28,6 +28,8 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
     sleep_s = float(os.environ.get("PIPELINE_FAKE_SLEEP_S", sleep_s or 0.0))
     env_fail = os.environ.get("PIPELINE_FAKE_FAIL_Q")
     fail_q = float(env_fail) if env_fail else fail_q
+    env_kill = os.environ.get("PIPELINE_FAKE_KILL_Q")
+    kill_q = float(env_kill) if env_kill else None
     Q = np.asarray(Q_mbit, dtype=float)
     K, W = len(sc.q_U), len(sc.q_I)
     q0, qF = np.asarray(sc.q_0, float), np.asarray(sc.q_F, float)
@@ -55,8 +57,7 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
         energy = float(np.sum(T) * 150.0 - 1e-3 * i)
         if fail_q is not None and abs(float(Q[0]) - fail_q) < 1e-12 and i == 2:
             raise FloatingPointError(f"synthetic numerical failure at Q = {fail_q} Mbit")
-        kill_q = os.environ.get("PIPELINE_FAKE_KILL_Q")
-        if kill_q and abs(float(Q[0]) - float(kill_q)) < 1e-12 and i == 2:
+        if kill_q is not None and abs(float(Q[0]) - kill_q) < 1e-12 and i == 2:
             import signal
 
             os.kill(os.getpid(), signal.SIGKILL)
