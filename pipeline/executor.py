@@ -43,7 +43,8 @@ from . import outcomes as _outcomes
 from . import provenance as _provenance
 from . import safeio
 from .cases import Case
-from .runner import Outcome, _Claim, _reuse, _summarise_existing, crashed, judged, run_case
+from .runner import (Outcome, _Claim, _reuse, _summarise_existing, case_base, crashed, judged,
+                     run_case)
 
 #: the environment variable read when ``--scheduler`` is not given
 SCHEDULER_ENV = "PIPELINE_SCHEDULER"
@@ -244,8 +245,7 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
     data = got.get("archive")
     if data is None:
         return dataclasses.replace(sent, archive=str(path), **times)
-    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
-                archive=str(path))
+    base = case_base(case, path)
     try:
         meta, res = _archive.read_verified(path, data=data)
     except _archive.ArchiveError as e:
@@ -278,8 +278,7 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
 
 
 def _lost(case: Case, out: Path, e: BaseException, attempts: int) -> Outcome:
-    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
-                archive=str(case.path(out)))
+    base = case_base(case, case.path(out))
     from distributed import KilledWorker
 
     if isinstance(e, KilledWorker):

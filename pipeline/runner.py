@@ -103,12 +103,16 @@ def busy(base: dict, message: str) -> Outcome:
     return Outcome(**base, outcome=None, obtained=_outcomes.BUSY, message=message)
 
 
+def case_base(case: Case, path: Path) -> dict:
+    """The ``base`` of :func:`judged` for ``case`` with its archive at ``path``."""
+    return dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
+                archive=str(path))
+
+
 def crashed(c: Case, out: Path, e: Exception) -> Outcome:
     """The ``failed`` outcome of a case whose run raised ``e`` outside the stage (its archive
     could not be written): the sweep goes on with the next case."""
-    return judged(dict(case_id=c.case_id, technique=c.technique, Q_mbit=c.Q_mbit,
-                       archive=str(c.path(out))),
-                  _outcomes.failure(f"{type(e).__name__}: {e}"))
+    return judged(case_base(c, c.path(out)), _outcomes.failure(f"{type(e).__name__}: {e}"))
 
 
 def _stage_records(case: Case):
@@ -126,8 +130,7 @@ def _summarise_existing(case: Case, path: Path, res, obtained: str = _outcomes.A
     """Outcome of a case whose finished archive ``path`` was verified and read (``res``: its
     Result, None for a rate curve): the outcome of the stored result, obtained archived or
     linked (``origin``: from where)."""
-    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
-                archive=str(path))
+    base = case_base(case, path)
     if res is None:  # rate curve
         return judged(base, _outcomes.finished(), obtained, origin)
     return judged(base, _outcomes.judge_result(res), obtained, origin,
@@ -308,8 +311,7 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
         o = _reuse(case, out)
         if o is not None:
             return o
-    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
-                archive=str(path))
+    base = case_base(case, path)
     try:
         claim = _Claim(out, case.case_id, wait=False)
     except _archive.ArchiveBusy:
