@@ -103,6 +103,18 @@ def busy(base: dict, message: str) -> Outcome:
     return Outcome(**base, outcome=None, obtained=_outcomes.BUSY, message=message)
 
 
+def case_base(case: Case, path: Path) -> dict:
+    """The ``base`` of :func:`judged` for ``case`` with its archive at ``path``."""
+    return dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
+                archive=str(path))
+
+
+def crashed(c: Case, out: Path, e: Exception) -> Outcome:
+    """The ``failed`` outcome of a case whose run raised ``e`` outside the stage (its archive
+    could not be written): the sweep goes on with the next case."""
+    return judged(case_base(c, c.path(out)), _outcomes.failure(f"{type(e).__name__}: {e}"))
+
+
 def _stage_records(case: Case):
     if case.kind == "rate":
         from .ratecurve import rate_curve
@@ -118,8 +130,7 @@ def _summarise_existing(case: Case, path: Path, res, obtained: str = _outcomes.A
     """Outcome of a case whose finished archive ``path`` was verified and read (``res``: its
     Result, None for a rate curve): the outcome of the stored result, obtained archived or
     linked (``origin``: from where)."""
-    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
-                archive=str(path))
+    base = case_base(case, path)
     if res is None:  # rate curve
         return judged(base, _outcomes.finished(), obtained, origin)
     return judged(base, _outcomes.judge_result(res), obtained, origin,
@@ -282,15 +293,15 @@ class _Claim:
 
 
 def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
-             log=print, progress=None, wait: bool = True) -> Outcome:
+             log=print, progress=None) -> Outcome:
     """Run one case into its archive ``case.path(out)``, unless a finished archive of the
     same case id exists (and not ``force``): in this study's folder (obtained ``archived``)
     or in another study's folder under ``out`` (hard-linked here, ``linked``); either way
     the Outcome is that of the archived result.
 
     Concurrency: the case id is claimed first (:class:`_Claim`).  If another process holds
-    the claim, ``wait=False`` returns an Outcome obtained ``busy`` at once; ``wait=True`` blocks until the
-    other process is done and then reuses its archive (or computes the case if it failed).
+    the claim, this blocks until the other process is done and then reuses its archive (or
+    computes the case if it failed).
     ``live`` is a :class:`pipeline.live.LiveSession` or None; ``progress`` an extra observer
     (:class:`pipeline.progress.ProgressObserver`) or None.  KeyboardInterrupt propagates
     after the writer is closed (the ``.partial`` stays); any other exception fails the case.
@@ -300,13 +311,10 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
         o = _reuse(case, out)
         if o is not None:
             return o
-    base = dict(case_id=case.case_id, technique=case.technique, Q_mbit=case.Q_mbit,
-                archive=str(path))
+    base = case_base(case, path)
     try:
         claim = _Claim(out, case.case_id, wait=False)
-    except _archive.ArchiveBusy as e:
-        if not wait:
-            return busy(base, str(e))
+    except _archive.ArchiveBusy:
         claim = _Claim(out, case.case_id, wait=True)
         o = _reuse(case, out)  # what the other process made (fresh, even under --force)
         if o is not None:
