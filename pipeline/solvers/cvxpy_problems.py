@@ -7,9 +7,15 @@ step).  Every atom is vectorised: no Python loop runs over the N segments (the l
 W IRSs build W expressions).  Clarabel solves it through cvxpy.
 
 Layout of the variables (numpy/cvxpy 2-D, C order):
-  q [(N+1) x 2] [m]; T, y, w, D, t1, t2 [N] [s] or [m]; tau, v [N x K];
-  general / no IRS: A [N x K] [sqrt(Mbit)]; u [N x W] [m];
-  matching: eta, A [(N W) x K], row n W + w (segment n, IRS w).
+  q [(N+1) x 2] [m]; T, y, w, D, t1, t2 [N] [s] or [m]; v [N x K];
+  general / no IRS: tau, A [N x K] [sqrt(Mbit)]; u [N x W] [m];
+  matching: eta, A [(N W) x K], row n W + w (segment n, IRS w); tau [N x K] is the
+  expression sum_w eta.
+
+**No redundant rows** (the argument is in solvers/problems.py's docstring): tau >= 0 and
+eta >= 0 are implied by the rate cones A^2 <= tau R-tilde (their SOC form bounds tau, eta
+below by 0), so the variables are not declared ``nonneg`` (cvxpy would add a sign row for
+each entry); in matching, tau_nk = sum_w eta_nwk holds at an optimum and is substituted.
 
 **DPP or constants.**  The problem of one SCA run keeps its structure; only the
 linearization point l changes.  With DPP (cp.Parameter for every array of the point) cvxpy
@@ -153,7 +159,10 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
 
     q = cp.Variable((N + 1, 2), name="q")
     T = cp.Variable(N, name="T")
-    tau = cp.Variable((N, K), nonneg=True, name="tau")  # (P3) eq. (43): tau >= 0
+    matching_eta = cp.Variable((N * W, K), name="eta") if matching else None
+    # (P3) eq. (43) tau >= 0 is implied by the rate cone below; matching: tau = sum_w eta
+    tau = (_repeat_rows(N, W).T @ matching_eta if matching
+           else cp.Variable((N, K), name="tau"))
     A = cp.Variable((N * W, K) if matching else (N, K), name="A")
     y, w = cp.Variable(N, name="y"), cp.Variable(N, name="w")
     v = cp.Variable((N, K), name="v")
@@ -183,17 +192,15 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
     # R-tilde of eq. (49), (P5) eq. (62) linearized at (u_l, v_l):
     # R_l + dR/dv (v - v_l) + sum_w dR/du_w (u_w - u_l,w) = R_0 + dR/dv v + sum_w dR/du_w u_w
     if matching:
-        eta = cp.Variable((N * W, K), nonneg=True, name="eta")  # (P7) eq. (72): eta >= 0
+        # (P7) eq. (72): eta >= 0 is implied by the rate cone; sum_w eta_nwk <= tau_nk holds
+        # with equality by the substitution tau = sum_w eta above
+        eta = matching_eta
         per_nw = _repeat_rows(N, W)  # row n W + w <- segment n
         u_nw = cp.reshape(u, (N * W, 1), order="C") @ ones_K  # u_nw in every column k
         R_tilde = (data("R_0") + cp.multiply(data("dR_dv"), per_nw @ v)
                    + cp.multiply(data("dR_du"), u_nw))
-        cons += [
-            # (P7) eq. (72): sum_w eta_nwk <= tau_nk
-            per_nw.T @ eta <= tau,
-            # (P7) eq. (73)-(74) with R-tilde: A_nwk^2 / eta_nwk <= R-tilde_nwk
-            hyperbolic(_flat(eta), _flat(R_tilde), _flat(A)),
-        ]
+        # (P7) eq. (73)-(74) with R-tilde: A_nwk^2 / eta_nwk <= R-tilde_nwk
+        cons.append(hyperbolic(_flat(eta), _flat(R_tilde), _flat(A)))
     else:
         R_tilde = data("R_0") + cp.multiply(
             data("dR_dv"), v)
@@ -282,7 +289,7 @@ class CvxpyBackend:
         if self._problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return Step({}, float("nan"), status, build_s, solve_s)
         values = {k: None if x is None else np.asarray(x.value, float)
-                  for k, x in self._vars.items()}
+                  for k, x in self._vars.items()}  # tau of matching: the expression's value
         if values["eta"] is not None:
             values["eta"] = values["eta"].reshape(N, -1, values["tau"].shape[1])
         return Step(values, float(self._problem.value), status, build_s, solve_s)

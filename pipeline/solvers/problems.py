@@ -12,11 +12,13 @@ solvers/cvxpy_problems.py, the readable formulation of the same problems, ``solv
 "cvxpy"``).  Both backends return a :class:`Step`; tests/solvers/test_backends.py checks that
 their SCA iterates agree.
 
-Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened:
+Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened, and no
+row is written that the others already imply (a redundant sign row that is active together
+with a cone wherever eta -> 0 made Clarabel stall: 70-118 interior-point iterations per solve
+and AlmostSolved, issue 18):
   q[1] = q_0, q[N+1] = q_F                                   zero cone
   D_n <= Delta_max, D_n <= V_max T_n                           nonnegative
-  sum_k tau_nk <= T_n, tau >= 0                                nonnegative
-  sum_w eta_nwk <= tau_nk, eta >= 0               (matching)   nonnegative
+  sum_k tau_nk <= T_n                                          nonnegative
   Q_k + chi <= sum_n A-tilde_nk (sum over n, w for matching)   nonnegative
   ||q[n+1] - q[n]|| <= D_n                                     SOC(3)
   ||[q[n], H_A] - [q_Iw, H_I]|| <= u_nw, same for v_nk          SOC(4)
@@ -24,7 +26,18 @@ Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened
   A_nk^2 / tau_nk <= R-tilde_nk(u, v)  (eta, A_nwk: matching)  rotated SOC(3)
   T_n^4 / y_n^2 <= Y-tilde_n  as  T_n^2 <= y_n w_n, w_n^2 <= Y-tilde_n    rotated SOC(3) x 2
   D_n^3 / T_n^2 <= t2_n  as  t2^(1/3) T^(2/3) >= |D|          power cone (1/3)
-with objective  sum_n P_c sum_k tau_nk + P_0 (T_n + delta_b t1_n) + delta_p t2_n + P_i y_n.
+The rows the paper writes and we do not, each implied:
+  tau >= 0 (eq. (43), (59)): the rotated cone x z >= ||v||^2 is the SOC (x + z, x - z, 2v),
+    whose first component bounds the second, |x - z| <= x + z, i.e. x >= 0 and z >= 0; with
+    x = tau_nk (general, no IRS) it is tau_nk >= 0.
+  eta >= 0 ((P7) eq. (72)): the same argument with x = eta_nwk.
+  tau_nk >= sum_w eta_nwk and the variable tau itself (matching, (P7) eq. (72)): tau enters
+    (P7) only through sum_k tau_nk <= T_n, tau_nk >= sum_w eta_nwk and the objective term
+    P_c tau_nk with P_c >= 0.  Lowering any tau_nk to sum_w eta_nwk keeps both constraints
+    and does not raise the objective, so some optimum has tau_nk = sum_w eta_nwk (every
+    optimum when P_c > 0): we substitute it, and the matching program has no tau variable;
+    ``Step.values["tau"]`` is sum_w eta.
+with objective  sum_n P_c sum_k tau_nk (matching: sum_w,k eta_nwk) + P_0 (T_n + delta_b t1_n) + delta_p t2_n + P_i y_n.
 Units: q, D, u, v [m]; T, tau, eta, y, w [s]; A [sqrt(Mbit)]; rates [Mbit/s]; energy [J].
 """
 from __future__ import annotations
@@ -153,7 +166,8 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     X = _Vars()
     iq = X.add(Nq, 2)
     iT = X.add(N)
-    itau = X.add(N, K)
+    # matching: tau_nk = sum_w eta_nwk is substituted (module docstring), no tau variable
+    itau = None if matching else X.add(N, K)
     ieta = X.add(N, W, K) if matching else None
     iA = X.add(N, W, K) if matching else X.add(N, K)
     iy = X.add(N)
@@ -170,15 +184,14 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     rows.block([(-np.array([sc.q_0[0], sc.q_0[1], sc.q_F[0], sc.q_F[1]]),
                  [(np.array([iq[0, 0], iq[0, 1], iq[-1, 0], iq[-1, 1]]), 1.0)])], 4, "zero")
     # (P3) eqs. (42)-(43), (P5) eqs. (58)-(59): D_n <= Delta_max ; D_n <= V_max T_n ;
-    # sum_k tau_nk <= T_n ; tau >= 0  (matching: (P7) eq. (72), sum_w eta <= tau, eta >= 0)
+    # sum_k tau_nk <= T_n  (matching, (P7) eq. (72) with tau = sum_w eta substituted:
+    # sum_k sum_w eta_nwk <= T_n).  tau >= 0 and eta >= 0 are implied by the rate cones
+    # below (module docstring); they are not written.
     rows.block([(sc.Delta_max, [(iD, -1.0)])], N, "nonneg")
     rows.block([(0.0, [(iT, sc.V_max), (iD, -1.0)])], N, "nonneg")
-    rows.block([(0.0, [(iT, 1.0)] + [(itau[:, k], -1.0) for k in range(K)])], N, "nonneg")
-    rows.block([(0.0, [(itau.ravel(), 1.0)])], N * K, "nonneg")
-    if matching:
-        terms = [(itau.ravel(), 1.0)] + [(ieta[:, w, :].ravel(), -1.0) for w in range(W)]
-        rows.block([(0.0, terms)], N * K, "nonneg")
-        rows.block([(0.0, [(ieta.ravel(), 1.0)])], N * W * K, "nonneg")
+    carrier = ieta.reshape(N, W * K) if matching else itau
+    rows.block([(0.0, [(iT, 1.0)] + [(carrier[:, j], -1.0) for j in range(carrier.shape[1])])],
+               N, "nonneg")
     # (P3) eq. (45) with A-tilde of eq. (47), (P5) eq. (61) linearized:
     # Q_k <= sum A-tilde = sum (2 A_l A - A_l^2)
     Q = np.asarray(Q_mbit, float)
@@ -248,7 +261,7 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     rows.block([(0.0, [(it2, 1.0)]), (0.0, [(iT, 1.0)]), (0.0, [(iD, 1.0)])], N, "pow")
 
     c = np.zeros(X.n)
-    c[itau.ravel()] = sc.P_c
+    c[(ieta if matching else itau).ravel()] = sc.P_c
     c[iT] = sc.P_0
     c[it1] = sc.P_0 * delta_b(sc)
     c[it2] = delta_p(sc)
@@ -256,6 +269,15 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     A, b = rows.matrices(X.n)
     idx = {"q": iq, "T": iT, "tau": itau, "eta": ieta, "A": iA, "y": iy}
     return Subproblem(sp.csc_matrix((X.n, X.n)), c, A, b, rows.cones, idx)
+
+
+def values_of(sub: Subproblem, x: np.ndarray) -> dict:
+    """The primal values q, T, tau, eta of the solution ``x`` of ``sub``; in matching, tau is
+    sum_w eta (substituted, module docstring)."""
+    values = {k: (None if sub.idx[k] is None else x[sub.idx[k]]) for k in ("q", "T", "tau", "eta")}
+    if values["tau"] is None:
+        values["tau"] = values["eta"].sum(axis=1)
+    return values
 
 
 @dataclass
@@ -286,9 +308,7 @@ class DirectBackend:
         sol, status, solve_s = self.conic.solve(sub)
         if status not in SOLVED_STATUSES:
             return Step({}, float("nan"), status, build_s, solve_s)
-        x = np.asarray(sol.x)
-        values = {k: (None if sub.idx[k] is None else x[sub.idx[k]])
-                  for k in ("q", "T", "tau", "eta")}
+        values = values_of(sub, np.asarray(sol.x))
         return Step(values, float(sol.obj_val), status, build_s, solve_s)
 
 
