@@ -98,6 +98,10 @@ class SolverOptions:
     #: start of Algorithm 1: "paper" (hover and transmit at the UEs, Sec. V) or
     #: "low_complexity" (Algorithm 2's plan resampled onto the N segments)
     initial: str = "paper"
+    #: between SCA iterations of Algorithm 1: "extrapolation" tries the point beyond the last
+    #: two iterates, made feasible and verified, and keeps it when E_tot is lower
+    #: (solvers/extrapolate.py); "none" is the paper's plain Algorithm 1
+    acceleration: str = "extrapolation"
     #: circular no-fly zones, each (x [m], y [m], radius [m]); cvxpy backend only
     #: (docs/design.md section 9)
     no_fly: tuple = ()
@@ -212,6 +216,7 @@ _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
             "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map", "deployments"),
             "placement": ("near_ue", "uniform"),
             "backend": ("direct", "cvxpy"), "initial": ("paper", "low_complexity"),
+            "acceleration": ("extrapolation", "none"),
             "discretization": ("paper", "converged")}
 
 

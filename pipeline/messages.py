@@ -73,6 +73,12 @@ ITERATE_SCHEMA = {
         "N": {"type": "integer", "minimum": 0, "description": "path segments [-]"},
         "refinement": {"type": "integer", "minimum": 0,
                        "description": "path refinements before this iterate [-] (absent: 0)"},
+        "ipm_iterations": {"type": "integer", "minimum": 0,
+                           "description": "interior-point iterations of the subproblem solve, "
+                                          "recovery solves included [-] (absent: 0)"},
+        "recovery": {"type": "string",
+                     "description": "how a subproblem the conic solver did not solve at once "
+                                    "was recovered, e.g. 'fresh solver' (absent or '': none)"},
     },
     "required": ["iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
                  "solver_status", "solve_time_s", "build_time_s"],
@@ -175,6 +181,8 @@ def iterate_message(it: Iterate) -> dict:
         "build_time_s": enc_float(it.build_time_s),
         "N": it.N,
         "refinement": int(it.refinement),
+        "ipm_iterations": int(it.ipm_iterations),
+        "recovery": str(it.recovery),
     }
 
 
@@ -236,7 +244,8 @@ def iterate_from_message(m: dict) -> Iterate:
         tau_s=dec_array(m["tau_s"]), eta_s=dec_array(m["eta_s"]), A=dec_array(m["A"]),
         objective_j=dec_float(m["objective_j"]), energy_j=dec_float(m["energy_j"]),
         solver_status=str(m["solver_status"]), solve_time_s=dec_float(m["solve_time_s"]),
-        build_time_s=dec_float(m["build_time_s"]), refinement=int(m.get("refinement", 0)))
+        build_time_s=dec_float(m["build_time_s"]), refinement=int(m.get("refinement", 0)),
+        ipm_iterations=int(m.get("ipm_iterations", 0)), recovery=str(m.get("recovery", "")))
 
 
 def result_from_message(m: dict) -> Result:

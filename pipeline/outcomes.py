@@ -73,8 +73,11 @@ CLOSED_FORM = "closed_form"
 #: status of the iterate that starts a refinement: the converged path resampled to 1.5 N
 #: segments (solvers/refine.py), before the SCA goes on from it
 REFINED = "refined"
+#: status of an iterate that extrapolates the two SCA iterates before it
+#: (solvers/extrapolate.py), made feasible and verified; the next subproblem is linearized there
+EXTRAPOLATED = "extrapolated"
 #: statuses of iterates that no conic solver produced
-NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, REFINED)
+NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, REFINED, EXTRAPOLATED)
 
 #: the constraint of the original problem behind each residual of
 #: :func:`pipeline.solvers.verify.verify` (unit from the name's suffix)

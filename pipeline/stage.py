@@ -35,6 +35,12 @@ class Iterate:
     #: how many times the path was refined before this iterate (0: the initial N; the
     #: "converged" discretization, solvers/refine.py)
     refinement: int = 0
+    #: interior-point iterations of this iterate's subproblem solve, recovery solves
+    #: included (0: no conic solve, e.g. the initial point) [-]
+    ipm_iterations: int = 0
+    #: how a subproblem the conic solver did not solve at once was recovered
+    #: (solvers/problems.ConicSolver; "": solved at once)
+    recovery: str = ""
 
     @property
     def N(self) -> int:

@@ -286,13 +286,14 @@ class CvxpyBackend:
                             or self._problem.solver_stats.solve_time or 0.0), total)
         build_s = formulate_s + total - solve_s
         status = _STATUS.get(self._problem.status, str(self._problem.status))
+        ipm = int(self._problem.solver_stats.num_iters or 0)
         if self._problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return Step({}, float("nan"), status, build_s, solve_s)
+            return Step({}, float("nan"), status, build_s, solve_s, ipm)
         values = {k: None if x is None else np.asarray(x.value, float)
                   for k, x in self._vars.items()}  # tau of matching: the expression's value
         if values["eta"] is not None:
             values["eta"] = values["eta"].reshape(N, -1, values["tau"].shape[1])
-        return Step(values, float(self._problem.value), status, build_s, solve_s)
+        return Step(values, float(self._problem.value), status, build_s, solve_s, ipm)
 
 
 def _measure_compile() -> None:  # pragma: no cover - a measurement

@@ -285,13 +285,16 @@ class Step:
     """One solved SCA subproblem, as either backend returns it: the primal values ``q``
     [(N+1) x 2] [m], ``T`` [N] [s], ``tau`` [N x K] [s], ``eta`` [N x W x K] [s] or None; the
     subproblem's optimal value [J]; the conic solver's status (Clarabel's names, e.g.
-    "Solved"); the time to build/compile the problem and the time spent solving it [s]."""
+    "Solved"); the time to build/compile the problem and the time spent solving it [s]; the
+    interior-point iterations [-] and the recovery taken (:class:`ConicSolver`; "": none)."""
 
     values: dict
     objective_j: float
     status: str
     build_s: float
     solve_s: float
+    ipm_iterations: int = 0
+    recovery: str = ""
 
 
 class DirectBackend:
@@ -305,18 +308,46 @@ class DirectBackend:
         tb = time.perf_counter()
         sub = build(self.sc, self.technique, self.Q, lin)
         build_s = time.perf_counter() - tb
-        sol, status, solve_s = self.conic.solve(sub)
-        if status not in SOLVED_STATUSES:
-            return Step({}, float("nan"), status, build_s, solve_s)
-        values = values_of(sub, np.asarray(sol.x))
-        return Step(values, float(sol.obj_val), status, build_s, solve_s)
+        out = self.conic.solve(sub)
+        if out.status not in SOLVED_STATUSES:
+            return Step({}, float("nan"), out.status, build_s, out.solve_s, out.ipm_iterations,
+                        out.recovery)
+        return Step(values_of(sub, out.x), out.objective_j, out.status, build_s, out.solve_s,
+                    out.ipm_iterations, out.recovery)
+
+
+@dataclass
+class Solved:
+    """What :meth:`ConicSolver.solve` returns: the primal solution ``x`` (None unless
+    solved or almost), the objective [J], Clarabel's status of the solve kept, the wall time
+    of all Clarabel calls [s], their interior-point iterations [-] and the recovery that was
+    needed ("" when the first attempt was Solved)."""
+
+    x: np.ndarray | None
+    objective_j: float
+    status: str
+    solve_s: float
+    ipm_iterations: int
+    recovery: str
+
+
+#: how much Clarabel's iteration limit grows in the last recovery step [-]
+RECOVERY_MAX_ITER_FACTOR = 2
 
 
 class ConicSolver:
     """Clarabel across SCA iterations.  The subproblems of one SCA run share their sparsity
     pattern, so after the first iteration the solver's data are updated in place
     (``DefaultSolver.update``), which keeps the symbolic KKT factorization and costs ~10 ms
-    instead of ~60 ms for a new solver at N = 328.  A changed pattern gets a new solver."""
+    instead of ~60 ms for a new solver at N = 328.  A changed pattern gets a new solver.
+
+    **Recovery.**  A solve whose status is not ``Solved`` is retried, in this order, until
+    one is: (1) a fresh solver (an updated solver keeps the equilibration of its first
+    problem, which may no longer suit the data); (2) a fresh solver on the problem with its
+    objective rescaled to unit max-norm (the same minimizer; the value is scaled back) and
+    :data:`RECOVERY_MAX_ITER_FACTOR` times Clarabel's iteration limit.  The best attempt is
+    kept (Solved, else AlmostSolved, else the last), and ``recovery`` names the steps taken,
+    so the archive says what happened; the SCA verifies the result like any other."""
 
     def __init__(self):
         self.settings = clarabel.DefaultSettings()
@@ -326,22 +357,46 @@ class ConicSolver:
         self._solver = None
         self._pattern = None
 
-    def solve(self, sub: Subproblem):
-        """Returns (solution, status string, time spent in Clarabel [s]).
+    def _fresh(self, sub: Subproblem, c, settings):
+        self._solver = clarabel.DefaultSolver(sub.P, c, sub.A, sub.b, sub.cones, settings)
+        return self._solver.solve()
 
-        The time is the wall time of the Clarabel calls (setup or data update, and solve),
-        measured here: Clarabel's own ``solve_time`` after an update is not comparable."""
+    def solve(self, sub: Subproblem) -> Solved:
+        """Solve ``sub``, with the recovery of the class docstring.  The time is the wall
+        time of the Clarabel calls (setup or data update, and solve), measured here:
+        Clarabel's own ``solve_time`` after an update is not comparable."""
         t0 = time.perf_counter()
         pattern = (sub.A.shape, sub.A.indptr.tobytes(), sub.A.indices.tobytes())
+        attempts = []  # (name, solution, objective scale)
         if self._solver is not None and pattern == self._pattern:
             self._solver.update(q=sub.c, A=sub.A, b=sub.b)
-            sol = self._solver.solve()
-            if str(sol.status) in SOLVED_STATUSES:
-                return sol, str(sol.status), time.perf_counter() - t0
-            # an updated solver keeps the equilibration of its first problem; when that no
-            # longer suits the data, a new solver (fresh equilibration) is the remedy
-        self._solver = clarabel.DefaultSolver(sub.P, sub.c, sub.A, sub.b, sub.cones,
-                                              self.settings)
-        self._pattern = pattern
-        sol = self._solver.solve()
-        return sol, str(sol.status), time.perf_counter() - t0
+            attempts.append(("", self._solver.solve(), 1.0))
+        if not attempts or str(attempts[-1][1].status) != "Solved":
+            attempts.append(("fresh solver" if attempts else "",
+                             self._fresh(sub, sub.c, self.settings), 1.0))
+            self._pattern = pattern
+        if str(attempts[-1][1].status) != "Solved":
+            scale = float(np.abs(sub.c).max(initial=0.0)) or 1.0
+            settings = clarabel.DefaultSettings()
+            for key in dir(self.settings):
+                if not key.startswith("_"):
+                    try:
+                        setattr(settings, key, getattr(self.settings, key))
+                    except (AttributeError, TypeError):
+                        pass
+            settings.max_iter = RECOVERY_MAX_ITER_FACTOR * self.settings.max_iter
+            attempts.append((f"rescaled objective, max_iter {settings.max_iter}",
+                             self._fresh(sub, sub.c / scale, settings), scale))
+            self._solver = None  # the next iteration starts with the default settings
+        rank = {"Solved": 0, "AlmostSolved": 1}
+        best = min(range(len(attempts)),
+                   key=lambda i: (rank.get(str(attempts[i][1].status), 2), -i))
+        _, sol, scale = attempts[best]
+        recovery = ", ".join(a[0] for a in attempts[1:])  # the steps taken
+        if recovery and best < len(attempts) - 1:
+            recovery += f" (kept: {attempts[best][0] or 'the first attempt'})"
+        status = str(sol.status)
+        ipm = int(sum(int(a[1].iterations) for a in attempts))
+        x = np.asarray(sol.x) if status in SOLVED_STATUSES else None
+        return Solved(x, float(sol.obj_val) * scale, status, time.perf_counter() - t0, ipm,
+                      recovery)

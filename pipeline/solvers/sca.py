@@ -15,9 +15,9 @@ import numpy as np
 from ..model.channel import distances, link_gains
 from ..model.power import segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
-from ..outcomes import INITIAL, REFINED, SOLVED_STATUSES
+from ..outcomes import EXTRAPOLATED, INITIAL, REFINED, SOLVED_STATUSES
 from ..stage import Iterate, Record, Result
-from . import problems, refine
+from . import extrapolate, problems, refine
 from .initial import Point, initial_point
 from .verify import verify
 
@@ -56,10 +56,11 @@ def tighten(sc, technique: str, gains, p: Point) -> _State:
     return _State(p, lin, trajectory_energy(q, p.T, p.tau, sc))
 
 
-def _iterate(l, st: _State, objective, status, solve_s, build_s, refinement=0) -> Iterate:
+def _iterate(l, st: _State, objective, status, solve_s, build_s, refinement=0, ipm=0,
+             recovery="") -> Iterate:
     p = st.point
     return Iterate(l, p.q, p.T, p.tau, p.eta, st.lin.A_l, float(objective), st.energy_j,
-                   status, float(solve_s), float(build_s), refinement)
+                   status, float(solve_s), float(build_s), refinement, int(ipm), recovery)
 
 
 def _point_from(values: dict, matching: bool, sc) -> Point:
@@ -84,28 +85,71 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
     """Algorithm 1's loop from the state ``st`` (iterate ``l``): at most
     ``options.max_iterations`` SCA steps of ``backend`` (docs/design.md section 9), numbered
     on from ``l``, each verified and yielded.  Returns (last verified state, its iteration,
-    status, converged)."""
+    status, converged).
+
+    With ``options.acceleration == "extrapolation"``, each solved step x_l from the point
+    x_prev it was linearized at is followed by :func:`extrapolate.extrapolate`; a point it
+    returns that verifies is yielded (status ``extrapolated``) and the next subproblem is
+    linearized there.  The stopping test stays the paper's, on two consecutive exact solves:
+    a step from an extrapolated point whose decrease is below epsilon is followed by one
+    plain step, and the loop stops only when that one also decreases E_tot by less than
+    epsilon.  A subproblem linearized at an extrapolated point that the solver does not
+    solve, or whose solution fails verification, is solved again from the last exact
+    iterate, and extrapolation is off for the rest of the run (``recovery`` of the
+    iterate says so).  Only exact solves count against ``max_iterations``."""
     matching = technique == "matching"
     status, converged = INITIAL, False
+    use_x = options.acceleration == "extrapolation"
+    beta = extrapolate.BETA_START
+    exact, l_exact = None, l  # the last exact iterate (and its number) when st is extrapolated
+    recovery = ""
     for _ in range(options.max_iterations):
         step = backend.step(st.lin)
         status, solve_s, build_s = step.status, step.solve_s, step.build_s
         tb = time.perf_counter()
-        if status not in SOLVED_STATUSES:
-            break
-        cand = tighten(sc, technique, gains, _point_from(step.values, matching, sc))
-        ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
-        if not ok:
-            status = f"{status} but not verified ({_bad(res)})"
-            break
+        cand = None
+        if status in SOLVED_STATUSES:
+            cand = tighten(sc, technique, gains, _point_from(step.values, matching, sc))
+            ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
+            if not ok:
+                status, cand = f"{status} but not verified ({_bad(res)})", None
+        rec = ", ".join(x for x in (recovery, step.recovery) if x)
+        if cand is None:
+            if exact is None:
+                if step.recovery:
+                    status = f"{status} after recovery ({step.recovery})"
+                break
+            # the extrapolated point gave a subproblem the solver could not handle: back to
+            # the last exact iterate, extrapolation off for the rest of the run
+            st, exact, use_x = exact, None, False
+            recovery = f"{status} from the extrapolated point; solved again from iterate {l_exact}"
+            continue
         build_s += time.perf_counter() - tb
         l += 1
-        yield _iterate(l, cand, step.objective_j, status, solve_s, build_s, refinement)
+        recovery = ""
+        yield _iterate(l, cand, step.objective_j, status, solve_s, build_s, refinement,
+                       step.ipm_iterations, rec)
         gain = (st.energy_j - cand.energy_j) / st.energy_j
-        st = cand
+        from_extrapolated = exact is not None
+        prev, st, exact = st, cand, None
         if gain < options.epsilon:
-            converged = True
-            break
+            if not from_extrapolated:
+                converged = True
+                break
+            continue  # the paper's test needs two consecutive exact iterates: one more step
+        if not use_x:
+            continue
+        tb = time.perf_counter()
+        point, beta = extrapolate.extrapolate(sc, technique, prev.point, cand.point,
+                                              cand.energy_j, Q_eff, gains, beta)
+        if point is None:
+            continue
+        est = tighten(sc, technique, gains, point)
+        if _verify(sc, technique, Q_eff, est, options)[0]:
+            l += 1
+            exact, l_exact, st = cand, l - 1, est
+            yield _iterate(l, est, np.nan, EXTRAPOLATED, 0.0, time.perf_counter() - tb,
+                           refinement)
     return st, l, status, converged
 
 

@@ -113,18 +113,111 @@ def test_chi_margin_raises_delivered_data():
 
 
 def test_solver_failure_keeps_last_verified_iterate(monkeypatch):
-    """A Clarabel failure at iteration 2 stops the loop; the result is iteration 1, verified."""
+    """A Clarabel failure at iteration 2 that the recovery cannot mend stops the loop; the
+    result is iteration 1, verified, and the status says that recovery was tried."""
     real = problems.ConicSolver.solve
     calls = {"n": 0}
 
     def flaky(self, sub):
         calls["n"] += 1
-        sol, status, t = real(self, sub)
-        return (sol, "NumericalError", t) if calls["n"] == 2 else (sol, status, t)
+        out = real(self, sub)
+        if calls["n"] == 2:
+            return dataclasses.replace(out, x=None, status="NumericalError",
+                                       recovery="fresh solver")
+        return out
 
     monkeypatch.setattr(problems.ConicSolver, "solve", flaky)
-    its, res = run(SMALL, "no_irs", 200.0)
+    its, res = run(SMALL, "no_irs", 200.0, acceleration="none")
     assert [it.iteration for it in its] == [0, 1]
-    assert res.status == "NumericalError" and not res.converged
+    assert res.status == "NumericalError after recovery (fresh solver)" and not res.converged
     assert res.feasible
     assert res.energy_j == pytest.approx(its[-1].energy_j)
+    from pipeline.outcomes import SOLVER_STOPPED, judge
+    assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == \
+        SOLVER_STOPPED
+
+
+def test_recovery_ladder_solves_what_an_updated_solver_does_not(monkeypatch):
+    """ConicSolver retries a solve that is not Solved with a fresh solver, then with the
+    objective rescaled; the kept attempt and the steps taken are reported."""
+    sc = SMALL
+    g = gains_for(sc, "matching")
+    Q = np.full(sc.K, 100.0)
+    st = sca.tighten(sc, "matching", g, initial_point(sc, "matching", Q, SolverOptions(), g))
+    sub = problems.build(sc, "matching", Q, st.lin)
+    conic = problems.ConicSolver()
+    first = conic.solve(sub)
+    assert first.status == "Solved" and first.recovery == "" and first.ipm_iterations > 0
+    # an updated solver that stalls (max_iter 1) needs the fresh one
+    conic._solver.update(q=sub.c)
+    import clarabel
+    settings = clarabel.DefaultSettings()
+    settings.verbose, settings.max_iter = False, 1
+    conic._solver = clarabel.DefaultSolver(sub.P, sub.c, sub.A, sub.b, sub.cones, settings)
+    again = conic.solve(sub)
+    assert again.status == "Solved" and again.recovery == "fresh solver"
+    assert again.objective_j == pytest.approx(first.objective_j, rel=1e-7)
+    # every attempt fails to be Solved: all three are tried, the best is kept and named
+    hard = problems.ConicSolver()
+    hard.settings.max_iter = 1
+    out = hard.solve(sub)
+    assert out.status == "MaxIterations" and out.x is None
+    assert out.recovery == "rescaled objective, max_iter 2"
+    assert out.ipm_iterations == 1 + 2
+
+
+def test_extrapolated_point_that_fails_is_solved_again_from_the_exact_iterate(monkeypatch):
+    """A subproblem linearized at an extrapolated point that Clarabel cannot solve is solved
+    again from the last exact iterate; the run still converges and says so."""
+    real = problems.ConicSolver.solve
+    state = {"failed": False}
+
+    def fail_once_after_extrapolation(self, sub):
+        out = real(self, sub)
+        if state.get("armed") and not state["failed"]:
+            state["failed"] = True
+            return dataclasses.replace(out, x=None, status="InsufficientProgress")
+        return out
+
+    from pipeline.solvers import extrapolate
+    real_x = extrapolate.extrapolate
+
+    def arm(*a, **k):
+        point, beta = real_x(*a, **k)
+        if point is not None:
+            state["armed"] = True
+        return point, beta
+
+    monkeypatch.setattr(problems.ConicSolver, "solve", fail_once_after_extrapolation)
+    monkeypatch.setattr(extrapolate, "extrapolate", arm)
+    its, res = run(SMALL, "no_irs", 200.0)
+    assert state["failed"]
+    assert res.converged and res.feasible
+    recovered = [it for it in its if it.recovery]
+    assert len(recovered) == 1 and "solved again from iterate" in recovered[0].recovery
+    # after the failure no point is extrapolated any more
+    after = [it.solver_status for it in its if it.iteration > recovered[0].iteration]
+    assert "extrapolated" not in after
+
+
+@pytest.mark.parametrize("technique", TECHS)
+def test_extrapolation_keeps_every_iterate_verified_and_stops_on_exact_solves(technique):
+    """Every iterate, extrapolated ones included, meets the original problem; energies fall
+    monotonically; the last two iterates are exact solves with a decrease below epsilon; and
+    the energy is no higher than plain Algorithm 1's (measured: lower by up to 0.4 % at the
+    paper's N, issue 18) beyond the SCA's stopping noise epsilon."""
+    sc = SMALL
+    its, res = run(sc, technique, 200.0)
+    plain_its, plain = run(sc, technique, 200.0, acceleration="none")
+    assert any(it.solver_status == "extrapolated" for it in its)
+    for it in its:
+        ok, r, _ = verify(sc, technique, np.full(sc.K, 200.0), it.q_m, it.T_s, it.tau_s,
+                          it.eta_s)
+        assert ok, (it.iteration, r)
+    E = np.array([it.energy_j for it in its])
+    assert np.all(np.diff(E) <= 1e-9 * E[0])
+    assert its[-1].solver_status == "Solved" and its[-2].solver_status == "Solved"
+    assert (E[-2] - E[-1]) / E[-2] < SolverOptions().epsilon
+    assert res.converged and res.energy_j <= plain.energy_j * (1 + SolverOptions().epsilon)
+    exact = sum(it.solver_status == "Solved" for it in its)
+    assert exact <= sum(it.solver_status == "Solved" for it in plain_its)

@@ -1,0 +1,104 @@
+"""Extrapolation of the SCA point between iterations of Algorithm 1, with a monotone safeguard.
+
+Late in the SCA of (P5)/(P7) the iterates crawl along one direction: E_tot falls by 1-3e-4
+per iteration for tens of iterations (measured, default scenario, Q = 300 Mbit: general
+needs 55 iterations to reach the paper's epsilon = 1e-4 and 400 do not reach 1e-6).  From
+two consecutive points x_prev (the point l the subproblem was linearized at) and x_l (its
+exact solution), :func:`extrapolate` tries x_l + beta (x_l - x_prev) for a few beta > 0,
+makes each candidate feasible for the ORIGINAL problem (P1)/(P4)/(P6) by :func:`repair`, and
+returns the one with the lowest E_tot if it is lower than E_tot(x_l).  The SCA verifies the
+returned point like every iterate (solvers/verify.py) and linearizes the next subproblem
+there; the stopping test stays the paper's, on the decrease achieved by an exact solve
+(solvers/sca.py).  A candidate that leaves the feasible set in a way :func:`repair` cannot
+mend (a segment longer than Delta_max) is dropped.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..model.power import segment_lengths, trajectory_energy
+from ..model.rate import delivered_mbit
+from .initial import Point
+
+#: the factors tried first: beta doubles after an accepted extrapolation and halves after a
+#: rejected one, within [BETA_MIN, BETA_MAX] [-]
+BETA_START = 1.0
+BETA_MIN = 0.25
+BETA_MAX = 16.0
+#: an extrapolated positive quantity (T, tau, eta) is kept at least this share of its value
+#: at x_l, so that a time shrinking towards 0 is not extrapolated across it [-]
+KEEP_SHARE = 0.5
+
+
+def _step(a_prev, a, beta: float, positive: bool):
+    x = a + beta * (a - a_prev)
+    return np.maximum(x, KEEP_SHARE * a) if positive else x
+
+
+def _retract(q, dq, limit, steps: int = 24):
+    """q + g dq with the largest g in [0, 1] (bisection, ``steps`` halvings) for which every
+    segment is at most ``limit`` [m] long: the set of such paths is convex and holds q, so the
+    admissible g form an interval [0, g*].  The endpoints do not move (dq is 0 there)."""
+    if np.all(segment_lengths(q + dq) <= limit):
+        return q + dq
+    lo, hi = 0.0, 1.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if np.all(segment_lengths(q + mid * dq) <= limit):
+            lo = mid
+        else:
+            hi = mid
+    return q + lo * dq
+
+
+def repair(sc, technique: str, p: Point, Q_mbit, gains, limit=None) -> Point | None:
+    """``p`` made feasible for (P1)/(P4)/(P6), or None when it cannot be.
+
+    Endpoints are those of ``p`` (both extrapolated points share q_0, q_F).  A segment
+    longer than Delta_max makes it None.  Each UE k's data-carrying times (tau_k, or eta_.k
+    in matching) are scaled by Q_k / data_k when that is above 1 (eq. (28)/(73)), matching's
+    tau_nk is raised to sum_w eta_nwk, and T_n to max(T_n, sum_k tau_nk, Delta_n / V_max)
+    (eq. (27)): raising times never lowers the data delivered."""
+    D = segment_lengths(p.q)
+    if np.any(D > (sc.Delta_max if limit is None else limit)):
+        return None
+    tau = np.maximum(p.tau, 0.0)
+    eta = None if p.eta is None else np.maximum(p.eta, 0.0)
+    data = delivered_mbit(sc, technique, p.q, tau, eta, gains)
+    Q = np.asarray(Q_mbit, float)
+    scale = np.maximum(1.0, Q / np.maximum(data, 1e-300)) * (1.0 + 1e-9)
+    if eta is not None:
+        eta = eta * scale
+        tau = np.maximum(tau * scale, eta.sum(axis=1))
+    else:
+        tau = tau * scale
+    T = np.maximum.reduce([np.asarray(p.T, float), tau.sum(axis=1), D / sc.V_max])
+    return Point(p.q, T, tau, eta)
+
+
+def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbit, gains,
+                beta: float):
+    """The best of x_l + b (x_l - x_prev), b in {2 beta, beta, beta / 2}, after
+    :func:`repair`, when its E_tot [J] is below ``E_cur`` = E_tot(x_l).
+
+    Returns (point or None, the beta to try next time)."""
+    if prev.q.shape != cur.q.shape:  # a refinement in between: no common direction
+        return None, beta
+    best, best_E, best_b = None, E_cur, None
+    # no segment may grow beyond Delta_max, or beyond its length at x_l where that is
+    # already above Delta_max by less than the verification's tolerance
+    limit = np.maximum(sc.Delta_max, segment_lengths(cur.q))
+    for b in (min(2.0 * beta, BETA_MAX), beta, max(0.5 * beta, BETA_MIN)):
+        q = _retract(cur.q, b * (cur.q - prev.q), limit)
+        eta = None if cur.eta is None else _step(prev.eta, cur.eta, b, True)
+        cand = repair(sc, technique, Point(q, _step(prev.T, cur.T, b, True),
+                                           _step(prev.tau, cur.tau, b, True), eta),
+                      Q_mbit, gains, limit)
+        if cand is None:
+            continue
+        E = trajectory_energy(cand.q, cand.T, cand.tau, sc)
+        if E < best_E:
+            best, best_E, best_b = cand, E, b
+    if best is None:
+        return None, max(0.5 * beta, BETA_MIN)
+    return best, min(2.0 * best_b, BETA_MAX) if best_b >= beta else best_b
