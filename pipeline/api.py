@@ -50,9 +50,12 @@ the study gives it):
 has only iteration 0; ``sum(results.iterations + 1)`` rows): ``study``, ``case_id``,
 ``technique``, ``Q_mbit``, ``iteration``, ``energy_j`` (E_tot recomputed with P(V) [J]),
 ``objective_j`` (value of the convex subproblem [J], NaN at iteration 0),
-``solver_status`` (``refined``: the start of a refinement), ``N``, ``refinement`` (how
+``solver_status`` (``refined``: the start of a refinement; ``extrapolated``: a point
+beyond the last two SCA iterates, solvers/extrapolate.py), ``N``, ``refinement`` (how
 many refinements came before it), ``flight_time_s`` (sum_n T_n [s]), ``tau_total_s`` (sum of tau
-over segments and UEs [s]), ``path_length_m`` [m], ``solve_time_s``, ``build_time_s`` [s].
+over segments and UEs [s]), ``path_length_m`` [m], ``solve_time_s``, ``build_time_s`` [s],
+``ipm_iterations`` (interior-point iterations of the subproblem solve [-]), ``recovery``
+(how a subproblem the solver did not solve at once was recovered; "" for none).
 
 :meth:`StudyTables.trajectory`, one row per path segment: see its docstring.
 """
@@ -72,7 +75,8 @@ from .report.sources import ArchiveStore, CaseData, Missing
 #: columns of :attr:`StudyTables.iterates`
 ITERATE_COLUMNS = ("study", "case_id", "technique", "Q_mbit", "iteration", "energy_j",
                    "objective_j", "solver_status", "N", "refinement", "flight_time_s",
-                   "tau_total_s", "path_length_m", "solve_time_s", "build_time_s")
+                   "tau_total_s", "path_length_m", "solve_time_s", "build_time_s",
+                   "ipm_iterations", "recovery")
 
 #: formats of :meth:`StudyTables.export` (``python -m pipeline export --format``)
 EXPORT_FORMATS = ("csv", "parquet")
@@ -167,10 +171,12 @@ class StudyTables:
                              "tau_total_s": float(np.sum(it.tau_s)),
                              "path_length_m": float(segment_lengths(it.q_m).sum()),
                              "solve_time_s": float(it.solve_time_s),
-                             "build_time_s": float(it.build_time_s)})
+                             "build_time_s": float(it.build_time_s),
+                             "ipm_iterations": int(it.ipm_iterations),
+                             "recovery": str(it.recovery)})
         df = pd.DataFrame(rows, columns=list(ITERATE_COLUMNS))
         return df.astype({"Q_mbit": "float64", "iteration": "int64", "energy_j": "float64",
-                          "objective_j": "float64", "N": "int64"})
+                          "objective_j": "float64", "N": "int64", "ipm_iterations": "int64"})
 
     # ------------------------------------------------------------------------ one case
 

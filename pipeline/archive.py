@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import orjson
+
 from .jsonvalues import dumps, plain
 from .messages import (RATE_FIELDS, SCHEMAS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT,  # noqa: F401
                        TOPIC_VERIFY, dec_array, dec_float, iterate_from_message, iterate_message,
@@ -238,7 +240,8 @@ class Archive:
         return str(self.case.get("case_id"))
 
 _ITERATE_COLS = ("iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
-                 "solver_status", "solve_time_s", "build_time_s", "N", "refinement")
+                 "solver_status", "solve_time_s", "build_time_s", "N", "refinement",
+                 "ipm_iterations", "recovery")
 
 
 def _fail(path: Path, why: str) -> ArchiveError:
@@ -411,7 +414,7 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
                    provenance=v.meta["provenance"], topics=v.counts,
                    integrity=v.meta[INTEGRITY_RECORD])
     try:
-        msgs = {t: [json.loads(d) for d in ds] for t, ds in v.messages.items()}
+        msgs = {t: [orjson.loads(d) for d in ds] for t, ds in v.messages.items()}
         arch = _upgrade(arch, version)
         if TOPIC_ITERATE in msgs:
             its = sorted((iterate_from_message(m) for m in msgs[TOPIC_ITERATE]),
@@ -463,7 +466,7 @@ def read_verified(path: Path, data: bytes | None = None) -> tuple[dict, Result |
     if len(msgs) != 1:
         raise _fail(path, f"corrupt archive: {len(msgs)} results, expected 1")
     try:
-        return v.meta, result_from_message(json.loads(msgs[0]))
+        return v.meta, result_from_message(orjson.loads(msgs[0]))
     except (KeyError, ValueError, TypeError) as e:
         raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
                           f"({type(e).__name__}: {e})") from None

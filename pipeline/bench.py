@@ -315,6 +315,78 @@ def bench_initial(study: str = "fig7", as_json: bool = False) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ bench --sweep
+
+
+def _run_case(case) -> dict:
+    """One case of a study through its stage, in this process: what the stage did and the
+    outcome of its result (:func:`pipeline.outcomes.judge`, as the runner judges it)."""
+    from .outcomes import NO_SOLVER_STATUSES, judge
+    from .solvers import stage
+
+    c0, t0 = time.process_time(), time.perf_counter()
+    its, res = [], None
+    for rec in stage(case.technique, case.scenario, case.Q_vector, case.solver):
+        if isinstance(rec, Iterate):
+            its.append(rec)
+        elif isinstance(rec, Result):
+            res = rec
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    verdict = judge(res.feasible, res.converged, res.status, res.iterations, res.residuals,
+                    res.discretization_converged, int(res.T_s.shape[0]), res.refinements)
+    return {"technique": case.technique, "Q_mbit": float(case.Q_mbit),
+            "axes": case.axes_label(), "N": int(res.T_s.shape[0]),
+            "sca_iterations": sum(it.solver_status not in NO_SOLVER_STATUSES for it in its),
+            "extrapolated": sum(it.solver_status == "extrapolated" for it in its),
+            "ipm_iterations": int(sum(it.ipm_iterations for it in its)),
+            "recoveries": sum(bool(it.recovery) for it in its),
+            "cpu_s": cpu, "wall_s": wall, "energy_j": float(res.energy_j),
+            "outcome": verdict.outcome, "detail": verdict.detail()}
+
+
+def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int:
+    """Every case of ``study`` (``overrides``: ``--set`` values), one after the other in this
+    process with no archive, Rerun or executor: per case the SCA iterations (exact solves),
+    extrapolated points, interior-point iterations, recoveries, CPU and wall time [s], E_tot
+    [J] and the outcome; then the totals.  A change to the solver is measured on every case
+    of the sweep, not on one.  Measured figures only: exit 0 whatever they are, 1 only when
+    some case did not converge (the sweep's own exit rule)."""
+    from .cases import expand_study
+    from .config import load_study
+
+    st = load_study(study, list(overrides))
+    cases = [c for c in expand_study(st) if c.kind == "sca"]
+    rows = []
+    head = (f"{'technique':<15} {'Q':>6} {'axes':<24} {'N':>5} {'SCA it':>6} {'extrap':>6} "
+            f"{'IPM it':>7} {'recov':>5} {'CPU s':>7} {'wall s':>7} {'E_tot J':>11}  outcome")
+    if not as_json:
+        print(f"bench --sweep {study} {' '.join('--set ' + o for o in overrides)}".rstrip())
+        print(head)
+    for case in cases:
+        r = _run_case(case)
+        rows.append(r)
+        if not as_json:
+            print(f"{r['technique']:<15} {r['Q_mbit']:>6g} {r['axes'][:24]:<24} {r['N']:>5} "
+                  f"{r['sca_iterations']:>6} {r['extrapolated']:>6} {r['ipm_iterations']:>7} "
+                  f"{r['recoveries']:>5} {r['cpu_s']:>7.2f} {r['wall_s']:>7.2f} "
+                  f"{r['energy_j']:>11.4f}  {r['detail']}", flush=True)
+    tot = {k: sum(r[k] for r in rows) for k in ("sca_iterations", "extrapolated",
+                                                  "ipm_iterations", "recoveries", "cpu_s",
+                                                  "wall_s")}
+    converged = sum(r["outcome"] == "converged" for r in rows)
+    summary = {"study": study, "overrides": list(overrides), "cases": len(rows),
+               "converged": converged, "total": tot, "loadavg": _loadavg()}
+    if as_json:
+        print(json.dumps({"rows": rows, **summary}, indent=2))
+    else:
+        print(f"total over {len(rows)} cases: {tot['sca_iterations']} SCA iterations, "
+              f"{tot['extrapolated']} extrapolated, {tot['ipm_iterations']} IPM iterations, "
+              f"{tot['recoveries']} recoveries, case CPU {tot['cpu_s']:.1f} s, case wall "
+              f"{tot['wall_s']:.1f} s; {converged} of {len(rows)} converged"
+              + (f"; load average {summary['loadavg'][0]:.2f}" if summary["loadavg"] else ""))
+    return 0 if converged == len(rows) else 1
+
+
 # ------------------------------------------------------------------ bench --executor
 
 #: the projection of ``bench --executor``: deployments x techniques x Q cases on workers

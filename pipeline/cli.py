@@ -105,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--studies", action="store_true",
                    help="time 'run paper' then 'report' in a fresh artifact root, twice (empty "
                         "cache, full cache); takes minutes")
+    mode.add_argument("--sweep", metavar="STUDY", nargs="?", const="fig7", default=None,
+                   help="every case of STUDY (default: fig7) in this process, one after the "
+                        "other: SCA and IPM iterations, recoveries, CPU time, energy, outcome "
+                        "per case and in total (with --set, e.g. solver.acceleration=none)")
     mode.add_argument("--initial", action="store_true",
                    help="every SCA case of fig7 from both starts, solver.initial = paper and "
                         "low_complexity: iterations, wall time, energy; takes many minutes")
@@ -122,7 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "efficiency, client overhead per case, projected time of 1,000 "
                         "deployments on 64 workers")
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="with --executor: override a study key, e.g. deployments.count=2")
+                   help="with --executor or --sweep: override a study key, e.g. "
+                        "deployments.count=2")
 
     e = sub.add_parser("export", help="write a study's results, iterates and trajectories "
                                       "as tables (<out>/<study>/export/)")
@@ -353,8 +358,17 @@ def cmd_bench(a) -> int:
         load_study(a.executor, a.overrides)  # bad input: exit 2 before anything runs
         from .bench import bench_executor
         return int(bench_executor(a.executor, a.overrides, as_json=a.as_json))
+    if a.sweep is not None:
+        if a.out is not None or a.jobs is not None:
+            raise UsageError("--sweep takes no --out or --jobs (it runs in this process and "
+                             "writes nothing)")
+        from .config import load_study
+
+        load_study(a.sweep, a.overrides)  # bad input: exit 2 before anything runs
+        from .bench import bench_sweep
+        return int(bench_sweep(a.sweep, a.overrides, as_json=a.as_json))
     if a.overrides:
-        raise UsageError("--set applies to bench --executor")
+        raise UsageError("--set applies to bench --executor and --sweep")
     if a.studies:
         if a.jobs is not None and a.jobs < 1:
             raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")

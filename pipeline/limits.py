@@ -146,16 +146,18 @@ def conic_size(N: int, K: int, W: int, technique: str) -> ConicSize:
     use_u = technique != "no_irs" and W > 0
     NK, NW, NWK = N * K, N * W, N * W * K
     nA = NWK if matching else NK
-    variables = 2 * (N + 1) + 6 * N + 2 * NK + nA + (NWK if matching else 0) \
-        + (NW if use_u else 0)
-    nonneg = 3 * N + NK + K + ((NK + NWK) if matching else 0)
+    # matching has no tau variable (tau = sum_w eta is substituted), and no sign rows are
+    # written for tau or eta (implied by the rate cones; solvers/problems.py)
+    variables = 2 * (N + 1) + 6 * N + NK + (0 if matching else NK) + nA \
+        + (NWK if matching else 0) + (NW if use_u else 0)
+    nonneg = 3 * N + K
     rows = (4 + nonneg + 3 * N + (4 * NW if use_u else 0) + 4 * NK + 3 * N + 3 * nA
             + 6 * N + 3 * N)
-    n_nonneg_blocks = 7 if matching else 5
+    n_nonneg_blocks = 4
     cones = 1 + n_nonneg_blocks + N + (NW if use_u else 0) + NK + N + nA + 2 * N + N
-    # nonzeros: bounds and sums, data constraint, SOC of D, distances u/v, D^2/T, rate,
-    # the two cones of y, the power cone
-    nnz = 4 + N + 2 * N + N * (1 + K) + NK + ((NK * (1 + W) + NWK) if matching else 0) + nA
+    # nonzeros: bounds and sums (TDMA over eta in matching), data constraint, SOC of D,
+    # distances u/v, D^2/T, rate, the two cones of y, the power cone
+    nnz = 4 + N + 2 * N + N * (1 + (W * K if matching else K)) + nA
     nnz += 5 * N + (3 * NW if use_u else 0) + 3 * NK + 5 * N
     if matching:
         nnz += 7 * NWK  # (eta, R-tilde(v, u), A)

@@ -73,7 +73,8 @@ def test_results_one_row_per_case_with_the_archived_values(ref):
 
 def test_iterates_long_form(ref):
     it = ref.iterates
-    assert len(it) == int((ref.results.iterations + 1).sum()) == 61
+    # 58: the iterates of the committed reference archives (extrapolated points included)
+    assert len(it) == int((ref.results.iterations + 1).sum()) == 58
     for row in ref.results.itertuples():
         mine = it[it.case_id == row.case_id]
         assert mine.iteration.tolist() == list(range(row.iterations + 1))
@@ -86,7 +87,9 @@ def test_iterates_long_form(ref):
             assert first.solver_status == "closed_form"
         else:
             assert first.solver_status == "initial" and math.isnan(first.objective_j)
-            assert (mine.solver_status.iloc[1:] == "Solved").all()
+            assert mine.solver_status.iloc[1:].isin(["Solved", "extrapolated"]).all()
+            assert mine.solver_status.iloc[-1] == "Solved"  # the result is an exact iterate
+            assert (mine.ipm_iterations[mine.solver_status == "Solved"] > 0).all()
             assert mine.energy_j.iloc[-1] < mine.energy_j.iloc[0]  # the SCA lowers E_tot
     assert (it.tau_total_s <= it.flight_time_s + 1e-9).all()
 
@@ -154,7 +157,8 @@ def test_missing_archives_are_listed_not_served(copy_out):
     part = next((copy_out / "study").glob("no_irs_Q2_*.mcap"))
     part.rename(str(part) + ".partial")
     s = pipeline.open_study(str(STUDY), out=copy_out)
-    assert len(s.results) == 6 and len(s.iterates) == 61 - 6 - 6
+    # general Q = 40 has 7 iterates, no IRS Q = 2 has 6 (the committed archives)
+    assert len(s.results) == 6 and len(s.iterates) == 58 - 7 - 6
     assert {(m.technique, m.Q_mbit) for m in s.missing} == {("general", 40.0), ("no_irs", 2.0)}
     with pytest.raises(KeyError, match="no archive"):
         s.trajectory(("general", 40))
@@ -234,7 +238,7 @@ def test_export_csv_writes_the_same_tables(copy_out, capsys, ref):
     assert res.energy_j.to_numpy() == pytest.approx(ref.results.energy_j.to_numpy(), rel=1e-15)
     assert list(res.columns) == list(ref.results.columns)
     it = pd.read_csv(folder / "iterates.csv")
-    assert len(it) == 61 and list(it.columns) == list(ref.iterates.columns)
+    assert len(it) == 58 and list(it.columns) == list(ref.iterates.columns)
     tr = pd.read_csv(folder / "trajectories.csv")
     assert len(tr) == int(ref.results.N.sum())
     # again: the tables are replaced, nothing else appears
@@ -250,7 +254,7 @@ def test_export_parquet(copy_out, ref):
     res = pd.read_parquet(folder / "results.parquet")
     pd.testing.assert_frame_equal(res, ref.results.assign(archive=res.archive), check_dtype=False)
     it = pd.read_parquet(folder / "iterates.parquet")
-    assert len(it) == 61 and it.iteration.dtype == np.int64
+    assert len(it) == 58 and it.iteration.dtype == np.int64
     assert len(pd.read_parquet(folder / "trajectories.parquet")) == int(ref.results.N.sum())
 
 

@@ -196,7 +196,9 @@ def test_live_view_logs_solved_iterates_as_info(tmp_path):
     assert S.run_study(_small(Q=1e9), out, rerun="save") == 1
     logs = _levels(next((out / "small").glob("*.rrd")))
     assert logs[-1][0] == "ERROR"
-    assert logs[-1][1].startswith("result: solver stopped (InsufficientProgress) at iteration 0")
+    # the recovery of pipeline.solvers.problems.ConicSolver was tried and is named
+    assert logs[-1][1].startswith("result: solver stopped (InsufficientProgress; recovery "
+                                  "tried: rescaled objective, max_iter 400) at iteration 0")
 
 
 def test_fake_stage_emits_the_real_statuses():

@@ -15,7 +15,7 @@ their SCA iterates agree.
 Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened, and no
 row is written that the others already imply (a redundant sign row that is active together
 with a cone wherever eta -> 0 made Clarabel stall: 70-118 interior-point iterations per solve
-and AlmostSolved, issue 18):
+and AlmostSolved, on the default scenario's matching cases):
   q[1] = q_0, q[N+1] = q_F                                   zero cone
   D_n <= Delta_max, D_n <= V_max T_n                           nonnegative
   sum_k tau_nk <= T_n                                          nonnegative

@@ -96,14 +96,15 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
     epsilon.  A subproblem linearized at an extrapolated point that the solver does not
     solve, or whose solution fails verification, is solved again from the last exact
     iterate, and extrapolation is off for the rest of the run (``recovery`` of the
-    iterate says so).  Only exact solves count against ``max_iterations``."""
+    iterate says so).  Only exact solves count against ``max_iterations``, and no point is
+    extrapolated after the last one, so the result is always an exact iterate."""
     matching = technique == "matching"
     status, converged = INITIAL, False
     use_x = options.acceleration == "extrapolation"
     beta = extrapolate.BETA_START
     exact, l_exact = None, l  # the last exact iterate (and its number) when st is extrapolated
     recovery = ""
-    for _ in range(options.max_iterations):
+    for i in range(options.max_iterations):
         step = backend.step(st.lin)
         status, solve_s, build_s = step.status, step.solve_s, step.build_s
         tb = time.perf_counter()
@@ -117,7 +118,7 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         if cand is None:
             if exact is None:
                 if step.recovery:
-                    status = f"{status} after recovery ({step.recovery})"
+                    status = f"{status}; recovery tried: {step.recovery}"
                 break
             # the extrapolated point gave a subproblem the solver could not handle: back to
             # the last exact iterate, extrapolation off for the rest of the run
@@ -137,8 +138,8 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
                 converged = True
                 break
             continue  # the paper's test needs two consecutive exact iterates: one more step
-        if not use_x:
-            continue
+        if not use_x or i == options.max_iterations - 1:
+            continue  # no exact step would follow: the result is an exact iterate
         tb = time.perf_counter()
         point, beta = extrapolate.extrapolate(sc, technique, prev.point, cand.point,
                                               cand.energy_j, Q_eff, gains, beta)

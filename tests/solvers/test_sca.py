@@ -129,7 +129,7 @@ def test_solver_failure_keeps_last_verified_iterate(monkeypatch):
     monkeypatch.setattr(problems.ConicSolver, "solve", flaky)
     its, res = run(SMALL, "no_irs", 200.0, acceleration="none")
     assert [it.iteration for it in its] == [0, 1]
-    assert res.status == "NumericalError after recovery (fresh solver)" and not res.converged
+    assert res.status == "NumericalError; recovery tried: fresh solver" and not res.converged
     assert res.feasible
     assert res.energy_j == pytest.approx(its[-1].energy_j)
     from pipeline.outcomes import SOLVER_STOPPED, judge
@@ -205,7 +205,7 @@ def test_extrapolation_keeps_every_iterate_verified_and_stops_on_exact_solves(te
     """Every iterate, extrapolated ones included, meets the original problem; energies fall
     monotonically; the last two iterates are exact solves with a decrease below epsilon; and
     the energy is no higher than plain Algorithm 1's (measured: lower by up to 0.4 % at the
-    paper's N, issue 18) beyond the SCA's stopping noise epsilon."""
+    paper's N) beyond the SCA's stopping noise epsilon."""
     sc = SMALL
     its, res = run(sc, technique, 200.0)
     plain_its, plain = run(sc, technique, 200.0, acceleration="none")
