@@ -49,7 +49,8 @@ the study gives it):
 ``iterates``, one row per case and iteration (iteration 0 is the initial point; a closed form
 has only iteration 0; ``sum(results.iterations + 1)`` rows): ``study``, ``case_id``,
 ``technique``, ``Q_mbit``, ``iteration``, ``energy_j`` (E_tot recomputed with P(V) [J]),
-``objective_j`` (value of the convex subproblem [J], NaN at iteration 0),
+``objective_j`` (value of the convex subproblem [J]; NaN at iteration 0 and for
+``refined`` and ``extrapolated`` iterates),
 ``solver_status`` (``refined``: the start of a refinement; ``extrapolated``: a point
 beyond the last two SCA iterates, solvers/extrapolate.py), ``N``, ``refinement`` (how
 many refinements came before it), ``flight_time_s`` (sum_n T_n [s]), ``tau_total_s`` (sum of tau

@@ -349,8 +349,8 @@ def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int
     process with no archive, Rerun or executor: per case the SCA iterations (exact solves),
     extrapolated points, interior-point iterations, recoveries, CPU and wall time [s], E_tot
     [J] and the outcome; then the totals.  A change to the solver is measured on every case
-    of the sweep, not on one.  Measured figures only: exit 0 whatever they are, 1 only when
-    some case did not converge (the sweep's own exit rule)."""
+    of the sweep, not on one.  Measured figures only, nothing asserted; the exit code follows
+    the sweep's rule: 0 when every case converged, else 1."""
     from .cases import expand_study
     from .config import load_study
 

@@ -100,7 +100,7 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
             L += ["Drawn hollow (the result did not converge to a feasible result):", ""]
             L += [f"- {cell(x)}" for x in hollow[f]] + [""]
     L += ["## Energy table", "",
-          f"E_tot [J] (SCA iterations) per technique and per-UE data constraint Q. Full "
+          f"E_tot [J] (iterations: the archived SCA iterates, extrapolated points included) per technique and per-UE data constraint Q. Full "
           f"precision, with feasibility, outcome and case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
           "", table_md.read_text(encoding="utf-8"), ""]
     L += ["## The paper's claims vs ours", "",

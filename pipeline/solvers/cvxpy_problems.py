@@ -43,6 +43,7 @@ from __future__ import annotations
 import time
 import warnings
 
+import clarabel
 import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
@@ -271,11 +272,21 @@ class CvxpyBackend:
             self._N = N
         formulate_s = time.perf_counter() - tb
         ts = time.perf_counter()
+        recovery, first_ipm = "", 0
         try:
             with warnings.catch_warnings():  # an inaccurate solution is AlmostSolved below
                 warnings.filterwarnings("ignore", "Solution may be inaccurate")
                 self._problem.solve(solver=cp.CLARABEL, ignore_dpp=not self.dpp,
                                     **problems.CLARABEL_SETTINGS)
+                if self._problem.status != cp.OPTIMAL:  # recovery: twice the iteration limit
+                    settings = dict(problems.CLARABEL_SETTINGS)
+                    max_iter = problems.RECOVERY_MAX_ITER_FACTOR * int(
+                        settings.get("max_iter", clarabel.DefaultSettings().max_iter))
+                    settings["max_iter"] = max_iter
+                    first_ipm = int(self._problem.solver_stats.num_iters or 0)
+                    self._problem.solve(solver=cp.CLARABEL, ignore_dpp=not self.dpp,
+                                        **settings)
+                    recovery = f"solved again with max_iter {max_iter}"
         except cp.SolverError as e:
             return Step({}, float("nan"), f"SolverError: {e}".splitlines()[0],
                         formulate_s, time.perf_counter() - ts)
@@ -286,14 +297,14 @@ class CvxpyBackend:
                             or self._problem.solver_stats.solve_time or 0.0), total)
         build_s = formulate_s + total - solve_s
         status = _STATUS.get(self._problem.status, str(self._problem.status))
-        ipm = int(self._problem.solver_stats.num_iters or 0)
+        ipm = first_ipm + int(self._problem.solver_stats.num_iters or 0)
         if self._problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return Step({}, float("nan"), status, build_s, solve_s, ipm)
+            return Step({}, float("nan"), status, build_s, solve_s, ipm, recovery)
         values = {k: None if x is None else np.asarray(x.value, float)
                   for k, x in self._vars.items()}  # tau of matching: the expression's value
         if values["eta"] is not None:
             values["eta"] = values["eta"].reshape(N, -1, values["tau"].shape[1])
-        return Step(values, float(self._problem.value), status, build_s, solve_s, ipm)
+        return Step(values, float(self._problem.value), status, build_s, solve_s, ipm, recovery)
 
 
 def _measure_compile() -> None:  # pragma: no cover - a measurement

@@ -9,13 +9,21 @@ makes each candidate feasible for the ORIGINAL problem (P1)/(P4)/(P6) by :func:`
 returns the one with the lowest E_tot if it is lower than E_tot(x_l).  The SCA verifies the
 returned point like every iterate (solvers/verify.py) and linearizes the next subproblem
 there; the stopping test stays the paper's, on the decrease achieved by an exact solve
-(solvers/sca.py).  A candidate that leaves the feasible set in a way :func:`repair` cannot
-mend (a segment longer than Delta_max) is dropped.
+(solvers/sca.py).  The path's move is shortened (:func:`_retract`) so that no segment grows
+beyond Delta_max; with no-fly zones (``solver.no_fly``, cvxpy backend) a candidate with a
+waypoint nearer to a centre than the restriction's r_safe is dropped, since the next
+subproblem's restriction must hold at its linearization point (docs/design.md section 9).
+
+The factor beta: the candidates are b in {2 beta, beta, beta / 2} (clipped to
+[BETA_MIN, BETA_MAX], duplicates once).  After a success with b >= beta, the next beta is
+2 b; after a success with b < beta, it is b; when no candidate is better, beta / 2.  A point
+that sca.py then fails to verify leaves beta as it is.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from ..config import no_fly_safe_radius
 from ..model.power import segment_lengths, trajectory_energy
 from ..model.rate import delivered_mbit
 from .initial import Point
@@ -76,10 +84,22 @@ def repair(sc, technique: str, p: Point, Q_mbit, gains, limit=None) -> Point | N
     return Point(p.q, T, tau, eta)
 
 
+def _outside_no_fly(q, zones, Delta_max: float) -> bool:
+    """Whether every waypoint of q is at least r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m]
+    from the centre of every zone (x, y, r) [m]: the restriction of the cvxpy backend's
+    no-fly constraint holds at q."""
+    for x, y, r in zones:
+        r_safe = no_fly_safe_radius(r, Delta_max)
+        if np.any(np.linalg.norm(q - np.array([x, y]), axis=1) < r_safe):
+            return False
+    return True
+
+
 def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbit, gains,
-                beta: float):
+                beta: float, no_fly=()):
     """The best of x_l + b (x_l - x_prev), b in {2 beta, beta, beta / 2}, after
-    :func:`repair`, when its E_tot [J] is below ``E_cur`` = E_tot(x_l).
+    :func:`repair` (and outside the ``no_fly`` zones' r_safe), when its E_tot [J] is below
+    ``E_cur`` = E_tot(x_l).
 
     Returns (point or None, the beta to try next time)."""
     if prev.q.shape != cur.q.shape:  # a refinement in between: no common direction
@@ -88,13 +108,14 @@ def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbi
     # no segment may grow beyond Delta_max, or beyond its length at x_l where that is
     # already above Delta_max by less than the verification's tolerance
     limit = np.maximum(sc.Delta_max, segment_lengths(cur.q))
-    for b in (min(2.0 * beta, BETA_MAX), beta, max(0.5 * beta, BETA_MIN)):
+    grid = (min(2.0 * beta, BETA_MAX), beta, max(0.5 * beta, BETA_MIN))
+    for b in sorted(set(grid), reverse=True):
         q = _retract(cur.q, b * (cur.q - prev.q), limit)
         eta = None if cur.eta is None else _step(prev.eta, cur.eta, b, True)
         cand = repair(sc, technique, Point(q, _step(prev.T, cur.T, b, True),
                                            _step(prev.tau, cur.tau, b, True), eta),
                       Q_mbit, gains, limit)
-        if cand is None:
+        if cand is None or not _outside_no_fly(cand.q, no_fly, sc.Delta_max):
             continue
         E = trajectory_energy(cand.q, cand.T, cand.tau, sc)
         if E < best_E:

@@ -95,16 +95,20 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
     plain step, and the loop stops only when that one also decreases E_tot by less than
     epsilon.  A subproblem linearized at an extrapolated point that the solver does not
     solve, or whose solution fails verification, is solved again from the last exact
-    iterate, and extrapolation is off for the rest of the run (``recovery`` of the
-    iterate says so).  Only exact solves count against ``max_iterations``, and no point is
-    extrapolated after the last one, so the result is always an exact iterate."""
+    iterate, and extrapolation is off for the rest of this call (a refinement to a new N
+    starts a new call); the ``recovery`` of the next iterate says so, and its
+    ``ipm_iterations`` include the failed solve's.  Only the exact solves that yield an
+    iterate count against ``max_iterations`` (the failed one does not; it happens at most
+    once per call), and no point is extrapolated after the last of them, so the result is
+    always an exact iterate."""
     matching = technique == "matching"
     status, converged = INITIAL, False
     use_x = options.acceleration == "extrapolation"
     beta = extrapolate.BETA_START
     exact, l_exact = None, l  # the last exact iterate (and its number) when st is extrapolated
-    recovery = ""
-    for i in range(options.max_iterations):
+    recovery, carried_ipm = "", 0  # what the failed solve from an extrapolated point left
+    solves = 0
+    while solves < options.max_iterations:
         step = backend.step(st.lin)
         status, solve_s, build_s = step.status, step.solve_s, step.build_s
         tb = time.perf_counter()
@@ -114,22 +118,26 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
             ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
             if not ok:
                 status, cand = f"{status} but not verified ({_bad(res)})", None
-        rec = ", ".join(x for x in (recovery, step.recovery) if x)
         if cand is None:
             if exact is None:
                 if step.recovery:
                     status = f"{status}; recovery tried: {step.recovery}"
                 break
             # the extrapolated point gave a subproblem the solver could not handle: back to
-            # the last exact iterate, extrapolation off for the rest of the run
+            # the last exact iterate, extrapolation off for the rest of this call
+            failed = f"{status}; recovery tried: {step.recovery}" if step.recovery else status
             st, exact, use_x = exact, None, False
-            recovery = f"{status} from the extrapolated point; solved again from iterate {l_exact}"
+            recovery = (f"{failed} from the extrapolated point; solved again from iterate "
+                        f"{l_exact}")
+            carried_ipm += step.ipm_iterations
             continue
+        solves += 1
         build_s += time.perf_counter() - tb
         l += 1
-        recovery = ""
+        rec = ", ".join(x for x in (recovery, step.recovery) if x)
         yield _iterate(l, cand, step.objective_j, status, solve_s, build_s, refinement,
-                       step.ipm_iterations, rec)
+                       step.ipm_iterations + carried_ipm, rec)
+        recovery, carried_ipm = "", 0
         gain = (st.energy_j - cand.energy_j) / st.energy_j
         from_extrapolated = exact is not None
         prev, st, exact = st, cand, None
@@ -138,11 +146,12 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
                 converged = True
                 break
             continue  # the paper's test needs two consecutive exact iterates: one more step
-        if not use_x or i == options.max_iterations - 1:
+        if not use_x or solves == options.max_iterations:
             continue  # no exact step would follow: the result is an exact iterate
         tb = time.perf_counter()
         point, beta = extrapolate.extrapolate(sc, technique, prev.point, cand.point,
-                                              cand.energy_j, Q_eff, gains, beta)
+                                              cand.energy_j, Q_eff, gains, beta,
+                                              options.no_fly)
         if point is None:
             continue
         est = tighten(sc, technique, gains, point)
@@ -172,8 +181,10 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     Stops when E_tot decreases by a fraction below ``options.epsilon`` (``converged``) or
     after ``options.max_iterations`` (not converged; ``status`` is then the last subproblem's
     Solved/AlmostSolved).  Every iterate is verified against the original problem; a
-    Clarabel status other than Solved or AlmostSolved, or an iterate that fails verification,
-    stops the loop, and the last verified iterate is the result, with that status recorded
+    Clarabel status other than Solved or AlmostSolved after the recovery of
+    :class:`problems.ConicSolver`, or an iterate that fails verification, stops the loop
+    (from an extrapolated point it is first solved again from the last exact iterate:
+    :func:`_sca`), and the last verified iterate is the result, with that status recorded
     (``pipeline.outcomes.judge`` tells the three apart).
 
     With ``options.discretization == "converged"``, a converged SCA whose path budget

@@ -221,3 +221,59 @@ def test_extrapolation_keeps_every_iterate_verified_and_stops_on_exact_solves(te
     assert res.converged and res.energy_j <= plain.energy_j * (1 + SolverOptions().epsilon)
     exact = sum(it.solver_status == "Solved" for it in its)
     assert exact <= sum(it.solver_status == "Solved" for it in plain_its)
+
+
+def test_a_failure_after_extrapolation_at_the_last_solve_is_not_counted(monkeypatch):
+    """The solve from an extrapolated point that fails does not count against
+    max_iterations: it is solved again from the exact iterate, the run ends at its iteration
+    limit (not_converged, not solver_stopped), and the result's number is its own iterate's."""
+    from pipeline.outcomes import NOT_CONVERGED, judge
+    from pipeline.solvers import extrapolate
+
+    real = problems.ConicSolver.solve
+    real_x = extrapolate.extrapolate
+    state = {"extrapolations": 0, "armed": False}
+
+    def arm(*a, **k):
+        point, beta = real_x(*a, **k)
+        if point is not None:
+            state["extrapolations"] += 1
+            state["armed"] = state["extrapolations"] == 2  # fail after the second one
+        return point, beta
+
+    def fail_when_armed(self, sub):
+        out = real(self, sub)
+        if state["armed"]:
+            state["armed"] = False
+            return dataclasses.replace(out, x=None, status="InsufficientProgress",
+                                       ipm_iterations=7)
+        return out
+
+    monkeypatch.setattr(problems.ConicSolver, "solve", fail_when_armed)
+    monkeypatch.setattr(extrapolate, "extrapolate", arm)
+    its, res = run(SMALL, "no_irs", 200.0, max_iterations=3)
+    exact = [it for it in its if it.solver_status == "Solved"]
+    assert len(exact) == 3  # three exact solves, the failed one not among them
+    assert its[-1].solver_status == "Solved" and res.iterations == its[-1].iteration
+    recovered = [it for it in its if it.recovery]
+    assert len(recovered) == 1 and recovered[0].recovery.startswith(
+        "InsufficientProgress from the extrapolated point; solved again from iterate")
+    assert recovered[0].ipm_iterations > 7  # the failed solve's iterations are counted
+    assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == \
+        NOT_CONVERGED
+
+
+def test_extrapolated_points_respect_the_no_fly_restriction():
+    """With a no-fly zone (cvxpy backend), every extrapolated point keeps each waypoint at
+    least r_safe from the centre, where the next subproblem's restriction must hold."""
+    from pipeline.config import no_fly_safe_radius
+
+    zone = (50.0, 50.0, 10.0)
+    its, res = run(SMALL, "general", 100.0, backend="cvxpy", no_fly=(zone,))
+    r_safe = no_fly_safe_radius(zone[2], SMALL.Delta_max)
+    assert any(it.solver_status == "extrapolated" for it in its)
+    for it in its:
+        if it.solver_status == "extrapolated":
+            d = np.linalg.norm(it.q_m - np.array(zone[:2]), axis=1)
+            assert d.min() >= r_safe, it.iteration
+    assert res.converged and res.feasible
