@@ -321,21 +321,29 @@ def bench_initial(study: str = "fig7", as_json: bool = False) -> int:
 def _run_case(case) -> dict:
     """One case of a study through its stage, in this process: what the stage did and the
     outcome of its result (:func:`pipeline.outcomes.judge`, as the runner judges it)."""
-    from .outcomes import NO_SOLVER_STATUSES, judge
+    from .outcomes import FAILED, NO_SOLVER_STATUSES, judge
     from .solvers import stage
 
     c0, t0 = time.process_time(), time.perf_counter()
     its, res = [], None
-    for rec in stage(case.technique, case.scenario, case.Q_vector, case.solver):
-        if isinstance(rec, Iterate):
-            its.append(rec)
-        elif isinstance(rec, Result):
-            res = rec
+    where = case.axes_label() + (f" d{case.deployment}" if case.deployment is not None else "")
+    try:
+        for rec in stage(case.technique, case.scenario, case.Q_vector, case.solver):
+            if isinstance(rec, Iterate):
+                its.append(rec)
+            elif isinstance(rec, Result):
+                res = rec
+    except Exception as e:  # noqa: BLE001 - a failed case is a row, as in a sweep
+        return {"technique": case.technique, "Q_mbit": float(case.Q_mbit), "axes": where,
+                "N": 0, "sca_iterations": 0, "extrapolated": 0, "ipm_iterations": 0,
+                "recoveries": 0, "cpu_s": time.process_time() - c0,
+                "wall_s": time.perf_counter() - t0, "energy_j": float("nan"),
+                "outcome": FAILED, "detail": f"failed: {type(e).__name__}: {e}"}
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     verdict = judge(res.feasible, res.converged, res.status, res.iterations, res.residuals,
                     res.discretization_converged, int(res.T_s.shape[0]), res.refinements)
     return {"technique": case.technique, "Q_mbit": float(case.Q_mbit),
-            "axes": case.axes_label(), "N": int(res.T_s.shape[0]),
+            "axes": where, "N": int(res.T_s.shape[0]),
             "sca_iterations": sum(it.solver_status not in NO_SOLVER_STATUSES for it in its),
             "extrapolated": sum(it.solver_status == "extrapolated" for it in its),
             "ipm_iterations": int(sum(it.ipm_iterations for it in its)),
@@ -360,7 +368,10 @@ def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int
     head = (f"{'technique':<15} {'Q':>6} {'axes':<24} {'N':>5} {'SCA it':>6} {'extrap':>6} "
             f"{'IPM it':>7} {'recov':>5} {'CPU s':>7} {'wall s':>7} {'E_tot J':>11}  outcome")
     if not as_json:
-        print(f"bench --sweep {study} {' '.join('--set ' + o for o in overrides)}".rstrip())
+        import shlex
+
+        print(" ".join(["bench --sweep", shlex.quote(study)]
+                       + [f"--set {shlex.quote(o)}" for o in overrides]))
         print(head)
     for case in cases:
         r = _run_case(case)

@@ -29,6 +29,9 @@ from .config import REFINEMENT_KEYS, Scenario, SolverOptions, Study
 from .jsonvalues import dumps, plain
 from .provenance import package_version
 
+#: the default of ``solver.acceleration``, left out of case ids (:func:`determining_solver`)
+DEFAULT_ACCELERATION = SolverOptions().acceleration
+
 #: ``<anything>_<12 hex digits>.mcap``: the case id carried by an archive's file name
 _NAME_ID = re.compile(r"_([0-9a-f]{12})\.mcap$")
 
@@ -41,9 +44,12 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict, package_versi
     :class:`pipeline.config.SolverOptions` (``to_dict()``), ``Q_mbit`` the per-UE data
     constraints [Mbit] (empty for a rate case), ``rate`` the ``[rate]`` settings of a rate
     case (Fig. 2)."""
+    solver = determining_solver(solver)
+    if technique == "low_complexity":  # Algorithm 2 runs no SCA: the SCA's acceleration
+        solver.pop("acceleration", None)  # does not determine its result
     d = {"technique": str(technique), "scenario": scenario,
          "Q_mbit": [float(q) for q in np.atleast_1d(np.asarray(Q_mbit, dtype=float))],
-         "solver": determining_solver(solver), "package_version": str(package_version)}
+         "solver": solver, "package_version": str(package_version)}
     if rate is not None:
         d["rate"] = rate
     return d
@@ -51,12 +57,18 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict, package_versi
 
 def determining_solver(solver: dict) -> dict:
     """The solver options that determine a result (``solver`` as stored: ``to_dict()``); an
-    archive written before a key existed and one with that key at the paper's value agree:
+    archive written before a key existed and one with that key at its default agree, so
+    that a case keeps its id across code versions (``diff`` compares them case by case):
     with the paper's discretization, :data:`pipeline.config.REFINEMENT_KEYS` are left out,
-    so every case id of the paper's discretization is what it was before they existed."""
-    if solver.get("discretization", "paper") == "paper":
-        return {k: v for k, v in solver.items() if k not in REFINEMENT_KEYS}
-    return solver
+    and ``acceleration`` is left out at its default ``"extrapolation"`` (an archive from
+    before it, made by plain Algorithm 1, has the same id: the code fingerprint of its
+    provenance, not the id, tells the two code versions apart)."""
+    out = dict(solver)
+    if out.get("discretization", "paper") == "paper":
+        out = {k: v for k, v in out.items() if k not in REFINEMENT_KEYS}
+    if out.get("acceleration") == DEFAULT_ACCELERATION:
+        del out["acceleration"]
+    return out
 
 
 def case_id(identity_: dict) -> str:

@@ -364,7 +364,10 @@ def cmd_bench(a) -> int:
                              "writes nothing)")
         from .config import load_study
 
-        load_study(a.sweep, a.overrides)  # bad input: exit 2 before anything runs
+        st = load_study(a.sweep, a.overrides)  # bad input: exit 2 before anything runs
+        if st.kind not in ("sca", "deployments"):
+            raise UsageError(f"bench --sweep {a.sweep}: a study of kind {st.kind!r} has no SCA "
+                             f"cases; expected a study of kind 'sca' or 'deployments'")
         from .bench import bench_sweep
         return int(bench_sweep(a.sweep, a.overrides, as_json=a.as_json))
     if a.overrides:

@@ -255,9 +255,17 @@ class CvxpyBackend:
         self._problem = self._vars = self._data = None
         self._N = None
 
+    def _solve(self, settings: dict) -> None:
+        with warnings.catch_warnings():  # an inaccurate solution is AlmostSolved below
+            warnings.filterwarnings("ignore", "Solution may be inaccurate")
+            self._problem.solve(solver=cp.CLARABEL, ignore_dpp=not self.dpp, **settings)
+
     def step(self, lin: Linearization) -> Step:
-        """Solve the subproblem at ``lin``.  ``solve_s``: the solver call of
-        ``Problem.solve`` as cvxpy times it (Clarabel's setup and solve) [s]; ``build_s``:
+        """Solve the subproblem at ``lin``; a solve that neither ends optimal nor optimal
+        inaccurate (AlmostSolved, which the SCA accepts and verifies), or raises, is tried
+        once more with twice Clarabel's iteration limit (``Step.recovery`` says so).
+        ``solve_s``: the solver call of ``Problem.solve`` as cvxpy times it (Clarabel's
+        setup and solve) [s]; ``build_s``:
         everything else, i.e. the formulation, cvxpy's checks and compile, and the unpacking
         of the solution [s]."""
         tb = time.perf_counter()
@@ -272,24 +280,25 @@ class CvxpyBackend:
             self._N = N
         formulate_s = time.perf_counter() - tb
         ts = time.perf_counter()
-        recovery, first_ipm = "", 0
+        recovery, first_ipm, error = "", 0, None
         try:
-            with warnings.catch_warnings():  # an inaccurate solution is AlmostSolved below
-                warnings.filterwarnings("ignore", "Solution may be inaccurate")
-                self._problem.solve(solver=cp.CLARABEL, ignore_dpp=not self.dpp,
-                                    **problems.CLARABEL_SETTINGS)
-                if self._problem.status != cp.OPTIMAL:  # recovery: twice the iteration limit
-                    settings = dict(problems.CLARABEL_SETTINGS)
-                    max_iter = problems.RECOVERY_MAX_ITER_FACTOR * int(
-                        settings.get("max_iter", clarabel.DefaultSettings().max_iter))
-                    settings["max_iter"] = max_iter
-                    first_ipm = int(self._problem.solver_stats.num_iters or 0)
-                    self._problem.solve(solver=cp.CLARABEL, ignore_dpp=not self.dpp,
-                                        **settings)
-                    recovery = f"solved again with max_iter {max_iter}"
-        except cp.SolverError as e:
-            return Step({}, float("nan"), f"SolverError: {e}".splitlines()[0],
-                        formulate_s, time.perf_counter() - ts)
+            self._solve(problems.CLARABEL_SETTINGS)
+        except cp.SolverError as e:  # cvxpy raises for Clarabel's InsufficientProgress etc.
+            error = e
+        if error is not None or self._problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            # recovery: once more with twice Clarabel's iteration limit
+            settings = dict(problems.CLARABEL_SETTINGS)
+            max_iter = problems.RECOVERY_MAX_ITER_FACTOR * int(
+                settings.get("max_iter", clarabel.DefaultSettings().max_iter))
+            settings["max_iter"] = max_iter
+            recovery = f"solved again with max_iter {max_iter}"
+            if error is None:
+                first_ipm = int(self._problem.solver_stats.num_iters or 0)
+            try:
+                self._solve(settings)
+            except cp.SolverError as e:
+                return Step({}, float("nan"), f"SolverError: {e}".splitlines()[0],
+                            formulate_s, time.perf_counter() - ts, first_ipm, recovery)
         total = time.perf_counter() - ts
         # the solver call as cvxpy times it (Clarabel's setup and solve, and the interface);
         # everything else of Problem.solve (checks, compile, unpacking) is cvxpy's build

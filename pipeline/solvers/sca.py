@@ -84,8 +84,9 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
          Q_eff):
     """Algorithm 1's loop from the state ``st`` (iterate ``l``): at most
     ``options.max_iterations`` SCA steps of ``backend`` (docs/design.md section 9), numbered
-    on from ``l``, each verified and yielded.  Returns (last verified state, its iteration,
-    status, converged).
+    on from ``l``, each verified and yielded.  Returns (last verified state, the number of its
+    iterate, the last iteration number used, status, converged): the two numbers differ only
+    when the loop ends at an exact iterate after an extrapolated one was yielded.
 
     With ``options.acceleration == "extrapolation"``, each solved step x_l from the point
     x_prev it was linearized at is followed by :func:`extrapolate.extrapolate`; a point it
@@ -106,6 +107,7 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
     use_x = options.acceleration == "extrapolation"
     beta = extrapolate.BETA_START
     exact, l_exact = None, l  # the last exact iterate (and its number) when st is extrapolated
+    l_st = l  # the number of st's iterate
     recovery, carried_ipm = "", 0  # what the failed solve from an extrapolated point left
     solves = 0
     while solves < options.max_iterations:
@@ -120,23 +122,25 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
                 status, cand = f"{status} but not verified ({_bad(res)})", None
         if cand is None:
             if exact is None:
-                if step.recovery:
-                    status = f"{status}; recovery tried: {step.recovery}"
+                tried = "; ".join(x for x in (recovery, step.recovery) if x)
+                if tried:
+                    status = f"{status}; recovery tried: {tried}"
                 break
             # the extrapolated point gave a subproblem the solver could not handle: back to
             # the last exact iterate, extrapolation off for the rest of this call
-            failed = f"{status}; recovery tried: {step.recovery}" if step.recovery else status
-            st, exact, use_x = exact, None, False
-            recovery = (f"{failed} from the extrapolated point; solved again from iterate "
-                        f"{l_exact}")
+            failed = f"{status} ({step.recovery})" if step.recovery else status
+            recovery = (f"{failed} from the extrapolated iterate {l}, solved again from "
+                        f"iterate {l_exact}")
+            st, exact, use_x, l_st = exact, None, False, l_exact
             carried_ipm += step.ipm_iterations
             continue
         solves += 1
         build_s += time.perf_counter() - tb
         l += 1
-        rec = ", ".join(x for x in (recovery, step.recovery) if x)
+        rec = "; ".join(x for x in (recovery, step.recovery) if x)
         yield _iterate(l, cand, step.objective_j, status, solve_s, build_s, refinement,
                        step.ipm_iterations + carried_ipm, rec)
+        l_st = l
         recovery, carried_ipm = "", 0
         gain = (st.energy_j - cand.energy_j) / st.energy_j
         from_extrapolated = exact is not None
@@ -157,10 +161,10 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         est = tighten(sc, technique, gains, point)
         if _verify(sc, technique, Q_eff, est, options)[0]:
             l += 1
-            exact, l_exact, st = cand, l - 1, est
+            exact, l_exact, st, l_st = cand, l - 1, est, l
             yield _iterate(l, est, np.nan, EXTRAPOLATED, 0.0, time.perf_counter() - tb,
                            refinement)
-    return st, l, status, converged
+    return st, l_st, l, status, converged
 
 
 def _verify(sc, technique: str, Q_mbit, st: _State, options):
@@ -216,8 +220,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     refining = options.discretization == "converged"
     l, refinement, previous_E, disc_converged = 0, 0, None, None
     while True:
-        st, l, status, converged = yield from _sca(sc, technique, gains, options, backend, st,
-                                                   l, refinement, Q_eff)
+        st, l_result, l, status, converged = yield from _sca(
+            sc, technique, gains, options, backend, st, l, refinement, Q_eff)
         if not refining:
             break
         binds = refine.budget_binds(st.point.q, sc.Delta_max)
@@ -245,8 +249,10 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         yield _iterate(l, st, np.nan, REFINED, 0.0, time.perf_counter() - tb, refinement)
     p = st.point
     feasible, residuals, data = _verify(sc, technique, Q, st, options)
+    # the result is st, iterate l_result (an iteration number, extrapolated points included)
     yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
-                 l, status, time.perf_counter() - t0, residuals, refinement, disc_converged)
+                 l_result, status, time.perf_counter() - t0, residuals, refinement,
+                 disc_converged)
 
 
 def _backend(sc, technique: str, Q_eff, options):

@@ -114,3 +114,41 @@ def test_cvxpy_backend_on_the_special_cases(K, W):
             assert res.feasible and res.converged, (technique, backend, res.status)
             E.append(res.energy_j)
         assert E[1] == pytest.approx(E[0], rel=1e-5), technique
+
+
+def test_cvxpy_backend_keeps_an_almost_solved_answer_and_retries_a_failure(monkeypatch):
+    """An optimal-inaccurate (AlmostSolved) solve is kept as it is (the SCA verifies it); a
+    solve that raises is tried once more with twice the iteration limit, and the step says
+    so; when that raises too, the step is a SolverError with the recovery named."""
+    import cvxpy as cp
+
+    from pipeline.config import Scenario, SolverOptions
+    from pipeline.model.channel import link_gains
+    from pipeline.solvers import sca
+    from pipeline.solvers.cvxpy_problems import CvxpyBackend
+    from pipeline.solvers.initial import initial_point
+
+    sc = dataclasses.replace(Scenario(), Delta_max=10.0)
+    g = link_gains(sc)
+    Q = np.full(sc.K, 100.0)
+    st = sca.tighten(sc, "general", g, initial_point(sc, "general", Q, SolverOptions(), g))
+    calls = []
+    real = cp.Problem.solve
+
+    def flaky(self, *a, **k):
+        calls.append(k.get("max_iter"))
+        if len(calls) == 1:
+            raise cp.SolverError("Solver 'CLARABEL' failed.")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(cp.Problem, "solve", flaky)
+    step = CvxpyBackend(sc, "general", Q).step(st.lin)
+    assert calls == [None, 400] and step.status == "Solved"
+    assert step.recovery == "solved again with max_iter 400" and step.ipm_iterations > 0
+
+    calls.clear()
+    monkeypatch.setattr(cp.Problem, "solve", lambda self, *a, **k: (
+        calls.append(k.get("max_iter")), (_ for _ in ()).throw(cp.SolverError("no")))[1])
+    step = CvxpyBackend(sc, "general", Q).step(st.lin)
+    assert calls == [None, 400] and step.status.startswith("SolverError")
+    assert step.recovery == "solved again with max_iter 400" and not step.values

@@ -257,7 +257,7 @@ def test_a_failure_after_extrapolation_at_the_last_solve_is_not_counted(monkeypa
     assert its[-1].solver_status == "Solved" and res.iterations == its[-1].iteration
     recovered = [it for it in its if it.recovery]
     assert len(recovered) == 1 and recovered[0].recovery.startswith(
-        "InsufficientProgress from the extrapolated point; solved again from iterate")
+        "InsufficientProgress from the extrapolated iterate")
     assert recovered[0].ipm_iterations > 7  # the failed solve's iterations are counted
     assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == \
         NOT_CONVERGED
@@ -277,3 +277,38 @@ def test_extrapolated_points_respect_the_no_fly_restriction():
             d = np.linalg.norm(it.q_m - np.array(zone[:2]), axis=1)
             assert d.min() >= r_safe, it.iteration
     assert res.converged and res.feasible
+
+
+def test_a_stop_after_falling_back_names_the_exact_iterate_it_returns(monkeypatch):
+    """When the solve from an extrapolated point fails and the solve again from the last
+    exact iterate fails too, the result is that exact iterate: Result.iterations names it,
+    not the extrapolated one, and the status says both what failed and what was tried."""
+    from pipeline.solvers import extrapolate
+
+    real = problems.ConicSolver.solve
+    real_x = extrapolate.extrapolate
+    state = {"armed": False, "failing": False}
+
+    def arm(*a, **k):
+        point, beta = real_x(*a, **k)
+        if point is not None:
+            state["armed"] = True
+        return point, beta
+
+    def fail_from_then_on(self, sub):
+        out = real(self, sub)
+        if state["armed"]:
+            state["failing"] = True
+        if state["failing"]:
+            return dataclasses.replace(out, x=None, status="NumericalError")
+        return out
+
+    monkeypatch.setattr(problems.ConicSolver, "solve", fail_from_then_on)
+    monkeypatch.setattr(extrapolate, "extrapolate", arm)
+    its, res = run(SMALL, "no_irs", 200.0)
+    assert its[-1].solver_status == "extrapolated"
+    (exact,) = [it for it in its if it.iteration == res.iterations]
+    assert exact.solver_status == "Solved" and res.energy_j == exact.energy_j
+    assert res.status == (f"NumericalError; recovery tried: NumericalError from the "
+                          f"extrapolated iterate {its[-1].iteration}, solved again from "
+                          f"iterate {exact.iteration}")
