@@ -45,7 +45,7 @@ MEMORY_MAX = 4 * 2**30
 #: largest tsp_heuristic_above: the exact TSP costs 1.5 s and 3.5 MiB at 14 points
 TSP_EXACT_MAX = 14
 #: most no-fly zones (solver.no_fly): each adds N + 1 linear rows to every subproblem, so 16
-#: zones at N = 328 add ~5,000 rows, less than the matching problem's cones (7,880)
+#: zones at N = 328 add ~5,000 rows, less than the matching problem's cones (7,877)
 NO_FLY_MAX = 16
 #: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
 MC_WORK_MAX = 10**10
@@ -146,18 +146,18 @@ def conic_size(N: int, K: int, W: int, technique: str) -> ConicSize:
     use_u = technique != "no_irs" and W > 0
     NK, NW, NWK = N * K, N * W, N * W * K
     nA = NWK if matching else NK
-    # matching has no tau variable (tau = sum_w eta is substituted), and no sign rows are
-    # written for tau or eta (implied by the rate cones; solvers/problems.py)
+    # matching has no tau variable (tau = sum_w eta is substituted) and no eta >= 0 rows
+    # (implied by the rate cones); general and no IRS keep tau >= 0 (solvers/problems.py)
     variables = 2 * (N + 1) + 6 * N + NK + (0 if matching else NK) + nA \
         + (NWK if matching else 0) + (NW if use_u else 0)
-    nonneg = 3 * N + K
+    nonneg = 3 * N + K + (0 if matching else NK)
     rows = (4 + nonneg + 3 * N + (4 * NW if use_u else 0) + 4 * NK + 3 * N + 3 * nA
             + 6 * N + 3 * N)
-    n_nonneg_blocks = 4
+    n_nonneg_blocks = 4 if matching else 5
     cones = 1 + n_nonneg_blocks + N + (NW if use_u else 0) + NK + N + nA + 2 * N + N
     # nonzeros: bounds and sums (TDMA over eta in matching), data constraint, SOC of D,
     # distances u/v, D^2/T, rate, the two cones of y, the power cone
-    nnz = 4 + N + 2 * N + N * (1 + (W * K if matching else K)) + nA
+    nnz = 4 + N + 2 * N + N * (1 + (W * K if matching else K)) + (0 if matching else NK) + nA
     nnz += 5 * N + (3 * NW if use_u else 0) + 3 * NK + 5 * N
     if matching:
         nnz += 7 * NWK  # (eta, R-tilde(v, u), A)

@@ -12,10 +12,11 @@ Layout of the variables (numpy/cvxpy 2-D, C order):
   matching: eta, A [(N W) x K], row n W + w (segment n, IRS w); tau [N x K] is the
   expression sum_w eta.
 
-**No redundant rows** (the argument is in solvers/problems.py's docstring): tau >= 0 and
-eta >= 0 are implied by the rate cones A^2 <= tau R-tilde (their SOC form bounds tau, eta
-below by 0), so the variables are not declared ``nonneg`` (cvxpy would add a sign row for
-each entry); in matching, tau_nk = sum_w eta_nwk holds at an optimum and is substituted.
+**Rows as in solvers/problems.py** (the arguments are in its docstring): eta >= 0 is implied
+by the rate cone A^2 <= eta R-tilde, so eta is not declared ``nonneg`` (cvxpy would add a
+sign row for each entry); in matching, tau_nk = sum_w eta_nwk holds at an optimum and is
+substituted.  tau >= 0 (general, no IRS) is implied too but kept, for the accuracy of tau
+near 0.
 
 **DPP or constants.**  The problem of one SCA run keeps its structure; only the
 linearization point l changes.  With DPP (cp.Parameter for every array of the point) cvxpy
@@ -161,9 +162,10 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
     q = cp.Variable((N + 1, 2), name="q")
     T = cp.Variable(N, name="T")
     matching_eta = cp.Variable((N * W, K), name="eta") if matching else None
-    # (P3) eq. (43) tau >= 0 is implied by the rate cone below; matching: tau = sum_w eta
+    # (P3) eq. (43): tau >= 0 (implied by the rate cone below, kept: solvers/problems.py);
+    # matching: tau = sum_w eta
     tau = (_repeat_rows(N, W).T @ matching_eta if matching
-           else cp.Variable((N, K), name="tau"))
+           else cp.Variable((N, K), nonneg=True, name="tau"))
     A = cp.Variable((N * W, K) if matching else (N, K), name="A")
     y, w = cp.Variable(N, name="y"), cp.Variable(N, name="w")
     v = cp.Variable((N, K), name="v")

@@ -12,13 +12,15 @@ solvers/cvxpy_problems.py, the readable formulation of the same problems, ``solv
 "cvxpy"``).  Both backends return a :class:`Step`; tests/solvers/test_backends.py checks that
 their SCA iterates agree.
 
-Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened, and no
-row is written that the others already imply (a redundant sign row that is active together
-with a cone wherever eta -> 0 made Clarabel stall: 70-118 interior-point iterations per solve
-and AlmostSolved, on the default scenario's matching cases):
+Every constraint of (P5)/(P7) is written exactly; nothing is dropped or loosened.  Each row
+is needed, or implied by the others and then said so here, with the argument.  Redundant sign
+rows that are active together with a cone wherever eta -> 0 made Clarabel stall (70-118
+interior-point iterations per solve and AlmostSolved on the default scenario's matching
+cases), so those are not written:
   q[1] = q_0, q[N+1] = q_F                                   zero cone
   D_n <= Delta_max, D_n <= V_max T_n                           nonnegative
   sum_k tau_nk <= T_n                                          nonnegative
+  tau >= 0  (general, no IRS; implied, see below)              nonnegative
   Q_k + chi <= sum_n A-tilde_nk (sum over n, w for matching)   nonnegative
   ||q[n+1] - q[n]|| <= D_n                                     SOC(3)
   ||[q[n], H_A] - [q_Iw, H_I]|| <= u_nw, same for v_nk          SOC(4)
@@ -26,11 +28,15 @@ and AlmostSolved, on the default scenario's matching cases):
   A_nk^2 / tau_nk <= R-tilde_nk(u, v)  (eta, A_nwk: matching)  rotated SOC(3)
   T_n^4 / y_n^2 <= Y-tilde_n  as  T_n^2 <= y_n w_n, w_n^2 <= Y-tilde_n    rotated SOC(3) x 2
   D_n^3 / T_n^2 <= t2_n  as  t2^(1/3) T^(2/3) >= |D|          power cone (1/3)
-The rows the paper writes and we do not, each implied:
+Implied rows:
   tau >= 0 (eq. (43), (59)): the rotated cone x z >= ||v||^2 is the SOC (x + z, x - z, 2v),
     whose first component bounds the second, |x - z| <= x + z, i.e. x >= 0 and z >= 0; with
-    x = tau_nk (general, no IRS) it is tau_nk >= 0.
-  eta >= 0 ((P7) eq. (72)): the same argument with x = eta_nwk.
+    x = tau_nk (general, no IRS) it is tau_nk >= 0.  Written anyway: without it, Clarabel's
+    tau of a straight-line case (Q = 2 Mbit, where tau -> 0 on most segments) moved with the
+    solver's tolerance (1e-8 -> 5e-9) by enough to change the delivered data by 3e-3 Mbit,
+    above the 2e-3 Mbit that ``diff --profile physical`` allows across machines; with it, by
+    less (measured on tests/reference/study.toml); dropping it gained no speed.
+  eta >= 0 ((P7) eq. (72)): the same argument with x = eta_nwk.  Not written.
   tau_nk >= sum_w eta_nwk and the variable tau itself (matching, (P7) eq. (72)): tau enters
     (P7) only through sum_k tau_nk <= T_n, tau_nk >= sum_w eta_nwk and the objective term
     P_c tau_nk with P_c >= 0.  Lowering any tau_nk to sum_w eta_nwk keeps both constraints
@@ -185,13 +191,15 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
                  [(np.array([iq[0, 0], iq[0, 1], iq[-1, 0], iq[-1, 1]]), 1.0)])], 4, "zero")
     # (P3) eqs. (42)-(43), (P5) eqs. (58)-(59): D_n <= Delta_max ; D_n <= V_max T_n ;
     # sum_k tau_nk <= T_n  (matching, (P7) eq. (72) with tau = sum_w eta substituted:
-    # sum_k sum_w eta_nwk <= T_n).  tau >= 0 and eta >= 0 are implied by the rate cones
-    # below (module docstring); they are not written.
+    # sum_k sum_w eta_nwk <= T_n).  eta >= 0 is implied by the rate cones below and not
+    # written; tau >= 0 is implied too but written (module docstring).
     rows.block([(sc.Delta_max, [(iD, -1.0)])], N, "nonneg")
     rows.block([(0.0, [(iT, sc.V_max), (iD, -1.0)])], N, "nonneg")
     carrier = ieta.reshape(N, W * K) if matching else itau
     rows.block([(0.0, [(iT, 1.0)] + [(carrier[:, j], -1.0) for j in range(carrier.shape[1])])],
                N, "nonneg")
+    if not matching:  # tau >= 0: implied by the rate cone, kept for accuracy (docstring)
+        rows.block([(0.0, [(itau.ravel(), 1.0)])], N * K, "nonneg")
     # (P3) eq. (45) with A-tilde of eq. (47), (P5) eq. (61) linearized:
     # Q_k <= sum A-tilde = sum (2 A_l A - A_l^2)
     Q = np.asarray(Q_mbit, float)
