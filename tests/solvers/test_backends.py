@@ -100,6 +100,27 @@ def test_backend_is_part_of_the_case_identity():
     assert ids["direct"] != ids["cvxpy"]
 
 
+def test_acceleration_at_its_default_keeps_the_case_id_of_the_code_before_it():
+    """solver.acceleration = "extrapolation" (the default) is left out of the case id, so a
+    case keeps the id an archive written before the key had (diff compares the two code
+    versions case by case); "none" is another case; low complexity ignores the key."""
+    from pipeline.cases import case_id, identity
+
+    sc = Scenario().to_dict()
+    before = {k: v for k, v in SolverOptions().to_dict().items() if k != "acceleration"}
+
+    def cid(technique, solver):
+        return case_id(identity(technique, sc, [100.0] * 3, solver, "0"))
+
+    default = SolverOptions().to_dict()
+    plain = SolverOptions(acceleration="none").to_dict()
+    assert default["acceleration"] == "extrapolation"
+    assert cid("matching", default) == cid("matching", before)
+    assert cid("matching", plain) != cid("matching", default)
+    assert cid("low_complexity", plain) == cid("low_complexity", default) == \
+        cid("low_complexity", before)
+
+
 @pytest.mark.parametrize("K,W", [(1, 1), (3, 0)])
 def test_cvxpy_backend_on_the_special_cases(K, W):
     """SISU (P3) and no IRS at all (W = 0; the main parity test has K = 3, W = 4): the
