@@ -327,6 +327,7 @@ def _run_case(case) -> dict:
     c0, t0 = time.process_time(), time.perf_counter()
     its, res = [], None
     where = case.axes_label() + (f" d{case.deployment}" if case.deployment is not None else "")
+    row = {"technique": case.technique, "Q_mbit": float(case.Q_mbit), "axes": where}
     try:
         for rec in stage(case.technique, case.scenario, case.Q_vector, case.solver):
             if isinstance(rec, Iterate):
@@ -334,22 +335,20 @@ def _run_case(case) -> dict:
             elif isinstance(rec, Result):
                 res = rec
     except Exception as e:  # noqa: BLE001 - a failed case is a row, as in a sweep
-        return {"technique": case.technique, "Q_mbit": float(case.Q_mbit), "axes": where,
-                "N": 0, "sca_iterations": 0, "extrapolated": 0, "ipm_iterations": 0,
-                "recoveries": 0, "cpu_s": time.process_time() - c0,
-                "wall_s": time.perf_counter() - t0, "energy_j": float("nan"),
-                "outcome": FAILED, "detail": f"failed: {type(e).__name__}: {e}"}
-    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
-    verdict = judge(res.feasible, res.converged, res.status, res.iterations, res.residuals,
-                    res.discretization_converged, int(res.T_s.shape[0]), res.refinements)
-    return {"technique": case.technique, "Q_mbit": float(case.Q_mbit),
-            "axes": where, "N": int(res.T_s.shape[0]),
+        verdict_outcome, detail = FAILED, f"failed: {type(e).__name__}: {e}"
+    else:
+        verdict = judge(res.feasible, res.converged, res.status, res.iterations,
+                        res.residuals, res.discretization_converged, int(res.T_s.shape[0]),
+                        res.refinements)
+        verdict_outcome, detail = verdict.outcome, verdict.detail()
+    return {**row, "N": 0 if res is None else int(res.T_s.shape[0]),
             "sca_iterations": sum(it.solver_status not in NO_SOLVER_STATUSES for it in its),
             "extrapolated": sum(it.solver_status == "extrapolated" for it in its),
             "ipm_iterations": int(sum(it.ipm_iterations for it in its)),
             "recoveries": sum(bool(it.recovery) for it in its),
-            "cpu_s": cpu, "wall_s": wall, "energy_j": float(res.energy_j),
-            "outcome": verdict.outcome, "detail": verdict.detail()}
+            "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0,
+            "energy_j": float("nan") if res is None else float(res.energy_j),
+            "outcome": verdict_outcome, "detail": detail}
 
 
 def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int:

@@ -26,7 +26,7 @@ import numpy as np
 from ..config import no_fly_safe_radius
 from ..model.power import segment_lengths, trajectory_energy
 from ..model.rate import delivered_mbit
-from .initial import Point
+from .initial import Point, with_feasible_times
 
 #: the factors tried first: beta doubles after an accepted extrapolation and halves after a
 #: rejected one, within [BETA_MIN, BETA_MAX] [-]
@@ -59,29 +59,19 @@ def _retract(q, dq, limit, steps: int = 24):
     return q + lo * dq
 
 
-def repair(sc, technique: str, p: Point, Q_mbit, gains, limit=None) -> Point | None:
-    """``p`` made feasible for (P1)/(P4)/(P6), or None when it cannot be.
-
-    Endpoints are those of ``p`` (both extrapolated points share q_0, q_F).  A segment
-    longer than Delta_max makes it None.  Each UE k's data-carrying times (tau_k, or eta_.k
-    in matching) are scaled by Q_k / data_k when that is above 1 (eq. (28)/(73)), matching's
-    tau_nk is raised to sum_w eta_nwk, and T_n to max(T_n, sum_k tau_nk, Delta_n / V_max)
-    (eq. (27)): raising times never lowers the data delivered."""
-    D = segment_lengths(p.q)
-    if np.any(D > (sc.Delta_max if limit is None else limit)):
-        return None
+def repair(sc, technique: str, p: Point, Q_mbit, gains) -> Point:
+    """``p`` made feasible for (P1)/(P4)/(P6), given segments no longer than Delta_max
+    (:func:`_retract` sees to that) and endpoints q_0, q_F (both extrapolated points share
+    them).  Each UE k's data-carrying times (tau_k, or eta_.k in matching) are scaled by
+    Q_k / data_k when that is above 1 (eq. (28)/(73)), then :func:`with_feasible_times`
+    raises tau to sum_w eta and T to the TDMA sum and Delta_n / V_max (eq. (27)): raising
+    times never lowers the data delivered."""
     tau = np.maximum(p.tau, 0.0)
     eta = None if p.eta is None else np.maximum(p.eta, 0.0)
     data = delivered_mbit(sc, technique, p.q, tau, eta, gains)
     Q = np.asarray(Q_mbit, float)
     scale = np.maximum(1.0, Q / np.maximum(data, 1e-300)) * (1.0 + 1e-9)
-    if eta is not None:
-        eta = eta * scale
-        tau = np.maximum(tau * scale, eta.sum(axis=1))
-    else:
-        tau = tau * scale
-    T = np.maximum.reduce([np.asarray(p.T, float), tau.sum(axis=1), D / sc.V_max])
-    return Point(p.q, T, tau, eta)
+    return with_feasible_times(sc, p.q, p.T, tau * scale, None if eta is None else eta * scale)
 
 
 def _outside_no_fly(q, zones, Delta_max: float) -> bool:
@@ -114,8 +104,8 @@ def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbi
         eta = None if cur.eta is None else _step(prev.eta, cur.eta, b, True)
         cand = repair(sc, technique, Point(q, _step(prev.T, cur.T, b, True),
                                            _step(prev.tau, cur.tau, b, True), eta),
-                      Q_mbit, gains, limit)
-        if cand is None or not _outside_no_fly(cand.q, no_fly, sc.Delta_max):
+                      Q_mbit, gains)
+        if not _outside_no_fly(cand.q, no_fly, sc.Delta_max):
             continue
         E = trajectory_energy(cand.q, cand.T, cand.tau, sc)
         if E < best_E:

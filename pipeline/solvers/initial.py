@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.power import max_range_speed
+from ..model.power import max_range_speed, segment_lengths
 from ..model.rate import segment_rates
 from .tsp import open_path_order
 
@@ -51,6 +51,20 @@ class Point:
     T: np.ndarray
     tau: np.ndarray
     eta: np.ndarray | None
+
+
+def with_feasible_times(sc, q, T, tau, eta=None) -> Point:
+    """The point (q, T, tau, eta) with its times made to meet the linear constraints of
+    (P4)/(P6) exactly: negatives clipped to 0, tau_nk raised to sum_w eta_nwk ((P7) eq.
+    (72)), then T_n to max(T_n, sum_k tau_nk (eq. (52)), Delta_n / V_max (eq. (27))).
+    Raising times never lowers the data delivered.  q [(N+1) x 2] [m]; times [s]."""
+    tau = np.maximum(tau, 0.0)
+    if eta is not None:
+        eta = np.maximum(eta, 0.0)
+        tau = np.maximum(tau, eta.sum(axis=1))
+    T = np.maximum.reduce([np.asarray(T, float), tau.sum(axis=1),
+                           segment_lengths(q) / sc.V_max])
+    return Point(q, T, tau, eta)
 
 
 def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments=None):

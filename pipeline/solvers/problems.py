@@ -343,6 +343,16 @@ class Solved:
 RECOVERY_MAX_ITER_FACTOR = 2
 
 
+def _settings(**overrides):
+    """Clarabel's settings of the pipeline: its defaults, quiet, with
+    :data:`CLARABEL_SETTINGS` and ``overrides`` applied."""
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    for key, value in {**CLARABEL_SETTINGS, **overrides}.items():
+        setattr(settings, key, value)
+    return settings
+
+
 class ConicSolver:
     """Clarabel across SCA iterations.  The subproblems of one SCA run share their sparsity
     pattern, so after the first iteration the solver's data are updated in place
@@ -358,10 +368,7 @@ class ConicSolver:
     so the archive says what happened; the SCA verifies the result like any other."""
 
     def __init__(self):
-        self.settings = clarabel.DefaultSettings()
-        self.settings.verbose = False
-        for key, value in CLARABEL_SETTINGS.items():
-            setattr(self.settings, key, value)
+        self.settings = _settings()
         self._solver = None
         self._pattern = None
 
@@ -385,14 +392,7 @@ class ConicSolver:
             self._pattern = pattern
         if str(attempts[-1][1].status) != "Solved":
             scale = float(np.abs(sub.c).max(initial=0.0)) or 1.0
-            settings = clarabel.DefaultSettings()
-            for key in dir(self.settings):
-                if not key.startswith("_"):
-                    try:
-                        setattr(settings, key, getattr(self.settings, key))
-                    except (AttributeError, TypeError):
-                        pass
-            settings.max_iter = RECOVERY_MAX_ITER_FACTOR * self.settings.max_iter
+            settings = _settings(max_iter=RECOVERY_MAX_ITER_FACTOR * self.settings.max_iter)
             attempts.append((f"rescaled objective, max_iter {settings.max_iter}",
                              self._fresh(sub, sub.c / scale, settings), scale))
             self._solver = None  # the next iteration starts with the default settings

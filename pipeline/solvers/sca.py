@@ -18,7 +18,7 @@ from ..model.rate import segment_rates
 from ..outcomes import EXTRAPOLATED, INITIAL, REFINED, SOLVED_STATUSES
 from ..stage import Iterate, Record, Result
 from . import extrapolate, problems, refine
-from .initial import Point, initial_point
+from .initial import Point, initial_point, with_feasible_times
 from .verify import verify
 
 
@@ -66,18 +66,12 @@ def _iterate(l, st: _State, objective, status, solve_s, build_s, refinement=0, i
 def _point_from(values: dict, matching: bool, sc) -> Point:
     """The primal point of a solved subproblem, made exactly feasible for the linear
     constraints of (P4)/(P6) that an interior-point method meets only to its tolerance
-    (~1e-8 relative): endpoints set exactly, tiny negatives clipped, then tau_nk raised to
-    sum_w eta_nwk and T_n to max(sum_k tau_nk, Delta_n / V_max).  Every move is of the size
-    of the solver's residuals; raising times never lowers the data delivered."""
+    (~1e-8 relative): endpoints set exactly, then :func:`with_feasible_times`.  Every move
+    is of the size of the solver's residuals."""
     q = np.array(values["q"], float)
     q[0], q[-1] = sc.q_0, sc.q_F
-    tau = np.maximum(values["tau"], 0.0)
-    eta = None
-    if matching:
-        eta = np.maximum(values["eta"], 0.0)
-        tau = np.maximum(tau, eta.sum(axis=1))
-    T = np.maximum.reduce([values["T"], tau.sum(axis=1), segment_lengths(q) / sc.V_max])
-    return Point(q, T, tau, eta)
+    return with_feasible_times(sc, q, values["T"], values["tau"],
+                               values["eta"] if matching else None)
 
 
 def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refinement: int,
