@@ -91,9 +91,8 @@ def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbi
     :func:`repair` (and outside the ``no_fly`` zones' r_safe), when its E_tot [J] is below
     ``E_cur`` = E_tot(x_l).
 
-    Returns (point or None, the beta to try next time)."""
-    if prev.q.shape != cur.q.shape:  # a refinement in between: no common direction
-        return None, beta
+    Returns (point or None, the beta to try next time).  Both points have the same N
+    (solvers/sca._sca runs at one N)."""
     best, best_E, best_b = None, E_cur, None
     # no segment may grow beyond Delta_max, or beyond its length at x_l where that is
     # already above Delta_max by less than the verification's tolerance
