@@ -50,10 +50,12 @@ the study gives it):
 has only iteration 0; ``sum(results.iterations + 1)`` rows): ``study``, ``case_id``,
 ``technique``, ``Q_mbit``, ``iteration``, ``energy_j`` (E_tot recomputed with P(V) [J]),
 ``objective_j`` (value of the convex subproblem [J]; NaN at iteration 0 and for
-``refined`` and ``extrapolated`` iterates),
-``solver_status`` (``refined``: the start of a refinement; ``extrapolated``: a point
-beyond the last two SCA iterates, solvers/extrapolate.py), ``N``, ``refinement`` (how
-many refinements came before it), ``flight_time_s`` (sum_n T_n [s]), ``tau_total_s`` (sum of tau
+``refined``, ``resampled`` and ``extrapolated`` iterates),
+``solver_status`` (``refined``: the start of a refinement; ``resampled``: the end of the
+coarse phase, solvers/coarse.py; ``extrapolated``: a point beyond the last two SCA iterates,
+solvers/extrapolate.py), ``N``, ``refinement`` (how many refinements came before it),
+``coarsening`` (segments of the problem's N merged into one: > 1 in the coarse phase of
+``solver.coarse_to_fine``), ``flight_time_s`` (sum_n T_n [s]), ``tau_total_s`` (sum of tau
 over segments and UEs [s]), ``path_length_m`` [m], ``solve_time_s``, ``build_time_s`` [s],
 ``ipm_iterations`` (interior-point iterations of the subproblem solve [-]), ``recovery``
 (how a subproblem the solver did not solve at once was recovered; "" for none).
@@ -75,7 +77,7 @@ from .report.sources import ArchiveStore, CaseData, Missing
 
 #: columns of :attr:`StudyTables.iterates`
 ITERATE_COLUMNS = ("study", "case_id", "technique", "Q_mbit", "iteration", "energy_j",
-                   "objective_j", "solver_status", "N", "refinement", "flight_time_s",
+                   "objective_j", "solver_status", "N", "refinement", "coarsening", "flight_time_s",
                    "tau_total_s", "path_length_m", "solve_time_s", "build_time_s",
                    "ipm_iterations", "recovery")
 
@@ -168,6 +170,7 @@ class StudyTables:
                              "energy_j": float(it.energy_j), "objective_j": float(it.objective_j),
                              "solver_status": str(it.solver_status), "N": int(T.size),
                              "refinement": int(it.refinement),
+                             "coarsening": int(it.coarsening),
                              "flight_time_s": float(T.sum()),
                              "tau_total_s": float(np.sum(it.tau_s)),
                              "path_length_m": float(segment_lengths(it.q_m).sum()),
@@ -177,7 +180,8 @@ class StudyTables:
                              "recovery": str(it.recovery)})
         df = pd.DataFrame(rows, columns=list(ITERATE_COLUMNS))
         return df.astype({"Q_mbit": "float64", "iteration": "int64", "energy_j": "float64",
-                          "objective_j": "float64", "N": "int64", "ipm_iterations": "int64"})
+                          "objective_j": "float64", "N": "int64", "coarsening": "int64",
+                          "ipm_iterations": "int64"})
 
     # ------------------------------------------------------------------------ one case
 

@@ -240,7 +240,7 @@ class Archive:
         return str(self.case.get("case_id"))
 
 _ITERATE_COLS = ("iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
-                 "solver_status", "solve_time_s", "build_time_s", "N", "refinement",
+                 "solver_status", "solve_time_s", "build_time_s", "N", "refinement", "coarsening",
                  "ipm_iterations", "recovery")
 
 

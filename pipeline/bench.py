@@ -343,6 +343,8 @@ def _run_case(case) -> dict:
         verdict_outcome, detail = verdict.outcome, verdict.detail()
     return {**row, "N": 0 if res is None else int(res.T_s.shape[0]),
             "sca_iterations": sum(it.solver_status not in NO_SOLVER_STATUSES for it in its),
+            "coarse_iterations": sum(it.solver_status not in NO_SOLVER_STATUSES
+                                     and it.coarsening > 1 for it in its),
             "extrapolated": sum(it.solver_status == "extrapolated" for it in its),
             "ipm_iterations": int(sum(it.ipm_iterations for it in its)),
             "recoveries": sum(bool(it.recovery) for it in its),
@@ -353,9 +355,10 @@ def _run_case(case) -> dict:
 
 def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int:
     """Every case of ``study`` (``overrides``: ``--set`` values), one after the other in this
-    process with no archive, Rerun or executor: per case the SCA iterations (exact solves),
-    extrapolated points, interior-point iterations, recoveries, CPU and wall time [s], E_tot
-    [J] and the outcome; then the totals.  A change to the solver is measured on every case
+    process with no archive, Rerun or executor: per case the SCA iterations (exact solves,
+    those of the coarse phase of solvers/coarse.py among them), extrapolated points,
+    interior-point iterations, recoveries, CPU and wall time [s], E_tot [J] and the
+    outcome; then the totals.  A change to the solver is measured on every case
     of the sweep, not on one.  Measured figures only, nothing asserted; the exit code follows
     the sweep's rule: 0 when every case converged, else 1."""
     from .cases import expand_study
@@ -364,7 +367,8 @@ def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int
     st = load_study(study, list(overrides))
     cases = [c for c in expand_study(st) if c.kind == "sca"]
     rows = []
-    head = (f"{'technique':<15} {'Q':>6} {'axes':<24} {'N':>5} {'SCA it':>6} {'extrap':>6} "
+    head = (f"{'technique':<15} {'Q':>6} {'axes':<24} {'N':>5} {'SCA it':>6} {'coarse':>6} "
+            f"{'extrap':>6} "
             f"{'IPM it':>7} {'recov':>5} {'CPU s':>7} {'wall s':>7} {'E_tot J':>11}  outcome")
     if not as_json:
         import shlex
@@ -377,10 +381,12 @@ def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int
         rows.append(r)
         if not as_json:
             print(f"{r['technique']:<15} {r['Q_mbit']:>6g} {r['axes'][:24]:<24} {r['N']:>5} "
-                  f"{r['sca_iterations']:>6} {r['extrapolated']:>6} {r['ipm_iterations']:>7} "
+                  f"{r['sca_iterations']:>6} {r['coarse_iterations']:>6} {r['extrapolated']:>6} "
+                  f"{r['ipm_iterations']:>7} "
                   f"{r['recoveries']:>5} {r['cpu_s']:>7.2f} {r['wall_s']:>7.2f} "
                   f"{r['energy_j']:>11.4f}  {r['detail']}", flush=True)
-    tot = {k: sum(r[k] for r in rows) for k in ("sca_iterations", "extrapolated",
+    tot = {k: sum(r[k] for r in rows) for k in ("sca_iterations", "coarse_iterations",
+                                                  "extrapolated",
                                                   "ipm_iterations", "recoveries", "cpu_s",
                                                   "wall_s")}
     converged = sum(r["outcome"] == "converged" for r in rows)
@@ -389,7 +395,8 @@ def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int
     if as_json:
         print(json.dumps({"rows": rows, **summary}, indent=2))
     else:
-        print(f"total over {len(rows)} cases: {tot['sca_iterations']} SCA iterations, "
+        print(f"total over {len(rows)} cases: {tot['sca_iterations']} SCA iterations "
+              f"({tot['coarse_iterations']} coarse), "
               f"{tot['extrapolated']} extrapolated, {tot['ipm_iterations']} IPM iterations, "
               f"{tot['recoveries']} recoveries, case CPU {tot['cpu_s']:.1f} s, case wall "
               f"{tot['wall_s']:.1f} s; {converged} of {len(rows)} converged"

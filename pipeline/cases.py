@@ -29,8 +29,10 @@ from .config import REFINEMENT_KEYS, Scenario, SolverOptions, Study
 from .jsonvalues import dumps, plain
 from .provenance import package_version
 
-#: the default of ``solver.acceleration``, left out of case ids (:func:`determining_solver`)
-DEFAULT_ACCELERATION = SolverOptions().acceleration
+#: the SCA accelerations and their defaults, left out of case ids at those defaults
+#: (:func:`determining_solver`)
+DEFAULT_ACCELERATIONS = {"acceleration": SolverOptions().acceleration,
+                        "coarse_to_fine": SolverOptions().coarse_to_fine}
 
 #: ``<anything>_<12 hex digits>.mcap``: the case id carried by an archive's file name
 _NAME_ID = re.compile(r"_([0-9a-f]{12})\.mcap$")
@@ -45,8 +47,9 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict, package_versi
     constraints [Mbit] (empty for a rate case), ``rate`` the ``[rate]`` settings of a rate
     case (Fig. 2)."""
     solver = determining_solver(solver)
-    if technique == "low_complexity":  # Algorithm 2 runs no SCA: the SCA's acceleration
-        solver.pop("acceleration", None)  # does not determine its result
+    if technique == "low_complexity":  # Algorithm 2 runs no SCA: the SCA's accelerations
+        for key in DEFAULT_ACCELERATIONS:  # do not determine its result
+            solver.pop(key, None)
     d = {"technique": str(technique), "scenario": scenario,
          "Q_mbit": [float(q) for q in np.atleast_1d(np.asarray(Q_mbit, dtype=float))],
          "solver": solver, "package_version": str(package_version)}
@@ -60,14 +63,16 @@ def determining_solver(solver: dict) -> dict:
     archive written before a key existed and one with that key at its default agree, so
     that a case keeps its id across code versions (``diff`` compares them case by case):
     with the paper's discretization, :data:`pipeline.config.REFINEMENT_KEYS` are left out,
-    and ``acceleration`` is left out at its default ``"extrapolation"`` (an archive from
-    before it, made by plain Algorithm 1, has the same id: the code fingerprint of its
-    provenance, not the id, tells the two code versions apart)."""
+    and ``acceleration`` and ``coarse_to_fine`` are left out at their defaults
+    (:data:`DEFAULT_ACCELERATIONS`; an archive from before them, made by plain Algorithm 1,
+    has the same id: the code fingerprint of its provenance, not the id, tells the two code
+    versions apart)."""
     out = dict(solver)
     if out.get("discretization", "paper") == "paper":
         out = {k: v for k, v in out.items() if k not in REFINEMENT_KEYS}
-    if out.get("acceleration") == DEFAULT_ACCELERATION:
-        del out["acceleration"]
+    for key, default in DEFAULT_ACCELERATIONS.items():
+        if key in out and out[key] == default:
+            del out[key]
     return out
 
 

@@ -102,6 +102,10 @@ class SolverOptions:
     #: two iterates, made feasible and verified, and keeps it when E_tot is lower
     #: (solvers/extrapolate.py); "none" is the paper's plain Algorithm 1
     acceleration: str = "extrapolation"
+    #: coarse-to-fine in N: Algorithm 1 first on segments that merge this many of the
+    #: initial point's, then on the problem's N from that result resampled (solvers/coarse.py);
+    #: 1 solves at N only [-]
+    coarse_to_fine: int = 4
     #: circular no-fly zones, each (x [m], y [m], radius [m]); cvxpy backend only
     #: (docs/design.md section 9)
     no_fly: tuple = ()
@@ -209,7 +213,8 @@ class Study:
 # probability they give is in (0, 1] (validate_scenario), which is the physical requirement.
 _POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "Delta_max",
              "V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p",
-             "epsilon", "max_iterations", "N_hover", "points", "draws", "N_max"}
+             "epsilon", "max_iterations", "N_hover", "points", "draws", "N_max",
+             "coarse_to_fine"}
 _NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
            "tsp_heuristic_above", "seed"}
 _CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),

@@ -73,6 +73,11 @@ ITERATE_SCHEMA = {
         "N": {"type": "integer", "minimum": 0, "description": "path segments [-]"},
         "refinement": {"type": "integer", "minimum": 0,
                        "description": "path refinements before this iterate [-] (absent: 0)"},
+        "coarsening": {"type": "integer", "minimum": 1,
+                       "description": "segments of the problem's discretization merged into "
+                                      "one in this iterate: > 1 in the coarse phase of "
+                                      "solver.coarse_to_fine, whose iterates meet Delta_max "
+                                      "times that [-] (absent: 1)"},
         "ipm_iterations": {"type": "integer", "minimum": 0,
                            "description": "interior-point iterations of the subproblem solve, "
                                           "recovery solves included [-] (absent: 0)"},
@@ -181,6 +186,7 @@ def iterate_message(it: Iterate) -> dict:
         "build_time_s": enc_float(it.build_time_s),
         "N": it.N,
         "refinement": int(it.refinement),
+        "coarsening": int(it.coarsening),
         "ipm_iterations": int(it.ipm_iterations),
         "recovery": str(it.recovery),
     }
@@ -245,7 +251,7 @@ def iterate_from_message(m: dict) -> Iterate:
         objective_j=dec_float(m["objective_j"]), energy_j=dec_float(m["energy_j"]),
         solver_status=str(m["solver_status"]), solve_time_s=dec_float(m["solve_time_s"]),
         build_time_s=dec_float(m["build_time_s"]), refinement=int(m.get("refinement", 0)),
-        ipm_iterations=int(m.get("ipm_iterations", 0)), recovery=str(m.get("recovery", "")))
+        coarsening=int(m.get("coarsening", 1)), ipm_iterations=int(m.get("ipm_iterations", 0)), recovery=str(m.get("recovery", "")))
 
 
 def result_from_message(m: dict) -> Result:

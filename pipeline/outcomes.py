@@ -73,11 +73,14 @@ CLOSED_FORM = "closed_form"
 #: status of the iterate that starts a refinement: the converged path resampled to 1.5 N
 #: segments (solvers/refine.py), before the SCA goes on from it
 REFINED = "refined"
+#: status of the iterate that ends the coarse phase of coarse-to-fine in N: the coarse
+#: result resampled to the problem's N (solvers/coarse.py), before the SCA goes on from it
+RESAMPLED = "resampled"
 #: status of an iterate that extrapolates the two SCA iterates before it
 #: (solvers/extrapolate.py), made feasible and verified; the next subproblem is linearized there
 EXTRAPOLATED = "extrapolated"
 #: statuses of iterates that no conic solver produced
-NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, REFINED, EXTRAPOLATED)
+NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, REFINED, RESAMPLED, EXTRAPOLATED)
 
 #: the constraint of the original problem behind each residual of
 #: :func:`pipeline.solvers.verify.verify` (unit from the name's suffix)

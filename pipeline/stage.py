@@ -35,6 +35,10 @@ class Iterate:
     #: how many times the path was refined before this iterate (0: the initial N; the
     #: "converged" discretization, solvers/refine.py)
     refinement: int = 0
+    #: segments of the problem's discretization merged into one segment of this iterate:
+    #: > 1 in the coarse phase of coarse-to-fine in N (solvers/coarse.py), whose iterates
+    #: are verified against Delta_max times the merged count, not Delta_max [-]
+    coarsening: int = 1
     #: interior-point iterations of this iterate's subproblem solve, recovery solves
     #: included (0: no conic solve, e.g. the initial point) [-]
     ipm_iterations: int = 0

@@ -73,8 +73,9 @@ def test_results_one_row_per_case_with_the_archived_values(ref):
 
 def test_iterates_long_form(ref):
     it = ref.iterates
-    # 58: the iterates of the committed reference archives (extrapolated points included)
-    assert len(it) == int((ref.results.iterations + 1).sum()) == 58
+    # 69: the iterates of the committed reference archives (coarse, resampled and
+    # extrapolated points included)
+    assert len(it) == int((ref.results.iterations + 1).sum()) == 69
     for row in ref.results.itertuples():
         mine = it[it.case_id == row.case_id]
         assert mine.iteration.tolist() == list(range(row.iterations + 1))
@@ -87,7 +88,12 @@ def test_iterates_long_form(ref):
             assert first.solver_status == "closed_form"
         else:
             assert first.solver_status == "initial" and math.isnan(first.objective_j)
-            assert mine.solver_status.iloc[1:].isin(["Solved", "extrapolated"]).all()
+            assert mine.solver_status.iloc[1:].isin(["Solved", "extrapolated",
+                                                     "resampled"]).all()
+            # the coarse phase (solvers/coarse.py) before the one resampled point, then N
+            k = list(mine.solver_status).index("resampled")
+            assert (mine.coarsening.iloc[1:k] == 4).all() and (mine.coarsening.iloc[k:] == 1).all()
+            assert (mine.N.iloc[k:] == mine.N.iloc[0]).all()
             assert mine.solver_status.iloc[-1] == "Solved"  # the result is an exact iterate
             assert (mine.ipm_iterations[mine.solver_status == "Solved"] > 0).all()
             assert mine.energy_j.iloc[-1] < mine.energy_j.iloc[0]  # the SCA lowers E_tot
@@ -157,8 +163,8 @@ def test_missing_archives_are_listed_not_served(copy_out):
     part = next((copy_out / "study").glob("no_irs_Q2_*.mcap"))
     part.rename(str(part) + ".partial")
     s = pipeline.open_study(str(STUDY), out=copy_out)
-    # general Q = 40 has 7 iterates, no IRS Q = 2 has 6 (the committed archives)
-    assert len(s.results) == 6 and len(s.iterates) == 58 - 7 - 6
+    # general Q = 40 has 10 iterates, no IRS Q = 2 has 8 (the committed archives)
+    assert len(s.results) == 6 and len(s.iterates) == 69 - 10 - 8
     assert {(m.technique, m.Q_mbit) for m in s.missing} == {("general", 40.0), ("no_irs", 2.0)}
     with pytest.raises(KeyError, match="no archive"):
         s.trajectory(("general", 40))
@@ -238,7 +244,7 @@ def test_export_csv_writes_the_same_tables(copy_out, capsys, ref):
     assert res.energy_j.to_numpy() == pytest.approx(ref.results.energy_j.to_numpy(), rel=1e-15)
     assert list(res.columns) == list(ref.results.columns)
     it = pd.read_csv(folder / "iterates.csv")
-    assert len(it) == 58 and list(it.columns) == list(ref.iterates.columns)
+    assert len(it) == 69 and list(it.columns) == list(ref.iterates.columns)
     tr = pd.read_csv(folder / "trajectories.csv")
     assert len(tr) == int(ref.results.N.sum())
     # again: the tables are replaced, nothing else appears
@@ -254,7 +260,7 @@ def test_export_parquet(copy_out, ref):
     res = pd.read_parquet(folder / "results.parquet")
     pd.testing.assert_frame_equal(res, ref.results.assign(archive=res.archive), check_dtype=False)
     it = pd.read_parquet(folder / "iterates.parquet")
-    assert len(it) == 58 and it.iteration.dtype == np.int64
+    assert len(it) == 69 and it.iteration.dtype == np.int64
     assert len(pd.read_parquet(folder / "trajectories.parquet")) == int(ref.results.N.sum())
 
 

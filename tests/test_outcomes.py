@@ -125,8 +125,21 @@ def test_solver_stop_at_iteration_0_is_reported_and_fails_the_run(tmp_path, caps
     assert (case["outcome"], case["obtained"]) == ("solver_stopped", "archived")
 
 
-def test_iteration_limit_is_not_converged_and_fails_the_run(tmp_path, capsys, monkeypatch):
+def test_iteration_limit_bounds_each_sca_run_of_a_case(tmp_path):
+    """max_iterations bounds the coarse phase (solvers/coarse.py) and the run at N apart:
+    one coarse solve, the resampled point, one solve at N: iteration 3, not converged."""
     st = _small(Q=2.0, max_iterations=1)
+    assert S.run_study(st, tmp_path, rerun="off") == 1
+    (case,) = _log(tmp_path)["cases"]
+    assert (case["outcome"], case["iterations"]) == ("not_converged", 3)
+    (path,) = (tmp_path / "small").glob("general_Q2_*.mcap")
+    its = A.read_archive(path).iterates
+    assert list(its["solver_status"]) == ["initial", "Solved", "resampled", "Solved"]
+    assert list(its["coarsening"]) == [1, 4, 1, 1]
+
+
+def test_iteration_limit_is_not_converged_and_fails_the_run(tmp_path, capsys, monkeypatch):
+    st = _small(Q=2.0, max_iterations=1, coarse_to_fine=1)  # plain: one SCA run at N
     assert S.run_study(st, tmp_path, rerun="off") == 1
     (case,) = _log(tmp_path)["cases"]
     assert (case["outcome"], case["solver_status"], case["iterations"]) == \
@@ -196,9 +209,12 @@ def test_live_view_logs_solved_iterates_as_info(tmp_path):
     assert S.run_study(_small(Q=1e9), out, rerun="save") == 1
     logs = _levels(next((out / "small").glob("*.rrd")))
     assert logs[-1][0] == "ERROR"
-    # the recovery of pipeline.solvers.problems.ConicSolver was tried and is named
+    # the recovery of pipeline.solvers.problems.ConicSolver was tried and is named, and so
+    # is the coarse phase (solvers/coarse.py) that stopped before the run at N
     assert logs[-1][1].startswith("result: solver stopped (InsufficientProgress; recovery "
-                                  "tried: rescaled objective, max_iter 400) at iteration 0")
+                                  "tried: rescaled objective, max_iter 400; before it, the "
+                                  "coarse phase stopped at once (InsufficientProgress; ")
+    assert ") at iteration 0; status InsufficientProgress; recovery tried" in logs[-1][1]
 
 
 def test_fake_stage_emits_the_real_statuses():

@@ -67,7 +67,9 @@ def test_figs_3_to_6_are_fig7_cases_computed_once():
     assert len(plan(everything, parallel=True)[1]) == len(distinct) + 1
     assert len(f7 & _ids("discretization")) == 6  # N_headroom = 0.25 at Q = 100, 300, 600
     assert not f7 & _ids("fig7_converged")  # another discretization: other cases
-    assert len(f7 & _ids("robustness")) == 12  # chi = 0 at Q = 50, 100, 300
+    # robustness uses the converged discretization: its chi = 0 cases are fig7_converged's
+    assert len(_ids("fig7_converged") & _ids("robustness")) == 12  # Q = 50, 100, 300
+    assert not f7 & _ids("robustness")
 
 
 @pytest.mark.slow

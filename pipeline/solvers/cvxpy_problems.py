@@ -234,7 +234,7 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
     # <= Delta_max) outside the circle of radius r.
     for i, (x, yc, r) in enumerate(no_fly):
         g = data(f"nofly_{i}")
-        r_safe = no_fly_safe_radius(r, sc.Delta_max)
+        r_safe = no_fly_safe_radius(r, float(np.max(sc.Delta_max)))  # per segment: coarse
         centre = np.tile([x, yc], (N + 1, 1))
         cons.append(cp.sum(cp.multiply(g, q - centre), axis=1) >= r_safe)
 

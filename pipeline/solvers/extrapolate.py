@@ -74,12 +74,13 @@ def repair(sc, technique: str, p: Point, Q_mbit, gains) -> Point:
     return with_feasible_times(sc, p.q, p.T, tau * scale, None if eta is None else eta * scale)
 
 
-def _outside_no_fly(q, zones, Delta_max: float) -> bool:
+def outside_no_fly(q, zones, Delta_max) -> bool:
     """Whether every waypoint of q is at least r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m]
     from the centre of every zone (x, y, r) [m]: the restriction of the cvxpy backend's
-    no-fly constraint holds at q."""
+    no-fly constraint holds at q.  ``Delta_max`` [m], or per segment [N] (the coarse phase
+    of solvers/coarse.py; the largest counts)."""
     for x, y, r in zones:
-        r_safe = no_fly_safe_radius(r, Delta_max)
+        r_safe = no_fly_safe_radius(r, float(np.max(Delta_max)))
         if np.any(np.linalg.norm(q - np.array([x, y]), axis=1) < r_safe):
             return False
     return True
@@ -104,7 +105,7 @@ def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbi
         cand = repair(sc, technique, Point(q, _step(prev.T, cur.T, b, True),
                                            _step(prev.tau, cur.tau, b, True), eta),
                       Q_mbit, gains)
-        if not _outside_no_fly(cand.q, no_fly, sc.Delta_max):
+        if not outside_no_fly(cand.q, no_fly, sc.Delta_max):
             continue
         E = trajectory_energy(cand.q, cand.T, cand.tau, sc)
         if E < best_E:

@@ -66,15 +66,18 @@ def _spread(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.diff(at, axis=0).reshape((len(edges) - 1,) + values.shape[1:])
 
 
-def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains) -> Point:
+def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None) -> Point:
     """The point ``p`` on ``M`` > N segments, feasible for the original problem.
 
-    Segment j of the new path covers the index interval [j N / M, (j + 1) N / M] of the old
-    one: q'[j] is the old path at index j N / M (on the old segment's straight line), and
-    T, tau, eta are the integrals of the old per-segment values over the interval.  Hence
-    (triangle inequality) Delta'_j <= sum of the covered parts of the old segments, which
-    keeps Delta'_j <= (N / M) Delta_max and Delta'_j <= V_max T'_j (eq. (27)), and the TDMA
-    and matching sums stay within T'_j and tau'_j.  Then :data:`SHARE_ALL` of every segment's
+    Segment j of the new path covers the index interval [e_j, e_(j+1)] of the old one, with
+    ``edges`` e [M+1] in units of the old segment index (default: e_j = j N / M; the coarse
+    phase of solvers/coarse.py splits old segment n into s_n equal parts instead): q'[j] is
+    the old path at index e_j (on the old segment's straight line), and T, tau, eta are the
+    integrals of the old per-segment values over the interval.  Hence (triangle inequality)
+    Delta'_j <= sum of the covered parts of the old segments, which keeps
+    Delta'_j <= (N / M) Delta_max (<= Delta_max_n / s_n for the split) and
+    Delta'_j <= V_max T'_j (eq. (27)), and the TDMA and matching sums stay within T'_j and
+    tau'_j.  Then :data:`SHARE_ALL` of every segment's
     time goes to every UE (and IRS), T' is at least :data:`T_MIN_S`, and since the rate is
     evaluated at the new q'[j], every time is scaled by the smallest factor >= 1 that
     delivers ``Q_mbit`` [Mbit] per UE again (eq. (28); slower flight keeps eq. (27)).
@@ -82,7 +85,9 @@ def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains) -> Point:
     q, T, tau = np.asarray(p.q, float), np.asarray(p.T, float), np.asarray(p.tau, float)
     N = T.size
     K = tau.shape[1]
-    edges = np.arange(M + 1) * (N / M)
+    if edges is None:
+        edges = np.arange(M + 1) * (N / M)
+    edges = np.array(edges, float)
     edges[-1] = N
     n = np.minimum(np.floor(edges).astype(int), N - 1)
     frac = (edges - n)[:, None]

@@ -15,9 +15,9 @@ import numpy as np
 from ..model.channel import distances, link_gains
 from ..model.power import segment_lengths, trajectory_energy
 from ..model.rate import segment_rates
-from ..outcomes import EXTRAPOLATED, INITIAL, REFINED, SOLVED_STATUSES
+from ..outcomes import EXTRAPOLATED, INITIAL, REFINED, RESAMPLED, SOLVED_STATUSES
 from ..stage import Iterate, Record, Result
-from . import extrapolate, problems, refine
+from . import coarse, extrapolate, problems, refine
 from .initial import Point, initial_point, with_feasible_times
 from .verify import verify
 
@@ -57,10 +57,11 @@ def tighten(sc, technique: str, gains, p: Point) -> _State:
 
 
 def _iterate(l, st: _State, objective, status, solve_s, build_s, refinement=0, ipm=0,
-             recovery="") -> Iterate:
+             recovery="", coarsening=1) -> Iterate:
     p = st.point
     return Iterate(l, p.q, p.T, p.tau, p.eta, st.lin.A_l, float(objective), st.energy_j,
-                   status, float(solve_s), float(build_s), refinement, int(ipm), recovery)
+                   status, float(solve_s), float(build_s), refinement, int(coarsening),
+                   int(ipm), recovery)
 
 
 def _point_from(values: dict, matching: bool, sc) -> Point:
@@ -75,7 +76,7 @@ def _point_from(values: dict, matching: bool, sc) -> Point:
 
 
 def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refinement: int,
-         Q_eff):
+         Q_eff, coarsening: int = 1, before: str = ""):
     """Algorithm 1's loop from the state ``st`` (iterate ``l``): at most
     ``options.max_iterations`` SCA steps of ``backend`` (docs/design.md section 9), numbered
     on from ``l``, each verified and yielded.  Returns (last verified state, the number of its
@@ -95,7 +96,13 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
     ``ipm_iterations`` include the failed solve's.  Only the exact solves that yield an
     iterate count against ``max_iterations`` (the failed one does not; it happens at most
     once per call), and no point is extrapolated after the last of them, so the result is
-    always an exact iterate."""
+    always an exact iterate.
+
+    ``coarsening`` is recorded in every iterate (> 1: the coarse phase, ``sc`` the coarse
+    scenario of solvers/coarse.py).  ``before`` says why this call starts from the initial
+    point after a coarse phase that gave no start at N: it goes into the first iterate's
+    ``recovery`` (""), or into the status when no iterate
+    follows."""
     matching = technique == "matching"
     status, converged = INITIAL, False
     use_x = options.acceleration == "extrapolation"
@@ -119,6 +126,8 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
                 tried = "; ".join(x for x in (recovery, step.recovery) if x)
                 if tried:
                     status = f"{status}; recovery tried: {tried}"
+                if before:
+                    status = f"{status}; before it, {before}"
                 break
             # the extrapolated point gave a subproblem the solver could not handle: back to
             # the last exact iterate, extrapolation off for the rest of this call
@@ -131,11 +140,12 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         solves += 1
         build_s += time.perf_counter() - tb
         l += 1
-        rec = "; ".join(x for x in (recovery, step.recovery) if x)
+        first = f"{before}, solved from the initial point" if before else ""
+        rec = "; ".join(x for x in (first, recovery, step.recovery) if x)
         yield _iterate(l, cand, step.objective_j, status, solve_s, build_s, refinement,
-                       step.ipm_iterations + carried_ipm, rec)
+                       step.ipm_iterations + carried_ipm, rec, coarsening)
         l_st = l
-        recovery, carried_ipm = "", 0
+        recovery, carried_ipm, before = "", 0, ""
         gain = (st.energy_j - cand.energy_j) / st.energy_j
         from_extrapolated = exact is not None
         prev, st, exact = st, cand, None
@@ -157,8 +167,41 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
             l += 1
             exact, l_exact, st, l_st = cand, l - 1, est, l
             yield _iterate(l, est, np.nan, EXTRAPOLATED, 0.0, time.perf_counter() - tb,
-                           refinement)
+                           refinement, coarsening=coarsening)
     return st, l_st, l, status, converged
+
+
+def _coarse_phase(sc, technique: str, gains, options, st: _State, Q_eff):
+    """Coarse-to-fine in N (solvers/coarse.py): Algorithm 1 from the initial state ``st``
+    on the merged segments, then its last verified iterate resampled to the problem's N.
+    Returns (the state to go on from at N, the last iteration number used, what went wrong
+    for :func:`_sca`'s ``before``): the resampled state (yielded with status ``resampled``)
+    and "", or, when the coarse phase gave no verified start at N, ``st`` itself and what
+    happened.  ``max_iterations`` bounds the coarse phase's solves like any SCA run."""
+    f, N = int(options.coarse_to_fine), st.point.T.size
+    sc_c, p_c = coarse.coarsen(sc, technique, st.point, f, Q_eff, gains)
+    st_c = tighten(sc_c, technique, gains, p_c)
+    ok, res, _ = _verify(sc_c, technique, Q_eff, st_c, options)
+    if not ok:
+        return st, 0, f"the coarse start was not verified ({_bad(res)})"
+    backend = _backend(sc_c, technique, Q_eff, options)
+    st_c, _, l, status, _ = yield from _sca(sc_c, technique, gains, options, backend, st_c,
+                                            0, 0, Q_eff, coarsening=f)
+    if l == 0:
+        return st, 0, f"the coarse phase stopped at once ({status})"
+    tb = time.perf_counter()
+    cand = tighten(sc, technique, gains,
+                   coarse.refine_to(sc, technique, st_c.point, f, N, Q_eff, gains))
+    ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
+    why = "" if ok else f"not verified ({_bad(res)})"
+    if ok and not extrapolate.outside_no_fly(cand.point.q, options.no_fly, sc.Delta_max):
+        # verified, but the cvxpy backend's restriction of the zones would not hold there
+        why = "a waypoint within r_safe of a no-fly zone"
+    if why:
+        return st, l, f"the coarse result resampled to N = {N}: {why}"
+    l += 1
+    yield _iterate(l, cand, np.nan, RESAMPLED, 0.0, time.perf_counter() - tb)
+    return cand, l, ""
 
 
 def _verify(sc, technique: str, Q_mbit, st: _State, options):
@@ -210,12 +253,16 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         raise ValueError(f"the initial point (solver.initial = {options.initial!r}) misses "
                          f"a constraint: {_bad(res)}")
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
+    l, note = 0, ""
+    if coarse.applies(st.point.T.size, options):
+        st, l, note = yield from _coarse_phase(sc, technique, gains, options, st, Q_eff)
     backend = _backend(sc, technique, Q_eff, options)
     refining = options.discretization == "converged"
-    l, refinement, previous_E, disc_converged = 0, 0, None, None
+    refinement, previous_E, disc_converged = 0, None, None
     while True:
         st, l_result, l, status, converged = yield from _sca(
-            sc, technique, gains, options, backend, st, l, refinement, Q_eff)
+            sc, technique, gains, options, backend, st, l, refinement, Q_eff, before=note)
+        note = ""
         if not refining:
             break
         binds = refine.budget_binds(st.point.q, sc.Delta_max)

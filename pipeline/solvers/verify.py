@@ -36,7 +36,7 @@ def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=N
            no_fly=()):
     """Return (feasible, residuals, data_mbit) of a solution of the original problem.
 
-    Checks: q[1] = q_0, q[N+1] = q_F; Delta_n <= Delta_max; Delta_n <= V_max T_n;
+    Checks: q[1] = q_0, q[N+1] = q_F; Delta_n <= Delta_max (or Delta_max_n); Delta_n <= V_max T_n;
     T_n >= 0, tau >= 0; sum_k tau_nk <= T_n; for matching sum_w eta_nwk <= tau_nk, eta >= 0;
     data delivered >= Q_k per UE; with ``no_fly`` zones (x, y, r) [m] (``solver.no_fly``),
     every segment of the trajectory outside every zone.
@@ -47,7 +47,9 @@ def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=N
     Q = np.asarray(Q_mbit, float)
     D = segment_lengths(q)
     Tscale = max(float(T.max(initial=0.0)), 1e-9)
-    L_tol = ATOL_M + RTOL * sc.Delta_max
+    # Delta_max is per segment [N] in the coarse phase of solvers/coarse.py: the largest
+    # sets the tolerance there
+    L_tol = ATOL_M + RTOL * float(np.max(sc.Delta_max))
     res = {
         "start_m": float(np.linalg.norm(q[0] - np.asarray(sc.q_0))) - ATOL_M,
         "end_m": float(np.linalg.norm(q[-1] - np.asarray(sc.q_F))) - ATOL_M,

@@ -100,21 +100,24 @@ def test_backend_is_part_of_the_case_identity():
     assert ids["direct"] != ids["cvxpy"]
 
 
-def test_acceleration_at_its_default_keeps_the_case_id_of_the_code_before_it():
-    """solver.acceleration = "extrapolation" (the default) is left out of the case id, so a
-    case keeps the id an archive written before the key had (diff compares the two code
-    versions case by case); "none" is another case; low complexity ignores the key."""
+@pytest.mark.parametrize("key,other", [("acceleration", "none"), ("coarse_to_fine", 1)])
+def test_accelerations_at_their_defaults_keep_the_case_id_of_the_code_before_them(key, other):
+    """solver.acceleration = "extrapolation" and solver.coarse_to_fine = 4 (the defaults) are
+    left out of the case id, so a case keeps the id an archive written before the keys had
+    (diff compares the two code versions case by case); another value is another case; low
+    complexity ignores the keys."""
     from pipeline.cases import case_id, identity
 
     sc = Scenario().to_dict()
-    before = {k: v for k, v in SolverOptions().to_dict().items() if k != "acceleration"}
+    before = {k: v for k, v in SolverOptions().to_dict().items()
+              if k not in ("acceleration", "coarse_to_fine")}
 
     def cid(technique, solver):
         return case_id(identity(technique, sc, [100.0] * 3, solver, "0"))
 
     default = SolverOptions().to_dict()
-    plain = SolverOptions(acceleration="none").to_dict()
-    assert default["acceleration"] == "extrapolation"
+    plain = SolverOptions(**{key: other}).to_dict()
+    assert (default["acceleration"], default["coarse_to_fine"]) == ("extrapolation", 4)
     assert cid("matching", default) == cid("matching", before)
     assert cid("matching", plain) != cid("matching", default)
     assert cid("low_complexity", plain) == cid("low_complexity", default) == \
