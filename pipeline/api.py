@@ -234,7 +234,9 @@ class StudyTables:
         (:func:`pipeline.model.power.speeds`: 0 where T_n = 0); ``tau_ue<k>`` [s] the time
         UE k is served; ``eta_ue<k>`` [s] the IRS reflection time towards UE k summed over
         the IRSs (NaN for the techniques without an IRS schedule, ``general`` and
-        ``no_irs``).  ``attrs`` holds the study, case id, technique, Q, iteration and units.
+        ``no_irs``).  ``attrs`` holds the study, case id, technique, Q, iteration, units and
+        ``coarsening`` (> 1: an iterate of the coarse phase of ``solver.coarse_to_fine``,
+        whose segments merge that many of the problem's: not a plan of the problem).
         """
         import pandas as pd
 
@@ -263,7 +265,8 @@ class StudyTables:
         df.attrs.update({"study": self.name, "case_id": c.case_id, "technique": c.technique,
                          "Q_mbit": float(c.Q_mbit),
                          "iteration": int(c.result.iterations if iteration is None else iteration),
-                         "units": dict(TRAJECTORY_UNITS)})
+                         "units": dict(TRAJECTORY_UNITS),
+                         "coarsening": 1 if iteration is None else int(src.coarsening)})
         return df
 
     def trajectories(self):

@@ -14,8 +14,9 @@ Entities (timeline ``sca_iteration`` = the SCA iteration; static entities carry 
 * ``profile/tau/ue<k>``  bar chart of tau_n,k [s]; ``profile/eta/ue<k>`` sum over IRSs of
   eta_n,w,k [s] (matching only); ``profile/eta_full`` the tensor eta [N x W x K] [s]
 * ``metrics/energy``, ``metrics/objective`` [J], ``metrics/flight_time`` [s], ``metrics/N``
-  (path segments of the iterate [-]: it steps up at each refinement of the "converged"
-  discretization, on the same timeline, which runs on across refinements)
+  (path segments of the iterate [-]: N / 4 in the coarse phase of ``solver.coarse_to_fine``,
+  back to N at the ``resampled`` iterate, up at each refinement of the "converged"
+  discretization, on the same timeline, which runs on across all of them)
 * ``solver/status``      text log per iteration (INFO for Clarabel's Solved/AlmostSolved, the
   initial point and a closed form, WARN for a status that stops the SCA) and the final
   result (its outcome, :mod:`pipeline.outcomes`: INFO converged, WARN not converged, ERROR
@@ -178,6 +179,8 @@ class RerunLogger:
         rec.log("metrics/flight_time", rr.Scalars(float(np.sum(T))))
         rec.log("metrics/N", rr.Scalars(float(len(T))))
         refined = f", refinement {it.refinement}" if it.refinement else ""
+        if it.coarsening > 1:  # solvers/coarse.py: not a plan of the problem at N
+            refined += f", coarse phase ({it.coarsening} segments merged)"
         rec.log("solver/status", rr.TextLog(
             f"iteration {it.iteration}: {it.solver_status}, E_tot = {it.energy_j:.6g} J, "
             f"objective = {it.objective_j:.6g} J, N = {len(T)}{refined}",

@@ -76,8 +76,9 @@ ITERATE_SCHEMA = {
         "coarsening": {"type": "integer", "minimum": 1,
                        "description": "segments of the problem's discretization merged into "
                                       "one in this iterate: > 1 in the coarse phase of "
-                                      "solver.coarse_to_fine, whose iterates meet Delta_max "
-                                      "times that [-] (absent: 1)"},
+                                      "solver.coarse_to_fine, whose iterates are not plans "
+                                      "of the problem: a coarse segment merging s_n of its "
+                                      "segments meets s_n Delta_max [-] (absent: 1)"},
         "ipm_iterations": {"type": "integer", "minimum": 0,
                            "description": "interior-point iterations of the subproblem solve, "
                                           "recovery solves included [-] (absent: 0)"},

@@ -37,7 +37,8 @@ class Iterate:
     refinement: int = 0
     #: segments of the problem's discretization merged into one segment of this iterate:
     #: > 1 in the coarse phase of coarse-to-fine in N (solvers/coarse.py), whose iterates
-    #: are verified against Delta_max times the merged count, not Delta_max [-]
+    #: are not plans of the problem: coarse segment n, merging s_n <= coarsening segments,
+    #: is verified against s_n Delta_max [-]
     coarsening: int = 1
     #: interior-point iterations of this iterate's subproblem solve, recovery solves
     #: included (0: no conic solve, e.g. the initial point) [-]

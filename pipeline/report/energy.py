@@ -189,10 +189,20 @@ def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, ob
     return csv, md, df
 
 
+def _coarse(iterates) -> np.ndarray:
+    """Which iterates belong to the coarse phase (``coarsening`` > 1; a table without the
+    column, e.g. from an archive older than it, has none)."""
+    if "coarsening" not in iterates:
+        return np.zeros(len(iterates), bool)
+    return iterates["coarsening"].to_numpy() > 1
+
+
 def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence") -> list[Path]:
     """E_tot [kJ] of every SCA iterate (``/sca/iterate``; iteration 0 = the initial point,
     hover and transmit at the UEs) against the iteration, one panel per SCA technique, one
-    line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``.  The last iterate (the
+    line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``; the iterates of the coarse
+    phase of ``solver.coarse_to_fine`` (solvers/coarse.py: merged segments, not plans of the
+    problem at N) are drawn dotted, up to the ``resampled`` iterate that goes back to N.  The last iterate (the
     result) is a filled marker for a case that converged to a feasible result, a hollow one
     (and no iterate markers) for any other.  A technique
     whose archives hold a single iterate (low complexity: no SCA loop) has no panel."""
@@ -210,6 +220,11 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
             col = colors[c.Q_mbit]
             x, y = it["iteration"].to_numpy(), it["energy_j"].to_numpy() / 1e3
             dots = len(it) <= 20 and c.ok  # small filled dots only on a converged case
+            coarse = _coarse(it)
+            if coarse.any():  # dotted from the initial point to the resampled iterate
+                k = int(np.flatnonzero(coarse)[-1]) + 2
+                ax.plot(x[:k], y[:k], ":", lw=0.9, color=col)
+                x, y = x[k - 1:], y[k - 1:]
             ax.plot(x, y, "-o" if dots else "-", ms=1.8, lw=0.9, color=col)
             ax.plot(x[-1:], y[-1:], "o", ms=3.5 if c.ok else 4.5, color=col,
                     mfc=col if c.ok else "white", mew=0.8, zorder=3)
@@ -225,6 +240,9 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     if any(not c.ok for c in cases if c.technique in techniques):
         handles.append(Line2D([], [], ls="none", marker="o", ms=4.5, mfc="white", mec="0.3"))
         labels.append(HOLLOW_LABEL)
+    if any(_coarse(c.archive.iterates).any() for c in cases if c.technique in techniques):
+        handles.append(Line2D([], [], ls=":", lw=0.9, color="0.3"))
+        labels.append("coarse phase")
     fig.legend(handles, labels, loc="outside upper center",
                ncol=min(len(labels), 3 if len(labels) > len(Qs) else 4),
                fontsize=6, frameon=False, handlelength=1.4, columnspacing=0.8)

@@ -35,7 +35,7 @@ import numpy as np
 
 from .extrapolate import repair
 from .initial import Point
-from .refine import resample
+from .refine import budget_binds, resample
 
 #: the coarse phase runs only when it has at least this many segments [-]: below that a
 #: coarse plan cannot hold the K hover points and the legs between them apart (the default
@@ -53,10 +53,19 @@ def sizes(N: int, f: int) -> np.ndarray:
     return s
 
 
-def applies(N: int, options) -> bool:
-    """Whether a case at N segments runs a coarse phase under ``options``."""
+def applies(sc, p: Point, options) -> bool:
+    """Whether a case whose initial point is ``p`` runs a coarse phase under ``options``:
+    f > 1, at least :data:`MIN_SEGMENTS` coarse segments, a path budget that does not bind at
+    ``p`` already (solvers/refine.budget_binds: with ``solver.N_headroom = 0`` the initial
+    path uses all of N Delta_max; measured on the `discretization` study, the coarse phase
+    then ended 4 of its 6 such cases above the start at N, by up to 1.7e-3, where it ended
+    21 of the other 24 below), and no no-fly zones (``solver.no_fly``: the cvxpy backend's
+    restriction keeps every waypoint r_safe = sqrt(r^2 + (Delta_max / 2)^2) from a zone's
+    centre, which grows with the coarse segments' length, so the coarse problem would be
+    more restricted than the problem and could be infeasible where it is not)."""
     f = int(options.coarse_to_fine)
-    return f > 1 and -(-N // f) >= MIN_SEGMENTS
+    return (f > 1 and -(-p.T.size // f) >= MIN_SEGMENTS and not options.no_fly
+            and not budget_binds(p.q, sc.Delta_max))
 
 
 def coarsen(sc, technique: str, p: Point, f: int, Q_mbit, gains):

@@ -76,8 +76,8 @@ def _point_from(values: dict, matching: bool, sc) -> Point:
 
 
 def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refinement: int,
-         Q_eff, coarsening: int = 1, before: str = ""):
-    """Algorithm 1's loop from the state ``st`` (iterate ``l``): at most
+         Q_eff, coarsening: int = 1, before: str = "", l_st: int | None = None):
+    """Algorithm 1's loop from the state ``st`` (iterate ``l_st``, default ``l``): at most
     ``options.max_iterations`` SCA steps of ``backend`` (docs/design.md section 9), numbered
     on from ``l``, each verified and yielded.  Returns (last verified state, the number of its
     iterate, the last iteration number used, status, converged): the two numbers differ only
@@ -100,15 +100,16 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
 
     ``coarsening`` is recorded in every iterate (> 1: the coarse phase, ``sc`` the coarse
     scenario of solvers/coarse.py).  ``before`` says why this call starts from the initial
-    point after a coarse phase that gave no start at N: it goes into the first iterate's
-    ``recovery`` (""), or into the status when no iterate
-    follows."""
+    point (iterate ``l_st`` = 0) after a coarse phase that gave no start at N, while the
+    numbering goes on from ``l``: it goes into the first iterate's ``recovery`` (followed
+    by ", solved from the initial point"), or into the status when no iterate follows."""
     matching = technique == "matching"
     status, converged = INITIAL, False
     use_x = options.acceleration == "extrapolation"
     beta = extrapolate.BETA_START
-    exact, l_exact = None, l  # the last exact iterate (and its number) when st is extrapolated
-    l_st = l  # the number of st's iterate
+    l_st = l if l_st is None else l_st  # the number of st's iterate
+    exact, l_exact = None, l_st  # the last exact iterate (and its number) when st is
+    # extrapolated
     recovery, carried_ipm = "", 0  # what the failed solve from an extrapolated point left
     solves = 0
     while solves < options.max_iterations:
@@ -174,21 +175,23 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
 def _coarse_phase(sc, technique: str, gains, options, st: _State, Q_eff):
     """Coarse-to-fine in N (solvers/coarse.py): Algorithm 1 from the initial state ``st``
     on the merged segments, then its last verified iterate resampled to the problem's N.
-    Returns (the state to go on from at N, the last iteration number used, what went wrong
-    for :func:`_sca`'s ``before``): the resampled state (yielded with status ``resampled``)
-    and "", or, when the coarse phase gave no verified start at N, ``st`` itself and what
-    happened.  ``max_iterations`` bounds the coarse phase's solves like any SCA run."""
+    Returns (the state to go on from at N, the number of its iterate, the last iteration
+    number used, what went wrong for :func:`_sca`'s ``before``): the resampled state
+    (yielded with status ``resampled``; its ``recovery`` says how a coarse phase that did not
+    converge ended) and "", or, when the coarse phase gave no verified start at N, ``st``
+    itself (iterate 0) and what happened.  ``max_iterations`` bounds the coarse phase's
+    solves like any SCA run."""
     f, N = int(options.coarse_to_fine), st.point.T.size
     sc_c, p_c = coarse.coarsen(sc, technique, st.point, f, Q_eff, gains)
     st_c = tighten(sc_c, technique, gains, p_c)
     ok, res, _ = _verify(sc_c, technique, Q_eff, st_c, options)
     if not ok:
-        return st, 0, f"the coarse start was not verified ({_bad(res)})"
+        return st, 0, 0, f"the coarse start was not verified ({_bad(res)})"
     backend = _backend(sc_c, technique, Q_eff, options)
-    st_c, _, l, status, _ = yield from _sca(sc_c, technique, gains, options, backend, st_c,
-                                            0, 0, Q_eff, coarsening=f)
+    st_c, _, l, status, converged = yield from _sca(sc_c, technique, gains, options, backend,
+                                                    st_c, 0, 0, Q_eff, coarsening=f)
     if l == 0:
-        return st, 0, f"the coarse phase stopped at once ({status})"
+        return st, 0, 0, f"the coarse phase stopped at once ({status})"
     tb = time.perf_counter()
     cand = tighten(sc, technique, gains,
                    coarse.refine_to(sc, technique, st_c.point, f, N, Q_eff, gains))
@@ -198,10 +201,15 @@ def _coarse_phase(sc, technique: str, gains, options, st: _State, Q_eff):
         # verified, but the cvxpy backend's restriction of the zones would not hold there
         why = "a waypoint within r_safe of a no-fly zone"
     if why:
-        return st, l, f"the coarse result resampled to N = {N}: {why}"
+        return st, 0, l, f"the coarse result resampled to N = {N}: {why}"
+    # a coarse phase that stopped short (iteration limit, a solver stop) still gave a
+    # verified start; the resampled iterate says how it ended
+    ended = "" if converged else (
+        f"the coarse phase ended without converging ({status}), resampled from its last "
+        f"verified iterate")
     l += 1
-    yield _iterate(l, cand, np.nan, RESAMPLED, 0.0, time.perf_counter() - tb)
-    return cand, l, ""
+    yield _iterate(l, cand, np.nan, RESAMPLED, 0.0, time.perf_counter() - tb, recovery=ended)
+    return cand, l, l, ""
 
 
 def _verify(sc, technique: str, Q_mbit, st: _State, options):
@@ -221,8 +229,9 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
 
     Stops when E_tot decreases by a fraction below ``options.epsilon`` (``converged``) or
     after ``options.max_iterations`` (not converged; ``status`` is then the last subproblem's
-    Solved/AlmostSolved).  Every iterate is verified against the original problem; a
-    Clarabel status other than Solved or AlmostSolved after the recovery of
+    Solved/AlmostSolved).  Every iterate is verified against the original problem (those of
+    the coarse phase of ``options.coarse_to_fine``, solvers/coarse.py, against the coarse
+    problem: :func:`_coarse_phase`; the result is always an iterate at N); a Clarabel status other than Solved or AlmostSolved after the recovery of
     :class:`problems.ConicSolver`, or an iterate that fails verification, stops the loop
     (from an extrapolated point it is first solved again from the last exact iterate:
     :func:`_sca`), and the last verified iterate is the result, with that status recorded
@@ -233,8 +242,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     one iterate with status ``refined``, verified like every other; iteration numbers run
     on, each iterate records its refinement), until the budget is slack and E_tot changed by
     less than 0.1 % (``discretization_converged``) or the next N would exceed
-    ``options.N_max`` (not discretization-converged).  ``max_iterations`` bounds each
-    refinement's SCA run.  A subproblem that Clarabel cannot solve accurately while the
+    ``options.N_max`` (not discretization-converged).  ``max_iterations`` bounds each SCA
+    run apart: the coarse phase, the run at N, each refinement's.  A subproblem that Clarabel cannot solve accurately while the
     budget binds (every segment at Delta_max: measured, matching at Q = 600 Mbit and
     N = 492 returned AlmostSolved with a segment 7.6e-6 m too long) is refined from the
     last verified iterate too; with a slack budget it ends the run like any solver stop.
@@ -253,16 +262,17 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         raise ValueError(f"the initial point (solver.initial = {options.initial!r}) misses "
                          f"a constraint: {_bad(res)}")
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
-    l, note = 0, ""
-    if coarse.applies(st.point.T.size, options):
-        st, l, note = yield from _coarse_phase(sc, technique, gains, options, st, Q_eff)
+    l, l_st, note = 0, 0, ""
+    if coarse.applies(sc, st.point, options):
+        st, l_st, l, note = yield from _coarse_phase(sc, technique, gains, options, st, Q_eff)
     backend = _backend(sc, technique, Q_eff, options)
     refining = options.discretization == "converged"
     refinement, previous_E, disc_converged = 0, None, None
     while True:
         st, l_result, l, status, converged = yield from _sca(
-            sc, technique, gains, options, backend, st, l, refinement, Q_eff, before=note)
-        note = ""
+            sc, technique, gains, options, backend, st, l, refinement, Q_eff, before=note,
+            l_st=l_st)
+        note, l_st = "", None
         if not refining:
             break
         binds = refine.budget_binds(st.point.q, sc.Delta_max)

@@ -47,14 +47,14 @@ def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=N
     Q = np.asarray(Q_mbit, float)
     D = segment_lengths(q)
     Tscale = max(float(T.max(initial=0.0)), 1e-9)
-    # Delta_max is per segment [N] in the coarse phase of solvers/coarse.py: the largest
-    # sets the tolerance there
-    L_tol = ATOL_M + RTOL * float(np.max(sc.Delta_max))
+    # Delta_max is per segment [N] in the coarse phase of solvers/coarse.py, and so is the
+    # length tolerance there
+    L_tol = ATOL_M + RTOL * np.asarray(sc.Delta_max, float)
     res = {
         "start_m": float(np.linalg.norm(q[0] - np.asarray(sc.q_0))) - ATOL_M,
         "end_m": float(np.linalg.norm(q[-1] - np.asarray(sc.q_F))) - ATOL_M,
-        "Delta_max_m": float((D - sc.Delta_max).max(initial=-np.inf)) - L_tol,
-        "V_max_m": float((D - sc.V_max * T).max(initial=-np.inf)) - L_tol,
+        "Delta_max_m": float((D - sc.Delta_max - L_tol).max(initial=-np.inf)),
+        "V_max_m": float((D - sc.V_max * T - L_tol).max(initial=-np.inf)),
         "T_nonneg_s": float((-T).max(initial=-np.inf)) - RTOL * Tscale,
         "tau_nonneg_s": float((-tau).max(initial=-np.inf)) - RTOL * Tscale,
         "tdma_s": float((tau.sum(axis=1) - T).max(initial=-np.inf)) - RTOL * Tscale,

@@ -79,6 +79,21 @@ def test_line_figures_and_convergence_mark_unconverged_cases_hollow(monkeypatch,
     assert sorted(map(tuple, ends)) == [(2, False), (2, True)]  # the last iterate of each case
 
 
+def test_convergence_draws_the_coarse_phase_dotted(monkeypatch, tmp_path):
+    """Iterates 1-2 of the coarse phase (coarsening 4) and the resampled iterate 3: dotted
+    from iteration 0 to 3, solid from 3 on, and a "coarse phase" legend entry."""
+    case = _case("matching", 300, 1000.0)
+    case.archive.iterates = pd.DataFrame({"iteration": [0, 1, 2, 3, 4, 5],
+                                          "energy_j": [3000.0, 1500, 1100, 1120, 1010, 1000],
+                                          "coarsening": [1, 4, 4, 1, 1, 1]})
+    figs = _capture(monkeypatch, energy)
+    energy.draw_convergence([case], tmp_path)
+    drawn = {l.get_linestyle(): list(l.get_xdata()) for l in figs[0].axes[0].lines
+             if len(l.get_xdata()) > 1}
+    assert drawn == {":": [0, 1, 2, 3], "-": [3, 4, 5]}
+    assert "coarse phase" in [t.get_text() for t in figs[0].legends[0].get_texts()]
+
+
 def _rewrite_not_converged(path: Path, scratch: Path) -> None:
     """Rewrite the archive at ``path`` with its Result marked not converged (the iteration
     limit), through the real writer, so every reader check still passes."""
