@@ -270,11 +270,20 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
                 diffs.append(bad[0] + more)
         elif a.records and b.records:
             # iteration 0 (the initial point: no solver involved) and the last iteration both
-            # runs have (their ends, when the counts are equal)
+            # runs have (their ends, when the counts are equal) in the same phase: a coarse
+            # phase (solvers/coarse.py) one iteration longer in one run puts a coarse iterate
+            # of N / 4 segments where the other has one at N, so the last number both have
+            # whose iterates agree in coarsening, refinement and N is compared
             common = min(a.records[-1].iteration, b.records[-1].iteration)
             by_a = {r.iteration: r for r in a.records}
             by_b = {r.iteration: r for r in b.records}
-            for i in sorted({0, common}):
+
+            def phase(r):
+                return (r.coarsening, r.refinement, r.N)
+
+            alike = [i for i in by_a if i <= common and i in by_b
+                     and phase(by_a[i]) == phase(by_b[i])]
+            for i in sorted({0, max(alike, default=0)}):
                 if i in by_a and i in by_b:
                     _compare_iterates(by_a[i], by_b[i], f"iterate[{i}]", p, diffs)
     if a.rate_curve is not None or b.rate_curve is not None:

@@ -160,3 +160,38 @@ def test_a_corrupt_case_in_one_folder_only_is_unusable(tmp_path, fake_solver, ca
     assert D.main(a, b) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "matching_Q7_abcdefabcdef.mcap" in err[0]
+
+
+def _with_coarse_phase(coarse_solves: int):
+    """The fake stage with a coarse phase of ``coarse_solves`` iterates at N / 4 (coarsening
+    4), a resampled iterate and one solve at N (as solvers/sca.py archives them)."""
+    def stage(*a, **k):
+        recs = list(fake_stage(*a, **k))
+        its, res = recs[:-1], recs[-1]
+        yield its[0]
+        for j in range(coarse_solves):
+            c = its[0]
+            yield dataclasses.replace(c, iteration=1 + j, q_m=c.q_m[::4], T_s=c.T_s[::4],
+                                      tau_s=c.tau_s[::4], eta_s=None, A=None,
+                                      energy_j=c.energy_j * (1 - 0.1 * (j + 1)),
+                                      solver_status="Solved", coarsening=4)
+        n = coarse_solves + 1
+        yield dataclasses.replace(its[0], iteration=n, solver_status="resampled")
+        for it in its[-1:]:
+            n += 1
+            yield dataclasses.replace(it, iteration=n)
+        yield dataclasses.replace(res, iterations=n)
+    return stage
+
+
+def test_physical_diff_compares_iterates_within_one_phase(tmp_path, fake_solver, capsys):
+    """Two more coarse iterates in B (3 against 5, within the profile's +-2): the last
+    iteration number both runs have, 5, is A's result at N and a coarse iterate of N / 4
+    segments in B, and at 4 A is resampled at N where B is still coarse.  The physical
+    profile compares the last number whose iterates share the phase (3, coarse in both),
+    and the runs agree; exact names the difference."""
+    a = _run(fake_solver, tmp_path / "a", _with_coarse_phase(3))
+    b = _run(fake_solver, tmp_path / "b", _with_coarse_phase(5))
+    capsys.readouterr()
+    assert D.main(a, b) == 0, capsys.readouterr().out
+    assert D.main(a, b, profile="exact") == 1

@@ -20,12 +20,13 @@ the initial point towards its final shape, and each costs a solve at the full N.
    problem's own waypoints.  It is verified like any iterate (status ``resampled``), and
    Algorithm 1 goes on from it at N with the paper's stopping test.
 
-The result is always an iterate of the problem at N, judged like every other.  Measured on
-the 27 SCA cases of fig7 (captured in one process, the same machine, see the README's "Speed
-of the solver"): f = 4 needs 1-5 solves at N after the coarse phase (against 4-27 from the
-initial point) and 0.45x the CPU time of the cases summed, with energies within -1.2e-3 ...
-+4.2e-4 of the start at N; f = 2 gave 0.67x, and f = 8 0.30x but up to +3.1e-3 on general at
-Q = 600 Mbit (its 8 m segments misplace the hover points), so 4 is the default.
+The result is always an iterate of the problem at N, judged like every other.  Measured
+(README, "Speed of the solver"): on the 27 SCA cases of fig7, f = 4 leaves 1-7 exact solves at
+N (against 4-27 from the initial point); a prototype of this module, run in one process
+against ``coarse_to_fine = 1``, gave 0.43x the summed CPU with f = 4 (energies -9.3e-4 ...
++1.1e-3 of it), 0.65x with f = 2 and 0.36x with f = 8, but energies up to +3.4e-3 there, so
+4 is the default.  Against the code before coarse-to-fine and extrapolation, every fig7
+energy is lower or within 2.7e-7.
 """
 from __future__ import annotations
 
@@ -37,10 +38,9 @@ from .extrapolate import repair
 from .initial import Point
 from .refine import budget_binds, resample
 
-#: the coarse phase runs only when it has at least this many segments [-]: below that a
-#: coarse plan cannot hold the K hover points and the legs between them apart (the default
-#: scenario has K = 3, and 4 hover segments each; its N = 328 gives 82), and the whole
-#: problem is small enough to solve at N
+#: the coarse phase runs only when it has at least this many segments [-]: a choice, not a
+#: measured optimum; the problems it leaves out (N < 64) solve in a fraction of a second at
+#: N, and the paper's N = 328 gives 82
 MIN_SEGMENTS = 16
 
 

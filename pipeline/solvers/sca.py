@@ -76,7 +76,8 @@ def _point_from(values: dict, matching: bool, sc) -> Point:
 
 
 def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refinement: int,
-         Q_eff, coarsening: int = 1, before: str = "", l_st: int | None = None):
+         Q_eff, coarsening: int = 1, before: str = "", l_st: int | None = None,
+         fallback: _State | None = None):
     """Algorithm 1's loop from the state ``st`` (iterate ``l_st``, default ``l``): at most
     ``options.max_iterations`` SCA steps of ``backend`` (docs/design.md section 9), numbered
     on from ``l``, each verified and yielded.  Returns (last verified state, the number of its
@@ -102,7 +103,10 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
     scenario of solvers/coarse.py).  ``before`` says why this call starts from the initial
     point (iterate ``l_st`` = 0) after a coarse phase that gave no start at N, while the
     numbering goes on from ``l``: it goes into the first iterate's ``recovery`` (followed
-    by ", solved from the initial point"), or into the status when no iterate follows."""
+    by ", solved from the initial point"), or into the status when no iterate follows.
+    ``fallback`` (the initial point, iterate 0) is where the loop starts again when its
+    first subproblem, linearized at a ``resampled`` start, is not solved or its solution
+    not verified; the next iterate's ``recovery`` says so."""
     matching = technique == "matching"
     status, converged = INITIAL, False
     use_x = options.acceleration == "extrapolation"
@@ -117,11 +121,29 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         status, solve_s, build_s = step.status, step.solve_s, step.build_s
         tb = time.perf_counter()
         cand = None
+        restored = ""
         if status in SOLVED_STATUSES:
             cand = tighten(sc, technique, gains, _point_from(step.values, matching, sc))
-            ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
+            ok, res, data = _verify(sc, technique, Q_eff, cand, options)
+            if not ok and _only_data_short(res, data, Q_eff):
+                # the solver's data constraint met to its tolerance only: raise each short
+                # UE's times by the missing fraction (<= DATA_REPAIR_RTOL) and verify again
+                short = float(np.max(np.asarray(Q_eff, float) - data))
+                cand = tighten(sc, technique, gains,
+                               extrapolate.repair(sc, technique, cand.point, Q_eff, gains))
+                ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
+                restored = f"data short by {short:.3g} Mbit restored by raising times"
             if not ok:
                 status, cand = f"{status} but not verified ({_bad(res)})", None
+        if cand is None and fallback is not None:
+            # the first subproblem from the resampled coarse result failed: the run at N
+            # starts again from the initial point, as without a coarse phase
+            failed = f"{status} ({step.recovery})" if step.recovery else status
+            recovery = (f"{failed} from the resampled iterate {l_st}, solved again from the "
+                        f"initial point")
+            st, l_st, fallback = fallback, 0, None
+            carried_ipm += step.ipm_iterations
+            continue
         if cand is None:
             if exact is None:
                 tried = "; ".join(x for x in (recovery, step.recovery) if x)
@@ -142,11 +164,11 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         build_s += time.perf_counter() - tb
         l += 1
         first = f"{before}, solved from the initial point" if before else ""
-        rec = "; ".join(x for x in (first, recovery, step.recovery) if x)
+        rec = "; ".join(x for x in (first, recovery, step.recovery, restored) if x)
         yield _iterate(l, cand, step.objective_j, status, solve_s, build_s, refinement,
                        step.ipm_iterations + carried_ipm, rec, coarsening)
         l_st = l
-        recovery, carried_ipm, before = "", 0, ""
+        recovery, carried_ipm, before, fallback = "", 0, "", None
         gain = (st.energy_j - cand.energy_j) / st.energy_j
         from_extrapolated = exact is not None
         prev, st, exact = st, cand, None
@@ -220,6 +242,21 @@ def _verify(sc, technique: str, Q_mbit, st: _State, options):
                   no_fly=options.no_fly)
 
 
+#: the largest relative data shortfall of a solved subproblem's point that is restored by
+#: raising times (solvers/extrapolate.repair) instead of failing verification [-]: a few
+#: times Clarabel's tolerances; measured on hover-only layouts (q_0 = q_F above the UE),
+#: solved points missed Q by 1e-6 ... 4e-6 of Q beyond verification's RTOL = 1e-6
+DATA_REPAIR_RTOL = 1e-4
+
+
+def _only_data_short(res: dict, data, Q_eff) -> bool:
+    """Whether the delivered data is the only residual that fails, short of ``Q_eff`` [Mbit]
+    by at most :data:`DATA_REPAIR_RTOL` of it for every UE."""
+    bad = [k for k, v in res.items() if not v <= 0.0]
+    Q = np.asarray(Q_eff, float)
+    return bad == ["data_mbit"] and bool(np.all(data >= Q * (1.0 - DATA_REPAIR_RTOL)))
+
+
 def _bad(res: dict) -> str:
     return ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
 
@@ -262,17 +299,19 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         raise ValueError(f"the initial point (solver.initial = {options.initial!r}) misses "
                          f"a constraint: {_bad(res)}")
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
-    l, l_st, note = 0, 0, ""
+    l, l_st, note, fallback = 0, 0, "", None
     if coarse.applies(sc, st.point, options):
+        initial = st
         st, l_st, l, note = yield from _coarse_phase(sc, technique, gains, options, st, Q_eff)
+        fallback = initial if st is not initial else None
     backend = _backend(sc, technique, Q_eff, options)
     refining = options.discretization == "converged"
     refinement, previous_E, disc_converged = 0, None, None
     while True:
         st, l_result, l, status, converged = yield from _sca(
             sc, technique, gains, options, backend, st, l, refinement, Q_eff, before=note,
-            l_st=l_st)
-        note, l_st = "", None
+            l_st=l_st, fallback=fallback)
+        note, l_st, fallback = "", None, None
         if not refining:
             break
         binds = refine.budget_binds(st.point.q, sc.Delta_max)

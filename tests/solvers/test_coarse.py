@@ -241,3 +241,33 @@ def test_no_fly_zones_and_a_binding_budget_run_at_N_only():
         opts = SolverOptions(N_headroom=headroom)
         p = initial_point(sc, "general", np.full(3, 300.0), opts, link_gains(sc))
         assert coarse.applies(sc, p, opts) == applies, headroom
+
+
+def test_a_failed_first_solve_from_the_resampled_point_restarts_from_the_initial_point(
+        monkeypatch):
+    """The first subproblem at N, linearized at the resampled coarse result, stops: the run
+    at N starts again from the initial point (as with coarse_to_fine = 1) and converges, and
+    its first iterate's recovery names the failed solve."""
+    real = sca._backend
+    calls = {"at_N": 0}
+
+    def backend(sc, technique, Q_eff, options):
+        b = real(sc, technique, Q_eff, options)
+        if np.ndim(sc.Delta_max) != 0:
+            return b
+
+        class FirstFails:
+            def step(self, lin):
+                calls["at_N"] += 1
+                return _Stopping().step(lin) if calls["at_N"] == 1 else b.step(lin)
+
+        return FirstFails()
+
+    monkeypatch.setattr(sca, "_backend", backend)
+    its, res = run("general")
+    k = [it.solver_status for it in its].index(RESAMPLED)
+    assert its[k + 1].recovery == (f"NumericalError from the resampled iterate {k}, solved "
+                                   f"again from the initial point")
+    plain_its, plain = run("general", coarse_to_fine=1)
+    assert its[k + 1].energy_j == pytest.approx(plain_its[1].energy_j, rel=1e-9)
+    assert res.converged and res.feasible and res.T_s.size == its[0].N

@@ -312,3 +312,30 @@ def test_a_stop_after_falling_back_names_the_exact_iterate_it_returns(monkeypatc
     assert res.status == (f"NumericalError; recovery tried: NumericalError from the "
                           f"extrapolated iterate {its[-1].iteration}, solved again from "
                           f"iterate {exact.iteration}")
+
+
+def test_a_point_short_of_Q_by_the_solvers_tolerance_is_restored_not_stopped(monkeypatch):
+    """Every solved subproblem's point with tau scaled to deliver exactly (1 - 3e-6) Q misses
+    Q beyond verification's RTOL = 1e-6 but within sca.DATA_REPAIR_RTOL: the times are
+    raised, the iterate verifies and says so, and the SCA converges; a point short by 1e-3
+    of Q still stops the run."""
+    from pipeline.model.rate import delivered_mbit
+    from pipeline.solvers.initial import Point
+
+    real = sca._point_from
+    Q = 200.0
+
+    def short_by(share):
+        def point_from(values, matching, sc):
+            p = real(values, matching, sc)
+            data = delivered_mbit(sc, "general", p.q, p.tau, None, gains_for(sc, "general"))
+            return Point(p.q, p.T, p.tau * (Q * (1 - share) / data), None)
+        return point_from
+
+    monkeypatch.setattr(sca, "_point_from", short_by(3e-6))
+    its, res = run(SMALL, "general", Q)
+    assert res.converged and res.feasible
+    assert any(it.recovery.startswith("data short by ") for it in its)
+    monkeypatch.setattr(sca, "_point_from", short_by(1e-3))
+    its, res = run(SMALL, "general", Q)
+    assert not res.converged and "but not verified (data_mbit=" in res.status
