@@ -44,6 +44,10 @@ CONES_MAX = 1_000_000
 MEMORY_MAX = 4 * 2**30
 #: largest tsp_heuristic_above: the exact TSP costs 1.5 s and 3.5 MiB at 14 points
 TSP_EXACT_MAX = 14
+#: largest solver.coarse_to_fine: merging more than 16 segments is never useful (8 already
+#: ended fig7 cases up to 3.4e-3 higher, solvers/coarse.py), and a larger value leaves fewer
+#: than 16 coarse segments at any N below 256, where the coarse phase is skipped anyway
+COARSE_TO_FINE_MAX = 16
 #: most no-fly zones (solver.no_fly): each adds N + 1 linear rows to every subproblem, so 16
 #: zones at N = 328 add ~5,000 rows, less than the matching problem's cones (7,877)
 NO_FLY_MAX = 16
@@ -211,6 +215,10 @@ def study_size_problem(study, cause) -> str | None:
                 f"not allowed; expected at most {TSP_EXACT_MAX} (the exact TSP keeps "
                 f"2^P x P tables and takes O(2^P P^2) steps: 1.5 s at 14 points, "
                 f"about a minute at 20, 13 GiB at 26)")
+    if opt.coarse_to_fine > COARSE_TO_FINE_MAX:
+        return (f"{src}: solver.coarse_to_fine = {opt.coarse_to_fine} is not allowed; "
+                f"expected at most {COARSE_TO_FINE_MAX} (segments merged per coarse segment; "
+                f"README, Limits)")
     if study.kind == "rate":
         return _monte_carlo_problem(src, study)
     if study.kind != "sca":

@@ -94,6 +94,11 @@ def test_overflowing_path_estimates_are_one_line(overrides, tmp_path, capsys):
      "rate.points = 1,000,000,000 is not allowed"),
     ('kind = "rate"\n[rate]\nx_min = -1.7e308\nx_max = 1.7e308\npoints = 2\ndraws = 2\n',
      "rate.x_min = -1.7e+308, rate.x_max = 1.7e+308 is not allowed"),
+    ('techniques = ["general"]\n[sweep]\nQ_mbit = [2]\n[solver]\ncoarse_to_fine = 17\n',
+     "solver.coarse_to_fine = 17 is not allowed; expected at most 16"),
+    ('kind = "deployments"\ntechniques = ["general"]\n[sweep]\nQ_mbit = [2]\n'
+     '[deployments]\ncount = 1\nK = 1\nW = 1\n[solver]\ncoarse_to_fine = 1000\n',
+     "solver.coarse_to_fine = 1000 is not allowed; expected at most 16"),
 ])
 def test_lengths_and_positions_beyond_the_limits(tmp_path, text, needle):
     """Values that passed the size estimate and then failed in Clarabel (Delta_max = 1e308) or
