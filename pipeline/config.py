@@ -641,6 +641,9 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
                           f"keys other than Q_mbit (this one has kind = {study.kind!r})")
     if study.kind == "deployments":
         _check_deployment_study(src, study)
+        # every check of an SCA study's solver applies to each deployment (q_0, q_F and
+        # Delta_max are the [scenario]'s, shared by all of them)
+        check_no_fly(src, study)
         return study
     from .limits import cases_problem  # local: config must stay import-light
 

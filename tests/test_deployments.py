@@ -140,3 +140,18 @@ def test_report_section_and_figures_from_the_archives(tmp_path, fake_solver):
     assert len(lines) == 2  # at both Q, naming the three cases of that deployment and Q
     assert any(all(c.case_id in l for c in bad if c.technique != "low_complexity") for l in lines)
     assert "deployment 2, general Q = 20: not converged" in text
+
+
+@pytest.mark.parametrize("solver,techniques,needle", [
+    ({"no_fly": [[50, 50, 10]]}, ["low_complexity"], "no zone with solver.backend = 'direct'"),
+    ({"backend": "cvxpy", "no_fly": [[50, 50, 10]]}, ["low_complexity"],
+     "'low_complexity' (Algorithm 2) ignores solver.no_fly"),
+    ({"backend": "cvxpy", "no_fly": [[1, 1, 5]]}, ["general"], "from scenario.q_0"),
+])
+def test_no_fly_zones_of_a_deployments_study_are_checked_like_an_sca_study(solver, techniques,
+                                                                            needle):
+    """Issue 19, cause 1: a deployments study returned before check_no_fly, so a
+    low-complexity path through a zone was archived as feasible and converged."""
+    doc = dict(_doc(), techniques=techniques, solver=solver)
+    with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        study_from_dict(doc, "dep", "dep.toml")

@@ -272,7 +272,9 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     """Stage ``low_complexity``: one Iterate (iteration 0, the final state) and one Result.
 
     objective_j = energy_j = E_tot of (q, T, tau) [J] (model.power.trajectory_energy);
-    feasibility, residuals and delivered data from verify() against (P6).  The plan is made
+    feasibility, residuals and delivered data from verify() against (P6), with the no-fly
+    zones of ``options`` (config refuses them with this technique; a plan is still judged
+    against every constraint it was given).  The plan is made
     for Q + chi (``options.chi_mbit``, the data margin of Sec. III-B, as the SCA techniques
     plan it) and judged against Q.
     """
@@ -281,7 +283,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     p = plan(sc, np.asarray(Q_mbit, float) + options.chi_mbit, options, g)
     energy = trajectory_energy(p.q, p.T, p.tau, sc)
     feasible, residuals, data = verify(sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau,
-                                       p.eta, g)
+                                       p.eta, g, no_fly=options.no_fly)
     wall = time.perf_counter() - t0
     status = CLOSED_FORM
     yield Iterate(iteration=0, q_m=p.q, T_s=p.T, tau_s=p.tau, eta_s=p.eta, A=None,

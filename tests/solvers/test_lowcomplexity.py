@@ -230,3 +230,16 @@ def test_the_data_margin_chi_is_planned_and_q_is_judged():
     assert more.feasible and np.allclose(more.Q_mbit, Q)
     np.testing.assert_allclose(more.data_mbit, Q + 20.0, rtol=1e-9)
     assert more.energy_j > base.energy_j
+
+
+def test_a_plan_through_a_no_fly_zone_it_was_given_is_not_feasible():
+    """Issue 19, cause 1: low complexity verified its plan without the zones; a zone on the
+    straight line q_0 -> q_F (which its plan flies at Q = 10) is now a failed check."""
+    sc = Scenario()
+    opts = SolverOptions(no_fly=((50.0, 50.0, 10.0),))
+    recs = list(stage("low_complexity", sc, np.full(3, 10.0), opts))
+    res = recs[-1]
+    assert isinstance(res, Result) and not res.feasible
+    assert res.residuals["no_fly_m"] > 9.0  # the path passes through the centre
+    plain = list(stage("low_complexity", sc, np.full(3, 10.0), SolverOptions()))[-1]
+    assert plain.feasible and "no_fly_m" not in plain.residuals
