@@ -233,3 +233,28 @@ def test_p_q_met_of_0_or_1_shows_its_wilson_bound_not_a_zero_standard_error():
     # Wilson score interval at p-hat = 1 with F = 1000: lower bound 1 / (1 + 1.96^2/1000)
     assert _pct(1.0, 0.0, 1000) == "1.000 (95 % >= 0.996)"
     assert _pct(0.0, 0.0, 20) == "0.000 (95 % <= 0.161)"  # 3.84/20 / (1 + 3.84/20)
+
+
+def test_two_cases_of_a_swept_study_are_two_rows_not_one_superseded(tmp_path):
+    """Issue 19, cause 3: verifications were grouped by technique, Q, chi and setting, so the
+    two points of a scenario.P_c axis became one row and one "superseded" line; they are
+    grouped per verified case now, and the table names the case where two share a row key."""
+    import tomllib
+
+    from pipeline.report.delivery import delivery_section, read_verifications
+
+    ref = tomllib.loads(STUDY.read_text(encoding="utf-8"))
+    scen = "\n".join(f"{k} = {v!r}" for k, v in ref["scenario"].items())
+    study = tmp_path / "swept.toml"
+    study.write_text('techniques = ["low_complexity"]\n[sweep]\nQ_mbit = [2.0]\n'
+                     f'"scenario.P_c" = [0.1, 0.05]\n[scenario]\n{scen}\n', encoding="utf-8")
+    out = tmp_path / "out"
+    assert _run("run", str(study), "--out", str(out), "--rerun", "off",
+                "--jobs", "1").returncode == 0
+    assert _run("verify", str(study), "--out", str(out), "--flights", "10").returncode == 0
+    found, left_out = read_verifications(out)
+    assert len(found) == 2 and len({x.source for x in found}) == 2
+    assert not [p for p in left_out if p.startswith("superseded")]
+    md = "\n".join(delivery_section(found, left_out))
+    assert "| technique | Q [Mbit] | chi [Mbit] | case | " in md
+    assert all(f"| {x.source} |" in md for x in found)

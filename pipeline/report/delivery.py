@@ -58,6 +58,12 @@ class Verification:
         return float(self.v["chi_mbit"])
 
     @property
+    def source(self) -> str:
+        """The id of the verified case (two points of a swept study share technique, Q and
+        chi but not this)."""
+        return str(self.case.get("source_case_id") or self.case.get("source_archive", ""))
+
+    @property
     def setting(self) -> tuple[str, str]:
         return (self.v["settings"]["los"], self.v["settings"]["blockage"])
 
@@ -121,14 +127,14 @@ def _describe(x: Verification) -> str:
 
 
 def _one_per_key(found: list[Verification], problems: list[str]):
-    """One verification per study, technique, Q, chi and LoS/blockage setting, the key every
-    table and figure uses: of several (``verify`` run again with other flights, seed or cell
+    """One verification per study, verified case and LoS/blockage setting (a case fixes the
+    technique, Q and chi; two points of a swept study are two cases): of several (``verify`` run again with other flights, seed or cell
     size) the one with the most flights, then the newest; the others are listed, not drawn
     (drawing all of them would double points and fill table cells from whichever file sorts
     first)."""
     groups: dict[tuple, list] = {}
     for x in found:
-        groups.setdefault((x.study, x.technique, x.Q, x.chi, x.setting), []).append(x)
+        groups.setdefault((x.study, x.source, x.setting), []).append(x)
     kept = []
     for xs in groups.values():
         xs.sort(key=lambda x: (int(x.v["settings"]["flights"]), x.path.stat().st_mtime_ns,
@@ -176,18 +182,20 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
                         if x.v["settings"].get("blockage_cell_m") is not None})
         cell_txt = (f"; static blockage cells of {', '.join(f'{c:g}' for c in cells)} m"
                     if cells else "")
+        keys = sorted({(TECHNIQUE_ORDER.index(x.technique) if x.technique in TECHNIQUE_ORDER
+                        else 99, x.technique, x.Q, x.chi, x.source) for x in vs})
+        # a swept study may verify several cases of one technique, Q and chi: a case column
+        shared = len({k[:4] for k in keys}) < len(keys)
         L += [f"### Study `{study}`", "",
               f"{len(vs)} verifications, {', '.join(map(str, flights))} flights each"
               f"{cell_txt}.", "",
-              "| technique | Q [Mbit] | chi [Mbit] | " + " | ".join(
-                  f"{los}/{bl}: P(Q met), mean/plan" for los, bl in settings) + " |",
-              "|---|---:|---:|" + "---|" * len(settings)]
-        keys = sorted({(TECHNIQUE_ORDER.index(x.technique) if x.technique in TECHNIQUE_ORDER
-                        else 99, x.technique, x.Q, x.chi) for x in vs})
-        for _o, t, Q, chi in keys:
-            cells = []
+              "| technique | Q [Mbit] | chi [Mbit] | " + ("case | " if shared else "")
+              + " | ".join(f"{los}/{bl}: P(Q met), mean/plan" for los, bl in settings) + " |",
+              "|---|---:|---:|" + ("---|" if shared else "") + "---|" * len(settings)]
+        for _o, t, Q, chi, case in keys:
+            cells = [case] if shared else []
             for s in settings:
-                m = [x for x in vs if (x.technique, x.Q, x.chi, x.setting) == (t, Q, chi, s)]
+                m = [x for x in vs if (x.source, x.setting) == (case, s)]
                 if not m:
                     cells.append("-")
                     continue
