@@ -209,8 +209,9 @@ class ArchiveStore:
 
     @property
     def n_read(self) -> int:
-        """Number of distinct archive files read so far."""
-        return len(self._archives)
+        """Number of distinct archive files read so far (a rejected file was read; a missing
+        one, cached under its path, was not)."""
+        return sum(isinstance(key, tuple) for key in self._archives)
 
     def load(self, name: str) -> Study | None:
         """The study ``name`` (``<studies_dir>/NAME.toml``), or None if there is no such file.

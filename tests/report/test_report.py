@@ -309,3 +309,18 @@ def test_a_custom_map_study_draws_its_own_map(tmp_path):
     p.write_text('kind = "map"\nfigure = "fig1"\n[scenario]\nq_U = [[50.0, 50.0]]\n', encoding="utf-8")
     paths = draw_study(load_study(str(p)), tmp_path / "out")
     assert [x.name for x in paths] == ["mymap_fig1.png", "mymap_fig1.pdf"] and _is_png(paths[0])
+
+
+def test_missing_archives_are_not_counted_as_read(tree):
+    """Issue 19, cause 5: report.md's "N archive files read" counted the missing files too
+    (the store caches their FileNotFoundError)."""
+    from pipeline.report.sources import ArchiveStore, ArchiveError
+
+    studies, out = tree
+    store = ArchiveStore(out, studies)
+    present = sorted((out / "fig7").glob("*.mcap"))[0]
+    store.read(present)
+    for i in range(3):
+        with pytest.raises(ArchiveError):
+            store.read(out / "fig7" / f"gone_{i}.mcap")
+    assert store.n_read == 1
