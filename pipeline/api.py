@@ -75,6 +75,12 @@ from .config import STUDIES_DIR, ConfigError, Study, load_study
 from .model.power import segment_lengths, speeds
 from .report.sources import ArchiveStore, CaseData, Missing
 
+def _case_K(c: CaseData, default: int) -> int:
+    """The UEs of the case's own archived scenario (``default`` if it names none) [-]."""
+    q_U = (c.archive.scenario or {}).get("q_U")
+    return len(q_U) if q_U is not None else default
+
+
 #: columns of :attr:`StudyTables.iterates`
 ITERATE_COLUMNS = ("study", "case_id", "technique", "Q_mbit", "iteration", "energy_j",
                    "objective_j", "solver_status", "N", "refinement", "coarsening", "flight_time_s",
@@ -110,8 +116,11 @@ class StudyTables:
 
     @property
     def K(self) -> int:
-        """Number of UEs of the study's scenario [-]."""
-        return len(self.study.scenario.q_U)
+        """The most UEs of any archived case (the study's scenario's when none is) [-]: the
+        per-UE columns are ``..._ue1`` to ``..._ue<K>``, NaN beyond a case's own K (a
+        ``scenario.q_U`` axis gives cases of different K)."""
+        K = len(self.study.scenario.q_U)
+        return max((_case_K(c, K) for c in self.cases), default=K)
 
     @property
     def axes(self) -> list[str]:
@@ -256,12 +265,14 @@ class StudyTables:
         df = pd.DataFrame({"n": np.arange(N, dtype=np.int64), "x": q[:N, 0], "y": q[:N, 1],
                            "x_end": q[1:N + 1, 0], "y_end": q[1:N + 1, 1], "T": T,
                            "V": speeds(q, T)})
-        K = self.K
-        for k in range(K):
-            df[f"tau_ue{k + 1}"] = tau[:, k] if k < tau.shape[1] else np.nan
-        eta = None if src.eta_s is None else np.asarray(src.eta_s, float).reshape(N, -1, K)
-        for k in range(K):
-            df[f"eta_ue{k + 1}"] = np.nan if eta is None else eta[:, :, k].sum(axis=1)
+        K_case = _case_K(c, len(self.study.scenario.q_U))  # this case's own UEs (and eta's axes [N x W x K_case])
+        for k in range(self.K):
+            df[f"tau_ue{k + 1}"] = tau[:, k] if k < min(K_case, tau.shape[1]) else np.nan
+        eta = None if src.eta_s is None else np.asarray(src.eta_s, float).reshape(N, -1,
+                                                                                  K_case)
+        for k in range(self.K):
+            df[f"eta_ue{k + 1}"] = (eta[:, :, k].sum(axis=1) if eta is not None and k < K_case
+                                    else np.nan)
         df.attrs.update({"study": self.name, "case_id": c.case_id, "technique": c.technique,
                          "Q_mbit": float(c.Q_mbit),
                          "iteration": int(c.result.iterations if iteration is None else iteration),

@@ -320,3 +320,32 @@ def test_export_refuses_an_export_folder_linking_outside(copy_out, tmp_path, cap
     assert main(["export", str(STUDY), "--out", str(copy_out)]) == 1
     err = capsys.readouterr().err
     assert "outside the artifact root" in err and list(elsewhere.iterdir()) == []
+
+
+def test_each_case_has_its_own_K_in_the_tables(tmp_path):
+    """Issue 19, cause 2: a scenario.q_U axis gives cases of K = 4 and K = 1; the tables used
+    the study's default K (3) for every case: the K = 4 case lost its fourth UE and its eta
+    was reshaped on the wrong axes, the K = 1 case raised.  Each case's archived scenario
+    sets its own K now; columns run to the largest K, NaN beyond a case's own."""
+    study = tmp_path / "ks.toml"
+    study.write_text(
+        'techniques = ["low_complexity"]\n[sweep]\nQ_mbit = [10]\n'
+        '"scenario.q_U" = [[[10, 70], [70, 10], [90, 60], [40, 40]], [[50, 50]]]\n'
+        '[scenario]\nq_I = [[15, 75], [65, 5], [95, 55]]\n', encoding="utf-8")
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", str(study), "--out", str(out),
+                        "--rerun", "off", "--jobs", "1"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-800:]
+    s = pipeline.open_study(str(study), out=out)
+    assert s.K == 4 and "data_ue4_mbit" in s.results.columns
+    for c in s.cases:
+        K = len(c.archive.scenario["q_U"])
+        t = s.trajectory(c.case_id)
+        eta = np.asarray(c.result.eta_s, float)
+        for k in range(4):
+            if k < K:
+                assert np.allclose(t[f"tau_ue{k + 1}"], np.asarray(c.result.tau_s)[:, k])
+                assert np.allclose(t[f"eta_ue{k + 1}"], eta[:, :, k].sum(axis=1))
+            else:
+                assert t[f"tau_ue{k + 1}"].isna().all() and t[f"eta_ue{k + 1}"].isna().all()
+    assert len(s.trajectories()) == sum(c.result.T_s.size for c in s.cases)
