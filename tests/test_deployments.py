@@ -155,3 +155,18 @@ def test_no_fly_zones_of_a_deployments_study_are_checked_like_an_sca_study(solve
     doc = dict(_doc(), techniques=techniques, solver=solver)
     with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
         study_from_dict(doc, "dep", "dep.toml")
+
+
+@pytest.mark.parametrize("techniques,drawn", [
+    (["low_complexity"], []), (["no_irs"], []),
+    (["general", "no_irs"], ["dep_savings.pdf", "dep_savings.png"]),
+    (["matching", "low_complexity"], ["dep_lc_gap.pdf", "dep_lc_gap.png"]),
+])
+def test_figures_of_a_study_without_the_techniques_they_compare(tmp_path, techniques, drawn):
+    """Issue 19, cause 12: a deployments study of low complexity (or no IRS) only, or no
+    archive at all (report --allow-missing), crashed in the savings figure (a legend of no
+    entries); a figure that needs a technique the study lacks is not drawn."""
+    de = D.DeploymentEnergies("dep", techniques, [5.0, 20.0], 3)  # no converged case
+    assert sorted(p.name for p in D.draw(de, tmp_path)) == drawn
+    text = "\n".join(D.section(de, [], tmp_path))
+    assert "3 deployments" in text

@@ -111,10 +111,21 @@ def _ecdf(ax, values, **kw) -> None:
 def draw(de: DeploymentEnergies, out: Path) -> list[Path]:
     """``figures/<study>_savings``: the ECDF of the saving against no IRS [%] per technique,
     one panel per Q; ``figures/<study>_lc_gap``: the low-complexity gap to matching [%]
-    against matching's saving [%], per Q.  Only converged cases (module docstring)."""
+    against matching's saving [%], per Q.  Only converged cases (module docstring).  A
+    figure whose techniques the study lacks (no IRS and another for the savings, matching and
+    low complexity for the gap) is not drawn, and one without any converged pair has no
+    legend."""
     plt = pyplot()
     paths = []
     Qs = de.Q_values
+    if "no_irs" in de.techniques and any(t != "no_irs" for t in de.techniques):
+        paths += _draw_savings(plt, de, Qs, out)
+    if {"matching", "low_complexity"} <= set(de.techniques):
+        paths += _draw_gap(plt, de, Qs, out)
+    return paths
+
+
+def _draw_savings(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
     fig, axes = plt.subplots(1, len(Qs), figsize=(COLUMN_IN * max(len(Qs), 1), HEIGHT_IN),
                              constrained_layout=True, squeeze=False, sharey=True)
     for ax, Q in zip(axes[0], Qs):
@@ -132,8 +143,12 @@ def draw(de: DeploymentEnergies, out: Path) -> list[Path]:
         ax.set_title(f"{q_label(Q)}  (n = {' / '.join(counts)})", fontsize=8)
     axes[0][0].set_ylabel("share of deployments")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=6)
-    paths += save_figure(fig, out, f"{de.study}_savings")
+    if labels:  # none when no deployment has a converged pair
+        fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=6)
+    return save_figure(fig, out, f"{de.study}_savings")
+
+
+def _draw_gap(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
     for Q, color in zip(Qs, q_colors(len(Qs))):
         gap, sm = de.gap(Q), de.saving("matching", Q)
@@ -144,8 +159,7 @@ def draw(de: DeploymentEnergies, out: Path) -> list[Path]:
     ax.set_xlabel("saving of matching vs no IRS [%]")
     ax.set_ylabel("E_low-complexity / E_matching - 1 [%]")
     ax.legend(fontsize=6)
-    paths += save_figure(fig, out, f"{de.study}_lc_gap")
-    return paths
+    return save_figure(fig, out, f"{de.study}_lc_gap")
 
 
 def _pct(values) -> list[str]:
