@@ -819,11 +819,18 @@ def _check_deployment_study(src: str, study: Study) -> None:
     """Every deployment of the study checked like the scenario of an SCA study: the
     problem-size limits (K, W and the flight path of each drawn layout) and the physics."""
     from .deployments import scenarios
-    from .limits import study_size_problem
+    from .limits import cases_problem, count_problem, study_size_problem
 
-    if "matching" in study.techniques and study.deployments.W == 0:
+    dep = study.deployments
+    if "matching" in study.techniques and dep.W == 0:
         raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but "
                           f"deployments.W = 0")
+    # from the numbers alone, before any layout is drawn
+    too_big = (count_problem(src, dep.K, dep.W, "deployments.K", "deployments.W")
+               or cases_problem(src, len(study.techniques), len(study.Q_mbit),
+                                [("deployments.count", dep.count)]))
+    if too_big is not None:
+        raise ConfigError(too_big)
     for i, sc in enumerate(scenarios(study)):
         one = dataclasses.replace(study, kind="sca", scenario=sc)
         too_big = study_size_problem(one, lambda fails, keys: (

@@ -48,6 +48,12 @@ TSP_EXACT_MAX = 14
 #: ended fig7 cases up to 3.4e-3 higher, solvers/coarse.py), and a larger value leaves fewer
 #: than 16 coarse segments at any N below 256, where the coarse phase is skipped anyway
 COARSE_TO_FINE_MAX = 16
+#: most UEs and most IRSs of one scenario [-]: the cone limit bounds them only for the SCA
+#: techniques that model them, and the physics checks at load cost O(W^2) memory and time
+#: (measured: 5,000 IRSs took 95 s and 2 GB before any case ran; W = 100,000 a MemoryError),
+#: whatever the technique; 500 each is far beyond any conic program under CONES_MAX
+UE_MAX = 500
+IRS_MAX = 500
 #: most no-fly zones (solver.no_fly): each adds N + 1 linear rows to every subproblem, so 16
 #: zones at N = 328 add ~5,000 rows, less than the matching problem's cones (7,877)
 NO_FLY_MAX = 16
@@ -224,6 +230,9 @@ def study_size_problem(study, cause) -> str | None:
     if study.kind != "sca":
         return None
     sc, K, W = study.scenario, len(study.scenario.q_U), len(study.scenario.q_I)
+    counts = count_problem(src, K, W, "scenario.q_U", "scenario.q_I")
+    if counts is not None:
+        return counts
     if sc.Delta_max > LENGTH_MAX_M:
         return (f"{src}: scenario.Delta_max = {sc.Delta_max:g} m is not allowed; expected at "
                 f"most {LENGTH_MAX_M:g} m (larger values overflow the conic program's data; "
@@ -264,6 +273,16 @@ def study_size_problem(study, cause) -> str | None:
             return (f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
                     f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "
                     f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+    return None
+
+
+def count_problem(src: str, K: int, W: int, K_key: str, W_key: str) -> str | None:
+    """The one-line reason why K UEs or W IRSs exceed :data:`UE_MAX` / :data:`IRS_MAX`, or
+    None; from the numbers alone, before any layout is drawn or checked."""
+    for key, n, most, what in ((K_key, K, UE_MAX, "UEs"), (W_key, W, IRS_MAX, "IRSs")):
+        if n > most:
+            return (f"{src}: {key}: {_num(n)} {what} is not allowed; expected at most "
+                    f"{_num(most)} (README, Limits)")
     return None
 
 

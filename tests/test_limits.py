@@ -109,3 +109,17 @@ def test_lengths_and_positions_beyond_the_limits(tmp_path, text, needle):
     p.write_text(text, encoding="utf-8")
     with pytest.raises(ConfigError, match=needle.replace("+", r"\+").replace(".", r"\.")):
         load_study(str(p))
+
+
+def test_ues_and_irss_are_bounded_for_every_technique():
+    """Issue 19, cause 9: the cone limit bounded W only for general and matching; low
+    complexity and no IRS took any W, and the physics checks at load cost O(W^2) (5,000 IRSs:
+    95 s and 2 GB before any case)."""
+    from pipeline.config import ConfigError, study_from_dict
+
+    irs = [[float(i % 100), float(i // 100)] for i in range(L.IRS_MAX + 1)]
+    doc = {"techniques": ["low_complexity", "no_irs"], "sweep": {"Q_mbit": [10]},
+           "scenario": {"q_I": irs}}
+    with pytest.raises(ConfigError, match="scenario.q_I: 501 IRSs is not allowed; expected "
+                                          "at most 500"):
+        study_from_dict(doc, "s", "s.toml")
