@@ -23,8 +23,10 @@ import dataclasses
 
 import numpy as np
 
-#: draws of one IRS position near a UE before it is given up (each draw lands inside the
-#: area with probability >= 1/4, a disc quarter, so 1000 failures have probability < 1e-124)
+#: draws of one IRS position in the disc around its UE before the draw moves to the part of
+#: the disc inside the area (:func:`_in_disc_and_area`): a disc no larger than the area lands
+#: inside with probability >= 1/4 per draw, one far larger (radius 1e6 m in a 1 m area)
+#: almost never
 _NEAR_UE_TRIES = 1000
 
 
@@ -47,9 +49,20 @@ def positions(dep, i: int) -> tuple[np.ndarray, np.ndarray]:
             if np.all(p >= 0.0) and np.all(p <= area):
                 q_I[w] = p
                 break
-        else:  # pragma: no cover - probability < 1e-124
-            raise RuntimeError(f"deployment {i}: no IRS position inside the area near UE {k}")
+        else:  # a disc much larger than the area: draw in the part of it inside the area
+            q_I[w] = _in_disc_and_area(rng, q_U[k], dep.near_ue_radius_m, area)
     return q_U, q_I
+
+
+def _in_disc_and_area(rng, c, r: float, area) -> np.ndarray:
+    """A point uniform in the disc of radius ``r`` [m] around ``c`` intersected with the area
+    [0, area[0]] x [0, area[1]] [m], by rejection from the smallest box holding both; the
+    disc's centre lies in the area, so each draw is accepted with probability >= pi / 16."""
+    lo, hi = np.maximum(c - r, 0.0), np.minimum(c + r, area)
+    while True:
+        p = lo + rng.uniform(0.0, 1.0, size=2) * (hi - lo)
+        if np.hypot(*(p - c)) <= r:
+            return p
 
 
 def scenarios(study) -> list:

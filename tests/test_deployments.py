@@ -176,3 +176,16 @@ def test_figures_of_a_study_without_the_techniques_they_compare(tmp_path, techni
     assert sorted(p.name for p in D.draw(de, tmp_path)) == drawn
     text = "\n".join(D.section(de, [], tmp_path))
     assert "3 deployments" in text
+
+
+def test_a_near_ue_radius_far_larger_than_the_area_still_draws_inside_it():
+    """Issue 19, cause 13: radius 1e6 m in a 1 m x 1 m area: the disc draws almost never land
+    in the area, and the draw raised RuntimeError (exit 1); it now draws in the part of the
+    disc inside the area."""
+    dep = Deployments(count=3, seed=1, K=2, W=3, area_m=(1.0, 1.0), placement="near_ue",
+                      near_ue_radius_m=1e6)
+    for i in range(dep.count):
+        q_U, q_I = positions(dep, i)
+        assert np.all((q_I >= 0.0) & (q_I <= 1.0)) and q_I.shape == (3, 2)
+    study = _study(area_m=[1, 1], near_ue_radius_m=1e6)
+    assert len(C.expand_study(study)) == 3 * 4 * 2
