@@ -98,14 +98,19 @@ class DaskSession:
     a LocalCluster of that many workers started only when the first case is submitted, so a
     run whose cases are all archived starts no processes."""
 
-    def __init__(self, client=None, cluster=None, where: str = "", lazy: int | None = None):
+    def __init__(self, client=None, cluster=None, where: str = "", lazy: int | None = None,
+                 scratch: str | None = None):
         self._client, self.cluster, self.where, self.lazy = client, cluster, where, lazy
+        #: the embedded cluster's private scratch folder (Dask's lock files and worker
+        #: space), removed by :meth:`close`
+        self.scratch = scratch
 
     @property
     def client(self):
         if self._client is None:
             started = open_client(self.lazy)
             self._client, self.cluster, self.where = started._client, started.cluster, started.where
+            self.scratch = started.scratch
         return self._client
 
     def threads(self) -> int:
@@ -135,6 +140,10 @@ class DaskSession:
                 self.cluster.close(timeout=timeout)
             except Exception:
                 pass
+        if self.scratch:
+            import shutil
+
+            shutil.rmtree(self.scratch, ignore_errors=True)
 
     def _kill_local_workers(self) -> None:
         """SIGKILL the worker processes of the embedded cluster, which this process started
@@ -175,13 +184,20 @@ def open_client(jobs: int, scheduler: str | None = None) -> DaskSession:
             raise OSError(f"cannot connect to the Dask scheduler {scheduler} within "
                           f"{CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
         return DaskSession(client, None, f"scheduler {scheduler}")
-    with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED}), \
-            _sigint_ignored():
+    import tempfile
+
+    # Dask's scratch space (its global and purge lock files, the workers' folders) goes to a
+    # private temporary folder that close() removes, not to $TMPDIR/dask-scratch-space,
+    # which it would leave behind
+    scratch = tempfile.mkdtemp(prefix="pipeline-dask-")
+    with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED,
+                          "temporary-directory": scratch}), _sigint_ignored():
         # dashboard on a free port (it needs bokeh, which is not installed: nothing is served)
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
+                               dashboard_address=":0", silence_logs=logging.ERROR,
+                               local_directory=scratch)
         client = Client(cluster, set_as_default=False)
-    return DaskSession(client, cluster, f"{jobs} local workers")
+    return DaskSession(client, cluster, f"{jobs} local workers", scratch=scratch)
 
 
 # ---------------------------------------------------------------------------- on a worker

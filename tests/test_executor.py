@@ -279,3 +279,18 @@ def test_the_client_rebuilt_rrd_shows_what_the_live_view_showed(tmp_path, fake_s
     shutil.copy(live, there)
     assert rebuild_rrd(there, tmp_path / "rebuilt") == there.with_suffix(".rrd")
     assert rrd_summary(there.with_suffix(".rrd")) == rrd_summary(live.with_suffix(".rrd"))
+
+
+def test_a_local_cluster_leaves_nothing_in_the_temporary_directory(tmp_path):
+    """Issue 19, cause 6: --jobs 2 left $TMPDIR/dask-scratch-space/{global,purge}.lock behind,
+    outside --out; the embedded cluster's scratch is a private folder removed at the end."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run",
+                        str(root / "tests" / "reference" / "study.toml"), "--out",
+                        str(tmp_path / "out"), "--jobs", "2", "--rerun", "off"],
+                       capture_output=True, text=True, cwd=root, timeout=600,
+                       env=dict(os.environ, TMPDIR=str(tmp)))
+    assert r.returncode == 0, r.stderr[-1500:]
+    assert list(tmp.iterdir()) == []
