@@ -343,7 +343,43 @@ def _notify(views, method: str, *args) -> None:
                           RuntimeWarning, stacklevel=2)
 
 
+class _SigintSeen:
+    """A SIGINT handler for the case's computation in the main thread: it records the signal
+    and raises KeyboardInterrupt as Python's default does.  Clarabel turns a KeyboardInterrupt
+    raised inside it into ``Exception('Invalid A update data')``; with this record, an
+    exception that follows a Ctrl-C is the interrupt, not a failed case (issue 19, cause 4).
+    Elsewhere (a worker thread) it installs nothing and has seen nothing."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.seen, self._prev = False, None
+        if threading.current_thread() is threading.main_thread():
+            def on_sigint(signum, frame):
+                self.seen = True
+                signal.default_int_handler(signum, frame)
+
+            try:
+                self._prev = signal.signal(signal.SIGINT, on_sigint)
+            except (ValueError, OSError):  # not the main interpreter's thread after all
+                self._prev = None
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._prev is not None:
+            signal.signal(signal.SIGINT, self._prev)
+        return False
+
+
 def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
+    with _SigintSeen() as sigint:
+        return _compute_watched(case, out, path, base, live, argv, log, progress, sigint)
+
+
+def _compute_watched(case, out, path, base, live, argv, log, progress, sigint) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         # the subproblem formulation that computed it (also in the case's solver options)
@@ -389,6 +425,8 @@ def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
     except Exception as e:  # a numerical failure of one case never kills the sweep
         writer.close(False)
         _notify(views, "close", False)
+        if sigint.seen:  # a Ctrl-C that a C extension turned into this exception
+            raise KeyboardInterrupt from e
         tb = traceback.format_exception_only(type(e), e)[-1].strip()
         log(f"    case {case.case_id} failed at iteration {iterations}: {tb}", file=sys.stderr)
         return judged(base, _outcomes.failure(tb, iterations), iterations=iterations,

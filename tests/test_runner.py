@@ -426,3 +426,29 @@ def test_an_archive_records_the_reference_speeds_of_its_model(tmp_path, fake_sol
     model = A.read_archive(C.expand_study(study)[0].path(tmp_path)).provenance["model"]
     assert abs(model["V_e_mps"] - 18.30) < 0.01 and abs(model["V_me_mps"] - 10.21) < 0.01
     assert abs(model["P_hover_w"] - 168.49) < 0.01
+
+
+def test_a_ctrl_c_that_a_c_extension_turns_into_an_exception_interrupts_the_run(
+        tmp_path, fake_solver):
+    """Issue 19, cause 4: Clarabel turns a KeyboardInterrupt raised inside it into
+    Exception('Invalid A update data'); with --jobs 1 the runner took it for a failed case
+    and computed the next one.  A stage that does exactly that: the run is interrupted, the
+    case is not recorded as failed, and no later case starts."""
+    started = []
+
+    def clarabel_like(technique, *a, **k):
+        started.append(technique)
+        for r in fake_stage(technique, *a, **k):
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.5)  # the handler runs here and raises KeyboardInterrupt
+            except KeyboardInterrupt:
+                raise Exception("Invalid A update data") from None
+            yield r
+
+    fake_solver(clarabel_like)
+    assert S.run_study(demo_study(), tmp_path, rerun="off") == 130
+    assert len(started) == 1
+    log = json.loads((tmp_path / "demo" / "run.json").read_text(encoding="utf-8"))
+    assert log["interrupted"] is True and log["cases"] == []
+    assert not list((tmp_path / "demo").glob("*.mcap"))
