@@ -65,16 +65,28 @@ IN_FLIGHT_PER_THREAD = 2
 #: how often the client looks at its futures while waiting [s]
 POLL_S = 0.1
 
-_ADDRESS = re.compile(r"^(tcp|tls)://[^\s/:]+(:\d{1,5})?$|^[^\s/:]+:\d{1,5}$")
+_ADDRESS = re.compile(r"^(tcp)://[^\s/:]+(:(\d{1,5}))?$|^[^\s/:]+:(\d{1,5})$")
 
 
 def check_address(address: str) -> str:
-    """A scheduler address ``tcp://HOST:PORT`` (or ``tls://``, or ``HOST:PORT``); raises
-    ValueError naming the value otherwise."""
-    if not isinstance(address, str) or not _ADDRESS.match(address.strip()):
+    """A scheduler address ``tcp://HOST:PORT`` (or ``HOST:PORT``) with a port from 1 to
+    65535; raises ValueError naming the value otherwise.  ``tls://`` is refused at once: a
+    TLS connection needs a security context (certificates) that ``run`` does not take, and
+    without one Dask fails only after its connect timeout (issue 19, cause 14)."""
+    value = address.strip() if isinstance(address, str) else address
+    if isinstance(value, str) and value.startswith("tls://"):
+        raise ValueError(f"scheduler address {address!r}: tls:// is not supported (it needs "
+                         f"certificates that run does not take); use tcp://HOST:PORT, e.g. "
+                         f"through an SSH tunnel")
+    m = _ADDRESS.match(value) if isinstance(value, str) else None
+    if m is None:
         raise ValueError(f"scheduler address {address!r}: expected tcp://HOST:PORT, e.g. "
                          f"tcp://127.0.0.1:8786")
-    return address.strip()
+    port = m.group(3) or m.group(4)
+    if port is not None and not 1 <= int(port) <= 65535:
+        raise ValueError(f"scheduler address {address!r}: port {int(port)} is not allowed; "
+                         f"expected 1 to 65535")
+    return value
 
 
 @contextmanager

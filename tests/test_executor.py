@@ -225,13 +225,19 @@ def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solve
     assert not c2.path(tmp_path).exists()
 
 
-@pytest.mark.parametrize("bad", ["8786", "http://h:8786", "tcp://h:8786/x", "tcp:// h:1"])
-def test_a_bad_scheduler_address_is_one_line_exit_2(tmp_path, bad, capsys):
+@pytest.mark.parametrize("bad,needle", [
+    ("8786", "tcp://HOST:PORT"), ("http://h:8786", "tcp://HOST:PORT"),
+    ("tcp://h:8786/x", "tcp://HOST:PORT"), ("tcp:// h:1", "tcp://HOST:PORT"),
+    # issue 19, causes 14 and 17: refused at once, not after a 10-20 s timeout
+    ("tls://127.0.0.1:8786", "tls:// is not supported"),
+    ("tcp://127.0.0.1:0", "port 0 is not allowed; expected 1 to 65535"),
+    ("127.0.0.1:99999", "port 99999 is not allowed; expected 1 to 65535")])
+def test_a_bad_scheduler_address_is_one_line_exit_2(tmp_path, bad, needle, capsys):
     from pipeline.cli import main
 
     assert main(["run", "fig7", "--out", str(tmp_path / "o"), "--scheduler", bad]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--scheduler" in err and "tcp://HOST:PORT" in err
+    assert err.count("\n") == 1 and "--scheduler" in err and needle in err
     assert not (tmp_path / "o").exists()
 
 
