@@ -57,6 +57,8 @@ WORKER_LOSSES_ALLOWED = 2
 
 #: how long to wait for a scheduler to answer [s]
 CONNECT_TIMEOUT_S = 10.0
+#: beyond it, how long the Dask handshake after the connect may take [s]
+HANDSHAKE_GRACE_S = 5.0
 
 #: cases in flight per worker thread: enough to keep every worker busy while the client
 #: installs a result, few enough that Ctrl-C has little to cancel and claims stay few
@@ -190,12 +192,34 @@ def open_client(jobs: int, scheduler: str | None = None) -> DaskSession:
     from distributed import Client, LocalCluster
 
     if scheduler:
-        try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
-        except (OSError, TimeoutError) as e:
+        # Client's timeout covers the TCP connect, not the handshake: a listener that is not
+        # a Dask scheduler (an HTTP server, say) accepted and then hung forever (issue 19,
+        # cause 7).  The whole connection is bounded here, in a daemon thread.
+        import threading
+
+        got: dict = {}
+
+        def connect():
+            try:
+                got["client"] = Client(scheduler, timeout=CONNECT_TIMEOUT_S,
+                                       set_as_default=False)
+            except BaseException as e:  # noqa: BLE001 - handed to the caller below
+                got["error"] = e
+
+        t = threading.Thread(target=connect, daemon=True, name="pipeline-dask-connect")
+        t.start()
+        t.join(CONNECT_TIMEOUT_S + HANDSHAKE_GRACE_S)
+        if t.is_alive():
+            raise OSError(f"cannot connect to the Dask scheduler {scheduler}: no Dask "
+                          f"handshake within {CONNECT_TIMEOUT_S + HANDSHAKE_GRACE_S:g} s "
+                          f"(is a Dask scheduler listening there?)")
+        e = got.get("error")
+        if isinstance(e, (OSError, TimeoutError)):
             raise OSError(f"cannot connect to the Dask scheduler {scheduler} within "
                           f"{CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
-        return DaskSession(client, None, f"scheduler {scheduler}")
+        if e is not None:
+            raise e
+        return DaskSession(got["client"], None, f"scheduler {scheduler}")
     import tempfile
 
     # Dask's scratch space (its global and purge lock files, the workers' folders) goes to a

@@ -300,3 +300,30 @@ def test_a_local_cluster_leaves_nothing_in_the_temporary_directory(tmp_path):
                        env=dict(os.environ, TMPDIR=str(tmp)))
     assert r.returncode == 0, r.stderr[-1500:]
     assert list(tmp.iterdir()) == []
+
+
+def test_a_listener_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(tmp_path, capsys,
+                                                                       monkeypatch):
+    """Issue 19, cause 7: a live non-Dask listener (here a socket that accepts and never
+    answers) hung forever: the connect timeout did not cover the handshake.  The whole
+    connection is bounded: one line, exit 1."""
+    import socket
+
+    from pipeline.cli import main
+
+    monkeypatch.setattr(X, "CONNECT_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(X, "HANDSHAKE_GRACE_S", 1.0)
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    port = srv.getsockname()[1]
+    try:
+        t0 = time.monotonic()
+        rc = main(["run", "tests/reference/study.toml", "--out", str(tmp_path / "o"),
+                   "--scheduler", f"tcp://127.0.0.1:{port}", "--rerun", "off"])
+        assert time.monotonic() - t0 < 30
+    finally:
+        srv.close()
+    assert rc == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"tcp://127.0.0.1:{port}" in err[0]
