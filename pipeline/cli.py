@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the cases on a running Dask scheduler, e.g. tcp://host:8786 "
                         "(default: $PIPELINE_SCHEDULER; none: the embedded cluster); workers "
                         "need no shared file system, archives are written here")
+    r.add_argument("--wait-workers", type=float, default=None, metavar="SECONDS",
+                   help="with --scheduler: how long to wait for its first worker before "
+                        "giving up with exit 1 (default 600; a cluster job may take minutes "
+                        "to start)")
     r.add_argument("--rerun", choices=RERUN_SINKS, default="save",
                    help="live view of the SCA iterates: save an .rrd beside each archive "
                         "(default), spawn a viewer, connect to --rerun-url, serve a web "
@@ -235,6 +239,12 @@ def cmd_run(a) -> int:
     except ValueError as e:
         where = "--scheduler" if a.scheduler is not None else f"${SCHEDULER_ENV}"
         raise UsageError(f"{where}: {e}") from None
+    if a.wait_workers is not None and not (a.wait_workers >= 0 and a.wait_workers < 1e7):
+        raise UsageError(f"--wait-workers {a.wait_workers:g}: expected seconds from 0 to "
+                         f"1e7")
+    if a.wait_workers is not None and scheduler is None:
+        raise UsageError("--wait-workers needs --scheduler (the embedded cluster starts its "
+                         "own workers)")
     if scheduler is not None and a.jobs is not None:
         raise UsageError(f"--jobs {a.jobs} and a Dask scheduler ({scheduler}) exclude each "
                          f"other: the scheduler's workers run the cases")
@@ -255,7 +265,8 @@ def cmd_run(a) -> int:
     from . import sweep
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
     rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
-                               rerun_url=a.rerun_url, scheduler=scheduler))
+                               rerun_url=a.rerun_url, scheduler=scheduler,
+                               wait_workers_s=a.wait_workers))
     if rc not in (0, 1):  # bad input or interrupted: no figures
         return rc
     from .report.run_figures import draw_figures

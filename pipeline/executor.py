@@ -59,6 +59,10 @@ WORKER_LOSSES_ALLOWED = 2
 CONNECT_TIMEOUT_S = 10.0
 #: beyond it, how long the Dask handshake after the connect may take [s]
 HANDSHAKE_GRACE_S = 5.0
+#: how long ``run --scheduler`` waits for the scheduler's first worker (``--wait-workers``)
+#: [s]: a Slurm or PBS job may take minutes to start, and a scheduler with no worker would
+#: otherwise wait forever (issue 19, cause 8)
+WAIT_WORKERS_S = 600.0
 
 #: cases in flight per worker thread: enough to keep every worker busy while the client
 #: installs a result, few enough that Ctrl-C has little to cancel and claims stay few
@@ -182,10 +186,12 @@ class DaskSession:
         psutil.wait_procs(procs, timeout=1.0)
 
 
-def open_client(jobs: int, scheduler: str | None = None) -> DaskSession:
+def open_client(jobs: int, scheduler: str | None = None,
+                wait_workers_s: float = WAIT_WORKERS_S) -> DaskSession:
     """Connect to ``scheduler``, else start an embedded LocalCluster of ``jobs`` worker
     processes with one thread each.  Raises OSError naming the address when a scheduler does
-    not answer within :data:`CONNECT_TIMEOUT_S`."""
+    not answer within :data:`CONNECT_TIMEOUT_S` (+ :data:`HANDSHAKE_GRACE_S`), or has no
+    worker after ``wait_workers_s`` [s] (saying on stderr that it waits, when it has none)."""
     import logging
 
     import dask
@@ -219,7 +225,20 @@ def open_client(jobs: int, scheduler: str | None = None) -> DaskSession:
                           f"{CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
         if e is not None:
             raise e
-        return DaskSession(got["client"], None, f"scheduler {scheduler}")
+        client = got["client"]
+        if not client.nthreads():
+            import sys
+
+            print(f"the Dask scheduler {scheduler} has no worker yet: waiting up to "
+                  f"{wait_workers_s:g} s (--wait-workers)", file=sys.stderr, flush=True)
+            try:
+                client.wait_for_workers(1, timeout=wait_workers_s)
+            except (TimeoutError, OSError):
+                client.close(timeout=2)
+                raise OSError(f"the Dask scheduler {scheduler} has no worker after "
+                              f"{wait_workers_s:g} s (--wait-workers); start workers with "
+                              f"'dask worker {scheduler}'") from None
+        return DaskSession(client, None, f"scheduler {scheduler}")
     import tempfile
 
     # Dask's scratch space (its global and purge lock files, the workers' folders) goes to a

@@ -154,7 +154,7 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
 
 def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int | None = None,
                 rerun: str = "save", rerun_url: str | None = None, progress_stream=None,
-                scheduler: str | None = None) -> int:
+                scheduler: str | None = None, wait_workers_s: float | None = None) -> int:
     """Run the cases of several studies, each distinct case id once (``run all``).
 
     Each case is computed in the first study that has it and hard-linked into the others, so
@@ -163,7 +163,8 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     LocalCluster, capped at the number of distinct cases) or a ``scheduler`` address
     (:mod:`pipeline.executor`) the longest cases (estimated) start first.  A progress bar per
     study goes to ``progress_stream`` (stderr).  A scheduler that does not answer is an
-    OSError (exit 1), raised before anything is written.
+    OSError (exit 1), raised before anything is written, and so is one that has no worker
+    after ``wait_workers_s`` (default :data:`pipeline.executor.WAIT_WORKERS_S`).
     Returns 0 (every case converged to a feasible result), 1 (some case did not: not
     converged, solver stopped, infeasible, failed, or still busy in another run; also when
     read from a reused archive), 2 (bad input: nothing written) or 130 (Ctrl-C).
@@ -184,11 +185,13 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     jobs = max(min(jobs, len(work)), 1)  # no more workers than distinct cases
     session = None
     if scheduler is not None or (jobs > 1 and len(work) > 1):
-        from .executor import DaskSession, open_client
+        from .executor import WAIT_WORKERS_S, DaskSession, open_client
 
         # a scheduler is connected to before anything is written (an OSError if it does not
         # answer); an embedded cluster starts with the first case that is not archived
-        session = open_client(jobs, scheduler) if scheduler else DaskSession(lazy=jobs)
+        wait = WAIT_WORKERS_S if wait_workers_s is None else wait_workers_s
+        session = (open_client(jobs, scheduler, wait) if scheduler
+                   else DaskSession(lazy=jobs))
     live = None
     if rerun != "off":
         from .live import LiveSession

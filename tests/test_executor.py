@@ -327,3 +327,46 @@ def test_a_listener_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(tmp_path
     assert rc == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"tcp://127.0.0.1:{port}" in err[0]
+
+
+def test_a_scheduler_without_workers_is_waited_for_then_one_line(tmp_path):
+    """Issue 19, cause 8: a scheduler with no worker waited forever and printed "1 worker
+    threads now".  run says it waits, and gives up after --wait-workers: one line, exit 1,
+    nothing written under --out."""
+    bindir = Path(sys.executable).parent
+    sfile = tmp_path / "scheduler.json"
+    proc = subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1",
+                             "--port", "0", "--no-dashboard", "--scheduler-file", str(sfile)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        for _ in range(300):
+            if sfile.exists() and sfile.stat().st_size:
+                break
+            time.sleep(0.1)
+        address = json.loads(sfile.read_text())["address"]
+        root = Path(__file__).resolve().parent.parent
+        r = subprocess.run([sys.executable, "-m", "pipeline", "run",
+                            str(root / "tests" / "reference" / "study.toml"), "--out",
+                            str(tmp_path / "out"), "--scheduler", address,
+                            "--wait-workers", "2", "--rerun", "off"],
+                           capture_output=True, text=True, cwd=root, timeout=120)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert r.returncode == 1
+    err = r.stderr.strip().splitlines()
+    assert err[0].startswith(f"the Dask scheduler {address} has no worker yet: waiting up to 2 s")
+    assert len(err) == 2 and "has no worker after 2 s (--wait-workers)" in err[1]
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.mcap"))
+
+
+def test_wait_workers_needs_a_scheduler_and_a_sane_value(tmp_path, capsys):
+    from pipeline.cli import main
+
+    for args, needle in ((["--wait-workers", "5"], "--wait-workers needs --scheduler"),
+                         (["--scheduler", "tcp://127.0.0.1:8786", "--wait-workers", "-1"],
+                          "--wait-workers -1: expected seconds from 0 to 1e7")):
+        assert main(["run", "fig7", "--out", str(tmp_path / "o"), *args]) == 2
+        assert needle in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
