@@ -61,7 +61,7 @@ CONNECT_TIMEOUT_S = 10.0
 HANDSHAKE_GRACE_S = 5.0
 #: how long ``run --scheduler`` waits for the scheduler's first worker (``--wait-workers``)
 #: [s]: a Slurm or PBS job may take minutes to start, and a scheduler with no worker would
-#: otherwise wait forever (issue 19, cause 8)
+#: otherwise wait forever
 WAIT_WORKERS_S = 600.0
 
 #: cases in flight per worker thread: enough to keep every worker busy while the client
@@ -78,7 +78,7 @@ def check_address(address: str) -> str:
     """A scheduler address ``tcp://HOST:PORT`` (or ``HOST:PORT``) with a port from 1 to
     65535; raises ValueError naming the value otherwise.  ``tls://`` is refused at once: a
     TLS connection needs a security context (certificates) that ``run`` does not take, and
-    without one Dask fails only after its connect timeout (issue 19, cause 14)."""
+    without one Dask fails only after its connect timeout."""
     value = address.strip() if isinstance(address, str) else address
     if isinstance(value, str) and value.startswith("tls://"):
         raise ValueError(f"scheduler address {address!r}: tls:// is not supported (it needs "
@@ -199,8 +199,8 @@ def open_client(jobs: int, scheduler: str | None = None,
 
     if scheduler:
         # Client's timeout covers the TCP connect, not the handshake: a listener that is not
-        # a Dask scheduler (an HTTP server, say) accepted and then hung forever (issue 19,
-        # cause 7).  The whole connection is bounded here, in a daemon thread.
+        # a Dask scheduler (an HTTP server, say) accepted and then hung forever.  The whole
+        # connection is bounded here, in a daemon thread.
         import threading
 
         got: dict = {}

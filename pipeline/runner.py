@@ -347,7 +347,7 @@ class _SigintSeen:
     """A SIGINT handler for the case's computation in the main thread: it records the signal
     and raises KeyboardInterrupt as Python's default does.  Clarabel turns a KeyboardInterrupt
     raised inside it into ``Exception('Invalid A update data')``; with this record, an
-    exception that follows a Ctrl-C is the interrupt, not a failed case (issue 19, cause 4).
+    exception that follows a Ctrl-C is the interrupt, not a failed case.
     Elsewhere (a worker thread) it installs nothing and has seen nothing."""
 
     def __enter__(self):

@@ -323,7 +323,7 @@ def test_export_refuses_an_export_folder_linking_outside(copy_out, tmp_path, cap
 
 
 def test_each_case_has_its_own_K_in_the_tables(tmp_path):
-    """Issue 19, cause 2: a scenario.q_U axis gives cases of K = 4 and K = 1; the tables used
+    """Before: a scenario.q_U axis gives cases of K = 4 and K = 1; the tables used
     the study's default K (3) for every case: the K = 4 case lost its fourth UE and its eta
     was reshaped on the wrong axes, the K = 1 case raised.  Each case's archived scenario
     sets its own K now; columns run to the largest K, NaN beyond a case's own."""

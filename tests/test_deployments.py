@@ -69,7 +69,7 @@ def test_deployment_i_depends_on_seed_and_i_only_and_lies_in_the_area():
     (dict(near_ue_radius_m=0), "deployments.near_ue_radius_m = 0"),
     (dict(W=0), "'matching' needs at least one IRS"),
     (dict(K=400, W=4), "deployment 0"),  # beyond the problem-size limits: named per deployment
-    # issue 19, causes 10 and 11: from the numbers alone, before any layout is drawn
+    # from the numbers alone, before any layout is drawn
     (dict(K=3000), "deployments.K: 3,000 UEs is not allowed; expected at most 500"),
     (dict(K=10**26), "deployments.K: an overflowing number of UEs is not allowed"),
     (dict(W=100_000), "deployments.W: 100,000 IRSs is not allowed; expected at most 500"),
@@ -156,7 +156,7 @@ def test_report_section_and_figures_from_the_archives(tmp_path, fake_solver):
 ])
 def test_no_fly_zones_of_a_deployments_study_are_checked_like_an_sca_study(solver, techniques,
                                                                             needle):
-    """Issue 19, cause 1: a deployments study returned before check_no_fly, so a
+    """Before: a deployments study returned before check_no_fly, so a
     low-complexity path through a zone was archived as feasible and converged."""
     doc = dict(_doc(), techniques=techniques, solver=solver)
     with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
@@ -169,7 +169,7 @@ def test_no_fly_zones_of_a_deployments_study_are_checked_like_an_sca_study(solve
     (["matching", "low_complexity"], ["dep_lc_gap.pdf", "dep_lc_gap.png"]),
 ])
 def test_figures_of_a_study_without_the_techniques_they_compare(tmp_path, techniques, drawn):
-    """Issue 19, cause 12: a deployments study of low complexity (or no IRS) only, or no
+    """Before: a deployments study of low complexity (or no IRS) only, or no
     archive at all (report --allow-missing), crashed in the savings figure (a legend of no
     entries); a figure that needs a technique the study lacks is not drawn."""
     de = D.DeploymentEnergies("dep", techniques, [5.0, 20.0], 3)  # no converged case
@@ -179,7 +179,7 @@ def test_figures_of_a_study_without_the_techniques_they_compare(tmp_path, techni
 
 
 def test_a_near_ue_radius_far_larger_than_the_area_still_draws_inside_it():
-    """Issue 19, cause 13: radius 1e6 m in a 1 m x 1 m area: the disc draws almost never land
+    """Before: radius 1e6 m in a 1 m x 1 m area: the disc draws almost never land
     in the area, and the draw raised RuntimeError (exit 1); it now draws in the part of the
     disc inside the area."""
     dep = Deployments(count=3, seed=1, K=2, W=3, area_m=(1.0, 1.0), placement="near_ue",

@@ -228,7 +228,7 @@ def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solve
 @pytest.mark.parametrize("bad,needle", [
     ("8786", "tcp://HOST:PORT"), ("http://h:8786", "tcp://HOST:PORT"),
     ("tcp://h:8786/x", "tcp://HOST:PORT"), ("tcp:// h:1", "tcp://HOST:PORT"),
-    # issue 19, causes 14 and 17: refused at once, not after a 10-20 s timeout
+    # refused at once, not after a 10-20 s timeout
     ("tls://127.0.0.1:8786", "tls:// is not supported"),
     ("tcp://127.0.0.1:0", "port 0 is not allowed; expected 1 to 65535"),
     ("127.0.0.1:99999", "port 99999 is not allowed; expected 1 to 65535")])
@@ -288,7 +288,7 @@ def test_the_client_rebuilt_rrd_shows_what_the_live_view_showed(tmp_path, fake_s
 
 
 def test_a_local_cluster_leaves_nothing_in_the_temporary_directory(tmp_path):
-    """Issue 19, cause 6: --jobs 2 left $TMPDIR/dask-scratch-space/{global,purge}.lock behind,
+    """Before: --jobs 2 left $TMPDIR/dask-scratch-space/{global,purge}.lock behind,
     outside --out; the embedded cluster's scratch is a private folder removed at the end."""
     tmp = tmp_path / "tmp"
     tmp.mkdir()
@@ -304,7 +304,7 @@ def test_a_local_cluster_leaves_nothing_in_the_temporary_directory(tmp_path):
 
 def test_a_listener_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(tmp_path, capsys,
                                                                        monkeypatch):
-    """Issue 19, cause 7: a live non-Dask listener (here a socket that accepts and never
+    """Before: a live non-Dask listener (here a socket that accepts and never
     answers) hung forever: the connect timeout did not cover the handshake.  The whole
     connection is bounded: one line, exit 1."""
     import socket
@@ -330,7 +330,7 @@ def test_a_listener_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(tmp_path
 
 
 def test_a_scheduler_without_workers_is_waited_for_then_one_line(tmp_path):
-    """Issue 19, cause 8: a scheduler with no worker waited forever and printed "1 worker
+    """Before: a scheduler with no worker waited forever and printed "1 worker
     threads now".  run says it waits, and gives up after --wait-workers: one line, exit 1,
     nothing written under --out."""
     bindir = Path(sys.executable).parent

@@ -112,7 +112,7 @@ def test_lengths_and_positions_beyond_the_limits(tmp_path, text, needle):
 
 
 def test_ues_and_irss_are_bounded_for_every_technique():
-    """Issue 19, cause 9: the cone limit bounded W only for general and matching; low
+    """Before: the cone limit bounded W only for general and matching; low
     complexity and no IRS took any W, and the physics checks at load cost O(W^2) (5,000 IRSs:
     95 s and 2 GB before any case)."""
     from pipeline.config import ConfigError, study_from_dict

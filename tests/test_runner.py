@@ -430,7 +430,7 @@ def test_an_archive_records_the_reference_speeds_of_its_model(tmp_path, fake_sol
 
 def test_a_ctrl_c_that_a_c_extension_turns_into_an_exception_interrupts_the_run(
         tmp_path, fake_solver):
-    """Issue 19, cause 4: Clarabel turns a KeyboardInterrupt raised inside it into
+    """Before: Clarabel turns a KeyboardInterrupt raised inside it into
     Exception('Invalid A update data'); with --jobs 1 the runner took it for a failed case
     and computed the next one.  A stage that does exactly that: the run is interrupted, the
     case is not recorded as failed, and no later case starts."""

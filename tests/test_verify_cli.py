@@ -236,7 +236,7 @@ def test_p_q_met_of_0_or_1_shows_its_wilson_bound_not_a_zero_standard_error():
 
 
 def test_two_cases_of_a_swept_study_are_two_rows_not_one_superseded(tmp_path):
-    """Issue 19, cause 3: verifications were grouped by technique, Q, chi and setting, so the
+    """Before: verifications were grouped by technique, Q, chi and setting, so the
     two points of a scenario.P_c axis became one row and one "superseded" line; they are
     grouped per verified case now, and the table names the case where two share a row key."""
     import tomllib

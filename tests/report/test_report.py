@@ -312,7 +312,7 @@ def test_a_custom_map_study_draws_its_own_map(tmp_path):
 
 
 def test_missing_archives_are_not_counted_as_read(tree):
-    """Issue 19, cause 5: report.md's "N archive files read" counted the missing files too
+    """Before: report.md's "N archive files read" counted the missing files too
     (the store caches their FileNotFoundError)."""
     from pipeline.report.sources import ArchiveStore, ArchiveError
 

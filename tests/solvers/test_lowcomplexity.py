@@ -233,7 +233,7 @@ def test_the_data_margin_chi_is_planned_and_q_is_judged():
 
 
 def test_a_plan_through_a_no_fly_zone_it_was_given_is_not_feasible():
-    """Issue 19, cause 1: low complexity verified its plan without the zones; a zone on the
+    """Before: low complexity verified its plan without the zones; a zone on the
     straight line q_0 -> q_F (which its plan flies at Q = 10) is now a failed check."""
     sc = Scenario()
     opts = SolverOptions(no_fly=((50.0, 50.0, 10.0),))
