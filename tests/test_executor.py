@@ -47,6 +47,25 @@ def _driver(tmp_path: Path) -> Path:
     return p
 
 
+def _start_scheduler(tmp_path, env=None):
+    """A ``dask scheduler`` on 127.0.0.1 (its own session); returns (Popen, address)."""
+    sfile = tmp_path / "scheduler.json"
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "dask"), "scheduler", "--host",
+                             "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file",
+                             str(sfile)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        for _ in range(300):
+            if sfile.exists() and sfile.stat().st_size:
+                break
+            time.sleep(0.1)
+        return proc, json.loads(sfile.read_text())["address"]
+    except BaseException:  # no address: the test cannot use it, and it is stopped here
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
+
+
 @pytest.fixture
 def dask_cluster(tmp_path):
     """A real ``dask scheduler`` and two ``dask worker`` processes (one thread each) on
@@ -54,17 +73,9 @@ def dask_cluster(tmp_path):
     env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.25", PIPELINE_FAKE_ITERATIONS="6",
                DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=str(X.WORKER_LOSSES_ALLOWED))
     bindir = Path(sys.executable).parent
-    sfile = tmp_path / "scheduler.json"
-    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sfile)],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)]
+    proc, address = _start_scheduler(tmp_path, env)
+    procs = [proc]
     try:
-        for _ in range(300):
-            if sfile.exists() and sfile.stat().st_size:
-                break
-            time.sleep(0.1)
-        address = json.loads(sfile.read_text())["address"]
         for _ in range(2):
             procs.append(subprocess.Popen(
                 [str(bindir / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
@@ -333,18 +344,8 @@ def test_a_scheduler_without_workers_is_waited_for_then_one_line(tmp_path):
     """Before: a scheduler with no worker waited forever and printed "1 worker
     threads now".  run says it waits, and gives up after --wait-workers: one line, exit 1,
     nothing written under --out."""
-    bindir = Path(sys.executable).parent
-    sfile = tmp_path / "scheduler.json"
-    proc = subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1",
-                             "--port", "0", "--no-dashboard", "--scheduler-file", str(sfile)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc, address = _start_scheduler(tmp_path)
     try:
-        for _ in range(300):
-            if sfile.exists() and sfile.stat().st_size:
-                break
-            time.sleep(0.1)
-        address = json.loads(sfile.read_text())["address"]
         root = Path(__file__).resolve().parent.parent
         r = subprocess.run([sys.executable, "-m", "pipeline", "run",
                             str(root / "tests" / "reference" / "study.toml"), "--out",
