@@ -248,9 +248,11 @@ def open_client(jobs: int, scheduler: str | None = None,
     with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED,
                           "temporary-directory": scratch}), _sigint_ignored():
         # dashboard on a free port (it needs bokeh, which is not installed: nothing is served)
+        # the workers' own temporary folders (a case's, which a killed worker leaves) go
+        # there too (TMPDIR of the worker processes), so close() removes them as well
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.ERROR,
-                               local_directory=scratch)
+                               local_directory=scratch, env={"TMPDIR": scratch})
         client = Client(cluster, set_as_default=False)
     return DaskSession(client, cluster, f"{jobs} local workers", scratch=scratch)
 

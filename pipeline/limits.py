@@ -49,11 +49,11 @@ TSP_EXACT_MAX = 14
 #: than 16 coarse segments at any N below 256, where the coarse phase is skipped anyway
 COARSE_TO_FINE_MAX = 16
 #: most UEs and most IRSs of one scenario [-]: the cone limit bounds them only for the SCA
-#: techniques that model them, and the physics checks at load cost O(W^2) memory and time
-#: (measured: 5,000 IRSs took 95 s and 2 GB before any case ran; W = 100,000 a MemoryError),
-#: whatever the technique; 500 each is far beyond any conic program under CONES_MAX
-UE_MAX = 500
-IRS_MAX = 500
+#: techniques that model them, and the physics checks at load grow with K and W whatever
+#: the technique (measured: 5,000 IRSs took 95 s and 2 GB; K = W = 500 89 s and 6 GB;
+#: K = W = 200 7.8 s and 461 MB), for every kind of study
+UE_MAX = 200
+IRS_MAX = 200
 #: most no-fly zones (solver.no_fly): each adds N + 1 linear rows to every subproblem, so 16
 #: zones at N = 328 add ~5,000 rows, less than the matching problem's cones (7,877)
 NO_FLY_MAX = 16
@@ -225,14 +225,14 @@ def study_size_problem(study, cause) -> str | None:
         return (f"{src}: solver.coarse_to_fine = {opt.coarse_to_fine} is not allowed; "
                 f"expected at most {COARSE_TO_FINE_MAX} (segments merged per coarse segment; "
                 f"README, Limits)")
+    sc, K, W = study.scenario, len(study.scenario.q_U), len(study.scenario.q_I)
+    counts = count_problem(src, K, W, "scenario.q_U", "scenario.q_I")  # every kind of study
+    if counts is not None:
+        return counts
     if study.kind == "rate":
         return _monte_carlo_problem(src, study)
     if study.kind != "sca":
         return None
-    sc, K, W = study.scenario, len(study.scenario.q_U), len(study.scenario.q_I)
-    counts = count_problem(src, K, W, "scenario.q_U", "scenario.q_I")
-    if counts is not None:
-        return counts
     if sc.Delta_max > LENGTH_MAX_M:
         return (f"{src}: scenario.Delta_max = {sc.Delta_max:g} m is not allowed; expected at "
                 f"most {LENGTH_MAX_M:g} m (larger values overflow the conic program's data; "

@@ -355,15 +355,21 @@ class _SigintSeen:
         import threading
 
         self.seen, self._prev = False, None
-        if threading.current_thread() is threading.main_thread():
-            def on_sigint(signum, frame):
-                self.seen = True
-                signal.default_int_handler(signum, frame)
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        prev = signal.getsignal(signal.SIGINT)
+        if prev in (signal.SIG_IGN, None):  # SIGINT ignored (a background job): keep it so
+            return self
+        chained = prev if callable(prev) else signal.default_int_handler
 
-            try:
-                self._prev = signal.signal(signal.SIGINT, on_sigint)
-            except (ValueError, OSError):  # not the main interpreter's thread after all
-                self._prev = None
+        def on_sigint(signum, frame):
+            self.seen = True
+            chained(signum, frame)  # the handler that was there: Python's raises
+
+        try:
+            self._prev = signal.signal(signal.SIGINT, on_sigint)
+        except (ValueError, OSError):  # not the main interpreter's thread after all
+            self._prev = None
         return self
 
     def __exit__(self, *exc):

@@ -68,11 +68,11 @@ def test_deployment_i_depends_on_seed_and_i_only_and_lies_in_the_area():
     (dict(placement="grid"), "one of near_ue, uniform"),
     (dict(near_ue_radius_m=0), "deployments.near_ue_radius_m = 0"),
     (dict(W=0), "'matching' needs at least one IRS"),
-    (dict(K=400, W=4), "deployment 0"),  # beyond the problem-size limits: named per deployment
+    (dict(K=200, W=4), "deployment 0"),  # beyond the problem-size limits: named per deployment
     # from the numbers alone, before any layout is drawn
-    (dict(K=3000), "deployments.K: 3,000 UEs is not allowed; expected at most 500"),
+    (dict(K=3000), "deployments.K: 3,000 UEs is not allowed; expected at most 200"),
     (dict(K=10**26), "deployments.K: an overflowing number of UEs is not allowed"),
-    (dict(W=100_000), "deployments.W: 100,000 IRSs is not allowed; expected at most 500"),
+    (dict(W=100_000), "deployments.W: 100,000 IRSs is not allowed; expected at most 200"),
     (dict(count=1000), "4 techniques x 2 Q_mbit x 1000 deployments.count = 8,000 cases "
                        "exceeds the limit of 2,000"),
     (dict(colour=1), "unknown key 'deployments.colour'"),

@@ -183,12 +183,16 @@ def test_a_case_that_kills_every_worker_fails_with_that_reason(tmp_path, fake_so
 
 def test_ctrl_c_cancels_and_run_json_lists_every_finished_case(tmp_path):
     """SIGINT to the run's process group (as Ctrl-C in a terminal) while cases run on the
-    embedded cluster: exit 130, no worker process left, and run.json lists exactly the cases
-    whose archives are complete.  (How fast it stops is measured, not asserted: see the
-    README, Executor.)"""
+    embedded cluster: exit 130, no worker process left, run.json lists exactly the cases
+    whose archives are complete, and the killed workers' case folders are gone from the
+    temporary directory with the cluster's scratch.  (How fast it stops is measured, not
+    asserted: see the README, Executor.)"""
     study = tmp_path / "ex.toml"
     study.write_text(STUDY)
-    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.4", PIPELINE_FAKE_ITERATIONS="6")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.4", PIPELINE_FAKE_ITERATIONS="6",
+               TMPDIR=str(tmp))
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, str(_driver(tmp_path)), "run", str(study), "--out",
                           str(out), "--jobs", "2", "--rerun", "off"], env=env,
@@ -215,6 +219,7 @@ def test_ctrl_c_cancels_and_run_json_lists_every_finished_case(tmp_path):
     assert {c["case_id"] for c in log["cases"]} == archived and 2 <= len(archived) < 6
     psutil.wait_procs(children, timeout=10)
     assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    assert list(tmp.iterdir()) == []
 
 
 def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solver):

@@ -120,6 +120,9 @@ def test_ues_and_irss_are_bounded_for_every_technique():
     irs = [[float(i % 100), float(i // 100)] for i in range(L.IRS_MAX + 1)]
     doc = {"techniques": ["low_complexity", "no_irs"], "sweep": {"Q_mbit": [10]},
            "scenario": {"q_I": irs}}
-    with pytest.raises(ConfigError, match="scenario.q_I: 501 IRSs is not allowed; expected "
-                                          "at most 500"):
+    with pytest.raises(ConfigError, match="scenario.q_I: 201 IRSs is not allowed; expected "
+                                          "at most 200"):
         study_from_dict(doc, "s", "s.toml")
+    # and for every kind of study: a map (Fig. 1) drew 6,000 IRSs after 27 s and 2.85 GB
+    with pytest.raises(ConfigError, match="scenario.q_I: 201 IRSs is not allowed"):
+        study_from_dict({"kind": "map", "scenario": {"q_I": irs}}, "m", "m.toml")

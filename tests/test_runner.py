@@ -452,3 +452,24 @@ def test_a_ctrl_c_that_a_c_extension_turns_into_an_exception_interrupts_the_run(
     log = json.loads((tmp_path / "demo" / "run.json").read_text(encoding="utf-8"))
     assert log["interrupted"] is True and log["cases"] == []
     assert not list((tmp_path / "demo").glob("*.mcap"))
+
+
+def test_the_sigint_recorder_keeps_an_ignored_sigint_and_chains_a_handler():
+    """A process started with SIGINT ignored (a background job) stays so while a case runs,
+    and a caller's own SIGINT handler is still called (the recorder only notes the signal)."""
+    prev = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with R._SigintSeen() as s:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+        assert not s.seen
+        calls = []
+        signal.signal(signal.SIGINT, lambda n, f: calls.append(n))
+        with R._SigintSeen() as s:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+        assert s.seen and calls == [signal.SIGINT]
+        assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # restored: the lambda
+    finally:
+        signal.signal(signal.SIGINT, prev)

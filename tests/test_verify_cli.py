@@ -258,3 +258,21 @@ def test_two_cases_of_a_swept_study_are_two_rows_not_one_superseded(tmp_path):
     md = "\n".join(delivery_section(found, left_out))
     assert "| technique | Q [Mbit] | chi [Mbit] | case | " in md
     assert all(f"| {x.source} |" in md for x in found)
+
+
+def test_the_robustness_analysis_is_not_drawn_from_mixed_cases():
+    """The robustness table took chi = 0 from one case and the chi needed from another when
+    the study swept a key besides chi (scenario.P_c): it is not drawn then, and says why."""
+    from pipeline.report.delivery import Verification, chi_is_the_axis, robustness_section
+
+    def v(case, chi):
+        return Verification("robustness", Path(f"{case}.mcap"), {"source_case_id": case},
+                            {"technique": "no_irs", "Q_mbit": np.array([20.0]),
+                             "chi_mbit": chi, "settings": {"los": "fixed",
+                                                           "blockage": "static"}})
+
+    one = [v("a", 0.0), v("b", 2.0)]
+    mixed = one + [v("c", 0.0), v("d", 2.0)]
+    assert chi_is_the_axis(one) and not chi_is_the_axis(mixed)
+    text = "\n".join(robustness_section(mixed, {}, str))
+    assert "Not drawn: the study sweeps a key besides Q and chi" in text

@@ -159,8 +159,8 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     report.md (exit 0).
     """
     from .claims import outcome_notes, paper_claims
-    from .delivery import (ROBUSTNESS_STUDY, delivery_section, draw_robustness,
-                           read_verifications, robustness_section)
+    from .delivery import (ROBUSTNESS_STUDY, chi_is_the_axis, delivery_section,
+                           draw_robustness, read_verifications, robustness_section)
     from .discretization import discretization_section
     from .energy import write_energy_table
     from .markdown import relative, write_report_md
@@ -204,7 +204,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     for f in figures:
         rep.draw(f, data[f])
     robust = [x for x in verifs if x.study == ROBUSTNESS_STUDY]
-    robust_drawn = draw_robustness(robust, rep.out) if robust else {}
+    robust_drawn = draw_robustness(robust, rep.out) if robust and chi_is_the_axis(robust) else {}
     rep.drawn.update(robust_drawn)
     verification_md = (delivery_section(verifs, v_left_out)
                        + robustness_section(robust, robust_drawn,

@@ -320,10 +320,23 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
     return drawn
 
 
+def chi_is_the_axis(vs: list[Verification]) -> bool:
+    """Whether each technique, Q, chi and setting has one verified case: the robustness
+    figures and table compare the chi of one plan family, and a study that sweeps another
+    key too (``scenario.P_c``, say) would mix the plans of different cases in one row."""
+    keys = [(x.technique, x.Q, x.chi, x.setting) for x in vs]
+    return len(keys) == len(set(keys))
+
+
 def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
     """report.md: the robustness figures, the table behind (b) and the plain statement."""
     if not vs:
         return []
+    if not chi_is_the_axis(vs):
+        return [f"## Robustness: the data margin chi (study `{ROBUSTNESS_STUDY}`)", "",
+                f"Not drawn: the study sweeps a key besides Q and chi, so several cases share "
+                f"a technique, Q and chi; their P(Q met) is in the delivery table above, one "
+                f"row per case.", ""]
     Qs = sorted({x.Q for x in vs})
     techs = _techniques(vs)
     settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
