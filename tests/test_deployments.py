@@ -140,7 +140,8 @@ def test_report_section_and_figures_from_the_archives(tmp_path, fake_solver):
     assert all(p.stat().st_size > 1000 for p in paths)
     text = "\n".join(D.section(de, paths, tmp_path))
     assert "| general | 20 | 2 | 1 | 10.00 | 10.00 | 10.00 |" in text
-    assert "holds in 1 of 2 deployments (50 %); 1 not judged" in text
+    assert ("holds in 1 of 2 deployments (50 %); 1 not judged (1 with a case that did not "
+            "converge, 0 with a case not archived)") in text
     bad = [c for c in C.expand_study(study) if c.deployment == 1 and c.Q_mbit == 20.0]
     lines = [l for l in text.splitlines() if "fails at deployment 1" in l]
     assert len(lines) == 2  # at both Q, naming the three cases of that deployment and Q
@@ -176,6 +177,8 @@ def test_figures_of_a_study_without_the_techniques_they_compare(tmp_path, techni
     assert sorted(p.name for p in D.draw(de, tmp_path)) == drawn
     text = "\n".join(D.section(de, [], tmp_path))
     assert "3 deployments" in text
+    # none of these studies has all three of general, matching, no IRS ("0 of 0" before)
+    assert "general <= matching <= no IRS not judged: the study has no " in text
 
 
 def test_a_near_ue_radius_far_larger_than_the_area_still_draws_inside_it():

@@ -191,13 +191,22 @@ def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]
             L.append(f"| {t} | {Q:g} | {len(s)} | {de.count - len(s)} | "
                      f"{p10} | {p50} | {p90} |")
     L.append("")
+    absent = [t for t in ("general", "matching", "no_irs") if t not in de.techniques]
     for Q in de.Q_values:
+        if absent:  # the ordering needs all three techniques
+            L.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS not judged: the study "
+                     f"has no {', '.join(absent)} cases.")
+            continue
         holds, fails, unjudged = de.ordering(Q)
         judged = len(holds) + len(fails)
         share = f"{100 * len(holds) / judged:.0f} %" if judged else "-"
+        stopped = sum(any((d, t, Q) in de.excluded for t in ("general", "matching", "no_irs"))
+                      for d in unjudged)
+        why = (f"{stopped} with a case that did not converge, {len(unjudged) - stopped} with a "
+               f"case not archived")
         L.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS (relative tolerance "
                  f"{ORDER_RTOL:g}) holds in {len(holds)} of {judged} deployments ({share}); "
-                 f"{len(unjudged)} not judged (a case did not converge).")
+                 f"{len(unjudged)} not judged ({why}).")
         for d in fails:
             e = {t: de.energy[(d, t, Q)] for t in ("general", "matching", "no_irs")}
             ids = ", ".join(f"{t} {de.case_ids[(d, t, Q)]}" for t in e)
