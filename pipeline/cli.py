@@ -37,6 +37,25 @@ def _path(s: str) -> Path:
     return Path(s)
 
 
+#: most digits of an integer argument (--seed): SeedSequence takes any integer, but one of
+#: thousands of digits is a typo, and argparse would echo it whole
+INT_ARG_DIGITS_MAX = 100
+
+
+def _int_arg(s: str) -> int:
+    """argparse type of an integer argument, with a bad value shown shortened."""
+    t = s.strip()
+    digits = t.lstrip("+-")
+    if not digits.isdigit():
+        shown = t if len(t) <= 40 else f"{t[:20]}...({len(t)} characters)"
+        raise argparse.ArgumentTypeError(f"expected an integer, got {shown!r}")
+    if len(digits) > INT_ARG_DIGITS_MAX:
+        raise argparse.ArgumentTypeError(f"an integer of {len(digits):,} digits "
+                                         f"({digits[:3]}...); expected at most "
+                                         f"{INT_ARG_DIGITS_MAX} digits")
+    return int(t)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m pipeline",
                 description="Reproducible study pipeline for Cho & Choi, "
@@ -159,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--blockage-cell-m", type=float, default=None, metavar="M",
                    help="side of a static-blockage cell [m] (default: the study's [verify] "
                         "blockage_cell_m, 10 unless set)")
-    v.add_argument("--seed", type=int, default=None, metavar="S",
+    v.add_argument("--seed", type=_int_arg, default=None, metavar="S",
                    help="seed of the flights (default: the study's [verify] seed)")
     v.add_argument("--force", action="store_true",
                    help="recompute verifications already archived")

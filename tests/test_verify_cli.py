@@ -123,6 +123,9 @@ def test_missing_cases_are_named_and_exit_1(out):
     (["--los", "fixed", "--los", "fixed"], "verify.los"),
     (["--flights", "many"], "invalid int value"),
     (["--blockage-cell-m", "5"], "applies to static blockage only"),  # would be ignored
+    # a 5,000-digit seed was echoed in full
+    (["--seed", "9" * 5000], "an integer of 5,000 digits (999...); expected at most 100"),
+    (["--seed", "12x"], "expected an integer, got '12x'"),
 ])
 def test_bad_settings_exit_2_with_one_line_and_nothing_written(tmp_path, args, needle):
     o = tmp_path / "out"
