@@ -90,6 +90,18 @@ def _fmt(v, digits: int = 4) -> str:
     return "[" + ", ".join(f"{x:.{digits}g}" for x in v) + "]"
 
 
+def _run_arg(study) -> str:
+    """What ``run`` takes for ``study``: its name when it is the bundled study of that name,
+    else the path of its file (a study given by path is not found by its stem)."""
+    from .config import STUDIES_DIR
+
+    src = Path(study.source) if study.source else None
+    bundled = STUDIES_DIR / f"{study.name}.toml"
+    if src is None or (bundled.is_file() and src.resolve() == bundled.resolve()):
+        return study.name
+    return str(src)
+
+
 def verify_study(study: Study, out: Path, settings: list[dict], force: bool = False,
                  log=print) -> int:
     """Verify every finished case of ``study`` under ``out`` with each of ``settings``
@@ -132,14 +144,15 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
         f"cached, {time.perf_counter() - t0:.1f} s")
     if cases and unread == len(cases):
         log(f"verify {study.name}: none of its {len(cases)} cases has a finished archive under "
-            f"{out}; run the study first (python -m pipeline run {study.name} --out {out})",
+            f"{out}; run the study first (python -m pipeline run {_run_arg(study)} "
+            f"--out {out})",
             file=sys.stderr)
         return EXIT_INCOMPLETE
     for line in missing:
         log(f"not verified: {line}", file=sys.stderr)
     if missing:
         log(f"verify {study.name}: {len(missing)} case(s) or verification(s) not done; run the "
-            f"study first (python -m pipeline run {study.name} --out {out}), then verify again",
-            file=sys.stderr)
+            f"study first (python -m pipeline run {_run_arg(study)} --out {out}), then verify "
+            f"again", file=sys.stderr)
         return EXIT_INCOMPLETE
     return EXIT_OK

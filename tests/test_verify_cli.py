@@ -279,3 +279,12 @@ def test_the_robustness_analysis_is_not_drawn_from_mixed_cases():
     assert chi_is_the_axis(one) and not chi_is_the_axis(mixed)
     text = "\n".join(robustness_section(mixed, {}, str))
     assert "Not drawn: the study sweeps a key besides Q and chi" in text
+
+
+def test_the_hint_names_the_study_as_run_takes_it(tmp_path):
+    """A study given by path: verify suggested 'run <stem>', which fails; it names the path,
+    and a bundled study by its name."""
+    r = _run("verify", str(STUDY), "--out", str(tmp_path / "o"), "--flights", "10")
+    assert r.returncode == 1 and f"python -m pipeline run {STUDY} --out" in r.stderr
+    r = _run("verify", "fig7", "--out", str(tmp_path / "o2"), "--flights", "10")
+    assert r.returncode == 1 and "python -m pipeline run fig7 --out" in r.stderr
