@@ -9,7 +9,7 @@ the initial point towards its final shape, and each costs a solve at the full N.
    problem is the same problem with a per-segment Delta_max_n = s_n Delta_max for a coarse
    segment that merges s_n segments: its path budget is the problem's, N Delta_max.  The
    merged point is feasible for it (sums of lengths and times; the rates, taken at the
-   coarse waypoints, are restored per UE by :func:`pipeline.solvers.extrapolate.repair`).
+   coarse waypoints, are restored per UE by :func:`pipeline.solvers.initial.with_data`).
 2. Algorithm 1 runs to convergence on the coarse problem, each iterate verified against the
    coarse problem (``Iterate.coarsening`` = f: these are not plans of the original problem,
    whose segments are at most Delta_max long).
@@ -34,8 +34,7 @@ import dataclasses
 
 import numpy as np
 
-from .extrapolate import repair
-from .initial import Point
+from .initial import Point, with_data
 from .refine import budget_binds, resample
 
 #: the coarse phase runs only when it has at least this many segments [-]: a choice, not a
@@ -82,7 +81,7 @@ def coarsen(sc, technique: str, p: Point, f: int, Q_mbit, gains):
     sc_c = dataclasses.replace(sc, Delta_max=s * float(sc.Delta_max))
     p_c = Point(np.asarray(p.q, float)[at], merge(p.T), merge(p.tau),
                 None if p.eta is None else merge(p.eta))
-    return sc_c, repair(sc_c, technique, p_c, Q_mbit, gains)
+    return sc_c, with_data(sc_c, technique, p_c, Q_mbit, gains)
 
 
 def refine_to(sc, technique: str, p_c: Point, f: int, N: int, Q_mbit, gains) -> Point:

@@ -5,7 +5,8 @@ per iteration for tens of iterations (measured, default scenario, Q = 300 Mbit: 
 needs 55 iterations to reach the paper's epsilon = 1e-4 and 400 do not reach 1e-6).  From
 two consecutive points x_prev (the point l the subproblem was linearized at) and x_l (its
 exact solution), :func:`extrapolate` tries x_l + beta (x_l - x_prev) for a few beta > 0,
-makes each candidate feasible for the ORIGINAL problem (P1)/(P4)/(P6) by :func:`repair`, and
+makes each candidate feasible for the ORIGINAL problem (P1)/(P4)/(P6) by
+:func:`pipeline.solvers.initial.with_data`, and
 returns the one with the lowest E_tot if it is lower than E_tot(x_l).  The SCA verifies the
 returned point like every iterate (solvers/verify.py) and linearizes the next subproblem
 there; the stopping test stays the paper's, on the decrease achieved by an exact solve
@@ -25,8 +26,7 @@ import numpy as np
 
 from ..config import no_fly_safe_radius
 from ..model.power import segment_lengths, trajectory_energy
-from ..model.rate import delivered_mbit
-from .initial import Point, with_feasible_times
+from .initial import Point, with_data
 
 #: the factors tried first: beta doubles after an accepted extrapolation and halves after a
 #: rejected one, within [BETA_MIN, BETA_MAX] [-]
@@ -59,21 +59,6 @@ def _retract(q, dq, limit, steps: int = 24):
     return q + lo * dq
 
 
-def repair(sc, technique: str, p: Point, Q_mbit, gains) -> Point:
-    """``p`` made feasible for (P1)/(P4)/(P6), given segments no longer than Delta_max
-    (:func:`_retract` sees to that) and endpoints q_0, q_F (both extrapolated points share
-    them).  Each UE k's data-carrying times (tau_k, or eta_.k in matching) are scaled by
-    Q_k / data_k when that is above 1 (eq. (28)/(73)), then :func:`with_feasible_times`
-    raises tau to sum_w eta and T to the TDMA sum and Delta_n / V_max (eq. (27)): raising
-    times never lowers the data delivered."""
-    tau = np.maximum(p.tau, 0.0)
-    eta = None if p.eta is None else np.maximum(p.eta, 0.0)
-    data = delivered_mbit(sc, technique, p.q, tau, eta, gains)
-    Q = np.asarray(Q_mbit, float)
-    scale = np.maximum(1.0, Q / np.maximum(data, 1e-300)) * (1.0 + 1e-9)
-    return with_feasible_times(sc, p.q, p.T, tau * scale, None if eta is None else eta * scale)
-
-
 def outside_no_fly(q, zones, Delta_max) -> bool:
     """Whether every waypoint of q is at least r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m]
     from the centre of every zone (x, y, r) [m]: the restriction of the cvxpy backend's
@@ -89,7 +74,8 @@ def outside_no_fly(q, zones, Delta_max) -> bool:
 def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbit, gains,
                 beta: float, no_fly=()):
     """The best of x_l + b (x_l - x_prev), b in {2 beta, beta, beta / 2}, after
-    :func:`repair` (and outside the ``no_fly`` zones' r_safe), when its E_tot [J] is below
+    :func:`pipeline.solvers.initial.with_data` (and outside the ``no_fly`` zones' r_safe),
+    when its E_tot [J] is below
     ``E_cur`` = E_tot(x_l).
 
     Returns (point or None, the beta to try next time).  Both points have the same N
@@ -102,7 +88,7 @@ def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbi
     for b in sorted(set(grid), reverse=True):
         q = _retract(cur.q, b * (cur.q - prev.q), limit)
         eta = None if cur.eta is None else _step(prev.eta, cur.eta, b, True)
-        cand = repair(sc, technique, Point(q, _step(prev.T, cur.T, b, True),
+        cand = with_data(sc, technique, Point(q, _step(prev.T, cur.T, b, True),
                                            _step(prev.tau, cur.tau, b, True), eta),
                       Q_mbit, gains)
         if not outside_no_fly(cand.q, no_fly, sc.Delta_max):

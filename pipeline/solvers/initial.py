@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.power import max_range_speed, segment_lengths
-from ..model.rate import segment_rates
+from ..model.rate import delivered_mbit, segment_rates
 from .tsp import open_path_order
 
 # Each hover segment flies at least this long [s]: a segment with T = 0 and y = 0 could never
@@ -65,6 +65,22 @@ def with_feasible_times(sc, q, T, tau, eta=None) -> Point:
     T = np.maximum.reduce([np.asarray(T, float), tau.sum(axis=1),
                            segment_lengths(q) / sc.V_max])
     return Point(q, T, tau, eta)
+
+
+def with_data(sc, technique: str, p: Point, Q_mbit, gains) -> Point:
+    """``p`` made feasible for (P1)/(P4)/(P6), given segments within their bounds and the
+    endpoints q_0, q_F (an extrapolated point after solvers/extrapolate._retract, a merged
+    point of solvers/coarse.py, a solved point short of Q by the solver's tolerance).
+    Each UE k's data-carrying times (tau_k, or eta_.k in matching) are scaled by
+    Q_k / data_k when that is above 1 (eq. (28)/(73)), then :func:`with_feasible_times`
+    raises tau to sum_w eta and T to the TDMA sum and Delta_n / V_max (eq. (27)): raising
+    times never lowers the data delivered."""
+    tau = np.maximum(p.tau, 0.0)
+    eta = None if p.eta is None else np.maximum(p.eta, 0.0)
+    data = delivered_mbit(sc, technique, p.q, tau, eta, gains)
+    Q = np.asarray(Q_mbit, float)
+    scale = np.maximum(1.0, Q / np.maximum(data, 1e-300)) * (1.0 + 1e-9)
+    return with_feasible_times(sc, p.q, p.T, tau * scale, None if eta is None else eta * scale)
 
 
 def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments=None):

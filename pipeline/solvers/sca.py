@@ -18,7 +18,7 @@ from ..model.rate import segment_rates
 from ..outcomes import EXTRAPOLATED, INITIAL, REFINED, RESAMPLED, SOLVED_STATUSES
 from ..stage import Iterate, Record, Result
 from . import coarse, extrapolate, problems, refine
-from .initial import Point, initial_point, with_feasible_times
+from .initial import Point, initial_point, with_data, with_feasible_times
 from .verify import verify
 
 
@@ -130,7 +130,7 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
                 # UE's times by the missing fraction (<= DATA_REPAIR_RTOL) and verify again
                 short = float(np.max(np.asarray(Q_eff, float) - data))
                 cand = tighten(sc, technique, gains,
-                               extrapolate.repair(sc, technique, cand.point, Q_eff, gains))
+                               with_data(sc, technique, cand.point, Q_eff, gains))
                 ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
                 restored = f"data short by {short:.3g} Mbit restored by raising times"
             if not ok:
@@ -243,7 +243,7 @@ def _verify(sc, technique: str, Q_mbit, st: _State, options):
 
 
 #: the largest relative data shortfall of a solved subproblem's point that is restored by
-#: raising times (solvers/extrapolate.repair) instead of failing verification [-]: a few
+#: raising times (solvers/initial.with_data) instead of failing verification [-]: a few
 #: times Clarabel's tolerances; measured on hover-only layouts (q_0 = q_F above the UE),
 #: solved points missed Q by 1e-6 ... 4e-6 of Q beyond verification's RTOL = 1e-6
 DATA_REPAIR_RTOL = 1e-4
@@ -268,7 +268,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     after ``options.max_iterations`` (not converged; ``status`` is then the last subproblem's
     Solved/AlmostSolved).  Every iterate is verified against the original problem (those of
     the coarse phase of ``options.coarse_to_fine``, solvers/coarse.py, against the coarse
-    problem: :func:`_coarse_phase`; the result is always an iterate at N); a Clarabel status other than Solved or AlmostSolved after the recovery of
+    problem: :func:`_coarse_phase`; the result is always an iterate at N); a Clarabel
+    status other than Solved or AlmostSolved after the recovery of
     :class:`problems.ConicSolver`, or an iterate that fails verification, stops the loop
     (from an extrapolated point it is first solved again from the last exact iterate:
     :func:`_sca`), and the last verified iterate is the result, with that status recorded
@@ -280,7 +281,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     on, each iterate records its refinement), until the budget is slack and E_tot changed by
     less than 0.1 % (``discretization_converged``) or the next N would exceed
     ``options.N_max`` (not discretization-converged).  ``max_iterations`` bounds each SCA
-    run apart: the coarse phase, the run at N, each refinement's.  A subproblem that Clarabel cannot solve accurately while the
+    run apart: the coarse phase, the run at N, each refinement's.  A subproblem that
+    Clarabel cannot solve accurately while the
     budget binds (every segment at Delta_max: measured, matching at Q = 600 Mbit and
     N = 492 returned AlmostSolved with a segment 7.6e-6 m too long) is refined from the
     last verified iterate too; with a slack budget it ends the run like any solver stop.
