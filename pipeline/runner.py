@@ -45,6 +45,24 @@ def check_study(study: Study) -> None:
         check_rate_study(study)
 
 
+def check_case(case: Case, src: str) -> None:
+    """What the run checks of each case before anything is written (raises
+    :class:`ConfigError` naming ``src``, the study's file): with ``solver.no_fly``, that the start of Algorithm 1 can go
+    around the zones (solvers/initial.check_start; zones that overlap can enclose q_0, q_F
+    or a UE)."""
+    if case.kind != "sca" or not case.solver.no_fly:
+        return
+    from .solvers.detour import NoRoute
+    from .solvers.initial import check_start
+
+    try:
+        check_start(case.scenario, case.Q_vector, case.solver)
+    except NoRoute as e:
+        where = f" ({case.axes_label()})" if case.axes else ""
+        dep = f" (deployment {case.deployment})" if case.deployment is not None else ""
+        raise ConfigError(f"{src}: solver.no_fly: {e}{where}{dep}") from None
+
+
 # ---------------------------------------------------------------------------- one case
 
 @dataclass

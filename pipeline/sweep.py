@@ -24,7 +24,7 @@ from .techniques import REGISTRY
 from .jsonvalues import plain
 from .config import ConfigError, Study
 from .cases import Case, _qtag, expand_study
-from .runner import (Outcome, _safe_source, check_study, crashed, is_current, link_archive,
+from .runner import (Outcome, _safe_source, check_case, check_study, crashed, is_current, link_archive,
                      run_case)
 
 
@@ -177,6 +177,9 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         for st in studies:
             check_study(st)
         per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
+        sources = {st.name: st.source for st in studies}
+        for w in work:
+            check_case(w.case, sources[w.case.study])
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

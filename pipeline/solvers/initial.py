@@ -19,6 +19,9 @@ rule for making it the default (no energy worse by more than 0.1 %, at least 25 
 iterations) fails on both counts: Algorithm 2's plan shortens the straight-line cases
 (3 iterations instead of 5) but not the long ones, where most iterations are spent.
 
+With ``solver.no_fly`` either start hovers beside a UE that a zone covers and flies around
+the zones (solvers/detour.py), so that it meets the cvxpy backend's restriction.
+
 Either point is feasible for (P2)/(P5)/(P7) (sca.solve verifies it like any iterate), so
 every SCA iterate stays feasible, and every slack A^(0) is positive so that no segment is
 excluded from the first-order bound A-tilde (a segment with A^(0) = 0 would stay at zero).
@@ -31,6 +34,7 @@ import numpy as np
 
 from ..model.power import max_range_speed, segment_lengths
 from ..model.rate import delivered_mbit, segment_rates
+from . import detour
 from .tsp import open_path_order
 
 # Each hover segment flies at least this long [s]: a segment with T = 0 and y = 0 could never
@@ -120,24 +124,45 @@ def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments
     return np.vstack(pts), np.array(at)
 
 
+def _stops(sc, Q_mbit, options):
+    """Where the start of ``options.initial`` hovers and in which order: (stops [K x 2] [m],
+    order, hover_s [K] [s] or None, segments N or None) (module docstring)."""
+    q_U = np.asarray(sc.q_U, float)
+    paper = (q_U, open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above), None)
+    if options.initial == "paper":
+        return [paper]
+    from .lowcomplexity import plan  # lowcomplexity imports discretize_path from here
+
+    p = plan(sc, Q_mbit, options)
+    order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F,
+                                             options.tsp_heuristic_above)
+    return [paper, (p.q_star, order, p.hover_s)]
+
+
 def initial_point(sc, technique: str, Q_mbit, options, gains) -> Point:
     """The feasible start of Algorithm 1 for ``technique`` with data constraints ``Q_mbit``,
     as ``options.initial`` says (module docstring).
 
     ``gains`` are the link gains of the technique (p_I = 0 for the no-IRS benchmark).
     """
-    q_U = np.asarray(sc.q_U, float)
-    order = open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above)
-    paper = hover_and_transmit(sc, technique, Q_mbit, options, gains, q_U, order)
+    starts = _stops(sc, Q_mbit, options)
+    paper = hover_and_transmit(sc, technique, Q_mbit, options, gains, *starts[0])
     if options.initial == "paper":
         return paper
-    from .lowcomplexity import plan  # lowcomplexity imports discretize_path from here
+    return hover_and_transmit(sc, technique, Q_mbit, options, gains, *starts[1],
+                              segments=paper.T.size)
 
-    p = plan(sc, Q_mbit, options)
-    order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F,
-                                             options.tsp_heuristic_above)
-    return hover_and_transmit(sc, technique, Q_mbit, options, gains, p.q_star, order,
-                              hover_s=p.hover_s, segments=paper.T.size)
+
+def check_start(sc, Q_mbit, options) -> None:
+    """Raises :class:`pipeline.solvers.detour.NoRoute` (a ValueError) when the start of
+    ``options.initial`` cannot go around the no-fly zones ``options.no_fly`` (zones that
+    enclose q_0, q_F or a UE): the check the run makes before it writes anything."""
+    if not options.no_fly:
+        return
+    for stops, order, _ in _stops(sc, Q_mbit, options):
+        stops = detour.push_out(stops, options.no_fly, sc.Delta_max)
+        detour.route(np.vstack([sc.q_0, np.asarray(stops)[order], sc.q_F]), options.no_fly,
+                     sc.Delta_max)
 
 
 def hover_and_transmit(sc, technique: str, Q_mbit, options, gains, stops, order,
@@ -146,16 +171,24 @@ def hover_and_transmit(sc, technique: str, Q_mbit, options, gains, stops, order,
     N_hover segments at stop k (serving UE k, the others get HOVER_SHARE_OTHERS) for
     ``hover_s[k]`` [s] (default 0), lengthened until every UE has its data ``Q_mbit`` at the
     technique's rates.  ``stops`` [K x 2] [m]; ``segments``: the total N wanted, including
-    the K N_hover hover segments (:func:`discretize_path`)."""
+    the K N_hover hover segments (:func:`discretize_path`).  With ``options.no_fly`` a stop
+    within r_safe of a zone's centre moves out to r_safe and each leg goes around the zones
+    (solvers/detour.py), so that the start meets the cvxpy backend's restriction."""
     Q = np.asarray(Q_mbit, float)
     q_U = np.asarray(sc.q_U, float)
     stops = np.asarray(stops, float)
     K = q_U.shape[0]
     W = np.asarray(sc.q_I, float).reshape(-1, 2).shape[0]
     V_e = max_range_speed(sc)
+    if options.no_fly:  # hover beside a UE that a zone covers, fly around the zones
+        stops = detour.push_out(stops, options.no_fly, sc.Delta_max)
     waypoints = np.vstack([sc.q_0, stops[order], sc.q_F])
+    rows = np.arange(len(waypoints))
+    if options.no_fly:
+        waypoints, rows = detour.route(waypoints, options.no_fly, sc.Delta_max)
     moving = None if segments is None else segments - K * options.N_hover
     path, at = discretize_path(waypoints, sc.Delta_max, options.N_headroom, moving)
+    at = at[rows]
     # insert N_hover zero-length segments at every UE waypoint
     hover_of = {}  # segment index -> UE k
     pieces, n_seg = [], 0

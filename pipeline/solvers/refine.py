@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from ..model.power import segment_lengths
+from . import detour
 from .initial import Point
 from .verify import delivered_mbit
 
@@ -66,7 +67,8 @@ def _spread(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.diff(at, axis=0).reshape((len(edges) - 1,) + values.shape[1:])
 
 
-def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None) -> Point:
+def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None,
+             no_fly=()) -> Point:
     """The point ``p`` on ``M`` > N segments, feasible for the original problem.
 
     Segment j of the new path covers the index interval [e_j, e_(j+1)] of the old one, with
@@ -77,7 +79,12 @@ def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None) ->
     Delta'_j <= sum of the covered parts of the old segments, which keeps
     Delta'_j <= (N / M) Delta_max (<= Delta_max_n / s_n for the split) and
     Delta'_j <= V_max T'_j (eq. (27)), and the TDMA and matching sums stay within T'_j and
-    tau'_j.  Then :data:`SHARE_ALL` of every segment's
+    tau'_j.  With ``no_fly`` zones (x, y, r) [m] a new chord may cut an old corner into a zone:
+    the waypoints are then moved out to r_safe (solvers/detour.push_out; zones that overlap so that no waypoint position
+    helps are left to the verification), and a segment made
+    longer is flown slower, T'_j >= Delta'_j / V_max (eq. (27)); a moved segment longer than
+    Delta_max is left to the verification that follows.  Then :data:`SHARE_ALL` of every
+    segment's
     time goes to every UE (and IRS), T' is at least :data:`T_MIN_S`, and since the rate is
     evaluated at the new q'[j], every time is scaled by the smallest factor >= 1 that
     delivers ``Q_mbit`` [Mbit] per UE again (eq. (28); slower flight keeps eq. (27)).
@@ -93,6 +100,11 @@ def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None) ->
     frac = (edges - n)[:, None]
     q_new = q[n] + frac * (q[n + 1] - q[n])
     q_new[0], q_new[-1] = q[0], q[-1]
+    if no_fly:
+        try:
+            q_new = detour.push_out(q_new, no_fly, float(np.max(sc.Delta_max)))
+        except detour.NoRoute:
+            pass  # the verification that follows says which constraint fails
     T_new = _spread(T, edges)
     tau_new = (1.0 - SHARE_ALL) * _spread(tau, edges) + SHARE_ALL * T_new[:, None] / K
     eta_new = None
@@ -101,6 +113,8 @@ def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None) ->
         eta_new = ((1.0 - SHARE_ALL) * _spread(np.asarray(p.eta, float), edges)
                    + SHARE_ALL * T_new[:, None, None] / (K * W))
     T_new = np.maximum(T_new, T_MIN_S)
+    if no_fly:
+        T_new = np.maximum(T_new, segment_lengths(q_new) / sc.V_max)
     Q = np.asarray(Q_mbit, float)
     data = delivered_mbit(sc, technique, q_new, tau_new, eta_new, gains)
     scale = max(1.0, float(np.max(Q / np.maximum(data, 1e-300)))) * (1.0 + 1e-9)

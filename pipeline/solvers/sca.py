@@ -331,7 +331,8 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
             break
         tb = time.perf_counter()
         cand = tighten(sc, technique, gains,
-                       refine.resample(sc, technique, st.point, M, Q_eff, gains))
+                       refine.resample(sc, technique, st.point, M, Q_eff, gains,
+                                       no_fly=options.no_fly))
         ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
         if not ok:  # the last verified iterate is the result; it stopped short of converging
             status, converged = f"{REFINED} but not verified ({_bad(res)})", False

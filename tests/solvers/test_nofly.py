@@ -78,10 +78,13 @@ NEAR_Q0 = (-5.3, 0.0, 5.0)
 
 def test_a_zone_within_r_safe_of_q0_cannot_be_solved():
     """Why config refuses it: q_0 is a fixed point of every iterate and the restriction asks
-    ||q[n] - c|| >= r_safe of every point, so the first subproblem is already infeasible."""
-    recs = list(sca.solve(SC, "general", np.full(SC.K, 10.0),
-                          SolverOptions(backend="cvxpy", no_fly=(NEAR_Q0,))))
-    assert recs[-1].iterations == 0 and recs[-1].status not in SOLVED_STATUSES
+    ||q[n] - c|| >= r_safe of every point, so no start meets it: the start's detours around
+    the zone (solvers/detour.py) never leave it."""
+    from pipeline.solvers.detour import NoRoute
+
+    with pytest.raises(NoRoute):
+        list(sca.solve(SC, "general", np.full(SC.K, 10.0),
+                       SolverOptions(backend="cvxpy", no_fly=(NEAR_Q0,))))
 
 
 def test_a_zone_within_r_safe_of_q0_is_bad_input():
@@ -93,3 +96,107 @@ def test_a_zone_within_r_safe_of_q0_is_bad_input():
     # just beyond r_safe the zone is accepted
     st = load_study("nofly", ["scenario.Delta_max=5.0", "solver.no_fly=[[-5.6, 0.0, 5.0]]"])
     assert st.solver.no_fly == ((-5.6, 0.0, 5.0),)
+
+
+# ------------------------------------------------- starts and resampled points around zones
+
+def _far_enough(q, zones, Delta_max):
+    """Every waypoint at least r_safe (to rounding) from every centre [bool]."""
+    from pipeline.config import no_fly_safe_radius
+
+    q = np.asarray(q, float)
+    return all(np.linalg.norm(q - (x, y), axis=1).min() >= no_fly_safe_radius(r, Delta_max)
+               * (1 - 1e-12) for x, y, r in zones)
+
+
+def test_route_goes_around_every_zone_and_keeps_the_waypoints():
+    from pipeline.solvers import detour
+
+    zones = ((50.0, 50.0, 10.0), (62.0, 40.0, 6.0))  # overlapping r_safe circles
+    wp = np.array([[0.0, 0.0], [40.0, 20.0], [100.0, 100.0]])
+    path, rows = detour.route(wp, zones, 5.0)
+    np.testing.assert_array_equal(path[rows], wp)  # the stops, exactly, in order
+    # densely sampled, the polyline itself keeps r_safe (not only its corners)
+    s = np.linspace(0.0, 1.0, 401)[None, :, None]
+    dense = (path[:-1, None, :] + s * np.diff(path, axis=0)[:, None, :]).reshape(-1, 2)
+    assert _far_enough(dense, zones, 5.0)
+    # the straight legs did cross: the routed path is longer, by at most the half circles
+    straight = np.linalg.norm(np.diff(wp, axis=0), axis=1).sum()
+    routed = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
+    assert straight < routed < straight + np.pi * (11.2 + 6.6)
+
+
+@pytest.mark.parametrize("technique", ["general", "matching", "no_irs"])
+@pytest.mark.parametrize("initial", ["paper", "low_complexity"])
+def test_a_zone_over_a_ue_and_on_the_start_is_flown_around(technique, initial):
+    """Before: the start hovered above the UE inside the zone, and every case failed at
+    iteration 0 ("the initial point misses a constraint: no_fly_m")."""
+    zones = ((SC.q_U[0][0], SC.q_U[0][1], 6.0), (50.0, 50.0, 10.0))
+    K = len(SC.q_U)
+    recs = list(sca.solve(SC, technique, np.full(K, 10.0),
+                          SolverOptions(backend="cvxpy", no_fly=zones, initial=initial)))
+    start, res = recs[0], recs[-1]
+    assert _far_enough(start.q_m, zones, SC.Delta_max)
+    assert isinstance(res, Result) and res.feasible and res.converged, res.residuals
+    for x, y, r in zones:
+        assert _min_distance_to_polyline(res.q_m, (x, y)) >= r
+    assert np.all(res.data_mbit >= 10.0 * (1 - 1e-6))
+
+
+RING = [[round(20.0 * float(np.cos(a)), 6), round(20.0 * float(np.sin(a)), 6), 10.0]
+        for a in np.arange(8) * np.pi / 4]
+
+
+def test_zones_that_enclose_q0_are_bad_input_and_nothing_is_written(tmp_path, capsys):
+    """Eight overlapping zones around q_0 = (0, 0), each outside its r_safe: no start can
+    leave.  Before: accepted, and every case failed at iteration 0 with files written."""
+    from pipeline.cli import main
+
+    out = tmp_path / "out"
+    assert main(["run", "nofly", "--out", str(out), "--rerun", "off",
+                 "--set", f"solver.no_fly={RING}"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "solver.no_fly" in err[0] and "enclose q_0" in err[0], err
+    assert "from [0.0, 0.0]" in err[0]  # where the path cannot leave
+    assert not out.exists()
+
+
+def test_resampled_waypoints_keep_r_safe_around_a_zone():
+    """The converged discretization resamples the path (solvers/refine.py); new waypoints on
+    the chords of a path that hugs a zone fall inside r_safe, where the next subproblem's
+    restriction fails at its own linearization point, and new chords can cut a corner into
+    the zone.  Before: refine.resample ignored the zones (the control below)."""
+    from pipeline.config import no_fly_safe_radius
+    from pipeline.model.channel import link_gains
+    from pipeline.solvers import refine
+    from pipeline.solvers.initial import Point
+    from pipeline.solvers.verify import verify
+
+    Q = np.full(SC.K, 10.0)
+    res = list(sca.solve(SC, "general", Q, SolverOptions(backend="cvxpy", no_fly=(ZONE,))))[-1]
+    p = Point(res.q_m, res.T_s, res.tau_s, None)
+    gains = link_gains(SC)
+    M = refine.next_N(p.T.size)
+    r_safe = no_fly_safe_radius(ZONE[2], SC.Delta_max)
+    nearest = lambda q: np.linalg.norm(q - ZONE[:2], axis=1).min()  # noqa: E731
+    assert nearest(p.q) < r_safe * 1.001  # the converged path hugs r_safe
+    blind = refine.resample(SC, "general", p, M, Q, gains)
+    assert nearest(blind.q) < r_safe * 0.995  # the control: resampled inside r_safe
+    r = refine.resample(SC, "general", p, M, Q, gains, no_fly=(ZONE,))
+    assert nearest(r.q) >= r_safe
+    ok, resid, _ = verify(SC, "general", Q, r.q, r.T, r.tau, gains=gains, no_fly=(ZONE,))
+    assert ok, resid
+    np.testing.assert_array_equal(r.q[[0, -1]], p.q[[0, -1]])
+
+
+@pytest.mark.slow
+def test_the_nofly_study_at_600_mbit_with_the_converged_discretization_converges():
+    """The case of the report (50 s): before, "solver stopped (refined but not verified
+    (no_fly_m=0.000828))" after the first refinement; measured now: 3 refinements to
+    N = 1107, E = 9498 J."""
+    K = len(Scenario().q_U)
+    res = list(sca.solve(Scenario(), "general", np.full(K, 600.0),
+                         SolverOptions(backend="cvxpy", no_fly=(ZONE,),
+                                       discretization="converged")))[-1]
+    assert res.converged and res.feasible and res.refinements >= 1, res.status
+    assert _min_distance_to_polyline(res.q_m, ZONE[:2]) >= ZONE[2]
