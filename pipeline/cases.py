@@ -158,6 +158,16 @@ class Case:
     axes: tuple = ()
     deployment: int | None = None  # its deployment in a kind = "deployments" study
 
+    def label(self) -> str:
+        """``matching Q=300``, with the case's deployment and its point of the other sweep
+        axes if any (``d3 matching Q=300``, ``matching Q=300 solver.N_headroom = 1``): how
+        progress lines, run and verify name a case."""
+        if self.kind != "sca":
+            return self.technique
+        where = f"d{self.deployment} " if self.deployment is not None else ""
+        return " ".join(filter(None, (f"{where}{self.technique} Q={_qtag(self.Q_mbit)}",
+                                      self.axes_label())))
+
     def axes_label(self) -> str:
         """The swept keys and values of this case, e.g. ``solver.N_headroom = 0.5``."""
         return axes_label(self.axes)

@@ -449,9 +449,9 @@ def cmd_verify(a) -> int:
     from .config import load_study, verify_from_dict
 
     study = load_study(a.study)
-    if study.kind != "sca":
+    if study.kind not in ("sca", "deployments"):
         raise UsageError(f"verify {a.study}: a kind = {study.kind!r} study has no trajectories "
-                         f"to verify (verify reads SCA studies)")
+                         f"to verify (verify reads SCA and deployments studies)")
     given = {k: v for k, v in (("flights", a.flights), ("los", a.los), ("blockage", a.blockage),
                                ("blockage_cell_m", a.blockage_cell_m), ("seed", a.seed))
              if v is not None}

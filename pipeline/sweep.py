@@ -17,7 +17,6 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import archive as _archive
 from . import outcomes as _outcomes
 from . import safeio
 from .techniques import REGISTRY
@@ -119,15 +118,6 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
     return dataclasses.replace(primary, **same, obtained=obtained, origin=origin)
 
 
-def _label(c: Case) -> str:
-    """``matching Q=300``, with the case's deployment and its point of the other sweep axes if
-    any (``d3 matching Q=300``, ``matching Q=300 solver.N_headroom = 1``)."""
-    if c.kind != "sca":
-        return c.technique
-    where = f"d{c.deployment} " if c.deployment is not None else ""
-    return " ".join(filter(None, (f"{where}{c.technique} Q={_qtag(c.Q_mbit)}", c.axes_label())))
-
-
 def default_jobs() -> int:
     """Worker processes when --jobs is not given: the cores this process may use."""
     try:
@@ -215,7 +205,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     else:
         print(f"{len(studies)} studies: {n_cases} cases, {len(work)} distinct -> {out}{par}",
               flush=True)
-    bar = Progress({name: [(c.case_id, _label(c)) for c in cases]
+    bar = Progress({name: [(c.case_id, c.label()) for c in cases]
                     for name, cases in per_study.items()}, stream=progress_stream)
     results: dict[tuple, Outcome] = {}  # (study, case id) -> outcome
     n_done = [0]
@@ -228,7 +218,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         bar.event(("done", w.case.case_id))
         where = f"{w.case.study}: " if len(studies) > 1 else ""
         also = f" (also {', '.join(a.study for a in w.aliases)})" if w.aliases else ""
-        bar.result_line(f"[{n_done[0]}/{len(work)}] {where}{_label(w.case)} {w.case.case_id} "
+        bar.result_line(f"[{n_done[0]}/{len(work)}] {where}{w.case.label()} {w.case.case_id} "
                         f"{_fmt(o)}{also}")
 
     interrupted = False

@@ -136,7 +136,7 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
                 continue
             hows.append(how)
             tag = f"{s['los']}/{s['blockage']}"
-            log(f"[{i}/{n}] {case.technique} Q={case.Q_mbit:g} {tag} [{how}]: planned "
+            log(f"[{i}/{n}] {case.label()} {tag} [{how}]: planned "
                 f"{_fmt(msg['planned_mbit'])} Mbit, mean {_fmt(msg['mean_mbit'])} "
                 f"(se {_fmt(msg['mean_se_mbit'], 2)}), 5th pct {_fmt(msg['p5_mbit'])}, "
                 f"P(>= Q) {_fmt(msg['p_met'], 3)}")

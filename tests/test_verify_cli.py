@@ -288,3 +288,27 @@ def test_the_hint_names_the_study_as_run_takes_it(tmp_path):
     assert r.returncode == 1 and f"python -m pipeline run {STUDY} --out" in r.stderr
     r = _run("verify", "fig7", "--out", str(tmp_path / "o2"), "--flights", "10")
     assert r.returncode == 1 and "python -m pipeline run fig7 --out" in r.stderr
+
+
+def test_a_deployments_study_is_verified_case_by_case(tmp_path):
+    """Before: verify refused a kind = "deployments" study ("has no trajectories"), though
+    each of its cases is an SCA case with a plan; now each is verified and named by its
+    deployment, and the report lists each verified case."""
+    from pipeline.report.delivery import read_verifications
+
+    study = tmp_path / "dep.toml"
+    study.write_text('kind = "deployments"\ntechniques = ["low_complexity"]\n'
+                     '[sweep]\nQ_mbit = [10]\n[deployments]\ncount = 2\nK = 2\nW = 2\n',
+                     encoding="utf-8")
+    out = tmp_path / "out"
+    r = _run("run", str(study), "--out", str(out), "--rerun", "off")
+    assert r.returncode == 0
+    # run prints the summary's ordering line (it said "in 0 of 0 deployments" before)
+    bullet = "Q = 10 Mbit: general <= matching <= no IRS not judged: the study has no "
+    assert f"dep: {bullet}" in r.stdout and bullet in (out / "dep" / "summary.md").read_text()
+    r = _run("verify", str(study), "--out", str(out), "--flights", "10")
+    assert r.returncode == 0, r.stderr
+    assert "] d0 low_complexity Q=10 " in r.stdout and "] d1 low_complexity Q=10 " in r.stdout
+    found, _ = read_verifications(out)
+    cases = {c.case_id for c in expand_study(load_study(str(study)))}
+    assert {x.source for x in found} == cases and len(cases) == 2

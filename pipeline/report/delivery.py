@@ -334,9 +334,9 @@ def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
         return []
     if not chi_is_the_axis(vs):
         return [f"## Robustness: the data margin chi (study `{ROBUSTNESS_STUDY}`)", "",
-                f"Not drawn: the study sweeps a key besides Q and chi, so several cases share "
-                f"a technique, Q and chi; their P(Q met) is in the delivery table above, one "
-                f"row per case.", ""]
+                "Not drawn: the study sweeps a key besides Q and chi, so several cases share "
+                "a technique, Q and chi; their P(Q met) is in the delivery table above, one "
+                "row per case.", ""]
     Qs = sorted({x.Q for x in vs})
     techs = _techniques(vs)
     settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]

@@ -168,6 +168,35 @@ def _pct(values) -> list[str]:
     return [f"{x:.2f}" for x in np.percentile(100 * np.asarray(values), PERCENTILES)]
 
 
+def ordering_lines(de) -> list[str]:
+    """Per Q, whether E(general) <= E(matching) <= E(no IRS) held in each deployment
+    (relative tolerance :data:`ORDER_RTOL`), with what was not judged and why: the bullets
+    of the report section, also printed by ``run``."""
+    out: list[str] = []
+    absent = [t for t in ("general", "matching", "no_irs") if t not in de.techniques]
+    for Q in de.Q_values:
+        if absent:  # the ordering needs all three techniques
+            out.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS not judged: the study "
+                     f"has no {', '.join(absent)} cases.")
+            continue
+        holds, fails, unjudged = de.ordering(Q)
+        judged = len(holds) + len(fails)
+        share = f"{100 * len(holds) / judged:.0f} %" if judged else "-"
+        stopped = sum(any((d, t, Q) in de.excluded for t in ("general", "matching", "no_irs"))
+                      for d in unjudged)
+        why = (f"{stopped} with a case that did not converge, {len(unjudged) - stopped} with a "
+               f"case not archived")
+        out.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS (relative tolerance "
+                 f"{ORDER_RTOL:g}) holds in {len(holds)} of {judged} deployments ({share}); "
+                 f"{len(unjudged)} not judged ({why}).")
+        for d in fails:
+            e = {t: de.energy[(d, t, Q)] for t in ("general", "matching", "no_irs")}
+            ids = ", ".join(f"{t} {de.case_ids[(d, t, Q)]}" for t in e)
+            out.append(f"  - fails at deployment {d}: E = " + ", ".join(
+                f"{t} {v:.1f} J" for t, v in e.items()) + f" ({ids})")
+    return out
+
+
 def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]:
     """The report.md lines of the study: per technique and Q the median and the 10th/90th
     percentiles of the saving, with how many deployments count and how many were left out;
@@ -191,27 +220,7 @@ def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]
             L.append(f"| {t} | {Q:g} | {len(s)} | {de.count - len(s)} | "
                      f"{p10} | {p50} | {p90} |")
     L.append("")
-    absent = [t for t in ("general", "matching", "no_irs") if t not in de.techniques]
-    for Q in de.Q_values:
-        if absent:  # the ordering needs all three techniques
-            L.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS not judged: the study "
-                     f"has no {', '.join(absent)} cases.")
-            continue
-        holds, fails, unjudged = de.ordering(Q)
-        judged = len(holds) + len(fails)
-        share = f"{100 * len(holds) / judged:.0f} %" if judged else "-"
-        stopped = sum(any((d, t, Q) in de.excluded for t in ("general", "matching", "no_irs"))
-                      for d in unjudged)
-        why = (f"{stopped} with a case that did not converge, {len(unjudged) - stopped} with a "
-               f"case not archived")
-        L.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS (relative tolerance "
-                 f"{ORDER_RTOL:g}) holds in {len(holds)} of {judged} deployments ({share}); "
-                 f"{len(unjudged)} not judged ({why}).")
-        for d in fails:
-            e = {t: de.energy[(d, t, Q)] for t in ("general", "matching", "no_irs")}
-            ids = ", ".join(f"{t} {de.case_ids[(d, t, Q)]}" for t in e)
-            L.append(f"  - fails at deployment {d}: E = " + ", ".join(
-                f"{t} {v:.1f} J" for t, v in e.items()) + f" ({ids})")
+    L.extend(ordering_lines(de))
     L.append("")
     if de.excluded:
         L += ["Left out (did not converge to a feasible result):", ""]

@@ -101,10 +101,9 @@ def _draw_deployments(st: Study, out: Path) -> list:
         n = len(de.saving(t, Q))
         med = "-" if m is None else f"{100 * m:.2f} %"
         print(f"{st.name}: {t} Q={Q:g}: median saving vs no IRS {med} over {n} deployments")
-    for Q in de.Q_values:
-        holds, fails, _ = de.ordering(Q)
-        print(f"{st.name}: Q={Q:g}: general <= matching <= no IRS in {len(holds)} of "
-              f"{len(holds) + len(fails)} deployments")
+    for line in D.ordering_lines(de):
+        if line.startswith("- "):  # the bullet per Q, not the deployments that fail it
+            print(f"{st.name}: {line[2:]}")
     return paths + [out / st.name / "summary.md"]
 
 
