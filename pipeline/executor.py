@@ -96,19 +96,32 @@ def check_address(address: str) -> str:
 
 
 @contextmanager
-def _sigint_ignored():
-    """Worker processes started here inherit an ignored SIGINT (it survives exec, and Python
-    then installs no KeyboardInterrupt handler): Ctrl-C in a terminal reaches the whole
-    process group, and only the client is to act on it (cancel, then close the cluster)."""
+def _sigint_held():
+    """Worker processes started here must not act on Ctrl-C (a terminal sends it to the whole
+    process group; only the client acts on it: cancel, then close the cluster), and the
+    client must not lose one that comes while they start.  Meanwhile SIGINT is blocked in
+    this thread, so that the threads and processes started from it inherit the blocked mask
+    (it survives fork and exec) and never receive it, and a Ctrl-C that reaches the client
+    is only noted: yields a list that holds the signal number if one came.  The caller
+    stops what it started and raises KeyboardInterrupt then (an exception raised in the
+    middle of starting a cluster would leave its processes behind).  multiprocessing's
+    resource tracker is started first: the thread that starts it unblocks SIGINT afterwards
+    (multiprocessing/resource_tracker.py) and would pass that on to the workers it spawns."""
+    from multiprocessing import resource_tracker
+
+    seen: list[int] = []
     try:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread: nothing to protect
-        yield
+        resource_tracker.ensure_running()
+        old_handler = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    except ValueError:  # not the main thread: nothing to hold
+        yield seen
         return
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        yield
+        yield seen
     finally:
-        signal.signal(signal.SIGINT, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # a pending one is noted here
+        signal.signal(signal.SIGINT, old_handler)
 
 
 class DaskSession:
@@ -144,13 +157,18 @@ class DaskSession:
     def close(self, fast: bool = False) -> None:
         """Disconnect; stop an embedded cluster (``fast``: after Ctrl-C, not waiting for
         running cases, which are cancelled)."""
-        if self._client is None:
+        if self._client is None and self.cluster is None:
+            if self.scratch:
+                import shutil
+
+                shutil.rmtree(self.scratch, ignore_errors=True)
             return
         if fast and self.cluster is not None:
             self._kill_local_workers()
         timeout = 2 if fast else 20
         try:
-            self._client.close(timeout=timeout)
+            if self._client is not None:
+                self._client.close(timeout=timeout)
         except Exception:
             pass
         if self.cluster is not None:
@@ -245,16 +263,25 @@ def open_client(jobs: int, scheduler: str | None = None,
     # private temporary folder that close() removes, not to $TMPDIR/dask-scratch-space,
     # which it would leave behind
     scratch = tempfile.mkdtemp(prefix="pipeline-dask-")
-    with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED,
-                          "temporary-directory": scratch}), _sigint_ignored():
-        # dashboard on a free port (it needs bokeh, which is not installed: nothing is served)
-        # the workers' own temporary folders (a case's, which a killed worker leaves) go
-        # there too (TMPDIR of the worker processes), so close() removes them as well
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR,
-                               local_directory=scratch, env={"TMPDIR": scratch})
-        client = Client(cluster, set_as_default=False)
-    return DaskSession(client, cluster, f"{jobs} local workers", scratch=scratch)
+    session = DaskSession(None, None, f"{jobs} local workers", scratch=scratch)
+    try:
+        with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED,
+                              "temporary-directory": scratch}), _sigint_held() as seen:
+            # dashboard on a free port (it needs bokeh, which is not installed: nothing is
+            # served); the workers' own temporary folders (a case's, which a killed worker
+            # leaves) go there too (TMPDIR of the worker processes), so close() removes them
+            session.cluster = LocalCluster(n_workers=jobs, threads_per_worker=1,
+                                           processes=True, dashboard_address=":0",
+                                           silence_logs=logging.ERROR,
+                                           local_directory=scratch, env={"TMPDIR": scratch})
+            session._client = Client(session.cluster, set_as_default=False)
+    except BaseException:
+        session.close(fast=True)
+        raise
+    if seen:  # Ctrl-C while the cluster started: stop it, then act on the Ctrl-C
+        session.close(fast=True)
+        raise KeyboardInterrupt
+    return session
 
 
 # ---------------------------------------------------------------------------- on a worker

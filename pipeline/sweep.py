@@ -17,6 +17,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import archive as _archive
 from . import outcomes as _outcomes
 from . import safeio
 from .techniques import REGISTRY
@@ -240,8 +241,6 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     except KeyboardInterrupt:
         interrupted = True
         bar.close()
-        print("interrupted: finished cases are archived; the current one is left as .partial "
-              "and is redone by the next run", file=sys.stderr)
     finally:
         if session is not None:
             session.close(fast=interrupted)
@@ -265,8 +264,22 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         print(f"{(o.outcome or o.obtained).upper()} {o.technique} Q={_qtag(o.Q_mbit)} "
               f"{o.case_id} ({', '.join(names)}): {o.message}", file=sys.stderr)
     if interrupted:
+        print(_interrupted_line(work, results, out), file=sys.stderr)
         return 130
     return 1 if not_ok else 0
+
+
+def _interrupted_line(work: list, results: dict, out: Path) -> str:
+    """What a Ctrl-C left, read from the disk after the workers stopped: the cases finished
+    (archived), the ones not, and the ``.partial`` files that exist (a case interrupted
+    while writing; with Dask, a case not started leaves none)."""
+    done = {cid for _, cid in results}
+    left = [w for w in work if w.case.case_id not in done]
+    partials = [p for p in (_archive.partial_path(w.case.path(out)) for w in left) if p.exists()]
+    named = ", ".join(str(p) for p in partials[:3]) + (" ..." if len(partials) > 3 else "")
+    kept = f"; left as .partial: {named}" if partials else ""
+    return (f"interrupted: {len(done)} finished case(s) are archived, {len(left)} not finished "
+            f"are computed by the next run{kept}")
 
 
 def _count_line(outs: list[Outcome]) -> str:

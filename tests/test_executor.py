@@ -217,8 +217,59 @@ def test_ctrl_c_cancels_and_run_json_lists_every_finished_case(tmp_path):
     assert log["interrupted"] and not log["complete"]
     archived = {C.id_from_filename(f) for f in (out / "ex").glob("*.mcap")}
     assert {c["case_id"] for c in log["cases"]} == archived and 2 <= len(archived) < 6
+    # the last line says what is on the disk (before: "the current one is left as .partial",
+    # a file that the embedded cluster's client never writes)
+    (line,) = [ln for ln in stderr.splitlines() if ln.startswith("interrupted:")]
+    assert f"{len(archived)} finished case(s) are archived, {6 - len(archived)} not" in line
+    named = line.split("left as .partial: ")[1:]
+    assert all(Path(p).exists() for p in ", ".join(named).replace(" ...", "").split(", ") if p)
+    assert bool(named) == bool(list((out / "ex").glob("*.partial")))
     psutil.wait_procs(children, timeout=10)
     assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    assert list(tmp.iterdir()) == []
+
+
+def test_ctrl_c_while_the_embedded_cluster_starts_is_not_lost(tmp_path):
+    """Before: SIGINT was ignored in the client while the LocalCluster's workers started
+    (so that they would inherit the ignoring), and a Ctrl-C in those 1-2 s was lost: the run
+    went on to the end.  It is held and acted on once the cluster is up: exit 130, nothing
+    computed, no worker left, the private scratch folder removed."""
+    import psutil
+
+    study = tmp_path / "ex.toml"
+    study.write_text(STUDY)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.2", PIPELINE_FAKE_ITERATIONS="3",
+               TMPDIR=str(tmp))
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, str(_driver(tmp_path)), "run", str(study), "--out",
+                          str(out), "--jobs", "2", "--rerun", "off"], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        seen = []
+        for _ in range(1200):  # until the first worker process is being spawned
+            try:
+                seen = [c for c in psutil.Process(p.pid).children(recursive=True)
+                        if "spawn_main" in " ".join(c.cmdline())]
+            except psutil.Error:
+                pass
+            if seen or p.poll() is not None:
+                break
+            time.sleep(0.01)
+        assert seen, "no worker process was started"
+        os.killpg(p.pid, signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, stdout + stderr
+    assert "Traceback" not in stderr, stderr
+    assert not list((out / "ex").glob("*.mcap"))
+    assert _log(out, "ex")["interrupted"] is True
+    psutil.wait_procs(seen, timeout=10)
+    assert not [c for c in seen if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
     assert list(tmp.iterdir()) == []
 
 
