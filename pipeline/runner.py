@@ -480,6 +480,16 @@ def list_studies(out: Path) -> int:
     rc = 0
     rows = []
     seen = set()
+
+    def row(study):
+        cases = expand_study(study)
+        done, rejected, outs = _folder_state([c.path(out) for c in cases])
+        part = sum(_archive.partial_path(c.path(out)).is_file() for c in cases)
+        other = sum(not c.path(out).is_file() and find_archived(c, out, reject=False) is not None
+                    for c in cases)
+        return (study.name, study.kind, len(cases), done, part, rejected, other, outs,
+                sweep_text(study), study.title)
+
     for toml in sorted(STUDIES_DIR.glob("*.toml")):
         try:
             study = load_study(str(toml))
@@ -488,38 +498,70 @@ def list_studies(out: Path) -> int:
             rc = 2
             continue
         seen.add(study.name)
-        cases = expand_study(study)
-        done, rejected, outs = _folder_state([c.path(out) for c in cases])
-        part = sum(_archive.partial_path(c.path(out)).is_file() for c in cases)
-        other = sum(not c.path(out).is_file() and find_archived(c, out, reject=False) is not None
-                    for c in cases)
-        rows.append((study.name, study.kind, len(cases), done, part, rejected, other, outs,
-                     sweep_text(study), study.title))
+        rows.append(row(study))
     if out.is_dir():
         for d in sorted(p for p in out.iterdir() if p.is_dir() and p.name not in seen):
+            if d.name.startswith("."):
+                continue
+            log = _run_log(d)
+            study = _study_of(d.name, log)
+            if study is not None:  # a study run by path, whose file is still there
+                rows.append(row(study))
+                continue
             done, rejected, outs = _folder_state(sorted(d.glob("*.mcap")))
             part = len(list(d.glob("*.mcap" + _archive.PARTIAL_SUFFIX)))
-            if (done or part or rejected) and not d.name.startswith("."):
-                rows.append((d.name, "?", None, done, part, rejected, "-", outs, "-",
-                             "(no study file)"))
+            if done or part or rejected:
+                src = log.get("source")
+                rows.append((d.name, str(log.get("kind", "?")), None, done, part, rejected, "-",
+                             outs, "-", f"(study file {src} not found)" if src
+                             else "(no study file)"))
     w = max([len("outcomes")] + [len(r[7]) for r in rows])
+    wk = max([len("kind")] + [len(r[1]) for r in rows])
     ws = max([len("sweep")] + [len(r[8]) for r in rows])
-    print(f"{'study':<16} {'kind':<5} {'cases':>5} {'archived':>8} {'partial':>7} {'rejected':>8} "
+    print(f"{'study':<16} {'kind':<{wk}} {'cases':>5} {'archived':>8} {'partial':>7} {'rejected':>8} "
           f"{'elsewhere':>9}  {'outcomes':<{w}}  {'sweep':<{ws}}  title")
     for name, kind, n, done, part, rejected, other, outs, sweep, title in rows:
-        print(f"{name:<16} {kind:<5} {'-' if n is None else n:>5} {done:>8} {part:>7} {rejected:>8} "
+        print(f"{name:<16} {kind:<{wk}} {'-' if n is None else n:>5} {done:>8} {part:>7} {rejected:>8} "
               f"{other:>9}  {outs:<{w}}  {sweep:<{ws}}  {title}")
     return rc
 
 
+def _run_log(folder: Path) -> dict:
+    """The folder's ``run.json`` (sweep.py), or {} if it is absent or unreadable."""
+    import json
+
+    try:
+        doc = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def _study_of(name: str, log: dict):
+    """The study a folder was run from, by the ``source`` its run.json names (a study run by
+    path), if that file still loads as a study of this name; else None."""
+    from .config import load_study
+
+    src = log.get("source")
+    if not isinstance(src, str) or not Path(src).is_file():
+        return None
+    try:
+        study = load_study(src)
+    except ConfigError:
+        return None
+    return study if study.name == name else None
+
+
 def sweep_text(study) -> str:
-    """The axes of an SCA study and their sizes, e.g. ``4 techniques x 3 Q_mbit x 5
-    solver.N_headroom``; ``-`` for a study without cases to sweep (map, rate)."""
-    if study.kind != "sca":
+    """The axes of an SCA or deployments study and their sizes, e.g. ``4 techniques x 3
+    Q_mbit x 5 solver.N_headroom`` (``... x 20 deployments``); ``-`` for a study without
+    cases to sweep (map, rate)."""
+    if study.kind not in ("sca", "deployments"):
         return "-"
     n = len(study.techniques)
+    dep = ([f"{study.deployments.count} deployments"] if study.kind == "deployments" else [])
     return " x ".join([f"{n} technique{'s' if n != 1 else ''}", f"{len(study.Q_mbit)} Q_mbit"]
-                      + [f"{len(v)} {k}" for k, v in study.axes])
+                      + [f"{len(v)} {k}" for k, v in study.axes] + dep)
 
 
 def _folder_state(paths) -> tuple[int, int, str]:

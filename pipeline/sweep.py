@@ -35,7 +35,8 @@ def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted
     """``<out>/<study>/run.json``, atomically (:mod:`pipeline.safeio`).  ``all_converged``
     only when every one of the study's ``n_cases`` cases has an outcome and converged."""
     complete = len(outcomes) == n_cases and not interrupted
-    doc = {"study": study.name, "source": study.source, "interrupted": interrupted,
+    doc = {"study": study.name, "source": study.source, "kind": study.kind,
+           "title": study.title, "interrupted": interrupted,
            "complete": complete, "cases_with_outcome": len(outcomes), "cases_in_study": n_cases,
            "all_converged": complete and all(o.ok for o in outcomes),
            "outcomes": _outcomes.counts(o.outcome for o in outcomes),

@@ -166,6 +166,26 @@ def test_list_studies(tmp_path, fake_solver, monkeypatch, capsys):
     assert "unknown technique 'nope'" in cap.err
 
 
+def test_list_shows_a_study_run_by_path_from_its_file(tmp_path, fake_solver, capsys):
+    """Before: a study run from a file outside the bundled studies was listed with kind
+    '?', no case count and '(no study file)'; run.json names its file, which list reads."""
+    from pipeline.config import load_study
+
+    f = tmp_path / "mine.toml"
+    f.write_text('title = "my study"\ntechniques = ["matching"]\n[sweep]\nQ_mbit = [1.0, 2.0]\n')
+    out = tmp_path / "out"
+    assert S.run_study(load_study(str(f)), out, rerun="off") == 0
+    (out / "mine" / next((out / "mine").glob("*.mcap")).name).unlink()
+    capsys.readouterr()
+    R.list_studies(out)
+    (row,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("mine ")]
+    assert row.split()[:5] == ["mine", "sca", "2", "1", "0"] and row.endswith("my study")
+    f.unlink()  # the file gone: the kind from run.json, and the file named
+    R.list_studies(out)
+    (row,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("mine ")]
+    assert row.split()[:3] == ["mine", "sca", "-"] and f"(study file {f} not found)" in row
+
+
 def test_rate_study_is_one_archive_on_the_rate_channel(tmp_path):
     st = study_from_dict({"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
                           "rate": {"points": 5, "draws": 50}}, "fig2", "fig2.toml")
