@@ -110,9 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--save", type=_path, default=None, metavar="OUT.rrd", help="write an .rrd file")
     g.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
 
-    d = sub.add_parser("diff", help="compare two archives (or archive trees)")
-    d.add_argument("a", type=Path, metavar="A")
-    d.add_argument("b", type=Path, metavar="B")
+    d = sub.add_parser("diff", help="compare two archives, two study folders or two "
+                                    "artifact roots, case by case")
+    d.add_argument("a", type=Path, metavar="A", help="an archive (.mcap), a study folder "
+                   "(<out>/<study>) or an artifact root (an --out folder)")
+    d.add_argument("b", type=Path, metavar="B", help="the same kind of input as A")
     d.add_argument("--profile", choices=("physical", "exact"), default=None,
                    help="tolerance profile: physical (default; what an interior-point solution "
                         "determines, holds across machines) or exact (bit identity)")
@@ -368,7 +370,7 @@ def cmd_diff(a) -> int:
                          f"(--rtol/--atol define a custom profile)")
     for p in (a.a, a.b):
         if not p.exists():
-            raise UsageError(f"{p}: no such archive or directory")
+            raise UsageError(f"{p}: no such archive, study folder or artifact root")
     from .diff import main as diff_main
     return int(diff_main(a.a, a.b, a.rtol, a.atol, profile=a.profile or "physical"))
 

@@ -1,6 +1,7 @@
 """Regression diff of archives: ``python -m pipeline diff A B [--profile P | --rtol R --atol M]``.
 
-A and B are two archives, or two study folders whose cases are matched by case id.  For each
+A and B are two archives, two study folders, or two artifact roots (``--out`` folders: every
+study folder in them), whose cases are matched by case id.  For each
 case a table: energy [J] (both, relative change), data delivered [Mbit], largest trajectory
 deviation [m], largest T / tau deviations [s], iterations, status; then one ``DIFF`` line per
 field that differs beyond the tolerance profile.  Timing fields (``*_time_s``) and provenance
@@ -18,8 +19,8 @@ Tolerance profiles (the profile and its figures are printed in the output):
   and of every iterate (the pre-profile behaviour).
 
 Exit code: 0 everything agrees, 1 something differs (each difference names the case and the
-field), 2 unusable input (missing, ``.partial``, corrupt, not the case its name says, or a
-file against a folder).
+field), 2 unusable input (missing, ``.partial``, corrupt, not the case its name says, or
+two different kinds of input).
 """
 from __future__ import annotations
 
@@ -337,19 +338,49 @@ def _folder(d: Path) -> dict[str, Path]:
     return out
 
 
+def _has_archives(d: Path) -> bool:
+    return any(d.glob("*.mcap")) or any(d.glob("*.mcap" + PARTIAL_SUFFIX))
+
+
+def _root(d: Path) -> dict[str, Path]:
+    """The archives of every study folder of the artifact root ``d`` by case id (a case that
+    several studies share, hard-linked, once: from the first folder by name)."""
+    out: dict[str, Path] = {}
+    for sub in sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if _has_archives(sub):
+            for cid, p in _folder(sub).items():
+                out.setdefault(cid, p)
+    if not out:
+        raise Unusable(f"{d}: no archives (*.mcap) in this folder or its study folders")
+    return out
+
+
+def _kind(p: Path) -> str:
+    if not p.is_dir():
+        return "archive"
+    if _has_archives(p):
+        return "study folder"
+    if any(_has_archives(sub) for sub in p.iterdir() if sub.is_dir()):
+        return "artifact root"
+    raise Unusable(f"{p}: no archives (*.mcap) in this folder or its study folders")
+
+
 def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[tuple[Path, Path]]]:
     """The archives matched by case id, and the unmatched ones as (archive, folder it is the
     only one in)."""
     for p in (a, b):
         if not p.exists():
-            raise Unusable(f"{p}: no such archive or study folder")
-    if a.is_dir() != b.is_dir():
-        raise Unusable(f"{a} and {b}: compare two archives or two study folders, not one of each")
-    if not a.is_dir():
+            raise Unusable(f"{p}: no such archive, study folder or artifact root")
+    ka, kb = _kind(a), _kind(b)
+    if ka != kb:
+        raise Unusable(f"{a} ({ka}) and {b} ({kb}): compare two archives, two study folders "
+                       f"or two artifact roots, not one of each")
+    if ka == "archive":
         return [("", a, b)], []
-    fa, fb = _folder(a), _folder(b)
-    only = [(fa[c], a) for c in sorted(set(fa) - set(fb))]
-    only += [(fb[c], b) for c in sorted(set(fb) - set(fa))]
+    read = _folder if ka == "study folder" else _root
+    fa, fb = read(a), read(b)
+    only = [(fa[c], fa[c].parent) for c in sorted(set(fa) - set(fb))]
+    only += [(fb[c], fb[c].parent) for c in sorted(set(fb) - set(fa))]
     return [(c, fa[c], fb[c]) for c in sorted(set(fa) & set(fb))], only
 
 

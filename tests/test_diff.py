@@ -195,3 +195,23 @@ def test_physical_diff_compares_iterates_within_one_phase(tmp_path, fake_solver,
     capsys.readouterr()
     assert D.main(a, b) == 0, capsys.readouterr().out
     assert D.main(a, b, profile="exact") == 1
+
+
+def test_two_artifact_roots_are_compared_case_by_case(tmp_path, fake_solver, capsys):
+    """Before: diff --help said "archive trees", but an artifact root (an --out folder) was
+    refused ("no archives (*.mcap) in this folder").  Two roots are compared over every
+    study folder; a case that two studies share (hard-linked) is compared once."""
+    two = demo_study(("matching",), (1.0,), name="other")  # shares a case with demo
+    roots = []
+    for name, stage in (("a", fake_stage), ("b", _tweaked(energy_j=lambda r: r.energy_j * 2))):
+        _run(fake_solver, tmp_path / name, stage)
+        assert S.run_study(two, tmp_path / name, rerun="off") == 0
+        roots.append(tmp_path / name)
+    capsys.readouterr()
+    assert D.main(roots[0], roots[0], rtol=0.0, atol=0.0) == 0
+    assert "4 of 4 cases agree" in capsys.readouterr().out  # 4 distinct cases in 2 studies
+    assert D.main(*roots, rtol=1e-9, atol=0.0) == 1
+    assert "0 of 4 cases agree" in capsys.readouterr().out
+    assert D.main(roots[0], roots[0] / "demo", 1e-9, 0.0) == 2  # a root against a study folder
+    err = capsys.readouterr().err
+    assert "(artifact root)" in err and "(study folder)" in err and "not one of each" in err
