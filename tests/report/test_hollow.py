@@ -133,3 +133,31 @@ def test_report_lists_hollow_cases_under_the_figure_and_in_the_table(tree, tmp_p
     assert "not converged" in q40 and "IRS matching: not converged" in q40
     q2 = next(l for l in table.splitlines() if l.startswith("| 2 |"))
     assert q2.endswith("| all converged |")
+
+
+def test_fig3_of_a_swept_deployment_draws_a_panel_per_point_with_its_ues(monkeypatch, tmp_path):
+    """Before: a fig3 study with a scenario.q_U axis drew every line on one map with the first
+    point's UEs only, and the legend did not name the axis.  One panel per point now, titled
+    by the point (by number when its value is long), each with its own UEs."""
+    far = dict(SC, q_U=[[20.0, 70.0], [80.0, 60.0]])
+    pts = ((("scenario.q_U", ((50.0, 30.0),)),), (("scenario.q_U", ((20.0, 70.0), (80.0, 60.0))),))
+    cases = []
+    for axes, sc in zip(pts, (SC, far)):
+        for Q in (10, 100):
+            c = _case("matching", Q, 1000.0 + Q)
+            cases.append(dataclasses.replace(c, axes=axes, archive=SimpleNamespace(
+                **dict(vars(c.archive), scenario=sc))))
+    figs = _capture(monkeypatch, trajectories)
+    trajectories.draw_fig3(cases, tmp_path)
+    panels = [ax for ax in figs[0].axes if ax.get_visible()]
+    assert [ax.get_title() for ax in panels] == ["scenario.q_U = [[50, 30]]",
+                                                 "scenario.q_U = [[20, 70], [80, 60]]"]
+    for ax, sc in zip(panels, (SC, far)):
+        ues = sorted((float(l.get_xdata()[0]), float(l.get_ydata()[0])) for l in ax.lines
+                     if l.get_marker() == "o")
+        assert ues == sorted(map(tuple, sc["q_U"]))
+        assert sum(l.get_label().startswith("$Q$") for l in ax.lines) == 2  # both Q there
+    (legend,) = figs[0].legends
+    assert [t.get_text() for t in legend.get_texts()][:2] == ["$Q$ = 10 Mbit", "$Q$ = 100 Mbit"]
+    long = [(("scenario.q_U", tuple((float(i), 1.0) for i in range(12))),), ()]
+    assert trajectories.point_titles(long)[0] == "scenario.q_U: value 1 of 2"
