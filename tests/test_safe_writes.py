@@ -402,3 +402,23 @@ def test_a_stale_rrd_partial_is_removed_by_a_run_without_rerun(tmp_path, fake_so
     stale.write_bytes(b"half a recording")
     assert S.run_study(study, tmp_path, rerun="off") == 0
     assert not os.path.lexists(stale) and case.path(tmp_path).is_file()
+
+
+def test_matplotlibs_font_cache_stays_under_out(tmp_path):
+    """Before: drawing a figure in a fresh home wrote matplotlib's font cache to
+    ~/.cache/matplotlib, outside --out.  It goes to <out>/.cache/matplotlib now (a hidden
+    folder, never a study's), unless MPLCONFIGDIR is set."""
+    import subprocess
+    import sys
+
+    home, out = tmp_path / "home", tmp_path / "out"
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("MPLCONFIGDIR", "XDG_CACHE_HOME",
+                                                            "XDG_CONFIG_HOME")}
+    env["HOME"] = str(home)
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "fig1", "--out", str(out)],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (out / "figures" / "fig1.png").is_file()
+    assert list(home.rglob("*")) == []
+    assert list((out / ".cache" / "matplotlib").glob("fontlist*.json"))

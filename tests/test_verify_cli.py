@@ -169,6 +169,10 @@ def test_report_reads_the_verifications_and_draws_robustness(tmp_path):
     table = [ln for ln in md.splitlines() if ln.startswith("| fixed/") or
              ln.startswith("| geometric/")]
     assert len(table) == 4 * 4 * 2  # settings x techniques x Q
+    # every file read is counted: the 8 cases and their 32 verifications (before: only the
+    # archives the figures read, here none)
+    n_files = len(list(o.glob("*/*.mcap"))) + len(list(o.glob(f"*/{VERIFY_DIR}/*.mcap")))
+    assert n_files == 8 + 32 and f"{n_files} archive files read" in md
 
 
 def test_a_verification_whose_source_is_gone_is_stale_not_drawn(out):

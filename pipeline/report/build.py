@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from ..config import ConfigError
+from .style import keep_cache_under
 from .sources import (COMPANION_STUDY, DISCRETIZATION_FIGURES, FIGURE_SOURCES, PAPER_FIGURES,
                       ArchiveStore, CaseData, Missing, source_study)
 
@@ -193,7 +194,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
               f"(python -m pipeline run STUDY --out {out}) or pass --allow-missing",
               file=sys.stderr)
         return EXIT_MISSING
-    verifs, v_left_out = read_verifications(rep.out)  # `verify` archives, when present
+    verifs, v_left_out = read_verifications(rep.out, rep.store)  # `verify` archives, if any
     v_rejected = [p for p in v_left_out if p.startswith("rejected: ")]
     if v_rejected:  # a corrupt verification archive is never served either
         for line in v_rejected:
@@ -201,6 +202,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
         print(f"error: {len(v_rejected)} verification archive(s) failed verification; rerun "
               f"python -m pipeline verify STUDY --out {out} --force", file=sys.stderr)
         return EXIT_MISSING
+    keep_cache_under(rep.out)  # before matplotlib is first imported
     for f in figures:
         rep.draw(f, data[f])
     robust = [x for x in verifs if x.study == ROBUSTNESS_STUDY]
@@ -272,6 +274,7 @@ def draw_study(study_name, out: Path, allow_missing: bool = True,
     given = None
     if not isinstance(study_name, str):
         given, study_name = study_name, study_name.name
+    keep_cache_under(out)
     rep = _Report(out, studies_dir)
     if given is not None and given.kind == "sca":
         rep.store.study(study_name, given)  # cached: every figure of it uses these cases

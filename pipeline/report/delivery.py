@@ -86,15 +86,18 @@ class Verification:
         return int(self.v["settings"]["flights"])
 
 
-def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
+def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[str]]:
     """Every verification archive under ``out`` that verifies and whose source archive is
     the one it verified, one per case and setting (:func:`_one_per_key`); and one line per
     archive left out (rejected, stale, superseded, or the verification of an infeasible
-    plan: one that misses Q in closed form already says nothing about the channel)."""
+    plan: one that misses Q in closed form already says nothing about the channel).
+    ``store`` (a report/sources.ArchiveStore): every file read is counted there."""
     out = Path(out)
+    note = store.note_read if store is not None else (lambda path: None)
     found, problems = [], []
     sources: dict[Path, tuple] = {}  # source archive -> (sha256 digest, its Verdict)
     for path in sorted(out.glob(f"*/{VERIFY_DIR}/*.mcap")):
+        note(path)
         try:
             arch = _archive.read_archive(path)
         except _archive.ArchiveError as e:
@@ -102,6 +105,7 @@ def read_verifications(out: Path) -> tuple[list[Verification], list[str]]:
             continue
         src = path.parent.parent / str(arch.case.get("source_archive", ""))
         if src not in sources:
+            note(src)
             try:
                 meta, res = _archive.read_verified(src)
                 sources[src] = (meta[_archive.INTEGRITY_RECORD]["sha256"], judge_result(res))

@@ -16,6 +16,7 @@ from ..cases import expand_study
 from ..config import Study
 from .build import draw_study
 from .fig2 import curve_summary, draw_fig2
+from .style import keep_cache_under
 
 FIGURES_STAMP = "figures.json"
 
@@ -51,6 +52,7 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
     raised, else 0.
     """
     out = Path(out)
+    keep_cache_under(out)  # before matplotlib is first imported
     rc = 0
     for st in studies:
         stamp_path = out / st.name / FIGURES_STAMP

@@ -181,6 +181,9 @@ class ArchiveStore:
         self.studies_dir = Path(studies_dir or STUDIES_DIR)
         self._archives: dict[Path, Archive | ArchiveError] = {}
         self._studies: dict[str, StudyData] = {}
+        #: files read elsewhere for the report (verification archives and their sources,
+        #: pipeline/report/delivery.py), by file identity
+        self._also_read: set[tuple] = set()
 
     def read(self, path: Path) -> Archive:
         """The archive at ``path`` (cached by file identity, so hard links of one archive are
@@ -207,11 +210,20 @@ class ArchiveStore:
             raise ArchiveMismatch(f"{path}: {why}")
         return got
 
+    def note_read(self, path: Path) -> None:
+        """Count ``path`` as read for the report (read by other code; a missing file is not
+        counted), once per file (hard links are one file)."""
+        try:
+            st = os.stat(path)
+        except OSError:
+            return
+        self._also_read.add((st.st_dev, st.st_ino))
+
     @property
     def n_read(self) -> int:
-        """Number of distinct archive files read so far (a rejected file was read; a missing
-        one, cached under its path, was not)."""
-        return sum(isinstance(key, tuple) for key in self._archives)
+        """Number of distinct archive files read so far, verification archives included (a
+        rejected file was read; a missing one, cached under its path, was not)."""
+        return len({key for key in self._archives if isinstance(key, tuple)} | self._also_read)
 
     def load(self, name: str) -> Study | None:
         """The study ``name`` (``<studies_dir>/NAME.toml``), or None if there is no such file.

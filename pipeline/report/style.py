@@ -26,6 +26,32 @@ TECHNIQUE_MARKER = {n: t.marker for n, t in REGISTRY.items()}
 TECHNIQUE_ORDER = NAMES
 
 
+#: matplotlib's configuration and font cache go here under ``--out`` (a hidden folder, never a
+#: study's) unless MPLCONFIGDIR says otherwise: nothing is written outside ``--out``
+MPL_CACHE = ".cache/matplotlib"
+
+
+def keep_cache_under(out) -> None:
+    """Point MPLCONFIGDIR at ``<out>/.cache/matplotlib`` (:data:`MPL_CACHE`) unless it is set
+    or matplotlib is already imported: its font cache (built once, ~1 s) would otherwise be
+    written to ~/.cache.  Called by the report entry points before the first figure."""
+    import os
+    import sys
+
+    if "MPLCONFIGDIR" in os.environ or "matplotlib" in sys.modules:
+        return
+    from pathlib import Path
+
+    from .. import safeio
+
+    d = Path(out) / MPL_CACHE
+    try:
+        safeio.ensure_dir(d, out)
+    except OSError:
+        return  # matplotlib falls back to a temporary folder of its own, with a warning
+    os.environ["MPLCONFIGDIR"] = str(d)
+
+
 def pyplot():
     """matplotlib.pyplot on the Agg backend with the paper style applied."""
     import matplotlib
