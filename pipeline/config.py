@@ -828,7 +828,8 @@ def _check_deployment_study(src: str, study: Study) -> None:
     # from the numbers alone, before any layout is drawn
     too_big = (count_problem(src, dep.K, dep.W, "deployments.K", "deployments.W")
                or cases_problem(src, len(study.techniques), len(study.Q_mbit),
-                                [("deployments.count", dep.count)]))
+                                [("deployments.count", dep.count)],
+                                "lower deployments.count, or use fewer techniques or Q values"))
     if too_big is not None:
         raise ConfigError(too_big)
     for i, sc in enumerate(scenarios(study)):

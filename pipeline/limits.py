@@ -286,16 +286,18 @@ def count_problem(src: str, K: int, W: int, K_key: str, W_key: str) -> str | Non
     return None
 
 
-def cases_problem(src: str, n_techniques: int, n_Q: int, axes) -> str | None:
+def cases_problem(src: str, n_techniques: int, n_Q: int, axes,
+                  fewer: str = "sweep fewer values") -> str | None:
     """The one-line reason why a study of ``n_techniques`` x ``n_Q`` x the ``axes``
-    (``[(key, number of values), ...]``) has more than :data:`CASES_MAX` cases, or None."""
+    (``[(key, number of values), ...]``) has more than :data:`CASES_MAX` cases, or None;
+    ``fewer`` says what to do about it."""
     n = n_techniques * n_Q * math.prod(k for _, k in axes)
     if n <= CASES_MAX:
         return None
     sizes = " x ".join([f"{n_techniques} techniques", f"{n_Q} Q_mbit"]
                        + [f"{k} {key}" for key, k in axes])
     return (f"{src}: sweep: {sizes} = {_num(n)} cases exceeds the limit of {_num(CASES_MAX)} "
-            f"cases per study (README, Limits); sweep fewer values")
+            f"cases per study (README, Limits); {fewer}")
 
 
 def _monte_carlo_problem(src, study) -> str | None:

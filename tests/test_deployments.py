@@ -75,6 +75,8 @@ def test_deployment_i_depends_on_seed_and_i_only_and_lies_in_the_area():
     (dict(W=100_000), "deployments.W: 100,000 IRSs is not allowed; expected at most 200"),
     (dict(count=1000), "4 techniques x 2 Q_mbit x 1000 deployments.count = 8,000 cases "
                        "exceeds the limit of 2,000"),
+    # what to change: a deployments study has no sweep axis to shorten
+    (dict(count=1000), "; lower deployments.count, or use fewer techniques or Q values$"),
     (dict(colour=1), "unknown key 'deployments.colour'"),
 ])
 def test_bad_deployments_are_one_clear_error(change, needle):
