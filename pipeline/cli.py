@@ -290,8 +290,10 @@ def cmd_run(a) -> int:
                                wait_workers_s=a.wait_workers))
     if rc not in (0, 1):  # bad input or interrupted: no figures
         return rc
+    from .report import style
     from .report.run_figures import draw_figures
 
+    style.CACHE_UNDER_OUT = True  # this process draws into one --out only
     return max(rc, draw_figures(studies, a.out, redraw=a.force,
                                       overridden=bool(a.overrides)))
 
@@ -345,7 +347,9 @@ def cmd_list(a) -> int:
 
 def cmd_report(a) -> int:
     _check_out(a.out, ["figures"])
-    from .report import build_report
+    from .report import build_report, style
+
+    style.CACHE_UNDER_OUT = True  # this process draws into one --out only
     return int(build_report(a.out, a.allow_missing))
 
 

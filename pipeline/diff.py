@@ -360,7 +360,8 @@ def _kind(p: Path) -> str:
         return "archive"
     if _has_archives(p):
         return "study folder"
-    if any(_has_archives(sub) for sub in p.iterdir() if sub.is_dir()):
+    if any(_has_archives(sub) for sub in p.iterdir()
+           if sub.is_dir() and not sub.name.startswith(".")):
         return "artifact root"
     raise Unusable(f"{p}: no archives (*.mcap) in this folder or its study folders")
 

@@ -275,12 +275,12 @@ def open_client(jobs: int, scheduler: str | None = None,
                                            silence_logs=logging.ERROR,
                                            local_directory=scratch, env={"TMPDIR": scratch})
             session._client = Client(session.cluster, set_as_default=False)
+        if seen:  # Ctrl-C while the cluster started: stop it, then act on the Ctrl-C
+            raise KeyboardInterrupt
     except BaseException:
-        session.close(fast=True)
+        with _sigint_held():  # a second Ctrl-C waits until the cluster is stopped
+            session.close(fast=True)
         raise
-    if seen:  # Ctrl-C while the cluster started: stop it, then act on the Ctrl-C
-        session.close(fast=True)
-        raise KeyboardInterrupt
     return session
 
 

@@ -45,22 +45,36 @@ def check_study(study: Study) -> None:
         check_rate_study(study)
 
 
-def check_case(case: Case, src: str) -> None:
+def check_case(case: Case, src: str, memo: dict | None = None) -> None:
     """What the run checks of each case before anything is written (raises
-    :class:`ConfigError` naming ``src``, the study's file): with ``solver.no_fly``, that the start of Algorithm 1 can go
-    around the zones (solvers/initial.check_start; zones that overlap can enclose q_0, q_F
-    or a UE)."""
+    :class:`ConfigError` naming ``src``, the study's file): with ``solver.no_fly``, that the
+    start of Algorithm 1 can go around the zones (solvers/initial.check_start; zones that
+    overlap can enclose q_0, q_F or a UE).  ``memo``: the answers so far, by scenario,
+    options (and Q, which only Algorithm 2's start depends on), so that the cases of a Q
+    sweep are checked once.  Any other error of the start is the case's own, at its run."""
     if case.kind != "sca" or not case.solver.no_fly:
         return
     from .solvers.detour import NoRoute
     from .solvers.initial import check_start
 
-    try:
-        check_start(case.scenario, case.Q_vector, case.solver)
-    except NoRoute as e:
+    key = (repr(case.scenario), repr(case.solver),
+           case.Q_mbit if case.solver.initial != "paper" else None)
+    if memo is not None and key in memo:
+        why = memo[key]
+    else:
+        why = None
+        try:
+            check_start(case.scenario, case.Q_vector, case.solver)
+        except NoRoute as e:
+            why = str(e)
+        except Exception:  # e.g. Algorithm 2's plan: the case fails with it when it runs
+            pass
+        if memo is not None:
+            memo[key] = why
+    if why is not None:
         where = f" ({case.axes_label()})" if case.axes else ""
         dep = f" (deployment {case.deployment})" if case.deployment is not None else ""
-        raise ConfigError(f"{src}: solver.no_fly: {e}{where}{dep}") from None
+        raise ConfigError(f"{src}: solver.no_fly: {why}{where}{dep}")
 
 
 # ---------------------------------------------------------------------------- one case

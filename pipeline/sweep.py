@@ -35,7 +35,9 @@ def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted
     """``<out>/<study>/run.json``, atomically (:mod:`pipeline.safeio`).  ``all_converged``
     only when every one of the study's ``n_cases`` cases has an outcome and converged."""
     complete = len(outcomes) == n_cases and not interrupted
-    doc = {"study": study.name, "source": study.source, "kind": study.kind,
+    src = Path(study.source)
+    source = str(src.resolve()) if src.is_file() else study.source  # list finds it from anywhere
+    doc = {"study": study.name, "source": source, "kind": study.kind,
            "title": study.title, "interrupted": interrupted,
            "complete": complete, "cases_with_outcome": len(outcomes), "cases_in_study": n_cases,
            "all_converged": complete and all(o.ok for o in outcomes),
@@ -169,9 +171,9 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         for st in studies:
             check_study(st)
         per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
-        sources = {st.name: st.source for st in studies}
+        sources, memo = {st.name: st.source for st in studies}, {}
         for w in work:
-            check_case(w.case, sources[w.case.study])
+            check_case(w.case, sources[w.case.study], memo)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -271,16 +273,18 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
 
 
 def _interrupted_line(work: list, results: dict, out: Path) -> str:
-    """What a Ctrl-C left, read from the disk after the workers stopped: the cases finished
-    (archived), the ones not, and the ``.partial`` files that exist (a case interrupted
-    while writing; with Dask, a case not started leaves none)."""
+    """What a Ctrl-C left, read from the disk after the workers stopped: the cases archived
+    (a finished archive in the folder of the study that computed it), the ones without an
+    outcome (computed by the next run), and the ``.partial`` files that exist (a case
+    interrupted while writing; with Dask, a case not started leaves none)."""
     done = {cid for _, cid in results}
+    archived = sum(w.case.path(out).is_file() for w in work)
     left = [w for w in work if w.case.case_id not in done]
     partials = [p for p in (_archive.partial_path(w.case.path(out)) for w in left) if p.exists()]
     named = ", ".join(str(p) for p in partials[:3]) + (" ..." if len(partials) > 3 else "")
     kept = f"; left as .partial: {named}" if partials else ""
-    return (f"interrupted: {len(done)} finished case(s) are archived, {len(left)} not finished "
-            f"are computed by the next run{kept}")
+    return (f"interrupted: {archived} of {len(work)} case(s) archived, {len(left)} without an "
+            f"outcome are computed by the next run{kept}")
 
 
 def _count_line(outs: list[Outcome]) -> str:

@@ -220,7 +220,7 @@ def test_ctrl_c_cancels_and_run_json_lists_every_finished_case(tmp_path):
     # the last line says what is on the disk (before: "the current one is left as .partial",
     # a file that the embedded cluster's client never writes)
     (line,) = [ln for ln in stderr.splitlines() if ln.startswith("interrupted:")]
-    assert f"{len(archived)} finished case(s) are archived, {6 - len(archived)} not" in line
+    assert f"{len(archived)} of 6 case(s) archived, {6 - len(archived)} without an outcome" in line
     named = line.split("left as .partial: ")[1:]
     assert all(Path(p).exists() for p in ", ".join(named).replace(" ...", "").split(", ") if p)
     assert bool(named) == bool(list((out / "ex").glob("*.partial")))

@@ -123,8 +123,8 @@ def test_a_copied_archive_is_not_served_as_another_case(small, capsys):
     capsys.readouterr()
     assert R.list_studies(out) == 0
     line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("demo"))
-    # demo has no study file under studies/: study, kind ?, cases -, archived, partial, rejected
-    assert line.split()[:6] == ["demo", "?", "-", "3", "0", "1"], line
+    # demo has no study file: study, its kind from run.json, cases -, archived, partial, rejected
+    assert line.split()[:6] == ["demo", "sca", "-", "3", "0", "1"], line
     assert victim.exists()
     # replay and diff exit 2 naming the file and both ids
     rc = cli.main(["replay", str(victim), "--save", str(out / "x.rrd")])

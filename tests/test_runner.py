@@ -129,6 +129,11 @@ def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, s
     proc.send_signal(sig)
     rc = proc.wait(timeout=30)
     assert rc == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
+    if sig == signal.SIGINT:  # the last line says what is on the disk, .partial by name
+        (line,) = [ln for ln in proc.stderr.read().splitlines() if ln.startswith("interrupted:")]
+        (partial,) = folder.glob("*.mcap.partial")
+        assert line == ("interrupted: 1 of 3 case(s) archived, 2 without an outcome are "
+                        f"computed by the next run; left as .partial: {partial}")
     done = list(folder.glob("*.mcap"))
     assert [p.name.split("_")[1] for p in done] == ["Q1"]
     first = A.read_archive(done[0])

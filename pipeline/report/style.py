@@ -29,16 +29,20 @@ TECHNIQUE_ORDER = NAMES
 #: matplotlib's configuration and font cache go here under ``--out`` (a hidden folder, never a
 #: study's) unless MPLCONFIGDIR says otherwise: nothing is written outside ``--out``
 MPL_CACHE = ".cache/matplotlib"
+#: set by the command line (pipeline/cli.py), whose process draws into one ``--out``; a
+#: notebook or script keeps matplotlib's own cache folder (it may draw into several)
+CACHE_UNDER_OUT = False
 
 
 def keep_cache_under(out) -> None:
     """Point MPLCONFIGDIR at ``<out>/.cache/matplotlib`` (:data:`MPL_CACHE`) unless it is set
     or matplotlib is already imported: its font cache (built once, ~1 s) would otherwise be
-    written to ~/.cache.  Called by the report entry points before the first figure."""
+    written to ~/.cache.  Called by the report entry points before the first figure; only
+    in a command-line process (:data:`CACHE_UNDER_OUT`)."""
     import os
     import sys
 
-    if "MPLCONFIGDIR" in os.environ or "matplotlib" in sys.modules:
+    if not CACHE_UNDER_OUT or "MPLCONFIGDIR" in os.environ or "matplotlib" in sys.modules:
         return
     from pathlib import Path
 

@@ -5,20 +5,24 @@ to be at least r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m] from its centre
 (config.no_fly_safe_radius; docs/design.md section 9): then a chord of length <= Delta_max
 between two waypoints stays outside the circle of radius r.  That restriction is linearised
 at each SCA iterate, so the iterate it starts from must meet it.  This module makes the
-points that do not come out of a subproblem meet it:
+points that do not come out of a subproblem meet it.  One definition of "outside" holds
+throughout, the one config.check_no_fly applies to q_0 and q_F: at least r_safe from the
+centre (to :data:`RTOL` relative).
 
-- :func:`push_out` moves waypoints radially out to r_safe (the hover stops of the starts of
-  solvers/initial.py when a zone covers a UE, and the resampled waypoints of
-  solvers/refine.py, whose new chords may cut an old corner into a zone);
+- :func:`push_out` moves a waypoint that is nearer to the nearest point outside every
+  zone's r_safe circle (the radial projection onto one circle, or, where zones overlap, a
+  point where two circles cross); used for the hover stops of the starts of
+  solvers/initial.py when a zone covers a UE, and for the resampled waypoints of
+  solvers/refine.py, whose new chords may cut an old corner into a zone;
 - :func:`route` replaces every leg of a polyline that passes within r_safe of a centre by the
   shortest path around the zones over the corners of polygons circumscribed about the
   circles (a visibility graph: each step clears every circle), so every point of the routed
   polyline is at least r_safe from every centre, and any discretization of it into chords
   <= Delta_max avoids the zones.
 
-Zones that overlap may together enclose q_0, q_F or a UE; then no path exists and
-:func:`route` raises :class:`NoRoute`.  The run refuses such a case before it writes
-anything (runner.check_case).
+Zones may together enclose q_0, q_F or a UE, or leave gaps between them narrower than the
+polygons' corners can pass; then :func:`route` raises :class:`NoRoute` naming the point, and
+the run refuses the case before it writes anything (runner.check_case).
 """
 from __future__ import annotations
 
@@ -26,55 +30,86 @@ import numpy as np
 
 from ..config import no_fly_safe_radius
 
-#: the circle a leg is routed around: r_safe (1 + ROUTE_CLEARANCE), so that the polygons'
-#: edges are beyond r_safe by more than rounding [-]
-ROUTE_CLEARANCE = 1e-6
-#: a waypoint pushed out lands at r_safe (1 + PUSH_CLEARANCE): beyond the circle that
-#: :func:`route` goes around, so that a pushed stop can be reached [-]
-PUSH_CLEARANCE = 2e-6
-#: rounds of pushing (a push out of one zone can enter another) [-]
-MAX_ROUNDS = 16
+#: a point at least r_safe (1 - RTOL) from a centre is outside that zone [-]
+RTOL = 1e-9
+#: a pushed waypoint and the polygons' edges lie at r_safe (1 + CLEARANCE): beyond the circle
+#: by more than rounding [-]
+CLEARANCE = 1e-6
 #: sides of the polygon circumscribed about each zone's circle whose corners a detour goes
 #: through: its corners are 1 / cos(pi / 32) - 1 = 0.5 % beyond the circle [-]
 SIDES = 32
 
 
 class NoRoute(ValueError):
-    """No polyline around the zones was found (zones enclosing a point of the path)."""
+    """No polyline around the zones was found (zones enclosing a point of the path, or gaps
+    between them too narrow for the detour's polygons)."""
 
 
-def _circles(zones, Delta_max: float, clearance: float):
-    return [(np.array([x, y], float), no_fly_safe_radius(r, Delta_max) * (1.0 + clearance))
-            for x, y, r in zones]
+def _circles(zones, Delta_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centres [Z x 2] [m] and r_safe [Z] [m] of the zones (x, y, r) [m]."""
+    centres = np.array([(x, y) for x, y, _ in zones], float).reshape(-1, 2)
+    radii = np.array([no_fly_safe_radius(r, Delta_max) for _, _, r in zones], float)
+    return centres, radii
+
+
+def _outside(p, centres, radii) -> np.ndarray:
+    """[len(p)] whether each point [m] is outside every circle (to :data:`RTOL`)."""
+    p = np.asarray(p, float).reshape(-1, 2)
+    if not len(radii):
+        return np.ones(len(p), bool)
+    d = np.linalg.norm(p[:, None, :] - centres[None, :, :], axis=2)
+    return np.all(d >= radii * (1.0 - RTOL), axis=1)
+
+
+def _crossings(centres, radii) -> np.ndarray:
+    """The points where two circles cross, moved :data:`CLEARANCE` off both [P x 2] [m]."""
+    pts = []
+    for i in range(len(radii)):
+        for j in range(i + 1, len(radii)):
+            c1, c2, R1, R2 = centres[i], centres[j], radii[i], radii[j]
+            d = float(np.linalg.norm(c2 - c1))
+            if d == 0.0 or d >= R1 + R2 or d <= abs(R1 - R2):
+                continue
+            a = (R1 ** 2 - R2 ** 2 + d ** 2) / (2.0 * d)
+            h = float(np.sqrt(max(R1 ** 2 - a ** 2, 0.0)))
+            u = (c2 - c1) / d
+            perp = np.array([-u[1], u[0]])
+            mid = c1 + a * u
+            for s in (1.0, -1.0):  # away from the line of centres: away from both
+                pts.append(mid + s * perp * (h + CLEARANCE * max(R1, R2)))
+    return np.array(pts).reshape(-1, 2)
 
 
 def push_out(q, zones, Delta_max: float) -> np.ndarray:
-    """The waypoints q [P x 2] [m], each within r_safe of a zone's centre moved radially out to
-    r_safe (1 + :data:`PUSH_CLEARANCE`); a waypoint at a centre moves towards +x.  Zones
-    (x, y, r) [m], Delta_max [m].  Raises :class:`NoRoute` if after :data:`MAX_ROUNDS` rounds a
-    waypoint is still inside a zone's r_safe (overlapping zones)."""
+    """The waypoints q [P x 2] [m], each within r_safe of a zone's centre (zones (x, y, r)
+    [m], Delta_max [m]) moved to the nearest of: its radial projection onto each circle at
+    r_safe (1 + :data:`CLEARANCE`) (a waypoint at a centre moves towards +x), and the points
+    where two circles cross, that is outside every circle.  Raises :class:`NoRoute` if none
+    is (zones that cover each other's every such point)."""
     q = np.array(q, float)
-    circles = _circles(zones, Delta_max, PUSH_CLEARANCE)
-    for _ in range(MAX_ROUNDS):
-        moved = False
-        for c, R in circles:
-            d = q - c
-            dist = np.linalg.norm(d, axis=1)
-            inside = dist < R / (1.0 + PUSH_CLEARANCE)
-            if inside.any():
-                d[inside & (dist == 0.0)] = (1.0, 0.0)
-                dist = np.linalg.norm(d, axis=1)
-                q[inside] = c + d[inside] * (R / dist[inside])[:, None]
-                moved = True
-        if not moved:
-            return q
-    raise NoRoute("a waypoint stays within r_safe of a no-fly zone: zones that overlap "
-                  "enclose it")
+    centres, radii = _circles(zones, Delta_max)
+    bad = ~_outside(q, centres, radii)
+    if not bad.any():
+        return q
+    crossings = _crossings(centres, radii)
+    for n in np.flatnonzero(bad):
+        d = q[n] - centres
+        dist = np.linalg.norm(d, axis=1)
+        d[dist == 0.0] = (1.0, 0.0)
+        dist = np.linalg.norm(d, axis=1)
+        radial = centres + d * (radii * (1.0 + CLEARANCE) / dist)[:, None]
+        cand = np.vstack([radial, crossings])
+        cand = cand[_outside(cand, centres, radii)]
+        if not len(cand):
+            raise NoRoute(f"the point {[round(float(v), 6) for v in q[n]]} has no point outside "
+                          f"every zone's r_safe near it")
+        q[n] = cand[np.argmin(np.linalg.norm(cand - q[n], axis=1))]
+    return q
 
 
 def _visible(P, Q, centres, radii) -> np.ndarray:
-    """[len(P) x len(Q)] whether the segment P_i -> Q_j [m] stays at least R (1 - 1e-9) from
-    every circle's centre (centres [Z x 2] [m], radii R [Z] [m])."""
+    """[len(P) x len(Q)] whether the segment P_i -> Q_j [m] stays at least r_safe (1 -
+    :data:`RTOL`) from every circle's centre (centres [Z x 2] [m], r_safe [Z] [m])."""
     P, Q = np.asarray(P, float)[:, None, :], np.asarray(Q, float)[None, :, :]
     d = Q - P
     L2 = np.einsum("ijk,ijk->ij", d, d)
@@ -83,55 +118,75 @@ def _visible(P, Q, centres, radii) -> np.ndarray:
         t = np.einsum("ijk,ijk->ij", c - P, d) / np.where(L2 > 0, L2, 1.0)
         t = np.clip(t, 0.0, 1.0)
         gap = np.linalg.norm(P + t[..., None] * d - c, axis=2)
-        ok &= gap >= R * (1.0 - 1e-9)
+        ok &= gap >= R * (1.0 - RTOL)
     return ok
 
 
-def route(waypoints, zones, Delta_max: float):
-    """A polyline through ``waypoints`` [P x 2] [m] (in order, each at least r_safe from every
-    centre) whose every point is at least r_safe from every zone's centre (x, y, r) [m]:
-    each leg that passes nearer is replaced by the shortest path from its start to its end
-    over the corners of the polygons circumscribed about the circles (:data:`SIDES` sides
-    each; corners inside another zone's circle left out), every step of which clears every
-    circle (Dijkstra on that visibility graph).  Returns the polyline [P' x 2] and, for each
-    waypoint, its row in it [P].  Raises :class:`NoRoute` when a leg's end cannot be reached
-    (zones that together enclose one of its ends)."""
-    from scipy.sparse.csgraph import dijkstra
+class _Graph:
+    """The corners of the polygons circumscribed about the r_safe (1 + :data:`CLEARANCE`)
+    circles (:data:`SIDES` each; those inside another circle left out) and which pairs see
+    each other: computed once per set of zones."""
 
+    def __init__(self, centres, radii):
+        self.centres, self.radii = centres, radii
+        angles = 2.0 * np.pi * np.arange(SIDES) / SIDES
+        ring = np.column_stack([np.cos(angles), np.sin(angles)]) / np.cos(np.pi / SIDES)
+        corners = np.vstack([c + R * (1.0 + CLEARANCE) * ring for c, R in zip(centres, radii)])
+        self.corners = corners[_outside(corners, centres, radii)]
+        self.among = _visible(self.corners, self.corners, centres, radii)
+        # a point far outside every zone: whoever reaches it is not enclosed
+        span = float(np.max(np.abs(centres)) + 4.0 * np.max(radii))
+        self.far = np.array([[3.0 * span + 1.0, 0.5 * span]])
+
+    def path(self, a, b):
+        """The corners of the shortest path a -> b [m], or None if b cannot be reached."""
+        from scipy.sparse.csgraph import dijkstra
+
+        ends = np.vstack([a, b])
+        nodes = np.vstack([ends, self.corners])
+        seen = np.zeros((len(nodes), len(nodes)), bool)
+        seen[2:, 2:] = self.among
+        to_ends = _visible(ends, nodes, self.centres, self.radii)
+        seen[:2, :], seen[:, :2] = to_ends, to_ends.T
+        np.fill_diagonal(seen, False)
+        dist = np.linalg.norm(nodes[:, None, :] - nodes[None, :, :], axis=2)
+        length, pred = dijkstra(np.where(seen, np.maximum(dist, 1e-300), 0.0), indices=0,
+                                return_predecessors=True)
+        if not np.isfinite(length[1]):
+            return None
+        via, j = [], int(pred[1])
+        while j > 0:
+            via.append(nodes[j])
+            j = int(pred[j])
+        return via[::-1]
+
+
+def route(waypoints, zones, Delta_max: float, names=None):
+    """A polyline through ``waypoints`` [P x 2] [m] (in order, each outside every zone's
+    r_safe: :func:`push_out`) whose every point is at least r_safe from every zone's centre
+    (x, y, r) [m]: each leg that passes nearer is replaced by the shortest path from its
+    start to its end over the corners of the polygons circumscribed about the circles
+    (:data:`SIDES` sides each; corners inside another zone's circle left out), every step of
+    which clears every circle (Dijkstra on that visibility graph).  Returns the polyline
+    [P' x 2] and, for each waypoint, its row in it [P].  Raises :class:`NoRoute` naming the
+    waypoint (``names``: one per waypoint, e.g. "q_0", "UE 2") that cannot be reached or
+    left (zones that together enclose it, or gaps too narrow)."""
     wp = np.asarray(waypoints, float)
-    circles = _circles(zones, Delta_max, ROUTE_CLEARANCE)
-    centres = np.array([c for c, _ in circles]).reshape(-1, 2)
-    radii = np.array([R for _, R in circles])
-    angles = 2.0 * np.pi * np.arange(SIDES) / SIDES
-    ring = np.column_stack([np.cos(angles), np.sin(angles)]) / np.cos(np.pi / SIDES)
-    corners = np.vstack([c + R * ring for c, R in circles]) if circles else np.zeros((0, 2))
-    inside = np.zeros(len(corners), bool)
-    for c, R in circles:
-        inside |= np.linalg.norm(corners - c, axis=1) < R * (1.0 - 1e-9)
-    corners = corners[~inside]
-    among = _visible(corners, corners, centres, radii)
+    names = list(names) if names is not None else [f"waypoint {i}" for i in range(len(wp))]
+    centres, radii = _circles(zones, Delta_max)
+    graph = None
     out, rows = [wp[0]], [0]
-    for a, b in zip(wp[:-1], wp[1:]):
-        if not _visible(a[None], b[None], centres, radii)[0, 0]:
-            ends = np.vstack([a, b])
-            nodes = np.vstack([ends, corners])
-            seen = np.zeros((len(nodes), len(nodes)), bool)
-            seen[2:, 2:] = among
-            to_ends = _visible(ends, nodes, centres, radii)
-            seen[:2, :], seen[:, :2] = to_ends, to_ends.T
-            np.fill_diagonal(seen, False)
-            dist = np.linalg.norm(nodes[:, None, :] - nodes[None, :, :], axis=2)
-            length, pred = dijkstra(np.where(seen, np.maximum(dist, 1e-300), 0.0),
-                                    indices=0, return_predecessors=True)
-            if not np.isfinite(length[1]):
-                raise NoRoute("no path around the zones reaches the next point of the path "
-                              f"from {[round(float(v), 6) for v in a]}: zones that overlap "
-                              "enclose q_0, q_F or a UE")
-            via, j = [], int(pred[1])
-            while j > 0:
-                via.append(nodes[j])
-                j = int(pred[j])
-            out.extend(via[::-1])
+    for i in range(1, len(wp)):
+        a, b = wp[i - 1], wp[i]
+        if len(radii) and not _visible(a[None], b[None], centres, radii)[0, 0]:
+            graph = graph or _Graph(centres, radii)
+            via = graph.path(a, b)
+            if via is None:
+                stuck = i - 1 if graph.path(a, graph.far[0]) is None else i
+                raise NoRoute(f"no path around the zones reaches or leaves {names[stuck]} "
+                              f"{[round(float(v), 6) for v in wp[stuck]]}: the zones enclose "
+                              f"it, or leave gaps between them too narrow to fly through")
+            out.extend(via)
         out.append(b)
         rows.append(len(out) - 1)
     return np.array(out), np.array(rows)

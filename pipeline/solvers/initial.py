@@ -125,10 +125,11 @@ def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments
 
 
 def _stops(sc, Q_mbit, options):
-    """Where the start of ``options.initial`` hovers and in which order: (stops [K x 2] [m],
-    order, hover_s [K] [s] or None, segments N or None) (module docstring)."""
+    """Where the starts of ``options.initial`` hover and in which order: a list of (stops
+    [K x 2] [m], order, hover_s [K] [s] or None, what a stop is), the paper's first
+    (module docstring)."""
     q_U = np.asarray(sc.q_U, float)
-    paper = (q_U, open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above), None)
+    paper = (q_U, open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above), None, "UE")
     if options.initial == "paper":
         return [paper]
     from .lowcomplexity import plan  # lowcomplexity imports discretize_path from here
@@ -136,7 +137,7 @@ def _stops(sc, Q_mbit, options):
     p = plan(sc, Q_mbit, options)
     order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F,
                                              options.tsp_heuristic_above)
-    return [paper, (p.q_star, order, p.hover_s)]
+    return [paper, (p.q_star, order, p.hover_s, "the transmit point of UE")]
 
 
 def initial_point(sc, technique: str, Q_mbit, options, gains) -> Point:
@@ -159,33 +160,41 @@ def check_start(sc, Q_mbit, options) -> None:
     enclose q_0, q_F or a UE): the check the run makes before it writes anything."""
     if not options.no_fly:
         return
-    for stops, order, _ in _stops(sc, Q_mbit, options):
-        stops = detour.push_out(stops, options.no_fly, sc.Delta_max)
-        detour.route(np.vstack([sc.q_0, np.asarray(stops)[order], sc.q_F]), options.no_fly,
-                     sc.Delta_max)
+    for stops, order, _, name in _stops(sc, Q_mbit, options):
+        _waypoints(sc, np.asarray(stops, float), order, options, name)
+
+
+def _waypoints(sc, stops, order, options, stop_name: str):
+    """The polyline q_0 -> stops[order] -> q_F [P x 2] [m] of a start and, for each of those
+    K + 2 points, its row in it.  With ``options.no_fly``, a stop within r_safe of a zone's
+    centre moves to the nearest point outside (the UAV hovers beside a UE that a zone
+    covers) and each leg goes around the zones (solvers/detour.py), so that the start meets
+    the cvxpy backend's restriction; :class:`~pipeline.solvers.detour.NoRoute` names the
+    point (``stop_name`` k, "UE" or "the transmit point of UE") that cannot be reached."""
+    if not options.no_fly:
+        wp = np.vstack([sc.q_0, stops[order], sc.q_F])
+        return wp, np.arange(len(wp))
+    stops = detour.push_out(stops, options.no_fly, sc.Delta_max)
+    names = ["q_0"] + [f"{stop_name} {k + 1}" for k in order] + ["q_F"]
+    return detour.route(np.vstack([sc.q_0, stops[order], sc.q_F]), options.no_fly,
+                        sc.Delta_max, names)
 
 
 def hover_and_transmit(sc, technique: str, Q_mbit, options, gains, stops, order,
-                       hover_s=None, segments=None) -> Point:
+                       hover_s=None, stop_name="UE", segments=None) -> Point:
     """Fly q_0 -> stops[order] -> q_F at V_e, transmitting with equal shares, and hover
     N_hover segments at stop k (serving UE k, the others get HOVER_SHARE_OTHERS) for
     ``hover_s[k]`` [s] (default 0), lengthened until every UE has its data ``Q_mbit`` at the
     technique's rates.  ``stops`` [K x 2] [m]; ``segments``: the total N wanted, including
-    the K N_hover hover segments (:func:`discretize_path`).  With ``options.no_fly`` a stop
-    within r_safe of a zone's centre moves out to r_safe and each leg goes around the zones
-    (solvers/detour.py), so that the start meets the cvxpy backend's restriction."""
+    the K N_hover hover segments (:func:`discretize_path`).  With ``options.no_fly`` the
+    path goes around the zones (:func:`_waypoints`)."""
     Q = np.asarray(Q_mbit, float)
     q_U = np.asarray(sc.q_U, float)
     stops = np.asarray(stops, float)
     K = q_U.shape[0]
     W = np.asarray(sc.q_I, float).reshape(-1, 2).shape[0]
     V_e = max_range_speed(sc)
-    if options.no_fly:  # hover beside a UE that a zone covers, fly around the zones
-        stops = detour.push_out(stops, options.no_fly, sc.Delta_max)
-    waypoints = np.vstack([sc.q_0, stops[order], sc.q_F])
-    rows = np.arange(len(waypoints))
-    if options.no_fly:
-        waypoints, rows = detour.route(waypoints, options.no_fly, sc.Delta_max)
+    waypoints, rows = _waypoints(sc, stops, order, options, stop_name)
     moving = None if segments is None else segments - K * options.N_hover
     path, at = discretize_path(waypoints, sc.Delta_max, options.N_headroom, moving)
     at = at[rows]

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from pipeline.config import ConfigError, Scenario, SolverOptions, load_study
-from pipeline.outcomes import SOLVED_STATUSES
 from pipeline.solvers import sca
 from pipeline.stage import Result
 
@@ -128,10 +127,13 @@ def test_route_goes_around_every_zone_and_keeps_the_waypoints():
 
 @pytest.mark.parametrize("technique", ["general", "matching", "no_irs"])
 @pytest.mark.parametrize("initial", ["paper", "low_complexity"])
-def test_a_zone_over_a_ue_and_on_the_start_is_flown_around(technique, initial):
-    """Before: the start hovered above the UE inside the zone, and every case failed at
-    iteration 0 ("the initial point misses a constraint: no_fly_m")."""
-    zones = ((SC.q_U[0][0], SC.q_U[0][1], 6.0), (50.0, 50.0, 10.0))
+def test_a_zone_over_a_ue_and_one_on_the_start_are_flown_around(technique, initial):
+    """Before: the start hovered above the UE inside the zone, or flew through a zone on its
+    leg, and every case failed at iteration 0 ("the initial point misses a constraint:
+    no_fly_m")."""
+    ue1, ue2 = SC.q_U[0], SC.q_U[1]
+    on_leg = ((ue1[0] + ue2[0]) / 2, (ue1[1] + ue2[1]) / 2, 6.0)  # between two UEs
+    zones = ((ue1[0], ue1[1], 6.0), on_leg)
     K = len(SC.q_U)
     recs = list(sca.solve(SC, technique, np.full(K, 10.0),
                           SolverOptions(backend="cvxpy", no_fly=zones, initial=initial)))
@@ -156,9 +158,57 @@ def test_zones_that_enclose_q0_are_bad_input_and_nothing_is_written(tmp_path, ca
     assert main(["run", "nofly", "--out", str(out), "--rerun", "off",
                  "--set", f"solver.no_fly={RING}"]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and "solver.no_fly" in err[0] and "enclose q_0" in err[0], err
-    assert "from [0.0, 0.0]" in err[0]  # where the path cannot leave
+    assert len(err) == 1 and "solver.no_fly" in err[0], err
+    assert "reaches or leaves q_0 [0.0, 0.0]: the zones enclose it" in err[0]
     assert not out.exists()
+
+
+def test_the_error_names_the_enclosed_point_not_the_start_of_its_leg():
+    """A ring of zones around UE 1: the route cannot reach it; the error names UE 1 (it
+    named the leg's start, q_0, before a reviewer's report)."""
+    from pipeline.solvers import detour
+    from pipeline.solvers.initial import check_start
+
+    ue = SC.q_U[0]
+    ring = tuple((ue[0] + 20.0 * np.cos(a), ue[1] + 20.0 * np.sin(a), 10.0)
+                 for a in np.arange(8) * np.pi / 4)
+    with pytest.raises(detour.NoRoute, match=r"reaches or leaves UE 1 \["):
+        check_start(SC, np.full(SC.K, 10.0), SolverOptions(backend="cvxpy", no_fly=ring))
+
+
+def test_a_point_on_the_r_safe_circle_is_outside_as_config_says():
+    """config.check_no_fly accepts q_0 at r_safe; the start had asked r_safe (1 + 1e-6) and
+    refused such a single zone ("zones that overlap enclose q_0")."""
+    from pipeline.config import no_fly_safe_radius
+    from pipeline.solvers import detour
+
+    r_safe = no_fly_safe_radius(5.0, SC.Delta_max)
+    zone = (-r_safe * (1 + 1e-12), 0.0, 5.0)  # q_0 = (0, 0) just outside r_safe
+    load_study("nofly", ["scenario.Delta_max=5.0", f"solver.no_fly=[{list(zone)}]"])
+    path, rows = detour.route(np.array([SC.q_0, SC.q_F]), (zone,), SC.Delta_max)
+    np.testing.assert_array_equal(path[rows], [SC.q_0, SC.q_F])
+
+
+def test_a_ue_covered_by_two_overlapping_zones_hovers_where_the_circles_cross():
+    """UE at (10, 70) inside zones centred at (10, 70) and (17, 70): pushed radially out of
+    one it lands in the other, and the push went back and forth until it gave up; the
+    nearest point outside both is where their circles cross."""
+    from pipeline.config import no_fly_safe_radius
+    from pipeline.solvers import detour
+
+    zones = ((10.0, 70.0, 5.0), (17.0, 70.0, 5.0))
+    q = detour.push_out(np.array([[10.0, 70.0], [0.0, 0.0]]), zones, SC.Delta_max)
+    np.testing.assert_array_equal(q[1], [0.0, 0.0])  # outside: not moved
+    r_safe = no_fly_safe_radius(5.0, SC.Delta_max)
+    for x, y, _ in zones:
+        assert np.hypot(*(q[0] - (x, y))) >= r_safe
+    assert q[0][0] == pytest.approx(13.5, abs=1e-3)  # on the bisector of the two centres
+    assert abs(q[0][1] - 70.0) < r_safe  # the nearer crossing, not a far radial point
+    # and the case runs from there
+    sc = dataclasses.replace(SC, q_U=((10.0, 70.0), (70.0, 10.0)))
+    res = list(sca.solve(sc, "general", np.full(2, 10.0),
+                         SolverOptions(backend="cvxpy", no_fly=zones)))[-1]
+    assert res.feasible and res.converged, res.residuals
 
 
 def test_resampled_waypoints_keep_r_safe_around_a_zone():
