@@ -68,10 +68,16 @@ WAIT_WORKERS_S = 600.0
 #: installs a result, few enough that Ctrl-C has little to cancel and claims stay few
 IN_FLIGHT_PER_THREAD = 2
 
+#: after Ctrl-C, how long the client waits for the archives of the cases whose workers have
+#: their Result (closing an archive takes well under a second), to keep them [s]
+INSTALL_TIMEOUT_S = 5.0
+
 #: how often the client looks at its futures while waiting [s]
 POLL_S = 0.1
 
-_ADDRESS = re.compile(r"^(tcp)://[^\s/:]+(:(\d{1,5}))?$|^[^\s/:]+:(\d{1,5})$")
+#: tcp://HOST:PORT or HOST:PORT; HOST a name or IPv4 address (no user@, no IPv6 brackets),
+#: the port required (Dask's client has no default port and fails only after its timeout)
+_ADDRESS = re.compile(r"^(tcp)://[A-Za-z0-9._-]+(:(\d{1,5}))$|^[A-Za-z0-9._-]+:(\d{1,5})$")
 
 
 def check_address(address: str) -> str:
@@ -93,6 +99,29 @@ def check_address(address: str) -> str:
         raise ValueError(f"scheduler address {address!r}: port {int(port)} is not allowed; "
                          f"expected 1 to 65535")
     return value
+
+
+@contextmanager
+def _sigint_deferred():
+    """A Ctrl-C in the block is noted and handed to the SIGINT handler after it (Python's
+    default raises KeyboardInterrupt; in the main thread only, and not where SIGINT is
+    ignored): the client finishes archiving a case before it stops."""
+    seen: list[int] = []
+    try:
+        old = signal.getsignal(signal.SIGINT)
+        if not callable(old):  # ignored (a background job) or not Python's: left as it is
+            yield
+            return
+        signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if seen:
+        old(signal.SIGINT, None)  # Python's default handler raises KeyboardInterrupt
 
 
 @contextmanager
@@ -413,8 +442,8 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
     ``finished(work, outcome)`` is called for each as it ends.  ``live``: the run's
     :class:`pipeline.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
-    (the scheduler's priority).  KeyboardInterrupt cancels every pending future, releases
-    the claims and propagates."""
+    (the scheduler's priority).  KeyboardInterrupt archives the cases whose workers have
+    finished, cancels every other future, releases the claims and propagates."""
     from . import solvers
 
     mode, url = ("off", None) if live is None else (live.mode, live.url)
@@ -424,10 +453,14 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
     topic = f"pipeline-progress-{secrets.token_hex(6)}"
     starts: Counter = Counter()
 
+    resulted: set = set()  # case ids whose worker has sent the Result (writing its archive)
+
     def on_event(event) -> None:
         msg = tuple(event[1])
         if msg and msg[0] == "start":
             starts[msg[1]] += 1
+        elif msg and msg[0] == "result":
+            resulted.add(msg[1])
         bar.event(msg)
 
     subscribed: list = []
@@ -465,6 +498,26 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
                 return
         submit(w, claim)
 
+    def _take(fut) -> None:
+        """Archive the case of the finished future ``fut`` and report its outcome."""
+        w, claim = inflight.pop(fut)
+        c = w.case
+        try:
+            tries = _attempts(session, fut, starts[c.case_id])
+            try:
+                got = fut.result()
+            except Exception as e:  # KilledWorker, or an error outside run_case
+                o = _lost(c, out, e, tries)
+            else:
+                try:
+                    o = _install(c, got, out, mode == "save", tries)
+                except OSError as e:  # its archive cannot be written here: this case only
+                    o = crashed(c, out, e)
+        finally:
+            claim.release()
+        fut.release()
+        finished(w, o)
+
     try:
         window = IN_FLIGHT_PER_THREAD * session.threads()
         while queue or inflight or waiting:
@@ -480,26 +533,32 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
             if not done:
                 time.sleep(POLL_S)
             for fut in done:
-                w, claim = inflight.pop(fut)
-                c = w.case
-                try:
-                    tries = _attempts(session, fut, starts[c.case_id])
-                    try:
-                        got = fut.result()
-                    except Exception as e:  # KilledWorker, or an error outside run_case
-                        o = _lost(c, out, e, tries)
-                    else:
-                        try:
-                            o = _install(c, got, out, mode == "save", tries)
-                        except OSError as e:  # its archive cannot be written here: this case only
-                            o = crashed(c, out, e)
-                finally:
-                    claim.release()
-                fut.release()
-                finished(w, o)
+                with _sigint_deferred():  # a case being archived is archived, then Ctrl-C acts
+                    _take(fut)
             if done:
                 window = IN_FLIGHT_PER_THREAD * session.threads()
     except KeyboardInterrupt:
+        # a case whose worker has its Result is installed, not cancelled: a Ctrl-C loses no
+        # finished case (the worker, still alive here, closes the archive and returns it)
+        ending = [f for f, (w, _) in inflight.items()
+                  if f.status == "finished" or w.case.case_id in resulted]
+        if ending:
+            from distributed import wait
+
+            try:
+                wait(ending, timeout=INSTALL_TIMEOUT_S)
+            except Exception:  # a timeout: those not finished are computed by the next run
+                pass
+        for fut in [f for f in ending if f.status == "finished"]:
+            w, claim = inflight.pop(fut)
+            try:
+                o = _install(w.case, fut.result(timeout=INSTALL_TIMEOUT_S), out,
+                             mode == "save", max(starts[w.case.case_id], 1))
+            except Exception:  # not readable in time: it is computed by the next run
+                inflight[fut] = (w, claim)
+                continue
+            claim.release()
+            finished(w, o)
         futs = list(inflight)
         try:
             if futs:

@@ -163,6 +163,41 @@ def test_scheduler_run_survives_a_killed_worker_and_matches_a_local_run(tmp_path
     assert "DIFF" not in diff.stdout
 
 
+def test_a_ctrl_c_while_a_case_is_archived_keeps_that_case(tmp_path, fake_solver,
+                                                         monkeypatch):
+    """Before (a hostile tester's report): a Ctrl-C in the ~0.2 s while the client verified
+    and wrote a finished case's archive interrupted the write, and the case was lost although
+    its result had been shown.  Here the Ctrl-C comes at the start of the first install: that
+    case is archived, then the run stops (exit 130)."""
+    real, calls = X._install, []
+
+    def install_under_ctrl_c(case, *a, **k):
+        calls.append(case.case_id)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)  # the handler runs here: noted, not raised
+        return real(case, *a, **k)
+
+    monkeypatch.setattr(X, "_install", install_under_ctrl_c)
+    study = demo_study(("matching",), (1.0, 2.0, 3.0, 4.0))
+    assert S.run_study(study, tmp_path, jobs=2, rerun="off") == 130
+    archived = {C.id_from_filename(f) for f in (tmp_path / "demo").glob("*.mcap")}
+    assert calls[0] in archived
+    log = _log(tmp_path, "demo")
+    assert log["interrupted"] and calls[0] in {c["case_id"] for c in log["cases"]}
+
+
+def test_the_deferred_ctrl_c_keeps_an_ignored_sigint_ignored():
+    prev = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with X._sigint_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # nothing raised either
+    finally:
+        signal.signal(signal.SIGINT, prev)
+
+
 def test_a_case_that_kills_every_worker_fails_with_that_reason(tmp_path, fake_solver,
                                                                monkeypatch, capsys):
     """The case at Q = 2 kills its worker process each time (as an out-of-memory kill
@@ -298,7 +333,9 @@ def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solve
     # refused at once, not after a 10-20 s timeout
     ("tls://127.0.0.1:8786", "tls:// is not supported"),
     ("tcp://127.0.0.1:0", "port 0 is not allowed; expected 1 to 65535"),
-    ("127.0.0.1:99999", "port 99999 is not allowed; expected 1 to 65535")])
+    ("127.0.0.1:99999", "port 99999 is not allowed; expected 1 to 65535"),
+    # a traceback after 20 s before (Dask's "missing port number"), and a 10 s timeout
+    ("tcp://127.0.0.1", "tcp://HOST:PORT"), ("tcp://u@127.0.0.1:8786", "tcp://HOST:PORT")])
 def test_a_bad_scheduler_address_is_one_line_exit_2(tmp_path, bad, needle, capsys):
     from pipeline.cli import main
 

@@ -176,6 +176,11 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
             f for f in DISCRETIZATION_FIGURES
             if rep.store.load(rep.src(f)) is not None and (rep.out / rep.src(f)).is_dir()]
         data = rep.gather(figures)
+        # like those on the discretization: a deployments study that has a folder under
+        # --out but not all its archives is reported missing
+        deployment_studies = _deployment_studies(rep)
+        for st in deployment_studies:
+            rep.missing += rep.store.study(st.name, st).missing
     except ConfigError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return EXIT_MISSING
@@ -219,7 +224,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     section = discretization_section(data, claims, rep.drawn, rep.sources, rep.out) \
         if all(f in data for f in DISCRETIZATION_FIGURES) else []
     notes = outcome_notes(all_cases)
-    deployment_md = _deployment_sections(rep)
+    deployment_md = _deployment_sections(rep, deployment_studies)
     elapsed = time.perf_counter() - t0
     report = write_report_md(rep.out, rep.drawn, rep.sources, CAPTIONS, md, csv, claims, notes,
                              rep.missing, rep.store, data.get("fig2"), elapsed,
@@ -236,18 +241,25 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     return 0
 
 
-def _deployment_sections(rep: _Report) -> list[str]:
-    """Figures and report.md lines of every random-deployment study (kind = "deployments")
-    that has been run into ``rep.out`` (its folder exists; ``run paper`` does not run them)."""
-    from . import deployments as D
-
-    lines = []
+def _deployment_studies(rep: _Report) -> list:
+    """Every random-deployment study (kind = "deployments") that has been run into
+    ``rep.out`` (its folder exists; ``run paper`` does not run them)."""
+    found = []
     for path in sorted(rep.studies_dir.glob("*.toml")):
         if not (rep.out / path.stem).is_dir():
             continue
         study = rep.store.load(path.stem)
-        if study is None or study.kind != "deployments":
-            continue
+        if study is not None and study.kind == "deployments":
+            found.append(study)
+    return found
+
+
+def _deployment_sections(rep: _Report, studies: list) -> list[str]:
+    """Figures and report.md lines of the random-deployment ``studies``."""
+    from . import deployments as D
+
+    lines = []
+    for study in studies:
         de = D.load(study, rep.out, rep.store)
         lines += D.section(de, D.draw(de, rep.out), rep.out)
     return lines

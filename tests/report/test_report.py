@@ -324,3 +324,25 @@ def test_missing_archives_are_not_counted_as_read(tree):
         with pytest.raises(ArchiveError):
             store.read(out / "fig7" / f"gone_{i}.mcap")
     assert store.n_read == 1
+
+
+def test_a_deployments_study_run_into_out_without_all_its_archives_is_missing(tmp_path,
+                                                                               capsys):
+    """Before (a hostile tester's report): with an empty or partly run deployments folder,
+    report exited 0 and only report.md said "Left out: ... no verified archive"; like the
+    discretization studies, its missing cases are an error unless --allow-missing."""
+    from conftest import make_tree
+
+    from pipeline.report import build_report
+
+    studies, out = make_tree(tmp_path)
+    assert build_report(out, False, studies) == 0  # the paper's figures alone
+    (studies / "dep.toml").write_text(
+        'kind = "deployments"\ntechniques = ["low_complexity"]\n[sweep]\nQ_mbit = [10]\n'
+        '[deployments]\ncount = 2\nK = 2\nW = 2\n', encoding="utf-8")
+    (out / "dep").mkdir()
+    capsys.readouterr()
+    assert build_report(out, False, studies) == 2
+    err = capsys.readouterr().err
+    assert "study dep: case low_complexity Q=10 Mbit" in err and "2 archive(s) missing" in err
+    assert build_report(out, True, studies) == 0
