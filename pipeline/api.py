@@ -27,6 +27,8 @@ the study gives it):
 ``case_id``          12 hex digits (the archive's case id)
 ``technique``        ``general``, ``matching``, ``no_irs`` or ``low_complexity``
 ``Q_mbit``           per-UE data constraint Q [Mbit] (the same for every UE)
+``deployment``       a ``kind = "deployments"`` study only: the deployment's number i (its
+                     layout is drawn from ``[deployments] seed`` and i)
 ``<section>.<key>``  one column per other ``[sweep]`` axis of the study, e.g.
                      ``solver.N_headroom``: the case's value of that key
 ``energy_j``         E_tot of the result [J]
@@ -125,8 +127,13 @@ class StudyTables:
     @property
     def axes(self) -> list[str]:
         """The study's ``[sweep]`` keys other than Q_mbit (``solver.N_headroom``, ...): one
-        column each in :attr:`results`, after ``Q_mbit``."""
+        column each in :attr:`results`, after ``Q_mbit`` (and after ``deployment``, the
+        deployment's number, in a ``kind = "deployments"`` study)."""
         return [k for k, _ in self.study.axes]
+
+    @property
+    def _deployments(self) -> list[str]:
+        return ["deployment"] if self.study.kind == "deployments" else []
 
     # ------------------------------------------------------------------ results, iterates
 
@@ -136,7 +143,8 @@ class StudyTables:
         import pandas as pd
 
         rows = [self._result_row(c) for c in self.cases]
-        cols = ["study", "case_id", "technique", "Q_mbit", *self.axes, "energy_j", "outcome",
+        cols = ["study", "case_id", "technique", "Q_mbit", *self._deployments, *self.axes,
+                "energy_j", "outcome",
                 "outcome_detail", "iterations", "feasible", "converged", "solver_status",
                 *[f"data_ue{k + 1}_mbit" for k in range(self.K)], "N", "refinements",
                 "flight_time_s",
@@ -151,6 +159,7 @@ class StudyTables:
         T = np.asarray(r.T_s, float)
         row = {"study": self.name, "case_id": c.case_id, "technique": c.technique,
                "Q_mbit": float(c.Q_mbit), **{k: c.value(k) for k in self.axes},
+               **{k: c.archive.case.get(k) for k in self._deployments},
                "energy_j": float(r.energy_j), "outcome": v.outcome,
                "outcome_detail": v.detail(), "iterations": int(r.iterations),
                "feasible": bool(r.feasible), "converged": bool(r.converged),
@@ -216,9 +225,11 @@ class StudyTables:
                 raise KeyError(f"study {self.name}: Q must be a number [Mbit], got {Q!r}") from None
             same = [c for c in self.cases if c.technique == technique and c.Q_mbit == Q]
             if len(same) > 1:
+                per = ("deployment" if self.study.kind == "deployments" else
+                       f"point of the sweep axes {', '.join(self.axes)}")
                 raise KeyError(f"study {self.name}: {len(same)} cases are {technique} at Q = "
-                               f"{Q:g} Mbit (one per point of the sweep axes "
-                               f"{', '.join(self.axes)}); give a case id or a row of results")
+                               f"{Q:g} Mbit (one per {per}); give a case id or a row of "
+                               f"results")
             if same:
                 return same[0]
             hit = [m for m in self.missing if m.technique == technique and m.Q_mbit == Q]
@@ -368,7 +379,7 @@ def parquet_problem() -> str:
 
 
 def open_study(path_or_name: str, out="artifacts", allow_missing: bool = True) -> StudyTables:
-    """Open the archives of an SCA study as tables (see the module docstring).
+    """Open the archives of an SCA or deployments study as tables (see the module docstring).
 
     ``path_or_name``: a study name (``"fig7"``, a bundled study file) or the path of a study
     file (``"tests/reference/study.toml"``); ``out``: the artifact root the study was run
@@ -381,9 +392,9 @@ def open_study(path_or_name: str, out="artifacts", allow_missing: bool = True) -
     (``allow_missing=False``: an ArchiveError naming every such case instead).
     """
     study = load_study(str(path_or_name))
-    if study.kind != "sca":
-        raise ConfigError(f"{study.source or study.name}: kind = {study.kind!r}; open_study "
-                          f"reads the archives of SCA studies (kind = 'sca')")
+    if study.kind not in ("sca", "deployments"):
+        raise ConfigError(f"{study.source or study.name}: kind = {study.kind!r} has no SCA "
+                          f"cases to read (a study of kind 'sca' or 'deployments' has)")
     out = Path(out)
     data = ArchiveStore(out).study(study.name, study)
     rejected = [m for m in data.missing if m.rejected]

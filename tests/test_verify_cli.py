@@ -316,3 +316,9 @@ def test_a_deployments_study_is_verified_case_by_case(tmp_path):
     found, _ = read_verifications(out)
     cases = {c.case_id for c in expand_study(load_study(str(study)))}
     assert {x.source for x in found} == cases and len(cases) == 2
+    # open_study and export read it too (before: "open_study reads the archives of SCA
+    # studies"), one row per case with its deployment's number
+    from pipeline.api import open_study
+
+    t = open_study(str(study), out=out, allow_missing=False)
+    assert sorted(t.results["deployment"]) == [0, 1] and set(t.results["case_id"]) == cases
