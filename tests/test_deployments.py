@@ -181,6 +181,10 @@ def test_figures_of_a_study_without_the_techniques_they_compare(tmp_path, techni
     assert "3 deployments" in text
     # none of these studies has all three of general, matching, no IRS ("0 of 0" before)
     assert "general <= matching <= no IRS not judged: the study has no " in text
+    # without no IRS there is no saving: said so, not a table of cases "left out"
+    no_savings = "Savings against no IRS not computed: the study has no no_irs cases" in text
+    assert no_savings == ("no_irs" not in techniques)
+    assert ("| Technique | Q [Mbit] | deployments | left out |" in text) == (not no_savings)
 
 
 def test_a_near_ue_radius_far_larger_than_the_area_still_draws_inside_it():

@@ -168,6 +168,11 @@ def _pct(values) -> list[str]:
     return [f"{x:.2f}" for x in np.percentile(100 * np.asarray(values), PERCENTILES)]
 
 
+#: what the section and ``run`` say of a study without no-IRS cases
+NO_SAVINGS = ("Savings against no IRS not computed: the study has no no_irs cases "
+              "(add \"no_irs\" to its techniques).")
+
+
 def ordering_lines(de) -> list[str]:
     """Per Q, whether E(general) <= E(matching) <= E(no IRS) held in each deployment
     (relative tolerance :data:`ORDER_RTOL`), with what was not judged and why: the bullets
@@ -209,17 +214,20 @@ def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]
     for p in figures:
         if p.suffix == ".png":
             L += [f"![{p.stem}]({p.relative_to(out)})", ""]
-    L += ["| Technique | Q [Mbit] | deployments | left out | P10 [%] | median [%] | P90 [%] |",
-          "|---|---:|---:|---:|---:|---:|---:|"]
-    for t in de.techniques:
-        if t == "no_irs":
-            continue
-        for Q in de.Q_values:
-            s = de.saving(t, Q)
-            p10, p50, p90 = _pct(list(s.values()))
-            L.append(f"| {t} | {Q:g} | {len(s)} | {de.count - len(s)} | "
-                     f"{p10} | {p50} | {p90} |")
-    L.append("")
+    if "no_irs" not in de.techniques:
+        L += [NO_SAVINGS, ""]
+    else:
+        L += ["| Technique | Q [Mbit] | deployments | left out | P10 [%] | median [%] | "
+              "P90 [%] |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for t in de.techniques:
+            if t == "no_irs":
+                continue
+            for Q in de.Q_values:
+                s = de.saving(t, Q)
+                p10, p50, p90 = _pct(list(s.values()))
+                L.append(f"| {t} | {Q:g} | {len(s)} | {de.count - len(s)} | "
+                         f"{p10} | {p50} | {p90} |")
+        L.append("")
     L.extend(ordering_lines(de))
     L.append("")
     if de.excluded:

@@ -99,7 +99,9 @@ def _draw_deployments(st: Study, out: Path) -> list:
     paths = D.draw(de, out)
     safeio.atomic_write_text(out / st.name / "summary.md", "\n".join(D.section(de, paths, out)),
                              root=out)
-    for (t, Q), m in D.medians(de).items():
+    if "no_irs" not in de.techniques:
+        print(f"{st.name}: {D.NO_SAVINGS}")
+    for (t, Q), m in (D.medians(de).items() if "no_irs" in de.techniques else ()):
         n = len(de.saving(t, Q))
         med = "-" if m is None else f"{100 * m:.2f} %"
         print(f"{st.name}: {t} Q={Q:g}: median saving vs no IRS {med} over {n} deployments")
