@@ -264,6 +264,9 @@ class StudyTables:
         if iteration is None:
             src = c.result
         else:
+            if (isinstance(iteration, bool) or not isinstance(iteration, (int, np.integer))):
+                raise KeyError(f"{c.label()}: iteration {iteration!r}: expected an integer "
+                               f"iteration number l")
             found = [it for it in c.archive.records if it.iteration == int(iteration)]
             if not found:
                 last = c.archive.records[-1].iteration if c.archive.records else None

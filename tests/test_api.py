@@ -145,6 +145,12 @@ def test_trajectory_by_id_pair_or_row(ref):
         ref.trajectory("000000000000")
     with pytest.raises(KeyError, match="no iteration 999"):
         ref.trajectory(row.case_id, iteration=999)
+    # before: 2.9999 was truncated to iteration 2 and True read as iteration 1
+    for bad in (2.9999, True, "1"):
+        with pytest.raises(KeyError, match="expected an integer iteration number"):
+            ref.trajectory(row.case_id, iteration=bad)
+    np.testing.assert_array_equal(ref.trajectory(row.case_id, iteration=np.int64(0)).x,
+                                  first.x)  # a numpy integer is an integer
 
 
 def test_trajectories_long_form(ref):
