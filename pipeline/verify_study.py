@@ -74,7 +74,8 @@ def verify_case(case: Case, meta: dict, res, settings: dict, out: Path,
     rec = {"study": case.study, "case_id": vid, "technique": case.technique,
            "Q_mbit": case.Q_vector.tolist(), "solver": case.solver.to_dict(),
            "settings": dict(settings), "source_case_id": case.case_id,
-           "source_archive": case.filename, "source_sha256": source_sha}
+           "source_archive": case.filename, "source_sha256": source_sha,
+           **({"deployment": case.deployment} if case.deployment is not None else {})}
     prov = dict(provenance(argv), verifier_fingerprint=verifier_fingerprint())
     w = _archive.ArchiveWriter(path, rec, case.scenario.to_dict(), prov, kind="verify", root=out)
     try:

@@ -263,8 +263,10 @@ def test_two_cases_of_a_swept_study_are_two_rows_not_one_superseded(tmp_path):
     assert len(found) == 2 and len({x.source for x in found}) == 2
     assert not [p for p in left_out if p.startswith("superseded")]
     md = "\n".join(delivery_section(found, left_out))
-    assert "| technique | Q [Mbit] | chi [Mbit] | case | " in md
+    assert "| technique | Q [Mbit] | chi [Mbit] | case | point | " in md
     assert all(f"| {x.source} |" in md for x in found)
+    # the rows name the swept value, not only the case id (a hostile tester's report)
+    assert "| scenario.P_c = 0.1 |" in md and "| scenario.P_c = 0.05 |" in md
 
 
 def test_the_robustness_analysis_is_not_drawn_from_mixed_cases():

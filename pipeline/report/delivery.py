@@ -44,6 +44,8 @@ class Verification:
     path: Path
     case: dict
     v: dict
+    #: the verified case's scenario (the archive's scenario record) [SI units]
+    scenario: dict | None = None
 
     @property
     def technique(self) -> str:
@@ -120,7 +122,8 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
             problems.append(f"infeasible plan: {path}: its source case {src.name} misses a "
                             f"constraint of the original problem ({verdict.detail()}); not drawn")
             continue
-        found.append(Verification(path.parent.parent.name, path, arch.case, arch.verification))
+        found.append(Verification(path.parent.parent.name, path, arch.case, arch.verification,
+                                  arch.scenario))
     return _one_per_key(found, problems)
 
 
@@ -164,6 +167,40 @@ def _pct(p: float, se: float, flights: int) -> str:
     return f"1.000 (95 % >= {bound:.3f})" if p >= 1.0 else f"0.000 (95 % <= {1.0 - bound:.3f})"
 
 
+#: a value in the "point" column longer than this is cut [chars]
+POINT_VALUE_MAX = 24
+
+
+def _points(vs: list[Verification]) -> dict[str, str]:
+    """Per verified case id, the values of the solver and scenario keys in which the study's
+    verified cases differ (chi_mbit has its own column), e.g. ``solver.no_fly = [[50, 50,
+    10]]``, each value cut at :data:`POINT_VALUE_MAX` characters; in a deployments study the
+    deployment's number instead of its layout."""
+    from ..cases import axes_value_text
+
+    def flat(x):
+        d = {f"solver.{k}": v for k, v in (x.case.get("solver") or {}).items() if k != "chi_mbit"}
+        d.update({f"scenario.{k}": v for k, v in (x.scenario or {}).items()})
+        return d
+
+    by_case = {x.source: x for x in vs}
+    flats = {c: flat(x) for c, x in by_case.items()}
+    keys = sorted({k for f in flats.values() for k in f})
+    differ = [k for k in keys if len({repr(f.get(k)) for f in flats.values()}) > 1]
+    out = {}
+    for c, f in flats.items():
+        dep = by_case[c].case.get("deployment")
+        if dep is not None:
+            out[c] = f"deployment {dep}"
+            continue
+        parts = []
+        for k in differ:
+            t = axes_value_text(f.get(k))
+            parts.append(f"{k} = {t if len(t) <= POINT_VALUE_MAX else t[:POINT_VALUE_MAX] + '...'}")
+        out[c] = ", ".join(parts)
+    return out
+
+
 def delivery_section(verifs: list[Verification], problems: list[str]) -> list[str]:
     """The report.md section on every verified study (empty if there are none)."""
     if not verifs and not problems:
@@ -190,14 +227,15 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
                         else 99, x.technique, x.Q, x.chi, x.source) for x in vs})
         # a swept study may verify several cases of one technique, Q and chi: a case column
         shared = len({k[:4] for k in keys}) < len(keys)
+        points = _points(vs) if shared else {}
         L += [f"### Study `{study}`", "",
               f"{len(vs)} verifications, {', '.join(map(str, flights))} flights each"
               f"{cell_txt}.", "",
-              "| technique | Q [Mbit] | chi [Mbit] | " + ("case | " if shared else "")
+              "| technique | Q [Mbit] | chi [Mbit] | " + ("case | point | " if shared else "")
               + " | ".join(f"{los}/{bl}: P(Q met), mean/plan" for los, bl in settings) + " |",
-              "|---|---:|---:|" + ("---|" if shared else "") + "---|" * len(settings)]
+              "|---|---:|---:|" + ("---|---|" if shared else "") + "---|" * len(settings)]
         for _o, t, Q, chi, case in keys:
-            cells = [case] if shared else []
+            cells = [case, points.get(case, "") or "-"] if shared else []
             for s in settings:
                 m = [x for x in vs if (x.source, x.setting) == (case, s)]
                 if not m:
