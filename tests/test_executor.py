@@ -216,23 +216,44 @@ def test_a_case_that_kills_every_worker_fails_with_that_reason(tmp_path, fake_so
     assert "FAILED" in capsys.readouterr().err
 
 
+def _start_jobs_2(tmp_path, sleep_s: float, iterations: int):
+    """``run ex.toml --jobs 2`` of the fake stage in its own session (as a terminal's
+    foreground job: SIGINT reaches its process group), with its own TMPDIR; returns
+    (Popen, out, tmp)."""
+    study = tmp_path / "ex.toml"
+    study.write_text(STUDY)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S=str(sleep_s),
+               PIPELINE_FAKE_ITERATIONS=str(iterations), TMPDIR=str(tmp))
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, str(_driver(tmp_path)), "run", str(study), "--out",
+                          str(out), "--jobs", "2", "--rerun", "off"], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    return p, out, tmp
+
+
+def _ctrl_c(p) -> tuple[str, str]:
+    """SIGINT to the process group of ``p`` (Ctrl-C in a terminal), then its output; it must
+    exit 130 (killed if it does not end within 60 s)."""
+    try:
+        os.killpg(p.pid, signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, stdout + stderr
+    return stdout, stderr
+
+
 def test_ctrl_c_cancels_and_run_json_lists_every_finished_case(tmp_path):
     """SIGINT to the run's process group (as Ctrl-C in a terminal) while cases run on the
     embedded cluster: exit 130, no worker process left, run.json lists exactly the cases
     whose archives are complete, and the killed workers' case folders are gone from the
     temporary directory with the cluster's scratch.  (How fast it stops is measured, not
     asserted: see the README, Executor.)"""
-    study = tmp_path / "ex.toml"
-    study.write_text(STUDY)
-    tmp = tmp_path / "tmp"
-    tmp.mkdir()
-    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.4", PIPELINE_FAKE_ITERATIONS="6",
-               TMPDIR=str(tmp))
-    out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, str(_driver(tmp_path)), "run", str(study), "--out",
-                          str(out), "--jobs", "2", "--rerun", "off"], env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+    p, out, tmp = _start_jobs_2(tmp_path, sleep_s=0.4, iterations=6)
     import psutil
 
     try:
@@ -242,12 +263,8 @@ def test_ctrl_c_cancels_and_run_json_lists_every_finished_case(tmp_path):
             time.sleep(0.05)
         time.sleep(0.5)
         children = psutil.Process(p.pid).children(recursive=True)
-        os.killpg(p.pid, signal.SIGINT)
-        stdout, stderr = p.communicate(timeout=60)
     finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == 130, stdout + stderr
+        stdout, stderr = _ctrl_c(p)
     log = _log(out, "ex")
     assert log["interrupted"] and not log["complete"]
     archived = {C.id_from_filename(f) for f in (out / "ex").glob("*.mcap")}
@@ -271,17 +288,7 @@ def test_ctrl_c_while_the_embedded_cluster_starts_is_not_lost(tmp_path):
     computed, no worker left, the private scratch folder removed."""
     import psutil
 
-    study = tmp_path / "ex.toml"
-    study.write_text(STUDY)
-    tmp = tmp_path / "tmp"
-    tmp.mkdir()
-    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.2", PIPELINE_FAKE_ITERATIONS="3",
-               TMPDIR=str(tmp))
-    out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, str(_driver(tmp_path)), "run", str(study), "--out",
-                          str(out), "--jobs", "2", "--rerun", "off"], env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+    p, out, tmp = _start_jobs_2(tmp_path, sleep_s=0.2, iterations=3)
     try:
         seen = []
         for _ in range(1200):  # until the first worker process is being spawned
@@ -293,13 +300,9 @@ def test_ctrl_c_while_the_embedded_cluster_starts_is_not_lost(tmp_path):
             if seen or p.poll() is not None:
                 break
             time.sleep(0.01)
-        assert seen, "no worker process was started"
-        os.killpg(p.pid, signal.SIGINT)
-        stdout, stderr = p.communicate(timeout=60)
     finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == 130, stdout + stderr
+        stdout, stderr = _ctrl_c(p)
+    assert seen, "no worker process was started"
     assert "Traceback" not in stderr, stderr
     assert not list((out / "ex").glob("*.mcap"))
     assert _log(out, "ex")["interrupted"] is True
