@@ -10,8 +10,9 @@ throughout, the one config.check_no_fly applies to q_0 and q_F: at least r_safe 
 centre (to :data:`RTOL` relative).
 
 - :func:`push_out` moves a waypoint that is nearer to the nearest point outside every
-  zone's r_safe circle (the radial projection onto one circle, or, where zones overlap, a
-  point where two circles cross); used for the hover stops of the starts of
+  zone's r_safe circle from which a path leads away (the radial projection onto one circle,
+  or, where zones overlap, a point where two circles cross or a corner of the detour's
+  polygons); used for the hover stops of the starts of
   solvers/initial.py when a zone covers a UE, and for the resampled waypoints of
   solvers/refine.py, whose new chords may cut an old corner into a zone;
 - :func:`route` replaces every leg of a polyline that passes within r_safe of a centre by the
@@ -82,28 +83,32 @@ def _crossings(centres, radii) -> np.ndarray:
 
 def push_out(q, zones, Delta_max: float) -> np.ndarray:
     """The waypoints q [P x 2] [m], each within r_safe of a zone's centre (zones (x, y, r)
-    [m], Delta_max [m]) moved to the nearest of: its radial projection onto each circle at
-    r_safe (1 + :data:`CLEARANCE`) (a waypoint at a centre moves towards +x), and the points
-    where two circles cross, that is outside every circle.  Raises :class:`NoRoute` if none
-    is (zones that cover each other's every such point)."""
+    [m], Delta_max [m]) moved to the nearest point outside every circle from which a path
+    around the zones leads away (:meth:`_Graph.leaves`): among its radial projections onto
+    the circles at r_safe (1 + :data:`CLEARANCE`) (a waypoint at a centre moves towards +x),
+    the points where two circles cross, and the corners of the detour's polygons.  Raises
+    :class:`NoRoute` if there is none (zones that enclose the waypoint)."""
     q = np.array(q, float)
     centres, radii = _circles(zones, Delta_max)
     bad = ~_outside(q, centres, radii)
     if not bad.any():
         return q
-    crossings = _crossings(centres, radii)
+    graph = _Graph(centres, radii)
+    fixed = np.vstack([_crossings(centres, radii), graph.corners[graph.open]])
     for n in np.flatnonzero(bad):
         d = q[n] - centres
         dist = np.linalg.norm(d, axis=1)
         d[dist == 0.0] = (1.0, 0.0)
         dist = np.linalg.norm(d, axis=1)
         radial = centres + d * (radii * (1.0 + CLEARANCE) / dist)[:, None]
-        cand = np.vstack([radial, crossings])
+        cand = np.vstack([radial, fixed])
         cand = cand[_outside(cand, centres, radii)]
-        if not len(cand):
+        cand = cand[np.argsort(np.linalg.norm(cand - q[n], axis=1))]
+        ok = graph.leaves(cand)
+        if not ok.any():
             raise NoRoute(f"the point {[round(float(v), 6) for v in q[n]]} has no point outside "
-                          f"every zone's r_safe near it")
-        q[n] = cand[np.argmin(np.linalg.norm(cand - q[n], axis=1))]
+                          f"every zone's r_safe near it from which a path leads away")
+        q[n] = cand[np.argmax(ok)]  # the nearest that leads away
     return q
 
 
@@ -137,15 +142,39 @@ class _Graph:
         # a point far outside every zone: whoever reaches it is not enclosed
         span = float(np.max(np.abs(centres)) + 4.0 * np.max(radii))
         self.far = np.array([[3.0 * span + 1.0, 0.5 * span]])
+        self.open = self._reachable_from_far()
+
+    def _reachable_from_far(self) -> np.ndarray:
+        """[corners] whether a path over the corners leads from the corner to :attr:`far`."""
+        from scipy.sparse.csgraph import connected_components
+
+        n = len(self.corners)
+        seen = np.zeros((n + 1, n + 1), bool)
+        seen[1:, 1:] = self.among
+        self._far_sees = _visible(self.far, self.corners, self.centres, self.radii)[0]
+        seen[0, 1:] = seen[1:, 0] = self._far_sees
+        np.fill_diagonal(seen, False)
+        _, label = connected_components(seen, directed=False)
+        return label[1:] == label[0]
+
+    def leaves(self, points) -> np.ndarray:
+        """[len(points)] whether a path around the zones leads from each point [m] away (to
+        :attr:`far`): it sees far or a corner from which one does."""
+        points = np.asarray(points, float).reshape(-1, 2)
+        if not len(points):
+            return np.zeros(0, bool)
+        targets = np.vstack([self.far, self.corners[self.open]])
+        return _visible(points, targets, self.centres, self.radii).any(axis=1)
 
     def path(self, a, b):
         """The corners of the shortest path a -> b [m], or None if b cannot be reached."""
         from scipy.sparse.csgraph import dijkstra
 
         ends = np.vstack([a, b])
-        nodes = np.vstack([ends, self.corners])
+        nodes = np.vstack([ends, self.corners, self.far])  # far: around the whole group
         seen = np.zeros((len(nodes), len(nodes)), bool)
-        seen[2:, 2:] = self.among
+        seen[2:-1, 2:-1] = self.among
+        seen[-1, 2:-1] = seen[2:-1, -1] = self._far_sees
         to_ends = _visible(ends, nodes, self.centres, self.radii)
         seen[:2, :], seen[:, :2] = to_ends, to_ends.T
         np.fill_diagonal(seen, False)

@@ -250,3 +250,25 @@ def test_the_nofly_study_at_600_mbit_with_the_converged_discretization_converges
                                        discretization="converged")))[-1]
     assert res.converged and res.feasible and res.refinements >= 1, res.status
     assert _min_distance_to_polyline(res.q_m, ZONE[:2]) >= ZONE[2]
+
+
+@pytest.mark.parametrize("zones", [
+    ((74.0, 10.0, 5.0), (70.0, 14.0, 5.0)),
+    ((70.0, 10.0, 5.0), (70.0, 14.0, 5.0), (70.0, 6.0, 5.0)),
+    ((70.0, 10.0, 5.0), (74.0, 10.0, 5.0), (66.0, 10.0, 5.0), (70.0, 14.0, 5.0), (70.0, 6.0, 5.0)),
+])
+def test_overlapping_zones_that_cover_a_ue_leave_a_way_to_it(zones):
+    """A second hostile pass: UE 2 at (70, 10) under two, three or five overlapping zones was
+    refused as enclosed: its hover point (where two circles cross) saw no corner of the
+    detour's polygons, and corners seen only from far around the group were not joined.
+    The hover point now is the nearest from which a path leads away."""
+    from pipeline.solvers.initial import check_start
+
+    check_start(SC, np.full(SC.K, 10.0), SolverOptions(backend="cvxpy", no_fly=zones))
+    recs = list(sca.solve(SC, "general", np.full(SC.K, 10.0),
+                          SolverOptions(backend="cvxpy", no_fly=zones)))
+    start, res = recs[0], recs[-1]
+    assert _far_enough(start.q_m, zones, SC.Delta_max)
+    assert res.feasible and res.converged, res.residuals
+    for x, y, r in zones:
+        assert _min_distance_to_polyline(res.q_m, (x, y)) >= r
