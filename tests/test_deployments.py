@@ -1,6 +1,7 @@
 """kind = "deployments": validation, the draw of each deployment, its cases, and the report
 section and figures drawn from its archives (fake stage: the numbers are set by the test)."""
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -198,3 +199,18 @@ def test_a_near_ue_radius_far_larger_than_the_area_still_draws_inside_it():
         assert np.all((q_I >= 0.0) & (q_I <= 1.0)) and q_I.shape == (3, 2)
     study = _study(area_m=[1, 1], near_ue_radius_m=1e6)
     assert len(C.expand_study(study)) == 3 * 4 * 2
+
+
+def test_a_partly_run_study_says_its_cases_are_missing_not_absent():
+    """A second hostile pass: with only some archives there, the section said "the study has
+    no no_irs cases (add "no_irs" to its techniques)" of a study that has them: the techniques
+    and Q are the study's, and their missing archives are counted as not archived."""
+    from pipeline.report.sources import StudyData
+
+    data = StudyData("dep", None)  # nothing archived yet
+    de = D.energies(data, 2, ["general", "matching", "no_irs", "low_complexity"], [10.0])
+    text = "\n".join(D.section(de, [], Path(".")))
+    assert "the study has no" not in text and "not computed" not in text
+    assert "2 deployments (0 with an archived case)" in text
+    assert "holds in 0 of 0 deployments (-); 2 not judged (0 with a case that did not " \
+           "converge, 2 with a case not archived)" in text

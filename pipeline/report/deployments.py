@@ -80,11 +80,15 @@ class DeploymentEnergies:
         return holds, fails, unjudged
 
 
-def energies(data: StudyData, count: int) -> DeploymentEnergies:
+def energies(data: StudyData, count: int, techniques=None, Q_values=None) -> DeploymentEnergies:
     """The converged energies of ``data`` (the archived cases of a deployments study) by
-    deployment (the ``deployment`` of each archive's ``case`` record)."""
-    ts = [t for t in TECHNIQUE_ORDER if t in data.techniques]
-    de = DeploymentEnergies(data.name, ts, data.Q_values, count, missing=list(data.missing))
+    deployment (the ``deployment`` of each archive's ``case`` record).  ``techniques`` and
+    ``Q_values`` [Mbit]: the study's (default: those archived), so that a technique whose
+    archives are all missing is missing, not absent from the study."""
+    given = data.techniques if techniques is None else techniques
+    ts = [t for t in TECHNIQUE_ORDER if t in given]
+    Qs = data.Q_values if Q_values is None else sorted({float(q) for q in Q_values})
+    de = DeploymentEnergies(data.name, ts, Qs, count, missing=list(data.missing))
     for c in data.cases:
         d = c.archive.case.get("deployment")
         key = (int(d), c.technique, c.Q_mbit)
@@ -99,7 +103,8 @@ def energies(data: StudyData, count: int) -> DeploymentEnergies:
 def load(study, out: Path, store: ArchiveStore | None = None) -> DeploymentEnergies:
     """:func:`energies` of ``study`` (a :class:`pipeline.config.Study`) under ``out``."""
     store = store or ArchiveStore(out)
-    return energies(store.study(study.name, study), study.deployments.count)
+    return energies(store.study(study.name, study), study.deployments.count,
+                    study.techniques, study.Q_mbit)
 
 
 def _ecdf(ax, values, **kw) -> None:
@@ -208,7 +213,8 @@ def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]
     the share where general <= matching <= no_irs holds and the deployments (case ids) where
     it fails; the cases left out, by outcome."""
     L = [f"## Random deployments: study `{de.study}`", "",
-         f"{de.count} deployments. Saving = (E_no_irs - E_t) / E_no_irs of the archived E_tot, "
+         f"{de.count} deployments ({len({d for d, _, _ in de.case_ids})} with an archived "
+         f"case). Saving = (E_no_irs - E_t) / E_no_irs of the archived E_tot, "
          f"over the deployments where both cases converged to a feasible result; any other "
          f"case is left out and counted (pipeline/report/deployments.py).", ""]
     for p in figures:
