@@ -294,8 +294,15 @@ def cmd_run(a) -> int:
     from .report.run_figures import draw_figures
 
     style.CACHE_UNDER_OUT = True  # this process draws into one --out only
-    return max(rc, draw_figures(studies, a.out, redraw=a.force,
-                                      overridden=bool(a.overrides)))
+    try:
+        return max(rc, draw_figures(studies, a.out, redraw=a.force,
+                                    overridden=bool(a.overrides)))
+    except KeyboardInterrupt:  # every case is archived; only figures were being drawn
+        same = " with the same --set" if a.overrides else ""
+        print(f"interrupted while drawing the figures: every case is archived (run.json); "
+              f"'python -m pipeline run {a.study} --out {a.out}'{same} draws them without "
+              f"recomputing", file=sys.stderr)
+        return 130
 
 
 #: URL schemes of a Rerun gRPC proxy (RecordingStream.connect_grpc); the path is /proxy

@@ -399,6 +399,11 @@ def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None,
     try:
         pairs, only = _pairs(a, b)
         loaded = [(c, _load(pa), _load(pb)) for c, pa, pb in pairs]
+        for _c, A, B in loaded:
+            ka, kb = A.case.get("kind", "sca"), B.case.get("kind", "sca")
+            if ka != kb:  # a plan and a verification (or a rate curve) are not one case
+                raise Unusable(f"{A.path} (kind {ka}) and {B.path} (kind {kb}): compare "
+                               f"two archives of one kind")
         only = [(_load(p), d) for p, d in only]  # a case in one folder only must be sound too
     except Unusable as e:
         print(f"error: {e}", file=sys.stderr)

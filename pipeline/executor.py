@@ -28,6 +28,7 @@ section 10).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import re
 import secrets
@@ -99,6 +100,31 @@ def check_address(address: str) -> str:
         raise ValueError(f"scheduler address {address!r}: port {int(port)} is not allowed; "
                          f"expected 1 to 65535")
     return value
+
+
+class _SyncCancelBug(logging.Filter):
+    """Drops tornado's log record of a known harmless error of distributed's ``sync()``: a
+    Ctrl-C while the client waits in it schedules ``cancel()``, which reads ``future`` before
+    it is assigned (NameError, distributed/utils.py) and so cancels nothing.  Without this a
+    Ctrl-C could print that traceback to the user's terminal."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info
+        if not exc or exc[0] is not NameError:
+            return True
+        tb = exc[2]
+        while tb is not None and tb.tb_next is not None:
+            tb = tb.tb_next
+        code = tb.tb_frame.f_code if tb is not None else None
+        return not (code is not None and code.co_name == "cancel"
+                    and code.co_filename.replace("\\", "/").endswith("distributed/utils.py"))
+
+
+def _quiet_sync_cancel_bug() -> None:
+    """Install :class:`_SyncCancelBug` on tornado's callback logger (once)."""
+    log = logging.getLogger("tornado.application")
+    if not any(isinstance(f, _SyncCancelBug) for f in log.filters):
+        log.addFilter(_SyncCancelBug())
 
 
 @contextmanager
@@ -239,6 +265,7 @@ def open_client(jobs: int, scheduler: str | None = None,
     processes with one thread each.  Raises OSError naming the address when a scheduler does
     not answer within :data:`CONNECT_TIMEOUT_S` (+ :data:`HANDSHAKE_GRACE_S`), or has no
     worker after ``wait_workers_s`` [s] (saying on stderr that it waits, when it has none)."""
+    _quiet_sync_cancel_bug()
     import logging
 
     import dask

@@ -190,3 +190,27 @@ def test_bench_studies_out_under_a_file_is_one_line(tmp_path, capsys):
     assert main(["bench", "--studies", "--out", str(f / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: --out") and "not a directory" in err[0]
+
+
+def test_ctrl_c_while_the_figures_are_drawn_says_the_cases_are_archived(tmp_path, fake_solver,
+                                                                         monkeypatch, capsys):
+    """A second hostile pass: a Ctrl-C after the last case, while the figures were drawn,
+    ended with "error: interrupted" alone; it says that every case is archived and how the
+    figures are drawn without recomputing."""
+    from pipeline.cli import main
+    from pipeline.report import run_figures
+
+    study = tmp_path / "mine.toml"
+    study.write_text('techniques = ["general"]\n[sweep]\nQ_mbit = [1.0]\n', encoding="utf-8")
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_figures, "draw_figures", interrupted)
+    out = tmp_path / "out"
+    assert main(["run", str(study), "--out", str(out), "--rerun", "off"]) == 130
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last == (f"interrupted while drawing the figures: every case is archived (run.json); "
+                    f"'python -m pipeline run {study} --out {out}' draws them without "
+                    f"recomputing")
+    assert len(list((out / "mine").glob("*.mcap"))) == 1

@@ -467,3 +467,31 @@ def test_wait_workers_needs_a_scheduler_and_a_sane_value(tmp_path, capsys):
         assert main(["run", "fig7", "--out", str(tmp_path / "o"), *args]) == 2
         assert needle in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_the_harmless_sync_cancel_error_of_distributed_is_not_printed():
+    """A second hostile pass: a Ctrl-C while the client waited in distributed's sync()
+    printed tornado's 'Exception in callback ... sync.<locals>.cancel' traceback (a NameError
+    inside distributed/utils.py that cancels nothing).  That record is dropped; any other
+    error is still logged."""
+    import logging
+    import sys
+
+    ns: dict = {}
+    exec(compile("def cancel():\n    return future\n", "/site/distributed/utils.py", "exec"), ns)
+    other: dict = {}
+    exec(compile("def cancel():\n    return future\n", "/site/mine.py", "exec"), other)
+
+    def record(fn):
+        try:
+            fn()
+        except NameError:
+            return logging.LogRecord("tornado.application", logging.ERROR, "", 0,
+                                     "Exception in callback", None, sys.exc_info())
+
+    f = X._SyncCancelBug()
+    assert not f.filter(record(ns["cancel"])) and f.filter(record(other["cancel"]))
+    X._quiet_sync_cancel_bug()
+    X._quiet_sync_cancel_bug()
+    filters = logging.getLogger("tornado.application").filters
+    assert sum(isinstance(x, X._SyncCancelBug) for x in filters) == 1

@@ -324,3 +324,16 @@ def test_a_deployments_study_is_verified_case_by_case(tmp_path):
 
     t = open_study(str(study), out=out, allow_missing=False)
     assert sorted(t.results["deployment"]) == [0, 1] and set(t.results["case_id"]) == cases
+
+
+def test_diff_of_a_plan_and_its_verification_is_unusable_input(out, capsys):
+    """A second hostile pass: diff compared a plan with a verification archive field by
+    field (exit 1, "case.kind: 'sca' vs 'verify'"); two kinds of archive are exit 2."""
+    from pipeline.diff import main as diff_main
+
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
+    plan = sorted((out / "study").glob("*.mcap"))[0]
+    ver = _verifications(out)[0]
+    assert diff_main(plan, ver) == 2
+    err = capsys.readouterr().err
+    assert "(kind sca)" in err and "(kind verify)" in err and "one kind" in err
