@@ -44,7 +44,7 @@ from . import outcomes as _outcomes
 from . import provenance as _provenance
 from . import safeio
 from .cases import Case
-from .runner import (Outcome, _Claim, _reuse, _summarise_existing, case_base, crashed, judged,
+from .runner import (Outcome, _Claim, sigint_deferred, _reuse, _summarise_existing, case_base, crashed, judged,
                      run_case)
 
 #: the environment variable read when ``--scheduler`` is not given
@@ -125,29 +125,6 @@ def _quiet_sync_cancel_bug() -> None:
     log = logging.getLogger("tornado.application")
     if not any(isinstance(f, _SyncCancelBug) for f in log.filters):
         log.addFilter(_SyncCancelBug())
-
-
-@contextmanager
-def _sigint_deferred():
-    """A Ctrl-C in the block is noted and handed to the SIGINT handler after it (Python's
-    default raises KeyboardInterrupt; in the main thread only, and not where SIGINT is
-    ignored): the client finishes archiving a case before it stops."""
-    seen: list[int] = []
-    try:
-        old = signal.getsignal(signal.SIGINT)
-        if not callable(old):  # ignored (a background job) or not Python's: left as it is
-            yield
-            return
-        signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-    if seen:
-        old(signal.SIGINT, None)  # Python's default handler raises KeyboardInterrupt
 
 
 @contextmanager
@@ -560,7 +537,7 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
             if not done:
                 time.sleep(POLL_S)
             for fut in done:
-                with _sigint_deferred():  # a case being archived is archived, then Ctrl-C acts
+                with sigint_deferred():  # a case being archived is archived, then Ctrl-C acts
                     _take(fut)
             if done:
                 window = IN_FLIGHT_PER_THREAD * session.threads()

@@ -15,10 +15,12 @@ in :mod:`pipeline.sweep`; ``list_studies`` (the ``list`` verb) is here.
 from __future__ import annotations
 
 import os
+import signal
 import stat
 import sys
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +36,31 @@ from .stage import Result
 
 #: folder under ``out`` of the per-case claim locks (hidden: not a study)
 CLAIMS_DIR = ".claims"
+
+
+@contextmanager
+def sigint_deferred(act: bool = True):
+    """A Ctrl-C in the block is noted and handed to the SIGINT handler after it (Python's
+    default raises KeyboardInterrupt; in the main thread only, and not where SIGINT is
+    ignored): the client finishes archiving a case, or writing run.json, before it stops.
+    ``act`` False: a noted Ctrl-C is dropped (the run is stopping already)."""
+    seen: list[int] = []
+    try:
+        old = signal.getsignal(signal.SIGINT)
+        if not callable(old):  # ignored (a background job) or not Python's: left as it is
+            yield
+            return
+        signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if seen and act:
+        old(signal.SIGINT, None)  # Python's default handler raises KeyboardInterrupt
+
 
 
 def check_study(study: Study) -> None:

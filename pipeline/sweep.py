@@ -24,8 +24,8 @@ from .techniques import REGISTRY
 from .jsonvalues import plain
 from .config import ConfigError, Study
 from .cases import Case, _qtag, expand_study
-from .runner import (Outcome, _safe_source, check_case, check_study, crashed, is_current, link_archive,
-                     run_case)
+from .runner import (Outcome, _safe_source, check_case, check_study, crashed, is_current,
+                     link_archive, run_case, sigint_deferred)
 
 
 # ---------------------------------------------------------------------------- sweeps
@@ -245,21 +245,25 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         interrupted = True
         bar.close()
     finally:
-        if session is not None:
-            session.close(fast=interrupted)
-        bar.close()
-        if live is not None:
-            live.close()
-        not_ok = {}  # case id -> (outcome, studies): every case that did not converge
-        outs_of = {}
-        for st in studies:
-            outs_of[st.name] = outs = [results[(st.name, c.case_id)] for c in per_study[st.name]
-                                       if (st.name, c.case_id) in results]
-            for o in outs:
-                if not o.ok:
-                    not_ok.setdefault(o.case_id, (o, []))[1].append(st.name)
-            if per_study[st.name]:
-                _write_run_log(out, st, outs, interrupted, len(per_study[st.name]))
+        # a (second) Ctrl-C waits until the cluster is stopped and every run.json written;
+        # after a first one it is dropped: the run is stopping already
+        with sigint_deferred(act=not interrupted):
+            if session is not None:
+                session.close(fast=interrupted)
+            bar.close()
+            if live is not None:
+                live.close()
+            not_ok = {}  # case id -> (outcome, studies): every case that did not converge
+            outs_of = {}
+            for st in studies:
+                outs_of[st.name] = outs = [results[(st.name, c.case_id)]
+                                           for c in per_study[st.name]
+                                           if (st.name, c.case_id) in results]
+                for o in outs:
+                    if not o.ok:
+                        not_ok.setdefault(o.case_id, (o, []))[1].append(st.name)
+                if per_study[st.name]:
+                    _write_run_log(out, st, outs, interrupted, len(per_study[st.name]))
     for name, outs in outs_of.items():
         if outs:
             print(f"study {name}: {_count_line(outs)}")

@@ -15,6 +15,7 @@ import pytest
 from pipeline import archive as A
 from pipeline import cases as C
 from pipeline import executor as X
+from pipeline import runner as R
 from pipeline import sweep as S
 from pipeline.testing import demo_study
 
@@ -190,7 +191,7 @@ def test_a_ctrl_c_while_a_case_is_archived_keeps_that_case(tmp_path, fake_solver
 def test_the_deferred_ctrl_c_keeps_an_ignored_sigint_ignored():
     prev = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        with X._sigint_deferred():
+        with R.sigint_deferred():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.1)
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # nothing raised either

@@ -498,3 +498,28 @@ def test_the_sigint_recorder_keeps_an_ignored_sigint_and_chains_a_handler():
         assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # restored: the lambda
     finally:
         signal.signal(signal.SIGINT, prev)
+
+
+def test_a_second_ctrl_c_while_run_json_is_written_waits_for_it(tmp_path, fake_solver,
+                                                                 monkeypatch):
+    """A third hostile pass: two Ctrl-Cs 0.02-0.05 s apart left no run.json (the second
+    landed in the clean-up before it was written).  The clean-up now holds a second Ctrl-C:
+    run.json is written, says interrupted, and the run ends with exit 130."""
+    def ctrl_c_in_the_case(technique, *a, **k):
+        for r in fake_stage(technique, *a, **k):
+            os.kill(os.getpid(), signal.SIGINT)  # the first Ctrl-C, mid-case
+            time.sleep(0.5)
+            yield r
+
+    real = S._write_run_log
+
+    def second_ctrl_c(*a, **k):
+        os.kill(os.getpid(), signal.SIGINT)  # the second, while run.json is being written
+        time.sleep(0.2)
+        return real(*a, **k)
+
+    fake_solver(ctrl_c_in_the_case)
+    monkeypatch.setattr(S, "_write_run_log", second_ctrl_c)
+    assert S.run_study(demo_study(), tmp_path, rerun="off") == 130
+    log = json.loads((tmp_path / "demo" / "run.json").read_text(encoding="utf-8"))
+    assert log["interrupted"] is True and log["complete"] is False
