@@ -1,0 +1,89 @@
+"""The code fingerprint (pipeline/provenance.py) decides whether an archive was made by the
+running code.  It covers what computes a result, by content: moving a module, splitting one,
+rewording a docstring or an error message keeps every archive current; changing a number or
+a default of the scenario recomputes."""
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pipeline import provenance as P
+
+PACKAGE = Path(P.__file__).resolve().parent
+
+
+@pytest.fixture
+def copy(tmp_path):
+    """A copy of the package's sources to edit."""
+    dst = tmp_path / "pipeline"
+    shutil.copytree(PACKAGE, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    return dst
+
+
+def _code(root):
+    return P._fingerprint(P._CODE_SOURCES, root)
+
+
+def _edit(path: Path, old: str, new: str) -> None:
+    text = path.read_text(encoding="utf-8")
+    assert old in text, old
+    path.write_text(text.replace(old, new), encoding="utf-8")
+
+
+def test_the_copy_has_the_running_codes_fingerprint(copy):
+    assert _code(copy) == P.code_fingerprint()
+    assert P._fingerprint(P._VERIFIER_SOURCES, copy) == P.verifier_fingerprint()
+
+
+def test_messages_docstrings_comments_and_moves_keep_the_fingerprint(copy):
+    """Before: the fingerprint hashed file paths and all of config.py, so editing an error
+    message or moving a module recomputed every case (hours for run all)."""
+    before = _code(copy)
+    # an error message of config's checks
+    _edit(copy / "config.py", "a list of circles [[x, y, radius], ...] in metres",
+          "a list of circles [[x, y, r], ...] [m]")
+    # a docstring and a comment of a solver
+    _edit(copy / "solvers" / "refine.py", '"""The number of segments after one refinement',
+          '"""# how many segments\n    The number of segments after one refinement')
+    # a module moved (model/rate.py -> model/rates.py) and every import of it
+    (copy / "model" / "rate.py").rename(copy / "model" / "rates.py")
+    for f in copy.rglob("*.py"):
+        text = f.read_text(encoding="utf-8")
+        moved = re.sub(r"(model|\.)\.rate import", r"\1.rates import", text)
+        if moved != text:
+            f.write_text(moved, encoding="utf-8")
+    # a function moved to a module of its own (solvers/refine.next_N)
+    src = (copy / "solvers" / "refine.py").read_text(encoding="utf-8")
+    start = src.index("def next_N(")
+    end = src.index("\n\n\n", start) + 3
+    (copy / "solvers" / "growth.py").write_text(
+        "import math\n\nfrom .refine import GROWTH\n\n\n" + src[start:end], encoding="utf-8")
+    (copy / "solvers" / "refine.py").write_text(
+        src[:start] + src[end:] + "\nfrom .growth import next_N  # noqa: E402\n",
+        encoding="utf-8")
+    assert _code(copy) == before
+
+
+def test_a_number_of_a_solver_or_a_scenario_default_changes_it(copy):
+    before = _code(copy)
+    _edit(copy / "solvers" / "refine.py", "GROWTH = 1.5", "GROWTH = 1.6")
+    changed = _code(copy)
+    assert changed != before
+    _edit(copy / "config.py", "P_c: float = 0.1", "P_c: float = 0.2")
+    assert _code(copy) not in (before, changed)
+
+
+def test_the_verifiers_fingerprint_follows_delivery(copy):
+    before = P._fingerprint(P._VERIFIER_SOURCES, copy)
+    with open(copy / "delivery.py", "a", encoding="utf-8") as f:
+        f.write("\nBLOCK_FLIGHTS_EXTRA = 2\n")
+    assert P._fingerprint(P._VERIFIER_SOURCES, copy) != before
+    assert _code(copy) == P.code_fingerprint()  # a plan does not depend on delivery.py
+
+
+def test_docstrings_comments_and_imports_are_not_definitions():
+    assert P.definition_digests("'''doc'''\nimport os\nx = 1\n") == \
+        P.definition_digests("'''other doc'''\nfrom os import path\n# note\nx = 1\n")
