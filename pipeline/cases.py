@@ -27,7 +27,6 @@ import numpy as np
 
 from .config import REFINEMENT_KEYS, Scenario, SolverOptions, Study
 from .jsonvalues import dumps, plain
-from .provenance import package_version
 
 #: the SCA accelerations and their defaults, left out of case ids at those defaults
 #: (:func:`determining_solver`)
@@ -38,21 +37,26 @@ DEFAULT_ACCELERATIONS = {"acceleration": SolverOptions().acceleration,
 _NAME_ID = re.compile(r"_([0-9a-f]{12})\.mcap$")
 
 
-def identity(technique: str, scenario: dict, Q_mbit, solver: dict, package_version: str,
-             rate: dict | None = None) -> dict:
+def identity(technique: str, scenario: dict, Q_mbit, solver: dict,
+             rate: dict | None = None, legacy_version: str | None = None) -> dict:
     """Everything that determines a case's result (hashed into its id).
 
     ``scenario`` and ``solver`` are the plain dicts of :class:`pipeline.config.Scenario` and
     :class:`pipeline.config.SolverOptions` (``to_dict()``), ``Q_mbit`` the per-UE data
     constraints [Mbit] (empty for a rate case), ``rate`` the ``[rate]`` settings of a rate
-    case (Fig. 2)."""
+    case (Fig. 2).  The package version is not part of it: a version bump keeps every id,
+    so that ``diff`` compares two versions case by case (the code fingerprint of the
+    provenance tells the code apart).  ``legacy_version``: the identity of an archive
+    written before that, whose id included its package version."""
     solver = determining_solver(solver)
     if technique == "low_complexity":  # Algorithm 2 runs no SCA: the SCA's accelerations
         for key in DEFAULT_ACCELERATIONS:  # do not determine its result
             solver.pop(key, None)
     d = {"technique": str(technique), "scenario": scenario,
          "Q_mbit": [float(q) for q in np.atleast_1d(np.asarray(Q_mbit, dtype=float))],
-         "solver": solver, "package_version": str(package_version)}
+         "solver": solver}
+    if legacy_version is not None:
+        d["package_version"] = str(legacy_version)
     if rate is not None:
         d["rate"] = rate
     return d
@@ -91,14 +95,23 @@ def id_from_metadata(case: dict, scenario: dict, provenance: dict) -> str:
     """The case id recomputed from an archive's own ``case``, ``scenario`` and ``provenance``
     metadata records (raises KeyError/TypeError/ValueError if a needed field is missing or
     malformed)."""
+    return _ids_from_metadata(case, scenario, provenance)[0]
+
+
+def _ids_from_metadata(case: dict, scenario: dict, provenance: dict) -> tuple[str, str]:
+    """(the case id by today's identity, by the identity of archives written before the
+    package version left it)."""
     kind = case.get("kind", "sca")
     Q = case["Q_mbit"] if kind in ("sca", "verify") else []
-    cid = case_id(identity(case["technique"], scenario, Q, case["solver"],
-                           provenance["package_version"],
-                           rate=case["rate"] if kind == "rate" else None))
-    if kind == "verify":  # the id of the verification of case cid with these settings
-        return case_id(verification_identity(cid, case["settings"]))
-    return cid
+    rate = case["rate"] if kind == "rate" else None
+    out = []
+    for legacy in (None, provenance["package_version"]):
+        cid = case_id(identity(case["technique"], scenario, Q, case["solver"], rate=rate,
+                               legacy_version=legacy))
+        if kind == "verify":  # the id of the verification of case cid with these settings
+            cid = case_id(verification_identity(cid, case["settings"]))
+        out.append(cid)
+    return out[0], out[1]
 
 
 def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -> str | None:
@@ -112,10 +125,10 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
     if stored != named:
         return f"case id mismatch: the file name says {named}, the archive holds case {stored}"
     try:
-        recomputed = id_from_metadata(case, scenario, provenance)
+        recomputed, legacy = _ids_from_metadata(case, scenario, provenance)
     except (KeyError, TypeError, ValueError) as e:
         return f"cannot recompute its case id from its metadata ({type(e).__name__}: {e})"
-    if recomputed != stored:
+    if stored not in (recomputed, legacy):  # legacy: written when ids held the version
         return (f"case id mismatch: the archive says {stored}, but its own case, scenario and "
                 f"solver metadata give {recomputed} (edited metadata)")
     return None
@@ -192,8 +205,7 @@ class Case:
 def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions,
                   rate: dict | None = None) -> dict:
     """Everything that determines a case's result (hashed into its id; :mod:`pipeline.cases`)."""
-    return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(),
-                    package_version(), rate=rate)
+    return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
 
 
 def _qtag(q: float) -> str:

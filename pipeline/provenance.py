@@ -34,7 +34,7 @@ def _git_commit() -> str | None:
 
 
 def package_version() -> str:
-    """Version of this package (part of every case id)."""
+    """Version of this package (in the provenance record; not part of the case id)."""
     return _version("pipeline") or "0+unknown"
 
 

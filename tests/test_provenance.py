@@ -87,3 +87,41 @@ def test_the_verifiers_fingerprint_follows_delivery(copy):
 def test_docstrings_comments_and_imports_are_not_definitions():
     assert P.definition_digests("'''doc'''\nimport os\nx = 1\n") == \
         P.definition_digests("'''other doc'''\nfrom os import path\n# note\nx = 1\n")
+
+
+def test_a_version_bump_keeps_every_case_id_and_archive(tmp_path, fake_solver, monkeypatch):
+    """Before: the package version was part of every case id, so the first version bump
+    would recompute everything and leave nothing for diff to match across versions.  A run
+    under version 0.0.1, then one under 99.0: the same ids, every archive reused."""
+    import json
+
+    from pipeline import cases as C
+    from pipeline import sweep as S
+    from pipeline.testing import demo_study, fake_stage
+
+    fake_solver(fake_stage)
+    study = demo_study(("matching", "general"), (1.0, 2.0))
+    monkeypatch.setattr(P, "package_version", lambda: "0.0.1")
+    ids = [c.case_id for c in C.expand_study(study)]
+    assert S.run_study(study, tmp_path, rerun="off") == 0
+    monkeypatch.setattr(P, "package_version", lambda: "99.0")
+    assert [c.case_id for c in C.expand_study(study)] == ids
+    assert S.run_study(study, tmp_path, rerun="off") == 0
+    log = json.loads((tmp_path / "demo" / "run.json").read_text(encoding="utf-8"))
+    assert [c["obtained"] for c in log["cases"]] == ["archived"] * 4
+    assert {c["case_id"] for c in log["cases"]} == set(ids)
+
+
+def test_an_archive_whose_id_held_its_version_is_still_that_case(tmp_path):
+    """Archives written while ids included the package version keep verifying as the case
+    their name says (they are recomputed once for their code fingerprint, never rejected)."""
+    from pipeline.cases import case_id, identity, identity_problem
+
+    scenario, solver = {"P_c": 0.1}, {"backend": "direct"}
+    old = case_id(identity("general", scenario, [1.0], solver, legacy_version="0.1.0"))
+    case = {"case_id": old, "technique": "general", "Q_mbit": [1.0], "solver": solver}
+    path = tmp_path / f"general_Q1_{old}.mcap"
+    assert identity_problem(path, case, scenario, {"package_version": "0.1.0"}) is None
+    # but an edited version record no longer gives that id
+    assert "edited metadata" in identity_problem(path, case, scenario,
+                                                 {"package_version": "0.2.0"})

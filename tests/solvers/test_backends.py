@@ -95,7 +95,7 @@ def test_backend_is_part_of_the_case_identity():
     from pipeline.cases import case_id, identity
 
     ids = {b: case_id(identity("general", Scenario().to_dict(), [100.0] * 3,
-                               SolverOptions(backend=b).to_dict(), "0"))
+                               SolverOptions(backend=b).to_dict()))
            for b in ("direct", "cvxpy")}
     assert ids["direct"] != ids["cvxpy"]
 
@@ -113,7 +113,7 @@ def test_accelerations_at_their_defaults_keep_the_case_id_of_the_code_before_the
               if k not in ("acceleration", "coarse_to_fine")}
 
     def cid(technique, solver):
-        return case_id(identity(technique, sc, [100.0] * 3, solver, "0"))
+        return case_id(identity(technique, sc, [100.0] * 3, solver))
 
     default = SolverOptions().to_dict()
     plain = SolverOptions(**{key: other}).to_dict()
