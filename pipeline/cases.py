@@ -2,8 +2,9 @@
 
 The case id is the first 12 hex digits of the sha256 of the canonical JSON (sorted keys,
 shortest round-trip floats) of the case's identity: technique, resolved scenario, Q [Mbit] per
-UE, solver options, package version, and for a rate case its ``[rate]`` settings.  The same
-inputs give the same id in every study, on every machine.
+UE, solver options, and for a rate case its ``[rate]`` settings; not the package version, so
+that a version bump keeps every id (the code fingerprint of an archive's provenance tells
+code versions apart).  The same inputs give the same id in every study, on every machine.
 
 An archive proves what it is (:func:`pipeline.archive.read_archive` calls
 :func:`identity_problem`): the id in its file name (``<technique>_Q<Q>_<id>.mcap``), the id
@@ -13,7 +14,7 @@ whose metadata was edited, is therefore never served as another case.
 
 It also holds what a study expands into: :class:`Case` (one technique at one data
 constraint, with its id and archive file name) and :func:`expand_study`.  This module sits just
-above ``config`` (it imports config, ``jsonvalues`` and ``provenance``) so that the archive
+above ``config`` (it imports config and ``jsonvalues``) so that the archive
 reader, the runner, the sweep and the report share one definition.
 """
 from __future__ import annotations
@@ -105,7 +106,10 @@ def _ids_from_metadata(case: dict, scenario: dict, provenance: dict) -> tuple[st
     Q = case["Q_mbit"] if kind in ("sca", "verify") else []
     rate = case["rate"] if kind == "rate" else None
     out = []
-    for legacy in (None, provenance["package_version"]):
+    for legacy in (None, provenance.get("package_version")):
+        if legacy is None and out:  # no version recorded: no legacy identity to try
+            out.append(out[0])
+            break
         cid = case_id(identity(case["technique"], scenario, Q, case["solver"], rate=rate,
                                legacy_version=legacy))
         if kind == "verify":  # the id of the verification of case cid with these settings

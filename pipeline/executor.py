@@ -388,7 +388,8 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
         return judged(base, _outcomes.failure(
             f"worker {times['worker']} runs other pipeline code (code fingerprint "
             f"{meta['provenance'].get('code_fingerprint')}, here "
-            f"{_provenance.code_fingerprint()}); install the same version on every worker"),
+            f"{_provenance.code_fingerprint()}); install the same pipeline code and numpy, "
+            f"scipy, cvxpy and clarabel versions on every worker"),
             **times)
     safeio.atomic_write_bytes(path, data, root=out)
     for stale in (_archive.partial_path(path),  # of an interrupted earlier run (we hold the claim)

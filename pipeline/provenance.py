@@ -41,70 +41,142 @@ def package_version() -> str:
 _GIT_CACHE: list = []
 
 # What determines a case's numbers: the model, the solvers, the stage contract, the Fig. 2
-# curve, and of pipeline/config.py the scenario and solver schema (not its checks and
-# messages).  (path under pipeline/, the names of its top-level definitions that count, or
-# None for all of them.)  Their fingerprint is the archive's code fingerprint.
+# curve; of pipeline/config.py the scenario and solver schema (not its checks and messages);
+# which solver statuses count as solved (outcomes.py); which stage module computes each
+# technique (techniques.py).  (path under pipeline/, the names of its top-level definitions
+# that count, or None for all of them; a listed name must be defined there exactly once.)
 _CODE_SOURCES = (("model", None), ("solvers", None), ("stage.py", None),
                  ("ratecurve.py", None),
                  ("config.py", ("Scenario", "SolverOptions", "RateCurve",
-                                "no_fly_safe_radius")))
+                                "no_fly_safe_radius")),
+                 ("outcomes.py", ("SOLVED_STATUSES",)),
+                 ("techniques.py", ("Technique", "REGISTRY")))
 #: what determines a verification's numbers (pipeline/delivery.py and the model)
 _VERIFIER_SOURCES = (("model", None), ("delivery.py", None))
+#: the libraries whose versions change numbers: part of both fingerprints
+_LIBRARIES = ("numpy", "scipy", "cvxpy", "clarabel")
 _CODE_CACHE: list = []
 _VERIFIER_CACHE: list = []
 
 
+def _is_docstring(node) -> bool:
+    return (isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+            and isinstance(node.value.value, str))
+
+
 class _Normalised(ast.NodeTransformer):
-    """A definition's code without what cannot change a number: docstrings (and comments
-    and layout, which ast drops), and where an import comes from (``from ..model.rate import
-    f`` and ``from .rate import f`` are one import of ``f``), so that moving a module keeps
-    the fingerprint."""
+    """A definition's code without what cannot change a number: docstrings (comments and
+    layout ast drops), and the module path of an import from inside this package (``from
+    ..model.rate import f`` and ``from .rate import f`` are one import of ``f``), so that
+    moving a module keeps the fingerprint.  An import from outside keeps its module
+    (``from math import isclose`` is not ``from numpy import isclose``), and every import
+    keeps the names it binds (``import a as b``)."""
 
     def _body(self, node):
-        body = node.body
-        if (body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
-                and isinstance(body[0].value.value, str)):
-            node.body = body[1:] or [ast.Pass()]
+        if node.body and _is_docstring(node.body[0]):
+            node.body = node.body[1:] or [ast.Pass()]
         self.generic_visit(node)
         return node
 
     visit_FunctionDef = visit_AsyncFunctionDef = visit_ClassDef = _body
 
     def visit_ImportFrom(self, node):
-        return ast.ImportFrom(module=None, names=node.names, level=0)
+        inside = node.level > 0 or (node.module or "").split(".")[0] == "pipeline"
+        return ast.ImportFrom(module=None if inside else node.module, names=node.names,
+                              level=0)
 
 
-def definition_digests(source: str, names=None) -> list[str]:
-    """sha256 of each top-level definition (function, class, assignment, ...) of the Python
-    ``source`` (of those named ``names`` if given), normalised (:class:`_Normalised`); module
-    imports and the module docstring are left out.  Where a definition lives, and in what
-    order, does not matter: the fingerprints sort these digests."""
-    tree = ast.parse(source)
+def _text(node) -> str:
+    """``node`` as text that is the same on every Python version from 3.11 (ast.dump is not:
+    3.12 adds ``type_params``, 3.13 leaves out empty fields): fields in their order, empty,
+    None and ``type_params`` fields and the expression context left out."""
+    if isinstance(node, ast.AST):
+        parts = []
+        for name in node._fields:
+            if name in ("type_params", "ctx", "type_comment", "kind"):
+                continue
+            value = getattr(node, name, None)
+            if value is None or value == []:
+                continue
+            parts.append(f"{name}={_text(value)}")
+        return f"{type(node).__name__}({', '.join(parts)})"
+    if isinstance(node, list):
+        return "[" + ", ".join(_text(v) for v in node) + "]"
+    return repr(node)
+
+
+def _bound(node) -> list[str]:
+    """The names a top-level statement binds (a def, a class, assignment targets)."""
+    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+        return [node.name]
+    targets = (node.targets if isinstance(node, ast.Assign)
+               else [node.target] if isinstance(node, (ast.AnnAssign, ast.AugAssign)) else [])
+    return [n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)]
+
+
+def _import_bindings(node) -> list[str]:
+    """What a top-level import binds, as text: ``name <- module.attr`` for an import from
+    outside the package; from inside only an alias (``g <- f``): a plain import of a package
+    definition adds nothing (the definition itself is hashed), so moving code between
+    modules, which adds and removes such imports, keeps the fingerprint."""
+    inside = isinstance(node, ast.ImportFrom) and (
+        node.level > 0 or (node.module or "").split(".")[0] == "pipeline")
     out = []
+    for a in node.names:
+        bound = a.asname or a.name.split(".")[0]
+        if isinstance(node, ast.Import):
+            out.append(f"import {bound} <- {a.asname and a.name or a.name.split('.')[0]}")
+        elif inside:
+            if a.asname and a.asname != a.name:
+                out.append(f"import {a.asname} <- (package).{a.name}")
+        else:
+            out.append(f"import {bound} <- {node.module}.{a.name}")
+    return out
+
+
+def definition_digests(source: str, names=None, where: str = "source") -> list[str]:
+    """sha256 of each top-level statement of the Python ``source`` (of those that bind one of
+    ``names`` if given: each must be bound exactly once, else ValueError naming ``where``),
+    normalised (:class:`_Normalised`, :func:`_text`), and the names its imports bind
+    (:func:`_import_bindings`); the module docstring is left out.  Where a statement lives
+    does not matter (the fingerprints sort these digests), so moving code
+    between modules keeps them."""
+    tree = ast.parse(source)
+    out, found = [], []
     for i, node in enumerate(tree.body):
+        if i == 0 and _is_docstring(node):
+            continue
         if isinstance(node, (ast.Import, ast.ImportFrom)):
+            if names is None:
+                out += _import_bindings(node)
             continue
-        if (i == 0 and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
-                and isinstance(node.value.value, str)):
-            continue
-        if names is not None and getattr(node, "name", None) not in names:
-            continue
+        if names is not None:
+            hit = [n for n in _bound(node) if n in names]
+            if not hit:
+                continue
+            found += hit
         node = _Normalised().visit(node)
-        out.append(hashlib.sha256(ast.dump(node).encode()).hexdigest())
+        out.append(hashlib.sha256(_text(node).encode()).hexdigest())
+    if names is not None and sorted(found) != sorted(names):
+        raise ValueError(f"{where}: the code fingerprint needs {', '.join(sorted(names))} "
+                         f"each defined once at top level, found {', '.join(sorted(found))}; "
+                         f"update provenance._CODE_SOURCES where they moved")
     return out
 
 
 def _fingerprint(sources, root: Path | None = None) -> str:
     """sha256 (16 hex) of the sorted :func:`definition_digests` of ``sources`` ((path under
-    ``root``, names or None), ``root`` defaulting to this package's folder): by content, so a
-    moved module, a reworded docstring or an edited message of config's checks keep it."""
+    ``root``, names or None), ``root`` defaulting to this package's folder) and of the
+    versions of :data:`_LIBRARIES`: by content, so a moved module, a reworded docstring or
+    an edited message of config's checks keep it; another numpy or Clarabel changes it."""
     root = Path(root) if root is not None else Path(__file__).resolve().parent
-    digests = []
+    digests = [f"{lib}=={_version(lib)}" for lib in _LIBRARIES]
     for name, names in sources:
         p = root / name
         for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-            digests += definition_digests(f.read_text(encoding="utf-8"), names)
-    return hashlib.sha256("\n".join(sorted(digests)).encode()).hexdigest()[:16]
+            digests += definition_digests(f.read_text(encoding="utf-8"), names, str(f))
+    # a set: an import that several modules make (numpy as np) counts once
+    return hashlib.sha256("\n".join(sorted(set(digests))).encode()).hexdigest()[:16]
 
 
 def verifier_fingerprint() -> str:

@@ -84,9 +84,35 @@ def test_the_verifiers_fingerprint_follows_delivery(copy):
     assert _code(copy) == P.code_fingerprint()  # a plan does not depend on delivery.py
 
 
-def test_docstrings_comments_and_imports_are_not_definitions():
-    assert P.definition_digests("'''doc'''\nimport os\nx = 1\n") == \
-        P.definition_digests("'''other doc'''\nfrom os import path\n# note\nx = 1\n")
+def test_what_an_import_binds_counts_and_where_a_package_module_lives_does_not():
+    """A reviewer's report: imports had been dropped, so `from scipy.special import i0 as
+    i0e` in place of `i0e` left the fingerprint unchanged."""
+    D = P.definition_digests
+    assert D("'\'\'doc\'\'\'\nx = 1  # a note\n") == D("'\'\'other doc\'\'\'\nx = 1\n")
+    assert D("from scipy.special import i0e\n") != D("from scipy.special import i0 as i0e\n")
+    assert D("import scipy.sparse as sp\n") != D("import numpy as sp\n")
+    assert D("def f():\n    from math import isclose\n") != \
+        D("def f():\n    from numpy import isclose\n")
+    # inside the package: a plain import of a definition adds nothing, an alias counts
+    assert D("from .rate import f\n") == D("from ..model.rates import f\n") == []
+    assert D("from .rate import f as g\n") != []
+    assert D("def h():\n    from .rate import f\n") == D("def h():\n    from ..a.b import f\n")
+
+
+def test_a_listed_name_that_is_gone_is_an_error_not_a_silent_gap():
+    """A reviewer's report: SolverOptions moved out of config.py would have left the
+    fingerprint without it, and a changed default would then be served stale."""
+    with pytest.raises(ValueError, match="needs Scenario, SolverOptions each defined once"):
+        P.definition_digests("class Scenario:\n    pass\n", ("Scenario", "SolverOptions"))
+    assert len(P.definition_digests("A = 1\nB: int = 2\nC = 3\n", ("A", "B"))) == 2
+
+
+def test_solved_statuses_and_the_technique_registry_are_part_of_it(copy):
+    """A reviewer's report: which Clarabel statuses count as solved, and which stage module
+    computes each technique, change numbers and were not fingerprinted."""
+    before = _code(copy)
+    _edit(copy / "outcomes.py", "SOLVED_STATUSES = (", "SOLVED_STATUSES = ('x', ")
+    assert _code(copy) != before
 
 
 def test_a_version_bump_keeps_every_case_id_and_archive(tmp_path, fake_solver, monkeypatch):

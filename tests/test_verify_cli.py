@@ -337,3 +337,18 @@ def test_diff_of_a_plan_and_its_verification_is_unusable_input(out, capsys):
     assert diff_main(plan, ver) == 2
     err = capsys.readouterr().err
     assert "(kind sca)" in err and "(kind verify)" in err and "one kind" in err
+
+
+def test_the_verification_of_a_plan_named_by_an_older_identity_is_stale(out, monkeypatch):
+    """A reviewer's report: with the package version out of the case id, a folder can hold
+    a plan under its old id beside the one run writes now; its verifications were drawn
+    (twice the rows, of plans not in the figures).  A source whose name is not its current
+    id makes its verification stale."""
+    from pipeline.report import delivery
+
+    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
+    found, left = delivery.read_verifications(out)
+    assert len(found) == 8 and not [p for p in left if p.startswith("stale")]
+    monkeypatch.setattr(delivery, "id_from_metadata", lambda *a: "000000000000")
+    found, left = delivery.read_verifications(out)
+    assert not found and len([p for p in left if p.startswith("stale")]) == 8

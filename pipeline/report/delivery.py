@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import archive as _archive
 from ..outcomes import INFEASIBLE, judge_result
-from ..cases import VERIFY_DIR
+from ..cases import VERIFY_DIR, id_from_filename, id_from_metadata
 from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER,
                     TECHNIQUE_STYLE, pyplot, save_figure, technique_label)
 
@@ -110,8 +110,13 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
             note(src)
             try:
                 meta, res = _archive.read_verified(src)
-                sources[src] = (meta[_archive.INTEGRITY_RECORD]["sha256"], judge_result(res))
-            except _archive.ArchiveError:
+                current = id_from_metadata(meta["case"], meta["scenario"], meta["provenance"])
+                # a plan named by the id of an older identity (it held the package version)
+                # is not the plan run writes now: its verification is stale
+                sources[src] = ((meta[_archive.INTEGRITY_RECORD]["sha256"]
+                                 if current == id_from_filename(src) else None),
+                                judge_result(res))
+            except (_archive.ArchiveError, KeyError, TypeError, ValueError):
                 sources[src] = (None, None)
         digest, verdict = sources[src]
         if digest is None or digest != arch.case.get("source_sha256"):
