@@ -20,7 +20,7 @@ codecs and the JSON schemas; :mod:`pipeline.provenance` the provenance record).
 
 Schema versions: :data:`SCHEMA_VERSION` is stored in the ``case`` metadata.  Additions to a
 message keep the version; renames or changed meaning bump it and add a reader for the old one
-in :func:`_upgrade`.
+to :func:`read_archive` (none today: version 1 carried no checksums and is refused).
 """
 from __future__ import annotations
 
@@ -415,7 +415,6 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
                    integrity=v.meta[INTEGRITY_RECORD])
     try:
         msgs = {t: [orjson.loads(d) for d in ds] for t, ds in v.messages.items()}
-        arch = _upgrade(arch, version)
         if TOPIC_ITERATE in msgs:
             its = sorted((iterate_from_message(m) for m in msgs[TOPIC_ITERATE]),
                          key=lambda it: it.iteration)
@@ -441,12 +440,6 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
     except (KeyError, ValueError, TypeError) as e:
         raise _fail(path, f"corrupt archive: a message does not match schema version {version} "
                           f"({type(e).__name__}: {e})") from None
-    return arch
-
-
-def _upgrade(arch: Archive, version: int) -> Archive:
-    """Hook for readers of older schema versions (none: version 1 carried no checksums and
-    is refused, see :data:`SCHEMA_VERSION`)."""
     return arch
 
 

@@ -31,8 +31,9 @@ tion_converged``   converged            SCA converged at every N it tried, but t
 =================  ===================  =====================================================
 
 Only ``converged`` is a good outcome: a sweep exits 0 only when every case converged.  How a
-result was obtained (:data:`OBTAINED`: computed now, read from this study's archive, or linked
-from another study's) is orthogonal: a reused archive reports the outcome stored in it.
+result was obtained is orthogonal: ``computed`` now, ``archived`` (read from this study's
+archive), ``linked`` (from another study's) or ``busy`` (in another run); a reused archive
+reports the outcome stored in it.
 A rate curve (Fig. 2: closed form and Monte Carlo, no iterations) that finished is
 ``converged``.
 
@@ -62,7 +63,6 @@ TEXT = {CONVERGED: "converged", NOT_DISCRETIZATION_CONVERGED: "not discretizatio
 #: study's folder, hard-linked (or copied) from another study's folder; ``busy``: another
 #: process is computing it and this run did not wait (no outcome yet)
 COMPUTED, ARCHIVED, LINKED, BUSY = "computed", "archived", "linked", "busy"
-OBTAINED = (COMPUTED, ARCHIVED, LINKED, BUSY)
 
 #: conic solver (Clarabel) statuses whose solution the SCA accepts and iterates on
 SOLVED_STATUSES = ("Solved", "AlmostSolved")

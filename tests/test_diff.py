@@ -3,7 +3,6 @@ import dataclasses
 import shutil
 
 from pipeline import diff as D
-from pipeline import runner as R
 from pipeline import sweep as S
 from pipeline.stage import Result
 from pipeline.testing import demo_study, fake_stage

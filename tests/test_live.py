@@ -10,7 +10,6 @@ import pytest
 
 from pipeline import archive as A
 from pipeline import live as L
-from pipeline import runner as R
 from pipeline import sweep as S
 from pipeline.testing import demo_study, fake_stage
 

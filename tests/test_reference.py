@@ -16,7 +16,6 @@ import dataclasses
 from importlib import metadata
 from pathlib import Path
 
-import pytest
 
 from pipeline import diff
 from pipeline.archive import read_archive

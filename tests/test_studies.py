@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 
 from pipeline import cases as C
-from pipeline import runner as R
 from pipeline.config import STUDIES_DIR, load_study
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -78,20 +78,6 @@ def rates_from_amplitudes(sc, h_U, C, s_U, s_I) -> np.ndarray:
     return sc.B * np.log2(1.0 + sc.P_c * amp**2 / noise_power_w(sc))
 
 
-def instantaneous_rates(sc, d_U: float, d_I, d_wk, p_U: float, p_I, draws: int,
-                        rng: np.random.Generator) -> np.ndarray:
-    """``draws`` instantaneous rates [bit/s] at one UAV position, optimal IRS phases.
-
-    ``d_U`` UAV-UE distance [m]; ``d_I`` [W] UAV-IRS distances [m]; ``d_wk`` [W] IRS-UE
-    distances [m]; ``p_U`` and ``p_I`` [W] the LoS probabilities [-] of the UAV links (the
-    IRS-UE LoS paths always exist, Sec. II-A): s_U ~ Bernoulli(p_U), s_I,w ~ Bernoulli(p_I,w).
-    """
-    h_U, C = draw_amplitudes(sc, d_U, d_I, d_wk, draws, rng)
-    u_U, u_I = rng.random(draws), rng.random(C.shape)
-    p_I = np.broadcast_to(np.asarray(p_I, float), C.shape[1:])
-    return rates_from_amplitudes(sc, h_U, C, u_U < p_U, u_I < p_I)
-
-
 def geometric_los(sc, q, k: int = 0, irs=None):
     """Per-position LoS probabilities from the elevation angle, eq. (6) [-].
 

@@ -5,7 +5,6 @@ import shutil
 import pytest
 
 from pipeline import cases as C
-from pipeline import runner as R
 from pipeline.config import load_study
 from pipeline.report import build_report
 
