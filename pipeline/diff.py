@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .archive import PARTIAL_SUFFIX, Archive, ArchiveError, read_archive
-from .cases import determining_solver, id_from_filename
+from .cases import determining_solver, id_from_filename, id_from_metadata
 from .outcomes import SOLVED_STATUSES, TEXT, judge_result
 
 
@@ -193,8 +193,9 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
     for section in ("case", "scenario"):  # the inputs: equal in every profile
         da, db = getattr(a, section), getattr(b, section)
         for key in sorted(set(da) | set(db)):
-            if section == "case" and key == "study":  # a case may live in several study folders
-                continue
+            if section == "case" and key in ("study", "case_id"):
+                continue  # a case may live in several study folders, and be named by an
+                # older identity (the pairing is by the current one)
             va, vb = da.get(key), db.get(key)
             if section == "case" and key == "solver" and isinstance(va, dict) and isinstance(vb, dict):
                 va, vb = determining_solver(va), determining_solver(vb)  # cases.identity
@@ -316,10 +317,28 @@ def _maxrel(a, b) -> float:
 
 
 def _load(p: Path) -> Archive:
+    if p in _READ:
+        return _READ[p]
     try:
         return read_archive(p)
     except ArchiveError as e:
         raise Unusable(str(e)) from None
+
+
+#: archives read while pairing, by path (each file is read and verified once per diff)
+_READ: dict[Path, Archive] = {}
+
+
+def _current_id(p: Path) -> str:
+    """The case id of the archive at ``p`` by today's identity (an archive written while ids
+    held the package version is named by its old id; pairing by this matches it with the
+    same case of a later run)."""
+    arch = _READ.get(p) or _load(p)
+    _READ[p] = arch
+    try:
+        return id_from_metadata(arch.case, arch.scenario, arch.provenance)
+    except (KeyError, TypeError, ValueError):
+        return arch.case_id
 
 
 def _folder(d: Path) -> dict[str, Path]:
@@ -329,9 +348,13 @@ def _folder(d: Path) -> dict[str, Path]:
         raise Unusable(f"{partial[0]}: incomplete archive (.partial) in {d}; finish or remove the run")
     out: dict[str, Path] = {}
     for p in sorted(d.glob("*.mcap")):
-        cid = id_from_filename(p) or p.stem  # a name without an id is refused when read
+        cid = _current_id(p)
         if cid in out:
-            raise Unusable(f"{p}: case id {cid} appears twice in {d}")
+            # one case under its old and its current name: the current one counts
+            if id_from_filename(out[cid]) == cid:
+                continue
+            if id_from_filename(p) != cid:
+                raise Unusable(f"{p}: case id {cid} appears twice in {d}")
         out[cid] = p
     if not out:
         raise Unusable(f"{d}: no archives (*.mcap) in this folder")
@@ -392,6 +415,7 @@ def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None,
     named ``profile``.  Returns 0, 1 or 2."""
     out = out or sys.stdout
     a, b = Path(a), Path(b)
+    _READ.clear()  # files may have changed since another diff in this process
     if rtol is not None or atol is not None:
         prof = custom(rtol or 0.0, atol or 0.0)
     else:

@@ -214,3 +214,30 @@ def test_two_artifact_roots_are_compared_case_by_case(tmp_path, fake_solver, cap
     assert D.main(roots[0], roots[0] / "demo", 1e-9, 0.0) == 2  # a root against a study folder
     err = capsys.readouterr().err
     assert "(artifact root)" in err and "(study folder)" in err and "not one of each" in err
+
+
+def test_a_run_named_by_the_older_identity_pairs_with_todays(tmp_path, fake_solver,
+                                                              monkeypatch, capsys):
+    """A reviewer's report: with the package version out of the case id, a run made before
+    has other ids, and diff matched nothing ("only in" for every case).  Folders are paired
+    by today's identity of each archive, so the two runs agree case by case."""
+    from pipeline import cases as C
+    from pipeline.provenance import package_version
+
+    real = C.case_identity
+
+    def legacy(*a, **k):  # the identity archives had when it held the package version
+        return dict(real(*a, **k), package_version=package_version())
+
+    monkeypatch.setattr(C, "case_identity", legacy)
+    old = _run(fake_solver, tmp_path / "old")
+    monkeypatch.setattr(C, "case_identity", real)
+    new = _run(fake_solver, tmp_path / "new")
+    assert {p.name for p in old.glob("*.mcap")}.isdisjoint(p.name for p in new.glob("*.mcap"))
+    capsys.readouterr()
+    assert D.main(old, new) == 0
+    assert "4 of 4 cases agree" in capsys.readouterr().out
+    # both names of one case in one folder: the current one counts, no "appears twice"
+    for p in old.glob("*.mcap"):
+        shutil.copy(p, new / p.name)
+    assert D.main(new, new) == 0
