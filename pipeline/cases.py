@@ -154,7 +154,7 @@ def verification_filename(technique: str, Q_mbit: float, settings: dict, vid: st
     tag = f"{settings['los']}-{settings['blockage']}"
     if settings.get("blockage_cell_m") is not None:
         tag += f"{settings['blockage_cell_m']:g}m"
-    return f"{technique}_Q{_qtag(float(Q_mbit))}_{tag}_{vid}.mcap"
+    return f"{technique}_Q{q_tag(float(Q_mbit))}_{tag}_{vid}.mcap"
 
 
 @dataclass(frozen=True)
@@ -182,7 +182,7 @@ class Case:
         if self.kind != "sca":
             return self.technique
         where = f"d{self.deployment} " if self.deployment is not None else ""
-        return " ".join(filter(None, (f"{where}{self.technique} Q={_qtag(self.Q_mbit)}",
+        return " ".join(filter(None, (f"{where}{self.technique} Q={q_tag(self.Q_mbit)}",
                                       self.axes_label())))
 
     def axes_label(self) -> str:
@@ -212,7 +212,8 @@ def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOpti
     return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
 
 
-def _qtag(q: float) -> str:
+def q_tag(q: float) -> str:
+    """Q [Mbit] as it appears in archive names and progress lines: ``10``, ``2.5``."""
     return f"{q:g}"
 
 
@@ -239,7 +240,7 @@ def sca_case(study_name: str, technique: str, Q_mbit: float, scenario: Scenario,
     q = float(Q_mbit)
     cid = case_id(case_identity(technique, scenario, np.full(K, q), solver))
     return Case(study_name, technique, q, scenario, solver, cid,
-                f"{technique}_Q{_qtag(q)}_{cid}.mcap", axes=tuple(axes), deployment=deployment)
+                f"{technique}_Q{q_tag(q)}_{cid}.mcap", axes=tuple(axes), deployment=deployment)
 
 
 def _rate_cases(study: Study) -> list[Case]:

@@ -23,7 +23,7 @@ from . import safeio
 from .techniques import REGISTRY
 from .jsonvalues import plain
 from .config import ConfigError, Study
-from .cases import Case, _qtag, expand_study
+from .cases import Case, expand_study, q_tag
 from .runner import (Outcome, _safe_source, check_case, check_study, crashed, is_current,
                      link_archive, run_case, sigint_deferred)
 
@@ -268,7 +268,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         if outs:
             print(f"study {name}: {_count_line(outs)}")
     for o, names in not_ok.values():
-        print(f"{(o.outcome or o.obtained).upper()} {o.technique} Q={_qtag(o.Q_mbit)} "
+        print(f"{(o.outcome or o.obtained).upper()} {o.technique} Q={q_tag(o.Q_mbit)} "
               f"{o.case_id} ({', '.join(names)}): {o.message}", file=sys.stderr)
     if interrupted:
         print(_interrupted_line(work, results, out), file=sys.stderr)
