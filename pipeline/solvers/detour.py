@@ -93,7 +93,7 @@ def push_out(q, zones, Delta_max: float) -> np.ndarray:
     bad = ~_outside(q, centres, radii)
     if not bad.any():
         return q
-    graph = _Graph(centres, radii)
+    graph = _graph(zones, Delta_max)
     fixed = np.vstack([_crossings(centres, radii), graph.corners[graph.open]])
     for n in np.flatnonzero(bad):
         d = q[n] - centres
@@ -125,6 +125,20 @@ def _visible(P, Q, centres, radii) -> np.ndarray:
         gap = np.linalg.norm(P + t[..., None] * d - c, axis=2)
         ok &= gap >= R * (1.0 - RTOL)
     return ok
+
+
+def _graph(zones, Delta_max: float) -> "_Graph":
+    """The :class:`_Graph` of ``zones`` at ``Delta_max`` [m], built once per set of zones
+    (a start's stops and legs, the run's check and each case's start share it)."""
+    key = (tuple(tuple(float(c) for c in z) for z in zones), float(Delta_max))
+    if key not in _GRAPHS:
+        if len(_GRAPHS) >= 64:
+            _GRAPHS.clear()
+        _GRAPHS[key] = _Graph(*_circles(zones, Delta_max))
+    return _GRAPHS[key]
+
+
+_GRAPHS: dict = {}
 
 
 class _Graph:
@@ -208,7 +222,7 @@ def route(waypoints, zones, Delta_max: float, names=None):
     for i in range(1, len(wp)):
         a, b = wp[i - 1], wp[i]
         if len(radii) and not _visible(a[None], b[None], centres, radii)[0, 0]:
-            graph = graph or _Graph(centres, radii)
+            graph = graph or _graph(zones, Delta_max)
             via = graph.path(a, b)
             if via is None:
                 stuck = i - 1 if graph.path(a, graph.far[0]) is None else i
