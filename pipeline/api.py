@@ -116,7 +116,7 @@ class StudyTables:
     cases: list[CaseData] = field(default_factory=list)
     missing: list[Missing] = field(default_factory=list)
 
-    @property
+    @cached_property
     def K(self) -> int:
         """The most UEs of any archived case (the study's scenario's when none is) [-]: the
         per-UE columns are ``..._ue1`` to ``..._ue<K>``, NaN beyond a case's own K (a

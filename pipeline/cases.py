@@ -105,17 +105,16 @@ def _ids_from_metadata(case: dict, scenario: dict, provenance: dict) -> tuple[st
     kind = case.get("kind", "sca")
     Q = case["Q_mbit"] if kind in ("sca", "verify") else []
     rate = case["rate"] if kind == "rate" else None
-    out = []
-    for legacy in (None, provenance.get("package_version")):
-        if legacy is None and out:  # no version recorded: no legacy identity to try
-            out.append(out[0])
-            break
+
+    def one(legacy):
         cid = case_id(identity(case["technique"], scenario, Q, case["solver"], rate=rate,
                                legacy_version=legacy))
         if kind == "verify":  # the id of the verification of case cid with these settings
             cid = case_id(verification_identity(cid, case["settings"]))
-        out.append(cid)
-    return out[0], out[1]
+        return cid
+
+    current, version = one(None), provenance.get("package_version")
+    return current, (one(version) if version is not None else current)
 
 
 def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -> str | None:

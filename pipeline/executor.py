@@ -243,8 +243,6 @@ def open_client(jobs: int, scheduler: str | None = None,
     not answer within :data:`CONNECT_TIMEOUT_S` (+ :data:`HANDSHAKE_GRACE_S`), or has no
     worker after ``wait_workers_s`` [s] (saying on stderr that it waits, when it has none)."""
     _quiet_sync_cancel_bug()
-    import logging
-
     import dask
     from distributed import Client, LocalCluster
 

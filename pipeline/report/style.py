@@ -173,11 +173,17 @@ def legend_columns(labels, ncol: int, width_chars: int = 80) -> int:
     return max(1, min(int(ncol), width_chars // (longest + 6)))
 
 
-def legend_above(fig, ax, ncol: int = 3) -> None:
-    """One legend for ``ax``'s lines above the axes, outside the data (constrained layout)."""
-    handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncol=legend_columns(labels, ncol),
-               fontsize=6, frameon=False, handlelength=1.8, columnspacing=1.0)
+def legend_above(fig, ax, ncol: int = 3, handlelength: float = 1.8) -> None:
+    """One legend above the axes, outside the data (constrained layout), for the lines of
+    ``ax`` or of several axes (each label once: the panels of one figure share it)."""
+    by_label: dict = {}
+    for a in (ax if isinstance(ax, (list, tuple)) else [ax]):
+        for h, lab in zip(*a.get_legend_handles_labels()):
+            by_label.setdefault(lab, h)
+    labels = list(by_label)
+    fig.legend(list(by_label.values()), labels, loc="outside upper center",
+               ncol=legend_columns(labels, ncol), fontsize=6, frameon=False,
+               handlelength=handlelength, columnspacing=1.0)
 
 
 def save_figure(fig, out: Path, name: str) -> list[Path]:

@@ -8,7 +8,7 @@ import numpy as np
 from ..cases import axes_label
 from .sources import CaseData
 from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE,
-                    draw_deployment, hollow, legend_columns, map_axes,
+                    draw_deployment, hollow, legend_above, map_axes,
                     outcome_label, pyplot, q_colors, q_label, save_figure, technique_label)
 
 
@@ -61,13 +61,7 @@ def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path
         if len(points) > 1:
             ax.set_title(title, fontsize=6)
     # one legend above for every panel: each Q once, and each case's outcome if not converged
-    by_label = {}
-    for ax in axes.flat[:len(points)]:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            by_label.setdefault(lab, h)
-    fig.legend(list(by_label.values()), list(by_label), loc="outside upper center",
-               ncol=legend_columns(list(by_label), 4), fontsize=6, frameon=False,
-               handlelength=1.8, columnspacing=1.0)
+    legend_above(fig, list(axes.flat[:len(points)]), ncol=4)
     return save_figure(fig, out, name)
 
 
@@ -106,11 +100,5 @@ def draw_fig6(cases: list[CaseData], out: Path, name: str = "fig6") -> list[Path
             ax.set_title(f"({tag}) {level}{q_label(Q)}{where}", fontsize=7 if not where else 6)
             if ax is not row[0]:
                 ax.set_ylabel("")
-    by_label = {}
-    for ax in axes.flat:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            by_label.setdefault(lab, h)
-    fig.legend(list(by_label.values()), list(by_label), loc="outside upper center",
-               ncol=legend_columns(list(by_label), 3), fontsize=6, frameon=False,
-               handlelength=2.2, columnspacing=1.0)
+    legend_above(fig, list(axes.flat), ncol=3, handlelength=2.2)
     return save_figure(fig, out, name)

@@ -53,6 +53,12 @@ def _circles(zones, Delta_max: float) -> tuple[np.ndarray, np.ndarray]:
     return centres, radii
 
 
+def outside(q, zones, Delta_max: float) -> np.ndarray:
+    """[len(q)] whether each waypoint [m] is outside every zone (x, y, r) [m]: at least its
+    r_safe from the centre, to :data:`RTOL` (the one definition of outside)."""
+    return _outside(q, *_circles(zones, Delta_max))
+
+
 def _outside(p, centres, radii) -> np.ndarray:
     """[len(p)] whether each point [m] is outside every circle (to :data:`RTOL`)."""
     p = np.asarray(p, float).reshape(-1, 2)

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import no_fly_safe_radius
 from ..model.power import segment_lengths, trajectory_energy
+from . import detour
 from .initial import Point, with_data
 
 #: the factors tried first: beta doubles after an accepted extrapolation and halves after a
@@ -62,13 +62,9 @@ def _retract(q, dq, limit, steps: int = 24):
 def outside_no_fly(q, zones, Delta_max) -> bool:
     """Whether every waypoint of q is at least r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m]
     from the centre of every zone (x, y, r) [m]: the restriction of the cvxpy backend's
-    no-fly constraint holds at q.  ``Delta_max`` [m], or per segment [N] (the coarse phase
-    of solvers/coarse.py; the largest counts)."""
-    for x, y, r in zones:
-        r_safe = no_fly_safe_radius(r, float(np.max(Delta_max)))
-        if np.any(np.linalg.norm(q - np.array([x, y]), axis=1) < r_safe):
-            return False
-    return True
+    no-fly constraint holds at q (solvers/detour.outside, the one definition).  ``Delta_max``
+    [m], or per segment [N] (the coarse phase of solvers/coarse.py; the largest counts)."""
+    return bool(detour.outside(q, zones, float(np.max(Delta_max))).all())
 
 
 def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbit, gains,
