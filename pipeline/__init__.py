@@ -15,7 +15,7 @@ __all__ = ["open_study", "__version__"]
 
 def __getattr__(name):
     if name == "open_study":
-        from .api import open_study
+        from pipeline.api import open_study
 
         return open_study
     raise AttributeError(f"module 'pipeline' has no attribute {name!r}")

@@ -23,6 +23,6 @@ def _standard_streams() -> None:
 
 _standard_streams()
 
-from .cli import main  # noqa: E402  (after the streams exist)
+from pipeline.cli import main  # noqa: E402  (after the streams exist)
 
 sys.exit(main())

@@ -8,8 +8,8 @@
 
 Everything comes from the archives of a finished run (``python -m pipeline run STUDY``),
 read through the same verified path as ``report`` (:class:`pipeline.report.sources.ArchiveStore`
-and :func:`pipeline.archive.read_archive`): an archive that fails verification (corrupt,
-truncated, another case's file) raises :class:`pipeline.archive.ArchiveError` naming the file
+and :func:`pipeline.store.archive.read_archive`): an archive that fails verification (corrupt,
+truncated, another case's file) raises :class:`pipeline.store.archive.ArchiveError` naming the file
 and is never served.  A case without a complete archive (never run, or interrupted: only a
 ``.partial``) is left out of every table and listed in :attr:`StudyTables.missing`.
 
@@ -32,7 +32,7 @@ the study gives it):
 ``<section>.<key>``  one column per other ``[sweep]`` axis of the study, e.g.
                      ``solver.N_headroom``: the case's value of that key
 ``energy_j``         E_tot of the result [J]
-``outcome``          :mod:`pipeline.outcomes`: ``converged``, ``not_converged``,
+``outcome``          :mod:`pipeline.study.outcomes`: ``converged``, ``not_converged``,
                      ``solver_stopped`` or ``infeasible``
 ``outcome_detail``   the outcome in words, e.g. ``converged at iteration 5``
 ``iterations``       SCA iterations of the result (0: closed form, Algorithm 2)
@@ -72,10 +72,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .archive import ArchiveError
-from .config import STUDIES_DIR, ConfigError, Study, load_study
-from .model.power import segment_lengths, speeds
-from .report.sources import ArchiveStore, CaseData, Missing
+from pipeline.store.archive import ArchiveError
+from pipeline.study.load import STUDIES_DIR, load_study
+from pipeline.study.schema import ConfigError, Study
+from pipeline.model.power import segment_lengths, speeds
+from pipeline.report.sources import ArchiveStore, CaseData, Missing
 
 def _case_K(c: CaseData, default: int) -> int:
     """The UEs of the case's own archived scenario (``default`` if it names none) [-]."""
@@ -343,8 +344,8 @@ class StudyTables:
         ``results.<fmt>``, ``iterates.<fmt>``, ``trajectories.<fmt>`` into
         :meth:`export_folder` (``fmt``: ``csv`` or ``parquet``; parquet needs pyarrow, see
         :func:`parquet_problem`), each atomically and only under ``out``
-        (:mod:`pipeline.safeio`).  Returns the paths written."""
-        from . import safeio
+        (:mod:`pipeline.store.safeio`).  Returns the paths written."""
+        from pipeline.store import safeio
 
         if fmt not in EXPORT_FORMATS:
             raise ValueError(f"export format {fmt!r}; expected one of {', '.join(EXPORT_FORMATS)}")
@@ -388,9 +389,9 @@ def open_study(path_or_name: str, out="artifacts", allow_missing: bool = True) -
     file (``"tests/reference/study.toml"``); ``out``: the artifact root the study was run
     into (``--out`` of ``run``; its archives are ``<out>/<study>/*.mcap``).  Only reads.
 
-    Raises :class:`pipeline.config.ConfigError` for an unknown or invalid study and for a
+    Raises :class:`pipeline.study.schema.ConfigError` for an unknown or invalid study and for a
     study of another kind (``rate``, ``map``: no SCA cases), and
-    :class:`pipeline.archive.ArchiveError` naming the file for an archive that fails
+    :class:`pipeline.store.archive.ArchiveError` naming the file for an archive that fails
     verification.  A case whose archive is absent or incomplete is listed in ``.missing``
     (``allow_missing=False``: an ArchiveError naming every such case instead).
     """

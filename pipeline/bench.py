@@ -16,14 +16,14 @@ import time
 
 import numpy as np
 
-from .config import Scenario, SolverOptions
-from .stage import Iterate, Result
+from pipeline.study.schema import Scenario, SolverOptions
+from pipeline.study.stage import Iterate, Result
 
 BENCH_Q_MBIT = 100.0  # per-UE data constraint of the benchmark case [Mbit]
 
 
 def bench_technique(technique: str, sc: Scenario, Q_mbit: float, options: SolverOptions) -> dict:
-    from .solvers import lowcomplexity, sca, stage  # noqa: F401  (imports are not the case's)
+    from pipeline.solvers import lowcomplexity, sca, stage  # noqa: F401  (imports are not the case's)
 
     t0 = time.perf_counter()
     its, stamps, res = [], [], None
@@ -107,9 +107,9 @@ def _median_wall_s(fn, repeat: int) -> tuple[float, float]:
 def _print_fast_parts(sc: Scenario, options: SolverOptions, repeat: int = 10) -> None:
     """Wall time of Algorithm 2 (target: < 1 s for K = 3) and of the Monte Carlo
     simulator per UAV position (target: well under 1 s at M = 500, 2000 draws)."""
-    from .model.channel import los_probability
-    from .model.montecarlo import monte_carlo_rate
-    from .solvers import stage
+    from pipeline.model.channel import los_probability
+    from pipeline.model.montecarlo import monte_carlo_rate
+    from pipeline.solvers import stage
 
     for Q in (BENCH_Q_MBIT, 3 * BENCH_Q_MBIT):
         med, worst = _median_wall_s(lambda: list(stage("low_complexity", sc, np.full(sc.K, Q),
@@ -129,14 +129,14 @@ def _print_fast_parts(sc: Scenario, options: SolverOptions, repeat: int = 10) ->
 
 def bench_verifier(sc: Scenario, options: SolverOptions, flights: int = 1000,
                    repeat: int = 3) -> int:
-    """Wall time of the delivery verifier (pipeline/delivery.py) on a plan of the paper's
+    """Wall time of the delivery verifier (pipeline/model/delivery.py) on a plan of the paper's
     scale: the SCA initial point of general, matching and no IRS at Q = BENCH_Q_MBIT (the
     same N, K, W as a solved case; the verifier's work does not depend on the values), every
     LoS x blockage model, ``flights`` flights; median of ``repeat``.  The one-off pool of
     cascaded IRS amplitudes (once per process) is timed apart."""
-    from .delivery import BLOCKAGE_MODELS, LOS_MODELS, c_pool, verify_plan
-    from .model.channel import link_gains
-    from .solvers.initial import initial_point
+    from pipeline.model.delivery import BLOCKAGE_MODELS, LOS_MODELS, c_pool, verify_plan
+    from pipeline.model.channel import link_gains
+    from pipeline.solvers.initial import initial_point
 
     t0 = time.perf_counter()
     c_pool(sc.M, sc.kappa_I, sc.kappa, 0)
@@ -268,8 +268,8 @@ def bench_initial(study: str = "fig7", as_json: bool = False) -> int:
     decision of the rule above.  Measured figures only: exit 0 whatever they are."""
     import dataclasses
 
-    from .config import load_study
-    from .solvers import stage
+    from pipeline.study.load import load_study
+    from pipeline.solvers import stage
 
     st = load_study(study)
     rows = []
@@ -320,9 +320,9 @@ def bench_initial(study: str = "fig7", as_json: bool = False) -> int:
 
 def _run_case(case) -> dict:
     """One case of a study through its stage, in this process: what the stage did and the
-    outcome of its result (:func:`pipeline.outcomes.judge`, as the runner judges it)."""
-    from .outcomes import FAILED, NO_SOLVER_STATUSES, judge
-    from .solvers import stage
+    outcome of its result (:func:`pipeline.study.outcomes.judge`, as the runner judges it)."""
+    from pipeline.study.outcomes import FAILED, NO_SOLVER_STATUSES, judge
+    from pipeline.solvers import stage
 
     c0, t0 = time.process_time(), time.perf_counter()
     its, res = [], None
@@ -361,8 +361,8 @@ def bench_sweep(study: str = "fig7", overrides=(), as_json: bool = False) -> int
     outcome; then the totals.  A change to the solver is measured on every case
     of the sweep, not on one.  Measured figures only, nothing asserted; the exit code follows
     the sweep's rule: 0 when every case converged, else 1."""
-    from .cases import expand_study
-    from .config import load_study
+    from pipeline.study.cases import expand_study
+    from pipeline.study.load import load_study
 
     st = load_study(study, list(overrides))
     cases = [c for c in expand_study(st) if c.kind == "sca"]
@@ -433,7 +433,7 @@ def bench_executor(study: str = "deployments", overrides=(), jobs=(1, 2),
     import tempfile
     from pathlib import Path
 
-    from .config import load_study
+    from pipeline.study.load import load_study
 
     st = load_study(study, list(overrides))
     n_dep = st.deployments.count if st.kind == "deployments" else 1

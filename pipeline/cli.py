@@ -1,7 +1,7 @@
 """Command line: ``python -m pipeline {run,list,report,replay,diff,bench,export,verify} ...``.
 
 Imports are lazy so that ``--help`` and configuration errors are fast.  Every user-input
-error (a :class:`pipeline.config.ConfigError`, a bad argument) prints exactly one line
+error (a :class:`pipeline.study.schema.ConfigError`, a bad argument) prints exactly one line
 ``error: <message>`` on stderr and exits 2, before anything is written under ``--out``.
 """
 from __future__ import annotations
@@ -12,8 +12,8 @@ import stat
 import sys
 from pathlib import Path
 
-from .config import VERIFY_MODELS
-from .sinks import RERUN_SINKS
+from pipeline.study.schema import VERIFY_MODELS
+from pipeline.run import RERUN_SINKS
 
 EXIT_USAGE = 2
 EXIT_ENVIRONMENT = 1
@@ -229,7 +229,7 @@ def _check_out(out: Path, folders=(), write: bool = True) -> None:
     UsageError, exit 2); if ``write``, its nearest existing folder is writable (else OSError,
     exit 1); each of ``folders`` under it (study folders, ``figures``, ``.claims``) that exists
     is a directory inside ``--out`` (a symlink loop or a link to elsewhere: OSError, exit 1)."""
-    from . import safeio
+    from pipeline.store import safeio
 
     anc = _existing_ancestor("--out", out)
     if write:
@@ -249,11 +249,11 @@ def _check_save(path: Path) -> None:
 
 
 def cmd_run(a) -> int:
-    from .config import load_study
+    from pipeline.study.load import load_study
 
     if a.jobs is not None and a.jobs < 1:
         raise UsageError(f"--jobs {a.jobs}: expected an integer >= 1")
-    from .executor import SCHEDULER_ENV, scheduler_address
+    from pipeline.run.executor import SCHEDULER_ENV, scheduler_address
 
     try:
         scheduler = scheduler_address(a.scheduler)
@@ -280,18 +280,18 @@ def cmd_run(a) -> int:
         studies = load_bundled_studies(paper_only=a.study == "paper")
     else:
         studies = [load_study(a.study, a.overrides)]  # validates everything; writes nothing
-    from .runner import CLAIMS_DIR
+    from pipeline.run.runner import CLAIMS_DIR
 
     _check_out(a.out, [s.name for s in studies] + ["figures", CLAIMS_DIR])
-    from . import sweep
+    from pipeline.run import sweep
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
     rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
                                rerun_url=a.rerun_url, scheduler=scheduler,
                                wait_workers_s=a.wait_workers))
     if rc not in (0, 1):  # bad input or interrupted: no figures
         return rc
-    from .report import style
-    from .report.run_figures import draw_figures
+    from pipeline.report import style
+    from pipeline.report.run_figures import draw_figures
 
     style.CACHE_UNDER_OUT = True  # this process draws into one --out only
     try:
@@ -335,7 +335,7 @@ def load_bundled_studies(paper_only: bool = False) -> list:
     """Every bundled study file (``pipeline/studies/``), or with ``paper_only`` those of the
     paper's Figs. 1-7 (``config.PAPER_STUDIES``), validated (the first bad one raises
     ConfigError)."""
-    from .config import PAPER_STUDIES, STUDIES_DIR, load_study
+    from pipeline.study.load import PAPER_STUDIES, STUDIES_DIR, load_study
 
     paths = sorted(STUDIES_DIR.glob("*.toml"))
     if paper_only:
@@ -347,14 +347,14 @@ def load_bundled_studies(paper_only: bool = False) -> list:
 
 def cmd_list(a) -> int:
     _check_out(a.out, write=False)  # reads only; an --out under a file is still bad input
-    from .runner import list_studies
+    from pipeline.run.runner import list_studies
 
     return int(list_studies(a.out))
 
 
 def cmd_report(a) -> int:
     _check_out(a.out, ["figures"])
-    from .report import build_report, style
+    from pipeline.report import build_report, style
 
     style.CACHE_UNDER_OUT = True  # this process draws into one --out only
     return int(build_report(a.out, a.allow_missing))
@@ -365,7 +365,7 @@ def cmd_replay(a) -> int:
         raise UsageError(f"{a.archive}: no such archive")
     if a.save is not None:
         _check_save(a.save)
-    from .live import replay
+    from pipeline.run.live import replay
     return int(replay(a.archive, a.save, a.spawn))
 
 
@@ -382,7 +382,7 @@ def cmd_diff(a) -> int:
     for p in (a.a, a.b):
         if not p.exists():
             raise UsageError(f"{p}: no such archive, study folder or artifact root")
-    from .diff import main as diff_main
+    from pipeline.diff import main as diff_main
     return int(diff_main(a.a, a.b, a.rtol, a.atol, profile=a.profile or "physical"))
 
 
@@ -390,28 +390,28 @@ def cmd_bench(a) -> int:
     if a.initial:
         if a.out is not None or a.jobs is not None:
             raise UsageError("--initial takes no --out or --jobs")
-        from .bench import bench_initial
+        from pipeline.bench import bench_initial
         return int(bench_initial("fig7", a.as_json))
     if a.executor is not None:
         if a.out is not None or a.jobs is not None:
             raise UsageError("--executor takes no --out or --jobs (it runs 1 and 2 workers in "
                              "temporary folders)")
-        from .config import load_study
+        from pipeline.study.load import load_study
 
         load_study(a.executor, a.overrides)  # bad input: exit 2 before anything runs
-        from .bench import bench_executor
+        from pipeline.bench import bench_executor
         return int(bench_executor(a.executor, a.overrides, as_json=a.as_json))
     if a.sweep is not None:
         if a.out is not None or a.jobs is not None:
             raise UsageError("--sweep takes no --out or --jobs (it runs in this process and "
                              "writes nothing)")
-        from .config import load_study
+        from pipeline.study.load import load_study
 
         st = load_study(a.sweep, a.overrides)  # bad input: exit 2 before anything runs
         if st.kind not in ("sca", "deployments"):
             raise UsageError(f"bench --sweep {a.sweep}: a study of kind {st.kind!r} has no SCA "
                              f"cases; expected a study of kind 'sca' or 'deployments'")
-        from .bench import bench_sweep
+        from pipeline.bench import bench_sweep
         return int(bench_sweep(a.sweep, a.overrides, as_json=a.as_json))
     if a.overrides:
         raise UsageError("--set applies to bench --executor and --sweep")
@@ -422,23 +422,23 @@ def cmd_bench(a) -> int:
             raise UsageError(f"--out {a.out}: exists; the benchmark needs an empty cache")
         if a.out is not None:
             _check_out(a.out)  # under a file (exit 2), a loop or read-only above it (exit 1)
-        from .bench import bench_studies
+        from pipeline.bench import bench_studies
         return int(bench_studies(a.out, a.jobs, a.as_json))
     if a.out is not None or a.jobs is not None:
         raise UsageError("--out and --jobs apply to bench --studies")
     if a.verifier:
-        from .bench import bench_verifier
-        from .config import Scenario, SolverOptions
+        from pipeline.bench import bench_verifier
+        from pipeline.study.schema import Scenario, SolverOptions
         return int(bench_verifier(Scenario(), SolverOptions()))
-    from .bench import main as bench_main
+    from pipeline.bench import main as bench_main
     return int(bench_main(a.as_json))
 
 
 def cmd_export(a) -> int:
     """``export STUDY``: every archive of the study verified and present (else exit 2 naming
     them), then results/iterates/trajectories.<fmt> in <out>/<study>/export/."""
-    from .api import EXPORT_DIR, open_study, parquet_problem
-    from .archive import ArchiveError
+    from pipeline.api import EXPORT_DIR, open_study, parquet_problem
+    from pipeline.store.archive import ArchiveError
 
     if a.fmt == "parquet" and parquet_problem():
         raise UsageError(parquet_problem())
@@ -458,8 +458,9 @@ def cmd_verify(a) -> int:
     line (each checked like the study's keys: exit 2, one line), then every finished case."""
     import dataclasses
 
-    from .cases import VERIFY_DIR
-    from .config import load_study, verify_from_dict
+    from pipeline.study.cases import VERIFY_DIR
+    from pipeline.study.load import load_study
+    from pipeline.study.assemble import verify_from_dict
 
     study = load_study(a.study)
     if study.kind not in ("sca", "deployments"):
@@ -477,7 +478,7 @@ def cmd_verify(a) -> int:
                          f"verification uses blockage {', '.join(settings.blockage)} "
                          f"(add --blockage static)")
     _check_out(a.out, [study.name, f"{study.name}/{VERIFY_DIR}"])
-    from .verify_study import verify_study
+    from pipeline.run.verify import verify_study
 
     return int(verify_study(study, a.out, settings.settings(), force=a.force))
 
@@ -491,7 +492,7 @@ def _one_line(msg: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .config import ConfigError  # light: stdlib only at import time
+    from pipeline.study.schema import ConfigError  # light: stdlib only at import time
 
     try:
         args = build_parser().parse_args(argv)
@@ -511,7 +512,7 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(devnull, sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, as a process killed by the signal reports
     except OSError as e:  # the environment: disk full, read-only folder, a link in the way
-        from .safeio import describe
+        from pipeline.store.safeio import describe
 
         print(f"error: {describe(e)}", file=sys.stderr)
         return EXIT_ENVIRONMENT

@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .archive import PARTIAL_SUFFIX, Archive, ArchiveError, read_archive
-from .cases import determining_solver, id_from_filename, id_from_metadata
-from .outcomes import SOLVED_STATUSES, TEXT, judge_result
+from pipeline.store.archive import PARTIAL_SUFFIX, Archive, ArchiveError, read_archive
+from pipeline.study.cases import determining_solver, id_from_filename, id_from_metadata
+from pipeline.study.outcomes import SOLVED_STATUSES, TEXT, judge_result
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ class Profile:
     residuals_by_sign: bool = False  # compare residuals only as satisfied (<= 0) or violated
     every_iterate: bool = True  # compare every iterate (else iteration 0 and the common last)
     # Clarabel's Solved and AlmostSolved count as one status: both are accepted by the SCA
-    # (pipeline.outcomes.SOLVED_STATUSES), and which one the last subproblem reaches depends
+    # (pipeline.study.outcomes.SOLVED_STATUSES), and which one the last subproblem reaches depends
     # on its last-digit accuracy (AlmostSolved = met the reduced tolerances only)
     solved_alike: bool = False
 

@@ -2,12 +2,12 @@
 import pytest
 
 from pipeline import solvers
-from pipeline.testing import fake_stage
+from pipeline.run.synthetic import fake_stage
 
 
 @pytest.fixture
 def fake_solver(monkeypatch):
-    """The runner solves every technique with :func:`pipeline.testing.fake_stage` during the
+    """The runner solves every technique with :func:`pipeline.run.synthetic.fake_stage` during the
     test (undone after it).  Returns ``use(stage)``, which puts another stage in its place
     (a wrapper of the fake stage that changes its records, say) and returns it."""
     def use(stage=fake_stage):

@@ -12,9 +12,9 @@ import pandas as pd
 import pytest
 
 import pipeline
-from pipeline.archive import ArchiveError, read_archive
+from pipeline.store.archive import ArchiveError, read_archive
 from pipeline.cli import main
-from pipeline.config import ConfigError
+from pipeline.study.schema import ConfigError
 from pipeline.model.power import trajectory_energy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -220,7 +220,7 @@ def test_open_study_imports_no_solver():
         f"s = pipeline.open_study({str(STUDY)!r}, out={str(ARCHIVES)!r})\n"
         "s.results; s.iterates; s.trajectory(('matching', 40)); s.trajectories()\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('cvxpy', 'clarabel')"
-        " or m.startswith(('pipeline.solvers', 'pipeline.ratecurve')))\n"
+        " or m.startswith(('pipeline.solvers', 'pipeline.solvers.ratecurve')))\n"
         "print(len(s.results), bad)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        cwd=ROOT, timeout=120)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from pipeline import archive as A
-from pipeline.config import Scenario, SolverOptions
-from pipeline.stage import Iterate, Result
-from pipeline.testing import fake_stage
+from pipeline.store import archive as A
+from pipeline.study.schema import Scenario, SolverOptions
+from pipeline.study.stage import Iterate, Result
+from pipeline.run.synthetic import fake_stage
 
 SC = Scenario()
 CASE = {"study": "t", "case_id": "0123456789ab", "technique": "matching", "Q_mbit": [2.0, 2.0, 2.0]}

@@ -6,7 +6,7 @@ import dataclasses
 import pytest
 
 from pipeline import bench
-from pipeline.config import Scenario, SolverOptions
+from pipeline.study.schema import Scenario, SolverOptions
 
 SMALL = dataclasses.replace(Scenario(), Delta_max=25.0)  # N = 23
 

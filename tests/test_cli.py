@@ -106,7 +106,7 @@ BIG = "1" + "0" * 400
     (["--rerun", "connect", "--rerun-url", "rerun+http://127.0.0.1:99999/proxy"], "Port"),
 ])
 def test_hostile_run_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, args, needle):
-    from pipeline import sweep
+    from pipeline.run import sweep
     from pipeline.cli import main
 
     def must_not_run(*a, **k):  # a regression fails here at once instead of solving fig7
@@ -132,8 +132,9 @@ def test_rerun_url_forms_rerun_accepts():
 
 def test_jobs_are_capped_at_the_distinct_cases(tmp_path, fake_solver, monkeypatch, capsys):
     """--jobs 1000 for two cases starts an embedded cluster of two workers."""
-    from pipeline import executor, sweep
-    from pipeline.testing import demo_study
+    from pipeline.run import executor
+    from pipeline.run import sweep
+    from pipeline.run.synthetic import demo_study
 
     started = []
     real = executor.open_client

@@ -1,4 +1,4 @@
-"""pipeline.config: every bad-input case is one clear ConfigError line
+"""pipeline.study: every bad-input case is one clear ConfigError line
 naming the file, the key, what was given and what is allowed."""
 import dataclasses
 import math
@@ -6,8 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.config import (ConfigError, Scenario, apply_overrides, load_study,
-                             study_from_dict)
+from pipeline.study.schema import ConfigError, Scenario
+from pipeline.study.overrides import apply_overrides
+from pipeline.study.load import load_study
+from pipeline.study.assemble import study_from_dict
 
 SRC = "studies/test.toml"
 RATE = {"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]}}
@@ -243,7 +245,7 @@ def test_figure_must_be_one_the_report_draws():
 
 
 def test_known_figures_are_those_the_report_draws():
-    from pipeline.config import FIGURES
+    from pipeline.study.assemble import FIGURES
     from pipeline.report.sources import FIGURE_SOURCES
 
     assert set(FIGURES) == set(FIGURE_SOURCES)

@@ -1,4 +1,4 @@
-"""pipeline.delivery: the data a plan delivers under instantaneous channels.
+"""pipeline.model.delivery: the data a plan delivers under instantaneous channels.
 
 Tolerances: every comparison with a Monte Carlo estimate allows 4 of its own standard errors
 (a false failure about once in 16,000 runs of one check, and the seeds are fixed, so a run
@@ -13,9 +13,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import VERIFY_MODELS, Scenario, SolverOptions
-from pipeline.delivery import (BLOCKAGE_MODELS, FLIGHT_BLOCK, LOS_MODELS, link_sets,
-                               los_probabilities, verify_plan)
+from pipeline.study.schema import VERIFY_MODELS, Scenario, SolverOptions
+from pipeline.model.delivery import BLOCKAGE_MODELS, FLIGHT_BLOCK, LOS_MODELS, link_sets, los_probabilities, verify_plan
 from pipeline.model.channel import link_gains
 from pipeline.solvers.initial import initial_point
 from pipeline.solvers.lowcomplexity import plan as low_complexity_plan
@@ -163,7 +162,7 @@ def test_no_irs_scenario_is_verified_on_the_direct_link():
 def test_statistics_of_a_known_sample():
     """The statistics of Delivery on data whose answers are known by construction: UE 1
     delivers 1..1000 Mbit (one flight each), UE 2 exactly Q in every flight."""
-    from pipeline.delivery import MET_RTOL, Delivery
+    from pipeline.model.delivery import MET_RTOL, Delivery
 
     F = 1000
     x = np.arange(1.0, F + 1.0)

@@ -6,14 +6,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import cases as C
-from pipeline import sweep as S
-from pipeline.config import ConfigError, Deployments, load_study, study_from_dict
-from pipeline.deployments import positions
-from pipeline.limits import DEPLOYMENTS_MAX
-from pipeline.report import deployments as D
-from pipeline.stage import Result
-from pipeline.testing import fake_stage
+from pipeline.study import cases as C
+from pipeline.run import sweep as S
+from pipeline.study.schema import ConfigError, Deployments
+from pipeline.study.load import load_study
+from pipeline.study.assemble import study_from_dict
+from pipeline.study.deployments import positions
+from pipeline.study.limits import DEPLOYMENTS_MAX
+from pipeline.report import deployment_savings as D
+from pipeline.study.stage import Result
+from pipeline.run.synthetic import fake_stage
 
 
 def _doc(**dep):
@@ -106,7 +108,7 @@ FACTOR = {"general": 0.90, "matching": 0.95, "no_irs": 1.00, "low_complexity": 0
 
 
 def _stage_for(study):
-    from pipeline.deployments import scenarios
+    from pipeline.study.deployments import scenarios
 
     first_ue = {sc.q_U[0]: i for i, sc in enumerate(scenarios(study))}
 

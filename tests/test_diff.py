@@ -3,9 +3,9 @@ import dataclasses
 import shutil
 
 from pipeline import diff as D
-from pipeline import sweep as S
-from pipeline.stage import Result
-from pipeline.testing import demo_study, fake_stage
+from pipeline.run import sweep as S
+from pipeline.study.stage import Result
+from pipeline.run.synthetic import demo_study, fake_stage
 
 
 def _run(fake_solver, out, stage=fake_stage, study=None):
@@ -221,8 +221,8 @@ def test_a_run_named_by_the_older_identity_pairs_with_todays(tmp_path, fake_solv
     """A reviewer's report: with the package version out of the case id, a run made before
     has other ids, and diff matched nothing ("only in" for every case).  Folders are paired
     by today's identity of each archive, so the two runs agree case by case."""
-    from pipeline import cases as C
-    from pipeline.provenance import package_version
+    from pipeline.study import cases as C
+    from pipeline.store.provenance import package_version
 
     real = C.case_identity
 

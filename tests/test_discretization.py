@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import archive as A
-from pipeline import live as L
-from pipeline.config import study_from_dict
-from pipeline.outcomes import REFINED, judge_result
-from pipeline.sweep import run_study
+from pipeline.store import archive as A
+from pipeline.run import live as L
+from pipeline.study.assemble import study_from_dict
+from pipeline.study.outcomes import REFINED, judge_result
+from pipeline.run.sweep import run_study
 
 # the reduced scenario of tests/solvers/test_refine.py: general at Q = 120 Mbit with
 # N_headroom = 0 refines once (N = 55 -> 83); N_max = 60 stops it before
@@ -70,7 +70,7 @@ def test_archives_without_the_refinement_fields_read_as_unrefined():
 def test_bad_discretization_settings_are_one_line_naming_the_key():
     import pytest
 
-    from pipeline.config import ConfigError
+    from pipeline.study.schema import ConfigError
 
     for solver, needle in (({"discretization": "fine"}, "solver.discretization = 'fine'"),
                            ({"discretization": "converged", "N_max": 30000},
@@ -81,7 +81,7 @@ def test_bad_discretization_settings_are_one_line_naming_the_key():
                              "solver": solver}, "x", "x.toml")
         assert "\n" not in str(e.value) and needle in str(e.value), str(e.value)
     # the paper's discretization does not read N_max: it is not part of the case id
-    from pipeline.cases import expand_study
+    from pipeline.study.cases import expand_study
 
     ids = [expand_study(study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [10.0]},
                                          "solver": s}, "x", "x.toml"))[0].case_id
@@ -94,8 +94,8 @@ def test_a_swept_N_max_without_the_converged_discretization_is_bad_input():
     the sweep would silently run one case, so it is refused, naming the key."""
     import pytest
 
-    from pipeline.cases import expand_study
-    from pipeline.config import ConfigError
+    from pipeline.study.cases import expand_study
+    from pipeline.study.schema import ConfigError
 
     with pytest.raises(ConfigError) as e:
         _study(solver={"N_max": [100, 200]})

@@ -1,6 +1,6 @@
-"""The Dask executor (pipeline/executor.py): a real scheduler and workers on 127.0.0.1, a
+"""The Dask executor (pipeline/run/executor.py): a real scheduler and workers on 127.0.0.1, a
 killed worker, a case that kills every worker it meets, Ctrl-C, and the client's checks of
-what a worker sends.  The fake stage (pipeline/testing.py) stands in for the solvers: what is
+what a worker sends.  The fake stage (pipeline/run/synthetic.py) stands in for the solvers: what is
 tested is where cases run and what comes back, not the SCA."""
 import json
 import os
@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import archive as A
-from pipeline import cases as C
-from pipeline import executor as X
-from pipeline import runner as R
-from pipeline import sweep as S
-from pipeline.testing import demo_study
+from pipeline.store import archive as A
+from pipeline.study import cases as C
+from pipeline.run import executor as X
+from pipeline.run import runner as R
+from pipeline.run import sweep as S
+from pipeline.run.synthetic import demo_study
 
 STUDY = """title = "executor test"
 techniques = ["matching", "general"]
@@ -29,7 +29,7 @@ Q_mbit = [1, 2, 3]
 # the client's stage with each case, so they solve with it too)
 DRIVER = """
 import signal, sys
-from pipeline.testing import install_fake_stage
+from pipeline.run.synthetic import install_fake_stage
 from pipeline.cli import main
 if __name__ == "__main__":
     signal.signal(signal.SIGINT, signal.default_int_handler)  # started in the background
@@ -382,8 +382,8 @@ def test_the_client_rebuilt_rrd_shows_what_the_live_view_showed(tmp_path, fake_s
     holds the same entities at the same SCA iterations as the live recording of the case."""
     import shutil
 
-    from pipeline.live import LiveSession, rebuild_rrd, rrd_summary
-    from pipeline.runner import run_case
+    from pipeline.run.live import LiveSession, rebuild_rrd, rrd_summary
+    from pipeline.run.runner import run_case
 
     (case,) = C.expand_study(demo_study(("matching",), (2.0,)))
     assert run_case(case, tmp_path / "live", live=LiveSession("save")).ok

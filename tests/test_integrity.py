@@ -8,13 +8,13 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import cases as C
-from pipeline import archive as A
+from pipeline.study import cases as C
+from pipeline.store import archive as A
 from pipeline import cli
-from pipeline import runner as R
-from pipeline import sweep as S
-from pipeline.integrity import IntegrityError, check_file_crcs
-from pipeline.testing import demo_study
+from pipeline.run import runner as R
+from pipeline.run import sweep as S
+from pipeline.store.integrity import IntegrityError, check_file_crcs
+from pipeline.run.synthetic import demo_study
 
 
 @pytest.fixture

@@ -1,12 +1,12 @@
-"""The one JSON encoding (pipeline/jsonvalues.py), shared by config, the case id and messages."""
+"""The one JSON encoding (pipeline/study/jsonvalues.py), shared by config, the case id and messages."""
 import json
 import subprocess
 import sys
 
 import numpy as np
 
-from pipeline.config import Scenario
-from pipeline.jsonvalues import dumps, plain
+from pipeline.study.schema import Scenario
+from pipeline.study.jsonvalues import dumps, plain
 
 
 def test_plain_makes_numpy_and_nonfinite_values_json_safe():
@@ -26,5 +26,5 @@ def test_config_values_encode_the_same_with_or_without_numpy_scalars():
 
 def test_config_stays_numpy_free():
     # `--help` and `list` import config; numpy would triple their start-up time.
-    code = "import sys, pipeline.config; sys.exit('numpy' in sys.modules)"
+    code = "import sys, pipeline.study.load; sys.exit('numpy' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

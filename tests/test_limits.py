@@ -1,4 +1,4 @@
-"""pipeline.limits: the problem-size estimates agree with what the solvers build, and the
+"""pipeline.study.limits: the problem-size estimates agree with what the solvers build, and the
 limits admit every study of the project with margin."""
 import dataclasses
 from pathlib import Path
@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import limits as L
-from pipeline.config import STUDIES_DIR, Scenario, SolverOptions, load_study
+from pipeline.study import limits as L
+from pipeline.study.load import STUDIES_DIR, load_study
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.solvers import problems
 from pipeline.solvers.initial import initial_point
@@ -103,7 +104,7 @@ def test_overflowing_path_estimates_are_one_line(overrides, tmp_path, capsys):
 def test_lengths_and_positions_beyond_the_limits(tmp_path, text, needle):
     """Values that passed the size estimate and then failed in Clarabel (Delta_max = 1e308) or
     exhausted memory (a billion Fig. 2 positions) are refused at load."""
-    from pipeline.config import ConfigError
+    from pipeline.study.schema import ConfigError
 
     p = tmp_path / "s.toml"
     p.write_text(text, encoding="utf-8")
@@ -115,7 +116,8 @@ def test_ues_and_irss_are_bounded_for_every_technique():
     """Before: the cone limit bounded W only for general and matching; low
     complexity and no IRS took any W, and the physics checks at load cost O(W^2) (5,000 IRSs:
     95 s and 2 GB before any case)."""
-    from pipeline.config import ConfigError, study_from_dict
+    from pipeline.study.schema import ConfigError
+    from pipeline.study.assemble import study_from_dict
 
     irs = [[float(i % 100), float(i // 100)] for i in range(L.IRS_MAX + 1)]
     doc = {"techniques": ["low_complexity", "no_irs"], "sweep": {"Q_mbit": [10]},

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import archive as A
-from pipeline import live as L
-from pipeline import sweep as S
-from pipeline.testing import demo_study, fake_stage
+from pipeline.store import archive as A
+from pipeline.run import live as L
+from pipeline.run import sweep as S
+from pipeline.run.synthetic import demo_study, fake_stage
 
 RERUN = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 

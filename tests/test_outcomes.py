@@ -1,4 +1,4 @@
-"""Outcomes say what happened: one vocabulary (pipeline.outcomes) from the archived Result to
+"""Outcomes say what happened: one vocabulary (pipeline.study.outcomes) from the archived Result to
 run.json, the progress line, list, the exit code and the live view.
 
 The real-solver cases use the reduced reference scenario (2 UEs, 2 IRSs, 40 m x 40 m), where
@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import cases as C
-from pipeline import archive as A
-from pipeline import outcomes as O
-from pipeline import runner as R
-from pipeline import sweep as S
-from pipeline.config import study_from_dict
-from pipeline.stage import Result
-from pipeline.testing import demo_study, fake_stage
+from pipeline.study import cases as C
+from pipeline.store import archive as A
+from pipeline.study import outcomes as O
+from pipeline.run import runner as R
+from pipeline.run import sweep as S
+from pipeline.study.assemble import study_from_dict
+from pipeline.study.stage import Result
+from pipeline.run.synthetic import demo_study, fake_stage
 
 REFERENCE = Path(__file__).parent / "reference" / "study.toml"
 
@@ -146,7 +146,7 @@ def test_iteration_limit_is_not_converged_and_fails_the_run(tmp_path, capsys, mo
         ("not_converged", "Solved", 1)
     assert case["message"] == "not converged: iteration limit reached at iteration 1"
     # list counts the outcomes of the archived cases
-    import pipeline.config as C
+    import pipeline.study.load as C
 
     studies = tmp_path / "studies"
     studies.mkdir()

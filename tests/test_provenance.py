@@ -1,4 +1,4 @@
-"""The code fingerprint (pipeline/provenance.py) decides whether an archive was made by the
+"""The code fingerprint (pipeline/store/provenance.py) decides whether an archive was made by the
 running code.  It covers what computes a result, by content: moving a module, splitting one,
 rewording a docstring or an error message keeps every archive current; changing a number or
 a default of the scenario recomputes."""
@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import provenance as P
+from pipeline.store import provenance as P
 
-PACKAGE = Path(P.__file__).resolve().parent
+PACKAGE = Path(P.__file__).resolve().parent.parent
 
 
 @pytest.fixture
@@ -43,7 +43,7 @@ def test_messages_docstrings_comments_and_moves_keep_the_fingerprint(copy):
     message or moving a module recomputed every case (hours for run all)."""
     before = _code(copy)
     # an error message of config's checks
-    _edit(copy / "config.py", "a list of circles [[x, y, radius], ...] in metres",
+    _edit(copy / "study" / "values.py", "a list of circles [[x, y, radius], ...] in metres",
           "a list of circles [[x, y, r], ...] [m]")
     # a docstring and a comment of a solver
     _edit(copy / "solvers" / "refine.py", '"""The number of segments after one refinement',
@@ -72,13 +72,13 @@ def test_a_number_of_a_solver_or_a_scenario_default_changes_it(copy):
     _edit(copy / "solvers" / "refine.py", "GROWTH = 1.5", "GROWTH = 1.6")
     changed = _code(copy)
     assert changed != before
-    _edit(copy / "config.py", "P_c: float = 0.1", "P_c: float = 0.2")
+    _edit(copy / "study" / "schema.py", "P_c: float = 0.1", "P_c: float = 0.2")
     assert _code(copy) not in (before, changed)
 
 
 def test_the_verifiers_fingerprint_follows_delivery(copy):
     before = P._fingerprint(P._VERIFIER_SOURCES, copy)
-    with open(copy / "delivery.py", "a", encoding="utf-8") as f:
+    with open(copy / "model" / "delivery.py", "a", encoding="utf-8") as f:
         f.write("\nBLOCK_FLIGHTS_EXTRA = 2\n")
     assert P._fingerprint(P._VERIFIER_SOURCES, copy) != before
     assert _code(copy) == P.code_fingerprint()  # a plan does not depend on delivery.py
@@ -111,7 +111,7 @@ def test_solved_statuses_and_the_technique_registry_are_part_of_it(copy):
     """A reviewer's report: which Clarabel statuses count as solved, and which stage module
     computes each technique, change numbers and were not fingerprinted."""
     before = _code(copy)
-    _edit(copy / "outcomes.py", "SOLVED_STATUSES = (", "SOLVED_STATUSES = ('x', ")
+    _edit(copy / "study" / "outcomes.py", "SOLVED_STATUSES = (", "SOLVED_STATUSES = ('x', ")
     assert _code(copy) != before
 
 
@@ -121,9 +121,9 @@ def test_a_version_bump_keeps_every_case_id_and_archive(tmp_path, fake_solver, m
     under version 0.0.1, then one under 99.0: the same ids, every archive reused."""
     import json
 
-    from pipeline import cases as C
-    from pipeline import sweep as S
-    from pipeline.testing import demo_study, fake_stage
+    from pipeline.study import cases as C
+    from pipeline.run import sweep as S
+    from pipeline.run.synthetic import demo_study, fake_stage
 
     fake_solver(fake_stage)
     study = demo_study(("matching", "general"), (1.0, 2.0))
@@ -141,7 +141,7 @@ def test_a_version_bump_keeps_every_case_id_and_archive(tmp_path, fake_solver, m
 def test_an_archive_whose_id_held_its_version_is_still_that_case(tmp_path):
     """Archives written while ids included the package version keep verifying as the case
     their name says (they are recomputed once for their code fingerprint, never rejected)."""
-    from pipeline.cases import case_id, identity, identity_problem
+    from pipeline.study.cases import case_id, identity, identity_problem
 
     scenario, solver = {"P_c": 0.1}, {"backend": "direct"}
     old = case_id(identity("general", scenario, [1.0], solver, legacy_version="0.1.0"))

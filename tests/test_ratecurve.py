@@ -1,10 +1,10 @@
-"""pipeline.ratecurve: the Fig. 2 curve (pure)."""
+"""pipeline.solvers.ratecurve: the Fig. 2 curve (pure)."""
 
 import numpy as np
 import pytest
 
-from pipeline.config import load_study
-from pipeline.ratecurve import rate_curve
+from pipeline.study.load import load_study
+from pipeline.solvers.ratecurve import rate_curve
 from pipeline.report.fig2 import curve_summary
 
 FIELDS = ("uav_x_m", "closed_form_mbps", "closed_form_exact_moment_mbps", "monte_carlo_mbps",
@@ -42,8 +42,8 @@ def test_curve_is_deterministic(curve):
 
 def test_runner_stores_the_curve_bit_exact_on_mcap(tmp_path, curve):
     # Fig. 2 goes through the runner like every study: one archive on /rate/curve
-    from pipeline import archive as A
-    from pipeline.sweep import run_study
+    from pipeline.store import archive as A
+    from pipeline.run.sweep import run_study
 
     assert run_study(load_study("fig2", ["rate.points=3", "rate.draws=400"]), tmp_path,
                      rerun="off") == 0

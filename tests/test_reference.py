@@ -18,10 +18,10 @@ from pathlib import Path
 
 
 from pipeline import diff
-from pipeline.archive import read_archive
-from pipeline.config import load_study
-from pipeline.cases import expand_study
-from pipeline.sweep import run_study
+from pipeline.store.archive import read_archive
+from pipeline.study.load import load_study
+from pipeline.study.cases import expand_study
+from pipeline.run.sweep import run_study
 
 HERE = Path(__file__).resolve().parent / "reference"
 STUDY = HERE / "study.toml"
@@ -44,7 +44,7 @@ def _diff_lines(out: str) -> str:
 
 
 #: pinned in constraints.txt for the executor's fault handling, not for numbers: archives
-#: do not record them (pipeline/provenance.py)
+#: do not record them (pipeline/store/provenance.py)
 EXECUTOR_PINS = ("dask", "distributed")
 
 

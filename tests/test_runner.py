@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import cases as C
-from pipeline import archive as A
-from pipeline import runner as R
-from pipeline.config import ConfigError, study_from_dict
-from pipeline.testing import demo_study, fake_stage
+from pipeline.study import cases as C
+from pipeline.store import archive as A
+from pipeline.run import runner as R
+from pipeline.study.schema import ConfigError
+from pipeline.study.assemble import study_from_dict
+from pipeline.run.synthetic import demo_study, fake_stage
 
 
 def test_cases_are_techniques_times_sweep_with_content_ids():
@@ -91,8 +92,8 @@ def test_infeasible_result_is_archived_but_fails_the_exit_code(tmp_path, fake_so
 DRIVER = """
 import sys
 from pathlib import Path
-from pipeline.testing import demo_study, install_fake_stage
-from pipeline.sweep import run_study
+from pipeline.run.synthetic import demo_study, install_fake_stage
+from pipeline.run.sweep import run_study
 install_fake_stage()
 sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), Path(sys.argv[1]), rerun="off"))
 """
@@ -157,7 +158,7 @@ def test_list_studies(tmp_path, fake_solver, monkeypatch, capsys):
     studies.mkdir()
     (studies / "demo.toml").write_text('techniques = ["matching", "general"]\n[sweep]\nQ_mbit = [1.0, 2.5]\n')
     (studies / "bad.toml").write_text('techniques = ["nope"]\n')
-    import pipeline.config as C
+    import pipeline.study.load as C
     monkeypatch.setattr(C, "STUDIES_DIR", studies)
     out = tmp_path / "out"
     S.run_study(demo_study(("matching",), (1.0,)), out, rerun="off")
@@ -174,7 +175,7 @@ def test_list_studies(tmp_path, fake_solver, monkeypatch, capsys):
 def test_list_shows_a_study_run_by_path_from_its_file(tmp_path, fake_solver, capsys):
     """Before: a study run from a file outside the bundled studies was listed with kind
     '?', no case count and '(no study file)'; run.json names its file, which list reads."""
-    from pipeline.config import load_study
+    from pipeline.study.load import load_study
 
     f = tmp_path / "mine.toml"
     f.write_text('title = "my study"\ntechniques = ["matching"]\n[sweep]\nQ_mbit = [1.0, 2.0]\n')
@@ -204,8 +205,8 @@ def test_rate_study_is_one_archive_on_the_rate_channel(tmp_path):
 
 # --------------------------------------------------- run all: each distinct case once
 
-from pipeline import sweep as S  # noqa: E402
-from pipeline.progress import Progress, ProgressObserver  # noqa: E402
+from pipeline.run import sweep as S  # noqa: E402
+from pipeline.run.progress import Progress, ProgressObserver  # noqa: E402
 
 
 @pytest.fixture
@@ -361,8 +362,8 @@ def test_progress_bar_on_a_tty_redraws_one_line():
 CONCURRENT = """
 import sys
 from pathlib import Path
-from pipeline.testing import demo_study, install_fake_stage
-from pipeline.sweep import run_study
+from pipeline.run.synthetic import demo_study, install_fake_stage
+from pipeline.run.sweep import run_study
 if __name__ == "__main__":  # the Dask workers of jobs > 1 are spawned: they import this file
     install_fake_stage()
     name, jobs = sys.argv[2], int(sys.argv[3])
@@ -418,8 +419,9 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     """An archive whose code fingerprint differs from the running code is stale: the case is
     computed again (a cache keyed on inputs alone would serve old numbers after a solver
     change), while the case id, which diff matches on, stays the same."""
-    from pipeline import archive as arch
-    from pipeline import provenance, runner
+    from pipeline.store import archive as arch
+    from pipeline.store import provenance
+    from pipeline.run import runner
 
     study = _stale_study(tmp_path)
     (case,) = C.expand_study(study)[:1]
@@ -436,7 +438,7 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
 def _stale_study(tmp_path):
     import dataclasses
 
-    from pipeline.config import Scenario, SolverOptions, Study
+    from pipeline.study.schema import Scenario, SolverOptions, Study
 
     sc = dataclasses.replace(Scenario(), Delta_max=20.0, q_U=((10.0, 70.0),), q_I=((15.0, 75.0),))
     return Study(name="stale", techniques=("no_irs",), Q_mbit=(50.0,), scenario=sc,

@@ -1,5 +1,5 @@
 """Writes stay inside --out and never follow links; bad paths and a hostile environment end in
-one line (exit 2 input, exit 1 environment) with nothing half-written (pipeline.safeio)."""
+one line (exit 2 input, exit 1 environment) with nothing half-written (pipeline.store.safeio)."""
 import errno
 import json
 import os
@@ -9,14 +9,15 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import cases as C
-from pipeline import archive as A
-from pipeline import runner as R
-from pipeline import sweep as S
-from pipeline import safeio
+from pipeline.study import cases as C
+from pipeline.store import archive as A
+from pipeline.run import runner as R
+from pipeline.run import sweep as S
+from pipeline.store import safeio
 from pipeline.cli import main
-from pipeline.config import ConfigError, load_study
-from pipeline.testing import demo_study
+from pipeline.study.schema import ConfigError
+from pipeline.study.load import load_study
+from pipeline.run.synthetic import demo_study
 
 STUDY = """techniques = ["matching"]
 figure = "fig7"
@@ -393,7 +394,7 @@ def test_replay_save_onto_a_fifo_or_device_is_refused(tmp_path, capsys):
 def test_a_stale_rrd_partial_is_removed_by_a_run_without_rerun(tmp_path, fake_solver):
     """Ctrl-C during ``--rerun save`` leaves NAME.rrd.partial; the next run with --rerun off
     recomputes the case and removes it (it stayed behind before)."""
-    from pipeline.testing import demo_study
+    from pipeline.run.synthetic import demo_study
 
     study = demo_study()
     case = C.expand_study(study)[0]

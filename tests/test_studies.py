@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import cases as C
-from pipeline.config import STUDIES_DIR, load_study
+from pipeline.study import cases as C
+from pipeline.study.load import STUDIES_DIR, load_study
 
 ROOT = Path(__file__).resolve().parent.parent
 TECHNIQUES = {"general", "matching", "low_complexity", "no_irs"}
@@ -48,7 +48,7 @@ def test_sweeps_match_the_issue():
 
 
 def test_figs_3_to_6_are_fig7_cases_computed_once():
-    from pipeline.sweep import plan
+    from pipeline.run.sweep import plan
 
     f7 = _ids("fig7")
     for n in ("fig3", "fig4", "fig5", "fig6"):

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.cases import expand_study
-from pipeline.config import ConfigError, load_study, study_from_dict
+from pipeline.study.cases import expand_study
+from pipeline.study.schema import ConfigError
+from pipeline.study.load import load_study
+from pipeline.study.assemble import study_from_dict
 
 SRC = "studies/axes.toml"
 
@@ -156,11 +158,11 @@ def test_set_adds_an_axis(tmp_path):
 
 
 def test_run_list_figure_and_energy_table_name_the_axes(tmp_path, fake_solver, monkeypatch, capsys):
-    from pipeline import config
+    from pipeline.study import load as config
     from pipeline.report.energy import energy_table, markdown_table
     from pipeline.report.sources import ArchiveStore
-    from pipeline.runner import list_studies
-    from pipeline.sweep import run_study
+    from pipeline.run.runner import list_studies
+    from pipeline.run.sweep import run_study
 
     studies = tmp_path / "studies"
     studies.mkdir()
@@ -197,7 +199,7 @@ def test_run_list_figure_and_energy_table_name_the_axes(tmp_path, fake_solver, m
 
 def test_notebook_results_have_a_column_per_axis(tmp_path, fake_solver):
     import pipeline
-    from pipeline.sweep import run_study
+    from pipeline.run.sweep import run_study
 
     p = _write(tmp_path, STUDY)
     out = tmp_path / "out"

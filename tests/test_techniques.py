@@ -1,15 +1,17 @@
-"""One registry of techniques (pipeline/techniques.py): config, the solver dispatch, the
+"""One registry of techniques (pipeline/study/techniques.py): config, the solver dispatch, the
 sweep's scheduling and the report's styles all read it."""
 import importlib
 
 import numpy as np
 import pytest
 
-from pipeline import cases as C
-from pipeline import solvers, techniques
-from pipeline.config import ConfigError, Scenario, SolverOptions, study_from_dict
+from pipeline.study import cases as C
+from pipeline import solvers
+from pipeline.study import techniques
+from pipeline.study.schema import ConfigError, Scenario, SolverOptions
+from pipeline.study.assemble import study_from_dict
 from pipeline.report import style
-from pipeline.stage import Result
+from pipeline.study.stage import Result
 
 
 def test_every_entry_has_a_stage_in_the_solvers_layer():
@@ -28,10 +30,10 @@ def test_every_entry_has_a_stage_in_the_solvers_layer():
 def test_a_new_entry_is_all_it_takes(monkeypatch):
     """A technique added to the registry is accepted by config and dispatched by
     solvers.stage to its module's stage(); a name not in it is refused by both."""
-    extra = techniques.Technique("toy", "Toy", "pipeline.testing", "C4", "-", "x", 0.01)
+    extra = techniques.Technique("toy", "Toy", "pipeline.run.synthetic", "C4", "-", "x", 0.01)
     monkeypatch.setitem(techniques.REGISTRY, "toy", extra)
     monkeypatch.setattr(techniques, "NAMES", techniques.NAMES + ("toy",))
-    import pipeline.testing as testing
+    import pipeline.run.synthetic as testing
 
     def toy_stage(technique, sc, Q, options):
         return testing.fake_stage(technique, sc, Q, options, iterations=2)
@@ -49,13 +51,13 @@ def test_a_new_entry_is_all_it_takes(monkeypatch):
 
 def test_every_sink_is_one_observer_protocol():
     """The archive writer, the Rerun view and the progress bar offer the same three methods
-    (pipeline.stage.Observer), which the runner calls alike."""
+    (pipeline.study.stage.Observer), which the runner calls alike."""
     import inspect
 
-    from pipeline.archive import ArchiveWriter
-    from pipeline.live import _CaseView
-    from pipeline.progress import ProgressObserver
-    from pipeline.stage import Observer
+    from pipeline.store.archive import ArchiveWriter
+    from pipeline.run.live import _CaseView
+    from pipeline.run.progress import ProgressObserver
+    from pipeline.study.stage import Observer
 
     wanted = {n: len(inspect.signature(f).parameters)
               for n, f in inspect.getmembers(Observer, inspect.isfunction) if not n.startswith("_")}
@@ -69,9 +71,9 @@ def test_every_sink_is_one_observer_protocol():
 def test_a_failing_view_never_fails_the_case(tmp_path, fake_solver, recwarn):
     """A view (not the archive) that raises in every call is one warning per call; the case
     still converges and its archive is complete."""
-    from pipeline import archive as A
-    from pipeline import runner as R
-    from pipeline.testing import demo_study
+    from pipeline.store import archive as A
+    from pipeline.run import runner as R
+    from pipeline.run.synthetic import demo_study
 
     class Broken:
         def __getattr__(self, name):

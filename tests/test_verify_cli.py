@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import archive
-from pipeline.cases import VERIFY_DIR, expand_study
-from pipeline.config import load_study
+from pipeline.store import archive
+from pipeline.study.cases import VERIFY_DIR, expand_study
+from pipeline.study.load import load_study
 
 ROOT = Path(__file__).resolve().parent.parent
 STUDY = ROOT / "tests" / "reference" / "study.toml"
@@ -90,7 +90,7 @@ def test_a_damaged_or_renamed_verification_is_never_served(out):
 
 
 def test_a_recomputed_source_invalidates_its_verification(out):
-    from pipeline.verify_study import verify_case
+    from pipeline.run.verify import verify_case
 
     study = load_study(str(STUDY))
     case = expand_study(study)[0]
@@ -176,7 +176,7 @@ def test_report_reads_the_verifications_and_draws_robustness(tmp_path):
 
 
 def test_a_verification_whose_source_is_gone_is_stale_not_drawn(out):
-    from pipeline.report.delivery import delivery_section, read_verifications
+    from pipeline.report.verification import delivery_section, read_verifications
 
     assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
     found, left_out = read_verifications(out)
@@ -194,7 +194,7 @@ def test_verifying_again_with_other_settings_draws_one_per_case_and_setting(out)
     but the report draws one per case and LoS/blockage setting -- the one with more flights
     -- and lists the other; before, a table cell took whichever file sorted first and the
     robustness figures drew both."""
-    from pipeline.report.delivery import delivery_section, read_verifications
+    from pipeline.report.verification import delivery_section, read_verifications
 
     assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
     assert _run("verify", str(STUDY), "--out", str(out), "--flights", "30",
@@ -214,8 +214,8 @@ def test_the_verification_of_an_infeasible_plan_is_listed_not_drawn(out, monkeyp
     reason that is not the channel; the report names it instead of counting it as a
     P(Q met) of the technique.  (The reference archives are all converged, so the judgement
     of the no-IRS ones is replaced here.)"""
-    from pipeline import outcomes
-    from pipeline.report import delivery
+    from pipeline.study import outcomes
+    from pipeline.report import verification as delivery
 
     assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
     real = outcomes.judge_result
@@ -234,7 +234,7 @@ def test_the_verification_of_an_infeasible_plan_is_listed_not_drawn(out, monkeyp
 
 
 def test_p_q_met_of_0_or_1_shows_its_wilson_bound_not_a_zero_standard_error():
-    from pipeline.report.delivery import _pct
+    from pipeline.report.verification import _pct
 
     assert _pct(0.9, 0.0095, 1000) == "0.900 ± 0.009"
     # Wilson score interval at p-hat = 1 with F = 1000: lower bound 1 / (1 + 1.96^2/1000)
@@ -248,7 +248,7 @@ def test_two_cases_of_a_swept_study_are_two_rows_not_one_superseded(tmp_path):
     grouped per verified case now, and the table names the case where two share a row key."""
     import tomllib
 
-    from pipeline.report.delivery import delivery_section, read_verifications
+    from pipeline.report.verification import delivery_section, read_verifications
 
     ref = tomllib.loads(STUDY.read_text(encoding="utf-8"))
     scen = "\n".join(f"{k} = {v!r}" for k, v in ref["scenario"].items())
@@ -272,7 +272,7 @@ def test_two_cases_of_a_swept_study_are_two_rows_not_one_superseded(tmp_path):
 def test_the_robustness_analysis_is_not_drawn_from_mixed_cases():
     """The robustness table took chi = 0 from one case and the chi needed from another when
     the study swept a key besides chi (scenario.P_c): it is not drawn then, and says why."""
-    from pipeline.report.delivery import Verification, chi_is_the_axis, robustness_section
+    from pipeline.report.verification import Verification, chi_is_the_axis, robustness_section
 
     def v(case, chi):
         return Verification("robustness", Path(f"{case}.mcap"), {"source_case_id": case},
@@ -300,7 +300,7 @@ def test_a_deployments_study_is_verified_case_by_case(tmp_path):
     """Before: verify refused a kind = "deployments" study ("has no trajectories"), though
     each of its cases is an SCA case with a plan; now each is verified and named by its
     deployment, and the report lists each verified case."""
-    from pipeline.report.delivery import read_verifications
+    from pipeline.report.verification import read_verifications
 
     study = tmp_path / "dep.toml"
     study.write_text('kind = "deployments"\ntechniques = ["low_complexity"]\n'
@@ -344,7 +344,7 @@ def test_the_verification_of_a_plan_named_by_an_older_identity_is_stale(out, mon
     a plan under its old id beside the one run writes now; its verifications were drawn
     (twice the rows, of plans not in the figures).  A source whose name is not its current
     id makes its verification stale."""
-    from pipeline.report import delivery
+    from pipeline.report import verification as delivery
 
     assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
     found, left = delivery.read_verifications(out)

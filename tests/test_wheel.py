@@ -81,7 +81,7 @@ def test_wheel_install_lists_studies_and_draws_fig1(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
 
-    where = _run([py, "-c", "import pipeline.config as c; print(c.__file__); "
+    where = _run([py, "-c", "import pipeline.study.load as c; print(c.__file__); "
                   "print(c.STUDIES_DIR)"], cwd=elsewhere)
     assert where.returncode == 0, where.stderr
     module, studies = (Path(x) for x in where.stdout.split())

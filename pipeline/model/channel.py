@@ -1,7 +1,7 @@
 """Channel model of Sec. II-III: LoS probability, Rician amplitude mean, link gains.
 
 All functions are pure numpy.  A *scenario* argument is any object with the attributes of
-:class:`pipeline.config.Scenario` (duck-typed, so this module imports nothing of the package).
+:class:`pipeline.study.schema.Scenario` (duck-typed, so this module imports nothing of the package).
 """
 from __future__ import annotations
 

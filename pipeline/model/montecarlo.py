@@ -13,7 +13,7 @@ Nothing here uses the Jensen bound or the CLT: it is the reference the closed fo
 (:mod:`pipeline.model.rate`) is checked against.
 
 Pure numpy; a *scenario* argument is any object with the attributes of
-:class:`pipeline.config.Scenario`.
+:class:`pipeline.study.schema.Scenario`.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .channel import distances, elevation_deg, los_probability, noise_power_w
+from pipeline.model.channel import distances, elevation_deg, los_probability, noise_power_w
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import itertools
 
 import numpy as np
 
-from .channel import LinkGains, link_gains
+from pipeline.model.channel import LinkGains, link_gains
 
 LN2 = np.log(2.0)
 
@@ -138,7 +138,7 @@ def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
     ``general`` and ``no_irs``, [N,W,K] for ``matching`` and ``low_complexity`` (one IRS per
     UE at a time).  With ``grad`` also the distance gradients of the wrapped function.
     """
-    from .channel import distances  # noqa: PLC0415 (same package)
+    from pipeline.model.channel import distances  # noqa: PLC0415 (same package)
 
     qn = np.asarray(q, float)[:-1]
     d_U = distances(qn, sc.q_U, sc.H_A, sc.H_U)

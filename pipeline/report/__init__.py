@@ -18,13 +18,13 @@ from __future__ import annotations
 
 def build_report(out, allow_missing: bool = False, studies_dir=None) -> int:
     """``python -m pipeline report``: see :func:`pipeline.report.build.build_report`."""
-    from .build import build_report as _build
+    from pipeline.report.build import build_report as _build
 
     return _build(out, allow_missing, studies_dir)
 
 
 def draw_study(study_name: str, out, allow_missing: bool = True, studies_dir=None):
     """Draw the figure(s) of one study: see :func:`pipeline.report.build.draw_study`."""
-    from .build import draw_study as _draw
+    from pipeline.report.build import draw_study as _draw
 
     return _draw(study_name, out, allow_missing=allow_missing, studies_dir=studies_dir)

@@ -12,10 +12,9 @@ import sys
 import time
 from pathlib import Path
 
-from ..config import ConfigError
-from .style import keep_cache_under
-from .sources import (COMPANION_STUDY, DISCRETIZATION_FIGURES, FIGURE_SOURCES, PAPER_FIGURES,
-                      ArchiveStore, CaseData, Missing, source_study)
+from pipeline.study.schema import ConfigError
+from pipeline.report.style import keep_cache_under
+from pipeline.report.sources import COMPANION_STUDY, DISCRETIZATION_FIGURES, FIGURE_SOURCES, PAPER_FIGURES, ArchiveStore, CaseData, Missing, source_study
 
 EXIT_MISSING = 2
 
@@ -74,7 +73,7 @@ class _Report:
 
     def gather(self, figures) -> dict:
         """Data of each figure (reads every archive it needs, once)."""
-        from .sources import map_scenario
+        from pipeline.report.sources import map_scenario
 
         got = {}
         for f in figures:
@@ -98,8 +97,8 @@ class _Report:
         return got
 
     def draw(self, figure: str, data, name: str | None = None) -> list[Path]:
-        from . import discretization, energy, fig1, fig2, segments, trajectories
-        from .claims import max_endurance_speed, max_range_speed
+        from pipeline.report import discretization, energy, fig1, fig2, segments, trajectories
+        from pipeline.report.claims import max_endurance_speed, max_range_speed
 
         name = name or figure
         if data is None or (isinstance(data, list) and not data):
@@ -159,12 +158,11 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     the figures are drawn from what exists and the missing cases are listed on stderr and in
     report.md (exit 0).
     """
-    from .claims import outcome_notes, paper_claims
-    from .delivery import (ROBUSTNESS_STUDY, chi_is_the_axis, delivery_section,
-                           draw_robustness, read_verifications, robustness_section)
-    from .discretization import discretization_section
-    from .energy import write_energy_table
-    from .markdown import relative, write_report_md
+    from pipeline.report.claims import outcome_notes, paper_claims
+    from pipeline.report.verification import ROBUSTNESS_STUDY, chi_is_the_axis, delivery_section, draw_robustness, read_verifications, robustness_section
+    from pipeline.report.discretization import discretization_section
+    from pipeline.report.energy import write_energy_table
+    from pipeline.report.markdown import relative, write_report_md
 
     t0 = time.perf_counter()
     rep = _Report(out, studies_dir)
@@ -256,7 +254,7 @@ def _deployment_studies(rep: _Report) -> list:
 
 def _deployment_sections(rep: _Report, studies: list) -> list[str]:
     """Figures and report.md lines of the random-deployment ``studies``."""
-    from . import deployments as D
+    from pipeline.report import deployment_savings as D
 
     lines = []
     for study in studies:
@@ -275,7 +273,7 @@ def draw_study(study_name, out: Path, allow_missing: bool = True,
     """Draw the figure(s) of one study from its archives under ``out``; returns the paths.
 
     ``study_name``: a study name (its file is read from ``studies_dir``) or a
-    :class:`pipeline.config.Study` (its cases are used as given, e.g. after ``--set``).
+    :class:`pipeline.study.schema.Study` (its cases are used as given, e.g. after ``--set``).
 
     A paper study (fig1..fig7) redraws the figures that use it (e.g. ``fig3`` also draws
     Figs. 4-5 when there is no fig4/fig5 study file).  Any other study file whose ``figure``

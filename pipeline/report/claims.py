@@ -24,9 +24,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..model.power import segment_lengths, speeds
-from .geometry import distance_from_line, distance_to_points, hausdorff
-from .sources import CaseData
+from pipeline.model.power import segment_lengths, speeds
+from pipeline.report.geometry import distance_from_line, distance_to_points, hausdorff
+from pipeline.report.sources import CaseData
 
 SPEED_RTOL = 0.05
 EQUAL_RTOL = 0.01
@@ -54,7 +54,7 @@ def _reference_speed(case: CaseData, key: str) -> float:
     model = case.archive.provenance.get("model") or {}
     if key in model:
         return float(model[key])
-    from ..model.power import reference_speeds
+    from pipeline.model.power import reference_speeds
 
     return float(reference_speeds(SimpleNamespace(**case.scenario))[key])
 
@@ -232,7 +232,7 @@ def paper_claims(matching: list[CaseData], low_high: list[CaseData],
 
 def outcome_notes(cases: list[CaseData]) -> list[str]:
     """One line per distinct case whose result did not converge to a feasible result
-    (:mod:`pipeline.outcomes`): its outcome in words, e.g. which constraint of the original
+    (:mod:`pipeline.study.outcomes`): its outcome in words, e.g. which constraint of the original
     problem it misses and by how much."""
     seen, out = set(), []
     for c in cases:

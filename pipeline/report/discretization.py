@@ -17,13 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.power import segment_lengths
-from .deployments import ORDER_RTOL
-from .energy import _ordered
-from .markdown import cell, relative
-from .sources import COMPANION_STUDY, DISCRETIZATION_FIGURES, CaseData
-from .style import (COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, pyplot,
-                    save_figure, technique_label)
+from pipeline.model.power import segment_lengths
+from pipeline.report.deployment_savings import ORDER_RTOL
+from pipeline.report.energy import _ordered
+from pipeline.report.markdown import cell, relative
+from pipeline.report.sources import COMPANION_STUDY, DISCRETIZATION_FIGURES, CaseData
+from pipeline.report.style import COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, pyplot, save_figure, technique_label
 
 PAPER, CONVERGED = "paper", "converged"
 COMPANION = COMPANION_STUDY["discretization"]
@@ -145,7 +144,7 @@ def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
     """Plain-words lines on the three observations the N most affects, with numbers from
     both discretizations at the highest Q both have: hovering (IRS matching), the gap of low
     complexity to matching, and the order general <= matching <= no IRS."""
-    from .claims import SLOW_FRACTION_OF_VE, _speed_profile
+    from pipeline.report.claims import SLOW_FRACTION_OF_VE, _speed_profile
 
     def at(cases, t, Q):
         return next((c for c in cases if c.technique == t and c.Q_mbit == Q), None)
@@ -159,7 +158,7 @@ def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
     if mp is not None and mc is not None:
         v_e, (vp,), (sp,) = _speed_profile([mp])
         _, (vc,), (scv,) = _speed_profile([mc])
-        from .claims import max_endurance_speed
+        from pipeline.report.claims import max_endurance_speed
 
         finite = scv < 0.5 * sp
         out.append(
@@ -205,7 +204,7 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
     that change named in plain words.  ``data``: the report's figure data (``fig4``,
     ``fig6``, ``fig7``, ``discretization``, ``fig7_converged``); ``claims``: the claims
     under the paper's discretization."""
-    from .claims import NO_DATA, PASS, paper_claims
+    from pipeline.report.claims import NO_DATA, PASS, paper_claims
 
     conv = [c for c in data.get("fig7_converged") or [] if setting(c) == CONVERGED]
     L = ["## The discretization N: which results depend on it", "",

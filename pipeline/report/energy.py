@@ -5,13 +5,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import safeio
-from ..outcomes import CONVERGED, TEXT
-from ..cases import axes_label, axes_value_text
-from .sources import CaseData
-from .style import (COLUMN_IN, HEIGHT_IN, HOLLOW_LABEL, TECHNIQUE_COLOR, TECHNIQUE_MARKER,
-                    TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure,
-                    technique_label)
+from pipeline.store import safeio
+from pipeline.study.outcomes import CONVERGED, TEXT
+from pipeline.study.cases import axes_label, axes_value_text
+from pipeline.report.sources import CaseData
+from pipeline.report.style import COLUMN_IN, HEIGHT_IN, HOLLOW_LABEL, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure, technique_label
 
 
 def _ordered(techniques) -> list[str]:
@@ -27,7 +25,7 @@ OFF_SCALE = 10.0
 def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path]:
     """Fig. 7: total energy E_tot [kJ] against the per-UE data constraint Q [Mbit], one line
     per technique through its converged, feasible cases (filled markers).  Any other case
-    (not converged, solver stopped, infeasible: :mod:`pipeline.outcomes`) is a hollow marker
+    (not converged, solver stopped, infeasible: :mod:`pipeline.study.outcomes`) is a hollow marker
     off the line; report.md lists them under the figure.  The energy axis covers the
     converged cases and the hollow ones within a factor :data:`OFF_SCALE` of them: a solver
     that stopped at E_tot = 1e34 J would flatten every other point (it is listed, not
@@ -101,7 +99,7 @@ def swept_keys(cases: list[CaseData]) -> list[str]:
 
 def energy_table(cases: list[CaseData]):
     """Long table, one row per distinct case (by case id): technique, Q [Mbit], E_tot [J],
-    feasible, converged, iterations, status, outcome (:mod:`pipeline.outcomes` machine
+    feasible, converged, iterations, status, outcome (:mod:`pipeline.study.outcomes` machine
     name) and outcome_detail (in words: which constraint is missed by how much, where the
     solver stopped), studies sharing it, case id."""
     import pandas as pd

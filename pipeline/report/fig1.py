@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .style import COLUMN_IN, draw_deployment, map_axes, pyplot, save_figure
+from pipeline.report.style import COLUMN_IN, draw_deployment, map_axes, pyplot, save_figure
 
 
 def draw_fig1(scenario: dict, out: Path, name: str = "fig1") -> list[Path]:

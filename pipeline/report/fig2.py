@@ -5,13 +5,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .style import COLUMN_IN
+from pipeline.report.style import COLUMN_IN
 
 
 def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2") -> list[Path]:
     """Draw Fig. 2 to ``out_dir/figures/<name>.png`` and ``.pdf``; returns the paths.
 
-    ``curve``: the ``/rate/curve`` fields (see :mod:`pipeline.ratecurve`), rates [Mbit/s]
+    ``curve``: the ``/rate/curve`` fields (see :mod:`pipeline.solvers.ratecurve`), rates [Mbit/s]
     against UAV position x [m]; ``scenario_dict``: the resolved scenario, whose UE and IRS x
     positions are marked.  Top: closed form as lines, Monte Carlo as markers with +-1
     standard-error bars.  Bottom: the relative gap closed form - Monte Carlo [%].
@@ -20,7 +20,7 @@ def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2
     """
     import numpy as np
 
-    from .style import pyplot
+    from pipeline.report.style import pyplot
 
     plt = pyplot()
 
@@ -65,7 +65,7 @@ def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2
     axg.set_ylim(lo, hi + 0.6 * (hi - lo))  # room for the legend above the points
     axg.legend(loc="upper center", frameon=False, ncol=2, handlelength=1.6)
 
-    from .style import save_figure
+    from pipeline.report.style import save_figure
 
     return save_figure(fig, out_dir, name)
 

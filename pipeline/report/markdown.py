@@ -6,8 +6,8 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
-from .. import safeio
-from ..provenance import package_version
+from pipeline.store import safeio
+from pipeline.store.provenance import package_version
 
 
 def relative(p: Path, root: Path) -> str:
@@ -66,8 +66,8 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     stopped, infeasible), listed under the figure; ``notes``: every such case; ``sections``:
     more Markdown lines, placed after the claims and before the provenance: the section
     on the discretization N (pipeline/report/discretization.py), then the verification
-    sections (pipeline/report/delivery.py), then the random-deployment studies
-    (pipeline/report/deployments.py)."""
+    sections (pipeline/report/verification.py), then the random-deployment studies
+    (pipeline/report/deployment_savings.py)."""
     out = Path(out)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     L = ["# Reproduction report: Cho & Choi, \"IRS-Aided Energy Efficient UAV Communication\"",
@@ -110,7 +110,7 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     L += [f"| {c.figure} | {cell(c.paper)} | {cell(c.ours)} | **{c.verdict}** |" for c in claims]
     L.append("")
     if notes:
-        L += ["Cases that did not converge to a feasible result (pipeline/outcomes.py):", ""]
+        L += ["Cases that did not converge to a feasible result (pipeline/study/outcomes.py):", ""]
         L += [f"- {cell(n)}" for n in notes] + [""]
     L += list(sections or [])
     L += ["## Provenance", "",

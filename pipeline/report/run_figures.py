@@ -1,7 +1,7 @@
 """Figures after a run (``python -m pipeline run``): each study's figures, redrawn only when
 its archives changed (stamp ``<out>/<study>/figures.json``), and Fig. 2 in numbers.
 
-Reads archives only (:mod:`pipeline.archive`, :mod:`pipeline.cases`); the sweep that made them
+Reads archives only (:mod:`pipeline.store.archive`, :mod:`pipeline.study.cases`); the sweep that made them
 knows nothing of figures.
 """
 from __future__ import annotations
@@ -10,13 +10,13 @@ import json
 import sys
 from pathlib import Path
 
-from .. import archive as _archive
-from .. import safeio
-from ..cases import expand_study
-from ..config import Study
-from .build import draw_study
-from .fig2 import curve_summary, draw_fig2
-from .style import keep_cache_under
+from pipeline.store import archive as _archive
+from pipeline.store import safeio
+from pipeline.study.cases import expand_study
+from pipeline.study.schema import Study
+from pipeline.report.build import draw_study
+from pipeline.report.fig2 import curve_summary, draw_fig2
+from pipeline.report.style import keep_cache_under
 
 FIGURES_STAMP = "figures.json"
 
@@ -93,7 +93,7 @@ def _draw_deployments(st: Study, out: Path) -> list:
     """The savings figures of a deployments study, its report section as
     ``<out>/<study>/summary.md`` (the same lines ``report`` puts in report.md) and the median
     savings on stdout."""
-    from . import deployments as D
+    from pipeline.report import deployment_savings as D
 
     de = D.load(st, out)
     paths = D.draw(de, out)

@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.power import speeds
-from .sources import CaseData
-from .style import (COLUMN_IN, HEIGHT_IN, hollow, legend_above, outcome_label, pyplot, q_colors,
-                    q_label, save_figure)
+from pipeline.model.power import speeds
+from pipeline.report.sources import CaseData
+from pipeline.report.style import COLUMN_IN, HEIGHT_IN, hollow, legend_above, outcome_label, pyplot, q_colors, q_label, save_figure
 
 
 def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=None,

@@ -14,11 +14,11 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..archive import (PARTIAL_SUFFIX, Archive, ArchiveError, ArchiveMismatch, partial_path,
-                       read_archive)
-from ..cases import axes_label, identity_problem
-from ..config import STUDIES_DIR, Study, load_study
-from ..outcomes import Verdict, judge_result
+from pipeline.store.archive import PARTIAL_SUFFIX, Archive, ArchiveError, ArchiveMismatch, partial_path, read_archive
+from pipeline.study.cases import axes_label, identity_problem
+from pipeline.study.load import STUDIES_DIR, load_study
+from pipeline.study.schema import Study
+from pipeline.study.outcomes import Verdict, judge_result
 
 #: the study whose archives each paper figure draws, in order of preference: Figs. 4-5 use
 #: their own study file if there is one, else the Fig. 3 cases (the paper: "the scenario
@@ -85,7 +85,7 @@ class CaseData:
         section, name = key.split(".", 1)
         if section == "scenario":
             return self.archive.scenario[name]
-        from ..config import SolverOptions
+        from pipeline.study.schema import SolverOptions
 
         return (self.archive.case.get("solver") or {}).get(name, getattr(SolverOptions(), name))
 
@@ -95,7 +95,7 @@ class CaseData:
 
     @property
     def verdict(self) -> Verdict:
-        """The outcome of the archived result (:mod:`pipeline.outcomes`)."""
+        """The outcome of the archived result (:mod:`pipeline.study.outcomes`)."""
         return judge_result(self.archive.result)
 
     @property
@@ -182,7 +182,7 @@ class ArchiveStore:
         self._archives: dict[Path, Archive | ArchiveError] = {}
         self._studies: dict[str, StudyData] = {}
         #: files read elsewhere for the report (verification archives and their sources,
-        #: pipeline/report/delivery.py), by file identity
+        #: pipeline/report/verification.py), by file identity
         self._also_read: set[tuple] = set()
 
     def read(self, path: Path) -> Archive:
@@ -238,7 +238,7 @@ class ArchiveStore:
         use this Study (e.g. one changed by ``--set``) instead of the study file."""
         if name in self._studies and study is None:
             return self._studies[name]
-        from ..cases import expand_study
+        from pipeline.study.cases import expand_study
 
         study = study if study is not None else self.load(name)
         data = StudyData(name, study)
@@ -262,7 +262,7 @@ class ArchiveStore:
     def rate_curve(self, name: str = "fig2") -> tuple[RateCurveData | None, list[Missing]]:
         """Fig. 2 data: the verified MCAP archive of the rate case (``/rate/curve``).  The
         unverifiable ``rate_curve.json`` of early versions is not read."""
-        from ..cases import expand_study
+        from pipeline.study.cases import expand_study
 
         study = self.load(name)
         if study is None:
@@ -292,7 +292,7 @@ class ArchiveStore:
 
 def map_scenario(store: ArchiveStore, name: str = "fig1") -> dict:
     """Scenario of the deployment map: study ``name`` if its file exists, else the defaults."""
-    from ..config import Scenario
+    from pipeline.study.schema import Scenario
 
     study = store.load(name)  # an invalid study file raises ConfigError
     return (study.scenario if study is not None else Scenario()).to_dict()

@@ -2,7 +2,7 @@
 
 UEs are black circles and IRSs black diamonds (paper Sec. V); q_0 and q_F are marked with a
 triangle and a square.  Figures are saved as PNG (300 dpi) and PDF (Type 42 fonts) under
-``<out>/figures/`` through an exclusively created temporary (:mod:`pipeline.safeio`), so a
+``<out>/figures/`` through an exclusively created temporary (:mod:`pipeline.store.safeio`), so a
 half-written file never has a final name.
 PDF fonts are Type 3 (matplotlib's default): Type 42 embedding re-parses the TrueType font
 for every file and tripled the report's drawing time (measured: 0.94 vs 0.39 s a figure).
@@ -11,14 +11,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .. import safeio
-from ..techniques import NAMES, REGISTRY
+from pipeline.store import safeio
+from pipeline.study.techniques import NAMES, REGISTRY
 
 COLUMN_IN = 3.5  # IEEE single column width [in]
 HEIGHT_IN = 2.6  # default figure height [in]
 
 #: legend label, colour, line style and marker of each technique, from the one registry
-#: (pipeline/techniques.py), so every figure agrees
+#: (pipeline/study/techniques.py), so every figure agrees
 TECHNIQUE_LABEL = {n: t.label for n, t in REGISTRY.items()}
 TECHNIQUE_COLOR = {n: t.color for n, t in REGISTRY.items()}
 TECHNIQUE_STYLE = {n: t.linestyle for n, t in REGISTRY.items()}
@@ -46,7 +46,7 @@ def keep_cache_under(out) -> None:
         return
     from pathlib import Path
 
-    from .. import safeio
+    from pipeline.store import safeio
 
     d = Path(out) / MPL_CACHE
     try:
@@ -188,7 +188,7 @@ def legend_above(fig, ax, ncol: int = 3, handlelength: float = 1.8) -> None:
 
 def save_figure(fig, out: Path, name: str) -> list[Path]:
     """Save ``fig`` as ``<out>/figures/<name>.png`` and ``.pdf``; close it; return the paths.
-    Each file is written atomically, never through a link (:mod:`pipeline.safeio`)."""
+    Each file is written atomically, never through a link (:mod:`pipeline.store.safeio`)."""
     plt = pyplot()
     fig_dir = safeio.ensure_dir(Path(out) / "figures", out)
     paths = []

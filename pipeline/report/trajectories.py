@@ -5,11 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cases import axes_label
-from .sources import CaseData
-from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE,
-                    draw_deployment, hollow, legend_above, map_axes,
-                    outcome_label, pyplot, q_colors, q_label, save_figure, technique_label)
+from pipeline.study.cases import axes_label
+from pipeline.report.sources import CaseData
+from pipeline.report.style import COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE, draw_deployment, hollow, legend_above, map_axes, outcome_label, pyplot, q_colors, q_label, save_figure, technique_label
 
 
 #: a panel title of a sweep point longer than this names the point by its number [chars]

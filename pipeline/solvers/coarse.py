@@ -34,8 +34,8 @@ import dataclasses
 
 import numpy as np
 
-from .initial import Point, with_data
-from .refine import budget_binds, resample
+from pipeline.solvers.initial import Point, with_data
+from pipeline.solvers.refine import budget_binds, resample
 
 #: the coarse phase runs only when it has at least this many segments [-]: a choice, not a
 #: measured optimum; the problems it leaves out (N < 64) solve in a fraction of a second at

@@ -49,17 +49,17 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
-from ..config import no_fly_safe_radius
-from ..model.power import delta_b, delta_p
-from . import problems
-from .problems import Linearization, Step
+from pipeline.model.nofly import no_fly_safe_radius
+from pipeline.model.power import delta_b, delta_p
+from pipeline.solvers import problems
+from pipeline.solvers.problems import Linearization, Step
 
 #: per technique: parametrise with DPP (compile once) or rebuild with constants each
 #: iteration; the measurement behind the choice is in the module docstring
 USE_DPP = {"general": False, "matching": False, "no_irs": False}
 
 #: cvxpy's status -> the conic solver's (Clarabel's) name, the vocabulary of
-#: pipeline.outcomes.SOLVED_STATUSES
+#: pipeline.study.outcomes.SOLVED_STATUSES
 _STATUS = {cp.OPTIMAL: "Solved", cp.OPTIMAL_INACCURATE: "AlmostSolved",
            cp.INFEASIBLE: "PrimalInfeasible", cp.UNBOUNDED: "DualInfeasible",
            cp.INFEASIBLE_INACCURATE: "AlmostPrimalInfeasible",
@@ -321,10 +321,10 @@ class CvxpyBackend:
 def _measure_compile() -> None:  # pragma: no cover - a measurement
     """Print the compile / per-iteration times behind :data:`USE_DPP` (default scenario,
     Q = 100 Mbit, from the paper's initial point): ``python -m pipeline.solvers.cvxpy_problems``."""
-    from ..config import Scenario, SolverOptions
-    from ..model.channel import link_gains
-    from .initial import initial_point
-    from .sca import tighten
+    from pipeline.study.schema import Scenario, SolverOptions
+    from pipeline.model.channel import link_gains
+    from pipeline.solvers.initial import initial_point
+    from pipeline.solvers.sca import tighten
 
     sc = Scenario()
     for technique in ("no_irs", "general", "matching"):

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import no_fly_safe_radius
+from pipeline.model.nofly import no_fly_safe_radius
 
 #: a point at least r_safe (1 - RTOL) from a centre is outside that zone [-]
 RTOL = 1e-9

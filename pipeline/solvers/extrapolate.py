@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.power import segment_lengths, trajectory_energy
-from . import detour
-from .initial import Point, with_data
+from pipeline.model.power import segment_lengths, trajectory_energy
+from pipeline.solvers import detour
+from pipeline.solvers.initial import Point, with_data
 
 #: the factors tried first: beta doubles after an accepted extrapolation and halves after a
 #: rejected one, within [BETA_MIN, BETA_MAX] [-]

@@ -32,10 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.power import max_range_speed, segment_lengths
-from ..model.rate import delivered_mbit, segment_rates
-from . import detour
-from .tsp import open_path_order
+from pipeline.model.power import max_range_speed, segment_lengths
+from pipeline.model.rate import delivered_mbit, segment_rates
+from pipeline.solvers import detour
+from pipeline.solvers.tsp import open_path_order
 
 # Each hover segment flies at least this long [s]: a segment with T = 0 and y = 0 could never
 # grow again (Y-tilde = 0 forces T = 0), so hover segments start alive and the SCA shrinks
@@ -132,7 +132,7 @@ def _stops(sc, Q_mbit, options):
     paper = (q_U, open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above), None, "UE")
     if options.initial == "paper":
         return [paper]
-    from .lowcomplexity import plan  # lowcomplexity imports discretize_path from here
+    from pipeline.solvers.lowcomplexity import plan  # lowcomplexity imports discretize_path from here
 
     p = plan(sc, Q_mbit, options)
     order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F,

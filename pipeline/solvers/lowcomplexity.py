@@ -17,7 +17,7 @@ Choices the paper leaves open (documented here):
 
 * Hovering is written as zero-length segments (q[n+1] = q[n], T_n = hover time, the UE served
   alone), so the output has the N-segment form of the SCA techniques and passes
-  :func:`pipeline.solvers.verify.verify` unchanged.  Channel of segment n at q[n].
+  :func:`pipeline.solvers.feasibility.verify` unchanged.  Channel of segment n at q[n].
 * Moving time: a UE gets time on a segment only while its data is still missing at the start
   of the segment (time given to a satisfied UE costs P_c and delivers nothing useful).
   ``equal``: each such UE gets T_n / K (the toy rule); ``best_rate``: the whole segment goes to
@@ -38,14 +38,14 @@ from typing import Iterator
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from ..model.channel import LinkGains, link_gains
-from ..model.power import max_range_speed, segment_lengths, trajectory_energy
-from ..model.rate import carrier_technique, delivered_mbit, segment_rates
-from ..outcomes import CLOSED_FORM
-from ..stage import Iterate, Record, Result
-from .initial import discretize_path
-from .tsp import open_path_order
-from .verify import verify
+from pipeline.model.channel import LinkGains, link_gains
+from pipeline.model.power import max_range_speed, segment_lengths, trajectory_energy
+from pipeline.model.rate import carrier_technique, delivered_mbit, segment_rates
+from pipeline.study.outcomes import CLOSED_FORM
+from pipeline.study.stage import Iterate, Record, Result
+from pipeline.solvers.initial import discretize_path
+from pipeline.solvers.tsp import open_path_order
+from pipeline.solvers.feasibility import verify
 
 #: g_k(f) of eq. (76), by the name of SolverOptions.g_rule: f [K] -> g [K] in [0, 1].
 G_RULES = {"min_f": lambda f: np.minimum(f, 1.0)}  # the paper's g_k(f) = min(f_k, 1)
@@ -296,5 +296,5 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
-    """The registry's entry point (:mod:`pipeline.techniques`): :func:`solve`."""
+    """The registry's entry point (:mod:`pipeline.study.techniques`): :func:`solve`."""
     return solve(sc, Q_mbit, options)

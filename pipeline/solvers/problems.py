@@ -55,8 +55,8 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from ..model.power import delta_b, delta_p
-from ..outcomes import SOLVED_STATUSES
+from pipeline.model.power import delta_b, delta_p
+from pipeline.study.outcomes import SOLVED_STATUSES
 
 
 #: Clarabel settings that differ from its defaults (tolerances 1e-8), read by both backends

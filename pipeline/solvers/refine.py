@@ -9,7 +9,7 @@ result, and :func:`resample` maps the converged point to ceil(1.5 N) segments, f
 SCA continues.  The refinement stops when the budget is slack and E_tot changed by less than
 :data:`ENERGY_RTOL` since the previous refinement (discretization-converged), or when the
 next N would exceed ``solver.N_max`` (``not_discretization_converged``,
-:mod:`pipeline.outcomes`).
+:mod:`pipeline.study.outcomes`).
 
 :func:`resample` keeps the point feasible for the original problem (P1)/(P4)/(P6): see its
 docstring.  The SCA verifies every iterate after it like any other (solvers/verify.py).
@@ -20,10 +20,10 @@ import math
 
 import numpy as np
 
-from ..model.power import segment_lengths
-from . import detour
-from .initial import Point
-from .verify import delivered_mbit
+from pipeline.model.power import segment_lengths
+from pipeline.solvers import detour
+from pipeline.solvers.initial import Point
+from pipeline.solvers.feasibility import delivered_mbit
 
 #: the path budget binds when the path is longer than this share of N Delta_max [-]
 BUDGET_SHARE = 0.9

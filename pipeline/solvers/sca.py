@@ -12,14 +12,14 @@ from typing import Iterator
 
 import numpy as np
 
-from ..model.channel import distances, link_gains
-from ..model.power import segment_lengths, trajectory_energy
-from ..model.rate import segment_rates
-from ..outcomes import EXTRAPOLATED, INITIAL, REFINED, RESAMPLED, SOLVED_STATUSES
-from ..stage import Iterate, Record, Result
-from . import coarse, extrapolate, problems, refine
-from .initial import Point, initial_point, with_data, with_feasible_times
-from .verify import verify
+from pipeline.model.channel import distances, link_gains
+from pipeline.model.power import segment_lengths, trajectory_energy
+from pipeline.model.rate import segment_rates
+from pipeline.study.outcomes import EXTRAPOLATED, INITIAL, REFINED, RESAMPLED, SOLVED_STATUSES
+from pipeline.study.stage import Iterate, Record, Result
+from pipeline.solvers import coarse, extrapolate, problems, refine
+from pipeline.solvers.initial import Point, initial_point, with_data, with_feasible_times
+from pipeline.solvers.feasibility import verify
 
 
 @dataclass
@@ -273,7 +273,7 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     :class:`problems.ConicSolver`, or an iterate that fails verification, stops the loop
     (from an extrapolated point it is first solved again from the last exact iterate:
     :func:`_sca`), and the last verified iterate is the result, with that status recorded
-    (``pipeline.outcomes.judge`` tells the three apart).
+    (``pipeline.study.outcomes.judge`` tells the three apart).
 
     With ``options.discretization == "converged"``, a converged SCA whose path budget
     N Delta_max binds goes on from its point resampled to 1.5 N segments (solvers/refine.py:
@@ -351,7 +351,7 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
 def _backend(sc, technique: str, Q_eff, options):
     """The subproblem formulation of ``options.backend`` (docs/design.md section 9)."""
     if options.backend == "cvxpy":
-        from .cvxpy_problems import CvxpyBackend  # cvxpy is imported only when chosen
+        from pipeline.solvers.cvxpy_problems import CvxpyBackend  # cvxpy is imported only when chosen
 
         return CvxpyBackend(sc, technique, Q_eff, options.no_fly)
     if options.no_fly:
@@ -360,5 +360,5 @@ def _backend(sc, technique: str, Q_eff, options):
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
-    """The registry's entry point (:mod:`pipeline.techniques`): :func:`solve`."""
+    """The registry's entry point (:mod:`pipeline.study.techniques`): :func:`solve`."""
     return solve(sc, technique, Q_mbit, options)

@@ -2,9 +2,8 @@
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario
-from pipeline.model.channel import (E_C2_factor, elevation_deg, link_gains, los_probability,
-                                    noise_power_w, rician_mean)
+from pipeline.study.schema import Scenario
+from pipeline.model.channel import E_C2_factor, elevation_deg, link_gains, los_probability, noise_power_w, rician_mean
 
 SC = Scenario()
 

@@ -3,11 +3,9 @@
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario
-from pipeline.model.channel import (E_C2_factor, distances, link_gains, los_probability,
-                                    rician_mean)
-from pipeline.model.montecarlo import (geometric_los, monte_carlo_rate, monte_carlo_rates,
-                                       rician_amplitude)
+from pipeline.study.schema import Scenario
+from pipeline.model.channel import E_C2_factor, distances, link_gains, los_probability, rician_mean
+from pipeline.model.montecarlo import geometric_los, monte_carlo_rate, monte_carlo_rates, rician_amplitude
 from pipeline.model.rate import rate_general
 
 # Fig. 2 geometry (docs/design.md section 2): UE at (250, 0), IRS at (245, 0)

@@ -2,9 +2,8 @@
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario
-from pipeline.model.power import (flight_power, max_endurance_speed, max_range_speed,
-                                  trajectory_energy)
+from pipeline.study.schema import Scenario
+from pipeline.model.power import flight_power, max_endurance_speed, max_range_speed, trajectory_energy
 
 SC = Scenario()
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario
+from pipeline.study.schema import Scenario
 from pipeline.model.channel import distances, link_gains
 from pipeline.model.rate import expected_rate, rate_general, rate_matching, rate_no_irs
 

@@ -20,10 +20,10 @@ SCA_STUDIES = ("fig3", "fig6", "fig7")
 
 def make_tree(root: Path, rate: str = "mcap") -> tuple[Path, Path]:
     """(studies dir, out dir) under ``root``; ``rate``: "mcap", "json" or "none" (Fig. 2 data)."""
-    from pipeline import archive
-    from pipeline.provenance import provenance
-    from pipeline.config import load_study
-    from pipeline.cases import expand_study
+    from pipeline.store import archive
+    from pipeline.store.provenance import provenance
+    from pipeline.study.load import load_study
+    from pipeline.study.cases import expand_study
 
     studies, out = root / "studies", root / "out"
     studies.mkdir(parents=True)

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.config import load_study
-from pipeline.sweep import run_studies
+from pipeline.study.load import load_study
+from pipeline.run.sweep import run_studies
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 
-from pipeline import archive as A
+from pipeline.store import archive as A
 from pipeline.report import build_report
 from pipeline.report import energy, segments, trajectories
 from pipeline.report.sources import CaseData

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.archive import partial_path, read_archive
+from pipeline.store.archive import partial_path, read_archive
 from pipeline.report import build_report, draw_study
 from pipeline.report import claims as C
 from pipeline.report.sources import CaseData
@@ -268,7 +268,7 @@ def test_draw_study_uses_a_given_study_object(tree):
     """After --set the runner's Study differs from the file: its cases are the ones drawn."""
     import dataclasses
 
-    from pipeline.config import load_study
+    from pipeline.study.load import load_study
 
     studies, out = tree
     st = load_study(str(studies / "fig7.toml"))
@@ -303,7 +303,7 @@ def test_hard_linked_archives_are_read_once(tree, monkeypatch):
 def test_a_custom_map_study_draws_its_own_map(tmp_path):
     """A study file of kind "map" other than fig1 is drawn as <study>_fig1 from its own
     scenario (it drew nothing, silently, before)."""
-    from pipeline.config import load_study
+    from pipeline.study.load import load_study
 
     p = tmp_path / "mymap.toml"
     p.write_text('kind = "map"\nfigure = "fig1"\n[scenario]\nq_U = [[50.0, 50.0]]\n', encoding="utf-8")

@@ -1,11 +1,11 @@
-"""report never serves an archive that is not the case its name says (pipeline/cases.py)."""
+"""report never serves an archive that is not the case its name says (pipeline/study/cases.py)."""
 import os
 import shutil
 
 import pytest
 
-from pipeline import cases as C
-from pipeline.config import load_study
+from pipeline.study import cases as C
+from pipeline.study.load import load_study
 from pipeline.report import build_report
 
 

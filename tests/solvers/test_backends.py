@@ -8,11 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario, SolverOptions
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.solvers import cvxpy_problems, problems, sca
 from pipeline.solvers.initial import initial_point
-from pipeline.stage import Iterate, Result
+from pipeline.study.stage import Iterate, Result
 
 TECHS = ("general", "matching", "no_irs")
 # The small instance: the default deployment with 10-m segments (N = 45 instead of 328).
@@ -92,7 +92,7 @@ def test_dpp_and_constants_give_the_same_iterates():
 
 
 def test_backend_is_part_of_the_case_identity():
-    from pipeline.cases import case_id, identity
+    from pipeline.study.cases import case_id, identity
 
     ids = {b: case_id(identity("general", Scenario().to_dict(), [100.0] * 3,
                                SolverOptions(backend=b).to_dict()))
@@ -106,7 +106,7 @@ def test_accelerations_at_their_defaults_keep_the_case_id_of_the_code_before_the
     left out of the case id, so a case keeps the id an archive written before the keys had
     (diff compares the two code versions case by case); another value is another case; low
     complexity ignores the keys."""
-    from pipeline.cases import case_id, identity
+    from pipeline.study.cases import case_id, identity
 
     sc = Scenario().to_dict()
     before = {k: v for k, v in SolverOptions().to_dict().items()
@@ -146,7 +146,7 @@ def test_cvxpy_backend_keeps_an_almost_solved_answer_and_retries_a_failure(monke
     so; when that raises too, the step is a SolverError with the recovery named."""
     import cvxpy as cp
 
-    from pipeline.config import Scenario, SolverOptions
+    from pipeline.study.schema import Scenario, SolverOptions
     from pipeline.model.channel import link_gains
     from pipeline.solvers import sca
     from pipeline.solvers.cvxpy_problems import CvxpyBackend

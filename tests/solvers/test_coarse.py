@@ -9,14 +9,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario, SolverOptions
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.model.power import segment_lengths
-from pipeline.outcomes import RESAMPLED, SOLVED_STATUSES, judge_result
+from pipeline.study.outcomes import RESAMPLED, SOLVED_STATUSES, judge_result
 from pipeline.solvers import coarse, sca
 from pipeline.solvers.initial import Point, initial_point
-from pipeline.solvers.verify import verify
-from pipeline.stage import Iterate, Result
+from pipeline.solvers.feasibility import verify
+from pipeline.study.stage import Iterate, Result
 
 TECHS = ("general", "matching", "no_irs")
 # The default deployment with 4-m segments: N = 92, so the default coarse_to_fine = 4 gives

@@ -6,13 +6,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario, SolverOptions
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.solvers import sca
 from pipeline.solvers.initial import discretize_path, initial_point
 from pipeline.solvers.lowcomplexity import plan
-from pipeline.solvers.verify import verify
-from pipeline.stage import Result
+from pipeline.solvers.feasibility import verify
+from pipeline.study.stage import Result
 
 TECHS = ("general", "matching", "no_irs")
 SMALL = dataclasses.replace(Scenario(), Delta_max=10.0)

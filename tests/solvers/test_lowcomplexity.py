@@ -4,15 +4,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario, SolverOptions
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import distances, link_gains
 from pipeline.model.power import flight_power, max_endurance_speed, segment_lengths
 from pipeline.model.rate import rate_matching
 from pipeline.solvers import stage
-from pipeline.solvers.lowcomplexity import (find_q_bar, moving_shares, pair_irs, paired_rates,
-                                            plan, solve)
-from pipeline.solvers.verify import verify
-from pipeline.stage import Iterate, Result
+from pipeline.solvers.lowcomplexity import find_q_bar, moving_shares, pair_irs, paired_rates, plan, solve
+from pipeline.solvers.feasibility import verify
+from pipeline.study.stage import Iterate, Result
 
 SC = Scenario()
 RULES = ("equal", "best_rate")

@@ -7,9 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import ConfigError, Scenario, SolverOptions, load_study
+from pipeline.study.schema import ConfigError, Scenario, SolverOptions
+from pipeline.study.load import load_study
 from pipeline.solvers import sca
-from pipeline.stage import Result
+from pipeline.study.stage import Result
 
 ZONE = (50.0, 50.0, 10.0)  # on the straight line q_0 -> q_F of the small-Q optimum [m]
 # 5-m segments (N = 77): a run takes seconds, and the zone (radius 10 m) spans 4 segments
@@ -101,7 +102,7 @@ def test_a_zone_within_r_safe_of_q0_is_bad_input():
 
 def _far_enough(q, zones, Delta_max):
     """Every waypoint at least r_safe (to rounding) from every centre [bool]."""
-    from pipeline.config import no_fly_safe_radius
+    from pipeline.model.nofly import no_fly_safe_radius
 
     q = np.asarray(q, float)
     return all(np.linalg.norm(q - (x, y), axis=1).min() >= no_fly_safe_radius(r, Delta_max)
@@ -179,7 +180,7 @@ def test_the_error_names_the_enclosed_point_not_the_start_of_its_leg():
 def test_a_point_on_the_r_safe_circle_is_outside_as_config_says():
     """config.check_no_fly accepts q_0 at r_safe; the start had asked r_safe (1 + 1e-6) and
     refused such a single zone ("zones that overlap enclose q_0")."""
-    from pipeline.config import no_fly_safe_radius
+    from pipeline.model.nofly import no_fly_safe_radius
     from pipeline.solvers import detour
 
     r_safe = no_fly_safe_radius(5.0, SC.Delta_max)
@@ -193,7 +194,7 @@ def test_a_ue_covered_by_two_overlapping_zones_hovers_where_the_circles_cross():
     """UE at (10, 70) inside zones centred at (10, 70) and (17, 70): pushed radially out of
     one it lands in the other, and the push went back and forth until it gave up; the
     nearest point outside both is where their circles cross."""
-    from pipeline.config import no_fly_safe_radius
+    from pipeline.model.nofly import no_fly_safe_radius
     from pipeline.solvers import detour
 
     zones = ((10.0, 70.0, 5.0), (17.0, 70.0, 5.0))
@@ -216,11 +217,11 @@ def test_resampled_waypoints_keep_r_safe_around_a_zone():
     the chords of a path that hugs a zone fall inside r_safe, where the next subproblem's
     restriction fails at its own linearization point, and new chords can cut a corner into
     the zone.  Before: refine.resample ignored the zones (the control below)."""
-    from pipeline.config import no_fly_safe_radius
+    from pipeline.model.nofly import no_fly_safe_radius
     from pipeline.model.channel import link_gains
     from pipeline.solvers import refine
     from pipeline.solvers.initial import Point
-    from pipeline.solvers.verify import verify
+    from pipeline.solvers.feasibility import verify
 
     Q = np.full(SC.K, 10.0)
     res = list(sca.solve(SC, "general", Q, SolverOptions(backend="cvxpy", no_fly=(ZONE,))))[-1]

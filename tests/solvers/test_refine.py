@@ -8,14 +8,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario, SolverOptions
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.model.power import segment_lengths, trajectory_energy
-from pipeline.outcomes import REFINED, judge_result
+from pipeline.study.outcomes import REFINED, judge_result
 from pipeline.solvers import refine, sca
 from pipeline.solvers.initial import initial_point
-from pipeline.solvers.verify import verify
-from pipeline.stage import Iterate, Result
+from pipeline.solvers.feasibility import verify
+from pipeline.study.stage import Iterate, Result
 
 # The reduced scenario of tests/reference/study.toml (a 40 m x 40 m area, Delta_max = 2 m):
 # with N_headroom = 0 the initial N = 55 caps the path at 110 m, and at Q = 120 Mbit the

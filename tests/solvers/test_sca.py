@@ -6,13 +6,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.config import Scenario, SolverOptions
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.model.power import max_range_speed, segment_lengths
 from pipeline.solvers import problems, sca
 from pipeline.solvers.initial import initial_point
-from pipeline.solvers.verify import verify
-from pipeline.stage import Iterate, Result
+from pipeline.solvers.feasibility import verify
+from pipeline.study.stage import Iterate, Result
 
 TECHS = ("general", "matching", "no_irs")
 # The small instance: the default deployment with 10-m segments (N = 45 instead of 328), so
@@ -132,7 +132,7 @@ def test_solver_failure_keeps_last_verified_iterate(monkeypatch):
     assert res.status == "NumericalError; recovery tried: fresh solver" and not res.converged
     assert res.feasible
     assert res.energy_j == pytest.approx(its[-1].energy_j)
-    from pipeline.outcomes import SOLVER_STOPPED, judge
+    from pipeline.study.outcomes import SOLVER_STOPPED, judge
     assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == \
         SOLVER_STOPPED
 
@@ -227,7 +227,7 @@ def test_a_failure_after_extrapolation_at_the_last_solve_is_not_counted(monkeypa
     """The solve from an extrapolated point that fails does not count against
     max_iterations: it is solved again from the exact iterate, the run ends at its iteration
     limit (not_converged, not solver_stopped), and the result's number is its own iterate's."""
-    from pipeline.outcomes import NOT_CONVERGED, judge
+    from pipeline.study.outcomes import NOT_CONVERGED, judge
     from pipeline.solvers import extrapolate
 
     real = problems.ConicSolver.solve
@@ -266,7 +266,7 @@ def test_a_failure_after_extrapolation_at_the_last_solve_is_not_counted(monkeypa
 def test_extrapolated_points_respect_the_no_fly_restriction():
     """With a no-fly zone (cvxpy backend), every extrapolated point keeps each waypoint at
     least r_safe from the centre, where the next subproblem's restriction must hold."""
-    from pipeline.config import no_fly_safe_radius
+    from pipeline.model.nofly import no_fly_safe_radius
 
     zone = (50.0, 50.0, 10.0)
     its, res = run(SMALL, "general", 100.0, backend="cvxpy", no_fly=(zone,))

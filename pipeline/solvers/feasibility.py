@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.power import segment_lengths
-from ..model.rate import delivered_mbit
+from pipeline.model.power import segment_lengths
+from pipeline.model.rate import delivered_mbit
 
 # Interior-point solutions satisfy constraints to ~1e-8 relative (Clarabel's default
 # tol_feas); we accept violations up to 1e-6 of each constraint's scale.

@@ -19,7 +19,7 @@ def _version(dist: str) -> str | None:
 
 
 def _git_commit() -> str | None:
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parent.parent.parent
     try:
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                              text=True, timeout=5)
@@ -40,19 +40,21 @@ def package_version() -> str:
 
 _GIT_CACHE: list = []
 
-# What determines a case's numbers: the model, the solvers, the stage contract, the Fig. 2
-# curve; of pipeline/config.py the scenario and solver schema (not its checks and messages);
-# which solver statuses count as solved (outcomes.py); which stage module computes each
-# technique (techniques.py).  (path under pipeline/, the names of its top-level definitions
-# that count, or None for all of them; a listed name must be defined there exactly once.)
-_CODE_SOURCES = (("model", None), ("solvers", None), ("stage.py", None),
-                 ("ratecurve.py", None),
-                 ("config.py", ("Scenario", "SolverOptions", "RateCurve",
-                                "no_fly_safe_radius")),
-                 ("outcomes.py", ("SOLVED_STATUSES",)),
-                 ("techniques.py", ("Technique", "REGISTRY")))
-#: what determines a verification's numbers (pipeline/delivery.py and the model)
-_VERIFIER_SOURCES = (("model", None), ("delivery.py", None))
+# What determines a case's numbers: the model, the solvers (with the stage contract and the
+# Fig. 2 curve); of the study schema the scenario and solver dataclasses (not the checks and
+# messages of study/); which solver statuses count as solved; which stage module computes each
+# technique.  Each entry: a path under pipeline/ (a file, or a folder's *.py), the names of its
+# top-level definitions that count (None: all; a listed name must be defined there exactly
+# once), the files of a folder left out.  Paths only say where to read: the digests are of
+# content, so a moved definition or module keeps the fingerprint.
+_CODE_SOURCES = (("model", None, ("delivery.py",)),  # delivery.py is the verifier's
+                 ("solvers", None, ()),
+                 ("study/stage.py", None, ()),
+                 ("study/schema.py", ("Scenario", "SolverOptions", "RateCurve"), ()),
+                 ("study/outcomes.py", ("SOLVED_STATUSES",), ()),
+                 ("study/techniques.py", ("Technique", "REGISTRY"), ()))
+#: what determines a verification's numbers: the model and its delivery verifier
+_VERIFIER_SOURCES = (("model", None, ("nofly.py",)),)
 #: the libraries whose versions change numbers: part of both fingerprints
 _LIBRARIES = ("numpy", "scipy", "cvxpy", "clarabel")
 _CODE_CACHE: list = []
@@ -166,14 +168,16 @@ def definition_digests(source: str, names=None, where: str = "source") -> list[s
 
 def _fingerprint(sources, root: Path | None = None) -> str:
     """sha256 (16 hex) of the sorted :func:`definition_digests` of ``sources`` ((path under
-    ``root``, names or None), ``root`` defaulting to this package's folder) and of the
+    ``root``, names or None, file names left out), ``root`` defaulting to ``pipeline/``) and of the
     versions of :data:`_LIBRARIES`: by content, so a moved module, a reworded docstring or
     an edited message of config's checks keep it; another numpy or Clarabel changes it."""
-    root = Path(root) if root is not None else Path(__file__).resolve().parent
+    root = Path(root) if root is not None else Path(__file__).resolve().parent.parent
     digests = [f"{lib}=={_version(lib)}" for lib in _LIBRARIES]
-    for name, names in sources:
+    for name, names, left_out in sources:
         p = root / name
         for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+            if f.name in left_out:
+                continue
             digests += definition_digests(f.read_text(encoding="utf-8"), names, str(f))
     # a set: an import that several modules make (numpy as np) counts once
     return hashlib.sha256("\n".join(sorted(set(digests))).encode()).hexdigest()[:16]

@@ -17,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .sources import ArchiveStore, StudyData
-from .style import (COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE,
-                    pyplot, q_colors, q_label, save_figure, technique_label)
+from pipeline.report.sources import ArchiveStore, StudyData
+from pipeline.report.style import COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure, technique_label
 
 #: the ordering general <= matching <= no_irs holds at a deployment when each energy is at
 #: most the next one times (1 + ORDER_RTOL): the SCA stops when E_tot falls by less than
@@ -101,7 +100,7 @@ def energies(data: StudyData, count: int, techniques=None, Q_values=None) -> Dep
 
 
 def load(study, out: Path, store: ArchiveStore | None = None) -> DeploymentEnergies:
-    """:func:`energies` of ``study`` (a :class:`pipeline.config.Study`) under ``out``."""
+    """:func:`energies` of ``study`` (a :class:`pipeline.study.schema.Study`) under ``out``."""
     store = store or ArchiveStore(out)
     return energies(store.study(study.name, study), study.deployments.count,
                     study.techniques, study.Q_mbit)
@@ -216,7 +215,7 @@ def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]
          f"{de.count} deployments ({len({d for d, _, _ in de.case_ids})} with an archived "
          f"case). Saving = (E_no_irs - E_t) / E_no_irs of the archived E_tot, "
          f"over the deployments where both cases converged to a feasible result; any other "
-         f"case is left out and counted (pipeline/report/deployments.py).", ""]
+         f"case is left out and counted (pipeline/report/deployment_savings.py).", ""]
     for p in figures:
         if p.suffix == ".png":
             L += [f"![{p.stem}]({p.relative_to(out)})", ""]

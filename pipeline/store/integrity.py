@@ -1,6 +1,6 @@
 """Integrity of an archive file: whole-file CRCs and a content digest (sha256).
 
-Two layers, both checked on every read (:func:`pipeline.archive.read_archive` and the readers
+Two layers, both checked on every read (:func:`pipeline.store.archive.read_archive` and the readers
 built on it: the cache check of ``run``, ``list``, ``report``, ``replay``, ``diff``):
 
 * **Every byte** (:func:`check_file_crcs`).  The writer enables MCAP's data-section CRC, so

@@ -1,7 +1,7 @@
 """Is Q really met? The verification archives of ``python -m pipeline verify`` in the report.
 
 Reads ``<out>/<study>/verify/*.mcap`` only (verified like every archive,
-:func:`pipeline.archive.read_archive`), never a solver.  A verification whose source archive
+:func:`pipeline.store.archive.read_archive`), never a solver.  A verification whose source archive
 is gone or was recomputed since (its sha256 digest differs from the one the verification
 recorded) is stale: it is listed, not drawn.
 
@@ -20,11 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import archive as _archive
-from ..outcomes import INFEASIBLE, judge_result
-from ..cases import VERIFY_DIR, id_from_filename, id_from_metadata
-from .style import (COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER,
-                    TECHNIQUE_STYLE, pyplot, save_figure, technique_label)
+from pipeline.store import archive as _archive
+from pipeline.study.outcomes import INFEASIBLE, judge_result
+from pipeline.study.cases import VERIFY_DIR, id_from_filename, id_from_metadata
+from pipeline.report.style import COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, save_figure, technique_label
 
 #: the study whose verifications make the robustness figures
 ROBUSTNESS_STUDY = "robustness"
@@ -181,7 +180,7 @@ def _points(vs: list[Verification]) -> dict[str, str]:
     verified cases differ (chi_mbit has its own column), e.g. ``solver.no_fly = [[50, 50,
     10]]``, each value cut at :data:`POINT_VALUE_MAX` characters; in a deployments study the
     deployment's number instead of its layout."""
-    from ..cases import axes_value_text
+    from pipeline.study.cases import axes_value_text
 
     def flat(x):
         d = {f"solver.{k}": v for k, v in (x.case.get("solver") or {}).items() if k != "chi_mbit"}
@@ -212,7 +211,7 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
         return []
     L = ["## Is Q really met? Delivered data under instantaneous channels", "",
          "Each plan flown through random channels by `python -m pipeline verify` "
-         "(pipeline/delivery.py): small-scale fading per segment with the optimal phases, LoS "
+         "(pipeline/model/delivery.py): small-scale fading per segment with the optimal phases, LoS "
          "probability `fixed` (the closed form's p_U, p_I) or `geometric` (eq. (6) at q[n]), "
          "blockage `independent` per segment or `static` per flight and cell of a square grid "
          "(its side is given per study). "

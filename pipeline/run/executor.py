@@ -11,10 +11,10 @@ section 10).
 * a worker computes the case in a private temporary folder (:func:`compute_on_worker`: no
   shared file system) and returns the archive's bytes with its outcome; the client verifies
   them as the file they will be (CRCs, content digest, case id, code fingerprint:
-  :func:`pipeline.archive.read_verified`) and only then writes them atomically under ``out``
-  (:mod:`pipeline.safeio`); the outcome is judged again from the verified archive;
+  :func:`pipeline.store.archive.read_verified`) and only then writes them atomically under ``out``
+  (:mod:`pipeline.store.safeio`); the outcome is judged again from the verified archive;
 * ``--rerun save``: the ``.rrd`` is rebuilt here from the archive
-  (:func:`pipeline.live.rebuild_rrd`); ``spawn``/``connect`` stream from the workers;
+  (:func:`pipeline.run.live.rebuild_rrd`); ``spawn``/``connect`` stream from the workers;
 * progress events go from the workers through the scheduler (``Worker.log_event`` on a topic
   of this run, ``Client.subscribe_topic``) to the bar, on a LocalCluster and a remote
   scheduler alike; every ``start`` event counts an attempt;
@@ -39,13 +39,12 @@ from collections import Counter, deque
 from contextlib import contextmanager
 from pathlib import Path
 
-from . import archive as _archive
-from . import outcomes as _outcomes
-from . import provenance as _provenance
-from . import safeio
-from .cases import Case
-from .runner import (Outcome, _Claim, sigint_deferred, _reuse, _summarise_existing, case_base, crashed, judged,
-                     run_case)
+from pipeline.store import archive as _archive
+from pipeline.study import outcomes as _outcomes
+from pipeline.store import provenance as _provenance
+from pipeline.store import safeio
+from pipeline.study.cases import Case
+from pipeline.run.runner import Outcome, _Claim, sigint_deferred, _reuse, _summarise_existing, case_base, crashed, judged, run_case
 
 #: the environment variable read when ``--scheduler`` is not given
 SCHEDULER_ENV = "PIPELINE_SCHEDULER"
@@ -328,8 +327,8 @@ def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None,
     import shutil
     import tempfile
 
-    from . import solvers
-    from .progress import ProgressObserver
+    from pipeline import solvers
+    from pipeline.run.progress import ProgressObserver
 
     solvers.stage = stage
     try:
@@ -347,7 +346,7 @@ def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None,
             return None
     live = None
     if rerun in ("spawn", "connect"):
-        from .live import LiveSession
+        from pipeline.run.live import LiveSession
 
         live = LiveSession(rerun, rerun_url)
     tmp = Path(tempfile.mkdtemp(prefix="pipeline-case-"))
@@ -399,7 +398,7 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
     client_s = time.perf_counter() - t0
     if save_rrd:
         try:
-            from .live import rebuild_rrd
+            from pipeline.run.live import rebuild_rrd
 
             rebuild_rrd(path, out)
         except Exception as e:  # a view: one warning, the archive is the record
@@ -444,10 +443,10 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
                 finished, cost) -> None:
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
     ``finished(work, outcome)`` is called for each as it ends.  ``live``: the run's
-    :class:`pipeline.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
+    :class:`pipeline.run.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
     (the scheduler's priority).  KeyboardInterrupt archives the cases whose workers have
     finished, cancels every other future, releases the claims and propagates."""
-    from . import solvers
+    from pipeline import solvers
 
     mode, url = ("off", None) if live is None else (live.mode, live.url)
     if mode == "serve":

@@ -1,7 +1,7 @@
 """Problem-size limits: the work a study asks for, estimated from its scenario before anything
 is solved, and the limits it must stay within (README, "Limits").
 
-Pure computation on :class:`~pipeline.config.Scenario` / :class:`~pipeline.config.SolverOptions`
+Pure computation on :class:`~pipeline.study.schema.Scenario` / :class:`~pipeline.study.schema.SolverOptions`
 (no solver import).  The estimates follow the construction of the solvers:
 
 * N, the segments of the SCA initial point (solvers/initial.py): every leg of the path
@@ -59,7 +59,7 @@ IRS_MAX = 200
 NO_FLY_MAX = 16
 #: largest Monte Carlo work of a rate study: positions x draws x W x M [-] (about 40 min)
 MC_WORK_MAX = 10**10
-#: most simulated flights of one verification (pipeline/delivery.py) [-]: the flights go in
+#: most simulated flights of one verification (pipeline/model/delivery.py) [-]: the flights go in
 #: blocks of 100, so memory stays a few MB at any F; the time is linear in F, measured per
 #: 1,000 flights at N = 328, K = 3, W = 4 on 2 shared cores: 0.13 s (general) to 0.25 s
 #: (matching) at load ~3, 0.5-1.7 s at load ~8 (python -m pipeline bench --verifier), so
@@ -209,7 +209,7 @@ def _gib(b: float) -> str:
 
 def study_size_problem(study, cause) -> str | None:
     """The one-line reason why ``study`` exceeds a limit, or None (config.py raises it as a
-    :class:`pipeline.config.ConfigError`; this module imports nothing of config).
+    :class:`pipeline.study.schema.ConfigError`; this module imports nothing of config).
 
     ``cause(fails, keys)`` names the study keys among ``keys`` that make the predicate
     ``fails(scenario, solver)`` true (config.py), for the message.

@@ -2,11 +2,11 @@
 
 :func:`run_studies` plans the work (:func:`plan`: one item per distinct case id, the first
 study that has it computes it, the others get a hard link), runs it one case after another in
-this process (``jobs`` 1) or on dask.distributed (:mod:`pipeline.executor`: an embedded
+this process (``jobs`` 1) or on dask.distributed (:mod:`pipeline.run.executor`: an embedded
 LocalCluster of ``jobs`` workers, or a running scheduler), longest first
-(:func:`estimated_cost_s`), shows a progress bar per study (:mod:`pipeline.progress`, fed by
+(:func:`estimated_cost_s`), shows a progress bar per study (:mod:`pipeline.run.progress`, fed by
 an observer of every Iterate, here or on the workers) and writes ``<out>/<study>/run.json``
-for each study.  One case is :func:`pipeline.runner.run_case`.
+for each study.  One case is :func:`pipeline.run.runner.run_case`.
 """
 from __future__ import annotations
 
@@ -17,22 +17,21 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import archive as _archive
-from . import outcomes as _outcomes
-from . import safeio
-from .techniques import REGISTRY
-from .jsonvalues import plain
-from .config import ConfigError, Study
-from .cases import Case, expand_study, q_tag
-from .runner import (Outcome, _safe_source, check_case, check_study, crashed, is_current,
-                     link_archive, run_case, sigint_deferred)
+from pipeline.store import archive as _archive
+from pipeline.study import outcomes as _outcomes
+from pipeline.store import safeio
+from pipeline.study.techniques import REGISTRY
+from pipeline.study.jsonvalues import plain
+from pipeline.study.schema import ConfigError, Study
+from pipeline.study.cases import Case, expand_study, q_tag
+from pipeline.run.runner import Outcome, _safe_source, check_case, check_study, crashed, is_current, link_archive, run_case, sigint_deferred
 
 
 # ---------------------------------------------------------------------------- sweeps
 
 def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted: bool,
                    n_cases: int) -> None:
-    """``<out>/<study>/run.json``, atomically (:mod:`pipeline.safeio`).  ``all_converged``
+    """``<out>/<study>/run.json``, atomically (:mod:`pipeline.store.safeio`).  ``all_converged``
     only when every one of the study's ``n_cases`` cases has an outcome and converged."""
     complete = len(outcomes) == n_cases and not interrupted
     src = Path(study.source)
@@ -155,15 +154,15 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     every ``<out>/<study>/`` holds all archives of its study; a case archived anywhere under
     ``out`` is reused, not recomputed, unless ``force``.  With ``jobs`` > 1 (an embedded
     LocalCluster, capped at the number of distinct cases) or a ``scheduler`` address
-    (:mod:`pipeline.executor`) the longest cases (estimated) start first.  A progress bar per
+    (:mod:`pipeline.run.executor`) the longest cases (estimated) start first.  A progress bar per
     study goes to ``progress_stream`` (stderr).  A scheduler that does not answer is an
     OSError (exit 1), raised before anything is written, and so is one that has no worker
-    after ``wait_workers_s`` (default :data:`pipeline.executor.WAIT_WORKERS_S`).
+    after ``wait_workers_s`` (default :data:`pipeline.run.executor.WAIT_WORKERS_S`).
     Returns 0 (every case converged to a feasible result), 1 (some case did not: not
     converged, solver stopped, infeasible, failed, or still busy in another run; also when
     read from a reused archive), 2 (bad input: nothing written) or 130 (Ctrl-C).
     """
-    from .progress import Progress
+    from pipeline.run.progress import Progress
 
     out = Path(out)
     jobs = 1 if jobs is None else max(int(jobs), 1)
@@ -182,7 +181,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     jobs = max(min(jobs, len(work)), 1)  # no more workers than distinct cases
     session = None
     if scheduler is not None or (jobs > 1 and len(work) > 1):
-        from .executor import WAIT_WORKERS_S, DaskSession, open_client
+        from pipeline.run.executor import WAIT_WORKERS_S, DaskSession, open_client
 
         # a scheduler is connected to before anything is written (an OSError if it does not
         # answer); an embedded cluster starts with the first case that is not archived
@@ -191,7 +190,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
                    else DaskSession(lazy=jobs))
     live = None
     if rerun != "off":
-        from .live import LiveSession
+        from pipeline.run.live import LiveSession
 
         try:
             live = LiveSession(rerun, rerun_url)
@@ -228,11 +227,11 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     interrupted = False
     try:
         if session is not None:
-            from .executor import run_on_dask
+            from pipeline.run.executor import run_on_dask
 
             run_on_dask(work, out, force, session, live, bar, finished, estimated_cost_s)
         else:
-            from .progress import ProgressObserver
+            from pipeline.run.progress import ProgressObserver
 
             for w in work:
                 try:

@@ -1,8 +1,8 @@
 """One case's run (docs/design.md section 1): cache check, claim, compute, outcome.
 
-:func:`run_case` runs one :class:`pipeline.cases.Case` into its archive
+:func:`run_case` runs one :class:`pipeline.study.cases.Case` into its archive
 ``<out>/<study>/<technique>_Q<Q>_<case id>.mcap`` and feeds every record to the observers: the
-MCAP :class:`~pipeline.archive.ArchiveWriter` (the record; its errors fail the case), the
+MCAP :class:`~pipeline.store.archive.ArchiveWriter` (the record; its errors fail the case), the
 Rerun live view and the progress bar (views; their errors are warnings).  A finished,
 verified archive of the same case id made by the running code is reused: in this study's
 folder it is ``archived``, in another study's folder under ``<out>`` it is hard-linked here
@@ -10,7 +10,7 @@ folder it is ``archived``, in another study's folder under ``<out>`` it is hard-
 (``<out>/.claims/<id>.lock``, flock) before it is computed, so two runs at once never
 compute or write one case twice.  An interrupted case leaves ``NAME.mcap.partial`` and is
 redone by the next run.  Sweeps of one or several studies (``run_study``, ``run all``) are
-in :mod:`pipeline.sweep`; ``list_studies`` (the ``list`` verb) is here.
+in :mod:`pipeline.run.sweep`; ``list_studies`` (the ``list`` verb) is here.
 """
 from __future__ import annotations
 
@@ -25,14 +25,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
-from . import archive as _archive
-from . import outcomes as _outcomes
-from .cases import Case, expand_study
-from . import provenance as _provenance
-from . import safeio
-from .config import ConfigError, Study
-from .model.power import reference_speeds
-from .stage import Result
+from pipeline.store import archive as _archive
+from pipeline.study import outcomes as _outcomes
+from pipeline.study.cases import Case, expand_study
+from pipeline.store import provenance as _provenance
+from pipeline.store import safeio
+from pipeline.study.schema import ConfigError, Study
+from pipeline.model.power import reference_speeds
+from pipeline.study.stage import Result
 
 #: folder under ``out`` of the per-case claim locks (hidden: not a study)
 CLAIMS_DIR = ".claims"
@@ -67,7 +67,7 @@ def check_study(study: Study) -> None:
     """What the executor checks before anything is written beyond the study's own validation
     (raises :class:`ConfigError`): a rate study's LoS probabilities."""
     if study.kind == "rate":
-        from .ratecurve import check_rate_study
+        from pipeline.solvers.ratecurve import check_rate_study
 
         check_rate_study(study)
 
@@ -81,8 +81,8 @@ def check_case(case: Case, src: str, memo: dict | None = None) -> None:
     sweep are checked once.  Any other error of the start is the case's own, at its run."""
     if case.kind != "sca" or not case.solver.no_fly:
         return
-    from .solvers.detour import NoRoute
-    from .solvers.initial import check_start
+    from pipeline.solvers.detour import NoRoute
+    from pipeline.solvers.initial import check_start
 
     key = (repr(case.scenario), repr(case.solver),
            case.Q_mbit if case.solver.initial != "paper" else None)
@@ -111,11 +111,11 @@ class Outcome:
     """What happened to one case (one entry of ``run.json``).
 
     ``outcome``: converged | not_converged | solver_stopped | infeasible | failed
-    (:mod:`pipeline.outcomes`), None while ``busy``; ``obtained``: computed | archived (its
+    (:mod:`pipeline.study.outcomes`), None while ``busy``; ``obtained``: computed | archived (its
     finished archive was in this study's folder) | linked (from another study's folder) |
     busy (another process holds the claim and we did not wait).  A reused archive reports
     the outcome of the result stored in it.  ``message``: the outcome in words
-    (:meth:`pipeline.outcomes.Verdict.detail`); ``origin``: where a linked archive came from
+    (:meth:`pipeline.study.outcomes.Verdict.detail`); ``origin``: where a linked archive came from
     (``linked from fig3``, ``copied from fig3``); ``solver_status``: the stage's last status
     (Clarabel's, ``closed_form``) or the exception; ``violations``: constraint of the
     original problem -> amount missed, for an infeasible result."""
@@ -176,10 +176,10 @@ def crashed(c: Case, out: Path, e: Exception) -> Outcome:
 
 def _stage_records(case: Case):
     if case.kind == "rate":
-        from .ratecurve import rate_curve
+        from pipeline.solvers.ratecurve import rate_curve
 
         return rate_curve(case.study_obj)
-    from . import solvers  # looked up at call time (tests substitute solvers.stage)
+    from pipeline import solvers  # looked up at call time (tests substitute solvers.stage)
 
     return solvers.stage(case.technique, case.scenario, case.Q_vector, case.solver)
 
@@ -212,7 +212,7 @@ def _file_state(path: Path):
 def _checked(path: Path, reject: bool = False, log=print):
     """``(metadata, result)`` of a finished archive that is verified (every byte, its content
     digest, its case id against its file name and its own metadata:
-    :func:`pipeline.archive.read_verified`) and was computed by the running code (same code
+    :func:`pipeline.store.archive.read_verified`) and was computed by the running code (same code
     fingerprint); None otherwise (an archive of older code is stale: the case is computed
     again).  With ``reject``, an archive that fails verification is never left to be served:
     it is moved aside to ``NAME.rejected`` with one line on stderr, provided it is still the
@@ -286,11 +286,11 @@ def _safe_source(p: Path, out: Path) -> bool:
 
 
 def link_archive(src: Path, dst: Path, root: Path | None = None) -> str:
-    """Make ``dst`` the same finished archive as ``src`` (:func:`pipeline.safeio.link_or_copy`:
+    """Make ``dst`` the same finished archive as ``src`` (:func:`pipeline.store.safeio.link_or_copy`:
     a hard link, or a copy where links are not possible; atomic, a symlink at ``dst`` is
     replaced, not followed).  An ``.rrd`` view beside ``src`` comes along (unless it is a link).
     ``root``: the artifact root; ``src`` must be a regular file (not a symlink) inside it and
-    ``dst`` must resolve inside it, else :class:`pipeline.safeio.UnsafePath`.  Returns
+    ``dst`` must resolve inside it, else :class:`pipeline.store.safeio.UnsafePath`.  Returns
     ``"link"``, ``"copy"`` or ``"same"`` (``dst`` already is ``src``)."""
     src, dst = Path(src), Path(dst)
     how = "same"
@@ -361,8 +361,8 @@ def run_case(case: Case, out: Path, force: bool = False, live=None, argv=None,
     Concurrency: the case id is claimed first (:class:`_Claim`).  If another process holds
     the claim, this blocks until the other process is done and then reuses its archive (or
     computes the case if it failed).
-    ``live`` is a :class:`pipeline.live.LiveSession` or None; ``progress`` an extra observer
-    (:class:`pipeline.progress.ProgressObserver`) or None.  KeyboardInterrupt propagates
+    ``live`` is a :class:`pipeline.run.live.LiveSession` or None; ``progress`` an extra observer
+    (:class:`pipeline.run.progress.ProgressObserver`) or None.  KeyboardInterrupt propagates
     after the writer is closed (the ``.partial`` stays); any other exception fails the case.
     """
     path = case.path(out)
@@ -460,7 +460,7 @@ def _compute_watched(case, out, path, base, live, argv, log, progress, sigint) -
             safeio.clear_name(Path(str(path.with_suffix(".rrd")) + _archive.PARTIAL_SUFFIX))
         except OSError:
             pass  # a directory there: left alone, it is not ours to remove
-    # every sink is a pipeline.stage.Observer, called alike: the writer first (it is the
+    # every sink is a pipeline.study.stage.Observer, called alike: the writer first (it is the
     # record: its errors fail the case), then the views, whose errors are one warning each
     views = [o for o in (viewer, progress) if o is not None]
     _notify(views, "on_start")
@@ -513,9 +513,9 @@ def list_studies(out: Path) -> int:
     its case count, how many of its cases are archived (complete, in its folder) or
     partial, how many more are archived in another study's folder (``elsewhere``: reused
     by the next run, not recomputed), and the outcomes of its archived cases
-    (:mod:`pipeline.outcomes`, e.g. ``6 converged, 2 not converged``).  Returns 0, or 2 if
+    (:mod:`pipeline.study.outcomes`, e.g. ``6 converged, 2 not converged``).  Returns 0, or 2 if
     a study file is invalid (reported, the listing goes on)."""
-    from .config import STUDIES_DIR, load_study
+    from pipeline.study.load import STUDIES_DIR, load_study
 
     out = Path(out)
     rc = 0
@@ -581,7 +581,7 @@ def _run_log(folder: Path) -> dict:
 def _study_of(name: str, log: dict):
     """The study a folder was run from, by the ``source`` its run.json names (a study run by
     path), if that file still loads as a study of this name; else None."""
-    from .config import load_study
+    from pipeline.study.load import load_study
 
     src = log.get("source")
     if not isinstance(src, str) or not Path(src).is_file():
@@ -607,7 +607,7 @@ def sweep_text(study) -> str:
 
 def _folder_state(paths) -> tuple[int, int, str]:
     """(archived, rejected, outcomes) of the archive paths of one study folder, each file read
-    and verified once (:func:`pipeline.archive.read_verified`): archived = verified; rejected
+    and verified once (:func:`pipeline.store.archive.read_verified`): archived = verified; rejected
     = present but failing verification (corrupt, or not the case its name says), plus files a
     run already moved aside (``NAME.rejected``); outcomes of the archived ones, e.g. ``6
     converged, 2 not converged`` (``-`` if none).  Reads only."""

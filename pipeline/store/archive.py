@@ -15,8 +15,8 @@ Durability: the writer writes ``NAME.mcap.partial`` and finishes one chunk per i
 recovering reader); :meth:`ArchiveWriter.finish` writes the summary, fsyncs and renames
 atomically to ``NAME.mcap``.  A file without ``.partial`` is therefore always complete.
 
-Floats read back bit-identical; NaN and inf are strings (:mod:`pipeline.messages` holds the
-codecs and the JSON schemas; :mod:`pipeline.provenance` the provenance record).
+Floats read back bit-identical; NaN and inf are strings (:mod:`pipeline.store.messages` holds the
+codecs and the JSON schemas; :mod:`pipeline.store.provenance` the provenance record).
 
 Schema versions: :data:`SCHEMA_VERSION` is stored in the ``case`` metadata.  Additions to a
 message keep the version; renames or changed meaning bump it and add a reader for the old one
@@ -32,14 +32,12 @@ from typing import Any
 
 import orjson
 
-from .jsonvalues import dumps, plain
-from .messages import (RATE_FIELDS, SCHEMAS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT,  # noqa: F401
-                       TOPIC_VERIFY, dec_array, dec_float, iterate_from_message, iterate_message,
-                       result_from_message, result_message, verification_from_message)
-from .integrity import COVERS, INTEGRITY_RECORD, ContentDigest, IntegrityError, check_file_crcs
-from .provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
-from . import safeio
-from .stage import Iterate, Result
+from pipeline.study.jsonvalues import dumps, plain
+from pipeline.store.messages import RATE_FIELDS, SCHEMAS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, TOPIC_VERIFY, dec_array, dec_float, iterate_from_message, iterate_message, result_from_message, result_message, verification_from_message
+from pipeline.store.integrity import COVERS, INTEGRITY_RECORD, ContentDigest, IntegrityError, check_file_crcs
+from pipeline.store.provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
+from pipeline.store import safeio
+from pipeline.study.stage import Iterate, Result
 
 #: 2: whole-file CRCs and the ``integrity`` record (version 1 archives carry neither and are
 #: refused: nothing proves what they hold; the runner recomputes them)
@@ -69,7 +67,7 @@ def partial_path(path: Path) -> Path:
 
 def _open_partial(partial: Path) -> int:
     """Open ``NAME.partial`` for writing, empty, and claim it: an exclusive, non-blocking
-    ``flock`` (:func:`pipeline.safeio.open_locked`), which the kernel drops when the writer
+    ``flock`` (:func:`pipeline.store.safeio.open_locked`), which the kernel drops when the writer
     dies, so a stale ``.partial`` never blocks a rerun.  Raises :class:`ArchiveBusy` if a live
     writer holds it.  A symlink, a non-regular file or a file with another hard link at the
     name is replaced; a stale ``.partial`` of a killed run is reused."""
@@ -88,7 +86,7 @@ class ArchiveWriter:
     ``kind`` is ``"sca"`` (iterates + result) or ``"rate"`` (Fig. 2 curve).  The file is created
     in the constructor; :meth:`finish` makes it final; :meth:`abort` closes it and leaves the
     ``.partial`` behind (an interrupted or failed case).  ``root``: the artifact root; the
-    archive's folder must resolve inside it (:func:`pipeline.safeio.ensure_dir`).
+    archive's folder must resolve inside it (:func:`pipeline.store.safeio.ensure_dir`).
     """
 
     def __init__(self, path: Path, case: dict, scenario: dict, provenance_: dict,
@@ -105,7 +103,7 @@ class ArchiveWriter:
         self._fh = os.fdopen(_open_partial(self.partial), "wb")
         try:
             # enable_data_crcs: the DataEnd record gets the CRC-32 of the data section, so that
-            # every byte of the file is covered by a CRC (pipeline.integrity.check_file_crcs)
+            # every byte of the file is covered by a CRC (pipeline.store.integrity.check_file_crcs)
             self._w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 24,
                              enable_crcs=True, enable_data_crcs=True)
             self._w.start(profile="", library=f"pipeline/{package_version()}")
@@ -170,7 +168,7 @@ class ArchiveWriter:
 
     def on_verification(self, message: dict) -> None:
         """The one ``/verify/delivered`` message of a verification archive
-        (:func:`pipeline.messages.verification_message`)."""
+        (:func:`pipeline.store.messages.verification_message`)."""
         self._add(TOPIC_VERIFY, 0, message)
 
     def finish(self) -> Path:
@@ -191,10 +189,10 @@ class ArchiveWriter:
         return self.path
 
     def on_start(self) -> None:
-        """The :class:`pipeline.stage.Observer` start: the file exists from the constructor."""
+        """The :class:`pipeline.study.stage.Observer` start: the file exists from the constructor."""
 
     def close(self, completed: bool) -> None:
-        """The :class:`pipeline.stage.Observer` end: :meth:`finish` if ``completed``, else
+        """The :class:`pipeline.study.stage.Observer` end: :meth:`finish` if ``completed``, else
         :meth:`abort`."""
         if completed:
             self.finish()
@@ -219,7 +217,7 @@ class ArchiveWriter:
 class Archive:
     """A complete archive read back.  ``iterates``: one row per iteration, array columns hold
     numpy arrays (object dtype), scalar columns are float64/int/str.  ``result`` is a
-    :class:`pipeline.stage.Result`; ``rate_curve`` a DataFrame (Fig. 2 archives)."""
+    :class:`pipeline.study.stage.Result`; ``rate_curve`` a DataFrame (Fig. 2 archives)."""
 
     path: Path
     case: dict
@@ -314,20 +312,20 @@ def _verified(path: Path, check_identity: bool = True, data: bytes | None = None
     ``path`` (an archive a worker sent, before it is written there); step 1 is then skipped:
 
     1. not a ``.partial``, present;
-    2. every byte matches the file's CRCs (:func:`pipeline.integrity.check_file_crcs`);
+    2. every byte matches the file's CRCs (:func:`pipeline.store.integrity.check_file_crcs`);
     3. the ``case``, ``scenario``, ``provenance`` and ``integrity`` metadata records, a known
        schema version, and the channels of its kind;
     4. the content digest recomputed from every metadata record, channel and message equals the
        stored one, as does the message count;
     5. with ``check_identity`` (every reader that serves a result): the id in the file name,
        the stored id and the id recomputed from its metadata are equal
-       (:func:`pipeline.cases.identity_problem`; :class:`ArchiveMismatch` otherwise).
+       (:func:`pipeline.study.cases.identity_problem`; :class:`ArchiveMismatch` otherwise).
     """
     import io
 
     from mcap.reader import make_reader
 
-    from .cases import identity_problem
+    from pipeline.study.cases import identity_problem
 
     if data is not None:
         _check_size(path, len(data))

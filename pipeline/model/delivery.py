@@ -40,7 +40,7 @@ Flights are simulated in blocks of :data:`FLIGHT_BLOCK`; block b draws from chil
 run, and the first F flights of a larger F are the same flights.
 
 Pure numpy; a *scenario* argument is any object with the attributes of
-:class:`pipeline.config.Scenario`.  The cost at the paper's scale is in :func:`verify_plan`.
+:class:`pipeline.study.schema.Scenario`.  The cost at the paper's scale is in :func:`verify_plan`.
 """
 from __future__ import annotations
 
@@ -48,9 +48,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model.channel import distances, link_gains, noise_power_w
-from .model.montecarlo import geometric_los, rician_amplitude
-from .model.rate import carrier_technique, delivered_mbit
+from pipeline.model.channel import distances, link_gains, noise_power_w
+from pipeline.model.montecarlo import geometric_los, rician_amplitude
+from pipeline.model.rate import carrier_technique, delivered_mbit
 
 #: the LoS models and blockage models a verification can use
 LOS_MODELS = ("fixed", "geometric")

@@ -6,7 +6,7 @@ UE, solver options, and for a rate case its ``[rate]`` settings; not the package
 that a version bump keeps every id (the code fingerprint of an archive's provenance tells
 code versions apart).  The same inputs give the same id in every study, on every machine.
 
-An archive proves what it is (:func:`pipeline.archive.read_archive` calls
+An archive proves what it is (:func:`pipeline.store.archive.read_archive` calls
 :func:`identity_problem`): the id in its file name (``<technique>_Q<Q>_<id>.mcap``), the id
 stored in its ``case`` metadata, and the id recomputed here from its own ``case``,
 ``scenario`` and ``provenance`` metadata must all be equal.  A copied or renamed file, or one
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import REFINEMENT_KEYS, Scenario, SolverOptions, Study
-from .jsonvalues import dumps, plain
+from pipeline.study.schema import REFINEMENT_KEYS, Scenario, SolverOptions, Study
+from pipeline.study.jsonvalues import dumps, plain
 
 #: the SCA accelerations and their defaults, left out of case ids at those defaults
 #: (:func:`determining_solver`)
@@ -42,8 +42,8 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict,
              rate: dict | None = None, legacy_version: str | None = None) -> dict:
     """Everything that determines a case's result (hashed into its id).
 
-    ``scenario`` and ``solver`` are the plain dicts of :class:`pipeline.config.Scenario` and
-    :class:`pipeline.config.SolverOptions` (``to_dict()``), ``Q_mbit`` the per-UE data
+    ``scenario`` and ``solver`` are the plain dicts of :class:`pipeline.study.schema.Scenario` and
+    :class:`pipeline.study.schema.SolverOptions` (``to_dict()``), ``Q_mbit`` the per-UE data
     constraints [Mbit] (empty for a rate case), ``rate`` the ``[rate]`` settings of a rate
     case (Fig. 2).  The package version is not part of it: a version bump keeps every id,
     so that ``diff`` compares two versions case by case (the code fingerprint of the
@@ -67,7 +67,7 @@ def determining_solver(solver: dict) -> dict:
     """The solver options that determine a result (``solver`` as stored: ``to_dict()``); an
     archive written before a key existed and one with that key at its default agree, so
     that a case keeps its id across code versions (``diff`` compares them case by case):
-    with the paper's discretization, :data:`pipeline.config.REFINEMENT_KEYS` are left out,
+    with the paper's discretization, :data:`pipeline.study.schema.REFINEMENT_KEYS` are left out,
     and ``acceleration`` and ``coarse_to_fine`` are left out at their defaults
     (:data:`DEFAULT_ACCELERATIONS`; an archive from before them, made by plain Algorithm 1,
     has the same id: the code fingerprint of its provenance, not the id, tells the two code
@@ -139,7 +139,7 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
 
 def verification_identity(source_case_id: str, settings: dict) -> dict:
     """What determines a verification (``python -m pipeline verify``): the verified case's id
-    and the settings of :meth:`pipeline.config.VerifySettings.settings` (hashed into its id)."""
+    and the settings of :meth:`pipeline.study.schema.VerifySettings.settings` (hashed into its id)."""
     return {"verifies": str(source_case_id), "settings": dict(settings)}
 
 
@@ -207,7 +207,7 @@ class Case:
 
 def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions,
                   rate: dict | None = None) -> dict:
-    """Everything that determines a case's result (hashed into its id; :mod:`pipeline.cases`)."""
+    """Everything that determines a case's result (hashed into its id; :mod:`pipeline.study.cases`)."""
     return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
 
 
@@ -259,10 +259,10 @@ def _sca_cases(study: Study) -> list[Case]:
 
 
 def _deployment_cases(study: Study) -> list[Case]:
-    """Deployment-major, then techniques x Q_mbit on each drawn layout (pipeline/deployments.py:
+    """Deployment-major, then techniques x Q_mbit on each drawn layout (pipeline/study/deployments.py:
     deployment i from default_rng([seed, i])); the layout is in the case's scenario, so in its
     id, and its index is a label only."""
-    from .deployments import scenarios
+    from pipeline.study.deployments import scenarios
 
     return [sca_case(study.name, t, q, sc, study.solver, deployment=i)
             for i, sc in enumerate(scenarios(study))

@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from .jsonvalues import enc_array, enc_float, map_nested, plain
-from .stage import Iterate, Result
+from pipeline.study.jsonvalues import enc_array, enc_float, map_nested, plain
+from pipeline.study.stage import Iterate, Result
 
 TOPIC_ITERATE = "/sca/iterate"
 TOPIC_RESULT = "/run/result"
@@ -141,7 +141,7 @@ VERIFY_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.verify_delivered",
     "description": "Data a plan delivers under instantaneous channels, over simulated flights "
-                   "(pipeline/delivery.py; docs/design.md section 3)",
+                   "(pipeline/model/delivery.py; docs/design.md section 3)",
     "type": "object",
     "properties": {
         "technique": {"type": "string"},
@@ -217,7 +217,7 @@ def result_message(res: Result) -> dict:
 
 def verification_message(d, technique: str, chi_mbit: float, energy_j: float, settings: dict,
                          wall_time_s: float) -> dict:
-    """The ``/verify/delivered`` message of a :class:`pipeline.delivery.Delivery` ``d``."""
+    """The ``/verify/delivered`` message of a :class:`pipeline.model.delivery.Delivery` ``d``."""
     return {"technique": str(technique), "Q_mbit": enc_array(d.Q_mbit),
             "chi_mbit": enc_float(chi_mbit), "energy_j": enc_float(energy_j),
             "planned_mbit": enc_array(d.planned_mbit),

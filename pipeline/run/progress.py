@@ -11,9 +11,9 @@ otherwise (a log file, CI) it writes one line per event.  The one-line result of
 case goes to stdout through :meth:`Progress.result_line`, which clears the bar first.
 
 Worker processes cannot call the client's object: :class:`ProgressObserver` (an Observer of
-``pipeline.stage``) sends the events to a callable, which is either :meth:`Progress.event`
+``pipeline.study.stage``) sends the events to a callable, which is either :meth:`Progress.event`
 (same process) or a Dask worker's ``log_event`` on the run's topic, which the scheduler
-forwards to the client's :meth:`Progress.event` (:mod:`pipeline.executor`).
+forwards to the client's :meth:`Progress.event` (:mod:`pipeline.run.executor`).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 
-from .outcomes import judge_result
+from pipeline.study.outcomes import judge_result
 
 #: TTY redraws at most this often [s] (iteration events can come faster)
 REDRAW_S = 0.1
@@ -31,7 +31,7 @@ REDRAW_S = 0.1
 class ProgressObserver:
     """Observer of one case: sends ``("iter", case_id, iteration, energy_j)`` for each Iterate
     and ``("result", case_id, iterations, energy_j, outcome)`` for the Result to ``send``
-    (``outcome``: :meth:`pipeline.outcomes.Verdict.detail` of the Result)."""
+    (``outcome``: :meth:`pipeline.study.outcomes.Verdict.detail` of the Result)."""
 
     def __init__(self, case_id: str, send):
         self.case_id = case_id

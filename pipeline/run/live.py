@@ -19,7 +19,7 @@ Entities (timeline ``sca_iteration`` = the SCA iteration; static entities carry 
   discretization, on the same timeline, which runs on across all of them)
 * ``solver/status``      text log per iteration (INFO for Clarabel's Solved/AlmostSolved, the
   initial point and a closed form, WARN for a status that stops the SCA) and the final
-  result (its outcome, :mod:`pipeline.outcomes`: INFO converged, WARN not converged, ERROR
+  result (its outcome, :mod:`pipeline.study.outcomes`: INFO converged, WARN not converged, ERROR
   solver stopped or infeasible)
 
 Note: Rerun's 2-D views draw y downwards, so the map is mirrored top/bottom with respect to
@@ -38,11 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import safeio
-from .model.power import speeds
-from .outcomes import iterate_level, judge_result
-from .sinks import RERUN_SINKS as SINKS
-from .stage import Iterate, Result
+from pipeline.store import safeio
+from pipeline.model.power import speeds
+from pipeline.study.outcomes import iterate_level, judge_result
+from pipeline.run import RERUN_SINKS
+from pipeline.study.stage import Iterate, Result
 
 APP_ID = "irs_uav_pipeline"
 TIMELINE = "sca_iteration"
@@ -242,10 +242,10 @@ class _CaseView:
         self._close()
 
     def on_start(self) -> None:
-        """The :class:`pipeline.stage.Observer` start: the recording is open already."""
+        """The :class:`pipeline.study.stage.Observer` start: the recording is open already."""
 
     def close(self, completed: bool) -> None:
-        """The :class:`pipeline.stage.Observer` end: the ``.rrd`` is renamed into place only
+        """The :class:`pipeline.study.stage.Observer` end: the ``.rrd`` is renamed into place only
         for a completed case."""
         if completed:
             self.finish()
@@ -264,8 +264,8 @@ class LiveSession:
 
     def __init__(self, mode: str = "save", url: str | None = None,
                  grpc_port: int = 9876, web_port: int = 9090):
-        if mode not in SINKS:
-            raise ValueError(f"--rerun {mode!r} is not allowed; expected one of {', '.join(SINKS)}")
+        if mode not in RERUN_SINKS:
+            raise ValueError(f"--rerun {mode!r} is not allowed; expected one of {', '.join(RERUN_SINKS)}")
         if mode == "connect" and not url:
             raise ValueError("--rerun connect needs a URL, e.g. rerun+http://127.0.0.1:9876/proxy")
         self.mode, self.url = mode, url
@@ -289,7 +289,7 @@ class LiveSession:
                   f"(server pid {self._server.pid}; stop it with kill {self._server.pid})")
 
     def observer(self, case, archive_path: Path):
-        """An observer for ``case`` (a :class:`pipeline.cases.Case`), or None if the sink is
+        """An observer for ``case`` (a :class:`pipeline.study.cases.Case`), or None if the sink is
         off, the case has no SCA iterations to show (a rate curve), or the sink is unusable
         (warned once; the run goes on)."""
         if self.mode == "off" or getattr(case, "kind", "sca") != "sca":
@@ -347,7 +347,7 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     renamed at the end.
     Returns 0, or 2 if the archive is unusable (one-line error on stderr); an OSError while
     writing (disk full, read-only folder) propagates after the temporary is removed."""
-    from .archive import ArchiveError, read_archive
+    from pipeline.store.archive import ArchiveError, read_archive
 
     archive = Path(archive)
     try:
@@ -388,9 +388,9 @@ def _encoded(rec, bp, arch, archive: Path) -> tuple[RerunLogger, bytes]:
 def rebuild_rrd(archive: Path, root: Path | None = None) -> Path | None:
     """The ``save`` sink of a case computed elsewhere (a Dask worker): ``NAME.rrd`` beside the
     verified archive ``NAME.mcap``, rebuilt from the archive alone (the replay is
-    deterministic) under the live recording id, atomically (:mod:`pipeline.safeio`).
+    deterministic) under the live recording id, atomically (:mod:`pipeline.store.safeio`).
     Returns the path, or None for an archive with no SCA iterations (a rate curve)."""
-    from .archive import read_archive
+    from pipeline.store.archive import read_archive
 
     archive = Path(archive)
     arch = read_archive(archive)

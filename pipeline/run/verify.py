@@ -1,16 +1,16 @@
 """``python -m pipeline verify STUDY``: every finished case of an SCA study flown through
-instantaneous channels (:mod:`pipeline.delivery`), one verification archive per case and
+instantaneous channels (:mod:`pipeline.model.delivery`), one verification archive per case and
 setting (docs/design.md section 3).
 
 A verification archive is an MCAP file of kind ``verify`` under ``<out>/<study>/verify/``,
 named ``<technique>_Q<Q>_<los>-<blockage>[<cell>m]_<id>.mcap``, with the same integrity rules
 as every archive (CRCs, content digest, identity): its id is the hash of the verified case's
-id and the settings (:func:`pipeline.cases.verification_identity`), recomputed by every reader
+id and the settings (:func:`pipeline.study.cases.verification_identity`), recomputed by every reader
 from its own metadata.  Its one message on ``/verify/delivered``
-(:func:`pipeline.messages.verification_message`) holds the data delivered in every flight and
+(:func:`pipeline.store.messages.verification_message`) holds the data delivered in every flight and
 the statistics.  Its ``case`` record also names the source archive and that archive's sha256
 content digest, so a rerun reuses a verification only when it verified the archive that is
-there now, with the same verifier code (:func:`pipeline.provenance.verifier_fingerprint`).
+there now, with the same verifier code (:func:`pipeline.store.provenance.verifier_fingerprint`).
 Each archive is written through ``NAME.mcap.partial`` and renamed when complete, so an
 interrupted run loses no finished verification.
 """
@@ -20,13 +20,12 @@ import sys
 import time
 from pathlib import Path
 
-from . import archive as _archive
-from .cases import (VERIFY_DIR, Case, case_id, expand_study, verification_filename,
-                    verification_identity)
-from .config import Study
-from .delivery import verify_plan
-from .messages import verification_message
-from .provenance import provenance, verifier_fingerprint
+from pipeline.store import archive as _archive
+from pipeline.study.cases import VERIFY_DIR, Case, case_id, expand_study, verification_filename, verification_identity
+from pipeline.study.schema import Study
+from pipeline.model.delivery import verify_plan
+from pipeline.store.messages import verification_message
+from pipeline.store.provenance import provenance, verifier_fingerprint
 
 EXIT_OK, EXIT_INCOMPLETE = 0, 1
 
@@ -94,7 +93,7 @@ def _fmt(v, digits: int = 4) -> str:
 def _run_arg(study) -> str:
     """What ``run`` takes for ``study``: its name when it is the bundled study of that name,
     else the path of its file (a study given by path is not found by its stem)."""
-    from .config import STUDIES_DIR
+    from pipeline.study.load import STUDIES_DIR
 
     src = Path(study.source) if study.source else None
     bundled = STUDIES_DIR / f"{study.name}.toml"
@@ -106,7 +105,7 @@ def _run_arg(study) -> str:
 def verify_study(study: Study, out: Path, settings: list[dict], force: bool = False,
                  log=print) -> int:
     """Verify every finished case of ``study`` under ``out`` with each of ``settings``
-    (:meth:`pipeline.config.VerifySettings.settings`).  Prints one line per case and
+    (:meth:`pipeline.study.schema.VerifySettings.settings`).  Prints one line per case and
     setting.  Returns 0 when every case was verified, 1 when some case has no finished,
     verified archive, or another process was writing one of its verifications (each named
     on stderr)."""

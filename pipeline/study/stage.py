@@ -82,7 +82,7 @@ Record = Union[Iterate, Result]
 
 
 class Stage(Protocol):
-    """A technique's stage (:mod:`pipeline.techniques`): yields Iterates, then one Result."""
+    """A technique's stage (:mod:`pipeline.study.techniques`): yields Iterates, then one Result."""
 
     def __call__(self, technique: str, sc, Q_mbit, options) -> Iterator[Record]: ...
 

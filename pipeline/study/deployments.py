@@ -13,8 +13,8 @@ of the case identity (they are the scenario's ``q_U`` and ``q_I``).  In the area
   around a UE in the area always meets the area, so this ends).
 
 Every other value (q_0, q_F, heights, M, ...) is the study's ``[scenario]``.  The study's
-validation (pipeline/config.py) checks each drawn deployment against the problem-size limits
-and the physics; :func:`pipeline.cases.expand_study` turns each into its cases.  Pure numpy:
+validation (pipeline/study/) checks each drawn deployment against the problem-size limits
+and the physics; :func:`pipeline.study.cases.expand_study` turns each into its cases.  Pure numpy:
 it knows only the fields of ``[deployments]`` and replaces two fields of the scenario.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ _NEAR_UE_TRIES = 1000
 
 def positions(dep, i: int) -> tuple[np.ndarray, np.ndarray]:
     """(q_U [K, 2], q_I [W, 2]) [m] of deployment ``i`` of ``dep`` (a
-    :class:`pipeline.config.Deployments`)."""
+    :class:`pipeline.study.schema.Deployments`)."""
     rng = np.random.default_rng([int(dep.seed), int(i)])
     area = np.asarray(dep.area_m, dtype=float)
     q_U = rng.uniform(0.0, 1.0, size=(dep.K, 2)) * area

@@ -19,9 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model.channel import distances, link_gains, noise_power_w
-from .model.power import delta_b, delta_p, flight_power, max_range_speed
-from .model.rate import segment_rates
+from pipeline.model.channel import distances, link_gains, noise_power_w
+from pipeline.model.power import delta_b, delta_p, flight_power, max_range_speed
+from pipeline.model.rate import segment_rates
+
+
+
 
 #: the smallest direct-link rate of a UE with the UAV right above it that is a UAV problem at
 #: all [bit/s]: Q = 1 Mbit would take 11 days of hovering; the paper's scenario gives ~2e7
@@ -146,3 +149,4 @@ def physics_problem(sc, cause) -> str | None:
                           tuple(f"scenario.{k}" for k in keys))
             return f"{blame}: {problem}"
     return None
+

@@ -1,6 +1,6 @@
 """What happened to a case: the one outcome vocabulary of every stage and sink.
 
-Every case ends in exactly one outcome, judged from its :class:`pipeline.stage.Result` (so an
+Every case ends in exactly one outcome, judged from its :class:`pipeline.study.stage.Result` (so an
 archive written by older code gets the same judgement as a fresh one) or from the exception
 that ended it:
 
@@ -83,7 +83,7 @@ EXTRAPOLATED = "extrapolated"
 NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, REFINED, RESAMPLED, EXTRAPOLATED)
 
 #: the constraint of the original problem behind each residual of
-#: :func:`pipeline.solvers.verify.verify` (unit from the name's suffix)
+#: :func:`pipeline.solvers.feasibility.verify` (unit from the name's suffix)
 CONSTRAINTS = {
     "start_m": "start q[1] = q_0",
     "end_m": "end q[N+1] = q_F",
@@ -236,7 +236,7 @@ def judge(feasible: bool, converged: bool, status: str, iterations: int,
 
 
 def judge_result(res) -> Verdict:
-    """:func:`judge` of a :class:`pipeline.stage.Result`."""
+    """:func:`judge` of a :class:`pipeline.study.stage.Result`."""
     T = getattr(res, "T_s", None)
     return judge(res.feasible, res.converged, res.status, res.iterations, res.residuals,
                  getattr(res, "discretization_converged", None),

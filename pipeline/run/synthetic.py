@@ -1,6 +1,6 @@
 """A synthetic stage for tests and benchmarks of the observers (archive, live view, runner).
 
-It follows the stage contract of :mod:`pipeline.stage` with plausible shapes and values but
+It follows the stage contract of :mod:`pipeline.study.stage` with plausible shapes and values but
 solves nothing; its statuses are the real ones (``initial``, then Clarabel's ``Solved``) and
 its Result converges and is feasible.  Behaviour is controlled by arguments or, for subprocess tests, by the
 environment: ``PIPELINE_FAKE_SLEEP_S`` (seconds per iteration), ``PIPELINE_FAKE_FAIL_Q``
@@ -14,8 +14,8 @@ from typing import Iterator
 
 import numpy as np
 
-from .outcomes import INITIAL
-from .stage import Iterate, Record, Result
+from pipeline.study.outcomes import INITIAL
+from pipeline.study.stage import Iterate, Record, Result
 
 
 def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = None,
@@ -75,7 +75,7 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
 
 def demo_study(techniques=("matching", "general"), Q=(1.0, 2.5), name: str = "demo"):
     """A small validated SCA study (default scenario) for tests."""
-    from .config import study_from_dict
+    from pipeline.study.assemble import study_from_dict
 
     return study_from_dict({"techniques": list(techniques), "sweep": {"Q_mbit": list(Q)}},
                            name, f"{name}.toml")
@@ -84,6 +84,6 @@ def demo_study(techniques=("matching", "general"), Q=(1.0, 2.5), name: str = "de
 def install_fake_stage(stage=None) -> None:
     """Route every technique of the runner to ``stage`` (default :func:`fake_stage`).
     Process-global: for subprocess drivers; tests use the ``fake_solver`` fixture instead."""
-    from . import solvers
+    from pipeline import solvers
 
     solvers.stage = stage or fake_stage

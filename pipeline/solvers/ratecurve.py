@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from .config import ConfigError
+from pipeline.study.schema import ConfigError
 
 
 def rate_curve(study) -> dict:
@@ -24,9 +24,9 @@ def rate_curve(study) -> dict:
     ``/rate/curve`` (docs/design.md section 3) plus ``monte_carlo_geometric_los_*``, ``p_U``,
     ``p_I`` and timing.
     """
-    from .model.channel import distances, link_gains, los_probability
-    from .model.montecarlo import monte_carlo_rates
-    from .model.rate import rate_general
+    from pipeline.model.channel import distances, link_gains, los_probability
+    from pipeline.model.montecarlo import monte_carlo_rates
+    from pipeline.model.rate import rate_general
 
     sc, rc = study.scenario, study.rate
     q = uav_positions(study)
@@ -77,7 +77,7 @@ def check_rate_study(study):
     """Raise :class:`ConfigError` (bad input, before anything is written) if the scenario
     gives geometric LoS probabilities outside (0, 1] along the curve; else return them
     (p_U [points x K], p_I [points x W])."""
-    from .model.montecarlo import geometric_los
+    from pipeline.model.montecarlo import geometric_los
 
     with np.errstate(over="ignore"):
         pg_U, pg_I = geometric_los(study.scenario, uav_positions(study))

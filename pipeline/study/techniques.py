@@ -1,7 +1,7 @@
 """The techniques: one registry of every technique the pipeline solves a case with.
 
 Each entry names the technique, its label in the paper's figures, the module of its stage
-(a generator of :class:`pipeline.stage.Iterate` records, then one Result; the module defines
+(a generator of :class:`pipeline.study.stage.Iterate` records, then one Result; the module defines
 ``stage(technique, scenario, Q_mbit, options)``), its plotting style, and the weight of its
 run-time estimate.  Config validation, the solver dispatch (:func:`pipeline.solvers.stage`),
 the sweep's scheduling and the report's styles all read it.
