@@ -3,6 +3,7 @@
 Kept import-free (beyond the stdlib) so that ``python -m pipeline --help`` is fast:
 :func:`open_study` (the notebook API, :mod:`pipeline.api`) is imported on first use.
 """
+
 from importlib.metadata import PackageNotFoundError, version
 
 try:

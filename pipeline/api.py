@@ -64,6 +64,7 @@ over segments and UEs [s]), ``path_length_m`` [m], ``solve_time_s``, ``build_tim
 
 :meth:`StudyTables.trajectory`, one row per path segment: see its docstring.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -72,11 +73,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.model.power import segment_lengths, speeds
+from pipeline.report.sources import ArchiveStore, CaseData, Missing
 from pipeline.store.archive import ArchiveError
 from pipeline.study.load import STUDIES_DIR, load_study
 from pipeline.study.schema import ConfigError, Study
-from pipeline.model.power import segment_lengths, speeds
-from pipeline.report.sources import ArchiveStore, CaseData, Missing
+
 
 def _case_K(c: CaseData, default: int) -> int:
     """The UEs of the case's own archived scenario (``default`` if it names none) [-]."""
@@ -85,10 +87,26 @@ def _case_K(c: CaseData, default: int) -> int:
 
 
 #: columns of :attr:`StudyTables.iterates`
-ITERATE_COLUMNS = ("study", "case_id", "technique", "Q_mbit", "iteration", "energy_j",
-                   "objective_j", "solver_status", "N", "refinement", "coarsening", "flight_time_s",
-                   "tau_total_s", "path_length_m", "solve_time_s", "build_time_s",
-                   "ipm_iterations", "recovery")
+ITERATE_COLUMNS = (
+    "study",
+    "case_id",
+    "technique",
+    "Q_mbit",
+    "iteration",
+    "energy_j",
+    "objective_j",
+    "solver_status",
+    "N",
+    "refinement",
+    "coarsening",
+    "flight_time_s",
+    "tau_total_s",
+    "path_length_m",
+    "solve_time_s",
+    "build_time_s",
+    "ipm_iterations",
+    "recovery",
+)
 
 #: formats of :meth:`StudyTables.export` (``python -m pipeline export --format``)
 EXPORT_FORMATS = ("csv", "parquet")
@@ -96,8 +114,17 @@ EXPORT_FORMATS = ("csv", "parquet")
 EXPORT_DIR = "export"
 
 #: units of the columns of :meth:`StudyTables.trajectory` (also in each frame's ``attrs``)
-TRAJECTORY_UNITS = {"n": "-", "x": "m", "y": "m", "x_end": "m", "y_end": "m", "T": "s",
-                    "V": "m/s", "tau_ue<k>": "s", "eta_ue<k>": "s"}
+TRAJECTORY_UNITS = {
+    "n": "-",
+    "x": "m",
+    "y": "m",
+    "x_end": "m",
+    "y_end": "m",
+    "T": "s",
+    "V": "m/s",
+    "tau_ue<k>": "s",
+    "eta_ue<k>": "s",
+}
 
 
 @dataclass
@@ -144,31 +171,65 @@ class StudyTables:
         import pandas as pd
 
         rows = [self._result_row(c) for c in self.cases]
-        cols = ["study", "case_id", "technique", "Q_mbit", *self._deployments, *self.axes,
-                "energy_j", "outcome",
-                "outcome_detail", "iterations", "feasible", "converged", "solver_status",
-                *[f"data_ue{k + 1}_mbit" for k in range(self.K)], "N", "refinements",
-                "flight_time_s",
-                "path_length_m", "wall_time_s", "archive"]
+        cols = [
+            "study",
+            "case_id",
+            "technique",
+            "Q_mbit",
+            *self._deployments,
+            *self.axes,
+            "energy_j",
+            "outcome",
+            "outcome_detail",
+            "iterations",
+            "feasible",
+            "converged",
+            "solver_status",
+            *[f"data_ue{k + 1}_mbit" for k in range(self.K)],
+            "N",
+            "refinements",
+            "flight_time_s",
+            "path_length_m",
+            "wall_time_s",
+            "archive",
+        ]
         df = pd.DataFrame(rows, columns=cols)
-        return df.astype({"Q_mbit": "float64", "energy_j": "float64", "iterations": "int64",
-                          "feasible": "bool", "converged": "bool", "N": "int64"})
+        return df.astype(
+            {
+                "Q_mbit": "float64",
+                "energy_j": "float64",
+                "iterations": "int64",
+                "feasible": "bool",
+                "converged": "bool",
+                "N": "int64",
+            }
+        )
 
     def _result_row(self, c: CaseData) -> dict:
         r = c.result
         v = c.verdict
         T = np.asarray(r.T_s, float)
-        row = {"study": self.name, "case_id": c.case_id, "technique": c.technique,
-               "Q_mbit": float(c.Q_mbit), **{k: c.value(k) for k in self.axes},
-               **{k: c.archive.case.get(k) for k in self._deployments},
-               "energy_j": float(r.energy_j), "outcome": v.outcome,
-               "outcome_detail": v.detail(), "iterations": int(r.iterations),
-               "feasible": bool(r.feasible), "converged": bool(r.converged),
-               "solver_status": str(r.status), "N": int(T.size),
-               "refinements": int(r.refinements),
-               "flight_time_s": float(T.sum()),
-               "path_length_m": float(segment_lengths(r.q_m).sum()),
-               "wall_time_s": float(r.wall_time_s), "archive": str(c.path)}
+        row = {
+            "study": self.name,
+            "case_id": c.case_id,
+            "technique": c.technique,
+            "Q_mbit": float(c.Q_mbit),
+            **{k: c.value(k) for k in self.axes},
+            **{k: c.archive.case.get(k) for k in self._deployments},
+            "energy_j": float(r.energy_j),
+            "outcome": v.outcome,
+            "outcome_detail": v.detail(),
+            "iterations": int(r.iterations),
+            "feasible": bool(r.feasible),
+            "converged": bool(r.converged),
+            "solver_status": str(r.status),
+            "N": int(T.size),
+            "refinements": int(r.refinements),
+            "flight_time_s": float(T.sum()),
+            "path_length_m": float(segment_lengths(r.q_m).sum()),
+            "wall_time_s": float(r.wall_time_s),
+            "archive": str(c.path),
+        }
         data = np.asarray(r.data_mbit, float).ravel()
         for k in range(self.K):
             row[f"data_ue{k + 1}_mbit"] = float(data[k]) if k < data.size else float("nan")
@@ -184,23 +245,40 @@ class StudyTables:
         for c in self.cases:
             for it in c.archive.records:
                 T = np.asarray(it.T_s, float)
-                rows.append({"study": self.name, "case_id": c.case_id, "technique": c.technique,
-                             "Q_mbit": float(c.Q_mbit), "iteration": int(it.iteration),
-                             "energy_j": float(it.energy_j), "objective_j": float(it.objective_j),
-                             "solver_status": str(it.solver_status), "N": int(T.size),
-                             "refinement": int(it.refinement),
-                             "coarsening": int(it.coarsening),
-                             "flight_time_s": float(T.sum()),
-                             "tau_total_s": float(np.sum(it.tau_s)),
-                             "path_length_m": float(segment_lengths(it.q_m).sum()),
-                             "solve_time_s": float(it.solve_time_s),
-                             "build_time_s": float(it.build_time_s),
-                             "ipm_iterations": int(it.ipm_iterations),
-                             "recovery": str(it.recovery)})
+                rows.append(
+                    {
+                        "study": self.name,
+                        "case_id": c.case_id,
+                        "technique": c.technique,
+                        "Q_mbit": float(c.Q_mbit),
+                        "iteration": int(it.iteration),
+                        "energy_j": float(it.energy_j),
+                        "objective_j": float(it.objective_j),
+                        "solver_status": str(it.solver_status),
+                        "N": int(T.size),
+                        "refinement": int(it.refinement),
+                        "coarsening": int(it.coarsening),
+                        "flight_time_s": float(T.sum()),
+                        "tau_total_s": float(np.sum(it.tau_s)),
+                        "path_length_m": float(segment_lengths(it.q_m).sum()),
+                        "solve_time_s": float(it.solve_time_s),
+                        "build_time_s": float(it.build_time_s),
+                        "ipm_iterations": int(it.ipm_iterations),
+                        "recovery": str(it.recovery),
+                    }
+                )
         df = pd.DataFrame(rows, columns=list(ITERATE_COLUMNS))
-        return df.astype({"Q_mbit": "float64", "iteration": "int64", "energy_j": "float64",
-                          "objective_j": "float64", "N": "int64", "coarsening": "int64",
-                          "ipm_iterations": "int64"})
+        return df.astype(
+            {
+                "Q_mbit": "float64",
+                "iteration": "int64",
+                "energy_j": "float64",
+                "objective_j": "float64",
+                "N": "int64",
+                "coarsening": "int64",
+                "ipm_iterations": "int64",
+            }
+        )
 
     # ------------------------------------------------------------------------ one case
 
@@ -226,17 +304,23 @@ class StudyTables:
                 raise KeyError(f"study {self.name}: Q must be a number [Mbit], got {Q!r}") from None
             same = [c for c in self.cases if c.technique == technique and c.Q_mbit == Q]
             if len(same) > 1:
-                per = ("deployment" if self.study.kind == "deployments" else
-                       f"point of the sweep axes {', '.join(self.axes)}")
-                raise KeyError(f"study {self.name}: {len(same)} cases are {technique} at Q = "
-                               f"{Q:g} Mbit (one per {per}); give a case id or a row of "
-                               f"results")
+                per = (
+                    "deployment"
+                    if self.study.kind == "deployments"
+                    else f"point of the sweep axes {', '.join(self.axes)}"
+                )
+                raise KeyError(
+                    f"study {self.name}: {len(same)} cases are {technique} at Q = "
+                    f"{Q:g} Mbit (one per {per}); give a case id or a row of "
+                    f"results"
+                )
             if same:
                 return same[0]
             hit = [m for m in self.missing if m.technique == technique and m.Q_mbit == Q]
         else:
-            raise KeyError(f"study {self.name}: a case is a case id or (technique, Q), "
-                           f"got {case!r}")
+            raise KeyError(
+                f"study {self.name}: a case is a case id or (technique, Q), got {case!r}"
+            )
         if hit:
             raise KeyError(hit[0].line())
         have = ", ".join(f"{c.technique} Q={c.Q_mbit:g} ({c.case_id})" for c in self.cases)
@@ -265,9 +349,10 @@ class StudyTables:
         if iteration is None:
             src = c.result
         else:
-            if (isinstance(iteration, bool) or not isinstance(iteration, (int, np.integer))):
-                raise KeyError(f"{c.label()}: iteration {iteration!r}: expected an integer "
-                               f"iteration number l")
+            if isinstance(iteration, bool) or not isinstance(iteration, (int, np.integer)):
+                raise KeyError(
+                    f"{c.label()}: iteration {iteration!r}: expected an integer iteration number l"
+                )
             found = [it for it in c.archive.records if it.iteration == int(iteration)]
             if not found:
                 last = c.archive.records[-1].iteration if c.archive.records else None
@@ -277,22 +362,38 @@ class StudyTables:
         T = np.asarray(src.T_s, float).ravel()
         N = T.size
         tau = np.asarray(src.tau_s, float).reshape(N, -1)
-        df = pd.DataFrame({"n": np.arange(N, dtype=np.int64), "x": q[:N, 0], "y": q[:N, 1],
-                           "x_end": q[1:N + 1, 0], "y_end": q[1:N + 1, 1], "T": T,
-                           "V": speeds(q, T)})
-        K_case = _case_K(c, len(self.study.scenario.q_U))  # this case's own UEs (and eta's axes [N x W x K_case])
+        df = pd.DataFrame(
+            {
+                "n": np.arange(N, dtype=np.int64),
+                "x": q[:N, 0],
+                "y": q[:N, 1],
+                "x_end": q[1 : N + 1, 0],
+                "y_end": q[1 : N + 1, 1],
+                "T": T,
+                "V": speeds(q, T),
+            }
+        )
+        K_case = _case_K(
+            c, len(self.study.scenario.q_U)
+        )  # this case's own UEs (and eta's axes [N x W x K_case])
         for k in range(self.K):
             df[f"tau_ue{k + 1}"] = tau[:, k] if k < min(K_case, tau.shape[1]) else np.nan
-        eta = None if src.eta_s is None else np.asarray(src.eta_s, float).reshape(N, -1,
-                                                                                  K_case)
+        eta = None if src.eta_s is None else np.asarray(src.eta_s, float).reshape(N, -1, K_case)
         for k in range(self.K):
-            df[f"eta_ue{k + 1}"] = (eta[:, :, k].sum(axis=1) if eta is not None and k < K_case
-                                    else np.nan)
-        df.attrs.update({"study": self.name, "case_id": c.case_id, "technique": c.technique,
-                         "Q_mbit": float(c.Q_mbit),
-                         "iteration": int(c.result.iterations if iteration is None else iteration),
-                         "units": dict(TRAJECTORY_UNITS),
-                         "coarsening": 1 if iteration is None else int(src.coarsening)})
+            df[f"eta_ue{k + 1}"] = (
+                eta[:, :, k].sum(axis=1) if eta is not None and k < K_case else np.nan
+            )
+        df.attrs.update(
+            {
+                "study": self.name,
+                "case_id": c.case_id,
+                "technique": c.technique,
+                "Q_mbit": float(c.Q_mbit),
+                "iteration": int(c.result.iterations if iteration is None else iteration),
+                "units": dict(TRAJECTORY_UNITS),
+                "coarsening": 1 if iteration is None else int(src.coarsening),
+            }
+        )
         return df
 
     def trajectories(self):
@@ -311,9 +412,21 @@ class StudyTables:
             t.attrs = {}
             frames.append(t)
         if not frames:
-            cols = ["study", "case_id", "technique", "Q_mbit", "n", "x", "y", "x_end",
-                    "y_end", "T", "V", *[f"tau_ue{k + 1}" for k in range(self.K)],
-                    *[f"eta_ue{k + 1}" for k in range(self.K)]]
+            cols = [
+                "study",
+                "case_id",
+                "technique",
+                "Q_mbit",
+                "n",
+                "x",
+                "y",
+                "x_end",
+                "y_end",
+                "T",
+                "V",
+                *[f"tau_ue{k + 1}" for k in range(self.K)],
+                *[f"eta_ue{k + 1}" for k in range(self.K)],
+            ]
             return pd.DataFrame(columns=cols)
         return pd.concat(frames, ignore_index=True)
 
@@ -326,12 +439,16 @@ class StudyTables:
             src = self.study.source
             if not src or Path(src).parent == Path(STUDIES_DIR):
                 src = self.name  # a bundled study: its name is enough
-            return (f"study {self.name}: none of its {total} archives is under "
-                    f"{self.out / self.name} (run the study first, e.g. python -m pipeline "
-                    f"run {src} --out {self.out})")
-        return (f"study {self.name}: {len(self.missing)} of {total} archives missing under "
-                f"{self.out} (run the study first): "
-                + "; ".join(f"{m.technique} Q={m.Q_mbit:g}: {m.reason}" for m in self.missing))
+            return (
+                f"study {self.name}: none of its {total} archives is under "
+                f"{self.out / self.name} (run the study first, e.g. python -m pipeline "
+                f"run {src} --out {self.out})"
+            )
+        return (
+            f"study {self.name}: {len(self.missing)} of {total} archives missing under "
+            f"{self.out} (run the study first): "
+            + "; ".join(f"{m.technique} Q={m.Q_mbit:g}: {m.reason}" for m in self.missing)
+        )
 
     # -------------------------------------------------------------------------- export
 
@@ -352,8 +469,11 @@ class StudyTables:
         if fmt == "parquet" and parquet_problem():
             raise ImportError(parquet_problem())
         folder = self.export_folder()
-        tables = {"results": self.results, "iterates": self.iterates,
-                  "trajectories": self.trajectories()}
+        tables = {
+            "results": self.results,
+            "iterates": self.iterates,
+            "trajectories": self.trajectories(),
+        }
         written = []
         for name, df in tables.items():
             path = folder / f"{name}.{fmt}"
@@ -367,8 +487,10 @@ class StudyTables:
 
     def __repr__(self) -> str:
         miss = f", {len(self.missing)} missing" if self.missing else ""
-        return (f"<StudyTables {self.name!r}: {len(self.cases)} archived cases{miss}, "
-                f"out={str(self.out)!r}>")
+        return (
+            f"<StudyTables {self.name!r}: {len(self.cases)} archived cases{miss}, "
+            f"out={str(self.out)!r}>"
+        )
 
 
 def parquet_problem() -> str:
@@ -376,9 +498,11 @@ def parquet_problem() -> str:
     import importlib.util
 
     if importlib.util.find_spec("pyarrow") is None:
-        return ("--format parquet needs the pyarrow package, which is not installed: "
-                "pip install pyarrow (or pip install 'pipeline[parquet]'); --format csv needs "
-                "nothing more")
+        return (
+            "--format parquet needs the pyarrow package, which is not installed: "
+            "pip install pyarrow (or pip install 'pipeline[parquet]'); --format csv needs "
+            "nothing more"
+        )
     return ""
 
 
@@ -397,8 +521,10 @@ def open_study(path_or_name: str, out="artifacts", allow_missing: bool = True) -
     """
     study = load_study(str(path_or_name))
     if study.kind not in ("sca", "deployments"):
-        raise ConfigError(f"{study.source or study.name}: kind = {study.kind!r} has no SCA "
-                          f"cases to read (a study of kind 'sca' or 'deployments' has)")
+        raise ConfigError(
+            f"{study.source or study.name}: kind = {study.kind!r} has no SCA "
+            f"cases to read (a study of kind 'sca' or 'deployments' has)"
+        )
     out = Path(out)
     data = ArchiveStore(out).study(study.name, study)
     rejected = [m for m in data.missing if m.rejected]

@@ -4,6 +4,7 @@ Imports are lazy so that ``--help`` and configuration errors are fast.  Every us
 error (a :class:`pipeline.study.schema.ConfigError`, a bad argument) prints exactly one line
 ``error: <message>`` on stderr and exits 2, before anything is written under ``--out``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -12,8 +13,8 @@ import stat
 import sys
 from pathlib import Path
 
-from pipeline.study.schema import VERIFY_MODELS
 from pipeline.run import RERUN_SINKS
+from pipeline.study.schema import VERIFY_MODELS
 
 EXIT_USAGE = 2
 EXIT_ENVIRONMENT = 1
@@ -50,59 +51,104 @@ def _int_arg(s: str) -> int:
         shown = t if len(t) <= 40 else f"{t[:20]}...({len(t)} characters)"
         raise argparse.ArgumentTypeError(f"expected an integer, got {shown!r}")
     if len(digits) > INT_ARG_DIGITS_MAX:
-        raise argparse.ArgumentTypeError(f"an integer of {len(digits):,} digits "
-                                         f"({digits[:3]}...); expected at most "
-                                         f"{INT_ARG_DIGITS_MAX} digits")
+        raise argparse.ArgumentTypeError(
+            f"an integer of {len(digits):,} digits "
+            f"({digits[:3]}...); expected at most "
+            f"{INT_ARG_DIGITS_MAX} digits"
+        )
     return int(t)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m pipeline",
-                description="Reproducible study pipeline for Cho & Choi, "
-                            "'IRS-Aided Energy Efficient UAV Communication'.")
+    p = _Parser(
+        prog="python -m pipeline",
+        description="Reproducible study pipeline for Cho & Choi, "
+        "'IRS-Aided Energy Efficient UAV Communication'.",
+    )
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
 
-    r = sub.add_parser("run", help="run a study (a bundled study's name, see list, or a path "
-                                   "to a .toml), 'paper' or 'all', then draw its figures")
-    r.add_argument("study", metavar="STUDY", help="study name (pipeline/studies/NAME.toml), "
-                                                  "path, 'paper' (the studies of Figs. 1-7) or "
-                                                  "'all' (every bundled study: hours); each case "
-                                                  "once")
-    r.add_argument("--out", type=_path, default=Path("artifacts"),
-                   help="artifact root (default: artifacts/)")
-    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a study key with a TOML value, e.g. scenario.P_c=0.05 or "
-                        "'sweep.Q_mbit=[20, 100]' (repeatable)")
-    r.add_argument("--force", action="store_true",
-                   help="recompute cases already in the cache (and redraw the figures)")
-    r.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="cases in parallel on an embedded Dask LocalCluster of N worker "
-                        "processes, one thread each (default: the number of cores); --jobs 1 "
-                        "computes one case after another in this process (for debugging)")
-    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the cases on a running Dask scheduler, e.g. tcp://host:8786 "
-                        "(default: $PIPELINE_SCHEDULER; none: the embedded cluster); workers "
-                        "need no shared file system, archives are written here")
-    r.add_argument("--wait-workers", type=float, default=None, metavar="SECONDS",
-                   help="with --scheduler: how long to wait for its first worker before "
-                        "giving up with exit 1 (default 600; a cluster job may take minutes "
-                        "to start)")
-    r.add_argument("--rerun", choices=RERUN_SINKS, default="save",
-                   help="live view of the SCA iterates: save an .rrd beside each archive "
-                        "(default), spawn a viewer, connect to --rerun-url, serve a web "
-                        "viewer, or off")
-    r.add_argument("--rerun-url", default=None, metavar="URL",
-                   help="viewer address for --rerun connect")
+    r = sub.add_parser(
+        "run",
+        help="run a study (a bundled study's name, see list, or a path "
+        "to a .toml), 'paper' or 'all', then draw its figures",
+    )
+    r.add_argument(
+        "study",
+        metavar="STUDY",
+        help="study name (pipeline/studies/NAME.toml), "
+        "path, 'paper' (the studies of Figs. 1-7) or "
+        "'all' (every bundled study: hours); each case "
+        "once",
+    )
+    r.add_argument(
+        "--out", type=_path, default=Path("artifacts"), help="artifact root (default: artifacts/)"
+    )
+    r.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a study key with a TOML value, e.g. scenario.P_c=0.05 or "
+        "'sweep.Q_mbit=[20, 100]' (repeatable)",
+    )
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="recompute cases already in the cache (and redraw the figures)",
+    )
+    r.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="cases in parallel on an embedded Dask LocalCluster of N worker "
+        "processes, one thread each (default: the number of cores); --jobs 1 "
+        "computes one case after another in this process (for debugging)",
+    )
+    r.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the cases on a running Dask scheduler, e.g. tcp://host:8786 "
+        "(default: $PIPELINE_SCHEDULER; none: the embedded cluster); workers "
+        "need no shared file system, archives are written here",
+    )
+    r.add_argument(
+        "--wait-workers",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="with --scheduler: how long to wait for its first worker before "
+        "giving up with exit 1 (default 600; a cluster job may take minutes "
+        "to start)",
+    )
+    r.add_argument(
+        "--rerun",
+        choices=RERUN_SINKS,
+        default="save",
+        help="live view of the SCA iterates: save an .rrd beside each archive "
+        "(default), spawn a viewer, connect to --rerun-url, serve a web "
+        "viewer, or off",
+    )
+    r.add_argument(
+        "--rerun-url", default=None, metavar="URL", help="viewer address for --rerun connect"
+    )
 
     sub.add_parser("list", help="list the studies and what is archived").add_argument(
-        "--out", type=_path, default=Path("artifacts"), help="artifact root (default: artifacts/)")
+        "--out", type=_path, default=Path("artifacts"), help="artifact root (default: artifacts/)"
+    )
 
     rep = sub.add_parser("report", help="draw the figures and tables from the archives")
-    rep.add_argument("--out", type=_path, default=Path("artifacts"),
-                     help="artifact root (default: artifacts/)")
-    rep.add_argument("--allow-missing", action="store_true",
-                     help="skip figures whose archives are missing instead of failing")
+    rep.add_argument(
+        "--out", type=_path, default=Path("artifacts"), help="artifact root (default: artifacts/)"
+    )
+    rep.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="skip figures whose archives are missing instead of failing",
+    )
 
     rp = sub.add_parser("replay", help="replay an MCAP archive into Rerun")
     rp.add_argument("archive", type=Path, metavar="ARCHIVE")
@@ -110,82 +156,179 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--save", type=_path, default=None, metavar="OUT.rrd", help="write an .rrd file")
     g.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
 
-    d = sub.add_parser("diff", help="compare two archives, two study folders or two "
-                                    "artifact roots, case by case")
-    d.add_argument("a", type=Path, metavar="A", help="an archive (.mcap), a study folder "
-                   "(<out>/<study>) or an artifact root (an --out folder)")
+    d = sub.add_parser(
+        "diff", help="compare two archives, two study folders or two artifact roots, case by case"
+    )
+    d.add_argument(
+        "a",
+        type=Path,
+        metavar="A",
+        help="an archive (.mcap), a study folder "
+        "(<out>/<study>) or an artifact root (an --out folder)",
+    )
     d.add_argument("b", type=Path, metavar="B", help="the same kind of input as A")
-    d.add_argument("--profile", choices=("physical", "exact"), default=None,
-                   help="tolerance profile: physical (default; what an interior-point solution "
-                        "determines, holds across machines) or exact (bit identity)")
-    d.add_argument("--rtol", type=float, default=None, metavar="R",
-                   help="custom relative tolerance for every number (instead of a profile)")
-    d.add_argument("--atol", type=float, default=None, metavar="M",
-                   help="custom absolute tolerance for every number (instead of a profile)")
+    d.add_argument(
+        "--profile",
+        choices=("physical", "exact"),
+        default=None,
+        help="tolerance profile: physical (default; what an interior-point solution "
+        "determines, holds across machines) or exact (bit identity)",
+    )
+    d.add_argument(
+        "--rtol",
+        type=float,
+        default=None,
+        metavar="R",
+        help="custom relative tolerance for every number (instead of a profile)",
+    )
+    d.add_argument(
+        "--atol",
+        type=float,
+        default=None,
+        metavar="M",
+        help="custom absolute tolerance for every number (instead of a profile)",
+    )
 
-    b = sub.add_parser("bench", help="time the solver on a reference case, or (--studies) "
-                                     "'run paper' + 'report' from an empty and a full cache")
+    b = sub.add_parser(
+        "bench",
+        help="time the solver on a reference case, or (--studies) "
+        "'run paper' + 'report' from an empty and a full cache",
+    )
     b.add_argument("--json", dest="as_json", action="store_true", help="machine-readable output")
     mode = b.add_mutually_exclusive_group()  # one benchmark per call; none: the solver's
-    mode.add_argument("--studies", action="store_true",
-                   help="time 'run paper' then 'report' in a fresh artifact root, twice (empty "
-                        "cache, full cache); takes minutes")
-    mode.add_argument("--sweep", metavar="STUDY", nargs="?", const="fig7", default=None,
-                   help="every case of STUDY (default: fig7) in this process, one after the "
-                        "other: SCA and IPM iterations, recoveries, CPU time, energy, outcome "
-                        "per case and in total (with --set, e.g. solver.acceleration=none)")
-    mode.add_argument("--initial", action="store_true",
-                   help="every SCA case of fig7 from both starts, solver.initial = paper and "
-                        "low_complexity: iterations, wall time, energy; takes many minutes")
-    b.add_argument("--out", type=_path, default=None, metavar="DIR",
-                   help="artifact root for --studies (default: a new temporary directory; "
-                        "must not exist)")
-    b.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="--jobs of 'run paper' (default: the number of cores)")
-    mode.add_argument("--verifier", action="store_true",
-                   help="time only the delivery verifier of 'verify' (N = 328, K = 3, W = 4, "
-                        "F = 1000; seconds)")
-    mode.add_argument("--executor", metavar="STUDY", nargs="?", const="deployments", default=None,
-                   help="time STUDY (default: deployments) from an empty cache with 1 (in "
-                        "process) and 2 local Dask workers: cases per minute, scaling "
-                        "efficiency, client overhead per case, projected time of 1,000 "
-                        "deployments on 64 workers")
-    b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="with --executor or --sweep: override a study key, e.g. "
-                        "deployments.count=2")
+    mode.add_argument(
+        "--studies",
+        action="store_true",
+        help="time 'run paper' then 'report' in a fresh artifact root, twice (empty "
+        "cache, full cache); takes minutes",
+    )
+    mode.add_argument(
+        "--sweep",
+        metavar="STUDY",
+        nargs="?",
+        const="fig7",
+        default=None,
+        help="every case of STUDY (default: fig7) in this process, one after the "
+        "other: SCA and IPM iterations, recoveries, CPU time, energy, outcome "
+        "per case and in total (with --set, e.g. solver.acceleration=none)",
+    )
+    mode.add_argument(
+        "--initial",
+        action="store_true",
+        help="every SCA case of fig7 from both starts, solver.initial = paper and "
+        "low_complexity: iterations, wall time, energy; takes many minutes",
+    )
+    b.add_argument(
+        "--out",
+        type=_path,
+        default=None,
+        metavar="DIR",
+        help="artifact root for --studies (default: a new temporary directory; must not exist)",
+    )
+    b.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="--jobs of 'run paper' (default: the number of cores)",
+    )
+    mode.add_argument(
+        "--verifier",
+        action="store_true",
+        help="time only the delivery verifier of 'verify' (N = 328, K = 3, W = 4, "
+        "F = 1000; seconds)",
+    )
+    mode.add_argument(
+        "--executor",
+        metavar="STUDY",
+        nargs="?",
+        const="deployments",
+        default=None,
+        help="time STUDY (default: deployments) from an empty cache with 1 (in "
+        "process) and 2 local Dask workers: cases per minute, scaling "
+        "efficiency, client overhead per case, projected time of 1,000 "
+        "deployments on 64 workers",
+    )
+    b.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with --executor or --sweep: override a study key, e.g. deployments.count=2",
+    )
 
-    e = sub.add_parser("export", help="write a study's results, iterates and trajectories "
-                                      "as tables (<out>/<study>/export/)")
+    e = sub.add_parser(
+        "export",
+        help="write a study's results, iterates and trajectories as tables (<out>/<study>/export/)",
+    )
     e.add_argument("study", metavar="STUDY", help="study name or path to a .toml (an SCA study)")
-    e.add_argument("--format", dest="fmt", choices=("csv", "parquet"), default="csv",
-                   help="table format (default: csv; parquet needs pyarrow)")
-    e.add_argument("--out", type=_path, default=Path("artifacts"),
-                   help="artifact root the study was run into, and where the tables go "
-                        "(default: artifacts/)")
+    e.add_argument(
+        "--format",
+        dest="fmt",
+        choices=("csv", "parquet"),
+        default="csv",
+        help="table format (default: csv; parquet needs pyarrow)",
+    )
+    e.add_argument(
+        "--out",
+        type=_path,
+        default=Path("artifacts"),
+        help="artifact root the study was run into, and where the tables go (default: artifacts/)",
+    )
 
-    v = sub.add_parser("verify", help="fly every finished case of a study through "
-                                      "instantaneous channels: is Q really met? "
-                                      "(<out>/<study>/verify/)")
+    v = sub.add_parser(
+        "verify",
+        help="fly every finished case of a study through "
+        "instantaneous channels: is Q really met? "
+        "(<out>/<study>/verify/)",
+    )
     v.add_argument("study", metavar="STUDY", help="study name or path to a .toml (an SCA study)")
-    v.add_argument("--flights", type=int, default=None, metavar="F",
-                   help="simulated flights per case (default: the study's [verify] flights, "
-                        "1000)")
-    v.add_argument("--los", action="append", choices=VERIFY_MODELS["los"], default=None,
-                   help="LoS probability: fixed (the closed form's p_U, p_I) or geometric "
-                        "(eq. (6) at q[n]); repeat for both (default: the study's [verify] los)")
-    v.add_argument("--blockage", action="append", choices=VERIFY_MODELS["blockage"],
-                   default=None,
-                   help="LoS states drawn per segment (independent) or once per flight and "
-                        "grid cell (static); repeatable (default: the study's [verify] blockage)")
-    v.add_argument("--blockage-cell-m", type=float, default=None, metavar="M",
-                   help="side of a static-blockage cell [m] (default: the study's [verify] "
-                        "blockage_cell_m, 10 unless set)")
-    v.add_argument("--seed", type=_int_arg, default=None, metavar="S",
-                   help="seed of the flights (default: the study's [verify] seed)")
-    v.add_argument("--force", action="store_true",
-                   help="recompute verifications already archived")
-    v.add_argument("--out", type=_path, default=Path("artifacts"),
-                   help="artifact root the study was run into (default: artifacts/)")
+    v.add_argument(
+        "--flights",
+        type=int,
+        default=None,
+        metavar="F",
+        help="simulated flights per case (default: the study's [verify] flights, 1000)",
+    )
+    v.add_argument(
+        "--los",
+        action="append",
+        choices=VERIFY_MODELS["los"],
+        default=None,
+        help="LoS probability: fixed (the closed form's p_U, p_I) or geometric "
+        "(eq. (6) at q[n]); repeat for both (default: the study's [verify] los)",
+    )
+    v.add_argument(
+        "--blockage",
+        action="append",
+        choices=VERIFY_MODELS["blockage"],
+        default=None,
+        help="LoS states drawn per segment (independent) or once per flight and "
+        "grid cell (static); repeatable (default: the study's [verify] blockage)",
+    )
+    v.add_argument(
+        "--blockage-cell-m",
+        type=float,
+        default=None,
+        metavar="M",
+        help="side of a static-blockage cell [m] (default: the study's [verify] "
+        "blockage_cell_m, 10 unless set)",
+    )
+    v.add_argument(
+        "--seed",
+        type=_int_arg,
+        default=None,
+        metavar="S",
+        help="seed of the flights (default: the study's [verify] seed)",
+    )
+    v.add_argument("--force", action="store_true", help="recompute verifications already archived")
+    v.add_argument(
+        "--out",
+        type=_path,
+        default=Path("artifacts"),
+        help="artifact root the study was run into (default: artifacts/)",
+    )
     return p
 
 
@@ -242,8 +385,9 @@ def _check_out(out: Path, folders=(), write: bool = True) -> None:
 def _check_save(path: Path) -> None:
     """``replay --save PATH``: a file path whose folder is (or can be) a directory."""
     if os.path.isdir(path):
-        raise UsageError(f"--save {path}: is a directory; expected a file name such as "
-                         f"{path / 'replay.rrd'}")
+        raise UsageError(
+            f"--save {path}: is a directory; expected a file name such as {path / 'replay.rrd'}"
+        )
     anc = _existing_ancestor("--save", path, path.parent)
     _check_writable(anc)
 
@@ -261,14 +405,16 @@ def cmd_run(a) -> int:
         where = "--scheduler" if a.scheduler is not None else f"${SCHEDULER_ENV}"
         raise UsageError(f"{where}: {e}") from None
     if a.wait_workers is not None and not (a.wait_workers >= 0 and a.wait_workers < 1e7):
-        raise UsageError(f"--wait-workers {a.wait_workers:g}: expected seconds from 0 to "
-                         f"1e7")
+        raise UsageError(f"--wait-workers {a.wait_workers:g}: expected seconds from 0 to 1e7")
     if a.wait_workers is not None and scheduler is None:
-        raise UsageError("--wait-workers needs --scheduler (the embedded cluster starts its "
-                         "own workers)")
+        raise UsageError(
+            "--wait-workers needs --scheduler (the embedded cluster starts its own workers)"
+        )
     if scheduler is not None and a.jobs is not None:
-        raise UsageError(f"--jobs {a.jobs} and a Dask scheduler ({scheduler}) exclude each "
-                         f"other: the scheduler's workers run the cases")
+        raise UsageError(
+            f"--jobs {a.jobs} and a Dask scheduler ({scheduler}) exclude each "
+            f"other: the scheduler's workers run the cases"
+        )
     if a.rerun_url is not None and a.rerun != "connect":
         raise UsageError(f"--rerun-url needs --rerun connect (got --rerun {a.rerun})")
     if a.rerun_url is not None:
@@ -280,14 +426,24 @@ def cmd_run(a) -> int:
         studies = load_bundled_studies(paper_only=a.study == "paper")
     else:
         studies = [load_study(a.study, a.overrides)]  # validates everything; writes nothing
-    from pipeline.run.runner import CLAIMS_DIR
+    from pipeline.store.casestore import CLAIMS_DIR
 
     _check_out(a.out, [s.name for s in studies] + ["figures", CLAIMS_DIR])
     from pipeline.run import sweep
+
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
-    rc = int(sweep.run_studies(studies, out=a.out, force=a.force, jobs=jobs, rerun=a.rerun,
-                               rerun_url=a.rerun_url, scheduler=scheduler,
-                               wait_workers_s=a.wait_workers))
+    rc = int(
+        sweep.run_studies(
+            studies,
+            out=a.out,
+            force=a.force,
+            jobs=jobs,
+            rerun=a.rerun,
+            rerun_url=a.rerun_url,
+            scheduler=scheduler,
+            wait_workers_s=a.wait_workers,
+        )
+    )
     if rc not in (0, 1):  # bad input or interrupted: no figures
         return rc
     from pipeline.report import style
@@ -295,13 +451,15 @@ def cmd_run(a) -> int:
 
     style.CACHE_UNDER_OUT = True  # this process draws into one --out only
     try:
-        return max(rc, draw_figures(studies, a.out, redraw=a.force,
-                                    overridden=bool(a.overrides)))
+        return max(rc, draw_figures(studies, a.out, redraw=a.force, overridden=bool(a.overrides)))
     except KeyboardInterrupt:  # every case is archived; only figures were being drawn
         same = " with the same --set" if a.overrides else ""
-        print(f"interrupted while drawing the figures: every case is archived (run.json); "
-              f"'python -m pipeline run {a.study} --out {a.out}'{same} draws them without "
-              f"recomputing", file=sys.stderr)
+        print(
+            f"interrupted while drawing the figures: every case is archived (run.json); "
+            f"'python -m pipeline run {a.study} --out {a.out}'{same} draws them without "
+            f"recomputing",
+            file=sys.stderr,
+        )
         return 130
 
 
@@ -321,8 +479,10 @@ def check_rerun_url(url: str) -> None:
     except ValueError as e:
         raise UsageError(f"--rerun-url {url!r}: not a URL ({e}); expected {example}") from None
     if u.scheme not in RERUN_URL_SCHEMES:
-        raise UsageError(f"--rerun-url {url!r}: the scheme must be one of "
-                         f"{', '.join(s + '://' for s in RERUN_URL_SCHEMES)}; {example}")
+        raise UsageError(
+            f"--rerun-url {url!r}: the scheme must be one of "
+            f"{', '.join(s + '://' for s in RERUN_URL_SCHEMES)}; {example}"
+        )
     if not u.hostname:
         raise UsageError(f"--rerun-url {url!r}: no host; expected {example}")
     if u.path != "/proxy" or u.query or u.fragment:
@@ -347,7 +507,7 @@ def load_bundled_studies(paper_only: bool = False) -> list:
 
 def cmd_list(a) -> int:
     _check_out(a.out, write=False)  # reads only; an --out under a file is still bad input
-    from pipeline.run.runner import list_studies
+    from pipeline.report.listing import list_studies
 
     return int(list_studies(a.out))
 
@@ -366,6 +526,7 @@ def cmd_replay(a) -> int:
     if a.save is not None:
         _check_save(a.save)
     from pipeline.run.live import replay
+
     return int(replay(a.archive, a.save, a.spawn))
 
 
@@ -377,12 +538,15 @@ def cmd_diff(a) -> int:
             raise UsageError(f"{name} {v}: expected a finite number >= 0")
     custom = a.rtol is not None or a.atol is not None
     if custom and a.profile is not None:
-        raise UsageError(f"--profile {a.profile} and --rtol/--atol exclude each other "
-                         f"(--rtol/--atol define a custom profile)")
+        raise UsageError(
+            f"--profile {a.profile} and --rtol/--atol exclude each other "
+            f"(--rtol/--atol define a custom profile)"
+        )
     for p in (a.a, a.b):
         if not p.exists():
             raise UsageError(f"{p}: no such archive, study folder or artifact root")
     from pipeline.diff import main as diff_main
+
     return int(diff_main(a.a, a.b, a.rtol, a.atol, profile=a.profile or "physical"))
 
 
@@ -391,27 +555,34 @@ def cmd_bench(a) -> int:
         if a.out is not None or a.jobs is not None:
             raise UsageError("--initial takes no --out or --jobs")
         from pipeline.bench import bench_initial
+
         return int(bench_initial("fig7", a.as_json))
     if a.executor is not None:
         if a.out is not None or a.jobs is not None:
-            raise UsageError("--executor takes no --out or --jobs (it runs 1 and 2 workers in "
-                             "temporary folders)")
+            raise UsageError(
+                "--executor takes no --out or --jobs (it runs 1 and 2 workers in temporary folders)"
+            )
         from pipeline.study.load import load_study
 
         load_study(a.executor, a.overrides)  # bad input: exit 2 before anything runs
         from pipeline.bench import bench_executor
+
         return int(bench_executor(a.executor, a.overrides, as_json=a.as_json))
     if a.sweep is not None:
         if a.out is not None or a.jobs is not None:
-            raise UsageError("--sweep takes no --out or --jobs (it runs in this process and "
-                             "writes nothing)")
+            raise UsageError(
+                "--sweep takes no --out or --jobs (it runs in this process and writes nothing)"
+            )
         from pipeline.study.load import load_study
 
         st = load_study(a.sweep, a.overrides)  # bad input: exit 2 before anything runs
         if st.kind not in ("sca", "deployments"):
-            raise UsageError(f"bench --sweep {a.sweep}: a study of kind {st.kind!r} has no SCA "
-                             f"cases; expected a study of kind 'sca' or 'deployments'")
+            raise UsageError(
+                f"bench --sweep {a.sweep}: a study of kind {st.kind!r} has no SCA "
+                f"cases; expected a study of kind 'sca' or 'deployments'"
+            )
         from pipeline.bench import bench_sweep
+
         return int(bench_sweep(a.sweep, a.overrides, as_json=a.as_json))
     if a.overrides:
         raise UsageError("--set applies to bench --executor and --sweep")
@@ -423,14 +594,17 @@ def cmd_bench(a) -> int:
         if a.out is not None:
             _check_out(a.out)  # under a file (exit 2), a loop or read-only above it (exit 1)
         from pipeline.bench import bench_studies
+
         return int(bench_studies(a.out, a.jobs, a.as_json))
     if a.out is not None or a.jobs is not None:
         raise UsageError("--out and --jobs apply to bench --studies")
     if a.verifier:
         from pipeline.bench import bench_verifier
         from pipeline.study.schema import Scenario, SolverOptions
+
         return int(bench_verifier(Scenario(), SolverOptions()))
     from pipeline.bench import main as bench_main
+
     return int(bench_main(a.as_json))
 
 
@@ -458,33 +632,56 @@ def cmd_verify(a) -> int:
     line (each checked like the study's keys: exit 2, one line), then every finished case."""
     import dataclasses
 
+    from pipeline.study.assemble import verify_from_dict
     from pipeline.study.cases import VERIFY_DIR
     from pipeline.study.load import load_study
-    from pipeline.study.assemble import verify_from_dict
 
     study = load_study(a.study)
     if study.kind not in ("sca", "deployments"):
-        raise UsageError(f"verify {a.study}: a kind = {study.kind!r} study has no trajectories "
-                         f"to verify (verify reads SCA and deployments studies)")
-    given = {k: v for k, v in (("flights", a.flights), ("los", a.los), ("blockage", a.blockage),
-                               ("blockage_cell_m", a.blockage_cell_m), ("seed", a.seed))
-             if v is not None}
-    current = {k: list(v) if isinstance(v, tuple) else v
-               for k, v in dataclasses.asdict(study.verify).items()}
-    settings = verify_from_dict(f"{study.source} [verify] with the command line",
-                                dict(current, **given))
+        raise UsageError(
+            f"verify {a.study}: a kind = {study.kind!r} study has no trajectories "
+            f"to verify (verify reads SCA and deployments studies)"
+        )
+    given = {
+        k: v
+        for k, v in (
+            ("flights", a.flights),
+            ("los", a.los),
+            ("blockage", a.blockage),
+            ("blockage_cell_m", a.blockage_cell_m),
+            ("seed", a.seed),
+        )
+        if v is not None
+    }
+    current = {
+        k: list(v) if isinstance(v, tuple) else v
+        for k, v in dataclasses.asdict(study.verify).items()
+    }
+    settings = verify_from_dict(
+        f"{study.source} [verify] with the command line", dict(current, **given)
+    )
     if a.blockage_cell_m is not None and "static" not in settings.blockage:
-        raise UsageError(f"--blockage-cell-m applies to static blockage only, and this "
-                         f"verification uses blockage {', '.join(settings.blockage)} "
-                         f"(add --blockage static)")
+        raise UsageError(
+            f"--blockage-cell-m applies to static blockage only, and this "
+            f"verification uses blockage {', '.join(settings.blockage)} "
+            f"(add --blockage static)"
+        )
     _check_out(a.out, [study.name, f"{study.name}/{VERIFY_DIR}"])
     from pipeline.run.verify import verify_study
 
     return int(verify_study(study, a.out, settings.settings(), force=a.force))
 
 
-COMMANDS = {"run": cmd_run, "list": cmd_list, "report": cmd_report, "replay": cmd_replay,
-            "diff": cmd_diff, "bench": cmd_bench, "export": cmd_export, "verify": cmd_verify}
+COMMANDS = {
+    "run": cmd_run,
+    "list": cmd_list,
+    "report": cmd_report,
+    "replay": cmd_replay,
+    "diff": cmd_diff,
+    "bench": cmd_bench,
+    "export": cmd_export,
+    "verify": cmd_verify,
+}
 
 
 def _one_line(msg: str) -> str:

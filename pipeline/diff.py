@@ -22,6 +22,7 @@ Exit code: 0 everything agrees, 1 something differs (each difference names the c
 field), 2 unusable input (missing, ``.partial``, corrupt, not the case its name says, or
 two different kinds of input).
 """
+
 from __future__ import annotations
 
 import sys
@@ -73,11 +74,13 @@ class Profile:
     def describe(self) -> str:
         if self.name != "physical":
             return f"profile {self.name}: rtol = {self.rtol:g}, atol = {self.atol:g}"
-        return (f"profile physical: energy rtol {self.energy_rtol:g} (+ epsilon per iteration of "
-                f"difference), data atol {self.data_atol:g} Mbit, q atol {self.q_atol:g} m, "
-                f"T/tau/eta atol {self.time_atol:g} s, iterations within +-{self.iterations_within}, "
-                f"feasibility, status and outcome equal, residuals by sign, rate curve rtol "
-                f"{self.rate_rtol:g}")
+        return (
+            f"profile physical: energy rtol {self.energy_rtol:g} (+ epsilon per iteration of "
+            f"difference), data atol {self.data_atol:g} Mbit, q atol {self.q_atol:g} m, "
+            f"T/tau/eta atol {self.time_atol:g} s, iterations within +-{self.iterations_within}, "
+            f"feasibility, status and outcome equal, residuals by sign, rate curve rtol "
+            f"{self.rate_rtol:g}"
+        )
 
 
 EXACT = Profile("exact")
@@ -110,9 +113,20 @@ EXACT = Profile("exact")
 #:   1.6e-4 m, 1.3e-6 s, 6.9e-8 relative in E) instead of at their different ends;
 #:   residuals: every constraint kept its sign (feasible stays feasible) in all 14 cases;
 #:   rate curve (Fig. 2): closed form and Monte Carlo are numpy only -> rate_rtol 1e-6.
-PHYSICAL = Profile("physical", rtol=1e-6, atol=0.0, energy_rtol=1e-5, data_atol=2e-3,
-                   q_atol=1e-2, time_atol=2e-4, rate_rtol=1e-6, iterations_within=2,
-                   residuals_by_sign=True, every_iterate=False, solved_alike=True)
+PHYSICAL = Profile(
+    "physical",
+    rtol=1e-6,
+    atol=0.0,
+    energy_rtol=1e-5,
+    data_atol=2e-3,
+    q_atol=1e-2,
+    time_atol=2e-4,
+    rate_rtol=1e-6,
+    iterations_within=2,
+    residuals_by_sign=True,
+    every_iterate=False,
+    solved_alike=True,
+)
 
 PROFILES = {"exact": EXACT, "physical": PHYSICAL}
 
@@ -134,7 +148,9 @@ class Unusable(Exception):
 def _close(a, b, rtol: float, atol: float) -> tuple[bool, str]:
     """(agree, why-not) for two values of one field."""
     if a is None or b is None:
-        return (a is None and b is None), f"{'None' if a is None else 'array'} vs {'None' if b is None else 'array'}"
+        return (
+            a is None and b is None
+        ), f"{'None' if a is None else 'array'} vs {'None' if b is None else 'array'}"
     if isinstance(a, (str, bool, np.bool_)) or isinstance(b, (str, bool, np.bool_)):
         return a == b, f"{a!r} vs {b!r}"
     if isinstance(a, (int, np.integer)) and isinstance(b, (int, np.integer)):
@@ -197,7 +213,12 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
                 continue  # a case may live in several study folders, and be named by an
                 # older identity (the pairing is by the current one)
             va, vb = da.get(key), db.get(key)
-            if section == "case" and key == "solver" and isinstance(va, dict) and isinstance(vb, dict):
+            if (
+                section == "case"
+                and key == "solver"
+                and isinstance(va, dict)
+                and isinstance(vb, dict)
+            ):
                 va, vb = determining_solver(va), determining_solver(vb)  # cases.identity
             ok, why = _close(va, vb, 0.0, 0.0)
             if not ok:
@@ -208,8 +229,10 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
     if ra is not None and rb is not None:
         d_it = abs(int(ra.iterations) - int(rb.iterations))
         if d_it > p.iterations_within:
-            diffs.append(f"result.iterations: {ra.iterations} vs {rb.iterations} (allowed: within "
-                         f"+-{p.iterations_within})")
+            diffs.append(
+                f"result.iterations: {ra.iterations} vs {rb.iterations} (allowed: within "
+                f"+-{p.iterations_within})"
+            )
         for f in _RESULT_EXACT:
             ok, why = _close(getattr(ra, f), getattr(rb, f), 0.0, 0.0)
             if not ok:
@@ -245,16 +268,33 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
             ok, why = _close(va, vb, p.rtol, p.atol)
             if not ok:
                 diffs.append(f"result.residuals.{k}: {why}")
-        dq = (float(np.max(np.linalg.norm(ra.q_m - rb.q_m, axis=1)))
-              if ra.q_m.shape == rb.q_m.shape else float("nan"))
+        dq = (
+            float(np.max(np.linalg.norm(ra.q_m - rb.q_m, axis=1)))
+            if ra.q_m.shape == rb.q_m.shape
+            else float("nan")
+        )
         rows = [
-            ("energy_j [J]", f"{ra.energy_j:.10g}", f"{rb.energy_j:.10g}", f"{_rel(ra.energy_j, rb.energy_j):+.3g}"),
-            ("data_mbit [Mbit]", _vec(ra.data_mbit), _vec(rb.data_mbit),
-             f"{_maxrel(ra.data_mbit, rb.data_mbit):+.3g}"),
+            (
+                "energy_j [J]",
+                f"{ra.energy_j:.10g}",
+                f"{rb.energy_j:.10g}",
+                f"{_rel(ra.energy_j, rb.energy_j):+.3g}",
+            ),
+            (
+                "data_mbit [Mbit]",
+                _vec(ra.data_mbit),
+                _vec(rb.data_mbit),
+                f"{_maxrel(ra.data_mbit, rb.data_mbit):+.3g}",
+            ),
             ("max |q_A - q_B| [m]", "", "", "shape differs" if np.isnan(dq) else f"{dq:.3g}"),
             ("max |T_A - T_B| [s]", "", "", _max_abs(ra.T_s, rb.T_s)),
             ("max |tau_A - tau_B| [s]", "", "", _max_abs(ra.tau_s, rb.tau_s)),
-            ("iterations", str(ra.iterations), str(rb.iterations), f"{rb.iterations - ra.iterations:+d}"),
+            (
+                "iterations",
+                str(ra.iterations),
+                str(rb.iterations),
+                f"{rb.iterations - ra.iterations:+d}",
+            ),
             ("status", ra.status, rb.status, ""),
             ("outcome", TEXT[oa.outcome], TEXT[ob.outcome], ""),
         ]
@@ -283,8 +323,9 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
             def phase(r):
                 return (r.coarsening, r.refinement, r.N)
 
-            alike = [i for i in by_a if i <= common and i in by_b
-                     and phase(by_a[i]) == phase(by_b[i])]
+            alike = [
+                i for i in by_a if i <= common and i in by_b and phase(by_a[i]) == phase(by_b[i])
+            ]
             for i in sorted({0, max(alike, default=0)}):
                 if i in by_a and i in by_b:
                     _compare_iterates(by_a[i], by_b[i], f"iterate[{i}]", p, diffs)
@@ -345,7 +386,9 @@ def _folder(d: Path) -> dict[str, Path]:
     partial = sorted(d.glob("*" + PARTIAL_SUFFIX))
     partial = [p for p in partial if p.name.endswith(".mcap" + PARTIAL_SUFFIX)]
     if partial:
-        raise Unusable(f"{partial[0]}: incomplete archive (.partial) in {d}; finish or remove the run")
+        raise Unusable(
+            f"{partial[0]}: incomplete archive (.partial) in {d}; finish or remove the run"
+        )
     out: dict[str, Path] = {}
     for p in sorted(d.glob("*.mcap")):
         cid = _current_id(p)
@@ -383,8 +426,9 @@ def _kind(p: Path) -> str:
         return "archive"
     if _has_archives(p):
         return "study folder"
-    if any(_has_archives(sub) for sub in p.iterdir()
-           if sub.is_dir() and not sub.name.startswith(".")):
+    if any(
+        _has_archives(sub) for sub in p.iterdir() if sub.is_dir() and not sub.name.startswith(".")
+    ):
         return "artifact root"
     raise Unusable(f"{p}: no archives (*.mcap) in this folder or its study folders")
 
@@ -397,8 +441,10 @@ def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[tuple[P
             raise Unusable(f"{p}: no such archive, study folder or artifact root")
     ka, kb = _kind(a), _kind(b)
     if ka != kb:
-        raise Unusable(f"{a} ({ka}) and {b} ({kb}): compare two archives, two study folders "
-                       f"or two artifact roots, not one of each")
+        raise Unusable(
+            f"{a} ({ka}) and {b} ({kb}): compare two archives, two study folders "
+            f"or two artifact roots, not one of each"
+        )
     if ka == "archive":
         return [("", a, b)], []
     read = _folder if ka == "study folder" else _root
@@ -408,8 +454,14 @@ def _pairs(a: Path, b: Path) -> tuple[list[tuple[str, Path, Path]], list[tuple[P
     return [(c, fa[c], fb[c]) for c in sorted(set(fa) & set(fb))], only
 
 
-def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None, out=None,
-         profile: str | Profile = "physical") -> int:
+def main(
+    a: Path,
+    b: Path,
+    rtol: float | None = None,
+    atol: float | None = None,
+    out=None,
+    profile: str | Profile = "physical",
+) -> int:
     """Compare A and B; print the profile, a table per case and every difference.  ``rtol``
     or ``atol`` given: the ``custom`` profile with those values (the other one 0); else the
     named ``profile``.  Returns 0, 1 or 2."""
@@ -426,8 +478,10 @@ def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None,
         for _c, A, B in loaded:
             ka, kb = A.case.get("kind", "sca"), B.case.get("kind", "sca")
             if ka != kb:  # a plan and a verification (or a rate curve) are not one case
-                raise Unusable(f"{A.path} (kind {ka}) and {B.path} (kind {kb}): compare "
-                               f"two archives of one kind")
+                raise Unusable(
+                    f"{A.path} (kind {ka}) and {B.path} (kind {kb}): compare "
+                    f"two archives of one kind"
+                )
         only = [(_load(p), d) for p, d in only]  # a case in one folder only must be sound too
     except Unusable as e:
         print(f"error: {e}", file=sys.stderr)
@@ -438,7 +492,9 @@ def main(a: Path, b: Path, rtol: float | None = None, atol: float | None = None,
         print(f"DIFF case {arch.case_id}: only in {d} ({arch.path.name})", file=out)
     for _c, A, B in loaded:
         cid = A.case_id
-        label = f"case {cid} ({A.case.get('technique')}, Q = {_vec(A.case.get('Q_mbit') or [])} Mbit)"
+        label = (
+            f"case {cid} ({A.case.get('technique')}, Q = {_vec(A.case.get('Q_mbit') or [])} Mbit)"
+        )
         if A.case_id != B.case_id:
             label = f"case {A.case_id} vs {B.case_id} ({A.case.get('technique')})"
         diffs, rows = compare(A, B, prof)

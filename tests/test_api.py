@@ -1,5 +1,6 @@
 """pipeline.open_study (the notebook API) and ``python -m pipeline export``, on the committed
 reference archives (tests/reference: 4 techniques x Q = 2, 40 Mbit, K = 2 UEs)."""
+
 import math
 import os
 import shutil
@@ -12,10 +13,10 @@ import pandas as pd
 import pytest
 
 import pipeline
-from pipeline.store.archive import ArchiveError, read_archive
 from pipeline.cli import main
-from pipeline.study.schema import ConfigError
 from pipeline.model.power import trajectory_energy
+from pipeline.store.archive import ArchiveError, read_archive
+from pipeline.study.schema import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 STUDY = ROOT / "tests" / "reference" / "study.toml"
@@ -44,6 +45,7 @@ def _files(root: Path) -> set:
 
 
 # ---------------------------------------------------------------------------- results
+
 
 def test_results_one_row_per_case_with_the_archived_values(ref):
     r = ref.results
@@ -88,8 +90,7 @@ def test_iterates_long_form(ref):
             assert first.solver_status == "closed_form"
         else:
             assert first.solver_status == "initial" and math.isnan(first.objective_j)
-            assert mine.solver_status.iloc[1:].isin(["Solved", "extrapolated",
-                                                     "resampled"]).all()
+            assert mine.solver_status.iloc[1:].isin(["Solved", "extrapolated", "resampled"]).all()
             # the coarse phase (solvers/coarse.py) before the one resampled point, then N
             k = list(mine.solver_status).index("resampled")
             assert (mine.coarsening.iloc[1:k] == 4).all() and (mine.coarsening.iloc[k:] == 1).all()
@@ -101,6 +102,7 @@ def test_iterates_long_form(ref):
 
 
 # ------------------------------------------------------------------------- trajectory
+
 
 def test_trajectory_segments_speed_and_schedule(ref):
     sc = ref.study.scenario
@@ -149,8 +151,9 @@ def test_trajectory_by_id_pair_or_row(ref):
     for bad in (2.9999, True, "1"):
         with pytest.raises(KeyError, match="expected an integer iteration number"):
             ref.trajectory(row.case_id, iteration=bad)
-    np.testing.assert_array_equal(ref.trajectory(row.case_id, iteration=np.int64(0)).x,
-                                  first.x)  # a numpy integer is an integer
+    np.testing.assert_array_equal(
+        ref.trajectory(row.case_id, iteration=np.int64(0)).x, first.x
+    )  # a numpy integer is an integer
 
 
 def test_trajectories_long_form(ref):
@@ -162,6 +165,7 @@ def test_trajectories_long_form(ref):
 
 
 # ------------------------------------------------------------------ missing, rejected
+
 
 def test_missing_archives_are_listed_not_served(copy_out):
     gone = next((copy_out / "study").glob("general_Q40_*.mcap"))
@@ -221,21 +225,26 @@ def test_open_study_imports_no_solver():
         "s.results; s.iterates; s.trajectory(('matching', 40)); s.trajectories()\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('cvxpy', 'clarabel')"
         " or m.startswith(('pipeline.solvers', 'pipeline.solvers.ratecurve')))\n"
-        "print(len(s.results), bad)\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       cwd=ROOT, timeout=120)
+        "print(len(s.results), bad)\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "8 []"
 
 
 def test_import_pipeline_stays_light():
-    code = ("import sys, pipeline; "
-            "print(sorted(m for m in sys.modules if m.startswith(('pandas', 'pipeline.'))))")
+    code = (
+        "import sys, pipeline; "
+        "print(sorted(m for m in sys.modules if m.startswith(('pandas', 'pipeline.'))))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
 
 
 # ----------------------------------------------------------------------------- export
+
 
 def test_export_csv_writes_the_same_tables(copy_out, capsys, ref):
     before = _files(copy_out)
@@ -243,8 +252,9 @@ def test_export_csv_writes_the_same_tables(copy_out, capsys, ref):
     folder = copy_out / "study" / "export"
     names = ["results.csv", "iterates.csv", "trajectories.csv"]
     assert capsys.readouterr().out.split() == [str(folder / n) for n in names]
-    assert _files(copy_out) - before == {Path("study/export")} | {Path("study/export") / n
-                                                                  for n in names}
+    assert _files(copy_out) - before == {Path("study/export")} | {
+        Path("study/export") / n for n in names
+    }
     res = pd.read_csv(folder / "results.csv")
     assert len(res) == 8 and (res.outcome == "converged").all()
     assert res.energy_j.to_numpy() == pytest.approx(ref.results.energy_j.to_numpy(), rel=1e-15)
@@ -255,8 +265,9 @@ def test_export_csv_writes_the_same_tables(copy_out, capsys, ref):
     assert len(tr) == int(ref.results.N.sum())
     # again: the tables are replaced, nothing else appears
     assert main(["export", str(STUDY), "--out", str(copy_out)]) == 0
-    assert _files(copy_out) - before == {Path("study/export")} | {Path("study/export") / n
-                                                                  for n in names}
+    assert _files(copy_out) - before == {Path("study/export")} | {
+        Path("study/export") / n for n in names
+    }
 
 
 def test_export_parquet(copy_out, ref):
@@ -274,8 +285,9 @@ def test_export_parquet_without_pyarrow_is_one_line(copy_out, capsys, monkeypatc
     import importlib.util
 
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec",
-                        lambda name, *a: None if name == "pyarrow" else real(name, *a))
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "pyarrow" else real(name, *a)
+    )
     before = _files(copy_out)
     assert main(["export", str(STUDY), "--out", str(copy_out), "--format", "parquet"]) == 2
     err = capsys.readouterr().err.splitlines()
@@ -289,12 +301,15 @@ def test_help_lists_export(capsys):
     assert "export" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["no_such_study"], "unknown study"),
-    ([str(STUDY), "--format", "xlsx"], "invalid choice"),
-    (["fig2"], "kind = 'rate'"),
-    (["fig7"], "none of its 36 archives"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["no_such_study"], "unknown study"),
+        ([str(STUDY), "--format", "xlsx"], "invalid choice"),
+        (["fig2"], "kind = 'rate'"),
+        (["fig7"], "none of its 36 archives"),
+    ],
+)
 def test_export_bad_input_exits_2_with_one_line(tmp_path, capsys, args, needle):
     out = tmp_path / "out"
     assert main(["export", *args, "--out", str(out)]) == 2
@@ -337,10 +352,27 @@ def test_each_case_has_its_own_K_in_the_tables(tmp_path):
     study.write_text(
         'techniques = ["low_complexity"]\n[sweep]\nQ_mbit = [10]\n'
         '"scenario.q_U" = [[[10, 70], [70, 10], [90, 60], [40, 40]], [[50, 50]]]\n'
-        '[scenario]\nq_I = [[15, 75], [65, 5], [95, 55]]\n', encoding="utf-8")
+        "[scenario]\nq_I = [[15, 75], [65, 5], [95, 55]]\n",
+        encoding="utf-8",
+    )
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run", str(study), "--out", str(out),
-                        "--rerun", "off", "--jobs", "1"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pipeline",
+            "run",
+            str(study),
+            "--out",
+            str(out),
+            "--rerun",
+            "off",
+            "--jobs",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr[-800:]
     s = pipeline.open_study(str(study), out=out)
     assert s.K == 4 and "data_ue4_mbit" in s.results.columns

@@ -1,4 +1,5 @@
 """MCAP archive contract (docs/design.md section 3): round trip, durability, and one clear error type."""
+
 import json
 import math
 import shutil
@@ -9,17 +10,18 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from pipeline.run.synthetic import fake_stage
 from pipeline.store import archive as A
 from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Iterate, Result
-from pipeline.run.synthetic import fake_stage
 
 SC = Scenario()
 CASE = {"study": "t", "case_id": "0123456789ab", "technique": "matching", "Q_mbit": [2.0, 2.0, 2.0]}
 
 # awkward floats: extremes, subnormal, signed zero, non-finite, 0.1 + 0.2
-AWKWARD = np.array([0.1 + 0.2, 5e-324, -0.0, 1.7976931348623157e308, np.nan, np.inf, -np.inf,
-                    1 / 3, -2.5e-17])
+AWKWARD = np.array(
+    [0.1 + 0.2, 5e-324, -0.0, 1.7976931348623157e308, np.nan, np.inf, -np.inf, 1 / 3, -2.5e-17]
+)
 
 
 def _records(technique="matching", Q=2.0, **kw):
@@ -52,9 +54,19 @@ def _same(x, y):
 def test_round_trip_is_bit_identical(tmp_path):
     recs = _records()
     it0 = recs[0]
-    awkward = Iterate(iteration=0, q_m=it0.q_m, T_s=it0.T_s, tau_s=it0.tau_s, eta_s=None,
-                      A=AWKWARD, objective_j=math.nan, energy_j=-math.inf, solver_status="initial",
-                      solve_time_s=0.0, build_time_s=math.inf)
+    awkward = Iterate(
+        iteration=0,
+        q_m=it0.q_m,
+        T_s=it0.T_s,
+        tau_s=it0.tau_s,
+        eta_s=None,
+        A=AWKWARD,
+        objective_j=math.nan,
+        energy_j=-math.inf,
+        solver_status="initial",
+        solve_time_s=0.0,
+        build_time_s=math.inf,
+    )
     recs = [awkward] + recs[1:]
     p = tmp_path / "c.mcap"
     _write(p, recs)
@@ -72,8 +84,13 @@ def test_round_trip_is_bit_identical(tmp_path):
     assert isinstance(back, Result)
     for f in ("Q_mbit", "q_m", "T_s", "tau_s", "eta_s", "data_mbit"):
         assert _same(getattr(res, f), getattr(back, f)), f
-    assert (back.energy_j, back.feasible, back.converged, back.iterations, back.status) == \
-        (res.energy_j, res.feasible, res.converged, res.iterations, res.status)
+    assert (back.energy_j, back.feasible, back.converged, back.iterations, back.status) == (
+        res.energy_j,
+        res.feasible,
+        res.converged,
+        res.iterations,
+        res.status,
+    )
     assert back.residuals == res.residuals
     # typed records: a DataFrame with one row per iteration
     df = arch.iterates
@@ -89,8 +106,19 @@ def test_metadata_and_layout(tmp_path):
     assert arch.case["schema_version"] == A.SCHEMA_VERSION and arch.case["kind"] == "sca"
     assert arch.case["Q_mbit"] == [2.0, 2.0, 2.0] and arch.case_id == "0123456789ab"
     assert arch.scenario["q_U"] == [list(u) for u in SC.q_U] and arch.scenario["M"] == 500
-    for key in ("package_version", "git_commit", "python", "numpy", "cvxpy", "clarabel",
-                "rerun_sdk", "mcap", "platform", "command_line", "utc_start"):
+    for key in (
+        "package_version",
+        "git_commit",
+        "python",
+        "numpy",
+        "cvxpy",
+        "clarabel",
+        "rerun_sdk",
+        "mcap",
+        "platform",
+        "command_line",
+        "utc_start",
+    ):
         assert key in arch.provenance, key
     assert arch.provenance["command_line"] == ["pytest"]
     with open(p, "rb") as fh:
@@ -103,8 +131,13 @@ def test_metadata_and_layout(tmp_path):
         assert {s.encoding for s in schemas.values()} == {"jsonschema"}
         assert json.loads(schemas["pipeline.sca_iterate"].data)["type"] == "object"
         msgs = list(r.iter_messages())
-    times = [(c.topic, m.log_time, m.publish_time, json.loads(m.data).get("iteration")) for _, c, m in msgs]
-    assert [t[1] for t in times if t[0] == A.TOPIC_ITERATE] == [t[3] for t in times if t[0] == A.TOPIC_ITERATE]
+    times = [
+        (c.topic, m.log_time, m.publish_time, json.loads(m.data).get("iteration"))
+        for _, c, m in msgs
+    ]
+    assert [t[1] for t in times if t[0] == A.TOPIC_ITERATE] == [
+        t[3] for t in times if t[0] == A.TOPIC_ITERATE
+    ]
     assert all(t[1] == t[2] for t in times)
     assert [t[1] for t in times if t[0] == A.TOPIC_RESULT] == [4]
     # NaN is a string token, the JSON itself is strict (no NaN literal)
@@ -115,9 +148,11 @@ def test_metadata_and_layout(tmp_path):
 def test_identical_inputs_write_identical_messages(tmp_path):
     for name in ("a.mcap", "b.mcap"):
         _write(tmp_path / name, _records())
+
     def payloads(p):
         with open(p, "rb") as fh:
             return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(fh).iter_messages()]
+
     assert payloads(tmp_path / "a.mcap") == payloads(tmp_path / "b.mcap")
 
 
@@ -185,8 +220,13 @@ def test_rate_curve_channel(tmp_path):
     curve = {k: x * (i + 1) / 7 for i, k in enumerate(A.RATE_FIELDS)}
     curve["p_U"] = 0.75
     p = tmp_path / "r.mcap"
-    w = A.ArchiveWriter(p, dict(CASE, technique="rate_curve", Q_mbit=None), SC.to_dict(),
-                        A.provenance(), kind="rate")
+    w = A.ArchiveWriter(
+        p,
+        dict(CASE, technique="rate_curve", Q_mbit=None),
+        SC.to_dict(),
+        A.provenance(),
+        kind="rate",
+    )
     w.on_rate_curve(curve)
     w.finish()
     arch = _read(p)
@@ -210,7 +250,9 @@ def test_rerun_mcap_check_accepts_archives(tmp_path):
     _write(p, _records())
     ref = sorted((Path(__file__).parent / "reference" / "archives" / "study").glob("*.mcap"))[:2]
     for f in [p] + ref:  # synthetic, and real-solver archives when present
-        out = subprocess.run([exe, "mcap", "check", str(f)], capture_output=True, text=True, timeout=120)
+        out = subprocess.run(
+            [exe, "mcap", "check", str(f)], capture_output=True, text=True, timeout=120
+        )
         assert out.returncode == 0, out.stdout + out.stderr
         assert "/sca/iterate" in out.stdout and "/run/result" in out.stdout
         lines = [l for l in out.stdout.splitlines() if "/sca/" in l or "/run/" in l]

@@ -1,4 +1,5 @@
 """bench: the side-by-side rows of the two backends (measured figures, never asserted on)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,8 +16,17 @@ SMALL = dataclasses.replace(Scenario(), Delta_max=25.0)  # N = 23
 def test_rows_carry_the_backend_and_the_existing_keys(backend):
     row = bench.bench_technique("no_irs", SMALL, 100.0, SolverOptions(backend=backend))
     assert row["backend"] == backend
-    for key in ("technique", "N", "K", "W", "iterations", "build_s_median", "solve_s_median",
-                "iter_s_median", "overhead_fraction"):
+    for key in (
+        "technique",
+        "N",
+        "K",
+        "W",
+        "iterations",
+        "build_s_median",
+        "solve_s_median",
+        "iter_s_median",
+        "overhead_fraction",
+    ):
         assert key in row
     assert row["feasible"] and row["iterations"] >= 1
     # the parts of an iteration never exceed the case's wall time
@@ -31,8 +41,11 @@ def test_main_prints_both_backends_side_by_side(monkeypatch, capsys):
     import json
 
     rows = json.loads(capsys.readouterr().out)
-    assert [(r["technique"], r["backend"]) for r in rows] == [("no_irs", "direct"),
-                                                              ("no_irs", "cvxpy")]
+    assert [(r["technique"], r["backend"]) for r in rows] == [
+        ("no_irs", "direct"),
+        ("no_irs", "cvxpy"),
+    ]
     assert rows[0]["iter_ratio_vs_direct"] == pytest.approx(1.0)
     assert rows[1]["iter_ratio_vs_direct"] == pytest.approx(
-        rows[1]["iter_s_median"] / rows[0]["iter_s_median"])
+        rows[1]["iter_s_median"] / rows[0]["iter_s_median"]
+    )

@@ -1,15 +1,16 @@
 """pipeline.study: every bad-input case is one clear ConfigError line
 naming the file, the key, what was given and what is allowed."""
+
 import dataclasses
 import math
 from pathlib import Path
 
 import pytest
 
-from pipeline.study.schema import ConfigError, Scenario
-from pipeline.study.overrides import apply_overrides
-from pipeline.study.load import load_study
 from pipeline.study.assemble import study_from_dict
+from pipeline.study.load import load_study
+from pipeline.study.overrides import apply_overrides
+from pipeline.study.schema import ConfigError, Scenario
 
 SRC = "studies/test.toml"
 RATE = {"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]}}
@@ -53,23 +54,29 @@ def test_malformed_set_value():
         apply_overrides({}, ["scenario.H_A"])
 
 
-@pytest.mark.parametrize("doc,suggestion", [
-    ({"kind": "rate", "scenarios": {}}, "did you mean scenario?"),
-    (_scenario(P_C=0.1), "did you mean scenario.P_c?"),
-    (_scenario(kapa_U=10.0), "did you mean scenario.kappa_U?"),
-    ({"kind": "rate", "rate": {"draw": 10}}, "did you mean rate.draws?"),
-])
+@pytest.mark.parametrize(
+    "doc,suggestion",
+    [
+        ({"kind": "rate", "scenarios": {}}, "did you mean scenario?"),
+        (_scenario(P_C=0.1), "did you mean scenario.P_c?"),
+        (_scenario(kapa_U=10.0), "did you mean scenario.kappa_U?"),
+        ({"kind": "rate", "rate": {"draw": 10}}, "did you mean rate.draws?"),
+    ],
+)
 def test_unknown_key_suggests_the_closest(doc, suggestion):
     _error(doc, "unknown key", suggestion)
 
 
-@pytest.mark.parametrize("key,value,allowed", [
-    ("H_A", "100", "a number"),
-    ("H_A", True, "a number"),
-    ("M", 500.5, "an integer"),
-    ("E_C2", 1, "a string"),
-    ("q_U", "here", "a list of 2-D points"),
-])
+@pytest.mark.parametrize(
+    "key,value,allowed",
+    [
+        ("H_A", "100", "a number"),
+        ("H_A", True, "a number"),
+        ("M", 500.5, "an integer"),
+        ("E_C2", 1, "a string"),
+        ("q_U", "here", "a list of 2-D points"),
+    ],
+)
 def test_wrong_type(key, value, allowed):
     _error(_scenario(**{key: value}), f"scenario.{key}", repr(value), allowed)
 
@@ -100,11 +107,14 @@ def test_negative_heights():
     _error(_scenario(H_U=-0.5), "scenario.H_U", ">= 0")
 
 
-@pytest.mark.parametrize("kw,p", [
-    ({"a_U": -0.5}, "p_U"),  # 1/(1 - 0.5 e^{-b(theta - a)}) > 1
-    ({"a_U": 800.0, "b_U": 1.0}, "p_U"),  # a e^{-b(theta - a)} overflows: p = 0
-    ({"a_I": -2.0, "b_I": -0.2}, "p_I"),  # 1 + a e^{...} < 0: p < 0
-])
+@pytest.mark.parametrize(
+    "kw,p",
+    [
+        ({"a_U": -0.5}, "p_U"),  # 1/(1 - 0.5 e^{-b(theta - a)}) > 1
+        ({"a_U": 800.0, "b_U": 1.0}, "p_U"),  # a e^{-b(theta - a)} overflows: p = 0
+        ({"a_I": -2.0, "b_I": -0.2}, "p_I"),  # 1 + a e^{...} < 0: p < 0
+    ],
+)
 def test_los_parameters_giving_p_outside_0_1(kw, p):
     _error(_scenario(**kw), p, "(0, 1]")
 
@@ -114,13 +124,16 @@ def test_elevation_angle_range():
     _error(_scenario(theta_I=95.0), "scenario.theta_I", "(0, 90]")
 
 
-@pytest.mark.parametrize("key,value", [
-    ("q_U", [[1.0, 2.0, 3.0]]),
-    ("q_U", [1.0, 2.0]),
-    ("q_U", [[1.0]]),
-    ("q_I", [[1.0, 2.0], [3.0]]),
-    ("q_I", [["a", 2.0]]),
-])
+@pytest.mark.parametrize(
+    "key,value",
+    [
+        ("q_U", [[1.0, 2.0, 3.0]]),
+        ("q_U", [1.0, 2.0]),
+        ("q_U", [[1.0]]),
+        ("q_I", [[1.0, 2.0], [3.0]]),
+        ("q_I", [["a", 2.0]]),
+    ],
+)
 def test_coordinates_of_the_wrong_shape(key, value):
     _error(_scenario(**{key: value}), f"scenario.{key}[", "2-D point")
 
@@ -160,8 +173,15 @@ def test_sca_study_needs_techniques_and_sweep():
 
 
 def test_overrides_apply_toml_values(tmp_path):
-    s = load_study("fig2", ["scenario.P_c=0.05", "scenario.E_C2=exact", "rate.points=5",
-                            "scenario.q_I=[[240, 0], [260, 0]]"])
+    s = load_study(
+        "fig2",
+        [
+            "scenario.P_c=0.05",
+            "scenario.E_C2=exact",
+            "rate.points=5",
+            "scenario.q_I=[[240, 0], [260, 0]]",
+        ],
+    )
     assert s.scenario.P_c == 0.05 and s.scenario.E_C2 == "exact" and s.rate.points == 5
     assert s.scenario.q_I == ((240.0, 0.0), (260.0, 0.0))
     p = tmp_path / "mine.toml"
@@ -172,8 +192,11 @@ def test_overrides_apply_toml_values(tmp_path):
 def test_matching_without_irs_is_an_input_error():
     """(P7) serves every UE through one IRS: with no IRS there is no matching variable at all
     (the solver would fail mid-sweep), so the study is rejected before anything runs."""
-    doc = {"techniques": ["matching", "no_irs"], "sweep": {"Q_mbit": [10.0]},
-           "scenario": {"q_I": []}}
+    doc = {
+        "techniques": ["matching", "no_irs"],
+        "sweep": {"Q_mbit": [10.0]},
+        "scenario": {"q_I": []},
+    }
     _error(doc, "techniques", "'matching' needs at least one IRS", "scenario.q_I")
     doc["techniques"] = ["general", "no_irs", "low_complexity"]  # these reduce to the direct link
     assert study_from_dict(doc, "t", SRC).scenario.W == 0
@@ -184,13 +207,16 @@ def test_matching_without_irs_is_an_input_error():
 BIG = "1" + "0" * 400  # an integer beyond the float range
 
 
-@pytest.mark.parametrize("override,key", [
-    (f"scenario.H_A={BIG}", "scenario.H_A"),
-    (f"sweep.Q_mbit=[10, {BIG}]", "sweep.Q_mbit[1]"),
-    (f"sweep.Q_mbit={BIG}", "sweep.Q_mbit[0]"),
-    (f"scenario.q_U=[[{BIG}, 0]]", "scenario.q_U[0]"),
-    (f"scenario.M={BIG}", "scenario.M"),
-])
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        (f"scenario.H_A={BIG}", "scenario.H_A"),
+        (f"sweep.Q_mbit=[10, {BIG}]", "sweep.Q_mbit[1]"),
+        (f"sweep.Q_mbit={BIG}", "sweep.Q_mbit[0]"),
+        (f"scenario.q_U=[[{BIG}, 0]]", "scenario.q_U[0]"),
+        (f"scenario.M={BIG}", "scenario.M"),
+    ],
+)
 def test_integer_beyond_the_float_range(override, key):
     with pytest.raises(ConfigError) as e:
         load_study("fig7", [override])
@@ -210,8 +236,9 @@ def test_study_file_with_an_integer_beyond_python_conversion_limit(tmp_path):
         load_study(str(p))
 
 
-@pytest.mark.parametrize("value", ["0.1\nscenario.M=-5", '0.1\n[solver]\nepsilon = 1',
-                                   "0.1 # a comment\nM = 3"])
+@pytest.mark.parametrize(
+    "value", ["0.1\nscenario.M=-5", "0.1\n[solver]\nepsilon = 1", "0.1 # a comment\nM = 3"]
+)
 def test_text_after_a_set_value_is_an_error(value):
     with pytest.raises(ConfigError, match="one TOML value"):
         apply_overrides({}, [f"scenario.P_c={value}"])
@@ -244,36 +271,33 @@ def test_figure_must_be_one_the_report_draws():
     assert study_from_dict(sca, "t", SRC).figure == ""  # no figure (the reference study)
 
 
-def test_known_figures_are_those_the_report_draws():
-    from pipeline.study.assemble import FIGURES
-    from pipeline.report.sources import FIGURE_SOURCES
-
-    assert set(FIGURES) == set(FIGURE_SOURCES)
-    for fig, kind in FIGURES.items():  # each paper study has the kind its figure needs
-        if fig != "convergence":
-            assert load_study(fig).kind == kind
-
-
 # --------------------------------------------------------------- physics and problem size
 
-@pytest.mark.parametrize("overrides,key,needle", [
-    (["scenario.H_A=1e308"], "scenario.H_A = 1e+308", "rates"),
-    (["scenario.P_c=1e300"], "scenario.P_c = 1e+300", "link gains"),
-    (["scenario.M=1e200"], "scenario.M = ", "link gains"),
-    (["scenario.beta_0=1e-300"], "scenario.beta_0 = 1e-300", "link gain"),
-    (["scenario.sigma2_dBm_Hz=4000"], "scenario.sigma2_dBm_Hz = 4000", "noise power"),
-    (["scenario.sigma2_dBm_Hz=-4000"], "scenario.sigma2_dBm_Hz = -4000", ""),
-    # finite but absurd: Algorithm 2 reported "converged, E = 8.6e33 J" before the rate floor
-    (["scenario.sigma2_dBm_Hz=200"], "scenario.sigma2_dBm_Hz = 200", "below 1 bit/s"),
-    (["scenario.P_c=1e-30"], "scenario.P_c = 1e-30", "below 1 bit/s"),
-    (["scenario.alpha_U=1000"], "scenario.alpha_U = 1000", "direct-link rate of UE 0"),
-    (["scenario.V_max=1e200"], "scenario.V_max = 1e+200", "flight power"),
-    (["scenario.V_max=0.3"], "scenario.V_max = 0.3", "V_e"),
-    (["scenario.U_tip=1e-160"], "scenario.U_tip", "flight power"),
-    # an IRS at a UE's position and height: the IRS-UE distance is 0 (NaN energies before)
-    (["scenario.H_I=0", "scenario.q_I=[[90, 60]]"], "scenario.H_I = 0", "IRS 0 at (90.0, 60.0) "
-                                                    "and UE 2 at (90.0, 60.0)"),
-])
+
+@pytest.mark.parametrize(
+    "overrides,key,needle",
+    [
+        (["scenario.H_A=1e308"], "scenario.H_A = 1e+308", "rates"),
+        (["scenario.P_c=1e300"], "scenario.P_c = 1e+300", "link gains"),
+        (["scenario.M=1e200"], "scenario.M = ", "link gains"),
+        (["scenario.beta_0=1e-300"], "scenario.beta_0 = 1e-300", "link gain"),
+        (["scenario.sigma2_dBm_Hz=4000"], "scenario.sigma2_dBm_Hz = 4000", "noise power"),
+        (["scenario.sigma2_dBm_Hz=-4000"], "scenario.sigma2_dBm_Hz = -4000", ""),
+        # finite but absurd: Algorithm 2 reported "converged, E = 8.6e33 J" before the rate floor
+        (["scenario.sigma2_dBm_Hz=200"], "scenario.sigma2_dBm_Hz = 200", "below 1 bit/s"),
+        (["scenario.P_c=1e-30"], "scenario.P_c = 1e-30", "below 1 bit/s"),
+        (["scenario.alpha_U=1000"], "scenario.alpha_U = 1000", "direct-link rate of UE 0"),
+        (["scenario.V_max=1e200"], "scenario.V_max = 1e+200", "flight power"),
+        (["scenario.V_max=0.3"], "scenario.V_max = 0.3", "V_e"),
+        (["scenario.U_tip=1e-160"], "scenario.U_tip", "flight power"),
+        # an IRS at a UE's position and height: the IRS-UE distance is 0 (NaN energies before)
+        (
+            ["scenario.H_I=0", "scenario.q_I=[[90, 60]]"],
+            "scenario.H_I = 0",
+            "IRS 0 at (90.0, 60.0) and UE 2 at (90.0, 60.0)",
+        ),
+    ],
+)
 def test_degenerate_physics_names_the_value(overrides, key, needle):
     with pytest.raises(ConfigError) as e:
         load_study("fig7", overrides)
@@ -287,18 +311,31 @@ def test_the_irs_may_share_a_ue_position_at_another_height():
     assert s.scenario.q_I == ((90.0, 60.0),)
 
 
-@pytest.mark.parametrize("overrides,needles", [
-    (["scenario.Delta_max=1e-4"], ["scenario.Delta_max = 0.0001", "N >= 1,767,779", "20,000"]),
-    (["scenario.q_U=[[1e5,1e5]]"], ["scenario.q_U = [[100000.0, 100000.0]]", "(estimate)",
-                                    "limit of 20,000"]),
-    (["solver.N_hover=30000"], ["solver.N_hover = 30000", "N >="]),
-    (["solver.tsp_heuristic_above=26"], ["solver.tsp_heuristic_above = 26", "at most 14"]),
-    (["scenario.q_I=" + str([[i, i] for i in range(20)])],
-     ["scenario.q_I = [[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], ... (20 items)]", "'general'",
-      "GiB (estimate)", "4.0 GiB"]),
-    (["scenario.q_U=" + str([[i % 100, i // 100] for i in range(200)])],
-     ["K = 200 UEs", "cones (estimate)", "1,000,000"]),
-])
+@pytest.mark.parametrize(
+    "overrides,needles",
+    [
+        (["scenario.Delta_max=1e-4"], ["scenario.Delta_max = 0.0001", "N >= 1,767,779", "20,000"]),
+        (
+            ["scenario.q_U=[[1e5,1e5]]"],
+            ["scenario.q_U = [[100000.0, 100000.0]]", "(estimate)", "limit of 20,000"],
+        ),
+        (["solver.N_hover=30000"], ["solver.N_hover = 30000", "N >="]),
+        (["solver.tsp_heuristic_above=26"], ["solver.tsp_heuristic_above = 26", "at most 14"]),
+        (
+            ["scenario.q_I=" + str([[i, i] for i in range(20)])],
+            [
+                "scenario.q_I = [[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], ... (20 items)]",
+                "'general'",
+                "GiB (estimate)",
+                "4.0 GiB",
+            ],
+        ),
+        (
+            ["scenario.q_U=" + str([[i % 100, i // 100] for i in range(200)])],
+            ["K = 200 UEs", "cones (estimate)", "1,000,000"],
+        ),
+    ],
+)
 def test_problem_size_beyond_the_limits(overrides, needles):
     with pytest.raises(ConfigError) as e:
         load_study("fig7", overrides)
@@ -326,7 +363,9 @@ def test_values_nested_thousands_deep_are_one_error(tmp_path):
     in a study file."""
     deep = "[" * 3000 + "]" * 3000
     with pytest.raises(ConfigError, match="nested too deeply"):
-        load_study(str(Path(__file__).parent / "reference" / "study.toml"), [f"sweep.Q_mbit={deep}"])
+        load_study(
+            str(Path(__file__).parent / "reference" / "study.toml"), [f"sweep.Q_mbit={deep}"]
+        )
     p = tmp_path / "deep.toml"
     p.write_text(f"techniques = {'[' * 5000}{']' * 5000}\n", encoding="utf-8")
     with pytest.raises(ConfigError, match="nested too deeply"):

@@ -8,16 +8,24 @@ plan under fixed/independent for the IRS techniques, 0.5-1 % for no IRS; the no-
 the Rician direct link's own, 1 - E[log2(1 + snr |g|^2)] / log2(1 + snr) = 0.64-0.69 % for
 kappa_U = 10 at 100-150 m, computed with 2e6 draws).
 """
+
 import dataclasses
 
 import numpy as np
 import pytest
 
-from pipeline.study.schema import VERIFY_MODELS, Scenario, SolverOptions
-from pipeline.model.delivery import BLOCKAGE_MODELS, FLIGHT_BLOCK, LOS_MODELS, link_sets, los_probabilities, verify_plan
 from pipeline.model.channel import link_gains
+from pipeline.model.delivery import (
+    BLOCKAGE_MODELS,
+    FLIGHT_BLOCK,
+    LOS_MODELS,
+    link_sets,
+    los_probabilities,
+    verify_plan,
+)
 from pipeline.solvers.initial import initial_point
 from pipeline.solvers.lowcomplexity import plan as low_complexity_plan
+from pipeline.study.schema import VERIFY_MODELS, Scenario, SolverOptions
 
 SC = Scenario()
 
@@ -39,7 +47,9 @@ def _plans():
     return out
 
 
-@pytest.mark.parametrize("technique,q,tau,eta", _plans(), ids=lambda x: x if isinstance(x, str) else "")
+@pytest.mark.parametrize(
+    "technique,q,tau,eta", _plans(), ids=lambda x: x if isinstance(x, str) else ""
+)
 def test_mean_is_below_the_plan_within_the_jensen_gap(technique, q, tau, eta):
     """fixed LoS, independent blockage: the model of the closed form, whose R-hat bounds
     E[R] from above (Jensen, eq. (16)); the gap is under 1 % at the default scenario."""
@@ -47,7 +57,10 @@ def test_mean_is_below_the_plan_within_the_jensen_gap(technique, q, tau, eta):
     assert np.all(d.planned_mbit >= 100.0 * (1 - 1e-6))  # the plan meets Q in closed form
     assert np.all(d.mean_mbit <= d.planned_mbit + 4 * d.mean_se_mbit), (d.mean_mbit, d.planned_mbit)
     assert np.all(d.mean_mbit >= 0.99 * d.planned_mbit - 4 * d.mean_se_mbit), (
-        d.mean_mbit, d.planned_mbit, d.mean_se_mbit)
+        d.mean_mbit,
+        d.planned_mbit,
+        d.mean_se_mbit,
+    )
 
 
 def _hover_plan(n_seg=20, T=1.0, point=(30.0, 40.0)):
@@ -64,8 +77,19 @@ def test_static_blockage_in_one_cell_is_bernoulli(los):
     of it, so UE 1 gets nothing with probability 1 - p, and otherwise all of its segments."""
     q, tau = _hover_plan()
     F = 4000
-    d = verify_plan(SC, "no_irs", q, tau, None, np.full(SC.K, 1.0), flights=F, los=los,
-                    blockage="static", blockage_cell_m=10.0, seed=11)
+    d = verify_plan(
+        SC,
+        "no_irs",
+        q,
+        tau,
+        None,
+        np.full(SC.K, 1.0),
+        flights=F,
+        los=los,
+        blockage="static",
+        blockage_cell_m=10.0,
+        seed=11,
+    )
     p = float(los_probabilities(SC, q[:1], los)[0][0, 0])
     zero = d.delivered_mbit[:, 0] == 0.0
     se = np.sqrt(p * (1 - p) / F)
@@ -75,11 +99,22 @@ def test_static_blockage_in_one_cell_is_bernoulli(los):
     one_segment = d.delivered_mbit[~zero, 0] / 20.0
     assert one_segment.min() > 0.5 * np.median(one_segment)
     # independent blockage: a zero delivery needs all 20 segments blocked, (1 - p)^20
-    ind = verify_plan(SC, "no_irs", q, tau, None, np.full(SC.K, 1.0), flights=F, los=los,
-                      blockage="independent", seed=11)
+    ind = verify_plan(
+        SC,
+        "no_irs",
+        q,
+        tau,
+        None,
+        np.full(SC.K, 1.0),
+        flights=F,
+        los=los,
+        blockage="independent",
+        seed=11,
+    )
     assert (ind.delivered_mbit[:, 0] == 0.0).mean() <= (1 - p) ** 20 + 4 / np.sqrt(F)
-    assert abs(ind.mean_mbit[0] - d.mean_mbit[0]) <= 4 * np.hypot(ind.mean_se_mbit[0],
-                                                                  d.mean_se_mbit[0])
+    assert abs(ind.mean_mbit[0] - d.mean_mbit[0]) <= 4 * np.hypot(
+        ind.mean_se_mbit[0], d.mean_se_mbit[0]
+    )
 
 
 @pytest.mark.parametrize("cell_m", [10.0, 1e-300])
@@ -93,8 +128,19 @@ def test_static_cells_share_states_and_separate_cells_do_not(cell_m):
     q = np.vstack([q1[:-1], q2])
     tau = np.vstack([tau1, tau2])
     F = 4000
-    d = verify_plan(SC, "no_irs", q, tau, None, np.full(SC.K, 1.0), flights=F, los="fixed",
-                    blockage="static", blockage_cell_m=cell_m, seed=5)
+    d = verify_plan(
+        SC,
+        "no_irs",
+        q,
+        tau,
+        None,
+        np.full(SC.K, 1.0),
+        flights=F,
+        los="fixed",
+        blockage="static",
+        blockage_cell_m=cell_m,
+        seed=5,
+    )
     p = float(link_gains(SC).p_U[0])
     zero = (d.delivered_mbit[:, 0] == 0.0).mean()
     assert abs(zero - (1 - p) ** 2) <= 4 * np.sqrt((1 - p) ** 2 * (1 - (1 - p) ** 2) / F)
@@ -105,14 +151,29 @@ def test_seeds_make_it_deterministic_and_flights_do_not_depend_on_F():
     Q = np.full(SC.K, 100.0)
     for los in LOS_MODELS:
         for bl in BLOCKAGE_MODELS:
-            a = verify_plan(SC, technique, q, tau, eta, Q, flights=150, los=los, blockage=bl, seed=7)
-            b = verify_plan(SC, technique, q, tau, eta, Q, flights=150, los=los, blockage=bl, seed=7)
+            a = verify_plan(
+                SC, technique, q, tau, eta, Q, flights=150, los=los, blockage=bl, seed=7
+            )
+            b = verify_plan(
+                SC, technique, q, tau, eta, Q, flights=150, los=los, blockage=bl, seed=7
+            )
             assert np.array_equal(a.delivered_mbit, b.delivered_mbit)
-            c = verify_plan(SC, technique, q, tau, eta, Q, flights=FLIGHT_BLOCK + 1, los=los,
-                            blockage=bl, seed=7)
-            assert np.array_equal(c.delivered_mbit, a.delivered_mbit[:FLIGHT_BLOCK + 1])
-            other = verify_plan(SC, technique, q, tau, eta, Q, flights=150, los=los, blockage=bl,
-                                seed=8)
+            c = verify_plan(
+                SC,
+                technique,
+                q,
+                tau,
+                eta,
+                Q,
+                flights=FLIGHT_BLOCK + 1,
+                los=los,
+                blockage=bl,
+                seed=7,
+            )
+            assert np.array_equal(c.delivered_mbit, a.delivered_mbit[: FLIGHT_BLOCK + 1])
+            other = verify_plan(
+                SC, technique, q, tau, eta, Q, flights=150, los=los, blockage=bl, seed=8
+            )
             assert not np.array_equal(other.delivered_mbit, a.delivered_mbit)
 
 
@@ -142,8 +203,12 @@ def test_geometric_los_is_higher_overhead_than_fixed():
 def test_bad_settings_raise():
     technique, q, tau, eta = _plans()[0]
     Q = np.full(SC.K, 1.0)
-    for kw in ({"los": "bogus"}, {"blockage": "bogus"}, {"flights": 1},
-               {"blockage": "static", "blockage_cell_m": 0.0}):
+    for kw in (
+        {"los": "bogus"},
+        {"blockage": "bogus"},
+        {"flights": 1},
+        {"blockage": "static", "blockage_cell_m": 0.0},
+    ):
         with pytest.raises(ValueError):
             verify_plan(SC, technique, q, tau, eta, Q, **kw)
 

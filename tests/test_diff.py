@@ -1,11 +1,12 @@
 """Regression diff: exit 0 agree, 1 differ (naming case and field), 2 unusable input."""
+
 import dataclasses
 import shutil
 
 from pipeline import diff as D
 from pipeline.run import sweep as S
-from pipeline.study.stage import Result
 from pipeline.run.synthetic import demo_study, fake_stage
+from pipeline.study.stage import Result
 
 
 def _run(fake_solver, out, stage=fake_stage, study=None):
@@ -16,6 +17,7 @@ def _run(fake_solver, out, stage=fake_stage, study=None):
 
 def _tweaked(**change):
     """The fake stage with the Result (or timings) changed."""
+
     def stage(*a, **k):
         for r in fake_stage(*a, **k):
             if isinstance(r, Result):
@@ -23,6 +25,7 @@ def _tweaked(**change):
             elif "solve_time_s" in change:
                 r = dataclasses.replace(r, solve_time_s=r.solve_time_s + 9.0, build_time_s=7.0)
             yield r
+
     return stage
 
 
@@ -49,7 +52,11 @@ def test_an_energy_change_is_named(tmp_path, fake_solver, capsys):
 
 def test_trajectory_and_status_changes(tmp_path, fake_solver, capsys):
     a = _run(fake_solver, tmp_path / "a")
-    b = _run(fake_solver, tmp_path / "b", _tweaked(q_m=lambda r: r.q_m + 0.25, status=lambda r: "max_iterations"))
+    b = _run(
+        fake_solver,
+        tmp_path / "b",
+        _tweaked(q_m=lambda r: r.q_m + 0.25, status=lambda r: "max_iterations"),
+    )
     assert D.main(a, b, rtol=1e-9, atol=1e-12) == 1
     out = capsys.readouterr().out
     assert "result.q_m" in out and "result.status: 'Solved' vs 'max_iterations'" in out
@@ -88,10 +95,14 @@ def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, fake
     """Differences of the size two machines produce (measured in pipeline/diff.py) agree under
     the default profile and differ under exact; physical still names a real change."""
     a = _run(fake_solver, tmp_path / "a")
-    tiny = _tweaked(energy_j=lambda r: r.energy_j * (1 + 3e-7), q_m=lambda r: r.q_m + 4e-4,
-                    T_s=lambda r: r.T_s + 2e-5, iterations=lambda r: r.iterations + 1,
-                    status=lambda r: "AlmostSolved",
-                    residuals=lambda r: {k: v * 1.5 if v < 0 else v for k, v in r.residuals.items()})
+    tiny = _tweaked(
+        energy_j=lambda r: r.energy_j * (1 + 3e-7),
+        q_m=lambda r: r.q_m + 4e-4,
+        T_s=lambda r: r.T_s + 2e-5,
+        iterations=lambda r: r.iterations + 1,
+        status=lambda r: "AlmostSolved",
+        residuals=lambda r: {k: v * 1.5 if v < 0 else v for k, v in r.residuals.items()},
+    )
     b = _run(fake_solver, tmp_path / "b", tiny)
     capsys.readouterr()
     assert D.main(a, b) == 0
@@ -101,13 +112,14 @@ def test_profile_is_printed_and_physical_absorbs_solver_tolerance(tmp_path, fake
     assert D.main(a, b, profile="exact") == 1
     out = capsys.readouterr().out
     assert out.startswith("profile exact: rtol = 0, atol = 0") and "0 of 4 cases agree" in out
-    for name, change in (("energy_j", dict(energy_j=lambda r: r.energy_j * (1 + 1e-3))),
-                         ("q_m", dict(q_m=lambda r: r.q_m + 0.05)),
-                         ("T_s", dict(T_s=lambda r: r.T_s + 1e-3)),
-                         ("iterations", dict(iterations=lambda r: r.iterations + 3)),
-                         ("feasible", dict(feasible=lambda r: False)),
-                         ("residuals.data_mbit",
-                          dict(residuals=lambda r: dict(r.residuals, data_mbit=0.5)))):
+    for name, change in (
+        ("energy_j", dict(energy_j=lambda r: r.energy_j * (1 + 1e-3))),
+        ("q_m", dict(q_m=lambda r: r.q_m + 0.05)),
+        ("T_s", dict(T_s=lambda r: r.T_s + 1e-3)),
+        ("iterations", dict(iterations=lambda r: r.iterations + 3)),
+        ("feasible", dict(feasible=lambda r: False)),
+        ("residuals.data_mbit", dict(residuals=lambda r: dict(r.residuals, data_mbit=0.5))),
+    ):
         fake_solver(_tweaked(**change))
         S.run_study(demo_study(), tmp_path / f"c_{name}", rerun="off")  # exit 1 for infeasible
         c = tmp_path / f"c_{name}" / "demo"
@@ -139,8 +151,11 @@ def test_a_closed_pipe_ends_quietly(tmp_path, fake_solver):
     a = _run(fake_solver, tmp_path / "a")
     b = tmp_path / "b" / "demo"
     shutil.copytree(a, b)
-    p = subprocess.Popen([sys.executable, "-m", "pipeline", "diff", str(a), str(b)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "pipeline", "diff", str(a), str(b)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     p.stdout.close()  # nobody reads: every write fails with EPIPE
     err = p.stderr.read().decode()
     rc = p.wait(timeout=120)
@@ -164,22 +179,32 @@ def test_a_corrupt_case_in_one_folder_only_is_unusable(tmp_path, fake_solver, ca
 def _with_coarse_phase(coarse_solves: int):
     """The fake stage with a coarse phase of ``coarse_solves`` iterates at N / 4 (coarsening
     4), a resampled iterate and one solve at N (as solvers/sca.py archives them)."""
+
     def stage(*a, **k):
         recs = list(fake_stage(*a, **k))
         its, res = recs[:-1], recs[-1]
         yield its[0]
         for j in range(coarse_solves):
             c = its[0]
-            yield dataclasses.replace(c, iteration=1 + j, q_m=c.q_m[::4], T_s=c.T_s[::4],
-                                      tau_s=c.tau_s[::4], eta_s=None, A=None,
-                                      energy_j=c.energy_j * (1 - 0.1 * (j + 1)),
-                                      solver_status="Solved", coarsening=4)
+            yield dataclasses.replace(
+                c,
+                iteration=1 + j,
+                q_m=c.q_m[::4],
+                T_s=c.T_s[::4],
+                tau_s=c.tau_s[::4],
+                eta_s=None,
+                A=None,
+                energy_j=c.energy_j * (1 - 0.1 * (j + 1)),
+                solver_status="Solved",
+                coarsening=4,
+            )
         n = coarse_solves + 1
         yield dataclasses.replace(its[0], iteration=n, solver_status="resampled")
         for it in its[-1:]:
             n += 1
             yield dataclasses.replace(it, iteration=n)
         yield dataclasses.replace(res, iterations=n)
+
     return stage
 
 
@@ -216,13 +241,14 @@ def test_two_artifact_roots_are_compared_case_by_case(tmp_path, fake_solver, cap
     assert "(artifact root)" in err and "(study folder)" in err and "not one of each" in err
 
 
-def test_a_run_named_by_the_older_identity_pairs_with_todays(tmp_path, fake_solver,
-                                                              monkeypatch, capsys):
+def test_a_run_named_by_the_older_identity_pairs_with_todays(
+    tmp_path, fake_solver, monkeypatch, capsys
+):
     """A reviewer's report: with the package version out of the case id, a run made before
     has other ids, and diff matched nothing ("only in" for every case).  Folders are paired
     by today's identity of each archive, so the two runs agree case by case."""
-    from pipeline.study import cases as C
     from pipeline.store.provenance import package_version
+    from pipeline.study import cases as C
 
     real = C.case_identity
 

@@ -1,6 +1,7 @@
 """solver.discretization = "converged" end to end: each refinement in the archive (N per
 iterate), in the Rerun view on one timeline, the outcome in run.json; archives written
 before these fields read as unrefined (docs/design.md sections 3-5)."""
+
 from __future__ import annotations
 
 import json
@@ -8,23 +9,34 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.store import archive as A
 from pipeline.run import live as L
+from pipeline.run.sweep import run_study
+from pipeline.store import archive as A
 from pipeline.study.assemble import study_from_dict
 from pipeline.study.outcomes import REFINED, judge_result
-from pipeline.run.sweep import run_study
 
 # the reduced scenario of tests/solvers/test_refine.py: general at Q = 120 Mbit with
 # N_headroom = 0 refines once (N = 55 -> 83); N_max = 60 stops it before
-SMALL = {"q_0": [0.0, 0.0], "q_F": [40.0, 40.0], "q_U": [[10.0, 30.0], [30.0, 10.0]],
-         "q_I": [[12.0, 33.0], [33.0, 8.0]], "Delta_max": 2.0}
+SMALL = {
+    "q_0": [0.0, 0.0],
+    "q_F": [40.0, 40.0],
+    "q_U": [[10.0, 30.0], [30.0, 10.0]],
+    "q_I": [[12.0, 33.0], [33.0, 8.0]],
+    "Delta_max": 2.0,
+}
 
 
 def _study(name="disc", **sweep):
-    return study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [120.0], **sweep},
-                            "scenario": SMALL,
-                            "solver": {"N_headroom": 0.0, "max_iterations": 60}},
-                           name, f"{name}.toml")
+    return study_from_dict(
+        {
+            "techniques": ["general"],
+            "sweep": {"Q_mbit": [120.0], **sweep},
+            "scenario": SMALL,
+            "solver": {"N_headroom": 0.0, "max_iterations": 60},
+        },
+        name,
+        f"{name}.toml",
+    )
 
 
 def test_refinements_are_archived_viewed_and_judged(tmp_path):
@@ -72,20 +84,29 @@ def test_bad_discretization_settings_are_one_line_naming_the_key():
 
     from pipeline.study.schema import ConfigError
 
-    for solver, needle in (({"discretization": "fine"}, "solver.discretization = 'fine'"),
-                           ({"discretization": "converged", "N_max": 30000},
-                            "solver.N_max = 30,000 is not allowed"),
-                           ({"N_max": 0}, "solver.N_max = 0")):
+    for solver, needle in (
+        ({"discretization": "fine"}, "solver.discretization = 'fine'"),
+        ({"discretization": "converged", "N_max": 30000}, "solver.N_max = 30,000 is not allowed"),
+        ({"N_max": 0}, "solver.N_max = 0"),
+    ):
         with pytest.raises(ConfigError) as e:
-            study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [10.0]},
-                             "solver": solver}, "x", "x.toml")
+            study_from_dict(
+                {"techniques": ["general"], "sweep": {"Q_mbit": [10.0]}, "solver": solver},
+                "x",
+                "x.toml",
+            )
         assert "\n" not in str(e.value) and needle in str(e.value), str(e.value)
     # the paper's discretization does not read N_max: it is not part of the case id
     from pipeline.study.cases import expand_study
 
-    ids = [expand_study(study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [10.0]},
-                                         "solver": s}, "x", "x.toml"))[0].case_id
-           for s in ({}, {"N_max": 100}, {"discretization": "converged"})]
+    ids = [
+        expand_study(
+            study_from_dict(
+                {"techniques": ["general"], "sweep": {"Q_mbit": [10.0]}, "solver": s}, "x", "x.toml"
+            )
+        )[0].case_id
+        for s in ({}, {"N_max": 100}, {"discretization": "converged"})
+    ]
     assert ids[0] == ids[1] != ids[2]
 
 

@@ -1,6 +1,7 @@
 """The code cites only files in the repository: every "docs/design.md section N" (or
 "sections N-M") points at a section that exists, and no citation of the old design file or
 of issue numbers is left."""
+
 import re
 from pathlib import Path
 

@@ -2,6 +2,7 @@
 killed worker, a case that kills every worker it meets, Ctrl-C, and the client's checks of
 what a worker sends.  The fake stage (pipeline/run/synthetic.py) stands in for the solvers: what is
 tested is where cases run and what comes back, not the SCA."""
+
 import json
 import os
 import signal
@@ -12,12 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.store import archive as A
-from pipeline.study import cases as C
 from pipeline.run import executor as X
 from pipeline.run import runner as R
 from pipeline.run import sweep as S
 from pipeline.run.synthetic import demo_study
+from pipeline.store import archive as A
+from pipeline.study import cases as C
 
 STUDY = """title = "executor test"
 techniques = ["matching", "general"]
@@ -51,10 +52,23 @@ def _driver(tmp_path: Path) -> Path:
 def _start_scheduler(tmp_path, env=None):
     """A ``dask scheduler`` on 127.0.0.1 (its own session); returns (Popen, address)."""
     sfile = tmp_path / "scheduler.json"
-    proc = subprocess.Popen([str(Path(sys.executable).parent / "dask"), "scheduler", "--host",
-                             "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file",
-                             str(sfile)], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            str(Path(sys.executable).parent / "dask"),
+            "scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--no-dashboard",
+            "--scheduler-file",
+            str(sfile),
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         for _ in range(300):
             if sfile.exists() and sfile.stat().st_size:
@@ -71,17 +85,38 @@ def _start_scheduler(tmp_path, env=None):
 def dask_cluster(tmp_path):
     """A real ``dask scheduler`` and two ``dask worker`` processes (one thread each) on
     127.0.0.1, stopped at the end.  Yields (address, worker Popens, env)."""
-    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.25", PIPELINE_FAKE_ITERATIONS="6",
-               DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=str(X.WORKER_LOSSES_ALLOWED))
+    env = dict(
+        os.environ,
+        PIPELINE_FAKE_SLEEP_S="0.25",
+        PIPELINE_FAKE_ITERATIONS="6",
+        DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=str(X.WORKER_LOSSES_ALLOWED),
+    )
     bindir = Path(sys.executable).parent
     proc, address = _start_scheduler(tmp_path, env)
     procs = [proc]
     try:
         for _ in range(2):
-            procs.append(subprocess.Popen(
-                [str(bindir / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
-                 "--no-dashboard", "--host", "127.0.0.1"], env=env, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL, start_new_session=True, cwd=tmp_path))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        str(bindir / "dask"),
+                        "worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--nworkers",
+                        "1",
+                        "--no-dashboard",
+                        "--host",
+                        "127.0.0.1",
+                    ],
+                    env=env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                    cwd=tmp_path,
+                )
+            )
         from distributed import Client
 
         with Client(address, timeout=30, set_as_default=False) as c:
@@ -100,13 +135,15 @@ def _kill_mid_case(address: str, run: subprocess.Popen, lines: list) -> str:
     """Wait until the client's progress shows a case at SCA iteration 2 (so its worker is
     computing it), SIGKILL that worker's process (not its nanny, which starts a new one);
     returns the case id.  ``lines`` collects the run's stderr."""
-    import psutil
     import re
     import threading
+
+    import psutil
     from distributed import Client
 
-    threading.Thread(target=lambda: lines.extend(iter(run.stderr.readline, "")),
-                     daemon=True).start()
+    threading.Thread(
+        target=lambda: lines.extend(iter(run.stderr.readline, "")), daemon=True
+    ).start()
     pattern = re.compile(r": \S+ Q=\S+ ([0-9a-f]{12}): it 2 E=")
     for _ in range(1200):
         hits = [m.group(1) for m in map(pattern.search, list(lines)) if m]
@@ -116,8 +153,7 @@ def _kill_mid_case(address: str, run: subprocess.Popen, lines: list) -> str:
     assert hits, "no case reached iteration 2: " + "".join(lines)
     cid = hits[0]
     with Client(address, timeout=30, set_as_default=False) as c:
-        worker = next(w for w, keys in c.processing().items()
-                      if any(cid in str(k) for k in keys))
+        worker = next(w for w, keys in c.processing().items() if any(cid in str(k) for k in keys))
         pid = c.run(os.getpid, workers=[worker])[worker]
     psutil.Process(pid).kill()
     return cid
@@ -133,10 +169,25 @@ def test_scheduler_run_survives_a_killed_worker_and_matches_a_local_run(tmp_path
     study.write_text(STUDY)
     driver = _driver(tmp_path)
     a, b = tmp_path / "a", tmp_path / "b"
-    run = subprocess.Popen([sys.executable, str(driver), "run", str(study), "--out", str(a),
-                            "--scheduler", address, "--rerun", "save"], env=env,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           cwd=tmp_path)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            str(driver),
+            "run",
+            str(study),
+            "--out",
+            str(a),
+            "--scheduler",
+            address,
+            "--rerun",
+            "save",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
     lines: list = []
     killed = _kill_mid_case(address, run, lines)
     out = run.stdout.read()
@@ -147,25 +198,46 @@ def test_scheduler_run_survives_a_killed_worker_and_matches_a_local_run(tmp_path
     assert log["complete"] and log["all_converged"] and len(log["cases"]) == 6
     by_id = {c["case_id"]: c for c in log["cases"]}
     assert by_id[killed]["attempts"] >= 2, by_id[killed]
-    assert all(c["obtained"] == "computed" and c["worker"].startswith("tcp://127.0.0.1")
-               for c in log["cases"])
+    assert all(
+        c["obtained"] == "computed" and c["worker"].startswith("tcp://127.0.0.1")
+        for c in log["cases"]
+    )
     assert " it 3 E=" in err  # iteration events from the workers, through the scheduler
     for f in sorted((a / "ex").glob("*.mcap")):
         A.read_archive(f)  # written by the client, verified
         assert f.with_suffix(".rrd").is_file()  # rebuilt by the client from the archive
     assert not list(a.rglob("*.partial"))
-    local = subprocess.run([sys.executable, str(driver), "run", str(study), "--out", str(b),
-                            "--jobs", "2", "--rerun", "off"], env=env, capture_output=True,
-                           text=True, timeout=300, cwd=tmp_path)
+    local = subprocess.run(
+        [
+            sys.executable,
+            str(driver),
+            "run",
+            str(study),
+            "--out",
+            str(b),
+            "--jobs",
+            "2",
+            "--rerun",
+            "off",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert local.returncode == 0, local.stdout + local.stderr
-    diff = subprocess.run([sys.executable, "-m", "pipeline", "diff", str(a / "ex"), str(b / "ex")],
-                          capture_output=True, text=True, timeout=120)
+    diff = subprocess.run(
+        [sys.executable, "-m", "pipeline", "diff", str(a / "ex"), str(b / "ex")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert diff.returncode == 0, diff.stdout + diff.stderr
     assert "DIFF" not in diff.stdout
 
 
-def test_a_ctrl_c_while_a_case_is_archived_keeps_that_case(tmp_path, fake_solver,
-                                                         monkeypatch):
+def test_a_ctrl_c_while_a_case_is_archived_keeps_that_case(tmp_path, fake_solver, monkeypatch):
     """Before (a hostile tester's report): a Ctrl-C in the ~0.2 s while the client verified
     and wrote a finished case's archive interrupted the write, and the case was lost although
     its result had been shown.  Here the Ctrl-C comes at the start of the first install: that
@@ -199,8 +271,9 @@ def test_the_deferred_ctrl_c_keeps_an_ignored_sigint_ignored():
         signal.signal(signal.SIGINT, prev)
 
 
-def test_a_case_that_kills_every_worker_fails_with_that_reason(tmp_path, fake_solver,
-                                                               monkeypatch, capsys):
+def test_a_case_that_kills_every_worker_fails_with_that_reason(
+    tmp_path, fake_solver, monkeypatch, capsys
+):
     """The case at Q = 2 kills its worker process each time (as an out-of-memory kill
     would): after WORKER_LOSSES_ALLOWED retries it is recorded failed, naming the reason,
     and every other case converges."""
@@ -225,13 +298,32 @@ def _start_jobs_2(tmp_path, sleep_s: float, iterations: int):
     study.write_text(STUDY)
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    env = dict(os.environ, PIPELINE_FAKE_SLEEP_S=str(sleep_s),
-               PIPELINE_FAKE_ITERATIONS=str(iterations), TMPDIR=str(tmp))
+    env = dict(
+        os.environ,
+        PIPELINE_FAKE_SLEEP_S=str(sleep_s),
+        PIPELINE_FAKE_ITERATIONS=str(iterations),
+        TMPDIR=str(tmp),
+    )
     out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, str(_driver(tmp_path)), "run", str(study), "--out",
-                          str(out), "--jobs", "2", "--rerun", "off"], env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            str(_driver(tmp_path)),
+            "run",
+            str(study),
+            "--out",
+            str(out),
+            "--jobs",
+            "2",
+            "--rerun",
+            "off",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     return p, out, tmp
 
 
@@ -294,8 +386,11 @@ def test_ctrl_c_while_the_embedded_cluster_starts_is_not_lost(tmp_path):
         seen = []
         for _ in range(1200):  # until the first worker process is being spawned
             try:
-                seen = [c for c in psutil.Process(p.pid).children(recursive=True)
-                        if "spawn_main" in " ".join(c.cmdline())]
+                seen = [
+                    c
+                    for c in psutil.Process(p.pid).children(recursive=True)
+                    if "spawn_main" in " ".join(c.cmdline())
+                ]
             except psutil.Error:
                 pass
             if seen or p.poll() is not None:
@@ -331,15 +426,22 @@ def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solve
     assert not c2.path(tmp_path).exists()
 
 
-@pytest.mark.parametrize("bad,needle", [
-    ("8786", "tcp://HOST:PORT"), ("http://h:8786", "tcp://HOST:PORT"),
-    ("tcp://h:8786/x", "tcp://HOST:PORT"), ("tcp:// h:1", "tcp://HOST:PORT"),
-    # refused at once, not after a 10-20 s timeout
-    ("tls://127.0.0.1:8786", "tls:// is not supported"),
-    ("tcp://127.0.0.1:0", "port 0 is not allowed; expected 1 to 65535"),
-    ("127.0.0.1:99999", "port 99999 is not allowed; expected 1 to 65535"),
-    # a traceback after 20 s before (Dask's "missing port number"), and a 10 s timeout
-    ("tcp://127.0.0.1", "tcp://HOST:PORT"), ("tcp://u@127.0.0.1:8786", "tcp://HOST:PORT")])
+@pytest.mark.parametrize(
+    "bad,needle",
+    [
+        ("8786", "tcp://HOST:PORT"),
+        ("http://h:8786", "tcp://HOST:PORT"),
+        ("tcp://h:8786/x", "tcp://HOST:PORT"),
+        ("tcp:// h:1", "tcp://HOST:PORT"),
+        # refused at once, not after a 10-20 s timeout
+        ("tls://127.0.0.1:8786", "tls:// is not supported"),
+        ("tcp://127.0.0.1:0", "port 0 is not allowed; expected 1 to 65535"),
+        ("127.0.0.1:99999", "port 99999 is not allowed; expected 1 to 65535"),
+        # a traceback after 20 s before (Dask's "missing port number"), and a 10 s timeout
+        ("tcp://127.0.0.1", "tcp://HOST:PORT"),
+        ("tcp://u@127.0.0.1:8786", "tcp://HOST:PORT"),
+    ],
+)
 def test_a_bad_scheduler_address_is_one_line_exit_2(tmp_path, bad, needle, capsys):
     from pipeline.cli import main
 
@@ -370,8 +472,9 @@ def test_no_scheduler_there_is_exit_1_and_nothing_written(tmp_path, monkeypatch,
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    rc = main(["run", "fig7", "--out", str(tmp_path / "o"), "--scheduler",
-               f"tcp://127.0.0.1:{port}"])
+    rc = main(
+        ["run", "fig7", "--out", str(tmp_path / "o"), "--scheduler", f"tcp://127.0.0.1:{port}"]
+    )
     err = capsys.readouterr().err
     assert rc == 1 and "cannot connect to the Dask scheduler" in err and err.count("\n") == 1
     assert not (tmp_path / "o" / "fig7").exists()
@@ -401,17 +504,33 @@ def test_a_local_cluster_leaves_nothing_in_the_temporary_directory(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     root = Path(__file__).resolve().parent.parent
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run",
-                        str(root / "tests" / "reference" / "study.toml"), "--out",
-                        str(tmp_path / "out"), "--jobs", "2", "--rerun", "off"],
-                       capture_output=True, text=True, cwd=root, timeout=600,
-                       env=dict(os.environ, TMPDIR=str(tmp)))
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pipeline",
+            "run",
+            str(root / "tests" / "reference" / "study.toml"),
+            "--out",
+            str(tmp_path / "out"),
+            "--jobs",
+            "2",
+            "--rerun",
+            "off",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=600,
+        env=dict(os.environ, TMPDIR=str(tmp)),
+    )
     assert r.returncode == 0, r.stderr[-1500:]
     assert list(tmp.iterdir()) == []
 
 
-def test_a_listener_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(tmp_path, capsys,
-                                                                       monkeypatch):
+def test_a_listener_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(
+    tmp_path, capsys, monkeypatch
+):
     """Before: a live non-Dask listener (here a socket that accepts and never
     answers) hung forever: the connect timeout did not cover the handshake.  The whole
     connection is bounded: one line, exit 1."""
@@ -427,8 +546,18 @@ def test_a_listener_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(tmp_path
     port = srv.getsockname()[1]
     try:
         t0 = time.monotonic()
-        rc = main(["run", "tests/reference/study.toml", "--out", str(tmp_path / "o"),
-                   "--scheduler", f"tcp://127.0.0.1:{port}", "--rerun", "off"])
+        rc = main(
+            [
+                "run",
+                "tests/reference/study.toml",
+                "--out",
+                str(tmp_path / "o"),
+                "--scheduler",
+                f"tcp://127.0.0.1:{port}",
+                "--rerun",
+                "off",
+            ]
+        )
         assert time.monotonic() - t0 < 30
     finally:
         srv.close()
@@ -444,11 +573,27 @@ def test_a_scheduler_without_workers_is_waited_for_then_one_line(tmp_path):
     proc, address = _start_scheduler(tmp_path)
     try:
         root = Path(__file__).resolve().parent.parent
-        r = subprocess.run([sys.executable, "-m", "pipeline", "run",
-                            str(root / "tests" / "reference" / "study.toml"), "--out",
-                            str(tmp_path / "out"), "--scheduler", address,
-                            "--wait-workers", "2", "--rerun", "off"],
-                           capture_output=True, text=True, cwd=root, timeout=120)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pipeline",
+                "run",
+                str(root / "tests" / "reference" / "study.toml"),
+                "--out",
+                str(tmp_path / "out"),
+                "--scheduler",
+                address,
+                "--wait-workers",
+                "2",
+                "--rerun",
+                "off",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=root,
+            timeout=120,
+        )
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -462,9 +607,13 @@ def test_a_scheduler_without_workers_is_waited_for_then_one_line(tmp_path):
 def test_wait_workers_needs_a_scheduler_and_a_sane_value(tmp_path, capsys):
     from pipeline.cli import main
 
-    for args, needle in ((["--wait-workers", "5"], "--wait-workers needs --scheduler"),
-                         (["--scheduler", "tcp://127.0.0.1:8786", "--wait-workers", "-1"],
-                          "--wait-workers -1: expected seconds from 0 to 1e7")):
+    for args, needle in (
+        (["--wait-workers", "5"], "--wait-workers needs --scheduler"),
+        (
+            ["--scheduler", "tcp://127.0.0.1:8786", "--wait-workers", "-1"],
+            "--wait-workers -1: expected seconds from 0 to 1e7",
+        ),
+    ):
         assert main(["run", "fig7", "--out", str(tmp_path / "o"), *args]) == 2
         assert needle in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
@@ -487,8 +636,15 @@ def test_the_harmless_sync_cancel_error_of_distributed_is_not_printed():
         try:
             fn()
         except NameError:
-            return logging.LogRecord("tornado.application", logging.ERROR, "", 0,
-                                     "Exception in callback", None, sys.exc_info())
+            return logging.LogRecord(
+                "tornado.application",
+                logging.ERROR,
+                "",
+                0,
+                "Exception in callback",
+                None,
+                sys.exc_info(),
+            )
 
     f = X._SyncCancelBug()
     assert not f.filter(record(ns["cancel"])) and f.filter(record(other["cancel"]))

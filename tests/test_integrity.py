@@ -1,6 +1,7 @@
 """An archive proves what it is: whole-file CRCs, a content digest, and its case id checked
 against its file name and its own metadata, on every read path (run's cache, list, report,
 replay, diff)."""
+
 import random
 import shutil
 import zlib
@@ -8,13 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.study import cases as C
-from pipeline.store import archive as A
 from pipeline import cli
-from pipeline.run import runner as R
+from pipeline.report.listing import list_studies
 from pipeline.run import sweep as S
-from pipeline.store.integrity import IntegrityError, check_file_crcs
 from pipeline.run.synthetic import demo_study
+from pipeline.store import archive as A
+from pipeline.store.casestore import CaseStore
+from pipeline.store.integrity import IntegrityError, check_file_crcs
+from pipeline.study import cases as C
 
 
 @pytest.fixture
@@ -89,13 +91,15 @@ def test_content_digest_catches_consistent_rewrite(small):
     kv = b"\x01\x00\x00\x00M\x03\x00\x00\x00500"  # key "M", value "500" (u32 lengths)
     j = data.find(kv)
     assert j > 0 and data.count(kv) == 1
-    data[j + len(kv) - 3:j + len(kv)] = b"510"
+    data[j + len(kv) - 3 : j + len(kv)] = b"510"
     footer = len(data) - 8 - 29
-    summary_start = int.from_bytes(data[footer + 9:footer + 17], "little")
+    summary_start = int.from_bytes(data[footer + 9 : footer + 17], "little")
     de = summary_start - 13
-    data[de + 9:de + 13] = zlib.crc32(bytes(data[:de])).to_bytes(4, "little")
+    data[de + 9 : de + 13] = zlib.crc32(bytes(data[:de])).to_bytes(4, "little")
     covered_end = footer + 29 - 4
-    data[footer + 25:footer + 29] = zlib.crc32(bytes(data[summary_start:covered_end])).to_bytes(4, "little")
+    data[footer + 25 : footer + 29] = zlib.crc32(bytes(data[summary_start:covered_end])).to_bytes(
+        4, "little"
+    )
     path.write_bytes(bytes(data))
     check_file_crcs(bytes(data))  # the CRC layer alone is fooled...
     with pytest.raises(A.ArchiveError, match="does not match its sha256 digest"):
@@ -117,11 +121,13 @@ def test_a_copied_archive_is_not_served_as_another_case(small, capsys):
     victim, source = _swap_q(out, study)
     named = victim.stem.rsplit("_", 1)[1]
     held = source.stem.rsplit("_", 1)[1]
-    with pytest.raises(A.ArchiveMismatch, match=f"file name says {named}, the archive holds case {held}"):
+    with pytest.raises(
+        A.ArchiveMismatch, match=f"file name says {named}, the archive holds case {held}"
+    ):
         A.read_archive(victim)
     # list counts it as rejected (read-only: the file stays)
     capsys.readouterr()
-    assert R.list_studies(out) == 0
+    assert list_studies(out) == 0
     line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("demo"))
     # demo has no study file: study, its kind from run.json, cases -, archived, partial, rejected
     assert line.split()[:6] == ["demo", "sca", "-", "3", "0", "1"], line
@@ -129,7 +135,9 @@ def test_a_copied_archive_is_not_served_as_another_case(small, capsys):
     # replay and diff exit 2 naming the file and both ids
     rc = cli.main(["replay", str(victim), "--save", str(out / "x.rrd")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and str(victim) in err[0] and named in err[0] and held in err[0]
+    assert (
+        rc == 2 and len(err) == 1 and str(victim) in err[0] and named in err[0] and held in err[0]
+    )
     assert not (out / "x.rrd").exists()
     assert cli.main(["diff", str(victim), str(source)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -138,10 +146,14 @@ def test_a_copied_archive_is_not_served_as_another_case(small, capsys):
     assert S.run_study(study, out, rerun="off") == 0
     err = capsys.readouterr().err
     rejected_lines = [l for l in err.splitlines() if l.startswith("rejected ")]
-    assert len(rejected_lines) == 1 and named in rejected_lines[0] and ".rejected" in rejected_lines[0]
+    assert (
+        len(rejected_lines) == 1 and named in rejected_lines[0] and ".rejected" in rejected_lines[0]
+    )
     assert Path(str(victim) + ".rejected").is_file()
     fresh = A.read_archive(victim)
-    assert fresh.case_id == named and fresh.result.Q_mbit[0] != A.read_archive(source).result.Q_mbit[0]
+    assert (
+        fresh.case_id == named and fresh.result.Q_mbit[0] != A.read_archive(source).result.Q_mbit[0]
+    )
 
 
 def test_edited_metadata_is_caught_by_the_recomputed_id(small):
@@ -150,8 +162,12 @@ def test_edited_metadata_is_caught_by_the_recomputed_id(small):
     study, out, path = small
     arch = A.read_archive(path)
     edited = dict(arch.scenario, M=510)
-    w = A.ArchiveWriter(path, {k: v for k, v in arch.case.items()
-                               if k not in ("kind", "schema_version")}, edited, arch.provenance)
+    w = A.ArchiveWriter(
+        path,
+        {k: v for k, v in arch.case.items() if k not in ("kind", "schema_version")},
+        edited,
+        arch.provenance,
+    )
     for r in arch.records:
         w.on_iterate(r)
     w.on_result(arch.result)
@@ -214,7 +230,7 @@ def test_a_file_replaced_while_being_checked_is_not_moved_aside(small, monkeypat
             os.replace(tmp, p)
 
     monkeypatch.setattr(A, "read_verified", racing)
-    assert R._checked(path, reject=True) is None
+    assert CaseStore(path.parent.parent).checked(path, reject=True) is None
     assert "not moved aside: it was replaced while being checked" in capsys.readouterr().err
     assert path.read_bytes() == good and not Path(str(path) + ".rejected").exists()
 

@@ -1,4 +1,5 @@
 """Rerun live view (file sink only: never a viewer in tests) and replay from the MCAP."""
+
 import shutil
 import subprocess
 import sys
@@ -8,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.store import archive as A
 from pipeline.run import live as L
 from pipeline.run import sweep as S
 from pipeline.run.synthetic import demo_study, fake_stage
+from pipeline.store import archive as A
 
 RERUN = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
@@ -29,9 +30,19 @@ def test_live_recording_has_the_documented_entities(live_case):
     assert rrd.is_file() and not Path(str(rrd) + ".partial").exists()
     s = L.rrd_summary(rrd)
     iters = list(range(7))  # fake stage: iterations 0..6
-    for e in ("world/trajectory", "world/scheduled", "profile/speed", "profile/tau/ue1",
-              "profile/tau/ue3", "profile/eta/ue2", "profile/eta_full", "metrics/energy",
-              "metrics/flight_time", "metrics/N", "solver/status"):
+    for e in (
+        "world/trajectory",
+        "world/scheduled",
+        "profile/speed",
+        "profile/tau/ue1",
+        "profile/tau/ue3",
+        "profile/eta/ue2",
+        "profile/eta_full",
+        "metrics/energy",
+        "metrics/flight_time",
+        "metrics/N",
+        "solver/status",
+    ):
         assert s["/" + e] == iters, e
     assert s["/metrics/objective"] == iters[1:]  # NaN at iteration 0 is not plotted
     for e in ("world/ue", "world/irs", "world/endpoints"):
@@ -43,8 +54,9 @@ def test_replay_rebuilds_the_same_recording(live_case, tmp_path):
     out = tmp_path / "replay.rrd"
     assert L.replay(mcap, save=out, spawn=False) == 0
     assert L.rrd_summary(out) == L.rrd_summary(rrd)
-    v = subprocess.run([RERUN, "rrd", "verify", str(out), str(rrd)], capture_output=True,
-                       text=True, timeout=120)
+    v = subprocess.run(
+        [RERUN, "rrd", "verify", str(out), str(rrd)], capture_output=True, text=True, timeout=120
+    )
     assert v.returncode == 0, v.stderr
 
 
@@ -60,6 +72,7 @@ def test_replay_of_unusable_archives_is_exit_2(tmp_path, capsys):
 
 class _Broken:
     """A recording stream whose viewer went away."""
+
     calls = 0
 
     def log(self, *a, **k):
@@ -88,6 +101,7 @@ def test_a_broken_live_view_never_breaks_the_archive(tmp_path, fake_solver, monk
 
     def boom(*a, **k):
         raise RuntimeError("rerun exploded")
+
     monkeypatch.setattr(rr, "LineStrips2D", boom)
     with pytest.warns(RuntimeWarning, match="rerun exploded"):
         assert S.run_study(demo_study(("general",), (1.0,)), tmp_path, rerun="save") == 0

@@ -5,6 +5,7 @@ The real-solver cases use the reduced reference scenario (2 UEs, 2 IRSs, 40 m x 
 a solve takes well under a second: Q = 1e9 Mbit makes Clarabel stop at the first subproblem
 (InsufficientProgress on the machines we measured), max_iterations = 1 stops the SCA at its iteration limit.
 """
+
 import dataclasses
 import json
 import tomllib
@@ -12,14 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.study import cases as C
-from pipeline.store import archive as A
-from pipeline.study import outcomes as O
-from pipeline.run import runner as R
+from pipeline.report.listing import list_studies
 from pipeline.run import sweep as S
+from pipeline.run.synthetic import demo_study, fake_stage
+from pipeline.store import archive as A
+from pipeline.study import cases as C
+from pipeline.study import outcomes as O
 from pipeline.study.assemble import study_from_dict
 from pipeline.study.stage import Result
-from pipeline.run.synthetic import demo_study, fake_stage
 
 REFERENCE = Path(__file__).parent / "reference" / "study.toml"
 
@@ -27,9 +28,16 @@ REFERENCE = Path(__file__).parent / "reference" / "study.toml"
 def _small(technique="general", Q=2.0, name="small", **solver):
     """A one-case study on the reference scenario (real solver, sub-second)."""
     ref = tomllib.loads(REFERENCE.read_text(encoding="utf-8"))
-    return study_from_dict({"techniques": [technique], "sweep": {"Q_mbit": [Q]},
-                            "scenario": ref["scenario"], "solver": dict(ref["solver"], **solver)},
-                           name, f"{name}.toml")
+    return study_from_dict(
+        {
+            "techniques": [technique],
+            "sweep": {"Q_mbit": [Q]},
+            "scenario": ref["scenario"],
+            "solver": dict(ref["solver"], **solver),
+        },
+        name,
+        f"{name}.toml",
+    )
 
 
 def _log(out, name="small"):
@@ -37,6 +45,7 @@ def _log(out, name="small"):
 
 
 # --------------------------------------------------------------------------- vocabulary
+
 
 def test_judge_tells_the_ways_out_of_the_sca_loop_apart():
     ok = {"data_mbit": -1e-6, "V_max_m": -0.3}
@@ -59,26 +68,42 @@ def test_judge_tells_the_ways_out_of_the_sca_loop_apart():
     assert v.ok and v.detail() == "converged at iteration 40 after 3 refinements (N = 1107)"
     v = O.judge(True, True, "Solved", 90, ok, discretization_converged=False, N=2492, refinements=5)
     assert v.outcome == "not_discretization_converged" and not v.ok and v.level == "WARN"
-    assert v.detail().startswith("not discretization-converged: the N limit solver.N_max "
-                                 "stopped the refinement at N = 2492")
+    assert v.detail().startswith(
+        "not discretization-converged: the N limit solver.N_max stopped the refinement at N = 2492"
+    )
     # an infeasible result stays infeasible whatever its discretization
-    assert O.judge(False, True, "Solved", 9, {"data_mbit": 0.5},
-                   discretization_converged=False).outcome == "infeasible"
-    assert [O.TEXT[o] for o in O.OUTCOMES] == ["converged", "not discretization-converged",
-                                               "not converged", "solver stopped",
-                                               "infeasible", "failed"]
+    assert (
+        O.judge(
+            False, True, "Solved", 9, {"data_mbit": 0.5}, discretization_converged=False
+        ).outcome
+        == "infeasible"
+    )
+    assert [O.TEXT[o] for o in O.OUTCOMES] == [
+        "converged",
+        "not discretization-converged",
+        "not converged",
+        "solver stopped",
+        "infeasible",
+        "failed",
+    ]
 
 
 def test_infeasible_wins_and_names_the_constraint_and_amount():
     res = {"start_m": -1e-6, "data_mbit": 3.25, "tdma_s": 0.004, "V_max_m": -0.5}
-    for converged, status in ((True, "Solved"), (False, "Solved"), (False, "NumericalError"),
-                              (True, "closed_form")):
+    for converged, status in (
+        (True, "Solved"),
+        (False, "Solved"),
+        (False, "NumericalError"),
+        (True, "closed_form"),
+    ):
         v = O.judge(False, converged, status, 4, res)
         assert v.outcome == "infeasible" and not v.ok
         assert v.violations == {"data_mbit": 3.25, "tdma_s": 0.004}
     d = O.judge(False, False, "InsufficientProgress", 0, res).detail()
-    assert d.startswith("infeasible: data delivered >= Q_k (data_mbit) missed by 3.25 Mbit; "
-                        "TDMA sum_k tau_nk <= T_n (tdma_s) missed by 0.004 s")
+    assert d.startswith(
+        "infeasible: data delivered >= Q_k (data_mbit) missed by 3.25 Mbit; "
+        "TDMA sum_k tau_nk <= T_n (tdma_s) missed by 0.004 s"
+    )
     assert d.endswith("; solver stopped (InsufficientProgress) at iteration 0")
     nan = O.judge(False, True, "Solved", 1, {"data_mbit": float("nan")})
     assert nan.violations.keys() == {"data_mbit"} and "not evaluable" in nan.detail()
@@ -90,13 +115,16 @@ def test_iterate_and_result_log_levels():
         assert O.iterate_level(s) == "INFO", s
     for s in ("InsufficientProgress", "MaxIterations", "NumericalError", "optimal"):
         assert O.iterate_level(s) == "WARN", s
-    assert [O.judge(True, True, "Solved", 3).level, O.judge(True, False, "Solved", 3).level,
-            O.judge(True, False, "NumericalError", 3).level,
-            O.judge(False, True, "Solved", 3, {"data_mbit": 1.0}).level] == \
-        ["INFO", "WARN", "ERROR", "ERROR"]
+    assert [
+        O.judge(True, True, "Solved", 3).level,
+        O.judge(True, False, "Solved", 3).level,
+        O.judge(True, False, "NumericalError", 3).level,
+        O.judge(False, True, "Solved", 3, {"data_mbit": 1.0}).level,
+    ] == ["INFO", "WARN", "ERROR", "ERROR"]
 
 
 # ------------------------------------------------------------------ real solver, runner
+
 
 def test_solver_stop_at_iteration_0_is_reported_and_fails_the_run(tmp_path, capsys):
     """Q = 1e9 Mbit: the first subproblem ends InsufficientProgress; the result is the
@@ -108,8 +136,11 @@ def test_solver_stop_at_iteration_0_is_reported_and_fails_the_run(tmp_path, caps
     # CPU (NumericalError was seen on a similar input): any status it does not call solved
     status = case["solver_status"]
     assert status not in O.SOLVED_STATUSES + O.NO_SOLVER_STATUSES
-    assert (case["outcome"], case["obtained"], case["iterations"]) == \
-        ("solver_stopped", "computed", 0)
+    assert (case["outcome"], case["obtained"], case["iterations"]) == (
+        "solver_stopped",
+        "computed",
+        0,
+    )
     assert case["message"] == f"solver stopped ({status}) at iteration 0"
     assert _log(tmp_path)["outcomes"]["solver_stopped"] == 1
     assert not _log(tmp_path)["all_converged"]
@@ -142,8 +173,11 @@ def test_iteration_limit_is_not_converged_and_fails_the_run(tmp_path, capsys, mo
     st = _small(Q=2.0, max_iterations=1, coarse_to_fine=1)  # plain: one SCA run at N
     assert S.run_study(st, tmp_path, rerun="off") == 1
     (case,) = _log(tmp_path)["cases"]
-    assert (case["outcome"], case["solver_status"], case["iterations"]) == \
-        ("not_converged", "Solved", 1)
+    assert (case["outcome"], case["solver_status"], case["iterations"]) == (
+        "not_converged",
+        "Solved",
+        1,
+    )
     assert case["message"] == "not converged: iteration limit reached at iteration 1"
     # list counts the outcomes of the archived cases
     import pipeline.study.load as C
@@ -152,7 +186,7 @@ def test_iteration_limit_is_not_converged_and_fails_the_run(tmp_path, capsys, mo
     studies.mkdir()
     monkeypatch.setattr(C, "STUDIES_DIR", studies)
     capsys.readouterr()
-    assert R.list_studies(tmp_path) == 0
+    assert list_studies(tmp_path) == 0
     row = [l for l in capsys.readouterr().out.splitlines() if l.startswith("small")]
     assert row and "1 not converged" in row[0]
 
@@ -161,9 +195,11 @@ def test_infeasible_result_names_the_constraint_in_run_json(tmp_path, fake_solve
     def short_of_data(*a, **k):
         for r in fake_stage(*a, **k):
             if isinstance(r, Result):
-                r = dataclasses.replace(r, feasible=False,
-                                        residuals=dict(r.residuals, data_mbit=3.2))
+                r = dataclasses.replace(
+                    r, feasible=False, residuals=dict(r.residuals, data_mbit=3.2)
+                )
             yield r
+
     fake_solver(short_of_data)
     assert S.run_study(demo_study(("general",), (3.0,)), tmp_path, rerun="off") == 1
     (case,) = json.loads((tmp_path / "demo" / "run.json").read_text())["cases"]
@@ -172,6 +208,7 @@ def test_infeasible_result_names_the_constraint_in_run_json(tmp_path, fake_solve
 
 
 # ----------------------------------------------------------------------------- live view
+
 
 def _levels(rrd: Path) -> list[tuple[str, str]]:
     """(level, text) of every solver/status TextLog in a recording."""
@@ -211,9 +248,11 @@ def test_live_view_logs_solved_iterates_as_info(tmp_path):
     assert logs[-1][0] == "ERROR"
     # the recovery of pipeline.solvers.problems.ConicSolver was tried and is named, and so
     # is the coarse phase (solvers/coarse.py) that stopped before the run at N
-    assert logs[-1][1].startswith("result: solver stopped (InsufficientProgress; recovery "
-                                  "tried: rescaled objective, max_iter 400; before it, the "
-                                  "coarse phase stopped at once (InsufficientProgress; ")
+    assert logs[-1][1].startswith(
+        "result: solver stopped (InsufficientProgress; recovery "
+        "tried: rescaled objective, max_iter 400; before it, the "
+        "coarse phase stopped at once (InsufficientProgress; "
+    )
     assert ") at iteration 0; status InsufficientProgress; recovery tried" in logs[-1][1]
 
 

@@ -2,6 +2,7 @@
 running code.  It covers what computes a result, by content: moving a module, splitting one,
 rewording a docstring or an error message keeps every archive current; changing a number or
 a default of the scenario recomputes."""
+
 from __future__ import annotations
 
 import re
@@ -43,11 +44,17 @@ def test_messages_docstrings_comments_and_moves_keep_the_fingerprint(copy):
     message or moving a module recomputed every case (hours for run all)."""
     before = _code(copy)
     # an error message of config's checks
-    _edit(copy / "study" / "values.py", "a list of circles [[x, y, radius], ...] in metres",
-          "a list of circles [[x, y, r], ...] [m]")
+    _edit(
+        copy / "study" / "values.py",
+        "a list of circles [[x, y, radius], ...] in metres",
+        "a list of circles [[x, y, r], ...] [m]",
+    )
     # a docstring and a comment of a solver
-    _edit(copy / "solvers" / "refine.py", '"""The number of segments after one refinement',
-          '"""# how many segments\n    The number of segments after one refinement')
+    _edit(
+        copy / "solvers" / "refine.py",
+        '"""The number of segments after one refinement',
+        '"""# how many segments\n    The number of segments after one refinement',
+    )
     # a module moved (model/rate.py -> model/rates.py) and every import of it
     (copy / "model" / "rate.py").rename(copy / "model" / "rates.py")
     for f in copy.rglob("*.py"):
@@ -60,10 +67,11 @@ def test_messages_docstrings_comments_and_moves_keep_the_fingerprint(copy):
     start = src.index("def next_N(")
     end = src.index("\n\n\n", start) + 3
     (copy / "solvers" / "growth.py").write_text(
-        "import math\n\nfrom .refine import GROWTH\n\n\n" + src[start:end], encoding="utf-8")
+        "import math\n\nfrom .refine import GROWTH\n\n\n" + src[start:end], encoding="utf-8"
+    )
     (copy / "solvers" / "refine.py").write_text(
-        src[:start] + src[end:] + "\nfrom .growth import next_N  # noqa: E402\n",
-        encoding="utf-8")
+        src[:start] + src[end:] + "\nfrom .growth import next_N  # noqa: E402\n", encoding="utf-8"
+    )
     assert _code(copy) == before
 
 
@@ -88,11 +96,12 @@ def test_what_an_import_binds_counts_and_where_a_package_module_lives_does_not()
     """A reviewer's report: imports had been dropped, so `from scipy.special import i0 as
     i0e` in place of `i0e` left the fingerprint unchanged."""
     D = P.definition_digests
-    assert D("'\'\'doc\'\'\'\nx = 1  # a note\n") == D("'\'\'other doc\'\'\'\nx = 1\n")
+    assert D("'''doc'''\nx = 1  # a note\n") == D("'''other doc'''\nx = 1\n")
     assert D("from scipy.special import i0e\n") != D("from scipy.special import i0 as i0e\n")
     assert D("import scipy.sparse as sp\n") != D("import numpy as sp\n")
-    assert D("def f():\n    from math import isclose\n") != \
-        D("def f():\n    from numpy import isclose\n")
+    assert D("def f():\n    from math import isclose\n") != D(
+        "def f():\n    from numpy import isclose\n"
+    )
     # inside the package: a plain import of a definition adds nothing, an alias counts
     assert D("from .rate import f\n") == D("from ..model.rates import f\n") == []
     assert D("from .rate import f as g\n") != []
@@ -121,9 +130,9 @@ def test_a_version_bump_keeps_every_case_id_and_archive(tmp_path, fake_solver, m
     under version 0.0.1, then one under 99.0: the same ids, every archive reused."""
     import json
 
-    from pipeline.study import cases as C
     from pipeline.run import sweep as S
     from pipeline.run.synthetic import demo_study, fake_stage
+    from pipeline.study import cases as C
 
     fake_solver(fake_stage)
     study = demo_study(("matching", "general"), (1.0, 2.0))
@@ -149,5 +158,36 @@ def test_an_archive_whose_id_held_its_version_is_still_that_case(tmp_path):
     path = tmp_path / f"general_Q1_{old}.mcap"
     assert identity_problem(path, case, scenario, {"package_version": "0.1.0"}) is None
     # but an edited version record no longer gives that id
-    assert "edited metadata" in identity_problem(path, case, scenario,
-                                                 {"package_version": "0.2.0"})
+    assert "edited metadata" in identity_problem(path, case, scenario, {"package_version": "0.2.0"})
+
+
+def test_the_order_of_a_functions_imports_does_not_count():
+    """An import sorter reordered the imports inside solvers/cvxpy_problems._measure_compile
+    and every archive would have been recomputed.  Imports that bind distinct names commute;
+    a plain import of a package definition adds nothing (as at the top level); two imports
+    of one name keep their order (the later wins)."""
+    D = P.definition_digests
+    f = "def f():\n    {}\n    {}\n    return g(1)\n"
+    a, b = "from numpy import sqrt", "from math import pi"
+    assert D(f.format(a, b)) == D(f.format(b, a))
+    one = "def f():\n    from numpy import sqrt\n    return g(1)\n"
+    assert D(f.format("from ..model.rate import g", a)) == D(one)
+    assert D(f.format("from ..model.rate import h as g", a)) != D(one)
+    same_name = ("from numpy import sqrt", "from math import sqrt")
+    assert D(f.format(*same_name)) != D(f.format(*reversed(same_name)))
+    # an import that is not in the run (after a statement) is not moved across it
+    assert D("def f():\n    x = 1\n    from numpy import sqrt\n") != D(
+        "def f():\n    from numpy import sqrt\n    x = 1\n"
+    )
+
+
+def test_type_annotations_do_not_count_but_a_dataclass_field_does():
+    """Annotations for a type checker compute nothing; in a dataclass an annotated name is a
+    field, so the statement itself still counts."""
+    D = P.definition_digests
+    assert D("def f(x: int, *a: str) -> float:\n    y: float = x\n    return y\n") == D(
+        "def f(x, *a):\n    y: 'np.ndarray' = x\n    return y\n"
+    )
+    assert D("class S:\n    P_c: float = 0.1\n") == D("class S:\n    P_c: int = 0.1\n")
+    assert D("class S:\n    P_c: float = 0.1\n") != D("class S:\n    P_c = 0.1\n")
+    assert D("class S:\n    P_c: float = 0.1\n") != D("class S:\n    P_c: float = 0.2\n")

@@ -3,12 +3,17 @@
 import numpy as np
 import pytest
 
-from pipeline.study.load import load_study
-from pipeline.solvers.ratecurve import rate_curve
 from pipeline.report.fig2 import curve_summary
+from pipeline.solvers.ratecurve import rate_curve
+from pipeline.study.load import load_study
 
-FIELDS = ("uav_x_m", "closed_form_mbps", "closed_form_exact_moment_mbps", "monte_carlo_mbps",
-          "monte_carlo_stderr_mbps")  # docs/design.md section 3, /rate/curve
+FIELDS = (
+    "uav_x_m",
+    "closed_form_mbps",
+    "closed_form_exact_moment_mbps",
+    "monte_carlo_mbps",
+    "monte_carlo_stderr_mbps",
+)  # docs/design.md section 3, /rate/curve
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +47,17 @@ def test_curve_is_deterministic(curve):
 
 def test_runner_stores_the_curve_bit_exact_on_mcap(tmp_path, curve):
     # Fig. 2 goes through the runner like every study: one archive on /rate/curve
-    from pipeline.store import archive as A
     from pipeline.run.sweep import run_study
+    from pipeline.store import archive as A
 
-    assert run_study(load_study("fig2", ["rate.points=3", "rate.draws=400"]), tmp_path,
-                     rerun="off") == 0
+    assert (
+        run_study(load_study("fig2", ["rate.points=3", "rate.draws=400"]), tmp_path, rerun="off")
+        == 0
+    )
     (path,) = (tmp_path / "fig2").glob("rate_curve_*.mcap")
-    assert not list(tmp_path.glob("fig2/*.partial")) and not list(tmp_path.glob("**/*.json.partial"))
+    assert not list(tmp_path.glob("fig2/*.partial")) and not list(
+        tmp_path.glob("**/*.json.partial")
+    )
     back = A.read_archive(path)
     for f in FIELDS:
         assert back.rate_curve[f].tolist() == curve[f]  # repr'd floats: exact

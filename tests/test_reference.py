@@ -12,16 +12,16 @@ commit the new archives:
     python -m pipeline run tests/reference/study.toml --out tests/reference/archives --force --rerun off
     git add tests/reference/archives/study/*.mcap   (and git rm the stale ones)
 """
+
 import dataclasses
 from importlib import metadata
 from pathlib import Path
 
-
 from pipeline import diff
-from pipeline.store.archive import read_archive
-from pipeline.study.load import load_study
-from pipeline.study.cases import expand_study
 from pipeline.run.sweep import run_study
+from pipeline.store.archive import read_archive
+from pipeline.study.cases import expand_study
+from pipeline.study.load import load_study
 
 HERE = Path(__file__).resolve().parent / "reference"
 STUDY = HERE / "study.toml"
@@ -59,7 +59,9 @@ def test_committed_archives_are_the_reference_study_made_with_the_pinned_version
     for c in cases:
         prov = read_archive(ARCHIVES / c.filename).provenance
         made_with = {k: prov.get(k) for k in pins}
-        assert made_with == pins, f"{c.filename} was made with {made_with}, constraints.txt pins {pins}"
+        assert made_with == pins, (
+            f"{c.filename} was made with {made_with}, constraints.txt pins {pins}"
+        )
 
 
 def test_installed_versions_are_the_pinned_ones():
@@ -67,8 +69,10 @@ def test_installed_versions_are_the_pinned_ones():
     (README) to be inside that promise."""
     pins = _pins()
     installed = {name: metadata.version(name) for name in pins}
-    assert installed == pins, (f"installed {installed}, but tests/reference was made with {pins}: "
-                               f"install with 'pip install -c tests/reference/constraints.txt ...'")
+    assert installed == pins, (
+        f"installed {installed}, but tests/reference was made with {pins}: "
+        f"install with 'pip install -c tests/reference/constraints.txt ...'"
+    )
 
 
 def test_reference_study_reproduces_committed_archives(tmp_path, capsys):
@@ -78,8 +82,10 @@ def test_reference_study_reproduces_committed_archives(tmp_path, capsys):
     rc = diff.main(tmp_path / "study", ARCHIVES)  # the default profile: physical
     out = capsys.readouterr().out
     assert out.startswith("profile physical:")
-    assert rc == 0, "numerical change against tests/reference (refresh on purpose: see " \
-                    "tests/test_reference.py):\n" + _diff_lines(out)
+    assert rc == 0, (
+        "numerical change against tests/reference (refresh on purpose: see "
+        "tests/test_reference.py):\n" + _diff_lines(out)
+    )
     n = len(list(ARCHIVES.glob("*.mcap")))
     assert f"{n} of {n} cases agree (profile physical)" in out
 
@@ -97,8 +103,10 @@ def test_the_physical_profile_still_catches_a_model_change(tmp_path, capsys):
     than the physical tolerances: compared case by case (ids differ, so archive by archive),
     the diff must report it."""
     changed = tmp_path / "changed.toml"
-    changed.write_text(STUDY.read_text(encoding="utf-8").replace(
-        "[scenario]", "[scenario]\nP_c = 0.098"), encoding="utf-8")
+    changed.write_text(
+        STUDY.read_text(encoding="utf-8").replace("[scenario]", "[scenario]\nP_c = 0.098"),
+        encoding="utf-8",
+    )
     study = load_study(str(changed))
     study = dataclasses.replace(study, techniques=("general",), Q_mbit=(40.0,))
     run_study(study, tmp_path / "out", rerun="off")

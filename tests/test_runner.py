@@ -1,4 +1,5 @@
 """Runner: case expansion and ids, skip/force, failures, and a real SIGKILL mid-run."""
+
 import json
 import os
 import signal
@@ -10,20 +11,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.study import cases as C
-from pipeline.store import archive as A
+from pipeline.report.listing import list_studies
 from pipeline.run import runner as R
-from pipeline.study.schema import ConfigError
-from pipeline.study.assemble import study_from_dict
 from pipeline.run.synthetic import demo_study, fake_stage
+from pipeline.store import archive as A
+from pipeline.store.casestore import link_archive
+from pipeline.study import cases as C
+from pipeline.study.assemble import study_from_dict
+from pipeline.study.schema import ConfigError
 
 
 def test_cases_are_techniques_times_sweep_with_content_ids():
     st = demo_study(("matching", "general"), (1.0, 2.5, 4.0))
     cases = C.expand_study(st)
     assert [(c.technique, c.Q_mbit) for c in cases] == [
-        ("matching", 1.0), ("matching", 2.5), ("matching", 4.0),
-        ("general", 1.0), ("general", 2.5), ("general", 4.0)]
+        ("matching", 1.0),
+        ("matching", 2.5),
+        ("matching", 4.0),
+        ("general", 1.0),
+        ("general", 2.5),
+        ("general", 4.0),
+    ]
     assert np.array_equal(cases[1].Q_vector, [2.5, 2.5, 2.5])  # same Q for all K UEs
     ids = [c.case_id for c in cases]
     assert len(set(ids)) == 6 and all(len(i) == 12 for i in ids)
@@ -32,11 +40,17 @@ def test_cases_are_techniques_times_sweep_with_content_ids():
     again = C.expand_study(demo_study(("general",), (2.5,), name="other"))
     assert again[0].case_id == cases[4].case_id
     # anything that determines the result changes the id
-    changed = study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [2.5]},
-                               "scenario": {"P_c": 0.05}}, "x", "x.toml")
+    changed = study_from_dict(
+        {"techniques": ["general"], "sweep": {"Q_mbit": [2.5]}, "scenario": {"P_c": 0.05}},
+        "x",
+        "x.toml",
+    )
     assert C.expand_study(changed)[0].case_id != cases[4].case_id
-    solver = study_from_dict({"techniques": ["general"], "sweep": {"Q_mbit": [2.5]},
-                              "solver": {"epsilon": 1e-5}}, "x", "x.toml")
+    solver = study_from_dict(
+        {"techniques": ["general"], "sweep": {"Q_mbit": [2.5]}, "solver": {"epsilon": 1e-5}},
+        "x",
+        "x.toml",
+    )
     assert C.expand_study(solver)[0].case_id != cases[4].case_id
 
 
@@ -81,7 +95,12 @@ def test_infeasible_result_is_archived_but_fails_the_exit_code(tmp_path, fake_so
 
     def infeasible(*a, **k):
         for r in fake_stage(*a, **k):
-            yield dataclasses.replace(r, feasible=False, status="infeasible") if isinstance(r, A.Result) else r
+            yield (
+                dataclasses.replace(r, feasible=False, status="infeasible")
+                if isinstance(r, A.Result)
+                else r
+            )
+
     fake_solver(infeasible)
     st = demo_study(("general",), (3.0,))
     assert S.run_study(st, tmp_path, rerun="off") == 1
@@ -103,8 +122,13 @@ def _start_driver(tmp_path, sleep_s):
     env = dict(os.environ, PIPELINE_FAKE_SLEEP_S=str(sleep_s), PIPELINE_FAKE_ITERATIONS="8")
     script = tmp_path / "driver.py"
     script.write_text(DRIVER)
-    return subprocess.Popen([sys.executable, str(script), str(tmp_path / "out")], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "out")],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_for(cond, proc, timeout=60.0):
@@ -122,10 +146,16 @@ def _wait_for(cond, proc, timeout=60.0):
 def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, sig, fake_solver):
     folder = tmp_path / "out" / "demo"
     proc = _start_driver(tmp_path, sleep_s=0.1)
+
     # kill once case 1 is finished and case 2 has written a few iterations
     def ready():
         parts = list(folder.glob("matching_Q2_*.mcap.partial"))
-        return len(list(folder.glob("matching_Q1_*.mcap"))) == 1 and parts and parts[0].stat().st_size > 3000
+        return (
+            len(list(folder.glob("matching_Q1_*.mcap"))) == 1
+            and parts
+            and parts[0].stat().st_size > 3000
+        )
+
     _wait_for(ready, proc)
     proc.send_signal(sig)
     rc = proc.wait(timeout=30)
@@ -133,8 +163,10 @@ def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, s
     if sig == signal.SIGINT:  # the last line says what is on the disk, .partial by name
         (line,) = [ln for ln in proc.stderr.read().splitlines() if ln.startswith("interrupted:")]
         (partial,) = folder.glob("*.mcap.partial")
-        assert line == ("interrupted: 1 of 3 case(s) archived, 2 without an outcome are "
-                        f"computed by the next run; left as .partial: {partial}")
+        assert line == (
+            "interrupted: 1 of 3 case(s) archived, 2 without an outcome are "
+            f"computed by the next run; left as .partial: {partial}"
+        )
     done = list(folder.glob("*.mcap"))
     assert [p.name.split("_")[1] for p in done] == ["Q1"]
     first = A.read_archive(done[0])
@@ -145,30 +177,38 @@ def test_killed_run_keeps_finished_cases_and_redoes_only_the_partial(tmp_path, s
         A.read_archive(partial[0])
     mtime = done[0].stat().st_mtime_ns
     # rerun (in process, no sleep): case 1 skipped, case 2 redone, case 3 done
-    assert S.run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), tmp_path / "out", rerun="off") == 0
+    assert (
+        S.run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), tmp_path / "out", rerun="off") == 0
+    )
     assert done[0].stat().st_mtime_ns == mtime
     assert len(list(folder.glob("*.mcap"))) == 3 and not list(folder.glob("*.partial"))
     log = json.loads((folder / "run.json").read_text())
     assert [(c["outcome"], c["obtained"]) for c in log["cases"]] == [
-        ("converged", "archived"), ("converged", "computed"), ("converged", "computed")]
+        ("converged", "archived"),
+        ("converged", "computed"),
+        ("converged", "computed"),
+    ]
 
 
 def test_list_studies(tmp_path, fake_solver, monkeypatch, capsys):
     studies = tmp_path / "studies"
     studies.mkdir()
-    (studies / "demo.toml").write_text('techniques = ["matching", "general"]\n[sweep]\nQ_mbit = [1.0, 2.5]\n')
+    (studies / "demo.toml").write_text(
+        'techniques = ["matching", "general"]\n[sweep]\nQ_mbit = [1.0, 2.5]\n'
+    )
     (studies / "bad.toml").write_text('techniques = ["nope"]\n')
     import pipeline.study.load as C
+
     monkeypatch.setattr(C, "STUDIES_DIR", studies)
     out = tmp_path / "out"
     S.run_study(demo_study(("matching",), (1.0,)), out, rerun="off")
     capsys.readouterr()
-    assert R.list_studies(out) == 2  # the bad study file is reported
+    assert list_studies(out) == 2  # the bad study file is reported
     cap = capsys.readouterr()
     row = [l for l in cap.out.splitlines() if l.startswith("demo")][0].split()
     assert row[:5] == ["demo", "sca", "4", "1", "0"]
     col = cap.out.splitlines()[0].split().index("outcomes")
-    assert row[col:col + 2] == ["1", "converged"]  # outcomes of its archived cases
+    assert row[col : col + 2] == ["1", "converged"]  # outcomes of its archived cases
     assert "unknown technique 'nope'" in cap.err
 
 
@@ -183,18 +223,25 @@ def test_list_shows_a_study_run_by_path_from_its_file(tmp_path, fake_solver, cap
     assert S.run_study(load_study(str(f)), out, rerun="off") == 0
     (out / "mine" / next((out / "mine").glob("*.mcap")).name).unlink()
     capsys.readouterr()
-    R.list_studies(out)
+    list_studies(out)
     (row,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("mine ")]
     assert row.split()[:5] == ["mine", "sca", "2", "1", "0"] and row.endswith("my study")
     f.unlink()  # the file gone: the kind from run.json, and the file named
-    R.list_studies(out)
+    list_studies(out)
     (row,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("mine ")]
     assert row.split()[:3] == ["mine", "sca", "-"] and f"(study file {f} not found)" in row
 
 
 def test_rate_study_is_one_archive_on_the_rate_channel(tmp_path):
-    st = study_from_dict({"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
-                          "rate": {"points": 5, "draws": 50}}, "fig2", "fig2.toml")
+    st = study_from_dict(
+        {
+            "kind": "rate",
+            "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
+            "rate": {"points": 5, "draws": 50},
+        },
+        "fig2",
+        "fig2.toml",
+    )
     assert S.run_study(st, tmp_path, rerun="off") == 0
     (p,) = list((tmp_path / "fig2").glob("rate_curve_*.mcap"))
     arch = A.read_archive(p)
@@ -217,6 +264,7 @@ def counting(fake_solver):
     def stage(technique, sc, Q, options):
         calls.append((technique, float(Q[0])))
         return fake_stage(technique, sc, Q, options)
+
     fake_solver(stage)
     return calls
 
@@ -248,9 +296,10 @@ def test_link_falls_back_to_an_atomic_copy(tmp_path, monkeypatch):
 
     def no_link(*a, **k):
         raise OSError(18, "Invalid cross-device link")
+
     monkeypatch.setattr(os, "link", no_link)
     dst = tmp_path / "b" / "x.mcap"
-    assert R.link_archive(src, dst) == "copy"
+    assert link_archive(src, dst) == "copy"
     assert dst.read_bytes() == b"archive bytes" and not os.path.samefile(src, dst)
     assert sorted(p.name for p in dst.parent.iterdir()) == ["x.mcap"]  # no temp file left
 
@@ -263,8 +312,13 @@ def test_run_all_plan_is_distinct_cases_longest_first(fake_solver):
     order = [(w.case.technique, w.case.Q_mbit) for w in work]
     # 5 distinct cases (matching Q=50 is shared), most expensive first (a matching case
     # costs ~9x a general one at the same Q)
-    assert order == [("matching", 200.0), ("matching", 50.0), ("matching", 1.0),
-                     ("general", 50.0), ("general", 1.0)]
+    assert order == [
+        ("matching", 200.0),
+        ("matching", 50.0),
+        ("matching", 1.0),
+        ("general", 50.0),
+        ("general", 1.0),
+    ]
     shared = work[1]
     assert shared.case.study == "a" and [x.study for x in shared.aliases] == ["b"]
     costs = [S.estimated_cost_s(w.case) for w in work]
@@ -272,12 +326,18 @@ def test_run_all_plan_is_distinct_cases_longest_first(fake_solver):
     # one after another: study order (a's cases as listed, then b's new one)
     _, serial = S.plan([a, b], parallel=False)
     assert [(w.case.study, w.case.technique, w.case.Q_mbit) for w in serial] == [
-        ("a", "general", 1.0), ("a", "general", 50.0), ("a", "matching", 1.0),
-        ("a", "matching", 50.0), ("b", "matching", 200.0)]
+        ("a", "general", 1.0),
+        ("a", "general", 50.0),
+        ("a", "matching", 1.0),
+        ("a", "matching", 50.0),
+        ("b", "matching", 200.0),
+    ]
 
 
 @pytest.mark.parametrize("jobs", [1, 2])
-def test_run_all_computes_each_case_once_and_fills_every_folder(tmp_path, fake_solver, jobs, capsys):
+def test_run_all_computes_each_case_once_and_fills_every_folder(
+    tmp_path, fake_solver, jobs, capsys
+):
     a = demo_study(("matching", "general"), (1.0, 2.0), name="a")
     b = demo_study(("matching",), (2.0, 3.0), name="b")
     assert S.run_studies([a, b], tmp_path, jobs=jobs, rerun="off") == 0
@@ -301,12 +361,16 @@ def test_run_all_computes_each_case_once_and_fills_every_folder(tmp_path, fake_s
     assert os.path.samefile(shared["archive"], tmp_path / "a" / Path(shared["archive"]).name)
 
 
-def test_a_failing_case_is_reported_for_every_study_that_has_it(tmp_path, fake_solver, monkeypatch, capsys):
+def test_a_failing_case_is_reported_for_every_study_that_has_it(
+    tmp_path, fake_solver, monkeypatch, capsys
+):
     monkeypatch.setenv("PIPELINE_FAKE_FAIL_Q", "2.0")
     a = demo_study(("matching",), (1.0, 2.0), name="a")
     b = demo_study(("matching",), (2.0,), name="b")
     assert S.run_studies([a, b], tmp_path, rerun="off") == 1
-    assert [c["outcome"] for c in json.loads((tmp_path / "b" / "run.json").read_text())["cases"]] == ["failed"]
+    assert [
+        c["outcome"] for c in json.loads((tmp_path / "b" / "run.json").read_text())["cases"]
+    ] == ["failed"]
     err = capsys.readouterr().err
     assert "FAILED matching Q=2" in err and "(a, b)" in err
     assert len(list((tmp_path / "a").glob("*.mcap"))) == 1  # the sweep went on
@@ -340,10 +404,17 @@ def test_progress_bar_on_a_tty_redraws_one_line():
     class Tty(io.StringIO):
         def isatty(self):
             return True
+
     s, out = Tty(), io.StringIO()
-    p = Progress({"fig3": [("id1", "matching Q=10"), ("id2", "matching Q=300")],
-                  "fig7": [("id1", "matching Q=10"), ("id3", "general Q=10")]},
-                 stream=s, out=out, width=200)
+    p = Progress(
+        {
+            "fig3": [("id1", "matching Q=10"), ("id2", "matching Q=300")],
+            "fig7": [("id1", "matching Q=10"), ("id3", "general Q=10")],
+        },
+        stream=s,
+        out=out,
+        width=200,
+    )
     assert p.tty
     obs = ProgressObserver("id2", p.event)
     obs.on_start()
@@ -379,9 +450,16 @@ def test_two_concurrent_runs_compute_each_case_once(tmp_path, names, jobs):
     script.write_text(CONCURRENT)
     env = dict(os.environ, PIPELINE_FAKE_SLEEP_S="0.05", PIPELINE_FAKE_ITERATIONS="8")
     out = tmp_path / "out"
-    procs = [subprocess.Popen([sys.executable, str(script), str(out), n, str(j)], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for n, j in zip(names, jobs)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(script), str(out), n, str(j)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for n, j in zip(names, jobs)
+    ]
     res = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], res
     stdout = "".join(o for o, _ in res)
@@ -403,7 +481,9 @@ def test_map_study_has_no_cases(tmp_path):
     assert C.expand_study(st) == []
     assert S.run_studies([st], tmp_path, rerun="off") == 0
     assert not (tmp_path / "fig1").exists()  # nothing to archive
-    with pytest.raises(ConfigError, match=r"fig1.toml: kind = 'map' has no cases; remove 'techniques'"):
+    with pytest.raises(
+        ConfigError, match=r"fig1.toml: kind = 'map' has no cases; remove 'techniques'"
+    ):
         study_from_dict({"kind": "map", "techniques": ["general"]}, "fig1", "fig1.toml")
 
 
@@ -419,9 +499,9 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     """An archive whose code fingerprint differs from the running code is stale: the case is
     computed again (a cache keyed on inputs alone would serve old numbers after a solver
     change), while the case id, which diff matches on, stays the same."""
+    from pipeline.run import runner
     from pipeline.store import archive as arch
     from pipeline.store import provenance
-    from pipeline.run import runner
 
     study = _stale_study(tmp_path)
     (case,) = C.expand_study(study)[:1]
@@ -432,7 +512,10 @@ def test_archive_of_other_code_is_recomputed_not_served(tmp_path, monkeypatch):
     monkeypatch.setattr(provenance, "_CODE_CACHE", ["0000000000000000"])  # "new code"
     again = runner.run_case(case, out, log=lambda *a, **k: None)
     assert again.obtained == "computed" and again.case_id == first.case_id
-    assert arch.read_verified(case.path(out))[0]["provenance"]["code_fingerprint"] == "0000000000000000"
+    assert (
+        arch.read_verified(case.path(out))[0]["provenance"]["code_fingerprint"]
+        == "0000000000000000"
+    )
 
 
 def _stale_study(tmp_path):
@@ -441,11 +524,16 @@ def _stale_study(tmp_path):
     from pipeline.study.schema import Scenario, SolverOptions, Study
 
     sc = dataclasses.replace(Scenario(), Delta_max=20.0, q_U=((10.0, 70.0),), q_I=((15.0, 75.0),))
-    return Study(name="stale", techniques=("no_irs",), Q_mbit=(50.0,), scenario=sc,
-                 solver=SolverOptions(max_iterations=3))
+    return Study(
+        name="stale",
+        techniques=("no_irs",),
+        Q_mbit=(50.0,),
+        scenario=sc,
+        solver=SolverOptions(max_iterations=3),
+    )
 
 
-def test_an_archive_records_the_reference_speeds_of_its_model(tmp_path, fake_solver):
+def test_an_archive_records_the_reference_values_of_its_model(tmp_path, fake_solver):
     """The provenance keeps V_e, V_me and P(0) of the model that computed the case, so the
     report shows an old archive's own values (docs/design.md section 3)."""
     study = demo_study(("general",), (1.0,))
@@ -456,7 +544,8 @@ def test_an_archive_records_the_reference_speeds_of_its_model(tmp_path, fake_sol
 
 
 def test_a_ctrl_c_that_a_c_extension_turns_into_an_exception_interrupts_the_run(
-        tmp_path, fake_solver):
+    tmp_path, fake_solver
+):
     """Before: Clarabel turns a KeyboardInterrupt raised inside it into
     Exception('Invalid A update data'); with --jobs 1 the runner took it for a failed case
     and computed the next one.  A stage that does exactly that: the run is interrupted, the
@@ -502,11 +591,11 @@ def test_the_sigint_recorder_keeps_an_ignored_sigint_and_chains_a_handler():
         signal.signal(signal.SIGINT, prev)
 
 
-def test_a_second_ctrl_c_while_run_json_is_written_waits_for_it(tmp_path, fake_solver,
-                                                                 monkeypatch):
+def test_a_second_ctrl_c_while_run_json_is_written_waits_for_it(tmp_path, fake_solver, monkeypatch):
     """A third hostile pass: two Ctrl-Cs 0.02-0.05 s apart left no run.json (the second
     landed in the clean-up before it was written).  The clean-up now holds a second Ctrl-C:
     run.json is written, says interrupted, and the run ends with exit 130."""
+
     def ctrl_c_in_the_case(technique, *a, **k):
         for r in fake_stage(technique, *a, **k):
             os.kill(os.getpid(), signal.SIGINT)  # the first Ctrl-C, mid-case

@@ -1,23 +1,25 @@
 """Writes stay inside --out and never follow links; bad paths and a hostile environment end in
 one line (exit 2 input, exit 1 environment) with nothing half-written (pipeline.store.safeio)."""
+
 import errno
 import json
 import os
-import subprocess
 import stat
+import subprocess
 from pathlib import Path
 
 import pytest
 
-from pipeline.study import cases as C
-from pipeline.store import archive as A
+from pipeline.cli import main
 from pipeline.run import runner as R
 from pipeline.run import sweep as S
-from pipeline.store import safeio
-from pipeline.cli import main
-from pipeline.study.schema import ConfigError
-from pipeline.study.load import load_study
 from pipeline.run.synthetic import demo_study
+from pipeline.store import archive as A
+from pipeline.store import safeio
+from pipeline.store.casestore import CLAIMS_DIR, link_archive
+from pipeline.study import cases as C
+from pipeline.study.load import load_study
+from pipeline.study.schema import ConfigError
 
 STUDY = """techniques = ["matching"]
 figure = "fig7"
@@ -56,6 +58,7 @@ def _leftovers(root: Path) -> list:
 
 # ------------------------------------------------------------------ links are not followed
 
+
 def test_symlink_at_the_archive_partial_is_replaced_not_followed(setup, capsys):
     study, case, out, victim = setup
     path = case.path(out)
@@ -84,10 +87,15 @@ def test_symlinks_at_run_json_stamp_figures_and_claim_are_not_followed(setup, ca
     study, case, out, victim = setup
     folder = out / "demo"
     (out / "figures").mkdir(parents=True)
-    (out / R.CLAIMS_DIR).mkdir()
+    (out / CLAIMS_DIR).mkdir()
     folder.mkdir()
-    links = [folder / "run.json", folder / "figures.json", out / "figures" / "demo_fig7.png",
-             out / "figures" / "demo_fig7.pdf", out / R.CLAIMS_DIR / f"{case.case_id}.lock"]
+    links = [
+        folder / "run.json",
+        folder / "figures.json",
+        out / "figures" / "demo_fig7.png",
+        out / "figures" / "demo_fig7.pdf",
+        out / CLAIMS_DIR / f"{case.case_id}.lock",
+    ]
     for ln in links:
         ln.symlink_to(victim)
     assert _run(study, out) == 0, capsys.readouterr().err
@@ -141,7 +149,7 @@ def test_cache_sources_outside_out_are_not_linked(setup, tmp_path, capsys):
     assert not own.is_symlink() and not os.path.samefile(own, src)  # computed here
     assert src.read_bytes() == before and "computed" in capsys.readouterr().out
     with pytest.raises(safeio.UnsafePath):  # never a link or copy source
-        R.link_archive(out / "other" / src.name, out / "x" / src.name, out)
+        link_archive(out / "other" / src.name, out / "x" / src.name, out)
 
 
 def test_a_lock_keeps_a_shared_file_and_a_private_one_replaces_it(tmp_path):
@@ -177,6 +185,7 @@ def test_a_copy_in_place_of_a_link_keeps_data_mode_and_times(tmp_path, monkeypat
 
     def no_link(*a, **k):
         raise OSError(errno.EXDEV, "Invalid cross-device link")
+
     monkeypatch.setattr(os, "link", no_link)
     dst = tmp_path / "b" / "x.mcap"
     dst.parent.mkdir()
@@ -190,8 +199,20 @@ def test_a_copy_in_place_of_a_link_keeps_data_mode_and_times(tmp_path, monkeypat
 
 # ----------------------------------------------------------------------- study names
 
-@pytest.mark.parametrize("filename", ["..toml", "...toml", "a b.toml", "x$y.toml", ".claims.toml",
-                                      "figures.toml", "report.md.toml", ".hidden.toml"])
+
+@pytest.mark.parametrize(
+    "filename",
+    [
+        "..toml",
+        "...toml",
+        "a b.toml",
+        "x$y.toml",
+        ".claims.toml",
+        "figures.toml",
+        "report.md.toml",
+        ".hidden.toml",
+    ],
+)
 def test_study_name_must_be_a_plain_folder_name(tmp_path, filename, capsys):
     p = tmp_path / "studies" / filename
     p.parent.mkdir()
@@ -206,6 +227,7 @@ def test_study_name_must_be_a_plain_folder_name(tmp_path, filename, capsys):
 
 
 # --------------------------------------------------------------- --out and the environment
+
 
 def test_out_empty_or_under_a_regular_file_is_exit_2(tmp_path, setup, capsys):
     study, case, out, victim = setup
@@ -251,7 +273,8 @@ def test_read_only_study_folder_is_exit_1_mid_run(setup, tmp_path, capsys):
     study, case, out, victim = setup
     (out / "demo").mkdir(parents=True)
     if not _mount("--bind", str(tmp_path), str(out / "demo")) or not _mount(
-            "-o", "remount,bind,ro", str(out / "demo")):
+        "-o", "remount,bind,ro", str(out / "demo")
+    ):
         subprocess.run(["umount", "-l", str(out / "demo")], capture_output=True)
         pytest.skip("cannot make a read-only bind mount here")
     try:
@@ -318,6 +341,7 @@ def test_atomic_write_removes_its_temporary_when_the_write_fails(tmp_path, monke
 
 # ------------------------------------------------------------------------ symlink loops
 
+
 def _loop(p: Path) -> None:
     p.parent.mkdir(parents=True, exist_ok=True)
     p.symlink_to(p.name)  # points at itself
@@ -330,8 +354,12 @@ def test_symlink_loop_at_an_archive_in_report_is_exit_2_naming_it(tmp_path, caps
     assert main(["report", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    assert any(ln.startswith("error: study fig7: ") and case.case_id in ln
-               and "Too many levels of symbolic links" in ln for ln in err.splitlines()), err
+    assert any(
+        ln.startswith("error: study fig7: ")
+        and case.case_id in ln
+        and "Too many levels of symbolic links" in ln
+        for ln in err.splitlines()
+    ), err
 
 
 def test_symlink_loop_at_figures_is_exit_1(setup, capsys):
@@ -346,6 +374,7 @@ def test_symlink_loop_at_figures_is_exit_1(setup, capsys):
 
 
 # ------------------------------------------------------------------------ replay --save
+
 
 @pytest.fixture
 def archive(tmp_path, fake_solver):
@@ -382,7 +411,9 @@ def test_replay_save_through_a_link_and_on_a_full_disk(archive, tmp_path, full_d
 def test_replay_save_onto_a_fifo_or_device_is_refused(tmp_path, capsys):
     """``replay --save /dev/full`` renamed a temporary over the device node; a name that holds
     a device, FIFO or socket is never replaced (exit 1, one line)."""
-    ref = sorted((Path(__file__).parent / "reference" / "archives" / "study").glob("general_*.mcap"))[0]
+    ref = sorted(
+        (Path(__file__).parent / "reference" / "archives" / "study").glob("general_*.mcap")
+    )[0]
     fifo = tmp_path / "pipe.rrd"
     os.mkfifo(fifo)
     assert main(["replay", str(ref), "--save", str(fifo)]) == 1
@@ -414,11 +445,19 @@ def test_matplotlibs_font_cache_stays_under_out(tmp_path):
 
     home, out = tmp_path / "home", tmp_path / "out"
     home.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("MPLCONFIGDIR", "XDG_CACHE_HOME",
-                                                            "XDG_CONFIG_HOME")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("MPLCONFIGDIR", "XDG_CACHE_HOME", "XDG_CONFIG_HOME")
+    }
     env["HOME"] = str(home)
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "fig1", "--out", str(out)],
-                       env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "pipeline", "run", "fig1", "--out", str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert (out / "figures" / "fig1.png").is_file()
     assert list(home.rglob("*")) == []

@@ -1,5 +1,6 @@
 """The paper's study files: what each must contain, and that Figs. 3-6
 reuse Fig. 7's cases.  The full run is behind the slow marker (minutes of CPU)."""
+
 import os
 import subprocess
 import sys
@@ -76,8 +77,13 @@ def test_run_paper_then_report_from_scratch(tmp_path):
     """The whole paper: every study of Figs. 1-7, every figure (minutes: run with -m slow)."""
     out = tmp_path / "artifacts"
     env = dict(os.environ)
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "paper", "--out", str(out),
-                        "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "pipeline", "run", "paper", "--out", str(out), "--rerun", "off"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr[-2000:]  # every case of the paper's studies converges
     import json
 
@@ -91,11 +97,21 @@ def test_run_paper_then_report_from_scratch(tmp_path):
     assert os.path.samefile(f3.path(out), out / "fig7" / f3.filename)
     for f in [f"fig{i}" for i in range(1, 8)]:
         assert (out / "figures" / f"{f}.png").stat().st_size > 1000
-    r = subprocess.run([sys.executable, "-m", "pipeline", "report", "--out", str(out)],
-                       cwd=ROOT, env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "pipeline", "report", "--out", str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert (out / "report.md").is_file()
     # a second run paper computes nothing
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run", "paper", "--out", str(out),
-                        "--rerun", "off"], cwd=ROOT, env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "pipeline", "run", "paper", "--out", str(out), "--rerun", "off"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0 and "[computed]" not in r.stdout

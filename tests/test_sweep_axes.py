@@ -1,6 +1,7 @@
 """[sweep] axes beyond Q_mbit: any scenario or solver key, validated like the key itself; the
 cases are the product of the axes and the techniques; list, figures and the energy table name
 the axes (docs/design.md section 1, README "Study files")."""
+
 import json
 import subprocess
 import sys
@@ -8,22 +9,24 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.study.cases import expand_study
-from pipeline.study.schema import ConfigError
-from pipeline.study.load import load_study
 from pipeline.study.assemble import study_from_dict
+from pipeline.study.cases import expand_study
+from pipeline.study.load import load_study
+from pipeline.study.schema import ConfigError
 
 SRC = "studies/axes.toml"
 
 
 def _study(sweep, **doc):
-    return study_from_dict({"techniques": ["general", "matching"], "sweep": sweep, **doc},
-                           "axes", SRC)
+    return study_from_dict(
+        {"techniques": ["general", "matching"], "sweep": sweep, **doc}, "axes", SRC
+    )
 
 
 def test_cases_are_the_product_of_techniques_and_every_axis():
-    st = _study({"Q_mbit": [10, 20], "solver": {"N_headroom": [0, 0.5, 1]},
-                 "scenario": {"M": [100, 300]}})
+    st = _study(
+        {"Q_mbit": [10, 20], "solver": {"N_headroom": [0, 0.5, 1]}, "scenario": {"M": [100, 300]}}
+    )
     assert st.axes == (("solver.N_headroom", (0.0, 0.5, 1.0)), ("scenario.M", (100, 300)))
     cases = expand_study(st)
     assert len(cases) == 2 * 2 * 3 * 2
@@ -34,17 +37,27 @@ def test_cases_are_the_product_of_techniques_and_every_axis():
         assert c.scenario.M == point["scenario.M"]
     # technique-major, then the axes (last fastest), then Q
     assert [(c.technique, c.solver.N_headroom, c.scenario.M, c.Q_mbit) for c in cases[:5]] == [
-        ("general", 0.0, 100, 10.0), ("general", 0.0, 100, 20.0), ("general", 0.0, 300, 10.0),
-        ("general", 0.0, 300, 20.0), ("general", 0.5, 100, 10.0)]
+        ("general", 0.0, 100, 10.0),
+        ("general", 0.0, 100, 20.0),
+        ("general", 0.0, 300, 10.0),
+        ("general", 0.0, 300, 20.0),
+        ("general", 0.5, 100, 10.0),
+    ]
 
 
 def test_a_swept_case_is_the_same_case_as_one_set_in_its_table():
     """The id depends on the values, not on which key was swept: a point of a sweep is shared
     with a study that sets the same value (computed once)."""
-    swept = {c.Q_mbit: c for c in expand_study(_study({"Q_mbit": [10], "solver": {"N_headroom": [1]}}))
-             if c.technique == "general"}
-    fixed = {c.Q_mbit: c for c in expand_study(_study({"Q_mbit": [10]}, solver={"N_headroom": 1.0}))
-             if c.technique == "general"}
+    swept = {
+        c.Q_mbit: c
+        for c in expand_study(_study({"Q_mbit": [10], "solver": {"N_headroom": [1]}}))
+        if c.technique == "general"
+    }
+    fixed = {
+        c.Q_mbit: c
+        for c in expand_study(_study({"Q_mbit": [10]}, solver={"N_headroom": 1.0}))
+        if c.technique == "general"
+    }
     assert swept[10.0].case_id == fixed[10.0].case_id
     # an integer written for a float key is the same value (and id) as the float
     as_int = _study({"Q_mbit": [10]}, solver={"N_headroom": 1})
@@ -54,29 +67,55 @@ def test_a_swept_case_is_the_same_case_as_one_set_in_its_table():
 def test_quoted_dotted_keys_are_the_same_axis():
     a = _study({"Q_mbit": [10], "solver.N_headroom": [0.5, 1]})
     b = _study({"Q_mbit": [10], "solver": {"N_headroom": [0.5, 1]}})
-    assert a.axes == b.axes and [c.case_id for c in expand_study(a)] == [c.case_id for c in expand_study(b)]
+    assert a.axes == b.axes and [c.case_id for c in expand_study(a)] == [
+        c.case_id for c in expand_study(b)
+    ]
 
 
-@pytest.mark.parametrize("sweep,doc,needles", [
-    ({"solver": {"N_headroom": [0, -1]}}, {}, ["sweep.solver.N_headroom = -1", ">= 0"]),
-    ({"solver": {"N_hedroom": [0]}}, {}, ["sweep.solver.N_hedroom", "did you mean sweep.solver.N_headroom?"]),
-    ({"scenario": {"M": [1.5]}}, {}, ["sweep.scenario.M = 1.5", "an integer"]),
-    ({"scenario": {"M": 7}}, {}, ["sweep.scenario.M = 7", "non-empty list"]),
-    ({"scenario": {"M": []}}, {}, ["sweep.scenario.M", "non-empty list"]),
-    ({"scenario": {"M": [100, 100]}}, {}, ["sweep.scenario.M[1] = 100", "do not repeat"]),
-    ({"scenario": {"E_C2": ["papr"]}}, {}, ["sweep.scenario.E_C2 = 'papr'", "paper, exact"]),
-    ({"scenario": {"q_U": [[[1, 2, 3]]]}}, {}, ["sweep.scenario.q_U[0]", "2-D point"]),
-    ({"foo": [1]}, {}, ["unknown key 'sweep.foo'"]),
-    ({"rate": {"points": [3]}}, {}, ["unknown key 'sweep.rate'"]),
-    ({"scenario": 5}, {}, ["sweep.scenario = 5", "a table of lists"]),  # not "did you mean"
-    ({"solver": {"N_headroom": [1]}}, {"solver": {"N_headroom": 0.5}},
-     ["sweep.solver.N_headroom is swept and also set in [solver]"]),
-    # every point is checked like a study: the physics and the size limits name the point
-    ({"scenario": {"H_I": [10, 200]}}, {}, ["scenario.H_I = 200", "at sweep.scenario.H_I = 200"]),
-    ({"scenario": {"Delta_max": [1, 1e-4]}}, {}, ["N >=", "at sweep.scenario.Delta_max = 0.0001"]),
-    ({"solver": {"N_headroom": [1.0 * i for i in range(60)]}, "scenario": {"M": list(range(1, 40))}},
-     {}, ["cases exceeds the limit", "60 solver.N_headroom", "39 scenario.M"]),
-])
+@pytest.mark.parametrize(
+    "sweep,doc,needles",
+    [
+        ({"solver": {"N_headroom": [0, -1]}}, {}, ["sweep.solver.N_headroom = -1", ">= 0"]),
+        (
+            {"solver": {"N_hedroom": [0]}},
+            {},
+            ["sweep.solver.N_hedroom", "did you mean sweep.solver.N_headroom?"],
+        ),
+        ({"scenario": {"M": [1.5]}}, {}, ["sweep.scenario.M = 1.5", "an integer"]),
+        ({"scenario": {"M": 7}}, {}, ["sweep.scenario.M = 7", "non-empty list"]),
+        ({"scenario": {"M": []}}, {}, ["sweep.scenario.M", "non-empty list"]),
+        ({"scenario": {"M": [100, 100]}}, {}, ["sweep.scenario.M[1] = 100", "do not repeat"]),
+        ({"scenario": {"E_C2": ["papr"]}}, {}, ["sweep.scenario.E_C2 = 'papr'", "paper, exact"]),
+        ({"scenario": {"q_U": [[[1, 2, 3]]]}}, {}, ["sweep.scenario.q_U[0]", "2-D point"]),
+        ({"foo": [1]}, {}, ["unknown key 'sweep.foo'"]),
+        ({"rate": {"points": [3]}}, {}, ["unknown key 'sweep.rate'"]),
+        ({"scenario": 5}, {}, ["sweep.scenario = 5", "a table of lists"]),  # not "did you mean"
+        (
+            {"solver": {"N_headroom": [1]}},
+            {"solver": {"N_headroom": 0.5}},
+            ["sweep.solver.N_headroom is swept and also set in [solver]"],
+        ),
+        # every point is checked like a study: the physics and the size limits name the point
+        (
+            {"scenario": {"H_I": [10, 200]}},
+            {},
+            ["scenario.H_I = 200", "at sweep.scenario.H_I = 200"],
+        ),
+        (
+            {"scenario": {"Delta_max": [1, 1e-4]}},
+            {},
+            ["N >=", "at sweep.scenario.Delta_max = 0.0001"],
+        ),
+        (
+            {
+                "solver": {"N_headroom": [1.0 * i for i in range(60)]},
+                "scenario": {"M": list(range(1, 40))},
+            },
+            {},
+            ["cases exceeds the limit", "60 solver.N_headroom", "39 scenario.M"],
+        ),
+    ],
+)
 def test_a_bad_axis_is_one_line_naming_the_key(sweep, doc, needles):
     with pytest.raises(ConfigError) as e:
         _study({"Q_mbit": [10], **sweep}, **doc)
@@ -101,12 +140,19 @@ def test_an_axis_beyond_the_cases_limit_is_refused_before_its_values_are_checked
     assert "sweep.solver.N_headroom = 'bad'" in str(e.value), str(e.value)
 
 
-@pytest.mark.parametrize("doc,needle", [
-    ({"techniques": ["general", "general"], "sweep": {"Q_mbit": [10]}},
-     "techniques: 'general' is given twice"),
-    ({"techniques": ["general"], "sweep": {"Q_mbit": [10, 20, 10.0]}},
-     "sweep.Q_mbit[2] = 10.0 is not allowed; expected values that do not repeat"),
-])
+@pytest.mark.parametrize(
+    "doc,needle",
+    [
+        (
+            {"techniques": ["general", "general"], "sweep": {"Q_mbit": [10]}},
+            "techniques: 'general' is given twice",
+        ),
+        (
+            {"techniques": ["general"], "sweep": {"Q_mbit": [10, 20, 10.0]}},
+            "sweep.Q_mbit[2] = 10.0 is not allowed; expected values that do not repeat",
+        ),
+    ],
+)
 def test_repeated_techniques_or_Q_are_refused_like_a_repeated_axis_value(doc, needle):
     """A repeat would be the same case again (one id), run once without a word."""
     with pytest.raises(ConfigError) as e:
@@ -116,8 +162,15 @@ def test_repeated_techniques_or_Q_are_refused_like_a_repeated_axis_value(doc, ne
 
 def test_only_sca_studies_sweep_other_keys():
     with pytest.raises(ConfigError, match="only a kind = 'sca' study"):
-        study_from_dict({"kind": "rate", "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
-                         "sweep": {"scenario": {"M": [100, 200]}}}, "r", SRC)
+        study_from_dict(
+            {
+                "kind": "rate",
+                "scenario": {"q_U": [[250.0, 0.0]], "q_I": [[245.0, 0.0]]},
+                "sweep": {"scenario": {"M": [100, 200]}},
+            },
+            "r",
+            SRC,
+        )
 
 
 def _write(tmp_path, text):
@@ -135,16 +188,22 @@ solver.N_headroom = [0.25, 1]
 """
 
 
-@pytest.mark.parametrize("setting,needle", [
-    ("sweep.solver.N_headroom=[0, -1]", "sweep.solver.N_headroom = -1"),
-    ("sweep.scenario.kapa=[1]", "did you mean sweep.scenario.kappa?"),
-    ("sweep.solver.N_headroom.x=[1]", "at most one dot"),
-])
+@pytest.mark.parametrize(
+    "setting,needle",
+    [
+        ("sweep.solver.N_headroom=[0, -1]", "sweep.solver.N_headroom = -1"),
+        ("sweep.scenario.kapa=[1]", "did you mean sweep.scenario.kappa?"),
+        ("sweep.solver.N_headroom.x=[1]", "at most one dot"),
+    ],
+)
 def test_cli_bad_axis_exits_2_and_writes_nothing(tmp_path, setting, needle):
     p = _write(tmp_path, STUDY)
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "pipeline", "run", str(p), "--out", str(out),
-                        "--set", setting], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "pipeline", "run", str(p), "--out", str(out), "--set", setting],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and needle in r.stderr, r.stderr
     assert not out.exists()
@@ -158,11 +217,11 @@ def test_set_adds_an_axis(tmp_path):
 
 
 def test_run_list_figure_and_energy_table_name_the_axes(tmp_path, fake_solver, monkeypatch, capsys):
-    from pipeline.study import load as config
     from pipeline.report.energy import energy_table, markdown_table
+    from pipeline.report.listing import list_studies
     from pipeline.report.sources import ArchiveStore
-    from pipeline.run.runner import list_studies
     from pipeline.run.sweep import run_study
+    from pipeline.study import load as config
 
     studies = tmp_path / "studies"
     studies.mkdir()
@@ -190,9 +249,11 @@ def test_run_list_figure_and_energy_table_name_the_axes(tmp_path, fake_solver, m
     assert len(md) == 2 + 4  # header, rule, 2 headroom values x 2 Q
 
     from pipeline.report.energy import _lines
+
     labels = [(t, axes) for t, axes, cs, _ in _lines(data.cases)]
     assert ("general", (("solver.N_headroom", 1.0),)) in labels and len(labels) == 4
     from pipeline.report.build import draw_study
+
     paths = draw_study(st, out, studies_dir=studies)
     assert (out / "figures" / "axes_fig7.png") in [Path(x) for x in paths]
 

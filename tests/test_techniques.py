@@ -1,16 +1,17 @@
 """One registry of techniques (pipeline/study/techniques.py): config, the solver dispatch, the
 sweep's scheduling and the report's styles all read it."""
+
 import importlib
 
 import numpy as np
 import pytest
 
-from pipeline.study import cases as C
 from pipeline import solvers
-from pipeline.study import techniques
-from pipeline.study.schema import ConfigError, Scenario, SolverOptions
-from pipeline.study.assemble import study_from_dict
 from pipeline.report import style
+from pipeline.study import cases as C
+from pipeline.study import techniques
+from pipeline.study.assemble import study_from_dict
+from pipeline.study.schema import ConfigError, Scenario, SolverOptions
 from pipeline.study.stage import Result
 
 
@@ -24,7 +25,11 @@ def test_every_entry_has_a_stage_in_the_solvers_layer():
         assert t.cost_weight > 0
     # the legends read the registry's labels
     assert [style.technique_label(n) for n in techniques.NAMES] == [
-        "General IRS usage", "IRS matching", "Low complexity", "No IRS"]
+        "General IRS usage",
+        "IRS matching",
+        "Low complexity",
+        "No IRS",
+    ]
 
 
 def test_a_new_entry_is_all_it_takes(monkeypatch):
@@ -54,13 +59,16 @@ def test_every_sink_is_one_observer_protocol():
     (pipeline.study.stage.Observer), which the runner calls alike."""
     import inspect
 
-    from pipeline.store.archive import ArchiveWriter
     from pipeline.run.live import _CaseView
     from pipeline.run.progress import ProgressObserver
+    from pipeline.store.archive import ArchiveWriter
     from pipeline.study.stage import Observer
 
-    wanted = {n: len(inspect.signature(f).parameters)
-              for n, f in inspect.getmembers(Observer, inspect.isfunction) if not n.startswith("_")}
+    wanted = {
+        n: len(inspect.signature(f).parameters)
+        for n, f in inspect.getmembers(Observer, inspect.isfunction)
+        if not n.startswith("_")
+    }
     assert wanted == {"on_start": 1, "on_iterate": 2, "on_result": 2, "close": 2}
     for cls in (ArchiveWriter, _CaseView, ProgressObserver):
         for name, n in wanted.items():
@@ -71,14 +79,15 @@ def test_every_sink_is_one_observer_protocol():
 def test_a_failing_view_never_fails_the_case(tmp_path, fake_solver, recwarn):
     """A view (not the archive) that raises in every call is one warning per call; the case
     still converges and its archive is complete."""
-    from pipeline.store import archive as A
     from pipeline.run import runner as R
     from pipeline.run.synthetic import demo_study
+    from pipeline.store import archive as A
 
     class Broken:
         def __getattr__(self, name):
             def fail(*a):
                 raise RuntimeError(f"view broke in {name}")
+
             return fail
 
     case = C.expand_study(demo_study(("general",), (1.0,)))[0]

@@ -2,6 +2,7 @@
 on rerun, verified like every archive, read by ``report``; bad settings exit 2 with one line
 and nothing written.  Runs on a copy of the reference archives (tests/reference: 4
 techniques x Q = 2, 40 Mbit, K = 2 UEs, W = 2 IRSs), with few flights to stay fast."""
+
 import os
 import shutil
 import subprocess
@@ -22,8 +23,14 @@ ARCHIVES = ROOT / "tests" / "reference" / "archives" / "study"
 
 def _run(*args):
     env = dict(os.environ, PYTHONWARNINGS="default")
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True,
-                          text=True, cwd=ROOT, env=env, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=env,
+        timeout=300,
+    )
 
 
 @pytest.fixture
@@ -39,8 +46,18 @@ def _verifications(out, study="study"):
 
 
 def test_one_archive_per_case_and_setting_then_cached(out):
-    r = _run("verify", str(STUDY), "--out", str(out), "--flights", "40",
-             "--los", "fixed", "--los", "geometric")
+    r = _run(
+        "verify",
+        str(STUDY),
+        "--out",
+        str(out),
+        "--flights",
+        "40",
+        "--los",
+        "fixed",
+        "--los",
+        "geometric",
+    )
     assert r.returncode == 0, r.stderr
     files = _verifications(out)
     cases = expand_study(load_study(str(STUDY)))
@@ -58,13 +75,33 @@ def test_one_archive_per_case_and_setting_then_cached(out):
         assert a.case["source_sha256"] == src.integrity["sha256"]
         np.testing.assert_allclose(v["planned_mbit"], src.result.data_mbit, rtol=1e-9)
     stamps = {f: f.stat().st_ino for f in files}
-    again = _run("verify", str(STUDY), "--out", str(out), "--flights", "40",
-                 "--los", "fixed", "--los", "geometric")
+    again = _run(
+        "verify",
+        str(STUDY),
+        "--out",
+        str(out),
+        "--flights",
+        "40",
+        "--los",
+        "fixed",
+        "--los",
+        "geometric",
+    )
     assert again.returncode == 0 and again.stdout.count("[cached]") == 16
     assert {f: f.stat().st_ino for f in _verifications(out)} == stamps
     # another setting is another archive; the first ones stay
-    other = _run("verify", str(STUDY), "--out", str(out), "--flights", "40",
-                 "--blockage", "static", "--blockage-cell-m", "5")
+    other = _run(
+        "verify",
+        str(STUDY),
+        "--out",
+        str(out),
+        "--flights",
+        "40",
+        "--blockage",
+        "static",
+        "--blockage-cell-m",
+        "5",
+    )
     assert other.returncode == 0 and other.stdout.count("[computed]") == 8
     assert len(_verifications(out)) == 24
     assert len(list((out / "study" / VERIFY_DIR).glob("*static5m_*.mcap"))) == 8
@@ -112,21 +149,24 @@ def test_missing_cases_are_named_and_exit_1(out):
     assert len(_verifications(out)) == 7
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["--flights", "1"], "verify.flights = 1"),
-    (["--flights", "1000001"], "verify.flights"),
-    (["--blockage-cell-m", "0"], "verify.blockage_cell_m"),
-    (["--blockage-cell-m", "nan"], "verify.blockage_cell_m"),
-    (["--blockage-cell-m", "1e-300"], "verify.blockage_cell_m"),
-    (["--los", "sometimes"], "invalid choice"),
-    (["--blockage", "buildings"], "invalid choice"),
-    (["--los", "fixed", "--los", "fixed"], "verify.los"),
-    (["--flights", "many"], "invalid int value"),
-    (["--blockage-cell-m", "5"], "applies to static blockage only"),  # would be ignored
-    # a 5,000-digit seed was echoed in full
-    (["--seed", "9" * 5000], "an integer of 5,000 digits (999...); expected at most 100"),
-    (["--seed", "12x"], "expected an integer, got '12x'"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--flights", "1"], "verify.flights = 1"),
+        (["--flights", "1000001"], "verify.flights"),
+        (["--blockage-cell-m", "0"], "verify.blockage_cell_m"),
+        (["--blockage-cell-m", "nan"], "verify.blockage_cell_m"),
+        (["--blockage-cell-m", "1e-300"], "verify.blockage_cell_m"),
+        (["--los", "sometimes"], "invalid choice"),
+        (["--blockage", "buildings"], "invalid choice"),
+        (["--los", "fixed", "--los", "fixed"], "verify.los"),
+        (["--flights", "many"], "invalid int value"),
+        (["--blockage-cell-m", "5"], "applies to static blockage only"),  # would be ignored
+        # a 5,000-digit seed was echoed in full
+        (["--seed", "9" * 5000], "an integer of 5,000 digits (999...); expected at most 100"),
+        (["--seed", "12x"], "expected an integer, got '12x'"),
+    ],
+)
 def test_bad_settings_exit_2_with_one_line_and_nothing_written(tmp_path, args, needle):
     o = tmp_path / "out"
     r = _run("verify", str(STUDY), "--out", str(o), *args)
@@ -156,8 +196,22 @@ def test_report_reads_the_verifications_and_draws_robustness(tmp_path):
     shutil.copytree(ARCHIVES, o / "robustness")
     study = tmp_path / "robustness.toml"
     shutil.copy(STUDY, study)
-    r = _run("verify", str(study), "--out", str(o), "--flights", "40", "--los", "fixed",
-             "--los", "geometric", "--blockage", "independent", "--blockage", "static")
+    r = _run(
+        "verify",
+        str(study),
+        "--out",
+        str(o),
+        "--flights",
+        "40",
+        "--los",
+        "fixed",
+        "--los",
+        "geometric",
+        "--blockage",
+        "independent",
+        "--blockage",
+        "static",
+    )
     assert r.returncode == 0, r.stderr
     assert build_report(o, allow_missing=True) == 0
     md = (o / "report.md").read_text()
@@ -166,8 +220,9 @@ def test_report_reads_the_verifications_and_draws_robustness(tmp_path):
     assert "**Are the IRS techniques more robust than no IRS?**" in md
     for name in ("robustness_a", "robustness_b", "robustness_c"):
         assert (o / "figures" / f"{name}.png").stat().st_size > 0
-    table = [ln for ln in md.splitlines() if ln.startswith("| fixed/") or
-             ln.startswith("| geometric/")]
+    table = [
+        ln for ln in md.splitlines() if ln.startswith("| fixed/") or ln.startswith("| geometric/")
+    ]
     assert len(table) == 4 * 4 * 2  # settings x techniques x Q
     # every file read is counted: the 8 cases and their 32 verifications (before: only the
     # archives the figures read, here none)
@@ -197,14 +252,17 @@ def test_verifying_again_with_other_settings_draws_one_per_case_and_setting(out)
     from pipeline.report.verification import delivery_section, read_verifications
 
     assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
-    assert _run("verify", str(STUDY), "--out", str(out), "--flights", "30",
-                "--seed", "5").returncode == 0
+    assert (
+        _run("verify", str(STUDY), "--out", str(out), "--flights", "30", "--seed", "5").returncode
+        == 0
+    )
     assert len(_verifications(out)) == 16
     found, left_out = read_verifications(out)
     assert len(found) == 8 and len({(x.technique, x.Q, x.chi, x.setting) for x in found}) == 8
     assert {int(x.v["settings"]["flights"]) for x in found} == {30}
-    assert len(left_out) == 8 and all(p.startswith("superseded: ") and "(10 flights, seed "
-                                      in p for p in left_out)
+    assert len(left_out) == 8 and all(
+        p.startswith("superseded: ") and "(10 flights, seed " in p for p in left_out
+    )
     md = "\n".join(delivery_section(found, left_out))
     assert "8 verifications, 30 flights each." in md and md.count("- superseded: ") == 8
 
@@ -214,8 +272,8 @@ def test_the_verification_of_an_infeasible_plan_is_listed_not_drawn(out, monkeyp
     reason that is not the channel; the report names it instead of counting it as a
     P(Q met) of the technique.  (The reference archives are all converged, so the judgement
     of the no-IRS ones is replaced here.)"""
-    from pipeline.study import outcomes
     from pipeline.report import verification as delivery
+    from pipeline.study import outcomes
 
     assert _run("verify", str(STUDY), "--out", str(out), "--flights", "10").returncode == 0
     real = outcomes.judge_result
@@ -227,10 +285,15 @@ def test_the_verification_of_an_infeasible_plan_is_listed_not_drawn(out, monkeyp
 
     monkeypatch.setattr(delivery, "judge_result", judge)
     found, left_out = delivery.read_verifications(out)
-    assert len(found) == 6 and {x.technique for x in found} == {"general", "matching",
-                                                                "low_complexity"}
-    assert len(left_out) == 2 and all(p.startswith("infeasible plan: ") and "no_irs_Q" in p
-                                      and "infeasible: " in p for p in left_out)
+    assert len(found) == 6 and {x.technique for x in found} == {
+        "general",
+        "matching",
+        "low_complexity",
+    }
+    assert len(left_out) == 2 and all(
+        p.startswith("infeasible plan: ") and "no_irs_Q" in p and "infeasible: " in p
+        for p in left_out
+    )
 
 
 def test_p_q_met_of_0_or_1_shows_its_wilson_bound_not_a_zero_standard_error():
@@ -253,11 +316,15 @@ def test_two_cases_of_a_swept_study_are_two_rows_not_one_superseded(tmp_path):
     ref = tomllib.loads(STUDY.read_text(encoding="utf-8"))
     scen = "\n".join(f"{k} = {v!r}" for k, v in ref["scenario"].items())
     study = tmp_path / "swept.toml"
-    study.write_text('techniques = ["low_complexity"]\n[sweep]\nQ_mbit = [2.0]\n'
-                     f'"scenario.P_c" = [0.1, 0.05]\n[scenario]\n{scen}\n', encoding="utf-8")
+    study.write_text(
+        'techniques = ["low_complexity"]\n[sweep]\nQ_mbit = [2.0]\n'
+        f'"scenario.P_c" = [0.1, 0.05]\n[scenario]\n{scen}\n',
+        encoding="utf-8",
+    )
     out = tmp_path / "out"
-    assert _run("run", str(study), "--out", str(out), "--rerun", "off",
-                "--jobs", "1").returncode == 0
+    assert (
+        _run("run", str(study), "--out", str(out), "--rerun", "off", "--jobs", "1").returncode == 0
+    )
     assert _run("verify", str(study), "--out", str(out), "--flights", "10").returncode == 0
     found, left_out = read_verifications(out)
     assert len(found) == 2 and len({x.source for x in found}) == 2
@@ -275,10 +342,17 @@ def test_the_robustness_analysis_is_not_drawn_from_mixed_cases():
     from pipeline.report.verification import Verification, chi_is_the_axis, robustness_section
 
     def v(case, chi):
-        return Verification("robustness", Path(f"{case}.mcap"), {"source_case_id": case},
-                            {"technique": "no_irs", "Q_mbit": np.array([20.0]),
-                             "chi_mbit": chi, "settings": {"los": "fixed",
-                                                           "blockage": "static"}})
+        return Verification(
+            "robustness",
+            Path(f"{case}.mcap"),
+            {"source_case_id": case},
+            {
+                "technique": "no_irs",
+                "Q_mbit": np.array([20.0]),
+                "chi_mbit": chi,
+                "settings": {"los": "fixed", "blockage": "static"},
+            },
+        )
 
     one = [v("a", 0.0), v("b", 2.0)]
     mixed = one + [v("c", 0.0), v("d", 2.0)]
@@ -303,9 +377,11 @@ def test_a_deployments_study_is_verified_case_by_case(tmp_path):
     from pipeline.report.verification import read_verifications
 
     study = tmp_path / "dep.toml"
-    study.write_text('kind = "deployments"\ntechniques = ["low_complexity"]\n'
-                     '[sweep]\nQ_mbit = [10]\n[deployments]\ncount = 2\nK = 2\nW = 2\n',
-                     encoding="utf-8")
+    study.write_text(
+        'kind = "deployments"\ntechniques = ["low_complexity"]\n'
+        "[sweep]\nQ_mbit = [10]\n[deployments]\ncount = 2\nK = 2\nW = 2\n",
+        encoding="utf-8",
+    )
     out = tmp_path / "out"
     r = _run("run", str(study), "--out", str(out), "--rerun", "off")
     assert r.returncode == 0

@@ -13,6 +13,7 @@ environment's pip installs the wheel into it with ``--no-deps --no-index``.  The
 asserts that ``pipeline`` and its study files are then found in the new environment, not in
 the source tree.
 """
+
 from __future__ import annotations
 
 import os
@@ -28,8 +29,9 @@ SDIST_FILES = ("pyproject.toml", "README.md", "LICENSE")
 
 def _run(cmd, cwd, timeout=600):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
-    return subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _can_build_here() -> bool:
@@ -47,8 +49,9 @@ def _build_wheel(tmp: Path) -> Path:
     src.mkdir()
     for name in SDIST_FILES:
         shutil.copy2(ROOT / name, src / name)
-    shutil.copytree(ROOT / "pipeline", src / "pipeline",
-                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(
+        ROOT / "pipeline", src / "pipeline", ignore=shutil.ignore_patterns("__pycache__", "*.pyc")
+    )
     cmd = [sys.executable, "-m", "pip", "wheel", src, "--no-deps", "-w", dist, "-q"]
     if _can_build_here():
         cmd.append("--no-build-isolation")
@@ -66,11 +69,29 @@ def _fresh_venv(tmp: Path, wheel: Path) -> Path:
     py = venv / "bin" / "python"
     got = _run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=tmp)
     site = Path(got.stdout.strip())
-    deps = [p for p in sys.path if p.endswith(("site-packages", "dist-packages"))
-            and Path(p).is_dir() and not Path(p).resolve().is_relative_to(venv.resolve())]
+    deps = [
+        p
+        for p in sys.path
+        if p.endswith(("site-packages", "dist-packages"))
+        and Path(p).is_dir()
+        and not Path(p).resolve().is_relative_to(venv.resolve())
+    ]
     (site / "_dependencies_of_the_test_env.pth").write_text("\n".join(deps) + "\n")
-    out = _run([sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "--no-index",
-                "-q", wheel], cwd=tmp)
+    out = _run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            py,
+            "install",
+            "--no-deps",
+            "--no-index",
+            "-q",
+            wheel,
+        ],
+        cwd=tmp,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     return py
 
@@ -81,15 +102,22 @@ def test_wheel_install_lists_studies_and_draws_fig1(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
 
-    where = _run([py, "-c", "import pipeline.study.load as c; print(c.__file__); "
-                  "print(c.STUDIES_DIR)"], cwd=elsewhere)
+    where = _run(
+        [py, "-c", "import pipeline.study.load as c; print(c.__file__); print(c.STUDIES_DIR)"],
+        cwd=elsewhere,
+    )
     assert where.returncode == 0, where.stderr
     module, studies = (Path(x) for x in where.stdout.split())
     venv = py.parent.parent
     assert module.is_relative_to(venv) and studies.is_relative_to(venv), where.stdout
     shipped = {p.name for p in studies.glob("*.toml")}
-    assert {f"fig{i}.toml" for i in range(1, 8)} | {"robustness.toml", "nofly.toml", "discretization.toml",
-                                                    "fig7_converged.toml", "deployments.toml"} <= shipped, shipped
+    assert {f"fig{i}.toml" for i in range(1, 8)} | {
+        "robustness.toml",
+        "nofly.toml",
+        "discretization.toml",
+        "fig7_converged.toml",
+        "deployments.toml",
+    } <= shipped, shipped
 
     listed = _run([py, "-m", "pipeline", "list", "--out", tmp_path / "out"], cwd=elsewhere)
     assert listed.returncode == 0, listed.stdout + listed.stderr

@@ -3,6 +3,7 @@
 All functions are pure numpy.  A *scenario* argument is any object with the attributes of
 :class:`pipeline.study.schema.Scenario` (duck-typed, so this module imports nothing of the package).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -77,8 +78,17 @@ class LinkGains:
 
     def without_irs(self) -> "LinkGains":
         """The no-IRS benchmark of Sec. V: p_I = 0 (UAV-IRS links never exist)."""
-        return LinkGains(self.eps_U, self.zeta_U, self.eps_I, self.zeta_I, self.p_U,
-                         np.zeros_like(self.p_I), self.alpha_U, self.alpha_I, self.B)
+        return LinkGains(
+            self.eps_U,
+            self.zeta_U,
+            self.eps_I,
+            self.zeta_I,
+            self.p_U,
+            np.zeros_like(self.p_I),
+            self.alpha_U,
+            self.alpha_I,
+            self.B,
+        )
 
 
 def E_C2_factor(M: int, kappa_I: float, kappa: float, option: str) -> float:
@@ -117,5 +127,14 @@ def link_gains(sc, E_C2: str | None = None) -> LinkGains:
     zeta_I = np.sqrt(base) * mu_I
     p_U = np.full(K, float(los_probability(sc.theta_U, sc.a_U, sc.b_U)))
     p_I = np.full(W, float(los_probability(sc.theta_I, sc.a_I, sc.b_I)))
-    return LinkGains(float(eps_U), float(zeta_U), eps_I, zeta_I, p_U, p_I,
-                     float(sc.alpha_U), float(sc.alpha_I), float(sc.B))
+    return LinkGains(
+        float(eps_U),
+        float(zeta_U),
+        eps_I,
+        zeta_I,
+        p_U,
+        p_I,
+        float(sc.alpha_U),
+        float(sc.alpha_I),
+        float(sc.B),
+    )

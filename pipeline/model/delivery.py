@@ -42,6 +42,7 @@ run, and the first F flights of a larger F are the same flights.
 Pure numpy; a *scenario* argument is any object with the attributes of
 :class:`pipeline.study.schema.Scenario`.  The cost at the paper's scale is in :func:`verify_plan`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -169,7 +170,7 @@ def c_pool(M: int, kappa_I: float, kappa: float, seed: int) -> np.ndarray:
             n = min(step, POOL_DRAWS - i)
             g_I = rician_amplitude(kappa_I, (n, int(M)), rng)
             g_wk = rician_amplitude(kappa, (n, int(M)), rng)
-            out[i:i + n] = np.einsum("dm,dm->d", g_I, g_wk)
+            out[i : i + n] = np.einsum("dm,dm->d", g_I, g_wk)
         _POOLS[key] = out
     return _POOLS[key]
 
@@ -180,8 +181,9 @@ def _cells(q: np.ndarray, cell_m: float) -> np.ndarray:
     every segment into one cell."""
     ij = np.floor(q / cell_m)
     if not np.all(np.isfinite(ij)):
-        raise ValueError(f"blockage_cell_m = {cell_m!r} is too small for positions up to "
-                         f"{np.max(np.abs(q)):g} m")
+        raise ValueError(
+            f"blockage_cell_m = {cell_m!r} is too small for positions up to {np.max(np.abs(q)):g} m"
+        )
     return np.unique(ij, axis=0, return_inverse=True)[1].reshape(-1)
 
 
@@ -204,9 +206,19 @@ def los_probabilities(sc, qn: np.ndarray, los: str):
     raise ValueError(f"los must be one of {', '.join(LOS_MODELS)}, got {los!r}")
 
 
-def verify_plan(sc, technique: str, q, tau, eta, Q_mbit, flights: int = 1000,
-                los: str = "fixed", blockage: str = "independent",
-                blockage_cell_m: float = 10.0, seed: int = 0) -> Delivery:
+def verify_plan(
+    sc,
+    technique: str,
+    q,
+    tau,
+    eta,
+    Q_mbit,
+    flights: int = 1000,
+    los: str = "fixed",
+    blockage: str = "independent",
+    blockage_cell_m: float = 10.0,
+    seed: int = 0,
+) -> Delivery:
     """Fly the plan (q [(N+1) x 2] [m], tau [N x K] [s], eta [N x W x K] [s] or None) of
     ``technique`` ``flights`` times through instantaneous channels; returns the
     :class:`Delivery` against ``Q_mbit`` [K] [Mbit].  The models are in the module docstring.
@@ -235,8 +247,10 @@ def verify_plan(sc, technique: str, q, tau, eta, Q_mbit, flights: int = 1000,
         q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
         d_I = distances(qn, q_I, sc.H_A, sc.H_I)  # [N, W]
         d_wk = distances(q_I, q_U, sc.H_I, sc.H_U)  # [W, K]
-        a_I = (np.sqrt(sc.beta_0 * d_I ** (-sc.alpha_I))[:, :, None]
-               * np.sqrt(sc.beta_0 * d_wk ** (-sc.alpha))[None])  # [N, W, K]
+        a_I = (
+            np.sqrt(sc.beta_0 * d_I ** (-sc.alpha_I))[:, :, None]
+            * np.sqrt(sc.beta_0 * d_wk ** (-sc.alpha))[None]
+        )  # [N, W, K]
         pool = c_pool(sc.M, sc.kappa_I, sc.kappa, seed)
     p_U, p_I = los_probabilities(sc, qn, los)
     cells = _cells(qn, float(blockage_cell_m)) if blockage == "static" else None
@@ -263,5 +277,5 @@ def verify_plan(sc, technique: str, q, tau, eta, Q_mbit, flights: int = 1000,
         else:
             amp = np.broadcast_to(amp_U[:, :, None, :], (n, N, mask.shape[0], K))
         R = sc.B * np.log2(1.0 + snr_per_amp2 * amp * amp)  # [n, N, S, K] [bit/s]
-        out[f0:f0 + n] = np.einsum("fnsk,nsk->fk", R, X) / 1e6
+        out[f0 : f0 + n] = np.einsum("fnsk,nsk->fk", R, X) / 1e6
     return Delivery(out, np.asarray(planned, float), np.asarray(Q_mbit, float))

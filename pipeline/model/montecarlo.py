@@ -15,6 +15,7 @@ Nothing here uses the Jensen bound or the CLT: it is the reference the closed fo
 Pure numpy; a *scenario* argument is any object with the attributes of
 :class:`pipeline.study.schema.Scenario`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -87,15 +88,16 @@ def geometric_los(sc, q, k: int = 0, irs=None):
     q = np.asarray(q, float).reshape(-1, 2)
     q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
     q_I = q_I if irs is None else q_I[list(irs)]
-    d_U = distances(q, np.asarray(sc.q_U, float)[k:k + 1], sc.H_A, sc.H_U)[:, 0]
+    d_U = distances(q, np.asarray(sc.q_U, float)[k : k + 1], sc.H_A, sc.H_U)[:, 0]
     p_U = los_probability(elevation_deg(d_U, sc.H_A - sc.H_U), sc.a_U, sc.b_U)
     d_I = distances(q, q_I, sc.H_A, sc.H_I)
     p_I = los_probability(elevation_deg(d_I, sc.H_A - sc.H_I), sc.a_I, sc.b_I)
     return p_U, p_I
 
 
-def monte_carlo_rates(sc, q, los: dict, k: int = 0, irs=None, draws: int = 2000,
-                      seed: int = 0) -> dict:
+def monte_carlo_rates(
+    sc, q, los: dict, k: int = 0, irs=None, draws: int = 2000, seed: int = 0
+) -> dict:
     """Monte Carlo expected rate of UE ``k`` at UAV positions ``q`` [N x 2] [m], for several
     LoS-probability models at once.
 
@@ -114,12 +116,17 @@ def monte_carlo_rates(sc, q, los: dict, k: int = 0, irs=None, draws: int = 2000,
     q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
     q_I = q_I if irs is None else q_I[list(irs)]
     W = q_I.shape[0]
-    q_k = np.asarray(sc.q_U, float)[k:k + 1]
+    q_k = np.asarray(sc.q_U, float)[k : k + 1]
     d_U = distances(q, q_k, sc.H_A, sc.H_U)[:, 0]
     d_I = distances(q, q_I, sc.H_A, sc.H_I) if W else np.zeros((N, 0))
     d_wk = distances(q_I, q_k, sc.H_I, sc.H_U)[:, 0] if W else np.zeros(0)
-    probs = {name: (np.broadcast_to(np.asarray(pu, float), (N,)),
-                    np.broadcast_to(np.asarray(pi, float), (N, W))) for name, (pu, pi) in los.items()}
+    probs = {
+        name: (
+            np.broadcast_to(np.asarray(pu, float), (N,)),
+            np.broadcast_to(np.asarray(pi, float), (N, W)),
+        )
+        for name, (pu, pi) in los.items()
+    }
     children = np.random.SeedSequence(seed).spawn(N)
     mean = {name: np.empty(N) for name in los}
     se = {name: np.empty(N) for name in los}
@@ -134,8 +141,9 @@ def monte_carlo_rates(sc, q, los: dict, k: int = 0, irs=None, draws: int = 2000,
     return {name: MonteCarloRate(mean[name], se[name], int(draws)) for name in los}
 
 
-def monte_carlo_rate(sc, q, p_U, p_I, k: int = 0, irs=None, draws: int = 2000,
-                     seed: int = 0) -> MonteCarloRate:
+def monte_carlo_rate(
+    sc, q, p_U, p_I, k: int = 0, irs=None, draws: int = 2000, seed: int = 0
+) -> MonteCarloRate:
     """Monte Carlo expected rate [bit/s] (mean and standard error, [N]) of UE ``k`` at UAV
     positions ``q`` [N x 2] [m] with LoS probabilities ``p_U``, ``p_I`` [-]; see
     :func:`monte_carlo_rates`."""

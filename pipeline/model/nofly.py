@@ -1,5 +1,7 @@
 """The safe radius of a no-fly zone (docs/design.md section 9)."""
+
 from __future__ import annotations
+
 import math
 
 

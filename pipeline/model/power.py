@@ -1,4 +1,5 @@
 """Rotary-wing UAV power model of Sec. II-B (Table I) and the energy of a discretized path."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,15 +34,23 @@ def delta_p(sc) -> float:
 
 def max_range_speed(sc) -> float:
     """V_e = argmin_V P(V)/V [m/s], the minimum energy per metre (Sec. IV-C)."""
-    r = minimize_scalar(lambda v: float(flight_power(v, sc)) / v, bounds=(0.5, sc.V_max),
-                        method="bounded", options={"xatol": 1e-10})
+    r = minimize_scalar(
+        lambda v: float(flight_power(v, sc)) / v,
+        bounds=(0.5, sc.V_max),
+        method="bounded",
+        options={"xatol": 1e-10},
+    )
     return float(r.x)
 
 
 def max_endurance_speed(sc) -> float:
     """V_me = argmin_V P(V) [m/s], the minimum power speed."""
-    r = minimize_scalar(lambda v: float(flight_power(v, sc)), bounds=(0.0, sc.V_max),
-                        method="bounded", options={"xatol": 1e-10})
+    r = minimize_scalar(
+        lambda v: float(flight_power(v, sc)),
+        bounds=(0.0, sc.V_max),
+        method="bounded",
+        options={"xatol": 1e-10},
+    )
     return float(r.x)
 
 
@@ -70,10 +79,13 @@ def trajectory_energy(q, T, tau, sc) -> float:
     return float(np.sum(T * flight_power(speeds(q, T), sc)) + sc.P_c * np.sum(tau))
 
 
-def reference_speeds(sc) -> dict:
-    """The speeds the figures and claims compare against, of scenario ``sc``: V_e = argmin
+def reference_values(sc) -> dict:
+    """The values the figures and claims compare against, of scenario ``sc``: V_e = argmin
     P(V)/V and V_me = argmin P(V) [m/s], and the hovering power P(0) [W].  The runner stores
     them in each archive's provenance, so an archive reports the values of the model that made
     it."""
-    return {"V_e_mps": max_range_speed(sc), "V_me_mps": max_endurance_speed(sc),
-            "P_hover_w": float(flight_power(0.0, sc))}
+    return {
+        "V_e_mps": max_range_speed(sc),
+        "V_me_mps": max_endurance_speed(sc),
+        "P_hover_w": float(flight_power(0.0, sc)),
+    }

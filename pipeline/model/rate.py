@@ -6,6 +6,7 @@ L links (the direct UAV-UE link plus any subset of IRSs) and its gradient with r
 link distances (Appendix B, eqs. (77)-(81)).  The general (all IRSs), matching (one IRS) and
 no-IRS (p_I = 0) rates of the paper are thin wrappers around it.  Rates are in [bit/s] (B included).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -65,7 +66,7 @@ def rate_general(g: LinkGains, d_U, d_I, grad: bool = False):
     gU = np.empty((N, K))
     gI = np.empty((N, K, W))
     for k in range(K):
-        d = np.concatenate([d_U[:, k:k + 1], d_I], axis=1)
+        d = np.concatenate([d_U[:, k : k + 1], d_I], axis=1)
         p = np.concatenate([[g.p_U[k]], g.p_I])
         eps = np.concatenate([[g.eps_U], g.eps_I[:, k]])
         zeta = np.concatenate([[g.zeta_U], g.zeta_I[:, k]])
@@ -120,8 +121,9 @@ def rate_no_irs(g: LinkGains, d_U, grad: bool = False):
     R = np.empty((N, K))
     gU = np.empty((N, K))
     for k in range(K):
-        out = expected_rate(d_U[:, k:k + 1], [g.p_U[k]], [g.eps_U], [g.zeta_U], [g.alpha_U],
-                            g.B, grad)
+        out = expected_rate(
+            d_U[:, k : k + 1], [g.p_U[k]], [g.eps_U], [g.zeta_U], [g.alpha_U], g.B, grad
+        )
         if grad:
             R[:, k], dd = out
             gU[:, k] = dd[:, 0]

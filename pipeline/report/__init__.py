@@ -13,6 +13,7 @@ Modules here never import ``pipeline.solvers`` or cvxpy; each figure is one func
 This package __init__ stays import-free (its two entry points import lazily) so that
 ``import pipeline.report.fig2`` is cheap.
 """
+
 from __future__ import annotations
 
 

@@ -6,37 +6,24 @@ Layout under ``out``: ``figures/fig1..fig7.{png,pdf}``, ``figures/convergence.{p
 is an error naming the study and the case (exit 2) unless ``allow_missing``; then what exists
 is drawn and what is missing is listed on stderr and in report.md.
 """
+
 from __future__ import annotations
 
+import importlib
 import sys
 import time
 from pathlib import Path
 
-from pipeline.study.schema import ConfigError
+from pipeline.report.sources import ArchiveStore, CaseData, Missing, source_study
 from pipeline.report.style import keep_cache_under
-from pipeline.report.sources import COMPANION_STUDY, DISCRETIZATION_FIGURES, FIGURE_SOURCES, PAPER_FIGURES, ArchiveStore, CaseData, Missing, source_study
+from pipeline.study.figures import DISCRETIZATION_FIGURES, PAPER_FIGURES
+from pipeline.study.figures import REGISTRY as FIGURES
+from pipeline.study.schema import ConfigError
 
 EXIT_MISSING = 2
 
-#: the paper's caption of each figure (Sec. V), and ours for the extras
-CAPTIONS = {
-    "fig1": "Single UAV downlink system with K UEs and W IRSs (our deployment, README).",
-    "fig2": "Achievable rate: closed-form approximation vs simulation (SISU).",
-    "fig3": "UAV trajectories for the IRS matching case for different data constraints.",
-    "fig4": "UAV flight speed with respect to the path segment n for the IRS matching case "
-            "with different data constraints.",
-    "fig5": "UAV flight time with respect to the path segment n for the IRS matching case "
-            "with different data constraints.",
-    "fig6": "UAV trajectories in extreme data constraints.",
-    "fig7": "UAV energy consumption with respect to the data constraint.",
-    "convergence": "E_tot of each SCA iterate (iteration 0: hover and transmit at the UEs) "
-                   "per technique and data constraint (ours, not in the paper).",
-    "discretization": "E_tot against the path budget N Delta_max under the paper's "
-                      "discretization at five N_headroom values, per data constraint; the "
-                      "star is the converged discretization's result (ours, not in the paper).",
-    "fig7_converged": "Fig. 7 under the paper's discretization (dashed) and the converged one "
-                      "(solid) (ours, not in the paper).",
-}
+#: the caption of each figure (the paper's, Sec. V, and ours for the extras)
+CAPTIONS = {name: fig.caption for name, fig in FIGURES.items()}
 
 
 def _matching_or_all(cases: list[CaseData]) -> list[CaseData]:
@@ -77,55 +64,36 @@ class _Report:
 
         got = {}
         for f in figures:
-            if f == "fig1":
+            if FIGURES[f].data == "map":
                 got[f] = map_scenario(self.store, self.src("fig1"))
                 self.sources[f] = self.src("fig1")
-            elif f == "fig2":
+            elif FIGURES[f].data == "rate":
                 rc, miss = self.store.rate_curve(self.src("fig2"))
                 self.sources[f] = self.src("fig2")
                 self.missing += [m for m in miss if m not in self.missing]
                 got[f] = rc
-            elif f in ("fig3", "fig4", "fig5"):
+            elif FIGURES[f].data == "matching":
                 got[f] = _matching_or_all(self.cases(f))
-            elif f in COMPANION_STUDY:  # this study's cases and its companion's alike
+            elif FIGURES[f].companion:  # this study's cases and its companion's alike
                 own = self.cases(f)
                 keys = {(c.technique, c.Q_mbit) for c in own}
-                got[f] = own + [c for c in self.study_cases(COMPANION_STUDY[f])
-                                if (c.technique, c.Q_mbit) in keys]
+                got[f] = own + [
+                    c
+                    for c in self.study_cases(FIGURES[f].companion)
+                    if (c.technique, c.Q_mbit) in keys
+                ]
             else:
                 got[f] = self.cases(f)
         return got
 
     def draw(self, figure: str, data, name: str | None = None) -> list[Path]:
-        from pipeline.report import discretization, energy, fig1, fig2, segments, trajectories
-        from pipeline.report.claims import max_endurance_speed, max_range_speed
-
+        """Draw ``figure`` from ``data`` with its registered drawer
+        (:data:`pipeline.study.figures.REGISTRY`) as ``figures/<name>.{png,pdf}``."""
         name = name or figure
         if data is None or (isinstance(data, list) and not data):
             return []
-        if figure == "fig1":
-            paths = fig1.draw_fig1(data, self.out, name=name)
-        elif figure == "fig2":
-            paths = fig2.draw_fig2(data.curve, data.scenario, self.out, name=name)
-        elif figure == "fig3":
-            paths = trajectories.draw_fig3(data, self.out, name=name)
-        elif figure == "fig4":
-            paths = segments.draw_fig4(data, self.out, v_e=max_range_speed(data[0]), name=name,
-                                       v_me=max_endurance_speed(data[0]))
-        elif figure == "fig5":
-            paths = segments.draw_fig5(data, self.out, name=name)
-        elif figure == "fig6":
-            paths = trajectories.draw_fig6(data, self.out, name=name)
-        elif figure == "fig7":
-            paths = energy.draw_fig7(data, self.out, name=name)
-        elif figure == "convergence":
-            paths = energy.draw_convergence(data, self.out, name=name)
-        elif figure == "discretization":
-            paths = discretization.draw_discretization(data, self.out, name=name)
-        elif figure == "fig7_converged":
-            paths = discretization.draw_fig7_converged(data, self.out, name=name)
-        else:  # pragma: no cover - FIGURE_SOURCES lists every figure
-            raise KeyError(figure)
+        module, function = FIGURES[figure].drawer.split(":")
+        paths = getattr(importlib.import_module(module), function)(data, self.out, name=name)
         self.drawn[name] = paths
         return paths
 
@@ -137,9 +105,11 @@ def hollow_cases(data: dict) -> dict[str, list[str]]:
     for f, cases in data.items():
         if not isinstance(cases, list):
             continue
-        lines = [f"{c.label()}: {c.verdict.detail()}; E_tot = {c.result.energy_j:.6g} J"
-                 for c in sorted(cases, key=lambda c: (c.technique, c.Q_mbit))
-                 if isinstance(c, CaseData) and not c.ok]
+        lines = [
+            f"{c.label()}: {c.verdict.detail()}; E_tot = {c.result.energy_j:.6g} J"
+            for c in sorted(cases, key=lambda c: (c.technique, c.Q_mbit))
+            if isinstance(c, CaseData) and not c.ok
+        ]
         if lines:
             out[f] = lines
     return out
@@ -159,10 +129,17 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     report.md (exit 0).
     """
     from pipeline.report.claims import outcome_notes, paper_claims
-    from pipeline.report.verification import ROBUSTNESS_STUDY, chi_is_the_axis, delivery_section, draw_robustness, read_verifications, robustness_section
     from pipeline.report.discretization import discretization_section
     from pipeline.report.energy import write_energy_table
     from pipeline.report.markdown import relative, write_report_md
+    from pipeline.report.verification import (
+        ROBUSTNESS_STUDY,
+        chi_is_the_axis,
+        delivery_section,
+        draw_robustness,
+        read_verifications,
+        robustness_section,
+    )
 
     t0 = time.perf_counter()
     rep = _Report(out, studies_dir)
@@ -170,9 +147,15 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     # (`run paper` then `report` draws the paper's figures alone, as before; a study of ours
     # that has a folder under --out but not all its archives is reported missing)
     try:
-        figures = list(PAPER_FIGURES) + ["convergence"] + [
-            f for f in DISCRETIZATION_FIGURES
-            if rep.store.load(rep.src(f)) is not None and (rep.out / rep.src(f)).is_dir()]
+        figures = (
+            list(PAPER_FIGURES)
+            + ["convergence"]
+            + [
+                f
+                for f in DISCRETIZATION_FIGURES
+                if rep.store.load(rep.src(f)) is not None and (rep.out / rep.src(f)).is_dir()
+            ]
+        )
         data = rep.gather(figures)
         # like those on the discretization: a deployments study that has a folder under
         # --out but not all its archives is reported missing
@@ -186,24 +169,31 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     if rejected:  # a corrupt archive, or one that is another case, is never served
         for line in _error_lines(rejected):
             print(line, file=sys.stderr)
-        print(f"error: {len(rejected)} archive(s) failed verification; rerun their studies "
-              f"(python -m pipeline run STUDY --out {out}) to move them aside and recompute",
-              file=sys.stderr)
+        print(
+            f"error: {len(rejected)} archive(s) failed verification; rerun their studies "
+            f"(python -m pipeline run STUDY --out {out}) to move them aside and recompute",
+            file=sys.stderr,
+        )
         return EXIT_MISSING
     if rep.missing and not allow_missing:
         for line in _error_lines(rep.missing):
             print(line, file=sys.stderr)
-        print(f"error: {len(rep.missing)} archive(s) missing; run the studies named above "
-              f"(python -m pipeline run STUDY --out {out}) or pass --allow-missing",
-              file=sys.stderr)
+        print(
+            f"error: {len(rep.missing)} archive(s) missing; run the studies named above "
+            f"(python -m pipeline run STUDY --out {out}) or pass --allow-missing",
+            file=sys.stderr,
+        )
         return EXIT_MISSING
     verifs, v_left_out = read_verifications(rep.out, rep.store)  # `verify` archives, if any
     v_rejected = [p for p in v_left_out if p.startswith("rejected: ")]
     if v_rejected:  # a corrupt verification archive is never served either
         for line in v_rejected:
             print(f"error: {line}", file=sys.stderr)
-        print(f"error: {len(v_rejected)} verification archive(s) failed verification; rerun "
-              f"python -m pipeline verify STUDY --out {out} --force", file=sys.stderr)
+        print(
+            f"error: {len(v_rejected)} verification archive(s) failed verification; rerun "
+            f"python -m pipeline verify STUDY --out {out} --force",
+            file=sys.stderr,
+        )
         return EXIT_MISSING
     keep_cache_under(rep.out)  # before matplotlib is first imported
     for f in figures:
@@ -211,29 +201,48 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     robust = [x for x in verifs if x.study == ROBUSTNESS_STUDY]
     robust_drawn = draw_robustness(robust, rep.out) if robust and chi_is_the_axis(robust) else {}
     rep.drawn.update(robust_drawn)
-    verification_md = (delivery_section(verifs, v_left_out)
-                       + robustness_section(robust, robust_drawn,
-                                            lambda p: relative(p, rep.out)))
-    sca_studies = list(dict.fromkeys(rep.sources[f] for f in ("fig3", "fig4", "fig5", "fig6", "fig7")))
+    verification_md = delivery_section(verifs, v_left_out) + robustness_section(
+        robust, robust_drawn, lambda p: relative(p, rep.out)
+    )
+    sca_studies = list(
+        dict.fromkeys(rep.sources[f] for f in ("fig3", "fig4", "fig5", "fig6", "fig7"))
+    )
     sca_studies += [rep.sources[f] for f in DISCRETIZATION_FIGURES if f in rep.sources]
     all_cases = [c for s in dict.fromkeys(sca_studies) for c in rep.store.study(s).cases]
     csv, md, table = write_energy_table(all_cases, rep.out)
     claims = paper_claims(data["fig4"], data["fig6"], data["fig7"])
-    section = discretization_section(data, claims, rep.drawn, rep.sources, rep.out) \
-        if all(f in data for f in DISCRETIZATION_FIGURES) else []
+    section = (
+        discretization_section(data, claims, rep.drawn, rep.sources, rep.out)
+        if all(f in data for f in DISCRETIZATION_FIGURES)
+        else []
+    )
     notes = outcome_notes(all_cases)
     deployment_md = _deployment_sections(rep, deployment_studies)
     elapsed = time.perf_counter() - t0
-    report = write_report_md(rep.out, rep.drawn, rep.sources, CAPTIONS, md, csv, claims, notes,
-                             rep.missing, rep.store, data.get("fig2"), elapsed,
-                             hollow=hollow_cases(data), sections=section + verification_md
-                             + deployment_md)
+    report = write_report_md(
+        rep.out,
+        rep.drawn,
+        rep.sources,
+        CAPTIONS,
+        md,
+        csv,
+        claims,
+        notes,
+        rep.missing,
+        rep.store,
+        data.get("fig2"),
+        elapsed,
+        hollow=hollow_cases(data),
+        sections=section + verification_md + deployment_md,
+    )
     for line in rep.missing:
         print(f"missing: {line.line()}", file=sys.stderr)
     n_fig = sum(1 for p in rep.drawn.values() if p)
-    print(f"report: {n_fig} figures, {len(table)} cases in the energy table, "
-          f"{rep.store.n_read} archives read, {len(verifs)} verifications, "
-          f"{time.perf_counter() - t0:.1f} s -> {report}")
+    print(
+        f"report: {n_fig} figures, {len(table)} cases in the energy table, "
+        f"{rep.store.n_read} archives read, {len(verifs)} verifications, "
+        f"{time.perf_counter() - t0:.1f} s -> {report}"
+    )
     for c in claims:
         print(f"  {c.verdict:<8} {c.paper}")
     return 0
@@ -264,12 +273,13 @@ def _deployment_sections(rep: _Report, studies: list) -> list[str]:
 
 
 def figures_of_study(study_name: str, studies_dir: Path | None = None) -> list[str]:
-    """The figures whose data come from study ``study_name`` (see FIGURE_SOURCES)."""
-    return [f for f in FIGURE_SOURCES if source_study(f, studies_dir) == study_name]
+    """The figures whose data come from study ``study_name`` (their registered sources)."""
+    return [f for f in FIGURES if source_study(f, studies_dir) == study_name]
 
 
-def draw_study(study_name, out: Path, allow_missing: bool = True,
-               studies_dir: Path | None = None) -> list[Path]:
+def draw_study(
+    study_name, out: Path, allow_missing: bool = True, studies_dir: Path | None = None
+) -> list[Path]:
     """Draw the figure(s) of one study from its archives under ``out``; returns the paths.
 
     ``study_name``: a study name (its file is read from ``studies_dir``) or a
@@ -293,19 +303,21 @@ def draw_study(study_name, out: Path, allow_missing: bool = True,
     if not figs:
         study = given if given is not None else rep.store.load(study_name)
         fig = getattr(study, "figure", "") if study is not None else ""
-        if fig in FIGURE_SOURCES:
+        if fig in FIGURES:
             figs, names = [fig], {fig: f"{study_name}_{fig}"}
             rep.sources[fig] = study_name
     data = {}
     for f in figs:
-        if f == "fig1" and (given is not None or names[f] != f):  # a map of this scenario
+        if FIGURES[f].data == "map" and (given is not None or names[f] != f):  # this scenario
             study = given if given is not None else rep.store.load(study_name)
             data[f] = study.scenario.to_dict()
             rep.sources[f] = study_name
         elif names[f] != f:  # a non-paper study drawn as one figure
             cases = rep.store.study(study_name, given)
             rep.missing += cases.missing
-            data[f] = _matching_or_all(cases.cases) if f in ("fig3", "fig4", "fig5") else cases.cases
+            data[f] = (
+                _matching_or_all(cases.cases) if FIGURES[f].data == "matching" else cases.cases
+            )
         else:
             data.update(rep.gather([f]))
     if rep.missing:

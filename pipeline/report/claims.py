@@ -17,10 +17,10 @@ Every threshold below is fixed in advance with its reason and never adjusted to 
 * low complexity close to matching at high Q: gap at the highest Q at most ``CLOSE_RTOL = 5 %``
   ("marginal performance loss").
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -47,28 +47,6 @@ class Claim:
     verdict: str  # PASS | DIFFERS | NO DATA
 
 
-def _reference_speed(case: CaseData, key: str) -> float:
-    """A speed [m/s] the archive of ``case`` recorded (its provenance's ``model`` record,
-    written by the code that computed it), so an old archive reports its own value; computed
-    from its archived scenario only where the archive predates that record."""
-    model = case.archive.provenance.get("model") or {}
-    if key in model:
-        return float(model[key])
-    from pipeline.model.power import reference_speeds
-
-    return float(reference_speeds(SimpleNamespace(**case.scenario))[key])
-
-
-def max_range_speed(case: CaseData) -> float:
-    """V_e = argmin P(V)/V [m/s] of the archive of ``case``."""
-    return _reference_speed(case, "V_e_mps")
-
-
-def max_endurance_speed(case: CaseData) -> float:
-    """V_me = argmin P(V) [m/s] of the archive of ``case``."""
-    return _reference_speed(case, "V_me_mps")
-
-
 def _verdict(ok: bool) -> str:
     return PASS if ok else DIFFERS
 
@@ -85,16 +63,18 @@ def straight_line_at_ve(matching: list[CaseData]) -> Claim:
         return Claim("fig4", paper, "no archived IRS matching case", NO_DATA)
     c = cs[0]
     sc = c.scenario
-    v_e = max_range_speed(c)
+    v_e = c.V_e
     V = speeds(c.result.q_m, c.result.T_s, idle=np.nan)
     moving = np.isfinite(V) & (segment_lengths(c.result.q_m) > 0)
     dev = float(np.max(np.abs(V[moving] - v_e))) if moving.any() else float("nan")
     lateral = float(np.max(distance_from_line(c.result.q_m, sc["q_0"], sc["q_F"])))
     ok = bool(dev <= SPEED_RTOL * v_e and lateral <= float(sc["Delta_max"]))
-    ours = (f"Q = {c.Q_mbit:g} Mbit: speed {np.nanmin(V[moving]):.2f}..{np.nanmax(V[moving]):.2f} m/s, "
-            f"max |V_n - V_e| = {dev:.3f} m/s ({100 * dev / v_e:.2f} % of V_e = {v_e:.2f} m/s; "
-            f"limit {100 * SPEED_RTOL:g} %); max distance from the line q_0-q_F {lateral:.2f} m "
-            f"(limit Delta_max = {float(sc['Delta_max']):g} m)")
+    ours = (
+        f"Q = {c.Q_mbit:g} Mbit: speed {np.nanmin(V[moving]):.2f}..{np.nanmax(V[moving]):.2f} m/s, "
+        f"max |V_n - V_e| = {dev:.3f} m/s ({100 * dev / v_e:.2f} % of V_e = {v_e:.2f} m/s; "
+        f"limit {100 * SPEED_RTOL:g} %); max distance from the line q_0-q_F {lateral:.2f} m "
+        f"(limit Delta_max = {float(sc['Delta_max']):g} m)"
+    )
     return Claim("fig4", paper, ours, _verdict(ok))
 
 
@@ -109,15 +89,17 @@ def shift_towards_ues(matching: list[CaseData]) -> Claim:
     rises = [d[i + 1] - d[i] for i in range(len(d) - 1)]
     ok = max(rises) <= step / 2 and d[-1] < d[0] - step
     series = ", ".join(f"{c.Q_mbit:g}: {x:.1f}" for c, x in zip(cs, d))
-    ours = (f"mean over UEs of the closest approach [m] by Q [Mbit]: {series}; largest rise "
-            f"between consecutive Q {max(rises):+.2f} m (limit +{step / 2:g} m)")
+    ours = (
+        f"mean over UEs of the closest approach [m] by Q [Mbit]: {series}; largest rise "
+        f"between consecutive Q {max(rises):+.2f} m (limit +{step / 2:g} m)"
+    )
     return Claim("fig3", paper, ours, _verdict(ok))
 
 
 def _speed_profile(cs: list[CaseData]):
     """Per case: mean speed (path length / mission time) [m/s] and the share of the mission
     time flown below V_e / 4 [-]."""
-    v_e = max_range_speed(cs[0])
+    v_e = cs[0].V_e
     mean_v, slow_share = [], []
     for c in cs:
         T = np.asarray(c.result.T_s, float)
@@ -135,12 +117,14 @@ def slows_down(matching: list[CaseData]) -> Claim:
     if len(cs) < 2:
         return Claim("fig4-5", paper, f"{len(cs)} archived IRS matching case(s); need 2", NO_DATA)
     v_e, mean_v, _ = _speed_profile(cs)
-    v_me = max_endurance_speed(cs[0])
+    v_me = cs[0].V_me
     rises = max(mean_v[i + 1] - mean_v[i] for i in range(len(mean_v) - 1))
     series = ", ".join(f"{c.Q_mbit:g}: {v:.2f}" for c, v in zip(cs, mean_v))
-    ours = (f"mean speed (path length / mission time) [m/s] by Q [Mbit]: {series}; "
-            f"V_e = {v_e:.2f}, V_me (minimum power) = {v_me:.2f} m/s; largest rise between "
-            f"consecutive Q {rises:+.2f} m/s (PASS: lower at the highest Q than at the lowest)")
+    ours = (
+        f"mean speed (path length / mission time) [m/s] by Q [Mbit]: {series}; "
+        f"V_e = {v_e:.2f}, V_me (minimum power) = {v_me:.2f} m/s; largest rise between "
+        f"consecutive Q {rises:+.2f} m/s (PASS: lower at the highest Q than at the lowest)"
+    )
     return Claim("fig4-5", paper, ours, _verdict(mean_v[-1] < mean_v[0]))
 
 
@@ -152,8 +136,10 @@ def hovers(matching: list[CaseData]) -> Claim:
         return Claim("fig4-5", paper, "no archived IRS matching case", NO_DATA)
     v_e, _, slow_share = _speed_profile(cs)
     series = ", ".join(f"{c.Q_mbit:g}: {100 * s:.0f} %" for c, s in zip(cs, slow_share))
-    ours = (f"share of mission time below V_e/4 = {v_e / 4:.1f} m/s by Q [Mbit]: {series} "
-            f"(PASS: >= {100 * SLOW_TIME_SHARE:g} % at the highest Q)")
+    ours = (
+        f"share of mission time below V_e/4 = {v_e / 4:.1f} m/s by Q [Mbit]: {series} "
+        f"(PASS: >= {100 * SLOW_TIME_SHARE:g} % at the highest Q)"
+    )
     return Claim("fig4-5", paper, ours, _verdict(slow_share[-1] >= SLOW_TIME_SHARE))
 
 
@@ -170,8 +156,10 @@ def equal_at_low_q(cases: list[CaseData]) -> Claim:
     spread = float((E.max() - E.min()) / E.min())
     hd = max(hausdorff(a.result.q_m, b.result.q_m) for a in here for b in here)
     energies = ", ".join(f"{c.technique} {c.result.energy_j:.2f} J" for c in here)
-    ours = (f"Q = {Q:g} Mbit: {energies}; relative spread {100 * spread:.3f} % (limit "
-            f"{100 * EQUAL_RTOL:g} %); largest distance between two trajectories {hd:.2f} m")
+    ours = (
+        f"Q = {Q:g} Mbit: {energies}; relative spread {100 * spread:.3f} % (limit "
+        f"{100 * EQUAL_RTOL:g} %); largest distance between two trajectories {hd:.2f} m"
+    )
     return Claim("fig6", paper, ours, _verdict(spread <= EQUAL_RTOL))
 
 
@@ -199,15 +187,19 @@ def ordering(cases: list[CaseData]) -> Claim:
             rows.append(f"Q = {Q:g} Mbit: general {g:.1f}, matching {m:.1f}, no IRS {z:.1f} J")
     if n == 0:
         return Claim("fig7", paper, "no Q with general, matching and no IRS archived", NO_DATA)
-    ours = (f"order holds at {n_ok} of {n} Q values (tolerance: the SCA epsilon, relative); "
-            f"largest violation {100 * worst:+.3f} %" + ("; " + "; ".join(rows) if rows else ""))
+    ours = (
+        f"order holds at {n_ok} of {n} Q values (tolerance: the SCA epsilon, relative); "
+        f"largest violation {100 * worst:+.3f} %" + ("; " + "; ".join(rows) if rows else "")
+    )
     return Claim("fig7", paper, ours, _verdict(n_ok == n))
 
 
 def low_complexity_gap(cases: list[CaseData]) -> Claim:
     """Fig. 7 text: low complexity has a marginal loss w.r.t. matching at high Q."""
-    paper = ("Fig. 7: low complexity loses a little at low Q (constant speed) and is close to "
-             "IRS matching at high Q")
+    paper = (
+        "Fig. 7: low complexity loses a little at low Q (constant speed) and is close to "
+        "IRS matching at high Q"
+    )
     gaps = []
     for Q in sorted({c.Q_mbit for c in cases}):
         e = {c.technique: c.result.energy_j for c in cases if c.Q_mbit == Q}
@@ -216,18 +208,27 @@ def low_complexity_gap(cases: list[CaseData]) -> Claim:
     if not gaps:
         return Claim("fig7", paper, "no Q with both low complexity and matching archived", NO_DATA)
     series = ", ".join(f"{Q:g}: {100 * g:+.2f} %" for Q, g in gaps)
-    ours = (f"(E_low_complexity - E_matching) / E_matching by Q [Mbit]: {series}; at the "
-            f"highest Q {100 * gaps[-1][1]:+.2f} % (limit {100 * CLOSE_RTOL:g} %)")
+    ours = (
+        f"(E_low_complexity - E_matching) / E_matching by Q [Mbit]: {series}; at the "
+        f"highest Q {100 * gaps[-1][1]:+.2f} % (limit {100 * CLOSE_RTOL:g} %)"
+    )
     return Claim("fig7", paper, ours, _verdict(abs(gaps[-1][1]) <= CLOSE_RTOL))
 
 
-def paper_claims(matching: list[CaseData], low_high: list[CaseData],
-                 sweep: list[CaseData]) -> list[Claim]:
+def paper_claims(
+    matching: list[CaseData], low_high: list[CaseData], sweep: list[CaseData]
+) -> list[Claim]:
     """Every claim: ``matching`` = the Fig. 3-5 cases, ``low_high`` = the Fig. 6 cases,
     ``sweep`` = the Fig. 7 cases (any may be empty: the claim then says NO DATA)."""
-    return [straight_line_at_ve(matching), shift_towards_ues(matching),
-            slows_down(matching), hovers(matching), equal_at_low_q(low_high), ordering(sweep),
-            low_complexity_gap(sweep)]
+    return [
+        straight_line_at_ve(matching),
+        shift_towards_ues(matching),
+        slows_down(matching),
+        hovers(matching),
+        equal_at_low_q(low_high),
+        ordering(sweep),
+        low_complexity_gap(sweep),
+    ]
 
 
 def outcome_notes(cases: list[CaseData]) -> list[str]:

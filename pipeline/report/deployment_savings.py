@@ -10,6 +10,7 @@ with the relative tolerance :data:`ORDER_RTOL`.
 
 Reads archives only (:class:`pipeline.report.sources.ArchiveStore`); no solver is imported.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -18,7 +19,18 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.report.sources import ArchiveStore, StudyData
-from pipeline.report.style import COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure, technique_label
+from pipeline.report.style import (
+    COLUMN_IN,
+    HEIGHT_IN,
+    TECHNIQUE_COLOR,
+    TECHNIQUE_ORDER,
+    TECHNIQUE_STYLE,
+    pyplot,
+    q_colors,
+    q_label,
+    save_figure,
+    technique_label,
+)
 
 #: the ordering general <= matching <= no_irs holds at a deployment when each energy is at
 #: most the next one times (1 + ORDER_RTOL): the SCA stops when E_tot falls by less than
@@ -102,8 +114,9 @@ def energies(data: StudyData, count: int, techniques=None, Q_values=None) -> Dep
 def load(study, out: Path, store: ArchiveStore | None = None) -> DeploymentEnergies:
     """:func:`energies` of ``study`` (a :class:`pipeline.study.schema.Study`) under ``out``."""
     store = store or ArchiveStore(out)
-    return energies(store.study(study.name, study), study.deployments.count,
-                    study.techniques, study.Q_mbit)
+    return energies(
+        store.study(study.name, study), study.deployments.count, study.techniques, study.Q_mbit
+    )
 
 
 def _ecdf(ax, values, **kw) -> None:
@@ -130,8 +143,14 @@ def draw(de: DeploymentEnergies, out: Path) -> list[Path]:
 
 
 def _draw_savings(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
-    fig, axes = plt.subplots(1, len(Qs), figsize=(COLUMN_IN * max(len(Qs), 1), HEIGHT_IN),
-                             constrained_layout=True, squeeze=False, sharey=True)
+    fig, axes = plt.subplots(
+        1,
+        len(Qs),
+        figsize=(COLUMN_IN * max(len(Qs), 1), HEIGHT_IN),
+        constrained_layout=True,
+        squeeze=False,
+        sharey=True,
+    )
     for ax, Q in zip(axes[0], Qs):
         counts = []
         for t in de.techniques:
@@ -139,8 +158,13 @@ def _draw_savings(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
                 continue
             s = de.saving(t, Q)
             counts.append(str(len(s)))
-            _ecdf(ax, [100 * x for x in s.values()], color=TECHNIQUE_COLOR[t],
-                  linestyle=TECHNIQUE_STYLE[t], label=technique_label(t))
+            _ecdf(
+                ax,
+                [100 * x for x in s.values()],
+                color=TECHNIQUE_COLOR[t],
+                linestyle=TECHNIQUE_STYLE[t],
+                label=technique_label(t),
+            )
         ax.axvline(0.0, color="0.6", lw=0.6)
         ax.set_xlabel("energy saving vs no IRS [%]")
         # deployments counted per technique (legend order): the others did not converge
@@ -157,8 +181,13 @@ def _draw_gap(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
     for Q, color in zip(Qs, q_colors(len(Qs))):
         gap, sm = de.gap(Q), de.saving("matching", Q)
         ds = [d for d in gap if d in sm]
-        ax.scatter([100 * sm[d] for d in ds], [100 * gap[d] for d in ds], s=10, color=color,
-                   label=f"{q_label(Q)} ({len(ds)})")
+        ax.scatter(
+            [100 * sm[d] for d in ds],
+            [100 * gap[d] for d in ds],
+            s=10,
+            color=color,
+            label=f"{q_label(Q)} ({len(ds)})",
+        )
     ax.axhline(0.0, color="0.6", lw=0.6)
     ax.set_xlabel("saving of matching vs no IRS [%]")
     ax.set_ylabel("E_low-complexity / E_matching - 1 [%]")
@@ -173,8 +202,10 @@ def _pct(values) -> list[str]:
 
 
 #: what the section and ``run`` say of a study without no-IRS cases
-NO_SAVINGS = ("Savings against no IRS not computed: the study has no no_irs cases "
-              "(add \"no_irs\" to its techniques).")
+NO_SAVINGS = (
+    "Savings against no IRS not computed: the study has no no_irs cases "
+    '(add "no_irs" to its techniques).'
+)
 
 
 def ordering_lines(de) -> list[str]:
@@ -185,24 +216,35 @@ def ordering_lines(de) -> list[str]:
     absent = [t for t in ("general", "matching", "no_irs") if t not in de.techniques]
     for Q in de.Q_values:
         if absent:  # the ordering needs all three techniques
-            out.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS not judged: the study "
-                     f"has no {', '.join(absent)} cases.")
+            out.append(
+                f"- Q = {Q:g} Mbit: general <= matching <= no IRS not judged: the study "
+                f"has no {', '.join(absent)} cases."
+            )
             continue
         holds, fails, unjudged = de.ordering(Q)
         judged = len(holds) + len(fails)
         share = f"{100 * len(holds) / judged:.0f} %" if judged else "-"
-        stopped = sum(any((d, t, Q) in de.excluded for t in ("general", "matching", "no_irs"))
-                      for d in unjudged)
-        why = (f"{stopped} with a case that did not converge, {len(unjudged) - stopped} with a "
-               f"case not archived")
-        out.append(f"- Q = {Q:g} Mbit: general <= matching <= no IRS (relative tolerance "
-                 f"{ORDER_RTOL:g}) holds in {len(holds)} of {judged} deployments ({share}); "
-                 f"{len(unjudged)} not judged ({why}).")
+        stopped = sum(
+            any((d, t, Q) in de.excluded for t in ("general", "matching", "no_irs"))
+            for d in unjudged
+        )
+        why = (
+            f"{stopped} with a case that did not converge, {len(unjudged) - stopped} with a "
+            f"case not archived"
+        )
+        out.append(
+            f"- Q = {Q:g} Mbit: general <= matching <= no IRS (relative tolerance "
+            f"{ORDER_RTOL:g}) holds in {len(holds)} of {judged} deployments ({share}); "
+            f"{len(unjudged)} not judged ({why})."
+        )
         for d in fails:
             e = {t: de.energy[(d, t, Q)] for t in ("general", "matching", "no_irs")}
             ids = ", ".join(f"{t} {de.case_ids[(d, t, Q)]}" for t in e)
-            out.append(f"  - fails at deployment {d}: E = " + ", ".join(
-                f"{t} {v:.1f} J" for t, v in e.items()) + f" ({ids})")
+            out.append(
+                f"  - fails at deployment {d}: E = "
+                + ", ".join(f"{t} {v:.1f} J" for t, v in e.items())
+                + f" ({ids})"
+            )
     return out
 
 
@@ -211,45 +253,60 @@ def section(de: DeploymentEnergies, figures: list[Path], out: Path) -> list[str]
     percentiles of the saving, with how many deployments count and how many were left out;
     the share where general <= matching <= no_irs holds and the deployments (case ids) where
     it fails; the cases left out, by outcome."""
-    L = [f"## Random deployments: study `{de.study}`", "",
-         f"{de.count} deployments ({len({d for d, _, _ in de.case_ids})} with an archived "
-         f"case). Saving = (E_no_irs - E_t) / E_no_irs of the archived E_tot, "
-         f"over the deployments where both cases converged to a feasible result; any other "
-         f"case is left out and counted (pipeline/report/deployment_savings.py).", ""]
+    L = [
+        f"## Random deployments: study `{de.study}`",
+        "",
+        f"{de.count} deployments ({len({d for d, _, _ in de.case_ids})} with an archived "
+        f"case). Saving = (E_no_irs - E_t) / E_no_irs of the archived E_tot, "
+        f"over the deployments where both cases converged to a feasible result; any other "
+        f"case is left out and counted (pipeline/report/deployment_savings.py).",
+        "",
+    ]
     for p in figures:
         if p.suffix == ".png":
             L += [f"![{p.stem}]({p.relative_to(out)})", ""]
     if "no_irs" not in de.techniques:
         L += [NO_SAVINGS, ""]
     else:
-        L += ["| Technique | Q [Mbit] | deployments | left out | P10 [%] | median [%] | "
-              "P90 [%] |", "|---|---:|---:|---:|---:|---:|---:|"]
+        L += [
+            "| Technique | Q [Mbit] | deployments | left out | P10 [%] | median [%] | P90 [%] |",
+            "|---|---:|---:|---:|---:|---:|---:|",
+        ]
         for t in de.techniques:
             if t == "no_irs":
                 continue
             for Q in de.Q_values:
                 s = de.saving(t, Q)
                 p10, p50, p90 = _pct(list(s.values()))
-                L.append(f"| {t} | {Q:g} | {len(s)} | {de.count - len(s)} | "
-                         f"{p10} | {p50} | {p90} |")
+                L.append(
+                    f"| {t} | {Q:g} | {len(s)} | {de.count - len(s)} | {p10} | {p50} | {p90} |"
+                )
         L.append("")
     L.extend(ordering_lines(de))
     L.append("")
     if de.excluded:
         L += ["Left out (did not converge to a feasible result):", ""]
-        L += [f"- deployment {d}, {t} Q = {Q:g}: {why} (id {de.case_ids[(d, t, Q)]})"
-              for (d, t, Q), why in sorted(de.excluded.items())] + [""]
+        L += [
+            f"- deployment {d}, {t} Q = {Q:g}: {why} (id {de.case_ids[(d, t, Q)]})"
+            for (d, t, Q), why in sorted(de.excluded.items())
+        ] + [""]
     if de.missing:
         shown = de.missing[:MISSING_LISTED]
-        L += [f"Left out: {len(de.missing)} cases have no verified archive (run the study to "
-              f"compute them)" + (f"; the first {len(shown)}:" if len(shown) < len(de.missing)
-                                  else ":"), ""]
+        L += [
+            f"Left out: {len(de.missing)} cases have no verified archive (run the study to "
+            f"compute them)"
+            + (f"; the first {len(shown)}:" if len(shown) < len(de.missing) else ":"),
+            "",
+        ]
         L += [f"- {m.line()}" for m in shown] + [""]
     return L
 
 
 def medians(de: DeploymentEnergies) -> dict:
     """(technique, Q) -> median saving [-] (None when no deployment counts)."""
-    return {(t, Q): (float(np.median(list(de.saving(t, Q).values())))
-                     if de.saving(t, Q) else None)
-            for t in de.techniques if t != "no_irs" for Q in de.Q_values}
+    return {
+        (t, Q): (float(np.median(list(de.saving(t, Q).values()))) if de.saving(t, Q) else None)
+        for t in de.techniques
+        if t != "no_irs"
+        for Q in de.Q_values
+    }

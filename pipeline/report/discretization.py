@@ -11,6 +11,7 @@
 Which discretization a case used is read from its archived solver options
 (:meth:`pipeline.report.sources.CaseData.value`), never from the study it was found in.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -21,11 +22,21 @@ from pipeline.model.power import segment_lengths
 from pipeline.report.deployment_savings import ORDER_RTOL
 from pipeline.report.energy import _ordered
 from pipeline.report.markdown import cell, relative
-from pipeline.report.sources import COMPANION_STUDY, DISCRETIZATION_FIGURES, CaseData
-from pipeline.report.style import COLUMN_IN, HEIGHT_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, pyplot, save_figure, technique_label
+from pipeline.report.sources import CaseData
+from pipeline.report.style import (
+    COLUMN_IN,
+    HEIGHT_IN,
+    TECHNIQUE_COLOR,
+    TECHNIQUE_MARKER,
+    pyplot,
+    save_figure,
+    technique_label,
+)
+from pipeline.study.figures import DISCRETIZATION_FIGURES
+from pipeline.study.figures import REGISTRY as FIGURES
 
 PAPER, CONVERGED = "paper", "converged"
-COMPANION = COMPANION_STUDY["discretization"]
+COMPANION = FIGURES["discretization"].companion
 
 
 def setting(c: CaseData) -> str:
@@ -43,14 +54,21 @@ def path_m(c: CaseData) -> float:
     return float(segment_lengths(c.result.q_m).sum())
 
 
-def draw_discretization(cases: list[CaseData], out: Path, name: str = "discretization") -> list[Path]:
+def draw_discretization(
+    cases: list[CaseData], out: Path, name: str = "discretization"
+) -> list[Path]:
     """E_tot [kJ] against N Delta_max [m], one panel per Q [Mbit], one line per technique
     through its paper-discretization cases (filled: converged and feasible, hollow: any
     other outcome), and a star at the technique's ``converged`` result (its final N)."""
     plt = pyplot()
     Qs = sorted({c.Q_mbit for c in cases if setting(c) == PAPER})
-    fig, axes = plt.subplots(1, max(len(Qs), 1), figsize=(2 * COLUMN_IN, HEIGHT_IN),
-                             constrained_layout=True, squeeze=False)
+    fig, axes = plt.subplots(
+        1,
+        max(len(Qs), 1),
+        figsize=(2 * COLUMN_IN, HEIGHT_IN),
+        constrained_layout=True,
+        squeeze=False,
+    )
     for ax, Q in zip(axes[0], Qs):
         here = [c for c in cases if c.Q_mbit == Q]
         for t in _ordered(c.technique for c in here):
@@ -62,13 +80,27 @@ def draw_discretization(cases: list[CaseData], out: Path, name: str = "discretiz
             ok = np.array([c.ok for c in cs], dtype=bool)
             if len(cs):
                 ax.plot(x, y, "-", color=col, lw=0.9)
-                ax.plot(x[ok], y[ok], mk, ls="none", color=col, ms=3.2,
-                        label=f"{technique_label(t)}, paper N")
+                ax.plot(
+                    x[ok],
+                    y[ok],
+                    mk,
+                    ls="none",
+                    color=col,
+                    ms=3.2,
+                    label=f"{technique_label(t)}, paper N",
+                )
                 ax.plot(x[~ok], y[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col)
             for c in (c for c in here if c.technique == t and setting(c) == CONVERGED):
-                ax.plot([budget_m(c)], [c.result.energy_j / 1e3], "*", ms=8,
-                        mfc=col if c.ok else "white", mec="black", mew=0.6,
-                        label=f"{technique_label(t)}, converged")
+                ax.plot(
+                    [budget_m(c)],
+                    [c.result.energy_j / 1e3],
+                    "*",
+                    ms=8,
+                    mfc=col if c.ok else "white",
+                    mec="black",
+                    mew=0.6,
+                    label=f"{technique_label(t)}, converged",
+                )
         ax.set_title(f"$Q$ = {Q:g} Mbit", fontsize=8)
         ax.set_xlabel(r"path budget $N\Delta_{max}$ [m]")
         ax.grid(True, lw=0.3, alpha=0.5)
@@ -78,7 +110,9 @@ def draw_discretization(cases: list[CaseData], out: Path, name: str = "discretiz
     return save_figure(fig, out, name)
 
 
-def draw_fig7_converged(cases: list[CaseData], out: Path, name: str = "fig7_converged") -> list[Path]:
+def draw_fig7_converged(
+    cases: list[CaseData], out: Path, name: str = "fig7_converged"
+) -> list[Path]:
     """Fig. 7 (E_tot [kJ] against Q [Mbit]) under both discretizations: the paper's dashed
     and thin, the converged one solid; one colour per technique.  Cases that did not end
     ``converged`` are hollow markers."""
@@ -88,8 +122,9 @@ def draw_fig7_converged(cases: list[CaseData], out: Path, name: str = "fig7_conv
         col = TECHNIQUE_COLOR.get(t)
         mk = TECHNIQUE_MARKER.get(t, "o")
         for s, ls, lw in ((PAPER, "--", 0.8), (CONVERGED, "-", 1.2)):
-            cs = sorted((c for c in cases if c.technique == t and setting(c) == s),
-                        key=lambda c: c.Q_mbit)
+            cs = sorted(
+                (c for c in cases if c.technique == t and setting(c) == s), key=lambda c: c.Q_mbit
+            )
             if not cs:
                 continue
             Q = np.array([c.Q_mbit for c in cs])
@@ -114,9 +149,11 @@ def measured_table(cases: list[CaseData], Qs=None) -> str:
     techniques = _ordered(t for t, _ in keys)
     if Qs is not None:
         keys = [k for k in keys if k[1] in set(Qs)]
-    lines = ["| technique | Q [Mbit] | paper: E_tot [J] | N | path [m] | wall [s] "
-             "| converged: E_tot [J] | N | path [m] | refinements | wall [s] | change | outcome |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    lines = [
+        "| technique | Q [Mbit] | paper: E_tot [J] | N | path [m] | wall [s] "
+        "| converged: E_tot [J] | N | path [m] | refinements | wall [s] | change | outcome |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
     for t in techniques:
         for _, Q in sorted(k for k in keys if k[0] == t):
             p, c = by.get((t, Q, PAPER)), by.get((t, Q, CONVERGED))
@@ -132,11 +169,19 @@ def measured_table(cases: list[CaseData], Qs=None) -> str:
                     got.append(f"{r.refinements}")
                 return got + [f"{r.wall_time_s:.0f}"]
 
-            change = (f"{100 * (c.result.energy_j - p.result.energy_j) / p.result.energy_j:+.1f} %"
-                      if p is not None and c is not None else "-")
+            change = (
+                f"{100 * (c.result.energy_j - p.result.energy_j) / p.result.energy_j:+.1f} %"
+                if p is not None and c is not None
+                else "-"
+            )
             outcome = c.verdict.detail() if c is not None else "-"
-            lines.append(f"| {technique_label(t)} | {Q:g} | " + " | ".join(cols(p)) + " | "
-                         + " | ".join(cols(c, True)) + f" | {change} | {outcome} |")
+            lines.append(
+                f"| {technique_label(t)} | {Q:g} | "
+                + " | ".join(cols(p))
+                + " | "
+                + " | ".join(cols(c, True))
+                + f" | {change} | {outcome} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -158,7 +203,6 @@ def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
     if mp is not None and mc is not None:
         v_e, (vp,), (sp,) = _speed_profile([mp])
         _, (vc,), (scv,) = _speed_profile([mc])
-        from pipeline.report.claims import max_endurance_speed
 
         finite = scv < 0.5 * sp
         out.append(
@@ -167,11 +211,16 @@ def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
             f"paper's N = {np.asarray(mp.result.T_s).size} (path {path_m(mp):.0f} m, the whole "
             f"budget {budget_m(mp):.0f} m: mean speed {vp:.2f} m/s) and {100 * scv:.0f} % with "
             f"the converged N = {np.asarray(mc.result.T_s).size} (path {path_m(mc):.0f} m, mean "
-            f"speed {vc:.2f} m/s; V_me = {max_endurance_speed(mc):.2f} m/s). "
-            + ("The hovering comes from the finite N: given a longer path, the UAV keeps "
-               "flying near the UEs at about V_me instead of hovering, at "
-               f"{100 * (mc.result.energy_j - mp.result.energy_j) / mp.result.energy_j:+.1f} % "
-               "energy." if finite else "The hovering does not come from the finite N."))
+            f"speed {vc:.2f} m/s; V_me = {mc.V_me:.2f} m/s). "
+            + (
+                "The hovering comes from the finite N: given a longer path, the UAV keeps "
+                "flying near the UEs at about V_me instead of hovering, at "
+                f"{100 * (mc.result.energy_j - mp.result.energy_j) / mp.result.energy_j:+.1f} % "
+                "energy."
+                if finite
+                else "The hovering does not come from the finite N."
+            )
+        )
     lp, lc = at(paper, "low_complexity", Q), at(conv, "low_complexity", Q)
     if None not in (mp, mc, lp, lc):
         gp = (lp.result.energy_j - mp.result.energy_j) / mp.result.energy_j
@@ -180,24 +229,34 @@ def _observations(paper: list[CaseData], conv: list[CaseData]) -> list[str]:
             f"- Low complexity against IRS matching at Q = {Q:g} Mbit: {100 * gp:+.1f} % with "
             f"the paper's N, {100 * gc:+.1f} % with the converged N. Algorithm 2 places its own "
             f"segments (its path, {path_m(lc):.0f} m, is not held by N), so the smaller gap "
-            "with the paper's N " + ("is an effect of the finite N holding back matching."
-                                     if gc > gp else "is not an effect of the finite N."))
+            "with the paper's N "
+            + (
+                "is an effect of the finite N holding back matching."
+                if gc > gp
+                else "is not an effect of the finite N."
+            )
+        )
     order = []
     for name, cases in (("paper", paper), ("converged", conv)):
         e = [at(cases, t, Q) for t in ("general", "matching", "no_irs")]
         if None not in e:
             g, m, z = (c.result.energy_j for c in e)
-            order.append(f"{name} N: {g:.0f} <= {m:.0f} <= {z:.0f} J"
-                         + ("" if g <= m * (1 + ORDER_RTOL) and m <= z * (1 + ORDER_RTOL)
-                            else " (violated)"))
+            order.append(
+                f"{name} N: {g:.0f} <= {m:.0f} <= {z:.0f} J"
+                + ("" if g <= m * (1 + ORDER_RTOL) and m <= z * (1 + ORDER_RTOL) else " (violated)")
+            )
     if order:
-        out.append(f"- General <= matching <= no IRS at Q = {Q:g} Mbit: " + "; ".join(order)
-                   + " (every Q: the claims table).")
+        out.append(
+            f"- General <= matching <= no IRS at Q = {Q:g} Mbit: "
+            + "; ".join(order)
+            + " (every Q: the claims table)."
+        )
     return out
 
 
-def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
-                           out: Path) -> list[str]:
+def discretization_section(
+    data: dict, claims: list, drawn: dict, sources: dict, out: Path
+) -> list[str]:
     """The lines of report.md's section on the discretization: what it is, both figures,
     the measured table (paper against converged at every Q of Fig. 7), and each checked
     claim of Sec. V (pipeline/report/claims.py) under both discretizations, with the claims
@@ -207,46 +266,73 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
     from pipeline.report.claims import NO_DATA, PASS, paper_claims
 
     conv = [c for c in data.get("fig7_converged") or [] if setting(c) == CONVERGED]
-    L = ["## The discretization N: which results depend on it", "",
-         "The paper fixes Delta_max = 1 m but never states N, the number of path segments. "
-         "Every segment is at most Delta_max long, so the path can be at most N Delta_max "
-         "long. The paper's discretization here (`solver.discretization = \"paper\"`) takes "
-         "N = ceil(1.25 L / Delta_max) + 4 K from the initial path's legs L, 328 segments on "
-         "the default scenario. `\"converged\"` (pipeline/solvers/refine.py) refines N by 1.5 "
-         "while the path uses more than 90 % of N Delta_max or a segment is at Delta_max, and "
-         "stops when the budget is slack and E_tot changed by less than 0.1 %.", ""]
+    L = [
+        "## The discretization N: which results depend on it",
+        "",
+        "The paper fixes Delta_max = 1 m but never states N, the number of path segments. "
+        "Every segment is at most Delta_max long, so the path can be at most N Delta_max "
+        'long. The paper\'s discretization here (`solver.discretization = "paper"`) takes '
+        "N = ceil(1.25 L / Delta_max) + 4 K from the initial path's legs L, 328 segments on "
+        'the default scenario. `"converged"` (pipeline/solvers/refine.py) refines N by 1.5 '
+        "while the path uses more than 90 % of N Delta_max or a segment is at Delta_max, and "
+        "stops when the budget is slack and E_tot changed by less than 0.1 %.",
+        "",
+    ]
     for f in DISCRETIZATION_FIGURES:
         paths = drawn.get(f) or []
         png = next((p for p in paths if p.suffix == ".png"), None)
         if png is None:
             L += [f"*{f}: not drawn: no archived data (study `{sources.get(f, f)}`).*", ""]
             continue
-        L += [f"![{f}]({relative(png, out)})", "", f"Data: studies `{sources.get(f, f)}` and "
-              f"`{COMPANION}`." if f == "discretization" else
-              f"Data: studies `fig7` and `{sources.get(f, f)}`.", ""]
-    both = (data.get("fig7_converged") or [])
+        L += [
+            f"![{f}]({relative(png, out)})",
+            "",
+            f"Data: studies `{sources.get(f, f)}` and `{COMPANION}`."
+            if f == "discretization"
+            else f"Data: studies `fig7` and `{sources.get(f, f)}`.",
+            "",
+        ]
+    both = data.get("fig7_converged") or []
     if not conv:
-        L += ["*No archived case of the converged discretization: run "
-              "`python -m pipeline run fig7_converged`.*", ""]
+        L += [
+            "*No archived case of the converged discretization: run "
+            "`python -m pipeline run fig7_converged`.*",
+            "",
+        ]
         return L
-    L += ["### Paper against converged, per case", "",
-          "E_tot, the final N, the path length and the wall time of each Fig. 7 case under "
-          "both discretizations (the wall times were measured on the machine that ran them; "
-          "see each archive's provenance).", "", measured_table(both)]
+    L += [
+        "### Paper against converged, per case",
+        "",
+        "E_tot, the final N, the path length and the wall time of each Fig. 7 case under "
+        "both discretizations (the wall times were measured on the machine that ran them; "
+        "see each archive's provenance).",
+        "",
+        measured_table(both),
+    ]
     conv_claims = paper_claims(
-        [c for c in conv if c.technique == "matching"
-         and c.Q_mbit in {x.Q_mbit for x in data.get("fig4") or []}],
-        [c for c in conv if c.Q_mbit in {x.Q_mbit for x in data.get("fig6") or []}], conv)
-    L += ["### The paper's claims under both discretizations", "",
-          "Each claim of Sec. V that pipeline/report/claims.py checks, with the same "
-          "thresholds, on the Fig. 3-7 cases of the paper's discretization and on the same "
-          "cases of the converged one (study `fig7_converged`).", "",
-          "| Figure | The paper says | paper N | converged N | Ours, converged N |",
-          "|---|---|---|---|---|"]
+        [
+            c
+            for c in conv
+            if c.technique == "matching" and c.Q_mbit in {x.Q_mbit for x in data.get("fig4") or []}
+        ],
+        [c for c in conv if c.Q_mbit in {x.Q_mbit for x in data.get("fig6") or []}],
+        conv,
+    )
+    L += [
+        "### The paper's claims under both discretizations",
+        "",
+        "Each claim of Sec. V that pipeline/report/claims.py checks, with the same "
+        "thresholds, on the Fig. 3-7 cases of the paper's discretization and on the same "
+        "cases of the converged one (study `fig7_converged`).",
+        "",
+        "| Figure | The paper says | paper N | converged N | Ours, converged N |",
+        "|---|---|---|---|---|",
+    ]
     changed, same = [], []
     for p, c in zip(claims, conv_claims):
-        L.append(f"| {p.figure} | {cell(p.paper)} | **{p.verdict}** | **{c.verdict}** | "
-                 f"{cell(c.ours)} |")
+        L.append(
+            f"| {p.figure} | {cell(p.paper)} | **{p.verdict}** | **{c.verdict}** | {cell(c.ours)} |"
+        )
         if NO_DATA in (p.verdict, c.verdict):
             continue
         (changed if p.verdict != c.verdict else same).append((p, c))
@@ -255,15 +341,22 @@ def discretization_section(data: dict, claims: list, drawn: dict, sources: dict,
     L.append("")
     if changed:
         for p, c in changed:
-            how = ("holds only because N is finite: with a converged N it does not"
-                   if p.verdict == PASS else "fails only because N is finite: with a "
-                   "converged N it holds")
-            L.append(f"- \"{cell(p.paper)}\" {how}.")
+            how = (
+                "holds only because N is finite: with a converged N it does not"
+                if p.verdict == PASS
+                else "fails only because N is finite: with a converged N it holds"
+            )
+            L.append(f'- "{cell(p.paper)}" {how}.')
     else:
-        L.append("- No checked claim changes its verdict with the discretization (the "
-                 "numbers behind them do, above).")
+        L.append(
+            "- No checked claim changes its verdict with the discretization (the "
+            "numbers behind them do, above)."
+        )
     if same:
-        L.append("- The same verdict under both: "
-                 + "; ".join(f"\"{cell(p.paper)}\" ({p.verdict})" for p, _ in same) + ".")
+        L.append(
+            "- The same verdict under both: "
+            + "; ".join(f'"{cell(p.paper)}" ({p.verdict})' for p, _ in same)
+            + "."
+        )
     L.append("")
     return L

@@ -1,15 +1,29 @@
 """Fig. 7 (energy against data constraint), the energy table, and the convergence figure."""
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.store import safeio
-from pipeline.study.outcomes import CONVERGED, TEXT
-from pipeline.study.cases import axes_label, axes_value_text
 from pipeline.report.sources import CaseData
-from pipeline.report.style import COLUMN_IN, HEIGHT_IN, HOLLOW_LABEL, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, q_colors, q_label, save_figure, technique_label
+from pipeline.report.style import (
+    COLUMN_IN,
+    HEIGHT_IN,
+    HOLLOW_LABEL,
+    TECHNIQUE_COLOR,
+    TECHNIQUE_MARKER,
+    TECHNIQUE_ORDER,
+    TECHNIQUE_STYLE,
+    pyplot,
+    q_colors,
+    q_label,
+    save_figure,
+    technique_label,
+)
+from pipeline.store import safeio
+from pipeline.study.cases import axes_label, axes_value_text
+from pipeline.study.outcomes import CONVERGED, TEXT
 
 
 def _ordered(techniques) -> list[str]:
@@ -43,16 +57,32 @@ def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path
         mk = TECHNIQUE_MARKER.get(t, "o")
         line = technique_label(t) + (f", {axes_label(axes)}" if axes else "")
         if ok.any():
-            ax.plot(Q[ok], E[ok], TECHNIQUE_STYLE.get(t, "-"), color=col, lw=1.0, marker=mk,
-                    ms=3.2, label=line)
+            ax.plot(
+                Q[ok],
+                E[ok],
+                TECHNIQUE_STYLE.get(t, "-"),
+                color=col,
+                lw=1.0,
+                marker=mk,
+                ms=3.2,
+                label=line,
+            )
         if (~ok).any():
             any_hollow = True
-            ax.plot(Q[~ok], E[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col, mew=0.8,
-                    label=None if ok.any() else f"{line} (hollow)")
+            ax.plot(
+                Q[~ok],
+                E[~ok],
+                mk,
+                ls="none",
+                ms=4.5,
+                mfc="none",
+                mec=col,
+                mew=0.8,
+                label=None if ok.any() else f"{line} (hollow)",
+            )
         shown += [e for e, g in zip(E, ok) if g or span[0] <= e <= span[1]]
     if any_hollow:
-        ax.plot([], [], "o", ls="none", ms=4.5, mfc="none", mec="0.3", mew=0.8,
-                label=HOLLOW_LABEL)
+        ax.plot([], [], "o", ls="none", ms=4.5, mfc="none", mec="0.3", mew=0.8, label=HOLLOW_LABEL)
         if good:  # else every point is hollow: matplotlib's own range
             lo, hi = min(shown), max(shown)
             pad = 0.06 * (hi - lo) if hi > lo else 0.05 * abs(hi) + 1e-9
@@ -76,8 +106,9 @@ def _lines(cases: list[CaseData]):
         base = np.array(to_rgb(TECHNIQUE_COLOR.get(t) or "0.2"))
         for i, axes in enumerate(points):
             mix = 0.6 * i / max(len(points) - 1, 1)  # towards white
-            cs = sorted((c for c in cases if c.technique == t and c.axes == axes),
-                        key=lambda c: c.Q_mbit)
+            cs = sorted(
+                (c for c in cases if c.technique == t and c.axes == axes), key=lambda c: c.Q_mbit
+            )
             out.append((t, axes, cs, tuple(base + (1.0 - base) * mix)))
     return out
 
@@ -89,8 +120,9 @@ def swept_keys(cases: list[CaseData]) -> list[str]:
     cases of fig7 and fig7_converged are tabulated together)."""
     keys = list(dict.fromkeys(k for c in cases for k, _ in c.axes))
     if cases:
-        names = [f"scenario.{k}" for k in cases[0].scenario] + \
-            [f"solver.{k}" for k in (cases[0].archive.case.get("solver") or {})]
+        names = [f"scenario.{k}" for k in cases[0].scenario] + [
+            f"solver.{k}" for k in (cases[0].archive.case.get("solver") or {})
+        ]
         for k in names:
             if k not in keys and len({repr(c.value(k)) for c in cases}) > 1:
                 keys.append(k)
@@ -113,18 +145,37 @@ def energy_table(cases: list[CaseData]):
             continue
         r = c.result
         v = c.verdict
-        rows[c.case_id] = {"technique": c.technique, "Q_mbit": c.Q_mbit,
-                           **{k: _cell(c.value(k)) for k in keys},
-                           "energy_j": float(r.energy_j), "feasible": bool(r.feasible),
-                           "converged": bool(r.converged), "iterations": int(r.iterations),
-                           "status": r.status, "outcome": v.outcome,
-                           "outcome_detail": v.detail(), "studies": c.study,
-                           "case_id": c.case_id}
-    df = pd.DataFrame(list(rows.values()), columns=["technique", "Q_mbit", *keys, "energy_j",
-                                                    "feasible",
-                                                    "converged", "iterations", "status",
-                                                    "outcome", "outcome_detail", "studies",
-                                                    "case_id"])
+        rows[c.case_id] = {
+            "technique": c.technique,
+            "Q_mbit": c.Q_mbit,
+            **{k: _cell(c.value(k)) for k in keys},
+            "energy_j": float(r.energy_j),
+            "feasible": bool(r.feasible),
+            "converged": bool(r.converged),
+            "iterations": int(r.iterations),
+            "status": r.status,
+            "outcome": v.outcome,
+            "outcome_detail": v.detail(),
+            "studies": c.study,
+            "case_id": c.case_id,
+        }
+    df = pd.DataFrame(
+        list(rows.values()),
+        columns=[
+            "technique",
+            "Q_mbit",
+            *keys,
+            "energy_j",
+            "feasible",
+            "converged",
+            "iterations",
+            "status",
+            "outcome",
+            "outcome_detail",
+            "studies",
+            "case_id",
+        ],
+    )
     order = {t: i for i, t in enumerate(TECHNIQUE_ORDER)}
     if len(df):
         df = df.assign(_o=df["technique"].map(lambda t: order.get(t, 99)))
@@ -147,13 +198,24 @@ def markdown_table(df) -> str:
         return "(no archived cases)\n"
     techniques = _ordered(df["technique"])
     keys = [k for k in df.columns if k.startswith(("scenario.", "solver."))]
-    head = ("| " + "".join(f"{k} | " for k in keys) + "Q [Mbit] | "
-            + " | ".join(f"{technique_label(t)}: E_tot [J] (iterations)" for t in techniques)
-            + " | outcome |")
+    head = (
+        "| "
+        + "".join(f"{k} | " for k in keys)
+        + "Q [Mbit] | "
+        + " | ".join(f"{technique_label(t)}: E_tot [J] (iterations)" for t in techniques)
+        + " | outcome |"
+    )
     lines = [head, "|" + "---:|" * (len(keys) + 1 + len(techniques)) + "---|"]
-    for row in df[keys + ["Q_mbit"]].drop_duplicates().sort_values(keys + ["Q_mbit"]).itertuples(index=False):
+    for row in (
+        df[keys + ["Q_mbit"]]
+        .drop_duplicates()
+        .sort_values(keys + ["Q_mbit"])
+        .itertuples(index=False)
+    ):
         *point, Q = row
-        here = df[(df[keys + ["Q_mbit"]] == list(row)).all(axis=1)] if keys else df[df["Q_mbit"] == Q]
+        here = (
+            df[(df[keys + ["Q_mbit"]] == list(row)).all(axis=1)] if keys else df[df["Q_mbit"] == Q]
+        )
         cells, notes = [], []
         for t in techniques:
             r = here[here["technique"] == t]
@@ -167,8 +229,13 @@ def markdown_table(df) -> str:
                 notes.append(f"{technique_label(t)}: {r['outcome_detail']}")
             cells.append(cell)
         note = "; ".join(notes) if notes else "all converged"
-        lines.append("| " + "".join(f"{_text(v)} | " for v in point) + f"{Q:g} | "
-                     + " | ".join(cells) + f" | {note.replace('|', '/')} |")
+        lines.append(
+            "| "
+            + "".join(f"{_text(v)} | " for v in point)
+            + f"{Q:g} | "
+            + " | ".join(cells)
+            + f" | {note.replace('|', '/')} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -205,11 +272,20 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     (and no iterate markers) for any other.  A technique
     whose archives hold a single iterate (low complexity: no SCA loop) has no panel."""
     plt = pyplot()
-    techniques = [t for t in _ordered(c.technique for c in cases)
-                  if any(len(c.archive.iterates) > 1 for c in cases if c.technique == t)]
+    techniques = [
+        t
+        for t in _ordered(c.technique for c in cases)
+        if any(len(c.archive.iterates) > 1 for c in cases if c.technique == t)
+    ]
     n = max(len(techniques), 1)
-    fig, axes = plt.subplots(n, 1, figsize=(COLUMN_IN, 1.25 * n + 0.7), sharex=True,
-                             constrained_layout=True, squeeze=False)
+    fig, axes = plt.subplots(
+        n,
+        1,
+        figsize=(COLUMN_IN, 1.25 * n + 0.7),
+        sharex=True,
+        constrained_layout=True,
+        squeeze=False,
+    )
     Qs = sorted({c.Q_mbit for c in cases})
     colors = dict(zip(Qs, q_colors(len(Qs))))
     for ax, t in zip(axes[:, 0], techniques):
@@ -222,12 +298,21 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
             if coarse.any():  # dotted from the initial point to the resampled iterate
                 k = int(np.flatnonzero(coarse)[-1]) + 2
                 ax.plot(x[:k], y[:k], ":", lw=0.9, color=col)
-                x, y = x[k - 1:], y[k - 1:]
+                x, y = x[k - 1 :], y[k - 1 :]
             ax.plot(x, y, "-o" if dots else "-", ms=1.8, lw=0.9, color=col)
-            ax.plot(x[-1:], y[-1:], "o", ms=3.5 if c.ok else 4.5, color=col,
-                    mfc=col if c.ok else "white", mew=0.8, zorder=3)
-        ax.text(0.98, 0.92, technique_label(t), transform=ax.transAxes, ha="right", va="top",
-                fontsize=7)
+            ax.plot(
+                x[-1:],
+                y[-1:],
+                "o",
+                ms=3.5 if c.ok else 4.5,
+                color=col,
+                mfc=col if c.ok else "white",
+                mew=0.8,
+                zorder=3,
+            )
+        ax.text(
+            0.98, 0.92, technique_label(t), transform=ax.transAxes, ha="right", va="top", fontsize=7
+        )
         ax.grid(True, lw=0.3, alpha=0.5)
         ax.set_ylabel("$E_{tot}$ [kJ]")
     axes[-1, 0].set_xlabel("SCA iteration (0: hover at the UEs)")
@@ -241,7 +326,14 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     if any(_coarse(c.archive.iterates).any() for c in cases if c.technique in techniques):
         handles.append(Line2D([], [], ls=":", lw=0.9, color="0.3"))
         labels.append("coarse phase")
-    fig.legend(handles, labels, loc="outside upper center",
-               ncol=min(len(labels), 3 if len(labels) > len(Qs) else 4),
-               fontsize=6, frameon=False, handlelength=1.4, columnspacing=0.8)
+    fig.legend(
+        handles,
+        labels,
+        loc="outside upper center",
+        ncol=min(len(labels), 3 if len(labels) > len(Qs) else 4),
+        fontsize=6,
+        frameon=False,
+        handlelength=1.4,
+        columnspacing=0.8,
+    )
     return save_figure(fig, out, name)

@@ -1,4 +1,5 @@
 """Fig. 2: closed-form rate R-hat vs Monte Carlo for the SISU case, from a stored curve."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,33 +30,85 @@ def draw_fig2(curve: dict, scenario_dict: dict, out_dir: Path, name: str = "fig2
     cfe = np.asarray(curve["closed_form_exact_moment_mbps"])
     mc = np.asarray(curve["monte_carlo_mbps"])
     se = np.asarray(curve["monte_carlo_stderr_mbps"])
-    plt.rcParams.update({"font.size": 8, "axes.labelsize": 8, "legend.fontsize": 6.5,
-                         "xtick.labelsize": 7, "ytick.labelsize": 7})
-    fig, (ax, axg) = plt.subplots(2, 1, figsize=(COLUMN_IN, 3.6), sharex=True,
-                                  gridspec_kw={"height_ratios": [2.2, 1]},
-                                  constrained_layout=True)
+    plt.rcParams.update(
+        {
+            "font.size": 8,
+            "axes.labelsize": 8,
+            "legend.fontsize": 6.5,
+            "xtick.labelsize": 7,
+            "ytick.labelsize": 7,
+        }
+    )
+    fig, (ax, axg) = plt.subplots(
+        2,
+        1,
+        figsize=(COLUMN_IN, 3.6),
+        sharex=True,
+        gridspec_kw={"height_ratios": [2.2, 1]},
+        constrained_layout=True,
+    )
     ax.plot(x, cf, "-", color="C0", lw=1.2, label=r"closed form, paper $E[C^2]$")
     ax.plot(x, cfe, "--", color="C1", lw=1.0, label=r"closed form, exact $E[C^2]$")
-    ax.errorbar(x, mc, yerr=se, fmt="o", ms=2.5, mfc="none", color="k", elinewidth=0.6,
-                capsize=1.2, lw=0, label=r"Monte Carlo ($\pm$1 s.e.)")
+    ax.errorbar(
+        x,
+        mc,
+        yerr=se,
+        fmt="o",
+        ms=2.5,
+        mfc="none",
+        color="k",
+        elinewidth=0.6,
+        capsize=1.2,
+        lw=0,
+        label=r"Monte Carlo ($\pm$1 s.e.)",
+    )
     ymin, ymax = ax.get_ylim()
     for i, (ux, _uy) in enumerate(scenario_dict.get("q_U", [])):
         for a in (ax, axg):
             a.axvline(ux, color="k", lw=0.5, ls=":")
-        ax.plot([ux], [ymin], "o", color="k", ms=5, clip_on=False, zorder=5,
-                label="UE" if i == 0 else None)
+        ax.plot(
+            [ux],
+            [ymin],
+            "o",
+            color="k",
+            ms=5,
+            clip_on=False,
+            zorder=5,
+            label="UE" if i == 0 else None,
+        )
     for i, (ix, _iy) in enumerate(scenario_dict.get("q_I", [])):
-        ax.plot([ix], [ymin], "D", color="k", ms=4, mfc="w", clip_on=False, zorder=6,
-                label="IRS" if i == 0 else None)
+        ax.plot(
+            [ix],
+            [ymin],
+            "D",
+            color="k",
+            ms=4,
+            mfc="w",
+            clip_on=False,
+            zorder=6,
+            label="IRS" if i == 0 else None,
+        )
     ax.set_ylim(ymin, ymax)
     ax.set_ylabel("Achievable rate [Mbit/s]")
     ax.grid(True, lw=0.3, alpha=0.5)
-    fig.legend(loc="outside upper center", ncol=3, frameon=False, handlelength=1.5,
-               columnspacing=0.8)
+    fig.legend(
+        loc="outside upper center", ncol=3, frameon=False, handlelength=1.5, columnspacing=0.8
+    )
 
     axg.axhline(0.0, color="0.5", lw=0.5)
-    axg.errorbar(x, 100 * (cf - mc) / mc, yerr=100 * se / mc, fmt="o", ms=2, mfc="none",
-                 color="C0", elinewidth=0.5, capsize=1, lw=0, label="paper $E[C^2]$")
+    axg.errorbar(
+        x,
+        100 * (cf - mc) / mc,
+        yerr=100 * se / mc,
+        fmt="o",
+        ms=2,
+        mfc="none",
+        color="C0",
+        elinewidth=0.5,
+        capsize=1,
+        lw=0,
+        label="paper $E[C^2]$",
+    )
     axg.plot(x, 100 * (cfe - mc) / mc, "-", color="C1", lw=0.6, label="exact $E[C^2]$")
     axg.set_ylabel("closed form\n$-$ MC [%]")
     axg.set_xlabel("UAV position x [m]")
@@ -85,3 +138,9 @@ def curve_summary(curve: dict) -> dict:
         "max_rel_gap_exact_vs_paper_moment": float(np.max(np.abs(cfe - cf) / cf)),
         "max_abs_gap_exact_vs_paper_moment_mbps": float(np.max(np.abs(cfe - cf))),
     }
+
+
+def draw(rc, out_dir: Path, name: str = "fig2") -> list[Path]:
+    """Fig. 2 from its archive's data ``rc`` (:class:`pipeline.report.sources.RateCurveData`:
+    the curve and the scenario): :func:`draw_fig2`."""
+    return draw_fig2(rc.curve, rc.scenario, out_dir, name=name)

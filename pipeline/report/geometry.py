@@ -3,6 +3,7 @@
 
 ``q`` is the path [(N+1) x 2] [m] of a Result.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,5 +1,6 @@
 """``<out>/report.md``: every figure embedded, the energy table, the paper's claims vs ours,
 what is missing, and the provenance (package version, git commit, date) of each archive."""
+
 from __future__ import annotations
 
 import os
@@ -41,25 +42,62 @@ def _provenance_rows(store, rate, root: Path) -> list[str]:
         case = arch.case
         q = case.get("Q_mbit")
         q = f"{q[0]:g}" if isinstance(q, list) and q else "-"
-        seen[key] = {"studies": [study], "technique": case.get("technique", "?"), "Q": q,
-                     "id": case.get("case_id", "?"), "prov": arch.provenance, "path": path}
+        seen[key] = {
+            "studies": [study],
+            "technique": case.get("technique", "?"),
+            "Q": q,
+            "id": case.get("case_id", "?"),
+            "prov": arch.provenance,
+            "path": path,
+        }
     if rate is not None and _identity(rate.path) not in seen:
-        seen[_identity(rate.path)] = {"studies": ["fig2"], "technique": "rate_curve", "Q": "-",
-                                           "id": "-", "prov": rate.provenance, "path": rate.path}
+        seen[_identity(rate.path)] = {
+            "studies": ["fig2"],
+            "technique": "rate_curve",
+            "Q": "-",
+            "id": "-",
+            "prov": rate.provenance,
+            "path": rate.path,
+        }
     rows = []
     for r in seen.values():
         p = r["prov"] or {}
-        rows.append("| " + " | ".join(cell(x) for x in (
-            ", ".join(r["studies"]), r["technique"], r["Q"], r["id"],
-            p.get("package_version", "(none recorded)"), p.get("git_commit") or "-",
-            p.get("utc_start", "-"), f"`{relative(r['path'], root)}`")) + " |")
+        rows.append(
+            "| "
+            + " | ".join(
+                cell(x)
+                for x in (
+                    ", ".join(r["studies"]),
+                    r["technique"],
+                    r["Q"],
+                    r["id"],
+                    p.get("package_version", "(none recorded)"),
+                    p.get("git_commit") or "-",
+                    p.get("utc_start", "-"),
+                    f"`{relative(r['path'], root)}`",
+                )
+            )
+            + " |"
+        )
     return rows
 
 
-def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table_md: Path,
-                    table_csv: Path, claims: list, notes: list[str], missing: list, store,
-                    rate, elapsed_s: float, hollow: dict | None = None,
-                    sections: list[str] | None = None) -> Path:
+def write_report_md(
+    out: Path,
+    drawn: dict,
+    sources: dict,
+    captions: dict,
+    table_md: Path,
+    table_csv: Path,
+    claims: list,
+    notes: list[str],
+    missing: list,
+    store,
+    rate,
+    elapsed_s: float,
+    hollow: dict | None = None,
+    sections: list[str] | None = None,
+) -> Path:
     """Write ``<out>/report.md`` and return its path.  ``drawn``: figure name -> [png, pdf];
     ``sources``: figure -> study it was drawn from; ``elapsed_s``: time to read and draw [s];
     ``hollow``: figure -> lines naming the cases drawn hollow in it (not converged, solver
@@ -70,14 +108,21 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
     (pipeline/report/deployment_savings.py)."""
     out = Path(out)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    L = ["# Reproduction report: Cho & Choi, \"IRS-Aided Energy Efficient UAV Communication\"",
-         "",
-         f"Generated {now} by `python -m pipeline report` (pipeline {package_version()}) from "
-         f"the archives under `{out}` only: {store.n_read} archive files read, figures drawn "
-         f"in {elapsed_s:.1f} s. No solver was run.", ""]
+    L = [
+        '# Reproduction report: Cho & Choi, "IRS-Aided Energy Efficient UAV Communication"',
+        "",
+        f"Generated {now} by `python -m pipeline report` (pipeline {package_version()}) from "
+        f"the archives under `{out}` only: {store.n_read} archive files read, figures drawn "
+        f"in {elapsed_s:.1f} s. No solver was run.",
+        "",
+    ]
     if missing:
-        L += ["## Missing", "",
-              "Drawn with `--allow-missing`: these are not in the figures, tables or claims.", ""]
+        L += [
+            "## Missing",
+            "",
+            "Drawn with `--allow-missing`: these are not in the figures, tables or claims.",
+            "",
+        ]
         L += [f"- {cell(m.line())}" for m in missing] + [""]
     L += ["## Figures", ""]
     order = [f"fig{i}" for i in range(1, 8)] + ["convergence"]
@@ -99,24 +144,38 @@ def write_report_md(out: Path, drawn: dict, sources: dict, captions: dict, table
         if (hollow or {}).get(f):
             L += ["Drawn hollow (the result did not converge to a feasible result):", ""]
             L += [f"- {cell(x)}" for x in hollow[f]] + [""]
-    L += ["## Energy table", "",
-          f"E_tot [J] (iterations: the archived SCA iterates, extrapolated points included) per technique and per-UE data constraint Q. Full "
-          f"precision, with feasibility, outcome and case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
-          "", table_md.read_text(encoding="utf-8"), ""]
-    L += ["## The paper's claims vs ours", "",
-          "Computed from the archives by `pipeline/report/claims.py`; thresholds are fixed there "
-          "in advance, with their reasons, and are not tuned to the data.", "",
-          "| Figure | The paper says | Ours | Verdict |", "|---|---|---|---|"]
+    L += [
+        "## Energy table",
+        "",
+        f"E_tot [J] (iterations: the archived SCA iterates, extrapolated points included) per technique and per-UE data constraint Q. Full "
+        f"precision, with feasibility, outcome and case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
+        "",
+        table_md.read_text(encoding="utf-8"),
+        "",
+    ]
+    L += [
+        "## The paper's claims vs ours",
+        "",
+        "Computed from the archives by `pipeline/report/claims.py`; thresholds are fixed there "
+        "in advance, with their reasons, and are not tuned to the data.",
+        "",
+        "| Figure | The paper says | Ours | Verdict |",
+        "|---|---|---|---|",
+    ]
     L += [f"| {c.figure} | {cell(c.paper)} | {cell(c.ours)} | **{c.verdict}** |" for c in claims]
     L.append("")
     if notes:
         L += ["Cases that did not converge to a feasible result (pipeline/study/outcomes.py):", ""]
         L += [f"- {cell(n)}" for n in notes] + [""]
     L += list(sections or [])
-    L += ["## Provenance", "",
-          "Each archive's `provenance` metadata record (docs/design.md section 3).", "",
-          "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",
-          "|---|---|---:|---|---|---|---|---|"]
+    L += [
+        "## Provenance",
+        "",
+        "Each archive's `provenance` metadata record (docs/design.md section 3).",
+        "",
+        "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",
+        "|---|---|---:|---|---|---|---|---|",
+    ]
     L += _provenance_rows(store, rate, out)
     L.append("")
     path = out / "report.md"

@@ -4,19 +4,20 @@ its archives changed (stamp ``<out>/<study>/figures.json``), and Fig. 2 in numbe
 Reads archives only (:mod:`pipeline.store.archive`, :mod:`pipeline.study.cases`); the sweep that made them
 knows nothing of figures.
 """
+
 from __future__ import annotations
 
 import json
 import sys
 from pathlib import Path
 
+from pipeline.report.build import draw_study
+from pipeline.report.fig2 import curve_summary, draw_fig2
+from pipeline.report.style import keep_cache_under
 from pipeline.store import archive as _archive
 from pipeline.store import safeio
 from pipeline.study.cases import expand_study
 from pipeline.study.schema import Study
-from pipeline.report.build import draw_study
-from pipeline.report.fig2 import curve_summary, draw_fig2
-from pipeline.report.style import keep_cache_under
 
 FIGURES_STAMP = "figures.json"
 
@@ -39,8 +40,9 @@ def _archive_state(out: Path, study: Study) -> list:
     return rows
 
 
-def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
-                 overridden: bool = False) -> int:
+def draw_figures(
+    studies: list[Study], out: Path, redraw: bool = False, overridden: bool = False
+) -> int:
     """Draw each study's figure(s) with :func:`pipeline.report.build.draw_study`; a rate
     study (Fig. 2) is drawn from its own archive with :func:`pipeline.report.fig2.draw_fig2`.
 
@@ -62,8 +64,11 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
                 old = json.loads(stamp_path.read_text(encoding="utf-8"))
             except (OSError, json.JSONDecodeError):
                 old = {}
-            if old.get("state") == state and old.get("figures") and all(
-                    Path(f).is_file() for f in old["figures"]):
+            if (
+                old.get("state") == state
+                and old.get("figures")
+                and all(Path(f).is_file() for f in old["figures"])
+            ):
                 print(f"{st.name}: figures up to date ({', '.join(old['figures'])})")
                 continue
         try:
@@ -74,16 +79,20 @@ def draw_figures(studies: list[Study], out: Path, redraw: bool = False,
             else:
                 paths = draw_study(st, out)  # the Study itself: its cases, also after --set
         except Exception as e:  # a figure that cannot be drawn fails the command, not the data
-            print(f"error: {st.name}: drawing its figure failed: {type(e).__name__}: "
-                  f"{' '.join(str(e).split())}", file=sys.stderr)
+            print(
+                f"error: {st.name}: drawing its figure failed: {type(e).__name__}: "
+                f"{' '.join(str(e).split())}",
+                file=sys.stderr,
+            )
             rc = 1
             continue
         paths = [str(p) for p in (paths or [])]
         if paths:
             note = " (with the --set changes)" if overridden else ""
             print(f"{st.name}: drew {', '.join(paths)}{note}")
-            safeio.atomic_write_text(stamp_path, json.dumps({"state": state, "figures": paths},
-                                                            indent=1), root=out)
+            safeio.atomic_write_text(
+                stamp_path, json.dumps({"state": state, "figures": paths}, indent=1), root=out
+            )
         if st.kind == "rate":
             _print_rate_summary(st, out)
     return rc
@@ -97,11 +106,12 @@ def _draw_deployments(st: Study, out: Path) -> list:
 
     de = D.load(st, out)
     paths = D.draw(de, out)
-    safeio.atomic_write_text(out / st.name / "summary.md", "\n".join(D.section(de, paths, out)),
-                             root=out)
+    safeio.atomic_write_text(
+        out / st.name / "summary.md", "\n".join(D.section(de, paths, out)), root=out
+    )
     if "no_irs" not in de.techniques:
         print(f"{st.name}: {D.NO_SAVINGS}")
-    for (t, Q), m in (D.medians(de).items() if "no_irs" in de.techniques else ()):
+    for (t, Q), m in D.medians(de).items() if "no_irs" in de.techniques else ():
         n = len(de.saving(t, Q))
         med = "-" if m is None else f"{100 * m:.2f} %"
         print(f"{st.name}: {t} Q={Q:g}: median saving vs no IRS {med} over {n} deployments")
@@ -137,7 +147,11 @@ def _print_rate_summary(st: Study, out: Path) -> None:
     mc_s = info.get("monte_carlo_time_s")
     per = f" in {mc_s / n:.3f} s/position" if isinstance(mc_s, float) else ""
     print(f"{st.name}: {n} positions, Monte Carlo {info.get('draws')} draws/position{per}")
-    print(f"  closed form vs Monte Carlo: largest gap {100 * s['max_rel_gap_closed_vs_mc']:.3f} % "
-          f"at x = {s['at_x_m']:g} m ({s['max_gap_in_stderr']:.1f} standard errors at most)")
-    print(f"  E[C^2] exact vs paper: largest gap {100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
-          f"({s['max_abs_gap_exact_vs_paper_moment_mbps'] * 1e6:.0f} bit/s)")
+    print(
+        f"  closed form vs Monte Carlo: largest gap {100 * s['max_rel_gap_closed_vs_mc']:.3f} % "
+        f"at x = {s['at_x_m']:g} m ({s['max_gap_in_stderr']:.1f} standard errors at most)"
+    )
+    print(
+        f"  E[C^2] exact vs paper: largest gap {100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
+        f"({s['max_abs_gap_exact_vs_paper_moment_mbps'] * 1e6:.0f} bit/s)"
+    )

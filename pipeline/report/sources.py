@@ -1,44 +1,43 @@
 """Where each figure's data come from: studies -> cases -> archives, each read once.
 
 A study's cases are found the way the runner names them: ``cases.expand_study`` gives the
-cases and ``Case.path(out)`` the archive of each (``<out>/<study>/<technique>_Q<Q>_<id>.mcap``
-today).  Nothing here computes a result: a case without a complete archive is a
+cases, and the case store (:meth:`pipeline.store.casestore.CaseStore.archived`) the archive of
+each: ``<out>/<study>/<technique>_Q<Q>_<id>.mcap``, else the same case id archived under
+another study's folder (after ``run fig7``, Figs. 3-6 read fig7's cases).  Nothing here computes a result: a case without a complete archive is a
 :class:`Missing` record naming the study and the case.  :class:`ArchiveStore` caches every
 archive it has read by file identity (device, inode), so figures that share cases (Figs. 3-5,
 Fig. 7) read each file once, also when the runner hard-links a shared case into several
 study folders.
 """
+
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipeline.store.archive import PARTIAL_SUFFIX, Archive, ArchiveError, ArchiveMismatch, partial_path, read_archive
+from pipeline.store.archive import (
+    PARTIAL_SUFFIX,
+    Archive,
+    ArchiveError,
+    ArchiveMismatch,
+    partial_path,
+    read_archive,
+)
+from pipeline.store.casestore import CaseStore
 from pipeline.study.cases import axes_label, identity_problem
+from pipeline.study.figures import REGISTRY as FIGURES
 from pipeline.study.load import STUDIES_DIR, load_study
-from pipeline.study.schema import Study
 from pipeline.study.outcomes import Verdict, judge_result
-
-#: the study whose archives each paper figure draws, in order of preference: Figs. 4-5 use
-#: their own study file if there is one, else the Fig. 3 cases (the paper: "the scenario
-#: equivalent to Fig. 3"); the convergence figure uses the four-technique sweep.
-FIGURE_SOURCES = {"fig1": ("fig1",), "fig2": ("fig2",), "fig3": ("fig3",),
-                  "fig4": ("fig4", "fig3"), "fig5": ("fig5", "fig3"), "fig6": ("fig6", "fig7"),
-                  "fig7": ("fig7",), "convergence": ("fig7", "fig6"),
-                  "discretization": ("discretization",), "fig7_converged": ("fig7_converged",)}
-#: figures drawn from two studies: figure -> the other study whose cases it draws too (the
-#: ``converged`` results marked on the N sweep; the paper's Fig. 7 beside the converged one)
-COMPANION_STUDY = {"discretization": "fig7_converged", "fig7_converged": "fig7"}
-#: our figures on the discretization (report/discretization.py), after the paper's
-DISCRETIZATION_FIGURES = ("discretization", "fig7_converged")
-PAPER_FIGURES = ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "fig7")
+from pipeline.study.schema import Study
 
 
 def source_study(figure: str, studies_dir: Path | None = None) -> str:
-    """Name of the study that ``figure`` draws: the first of its sources with a study file
-    in ``studies_dir`` (default: the bundled ``pipeline/studies/``)."""
-    names = FIGURE_SOURCES[figure]
+    """Name of the study that ``figure`` draws: the first of its registered sources
+    (:data:`pipeline.study.figures.REGISTRY`) with a study file in ``studies_dir`` (default:
+    the bundled ``pipeline/studies/``).  Figs. 4-5 use their own study file if there is one,
+    else the Fig. 3 cases (the paper: "the scenario equivalent to Fig. 3")."""
+    names = FIGURES[figure].sources
     for n in names:
         if (Path(studies_dir or STUDIES_DIR) / f"{n}.toml").is_file():
             return n
@@ -62,8 +61,7 @@ class Missing:
         if self.case_id is None:
             return f"study {self.study}: {self.reason}"
         q = "" if self.Q_mbit is None else f" Q={self.Q_mbit:g} Mbit"
-        return (f"study {self.study}: case {self.technique}{q} (id {self.case_id}): "
-                f"{self.reason}")
+        return f"study {self.study}: case {self.technique}{q} (id {self.case_id}): {self.reason}"
 
 
 @dataclass
@@ -88,6 +86,30 @@ class CaseData:
         from pipeline.study.schema import SolverOptions
 
         return (self.archive.case.get("solver") or {}).get(name, getattr(SolverOptions(), name))
+
+    def _model_value(self, key: str) -> float:
+        """A value of the model that computed this case (``V_e_mps``, ``V_me_mps``,
+        ``P_hover_w``: :func:`pipeline.model.power.reference_values`) as its archive recorded
+        it, so an old archive reports its own; computed from its archived scenario only where
+        the archive predates that record."""
+        model = self.archive.provenance.get("model") or {}
+        if key in model:
+            return float(model[key])
+        from types import SimpleNamespace
+
+        from pipeline.model.power import reference_values
+
+        return float(reference_values(SimpleNamespace(**self.archive.scenario))[key])
+
+    @property
+    def V_e(self) -> float:
+        """The maximum-range speed V_e = argmin P(V)/V [m/s] of this case's model."""
+        return self._model_value("V_e_mps")
+
+    @property
+    def V_me(self) -> float:
+        """The maximum-endurance speed V_me = argmin P(V) [m/s] of this case's model."""
+        return self._model_value("V_me_mps")
 
     @property
     def result(self):
@@ -178,6 +200,8 @@ class ArchiveStore:
 
     def __init__(self, out: Path, studies_dir: Path | None = None):
         self.out = Path(out)
+        #: finds a case's archive in its own study folder, else under another study's
+        self.cases = CaseStore(self.out)
         self.studies_dir = Path(studies_dir or STUDIES_DIR)
         self._archives: dict[Path, Archive | ArchiveError] = {}
         self._studies: dict[str, StudyData] = {}
@@ -243,19 +267,30 @@ class ArchiveStore:
         study = study if study is not None else self.load(name)
         data = StudyData(name, study)
         if study is None:
-            data.missing.append(Missing(name, f"no study file {self.studies_dir / (name + '.toml')}"))
+            data.missing.append(
+                Missing(name, f"no study file {self.studies_dir / (name + '.toml')}")
+            )
         else:
             for case in expand_study(study):
-                path = case.path(self.out)
+                path = self.cases.archived(case)
                 try:
                     arch = self.read(path)
                 except ArchiveError as e:
-                    data.missing.append(Missing(name, _missing_reason(path, e), case.technique,
-                                                case.Q_mbit, case.case_id, path,
-                                                rejected=_is_rejected(path)))
+                    data.missing.append(
+                        Missing(
+                            name,
+                            _missing_reason(path, e),
+                            case.technique,
+                            case.Q_mbit,
+                            case.case_id,
+                            path,
+                            rejected=_is_rejected(path),
+                        )
+                    )
                     continue
-                data.cases.append(CaseData(name, case.technique, case.Q_mbit, case.case_id,
-                                           path, arch, case.axes))
+                data.cases.append(
+                    CaseData(name, case.technique, case.Q_mbit, case.case_id, path, arch, case.axes)
+                )
         self._studies[name] = data
         return data
 
@@ -268,7 +303,7 @@ class ArchiveStore:
         if study is None:
             return None, [Missing(name, f"no study file {self.studies_dir / (name + '.toml')}")]
         case = expand_study(study)[0]
-        path = case.path(self.out)
+        path = self.cases.archived(case)
         err = None
         if os.path.lexists(path):
             try:
@@ -279,8 +314,17 @@ class ArchiveStore:
                 curve = {c: arch.rate_curve[c].to_numpy() for c in arch.rate_curve.columns}
                 curve.update(arch.rate_info)
                 return RateCurveData(curve, arch.scenario, path, arch.provenance), []
-        return None, [Missing(name, _missing_reason(path, err), case.technique, None,
-                              case.case_id, path, rejected=_is_rejected(path))]
+        return None, [
+            Missing(
+                name,
+                _missing_reason(path, err),
+                case.technique,
+                None,
+                case.case_id,
+                path,
+                rejected=_is_rejected(path),
+            )
+        ]
 
     def all_archives(self) -> list[tuple[str, Path, Archive]]:
         """(study, path, archive) of every case read so far, in study order."""

@@ -7,6 +7,7 @@ half-written file never has a final name.
 PDF fonts are Type 3 (matplotlib's default): Type 42 embedding re-parses the TrueType font
 for every file and tripled the report's drawing time (measured: 0.94 vs 0.39 s a figure).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -63,10 +64,21 @@ def pyplot():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    plt.rcParams.update({"font.size": 8, "axes.labelsize": 8, "axes.titlesize": 8,
-                         "legend.fontsize": 6.5, "xtick.labelsize": 7, "ytick.labelsize": 7,
-                         "lines.linewidth": 1.0, "axes.linewidth": 0.6, "pdf.fonttype": 3,
-                         "savefig.dpi": 300, "legend.framealpha": 0.85})
+    plt.rcParams.update(
+        {
+            "font.size": 8,
+            "axes.labelsize": 8,
+            "axes.titlesize": 8,
+            "legend.fontsize": 6.5,
+            "xtick.labelsize": 7,
+            "ytick.labelsize": 7,
+            "lines.linewidth": 1.0,
+            "axes.linewidth": 0.6,
+            "pdf.fonttype": 3,
+            "savefig.dpi": 300,
+            "legend.framealpha": 0.85,
+        }
+    )
     return plt
 
 
@@ -80,8 +92,9 @@ def hollow(color, n_points: int = 1, ms: float = 4.0) -> dict:
     (white inside, so the line through them does not fill them) in ``color`` along the line
     (about ten of ``n_points``).  Converged, feasible cases are drawn without them (and
     filled where a figure marks points)."""
-    return dict(marker="o", ms=ms, mfc="white", mec=color, mew=0.8,
-                markevery=max(int(n_points) // 10, 1))
+    return dict(
+        marker="o", ms=ms, mfc="white", mec=color, mew=0.8, markevery=max(int(n_points) // 10, 1)
+    )
 
 
 def outcome_label(label: str, case) -> str:
@@ -122,8 +135,9 @@ def _away(p, others, dist_pt: float = 6.0):
     return (dist_pt * d[0], dist_pt * d[1]), ha, va
 
 
-def draw_deployment(ax, scenario: dict, legend: bool = True, annotate: bool = False,
-                    ms: float = 5.0) -> None:
+def draw_deployment(
+    ax, scenario: dict, legend: bool = True, annotate: bool = False, ms: float = 5.0
+) -> None:
     """UEs (black circles), IRSs (black diamonds), q_0 and q_F on ``ax`` [m, m].
 
     ``scenario`` is a resolved scenario dict (``q_U``, ``q_I``, ``q_0``, ``q_F`` [m]).
@@ -133,17 +147,40 @@ def draw_deployment(ax, scenario: dict, legend: bool = True, annotate: bool = Fa
     q_I = [tuple(p) for p in scenario.get("q_I", [])]
     every = q_U + q_I
     for i, (x, y) in enumerate(q_I):
-        ax.plot(x, y, "D", color="k", ms=ms * 0.9, mfc="k", zorder=6,
-                label="IRS" if (i == 0 and legend) else None)
+        ax.plot(
+            x,
+            y,
+            "D",
+            color="k",
+            ms=ms * 0.9,
+            mfc="k",
+            zorder=6,
+            label="IRS" if (i == 0 and legend) else None,
+        )
     for i, (x, y) in enumerate(q_U):
-        ax.plot(x, y, "o", color="k", ms=ms, mfc="k", zorder=6,
-                label="UE" if (i == 0 and legend) else None)
+        ax.plot(
+            x,
+            y,
+            "o",
+            color="k",
+            ms=ms,
+            mfc="k",
+            zorder=6,
+            label="UE" if (i == 0 and legend) else None,
+        )
     if annotate:
         for name, pts in (("UE", q_U), ("IRS", q_I)):
             for i, p in enumerate(pts):
                 off, ha, va = _away(p, every)
-                ax.annotate(f"{name} {i + 1}", p, xytext=off, textcoords="offset points",
-                            fontsize=6, ha=ha, va=va)
+                ax.annotate(
+                    f"{name} {i + 1}",
+                    p,
+                    xytext=off,
+                    textcoords="offset points",
+                    fontsize=6,
+                    ha=ha,
+                    va=va,
+                )
     for key, marker, name in (("q_0", "^", r"$\mathbf{q}_0$"), ("q_F", "s", r"$\mathbf{q}_F$")):
         if key in scenario:
             x, y = scenario[key]
@@ -177,13 +214,20 @@ def legend_above(fig, ax, ncol: int = 3, handlelength: float = 1.8) -> None:
     """One legend above the axes, outside the data (constrained layout), for the lines of
     ``ax`` or of several axes (each label once: the panels of one figure share it)."""
     by_label: dict = {}
-    for a in (ax if isinstance(ax, (list, tuple)) else [ax]):
+    for a in ax if isinstance(ax, (list, tuple)) else [ax]:
         for h, lab in zip(*a.get_legend_handles_labels()):
             by_label.setdefault(lab, h)
     labels = list(by_label)
-    fig.legend(list(by_label.values()), labels, loc="outside upper center",
-               ncol=legend_columns(labels, ncol), fontsize=6, frameon=False,
-               handlelength=handlelength, columnspacing=1.0)
+    fig.legend(
+        list(by_label.values()),
+        labels,
+        loc="outside upper center",
+        ncol=legend_columns(labels, ncol),
+        fontsize=6,
+        frameon=False,
+        handlelength=handlelength,
+        columnspacing=1.0,
+    )
 
 
 def save_figure(fig, out: Path, name: str) -> list[Path]:

@@ -1,14 +1,29 @@
 """Figs. 3 and 6: UAV trajectories over the deployment (UEs circles, IRSs diamonds)."""
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.study.cases import axes_label
 from pipeline.report.sources import CaseData
-from pipeline.report.style import COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_ORDER, TECHNIQUE_STYLE, draw_deployment, hollow, legend_above, map_axes, outcome_label, pyplot, q_colors, q_label, save_figure, technique_label
-
+from pipeline.report.style import (
+    COLUMN_IN,
+    TECHNIQUE_COLOR,
+    TECHNIQUE_ORDER,
+    TECHNIQUE_STYLE,
+    draw_deployment,
+    hollow,
+    legend_above,
+    map_axes,
+    outcome_label,
+    pyplot,
+    q_colors,
+    q_label,
+    save_figure,
+    technique_label,
+)
+from pipeline.study.cases import axes_label
 
 #: a panel title of a sweep point longer than this names the point by its number [chars]
 TITLE_MAX = 48
@@ -40,26 +55,35 @@ def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path
     color = dict(zip(Qs, q_colors(len(Qs))))
     ncol = min(len(points), 3)
     nrow = -(-len(points) // ncol)
-    size = (COLUMN_IN, COLUMN_IN * 1.08) if ncol == 1 else \
-        (COLUMN_IN * 0.8 * ncol, COLUMN_IN * 0.8 * nrow + 0.4)
+    size = (
+        (COLUMN_IN, COLUMN_IN * 1.08)
+        if ncol == 1
+        else (COLUMN_IN * 0.8 * ncol, COLUMN_IN * 0.8 * nrow + 0.4)
+    )
     fig, axes = plt.subplots(nrow, ncol, figsize=size, constrained_layout=True, squeeze=False)
-    for ax in axes.flat[len(points):]:
+    for ax in axes.flat[len(points) :]:
         ax.set_visible(False)
     for ax, point, title in zip(axes.flat, points, point_titles(points)):
         here = [c for c in cases if c.axes == point]
         for c in here:
             q = np.asarray(c.result.q_m)
             col = color[c.Q_mbit]
-            ax.plot(q[:, 0], q[:, 1], "-", color=col, lw=1.0,
-                    label=outcome_label(q_label(c.Q_mbit), c),
-                    **({} if c.ok else hollow(col, len(q))))
+            ax.plot(
+                q[:, 0],
+                q[:, 1],
+                "-",
+                color=col,
+                lw=1.0,
+                label=outcome_label(q_label(c.Q_mbit), c),
+                **({} if c.ok else hollow(col, len(q))),
+            )
         if here:
             draw_deployment(ax, here[0].scenario, ms=5.0 if len(points) == 1 else 4.0)
             map_axes(ax, here[0].scenario)
         if len(points) > 1:
             ax.set_title(title, fontsize=6)
     # one legend above for every panel: each Q once, and each case's outcome if not converged
-    legend_above(fig, list(axes.flat[:len(points)]), ncol=4)
+    legend_above(fig, list(axes.flat[: len(points)]), ncol=4)
     return save_figure(fig, out, name)
 
 
@@ -74,9 +98,14 @@ def draw_fig6(cases: list[CaseData], out: Path, name: str = "fig6") -> list[Path
     panels = [Qs[0], Qs[-1]] if len(Qs) > 1 else Qs
     points = list(dict.fromkeys(c.axes for c in cases)) or [()]
     titles = point_titles(points)
-    fig, axes = plt.subplots(len(points), len(panels),
-                             figsize=(COLUMN_IN, COLUMN_IN * 0.64 * len(points)),
-                             constrained_layout=True, squeeze=False, sharey=True)
+    fig, axes = plt.subplots(
+        len(points),
+        len(panels),
+        figsize=(COLUMN_IN, COLUMN_IN * 0.64 * len(points)),
+        constrained_layout=True,
+        squeeze=False,
+        sharey=True,
+    )
     for row, point, ptitle in zip(axes, points, titles):
         for ax, Q, tag in zip(row, panels, "ab"):
             here = [c for c in cases if c.Q_mbit == Q and c.axes == point]
@@ -88,9 +117,15 @@ def draw_fig6(cases: list[CaseData], out: Path, name: str = "fig6") -> list[Path
                 c = next(c for c in here if c.technique == t)
                 q = np.asarray(c.result.q_m)
                 col = TECHNIQUE_COLOR.get(t)
-                ax.plot(q[:, 0], q[:, 1], TECHNIQUE_STYLE.get(t, "-"), color=col, lw=1.0,
-                        label=outcome_label(technique_label(t), c),
-                        **({} if c.ok else hollow(col, len(q))))
+                ax.plot(
+                    q[:, 0],
+                    q[:, 1],
+                    TECHNIQUE_STYLE.get(t, "-"),
+                    color=col,
+                    lw=1.0,
+                    label=outcome_label(technique_label(t), c),
+                    **({} if c.ok else hollow(col, len(q))),
+                )
             draw_deployment(ax, here[0].scenario, ms=4.0)
             map_axes(ax, here[0].scenario)
             level = "" if len(panels) == 1 else ("low, " if Q == panels[0] else "high, ")

@@ -13,6 +13,7 @@ recorded) is stale: it is listed, not drawn.
   technique and Q, with its energy cost; (c) the ECDF of the data delivered to the worst UE
   in one high-Q case per technique at chi = 0, with Q marked.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,10 +21,19 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.report.style import (
+    COLUMN_IN,
+    TECHNIQUE_COLOR,
+    TECHNIQUE_MARKER,
+    TECHNIQUE_ORDER,
+    TECHNIQUE_STYLE,
+    pyplot,
+    save_figure,
+    technique_label,
+)
 from pipeline.store import archive as _archive
-from pipeline.study.outcomes import INFEASIBLE, judge_result
 from pipeline.study.cases import VERIFY_DIR, id_from_filename, id_from_metadata
-from pipeline.report.style import COLUMN_IN, TECHNIQUE_COLOR, TECHNIQUE_MARKER, TECHNIQUE_ORDER, TECHNIQUE_STYLE, pyplot, save_figure, technique_label
+from pipeline.study.outcomes import INFEASIBLE, judge_result
 
 #: the study whose verifications make the robustness figures
 ROBUSTNESS_STUDY = "robustness"
@@ -31,8 +41,12 @@ ROBUSTNESS_STUDY = "robustness"
 TARGET = 0.95
 #: the setting of the headline numbers (the issue's: LoS and blockage both realistic)
 HEADLINE = ("geometric", "static")
-SETTINGS_ORDER = [("fixed", "independent"), ("fixed", "static"), ("geometric", "independent"),
-                  ("geometric", "static")]
+SETTINGS_ORDER = [
+    ("fixed", "independent"),
+    ("fixed", "static"),
+    ("geometric", "independent"),
+    ("geometric", "static"),
+]
 
 
 @dataclass
@@ -112,22 +126,32 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
                 current = id_from_metadata(meta["case"], meta["scenario"], meta["provenance"])
                 # a plan named by the id of an older identity (it held the package version)
                 # is not the plan run writes now: its verification is stale
-                sources[src] = ((meta[_archive.INTEGRITY_RECORD]["sha256"]
-                                 if current == id_from_filename(src) else None),
-                                judge_result(res))
+                sources[src] = (
+                    (
+                        meta[_archive.INTEGRITY_RECORD]["sha256"]
+                        if current == id_from_filename(src)
+                        else None
+                    ),
+                    judge_result(res),
+                )
             except (_archive.ArchiveError, KeyError, TypeError, ValueError):
                 sources[src] = (None, None)
         digest, verdict = sources[src]
         if digest is None or digest != arch.case.get("source_sha256"):
-            problems.append(f"stale: {path}: its source archive {src.name} is missing or was "
-                            f"recomputed since; run verify again")
+            problems.append(
+                f"stale: {path}: its source archive {src.name} is missing or was "
+                f"recomputed since; run verify again"
+            )
             continue
         if verdict.outcome == INFEASIBLE:  # misses Q in closed form: not a robustness datum
-            problems.append(f"infeasible plan: {path}: its source case {src.name} misses a "
-                            f"constraint of the original problem ({verdict.detail()}); not drawn")
+            problems.append(
+                f"infeasible plan: {path}: its source case {src.name} misses a "
+                f"constraint of the original problem ({verdict.detail()}); not drawn"
+            )
             continue
-        found.append(Verification(path.parent.parent.name, path, arch.case, arch.verification,
-                                  arch.scenario))
+        found.append(
+            Verification(path.parent.parent.name, path, arch.case, arch.verification, arch.scenario)
+        )
     return _one_per_key(found, problems)
 
 
@@ -148,11 +172,14 @@ def _one_per_key(found: list[Verification], problems: list[str]):
         groups.setdefault((x.study, x.source, x.setting), []).append(x)
     kept = []
     for xs in groups.values():
-        xs.sort(key=lambda x: (int(x.v["settings"]["flights"]), x.path.stat().st_mtime_ns,
-                               x.path.name), reverse=True)
+        xs.sort(
+            key=lambda x: (int(x.v["settings"]["flights"]), x.path.stat().st_mtime_ns, x.path.name),
+            reverse=True,
+        )
         kept.append(xs[0])
-        problems += [f"superseded: {_describe(x)}: the report draws {_describe(xs[0])}"
-                     for x in xs[1:]]
+        problems += [
+            f"superseded: {_describe(x)}: the report draws {_describe(xs[0])}" for x in xs[1:]
+        ]
     kept.sort(key=lambda x: x.path)
     return kept, problems
 
@@ -167,7 +194,7 @@ def _pct(p: float, se: float, flights: int) -> str:
     of the 95 % interval instead (at p = 1: 1 / (1 + z^2/F); at p = 0: its complement)."""
     if 0.0 < p < 1.0:
         return f"{p:.3f} ± {se:.3f}"
-    bound = 1.0 / (1.0 + _Z95_REPORT ** 2 / flights)
+    bound = 1.0 / (1.0 + _Z95_REPORT**2 / flights)
     return f"1.000 (95 % >= {bound:.3f})" if p >= 1.0 else f"0.000 (95 % <= {1.0 - bound:.3f})"
 
 
@@ -209,35 +236,60 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
     """The report.md section on every verified study (empty if there are none)."""
     if not verifs and not problems:
         return []
-    L = ["## Is Q really met? Delivered data under instantaneous channels", "",
-         "Each plan flown through random channels by `python -m pipeline verify` "
-         "(pipeline/model/delivery.py): small-scale fading per segment with the optimal phases, LoS "
-         "probability `fixed` (the closed form's p_U, p_I) or `geometric` (eq. (6) at q[n]), "
-         "blockage `independent` per segment or `static` per flight and cell of a square grid "
-         "(its side is given per study). "
-         "P(Q met) is the fraction of flights that delivered at least Q to the UE with the "
-         "lowest such fraction (± its binomial standard error; at 0 or 1, where that is 0, "
-         "the Wilson bound of its 95 % interval); mean/plan is that UE's mean "
-         "delivered data over its closed-form plan.", ""]
+    L = [
+        "## Is Q really met? Delivered data under instantaneous channels",
+        "",
+        "Each plan flown through random channels by `python -m pipeline verify` "
+        "(pipeline/model/delivery.py): small-scale fading per segment with the optimal phases, LoS "
+        "probability `fixed` (the closed form's p_U, p_I) or `geometric` (eq. (6) at q[n]), "
+        "blockage `independent` per segment or `static` per flight and cell of a square grid "
+        "(its side is given per study). "
+        "P(Q met) is the fraction of flights that delivered at least Q to the UE with the "
+        "lowest such fraction (± its binomial standard error; at 0 or 1, where that is 0, "
+        "the Wilson bound of its 95 % interval); mean/plan is that UE's mean "
+        "delivered data over its closed-form plan.",
+        "",
+    ]
     for study in sorted({x.study for x in verifs}):
         vs = [x for x in verifs if x.study == study]
         settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
         flights = sorted({int(x.v["settings"]["flights"]) for x in vs})
-        cells = sorted({float(x.v["settings"]["blockage_cell_m"]) for x in vs
-                        if x.v["settings"].get("blockage_cell_m") is not None})
-        cell_txt = (f"; static blockage cells of {', '.join(f'{c:g}' for c in cells)} m"
-                    if cells else "")
-        keys = sorted({(TECHNIQUE_ORDER.index(x.technique) if x.technique in TECHNIQUE_ORDER
-                        else 99, x.technique, x.Q, x.chi, x.source) for x in vs})
+        cells = sorted(
+            {
+                float(x.v["settings"]["blockage_cell_m"])
+                for x in vs
+                if x.v["settings"].get("blockage_cell_m") is not None
+            }
+        )
+        cell_txt = (
+            f"; static blockage cells of {', '.join(f'{c:g}' for c in cells)} m" if cells else ""
+        )
+        keys = sorted(
+            {
+                (
+                    TECHNIQUE_ORDER.index(x.technique) if x.technique in TECHNIQUE_ORDER else 99,
+                    x.technique,
+                    x.Q,
+                    x.chi,
+                    x.source,
+                )
+                for x in vs
+            }
+        )
         # a swept study may verify several cases of one technique, Q and chi: a case column
         shared = len({k[:4] for k in keys}) < len(keys)
         points = _points(vs) if shared else {}
-        L += [f"### Study `{study}`", "",
-              f"{len(vs)} verifications, {', '.join(map(str, flights))} flights each"
-              f"{cell_txt}.", "",
-              "| technique | Q [Mbit] | chi [Mbit] | " + ("case | point | " if shared else "")
-              + " | ".join(f"{los}/{bl}: P(Q met), mean/plan" for los, bl in settings) + " |",
-              "|---|---:|---:|" + ("---|---|" if shared else "") + "---|" * len(settings)]
+        L += [
+            f"### Study `{study}`",
+            "",
+            f"{len(vs)} verifications, {', '.join(map(str, flights))} flights each{cell_txt}.",
+            "",
+            "| technique | Q [Mbit] | chi [Mbit] | "
+            + ("case | point | " if shared else "")
+            + " | ".join(f"{los}/{bl}: P(Q met), mean/plan" for los, bl in settings)
+            + " |",
+            "|---|---:|---:|" + ("---|---|" if shared else "") + "---|" * len(settings),
+        ]
         for _o, t, Q, chi, case in keys:
             cells = [case, points.get(case, "") or "-"] if shared else []
             for s in settings:
@@ -275,12 +327,18 @@ def chi_needed(vs: list[Verification], technique: str, Q: float, setting) -> dic
     p5 = float(np.min(base.v["p5_mbit"] / base.v["Q_mbit"])) if base else None
     e0 = float(base.v["energy_j"]) if base else float("nan")
     e = float(hit.v["energy_j"]) if hit else float("nan")
-    return {"chi": hit.chi if hit else None, "p": hit.p_min if hit else None,
-            "p0": base.p_min if base else None, "p0_se": base.p_min_se if base else None,
-            "p0_flights": base.flights if base else None,
-            "p5_0": p5,
-            "E0": e0, "E": e, "cost_pct": 100.0 * (e / e0 - 1.0) if hit and base else None,
-            "max_chi": xs[-1].chi if xs else None}
+    return {
+        "chi": hit.chi if hit else None,
+        "p": hit.p_min if hit else None,
+        "p0": base.p_min if base else None,
+        "p0_se": base.p_min_se if base else None,
+        "p0_flights": base.flights if base else None,
+        "p5_0": p5,
+        "E0": e0,
+        "E": e,
+        "cost_pct": 100.0 * (e / e0 - 1.0) if hit and base else None,
+        "max_chi": xs[-1].chi if xs else None,
+    }
 
 
 def _techniques(vs):
@@ -297,16 +355,35 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
     # (a) P(Q met) against Q at chi = 0, one panel per setting
     ncol = 2 if len(settings) > 1 else 1
     nrow = (len(settings) + ncol - 1) // ncol
-    fig, axes = plt.subplots(nrow, ncol, figsize=(2 * COLUMN_IN, 1.9 * nrow + 0.5), sharex=True,
-                             sharey=True, layout="constrained", squeeze=False)
+    fig, axes = plt.subplots(
+        nrow,
+        ncol,
+        figsize=(2 * COLUMN_IN, 1.9 * nrow + 0.5),
+        sharex=True,
+        sharey=True,
+        layout="constrained",
+        squeeze=False,
+    )
     for ax, s in zip(axes.flat, settings):
         for t in techs:
-            pts = [(x.Q, x.p_min, x.p_min_se) for Q in Qs
-                   for x in _by(vs, technique=t, Q=Q, chi=0.0, setting=s)]
+            pts = [
+                (x.Q, x.p_min, x.p_min_se)
+                for Q in Qs
+                for x in _by(vs, technique=t, Q=Q, chi=0.0, setting=s)
+            ]
             if pts:
                 q, p, se = map(np.array, zip(*pts))
-                ax.errorbar(q, p, yerr=se, color=TECHNIQUE_COLOR[t], ls=TECHNIQUE_STYLE[t],
-                            marker=TECHNIQUE_MARKER[t], ms=3, capsize=2, label=technique_label(t))
+                ax.errorbar(
+                    q,
+                    p,
+                    yerr=se,
+                    color=TECHNIQUE_COLOR[t],
+                    ls=TECHNIQUE_STYLE[t],
+                    marker=TECHNIQUE_MARKER[t],
+                    ms=3,
+                    capsize=2,
+                    label=technique_label(t),
+                )
         ax.axhline(TARGET, color="0.5", lw=0.6, ls=":")
         ax.set_title(f"LoS {s[0]}, blockage {s[1]}")
         ax.set_ylim(-0.02, 1.02)
@@ -315,11 +392,12 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
         ax.set_xlabel("Data constraint $Q$ [Mbit]")
     for ax in axes[:, 0]:
         ax.set_ylabel(r"P(Q met), worst UE, $\chi$ = 0")
-    for ax in list(axes.flat)[len(settings):]:
+    for ax in list(axes.flat)[len(settings) :]:
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncol=len(techs), fontsize=6,
-               frameon=False)
+    fig.legend(
+        handles, labels, loc="outside upper center", ncol=len(techs), fontsize=6, frameon=False
+    )
     drawn["robustness_a"] = save_figure(fig, out, "robustness_a")
     # (b) chi needed for P >= TARGET under the headline setting, with the energy cost
     s = HEADLINE if HEADLINE in settings else settings[-1]
@@ -331,14 +409,25 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
             r = chi_needed(vs, t, Q, s)
             x = j + (i - (len(techs) - 1) / 2) * width
             h = r["chi"] if r["chi"] is not None else max(max_chi, 1.0) * 1.1
-            ax.bar(x, h, width * 0.9, color=TECHNIQUE_COLOR[t], hatch=None if r["chi"] is not None
-                   else "//", edgecolor="white" if r["chi"] is not None else "k",
-                   label=technique_label(t) if j == 0 else None)
-            txt = (f"{r['cost_pct']:+.1f}%" if r["cost_pct"] is not None
-                   else f">{max_chi:g}")
+            ax.bar(
+                x,
+                h,
+                width * 0.9,
+                color=TECHNIQUE_COLOR[t],
+                hatch=None if r["chi"] is not None else "//",
+                edgecolor="white" if r["chi"] is not None else "k",
+                label=technique_label(t) if j == 0 else None,
+            )
+            txt = f"{r['cost_pct']:+.1f}%" if r["cost_pct"] is not None else f">{max_chi:g}"
             if h == 0.0:  # chi = 0 suffices: a mark on the axis instead of an empty bar
-                ax.plot([x], [0.0], marker=TECHNIQUE_MARKER[t], color=TECHNIQUE_COLOR[t], ms=3,
-                        clip_on=False)
+                ax.plot(
+                    [x],
+                    [0.0],
+                    marker=TECHNIQUE_MARKER[t],
+                    color=TECHNIQUE_COLOR[t],
+                    ms=3,
+                    clip_on=False,
+                )
             ax.text(x, h, txt, ha="center", va="bottom", fontsize=4.5, rotation=90)
     ax.set_xticks(range(len(Qs)), [f"{Q:g}" for Q in Qs])
     ax.set_xlabel("Data constraint $Q$ [Mbit]")
@@ -353,8 +442,14 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
     for t in techs:
         for x in _by(vs, technique=t, Q=Qmax, chi=0.0, setting=s):
             d = np.sort(x.v["delivered_mbit"][:, x.worst])
-            ax.step(d, np.arange(1, d.size + 1) / d.size, where="post", color=TECHNIQUE_COLOR[t],
-                    ls=TECHNIQUE_STYLE[t], label=f"{technique_label(t)} (UE {x.worst + 1})")
+            ax.step(
+                d,
+                np.arange(1, d.size + 1) / d.size,
+                where="post",
+                color=TECHNIQUE_COLOR[t],
+                ls=TECHNIQUE_STYLE[t],
+                label=f"{technique_label(t)} (UE {x.worst + 1})",
+            )
     ax.axvline(Qmax, color="k", lw=0.8)
     ax.text(Qmax, 0.02, f" Q = {Qmax:g}", fontsize=6)
     ax.set_xlabel("Delivered data [Mbit]")
@@ -379,31 +474,40 @@ def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
     if not vs:
         return []
     if not chi_is_the_axis(vs):
-        return [f"## Robustness: the data margin chi (study `{ROBUSTNESS_STUDY}`)", "",
-                "Not drawn: the study sweeps a key besides Q and chi, so several cases share "
-                "a technique, Q and chi; their P(Q met) is in the delivery table above, one "
-                "row per case.", ""]
+        return [
+            f"## Robustness: the data margin chi (study `{ROBUSTNESS_STUDY}`)",
+            "",
+            "Not drawn: the study sweeps a key besides Q and chi, so several cases share "
+            "a technique, Q and chi; their P(Q met) is in the delivery table above, one "
+            "row per case.",
+            "",
+        ]
     Qs = sorted({x.Q for x in vs})
     techs = _techniques(vs)
     settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
     L = [f"## Robustness: the data margin chi (study `{ROBUSTNESS_STUDY}`)", ""]
-    captions = {"robustness_a": "(a) P(Q met) of the worst UE against Q at chi = 0, per "
-                                "technique; one panel per LoS/blockage setting.",
-                "robustness_b": f"(b) The smallest swept chi with P(Q met) >= {TARGET:g} "
-                                f"for every UE, per technique and Q, labelled with its energy "
-                                f"cost over chi = 0 (hatched: no swept chi suffices).",
-                "robustness_c": "(c) ECDF of the data delivered to the worst UE in the "
-                                "highest-Q case at chi = 0, per technique; Q marked."}
+    captions = {
+        "robustness_a": "(a) P(Q met) of the worst UE against Q at chi = 0, per "
+        "technique; one panel per LoS/blockage setting.",
+        "robustness_b": f"(b) The smallest swept chi with P(Q met) >= {TARGET:g} "
+        f"for every UE, per technique and Q, labelled with its energy "
+        f"cost over chi = 0 (hatched: no swept chi suffices).",
+        "robustness_c": "(c) ECDF of the data delivered to the worst UE in the "
+        "highest-Q case at chi = 0, per technique; Q marked.",
+    }
     for name, paths in drawn.items():
         png = next(p for p in paths if p.suffix == ".png")
         L += [f"![{name}]({rel(png)})", "", captions[name], ""]
-    L += ["Table behind (b), every setting: P(Q met) of the worst UE and the lowest 5th "
-          "percentile of the delivered data over Q at chi = 0; the chi needed [Mbit] (the "
-          "smallest swept value that reaches the target, so an upper bound of the margin "
-          "needed), P(Q met) there, E_tot at chi = 0 and the energy cost of the margin.", "",
-          "| LoS/blockage | technique | Q [Mbit] | P(Q met) at chi = 0 | 5th pct / Q at chi = 0 "
-          "| chi needed [Mbit] | P at chi | E_tot(chi = 0) [J] | energy cost [%] |",
-          "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    L += [
+        "Table behind (b), every setting: P(Q met) of the worst UE and the lowest 5th "
+        "percentile of the delivered data over Q at chi = 0; the chi needed [Mbit] (the "
+        "smallest swept value that reaches the target, so an upper bound of the margin "
+        "needed), P(Q met) there, E_tot at chi = 0 and the energy cost of the margin.",
+        "",
+        "| LoS/blockage | technique | Q [Mbit] | P(Q met) at chi = 0 | 5th pct / Q at chi = 0 "
+        "| chi needed [Mbit] | P at chi | E_tot(chi = 0) [J] | energy cost [%] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for s in settings:
         for t in techs:
             for Q in Qs:
@@ -413,8 +517,10 @@ def robustness_section(vs: list[Verification], drawn: dict, rel) -> list[str]:
                 p = "-" if r["p"] is None else f"{r['p']:.3f}"
                 cost = "-" if r["cost_pct"] is None else f"{r['cost_pct']:+.2f}"
                 p5 = "-" if r["p5_0"] is None else f"{r['p5_0']:.3f}"
-                L.append(f"| {s[0]}/{s[1]} | {technique_label(t)} | {Q:g} | {p0} | {p5} | {chi} "
-                         f"| {p} | {r['E0']:.1f} | {cost} |")
+                L.append(
+                    f"| {s[0]}/{s[1]} | {technique_label(t)} | {Q:g} | {p0} | {p5} | {chi} "
+                    f"| {p} | {r['E0']:.1f} | {cost} |"
+                )
     L += ["", robustness_statement(vs), ""]
     return L
 
@@ -447,30 +553,53 @@ def robustness_statement(vs: list[Verification]) -> str:
         return ca > cb
 
     irs = [t for t in techs if t != "no_irs"]
-    ok = all((a["p0"] or 0.0) >= (b["p0"] or 0.0) and not worse(a, b)
-             for t in irs for a, b in zip(rows[t], rows["no_irs"]))
+    ok = all(
+        (a["p0"] or 0.0) >= (b["p0"] or 0.0) and not worse(a, b)
+        for t in irs
+        for a, b in zip(rows[t], rows["no_irs"])
+    )
     some = [t for t in irs if all(not worse(a, b) for a, b in zip(rows[t], rows["no_irs"]))]
+
     def names(ts):
         return ", ".join(technique_label(t) for t in ts) or "no IRS technique"
 
     def verb(ts, one, many):
         return one if len(ts) <= 1 else many
 
-    p_worse = [t for t in irs if any((a["p0"] or 0.0) < (b["p0"] or 0.0)
-                                     for a, b in zip(rows[t], rows["no_irs"]))]
-    verdict = ("Yes: every IRS technique meets Q at least as often as no IRS at chi = 0 and "
-               "needs no more margin, at every Q." if ok else
-               f"Not uniformly: {names(some)} {verb(some, 'needs', 'need')} no more margin "
-               f"than no IRS at every Q, and {names(p_worse)} {verb(p_worse, 'meets', 'meet')} "
-               f"Q less often than no IRS at chi = 0 at some Q.")
-    spread = [t for t in irs if all((a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0)
-                                    for a, b in zip(rows[t], rows["no_irs"]))]
-    low = [Q for Q, a in zip(Qs, rows["no_irs"])
-           if all((r[Qs.index(Q)]["p5_0"] or 0.0) >= (a["p5_0"] or 0.0) for t, r in rows.items()
-                  if t != "no_irs")]
-    tail = (f" 5th percentile at chi = 0: {names(spread)} {verb(spread, 'is', 'are')} at least "
-            f"as high as no IRS at every Q; every IRS technique is at Q = "
-            f"{', '.join(f'{Q:g}' for Q in low) or '(none)'} Mbit.")
-    return (f"**Are the IRS techniques more robust than no IRS?** Under LoS {s[0]}, blockage "
-            f"{s[1]} (P(Q met) and 5th percentile of the worst UE at chi = 0; chi needed for "
-            f"{TARGET:g} [Mbit]): " + "; ".join(fmt(t) for t in techs) + f". {verdict}{tail}")
+    p_worse = [
+        t
+        for t in irs
+        if any((a["p0"] or 0.0) < (b["p0"] or 0.0) for a, b in zip(rows[t], rows["no_irs"]))
+    ]
+    verdict = (
+        "Yes: every IRS technique meets Q at least as often as no IRS at chi = 0 and "
+        "needs no more margin, at every Q."
+        if ok
+        else f"Not uniformly: {names(some)} {verb(some, 'needs', 'need')} no more margin "
+        f"than no IRS at every Q, and {names(p_worse)} {verb(p_worse, 'meets', 'meet')} "
+        f"Q less often than no IRS at chi = 0 at some Q."
+    )
+    spread = [
+        t
+        for t in irs
+        if all((a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0) for a, b in zip(rows[t], rows["no_irs"]))
+    ]
+    low = [
+        Q
+        for Q, a in zip(Qs, rows["no_irs"])
+        if all(
+            (r[Qs.index(Q)]["p5_0"] or 0.0) >= (a["p5_0"] or 0.0)
+            for t, r in rows.items()
+            if t != "no_irs"
+        )
+    ]
+    tail = (
+        f" 5th percentile at chi = 0: {names(spread)} {verb(spread, 'is', 'are')} at least "
+        f"as high as no IRS at every Q; every IRS technique is at Q = "
+        f"{', '.join(f'{Q:g}' for Q in low) or '(none)'} Mbit."
+    )
+    return (
+        f"**Are the IRS techniques more robust than no IRS?** Under LoS {s[0]}, blockage "
+        f"{s[1]} (P(Q met) and 5th percentile of the worst UE at chi = 0; chi needed for "
+        f"{TARGET:g} [Mbit]): " + "; ".join(fmt(t) for t in techs) + f". {verdict}{tail}"
+    )

@@ -25,6 +25,7 @@ section 10).
   per worker thread are in flight, so Ctrl-C cancels the pending futures, starts no new case
   and stops at once.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -39,12 +40,13 @@ from collections import Counter, deque
 from contextlib import contextmanager
 from pathlib import Path
 
+from pipeline.run.runner import Outcome, case_base, run_case, sigint_deferred
 from pipeline.store import archive as _archive
-from pipeline.study import outcomes as _outcomes
 from pipeline.store import provenance as _provenance
 from pipeline.store import safeio
+from pipeline.store.casestore import Busy, CaseStore, Found
+from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import Case
-from pipeline.run.runner import Outcome, _Claim, sigint_deferred, _reuse, _summarise_existing, case_base, crashed, judged, run_case
 
 #: the environment variable read when ``--scheduler`` is not given
 SCHEDULER_ENV = "PIPELINE_SCHEDULER"
@@ -87,17 +89,21 @@ def check_address(address: str) -> str:
     without one Dask fails only after its connect timeout."""
     value = address.strip() if isinstance(address, str) else address
     if isinstance(value, str) and value.startswith("tls://"):
-        raise ValueError(f"scheduler address {address!r}: tls:// is not supported (it needs "
-                         f"certificates that run does not take); use tcp://HOST:PORT, e.g. "
-                         f"through an SSH tunnel")
+        raise ValueError(
+            f"scheduler address {address!r}: tls:// is not supported (it needs "
+            f"certificates that run does not take); use tcp://HOST:PORT, e.g. "
+            f"through an SSH tunnel"
+        )
     m = _ADDRESS.match(value) if isinstance(value, str) else None
     if m is None:
-        raise ValueError(f"scheduler address {address!r}: expected tcp://HOST:PORT, e.g. "
-                         f"tcp://127.0.0.1:8786")
+        raise ValueError(
+            f"scheduler address {address!r}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786"
+        )
     port = m.group(3) or m.group(4)
     if port is not None and not 1 <= int(port) <= 65535:
-        raise ValueError(f"scheduler address {address!r}: port {int(port)} is not allowed; "
-                         f"expected 1 to 65535")
+        raise ValueError(
+            f"scheduler address {address!r}: port {int(port)} is not allowed; expected 1 to 65535"
+        )
     return value
 
 
@@ -115,8 +121,11 @@ class _SyncCancelBug(logging.Filter):
         while tb is not None and tb.tb_next is not None:
             tb = tb.tb_next
         code = tb.tb_frame.f_code if tb is not None else None
-        return not (code is not None and code.co_name == "cancel"
-                    and code.co_filename.replace("\\", "/").endswith("distributed/utils.py"))
+        return not (
+            code is not None
+            and code.co_name == "cancel"
+            and code.co_filename.replace("\\", "/").endswith("distributed/utils.py")
+        )
 
 
 def _quiet_sync_cancel_bug() -> None:
@@ -160,8 +169,14 @@ class DaskSession:
     a LocalCluster of that many workers started only when the first case is submitted, so a
     run whose cases are all archived starts no processes."""
 
-    def __init__(self, client=None, cluster=None, where: str = "", lazy: int | None = None,
-                 scratch: str | None = None):
+    def __init__(
+        self,
+        client=None,
+        cluster=None,
+        where: str = "",
+        lazy: int | None = None,
+        scratch: str | None = None,
+    ):
         self._client, self.cluster, self.where, self.lazy = client, cluster, where, lazy
         #: the embedded cluster's private scratch folder (Dask's lock files and worker
         #: space), removed by :meth:`close`
@@ -223,8 +238,11 @@ class DaskSession:
         for nanny in getattr(self.cluster, "workers", {}).values():
             nanny.status = Status.closing_gracefully  # it closes, not restarts, when killed
         try:
-            procs = [p for p in psutil.Process().children(recursive=True)
-                     if "spawn_main" in " ".join(p.cmdline())]  # not the resource tracker
+            procs = [
+                p
+                for p in psutil.Process().children(recursive=True)
+                if "spawn_main" in " ".join(p.cmdline())
+            ]  # not the resource tracker
         except psutil.Error:
             return
         for p in procs:
@@ -235,8 +253,9 @@ class DaskSession:
         psutil.wait_procs(procs, timeout=1.0)
 
 
-def open_client(jobs: int, scheduler: str | None = None,
-                wait_workers_s: float = WAIT_WORKERS_S) -> DaskSession:
+def open_client(
+    jobs: int, scheduler: str | None = None, wait_workers_s: float = WAIT_WORKERS_S
+) -> DaskSession:
     """Connect to ``scheduler``, else start an embedded LocalCluster of ``jobs`` worker
     processes with one thread each.  Raises OSError naming the address when a scheduler does
     not answer within :data:`CONNECT_TIMEOUT_S` (+ :data:`HANDSHAKE_GRACE_S`), or has no
@@ -255,8 +274,7 @@ def open_client(jobs: int, scheduler: str | None = None,
 
         def connect():
             try:
-                got["client"] = Client(scheduler, timeout=CONNECT_TIMEOUT_S,
-                                       set_as_default=False)
+                got["client"] = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
             except BaseException as e:  # noqa: BLE001 - handed to the caller below
                 got["error"] = e
 
@@ -264,28 +282,38 @@ def open_client(jobs: int, scheduler: str | None = None,
         t.start()
         t.join(CONNECT_TIMEOUT_S + HANDSHAKE_GRACE_S)
         if t.is_alive():
-            raise OSError(f"cannot connect to the Dask scheduler {scheduler}: no Dask "
-                          f"handshake within {CONNECT_TIMEOUT_S + HANDSHAKE_GRACE_S:g} s "
-                          f"(is a Dask scheduler listening there?)")
+            raise OSError(
+                f"cannot connect to the Dask scheduler {scheduler}: no Dask "
+                f"handshake within {CONNECT_TIMEOUT_S + HANDSHAKE_GRACE_S:g} s "
+                f"(is a Dask scheduler listening there?)"
+            )
         e = got.get("error")
         if isinstance(e, (OSError, TimeoutError)):
-            raise OSError(f"cannot connect to the Dask scheduler {scheduler} within "
-                          f"{CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
+            raise OSError(
+                f"cannot connect to the Dask scheduler {scheduler} within "
+                f"{CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})"
+            ) from None
         if e is not None:
             raise e
         client = got["client"]
         if not client.nthreads():
             import sys
 
-            print(f"the Dask scheduler {scheduler} has no worker yet: waiting up to "
-                  f"{wait_workers_s:g} s (--wait-workers)", file=sys.stderr, flush=True)
+            print(
+                f"the Dask scheduler {scheduler} has no worker yet: waiting up to "
+                f"{wait_workers_s:g} s (--wait-workers)",
+                file=sys.stderr,
+                flush=True,
+            )
             try:
                 client.wait_for_workers(1, timeout=wait_workers_s)
             except (TimeoutError, OSError):
                 client.close(timeout=2)
-                raise OSError(f"the Dask scheduler {scheduler} has no worker after "
-                              f"{wait_workers_s:g} s (--wait-workers); start workers with "
-                              f"'dask worker {scheduler}'") from None
+                raise OSError(
+                    f"the Dask scheduler {scheduler} has no worker after "
+                    f"{wait_workers_s:g} s (--wait-workers); start workers with "
+                    f"'dask worker {scheduler}'"
+                ) from None
         return DaskSession(client, None, f"scheduler {scheduler}")
     import tempfile
 
@@ -295,15 +323,27 @@ def open_client(jobs: int, scheduler: str | None = None,
     scratch = tempfile.mkdtemp(prefix="pipeline-dask-")
     session = DaskSession(None, None, f"{jobs} local workers", scratch=scratch)
     try:
-        with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED,
-                              "temporary-directory": scratch}), _sigint_held() as seen:
+        with (
+            dask.config.set(
+                {
+                    "distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED,
+                    "temporary-directory": scratch,
+                }
+            ),
+            _sigint_held() as seen,
+        ):
             # dashboard on a free port (it needs bokeh, which is not installed: nothing is
             # served); the workers' own temporary folders (a case's, which a killed worker
             # leaves) go there too (TMPDIR of the worker processes), so close() removes them
-            session.cluster = LocalCluster(n_workers=jobs, threads_per_worker=1,
-                                           processes=True, dashboard_address=":0",
-                                           silence_logs=logging.ERROR,
-                                           local_directory=scratch, env={"TMPDIR": scratch})
+            session.cluster = LocalCluster(
+                n_workers=jobs,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.ERROR,
+                local_directory=scratch,
+                env={"TMPDIR": scratch},
+            )
             session._client = Client(session.cluster, set_as_default=False)
         if seen:  # Ctrl-C while the cluster started: stop it, then act on the Ctrl-C
             raise KeyboardInterrupt
@@ -316,8 +356,8 @@ def open_client(jobs: int, scheduler: str | None = None,
 
 # ---------------------------------------------------------------------------- on a worker
 
-def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None,
-                      topic: str) -> dict:
+
+def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None, topic: str) -> dict:
     """Run on a Dask worker: compute ``case`` in a private temporary folder and return
     ``{"outcome": <Outcome fields>, "archive": <the archive's bytes or None>, "worker":
     <address>}``.  ``stage`` is the client's :func:`pipeline.solvers.stage` (the real
@@ -344,6 +384,7 @@ def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None,
 
         def send(ev):
             return None
+
     live = None
     if rerun in ("spawn", "connect"):
         from pipeline.run.live import LiveSession
@@ -351,8 +392,9 @@ def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None,
         live = LiveSession(rerun, rerun_url)
     tmp = Path(tempfile.mkdtemp(prefix="pipeline-case-"))
     try:
-        o = run_case(case, tmp, force=True, live=live,
-                     progress=ProgressObserver(case.case_id, send))
+        o = run_case(
+            case, tmp, force=True, live=live, progress=ProgressObserver(case.case_id, send)
+        )
         path = case.path(tmp)
         data = path.read_bytes() if path.is_file() else None
     finally:
@@ -362,6 +404,7 @@ def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None,
 
 # ---------------------------------------------------------------------------- the client
 
+
 def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) -> Outcome:
     """What a worker sent for ``case``, checked and written under ``out``: the archive is
     verified as the file it will be (bytes, digest, identity, and made by the code running
@@ -370,8 +413,12 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
     t0 = time.perf_counter()
     path = case.path(out)
     sent = Outcome(**got["outcome"])
-    times = dict(wall_time_s=sent.wall_time_s, cpu_time_s=sent.cpu_time_s,
-                 attempts=max(attempts, 1), worker=str(got.get("worker", "")))
+    times = dict(
+        wall_time_s=sent.wall_time_s,
+        cpu_time_s=sent.cpu_time_s,
+        attempts=max(attempts, 1),
+        worker=str(got.get("worker", "")),
+    )
     data = got.get("archive")
     if data is None:
         return dataclasses.replace(sent, archive=str(path), **times)
@@ -379,18 +426,29 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
     try:
         meta, res = _archive.read_verified(path, data=data)
     except _archive.ArchiveError as e:
-        return judged(base, _outcomes.failure(f"the archive sent by worker {times['worker']} "
-                                              f"failed verification: {e}"), **times)
+        return Outcome.judged(
+            base,
+            _outcomes.failure(
+                f"the archive sent by worker {times['worker']} failed verification: {e}"
+            ),
+            **times,
+        )
     if meta["provenance"].get("code_fingerprint") != _provenance.code_fingerprint():
-        return judged(base, _outcomes.failure(
-            f"worker {times['worker']} runs other pipeline code (code fingerprint "
-            f"{meta['provenance'].get('code_fingerprint')}, here "
-            f"{_provenance.code_fingerprint()}); install the same pipeline code and numpy, "
-            f"scipy, cvxpy and clarabel versions on every worker"),
-            **times)
+        return Outcome.judged(
+            base,
+            _outcomes.failure(
+                f"worker {times['worker']} runs other pipeline code (code fingerprint "
+                f"{meta['provenance'].get('code_fingerprint')}, here "
+                f"{_provenance.code_fingerprint()}); install the same pipeline code and numpy, "
+                f"scipy, cvxpy and clarabel versions on every worker"
+            ),
+            **times,
+        )
     safeio.atomic_write_bytes(path, data, root=out)
-    for stale in (_archive.partial_path(path),  # of an interrupted earlier run (we hold the claim)
-                  Path(str(path.with_suffix(".rrd")) + _archive.PARTIAL_SUFFIX)):
+    for stale in (
+        _archive.partial_path(path),  # of an interrupted earlier run (we hold the claim)
+        Path(str(path.with_suffix(".rrd")) + _archive.PARTIAL_SUFFIX),
+    ):
         try:
             safeio.clear_name(stale)
         except OSError:
@@ -402,9 +460,10 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
 
             rebuild_rrd(path, out)
         except Exception as e:  # a view: one warning, the archive is the record
-            warnings.warn(f"{path.with_suffix('.rrd')}: not rebuilt ({type(e).__name__}: {e})",
-                          RuntimeWarning)
-    summary = _summarise_existing(case, path, res, obtained=_outcomes.COMPUTED)
+            warnings.warn(
+                f"{path.with_suffix('.rrd')}: not rebuilt ({type(e).__name__}: {e})", RuntimeWarning
+            )
+    summary = Outcome.archived(case, Found(path, res, _outcomes.COMPUTED))
     return dataclasses.replace(summary, client_time_s=client_s, **times)
 
 
@@ -414,12 +473,14 @@ def _lost(case: Case, out: Path, e: BaseException, attempts: int) -> Outcome:
 
     if isinstance(e, KilledWorker):
         died = int(getattr(e, "allowed_failures", WORKER_LOSSES_ALLOWED)) + 1
-        why = (f"its worker died {died} times while computing it (a crash or out of memory); "
-               f"not retried further")
+        why = (
+            f"its worker died {died} times while computing it (a crash or out of memory); "
+            f"not retried further"
+        )
         attempts = died
     else:
         why = f"worker error: {type(e).__name__}: {e}"
-    return judged(base, _outcomes.failure(why), attempts=attempts)
+    return Outcome.judged(base, _outcomes.failure(why), attempts=attempts)
 
 
 def _losses(dask_scheduler, key: str) -> int:
@@ -439,8 +500,9 @@ def _attempts(session: DaskSession, fut, started: int) -> int:
     return max(started, lost + 1)
 
 
-def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, bar,
-                finished, cost) -> None:
+def run_on_dask(
+    work: list, out: Path, force: bool, session: DaskSession, live, bar, finished, cost
+) -> None:
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
     ``finished(work, outcome)`` is called for each as it ends.  ``live``: the run's
     :class:`pipeline.run.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
@@ -467,6 +529,7 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
 
     subscribed: list = []
     queue, waiting = deque(work), []  # waiting: cases another run holds
+    store = CaseStore(out)
     inflight: dict = {}  # future -> (work item, claim)
 
     def submit(w, claim) -> None:
@@ -475,30 +538,27 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
         if not subscribed:
             client.subscribe_topic(topic, on_event)
             subscribed.append(topic)
-        fut = client.submit(compute_on_worker, c, solvers.stage, mode, url, topic,
-                            key=f"{c.technique}-{c.case_id}-{secrets.token_hex(4)}",
-                            priority=int(cost(c)), pure=False)
+        fut = client.submit(
+            compute_on_worker,
+            c,
+            solvers.stage,
+            mode,
+            url,
+            topic,
+            key=f"{c.technique}-{c.case_id}-{secrets.token_hex(4)}",
+            priority=int(cost(c)),
+            pure=False,
+        )
         inflight[fut] = (w, claim)
 
     def admit(w, block: bool) -> None:
-        c = w.case
-        if not force or block:
-            o = _reuse(c, out)
-            if o is not None:
-                finished(w, o)
-                return
-        try:
-            claim = _Claim(out, c.case_id, wait=block)
-        except _archive.ArchiveBusy as e:
-            waiting.append((w, str(e)))
-            return
-        if not force or block:
-            o = _reuse(c, out)  # finished by another run between our look and our claim
-            if o is not None:
-                claim.release()
-                finished(w, o)
-                return
-        submit(w, claim)
+        got = store.obtain(w.case, force, wait=block)
+        if isinstance(got, Busy):
+            waiting.append((w, got.message))
+        elif isinstance(got, Found):
+            finished(w, Outcome.archived(w.case, got))
+        else:
+            submit(w, got)
 
     def _take(fut) -> None:
         """Archive the case of the finished future ``fut`` and report its outcome."""
@@ -514,7 +574,7 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
                 try:
                     o = _install(c, got, out, mode == "save", tries)
                 except OSError as e:  # its archive cannot be written here: this case only
-                    o = crashed(c, out, e)
+                    o = Outcome.crashed(c, out, e)
         finally:
             claim.release()
         fut.release()
@@ -542,8 +602,11 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
     except KeyboardInterrupt:
         # a case whose worker has its Result is installed, not cancelled: a Ctrl-C loses no
         # finished case (the worker, still alive here, closes the archive and returns it)
-        ending = [f for f, (w, _) in inflight.items()
-                  if f.status == "finished" or w.case.case_id in resulted]
+        ending = [
+            f
+            for f, (w, _) in inflight.items()
+            if f.status == "finished" or w.case.case_id in resulted
+        ]
         if ending:
             from distributed import wait
 
@@ -554,8 +617,13 @@ def run_on_dask(work: list, out: Path, force: bool, session: DaskSession, live, 
         for fut in [f for f in ending if f.status == "finished"]:
             w, claim = inflight.pop(fut)
             try:
-                o = _install(w.case, fut.result(timeout=INSTALL_TIMEOUT_S), out,
-                             mode == "save", max(starts[w.case.case_id], 1))
+                o = _install(
+                    w.case,
+                    fut.result(timeout=INSTALL_TIMEOUT_S),
+                    out,
+                    mode == "save",
+                    max(starts[w.case.case_id], 1),
+                )
             except Exception:  # not readable in time: it is computed by the next run
                 inflight[fut] = (w, claim)
                 continue
@@ -582,4 +650,3 @@ def scheduler_address(flag: str | None) -> str | None:
     """``--scheduler`` if given, else ``$PIPELINE_SCHEDULER`` (empty: none), checked."""
     value = flag if flag is not None else os.environ.get(SCHEDULER_ENV) or None
     return None if value is None else check_address(value)
-

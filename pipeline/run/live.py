@@ -25,6 +25,7 @@ Entities (timeline ``sca_iteration`` = the SCA iteration; static entities carry 
 Note: Rerun's 2-D views draw y downwards, so the map is mirrored top/bottom with respect to
 the paper's figures; coordinates are logged unchanged [m].
 """
+
 from __future__ import annotations
 
 import os
@@ -38,18 +39,27 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.store import safeio
 from pipeline.model.power import speeds
-from pipeline.study.outcomes import iterate_level, judge_result
 from pipeline.run import RERUN_SINKS
+from pipeline.store import safeio
+from pipeline.study.outcomes import iterate_level, judge_result
 from pipeline.study.stage import Iterate, Result
 
 APP_ID = "irs_uav_pipeline"
 TIMELINE = "sca_iteration"
 
 # UE colours (RGB), then IRS / endpoint / idle colours
-_UE_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-              (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207)]
+_UE_COLORS = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (188, 189, 34),
+    (23, 190, 207),
+]
 _IRS_COLOR = (120, 120, 120)
 _END_COLOR = (0, 0, 0)
 _IDLE_COLOR = (190, 190, 190)
@@ -85,7 +95,9 @@ def blueprint():
 
 def recording_id(case_id: str, replay: bool = False) -> str:
     """Deterministic recording id of a case (replays get their own)."""
-    return str(uuid.uuid5(uuid.NAMESPACE_URL, f"pipeline:{case_id}:{'replay' if replay else 'live'}"))
+    return str(
+        uuid.uuid5(uuid.NAMESPACE_URL, f"pipeline:{case_id}:{'replay' if replay else 'live'}")
+    )
 
 
 def scheduled_ue(tau_s: np.ndarray, T_s: np.ndarray) -> np.ndarray:
@@ -118,8 +130,12 @@ class RerunLogger:
             fn(*args)
         except Exception as e:  # the live view must never break a run
             self._broken = True
-            warnings.warn(f"live view of {self.name} disabled after {type(e).__name__}: {e}; "
-                          f"the archive is still written", RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"live view of {self.name} disabled after {type(e).__name__}: {e}; "
+                f"the archive is still written",
+                RuntimeWarning,
+                stacklevel=3,
+            )
 
     def on_iterate(self, it: Iterate) -> None:
         self._guard(self._log_iterate, it)
@@ -133,19 +149,49 @@ class RerunLogger:
 
         rec = self.rec
         ue = np.asarray(sc["q_U"], float).reshape(-1, 2)
-        rec.log("world/ue", rr.Points2D(ue, radii=2.0, colors=[_ue_color(k) for k in range(len(ue))],
-                                        labels=[f"UE {k + 1}" for k in range(len(ue))],
-                                        show_labels=True), static=True)
+        rec.log(
+            "world/ue",
+            rr.Points2D(
+                ue,
+                radii=2.0,
+                colors=[_ue_color(k) for k in range(len(ue))],
+                labels=[f"UE {k + 1}" for k in range(len(ue))],
+                show_labels=True,
+            ),
+            static=True,
+        )
         irs = np.asarray(sc["q_I"], float).reshape(-1, 2)
         if len(irs):
-            rec.log("world/irs", rr.Points2D(irs, radii=1.5, colors=_IRS_COLOR,
-                                             labels=[f"IRS {w + 1}" for w in range(len(irs))],
-                                             show_labels=True), static=True)
-        rec.log("world/endpoints", rr.Points2D([sc["q_0"], sc["q_F"]], radii=1.0, colors=_END_COLOR,
-                                               labels=["q_0", "q_F"], show_labels=True), static=True)
-        rec.log("metrics/energy", rr.SeriesLines(names="E_tot [J]", colors=(31, 119, 180)), static=True)
-        rec.log("metrics/objective", rr.SeriesLines(names="subproblem objective [J]",
-                                                    colors=(255, 127, 14)), static=True)
+            rec.log(
+                "world/irs",
+                rr.Points2D(
+                    irs,
+                    radii=1.5,
+                    colors=_IRS_COLOR,
+                    labels=[f"IRS {w + 1}" for w in range(len(irs))],
+                    show_labels=True,
+                ),
+                static=True,
+            )
+        rec.log(
+            "world/endpoints",
+            rr.Points2D(
+                [sc["q_0"], sc["q_F"]],
+                radii=1.0,
+                colors=_END_COLOR,
+                labels=["q_0", "q_F"],
+                show_labels=True,
+            ),
+            static=True,
+        )
+        rec.log(
+            "metrics/energy", rr.SeriesLines(names="E_tot [J]", colors=(31, 119, 180)), static=True
+        )
+        rec.log(
+            "metrics/objective",
+            rr.SeriesLines(names="subproblem objective [J]", colors=(255, 127, 14)),
+            static=True,
+        )
         rec.log("metrics/flight_time", rr.SeriesLines(names="total flight time [s]"), static=True)
         rec.log("metrics/N", rr.SeriesLines(names="path segments N"), static=True)
 
@@ -165,12 +211,16 @@ class RerunLogger:
         n = np.arange(len(T), dtype=float)
         rec.log("profile/speed", rr.BarChart(speeds(q, T), abscissa=n, color=(90, 90, 90)))
         for k in range(tau.shape[1]):
-            rec.log(f"profile/tau/ue{k + 1}", rr.BarChart(tau[:, k], abscissa=n, color=_ue_color(k)))
+            rec.log(
+                f"profile/tau/ue{k + 1}", rr.BarChart(tau[:, k], abscissa=n, color=_ue_color(k))
+            )
         if it.eta_s is not None:
             eta = np.asarray(it.eta_s, float)
             for k in range(eta.shape[2]):
-                rec.log(f"profile/eta/ue{k + 1}",
-                        rr.BarChart(eta[:, :, k].sum(axis=1), abscissa=n, color=_ue_color(k)))
+                rec.log(
+                    f"profile/eta/ue{k + 1}",
+                    rr.BarChart(eta[:, :, k].sum(axis=1), abscissa=n, color=_ue_color(k)),
+                )
             rec.log("profile/eta_full", rr.Tensor(eta, dim_names=["segment", "irs", "ue"]))
         if np.isfinite(it.energy_j):
             rec.log("metrics/energy", rr.Scalars(float(it.energy_j)))
@@ -181,10 +231,14 @@ class RerunLogger:
         refined = f", refinement {it.refinement}" if it.refinement else ""
         if it.coarsening > 1:  # solvers/coarse.py: not a plan of the problem at N
             refined += f", coarse phase ({it.coarsening} segments merged)"
-        rec.log("solver/status", rr.TextLog(
-            f"iteration {it.iteration}: {it.solver_status}, E_tot = {it.energy_j:.6g} J, "
-            f"objective = {it.objective_j:.6g} J, N = {len(T)}{refined}",
-            level=iterate_level(it.solver_status)))
+        rec.log(
+            "solver/status",
+            rr.TextLog(
+                f"iteration {it.iteration}: {it.solver_status}, E_tot = {it.energy_j:.6g} J, "
+                f"objective = {it.objective_j:.6g} J, N = {len(T)}{refined}",
+                level=iterate_level(it.solver_status),
+            ),
+        )
 
     def _log_result(self, res: Result) -> None:
         import rerun as rr
@@ -192,9 +246,14 @@ class RerunLogger:
         self.rec.set_time(TIMELINE, sequence=int(res.iterations))
         data = ", ".join(f"{d:.6g}" for d in np.atleast_1d(res.data_mbit))
         verdict = judge_result(res)
-        self.rec.log("solver/status", rr.TextLog(
-            f"result: {verdict.detail()}; status {res.status}, E_tot = {res.energy_j:.6g} J, "
-            f"data = [{data}] Mbit", level=verdict.level))
+        self.rec.log(
+            "solver/status",
+            rr.TextLog(
+                f"result: {verdict.detail()}; status {res.status}, E_tot = {res.energy_j:.6g} J, "
+                f"data = [{data}] Mbit",
+                level=verdict.level,
+            ),
+        )
 
 
 def _new_stream(rid: str):
@@ -226,7 +285,9 @@ class _CaseView:
             self.rec.disconnect()
         except Exception as e:
             if not self.logger._broken:
-                warnings.warn(f"live view of {self.logger.name}: closing failed: {e}", RuntimeWarning)
+                warnings.warn(
+                    f"live view of {self.logger.name}: closing failed: {e}", RuntimeWarning
+                )
 
     def finish(self) -> None:
         self._close()
@@ -262,10 +323,17 @@ class LiveSession:
     http://127.0.0.1:9090, gRPC on 127.0.0.1:9876), left running after the run.
     """
 
-    def __init__(self, mode: str = "save", url: str | None = None,
-                 grpc_port: int = 9876, web_port: int = 9090):
+    def __init__(
+        self,
+        mode: str = "save",
+        url: str | None = None,
+        grpc_port: int = 9876,
+        web_port: int = 9090,
+    ):
         if mode not in RERUN_SINKS:
-            raise ValueError(f"--rerun {mode!r} is not allowed; expected one of {', '.join(RERUN_SINKS)}")
+            raise ValueError(
+                f"--rerun {mode!r} is not allowed; expected one of {', '.join(RERUN_SINKS)}"
+            )
         if mode == "connect" and not url:
             raise ValueError("--rerun connect needs a URL, e.g. rerun+http://127.0.0.1:9876/proxy")
         self.mode, self.url = mode, url
@@ -276,17 +344,31 @@ class LiveSession:
     def serve_command(self) -> list[str]:
         """The web-viewer server command of ``serve`` (bound to 127.0.0.1 only)."""
         exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-        return [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(self.grpc_port),
-                "--web-viewer-port", str(self.web_port)]
+        return [
+            exe,
+            "--serve-web",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(self.grpc_port),
+            "--web-viewer-port",
+            str(self.web_port),
+        ]
 
     def _start_server(self) -> None:
         if self._server is None:
-            self._server = subprocess.Popen(self.serve_command(), stdin=subprocess.DEVNULL,
-                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                            start_new_session=True)
+            self._server = subprocess.Popen(
+                self.serve_command(),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
             time.sleep(1.0)
-            print(f"rerun web viewer: http://127.0.0.1:{self.web_port} "
-                  f"(server pid {self._server.pid}; stop it with kill {self._server.pid})")
+            print(
+                f"rerun web viewer: http://127.0.0.1:{self.web_port} "
+                f"(server pid {self._server.pid}; stop it with kill {self._server.pid})"
+            )
 
     def observer(self, case, archive_path: Path):
         """An observer for ``case`` (a :class:`pipeline.study.cases.Case`), or None if the sink is
@@ -310,14 +392,21 @@ class LiveSession:
                 rec.connect_grpc(self.url, default_blueprint=bp)
             elif self.mode == "serve":
                 self._start_server()
-                rec.connect_grpc(f"rerun+http://127.0.0.1:{self.grpc_port}/proxy", default_blueprint=bp)
-            rec.send_recording_name(f"{case.study}/{case.technique}_Q{case.Q_mbit:g}_{case.case_id}")
+                rec.connect_grpc(
+                    f"rerun+http://127.0.0.1:{self.grpc_port}/proxy", default_blueprint=bp
+                )
+            rec.send_recording_name(
+                f"{case.study}/{case.technique}_Q{case.Q_mbit:g}_{case.case_id}"
+            )
             return _CaseView(RerunLogger(rec, case.scenario.to_dict(), name=case.case_id), rec, rrd)
         except Exception as e:
             if not self._warned:
                 self._warned = True
-                warnings.warn(f"live view ({self.mode}) unavailable: {type(e).__name__}: {e}; "
-                              f"archives are still written", RuntimeWarning)
+                warnings.warn(
+                    f"live view ({self.mode}) unavailable: {type(e).__name__}: {e}; "
+                    f"archives are still written",
+                    RuntimeWarning,
+                )
             return None
 
     def close(self) -> None:
@@ -325,6 +414,7 @@ class LiveSession:
 
 
 # --------------------------------------------------------------------------------- replay
+
 
 def rrd_summary(path: Path) -> dict[str, list[int]]:
     """Entities of the recording in an .rrd and the ``sca_iteration`` values logged on each
@@ -356,8 +446,11 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if arch.case.get("kind", "sca") != "sca":
-        print(f"error: {archive}: a {arch.case.get('kind')!r} archive has no SCA iterations to "
-              f"replay", file=sys.stderr)
+        print(
+            f"error: {archive}: a {arch.case.get('kind')!r} archive has no SCA iterations to "
+            f"replay",
+            file=sys.stderr,
+        )
         return 2
     rec = _new_stream(recording_id(arch.case_id, replay=True))
     bp = blueprint()

@@ -15,6 +15,7 @@ Worker processes cannot call the client's object: :class:`ProgressObserver` (an 
 (same process) or a Dask worker's ``log_event`` on the run's topic, which the scheduler
 forwards to the client's :meth:`Progress.event` (:mod:`pipeline.run.executor`).
 """
+
 from __future__ import annotations
 
 import shutil
@@ -45,8 +46,15 @@ class ProgressObserver:
         self.send(("iter", self.case_id, int(it.iteration), float(it.energy_j)))
 
     def on_result(self, res) -> None:
-        self.send(("result", self.case_id, int(res.iterations), float(res.energy_j),
-                   judge_result(res).detail()))
+        self.send(
+            (
+                "result",
+                self.case_id,
+                int(res.iterations),
+                float(res.energy_j),
+                judge_result(res).detail(),
+            )
+        )
 
     def close(self, completed: bool) -> None:
         """Nothing to release: the sweep reports the case's outcome ("done")."""
@@ -59,8 +67,14 @@ class Progress:
     ``stream.isatty()``); ``out``: where result lines go (default stdout).  Thread-safe.
     """
 
-    def __init__(self, studies: dict, stream=None, tty: bool | None = None, out=None,
-                 width: int | None = None):
+    def __init__(
+        self,
+        studies: dict,
+        stream=None,
+        tty: bool | None = None,
+        out=None,
+        width: int | None = None,
+    ):
         self.stream = stream if stream is not None else sys.stderr
         self.out = out if out is not None else sys.stdout
         self.tty = bool(self.stream.isatty()) if tty is None else tty
@@ -145,7 +159,9 @@ class Progress:
         if self.tty:
             self._draw(force)
         else:
-            self.stream.write(f"{self._studies_of(cid)}: {self.labels.get(cid, cid)} {cid}: {state}\n")
+            self.stream.write(
+                f"{self._studies_of(cid)}: {self.labels.get(cid, cid)} {cid}: {state}\n"
+            )
             self.stream.flush()
 
     def _cols(self) -> int:

@@ -8,6 +8,7 @@ LocalCluster of ``jobs`` workers, or a running scheduler), longest first
 an observer of every Iterate, here or on the workers) and writes ``<out>/<study>/run.json``
 for each study.  One case is :func:`pipeline.run.runner.run_case`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -17,43 +18,57 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pipeline.run.runner import Outcome, check_case, check_study, run_case, sigint_deferred
 from pipeline.store import archive as _archive
-from pipeline.study import outcomes as _outcomes
 from pipeline.store import safeio
-from pipeline.study.techniques import REGISTRY
+from pipeline.store.casestore import CaseStore
+from pipeline.study import outcomes as _outcomes
+from pipeline.study.cases import Case, expand_study, q_tag
 from pipeline.study.jsonvalues import plain
 from pipeline.study.schema import ConfigError, Study
-from pipeline.study.cases import Case, expand_study, q_tag
-from pipeline.run.runner import Outcome, _safe_source, check_case, check_study, crashed, is_current, link_archive, run_case, sigint_deferred
-
+from pipeline.study.techniques import REGISTRY
 
 # ---------------------------------------------------------------------------- sweeps
 
-def _write_run_log(out: Path, study: Study, outcomes: list[Outcome], interrupted: bool,
-                   n_cases: int) -> None:
+
+def _write_run_log(
+    out: Path, study: Study, outcomes: list[Outcome], interrupted: bool, n_cases: int
+) -> None:
     """``<out>/<study>/run.json``, atomically (:mod:`pipeline.store.safeio`).  ``all_converged``
     only when every one of the study's ``n_cases`` cases has an outcome and converged."""
     complete = len(outcomes) == n_cases and not interrupted
     src = Path(study.source)
     source = str(src.resolve()) if src.is_file() else study.source  # list finds it from anywhere
-    doc = {"study": study.name, "source": source, "kind": study.kind,
-           "title": study.title, "interrupted": interrupted,
-           "complete": complete, "cases_with_outcome": len(outcomes), "cases_in_study": n_cases,
-           "all_converged": complete and all(o.ok for o in outcomes),
-           "outcomes": _outcomes.counts(o.outcome for o in outcomes),
-           "cases": [dict(o.__dict__, outcome_text=o.outcome_text) for o in outcomes]}
-    safeio.atomic_write_text(out / study.name / "run.json", json.dumps(plain(doc), indent=1),
-                             root=out)
+    doc = {
+        "study": study.name,
+        "source": source,
+        "kind": study.kind,
+        "title": study.title,
+        "interrupted": interrupted,
+        "complete": complete,
+        "cases_with_outcome": len(outcomes),
+        "cases_in_study": n_cases,
+        "all_converged": complete and all(o.ok for o in outcomes),
+        "outcomes": _outcomes.counts(o.outcome for o in outcomes),
+        "cases": [dict(o.__dict__, outcome_text=o.outcome_text) for o in outcomes],
+    }
+    safeio.atomic_write_text(
+        out / study.name / "run.json", json.dumps(plain(doc), indent=1), root=out
+    )
 
 
 def _fmt(o: Outcome) -> str:
     """A finished case in one line: its outcome in words, how it was obtained, E_tot [J] and
     the time to compute it [s], e.g. ``solver stopped (InsufficientProgress) at iteration 0
     [computed]: E = 2.3e+10 J, 0.41 s``."""
-    nums = ", ".join(x for x in (
-        f"E = {o.energy_j:.6g} J" if o.energy_j is not None else "",
-        f"{o.wall_time_s:.2f} s" if o.obtained == _outcomes.COMPUTED and o.wall_time_s else "")
-        if x)
+    nums = ", ".join(
+        x
+        for x in (
+            f"E = {o.energy_j:.6g} J" if o.energy_j is not None else "",
+            f"{o.wall_time_s:.2f} s" if o.obtained == _outcomes.COMPUTED and o.wall_time_s else "",
+        )
+        if x
+    )
     if o.obtained == _outcomes.BUSY:
         return f"busy: {o.message}"
     return f"{o.message} [{o.origin or o.obtained}]" + (f": {nums}" if nums else "")
@@ -107,17 +122,21 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
     into the alias's study folder (re-link after a recompute under ``force``)."""
     dst = alias.path(out)
     src = Path(primary.archive)
-    same = dict(case_id=alias.case_id, technique=alias.technique, Q_mbit=alias.Q_mbit,
-                archive=str(dst), wall_time_s=0.0, cpu_time_s=0.0)
-    if primary.obtained == _outcomes.BUSY or primary.outcome == _outcomes.FAILED \
-            or not src.is_file():
+    same = dict(
+        case_id=alias.case_id,
+        technique=alias.technique,
+        Q_mbit=alias.Q_mbit,
+        archive=str(dst),
+        wall_time_s=0.0,
+        cpu_time_s=0.0,
+    )
+    if (
+        primary.obtained == _outcomes.BUSY
+        or primary.outcome == _outcomes.FAILED
+        or not src.is_file()
+    ):
         return dataclasses.replace(primary, **same)
-    if _safe_source(dst, out) and (os.path.samefile(src, dst) or (not force and is_current(dst))):
-        obtained, origin = _outcomes.ARCHIVED, ""
-    else:
-        how = link_archive(src, dst, out)
-        obtained = _outcomes.LINKED
-        origin = f"{'copied' if how == 'copy' else 'linked'} from {src.parent.name}"
+    obtained, origin = CaseStore(out).share(src, alias, force)
     return dataclasses.replace(primary, **same, obtained=obtained, origin=origin)
 
 
@@ -129,9 +148,16 @@ def default_jobs() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
-def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = None,
-              rerun: str = "save", rerun_url: str | None = None, progress_stream=None,
-              scheduler: str | None = None) -> int:
+def run_study(
+    study: Study,
+    out: Path,
+    force: bool = False,
+    jobs: int | None = None,
+    rerun: str = "save",
+    rerun_url: str | None = None,
+    progress_stream=None,
+    scheduler: str | None = None,
+) -> int:
     """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
     0 every case converged to a feasible result, 1 some case did not (or failed), 2 bad
     input, 130 interrupted (Ctrl-C).
@@ -145,9 +171,17 @@ def run_study(study: Study, out: Path, force: bool = False, jobs: int | None = N
     return run_studies([study], out, force, jobs, rerun, rerun_url, progress_stream, scheduler)
 
 
-def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int | None = None,
-                rerun: str = "save", rerun_url: str | None = None, progress_stream=None,
-                scheduler: str | None = None, wait_workers_s: float | None = None) -> int:
+def run_studies(
+    studies: list[Study],
+    out: Path,
+    force: bool = False,
+    jobs: int | None = None,
+    rerun: str = "save",
+    rerun_url: str | None = None,
+    progress_stream=None,
+    scheduler: str | None = None,
+    wait_workers_s: float | None = None,
+) -> int:
     """Run the cases of several studies, each distinct case id once (``run all``).
 
     Each case is computed in the first study that has it and hard-linked into the others, so
@@ -186,8 +220,7 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         # a scheduler is connected to before anything is written (an OSError if it does not
         # answer); an embedded cluster starts with the first case that is not archived
         wait = WAIT_WORKERS_S if wait_workers_s is None else wait_workers_s
-        session = (open_client(jobs, scheduler, wait) if scheduler
-                   else DaskSession(lazy=jobs))
+        session = open_client(jobs, scheduler, wait) if scheduler else DaskSession(lazy=jobs)
     live = None
     if rerun != "off":
         from pipeline.run.live import LiveSession
@@ -204,12 +237,18 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
     else:
         par = f" ({jobs} jobs{', one per distinct case' if capped else ''})" if jobs > 1 else ""
     if len(studies) == 1:
-        print(f"study {studies[0].name}: {n_cases} cases -> {out / studies[0].name}{par}", flush=True)
+        print(
+            f"study {studies[0].name}: {n_cases} cases -> {out / studies[0].name}{par}", flush=True
+        )
     else:
-        print(f"{len(studies)} studies: {n_cases} cases, {len(work)} distinct -> {out}{par}",
-              flush=True)
-    bar = Progress({name: [(c.case_id, c.label()) for c in cases]
-                    for name, cases in per_study.items()}, stream=progress_stream)
+        print(
+            f"{len(studies)} studies: {n_cases} cases, {len(work)} distinct -> {out}{par}",
+            flush=True,
+        )
+    bar = Progress(
+        {name: [(c.case_id, c.label()) for c in cases] for name, cases in per_study.items()},
+        stream=progress_stream,
+    )
     results: dict[tuple, Outcome] = {}  # (study, case id) -> outcome
     n_done = [0]
 
@@ -221,8 +260,9 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         bar.event(("done", w.case.case_id))
         where = f"{w.case.study}: " if len(studies) > 1 else ""
         also = f" (also {', '.join(a.study for a in w.aliases)})" if w.aliases else ""
-        bar.result_line(f"[{n_done[0]}/{len(work)}] {where}{w.case.label()} {w.case.case_id} "
-                        f"{_fmt(o)}{also}")
+        bar.result_line(
+            f"[{n_done[0]}/{len(work)}] {where}{w.case.label()} {w.case.case_id} {_fmt(o)}{also}"
+        )
 
     interrupted = False
     try:
@@ -235,10 +275,15 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
 
             for w in work:
                 try:
-                    o = run_case(w.case, out, force=force, live=live,
-                                 progress=ProgressObserver(w.case.case_id, bar.event))
+                    o = run_case(
+                        w.case,
+                        out,
+                        force=force,
+                        live=live,
+                        progress=ProgressObserver(w.case.case_id, bar.event),
+                    )
                 except Exception as e:  # e.g. OSError writing its archive: this case only,
-                    o = crashed(w.case, out, e)
+                    o = Outcome.crashed(w.case, out, e)
                 finished(w, o)
     except KeyboardInterrupt:
         interrupted = True
@@ -255,9 +300,11 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
             not_ok = {}  # case id -> (outcome, studies): every case that did not converge
             outs_of = {}
             for st in studies:
-                outs_of[st.name] = outs = [results[(st.name, c.case_id)]
-                                           for c in per_study[st.name]
-                                           if (st.name, c.case_id) in results]
+                outs_of[st.name] = outs = [
+                    results[(st.name, c.case_id)]
+                    for c in per_study[st.name]
+                    if (st.name, c.case_id) in results
+                ]
                 for o in outs:
                     if not o.ok:
                         not_ok.setdefault(o.case_id, (o, []))[1].append(st.name)
@@ -267,8 +314,11 @@ def run_studies(studies: list[Study], out: Path, force: bool = False, jobs: int 
         if outs:
             print(f"study {name}: {_count_line(outs)}")
     for o, names in not_ok.values():
-        print(f"{(o.outcome or o.obtained).upper()} {o.technique} Q={q_tag(o.Q_mbit)} "
-              f"{o.case_id} ({', '.join(names)}): {o.message}", file=sys.stderr)
+        print(
+            f"{(o.outcome or o.obtained).upper()} {o.technique} Q={q_tag(o.Q_mbit)} "
+            f"{o.case_id} ({', '.join(names)}): {o.message}",
+            file=sys.stderr,
+        )
     if interrupted:
         print(_interrupted_line(work, results, out), file=sys.stderr)
         return 130
@@ -286,13 +336,16 @@ def _interrupted_line(work: list, results: dict, out: Path) -> str:
     partials = [p for p in (_archive.partial_path(w.case.path(out)) for w in left) if p.exists()]
     named = ", ".join(str(p) for p in partials[:3]) + (" ..." if len(partials) > 3 else "")
     kept = f"; left as .partial: {named}" if partials else ""
-    return (f"interrupted: {archived} of {len(work)} case(s) archived, {len(left)} without an "
-            f"outcome are computed by the next run{kept}")
+    return (
+        f"interrupted: {archived} of {len(work)} case(s) archived, {len(left)} without an "
+        f"outcome are computed by the next run{kept}"
+    )
 
 
 def _count_line(outs: list[Outcome]) -> str:
     """Cases per outcome, e.g. ``34 converged, 2 not converged``."""
     n = _outcomes.counts(o.outcome for o in outs)
     busy = sum(o.obtained == _outcomes.BUSY for o in outs)
-    return ", ".join([f"{k} {_outcomes.TEXT[o]}" for o, k in n.items() if k]
-                     + ([f"{busy} busy"] if busy else []))
+    return ", ".join(
+        [f"{k} {_outcomes.TEXT[o]}" for o, k in n.items() if k] + ([f"{busy} busy"] if busy else [])
+    )

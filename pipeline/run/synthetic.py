@@ -7,6 +7,7 @@ environment: ``PIPELINE_FAKE_SLEEP_S`` (seconds per iteration), ``PIPELINE_FAKE_
 (raise at this Q [Mbit]), ``PIPELINE_FAKE_KILL_Q`` (the process computing this Q [Mbit] kills
 itself with SIGKILL at iteration 2, as an out-of-memory kill would), ``PIPELINE_FAKE_ITERATIONS``.
 """
+
 from __future__ import annotations
 
 import os
@@ -18,9 +19,17 @@ from pipeline.study.outcomes import INITIAL
 from pipeline.study.stage import Iterate, Record, Result
 
 
-def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = None,
-               N: int = 40, sleep_s: float | None = None, fail_q: float | None = None
-               ) -> Iterator[Record]:
+def fake_stage(
+    technique: str,
+    sc,
+    Q_mbit,
+    options,
+    *,
+    iterations: int | None = None,
+    N: int = 40,
+    sleep_s: float | None = None,
+    fail_q: float | None = None,
+) -> Iterator[Record]:
     """Same signature as :func:`pipeline.solvers.stage`.  Deterministic in its inputs."""
     import time
 
@@ -43,7 +52,7 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
     q = base
     energy = np.nan
     for i in range(iterations + 1):
-        pull = (1.0 - 0.5 ** i) * 0.3 * min(float(Q[0]) / 10.0, 1.0)
+        pull = (1.0 - 0.5**i) * 0.3 * min(float(Q[0]) / 10.0, 1.0)
         near = ue[np.argmin(((base[:, None, :] - ue[None]) ** 2).sum(-1), axis=1)]
         q = base + pull * (near - base) + 0.1 * wiggle / (i + 1)
         q[0], q[-1] = q0, qF
@@ -61,24 +70,46 @@ def fake_stage(technique: str, sc, Q_mbit, options, *, iterations: int | None = 
             import signal
 
             os.kill(os.getpid(), signal.SIGKILL)
-        yield Iterate(iteration=i, q_m=q, T_s=T, tau_s=tau, eta_s=eta, A=A,
-                      objective_j=np.nan if i == 0 else energy - 1.0, energy_j=energy,
-                      solver_status=INITIAL if i == 0 else "Solved",
-                      solve_time_s=0.001 * i, build_time_s=0.002)
+        yield Iterate(
+            iteration=i,
+            q_m=q,
+            T_s=T,
+            tau_s=tau,
+            eta_s=eta,
+            A=A,
+            objective_j=np.nan if i == 0 else energy - 1.0,
+            energy_j=energy,
+            solver_status=INITIAL if i == 0 else "Solved",
+            solve_time_s=0.001 * i,
+            build_time_s=0.002,
+        )
         if sleep_s:
             time.sleep(sleep_s)
-    yield Result(technique=technique, Q_mbit=Q, energy_j=energy, q_m=q, T_s=T, tau_s=tau,
-                 eta_s=eta, data_mbit=Q * 1.0001, feasible=True, converged=True,
-                 iterations=iterations, status="Solved", wall_time_s=0.01,
-                 residuals={"data_mbit": -1e-6, "V_max_m": -0.5})
+    yield Result(
+        technique=technique,
+        Q_mbit=Q,
+        energy_j=energy,
+        q_m=q,
+        T_s=T,
+        tau_s=tau,
+        eta_s=eta,
+        data_mbit=Q * 1.0001,
+        feasible=True,
+        converged=True,
+        iterations=iterations,
+        status="Solved",
+        wall_time_s=0.01,
+        residuals={"data_mbit": -1e-6, "V_max_m": -0.5},
+    )
 
 
 def demo_study(techniques=("matching", "general"), Q=(1.0, 2.5), name: str = "demo"):
     """A small validated SCA study (default scenario) for tests."""
     from pipeline.study.assemble import study_from_dict
 
-    return study_from_dict({"techniques": list(techniques), "sweep": {"Q_mbit": list(Q)}},
-                           name, f"{name}.toml")
+    return study_from_dict(
+        {"techniques": list(techniques), "sweep": {"Q_mbit": list(Q)}}, name, f"{name}.toml"
+    )
 
 
 def install_fake_stage(stage=None) -> None:

@@ -14,18 +14,28 @@ there now, with the same verifier code (:func:`pipeline.store.provenance.verifie
 Each archive is written through ``NAME.mcap.partial`` and renamed when complete, so an
 interrupted run loses no finished verification.
 """
+
 from __future__ import annotations
 
 import sys
 import time
 from pathlib import Path
 
-from pipeline.store import archive as _archive
-from pipeline.study.cases import VERIFY_DIR, Case, case_id, expand_study, verification_filename, verification_identity
-from pipeline.study.schema import Study
 from pipeline.model.delivery import verify_plan
+from pipeline.store import archive as _archive
+from pipeline.store import safeio
+from pipeline.store.casestore import CaseStore, link_archive
 from pipeline.store.messages import verification_message
 from pipeline.store.provenance import provenance, verifier_fingerprint
+from pipeline.study.cases import (
+    VERIFY_DIR,
+    Case,
+    case_id,
+    expand_study,
+    verification_filename,
+    verification_identity,
+)
+from pipeline.study.schema import Study
 
 EXIT_OK, EXIT_INCOMPLETE = 0, 1
 
@@ -33,8 +43,12 @@ EXIT_OK, EXIT_INCOMPLETE = 0, 1
 def verification_path(case: Case, settings: dict, out: Path) -> Path:
     """Where the verification of ``case`` with ``settings`` lives."""
     vid = case_id(verification_identity(case.case_id, settings))
-    return Path(out) / case.study / VERIFY_DIR / verification_filename(
-        case.technique, case.Q_mbit, settings, vid)
+    return (
+        Path(out)
+        / case.study
+        / VERIFY_DIR
+        / verification_filename(case.technique, case.Q_mbit, settings, vid)
+    )
 
 
 def _current(path: Path, source_sha256: str) -> dict | None:
@@ -46,14 +60,17 @@ def _current(path: Path, source_sha256: str) -> dict | None:
         arch = _archive.read_archive(path)
     except _archive.ArchiveError:
         return None
-    if (arch.case.get("source_sha256") != source_sha256
-            or arch.provenance.get("verifier_fingerprint") != verifier_fingerprint()):
+    if (
+        arch.case.get("source_sha256") != source_sha256
+        or arch.provenance.get("verifier_fingerprint") != verifier_fingerprint()
+    ):
         return None
     return arch.verification
 
 
-def verify_case(case: Case, meta: dict, res, settings: dict, out: Path,
-                force: bool = False, argv=None) -> tuple[dict, str]:
+def verify_case(
+    case: Case, meta: dict, res, settings: dict, out: Path, force: bool = False, argv=None
+) -> tuple[dict, str]:
     """Verify one archived case (its verified metadata ``meta`` and Result ``res``) with one
     setting; returns (the verification message, ``"computed"`` or ``"cached"``)."""
     path = verification_path(case, settings, out)
@@ -63,18 +80,35 @@ def verify_case(case: Case, meta: dict, res, settings: dict, out: Path,
         if got is not None:
             return got, "cached"
     t0 = time.perf_counter()
-    d = verify_plan(case.scenario, res.technique, res.q_m, res.tau_s, res.eta_s, res.Q_mbit,
-                    flights=settings["flights"], los=settings["los"],
-                    blockage=settings["blockage"],
-                    blockage_cell_m=settings["blockage_cell_m"] or 0.0, seed=settings["seed"])
-    msg = verification_message(d, res.technique, case.solver.chi_mbit, res.energy_j, settings,
-                               time.perf_counter() - t0)
+    d = verify_plan(
+        case.scenario,
+        res.technique,
+        res.q_m,
+        res.tau_s,
+        res.eta_s,
+        res.Q_mbit,
+        flights=settings["flights"],
+        los=settings["los"],
+        blockage=settings["blockage"],
+        blockage_cell_m=settings["blockage_cell_m"] or 0.0,
+        seed=settings["seed"],
+    )
+    msg = verification_message(
+        d, res.technique, case.solver.chi_mbit, res.energy_j, settings, time.perf_counter() - t0
+    )
     vid = case_id(verification_identity(case.case_id, settings))
-    rec = {"study": case.study, "case_id": vid, "technique": case.technique,
-           "Q_mbit": case.Q_vector.tolist(), "solver": case.solver.to_dict(),
-           "settings": dict(settings), "source_case_id": case.case_id,
-           "source_archive": case.filename, "source_sha256": source_sha,
-           **({"deployment": case.deployment} if case.deployment is not None else {})}
+    rec = {
+        "study": case.study,
+        "case_id": vid,
+        "technique": case.technique,
+        "Q_mbit": case.Q_vector.tolist(),
+        "solver": case.solver.to_dict(),
+        "settings": dict(settings),
+        "source_case_id": case.case_id,
+        "source_archive": case.filename,
+        "source_sha256": source_sha,
+        **({"deployment": case.deployment} if case.deployment is not None else {}),
+    }
     prov = dict(provenance(argv), verifier_fingerprint=verifier_fingerprint())
     w = _archive.ArchiveWriter(path, rec, case.scenario.to_dict(), prov, kind="verify", root=out)
     try:
@@ -102,10 +136,13 @@ def _run_arg(study) -> str:
     return str(src)
 
 
-def verify_study(study: Study, out: Path, settings: list[dict], force: bool = False,
-                 log=print) -> int:
+def verify_study(
+    study: Study, out: Path, settings: list[dict], force: bool = False, log=print
+) -> int:
     """Verify every finished case of ``study`` under ``out`` with each of ``settings``
-    (:meth:`pipeline.study.schema.VerifySettings.settings`).  Prints one line per case and
+    (:meth:`pipeline.study.schema.VerifySettings.settings`).  A case archived only in another
+    study's folder (fig7's cases are fig3's) is hard-linked into this study's folder first,
+    so that its verification names its source beside it.  Prints one line per case and
     setting.  Returns 0 when every case was verified, 1 when some case has no finished,
     verified archive, or another process was writing one of its verifications (each named
     on stderr)."""
@@ -116,11 +153,19 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
     hows = []
     n = len(cases) * len(settings)
     i = 0
-    log(f"verify {study.name}: {len(cases)} cases x {len(settings)} settings -> "
-        f"{Path(out) / study.name / VERIFY_DIR}")
+    log(
+        f"verify {study.name}: {len(cases)} cases x {len(settings)} settings -> "
+        f"{Path(out) / study.name / VERIFY_DIR}"
+    )
+    store = CaseStore(out)
     for case in cases:
-        src = case.path(out)
+        src = store.archived(case)
         try:
+            if src != case.path(out):  # only in another study's folder: verified here
+                _archive.read_verified(src)
+                safeio.ensure_dir(case.path(out).parent, out)
+                link_archive(src, case.path(out), out)
+                src = case.path(out)
             meta, res = _archive.read_verified(src)
         except _archive.ArchiveError as e:
             missing.append(str(e))
@@ -136,23 +181,32 @@ def verify_study(study: Study, out: Path, settings: list[dict], force: bool = Fa
                 continue
             hows.append(how)
             tag = f"{s['los']}/{s['blockage']}"
-            log(f"[{i}/{n}] {case.label()} {tag} [{how}]: planned "
+            log(
+                f"[{i}/{n}] {case.label()} {tag} [{how}]: planned "
                 f"{_fmt(msg['planned_mbit'])} Mbit, mean {_fmt(msg['mean_mbit'])} "
                 f"(se {_fmt(msg['mean_se_mbit'], 2)}), 5th pct {_fmt(msg['p5_mbit'])}, "
-                f"P(>= Q) {_fmt(msg['p_met'], 3)}")
-    log(f"verify {study.name}: {hows.count('computed')} computed, {hows.count('cached')} "
-        f"cached, {time.perf_counter() - t0:.1f} s")
+                f"P(>= Q) {_fmt(msg['p_met'], 3)}"
+            )
+    log(
+        f"verify {study.name}: {hows.count('computed')} computed, {hows.count('cached')} "
+        f"cached, {time.perf_counter() - t0:.1f} s"
+    )
     if cases and unread == len(cases):
-        log(f"verify {study.name}: none of its {len(cases)} cases has a finished archive under "
+        log(
+            f"verify {study.name}: none of its {len(cases)} cases has a finished archive under "
             f"{out}; run the study first (python -m pipeline run {_run_arg(study)} "
             f"--out {out})",
-            file=sys.stderr)
+            file=sys.stderr,
+        )
         return EXIT_INCOMPLETE
     for line in missing:
         log(f"not verified: {line}", file=sys.stderr)
     if missing:
-        log(f"verify {study.name}: {len(missing)} case(s) or verification(s) not done; run the "
+        log(
+            f"verify {study.name}: {len(missing)} case(s) or verification(s) not done; run the "
             f"study first (python -m pipeline run {_run_arg(study)} --out {out}), then verify "
-            f"again", file=sys.stderr)
+            f"again",
+            file=sys.stderr,
+        )
         return EXIT_INCOMPLETE
     return EXIT_OK

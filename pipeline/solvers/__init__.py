@@ -2,6 +2,7 @@
 
 They know nothing of files, MCAP or Rerun; observers are attached by the runner.
 """
+
 from __future__ import annotations
 
 from typing import Iterator

@@ -28,6 +28,7 @@ against ``coarse_to_fine = 1``, gave 0.43x the summed CPU with f = 4 (energies -
 4 is the default.  Against the code before coarse-to-fine and extrapolation, every fig7
 energy is lower or within 2.7e-7.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -63,8 +64,12 @@ def applies(sc, p: Point, options) -> bool:
     centre, which grows with the coarse segments' length, so the coarse problem would be
     more restricted than the problem and could be infeasible where it is not)."""
     f = int(options.coarse_to_fine)
-    return (f > 1 and -(-p.T.size // f) >= MIN_SEGMENTS and not options.no_fly
-            and not budget_binds(p.q, sc.Delta_max))
+    return (
+        f > 1
+        and -(-p.T.size // f) >= MIN_SEGMENTS
+        and not options.no_fly
+        and not budget_binds(p.q, sc.Delta_max)
+    )
 
 
 def coarsen(sc, technique: str, p: Point, f: int, Q_mbit, gains):
@@ -79,8 +84,12 @@ def coarsen(sc, technique: str, p: Point, f: int, Q_mbit, gains):
     at = np.concatenate([[0], np.cumsum(s)])
     merge = lambda a: np.add.reduceat(np.asarray(a, float), at[:-1], axis=0)  # noqa: E731
     sc_c = dataclasses.replace(sc, Delta_max=s * float(sc.Delta_max))
-    p_c = Point(np.asarray(p.q, float)[at], merge(p.T), merge(p.tau),
-                None if p.eta is None else merge(p.eta))
+    p_c = Point(
+        np.asarray(p.q, float)[at],
+        merge(p.T),
+        merge(p.tau),
+        None if p.eta is None else merge(p.eta),
+    )
     return sc_c, with_data(sc_c, technique, p_c, Q_mbit, gains)
 
 

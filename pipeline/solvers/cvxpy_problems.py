@@ -39,6 +39,7 @@ so its first compile pays off only after 180 (no_irs) to 550 (matching) iteratio
 a fig7 case takes 5-66 and the cap is 100: :data:`USE_DPP` is False for every technique.
 The switch stays, per technique, for a use with many more iterations per compile.
 """
+
 from __future__ import annotations
 
 import time
@@ -60,10 +61,14 @@ USE_DPP = {"general": False, "matching": False, "no_irs": False}
 
 #: cvxpy's status -> the conic solver's (Clarabel's) name, the vocabulary of
 #: pipeline.study.outcomes.SOLVED_STATUSES
-_STATUS = {cp.OPTIMAL: "Solved", cp.OPTIMAL_INACCURATE: "AlmostSolved",
-           cp.INFEASIBLE: "PrimalInfeasible", cp.UNBOUNDED: "DualInfeasible",
-           cp.INFEASIBLE_INACCURATE: "AlmostPrimalInfeasible",
-           cp.UNBOUNDED_INACCURATE: "AlmostDualInfeasible"}
+_STATUS = {
+    cp.OPTIMAL: "Solved",
+    cp.OPTIMAL_INACCURATE: "AlmostSolved",
+    cp.INFEASIBLE: "PrimalInfeasible",
+    cp.UNBOUNDED: "DualInfeasible",
+    cp.INFEASIBLE_INACCURATE: "AlmostPrimalInfeasible",
+    cp.UNBOUNDED_INACCURATE: "AlmostDualInfeasible",
+}
 
 
 def hyperbolic(x, z, v):
@@ -138,7 +143,7 @@ def point_data(sc, technique: str, lin: Linearization, no_fly) -> dict:
     d["A_l_sq"] = (A_l**2).sum(axis=0)
     dq_l = np.diff(lin.q_l, axis=0)
     d["two_y_l"] = 2.0 * lin.y_l
-    d["Y_0"] = -lin.y_l**2 - (dq_l**2).sum(axis=1) / sc.v_0**2
+    d["Y_0"] = -(lin.y_l**2) - (dq_l**2).sum(axis=1) / sc.v_0**2
     d["dq_l_k2"] = (2.0 / sc.v_0**2) * dq_l
     for i, (x, y, r) in enumerate(no_fly):
         g = lin.q_l - np.array([x, y])
@@ -164,8 +169,11 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
     matching_eta = cp.Variable((N * W, K), name="eta") if matching else None
     # (P3) eq. (43): tau >= 0 (implied by the rate cone below, kept: solvers/problems.py);
     # matching: tau = sum_w eta
-    tau = (_repeat_rows(N, W).T @ matching_eta if matching
-           else cp.Variable((N, K), nonneg=True, name="tau"))
+    tau = (
+        _repeat_rows(N, W).T @ matching_eta
+        if matching
+        else cp.Variable((N, K), nonneg=True, name="tau")
+    )
     A = cp.Variable((N * W, K) if matching else (N, K), name="A")
     y, w = cp.Variable(N, name="y"), cp.Variable(N, name="w")
     v = cp.Variable((N, K), name="v")
@@ -176,10 +184,13 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
 
     cons = [
         # (P3) eq. (41), (P5) eq. (57): q[1] = q_0, q[N+1] = q_F
-        q[0] == np.asarray(sc.q_0, float), q[N] == np.asarray(sc.q_F, float),
+        q[0] == np.asarray(sc.q_0, float),
+        q[N] == np.asarray(sc.q_F, float),
         # (P3) eq. (42), (P5) eq. (58): Delta_n = ||q[n+1] - q[n]|| <= D_n <= Delta_max,
         # D_n <= V_max T_n
-        cp.SOC(D, dq, axis=1), D <= sc.Delta_max, D <= sc.V_max * T,
+        cp.SOC(D, dq, axis=1),
+        D <= sc.Delta_max,
+        D <= sc.V_max * T,
         # (P3) eq. (43), (P5) eq. (59): TDMA, sum_k tau_nk <= T_n
         cp.sum(tau, axis=1) <= T,
         # (P3) eq. (44), (P5) eq. (60): d_{U_k,n} <= v_nk (channel of segment n at q[n])
@@ -200,31 +211,33 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
         eta = matching_eta
         per_nw = _repeat_rows(N, W)  # row n W + w <- segment n
         u_nw = cp.reshape(u, (N * W, 1), order="C") @ ones_K  # u_nw in every column k
-        R_tilde = (data("R_0") + cp.multiply(data("dR_dv"), per_nw @ v)
-                   + cp.multiply(data("dR_du"), u_nw))
+        R_tilde = (
+            data("R_0") + cp.multiply(data("dR_dv"), per_nw @ v) + cp.multiply(data("dR_du"), u_nw)
+        )
         # (P7) eq. (73)-(74) with R-tilde: A_nwk^2 / eta_nwk <= R-tilde_nwk
         cons.append(hyperbolic(_flat(eta), _flat(R_tilde), _flat(A)))
     else:
-        R_tilde = data("R_0") + cp.multiply(
-            data("dR_dv"), v)
+        R_tilde = data("R_0") + cp.multiply(data("dR_dv"), v)
         if use_u:
             dR_du = data("dR_du")
             for j in range(W):  # the W IRSs (not the segments)
                 u_j = cp.reshape(u[:, j], (N, 1), order="C") @ ones_K
-                R_tilde = R_tilde + cp.multiply(dR_du[:, j * K:(j + 1) * K], u_j)
+                R_tilde = R_tilde + cp.multiply(dR_du[:, j * K : (j + 1) * K], u_j)
         # (P3) eq. (45), (P5) eq. (62) with R-tilde: A_nk^2 / tau_nk <= R-tilde_nk
         cons.append(hyperbolic(_flat(tau), _flat(R_tilde), _flat(A)))
 
     # (P3) eq. (45) with A-tilde of eq. (47), (P5) eq. (61), (P7) eq. (73):
     # Q_k <= sum_n A-tilde_nk = sum_n (2 A_l A - A_l^2)  (sum over n and w for matching)
-    cons.append(cp.sum(cp.multiply(data("two_A_l"), A), axis=0)
-                - data("A_l_sq") >= Q)
+    cons.append(cp.sum(cp.multiply(data("two_A_l"), A), axis=0) - data("A_l_sq") >= Q)
 
     # (P3) eq. (46) with Y-tilde of eq. (48), (P5) eq. (63): T^4 / y^2 <= Y-tilde as
     # T^2 <= y w and w^2 <= Y-tilde,
     # Y-tilde = y_l^2 + 2 y_l (y - y_l) - ||dq_l||^2 / v_0^2 + (2 / v_0^2) dq_l'(q[n+1] - q[n])
-    Y_tilde = (data("Y_0") + cp.multiply(data("two_y_l"), y)
-               + cp.sum(cp.multiply(data("dq_l_k2"), dq), axis=1))
+    Y_tilde = (
+        data("Y_0")
+        + cp.multiply(data("two_y_l"), y)
+        + cp.sum(cp.multiply(data("dq_l_k2"), dq), axis=1)
+    )
     cons += [hyperbolic(y, w, T), cp.square(w) <= Y_tilde]
 
     # solver.no_fly (docs/design.md section 9): ||q[n] - c|| >= r is not convex; its
@@ -240,8 +253,12 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
 
     # objective of (P5)/(P7): E_tot with the slacks, sum_n P_c sum_k tau_nk
     # + P_0 (T_n + delta_b t1_n) + delta_p t2_n + P_i y_n  [J]
-    energy = (sc.P_c * cp.sum(tau) + sc.P_0 * (cp.sum(T) + delta_b(sc) * cp.sum(t1))
-              + delta_p(sc) * cp.sum(t2) + sc.P_i * cp.sum(y))
+    energy = (
+        sc.P_c * cp.sum(tau)
+        + sc.P_0 * (cp.sum(T) + delta_b(sc) * cp.sum(t1))
+        + delta_p(sc) * cp.sum(t2)
+        + sc.P_i * cp.sum(y)
+    )
     variables = {"q": q, "T": T, "tau": tau, "eta": eta if matching else None}
     return cp.Problem(cp.Minimize(energy), cons), variables
 
@@ -277,8 +294,9 @@ class CvxpyBackend:
             self._data.refill(point)
         else:
             self._data = _Data(point, self.dpp)
-            self._problem, self._vars = formulate(self.sc, self.technique, self.Q, N,
-                                                  self._data, self.no_fly)
+            self._problem, self._vars = formulate(
+                self.sc, self.technique, self.Q, N, self._data, self.no_fly
+            )
             self._N = N
         formulate_s = time.perf_counter() - tb
         ts = time.perf_counter()
@@ -291,7 +309,8 @@ class CvxpyBackend:
             # recovery: once more with twice Clarabel's iteration limit
             settings = dict(problems.CLARABEL_SETTINGS)
             max_iter = problems.RECOVERY_MAX_ITER_FACTOR * int(
-                settings.get("max_iter", clarabel.DefaultSettings().max_iter))
+                settings.get("max_iter", clarabel.DefaultSettings().max_iter)
+            )
             settings["max_iter"] = max_iter
             recovery = f"solved again with max_iter {max_iter}"
             if error is None:
@@ -299,20 +318,34 @@ class CvxpyBackend:
             try:
                 self._solve(settings)
             except cp.SolverError as e:
-                return Step({}, float("nan"), f"SolverError: {e}".splitlines()[0],
-                            formulate_s, time.perf_counter() - ts, first_ipm, recovery)
+                return Step(
+                    {},
+                    float("nan"),
+                    f"SolverError: {e}".splitlines()[0],
+                    formulate_s,
+                    time.perf_counter() - ts,
+                    first_ipm,
+                    recovery,
+                )
         total = time.perf_counter() - ts
         # the solver call as cvxpy times it (Clarabel's setup and solve, and the interface);
         # everything else of Problem.solve (checks, compile, unpacking) is cvxpy's build
-        solve_s = min(float(getattr(self._problem, "_solve_time", None)
-                            or self._problem.solver_stats.solve_time or 0.0), total)
+        solve_s = min(
+            float(
+                getattr(self._problem, "_solve_time", None)
+                or self._problem.solver_stats.solve_time
+                or 0.0
+            ),
+            total,
+        )
         build_s = formulate_s + total - solve_s
         status = _STATUS.get(self._problem.status, str(self._problem.status))
         ipm = first_ipm + int(self._problem.solver_stats.num_iters or 0)
         if self._problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return Step({}, float("nan"), status, build_s, solve_s, ipm, recovery)
-        values = {k: None if x is None else np.asarray(x.value, float)
-                  for k, x in self._vars.items()}  # tau of matching: the expression's value
+        values = {
+            k: None if x is None else np.asarray(x.value, float) for k, x in self._vars.items()
+        }  # tau of matching: the expression's value
         if values["eta"] is not None:
             values["eta"] = values["eta"].reshape(N, -1, values["tau"].shape[1])
         return Step(values, float(self._problem.value), status, build_s, solve_s, ipm, recovery)
@@ -321,10 +354,10 @@ class CvxpyBackend:
 def _measure_compile() -> None:  # pragma: no cover - a measurement
     """Print the compile / per-iteration times behind :data:`USE_DPP` (default scenario,
     Q = 100 Mbit, from the paper's initial point): ``python -m pipeline.solvers.cvxpy_problems``."""
-    from pipeline.study.schema import Scenario, SolverOptions
     from pipeline.model.channel import link_gains
     from pipeline.solvers.initial import initial_point
     from pipeline.solvers.sca import tighten
+    from pipeline.study.schema import Scenario, SolverOptions
 
     sc = Scenario()
     for technique in ("no_irs", "general", "matching"):
@@ -339,9 +372,11 @@ def _measure_compile() -> None:  # pragma: no cover - a measurement
             b = CvxpyBackend(sc, technique, Q, dpp=dpp)
             first = b.step(st.lin)
             again = b.step(st.lin)
-            row.append(f"{'DPP' if dpp else 'constants'}: first build {first.build_s:.2f} s "
-                       f"solve {first.solve_s:.2f} s, next build {again.build_s:.3f} s "
-                       f"solve {again.solve_s:.2f} s")
+            row.append(
+                f"{'DPP' if dpp else 'constants'}: first build {first.build_s:.2f} s "
+                f"solve {first.solve_s:.2f} s, next build {again.build_s:.3f} s "
+                f"solve {again.solve_s:.2f} s"
+            )
         print("; ".join(row), flush=True)
 
 

@@ -25,6 +25,7 @@ Zones may together enclose q_0, q_F or a UE, or leave gaps between them narrower
 polygons' corners can pass; then :func:`route` raises :class:`NoRoute` naming the point, and
 the run refuses the case before it writes anything (runner.check_case).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -77,8 +78,8 @@ def _crossings(centres, radii) -> np.ndarray:
             d = float(np.linalg.norm(c2 - c1))
             if d == 0.0 or d >= R1 + R2 or d <= abs(R1 - R2):
                 continue
-            a = (R1 ** 2 - R2 ** 2 + d ** 2) / (2.0 * d)
-            h = float(np.sqrt(max(R1 ** 2 - a ** 2, 0.0)))
+            a = (R1**2 - R2**2 + d**2) / (2.0 * d)
+            h = float(np.sqrt(max(R1**2 - a**2, 0.0)))
             u = (c2 - c1) / d
             perp = np.array([-u[1], u[0]])
             mid = c1 + a * u
@@ -112,8 +113,10 @@ def push_out(q, zones, Delta_max: float) -> np.ndarray:
         cand = cand[np.argsort(np.linalg.norm(cand - q[n], axis=1))]
         ok = graph.leaves(cand)
         if not ok.any():
-            raise NoRoute(f"the point {[round(float(v), 6) for v in q[n]]} has no point outside "
-                          f"every zone's r_safe near it from which a path leads away")
+            raise NoRoute(
+                f"the point {[round(float(v), 6) for v in q[n]]} has no point outside "
+                f"every zone's r_safe near it from which a path leads away"
+            )
         q[n] = cand[np.argmax(ok)]  # the nearest that leads away
     return q
 
@@ -199,8 +202,9 @@ class _Graph:
         seen[:2, :], seen[:, :2] = to_ends, to_ends.T
         np.fill_diagonal(seen, False)
         dist = np.linalg.norm(nodes[:, None, :] - nodes[None, :, :], axis=2)
-        length, pred = dijkstra(np.where(seen, np.maximum(dist, 1e-300), 0.0), indices=0,
-                                return_predecessors=True)
+        length, pred = dijkstra(
+            np.where(seen, np.maximum(dist, 1e-300), 0.0), indices=0, return_predecessors=True
+        )
         if not np.isfinite(length[1]):
             return None
         via, j = [], int(pred[1])
@@ -232,9 +236,11 @@ def route(waypoints, zones, Delta_max: float, names=None):
             via = graph.path(a, b)
             if via is None:
                 stuck = i - 1 if graph.path(a, graph.far[0]) is None else i
-                raise NoRoute(f"no path around the zones reaches or leaves {names[stuck]} "
-                              f"{[round(float(v), 6) for v in wp[stuck]]}: the zones enclose "
-                              f"it, or leave gaps between them too narrow to fly through")
+                raise NoRoute(
+                    f"no path around the zones reaches or leaves {names[stuck]} "
+                    f"{[round(float(v), 6) for v in wp[stuck]]}: the zones enclose "
+                    f"it, or leave gaps between them too narrow to fly through"
+                )
             out.extend(via)
         out.append(b)
         rows.append(len(out) - 1)

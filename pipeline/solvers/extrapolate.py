@@ -20,6 +20,7 @@ The factor beta: the candidates are b in {2 beta, beta, beta / 2} (clipped to
 2 b; after a success with b < beta, it is b; when no candidate is better, beta / 2.  A point
 that sca.py then fails to verify leaves beta as it is.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -67,8 +68,9 @@ def outside_no_fly(q, zones, Delta_max) -> bool:
     return bool(detour.outside(q, zones, float(np.max(Delta_max))).all())
 
 
-def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbit, gains,
-                beta: float, no_fly=()):
+def extrapolate(
+    sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbit, gains, beta: float, no_fly=()
+):
     """The best of x_l + b (x_l - x_prev), b in {2 beta, beta, beta / 2}, after
     :func:`pipeline.solvers.initial.with_data` (and outside the ``no_fly`` zones' r_safe),
     when its E_tot [J] is below
@@ -84,9 +86,13 @@ def extrapolate(sc, technique: str, prev: Point, cur: Point, E_cur: float, Q_mbi
     for b in sorted(set(grid), reverse=True):
         q = _retract(cur.q, b * (cur.q - prev.q), limit)
         eta = None if cur.eta is None else _step(prev.eta, cur.eta, b, True)
-        cand = with_data(sc, technique, Point(q, _step(prev.T, cur.T, b, True),
-                                           _step(prev.tau, cur.tau, b, True), eta),
-                      Q_mbit, gains)
+        cand = with_data(
+            sc,
+            technique,
+            Point(q, _step(prev.T, cur.T, b, True), _step(prev.tau, cur.tau, b, True), eta),
+            Q_mbit,
+            gains,
+        )
         if not outside_no_fly(cand.q, no_fly, sc.Delta_max):
             continue
         E = trajectory_energy(cand.q, cand.T, cand.tau, sc)

@@ -3,6 +3,7 @@
 Residuals are "worst violation" numbers: <= 0 means satisfied.  Tolerances live here, in
 one place, and are relative to the natural scale of each constraint.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -32,8 +33,7 @@ def no_fly_margin_m(q, zones) -> float:
     return worst
 
 
-def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=None,
-           no_fly=()):
+def verify(sc, technique: str, Q_mbit, q, T, tau, eta=None, gains=None, R_mbps=None, no_fly=()):
     """Return (feasible, residuals, data_mbit) of a solution of the original problem.
 
     Checks: q[1] = q_0, q[N+1] = q_F; Delta_n <= Delta_max (or Delta_max_n); Delta_n <= V_max T_n;

@@ -26,6 +26,7 @@ Either point is feasible for (P2)/(P5)/(P7) (sca.solve verifies it like any iter
 every SCA iterate stays feasible, and every slack A^(0) is positive so that no segment is
 excluded from the first-order bound A-tilde (a segment with A^(0) = 0 would stay at zero).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -66,8 +67,7 @@ def with_feasible_times(sc, q, T, tau, eta=None) -> Point:
     if eta is not None:
         eta = np.maximum(eta, 0.0)
         tau = np.maximum(tau, eta.sum(axis=1))
-    T = np.maximum.reduce([np.asarray(T, float), tau.sum(axis=1),
-                           segment_lengths(q) / sc.V_max])
+    T = np.maximum.reduce([np.asarray(T, float), tau.sum(axis=1), segment_lengths(q) / sc.V_max])
     return Point(q, T, tau, eta)
 
 
@@ -104,12 +104,13 @@ def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments
     """
     wp = np.asarray(waypoints, float)
     L_leg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
-    counts = [max(1, int(np.ceil((1.0 + headroom) * L / Delta_max - 1e-9))) if L > 0 else 0
-              for L in L_leg]
+    counts = [
+        max(1, int(np.ceil((1.0 + headroom) * L / Delta_max - 1e-9))) if L > 0 else 0 for L in L_leg
+    ]
     if segments is not None and L_leg.sum() > 0:
         share = segments * L_leg / L_leg.sum()
         given = np.where(L_leg > 0, np.maximum(np.floor(share), 1), 0).astype(int)
-        for i in np.argsort(-(share - np.floor(share)))[:max(segments - given.sum(), 0)]:
+        for i in np.argsort(-(share - np.floor(share)))[: max(segments - given.sum(), 0)]:
             given[i] += 1 if L_leg[i] > 0 else 0
         if given.sum() == segments and np.all(L_leg <= given * Delta_max):
             counts = list(given)
@@ -132,11 +133,12 @@ def _stops(sc, Q_mbit, options):
     paper = (q_U, open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above), None, "UE")
     if options.initial == "paper":
         return [paper]
-    from pipeline.solvers.lowcomplexity import plan  # lowcomplexity imports discretize_path from here
+    from pipeline.solvers.lowcomplexity import (
+        plan,
+    )  # lowcomplexity imports discretize_path from here
 
     p = plan(sc, Q_mbit, options)
-    order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F,
-                                             options.tsp_heuristic_above)
+    order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F, options.tsp_heuristic_above)
     return [paper, (p.q_star, order, p.hover_s, "the transmit point of UE")]
 
 
@@ -150,8 +152,9 @@ def initial_point(sc, technique: str, Q_mbit, options, gains) -> Point:
     paper = hover_and_transmit(sc, technique, Q_mbit, options, gains, *starts[0])
     if options.initial == "paper":
         return paper
-    return hover_and_transmit(sc, technique, Q_mbit, options, gains, *starts[1],
-                              segments=paper.T.size)
+    return hover_and_transmit(
+        sc, technique, Q_mbit, options, gains, *starts[1], segments=paper.T.size
+    )
 
 
 def check_start(sc, Q_mbit, options) -> None:
@@ -176,12 +179,23 @@ def _waypoints(sc, stops, order, options, stop_name: str):
         return wp, np.arange(len(wp))
     stops = detour.push_out(stops, options.no_fly, sc.Delta_max)
     names = ["q_0"] + [f"{stop_name} {k + 1}" for k in order] + ["q_F"]
-    return detour.route(np.vstack([sc.q_0, stops[order], sc.q_F]), options.no_fly,
-                        sc.Delta_max, names)
+    return detour.route(
+        np.vstack([sc.q_0, stops[order], sc.q_F]), options.no_fly, sc.Delta_max, names
+    )
 
 
-def hover_and_transmit(sc, technique: str, Q_mbit, options, gains, stops, order,
-                       hover_s=None, stop_name="UE", segments=None) -> Point:
+def hover_and_transmit(
+    sc,
+    technique: str,
+    Q_mbit,
+    options,
+    gains,
+    stops,
+    order,
+    hover_s=None,
+    stop_name="UE",
+    segments=None,
+) -> Point:
     """Fly q_0 -> stops[order] -> q_F at V_e, transmitting with equal shares, and hover
     N_hover segments at stop k (serving UE k, the others get HOVER_SHARE_OTHERS) for
     ``hover_s[k]`` [s] (default 0), lengthened until every UE has its data ``Q_mbit`` at the
@@ -206,11 +220,11 @@ def hover_and_transmit(sc, technique: str, Q_mbit, options, gains, stops, order,
         prev = at[j]
         pieces.append(path[prev:i])
         n_seg += i - prev
-        pieces.append(np.repeat(path[i:i + 1], options.N_hover, axis=0))
+        pieces.append(np.repeat(path[i : i + 1], options.N_hover, axis=0))
         for h in range(options.N_hover):
             hover_of[n_seg + h] = k
         n_seg += options.N_hover
-    pieces.append(path[at[K]:])
+    pieces.append(path[at[K] :])
     q = np.vstack(pieces)
     N = q.shape[0] - 1
     D = np.linalg.norm(np.diff(q, axis=0), axis=1)

@@ -29,6 +29,7 @@ Choices the paper leaves open (documented here):
   no-IRS rate), q_hat_k is the UE itself (the direct rate falls with d_U), the Result has
   eta = None and is verified as ``no_irs``.
 """
+
 from __future__ import annotations
 
 import time
@@ -41,11 +42,11 @@ from scipy.optimize import minimize_scalar
 from pipeline.model.channel import LinkGains, link_gains
 from pipeline.model.power import max_range_speed, segment_lengths, trajectory_energy
 from pipeline.model.rate import carrier_technique, delivered_mbit, segment_rates
-from pipeline.study.outcomes import CLOSED_FORM
-from pipeline.study.stage import Iterate, Record, Result
+from pipeline.solvers.feasibility import verify
 from pipeline.solvers.initial import discretize_path
 from pipeline.solvers.tsp import open_path_order
-from pipeline.solvers.feasibility import verify
+from pipeline.study.outcomes import CLOSED_FORM
+from pipeline.study.stage import Iterate, Record, Result
 
 #: g_k(f) of eq. (76), by the name of SolverOptions.g_rule: f [K] -> g [K] in [0, 1].
 G_RULES = {"min_f": lambda f: np.minimum(f, 1.0)}  # the paper's g_k(f) = min(f_k, 1)
@@ -137,8 +138,12 @@ def find_q_hat(g: LinkGains, sc, pair) -> np.ndarray:
         R = _rate_at(g, sc, a + t[:, None] * (b - a), pair)[:, k]
         i = int(np.argmax(R))
         lo, hi = t[max(i - 1, 0)], t[min(i + 1, t.size - 1)]
-        r = minimize_scalar(lambda s: -_rate_at(g, sc, a + s * (b - a), pair)[0, k],
-                            bounds=(lo, hi), method="bounded", options={"xatol": Q_HAT_XATOL})
+        r = minimize_scalar(
+            lambda s: -_rate_at(g, sc, a + s * (b - a), pair)[0, k],
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": Q_HAT_XATOL},
+        )
         best = float(r.x) if -r.fun > R[i] else float(t[i])
         out[k] = a + best * (b - a)
     return out
@@ -217,8 +222,22 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
     q_star = q_hat + gk[:, None] * (q_bar - q_hat)  # step 7, eq. (76)
     if np.all(f >= 1.0):  # steps 4-5
         tau, _ = moving_shares(R_toy, T_toy, Q, "equal")
-        return Plan(pair, q_hat, q_bar, q_star, f, gk, [], True, q_toy, T_toy, tau,
-                    _eta(tau, pair, W), np.zeros(K), V_e)
+        return Plan(
+            pair,
+            q_hat,
+            q_bar,
+            q_star,
+            f,
+            gk,
+            [],
+            True,
+            q_toy,
+            T_toy,
+            tau,
+            _eta(tau, pair, W),
+            np.zeros(K),
+            V_e,
+        )
 
     # step 8: the shortest open path through the transmit locations, flown at V_e
     order = open_path_order(q_0, q_star, q_F, exact_up_to=options.tsp_heuristic_above)
@@ -243,8 +262,22 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
         T[n] = tau[n, k] = hover[k]
     _exact_data(g, sc, pair, q, T, tau, Q, hover_n)
     hover_s = np.array([T[hover_n[k]] if k in hover_n else 0.0 for k in range(K)])
-    return Plan(pair, q_hat, q_bar, q_star, f, gk, list(order), False, q, T, tau,
-                _eta(tau, pair, W), hover_s, V_e)
+    return Plan(
+        pair,
+        q_hat,
+        q_bar,
+        q_star,
+        f,
+        gk,
+        list(order),
+        False,
+        q,
+        T,
+        tau,
+        _eta(tau, pair, W),
+        hover_s,
+        V_e,
+    )
 
 
 def _exact_data(g, sc, pair, q, T, tau, Q, hover_n) -> None:
@@ -282,17 +315,40 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     g = link_gains(sc)
     p = plan(sc, np.asarray(Q_mbit, float) + options.chi_mbit, options, g)
     energy = trajectory_energy(p.q, p.T, p.tau, sc)
-    feasible, residuals, data = verify(sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau,
-                                       p.eta, g, no_fly=options.no_fly)
+    feasible, residuals, data = verify(
+        sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau, p.eta, g, no_fly=options.no_fly
+    )
     wall = time.perf_counter() - t0
     status = CLOSED_FORM
-    yield Iterate(iteration=0, q_m=p.q, T_s=p.T, tau_s=p.tau, eta_s=p.eta, A=None,
-                  objective_j=energy, energy_j=energy, solver_status=status,
-                  solve_time_s=wall, build_time_s=0.0)
-    yield Result(technique="low_complexity", Q_mbit=np.asarray(Q_mbit, float), energy_j=energy,
-                 q_m=p.q, T_s=p.T, tau_s=p.tau, eta_s=p.eta, data_mbit=data, feasible=feasible,
-                 converged=True, iterations=0, status=status, wall_time_s=wall,
-                 residuals=residuals)
+    yield Iterate(
+        iteration=0,
+        q_m=p.q,
+        T_s=p.T,
+        tau_s=p.tau,
+        eta_s=p.eta,
+        A=None,
+        objective_j=energy,
+        energy_j=energy,
+        solver_status=status,
+        solve_time_s=wall,
+        build_time_s=0.0,
+    )
+    yield Result(
+        technique="low_complexity",
+        Q_mbit=np.asarray(Q_mbit, float),
+        energy_j=energy,
+        q_m=p.q,
+        T_s=p.T,
+        tau_s=p.tau,
+        eta_s=p.eta,
+        data_mbit=data,
+        feasible=feasible,
+        converged=True,
+        iterations=0,
+        status=status,
+        wall_time_s=wall,
+        residuals=residuals,
+    )
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:

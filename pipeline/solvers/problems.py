@@ -46,6 +46,7 @@ Implied rows:
 with objective  sum_n P_c sum_k tau_nk (matching: sum_w,k eta_nwk) + P_0 (T_n + delta_b t1_n) + delta_p t2_n + P_i y_n.
 Units: q, D, u, v [m]; T, tau, eta, y, w [s]; A [sqrt(Mbit)]; rates [Mbit/s]; energy [J].
 """
+
 from __future__ import annotations
 
 import time
@@ -57,7 +58,6 @@ import scipy.sparse as sp
 
 from pipeline.model.power import delta_b, delta_p
 from pipeline.study.outcomes import SOLVED_STATUSES
-
 
 #: Clarabel settings that differ from its defaults (tolerances 1e-8), read by both backends
 #: (:class:`ConicSolver` and solvers/cvxpy_problems.py); empty in the pipeline.  The backend
@@ -132,11 +132,15 @@ class _Rows:
     def rotated(self, x, z, terms_v, count):
         """x z >= ||v||^2, x, z >= 0 as SOC (x + z, x - z, 2v); x, z, v given as (const, terms)."""
         (cx, tx), (cz, tz), (cv, tv) = x, z, terms_v
-        self.block([
-            (np.asarray(cx) + np.asarray(cz), tx + tz),
-            (np.asarray(cx) - np.asarray(cz), tx + [(c, -np.asarray(k)) for c, k in tz]),
-            (2.0 * np.asarray(cv), [(c, 2.0 * np.asarray(k)) for c, k in tv]),
-        ], count, "soc")
+        self.block(
+            [
+                (np.asarray(cx) + np.asarray(cz), tx + tz),
+                (np.asarray(cx) - np.asarray(cz), tx + [(c, -np.asarray(k)) for c, k in tz]),
+                (2.0 * np.asarray(cv), [(c, 2.0 * np.asarray(k)) for c, k in tv]),
+            ],
+            count,
+            "soc",
+        )
 
     def matrices(self, nvar):
         r = np.concatenate([x.ravel() for x in self.r])
@@ -187,8 +191,16 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     one = np.ones(N)
 
     # (P3) eq. (41), (P5) eq. (57): q[1] = q_0, q[N+1] = q_F
-    rows.block([(-np.array([sc.q_0[0], sc.q_0[1], sc.q_F[0], sc.q_F[1]]),
-                 [(np.array([iq[0, 0], iq[0, 1], iq[-1, 0], iq[-1, 1]]), 1.0)])], 4, "zero")
+    rows.block(
+        [
+            (
+                -np.array([sc.q_0[0], sc.q_0[1], sc.q_F[0], sc.q_F[1]]),
+                [(np.array([iq[0, 0], iq[0, 1], iq[-1, 0], iq[-1, 1]]), 1.0)],
+            )
+        ],
+        4,
+        "zero",
+    )
     # (P3) eqs. (42)-(43), (P5) eqs. (58)-(59): D_n <= Delta_max ; D_n <= V_max T_n ;
     # sum_k tau_nk <= T_n  (matching, (P7) eq. (72) with tau = sum_w eta substituted:
     # sum_k sum_w eta_nwk <= T_n).  eta >= 0 is implied by the rate cones below and not
@@ -196,8 +208,9 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     rows.block([(sc.Delta_max, [(iD, -1.0)])], N, "nonneg")
     rows.block([(0.0, [(iT, sc.V_max), (iD, -1.0)])], N, "nonneg")
     carrier = ieta.reshape(N, W * K) if matching else itau
-    rows.block([(0.0, [(iT, 1.0)] + [(carrier[:, j], -1.0) for j in range(carrier.shape[1])])],
-               N, "nonneg")
+    rows.block(
+        [(0.0, [(iT, 1.0)] + [(carrier[:, j], -1.0) for j in range(carrier.shape[1])])], N, "nonneg"
+    )
     if not matching:  # tau >= 0: implied by the rate cone, kept for accuracy (docstring)
         rows.block([(0.0, [(itau.ravel(), 1.0)])], N * K, "nonneg")
     # (P3) eq. (45) with A-tilde of eq. (47), (P5) eq. (61) linearized:
@@ -215,22 +228,40 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     rows.block([(const, [(cols, coef)])], K, "nonneg")
 
     # ||q[n+1] - q[n]|| <= D_n  (Delta_n of eqs. (42), (58))
-    rows.block([(0.0, [(iD, 1.0)]),
-                (0.0, [(iq[1:, 0], 1.0), (iq[:-1, 0], -1.0)]),
-                (0.0, [(iq[1:, 1], 1.0), (iq[:-1, 1], -1.0)])], N, "soc")
+    rows.block(
+        [
+            (0.0, [(iD, 1.0)]),
+            (0.0, [(iq[1:, 0], 1.0), (iq[:-1, 0], -1.0)]),
+            (0.0, [(iq[1:, 1], 1.0), (iq[:-1, 1], -1.0)]),
+        ],
+        N,
+        "soc",
+    )
     # (P3) eq. (44), (P5) eq. (60): d_{I_w,n} <= u_nw ; d_{U_k,n} <= v_nk  (channel of
     # segment n at q[n], eqs. (36)-(37))
     if use_u:
         qw = np.repeat(iq[:-1][:, None, :], W, axis=1)  # [N,W,2]
-        rows.block([(0.0, [(iu.ravel(), 1.0)]),
-                    (-np.tile(q_I[:, 0], N), [(qw[..., 0].ravel(), 1.0)]),
-                    (-np.tile(q_I[:, 1], N), [(qw[..., 1].ravel(), 1.0)]),
-                    (np.full(N * W, sc.H_A - sc.H_I), [])], N * W, "soc")
+        rows.block(
+            [
+                (0.0, [(iu.ravel(), 1.0)]),
+                (-np.tile(q_I[:, 0], N), [(qw[..., 0].ravel(), 1.0)]),
+                (-np.tile(q_I[:, 1], N), [(qw[..., 1].ravel(), 1.0)]),
+                (np.full(N * W, sc.H_A - sc.H_I), []),
+            ],
+            N * W,
+            "soc",
+        )
     qk = np.repeat(iq[:-1][:, None, :], K, axis=1)
-    rows.block([(0.0, [(iv.ravel(), 1.0)]),
-                (-np.tile(q_U[:, 0], N), [(qk[..., 0].ravel(), 1.0)]),
-                (-np.tile(q_U[:, 1], N), [(qk[..., 1].ravel(), 1.0)]),
-                (np.full(N * K, sc.H_A - sc.H_U), [])], N * K, "soc")
+    rows.block(
+        [
+            (0.0, [(iv.ravel(), 1.0)]),
+            (-np.tile(q_U[:, 0], N), [(qk[..., 0].ravel(), 1.0)]),
+            (-np.tile(q_U[:, 1], N), [(qk[..., 1].ravel(), 1.0)]),
+            (np.full(N * K, sc.H_A - sc.H_U), []),
+        ],
+        N * K,
+        "soc",
+    )
     # D^2 / T <= t1  (the delta_b term of the objective of (P2), (P3), (P5))
     rows.rotated((0.0, [(it1, one)]), (0.0, [(iT, one)]), (0.0, [(iD, one)]), N)
     # (P3) eq. (45) with R-tilde of eq. (49), (P5) eq. (62) linearized:
@@ -242,28 +273,41 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
         uu_l = np.repeat(lin.u_l[:, :, None], K, axis=2)
         constR = lin.R_l - lin.dR_dv * vv_l - lin.dR_du * uu_l
         termsR = [(vcol.ravel(), lin.dR_dv.ravel()), (ucol.ravel(), lin.dR_du.ravel())]
-        rows.rotated((0.0, [(ieta.ravel(), np.ones(N * W * K))]), (constR.ravel(), termsR),
-                     (0.0, [(iA.ravel(), np.ones(N * W * K))]), N * W * K)
+        rows.rotated(
+            (0.0, [(ieta.ravel(), np.ones(N * W * K))]),
+            (constR.ravel(), termsR),
+            (0.0, [(iA.ravel(), np.ones(N * W * K))]),
+            N * W * K,
+        )
     else:
         constR = lin.R_l - lin.dR_dv * lin.v_l
         termsR = [(iv.ravel(), lin.dR_dv.ravel())]
         if use_u:
             constR = constR - np.einsum("nkw,nw->nk", lin.dR_du, lin.u_l)
             for w in range(W):
-                termsR.append((np.repeat(iu[:, w:w + 1], K, axis=1).ravel(),
-                               lin.dR_du[:, :, w].ravel()))
-        rows.rotated((0.0, [(itau.ravel(), np.ones(N * K))]), (constR.ravel(), termsR),
-                     (0.0, [(iA.ravel(), np.ones(N * K))]), N * K)
+                termsR.append(
+                    (np.repeat(iu[:, w : w + 1], K, axis=1).ravel(), lin.dR_du[:, :, w].ravel())
+                )
+        rows.rotated(
+            (0.0, [(itau.ravel(), np.ones(N * K))]),
+            (constR.ravel(), termsR),
+            (0.0, [(iA.ravel(), np.ones(N * K))]),
+            N * K,
+        )
     # (P3) eq. (46) with Y-tilde of eq. (48), (P5) eq. (63) linearized:
     # T^2 <= y w  and  w^2 <= Y-tilde,
     # Y-tilde = y_l^2 + 2 y_l (y - y_l) - ||dq_l||^2 / v_0^2 + (2 / v_0^2) dq_l'(q[n+1] - q[n])
     rows.rotated((0.0, [(iy, one)]), (0.0, [(iw, one)]), (0.0, [(iT, one)]), N)
     dq_l = np.diff(lin.q_l, axis=0)
     k2 = 2.0 / sc.v_0**2
-    constY = -lin.y_l**2 - (dq_l**2).sum(axis=1) / sc.v_0**2
-    termsY = [(iy, 2.0 * lin.y_l),
-              (iq[1:, 0], k2 * dq_l[:, 0]), (iq[:-1, 0], -k2 * dq_l[:, 0]),
-              (iq[1:, 1], k2 * dq_l[:, 1]), (iq[:-1, 1], -k2 * dq_l[:, 1])]
+    constY = -(lin.y_l**2) - (dq_l**2).sum(axis=1) / sc.v_0**2
+    termsY = [
+        (iy, 2.0 * lin.y_l),
+        (iq[1:, 0], k2 * dq_l[:, 0]),
+        (iq[:-1, 0], -k2 * dq_l[:, 0]),
+        (iq[1:, 1], k2 * dq_l[:, 1]),
+        (iq[:-1, 1], -k2 * dq_l[:, 1]),
+    ]
     rows.rotated((constY, termsY), (np.ones(N), []), (0.0, [(iw, one)]), N)
     # D^3 / T^2 <= t2 : (t2, T, D) in POW(1/3)  (the delta_p term of the objective)
     rows.block([(0.0, [(it2, 1.0)]), (0.0, [(iT, 1.0)]), (0.0, [(iD, 1.0)])], N, "pow")
@@ -318,10 +362,18 @@ class DirectBackend:
         build_s = time.perf_counter() - tb
         out = self.conic.solve(sub)
         if out.status not in SOLVED_STATUSES:
-            return Step({}, float("nan"), out.status, build_s, out.solve_s, out.ipm_iterations,
-                        out.recovery)
-        return Step(values_of(sub, out.x), out.objective_j, out.status, build_s, out.solve_s,
-                    out.ipm_iterations, out.recovery)
+            return Step(
+                {}, float("nan"), out.status, build_s, out.solve_s, out.ipm_iterations, out.recovery
+            )
+        return Step(
+            values_of(sub, out.x),
+            out.objective_j,
+            out.status,
+            build_s,
+            out.solve_s,
+            out.ipm_iterations,
+            out.recovery,
+        )
 
 
 @dataclass
@@ -387,18 +439,25 @@ class ConicSolver:
             self._solver.update(q=sub.c, A=sub.A, b=sub.b)
             attempts.append(("", self._solver.solve(), 1.0))
         if not attempts or str(attempts[-1][1].status) != "Solved":
-            attempts.append(("fresh solver" if attempts else "",
-                             self._fresh(sub, sub.c, self.settings), 1.0))
+            attempts.append(
+                ("fresh solver" if attempts else "", self._fresh(sub, sub.c, self.settings), 1.0)
+            )
             self._pattern = pattern
         if str(attempts[-1][1].status) != "Solved":
             scale = float(np.abs(sub.c).max(initial=0.0)) or 1.0
             settings = _settings(max_iter=RECOVERY_MAX_ITER_FACTOR * self.settings.max_iter)
-            attempts.append((f"rescaled objective, max_iter {settings.max_iter}",
-                             self._fresh(sub, sub.c / scale, settings), scale))
+            attempts.append(
+                (
+                    f"rescaled objective, max_iter {settings.max_iter}",
+                    self._fresh(sub, sub.c / scale, settings),
+                    scale,
+                )
+            )
             self._solver = None  # the next iteration starts with the default settings
         rank = {"Solved": 0, "AlmostSolved": 1}
-        best = min(range(len(attempts)),
-                   key=lambda i: (rank.get(str(attempts[i][1].status), 2), -i))
+        best = min(
+            range(len(attempts)), key=lambda i: (rank.get(str(attempts[i][1].status), 2), -i)
+        )
         _, sol, scale = attempts[best]
         recovery = ", ".join(a[0] for a in attempts[1:])  # the steps taken
         if recovery and best < len(attempts) - 1:
@@ -406,5 +465,6 @@ class ConicSolver:
         status = str(sol.status)
         ipm = int(sum(int(a[1].iterations) for a in attempts))
         x = np.asarray(sol.x) if status in SOLVED_STATUSES else None
-        return Solved(x, float(sol.obj_val) * scale, status, time.perf_counter() - t0, ipm,
-                      recovery)
+        return Solved(
+            x, float(sol.obj_val) * scale, status, time.perf_counter() - t0, ipm, recovery
+        )

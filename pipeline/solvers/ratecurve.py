@@ -4,6 +4,7 @@
 ``/rate/curve`` channel of docs/design.md section 3; the runner stores it as the study's one MCAP
 archive ``<out>/<study>/rate_curve_<case id>.mcap``.
 """
+
 from __future__ import annotations
 
 import time
@@ -43,8 +44,9 @@ def rate_curve(study) -> dict:
     p_I = float(los_probability(sc.theta_I, sc.a_I, sc.b_I))
     pg_U, pg_I = check_rate_study(study)
     t0 = time.perf_counter()
-    mc = monte_carlo_rates(sc, q, {"fixed": (p_U, p_I), "geometric": (pg_U, pg_I)},
-                           k=0, draws=rc.draws, seed=rc.seed)
+    mc = monte_carlo_rates(
+        sc, q, {"fixed": (p_U, p_I), "geometric": (pg_U, pg_I)}, k=0, draws=rc.draws, seed=rc.seed
+    )
     mc_s = time.perf_counter() - t0
 
     def mbps(v):
@@ -82,6 +84,8 @@ def check_rate_study(study):
     with np.errstate(over="ignore"):
         pg_U, pg_I = geometric_los(study.scenario, uav_positions(study))
     if not (np.all((pg_U > 0) & (pg_U <= 1)) and np.all((pg_I > 0) & (pg_I <= 1))):
-        raise ConfigError(f"{study.source}: scenario.a_U/b_U/a_I/b_I give geometric LoS "
-                          f"probabilities outside (0, 1] along the curve; expected (0, 1]")
+        raise ConfigError(
+            f"{study.source}: scenario.a_U/b_U/a_I/b_I give geometric LoS "
+            f"probabilities outside (0, 1] along the curve; expected (0, 1]"
+        )
     return pg_U, pg_I

@@ -14,6 +14,7 @@ next N would exceed ``solver.N_max`` (``not_discretization_converged``,
 :func:`resample` keeps the point feasible for the original problem (P1)/(P4)/(P6): see its
 docstring.  The SCA verifies every iterate after it like any other (solvers/verify.py).
 """
+
 from __future__ import annotations
 
 import math
@@ -22,8 +23,8 @@ import numpy as np
 
 from pipeline.model.power import segment_lengths
 from pipeline.solvers import detour
-from pipeline.solvers.initial import Point
 from pipeline.solvers.feasibility import delivered_mbit
+from pipeline.solvers.initial import Point
 
 #: the path budget binds when the path is longer than this share of N Delta_max [-]
 BUDGET_SHARE = 0.9
@@ -46,8 +47,10 @@ def budget_binds(q, Delta_max: float) -> bool:
     :data:`BUDGET_SHARE` N Delta_max, or with a segment within :data:`AT_DELTA_MAX` of
     Delta_max [m]."""
     D = segment_lengths(np.asarray(q, float))
-    return bool(D.sum() > BUDGET_SHARE * D.size * Delta_max
-                or D.max(initial=0.0) >= (1.0 - AT_DELTA_MAX) * Delta_max)
+    return bool(
+        D.sum() > BUDGET_SHARE * D.size * Delta_max
+        or D.max(initial=0.0) >= (1.0 - AT_DELTA_MAX) * Delta_max
+    )
 
 
 def next_N(N: int) -> int:
@@ -62,13 +65,13 @@ def _spread(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
     N = values.shape[0]
     flat = values.reshape(N, -1)
     cum = np.vstack([np.zeros((1, flat.shape[1])), np.cumsum(flat, axis=0)])
-    at = np.column_stack([np.interp(edges, np.arange(N + 1), cum[:, j])
-                          for j in range(flat.shape[1])])
+    at = np.column_stack(
+        [np.interp(edges, np.arange(N + 1), cum[:, j]) for j in range(flat.shape[1])]
+    )
     return np.diff(at, axis=0).reshape((len(edges) - 1,) + values.shape[1:])
 
 
-def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None,
-             no_fly=()) -> Point:
+def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None, no_fly=()) -> Point:
     """The point ``p`` on ``M`` > N segments, feasible for the original problem.
 
     Segment j of the new path covers the index interval [e_j, e_(j+1)] of the old one, with
@@ -110,8 +113,9 @@ def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None,
     eta_new = None
     if p.eta is not None:
         W = p.eta.shape[1]
-        eta_new = ((1.0 - SHARE_ALL) * _spread(np.asarray(p.eta, float), edges)
-                   + SHARE_ALL * T_new[:, None, None] / (K * W))
+        eta_new = (1.0 - SHARE_ALL) * _spread(np.asarray(p.eta, float), edges) + SHARE_ALL * T_new[
+            :, None, None
+        ] / (K * W)
     T_new = np.maximum(T_new, T_MIN_S)
     if no_fly:
         T_new = np.maximum(T_new, segment_lengths(q_new) / sc.V_max)

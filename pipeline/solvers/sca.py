@@ -4,6 +4,7 @@
 point) and then one Result.  It knows nothing of files, MCAP or Rerun.  SISU (P3) and SIMU
 (P4) are the special cases K = 1 and/or W = 1 of the same code.
 """
+
 from __future__ import annotations
 
 import time
@@ -15,11 +16,11 @@ import numpy as np
 from pipeline.model.channel import distances, link_gains
 from pipeline.model.power import segment_lengths, trajectory_energy
 from pipeline.model.rate import segment_rates
+from pipeline.solvers import coarse, extrapolate, problems, refine
+from pipeline.solvers.feasibility import verify
+from pipeline.solvers.initial import Point, initial_point, with_data, with_feasible_times
 from pipeline.study.outcomes import EXTRAPOLATED, INITIAL, REFINED, RESAMPLED, SOLVED_STATUSES
 from pipeline.study.stage import Iterate, Record, Result
-from pipeline.solvers import coarse, extrapolate, problems, refine
-from pipeline.solvers.initial import Point, initial_point, with_data, with_feasible_times
-from pipeline.solvers.feasibility import verify
 
 
 @dataclass
@@ -56,12 +57,36 @@ def tighten(sc, technique: str, gains, p: Point) -> _State:
     return _State(p, lin, trajectory_energy(q, p.T, p.tau, sc))
 
 
-def _iterate(l, st: _State, objective, status, solve_s, build_s, refinement=0, ipm=0,
-             recovery="", coarsening=1) -> Iterate:
+def _iterate(
+    l,
+    st: _State,
+    objective,
+    status,
+    solve_s,
+    build_s,
+    refinement=0,
+    ipm=0,
+    recovery="",
+    coarsening=1,
+) -> Iterate:
     p = st.point
-    return Iterate(l, p.q, p.T, p.tau, p.eta, st.lin.A_l, float(objective), st.energy_j,
-                   status, float(solve_s), float(build_s), refinement, int(coarsening),
-                   int(ipm), recovery)
+    return Iterate(
+        l,
+        p.q,
+        p.T,
+        p.tau,
+        p.eta,
+        st.lin.A_l,
+        float(objective),
+        st.energy_j,
+        status,
+        float(solve_s),
+        float(build_s),
+        refinement,
+        int(coarsening),
+        int(ipm),
+        recovery,
+    )
 
 
 def _point_from(values: dict, matching: bool, sc) -> Point:
@@ -71,13 +96,26 @@ def _point_from(values: dict, matching: bool, sc) -> Point:
     is of the size of the solver's residuals."""
     q = np.array(values["q"], float)
     q[0], q[-1] = sc.q_0, sc.q_F
-    return with_feasible_times(sc, q, values["T"], values["tau"],
-                               values["eta"] if matching else None)
+    return with_feasible_times(
+        sc, q, values["T"], values["tau"], values["eta"] if matching else None
+    )
 
 
-def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refinement: int,
-         Q_eff, coarsening: int = 1, before: str = "", l_st: int | None = None,
-         fallback: _State | None = None):
+def _sca(
+    sc,
+    technique: str,
+    gains,
+    options,
+    backend,
+    st: _State,
+    l: int,
+    refinement: int,
+    Q_eff,
+    coarsening: int = 1,
+    before: str = "",
+    l_st: int | None = None,
+    fallback: _State | None = None,
+):
     """Algorithm 1's loop from the state ``st`` (iterate ``l_st``, default ``l``): at most
     ``options.max_iterations`` SCA steps of ``backend`` (docs/design.md section 9), numbered
     on from ``l``, each verified and yielded.  Returns (last verified state, the number of its
@@ -129,8 +167,9 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
                 # the solver's data constraint met to its tolerance only: raise each short
                 # UE's times by the missing fraction (<= DATA_REPAIR_RTOL) and verify again
                 short = float(np.max(np.asarray(Q_eff, float) - data))
-                cand = tighten(sc, technique, gains,
-                               with_data(sc, technique, cand.point, Q_eff, gains))
+                cand = tighten(
+                    sc, technique, gains, with_data(sc, technique, cand.point, Q_eff, gains)
+                )
                 ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
                 restored = f"data short by {short:.3g} Mbit restored by raising times"
             if not ok:
@@ -139,8 +178,9 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
             # the first subproblem from the resampled coarse result failed: the run at N
             # starts again from the initial point, as without a coarse phase
             failed = f"{status} ({step.recovery})" if step.recovery else status
-            recovery = (f"{failed} from the resampled iterate {l_st}, solved again from the "
-                        f"initial point")
+            recovery = (
+                f"{failed} from the resampled iterate {l_st}, solved again from the initial point"
+            )
             st, l_st, fallback = fallback, 0, None
             carried_ipm += step.ipm_iterations
             continue
@@ -155,8 +195,9 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
             # the extrapolated point gave a subproblem the solver could not handle: back to
             # the last exact iterate, extrapolation off for the rest of this call
             failed = f"{status} ({step.recovery})" if step.recovery else status
-            recovery = (f"{failed} from the extrapolated iterate {l}, solved again from "
-                        f"iterate {l_exact}")
+            recovery = (
+                f"{failed} from the extrapolated iterate {l}, solved again from iterate {l_exact}"
+            )
             st, exact, use_x, l_st = exact, None, False, l_exact
             carried_ipm += step.ipm_iterations
             continue
@@ -165,8 +206,18 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         l += 1
         first = f"{before}, solved from the initial point" if before else ""
         rec = "; ".join(x for x in (first, recovery, step.recovery, restored) if x)
-        yield _iterate(l, cand, step.objective_j, status, solve_s, build_s, refinement,
-                       step.ipm_iterations + carried_ipm, rec, coarsening)
+        yield _iterate(
+            l,
+            cand,
+            step.objective_j,
+            status,
+            solve_s,
+            build_s,
+            refinement,
+            step.ipm_iterations + carried_ipm,
+            rec,
+            coarsening,
+        )
         l_st = l
         recovery, carried_ipm, before, fallback = "", 0, "", None
         gain = (st.energy_j - cand.energy_j) / st.energy_j
@@ -180,17 +231,25 @@ def _sca(sc, technique: str, gains, options, backend, st: _State, l: int, refine
         if not use_x or solves == options.max_iterations:
             continue  # no exact step would follow: the result is an exact iterate
         tb = time.perf_counter()
-        point, beta = extrapolate.extrapolate(sc, technique, prev.point, cand.point,
-                                              cand.energy_j, Q_eff, gains, beta,
-                                              options.no_fly)
+        point, beta = extrapolate.extrapolate(
+            sc, technique, prev.point, cand.point, cand.energy_j, Q_eff, gains, beta, options.no_fly
+        )
         if point is None:
             continue
         est = tighten(sc, technique, gains, point)
         if _verify(sc, technique, Q_eff, est, options)[0]:
             l += 1
             exact, l_exact, st, l_st = cand, l - 1, est, l
-            yield _iterate(l, est, np.nan, EXTRAPOLATED, 0.0, time.perf_counter() - tb,
-                           refinement, coarsening=coarsening)
+            yield _iterate(
+                l,
+                est,
+                np.nan,
+                EXTRAPOLATED,
+                0.0,
+                time.perf_counter() - tb,
+                refinement,
+                coarsening=coarsening,
+            )
     return st, l_st, l, status, converged
 
 
@@ -210,13 +269,15 @@ def _coarse_phase(sc, technique: str, gains, options, st: _State, Q_eff):
     if not ok:
         return st, 0, 0, f"the coarse start was not verified ({_bad(res)})"
     backend = _backend(sc_c, technique, Q_eff, options)
-    st_c, _, l, status, converged = yield from _sca(sc_c, technique, gains, options, backend,
-                                                    st_c, 0, 0, Q_eff, coarsening=f)
+    st_c, _, l, status, converged = yield from _sca(
+        sc_c, technique, gains, options, backend, st_c, 0, 0, Q_eff, coarsening=f
+    )
     if l == 0:
         return st, 0, 0, f"the coarse phase stopped at once ({status})"
     tb = time.perf_counter()
-    cand = tighten(sc, technique, gains,
-                   coarse.refine_to(sc, technique, st_c.point, f, N, Q_eff, gains))
+    cand = tighten(
+        sc, technique, gains, coarse.refine_to(sc, technique, st_c.point, f, N, Q_eff, gains)
+    )
     ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
     why = "" if ok else f"not verified ({_bad(res)})"
     if ok and not extrapolate.outside_no_fly(cand.point.q, options.no_fly, sc.Delta_max):
@@ -226,9 +287,14 @@ def _coarse_phase(sc, technique: str, gains, options, st: _State, Q_eff):
         return st, 0, l, f"the coarse result resampled to N = {N}: {why}"
     # a coarse phase that stopped short (iteration limit, a solver stop) still gave a
     # verified start; the resampled iterate says how it ended
-    ended = "" if converged else (
-        f"the coarse phase ended without converging ({status}), resampled from its last "
-        f"verified iterate")
+    ended = (
+        ""
+        if converged
+        else (
+            f"the coarse phase ended without converging ({status}), resampled from its last "
+            f"verified iterate"
+        )
+    )
     l += 1
     yield _iterate(l, cand, np.nan, RESAMPLED, 0.0, time.perf_counter() - tb, recovery=ended)
     return cand, l, l, ""
@@ -238,8 +304,9 @@ def _verify(sc, technique: str, Q_mbit, st: _State, options):
     """:func:`verify` of the state's point against data ``Q_mbit`` [Mbit], with the rates
     :func:`tighten` took at it and the no-fly zones of ``options``."""
     p = st.point
-    return verify(sc, technique, Q_mbit, p.q, p.T, p.tau, p.eta, R_mbps=st.lin.R_l,
-                  no_fly=options.no_fly)
+    return verify(
+        sc, technique, Q_mbit, p.q, p.T, p.tau, p.eta, R_mbps=st.lin.R_l, no_fly=options.no_fly
+    )
 
 
 #: the largest relative data shortfall of a solved subproblem's point that is restored by
@@ -298,8 +365,10 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     # verified like any iterate: a start that misses a constraint is a bug
     ok, res, _ = _verify(sc, technique, Q_eff, st, options)
     if not ok:
-        raise ValueError(f"the initial point (solver.initial = {options.initial!r}) misses "
-                         f"a constraint: {_bad(res)}")
+        raise ValueError(
+            f"the initial point (solver.initial = {options.initial!r}) misses "
+            f"a constraint: {_bad(res)}"
+        )
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
     l, l_st, note, fallback = 0, 0, "", None
     if coarse.applies(sc, st.point, options):
@@ -311,8 +380,19 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     refinement, previous_E, disc_converged = 0, None, None
     while True:
         st, l_result, l, status, converged = yield from _sca(
-            sc, technique, gains, options, backend, st, l, refinement, Q_eff, before=note,
-            l_st=l_st, fallback=fallback)
+            sc,
+            technique,
+            gains,
+            options,
+            backend,
+            st,
+            l,
+            refinement,
+            Q_eff,
+            before=note,
+            l_st=l_st,
+            fallback=fallback,
+        )
         note, l_st, fallback = "", None, None
         if not refining:
             break
@@ -320,8 +400,9 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
         stopped = not converged and status not in SOLVED_STATUSES
         if not (converged or (stopped and binds)):  # an SCA stop with a slack budget, or
             break  # the iteration limit: the outcome says so
-        settled = previous_E is not None and abs(previous_E - st.energy_j) < \
-            refine.ENERGY_RTOL * abs(st.energy_j)
+        settled = previous_E is not None and abs(
+            previous_E - st.energy_j
+        ) < refine.ENERGY_RTOL * abs(st.energy_j)
         if converged and not binds and (refinement == 0 or settled):
             disc_converged = True
             break
@@ -330,9 +411,12 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
             disc_converged = False if converged else None
             break
         tb = time.perf_counter()
-        cand = tighten(sc, technique, gains,
-                       refine.resample(sc, technique, st.point, M, Q_eff, gains,
-                                       no_fly=options.no_fly))
+        cand = tighten(
+            sc,
+            technique,
+            gains,
+            refine.resample(sc, technique, st.point, M, Q_eff, gains, no_fly=options.no_fly),
+        )
         ok, res, _ = _verify(sc, technique, Q_eff, cand, options)
         if not ok:  # the last verified iterate is the result; it stopped short of converging
             status, converged = f"{REFINED} but not verified ({_bad(res)})", False
@@ -343,15 +427,32 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     p = st.point
     feasible, residuals, data = _verify(sc, technique, Q, st, options)
     # the result is st, iterate l_result (an iteration number, extrapolated points included)
-    yield Result(technique, Q, st.energy_j, p.q, p.T, p.tau, p.eta, data, feasible, converged,
-                 l_result, status, time.perf_counter() - t0, residuals, refinement,
-                 disc_converged)
+    yield Result(
+        technique,
+        Q,
+        st.energy_j,
+        p.q,
+        p.T,
+        p.tau,
+        p.eta,
+        data,
+        feasible,
+        converged,
+        l_result,
+        status,
+        time.perf_counter() - t0,
+        residuals,
+        refinement,
+        disc_converged,
+    )
 
 
 def _backend(sc, technique: str, Q_eff, options):
     """The subproblem formulation of ``options.backend`` (docs/design.md section 9)."""
     if options.backend == "cvxpy":
-        from pipeline.solvers.cvxpy_problems import CvxpyBackend  # cvxpy is imported only when chosen
+        from pipeline.solvers.cvxpy_problems import (
+            CvxpyBackend,
+        )  # cvxpy is imported only when chosen
 
         return CvxpyBackend(sc, technique, Q_eff, options.no_fly)
     if options.no_fly:

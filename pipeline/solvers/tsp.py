@@ -1,5 +1,6 @@
 """Open-path travelling salesman with fixed start and end (used by the SCA initial point and
 Algorithm 2): visit every point once on the shortest path start -> points -> end."""
+
 from __future__ import annotations
 
 import itertools
@@ -79,7 +80,7 @@ def _two_opt(order, start, pts, end) -> list[int]:
     while improved:
         improved = False
         for i, j in itertools.combinations(range(len(best)), 2):
-            cand = best[:i] + best[i:j + 1][::-1] + best[j + 1:]
+            cand = best[:i] + best[i : j + 1][::-1] + best[j + 1 :]
             L = _length(cand, start, pts, end)
             if L < best_len - 1e-12:
                 best, best_len, improved = cand, L, True
@@ -88,5 +89,9 @@ def _two_opt(order, start, pts, end) -> list[int]:
 
 def path_length(start, points, end, order) -> float:
     """Length [m] of the open path start -> points[order] -> end."""
-    return _length(order, np.asarray(start, float), np.asarray(points, float).reshape(-1, 2),
-                   np.asarray(end, float))
+    return _length(
+        order,
+        np.asarray(start, float),
+        np.asarray(points, float).reshape(-1, 2),
+        np.asarray(end, float),
+    )

@@ -22,6 +22,7 @@ Schema versions: :data:`SCHEMA_VERSION` is stored in the ``case`` metadata.  Add
 message keep the version; renames or changed meaning bump it and add a reader for the old one
 to :func:`read_archive` (none today: version 1 carried no checksums and is refused).
 """
+
 from __future__ import annotations
 
 import json
@@ -32,11 +33,31 @@ from typing import Any
 
 import orjson
 
-from pipeline.study.jsonvalues import dumps, plain
-from pipeline.store.messages import RATE_FIELDS, SCHEMAS, TOPIC_ITERATE, TOPIC_RATE, TOPIC_RESULT, TOPIC_VERIFY, dec_array, dec_float, iterate_from_message, iterate_message, result_from_message, result_message, verification_from_message
-from pipeline.store.integrity import COVERS, INTEGRITY_RECORD, ContentDigest, IntegrityError, check_file_crcs
-from pipeline.store.provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
 from pipeline.store import safeio
+from pipeline.store.integrity import (
+    COVERS,
+    INTEGRITY_RECORD,
+    ContentDigest,
+    IntegrityError,
+    check_file_crcs,
+)
+from pipeline.store.messages import (
+    RATE_FIELDS,
+    SCHEMAS,
+    TOPIC_ITERATE,
+    TOPIC_RATE,
+    TOPIC_RESULT,
+    TOPIC_VERIFY,
+    dec_array,
+    dec_float,
+    iterate_from_message,
+    iterate_message,
+    result_from_message,
+    result_message,
+    verification_from_message,
+)
+from pipeline.store.provenance import package_version, provenance  # noqa: F401  (the record the writer takes)
+from pipeline.study.jsonvalues import dumps, plain
 from pipeline.study.stage import Iterate, Result
 
 #: 2: whole-file CRCs and the ``integrity`` record (version 1 archives carry neither and are
@@ -47,8 +68,11 @@ PARTIAL_SUFFIX = ".partial"
 
 
 #: channels a complete archive of each kind must contain
-REQUIRED_TOPICS = {"sca": (TOPIC_ITERATE, TOPIC_RESULT), "rate": (TOPIC_RATE,),
-                   "verify": (TOPIC_VERIFY,)}
+REQUIRED_TOPICS = {
+    "sca": (TOPIC_ITERATE, TOPIC_RESULT),
+    "rate": (TOPIC_RATE,),
+    "verify": (TOPIC_VERIFY,),
+}
 
 
 class ArchiveError(ValueError):
@@ -60,6 +84,7 @@ class ArchiveBusy(RuntimeError):
 
 
 # --------------------------------------------------------------------------------- writer
+
 
 def partial_path(path: Path) -> Path:
     return Path(str(path) + PARTIAL_SUFFIX)
@@ -89,10 +114,17 @@ class ArchiveWriter:
     archive's folder must resolve inside it (:func:`pipeline.store.safeio.ensure_dir`).
     """
 
-    def __init__(self, path: Path, case: dict, scenario: dict, provenance_: dict,
-                 kind: str = "sca", root: Path | None = None):
-        from mcap.writer import CompressionType, Writer
+    def __init__(
+        self,
+        path: Path,
+        case: dict,
+        scenario: dict,
+        provenance_: dict,
+        kind: str = "sca",
+        root: Path | None = None,
+    ):
         from mcap.well_known import MessageEncoding, SchemaEncoding
+        from mcap.writer import CompressionType, Writer
 
         if kind not in REQUIRED_TOPICS:
             raise ValueError(f"archive kind {kind!r}; expected one of {sorted(REQUIRED_TOPICS)}")
@@ -104,13 +136,21 @@ class ArchiveWriter:
         try:
             # enable_data_crcs: the DataEnd record gets the CRC-32 of the data section, so that
             # every byte of the file is covered by a CRC (pipeline.store.integrity.check_file_crcs)
-            self._w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 24,
-                             enable_crcs=True, enable_data_crcs=True)
+            self._w = Writer(
+                self._fh,
+                compression=CompressionType.ZSTD,
+                chunk_size=1 << 24,
+                enable_crcs=True,
+                enable_data_crcs=True,
+            )
             self._w.start(profile="", library=f"pipeline/{package_version()}")
             self._digest = ContentDigest()
             meta_case = dict(case, kind=kind, schema_version=SCHEMA_VERSION)
-            for name, rec in (("case", meta_case), ("scenario", scenario),
-                              ("provenance", provenance_)):
+            for name, rec in (
+                ("case", meta_case),
+                ("scenario", scenario),
+                ("provenance", provenance_),
+            ):
                 record = {str(k): dumps(plain(v)) for k, v in rec.items()}
                 self._w.add_metadata(name, record)
                 self._digest.metadata(name, record)
@@ -119,10 +159,12 @@ class ArchiveWriter:
                 title, schema = SCHEMAS[topic]["title"], dumps(SCHEMAS[topic]).encode()
                 sid = self._w.register_schema(title, SchemaEncoding.JSONSchema, schema)
                 ch_meta = {"schema_version": str(SCHEMA_VERSION)}
-                self._channels[topic] = self._w.register_channel(topic, MessageEncoding.JSON, sid,
-                                                                 metadata=ch_meta)
-                self._digest.channel(topic, MessageEncoding.JSON, ch_meta, title,
-                                     SchemaEncoding.JSONSchema, schema)
+                self._channels[topic] = self._w.register_channel(
+                    topic, MessageEncoding.JSON, sid, metadata=ch_meta
+                )
+                self._digest.channel(
+                    topic, MessageEncoding.JSON, ch_meta, title, SchemaEncoding.JSONSchema, schema
+                )
             self._last_time = 0
             self._done = False
             self._w.flush()
@@ -146,8 +188,9 @@ class ArchiveWriter:
             raise RuntimeError(f"{self.partial}: archive already closed")
         t = max(int(t), 0)
         data = dumps(msg).encode()
-        self._w.add_message(self._channels[topic], log_time=t, publish_time=t, data=data,
-                            sequence=0)
+        self._w.add_message(
+            self._channels[topic], log_time=t, publish_time=t, data=data, sequence=0
+        )
         self._digest.message(topic, t, t, 0, data)
         self._last_time = max(self._last_time, t)
         self._w.flush()  # one chunk per message, handed to the OS (survives kill -9)
@@ -176,9 +219,15 @@ class ArchiveWriter:
         returns the final path."""
         if self._done:
             raise RuntimeError(f"{self.partial}: archive already closed")
-        self._w.add_metadata(INTEGRITY_RECORD, {
-            "algorithm": dumps("sha256"), "sha256": dumps(self._digest.hexdigest()),
-            "messages": dumps(self._digest.messages), "covers": dumps(COVERS)})
+        self._w.add_metadata(
+            INTEGRITY_RECORD,
+            {
+                "algorithm": dumps("sha256"),
+                "sha256": dumps(self._digest.hexdigest()),
+                "messages": dumps(self._digest.messages),
+                "covers": dumps(COVERS),
+            },
+        )
         self._w.finish()
         self._fh.flush()
         os.fsync(self._fh.fileno())
@@ -213,6 +262,7 @@ class ArchiveWriter:
 
 # --------------------------------------------------------------------------------- reader
 
+
 @dataclass
 class Archive:
     """A complete archive read back.  ``iterates``: one row per iteration, array columns hold
@@ -237,9 +287,25 @@ class Archive:
     def case_id(self) -> str:
         return str(self.case.get("case_id"))
 
-_ITERATE_COLS = ("iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
-                 "solver_status", "solve_time_s", "build_time_s", "N", "refinement", "coarsening",
-                 "ipm_iterations", "recovery")
+
+_ITERATE_COLS = (
+    "iteration",
+    "q_m",
+    "T_s",
+    "tau_s",
+    "eta_s",
+    "A",
+    "objective_j",
+    "energy_j",
+    "solver_status",
+    "solve_time_s",
+    "build_time_s",
+    "N",
+    "refinement",
+    "coarsening",
+    "ipm_iterations",
+    "recovery",
+)
 
 
 def _fail(path: Path, why: str) -> ArchiveError:
@@ -252,7 +318,9 @@ def _decode_meta(path: Path, rec) -> dict:
         try:
             out[k] = json.loads(v)
         except json.JSONDecodeError as e:
-            raise _fail(path, f"corrupt archive: metadata {rec.name}.{k} is not JSON ({e})") from None
+            raise _fail(
+                path, f"corrupt archive: metadata {rec.name}.{k} is not JSON ({e})"
+            ) from None
     return out
 
 
@@ -292,8 +360,11 @@ ARCHIVE_MAX_BYTES = 2 * 2**30
 def _check_size(path: Path, size: int) -> None:
     """:class:`ArchiveError` for an archive of ``size`` bytes beyond :data:`ARCHIVE_MAX_BYTES`."""
     if size > ARCHIVE_MAX_BYTES:
-        raise _fail(path, f"corrupt archive: {size:,} bytes, more than any archive of this "
-                          f"pipeline ({ARCHIVE_MAX_BYTES:,} bytes at most)")
+        raise _fail(
+            path,
+            f"corrupt archive: {size:,} bytes, more than any archive of this "
+            f"pipeline ({ARCHIVE_MAX_BYTES:,} bytes at most)",
+        )
 
 
 def _read_bytes(path: Path) -> bytes:
@@ -331,8 +402,11 @@ def _verified(path: Path, check_identity: bool = True, data: bytes | None = None
         _check_size(path, len(data))
         buf = data
     elif str(path).endswith(PARTIAL_SUFFIX):
-        raise _fail(path, "incomplete archive (.partial): its run was interrupted or failed; "
-                          "run the study again to redo this case")
+        raise _fail(
+            path,
+            "incomplete archive (.partial): its run was interrupted or failed; "
+            "run the study again to redo this case",
+        )
     elif not path.is_file():
         if partial_path(path).is_file():
             raise _fail(path, "incomplete archive: only the .partial exists (interrupted run)")
@@ -361,21 +435,37 @@ def _verified(path: Path, check_identity: bool = True, data: bytes | None = None
         meta = {name: _decode_meta(path, rec) for name, rec in raw_meta.items()}
         version = meta["case"].get("schema_version")
         if version not in KNOWN_SCHEMA_VERSIONS:
-            old = " (written before archives carried checksums; recompute it)" if version == 1 else ""
-            raise _fail(path, f"unknown archive schema version {version!r}; this reader knows "
-                              f"{', '.join(map(str, KNOWN_SCHEMA_VERSIONS))}{old}")
+            old = (
+                " (written before archives carried checksums; recompute it)" if version == 1 else ""
+            )
+            raise _fail(
+                path,
+                f"unknown archive schema version {version!r}; this reader knows "
+                f"{', '.join(map(str, KNOWN_SCHEMA_VERSIONS))}{old}",
+            )
         if INTEGRITY_RECORD not in meta:
             raise _fail(path, "corrupt archive: no integrity record (content digest)")
         for ch in summary.channels.values():
             sc = summary.schemas.get(ch.schema_id)
             if sc is None:
                 raise _fail(path, f"corrupt archive: channel {ch.topic} has no schema")
-            digest.channel(ch.topic, ch.message_encoding, dict(ch.metadata), sc.name,
-                           sc.encoding, bytes(sc.data))
+            digest.channel(
+                ch.topic,
+                ch.message_encoding,
+                dict(ch.metadata),
+                sc.name,
+                sc.encoding,
+                bytes(sc.data),
+            )
         messages: dict[str, list] = {ch.topic: [] for ch in summary.channels.values()}
         for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            digest.message(channel.topic, message.log_time, message.publish_time,
-                           message.sequence, bytes(message.data))
+            digest.message(
+                channel.topic,
+                message.log_time,
+                message.publish_time,
+                message.sequence,
+                bytes(message.data),
+            )
             messages[channel.topic].append(message.data)
     except ArchiveError:
         raise
@@ -408,14 +498,20 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
     v = _verified(path, check_identity)
     case = v.meta["case"]
     version = case["schema_version"]
-    arch = Archive(path=path, case=case, scenario=v.meta["scenario"],
-                   provenance=v.meta["provenance"], topics=v.counts,
-                   integrity=v.meta[INTEGRITY_RECORD])
+    arch = Archive(
+        path=path,
+        case=case,
+        scenario=v.meta["scenario"],
+        provenance=v.meta["provenance"],
+        topics=v.counts,
+        integrity=v.meta[INTEGRITY_RECORD],
+    )
     try:
         msgs = {t: [orjson.loads(d) for d in ds] for t, ds in v.messages.items()}
         if TOPIC_ITERATE in msgs:
-            its = sorted((iterate_from_message(m) for m in msgs[TOPIC_ITERATE]),
-                         key=lambda it: it.iteration)
+            its = sorted(
+                (iterate_from_message(m) for m in msgs[TOPIC_ITERATE]), key=lambda it: it.iteration
+            )
             arch.records = its
             arch.iterates = iterates_frame(its)
         if msgs.get(TOPIC_RESULT):
@@ -424,20 +520,28 @@ def read_archive(path: Path, check_identity: bool = True) -> Archive:
             arch.result = result_from_message(msgs[TOPIC_RESULT][0])
         if msgs.get(TOPIC_RATE):
             m = msgs[TOPIC_RATE][-1]
-            arch.rate_curve = pd.DataFrame({k: dec_array(v) for k, v in m.items()
-                                            if isinstance(v, list)})
-            arch.rate_info = {k: (dec_float(v) if isinstance(v, (str, float)) else v)
-                              for k, v in m.items() if not isinstance(v, list)}
+            arch.rate_curve = pd.DataFrame(
+                {k: dec_array(v) for k, v in m.items() if isinstance(v, list)}
+            )
+            arch.rate_info = {
+                k: (dec_float(v) if isinstance(v, (str, float)) else v)
+                for k, v in m.items()
+                if not isinstance(v, list)
+            }
         if msgs.get(TOPIC_VERIFY):
             if len(msgs[TOPIC_VERIFY]) != 1:
-                raise _fail(path, f"corrupt archive: {len(msgs[TOPIC_VERIFY])} verifications, "
-                                  f"expected 1")
+                raise _fail(
+                    path, f"corrupt archive: {len(msgs[TOPIC_VERIFY])} verifications, expected 1"
+                )
             arch.verification = verification_from_message(msgs[TOPIC_VERIFY][0])
     except ArchiveError:
         raise
     except (KeyError, ValueError, TypeError) as e:
-        raise _fail(path, f"corrupt archive: a message does not match schema version {version} "
-                          f"({type(e).__name__}: {e})") from None
+        raise _fail(
+            path,
+            f"corrupt archive: a message does not match schema version {version} "
+            f"({type(e).__name__}: {e})",
+        ) from None
     return arch
 
 
@@ -459,5 +563,8 @@ def read_verified(path: Path, data: bytes | None = None) -> tuple[dict, Result |
     try:
         return v.meta, result_from_message(orjson.loads(msgs[0]))
     except (KeyError, ValueError, TypeError) as e:
-        raise _fail(path, f"corrupt archive: the result does not match schema version {version} "
-                          f"({type(e).__name__}: {e})") from None
+        raise _fail(
+            path,
+            f"corrupt archive: the result does not match schema version {version} "
+            f"({type(e).__name__}: {e})",
+        ) from None

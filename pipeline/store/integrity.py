@@ -20,6 +20,7 @@ Cost, measured on the Fig. 7 archives (36 files, 44 MB): the largest (matching, 
 its result decoded (decompressing every chunk, sha256 of every record), against 300 ms to
 decode all of it; a 0.6 MB archive 6 ms; all 36 in 0.37 s; the reference archives about 1 ms.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -37,10 +38,12 @@ _DATA_END = struct.Struct("<BQI")
 #: metadata record that stores the content digest (not itself covered by the digest)
 INTEGRITY_RECORD = "integrity"
 #: what the digest covers, stored beside it so that a reader of the raw file can tell
-COVERS = ("sha256 over: every metadata record but 'integrity' (name, key, value), every "
-          "channel (topic, message encoding, metadata, schema name, encoding and data) and every "
-          "message (topic, log_time, publish_time, sequence, data), each length-prefixed, "
-          "records sorted")
+COVERS = (
+    "sha256 over: every metadata record but 'integrity' (name, key, value), every "
+    "channel (topic, message encoding, metadata, schema name, encoding and data) and every "
+    "message (topic, log_time, publish_time, sequence, data), each length-prefixed, "
+    "records sorted"
+)
 
 
 class IntegrityError(ValueError):
@@ -57,9 +60,9 @@ def check_file_crcs(buf: bytes) -> None:
     n = len(buf)
     if n < 2 * len(MCAP_MAGIC) + _FOOTER.size + _DATA_END.size:
         raise IntegrityError(f"file too short for an MCAP archive ({n} bytes)")
-    if buf[:len(MCAP_MAGIC)] != MCAP_MAGIC:
+    if buf[: len(MCAP_MAGIC)] != MCAP_MAGIC:
         raise IntegrityError("leading MCAP magic is damaged")
-    if buf[-len(MCAP_MAGIC):] != MCAP_MAGIC:
+    if buf[-len(MCAP_MAGIC) :] != MCAP_MAGIC:
         raise IntegrityError("trailing MCAP magic is damaged (truncated or corrupt file)")
     f = n - len(MCAP_MAGIC) - _FOOTER.size
     op, length, summary_start, _offset_start, summary_crc = _FOOTER.unpack_from(buf, f)
@@ -102,17 +105,31 @@ class ContentDigest:
         for k in sorted(record):
             self._parts.append(hashlib.sha256(_framed(b"M", name, k, record[k])).digest())
 
-    def channel(self, topic: str, message_encoding: str, metadata: dict, schema_name: str,
-                schema_encoding: str, schema_data: bytes) -> None:
+    def channel(
+        self,
+        topic: str,
+        message_encoding: str,
+        metadata: dict,
+        schema_name: str,
+        schema_encoding: str,
+        schema_data: bytes,
+    ) -> None:
         meta = "\0".join(f"{k}={metadata[k]}" for k in sorted(metadata))
-        self._parts.append(hashlib.sha256(_framed(b"C", topic, message_encoding, meta, schema_name,
-                                                  schema_encoding, schema_data)).digest())
+        self._parts.append(
+            hashlib.sha256(
+                _framed(
+                    b"C", topic, message_encoding, meta, schema_name, schema_encoding, schema_data
+                )
+            ).digest()
+        )
 
-    def message(self, topic: str, log_time: int, publish_time: int, sequence: int,
-                data: bytes) -> None:
+    def message(
+        self, topic: str, log_time: int, publish_time: int, sequence: int, data: bytes
+    ) -> None:
         self.messages += 1
-        self._parts.append(hashlib.sha256(_framed(b"m", topic, log_time, publish_time, sequence,
-                                                  data)).digest())
+        self._parts.append(
+            hashlib.sha256(_framed(b"m", topic, log_time, publish_time, sequence, data)).digest()
+        )
 
     def hexdigest(self) -> str:
         h = hashlib.sha256()

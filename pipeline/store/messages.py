@@ -5,6 +5,7 @@ back bit-identical (including ``-0.0``).  JSON has no NaN/inf: they are written 
 ``"NaN"``, ``"Infinity"`` and ``"-Infinity"`` (the schemas allow ``number | string``) and decoded
 back to floats.  Arrays are nested lists of float64.
 """
+
 from __future__ import annotations
 
 import math
@@ -45,7 +46,10 @@ def dec_array(x) -> np.ndarray | None:
 
 # ------------------------------------------------------------------------------- schemas
 
-_NUM = {"type": ["number", "string"], "description": "float64; 'NaN'/'Infinity'/'-Infinity' for non-finite"}
+_NUM = {
+    "type": ["number", "string"],
+    "description": "float64; 'NaN'/'Infinity'/'-Infinity' for non-finite",
+}
 
 
 def _arr(desc: str, nullable: bool = False) -> dict:
@@ -71,23 +75,45 @@ ITERATE_SCHEMA = {
         "solve_time_s": dict(_NUM, description="subproblem solve time [s] (ignored by diff)"),
         "build_time_s": dict(_NUM, description="subproblem build time [s] (ignored by diff)"),
         "N": {"type": "integer", "minimum": 0, "description": "path segments [-]"},
-        "refinement": {"type": "integer", "minimum": 0,
-                       "description": "path refinements before this iterate [-] (absent: 0)"},
-        "coarsening": {"type": "integer", "minimum": 1,
-                       "description": "segments of the problem's discretization merged into "
-                                      "one in this iterate: > 1 in the coarse phase of "
-                                      "solver.coarse_to_fine, whose iterates are not plans "
-                                      "of the problem: a coarse segment merging s_n of its "
-                                      "segments meets s_n Delta_max [-] (absent: 1)"},
-        "ipm_iterations": {"type": "integer", "minimum": 0,
-                           "description": "interior-point iterations of the subproblem solve, "
-                                          "recovery solves included [-] (absent: 0)"},
-        "recovery": {"type": "string",
-                     "description": "how a subproblem the conic solver did not solve at once "
-                                    "was recovered, e.g. 'fresh solver' (absent or '': none)"},
+        "refinement": {
+            "type": "integer",
+            "minimum": 0,
+            "description": "path refinements before this iterate [-] (absent: 0)",
+        },
+        "coarsening": {
+            "type": "integer",
+            "minimum": 1,
+            "description": "segments of the problem's discretization merged into "
+            "one in this iterate: > 1 in the coarse phase of "
+            "solver.coarse_to_fine, whose iterates are not plans "
+            "of the problem: a coarse segment merging s_n of its "
+            "segments meets s_n Delta_max [-] (absent: 1)",
+        },
+        "ipm_iterations": {
+            "type": "integer",
+            "minimum": 0,
+            "description": "interior-point iterations of the subproblem solve, "
+            "recovery solves included [-] (absent: 0)",
+        },
+        "recovery": {
+            "type": "string",
+            "description": "how a subproblem the conic solver did not solve at once "
+            "was recovered, e.g. 'fresh solver' (absent or '': none)",
+        },
     },
-    "required": ["iteration", "q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j",
-                 "solver_status", "solve_time_s", "build_time_s"],
+    "required": [
+        "iteration",
+        "q_m",
+        "T_s",
+        "tau_s",
+        "eta_s",
+        "A",
+        "objective_j",
+        "energy_j",
+        "solver_status",
+        "solve_time_s",
+        "build_time_s",
+    ],
 }
 
 RESULT_SCHEMA = {
@@ -109,16 +135,36 @@ RESULT_SCHEMA = {
         "iterations": {"type": "integer", "minimum": 0},
         "status": {"type": "string"},
         "wall_time_s": dict(_NUM, description="[s] (ignored by diff)"),
-        "residuals": {"type": "object", "additionalProperties": _NUM,
-                      "description": "worst violation per constraint of the original problem"},
-        "refinements": {"type": "integer", "minimum": 0,
-                        "description": "path refinements [-] (absent: 0)"},
+        "residuals": {
+            "type": "object",
+            "additionalProperties": _NUM,
+            "description": "worst violation per constraint of the original problem",
+        },
+        "refinements": {
+            "type": "integer",
+            "minimum": 0,
+            "description": "path refinements [-] (absent: 0)",
+        },
         "discretization_converged": {
             "type": ["boolean", "null"],
-            "description": "the 'converged' discretization's verdict; null (or absent): not judged"},
+            "description": "the 'converged' discretization's verdict; null (or absent): not judged",
+        },
     },
-    "required": ["technique", "Q_mbit", "energy_j", "q_m", "T_s", "tau_s", "eta_s", "data_mbit",
-                 "feasible", "converged", "iterations", "status", "wall_time_s"],
+    "required": [
+        "technique",
+        "Q_mbit",
+        "energy_j",
+        "q_m",
+        "T_s",
+        "tau_s",
+        "eta_s",
+        "data_mbit",
+        "feasible",
+        "converged",
+        "iterations",
+        "status",
+        "wall_time_s",
+    ],
 }
 
 RATE_SCHEMA = {
@@ -133,15 +179,20 @@ RATE_SCHEMA = {
         "monte_carlo_mbps": _arr("Monte Carlo mean rate [Mbit/s]"),
         "monte_carlo_stderr_mbps": _arr("standard error of the Monte Carlo mean [Mbit/s]"),
     },
-    "required": ["uav_x_m", "closed_form_mbps", "closed_form_exact_moment_mbps",
-                 "monte_carlo_mbps", "monte_carlo_stderr_mbps"],
+    "required": [
+        "uav_x_m",
+        "closed_form_mbps",
+        "closed_form_exact_moment_mbps",
+        "monte_carlo_mbps",
+        "monte_carlo_stderr_mbps",
+    ],
 }
 
 VERIFY_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.verify_delivered",
     "description": "Data a plan delivers under instantaneous channels, over simulated flights "
-                   "(pipeline/model/delivery.py; docs/design.md section 3)",
+    "(pipeline/model/delivery.py; docs/design.md section 3)",
     "type": "object",
     "properties": {
         "technique": {"type": "string"},
@@ -157,17 +208,37 @@ VERIFY_SCHEMA = {
         "p_met": _arr("P(delivered >= Q) [K] [-]"),
         "p_met_se": _arr("its binomial standard error [K] [-]"),
         "p_all_met": dict(_NUM, description="P(every UE gets Q in the same flight) [-]"),
-        "settings": {"type": "object", "description": "flights, los, blockage, "
-                                                      "blockage_cell_m, seed"},
+        "settings": {
+            "type": "object",
+            "description": "flights, los, blockage, blockage_cell_m, seed",
+        },
         "wall_time_s": dict(_NUM, description="[s] (ignored by diff)"),
     },
-    "required": ["technique", "Q_mbit", "chi_mbit", "energy_j", "planned_mbit",
-                 "delivered_mbit", "mean_mbit", "mean_se_mbit", "p5_mbit", "p5_se_mbit",
-                 "p_met", "p_met_se", "p_all_met", "settings", "wall_time_s"],
+    "required": [
+        "technique",
+        "Q_mbit",
+        "chi_mbit",
+        "energy_j",
+        "planned_mbit",
+        "delivered_mbit",
+        "mean_mbit",
+        "mean_se_mbit",
+        "p5_mbit",
+        "p5_se_mbit",
+        "p_met",
+        "p_met_se",
+        "p_all_met",
+        "settings",
+        "wall_time_s",
+    ],
 }
 
-SCHEMAS = {TOPIC_ITERATE: ITERATE_SCHEMA, TOPIC_RESULT: RESULT_SCHEMA, TOPIC_RATE: RATE_SCHEMA,
-           TOPIC_VERIFY: VERIFY_SCHEMA}
+SCHEMAS = {
+    TOPIC_ITERATE: ITERATE_SCHEMA,
+    TOPIC_RESULT: RESULT_SCHEMA,
+    TOPIC_RATE: RATE_SCHEMA,
+    TOPIC_VERIFY: VERIFY_SCHEMA,
+}
 
 RATE_FIELDS = tuple(RATE_SCHEMA["required"])
 
@@ -210,23 +281,33 @@ def result_message(res: Result) -> dict:
         "wall_time_s": enc_float(res.wall_time_s),
         "residuals": {str(k): enc_float(v) for k, v in (res.residuals or {}).items()},
         "refinements": int(res.refinements),
-        "discretization_converged": (None if res.discretization_converged is None
-                                     else bool(res.discretization_converged)),
+        "discretization_converged": (
+            None if res.discretization_converged is None else bool(res.discretization_converged)
+        ),
     }
 
 
-def verification_message(d, technique: str, chi_mbit: float, energy_j: float, settings: dict,
-                         wall_time_s: float) -> dict:
+def verification_message(
+    d, technique: str, chi_mbit: float, energy_j: float, settings: dict, wall_time_s: float
+) -> dict:
     """The ``/verify/delivered`` message of a :class:`pipeline.model.delivery.Delivery` ``d``."""
-    return {"technique": str(technique), "Q_mbit": enc_array(d.Q_mbit),
-            "chi_mbit": enc_float(chi_mbit), "energy_j": enc_float(energy_j),
-            "planned_mbit": enc_array(d.planned_mbit),
-            "delivered_mbit": enc_array(d.delivered_mbit),
-            "mean_mbit": enc_array(d.mean_mbit), "mean_se_mbit": enc_array(d.mean_se_mbit),
-            "p5_mbit": enc_array(d.p5_mbit), "p5_se_mbit": enc_array(d.p5_se_mbit),
-            "p_met": enc_array(d.p_met), "p_met_se": enc_array(d.p_met_se),
-            "p_all_met": enc_float(d.p_all_met), "settings": plain(settings),
-            "wall_time_s": enc_float(wall_time_s)}
+    return {
+        "technique": str(technique),
+        "Q_mbit": enc_array(d.Q_mbit),
+        "chi_mbit": enc_float(chi_mbit),
+        "energy_j": enc_float(energy_j),
+        "planned_mbit": enc_array(d.planned_mbit),
+        "delivered_mbit": enc_array(d.delivered_mbit),
+        "mean_mbit": enc_array(d.mean_mbit),
+        "mean_se_mbit": enc_array(d.mean_se_mbit),
+        "p5_mbit": enc_array(d.p5_mbit),
+        "p5_se_mbit": enc_array(d.p5_se_mbit),
+        "p_met": enc_array(d.p_met),
+        "p_met_se": enc_array(d.p_met_se),
+        "p_all_met": enc_float(d.p_all_met),
+        "settings": plain(settings),
+        "wall_time_s": enc_float(wall_time_s),
+    }
 
 
 def verification_from_message(m: dict) -> dict:
@@ -247,23 +328,44 @@ def verification_from_message(m: dict) -> dict:
 
 def iterate_from_message(m: dict) -> Iterate:
     return Iterate(
-        iteration=int(m["iteration"]), q_m=dec_array(m["q_m"]), T_s=dec_array(m["T_s"]),
-        tau_s=dec_array(m["tau_s"]), eta_s=dec_array(m["eta_s"]), A=dec_array(m["A"]),
-        objective_j=dec_float(m["objective_j"]), energy_j=dec_float(m["energy_j"]),
-        solver_status=str(m["solver_status"]), solve_time_s=dec_float(m["solve_time_s"]),
-        build_time_s=dec_float(m["build_time_s"]), refinement=int(m.get("refinement", 0)),
-        coarsening=int(m.get("coarsening", 1)), ipm_iterations=int(m.get("ipm_iterations", 0)), recovery=str(m.get("recovery", "")))
+        iteration=int(m["iteration"]),
+        q_m=dec_array(m["q_m"]),
+        T_s=dec_array(m["T_s"]),
+        tau_s=dec_array(m["tau_s"]),
+        eta_s=dec_array(m["eta_s"]),
+        A=dec_array(m["A"]),
+        objective_j=dec_float(m["objective_j"]),
+        energy_j=dec_float(m["energy_j"]),
+        solver_status=str(m["solver_status"]),
+        solve_time_s=dec_float(m["solve_time_s"]),
+        build_time_s=dec_float(m["build_time_s"]),
+        refinement=int(m.get("refinement", 0)),
+        coarsening=int(m.get("coarsening", 1)),
+        ipm_iterations=int(m.get("ipm_iterations", 0)),
+        recovery=str(m.get("recovery", "")),
+    )
 
 
 def result_from_message(m: dict) -> Result:
     return Result(
-        technique=str(m["technique"]), Q_mbit=dec_array(m["Q_mbit"]),
-        energy_j=dec_float(m["energy_j"]), q_m=dec_array(m["q_m"]), T_s=dec_array(m["T_s"]),
-        tau_s=dec_array(m["tau_s"]), eta_s=dec_array(m["eta_s"]),
-        data_mbit=dec_array(m["data_mbit"]), feasible=bool(m["feasible"]),
-        converged=bool(m["converged"]), iterations=int(m["iterations"]), status=str(m["status"]),
+        technique=str(m["technique"]),
+        Q_mbit=dec_array(m["Q_mbit"]),
+        energy_j=dec_float(m["energy_j"]),
+        q_m=dec_array(m["q_m"]),
+        T_s=dec_array(m["T_s"]),
+        tau_s=dec_array(m["tau_s"]),
+        eta_s=dec_array(m["eta_s"]),
+        data_mbit=dec_array(m["data_mbit"]),
+        feasible=bool(m["feasible"]),
+        converged=bool(m["converged"]),
+        iterations=int(m["iterations"]),
+        status=str(m["status"]),
         wall_time_s=dec_float(m["wall_time_s"]),
         residuals={k: dec_float(v) for k, v in m.get("residuals", {}).items()},
         refinements=int(m.get("refinements", 0)),
-        discretization_converged=(None if m.get("discretization_converged") is None
-                                  else bool(m["discretization_converged"])))
+        discretization_converged=(
+            None
+            if m.get("discretization_converged") is None
+            else bool(m["discretization_converged"])
+        ),
+    )

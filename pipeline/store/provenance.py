@@ -1,4 +1,5 @@
 """Provenance of a run (docs/design.md section 3): versions, git commit, code fingerprint."""
+
 from __future__ import annotations
 
 import ast
@@ -21,13 +22,18 @@ def _version(dist: str) -> str | None:
 def _git_commit() -> str | None:
     root = Path(__file__).resolve().parent.parent.parent
     try:
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5)
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
         if out.returncode != 0:
             return None
         commit = out.stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
         return commit + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
@@ -47,12 +53,14 @@ _GIT_CACHE: list = []
 # top-level definitions that count (None: all; a listed name must be defined there exactly
 # once), the files of a folder left out.  Paths only say where to read: the digests are of
 # content, so a moved definition or module keeps the fingerprint.
-_CODE_SOURCES = (("model", None, ("delivery.py",)),  # delivery.py is the verifier's
-                 ("solvers", None, ()),
-                 ("study/stage.py", None, ()),
-                 ("study/schema.py", ("Scenario", "SolverOptions", "RateCurve"), ()),
-                 ("study/outcomes.py", ("SOLVED_STATUSES",), ()),
-                 ("study/techniques.py", ("Technique", "REGISTRY"), ()))
+_CODE_SOURCES = (
+    ("model", None, ("delivery.py",)),  # delivery.py is the verifier's
+    ("solvers", None, ()),
+    ("study/stage.py", None, ()),
+    ("study/schema.py", ("Scenario", "SolverOptions", "RateCurve"), ()),
+    ("study/outcomes.py", ("SOLVED_STATUSES",), ()),
+    ("study/techniques.py", ("Technique", "REGISTRY"), ()),
+)
 #: what determines a verification's numbers: the model and its delivery verifier
 _VERIFIER_SOURCES = (("model", None, ("nofly.py",)),)
 #: the libraries whose versions change numbers: part of both fingerprints
@@ -62,30 +70,91 @@ _VERIFIER_CACHE: list = []
 
 
 def _is_docstring(node) -> bool:
-    return (isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
-            and isinstance(node.value.value, str))
+    return (
+        isinstance(node, ast.Expr)
+        and isinstance(node.value, ast.Constant)
+        and isinstance(node.value.value, str)
+    )
 
 
 class _Normalised(ast.NodeTransformer):
     """A definition's code without what cannot change a number: docstrings (comments and
-    layout ast drops), and the module path of an import from inside this package (``from
+    layout ast drops), type annotations, the order of consecutive imports
+    (:func:`_imports_in_order`), and the module path of an import from inside this package (``from
     ..model.rate import f`` and ``from .rate import f`` are one import of ``f``), so that
     moving a module keeps the fingerprint.  An import from outside keeps its module
     (``from math import isclose`` is not ``from numpy import isclose``), and every import
     keeps the names it binds (``import a as b``)."""
 
     def _body(self, node):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            node.returns = None  # a type annotation computes nothing
         if node.body and _is_docstring(node.body[0]):
             node.body = node.body[1:] or [ast.Pass()]
+        node.body = _imports_in_order(node.body) or [ast.Pass()]
         self.generic_visit(node)
         return node
 
     visit_FunctionDef = visit_AsyncFunctionDef = visit_ClassDef = _body
 
+    def visit_arg(self, node):
+        node.annotation = None
+        return node
+
+    def visit_AnnAssign(self, node):
+        # the type is left out, the statement kept (in a dataclass it makes a field)
+        node.annotation = ast.Constant("annotation")
+        self.generic_visit(node)
+        return node
+
     def visit_ImportFrom(self, node):
         inside = node.level > 0 or (node.module or "").split(".")[0] == "pipeline"
-        return ast.ImportFrom(module=None if inside else node.module, names=node.names,
-                              level=0)
+        return ast.ImportFrom(module=None if inside else node.module, names=node.names, level=0)
+
+
+def _is_inside(node) -> bool:
+    """Whether ``node`` is a ``from`` import of this package (relative, or ``pipeline...``)."""
+    return isinstance(node, ast.ImportFrom) and (
+        node.level > 0 or (node.module or "").split(".")[0] == "pipeline"
+    )
+
+
+def _imports_in_order(body: list) -> list:
+    """``body`` with each run of consecutive imports in one canonical order, and without the
+    plain imports of package definitions (``from ..model.rate import f``: ``f`` itself is
+    hashed, as at the top level): the order of imports that bind distinct names cannot
+    change a number, and an import sorter reorders them.  A run in which two imports bind
+    one name keeps its order (the later binding wins)."""
+    out, run = [], []
+
+    def flush():
+        kept = [
+            n
+            for n in run
+            if not (_is_inside(n) and all(a.asname in (None, a.name) for a in n.names))
+        ]
+        bound = [a.asname or a.name.split(".")[0] for n in kept for a in n.names]
+        if len(set(bound)) == len(bound):
+            # by the text an import has once normalised: where a package module lives
+            # does not decide the order
+            kept.sort(
+                key=lambda n: (
+                    _text(ast.ImportFrom(module=None, names=n.names, level=0))
+                    if _is_inside(n)
+                    else _text(n)
+                )
+            )
+        out.extend(kept)
+        run.clear()
+
+    for n in body:
+        if isinstance(n, (ast.Import, ast.ImportFrom)):
+            run.append(n)
+            continue
+        flush()
+        out.append(n)
+    flush()
+    return out
 
 
 def _text(node) -> str:
@@ -111,8 +180,13 @@ def _bound(node) -> list[str]:
     """The names a top-level statement binds (a def, a class, assignment targets)."""
     if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
         return [node.name]
-    targets = (node.targets if isinstance(node, ast.Assign)
-               else [node.target] if isinstance(node, (ast.AnnAssign, ast.AugAssign)) else [])
+    targets = (
+        node.targets
+        if isinstance(node, ast.Assign)
+        else [node.target]
+        if isinstance(node, (ast.AnnAssign, ast.AugAssign))
+        else []
+    )
     return [n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)]
 
 
@@ -122,7 +196,8 @@ def _import_bindings(node) -> list[str]:
     definition adds nothing (the definition itself is hashed), so moving code between
     modules, which adds and removes such imports, keeps the fingerprint."""
     inside = isinstance(node, ast.ImportFrom) and (
-        node.level > 0 or (node.module or "").split(".")[0] == "pipeline")
+        node.level > 0 or (node.module or "").split(".")[0] == "pipeline"
+    )
     out = []
     for a in node.names:
         bound = a.asname or a.name.split(".")[0]
@@ -160,9 +235,11 @@ def definition_digests(source: str, names=None, where: str = "source") -> list[s
         node = _Normalised().visit(node)
         out.append(hashlib.sha256(_text(node).encode()).hexdigest())
     if names is not None and sorted(found) != sorted(names):
-        raise ValueError(f"{where}: the code fingerprint needs {', '.join(sorted(names))} "
-                         f"each defined once at top level, found {', '.join(sorted(found))}; "
-                         f"update provenance._CODE_SOURCES where they moved")
+        raise ValueError(
+            f"{where}: the code fingerprint needs {', '.join(sorted(names))} "
+            f"each defined once at top level, found {', '.join(sorted(found))}; "
+            f"update provenance._CODE_SOURCES where they moved"
+        )
     return out
 
 

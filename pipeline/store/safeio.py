@@ -21,6 +21,7 @@ The checks read the file tree and then write, so a process that swaps a director
 in between can still win the race; they protect against links left in ``--out`` (by a user,
 another tool or an earlier run), not against a concurrent attacker with write access to it.
 """
+
 from __future__ import annotations
 
 import errno
@@ -114,8 +115,9 @@ def check_folder(d: Path, root: Path) -> None:
         return
     _check_dir(d)
     if not is_inside(d, root):
-        raise UnsafePath(f"{d}: links to {_real(d)}, outside the artifact root {_real(root)}; "
-                         f"refused")
+        raise UnsafePath(
+            f"{d}: links to {_real(d)}, outside the artifact root {_real(root)}; refused"
+        )
 
 
 def _mkdirs(d: Path) -> None:
@@ -143,8 +145,9 @@ def check_target(path: Path, root: Path | None = None) -> Path:
     except FileNotFoundError:
         return path
     if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):  # a device, FIFO or socket: never
-        raise FileExistsError(errno.EEXIST, "exists and is not a regular file; not replaced",
-                              str(path))
+        raise FileExistsError(
+            errno.EEXIST, "exists and is not a regular file; not replaced", str(path)
+        )
     return path
 
 
@@ -192,8 +195,9 @@ def open_locked(path: Path, wait: bool = False, private: bool = False) -> int:
     path = Path(path)
     while True:
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | O_NOFOLLOW | O_CLOEXEC,
-                         FILE_MODE)
+            fd = os.open(
+                path, os.O_RDWR | os.O_CREAT | os.O_EXCL | O_NOFOLLOW | O_CLOEXEC, FILE_MODE
+            )
         except FileExistsError:
             try:
                 fd = os.open(path, os.O_RDWR | O_NOFOLLOW | O_CLOEXEC)
@@ -239,8 +243,10 @@ def link_or_copy(src: Path, dst: Path, root: Path | None = None) -> str:
     try:
         os.link(src, tmp)  # link(2) never follows or overwrites anything at tmp
     except OSError:
-        with open(os.open(src, os.O_RDONLY | O_NOFOLLOW | O_CLOEXEC), "rb") as fi, \
-                atomic_file(dst, root) as fo:
+        with (
+            open(os.open(src, os.O_RDONLY | O_NOFOLLOW | O_CLOEXEC), "rb") as fi,
+            atomic_file(dst, root) as fo,
+        ):
             shutil.copyfileobj(fi, fo, 1 << 20)
             fo.flush()  # before the times are set: no write may follow
             st = os.fstat(fi.fileno())
@@ -310,8 +316,9 @@ def atomic_write_bytes(path: Path, data: bytes, root: Path | None = None) -> Pat
     return Path(path)
 
 
-def atomic_write_text(path: Path, text: str, root: Path | None = None,
-                      encoding: str = "utf-8") -> Path:
+def atomic_write_text(
+    path: Path, text: str, root: Path | None = None, encoding: str = "utf-8"
+) -> Path:
     """Write ``text`` to ``path`` atomically (see :func:`atomic_file`)."""
     return atomic_write_bytes(path, text.encode(encoding), root)
 

@@ -1,27 +1,63 @@
 """A validated :class:`~pipeline.study.schema.Study` from a parsed TOML document: the top-level
 keys, techniques, ``[sweep]`` and its axes, ``[rate]``, ``[verify]``, ``[deployments]``, and
 the checks of every point of the sweep."""
+
 from __future__ import annotations
+
 import dataclasses
 import difflib
 import math
 import re
 from dataclasses import fields
 from typing import Any
-from pipeline.study.schema import ConfigError, Scenario, SolverOptions, RateCurve, VerifySettings, Deployments, Study, VERIFY_MODELS, REFINEMENT_KEYS
-from pipeline.study.schema import show_value
-from pipeline.study.values import cause_finder, CHOICES, bad_value, as_float, check_number, check_no_fly, closest_keys, coerce_table, validate_scenario
 
+from pipeline.study.figures import REGISTRY as FIGURES
+from pipeline.study.schema import (
+    REFINEMENT_KEYS,
+    VERIFY_MODELS,
+    ConfigError,
+    Deployments,
+    RateCurve,
+    Scenario,
+    SolverOptions,
+    Study,
+    VerifySettings,
+    show_value,
+)
+from pipeline.study.values import (
+    CHOICES,
+    as_float,
+    bad_value,
+    cause_finder,
+    check_no_fly,
+    check_number,
+    closest_keys,
+    coerce_table,
+    validate_scenario,
+)
 
-_TOP = {"title", "figure", "kind", "techniques", "sweep", "scenario", "solver", "rate", "verify",
-        "deployments"}
+_TOP = {
+    "title",
+    "figure",
+    "kind",
+    "techniques",
+    "sweep",
+    "scenario",
+    "solver",
+    "rate",
+    "verify",
+    "deployments",
+}
 
 
 def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) -> VerifySettings:
     """A validated :class:`VerifySettings` from a ``[verify]`` table (or the command line's
     settings, ``src`` naming where they came from); ``los``/``blockage`` take one model name
     or a list of them."""
-    from pipeline.study.limits import BLOCKAGE_CELL_MIN_M, MAX_FLIGHTS  # local: config stays import-light
+    from pipeline.study.limits import (
+        BLOCKAGE_CELL_MIN_M,
+        MAX_FLIGHTS,
+    )  # local: config stays import-light
 
     table = dict(table)
     models = {}
@@ -29,27 +65,35 @@ def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) 
         if key in table:
             v = table.pop(key)
             vals = [v] if isinstance(v, str) else v
-            if (not isinstance(vals, list) or not vals
-                    or not all(isinstance(x, str) and x in allowed for x in vals)
-                    or len(set(vals)) != len(vals)):
-                raise bad_value(src, f"verify.{key}", v, f"one of {', '.join(allowed)}, or a list of "
-                                                    f"distinct ones")
+            if (
+                not isinstance(vals, list)
+                or not vals
+                or not all(isinstance(x, str) and x in allowed for x in vals)
+                or len(set(vals)) != len(vals)
+            ):
+                raise bad_value(
+                    src,
+                    f"verify.{key}",
+                    v,
+                    f"one of {', '.join(allowed)}, or a list of distinct ones",
+                )
             models[key] = tuple(vals)
     out = coerce_table(src, "verify", VerifySettings, table, base or VerifySettings())
     if out.flights < 2 or out.flights > MAX_FLIGHTS:
-        raise bad_value(src, "verify.flights", out.flights,
-                   f"an integer from 2 to {MAX_FLIGHTS:,} (a standard error needs two flights)")
+        raise bad_value(
+            src,
+            "verify.flights",
+            out.flights,
+            f"an integer from 2 to {MAX_FLIGHTS:,} (a standard error needs two flights)",
+        )
     if not out.blockage_cell_m >= BLOCKAGE_CELL_MIN_M:
-        raise bad_value(src, "verify.blockage_cell_m", out.blockage_cell_m,
-                   f"a value >= {BLOCKAGE_CELL_MIN_M:g} [m]")
+        raise bad_value(
+            src,
+            "verify.blockage_cell_m",
+            out.blockage_cell_m,
+            f"a value >= {BLOCKAGE_CELL_MIN_M:g} [m]",
+        )
     return dataclasses.replace(out, **models)
-
-
-#: the figures the report can draw (pipeline/report: FIGURE_SOURCES, kept equal by a test),
-#: each with the kind of study it is drawn from.  A study's ``figure`` is one of them or "".
-FIGURES = {"fig1": "map", "fig2": "rate", "fig3": "sca", "fig4": "sca", "fig5": "sca",
-           "fig6": "sca", "fig7": "sca", "convergence": "sca", "discretization": "sca",
-           "fig7_converged": "sca"}
 
 
 def _check_figure(src: str, figure: str, kind: str) -> None:
@@ -58,11 +102,15 @@ def _check_figure(src: str, figure: str, kind: str) -> None:
     if figure not in FIGURES:
         near = difflib.get_close_matches(figure, list(FIGURES), n=1)
         hint = f" (did you mean {near[0]}?)" if near else ""
-        raise ConfigError(f"{src}: figure = {figure!r} is not a figure the report draws{hint}; "
-                          f"allowed: {', '.join(FIGURES)}, or none (leave it out)")
-    if FIGURES[figure] != kind:
-        raise ConfigError(f"{src}: figure = {figure!r} is drawn from a kind = "
-                          f"{FIGURES[figure]!r} study, but this study has kind = {kind!r}")
+        raise ConfigError(
+            f"{src}: figure = {figure!r} is not a figure the report draws{hint}; "
+            f"allowed: {', '.join(FIGURES)}, or none (leave it out)"
+        )
+    if FIGURES[figure].kind != kind:
+        raise ConfigError(
+            f"{src}: figure = {figure!r} is drawn from a kind = "
+            f"{FIGURES[figure].kind!r} study, but this study has kind = {kind!r}"
+        )
 
 
 #: a study's name is its folder under --out: letters, digits, '_', '.', '-', and not '.' or '..'
@@ -78,12 +126,16 @@ def check_study_name(name: str, src: str) -> None:
     """A study name (the file stem) that is a safe folder name under ``--out``, else
     :class:`ConfigError`."""
     if not _STUDY_NAME.fullmatch(name) or name.startswith("."):
-        raise ConfigError(f"{src}: study name {name!r} (the file name without .toml) is not "
-                          f"allowed; expected letters, digits, '_', '.' or '-', not starting "
-                          f"with '.' (hidden folders such as .claims are the pipeline's)")
+        raise ConfigError(
+            f"{src}: study name {name!r} (the file name without .toml) is not "
+            f"allowed; expected letters, digits, '_', '.' or '-', not starting "
+            f"with '.' (hidden folders such as .claims are the pipeline's)"
+        )
     if name in RESERVED_NAMES:
-        raise ConfigError(f"{src}: study name {name!r} is reserved: <out>/{name} holds the "
-                          f"pipeline's own output ({', '.join(RESERVED_NAMES)})")
+        raise ConfigError(
+            f"{src}: study name {name!r} is reserved: <out>/{name} holds the "
+            f"pipeline's own output ({', '.join(RESERVED_NAMES)})"
+        )
 
 
 def study_from_dict(doc: dict, name: str, src: str) -> Study:
@@ -114,8 +166,10 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         if t not in TECHNIQUES:
             near = difflib.get_close_matches(t, TECHNIQUES, n=1)
             hint = f" (did you mean {near[0]}?)" if near else ""
-            raise ConfigError(f"{src}: techniques: unknown technique {t!r}{hint}; "
-                              f"allowed: {', '.join(TECHNIQUES)}")
+            raise ConfigError(
+                f"{src}: techniques: unknown technique {t!r}{hint}; "
+                f"allowed: {', '.join(TECHNIQUES)}"
+            )
     if len(set(techniques)) != len(techniques):  # a repeat would be the same cases again
         t = next(t for i, t in enumerate(techniques) if t in techniques[:i])
         raise ConfigError(f"{src}: techniques: {t!r} is given twice")
@@ -124,7 +178,9 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     Q = sweep.get("Q_mbit", [])
     if not isinstance(Q, list):
         Q = [Q]
-    kw["Q_mbit"] = tuple(float(check_number(src, f"sweep.Q_mbit[{i}]", v, False)) for i, v in enumerate(Q))
+    kw["Q_mbit"] = tuple(
+        float(check_number(src, f"sweep.Q_mbit[{i}]", v, False)) for i, v in enumerate(Q)
+    )
     if any(q <= 0 for q in kw["Q_mbit"]):
         raise bad_value(src, "sweep.Q_mbit", Q, "data constraints > 0 Mbit")
     seen: set = set()
@@ -133,9 +189,12 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
             raise bad_value(src, f"sweep.Q_mbit[{i}]", Q[i], "values that do not repeat")
         seen.add(q)
     kw["scenario"] = coerce_table(src, "scenario", Scenario, doc.get("scenario", {}), Scenario())
-    kw["solver"] = coerce_table(src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions())
-    kw["axes"] = _sweep_axes(src, sweep, doc, kw["scenario"], kw["solver"],
-                             (len(kw["techniques"]), len(kw["Q_mbit"])))
+    kw["solver"] = coerce_table(
+        src, "solver", SolverOptions, doc.get("solver", {}), SolverOptions()
+    )
+    kw["axes"] = _sweep_axes(
+        src, sweep, doc, kw["scenario"], kw["solver"], (len(kw["techniques"]), len(kw["Q_mbit"]))
+    )
     rate = coerce_table(src, "rate", RateCurve, doc.get("rate", {}), RateCurve())
     if rate.x_max <= rate.x_min:
         raise bad_value(src, "rate.x_max", rate.x_max, f"a value > rate.x_min = {rate.x_min}")
@@ -150,8 +209,10 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     if study.kind in ("sca", "deployments") and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
     if study.axes and study.kind != "sca":
-        raise ConfigError(f"{src}: sweep.{study.axes[0][0]}: only a kind = 'sca' study sweeps "
-                          f"keys other than Q_mbit (this one has kind = {study.kind!r})")
+        raise ConfigError(
+            f"{src}: sweep.{study.axes[0][0]}: only a kind = 'sca' study sweeps "
+            f"keys other than Q_mbit (this one has kind = {study.kind!r})"
+        )
     if study.kind == "deployments":
         _check_deployment_study(src, study)
         # every check of an SCA study's solver applies to each deployment (q_0, q_F and
@@ -160,8 +221,9 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         return study
     from pipeline.study.limits import cases_problem  # local: config must stay import-light
 
-    too_many = cases_problem(src, len(study.techniques), len(study.Q_mbit),
-                             [(k, len(v)) for k, v in study.axes])
+    too_many = cases_problem(
+        src, len(study.techniques), len(study.Q_mbit), [(k, len(v)) for k, v in study.axes]
+    )
     if too_many is not None:
         raise ConfigError(too_many)
     for axes, sc, opt in study.grid():  # every point of the sweep is checked like a study
@@ -171,9 +233,12 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver", "verify") if k in doc]
         if extra:
-            raise ConfigError(f"{src}: kind = 'map' has no cases; remove "
-                              + ", ".join(f"'{k}'" for k in extra) + " (a map study takes "
-                              "title, figure and [scenario] only)")
+            raise ConfigError(
+                f"{src}: kind = 'map' has no cases; remove "
+                + ", ".join(f"'{k}'" for k in extra)
+                + " (a map study takes "
+                "title, figure and [scenario] only)"
+            )
     return study
 
 
@@ -184,8 +249,11 @@ def _check_sweep_point(study: Study, axes: tuple) -> None:
     from pipeline.study.limits import study_size_problem
 
     src = study.source or study.name
-    where = "" if not axes else (" (at " + ", ".join(f"sweep.{k} = {show_value(v)}" for k, v in axes)
-                                 + ")")
+    where = (
+        ""
+        if not axes
+        else (" (at " + ", ".join(f"sweep.{k} = {show_value(v)}" for k, v in axes) + ")")
+    )
     try:
         # the size first: it bounds K and W, which the physics checks loop over
         too_big = study_size_problem(study, cause_finder(study.scenario, study.solver))
@@ -194,9 +262,11 @@ def _check_sweep_point(study: Study, axes: tuple) -> None:
         validate_scenario(src, study.scenario)
         check_no_fly(src, study)
         if "matching" in study.techniques and study.scenario.W == 0:
-            raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but "
-                              f"scenario.q_I is empty (use 'no_irs' for the benchmark without "
-                              f"IRSs)")
+            raise ConfigError(
+                f"{src}: techniques: 'matching' needs at least one IRS, but "
+                f"scenario.q_I is empty (use 'no_irs' for the benchmark without "
+                f"IRSs)"
+            )
     except ConfigError as e:
         if not where:
             raise
@@ -211,17 +281,25 @@ def _check_refinement_axes(src: str, study: Study) -> None:
         return
     for key, _ in study.axes:
         if key.split(".", 1)[1] in REFINEMENT_KEYS[1:]:  # the keys beside discretization
-            raise ConfigError(f"{src}: sweep.{key}: only solver.discretization = 'converged' "
-                              f"reads it, and no point of this study has that (its values "
-                              f"would all be one case); set or sweep solver.discretization")
+            raise ConfigError(
+                f"{src}: sweep.{key}: only solver.discretization = 'converged' "
+                f"reads it, and no point of this study has that (its values "
+                f"would all be one case); set or sweep solver.discretization"
+            )
 
 
 #: the sections whose keys ``[sweep]`` may sweep, with the dataclass of each
 _SWEPT = {"scenario": Scenario, "solver": SolverOptions}
 
 
-def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
-                solver: SolverOptions, sizes: tuple = (1, 1)) -> tuple:
+def _sweep_axes(
+    src: str,
+    sweep: dict,
+    doc: dict,
+    scenario: Scenario,
+    solver: SolverOptions,
+    sizes: tuple = (1, 1),
+) -> tuple:
     """The ``[sweep]`` axes other than ``Q_mbit``: ``scenario.KEY = [v, ...]`` or
     ``solver.KEY = [v, ...]`` (a dotted TOML key, so ``sweep = {"solver": {"KEY": [...]}}``,
     or a quoted one, ``"solver.KEY"``).  Every value is validated like ``[scenario] KEY`` /
@@ -245,8 +323,10 @@ def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
         else:
             near = closest_keys(key, ["Q_mbit", *_SWEPT])
             hint = f" (did you mean sweep.{near[0]}?)" if near else ""
-            raise ConfigError(f"{src}: unknown key 'sweep.{key}'{hint}; the sweep takes "
-                              f"Q_mbit and scenario.KEY or solver.KEY lists")
+            raise ConfigError(
+                f"{src}: unknown key 'sweep.{key}'{hint}; the sweep takes "
+                f"Q_mbit and scenario.KEY or solver.KEY lists"
+            )
     axes, seen = [], set()
     for section, name, vals in flat:
         full = f"{section}.{name}"
@@ -259,12 +339,17 @@ def _sweep_axes(src: str, sweep: dict, doc: dict, scenario: Scenario,
             raise ConfigError(f"{src}: sweep.{full} is given twice")
         seen.add(full)
         if name in doc.get(section, {}):
-            raise ConfigError(f"{src}: sweep.{full} is swept and also set in [{section}]; "
-                              f"keep one of them")
+            raise ConfigError(
+                f"{src}: sweep.{full} is swept and also set in [{section}]; keep one of them"
+            )
         if not isinstance(vals, list) or not vals:
             raise bad_value(src, f"sweep.{full}", vals, f"a non-empty list of values of {full}")
-        too_many = cases_problem(src, max(sizes[0], 1), max(sizes[1], 1),
-                                 [(k, len(v)) for k, v in axes] + [(full, len(vals))])
+        too_many = cases_problem(
+            src,
+            max(sizes[0], 1),
+            max(sizes[1], 1),
+            [(k, len(v)) for k, v in axes] + [(full, len(vals))],
+        )
         if too_many is not None:
             raise ConfigError(too_many)
         base = scenario if section == "scenario" else solver
@@ -287,31 +372,47 @@ def _deployments(src: str, doc: dict, kind: str) -> Deployments:
     table = doc.get("deployments")
     if kind != "deployments":
         if table is not None:
-            raise ConfigError(f"{src}: [deployments] needs kind = \"deployments\" (this study has "
-                              f"kind = {kind!r})")
+            raise ConfigError(
+                f'{src}: [deployments] needs kind = "deployments" (this study has kind = {kind!r})'
+            )
         return Deployments()
     if table is None:
-        raise ConfigError(f"{src}: kind = \"deployments\" needs a [deployments] table (count, "
-                          f"seed, K, W, area_m, placement)")
+        raise ConfigError(
+            f'{src}: kind = "deployments" needs a [deployments] table (count, '
+            f"seed, K, W, area_m, placement)"
+        )
     given = [k for k in ("q_U", "q_I") if k in doc.get("scenario", {})]
     if given:
-        raise ConfigError(f"{src}: scenario.{given[0]} is drawn per deployment in a kind = "
-                          f"\"deployments\" study; remove it (K and W are set in [deployments])")
+        raise ConfigError(
+            f"{src}: scenario.{given[0]} is drawn per deployment in a kind = "
+            f'"deployments" study; remove it (K and W are set in [deployments])'
+        )
     table = dict(table)
     area = table.pop("area_m", None)
     dep = coerce_table(src, "deployments", Deployments, table, Deployments())
     if area is not None:
-        if (not isinstance(area, list) or len(area) != 2
-                or any(isinstance(a, bool) or not isinstance(a, (int, float)) for a in area)):
+        if (
+            not isinstance(area, list)
+            or len(area) != 2
+            or any(isinstance(a, bool) or not isinstance(a, (int, float)) for a in area)
+        ):
             raise bad_value(src, "deployments.area_m", area, "[width, depth] in metres")
-        if not all(math.isfinite(as_float(src, "deployments.area_m", a, area)) and
-                   0 < float(a) <= LENGTH_MAX_M for a in area):
-            raise bad_value(src, "deployments.area_m", area,
-                       f"two numbers > 0 and at most {LENGTH_MAX_M:g} m")
+        if not all(
+            math.isfinite(as_float(src, "deployments.area_m", a, area))
+            and 0 < float(a) <= LENGTH_MAX_M
+            for a in area
+        ):
+            raise bad_value(
+                src, "deployments.area_m", area, f"two numbers > 0 and at most {LENGTH_MAX_M:g} m"
+            )
         dep = dataclasses.replace(dep, area_m=(float(area[0]), float(area[1])))
     if not 1 <= dep.count <= DEPLOYMENTS_MAX:
-        raise bad_value(src, "deployments.count", dep.count,
-                   f"an integer from 1 to {DEPLOYMENTS_MAX:,} (README, Limits)")
+        raise bad_value(
+            src,
+            "deployments.count",
+            dep.count,
+            f"an integer from 1 to {DEPLOYMENTS_MAX:,} (README, Limits)",
+        )
     if dep.seed < 0:
         raise bad_value(src, "deployments.seed", dep.seed, "an integer >= 0")
     if dep.K < 1:
@@ -319,7 +420,9 @@ def _deployments(src: str, doc: dict, kind: str) -> Deployments:
     if dep.W < 0:
         raise bad_value(src, "deployments.W", dep.W, "an integer >= 0")
     if not dep.near_ue_radius_m > 0:
-        raise bad_value(src, "deployments.near_ue_radius_m", dep.near_ue_radius_m, "a value > 0 [m]")
+        raise bad_value(
+            src, "deployments.near_ue_radius_m", dep.near_ue_radius_m, "a value > 0 [m]"
+        )
     return dep
 
 
@@ -331,20 +434,28 @@ def _check_deployment_study(src: str, study: Study) -> None:
 
     dep = study.deployments
     if "matching" in study.techniques and dep.W == 0:
-        raise ConfigError(f"{src}: techniques: 'matching' needs at least one IRS, but "
-                          f"deployments.W = 0")
+        raise ConfigError(
+            f"{src}: techniques: 'matching' needs at least one IRS, but deployments.W = 0"
+        )
     # from the numbers alone, before any layout is drawn
-    too_big = (count_problem(src, dep.K, dep.W, "deployments.K", "deployments.W")
-               or cases_problem(src, len(study.techniques), len(study.Q_mbit),
-                                [("deployments.count", dep.count)],
-                                "lower deployments.count, or use fewer techniques or Q values"))
+    too_big = count_problem(src, dep.K, dep.W, "deployments.K", "deployments.W") or cases_problem(
+        src,
+        len(study.techniques),
+        len(study.Q_mbit),
+        [("deployments.count", dep.count)],
+        "lower deployments.count, or use fewer techniques or Q values",
+    )
     if too_big is not None:
         raise ConfigError(too_big)
     for i, sc in enumerate(scenarios(study)):
         one = dataclasses.replace(study, kind="sca", scenario=sc)
-        too_big = study_size_problem(one, lambda fails, keys: (
-            f"deployment {i} (deployments.K = {sc.K}, deployments.W = {sc.W}, "
-            f"deployments.area_m)"))
+        too_big = study_size_problem(
+            one,
+            lambda fails, keys: (
+                f"deployment {i} (deployments.K = {sc.K}, deployments.W = {sc.W}, "
+                f"deployments.area_m)"
+            ),
+        )
         if too_big is not None:
             raise ConfigError(too_big)
         validate_scenario(f"{src}: deployment {i}", sc)

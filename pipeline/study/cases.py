@@ -17,6 +17,7 @@ constraint, with its id and archive file name) and :func:`expand_study`.  This m
 above ``config`` (it imports config and ``jsonvalues``) so that the archive
 reader, the runner, the sweep and the report share one definition.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -26,20 +27,28 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.study.schema import REFINEMENT_KEYS, Scenario, SolverOptions, Study
 from pipeline.study.jsonvalues import dumps, plain
+from pipeline.study.schema import REFINEMENT_KEYS, Scenario, SolverOptions, Study
 
 #: the SCA accelerations and their defaults, left out of case ids at those defaults
 #: (:func:`determining_solver`)
-DEFAULT_ACCELERATIONS = {"acceleration": SolverOptions().acceleration,
-                        "coarse_to_fine": SolverOptions().coarse_to_fine}
+DEFAULT_ACCELERATIONS = {
+    "acceleration": SolverOptions().acceleration,
+    "coarse_to_fine": SolverOptions().coarse_to_fine,
+}
 
 #: ``<anything>_<12 hex digits>.mcap``: the case id carried by an archive's file name
 _NAME_ID = re.compile(r"_([0-9a-f]{12})\.mcap$")
 
 
-def identity(technique: str, scenario: dict, Q_mbit, solver: dict,
-             rate: dict | None = None, legacy_version: str | None = None) -> dict:
+def identity(
+    technique: str,
+    scenario: dict,
+    Q_mbit,
+    solver: dict,
+    rate: dict | None = None,
+    legacy_version: str | None = None,
+) -> dict:
     """Everything that determines a case's result (hashed into its id).
 
     ``scenario`` and ``solver`` are the plain dicts of :class:`pipeline.study.schema.Scenario` and
@@ -53,9 +62,12 @@ def identity(technique: str, scenario: dict, Q_mbit, solver: dict,
     if technique == "low_complexity":  # Algorithm 2 runs no SCA: the SCA's accelerations
         for key in DEFAULT_ACCELERATIONS:  # do not determine its result
             solver.pop(key, None)
-    d = {"technique": str(technique), "scenario": scenario,
-         "Q_mbit": [float(q) for q in np.atleast_1d(np.asarray(Q_mbit, dtype=float))],
-         "solver": solver}
+    d = {
+        "technique": str(technique),
+        "scenario": scenario,
+        "Q_mbit": [float(q) for q in np.atleast_1d(np.asarray(Q_mbit, dtype=float))],
+        "solver": solver,
+    }
     if legacy_version is not None:
         d["package_version"] = str(legacy_version)
     if rate is not None:
@@ -107,8 +119,11 @@ def _ids_from_metadata(case: dict, scenario: dict, provenance: dict) -> tuple[st
     rate = case["rate"] if kind == "rate" else None
 
     def one(legacy):
-        cid = case_id(identity(case["technique"], scenario, Q, case["solver"], rate=rate,
-                               legacy_version=legacy))
+        cid = case_id(
+            identity(
+                case["technique"], scenario, Q, case["solver"], rate=rate, legacy_version=legacy
+            )
+        )
         if kind == "verify":  # the id of the verification of case cid with these settings
             cid = case_id(verification_identity(cid, case["settings"]))
         return cid
@@ -123,8 +138,10 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
     stored = case.get("case_id")
     named = id_from_filename(path)
     if named is None:
-        return (f"the file name carries no case id (expected '<technique>_Q<Q>_<12 hex>.mcap'); "
-                f"stored id {stored}")
+        return (
+            f"the file name carries no case id (expected '<technique>_Q<Q>_<12 hex>.mcap'); "
+            f"stored id {stored}"
+        )
     if stored != named:
         return f"case id mismatch: the file name says {named}, the archive holds case {stored}"
     try:
@@ -132,8 +149,10 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
     except (KeyError, TypeError, ValueError) as e:
         return f"cannot recompute its case id from its metadata ({type(e).__name__}: {e})"
     if stored not in (recomputed, legacy):  # legacy: written when ids held the version
-        return (f"case id mismatch: the archive says {stored}, but its own case, scenario and "
-                f"solver metadata give {recomputed} (edited metadata)")
+        return (
+            f"case id mismatch: the archive says {stored}, but its own case, scenario and "
+            f"solver metadata give {recomputed} (edited metadata)"
+        )
     return None
 
 
@@ -181,8 +200,9 @@ class Case:
         if self.kind != "sca":
             return self.technique
         where = f"d{self.deployment} " if self.deployment is not None else ""
-        return " ".join(filter(None, (f"{where}{self.technique} Q={q_tag(self.Q_mbit)}",
-                                      self.axes_label())))
+        return " ".join(
+            filter(None, (f"{where}{self.technique} Q={q_tag(self.Q_mbit)}", self.axes_label()))
+        )
 
     def axes_label(self) -> str:
         """The swept keys and values of this case, e.g. ``solver.N_headroom = 0.5``."""
@@ -195,18 +215,23 @@ class Case:
 
     def meta(self) -> dict:
         """The ``case`` metadata record of the archive."""
-        return {"study": self.study, "case_id": self.case_id, "technique": self.technique,
-                "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
-                "solver": self.solver.to_dict(),
-                **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {}),
-                **({"deployment": self.deployment} if self.deployment is not None else {})}
+        return {
+            "study": self.study,
+            "case_id": self.case_id,
+            "technique": self.technique,
+            "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
+            "solver": self.solver.to_dict(),
+            **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {}),
+            **({"deployment": self.deployment} if self.deployment is not None else {}),
+        }
 
     def path(self, out: Path) -> Path:
         return Path(out) / self.study / self.filename
 
 
-def case_identity(technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions,
-                  rate: dict | None = None) -> dict:
+def case_identity(
+    technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions, rate: dict | None = None
+) -> dict:
     """Everything that determines a case's result (hashed into its id; :mod:`pipeline.study.cases`)."""
     return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
 
@@ -230,32 +255,60 @@ def axes_value_text(v) -> str:
     return str(v)
 
 
-def sca_case(study_name: str, technique: str, Q_mbit: float, scenario: Scenario,
-             solver: SolverOptions, axes: tuple = (), deployment: int | None = None) -> Case:
+def sca_case(
+    study_name: str,
+    technique: str,
+    Q_mbit: float,
+    scenario: Scenario,
+    solver: SolverOptions,
+    axes: tuple = (),
+    deployment: int | None = None,
+) -> Case:
     """The SCA case of ``technique`` at per-UE data constraint ``Q_mbit`` [Mbit] on
     ``scenario`` with ``solver``, its id and archive file name; ``axes``: its point of the
     study's sweep (a label only: the id depends on the values, not on which were swept)."""
     K = len(scenario.q_U)
     q = float(Q_mbit)
     cid = case_id(case_identity(technique, scenario, np.full(K, q), solver))
-    return Case(study_name, technique, q, scenario, solver, cid,
-                f"{technique}_Q{q_tag(q)}_{cid}.mcap", axes=tuple(axes), deployment=deployment)
+    return Case(
+        study_name,
+        technique,
+        q,
+        scenario,
+        solver,
+        cid,
+        f"{technique}_Q{q_tag(q)}_{cid}.mcap",
+        axes=tuple(axes),
+        deployment=deployment,
+    )
 
 
 def _rate_cases(study: Study) -> list[Case]:
-    ident = case_identity("rate_curve", study.scenario, [], study.solver,
-                          rate=study.rate.to_dict())
+    ident = case_identity("rate_curve", study.scenario, [], study.solver, rate=study.rate.to_dict())
     cid = case_id(ident)
-    return [Case(study.name, "rate_curve", 0.0, study.scenario, study.solver, cid,
-                 f"rate_curve_{cid}.mcap", kind="rate", study_obj=study)]
+    return [
+        Case(
+            study.name,
+            "rate_curve",
+            0.0,
+            study.scenario,
+            study.solver,
+            cid,
+            f"rate_curve_{cid}.mcap",
+            kind="rate",
+            study_obj=study,
+        )
+    ]
 
 
 def _sca_cases(study: Study) -> list[Case]:
     """techniques x the sweep's axes (``Study.grid``) x Q_mbit."""
-    return [sca_case(study.name, t, q, sc, opt, axes)
-            for t in study.techniques
-            for axes, sc, opt in study.grid()
-            for q in study.Q_mbit]
+    return [
+        sca_case(study.name, t, q, sc, opt, axes)
+        for t in study.techniques
+        for axes, sc, opt in study.grid()
+        for q in study.Q_mbit
+    ]
 
 
 def _deployment_cases(study: Study) -> list[Case]:
@@ -264,15 +317,22 @@ def _deployment_cases(study: Study) -> list[Case]:
     id, and its index is a label only."""
     from pipeline.study.deployments import scenarios
 
-    return [sca_case(study.name, t, q, sc, study.solver, deployment=i)
-            for i, sc in enumerate(scenarios(study))
-            for t in study.techniques for q in study.Q_mbit]
+    return [
+        sca_case(study.name, t, q, sc, study.solver, deployment=i)
+        for i, sc in enumerate(scenarios(study))
+        for t in study.techniques
+        for q in study.Q_mbit
+    ]
 
 
 #: how each kind of study expands into cases (docs/design.md section 7: a new kind adds its
 #: expansion here); a map study (Fig. 1) has none
-_EXPANSIONS = {"map": lambda study: [], "rate": _rate_cases, "sca": _sca_cases,
-               "deployments": _deployment_cases}
+_EXPANSIONS = {
+    "map": lambda study: [],
+    "rate": _rate_cases,
+    "sca": _sca_cases,
+    "deployments": _deployment_cases,
+}
 
 
 def expand_study(study: Study) -> list[Case]:

@@ -17,6 +17,7 @@ validation (pipeline/study/) checks each drawn deployment against the problem-si
 and the physics; :func:`pipeline.study.cases.expand_study` turns each into its cases.  Pure numpy:
 it knows only the fields of ``[deployments]`` and replaces two fields of the scenario.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -72,7 +73,11 @@ def scenarios(study) -> list:
     out = []
     for i in range(dep.count):
         q_U, q_I = positions(dep, i)
-        out.append(dataclasses.replace(
-            study.scenario, q_U=tuple((float(x), float(y)) for x, y in q_U),
-            q_I=tuple((float(x), float(y)) for x, y in q_I)))
+        out.append(
+            dataclasses.replace(
+                study.scenario,
+                q_U=tuple((float(x), float(y)) for x, y in q_U),
+                q_I=tuple((float(x), float(y)) for x, y in q_I),
+            )
+        )
     return out

@@ -5,6 +5,7 @@ A leaf module that never imports numpy itself: ``config`` (which must stay numpy
 ``--help`` and ``list`` start in well under 0.1 s) and ``messages`` share it.  A numpy value can
 only reach :func:`plain` when numpy is loaded already, so its branch imports numpy lazily.
 """
+
 from __future__ import annotations
 
 import json

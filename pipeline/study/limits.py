@@ -29,6 +29,7 @@ Pure computation on :class:`~pipeline.study.schema.Scenario` / :class:`~pipeline
   position, about six such float arrays at once, and costs about 2.5e-7 s per draw and IRS
   element (Fig. 2: 51 positions x 2000 draws x M = 500 in 13 s).
 """
+
 from __future__ import annotations
 
 import math
@@ -114,7 +115,7 @@ def nearest_neighbour_length(sc) -> float:
 
 #: what the segment estimates return for a path whose length or count overflows a float
 #: (e.g. q_0 = (-1e308, 0), q_F = (1e308, 0), or Delta_max = 1e-308): "more than any limit"
-_UNBOUNDED = 10 ** 18
+_UNBOUNDED = 10**18
 
 
 def _segments(path_m: float, headroom: float, Delta_max: float, offset: float = 0.0) -> int:
@@ -132,16 +133,19 @@ def segments_bound(sc, options, length_m: float | None = None) -> int:
     with np.errstate(over="ignore", invalid="ignore"):
         L = nearest_neighbour_length(sc) if length_m is None else length_m
     K = len(sc.q_U)
-    return min(_segments(L, options.N_headroom, sc.Delta_max) + (K + 1) + options.N_hover * K,
-               _UNBOUNDED)
+    return min(
+        _segments(L, options.N_headroom, sc.Delta_max) + (K + 1) + options.N_hover * K, _UNBOUNDED
+    )
 
 
 def segments_lower_bound(sc, options) -> int:
     """N is at least this [-]: the straight line q_0 -> q_F, plus the hover segments."""
     with np.errstate(over="ignore", invalid="ignore"):
         L = float(np.linalg.norm(np.asarray(sc.q_F, float) - np.asarray(sc.q_0, float)))
-    return min(_segments(L, options.N_headroom, sc.Delta_max, 1e-9)
-               + options.N_hover * len(sc.q_U), _UNBOUNDED)
+    return min(
+        _segments(L, options.N_headroom, sc.Delta_max, 1e-9) + options.N_hover * len(sc.q_U),
+        _UNBOUNDED,
+    )
 
 
 def conic_size(N: int, K: int, W: int, technique: str) -> ConicSize:
@@ -158,11 +162,17 @@ def conic_size(N: int, K: int, W: int, technique: str) -> ConicSize:
     nA = NWK if matching else NK
     # matching has no tau variable (tau = sum_w eta is substituted) and no eta >= 0 rows
     # (implied by the rate cones); general and no IRS keep tau >= 0 (solvers/problems.py)
-    variables = 2 * (N + 1) + 6 * N + NK + (0 if matching else NK) + nA \
-        + (NWK if matching else 0) + (NW if use_u else 0)
+    variables = (
+        2 * (N + 1)
+        + 6 * N
+        + NK
+        + (0 if matching else NK)
+        + nA
+        + (NWK if matching else 0)
+        + (NW if use_u else 0)
+    )
     nonneg = 3 * N + K + (0 if matching else NK)
-    rows = (4 + nonneg + 3 * N + (4 * NW if use_u else 0) + 4 * NK + 3 * N + 3 * nA
-            + 6 * N + 3 * N)
+    rows = 4 + nonneg + 3 * N + (4 * NW if use_u else 0) + 4 * NK + 3 * N + 3 * nA + 6 * N + 3 * N
     n_nonneg_blocks = 4 if matching else 5
     cones = 1 + n_nonneg_blocks + N + (NW if use_u else 0) + NK + N + nA + 2 * N + N
     # nonzeros: bounds and sums (TDMA over eta in matching), data constraint, SOC of D,
@@ -217,14 +227,18 @@ def study_size_problem(study, cause) -> str | None:
     src = study.source or study.name
     opt = study.solver
     if opt.tsp_heuristic_above > TSP_EXACT_MAX:
-        return (f"{src}: solver.tsp_heuristic_above = {opt.tsp_heuristic_above} is "
-                f"not allowed; expected at most {TSP_EXACT_MAX} (the exact TSP keeps "
-                f"2^P x P tables and takes O(2^P P^2) steps: 1.5 s at 14 points, "
-                f"about a minute at 20, 13 GiB at 26)")
+        return (
+            f"{src}: solver.tsp_heuristic_above = {opt.tsp_heuristic_above} is "
+            f"not allowed; expected at most {TSP_EXACT_MAX} (the exact TSP keeps "
+            f"2^P x P tables and takes O(2^P P^2) steps: 1.5 s at 14 points, "
+            f"about a minute at 20, 13 GiB at 26)"
+        )
     if opt.coarse_to_fine > COARSE_TO_FINE_MAX:
-        return (f"{src}: solver.coarse_to_fine = {opt.coarse_to_fine} is not allowed; "
-                f"expected at most {COARSE_TO_FINE_MAX} (segments merged per coarse segment; "
-                f"README, Limits)")
+        return (
+            f"{src}: solver.coarse_to_fine = {opt.coarse_to_fine} is not allowed; "
+            f"expected at most {COARSE_TO_FINE_MAX} (segments merged per coarse segment; "
+            f"README, Limits)"
+        )
     sc, K, W = study.scenario, len(study.scenario.q_U), len(study.scenario.q_I)
     counts = count_problem(src, K, W, "scenario.q_U", "scenario.q_I")  # every kind of study
     if counts is not None:
@@ -234,45 +248,71 @@ def study_size_problem(study, cause) -> str | None:
     if study.kind != "sca":
         return None
     if sc.Delta_max > LENGTH_MAX_M:
-        return (f"{src}: scenario.Delta_max = {sc.Delta_max:g} m is not allowed; expected at "
-                f"most {LENGTH_MAX_M:g} m (larger values overflow the conic program's data; "
-                f"README, Limits)")
-    path_keys = ("scenario.Delta_max", "solver.N_headroom", "solver.N_hover", "scenario.q_U",
-                 "scenario.q_0", "scenario.q_F")
+        return (
+            f"{src}: scenario.Delta_max = {sc.Delta_max:g} m is not allowed; expected at "
+            f"most {LENGTH_MAX_M:g} m (larger values overflow the conic program's data; "
+            f"README, Limits)"
+        )
+    path_keys = (
+        "scenario.Delta_max",
+        "solver.N_headroom",
+        "solver.N_hover",
+        "scenario.q_U",
+        "scenario.q_0",
+        "scenario.q_F",
+    )
     low = segments_lower_bound(sc, opt)
     if low > N_MAX:  # hopeless already: skip the path estimate (it is O(K^2))
         blame = cause(lambda s, o: segments_lower_bound(s, o) > N_MAX, path_keys)
-        return (f"{src}: {blame}: N >= {_num(low)} segments (the straight line "
-                f"q_0 -> q_F and the hover segments) exceeds the limit of "
-                f"{_num(N_MAX)} (README, Limits); raise scenario.Delta_max or "
-                f"shrink the flight path")
+        return (
+            f"{src}: {blame}: N >= {_num(low)} segments (the straight line "
+            f"q_0 -> q_F and the hover segments) exceeds the limit of "
+            f"{_num(N_MAX)} (README, Limits); raise scenario.Delta_max or "
+            f"shrink the flight path"
+        )
     N = segments_bound(sc, opt)
     if N > N_MAX:
         blame = cause(lambda s, o: segments_bound(s, o) > N_MAX, path_keys)
-        return (f"{src}: {blame}: N = {_num(N)} segments (estimate) exceeds the "
-                f"limit of {_num(N_MAX)} (README, Limits); raise scenario.Delta_max "
-                f"or shrink the flight path")
+        return (
+            f"{src}: {blame}: N = {_num(N)} segments (estimate) exceeds the "
+            f"limit of {_num(N_MAX)} (README, Limits); raise scenario.Delta_max "
+            f"or shrink the flight path"
+        )
     if opt.discretization == "converged":
         if opt.N_max > N_MAX:
-            return (f"{src}: solver.N_max = {opt.N_max:,} is not allowed; expected at most "
-                    f"{_num(N_MAX)} segments (README, Limits)")
+            return (
+                f"{src}: solver.N_max = {opt.N_max:,} is not allowed; expected at most "
+                f"{_num(N_MAX)} segments (README, Limits)"
+            )
         N = max(N, opt.N_max)  # a refinement may reach N_max: size the problem there
     size_keys = path_keys + ("scenario.q_I",)
     for t in study.techniques:
         cones = conic_size(N, K, W, t).cones
         if cones > CONES_MAX:
-            blame = cause(lambda s, o: conic_size(segments_bound(s, o), len(s.q_U), len(s.q_I),
-                                                  t).cones > CONES_MAX, size_keys)
-            return (f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
-                    f"K = {K} UEs, W = {W} IRSs has {_num(cones)} cones (estimate), "
-                    f"more than the limit of {_num(CONES_MAX)} (README, Limits)")
+            blame = cause(
+                lambda s, o: (
+                    conic_size(segments_bound(s, o), len(s.q_U), len(s.q_I), t).cones > CONES_MAX
+                ),
+                size_keys,
+            )
+            return (
+                f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
+                f"K = {K} UEs, W = {W} IRSs has {_num(cones)} cones (estimate), "
+                f"more than the limit of {_num(CONES_MAX)} (README, Limits)"
+            )
         mem = memory_bytes(N, K, W, t)
         if mem > MEMORY_MAX:
-            blame = cause(lambda s, o: memory_bytes(segments_bound(s, o), len(s.q_U),
-                                                    len(s.q_I), t) > MEMORY_MAX, size_keys)
-            return (f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
-                    f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "
-                    f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+            blame = cause(
+                lambda s, o: (
+                    memory_bytes(segments_bound(s, o), len(s.q_U), len(s.q_I), t) > MEMORY_MAX
+                ),
+                size_keys,
+            )
+            return (
+                f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
+                f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "
+                f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)"
+            )
     return None
 
 
@@ -281,44 +321,58 @@ def count_problem(src: str, K: int, W: int, K_key: str, W_key: str) -> str | Non
     None; from the numbers alone, before any layout is drawn or checked."""
     for key, n, most, what in ((K_key, K, UE_MAX, "UEs"), (W_key, W, IRS_MAX, "IRSs")):
         if n > most:
-            return (f"{src}: {key}: {_num(n)} {what} is not allowed; expected at most "
-                    f"{_num(most)} (README, Limits)")
+            return (
+                f"{src}: {key}: {_num(n)} {what} is not allowed; expected at most "
+                f"{_num(most)} (README, Limits)"
+            )
     return None
 
 
-def cases_problem(src: str, n_techniques: int, n_Q: int, axes,
-                  fewer: str = "sweep fewer values") -> str | None:
+def cases_problem(
+    src: str, n_techniques: int, n_Q: int, axes, fewer: str = "sweep fewer values"
+) -> str | None:
     """The one-line reason why a study of ``n_techniques`` x ``n_Q`` x the ``axes``
     (``[(key, number of values), ...]``) has more than :data:`CASES_MAX` cases, or None;
     ``fewer`` says what to do about it."""
     n = n_techniques * n_Q * math.prod(k for _, k in axes)
     if n <= CASES_MAX:
         return None
-    sizes = " x ".join([f"{n_techniques} techniques", f"{n_Q} Q_mbit"]
-                       + [f"{k} {key}" for key, k in axes])
-    return (f"{src}: sweep: {sizes} = {_num(n)} cases exceeds the limit of {_num(CASES_MAX)} "
-            f"cases per study (README, Limits); {fewer}")
+    sizes = " x ".join(
+        [f"{n_techniques} techniques", f"{n_Q} Q_mbit"] + [f"{k} {key}" for key, k in axes]
+    )
+    return (
+        f"{src}: sweep: {sizes} = {_num(n)} cases exceeds the limit of {_num(CASES_MAX)} "
+        f"cases per study (README, Limits); {fewer}"
+    )
 
 
 def _monte_carlo_problem(src, study) -> str | None:
     sc, rc = study.scenario, study.rate
     if rc.points > RATE_POINTS_MAX:
-        return (f"{src}: rate.points = {rc.points:,} is not allowed; expected at most "
-                f"{RATE_POINTS_MAX:,} positions (Fig. 2 uses 51; README, Limits)")
+        return (
+            f"{src}: rate.points = {rc.points:,} is not allowed; expected at most "
+            f"{RATE_POINTS_MAX:,} positions (Fig. 2 uses 51; README, Limits)"
+        )
     span = max(abs(rc.x_min), abs(rc.x_max))
     if span > LENGTH_MAX_M:
-        return (f"{src}: rate.x_min = {rc.x_min:g}, rate.x_max = {rc.x_max:g} is not allowed; "
-                f"expected UAV positions within {LENGTH_MAX_M:g} m of the origin (README, Limits)")
+        return (
+            f"{src}: rate.x_min = {rc.x_min:g}, rate.x_max = {rc.x_max:g} is not allowed; "
+            f"expected UAV positions within {LENGTH_MAX_M:g} m of the origin (README, Limits)"
+        )
     W = max(len(sc.q_I), 1)
     mem = monte_carlo_bytes(sc, rc.draws)
     if mem > MEMORY_MAX:
-        return (f"{src}: rate.draws = {rc.draws}, scenario.M = {sc.M}, W = {W} IRSs: "
-                f"the Monte Carlo needs about {_gib(mem)} per position (estimate), "
-                f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)")
+        return (
+            f"{src}: rate.draws = {rc.draws}, scenario.M = {sc.M}, W = {W} IRSs: "
+            f"the Monte Carlo needs about {_gib(mem)} per position (estimate), "
+            f"more than the limit of {_gib(MEMORY_MAX)} (README, Limits)"
+        )
     work = rc.points * rc.draws * W * sc.M
     if work > MC_WORK_MAX:
-        return (f"{src}: rate.points = {rc.points}, rate.draws = {rc.draws}, "
-                f"scenario.M = {sc.M}, W = {W} IRSs: the Monte Carlo draws "
-                f"{work:.3g} amplitudes, more than the limit of {MC_WORK_MAX:.0e} "
-                f"(about 40 minutes; README, Limits)")
+        return (
+            f"{src}: rate.points = {rc.points}, rate.draws = {rc.draws}, "
+            f"scenario.M = {sc.M}, W = {W} IRSs: the Monte Carlo draws "
+            f"{work:.3g} amplitudes, more than the limit of {MC_WORK_MAX:.0e} "
+            f"(about 40 minutes; README, Limits)"
+        )
     return None

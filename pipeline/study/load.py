@@ -1,12 +1,15 @@
 """Finding and loading a study: the bundled study files (``pipeline/studies/``), a path, and
 :func:`load_study` (read, override, validate)."""
+
 from __future__ import annotations
+
 import tomllib
 from importlib import resources
 from pathlib import Path
-from pipeline.study.schema import ConfigError, Study
-from pipeline.study.overrides import apply_overrides
+
 from pipeline.study.assemble import study_from_dict
+from pipeline.study.overrides import apply_overrides
+from pipeline.study.schema import ConfigError, Study
 
 
 def _bundled_studies() -> Path:
@@ -58,5 +61,7 @@ def load_study(name_or_path: str, overrides: list[str] | None = None) -> Study:
         doc = apply_overrides(doc, overrides or [])
         return study_from_dict(doc, path.stem, src)
     except RecursionError:  # a --set value nested thousands deep; no study key is nested so
-        raise ConfigError(f"{src}: a value is nested too deeply (arrays of arrays of ...); "
-                          f"no study key takes more than two levels") from None
+        raise ConfigError(
+            f"{src}: a value is nested too deeply (arrays of arrays of ...); "
+            f"no study key takes more than two levels"
+        ) from None

@@ -40,6 +40,7 @@ A rate curve (Fig. 2: closed form and Monte Carlo, no iterations) that finished 
 This module is at the bottom of the layers (stdlib only): solvers, runner, sweep, progress,
 live view and report all import it, none of them is imported here.
 """
+
 from __future__ import annotations
 
 import math
@@ -53,11 +54,22 @@ INFEASIBLE = "infeasible"
 FAILED = "failed"
 
 #: every outcome, best first
-OUTCOMES = (CONVERGED, NOT_DISCRETIZATION_CONVERGED, NOT_CONVERGED, SOLVER_STOPPED, INFEASIBLE,
-            FAILED)
-TEXT = {CONVERGED: "converged", NOT_DISCRETIZATION_CONVERGED: "not discretization-converged",
-        NOT_CONVERGED: "not converged", SOLVER_STOPPED: "solver stopped",
-        INFEASIBLE: "infeasible", FAILED: "failed"}
+OUTCOMES = (
+    CONVERGED,
+    NOT_DISCRETIZATION_CONVERGED,
+    NOT_CONVERGED,
+    SOLVER_STOPPED,
+    INFEASIBLE,
+    FAILED,
+)
+TEXT = {
+    CONVERGED: "converged",
+    NOT_DISCRETIZATION_CONVERGED: "not discretization-converged",
+    NOT_CONVERGED: "not converged",
+    SOLVER_STOPPED: "solver stopped",
+    INFEASIBLE: "infeasible",
+    FAILED: "failed",
+}
 
 #: how a case's result was obtained: computed by this run, its finished archive found in this
 #: study's folder, hard-linked (or copied) from another study's folder; ``busy``: another
@@ -101,8 +113,14 @@ _UNITS = (("_mbit", "Mbit"), ("_m", "m"), ("_s", "s"))
 
 #: Rerun text-log levels
 INFO, WARN, ERROR = "INFO", "WARN", "ERROR"
-_LEVEL = {CONVERGED: INFO, NOT_DISCRETIZATION_CONVERGED: WARN, NOT_CONVERGED: WARN,
-          SOLVER_STOPPED: ERROR, INFEASIBLE: ERROR, FAILED: ERROR}
+_LEVEL = {
+    CONVERGED: INFO,
+    NOT_DISCRETIZATION_CONVERGED: WARN,
+    NOT_CONVERGED: WARN,
+    SOLVER_STOPPED: ERROR,
+    INFEASIBLE: ERROR,
+    FAILED: ERROR,
+}
 
 
 def _unit(name: str) -> str:
@@ -165,15 +183,24 @@ class Verdict:
 
     def _how(self, outcome: str) -> str:
         at = f" at iteration {self.iterations}" if self.iterations is not None else ""
-        refined = (f" after {self.refinements} refinement{'s' if self.refinements != 1 else ''}"
-                   f" (N = {self.N})" if self.refinements else "")
+        refined = (
+            f" after {self.refinements} refinement{'s' if self.refinements != 1 else ''}"
+            f" (N = {self.N})"
+            if self.refinements
+            else ""
+        )
         if outcome == CONVERGED:
-            return ("converged (closed form)" if self.solver_status == CLOSED_FORM
-                    else f"converged{at}{refined}")
+            return (
+                "converged (closed form)"
+                if self.solver_status == CLOSED_FORM
+                else f"converged{at}{refined}"
+            )
         if outcome == NOT_DISCRETIZATION_CONVERGED:
-            return (f"not discretization-converged: the N limit solver.N_max stopped the "
-                    f"refinement at N = {self.N} with the path budget N Delta_max still used "
-                    f"or E_tot still changing; SCA converged{at}")
+            return (
+                f"not discretization-converged: the N limit solver.N_max stopped the "
+                f"refinement at N = {self.N} with the path budget N Delta_max still used "
+                f"or E_tot still changing; SCA converged{at}"
+            )
         if outcome == NOT_CONVERGED:
             return f"not converged: iteration limit reached{at}"
         if outcome == SOLVER_STOPPED:
@@ -200,14 +227,26 @@ class Verdict:
 
     def to_dict(self) -> dict:
         """JSON-ready record (run.json)."""
-        return {"outcome": self.outcome, "outcome_text": self.text, "detail": self.detail(),
-                "solver_status": self.solver_status, "iterations": self.iterations,
-                "violations": dict(self.violations)}
+        return {
+            "outcome": self.outcome,
+            "outcome_text": self.text,
+            "detail": self.detail(),
+            "solver_status": self.solver_status,
+            "iterations": self.iterations,
+            "violations": dict(self.violations),
+        }
 
 
-def judge(feasible: bool, converged: bool, status: str, iterations: int,
-          residuals: dict | None = None, discretization_converged: bool | None = None,
-          N: int | None = None, refinements: int = 0) -> Verdict:
+def judge(
+    feasible: bool,
+    converged: bool,
+    status: str,
+    iterations: int,
+    residuals: dict | None = None,
+    discretization_converged: bool | None = None,
+    N: int | None = None,
+    refinements: int = 0,
+) -> Verdict:
     """The outcome of a stage's result from its archived fields (``/run/result``).
 
     Algorithm 1 leaves its loop in one of three ways: E_tot fell by less than epsilon
@@ -230,17 +269,25 @@ def judge(feasible: bool, converged: bool, status: str, iterations: int,
     its = int(iterations)
     if not feasible:
         missed = violations(residuals)
-        return Verdict(INFEASIBLE, status, its, missed, stopped_by=how, N=N,
-                       refinements=refinements)
+        return Verdict(
+            INFEASIBLE, status, its, missed, stopped_by=how, N=N, refinements=refinements
+        )
     return Verdict(how, status, its, N=N, refinements=refinements)
 
 
 def judge_result(res) -> Verdict:
     """:func:`judge` of a :class:`pipeline.study.stage.Result`."""
     T = getattr(res, "T_s", None)
-    return judge(res.feasible, res.converged, res.status, res.iterations, res.residuals,
-                 getattr(res, "discretization_converged", None),
-                 None if T is None else len(T), getattr(res, "refinements", 0))
+    return judge(
+        res.feasible,
+        res.converged,
+        res.status,
+        res.iterations,
+        res.residuals,
+        getattr(res, "discretization_converged", None),
+        None if T is None else len(T),
+        getattr(res, "refinements", 0),
+    )
 
 
 def failure(message: str, iterations: int | None = None) -> Verdict:

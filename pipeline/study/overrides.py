@@ -1,6 +1,9 @@
 """``--set KEY=VALUE`` (VALUE in TOML syntax) applied to a parsed study document."""
+
 from __future__ import annotations
+
 import tomllib
+
 from pipeline.study.schema import ConfigError
 
 
@@ -15,10 +18,14 @@ def _parse_value(text: str, key: str):
             return text
         raise ConfigError(f"--set {key}={text!r}: the value is not valid TOML") from None
     except ValueError as e:  # e.g. an integer of more than 4300 digits
-        raise ConfigError(f"--set {key}=...: the value is not usable ({str(e).split(';')[0]})") from None
+        raise ConfigError(
+            f"--set {key}=...: the value is not usable ({str(e).split(';')[0]})"
+        ) from None
     if set(parsed) != {"v"}:
-        raise ConfigError(f"--set {key}={text!r}: expected one TOML value, but there is more "
-                          f"after it (one --set per key)")
+        raise ConfigError(
+            f"--set {key}={text!r}: expected one TOML value, but there is more "
+            f"after it (one --set per key)"
+        )
     return parsed["v"]
 
 
@@ -54,6 +61,8 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
                 raise ConfigError(f"--set {key}: 'sweep.{parts[1]}' is not a table")
             sec[parts[2]] = value
         else:
-            raise ConfigError(f"--set {key}: keys have at most one dot (section.key), or two "
-                              f"for a sweep axis (sweep.solver.KEY, sweep.scenario.KEY)")
+            raise ConfigError(
+                f"--set {key}: keys have at most one dot (section.key), or two "
+                f"for a sweep axis (sweep.solver.KEY, sweep.scenario.KEY)"
+            )
     return doc

@@ -15,6 +15,7 @@ Checked in this order, each naming the study keys that cause a failure:
 Everything is evaluated with numpy floating-point errors raised (underflow excepted), so an
 overflow inside the model is caught even where its result would look finite.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,17 +24,27 @@ from pipeline.model.channel import distances, link_gains, noise_power_w
 from pipeline.model.power import delta_b, delta_p, flight_power, max_range_speed
 from pipeline.model.rate import segment_rates
 
-
-
-
 #: the smallest direct-link rate of a UE with the UAV right above it that is a UAV problem at
 #: all [bit/s]: Q = 1 Mbit would take 11 days of hovering; the paper's scenario gives ~2e7
 #: (sigma2_dBm_Hz = 200 gives 1e-24 and E_tot = 8.6e33 J from Algorithm 2 before this check)
 MIN_RATE_BPS = 1.0
 
 _POWER_KEYS = ("V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p")
-_GAIN_KEYS = ("P_c", "beta_0", "B", "sigma2_dBm_Hz", "alpha", "M", "kappa_U", "kappa_I", "kappa",
-              "H_I", "H_U", "q_I", "q_U")
+_GAIN_KEYS = (
+    "P_c",
+    "beta_0",
+    "B",
+    "sigma2_dBm_Hz",
+    "alpha",
+    "M",
+    "kappa_U",
+    "kappa_I",
+    "kappa",
+    "H_I",
+    "H_U",
+    "q_I",
+    "q_U",
+)
 _RATE_KEYS = ("H_A", "H_U", "H_I", "alpha_U", "alpha_I") + _GAIN_KEYS + ("q_0", "q_F")
 
 
@@ -50,9 +61,11 @@ def _irs_ue_distance(sc) -> str | None:
     if np.all(d > 0):
         return None
     w, k = (int(i) for i in np.argwhere(~(d > 0))[0])
-    return (f"IRS {w} at {tuple(sc.q_I[w])} and UE {k} at {tuple(sc.q_U[k])} are at the same "
-            f"point (H_I = H_U = {sc.H_U} m): the IRS-UE distance is 0 and its path loss "
-            f"d^-alpha infinite")
+    return (
+        f"IRS {w} at {tuple(sc.q_I[w])} and UE {k} at {tuple(sc.q_U[k])} are at the same "
+        f"point (H_I = H_U = {sc.H_U} m): the IRS-UE distance is 0 and its path loss "
+        f"d^-alpha infinite"
+    )
 
 
 def _noise(sc) -> str | None:
@@ -63,10 +76,12 @@ def _noise(sc) -> str | None:
 def _gains(sc) -> str | None:
     for option in ("paper", "exact"):
         g = link_gains(sc, option)
-        for name, what, v in (("eps_U", "gamma_U^2 = beta_0 P_c / (B sigma^2)", g.eps_U),
-                              ("zeta_U", "gamma'_U", g.zeta_U),
-                              ("eps_I", f"gamma_I^2 (E_C2 = {option!r})", g.eps_I),
-                              ("zeta_I", "gamma'_I", g.zeta_I)):
+        for name, what, v in (
+            ("eps_U", "gamma_U^2 = beta_0 P_c / (B sigma^2)", g.eps_U),
+            ("zeta_U", "gamma'_U", g.zeta_U),
+            ("eps_I", f"gamma_I^2 (E_C2 = {option!r})", g.eps_I),
+            ("zeta_I", "gamma'_I", g.zeta_I),
+        ):
             if np.size(v) and _bad(v):
                 worst = np.asarray(v, float).ravel()
                 bad = float(worst[~(np.isfinite(worst) & (worst > 0))][0])
@@ -75,16 +90,19 @@ def _gains(sc) -> str | None:
 
 
 def _power(sc) -> str | None:
-    for what, f in (("P(0)", lambda: flight_power(0.0, sc)),
-                    ("P(V_max)", lambda: flight_power(sc.V_max, sc)),
-                    ("delta_b = 3 / U_tip^2", lambda: delta_b(sc)),
-                    ("delta_p = d_0 rho s A_p / 2", lambda: delta_p(sc))):
+    for what, f in (
+        ("P(0)", lambda: flight_power(0.0, sc)),
+        ("P(V_max)", lambda: flight_power(sc.V_max, sc)),
+        ("delta_b = 3 / U_tip^2", lambda: delta_b(sc)),
+        ("delta_p = d_0 rho s A_p / 2", lambda: delta_p(sc)),
+    ):
         v = float(f())
         if _bad(v):
             return f"the flight power model gives {what} = {v!r}, not finite and > 0"
     if sc.V_max < 0.5:
-        return (f"V_e = argmin P(V)/V is searched in [0.5, V_max] m/s, empty for V_max = "
-                f"{sc.V_max} m/s")
+        return (
+            f"V_e = argmin P(V)/V is searched in [0.5, V_max] m/s, empty for V_max = {sc.V_max} m/s"
+        )
     v_e = max_range_speed(sc)
     if _bad(v_e):
         return f"the maximum-range speed V_e = {v_e!r} m/s is not finite and > 0"
@@ -107,22 +125,28 @@ def _rates(sc) -> str | None:
     own = R_direct[2 + np.arange(K), np.arange(K)]
     if _bad(own):
         k = int(np.argmax(~(np.isfinite(own) & (own > 0))))
-        return (f"the direct-link rate of UE {k} with the UAV right above it is {float(own[k])!r} "
-                f"bit/s (H_A - H_U = {sc.H_A - sc.H_U} m), not > 0")
+        return (
+            f"the direct-link rate of UE {k} with the UAV right above it is {float(own[k])!r} "
+            f"bit/s (H_A - H_U = {sc.H_A - sc.H_U} m), not > 0"
+        )
     if np.min(own) < MIN_RATE_BPS:
         k = int(np.argmin(own))
-        return (f"the direct-link rate of UE {k} with the UAV right above it is "
-                f"{float(own[k]):.3g} bit/s, below {MIN_RATE_BPS:g} bit/s: no flight could "
-                f"deliver its data (the paper's scenario gives about 2e7 bit/s)")
+        return (
+            f"the direct-link rate of UE {k} with the UAV right above it is "
+            f"{float(own[k]):.3g} bit/s, below {MIN_RATE_BPS:g} bit/s: no flight could "
+            f"deliver its data (the paper's scenario gives about 2e7 bit/s)"
+        )
     return None
 
 
 #: (check, what it evaluates, the scenario keys it depends on: most likely culprits first)
-CHECKS = ((_irs_ue_distance, "the IRS-UE distances", ("H_I", "H_U", "q_I", "q_U")),
-          (_noise, "the noise power", ("B", "sigma2_dBm_Hz")),
-          (_gains, "the link gains", _GAIN_KEYS),
-          (_power, "the flight power", _POWER_KEYS),
-          (_rates, "the rates", _RATE_KEYS))
+CHECKS = (
+    (_irs_ue_distance, "the IRS-UE distances", ("H_I", "H_U", "q_I", "q_U")),
+    (_noise, "the noise power", ("B", "sigma2_dBm_Hz")),
+    (_gains, "the link gains", _GAIN_KEYS),
+    (_power, "the flight power", _POWER_KEYS),
+    (_rates, "the rates", _RATE_KEYS),
+)
 
 
 def _run(check, what: str, sc) -> str | None:
@@ -145,8 +169,8 @@ def physics_problem(sc, cause) -> str | None:
     for check, what, keys in CHECKS:
         problem = _run(check, what, sc)
         if problem is not None:
-            blame = cause(lambda s, o: _run(check, what, s) is not None,
-                          tuple(f"scenario.{k}" for k in keys))
+            blame = cause(
+                lambda s, o: _run(check, what, s) is not None, tuple(f"scenario.{k}" for k in keys)
+            )
             return f"{blame}: {problem}"
     return None
-

@@ -6,16 +6,18 @@ A study TOML only overrides defaults.  Every problem with the input raises
 :class:`ConfigError` with one line naming the file, the key, what was given and what is
 allowed; the CLI prints it and exits 2.
 """
+
 from __future__ import annotations
+
 import dataclasses
-from typing import Any
 from dataclasses import dataclass, field
+from typing import Any
+
 from pipeline.study.jsonvalues import plain
 
 
 class ConfigError(ValueError):
     """Bad input: the message is one line naming the source, the key and what is allowed."""
-
 
 
 def show_value(v: Any) -> str:
@@ -24,10 +26,12 @@ def show_value(v: Any) -> str:
         digits = len(str(abs(v)))
         return f"{'-' if v < 0 else ''}{str(abs(v))[:3]}...({digits} digits)"
     if isinstance(v, (list, tuple)):
-        shown = [show_value(x) for x in v[:3]] + ([f"... ({len(v)} items)"] if len(v) > 4 else
-                                            [show_value(x) for x in v[3:]])
+        shown = [show_value(x) for x in v[:3]] + (
+            [f"... ({len(v)} items)"] if len(v) > 4 else [show_value(x) for x in v[3:]]
+        )
         return f"[{', '.join(shown)}]"  # as written in TOML
     return repr(v)
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -146,7 +150,9 @@ class VerifySettings:
     combination is one verification of each case."""
 
     flights: int = 1000  # simulated flights per case [-]
-    los: tuple = ("fixed",)  # "fixed" (p_U, p_I at theta_U, theta_I) | "geometric" (eq. (6) at q[n])
+    los: tuple = (
+        "fixed",
+    )  # "fixed" (p_U, p_I at theta_U, theta_I) | "geometric" (eq. (6) at q[n])
     blockage: tuple = ("independent",)  # "independent" (per segment) | "static" (per grid cell)
     blockage_cell_m: float = 10.0  # side of a static-blockage cell [m]
     seed: int = 20210806  # [-] flights of block b use child b of SeedSequence(seed)
@@ -157,9 +163,17 @@ class VerifySettings:
     def settings(self) -> list[dict]:
         """One dict per verification (los x blockage), the settings its id hashes; the cell
         size only where blockage is static (it changes nothing else)."""
-        return [{"flights": self.flights, "los": los, "blockage": bl, "seed": self.seed,
-                 "blockage_cell_m": self.blockage_cell_m if bl == "static" else None}
-                for los in self.los for bl in self.blockage]
+        return [
+            {
+                "flights": self.flights,
+                "los": los,
+                "blockage": bl,
+                "seed": self.seed,
+                "blockage_cell_m": self.blockage_cell_m if bl == "static" else None,
+            }
+            for los in self.los
+            for bl in self.blockage
+        ]
 
 
 @dataclass(frozen=True)
@@ -173,7 +187,9 @@ class Deployments:
     K: int = 3  # UEs per deployment [-]
     W: int = 4  # IRSs per deployment [-]
     area_m: tuple = (100.0, 100.0)  # [m] width (x) and depth (y) of the area, from the origin
-    placement: str = "near_ue"  # "near_ue": each IRS within near_ue_radius_m of a random UE; "uniform"
+    placement: str = (
+        "near_ue"  # "near_ue": each IRS within near_ue_radius_m of a random UE; "uniform"
+    )
     near_ue_radius_m: float = 15.0  # [m]
 
 
@@ -208,8 +224,13 @@ class Study:
             chosen = tuple(zip((k for k, _ in self.axes), combo))
             sc = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("scenario.")}
             opt = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("solver.")}
-            points.append((chosen, dataclasses.replace(self.scenario, **sc),
-                           dataclasses.replace(self.solver, **opt)))
+            points.append(
+                (
+                    chosen,
+                    dataclasses.replace(self.scenario, **sc),
+                    dataclasses.replace(self.solver, **opt),
+                )
+            )
         return points
 
 

@@ -5,12 +5,14 @@ initial point) and finally one :class:`Result`.  Observers (MCAP archive, Rerun 
 consume these records; they never call back into the solver.  This module imports nothing
 but numpy so that every layer can share it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Iterator, Protocol, Union
 
 import numpy as np
+
 
 @dataclass(frozen=True)
 class Iterate:

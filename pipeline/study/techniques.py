@@ -10,6 +10,7 @@ It is a leaf of the layers (stdlib only, no solver imported): the report reads l
 styles here without importing a solver.  Adding a technique is one entry here plus its stage
 module (docs/design.md section 7).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,13 +31,23 @@ class Technique:
 
 
 #: every technique, in the order of the figures' legends
-REGISTRY: dict[str, Technique] = {t.name: t for t in (
-    Technique("general", "General IRS usage", "pipeline.solvers.sca", "C0", "-", "o", 0.03),
-    Technique("matching", "IRS matching", "pipeline.solvers.sca", "C1", "--", "s", 0.27),
-    Technique("low_complexity", "Low complexity", "pipeline.solvers.lowcomplexity", "C2", "-.",
-              "^", 0.005),
-    Technique("no_irs", "No IRS", "pipeline.solvers.sca", "C3", ":", "v", 0.1),
-)}
+REGISTRY: dict[str, Technique] = {
+    t.name: t
+    for t in (
+        Technique("general", "General IRS usage", "pipeline.solvers.sca", "C0", "-", "o", 0.03),
+        Technique("matching", "IRS matching", "pipeline.solvers.sca", "C1", "--", "s", 0.27),
+        Technique(
+            "low_complexity",
+            "Low complexity",
+            "pipeline.solvers.lowcomplexity",
+            "C2",
+            "-.",
+            "^",
+            0.005,
+        ),
+        Technique("no_irs", "No IRS", "pipeline.solvers.sca", "C3", ":", "v", 0.1),
+    )
+}
 
 #: the technique names, in legend order
 NAMES = tuple(REGISTRY)

@@ -1,38 +1,75 @@
 """Value checks and coercion of a study's tables: numbers, points, no-fly zones and choices
 (:func:`coerce_table`), the checks of a whole scenario (:func:`validate_scenario`), and the
 cause finder that names the keys behind a failed load-time check (:func:`cause_finder`)."""
+
 from __future__ import annotations
+
 import dataclasses
 import difflib
 import math
 from dataclasses import fields
 from typing import Any
-from pipeline.study.schema import show_value, ConfigError, Scenario, SolverOptions, Study
-from pipeline.model.nofly import no_fly_safe_radius
 
+from pipeline.model.nofly import no_fly_safe_radius
+from pipeline.study.schema import ConfigError, Scenario, SolverOptions, Study, show_value
 
 # ----------------------------------------------------------------------------- validation
 
 # a_U, b_U, a_I, b_I are not range-checked on their own: what must hold is that the LoS
 # probability they give is in (0, 1] (validate_scenario), which is the physical requirement.
-POSITIVE = {"H_A", "M", "beta_0", "alpha_I", "alpha_U", "alpha", "B", "P_c", "Delta_max",
-             "V_max", "P_0", "P_i", "U_tip", "v_0", "d_0", "rho", "s", "A_p",
-             "epsilon", "max_iterations", "N_hover", "points", "draws", "N_max",
-             "coarse_to_fine"}
+POSITIVE = {
+    "H_A",
+    "M",
+    "beta_0",
+    "alpha_I",
+    "alpha_U",
+    "alpha",
+    "B",
+    "P_c",
+    "Delta_max",
+    "V_max",
+    "P_0",
+    "P_i",
+    "U_tip",
+    "v_0",
+    "d_0",
+    "rho",
+    "s",
+    "A_p",
+    "epsilon",
+    "max_iterations",
+    "N_hover",
+    "points",
+    "draws",
+    "N_max",
+    "coarse_to_fine",
+}
 
 
-NONNEG = {"H_I", "H_U", "kappa_I", "kappa_U", "kappa", "chi_mbit", "N_headroom",
-           "tsp_heuristic_above", "seed"}
+NONNEG = {
+    "H_I",
+    "H_U",
+    "kappa_I",
+    "kappa_U",
+    "kappa",
+    "chi_mbit",
+    "N_headroom",
+    "tsp_heuristic_above",
+    "seed",
+}
 
 
-CHOICES = {"E_C2": ("paper", "exact"), "g_rule": ("min_f",),
-            "moving_share": ("best_rate", "equal"), "kind": ("sca", "rate", "map", "deployments"),
-            "placement": ("near_ue", "uniform"),
-            "backend": ("direct", "cvxpy"), "initial": ("paper", "low_complexity"),
-            "acceleration": ("extrapolation", "none"),
-            "discretization": ("paper", "converged")}
-
-
+CHOICES = {
+    "E_C2": ("paper", "exact"),
+    "g_rule": ("min_f",),
+    "moving_share": ("best_rate", "equal"),
+    "kind": ("sca", "rate", "map", "deployments"),
+    "placement": ("near_ue", "uniform"),
+    "backend": ("direct", "cvxpy"),
+    "initial": ("paper", "low_complexity"),
+    "acceleration": ("extrapolation", "none"),
+    "discretization": ("paper", "converged"),
+}
 
 
 def bad_value(src: str, key: str, given: Any, allowed: str) -> ConfigError:
@@ -44,8 +81,12 @@ def as_float(src, key, v, given=None) -> float:
     try:
         return float(v)
     except OverflowError:
-        raise bad_value(src, key, v if given is None else given,
-                   "a number within the float range (magnitude below 1.8e308)") from None
+        raise bad_value(
+            src,
+            key,
+            v if given is None else given,
+            "a number within the float range (magnitude below 1.8e308)",
+        ) from None
 
 
 def check_number(src, key, v, want_int: bool):
@@ -68,8 +109,11 @@ def check_number(src, key, v, want_int: bool):
 
 
 def check_point(src, key, v):
-    if (not isinstance(v, (list, tuple)) or len(v) != 2
-            or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)):
+    if (
+        not isinstance(v, (list, tuple))
+        or len(v) != 2
+        or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)
+    ):
         raise bad_value(src, key, v, "a 2-D point [x, y] in metres")
     if not all(math.isfinite(as_float(src, key, c, given=v)) for c in v):
         raise bad_value(src, key, v, "a 2-D point with finite coordinates")
@@ -86,7 +130,10 @@ def check_points(src, key, v, allow_empty: bool):
 
 def check_zones(src, key, v):
     """solver.no_fly: a list of circles [[x, y, r], ...] [m], r > 0."""
-    from pipeline.study.limits import LENGTH_MAX_M, NO_FLY_MAX  # local: config must stay import-light
+    from pipeline.study.limits import (
+        LENGTH_MAX_M,
+        NO_FLY_MAX,
+    )  # local: config must stay import-light
 
     if not isinstance(v, (list, tuple)):
         raise bad_value(src, key, v, "a list of circles [[x, y, radius], ...] in metres")
@@ -94,13 +141,21 @@ def check_zones(src, key, v):
         raise bad_value(src, key, v, f"at most {NO_FLY_MAX} zones (pipeline/study/limits.py)")
     zones = []
     for i, z in enumerate(v):
-        if (not isinstance(z, (list, tuple)) or len(z) != 3
-                or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in z)
-                or not all(math.isfinite(as_float(src, f"{key}[{i}]", c, given=z)) for c in z)
-                or not z[2] > 0
-                or not all(abs(c) <= LENGTH_MAX_M for c in z)):  # else the margins overflow
-            raise bad_value(src, f"{key}[{i}]", z, f"a circle [x, y, radius] in metres, finite, "
-                       f"radius > 0, each within {LENGTH_MAX_M:g} m (README, Limits)")
+        if (
+            not isinstance(z, (list, tuple))
+            or len(z) != 3
+            or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in z)
+            or not all(math.isfinite(as_float(src, f"{key}[{i}]", c, given=z)) for c in z)
+            or not z[2] > 0
+            or not all(abs(c) <= LENGTH_MAX_M for c in z)
+        ):  # else the margins overflow
+            raise bad_value(
+                src,
+                f"{key}[{i}]",
+                z,
+                f"a circle [x, y, radius] in metres, finite, "
+                f"radius > 0, each within {LENGTH_MAX_M:g} m (README, Limits)",
+            )
         zones.append(tuple(float(c) for c in z))
     return tuple(zones)
 
@@ -114,21 +169,31 @@ def check_no_fly(src: str, study: "Study") -> None:
     if not zones:
         return
     if study.solver.backend != "cvxpy":
-        raise bad_value(src, "solver.no_fly", [list(z) for z in zones],
-                   "no zone with solver.backend = 'direct' (a no-fly zone is a constraint of "
-                   "the cvxpy backend: set solver.backend = 'cvxpy')")
+        raise bad_value(
+            src,
+            "solver.no_fly",
+            [list(z) for z in zones],
+            "no zone with solver.backend = 'direct' (a no-fly zone is a constraint of "
+            "the cvxpy backend: set solver.backend = 'cvxpy')",
+        )
     if "low_complexity" in study.techniques:
-        raise ConfigError(f"{src}: techniques: 'low_complexity' (Algorithm 2) ignores "
-                          f"solver.no_fly; remove it or the zones")
+        raise ConfigError(
+            f"{src}: techniques: 'low_complexity' (Algorithm 2) ignores "
+            f"solver.no_fly; remove it or the zones"
+        )
     for i, (x, y, r) in enumerate(zones):
         r_safe = no_fly_safe_radius(r, study.scenario.Delta_max)
         for name in ("q_0", "q_F"):
             p = getattr(study.scenario, name)
             if math.hypot(p[0] - x, p[1] - y) < r_safe:
-                raise bad_value(src, f"solver.no_fly[{i}]", [x, y, r],
-                           f"a zone whose centre is at least sqrt(r^2 + (Delta_max/2)^2) = "
-                           f"{r_safe:.4g} m from scenario.{name} = {list(p)} (the trajectory's "
-                           f"points keep that distance, docs/design.md section 9)")
+                raise bad_value(
+                    src,
+                    f"solver.no_fly[{i}]",
+                    [x, y, r],
+                    f"a zone whose centre is at least sqrt(r^2 + (Delta_max/2)^2) = "
+                    f"{r_safe:.4g} m from scenario.{name} = {list(p)} (the trajectory's "
+                    f"points keep that distance, docs/design.md section 9)",
+                )
 
 
 def closest_keys(key: str, valid: list[str]) -> list[str]:
@@ -180,9 +245,13 @@ def validate_scenario(src: str, sc: Scenario) -> Scenario:
     from pipeline.model.channel import los_probability  # local: config must stay import-light
 
     if sc.H_I >= sc.H_A:
-        raise bad_value(src, "scenario.H_I", sc.H_I, f"an IRS height below the UAV altitude H_A = {sc.H_A}")
+        raise bad_value(
+            src, "scenario.H_I", sc.H_I, f"an IRS height below the UAV altitude H_A = {sc.H_A}"
+        )
     if sc.H_U >= sc.H_A:
-        raise bad_value(src, "scenario.H_U", sc.H_U, f"a UE height below the UAV altitude H_A = {sc.H_A}")
+        raise bad_value(
+            src, "scenario.H_U", sc.H_U, f"a UE height below the UAV altitude H_A = {sc.H_A}"
+        )
     for key in ("theta_U", "theta_I"):
         th = getattr(sc, key)
         if not 0.0 < th <= 90.0:
@@ -192,14 +261,17 @@ def validate_scenario(src: str, sc: Scenario) -> Scenario:
             p = float(los_probability(th, a, b))
         name = "U" if i == 0 else "I"
         if not (0.0 < p <= 1.0) or not math.isfinite(p):
-            raise ConfigError(f"{src}: scenario.a_{name}/b_{name}/theta_{name} give LoS probability "
-                              f"p_{name} = {p!r}; expected a value in (0, 1]")
+            raise ConfigError(
+                f"{src}: scenario.a_{name}/b_{name}/theta_{name} give LoS probability "
+                f"p_{name} = {p!r}; expected a value in (0, 1]"
+            )
     from pipeline.study.physics import physics_problem
 
     problem = physics_problem(sc, cause_finder(sc, SolverOptions()))
     if problem is not None:
-        raise ConfigError(f"{src}: {problem}; expected values for which the model's quantities "
-                          f"are finite and > 0")
+        raise ConfigError(
+            f"{src}: {problem}; expected values for which the model's quantities are finite and > 0"
+        )
     return sc
 
 
@@ -212,8 +284,12 @@ def cause_finder(sc: Scenario, opt: SolverOptions):
     defaults = {"scenario": Scenario(), "solver": SolverOptions()}
 
     def cause(fails, keys) -> str:
-        changed = [k for k in keys if getattr(objs[k.split(".")[0]], k.split(".")[1])
-                   != getattr(defaults[k.split(".")[0]], k.split(".")[1])]
+        changed = [
+            k
+            for k in keys
+            if getattr(objs[k.split(".")[0]], k.split(".")[1])
+            != getattr(defaults[k.split(".")[0]], k.split(".")[1])
+        ]
         fixing = []
         for key in changed:
             sec, name = key.split(".")
@@ -226,8 +302,8 @@ def cause_finder(sc: Scenario, opt: SolverOptions):
             if not still:
                 fixing.append(key)
         chosen = fixing or changed or list(keys)
-        return ", ".join(f"{k} = {show_value(getattr(objs[k.split('.')[0]], k.split('.')[1]))}"
-                         for k in chosen)
+        return ", ".join(
+            f"{k} = {show_value(getattr(objs[k.split('.')[0]], k.split('.')[1]))}" for k in chosen
+        )
 
     return cause
-

@@ -1,9 +1,17 @@
 """pipeline.model.channel: LoS probability, Rician mean, link gains (eqs. los prob, gam1-gam4)."""
+
 import numpy as np
 import pytest
 
+from pipeline.model.channel import (
+    E_C2_factor,
+    elevation_deg,
+    link_gains,
+    los_probability,
+    noise_power_w,
+    rician_mean,
+)
 from pipeline.study.schema import Scenario
-from pipeline.model.channel import E_C2_factor, elevation_deg, link_gains, los_probability, noise_power_w, rician_mean
 
 SC = Scenario()
 
@@ -58,14 +66,14 @@ def test_E_C2_options():
 
 def test_link_gains_match_eqs_gam1_to_gam4():
     # -174 dBm/Hz over 1 MHz: 10^(-17.4) mW/Hz * 1e6 Hz = 10^(-14.4) W
-    assert noise_power_w(SC) == pytest.approx(10 ** -14.4, rel=1e-12)
+    assert noise_power_w(SC) == pytest.approx(10**-14.4, rel=1e-12)
     g = link_gains(SC)
-    snr0 = SC.beta_0 * SC.P_c / 10 ** -14.4
+    snr0 = SC.beta_0 * SC.P_c / 10**-14.4
     assert g.eps_U == pytest.approx(snr0, rel=1e-12)  # gamma_U^2, eq. (21)
     assert g.zeta_U == pytest.approx(np.sqrt(snr0) * rician_mean(SC.kappa_U), rel=1e-12)
     # IRS 0 at (15, 75, 20), UE 0 at (10, 70, 0): d_wk^2 = 25 + 25 + 400
     d = np.sqrt(450.0)
-    base = SC.beta_0**2 * SC.P_c / (d**SC.alpha * 10 ** -14.4)
+    base = SC.beta_0**2 * SC.P_c / (d**SC.alpha * 10**-14.4)
     mu_I = SC.M * rician_mean(SC.kappa_I) * rician_mean(SC.kappa)
     assert g.eps_I[0, 0] == pytest.approx(base * (mu_I**2 + 1), rel=1e-12)  # gamma_I^2
     assert g.zeta_I[0, 0] == pytest.approx(np.sqrt(base) * mu_I, rel=1e-12)  # gamma'_I

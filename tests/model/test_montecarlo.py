@@ -3,10 +3,15 @@
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario
 from pipeline.model.channel import E_C2_factor, distances, link_gains, los_probability, rician_mean
-from pipeline.model.montecarlo import geometric_los, monte_carlo_rate, monte_carlo_rates, rician_amplitude
+from pipeline.model.montecarlo import (
+    geometric_los,
+    monte_carlo_rate,
+    monte_carlo_rates,
+    rician_amplitude,
+)
 from pipeline.model.rate import rate_general
+from pipeline.study.schema import Scenario
 
 # Fig. 2 geometry (docs/design.md section 2): UE at (250, 0), IRS at (245, 0)
 SISU = Scenario(q_U=((250.0, 0.0),), q_I=((245.0, 0.0),))

@@ -1,9 +1,15 @@
 """pipeline.model.power: rotary-wing P(V) (Sec. II-B, Table I) and trajectory energy."""
+
 import numpy as np
 import pytest
 
+from pipeline.model.power import (
+    flight_power,
+    max_endurance_speed,
+    max_range_speed,
+    trajectory_energy,
+)
 from pipeline.study.schema import Scenario
-from pipeline.model.power import flight_power, max_endurance_speed, max_range_speed, trajectory_energy
 
 SC = Scenario()
 
@@ -36,9 +42,11 @@ def test_maximum_endurance_speed():
 def test_power_formula_at_speed():
     # eq. (11) evaluated term by term at V = 20 m/s
     V = 20.0
-    ref = (SC.P_0 * (1 + 3 * V**2 / SC.U_tip**2)
-           + SC.P_i * np.sqrt(np.sqrt(1 + V**4 / (4 * SC.v_0**4)) - V**2 / (2 * SC.v_0**2))
-           + 0.5 * SC.d_0 * SC.rho * SC.s * SC.A_p * V**3)
+    ref = (
+        SC.P_0 * (1 + 3 * V**2 / SC.U_tip**2)
+        + SC.P_i * np.sqrt(np.sqrt(1 + V**4 / (4 * SC.v_0**4)) - V**2 / (2 * SC.v_0**2))
+        + 0.5 * SC.d_0 * SC.rho * SC.s * SC.A_p * V**3
+    )
     assert float(flight_power(V, SC)) == pytest.approx(ref, rel=1e-12)
 
 

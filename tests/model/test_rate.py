@@ -1,11 +1,12 @@
 """pipeline.model.rate: closed-form R-hat (eq. single IRS rate, MIMU form), its gradient
 (Appendix B) and Lemma 1."""
+
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario
 from pipeline.model.channel import distances, link_gains
 from pipeline.model.rate import expected_rate, rate_general, rate_matching, rate_no_irs
+from pipeline.study.schema import Scenario
 
 SC = Scenario()
 G = link_gains(SC)
@@ -32,9 +33,9 @@ def _fd(f, d):
 
 def _links(L):
     """Link constants of the direct link plus L-1 IRSs serving UE 0 (the paper's values)."""
-    p = np.concatenate([[G.p_U[0]], G.p_I[:L - 1]])
-    eps = np.concatenate([[G.eps_U], G.eps_I[:L - 1, 0]])
-    zeta = np.concatenate([[G.zeta_U], G.zeta_I[:L - 1, 0]])
+    p = np.concatenate([[G.p_U[0]], G.p_I[: L - 1]])
+    eps = np.concatenate([[G.eps_U], G.eps_I[: L - 1, 0]])
+    zeta = np.concatenate([[G.zeta_U], G.zeta_I[: L - 1, 0]])
     alpha = np.concatenate([[G.alpha_U], np.full(L - 1, G.alpha_I)])
     return p, eps, zeta, alpha
 
@@ -56,28 +57,36 @@ def test_wrapper_gradients_match_finite_differences():
     d_I = RNG.uniform(30.0, 300.0, size=(N, SC.W))
     _, gU, gI = rate_general(G, d_U, d_I, grad=True)
     for k in range(SC.K):
-        fdU = _fd(lambda x: rate_general(G, np.column_stack([x if j == k else d_U[:, j:j + 1]
-                                                            for j in range(SC.K)]), d_I)[:, k],
-                  d_U[:, k:k + 1].copy())
-        np.testing.assert_allclose(gU[:, k:k + 1], fdU, rtol=FD_RTOL)
+        fdU = _fd(
+            lambda x: rate_general(
+                G, np.column_stack([x if j == k else d_U[:, j : j + 1] for j in range(SC.K)]), d_I
+            )[:, k],
+            d_U[:, k : k + 1].copy(),
+        )
+        np.testing.assert_allclose(gU[:, k : k + 1], fdU, rtol=FD_RTOL)
         fdI = _fd(lambda x: rate_general(G, d_U, x)[:, k], d_I.copy())
         np.testing.assert_allclose(gI[:, k, :], fdI, rtol=FD_RTOL)
     _, mU, mI = rate_matching(G, d_U, d_I, grad=True)
     for w in range(SC.W):
         for k in range(SC.K):
+
             def f(x, w=w, k=k):
                 dU = d_U.copy()
                 dI = d_I.copy()
                 dU[:, k], dI[:, w] = x[:, 0], x[:, 1]
                 return rate_matching(G, dU, dI)[:, w, k]
+
             fd = _fd(f, np.column_stack([d_U[:, k], d_I[:, w]]))
-            np.testing.assert_allclose(np.column_stack([mU[:, w, k], mI[:, w, k]]), fd,
-                                       rtol=FD_RTOL)
+            np.testing.assert_allclose(
+                np.column_stack([mU[:, w, k], mI[:, w, k]]), fd, rtol=FD_RTOL
+            )
     _, nU = rate_no_irs(G, d_U, grad=True)
     for k in range(SC.K):
-        fd = _fd(lambda x: rate_no_irs(G, np.where(np.arange(SC.K) == k, x, d_U))[:, k],
-                 d_U[:, k:k + 1].copy())
-        np.testing.assert_allclose(nU[:, k:k + 1], fd, rtol=FD_RTOL)
+        fd = _fd(
+            lambda x: rate_no_irs(G, np.where(np.arange(SC.K) == k, x, d_U))[:, k],
+            d_U[:, k : k + 1].copy(),
+        )
+        np.testing.assert_allclose(nU[:, k : k + 1], fd, rtol=FD_RTOL)
 
 
 @pytest.mark.parametrize("L", [1, 2, 3, 5])
@@ -106,7 +115,7 @@ def test_no_irs_rate_is_the_direct_link_formula():
     # Sec. V benchmark: R = B p_U log2(1 + gamma_U^2 d^-alpha_U).  The state sum computes
     # log1p(x)/ln 2 instead of log2(1 + x): equal up to a few ulps, hence rtol 1e-14.
     d_U = RNG.uniform(100.0, 400.0, size=(20, SC.K))
-    ref = G.B * G.p_U * np.log2(1.0 + G.eps_U * d_U ** -G.alpha_U)
+    ref = G.B * G.p_U * np.log2(1.0 + G.eps_U * d_U**-G.alpha_U)
     np.testing.assert_allclose(rate_no_irs(G, d_U), ref, rtol=1e-14)
     # and p_I = 0 in the general case removes every IRS state: the same rate
     d_I = RNG.uniform(100.0, 400.0, size=(20, SC.W))
@@ -119,7 +128,8 @@ def test_matching_with_one_irs_equals_general():
     q = RNG.uniform(0, 100, size=(10, 2))
     d_U = distances(q, sc.q_U, sc.H_A, sc.H_U)
     d_I = distances(q, sc.q_I, sc.H_A, sc.H_I)
-    np.testing.assert_allclose(rate_matching(g, d_U, d_I)[:, 0, :], rate_general(g, d_U, d_I),
-                               rtol=1e-15)
+    np.testing.assert_allclose(
+        rate_matching(g, d_U, d_I)[:, 0, :], rate_general(g, d_U, d_I), rtol=1e-15
+    )
     # an IRS can only help: the rate with it exceeds the no-IRS rate
     assert np.all(rate_general(g, d_U, d_I) > rate_no_irs(g, d_U))

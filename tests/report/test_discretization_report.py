@@ -1,18 +1,30 @@
 """The discretization figures and report.md section come from archives only: fake-solver
 archives of the bundled fig7, fig7_converged and discretization studies (the fake stage
 ignores the option; the report reads the setting from each archive's solver options)."""
+
 from __future__ import annotations
 
 import pytest
 
-from pipeline.study.load import load_study
 from pipeline.run.sweep import run_studies
+from pipeline.study.load import load_study
 
 
 @pytest.fixture
 def out(tmp_path, fake_solver):
-    studies = [load_study(n) for n in ("fig1", "fig3", "fig4", "fig5", "fig6", "fig7",
-                                       "fig7_converged", "discretization")]
+    studies = [
+        load_study(n)
+        for n in (
+            "fig1",
+            "fig3",
+            "fig4",
+            "fig5",
+            "fig6",
+            "fig7",
+            "fig7_converged",
+            "discretization",
+        )
+    ]
     assert run_studies(studies, tmp_path, rerun="off") == 0
     return tmp_path
 
@@ -24,12 +36,15 @@ def test_report_has_the_discretization_figures_and_section(out, capsys):
     for f in ("discretization", "fig7_converged"):
         assert (out / "figures" / f"{f}.png").stat().st_size > 1000
     md = (out / "report.md").read_text()
-    sec = md[md.index("## The discretization N"):]
+    sec = md[md.index("## The discretization N") :]
     assert "![discretization](figures/discretization.png)" in sec
     assert "![fig7_converged](figures/fig7_converged.png)" in sec
     assert "| Figure | The paper says | paper N | converged N | Ours, converged N |" in sec
-    for claim in ("communicates on a fixed location", "E(general) <= E(matching) <= E(no IRS)",
-                  "close to IRS matching at high Q"):
+    for claim in (
+        "communicates on a fixed location",
+        "E(general) <= E(matching) <= E(no IRS)",
+        "close to IRS matching at high Q",
+    ):
         row = next(x for x in sec.splitlines() if claim in x and x.startswith("| fig"))
         assert row.count("**") == 4, row  # a verdict under each discretization
     assert "### In plain words" in sec
@@ -51,6 +66,7 @@ def test_discretization_figure_marks_the_converged_result(out):
     assert len(paper) == 30 and {c.study for c in paper} == {"discretization"}
     # the companion study gives one converged case per technique and Q of the N sweep
     assert sorted((c.technique, c.Q_mbit) for c in conv) == sorted(
-        {(c.technique, c.Q_mbit) for c in paper})
+        {(c.technique, c.Q_mbit) for c in paper}
+    )
     assert {c.study for c in conv} == {"fig7_converged"}
     assert all(budget_m(c) > 0 for c in data)

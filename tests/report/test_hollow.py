@@ -1,5 +1,6 @@
 """Figures draw only converged, feasible cases as filled markers; any other outcome is hollow
 and listed under its figure in report.md; the energy table has an outcome column."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -11,10 +12,9 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 
-from pipeline.store import archive as A
-from pipeline.report import build_report
-from pipeline.report import energy, segments, trajectories
+from pipeline.report import build_report, energy, segments, trajectories
 from pipeline.report.sources import CaseData
+from pipeline.store import archive as A
 
 SC = {"q_0": [0.0, 0.0], "q_F": [100.0, 0.0], "q_U": [[50.0, 30.0]], "q_I": [[55.0, 30.0]]}
 
@@ -22,9 +22,16 @@ SC = {"q_0": [0.0, 0.0], "q_F": [100.0, 0.0], "q_U": [[50.0, 30.0]], "q_I": [[55
 def _case(technique, Q, energy_j, converged=True, status="Solved", feasible=True, residuals=None):
     n = 20
     q = np.column_stack([np.linspace(0, 100, n + 1), np.zeros(n + 1)])
-    res = SimpleNamespace(q_m=q, T_s=np.full(n, 0.3), energy_j=energy_j, feasible=feasible,
-                          converged=converged, status=status, iterations=4,
-                          residuals=residuals or {"data_mbit": -1e-6})
+    res = SimpleNamespace(
+        q_m=q,
+        T_s=np.full(n, 0.3),
+        energy_j=energy_j,
+        feasible=feasible,
+        converged=converged,
+        status=status,
+        iterations=4,
+        residuals=residuals or {"data_mbit": -1e-6},
+    )
     its = pd.DataFrame({"iteration": [0, 1, 2], "energy_j": [3 * energy_j, 2 * energy_j, energy_j]})
     arch = SimpleNamespace(scenario=SC, result=res, iterates=its, case={})
     return CaseData("t", technique, Q, f"{technique}{Q:g}", Path("x"), arch)
@@ -44,13 +51,19 @@ def _hollow(line) -> bool:
 
 
 def test_fig7_draws_converged_points_filled_and_the_others_hollow(monkeypatch, tmp_path):
-    cases = [_case("general", 10, 1000.0), _case("general", 50, 1100.0),
-             _case("general", 100, 2.3e13, converged=False, status="InsufficientProgress"),
-             _case("matching", 10, 1001.0), _case("matching", 100, 1600.0, converged=False)]
+    cases = [
+        _case("general", 10, 1000.0),
+        _case("general", 50, 1100.0),
+        _case("general", 100, 2.3e13, converged=False, status="InsufficientProgress"),
+        _case("matching", 10, 1001.0),
+        _case("matching", 100, 1600.0, converged=False),
+    ]
     figs = _capture(monkeypatch, energy)
     energy.draw_fig7(cases, tmp_path)
     ax = figs[0].axes[0]
-    drawn = [(l.get_label(), list(l.get_xdata()), _hollow(l)) for l in ax.lines if len(l.get_xdata())]
+    drawn = [
+        (l.get_label(), list(l.get_xdata()), _hollow(l)) for l in ax.lines if len(l.get_xdata())
+    ]
     filled = {lab: x for lab, x, h in drawn if not h}
     hollow = sorted(x for _lab, xs, h in drawn if h for x in xs)
     assert filled == {"General IRS usage": [10, 50], "IRS matching": [10]}
@@ -66,7 +79,9 @@ def test_line_figures_and_convergence_mark_unconverged_cases_hollow(monkeypatch,
     for module, draw in ((trajectories, trajectories.draw_fig3), (segments, segments.draw_fig5)):
         figs = _capture(monkeypatch, module)
         draw([good, bad], tmp_path)
-        lines = {l.get_label(): _hollow(l) for l in figs[0].axes[0].lines if l.get_label()[0] == "$"}
+        lines = {
+            l.get_label(): _hollow(l) for l in figs[0].axes[0].lines if l.get_label()[0] == "$"
+        }
         assert lines == {"$Q$ = 10 Mbit": False, "$Q$ = 600 Mbit (not converged)": True}, module
     figs = _capture(monkeypatch, trajectories)
     trajectories.draw_fig6([good, _case("general", 10, 999.0), bad, infeasible], tmp_path)
@@ -75,7 +90,9 @@ def test_line_figures_and_convergence_mark_unconverged_cases_hollow(monkeypatch,
     assert not labels["IRS matching"] and not labels["General IRS usage"]
     figs = _capture(monkeypatch, energy)
     energy.draw_convergence([good, bad], tmp_path)
-    ends = [(l.get_xdata()[0], _hollow(l)) for l in figs[0].axes[0].lines if len(l.get_xdata()) == 1]
+    ends = [
+        (l.get_xdata()[0], _hollow(l)) for l in figs[0].axes[0].lines if len(l.get_xdata()) == 1
+    ]
     assert sorted(map(tuple, ends)) == [(2, False), (2, True)]  # the last iterate of each case
 
 
@@ -83,13 +100,20 @@ def test_convergence_draws_the_coarse_phase_dotted(monkeypatch, tmp_path):
     """Iterates 1-2 of the coarse phase (coarsening 4) and the resampled iterate 3: dotted
     from iteration 0 to 3, solid from 3 on, and a "coarse phase" legend entry."""
     case = _case("matching", 300, 1000.0)
-    case.archive.iterates = pd.DataFrame({"iteration": [0, 1, 2, 3, 4, 5],
-                                          "energy_j": [3000.0, 1500, 1100, 1120, 1010, 1000],
-                                          "coarsening": [1, 4, 4, 1, 1, 1]})
+    case.archive.iterates = pd.DataFrame(
+        {
+            "iteration": [0, 1, 2, 3, 4, 5],
+            "energy_j": [3000.0, 1500, 1100, 1120, 1010, 1000],
+            "coarsening": [1, 4, 4, 1, 1, 1],
+        }
+    )
     figs = _capture(monkeypatch, energy)
     energy.draw_convergence([case], tmp_path)
-    drawn = {l.get_linestyle(): list(l.get_xdata()) for l in figs[0].axes[0].lines
-             if len(l.get_xdata()) > 1}
+    drawn = {
+        l.get_linestyle(): list(l.get_xdata())
+        for l in figs[0].axes[0].lines
+        if len(l.get_xdata()) > 1
+    }
     assert drawn == {":": [0, 1, 2, 3], "-": [3, 4, 5]}
     assert "coarse phase" in [t.get_text() for t in figs[0].legends[0].get_texts()]
 
@@ -145,16 +169,24 @@ def test_fig3_of_a_swept_deployment_draws_a_panel_per_point_with_its_ues(monkeyp
     for axes, sc in zip(pts, (SC, far)):
         for Q in (10, 100):
             c = _case("matching", Q, 1000.0 + Q)
-            cases.append(dataclasses.replace(c, axes=axes, archive=SimpleNamespace(
-                **dict(vars(c.archive), scenario=sc))))
+            cases.append(
+                dataclasses.replace(
+                    c, axes=axes, archive=SimpleNamespace(**dict(vars(c.archive), scenario=sc))
+                )
+            )
     figs = _capture(monkeypatch, trajectories)
     trajectories.draw_fig3(cases, tmp_path)
     panels = [ax for ax in figs[0].axes if ax.get_visible()]
-    assert [ax.get_title() for ax in panels] == ["scenario.q_U = [[50, 30]]",
-                                                 "scenario.q_U = [[20, 70], [80, 60]]"]
+    assert [ax.get_title() for ax in panels] == [
+        "scenario.q_U = [[50, 30]]",
+        "scenario.q_U = [[20, 70], [80, 60]]",
+    ]
     for ax, sc in zip(panels, (SC, far)):
-        ues = sorted((float(l.get_xdata()[0]), float(l.get_ydata()[0])) for l in ax.lines
-                     if l.get_marker() == "o")
+        ues = sorted(
+            (float(l.get_xdata()[0]), float(l.get_ydata()[0]))
+            for l in ax.lines
+            if l.get_marker() == "o"
+        )
         assert ues == sorted(map(tuple, sc["q_U"]))
         assert sum(l.get_label().startswith("$Q$") for l in ax.lines) == 2  # both Q there
     (legend,) = figs[0].legends

@@ -1,4 +1,5 @@
 """pipeline.report: figures, table, report.md and the missing-archive contract."""
+
 from __future__ import annotations
 
 import shutil
@@ -9,12 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.store.archive import partial_path, read_archive
 from pipeline.report import build_report, draw_study
 from pipeline.report import claims as C
 from pipeline.report.sources import CaseData
 from pipeline.report.style import TECHNIQUE_ORDER
-
+from pipeline.store.archive import partial_path, read_archive
 
 FIGURES = ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "fig7", "convergence")
 
@@ -76,11 +76,20 @@ def test_report_md_embeds_figures_claims_and_provenance(built):
     assert some.case["case_id"] in prov and "fig3, fig6, fig7" not in prov  # separate copies
 
 
+def _everywhere(out: Path, study: str, pattern: str) -> list[Path]:
+    """The archive of ``study`` matching ``pattern`` and every copy of it (one case id) under
+    the other studies' folders: the report reads a case wherever it is archived."""
+    name = next((out / study).glob(pattern)).name
+    return sorted(out.glob(f"*/{name}"))
+
+
 def test_missing_archive_is_exit_2_naming_study_and_case(tree, capsys):
     studies, out = tree
     victim = next((out / "fig7").glob("no_irs_Q40_*.mcap"))
     cid = victim.stem.rsplit("_", 1)[1]
-    victim.unlink()
+    # the case is found under any study's folder (fig6 has it too): gone from all of them
+    for copy in out.glob(f"*/{victim.name}"):
+        copy.unlink()
     assert build_report(out, False, studies) == 2
     err = capsys.readouterr().err
     assert f"error: study fig7: case no_irs Q=40 Mbit (id {cid}): no archive" in err
@@ -89,8 +98,9 @@ def test_missing_archive_is_exit_2_naming_study_and_case(tree, capsys):
 
 def test_partial_archive_is_exit_2_naming_it(tree, capsys):
     studies, out = tree
-    victim = next((out / "fig3").glob("matching_Q40_*.mcap"))
-    victim.rename(partial_path(victim))
+    for copy in _everywhere(out, "fig3", "matching_Q40_*.mcap"):
+        copy.rename(partial_path(copy))
+    victim = next((out / "fig3").glob("matching_Q40_*.mcap.partial")).with_suffix("")
     assert build_report(out, False, studies) == 2
     err = capsys.readouterr().err
     assert "study fig3: case matching Q=40 Mbit" in err and "incomplete archive" in err
@@ -99,20 +109,21 @@ def test_partial_archive_is_exit_2_naming_it(tree, capsys):
 
 def test_allow_missing_draws_what_exists_and_lists_the_rest(tree, capsys):
     studies, out = tree
-    shutil.rmtree(out / "fig6")
-    victim = next((out / "fig7").glob("matching_Q40_*.mcap"))
-    victim.unlink()
+    shutil.rmtree(out / "fig6")  # its cases are fig7's: Fig. 6 is drawn from fig7's folder
+    for copy in _everywhere(out, "fig7", "matching_Q40_*.mcap"):
+        copy.unlink()
     assert build_report(out, True, studies) == 0
     err = capsys.readouterr().err
-    assert sum(l.startswith("missing: study fig6: case") for l in err.splitlines()) == 8
-    assert "missing: study fig7: case matching Q=40 Mbit" in err
+    # the case gone from every folder is missing for each study that has it
+    for study in ("fig3", "fig6", "fig7"):
+        assert f"missing: study {study}: case matching Q=40 Mbit" in err
+    assert sum(l.startswith("missing: ") for l in err.splitlines()) == 3
     md = (out / "report.md").read_text()
     listed = md.split("## Missing")[1].split("## Figures")[0]
-    assert "study fig7: case matching Q=40 Mbit" in listed and listed.count("study fig6") == 8
-    assert _is_png(out / "figures" / "fig7.png") and "Not drawn" in md  # fig6 is not drawn
-    assert not (out / "figures" / "fig6.png").exists()
+    assert "study fig7: case matching Q=40 Mbit" in listed and listed.count("study fig6") == 1
+    assert _is_png(out / "figures" / "fig7.png") and _is_png(out / "figures" / "fig6.png")
     df = pd.read_csv(out / "energy_table.csv")
-    assert len(df) == 8  # fig3 still holds the matching Q=40 case
+    assert len(df) == 7
 
 
 def test_an_unverifiable_legacy_json_curve_is_not_served(tree_with):
@@ -157,16 +168,21 @@ def test_each_archive_is_read_once(tree, monkeypatch):
 def test_draw_study_draws_the_figures_of_that_study(tree):
     studies, out = tree
     paths = draw_study("fig7", out, studies_dir=studies)
-    assert sorted(p.name for p in paths) == ["convergence.pdf", "convergence.png",
-                                             "fig7.pdf", "fig7.png"]
+    assert sorted(p.name for p in paths) == [
+        "convergence.pdf",
+        "convergence.png",
+        "fig7.pdf",
+        "fig7.png",
+    ]
     assert {p.name for p in draw_study("fig3", out, studies_dir=studies)} == {
-        f"fig{i}.{e}" for i in (3, 4, 5) for e in ("png", "pdf")}  # no fig4/fig5 study file
+        f"fig{i}.{e}" for i in (3, 4, 5) for e in ("png", "pdf")
+    }  # no fig4/fig5 study file
     assert all(p.stat().st_size > 1000 for p in paths)
 
 
 def test_draw_study_of_a_custom_study_uses_its_figure_key(tree):
     studies, out = tree
-    text = (studies / "fig7.toml").read_text().replace('title =', 'figure = "fig7"\ntitle =')
+    text = (studies / "fig7.toml").read_text().replace("title =", 'figure = "fig7"\ntitle =')
     (studies / "mine.toml").write_text(text)
     shutil.copytree(out / "fig7", out / "mine")
     paths = draw_study("mine", out, studies_dir=studies)
@@ -179,7 +195,8 @@ def test_cli_report_exit_codes(tree, monkeypatch, capsys):
 
     studies, out = tree
     monkeypatch.setattr(sources, "STUDIES_DIR", studies)
-    next((out / "fig6").glob("general_Q2_*.mcap")).unlink()
+    for copy in _everywhere(out, "fig6", "general_Q2_*.mcap"):
+        copy.unlink()
     assert main(["report", "--out", str(out)]) == 2
     assert "error: study fig6: case general Q=2 Mbit" in capsys.readouterr().err
     for s in ("fig3", "fig7", "fig2"):  # keep the --allow-missing build small: Fig. 1 + 6
@@ -193,16 +210,36 @@ def test_cli_report_exit_codes(tree, monkeypatch, capsys):
 
 # ------------------------------------------------------------------ claims on synthetic data
 
-SC = {"q_0": [0.0, 0.0], "q_F": [100.0, 0.0], "q_U": [[50.0, 30.0]], "q_I": [[55.0, 30.0]],
-      "Delta_max": 1.0, "P_0": 79.86, "P_i": 88.63, "U_tip": 120.0, "v_0": 4.03, "d_0": 0.6,
-      "rho": 1.225, "s": 0.05, "A_p": 0.503, "V_max": 30.0}
+SC = {
+    "q_0": [0.0, 0.0],
+    "q_F": [100.0, 0.0],
+    "q_U": [[50.0, 30.0]],
+    "q_I": [[55.0, 30.0]],
+    "Delta_max": 1.0,
+    "P_0": 79.86,
+    "P_i": 88.63,
+    "U_tip": 120.0,
+    "v_0": 4.03,
+    "d_0": 0.6,
+    "rho": 1.225,
+    "s": 0.05,
+    "A_p": 0.503,
+    "V_max": 30.0,
+}
 
 
 def _case(technique, Q, q, T, energy=1000.0, eps=1e-4, provenance=None):
-    res = SimpleNamespace(q_m=np.asarray(q, float), T_s=np.asarray(T, float), energy_j=energy,
-                          feasible=True, status="Solved", iterations=3)
-    arch = SimpleNamespace(scenario=SC, result=res, case={"solver": {"epsilon": eps}},
-                           provenance=provenance or {})
+    res = SimpleNamespace(
+        q_m=np.asarray(q, float),
+        T_s=np.asarray(T, float),
+        energy_j=energy,
+        feasible=True,
+        status="Solved",
+        iterations=3,
+    )
+    arch = SimpleNamespace(
+        scenario=SC, result=res, case={"solver": {"epsilon": eps}}, provenance=provenance or {}
+    )
     return CaseData("t", technique, Q, f"{technique}{Q}", Path("x"), arch)
 
 
@@ -216,14 +253,14 @@ def test_claim_speeds_come_from_the_archive():
     only an archive without that record has them computed from its scenario."""
     q, T = _line(18.3)
     own = _case("matching", 1, q, T, provenance={"model": {"V_e_mps": 12.5, "V_me_mps": 7.25}})
-    assert C.max_range_speed(own) == 12.5 and C.max_endurance_speed(own) == 7.25
+    assert own.V_e == 12.5 and own.V_me == 7.25
     bare = _case("matching", 1, q, T)
-    assert abs(C.max_range_speed(bare) - 18.30) < 0.01  # docs/design.md section 2
-    assert abs(C.max_endurance_speed(bare) - 10.21) < 0.01
+    assert abs(bare.V_e - 18.30) < 0.01  # docs/design.md section 2
+    assert abs(bare.V_me - 10.21) < 0.01
 
 
 def test_claim_straight_line_at_ve():
-    v_e = C.max_range_speed(_case("matching", 1, *_line(18.3)))
+    v_e = _case("matching", 1, *_line(18.3)).V_e
     assert abs(v_e - 18.30) < 0.01  # docs/design.md section 2: maximum-range speed 18.30 m/s
     assert C.straight_line_at_ve([_case("matching", 1, *_line(v_e))]).verdict == C.PASS
     assert C.straight_line_at_ve([_case("matching", 1, *_line(0.9 * v_e))]).verdict == C.DIFFERS
@@ -249,8 +286,12 @@ def test_claim_shift_and_hover():
 
 def test_claim_ordering_and_equality():
     q, T = _line(18.3)
-    ok = [_case("general", 50, q, T, 900.0), _case("matching", 50, q, T, 950.0),
-          _case("no_irs", 50, q, T, 1000.0), _case("low_complexity", 50, q, T, 990.0)]
+    ok = [
+        _case("general", 50, q, T, 900.0),
+        _case("matching", 50, q, T, 950.0),
+        _case("no_irs", 50, q, T, 1000.0),
+        _case("low_complexity", 50, q, T, 990.0),
+    ]
     assert C.ordering(ok).verdict == C.PASS
     bad = ok[:1] + [_case("matching", 50, q, T, 880.0)] + ok[2:]
     r = C.ordering(bad)
@@ -273,7 +314,7 @@ def test_draw_study_uses_a_given_study_object(tree):
     studies, out = tree
     st = load_study(str(studies / "fig7.toml"))
     only_2 = dataclasses.replace(st, Q_mbit=(2.0,))
-    for f in (out / "fig7").glob("*_Q40_*.mcap"):
+    for f in out.glob("*/*_Q40_*.mcap"):
         f.unlink()  # the file's Q = 40 cases are gone: by name this would miss them
     with pytest.raises(FileNotFoundError, match="study fig7: case general Q=40 Mbit"):
         draw_study("fig7", out, allow_missing=False, studies_dir=studies)
@@ -306,7 +347,9 @@ def test_a_custom_map_study_draws_its_own_map(tmp_path):
     from pipeline.study.load import load_study
 
     p = tmp_path / "mymap.toml"
-    p.write_text('kind = "map"\nfigure = "fig1"\n[scenario]\nq_U = [[50.0, 50.0]]\n', encoding="utf-8")
+    p.write_text(
+        'kind = "map"\nfigure = "fig1"\n[scenario]\nq_U = [[50.0, 50.0]]\n', encoding="utf-8"
+    )
     paths = draw_study(load_study(str(p)), tmp_path / "out")
     assert [x.name for x in paths] == ["mymap_fig1.png", "mymap_fig1.pdf"] and _is_png(paths[0])
 
@@ -314,7 +357,7 @@ def test_a_custom_map_study_draws_its_own_map(tmp_path):
 def test_missing_archives_are_not_counted_as_read(tree):
     """Before: report.md's "N archive files read" counted the missing files too
     (the store caches their FileNotFoundError)."""
-    from pipeline.report.sources import ArchiveStore, ArchiveError
+    from pipeline.report.sources import ArchiveError, ArchiveStore
 
     studies, out = tree
     store = ArchiveStore(out, studies)
@@ -326,8 +369,7 @@ def test_missing_archives_are_not_counted_as_read(tree):
     assert store.n_read == 1
 
 
-def test_a_deployments_study_run_into_out_without_all_its_archives_is_missing(tmp_path,
-                                                                               capsys):
+def test_a_deployments_study_run_into_out_without_all_its_archives_is_missing(tmp_path, capsys):
     """Before (a hostile tester's report): with an empty or partly run deployments folder,
     report exited 0 and only report.md said "Left out: ... no verified archive"; like the
     discretization studies, its missing cases are an error unless --allow-missing."""
@@ -339,7 +381,9 @@ def test_a_deployments_study_run_into_out_without_all_its_archives_is_missing(tm
     assert build_report(out, False, studies) == 0  # the paper's figures alone
     (studies / "dep.toml").write_text(
         'kind = "deployments"\ntechniques = ["low_complexity"]\n[sweep]\nQ_mbit = [10]\n'
-        '[deployments]\ncount = 2\nK = 2\nW = 2\n', encoding="utf-8")
+        "[deployments]\ncount = 2\nK = 2\nW = 2\n",
+        encoding="utf-8",
+    )
     (out / "dep").mkdir()
     capsys.readouterr()
     assert build_report(out, False, studies) == 2

@@ -1,12 +1,13 @@
 """report never serves an archive that is not the case its name says (pipeline/study/cases.py)."""
+
 import os
 import shutil
 
 import pytest
 
+from pipeline.report import build_report
 from pipeline.study import cases as C
 from pipeline.study.load import load_study
-from pipeline.report import build_report
 
 
 @pytest.mark.parametrize("how", ["copy", "hardlink"])

@@ -1,6 +1,7 @@
 """The two formulations of the SCA subproblems (solver.backend): the hand-assembled standard
 form (solvers/problems.py) and the cvxpy atoms (solvers/cvxpy_problems.py) solve the same
 problems, so the SCA iterates of the two agree."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -8,10 +9,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.solvers import cvxpy_problems, problems, sca
 from pipeline.solvers.initial import initial_point
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Iterate, Result
 
 TECHS = ("general", "matching", "no_irs")
@@ -27,8 +28,11 @@ TIGHT = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "tol_ktr
 
 
 def run(backend: str, technique: str, **opts):
-    records = list(sca.solve(SMALL, technique, np.full(SMALL.K, Q_MBIT),
-                             SolverOptions(backend=backend, **opts)))
+    records = list(
+        sca.solve(
+            SMALL, technique, np.full(SMALL.K, Q_MBIT), SolverOptions(backend=backend, **opts)
+        )
+    )
     its = [r for r in records if isinstance(r, Iterate)]
     (res,) = [r for r in records if isinstance(r, Result)]
     return its, res
@@ -72,8 +76,9 @@ def test_direct_assembly_and_cvxpy_have_the_same_optimum(technique):
     if technique == "matching":
         assert cvx.values["eta"].shape == direct.values["eta"].shape == (N, sc.W, sc.K)
         # the same layout: eta[n, w, k] of one backend is eta[n, w, k] of the other
-        np.testing.assert_allclose(cvx.values["eta"].sum(axis=0),
-                                   direct.values["eta"].sum(axis=0), rtol=1e-3, atol=1e-6)
+        np.testing.assert_allclose(
+            cvx.values["eta"].sum(axis=0), direct.values["eta"].sum(axis=0), rtol=1e-3, atol=1e-6
+        )
 
 
 def test_dpp_and_constants_give_the_same_iterates():
@@ -94,9 +99,14 @@ def test_dpp_and_constants_give_the_same_iterates():
 def test_backend_is_part_of_the_case_identity():
     from pipeline.study.cases import case_id, identity
 
-    ids = {b: case_id(identity("general", Scenario().to_dict(), [100.0] * 3,
-                               SolverOptions(backend=b).to_dict()))
-           for b in ("direct", "cvxpy")}
+    ids = {
+        b: case_id(
+            identity(
+                "general", Scenario().to_dict(), [100.0] * 3, SolverOptions(backend=b).to_dict()
+            )
+        )
+        for b in ("direct", "cvxpy")
+    }
     assert ids["direct"] != ids["cvxpy"]
 
 
@@ -109,8 +119,11 @@ def test_accelerations_at_their_defaults_keep_the_case_id_of_the_code_before_the
     from pipeline.study.cases import case_id, identity
 
     sc = Scenario().to_dict()
-    before = {k: v for k, v in SolverOptions().to_dict().items()
-              if k not in ("acceleration", "coarse_to_fine")}
+    before = {
+        k: v
+        for k, v in SolverOptions().to_dict().items()
+        if k not in ("acceleration", "coarse_to_fine")
+    }
 
     def cid(technique, solver):
         return case_id(identity(technique, sc, [100.0] * 3, solver))
@@ -120,8 +133,11 @@ def test_accelerations_at_their_defaults_keep_the_case_id_of_the_code_before_the
     assert (default["acceleration"], default["coarse_to_fine"]) == ("extrapolation", 4)
     assert cid("matching", default) == cid("matching", before)
     assert cid("matching", plain) != cid("matching", default)
-    assert cid("low_complexity", plain) == cid("low_complexity", default) == \
-        cid("low_complexity", before)
+    assert (
+        cid("low_complexity", plain)
+        == cid("low_complexity", default)
+        == cid("low_complexity", before)
+    )
 
 
 @pytest.mark.parametrize("K,W", [(1, 1), (3, 0)])
@@ -133,8 +149,9 @@ def test_cvxpy_backend_on_the_special_cases(K, W):
     for technique in TECHS if W else ("general", "no_irs"):
         E = []
         for backend in ("direct", "cvxpy"):
-            res = list(sca.solve(sc, technique, np.full(K, 150.0),
-                                 SolverOptions(backend=backend)))[-1]
+            res = list(sca.solve(sc, technique, np.full(K, 150.0), SolverOptions(backend=backend)))[
+                -1
+            ]
             assert res.feasible and res.converged, (technique, backend, res.status)
             E.append(res.energy_j)
         assert E[1] == pytest.approx(E[0], rel=1e-5), technique
@@ -146,11 +163,11 @@ def test_cvxpy_backend_keeps_an_almost_solved_answer_and_retries_a_failure(monke
     so; when that raises too, the step is a SolverError with the recovery named."""
     import cvxpy as cp
 
-    from pipeline.study.schema import Scenario, SolverOptions
     from pipeline.model.channel import link_gains
     from pipeline.solvers import sca
     from pipeline.solvers.cvxpy_problems import CvxpyBackend
     from pipeline.solvers.initial import initial_point
+    from pipeline.study.schema import Scenario, SolverOptions
 
     sc = dataclasses.replace(Scenario(), Delta_max=10.0)
     g = link_gains(sc)
@@ -171,8 +188,14 @@ def test_cvxpy_backend_keeps_an_almost_solved_answer_and_retries_a_failure(monke
     assert step.recovery == "solved again with max_iter 400" and step.ipm_iterations > 0
 
     calls.clear()
-    monkeypatch.setattr(cp.Problem, "solve", lambda self, *a, **k: (
-        calls.append(k.get("max_iter")), (_ for _ in ()).throw(cp.SolverError("no")))[1])
+    monkeypatch.setattr(
+        cp.Problem,
+        "solve",
+        lambda self, *a, **k: (
+            calls.append(k.get("max_iter")),
+            (_ for _ in ()).throw(cp.SolverError("no")),
+        )[1],
+    )
     step = CvxpyBackend(sc, "general", Q).step(st.lin)
     assert calls == [None, 400] and step.status.startswith("SolverError")
     assert step.recovery == "solved again with max_iter 400" and not step.values

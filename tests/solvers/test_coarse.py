@@ -2,6 +2,7 @@
 feasible for the coarse problem, the resampled one for the original problem at exactly the
 problem's N, the result is an iterate at N judged like any other, and a coarse phase that
 gives no start at N falls back to the initial point and says so."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -9,13 +10,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.model.power import segment_lengths
-from pipeline.study.outcomes import RESAMPLED, SOLVED_STATUSES, judge_result
 from pipeline.solvers import coarse, sca
-from pipeline.solvers.initial import Point, initial_point
 from pipeline.solvers.feasibility import verify
+from pipeline.solvers.initial import Point, initial_point
+from pipeline.study.outcomes import RESAMPLED, SOLVED_STATUSES, judge_result
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Iterate, Result
 
 TECHS = ("general", "matching", "no_irs")
@@ -41,7 +42,6 @@ def test_sizes_cover_N_with_f_each_and_the_rest_last():
     assert list(coarse.sizes(10, 4)) == [4, 4, 2]
     assert list(coarse.sizes(12, 4)) == [4, 4, 4]
     assert list(coarse.sizes(13, 4)) == [4, 4, 4, 1]
-
 
 
 def _straight(N, length_share):
@@ -130,8 +130,9 @@ def test_coarse_phase_then_the_problem_at_N(technique):
     assert sum(it.solver_status in SOLVED_STATUSES for it in its[1:k]) >= 2
     sc_c = dataclasses.replace(SC, Delta_max=coarse.sizes(N, 4) * SC.Delta_max)
     for it in its[1:k]:
-        ok, r, _ = verify(sc_c, technique, np.full(3, Q), it.q_m, it.T_s, it.tau_s, it.eta_s,
-                          gains_for(technique))
+        ok, r, _ = verify(
+            sc_c, technique, np.full(3, Q), it.q_m, it.T_s, it.tau_s, it.eta_s, gains_for(technique)
+        )
         assert ok, (it.iteration, r)
     assert res.T_s.size == N and res.feasible and res.converged
     assert judge_result(res).outcome == "converged"
@@ -143,8 +144,7 @@ def test_coarse_phase_then_the_problem_at_N(technique):
     assert at_N <= plain_solves / 2
 
 
-def test_a_resampled_point_that_fails_verification_falls_back_to_the_initial_point(
-        monkeypatch):
+def test_a_resampled_point_that_fails_verification_falls_back_to_the_initial_point(monkeypatch):
     """A coarse result that does not verify at N is not used: the SCA at N starts from the
     initial point, and its first iterate's recovery says what happened."""
     real = coarse.refine_to
@@ -161,7 +161,8 @@ def test_a_resampled_point_that_fails_verification_falls_back_to_the_initial_poi
     plain_its, plain = run("general", coarse_to_fine=1)
     assert first_at_N.energy_j == pytest.approx(plain_its[1].energy_j, rel=1e-9)
     assert first_at_N.recovery.startswith(
-        f"the coarse result resampled to N = {its[0].N}: not verified (data_mbit=")
+        f"the coarse result resampled to N = {its[0].N}: not verified (data_mbit="
+    )
     assert first_at_N.recovery.endswith(", solved from the initial point")
     assert res.converged and res.feasible and res.T_s.size == its[0].N
 
@@ -211,8 +212,10 @@ def test_a_fallback_whose_run_at_N_stops_at_once_is_the_initial_point(monkeypatc
     its, res = run("general")
     assert res.iterations == 0 and res.T_s.size == its[0].N
     assert res.energy_j == its[0].energy_j
-    assert res.status.startswith("NumericalError; before it, the coarse result resampled to "
-                                 f"N = {its[0].N}: not verified (data_mbit=")
+    assert res.status.startswith(
+        "NumericalError; before it, the coarse result resampled to "
+        f"N = {its[0].N}: not verified (data_mbit="
+    )
     assert judge_result(res).outcome == "solver_stopped"
     assert "at iteration 0" in judge_result(res).detail()
 
@@ -224,8 +227,7 @@ def test_a_coarse_phase_that_stops_midway_is_named_in_the_resampled_iterate(monk
     its, res = run("no_irs")
     k = [it.solver_status for it in its].index(RESAMPLED)
     assert sum(it.solver_status in SOLVED_STATUSES for it in its[1:k]) == 2
-    assert its[k].recovery.startswith(
-        "the coarse phase ended without converging (NumericalError")
+    assert its[k].recovery.startswith("the coarse phase ended without converging (NumericalError")
     assert res.converged and res.feasible and res.T_s.size == its[0].N
 
 
@@ -243,8 +245,7 @@ def test_no_fly_zones_and_a_binding_budget_run_at_N_only():
         assert coarse.applies(sc, p, opts) == applies, headroom
 
 
-def test_a_failed_first_solve_from_the_resampled_point_restarts_from_the_initial_point(
-        monkeypatch):
+def test_a_failed_first_solve_from_the_resampled_point_restarts_from_the_initial_point(monkeypatch):
     """The first subproblem at N, linearized at the resampled coarse result, stops: the run
     at N starts again from the initial point (as with coarse_to_fine = 1) and converges, and
     its first iterate's recovery names the failed solve."""
@@ -266,8 +267,9 @@ def test_a_failed_first_solve_from_the_resampled_point_restarts_from_the_initial
     monkeypatch.setattr(sca, "_backend", backend)
     its, res = run("general")
     k = [it.solver_status for it in its].index(RESAMPLED)
-    assert its[k + 1].recovery == (f"NumericalError from the resampled iterate {k}, solved "
-                                   f"again from the initial point")
+    assert its[k + 1].recovery == (
+        f"NumericalError from the resampled iterate {k}, solved again from the initial point"
+    )
     plain_its, plain = run("general", coarse_to_fine=1)
     assert its[k + 1].energy_j == pytest.approx(plain_its[1].energy_j, rel=1e-9)
     assert res.converged and res.feasible and res.T_s.size == its[0].N

@@ -1,4 +1,5 @@
 """The two starts of Algorithm 1 (solver.initial): both feasible, on the same N segments."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -6,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.solvers import sca
+from pipeline.solvers.feasibility import verify
 from pipeline.solvers.initial import discretize_path, initial_point
 from pipeline.solvers.lowcomplexity import plan
-from pipeline.solvers.feasibility import verify
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Result
 
 TECHS = ("general", "matching", "no_irs")
@@ -55,8 +56,9 @@ def test_discretize_path_with_a_given_count():
 def test_sca_from_either_start_converges_to_a_close_energy(technique):
     res = {}
     for initial in ("paper", "low_complexity"):
-        recs = list(sca.solve(SMALL, technique, np.full(SMALL.K, 200.0),
-                              SolverOptions(initial=initial)))
+        recs = list(
+            sca.solve(SMALL, technique, np.full(SMALL.K, 200.0), SolverOptions(initial=initial))
+        )
         res[initial] = recs[-1]
         assert isinstance(res[initial], Result)
         assert res[initial].feasible and res[initial].converged, res[initial].residuals

@@ -1,16 +1,24 @@
 """Low complexity technique (Sec. IV-C, Algorithm 2): pipeline.solvers.lowcomplexity."""
+
 import dataclasses
 
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import distances, link_gains
 from pipeline.model.power import flight_power, max_endurance_speed, segment_lengths
 from pipeline.model.rate import rate_matching
 from pipeline.solvers import stage
-from pipeline.solvers.lowcomplexity import find_q_bar, moving_shares, pair_irs, paired_rates, plan, solve
 from pipeline.solvers.feasibility import verify
+from pipeline.solvers.lowcomplexity import (
+    find_q_bar,
+    moving_shares,
+    pair_irs,
+    paired_rates,
+    plan,
+    solve,
+)
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Iterate, Result
 
 SC = Scenario()
@@ -29,6 +37,7 @@ def hover_rows(q, T):
 
 
 # ------------------------------------------------------------------ contract and verification
+
 
 @pytest.mark.parametrize("rule", RULES)
 @pytest.mark.parametrize("Q", Q_SWEEP)
@@ -70,6 +79,7 @@ def test_dispatcher_runs_the_technique():
 
 # ------------------------------------------------------------------ tiny Q: the toy trajectory
 
+
 def test_tiny_Q_is_the_straight_line_at_V_e():
     it, res = run(SC, 1e-3)
     p = plan(SC, [1e-3] * SC.K, SolverOptions())
@@ -103,6 +113,7 @@ def test_toy_branch_switch_at_f_equal_one():
 
 # ------------------------------------------------------------------ large Q: hover points
 
+
 def test_large_Q_hovers_on_the_ue_irs_segments():
     Q = 1e5
     it, res = run(SC, Q)
@@ -128,8 +139,7 @@ def test_large_Q_hovers_on_the_ue_irs_segments():
         assert off < 0.05  # [m]: f_k ~ 6e-4 times |q_bar - q_hat| ~ 40 m
     # hovering dominates: E ~ P(0) sum_k Q_k / R_k(q_star_k); the flight and moving data are
     # ~0.1 % of the total at this Q, hence rtol 1e-2
-    R_star = np.diag(paired_rates(link_gains(SC), SC, np.vstack([p.q_star, p.q_star[:1]]),
-                                  p.pair))
+    R_star = np.diag(paired_rates(link_gains(SC), SC, np.vstack([p.q_star, p.q_star[:1]]), p.pair))
     hover_energy = float(flight_power(0.0, SC)) * np.sum(Q / R_star)
     assert res.energy_j == pytest.approx(hover_energy, rel=1e-2)
 
@@ -141,8 +151,9 @@ def test_q_hat_is_the_best_point_of_its_segment():
     for k, w in enumerate(p.pair):
         a, b = np.asarray(SC.q_U[k]), np.asarray(SC.q_I[w])
         pts = np.vstack([a + t * (b - a), p.q_hat[k]])
-        R = rate_matching(g, distances(pts, SC.q_U, SC.H_A, SC.H_U),
-                          distances(pts, SC.q_I, SC.H_A, SC.H_I))[:, w, k]
+        R = rate_matching(
+            g, distances(pts, SC.q_U, SC.H_A, SC.H_U), distances(pts, SC.q_I, SC.H_A, SC.H_I)
+        )[:, w, k]
         # the dense grid (step 3.5e-4 m) cannot beat the Brent-polished point
         assert R[-1] >= R[:-1].max() - 1e-9 * R[-1]
 
@@ -153,8 +164,10 @@ def test_energy_respects_a_lower_bound_of_any_feasible_solution():
     # time, flown at no less than the minimum power P(V_me)
     g = link_gains(SC)
     K, W = SC.K, SC.W
-    R_ub = rate_matching(g, np.full((1, K), SC.H_A - SC.H_U),
-                         np.full((1, W), SC.H_A - SC.H_I)).max() / 1e6
+    R_ub = (
+        rate_matching(g, np.full((1, K), SC.H_A - SC.H_U), np.full((1, W), SC.H_A - SC.H_I)).max()
+        / 1e6
+    )
     P_min = float(flight_power(max_endurance_speed(SC), SC))
     for Q in (300.0, 1000.0, 1e4):
         E = run(SC, Q)[-1].energy_j
@@ -162,6 +175,7 @@ def test_energy_respects_a_lower_bound_of_any_feasible_solution():
 
 
 # ------------------------------------------------------------------ moving-time rules
+
 
 def test_moving_shares_rules_and_satisfied_ue_gets_no_time():
     R = np.array([[10.0, 1.0], [10.0, 2.0], [10.0, 3.0], [1.0, 3.0]])  # [Mbit/s]
@@ -171,7 +185,7 @@ def test_moving_shares_rules_and_satisfied_ue_gets_no_time():
     np.testing.assert_array_equal(tau, [[1, 0], [1, 0], [0, 1], [0, 1]])
     np.testing.assert_array_equal(got, [20.0, 6.0])
     tau, got = moving_shares(R, T, np.array([6.0, 100.0]), "equal")
-    np.testing.assert_array_equal(tau, [[.5, .5], [.5, .5], [0, .5], [0, .5]])
+    np.testing.assert_array_equal(tau, [[0.5, 0.5], [0.5, 0.5], [0, 0.5], [0, 0.5]])
     np.testing.assert_array_equal(got, [10.0, 4.5])
     tau, got = moving_shares(R, T, np.array([1.0, 0.5]), "equal")
     assert tau[0].all() and not tau[1:].any()  # everyone satisfied after segment 0
@@ -187,6 +201,7 @@ def test_best_rate_default_is_the_better_rule_on_the_default_scenario():
 
 # ------------------------------------------------------------------ geometry pieces and edge cases
 
+
 def test_pairing_is_horizontal_closest_with_lower_index_on_ties():
     # UE 2 (70, 10) is 7.07 m from both IRS 2 (65, 5) and IRS 3 (75, 5): the lower index wins
     np.testing.assert_array_equal(pair_irs(SC), [0, 1, 3])
@@ -195,24 +210,26 @@ def test_pairing_is_horizontal_closest_with_lower_index_on_ties():
 
 def test_q_bar_is_the_perpendicular_foot_clipped_to_the_toy_segment():
     q_hat = np.array([[0.0, 10.0], [-30.0, -10.0], [150.0, 130.0]])
-    np.testing.assert_allclose(find_q_bar(q_hat, (0, 0), (100, 100)),
-                               [[5, 5], [0, 0], [100, 100]])
+    np.testing.assert_allclose(find_q_bar(q_hat, (0, 0), (100, 100)), [[5, 5], [0, 0], [100, 100]])
     np.testing.assert_array_equal(find_q_bar(q_hat, (3, 4), (3, 4)), np.tile([3, 4], (3, 1)))
 
 
-@pytest.mark.parametrize("sc", [
-    dataclasses.replace(SC, q_I=()),  # W = 0: direct link only
-    dataclasses.replace(SC, q_U=((50.0, 20.0),), q_I=((55.0, 25.0),)),  # SISU
-    dataclasses.replace(SC, q_U=((50.0, 20.0),), q_I=((50.0, 20.0),)),  # IRS above the UE
-    dataclasses.replace(SC, q_U=((50.0, 20.0), (50.0, 20.0))),  # coincident UEs
-    dataclasses.replace(SC, q_F=SC.q_0),  # closed tour: no toy trajectory
-], ids=["W0", "SISU", "IRS_on_UE", "coincident_UEs", "q0_eq_qF"])
+@pytest.mark.parametrize(
+    "sc",
+    [
+        dataclasses.replace(SC, q_I=()),  # W = 0: direct link only
+        dataclasses.replace(SC, q_U=((50.0, 20.0),), q_I=((55.0, 25.0),)),  # SISU
+        dataclasses.replace(SC, q_U=((50.0, 20.0),), q_I=((50.0, 20.0),)),  # IRS above the UE
+        dataclasses.replace(SC, q_U=((50.0, 20.0), (50.0, 20.0))),  # coincident UEs
+        dataclasses.replace(SC, q_F=SC.q_0),  # closed tour: no toy trajectory
+    ],
+    ids=["W0", "SISU", "IRS_on_UE", "coincident_UEs", "q0_eq_qF"],
+)
 @pytest.mark.parametrize("Q", (1e-3, 500.0))
 def test_edge_scenarios_verify(sc, Q):
     res = run(sc, Q)[-1]
     technique = "no_irs" if sc.W == 0 else "low_complexity"
-    ok, residuals, data = verify(sc, technique, res.Q_mbit, res.q_m, res.T_s, res.tau_s,
-                                 res.eta_s)
+    ok, residuals, data = verify(sc, technique, res.Q_mbit, res.q_m, res.T_s, res.tau_s, res.eta_s)
     assert ok and res.feasible, residuals
     assert np.all(res.data_mbit >= res.Q_mbit)
     if sc.W == 0:

@@ -1,5 +1,6 @@
 """The worked example of docs/design.md section 9: a circular no-fly zone added to the cvxpy
 backend (solver.no_fly), judged on the returned trajectory, not on the solver's status."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -7,9 +8,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.study.schema import ConfigError, Scenario, SolverOptions
-from pipeline.study.load import load_study
 from pipeline.solvers import sca
+from pipeline.study.load import load_study
+from pipeline.study.schema import ConfigError, Scenario, SolverOptions
 from pipeline.study.stage import Result
 
 ZONE = (50.0, 50.0, 10.0)  # on the straight line q_0 -> q_F of the small-Q optimum [m]
@@ -26,8 +27,11 @@ def _min_distance_to_polyline(q, c, samples: int = 201) -> float:
 
 
 def test_trajectory_stays_outside_the_zone():
-    recs = list(sca.solve(SC, "general", np.full(SC.K, 10.0),
-                          SolverOptions(backend="cvxpy", no_fly=(ZONE,))))
+    recs = list(
+        sca.solve(
+            SC, "general", np.full(SC.K, 10.0), SolverOptions(backend="cvxpy", no_fly=(ZONE,))
+        )
+    )
     res = recs[-1]
     assert isinstance(res, Result) and res.feasible and res.converged, res.residuals
     x, y, r = ZONE
@@ -54,17 +58,20 @@ def test_the_nofly_study_loads():
     assert st.solver.backend == "cvxpy" and st.solver.no_fly == ((50.0, 50.0, 10.0),)
 
 
-@pytest.mark.parametrize("overrides,word", [
-    (["solver.backend=direct"], "backend"),
-    (["techniques=['general', 'low_complexity']"], "low_complexity"),
-    (["solver.no_fly=[[0.0, 0.0, 5.0]]"], "q_0"),
-    (["solver.no_fly=[[50.0, 50.0, -1.0]]"], "radius > 0"),
-    (["solver.no_fly=[[50.0, 50.0]]"], "[x, y, radius]"),
-    # a centre at 1e300 m overflowed the no-fly margin (NaN): the case failed at its start
-    (["solver.no_fly=[[1e300, 0.0, 1.0]]"], "within 1e+06 m"),
-    (["solver.no_fly=[[50.0, 50.0, 2e6]]"], "within 1e+06 m"),
-    (["solver.no_fly=" + str([[50.0, 50.0, 1.0]] * 17)], "at most 16 zones"),
-])
+@pytest.mark.parametrize(
+    "overrides,word",
+    [
+        (["solver.backend=direct"], "backend"),
+        (["techniques=['general', 'low_complexity']"], "low_complexity"),
+        (["solver.no_fly=[[0.0, 0.0, 5.0]]"], "q_0"),
+        (["solver.no_fly=[[50.0, 50.0, -1.0]]"], "radius > 0"),
+        (["solver.no_fly=[[50.0, 50.0]]"], "[x, y, radius]"),
+        # a centre at 1e300 m overflowed the no-fly margin (NaN): the case failed at its start
+        (["solver.no_fly=[[1e300, 0.0, 1.0]]"], "within 1e+06 m"),
+        (["solver.no_fly=[[50.0, 50.0, 2e6]]"], "within 1e+06 m"),
+        (["solver.no_fly=" + str([[50.0, 50.0, 1.0]] * 17)], "at most 16 zones"),
+    ],
+)
 def test_bad_no_fly_is_one_line(overrides, word):
     with pytest.raises(ConfigError) as e:
         load_study("nofly", overrides)
@@ -83,8 +90,14 @@ def test_a_zone_within_r_safe_of_q0_cannot_be_solved():
     from pipeline.solvers.detour import NoRoute
 
     with pytest.raises(NoRoute):
-        list(sca.solve(SC, "general", np.full(SC.K, 10.0),
-                       SolverOptions(backend="cvxpy", no_fly=(NEAR_Q0,))))
+        list(
+            sca.solve(
+                SC,
+                "general",
+                np.full(SC.K, 10.0),
+                SolverOptions(backend="cvxpy", no_fly=(NEAR_Q0,)),
+            )
+        )
 
 
 def test_a_zone_within_r_safe_of_q0_is_bad_input():
@@ -100,13 +113,16 @@ def test_a_zone_within_r_safe_of_q0_is_bad_input():
 
 # ------------------------------------------------- starts and resampled points around zones
 
+
 def _far_enough(q, zones, Delta_max):
     """Every waypoint at least r_safe (to rounding) from every centre [bool]."""
     from pipeline.model.nofly import no_fly_safe_radius
 
     q = np.asarray(q, float)
-    return all(np.linalg.norm(q - (x, y), axis=1).min() >= no_fly_safe_radius(r, Delta_max)
-               * (1 - 1e-12) for x, y, r in zones)
+    return all(
+        np.linalg.norm(q - (x, y), axis=1).min() >= no_fly_safe_radius(r, Delta_max) * (1 - 1e-12)
+        for x, y, r in zones
+    )
 
 
 def test_route_goes_around_every_zone_and_keeps_the_waypoints():
@@ -136,8 +152,14 @@ def test_a_zone_over_a_ue_and_one_on_the_start_are_flown_around(technique, initi
     on_leg = ((ue1[0] + ue2[0]) / 2, (ue1[1] + ue2[1]) / 2, 6.0)  # between two UEs
     zones = ((ue1[0], ue1[1], 6.0), on_leg)
     K = len(SC.q_U)
-    recs = list(sca.solve(SC, technique, np.full(K, 10.0),
-                          SolverOptions(backend="cvxpy", no_fly=zones, initial=initial)))
+    recs = list(
+        sca.solve(
+            SC,
+            technique,
+            np.full(K, 10.0),
+            SolverOptions(backend="cvxpy", no_fly=zones, initial=initial),
+        )
+    )
     start, res = recs[0], recs[-1]
     assert _far_enough(start.q_m, zones, SC.Delta_max)
     assert isinstance(res, Result) and res.feasible and res.converged, res.residuals
@@ -146,8 +168,10 @@ def test_a_zone_over_a_ue_and_one_on_the_start_are_flown_around(technique, initi
     assert np.all(res.data_mbit >= 10.0 * (1 - 1e-6))
 
 
-RING = [[round(20.0 * float(np.cos(a)), 6), round(20.0 * float(np.sin(a)), 6), 10.0]
-        for a in np.arange(8) * np.pi / 4]
+RING = [
+    [round(20.0 * float(np.cos(a)), 6), round(20.0 * float(np.sin(a)), 6), 10.0]
+    for a in np.arange(8) * np.pi / 4
+]
 
 
 def test_zones_that_enclose_q0_are_bad_input_and_nothing_is_written(tmp_path, capsys):
@@ -156,8 +180,12 @@ def test_zones_that_enclose_q0_are_bad_input_and_nothing_is_written(tmp_path, ca
     from pipeline.cli import main
 
     out = tmp_path / "out"
-    assert main(["run", "nofly", "--out", str(out), "--rerun", "off",
-                 "--set", f"solver.no_fly={RING}"]) == 2
+    assert (
+        main(
+            ["run", "nofly", "--out", str(out), "--rerun", "off", "--set", f"solver.no_fly={RING}"]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "solver.no_fly" in err[0], err
     assert "reaches or leaves q_0 [0.0, 0.0]: the zones enclose it" in err[0]
@@ -171,8 +199,9 @@ def test_the_error_names_the_enclosed_point_not_the_start_of_its_leg():
     from pipeline.solvers.initial import check_start
 
     ue = SC.q_U[0]
-    ring = tuple((ue[0] + 20.0 * np.cos(a), ue[1] + 20.0 * np.sin(a), 10.0)
-                 for a in np.arange(8) * np.pi / 4)
+    ring = tuple(
+        (ue[0] + 20.0 * np.cos(a), ue[1] + 20.0 * np.sin(a), 10.0) for a in np.arange(8) * np.pi / 4
+    )
     with pytest.raises(detour.NoRoute, match=r"reaches or leaves UE 1 \["):
         check_start(SC, np.full(SC.K, 10.0), SolverOptions(backend="cvxpy", no_fly=ring))
 
@@ -207,8 +236,9 @@ def test_a_ue_covered_by_two_overlapping_zones_hovers_where_the_circles_cross():
     assert abs(q[0][1] - 70.0) < r_safe  # the nearer crossing, not a far radial point
     # and the case runs from there
     sc = dataclasses.replace(SC, q_U=((10.0, 70.0), (70.0, 10.0)))
-    res = list(sca.solve(sc, "general", np.full(2, 10.0),
-                         SolverOptions(backend="cvxpy", no_fly=zones)))[-1]
+    res = list(
+        sca.solve(sc, "general", np.full(2, 10.0), SolverOptions(backend="cvxpy", no_fly=zones))
+    )[-1]
     assert res.feasible and res.converged, res.residuals
 
 
@@ -217,11 +247,11 @@ def test_resampled_waypoints_keep_r_safe_around_a_zone():
     the chords of a path that hugs a zone fall inside r_safe, where the next subproblem's
     restriction fails at its own linearization point, and new chords can cut a corner into
     the zone.  Before: refine.resample ignored the zones (the control below)."""
-    from pipeline.model.nofly import no_fly_safe_radius
     from pipeline.model.channel import link_gains
+    from pipeline.model.nofly import no_fly_safe_radius
     from pipeline.solvers import refine
-    from pipeline.solvers.initial import Point
     from pipeline.solvers.feasibility import verify
+    from pipeline.solvers.initial import Point
 
     Q = np.full(SC.K, 10.0)
     res = list(sca.solve(SC, "general", Q, SolverOptions(backend="cvxpy", no_fly=(ZONE,))))[-1]
@@ -246,18 +276,32 @@ def test_the_nofly_study_at_600_mbit_with_the_converged_discretization_converges
     (no_fly_m=0.000828))" after the first refinement; measured now: 3 refinements to
     N = 1107, E = 9498 J."""
     K = len(Scenario().q_U)
-    res = list(sca.solve(Scenario(), "general", np.full(K, 600.0),
-                         SolverOptions(backend="cvxpy", no_fly=(ZONE,),
-                                       discretization="converged")))[-1]
+    res = list(
+        sca.solve(
+            Scenario(),
+            "general",
+            np.full(K, 600.0),
+            SolverOptions(backend="cvxpy", no_fly=(ZONE,), discretization="converged"),
+        )
+    )[-1]
     assert res.converged and res.feasible and res.refinements >= 1, res.status
     assert _min_distance_to_polyline(res.q_m, ZONE[:2]) >= ZONE[2]
 
 
-@pytest.mark.parametrize("zones", [
-    ((74.0, 10.0, 5.0), (70.0, 14.0, 5.0)),
-    ((70.0, 10.0, 5.0), (70.0, 14.0, 5.0), (70.0, 6.0, 5.0)),
-    ((70.0, 10.0, 5.0), (74.0, 10.0, 5.0), (66.0, 10.0, 5.0), (70.0, 14.0, 5.0), (70.0, 6.0, 5.0)),
-])
+@pytest.mark.parametrize(
+    "zones",
+    [
+        ((74.0, 10.0, 5.0), (70.0, 14.0, 5.0)),
+        ((70.0, 10.0, 5.0), (70.0, 14.0, 5.0), (70.0, 6.0, 5.0)),
+        (
+            (70.0, 10.0, 5.0),
+            (74.0, 10.0, 5.0),
+            (66.0, 10.0, 5.0),
+            (70.0, 14.0, 5.0),
+            (70.0, 6.0, 5.0),
+        ),
+    ],
+)
 def test_overlapping_zones_that_cover_a_ue_leave_a_way_to_it(zones):
     """A second hostile pass: UE 2 at (70, 10) under two, three or five overlapping zones was
     refused as enclosed: its hover point (where two circles cross) saw no corner of the
@@ -266,8 +310,9 @@ def test_overlapping_zones_that_cover_a_ue_leave_a_way_to_it(zones):
     from pipeline.solvers.initial import check_start
 
     check_start(SC, np.full(SC.K, 10.0), SolverOptions(backend="cvxpy", no_fly=zones))
-    recs = list(sca.solve(SC, "general", np.full(SC.K, 10.0),
-                          SolverOptions(backend="cvxpy", no_fly=zones)))
+    recs = list(
+        sca.solve(SC, "general", np.full(SC.K, 10.0), SolverOptions(backend="cvxpy", no_fly=zones))
+    )
     start, res = recs[0], recs[-1]
     assert _far_enough(start.q_m, zones, SC.Delta_max)
     assert res.feasible and res.converged, res.residuals

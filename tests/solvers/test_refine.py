@@ -1,6 +1,7 @@
 """solver.discretization = "converged" (solvers/refine.py): the path is resampled to 1.5 N
 while its budget N Delta_max binds; every refined point is feasible for the original
 problem, and the outcome says when the N limit stopped the refinement."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -8,22 +9,27 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.model.power import segment_lengths, trajectory_energy
-from pipeline.study.outcomes import REFINED, judge_result
 from pipeline.solvers import refine, sca
-from pipeline.solvers.initial import initial_point
 from pipeline.solvers.feasibility import verify
+from pipeline.solvers.initial import initial_point
+from pipeline.study.outcomes import REFINED, judge_result
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Iterate, Result
 
 # The reduced scenario of tests/reference/study.toml (a 40 m x 40 m area, Delta_max = 2 m):
 # with N_headroom = 0 the initial N = 55 caps the path at 110 m, and at Q = 120 Mbit the
 # general SCA's path is 101.8 m long (> 0.9 x 110 m), so one refinement to N = 83 follows
 # (measured: 102.7 m there, E_tot 1268.99 J, 12 iterates in about a second).
-SMALL = dataclasses.replace(Scenario(), q_0=(0.0, 0.0), q_F=(40.0, 40.0),
-                            q_U=((10.0, 30.0), (30.0, 10.0)), q_I=((12.0, 33.0), (33.0, 8.0)),
-                            Delta_max=2.0)
+SMALL = dataclasses.replace(
+    Scenario(),
+    q_0=(0.0, 0.0),
+    q_F=(40.0, 40.0),
+    q_U=((10.0, 30.0), (30.0, 10.0)),
+    q_I=((12.0, 33.0), (33.0, 8.0)),
+    Delta_max=2.0,
+)
 
 
 def run(technique, Q, sc=SMALL, **opts):

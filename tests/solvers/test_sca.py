@@ -1,4 +1,5 @@
 """SCA stages (Algorithm 1): general (P5), matching (P7), no IRS; judged on the original problem."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -6,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.model.channel import link_gains
 from pipeline.model.power import max_range_speed, segment_lengths
 from pipeline.solvers import problems, sca
-from pipeline.solvers.initial import initial_point
 from pipeline.solvers.feasibility import verify
+from pipeline.solvers.initial import initial_point
+from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Iterate, Result
 
 TECHS = ("general", "matching", "no_irs")
@@ -122,8 +123,9 @@ def test_solver_failure_keeps_last_verified_iterate(monkeypatch):
         calls["n"] += 1
         out = real(self, sub)
         if calls["n"] == 2:
-            return dataclasses.replace(out, x=None, status="NumericalError",
-                                       recovery="fresh solver")
+            return dataclasses.replace(
+                out, x=None, status="NumericalError", recovery="fresh solver"
+            )
         return out
 
     monkeypatch.setattr(problems.ConicSolver, "solve", flaky)
@@ -133,8 +135,8 @@ def test_solver_failure_keeps_last_verified_iterate(monkeypatch):
     assert res.feasible
     assert res.energy_j == pytest.approx(its[-1].energy_j)
     from pipeline.study.outcomes import SOLVER_STOPPED, judge
-    assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == \
-        SOLVER_STOPPED
+
+    assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == SOLVER_STOPPED
 
 
 def test_recovery_ladder_solves_what_an_updated_solver_does_not(monkeypatch):
@@ -151,6 +153,7 @@ def test_recovery_ladder_solves_what_an_updated_solver_does_not(monkeypatch):
     # an updated solver that stalls (max_iter 1) needs the fresh one
     conic._solver.update(q=sub.c)
     import clarabel
+
     settings = clarabel.DefaultSettings()
     settings.verbose, settings.max_iter = False, 1
     conic._solver = clarabel.DefaultSolver(sub.P, sub.c, sub.A, sub.b, sub.cones, settings)
@@ -180,6 +183,7 @@ def test_extrapolated_point_that_fails_is_solved_again_from_the_exact_iterate(mo
         return out
 
     from pipeline.solvers import extrapolate
+
     real_x = extrapolate.extrapolate
 
     def arm(*a, **k):
@@ -211,8 +215,7 @@ def test_extrapolation_keeps_every_iterate_verified_and_stops_on_exact_solves(te
     plain_its, plain = run(sc, technique, 200.0, acceleration="none")
     assert any(it.solver_status == "extrapolated" for it in its)
     for it in its:
-        ok, r, _ = verify(sc, technique, np.full(sc.K, 200.0), it.q_m, it.T_s, it.tau_s,
-                          it.eta_s)
+        ok, r, _ = verify(sc, technique, np.full(sc.K, 200.0), it.q_m, it.T_s, it.tau_s, it.eta_s)
         assert ok, (it.iteration, r)
     E = np.array([it.energy_j for it in its])
     assert np.all(np.diff(E) <= 1e-9 * E[0])
@@ -227,8 +230,8 @@ def test_a_failure_after_extrapolation_at_the_last_solve_is_not_counted(monkeypa
     """The solve from an extrapolated point that fails does not count against
     max_iterations: it is solved again from the exact iterate, the run ends at its iteration
     limit (not_converged, not solver_stopped), and the result's number is its own iterate's."""
-    from pipeline.study.outcomes import NOT_CONVERGED, judge
     from pipeline.solvers import extrapolate
+    from pipeline.study.outcomes import NOT_CONVERGED, judge
 
     real = problems.ConicSolver.solve
     real_x = extrapolate.extrapolate
@@ -245,8 +248,7 @@ def test_a_failure_after_extrapolation_at_the_last_solve_is_not_counted(monkeypa
         out = real(self, sub)
         if state["armed"]:
             state["armed"] = False
-            return dataclasses.replace(out, x=None, status="InsufficientProgress",
-                                       ipm_iterations=7)
+            return dataclasses.replace(out, x=None, status="InsufficientProgress", ipm_iterations=7)
         return out
 
     monkeypatch.setattr(problems.ConicSolver, "solve", fail_when_armed)
@@ -257,10 +259,10 @@ def test_a_failure_after_extrapolation_at_the_last_solve_is_not_counted(monkeypa
     assert its[-1].solver_status == "Solved" and res.iterations == its[-1].iteration
     recovered = [it for it in its if it.recovery]
     assert len(recovered) == 1 and recovered[0].recovery.startswith(
-        "InsufficientProgress from the extrapolated iterate")
+        "InsufficientProgress from the extrapolated iterate"
+    )
     assert recovered[0].ipm_iterations > 7  # the failed solve's iterations are counted
-    assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == \
-        NOT_CONVERGED
+    assert judge(res.feasible, res.converged, res.status, res.iterations).outcome == NOT_CONVERGED
 
 
 def test_extrapolated_points_respect_the_no_fly_restriction():
@@ -309,9 +311,11 @@ def test_a_stop_after_falling_back_names_the_exact_iterate_it_returns(monkeypatc
     assert its[-1].solver_status == "extrapolated"
     (exact,) = [it for it in its if it.iteration == res.iterations]
     assert exact.solver_status == "Solved" and res.energy_j == exact.energy_j
-    assert res.status == (f"NumericalError; recovery tried: NumericalError from the "
-                          f"extrapolated iterate {its[-1].iteration}, solved again from "
-                          f"iterate {exact.iteration}")
+    assert res.status == (
+        f"NumericalError; recovery tried: NumericalError from the "
+        f"extrapolated iterate {its[-1].iteration}, solved again from "
+        f"iterate {exact.iteration}"
+    )
 
 
 def test_a_point_short_of_Q_by_the_solvers_tolerance_is_restored_not_stopped(monkeypatch):
@@ -330,6 +334,7 @@ def test_a_point_short_of_Q_by_the_solvers_tolerance_is_restored_not_stopped(mon
             p = real(values, matching, sc)
             data = delivered_mbit(sc, "general", p.q, p.tau, None, gains_for(sc, "general"))
             return Point(p.q, p.T, p.tau * (Q * (1 - share) / data), None)
+
         return point_from
 
     monkeypatch.setattr(sca, "_point_from", short_by(3e-6))

@@ -4,6 +4,7 @@ Brute force is the definition of the optimum, so the exact solver must match its
 rounding (1e-9 m on paths of a few hundred metres); the 2-opt heuristic can only be as long
 or longer, and must be 2-opt optimal (no segment reversal shortens it).
 """
+
 import itertools
 
 import numpy as np
@@ -22,8 +23,7 @@ def brute_force(start, pts, end) -> float:
     perms = np.array(list(itertools.permutations(range(P))))
     nodes = np.vstack([start, pts, end])  # index 0 start, 1..P points, P+1 end
     D = np.linalg.norm(nodes[:, None] - nodes[None], axis=2)
-    idx = np.hstack([np.zeros((len(perms), 1), int), perms + 1,
-                     np.full((len(perms), 1), P + 1)])
+    idx = np.hstack([np.zeros((len(perms), 1), int), perms + 1, np.full((len(perms), 1), P + 1)])
     return float(D[idx[:, :-1], idx[:, 1:]].sum(axis=1).min())
 
 
@@ -51,7 +51,8 @@ def test_exact_matches_brute_force(P, coincident):
         order = open_path_order(start, pts, end)
         assert is_permutation(order, P)
         assert path_length(start, pts, end, order) == pytest.approx(
-            brute_force(start, pts, end), abs=LEN_ATOL_M)
+            brute_force(start, pts, end), abs=LEN_ATOL_M
+        )
 
 
 @pytest.mark.parametrize("P", range(2, 9))
@@ -64,7 +65,7 @@ def test_heuristic_is_valid_and_two_opt_optimal(P):
         L = path_length(start, pts, end, order)
         assert L >= brute_force(start, pts, end) - LEN_ATOL_M
         for i, j in itertools.combinations(range(P), 2):
-            cand = order[:i] + order[i:j + 1][::-1] + order[j + 1:]
+            cand = order[:i] + order[i : j + 1][::-1] + order[j + 1 :]
             assert path_length(start, pts, end, cand) >= L - LEN_ATOL_M
 
 
@@ -96,5 +97,5 @@ def test_heuristic_used_above_threshold_on_larger_instance():
     assert is_permutation(order, 12)
     L = path_length(start, pts, end, order)
     for i, j in itertools.combinations(range(12), 2):
-        cand = order[:i] + order[i:j + 1][::-1] + order[j + 1:]
+        cand = order[:i] + order[i : j + 1][::-1] + order[j + 1 :]
         assert path_length(start, pts, end, cand) >= L - LEN_ATOL_M

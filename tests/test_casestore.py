@@ -1,0 +1,109 @@
+"""The case store (pipeline/store/casestore.py): one place that finds a case by id anywhere
+under --out, serves it, claims it, and links it into another study's folder; used by the
+runner, the executor, the sweep, verify, the report and the notebook API."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from pipeline.report.sources import ArchiveStore
+from pipeline.run import sweep as S
+from pipeline.run.synthetic import demo_study
+from pipeline.store import archive as A
+from pipeline.store.casestore import Busy, CaseStore, Claim, Found
+from pipeline.study import outcomes as O
+from pipeline.study.cases import expand_study
+
+
+@pytest.fixture
+def ran(tmp_path, fake_solver):
+    """Study "wide" run (two techniques, two Q); study "narrow" has one of its cases and was
+    never run: its folder does not exist."""
+    wide = demo_study(("matching", "general"), (1.0, 2.5), name="wide")
+    assert S.run_study(wide, tmp_path, rerun="off") == 0
+    narrow = demo_study(("general",), (2.5,), name="narrow")
+    return tmp_path, wide, narrow
+
+
+def test_a_case_of_another_study_is_found_served_and_linked(ran):
+    out, wide, narrow = ran
+    (case,) = expand_study(narrow)
+    store = CaseStore(out)
+    assert store.places(case)[0] == case.path(out)
+    path, res = store.find(case)
+    assert path.parent.name == "wide" and res is not None
+    found = store.reuse(case)
+    assert isinstance(found, Found)
+    assert (found.obtained, found.origin) == (O.LINKED, "linked from wide")
+    assert found.path == case.path(out) and os.path.samefile(found.path, path)
+    # now it is here: served as archived
+    assert store.reuse(case).obtained == O.ARCHIVED
+
+
+def test_obtain_claims_what_is_not_archived_and_reports_a_held_claim_busy(ran):
+    out, wide, _ = ran
+    other = demo_study(("no_irs",), (1.0,), name="other")
+    (case,) = expand_study(other)
+    store = CaseStore(out)
+    got = store.obtain(case)
+    assert isinstance(got, Claim)
+    try:
+        held = store.obtain(case)
+        assert isinstance(held, Busy) and case.case_id in held.message
+    finally:
+        got.release()
+    # an archived case is found, not claimed; under force it is claimed again
+    done = expand_study(wide)[0]
+    assert isinstance(store.obtain(done), Found)
+    again = store.obtain(done, force=True)
+    assert isinstance(again, Claim)
+    again.release()
+
+
+def test_a_damaged_archive_is_moved_aside_and_not_served(ran, capsys):
+    out, wide, narrow = ran
+    (case,) = expand_study(narrow)
+    src = out / "wide" / case.filename
+    data = bytearray(src.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    src.write_bytes(bytes(data))
+    store = CaseStore(out)
+    assert store.find(case, reject=False) is None and src.exists()
+    assert store.find(case) is None
+    assert not src.exists() and (out / "wide" / (case.filename + ".rejected")).exists()
+    assert "rejected" in capsys.readouterr().err
+
+
+def test_the_report_reads_a_case_archived_under_another_study(ran):
+    """Before: after `run fig7`, `report --allow-missing` said NO DATA for the Fig. 3-6
+    claims although the same case ids were archived under fig7/."""
+    out, wide, narrow = ran
+    data = ArchiveStore(out).study("narrow", narrow)
+    assert data.missing == []
+    (c,) = data.cases
+    assert c.path.parent.name == "wide"
+    assert c.archive.result.energy_j > 0
+    # nothing was written by reading
+    assert not (out / "narrow").exists()
+
+
+def test_a_run_of_the_second_study_links_instead_of_computing(ran, capsys):
+    out, wide, narrow = ran
+    assert S.run_study(narrow, out, rerun="off") == 0
+    assert "linked from wide" in capsys.readouterr().out
+    (case,) = expand_study(narrow)
+    assert os.path.samefile(case.path(out), out / "wide" / case.filename)
+    assert A.read_verified(case.path(out))[1].energy_j > 0
+
+
+def test_verify_links_a_case_archived_under_another_study(ran, capsys):
+    from pipeline.run.verify import verify_study
+
+    out, wide, narrow = ran
+    settings = [narrow.verify.settings()[0] | {"flights": 20}]
+    assert verify_study(narrow, out, settings) == 0
+    (case,) = expand_study(narrow)
+    assert os.path.samefile(case.path(out), out / "wide" / case.filename)
+    assert list((out / "narrow" / "verify").glob("*.mcap"))
