@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,8 @@ def bench_technique(technique: str, sc: Scenario, Q_mbit: float, options: Solver
             its.append(rec)
         elif isinstance(rec, Result):
             res = rec
+    if res is None:
+        raise RuntimeError(f"{technique}: the stage ended without a Result")
     wall = time.perf_counter() - t0
     per_iter = np.diff([t0] + stamps[: len(its)])[1:]  # iteration l: from yield l-1 to yield l
     solve = np.array([it.solve_time_s for it in its[1:]]) if len(its) > 1 else np.zeros(1)
@@ -244,7 +247,8 @@ def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> i
         py + ["run", "paper", "--out", str(out)] + ([] if jobs is None else ["--jobs", str(jobs)])
     )
     rep_cmd = py + ["report", "--out", str(out)]
-    rows, rc, slow = [], 0, []
+    rows: list[dict[str, Any]] = []
+    rc, slow = 0, []
     try:
         for cache in ("empty", "full"):
             load0 = _loadavg()
@@ -447,6 +451,8 @@ def _run_case(case) -> dict:
     except Exception as e:  # noqa: BLE001 - a failed case is a row, as in a sweep
         verdict_outcome, detail = FAILED, f"failed: {type(e).__name__}: {e}"
     else:
+        if res is None:
+            raise RuntimeError(f"{case.label()}: the stage ended without a Result")
         verdict = judge(
             res.feasible,
             res.converged,
@@ -682,3 +688,33 @@ def bench_executor(
         f"efficiency"
     )
     return rc
+
+
+def measure_compile() -> None:  # pragma: no cover - a measurement
+    """Print the compile / per-iteration times behind :data:`pipeline.solvers.cvxpy_problems.USE_DPP` (default scenario,
+    Q = 100 Mbit, from the paper's initial point): ``python -m pipeline bench --compile``."""
+    from pipeline.model.channel import link_gains
+    from pipeline.solvers.cvxpy_problems import CvxpyBackend
+    from pipeline.solvers.initial import initial_point
+    from pipeline.solvers.sca import tighten
+    from pipeline.study.schema import Scenario, SolverOptions
+
+    sc = Scenario()
+    for technique in ("no_irs", "general", "matching"):
+        g = link_gains(sc)
+        if technique == "no_irs":
+            g = g.without_irs()
+        Q = np.full(sc.K, 100.0)
+        st = tighten(sc, technique, g, initial_point(sc, technique, Q, SolverOptions(), g))
+        N = st.lin.q_l.shape[0] - 1
+        row = [f"{technique:<9} N = {N}"]
+        for dpp in (False, True):
+            b = CvxpyBackend(sc, technique, Q, dpp=dpp)
+            first = b.step(st.lin)
+            again = b.step(st.lin)
+            row.append(
+                f"{'DPP' if dpp else 'constants'}: first build {first.build_s:.2f} s "
+                f"solve {first.solve_s:.2f} s, next build {again.build_s:.3f} s "
+                f"solve {again.solve_s:.2f} s"
+            )
+        print("; ".join(row), flush=True)

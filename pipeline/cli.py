@@ -218,6 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="every SCA case of fig7 from both starts, solver.initial = paper and "
         "low_complexity: iterations, wall time, energy; takes many minutes",
     )
+    mode.add_argument(
+        "--compile",
+        action="store_true",
+        help="the cvxpy backend's compile and per-iteration times with and without DPP "
+        "(default scenario, Q = 100 Mbit): the measurement behind solver USE_DPP",
+    )
     b.add_argument(
         "--out",
         type=_path,
@@ -493,7 +499,7 @@ def check_rerun_url(url: str) -> None:
 
 def load_bundled_studies(paper_only: bool = False) -> list:
     """Every bundled study file (``pipeline/studies/``), or with ``paper_only`` those of the
-    paper's Figs. 1-7 (``config.PAPER_STUDIES``), validated (the first bad one raises
+    paper's Figs. 1-7 (``pipeline.study.load.PAPER_STUDIES``), validated (the first bad one raises
     ConfigError)."""
     from pipeline.study.load import PAPER_STUDIES, STUDIES_DIR, load_study
 
@@ -551,6 +557,13 @@ def cmd_diff(a) -> int:
 
 
 def cmd_bench(a) -> int:
+    if a.compile:
+        if a.out is not None or a.jobs is not None:
+            raise UsageError("--compile takes no --out or --jobs")
+        from pipeline.bench import measure_compile
+
+        measure_compile()
+        return 0
     if a.initial:
         if a.out is not None or a.jobs is not None:
             raise UsageError("--initial takes no --out or --jobs")
@@ -684,7 +697,7 @@ COMMANDS = {
 }
 
 
-def _one_line(msg: str) -> str:
+def _one_line(msg: object) -> str:
     return " ".join(str(msg).split())
 
 

@@ -107,3 +107,21 @@ def test_verify_links_a_case_archived_under_another_study(ran, capsys):
     (case,) = expand_study(narrow)
     assert os.path.samefile(case.path(out), out / "wide" / case.filename)
     assert list((out / "narrow" / "verify").glob("*.mcap"))
+
+
+def test_a_stage_passed_explicitly_computes_the_cases(tmp_path):
+    """The stage is an argument of the run (it travels to the workers with each case); the
+    registry's dispatch is only the default.  No global is patched here: without the
+    argument this study would be solved for real."""
+    from pipeline.run.synthetic import fake_stage
+
+    calls = []
+
+    def counting(technique, sc, Q, options):
+        calls.append(technique)
+        return fake_stage(technique, sc, Q, options, iterations=2)
+
+    study = demo_study(("matching", "general"), (1.0,), name="explicit")
+    assert S.run_study(study, tmp_path, rerun="off", stage=counting) == 0
+    assert sorted(calls) == ["general", "matching"]
+    assert all(c.path(tmp_path).is_file() for c in expand_study(study))

@@ -25,7 +25,7 @@ def copy(tmp_path):
 
 
 def _code(root):
-    return P._fingerprint(P._CODE_SOURCES, root)
+    return P._fingerprint(P._CODE_SOURCES, root, extra=P._stage_modules())
 
 
 def _edit(path: Path, old: str, new: str) -> None:
@@ -150,10 +150,10 @@ def test_a_version_bump_keeps_every_case_id_and_archive(tmp_path, fake_solver, m
 def test_an_archive_whose_id_held_its_version_is_still_that_case(tmp_path):
     """Archives written while ids included the package version keep verifying as the case
     their name says (they are recomputed once for their code fingerprint, never rejected)."""
-    from pipeline.study.cases import case_id, identity, identity_problem
+    from pipeline.study.cases import case_id, identity_from_dicts, identity_problem
 
     scenario, solver = {"P_c": 0.1}, {"backend": "direct"}
-    old = case_id(identity("general", scenario, [1.0], solver, legacy_version="0.1.0"))
+    old = case_id(identity_from_dicts("general", scenario, [1.0], solver, legacy_version="0.1.0"))
     case = {"case_id": old, "technique": "general", "Q_mbit": [1.0], "solver": solver}
     path = tmp_path / f"general_Q1_{old}.mcap"
     assert identity_problem(path, case, scenario, {"package_version": "0.1.0"}) is None
@@ -191,3 +191,19 @@ def test_type_annotations_do_not_count_but_a_dataclass_field_does():
     assert D("class S:\n    P_c: float = 0.1\n") == D("class S:\n    P_c: int = 0.1\n")
     assert D("class S:\n    P_c: float = 0.1\n") != D("class S:\n    P_c = 0.1\n")
     assert D("class S:\n    P_c: float = 0.1\n") != D("class S:\n    P_c: float = 0.2\n")
+
+
+def test_a_techniques_stage_module_counts_its_colour_does_not(monkeypatch):
+    """Before: the whole technique registry was hashed, so a new plot colour recomputed
+    every archive."""
+    import dataclasses
+
+    from pipeline.study import techniques
+
+    before = P._stage_modules()
+    t = techniques.REGISTRY["general"]
+    monkeypatch.setitem(techniques.REGISTRY, "general", dataclasses.replace(t, color="C9"))
+    assert P._stage_modules() == before
+    moved = dataclasses.replace(t, stage_module="pipeline.solvers.other")
+    monkeypatch.setitem(techniques.REGISTRY, "general", moved)
+    assert P._stage_modules() != before

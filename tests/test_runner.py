@@ -111,10 +111,10 @@ def test_infeasible_result_is_archived_but_fails_the_exit_code(tmp_path, fake_so
 DRIVER = """
 import sys
 from pathlib import Path
-from pipeline.run.synthetic import demo_study, install_fake_stage
+from pipeline.run.synthetic import demo_study, fake_stage
 from pipeline.run.sweep import run_study
-install_fake_stage()
-sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), Path(sys.argv[1]), rerun="off"))
+sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0)), Path(sys.argv[1]), rerun="off",
+                   stage=fake_stage))
 """
 
 
@@ -433,13 +433,13 @@ def test_progress_bar_on_a_tty_redraws_one_line():
 CONCURRENT = """
 import sys
 from pathlib import Path
-from pipeline.run.synthetic import demo_study, install_fake_stage
+from pipeline.run.synthetic import demo_study, fake_stage
 from pipeline.run.sweep import run_study
 if __name__ == "__main__":  # the Dask workers of jobs > 1 are spawned: they import this file
-    install_fake_stage()
     name, jobs = sys.argv[2], int(sys.argv[3])
+    # the stage travels to the workers with each case
     sys.exit(run_study(demo_study(("matching",), (1.0, 2.0, 3.0), name=name), Path(sys.argv[1]),
-                       jobs=jobs, rerun="off"))
+                       jobs=jobs, rerun="off", stage=fake_stage))
 """
 
 

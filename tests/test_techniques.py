@@ -98,9 +98,9 @@ def test_a_failing_view_never_fails_the_case(tmp_path, fake_solver, recwarn):
 
 
 def test_one_path_discretizer_for_both_algorithms():
-    """solvers.initial.discretize_path: equal segments per leg, at most Delta_max (times the
+    """solvers.path.discretize_path: equal segments per leg, at most Delta_max (times the
     headroom), zero-length legs add none, every waypoint copied exactly."""
-    from pipeline.solvers.initial import discretize_path
+    from pipeline.solvers.path import discretize_path
 
     wp = np.array([[0.0, 0.0], [0.3, 0.4], [0.3, 0.4], [3.3, 4.4]])
     q, at = discretize_path(wp, Delta_max=1.0)

@@ -69,7 +69,7 @@ POOL_DRAWS = 8192
 POOL_KEY = 2**31
 
 #: delivered >= Q counts as met down to this relative shortfall [-]: a plan meets its Q only
-#: to the solver's feasibility tolerance (solvers/verify.py accepts 1e-6 of Q), so a flight
+#: to the solver's feasibility tolerance (solvers/feasibility.py accepts 1e-6 of Q), so a flight
 #: delivering exactly the plan must count as meeting it
 MET_RTOL = 1e-6
 

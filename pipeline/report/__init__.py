@@ -5,7 +5,7 @@ Modules here never import ``pipeline.solvers`` or cvxpy; each figure is one func
 * ``fig1.draw_fig1`` deployment map; ``fig2.draw_fig2`` rate check;
   ``trajectories.draw_fig3`` / ``draw_fig6`` trajectories; ``segments.draw_fig4`` speed and
   ``draw_fig5`` flight time per segment; ``energy.draw_fig7`` energy vs Q,
-  ``energy.draw_convergence`` and the energy table; ``delivery`` the verification archives
+  ``energy.draw_convergence`` and the energy table; ``verification`` the verification archives
   of ``verify`` (P(Q met) tables, the robustness figures and statement);
 * ``sources`` finds and reads the archives of a study; ``claims`` checks the paper's claims;
   ``markdown`` writes report.md; ``build`` ties them together.

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from pipeline.report.sources import ArchiveStore, CaseData, Missing, source_study
 from pipeline.report.style import keep_cache_under
-from pipeline.study.figures import DISCRETIZATION_FIGURES, PAPER_FIGURES
+from pipeline.study.figures import DISCRETIZATION_FIGURES
 from pipeline.study.figures import REGISTRY as FIGURES
 from pipeline.study.schema import ConfigError
 
@@ -147,15 +147,12 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     # (`run paper` then `report` draws the paper's figures alone, as before; a study of ours
     # that has a folder under --out but not all its archives is reported missing)
     try:
-        figures = (
-            list(PAPER_FIGURES)
-            + ["convergence"]
-            + [
-                f
-                for f in DISCRETIZATION_FIGURES
-                if rep.store.load(rep.src(f)) is not None and (rep.out / rep.src(f)).is_dir()
-            ]
-        )
+        figures = [
+            f
+            for f, fig in FIGURES.items()
+            if fig.always
+            or (rep.store.load(rep.src(f)) is not None and (rep.out / rep.src(f)).is_dir())
+        ]
         data = rep.gather(figures)
         # like those on the discretization: a deployments study that has a folder under
         # --out but not all its archives is reported missing

@@ -39,8 +39,9 @@ import warnings
 from collections import Counter, deque
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
-from pipeline.run.runner import Outcome, case_base, run_case, sigint_deferred
+from pipeline.run.runner import Outcome, case_base, default_stage, run_case, sigint_deferred
 from pipeline.store import archive as _archive
 from pipeline.store import provenance as _provenance
 from pipeline.store import safeio
@@ -360,17 +361,16 @@ def open_client(
 def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None, topic: str) -> dict:
     """Run on a Dask worker: compute ``case`` in a private temporary folder and return
     ``{"outcome": <Outcome fields>, "archive": <the archive's bytes or None>, "worker":
-    <address>}``.  ``stage`` is the client's :func:`pipeline.solvers.stage` (the real
-    dispatcher, pickled by reference, or a test's fake stage).  ``rerun``: ``spawn`` and
+    <address>}``.  ``stage`` is the client's stage function (the registry's dispatcher,
+    :func:`pipeline.solvers.stage`, pickled by reference, or a test's fake stage), passed to
+    :func:`pipeline.run.runner.run_case`.  ``rerun``: ``spawn`` and
     ``connect`` stream from here to ``rerun_url``; other modes log nothing here (``save`` is
     rebuilt by the client).  Progress events go to the scheduler's ``topic``."""
     import shutil
     import tempfile
 
-    from pipeline import solvers
     from pipeline.run.progress import ProgressObserver
 
-    solvers.stage = stage
     try:
         from distributed import get_worker
 
@@ -393,7 +393,12 @@ def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None, topi
     tmp = Path(tempfile.mkdtemp(prefix="pipeline-case-"))
     try:
         o = run_case(
-            case, tmp, force=True, live=live, progress=ProgressObserver(case.case_id, send)
+            case,
+            tmp,
+            force=True,
+            live=live,
+            progress=ProgressObserver(case.case_id, send),
+            stage=stage,
         )
         path = case.path(tmp)
         data = path.read_bytes() if path.is_file() else None
@@ -413,7 +418,7 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
     t0 = time.perf_counter()
     path = case.path(out)
     sent = Outcome(**got["outcome"])
-    times = dict(
+    times: dict[str, Any] = dict(
         wall_time_s=sent.wall_time_s,
         cpu_time_s=sent.cpu_time_s,
         attempts=max(attempts, 1),
@@ -501,14 +506,24 @@ def _attempts(session: DaskSession, fut, started: int) -> int:
 
 
 def run_on_dask(
-    work: list, out: Path, force: bool, session: DaskSession, live, bar, finished, cost
+    work: list,
+    out: Path,
+    force: bool,
+    session: DaskSession,
+    live,
+    bar,
+    finished,
+    cost,
+    stage=None,
 ) -> None:
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
     ``finished(work, outcome)`` is called for each as it ends.  ``live``: the run's
     :class:`pipeline.run.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
     (the scheduler's priority).  KeyboardInterrupt archives the cases whose workers have
-    finished, cancels every other future, releases the claims and propagates."""
-    from pipeline import solvers
+    finished, cancels every other future, releases the claims and propagates.  ``stage``: the
+    function that computes a case, sent to the workers with each case (None: the registry's,
+    :func:`pipeline.run.runner.default_stage`, pickled by reference)."""
+    stage = stage if stage is not None else default_stage()
 
     mode, url = ("off", None) if live is None else (live.mode, live.url)
     if mode == "serve":
@@ -541,7 +556,7 @@ def run_on_dask(
         fut = client.submit(
             compute_on_worker,
             c,
-            solvers.stage,
+            stage,
             mode,
             url,
             topic,

@@ -10,7 +10,7 @@ folder it is ``archived``, in another study's folder under ``<out>`` it is hard-
 (``<out>/.claims/<id>.lock``, flock) before it is computed, so two runs at once never
 compute or write one case twice.  An interrupted case leaves ``NAME.mcap.partial`` and is
 redone by the next run.  Sweeps of one or several studies (``run_study``, ``run all``) are
-in :mod:`pipeline.run.sweep`; ``list_studies`` (the ``list`` verb) is here.
+in :mod:`pipeline.run.sweep`; the ``list`` table is :mod:`pipeline.report.listing`.
 """
 
 from __future__ import annotations
@@ -144,7 +144,11 @@ class Outcome:
 
     @property
     def outcome_text(self) -> str:
-        return _outcomes.TEXT.get(self.outcome, self.obtained)
+        return (
+            self.obtained
+            if self.outcome is None
+            else _outcomes.TEXT.get(self.outcome, self.obtained)
+        )
 
     @classmethod
     def judged(
@@ -204,18 +208,31 @@ def case_base(case: Case, path: Path) -> dict:
     )
 
 
-def _stage_records(case: Case):
+def default_stage():
+    """The stage function of a run that names none: the technique registry's dispatch,
+    :func:`pipeline.solvers.stage` (as it is when the run starts)."""
+    from pipeline import solvers
+
+    return solvers.stage
+
+
+def _stage_records(case: Case, stage):
     if case.kind == "rate":
         from pipeline.solvers.ratecurve import rate_curve
 
-        return rate_curve(case.study_obj)
-    from pipeline import solvers  # looked up at call time (tests substitute solvers.stage)
-
-    return solvers.stage(case.technique, case.scenario, case.Q_vector, case.solver)
+        return rate_curve(case.rate_study)
+    return stage(case.technique, case.scenario, case.Q_vector, case.solver)
 
 
 def run_case(
-    case: Case, out: Path, force: bool = False, live=None, argv=None, log=print, progress=None
+    case: Case,
+    out: Path,
+    force: bool = False,
+    live=None,
+    argv=None,
+    log=print,
+    progress=None,
+    stage=None,
 ) -> Outcome:
     """Run one case into its archive ``case.path(out)``, unless a finished archive of the
     same case id exists (and not ``force``): in this study's folder (obtained ``archived``)
@@ -228,6 +245,9 @@ def run_case(
     ``live`` is a :class:`pipeline.run.live.LiveSession` or None; ``progress`` an extra observer
     (:class:`pipeline.run.progress.ProgressObserver`) or None.  KeyboardInterrupt propagates
     after the writer is closed (the ``.partial`` stays); any other exception fails the case.
+    ``stage``: the function ``stage(technique, scenario, Q_mbit, options)`` that computes an
+    SCA case (a generator of Iterates, then one Result: :mod:`pipeline.study.stage`); None
+    for :func:`default_stage`.
     """
     store = CaseStore(out, log)
     got = store.obtain(case, force)
@@ -238,7 +258,8 @@ def run_case(
     assert isinstance(got, Claim)
     try:
         path = case.path(out)
-        return _compute(case, out, path, case_base(case, path), live, argv, log, progress)
+        stage = stage if stage is not None else default_stage()
+        return _compute(case, out, path, case_base(case, path), live, argv, log, progress, stage)
     finally:
         got.release()
 
@@ -296,12 +317,12 @@ class _SigintSeen:
         return False
 
 
-def _compute(case, out, path, base, live, argv, log, progress) -> Outcome:
+def _compute(case, out, path, base, live, argv, log, progress, stage) -> Outcome:
     with _SigintSeen() as sigint:
-        return _compute_watched(case, out, path, base, live, argv, log, progress, sigint)
+        return _compute_watched(case, out, path, base, live, argv, log, progress, stage, sigint)
 
 
-def _compute_watched(case, out, path, base, live, argv, log, progress, sigint) -> Outcome:
+def _compute_watched(case, out, path, base, live, argv, log, progress, stage, sigint) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         # the subproblem formulation that computed it (also in the case's solver options)
@@ -329,10 +350,10 @@ def _compute_watched(case, out, path, base, live, argv, log, progress, sigint) -
     iterations = 0
     try:
         if case.kind == "rate":  # one curve, no iterations: the archive is its only sink
-            curve = _stage_records(case)
+            curve = _stage_records(case, stage)
             writer.on_rate_curve(curve)
         else:
-            for rec in _stage_records(case):
+            for rec in _stage_records(case, stage):
                 if isinstance(rec, Result):
                     result = rec
                     writer.on_result(rec)

@@ -17,6 +17,7 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from pipeline.run.runner import Outcome, check_case, check_study, run_case, sigint_deferred
 from pipeline.store import archive as _archive
@@ -81,7 +82,8 @@ _RATE_COST_S = 1.3e-4
 def estimated_cost_s(case: Case) -> float:
     """Estimated wall time of a case [s] (for scheduling, longest first)."""
     if case.kind == "rate":
-        rc = case.study_obj.rate
+        assert case.rate_study is not None  # a rate case carries its study
+        rc = case.rate_study.rate
         return _RATE_COST_S * rc.points * rc.draws
     return REGISTRY[case.technique].cost_weight * (10.0 + case.Q_mbit)
 
@@ -101,7 +103,7 @@ def plan(studies: list[Study], parallel: bool) -> tuple[dict, list[_Work]]:
     per_study: dict[str, list[Case]] = {}
     work: dict[str, _Work] = {}
     for st in studies:
-        cases = []
+        cases: list[Case] = []
         for c in expand_study(st):
             if any(x.case_id == c.case_id for x in cases):
                 continue  # a Q listed twice
@@ -122,7 +124,7 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
     into the alias's study folder (re-link after a recompute under ``force``)."""
     dst = alias.path(out)
     src = Path(primary.archive)
-    same = dict(
+    same: dict[str, Any] = dict(
         case_id=alias.case_id,
         technique=alias.technique,
         Q_mbit=alias.Q_mbit,
@@ -157,18 +159,23 @@ def run_study(
     rerun_url: str | None = None,
     progress_stream=None,
     scheduler: str | None = None,
+    stage=None,
 ) -> int:
     """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
-    0 every case converged to a feasible result, 1 some case did not (or failed), 2 bad
-    input, 130 interrupted (Ctrl-C).
+    0 every case converged to a feasible result, 1 some case did not (or failed), 130
+    interrupted (Ctrl-C); bad input raises :class:`pipeline.study.schema.ConfigError`.
 
     ``rerun``: live-view sink, one of ``save`` (an .rrd beside each archive), ``spawn``,
     ``connect`` (to ``rerun_url``), ``serve`` (web viewer on 127.0.0.1), ``off``.
     ``jobs``: Dask worker processes of an embedded LocalCluster (None or 1: one case after
     another in this process); ``scheduler``: the address of a running Dask scheduler instead.
-    With ``serve``, the server is started here and the workers connect to it.
+    With ``serve``, the server is started here and the workers connect to it.  ``stage``:
+    the function that computes a case (:func:`pipeline.run.runner.run_case`), None for the
+    technique registry's.
     """
-    return run_studies([study], out, force, jobs, rerun, rerun_url, progress_stream, scheduler)
+    return run_studies(
+        [study], out, force, jobs, rerun, rerun_url, progress_stream, scheduler, stage=stage
+    )
 
 
 def run_studies(
@@ -181,6 +188,7 @@ def run_studies(
     progress_stream=None,
     scheduler: str | None = None,
     wait_workers_s: float | None = None,
+    stage=None,
 ) -> int:
     """Run the cases of several studies, each distinct case id once (``run all``).
 
@@ -194,22 +202,22 @@ def run_studies(
     after ``wait_workers_s`` (default :data:`pipeline.run.executor.WAIT_WORKERS_S`).
     Returns 0 (every case converged to a feasible result), 1 (some case did not: not
     converged, solver stopped, infeasible, failed, or still busy in another run; also when
-    read from a reused archive), 2 (bad input: nothing written) or 130 (Ctrl-C).
+    read from a reused archive) or 130 (Ctrl-C); bad input raises
+    :class:`pipeline.study.schema.ConfigError` before anything is written.  ``stage``:
+    the function that computes a case, passed to every worker (None: the registry's,
+    :func:`pipeline.run.runner.default_stage`).
     """
     from pipeline.run.progress import Progress
 
     out = Path(out)
     jobs = 1 if jobs is None else max(int(jobs), 1)
-    try:
-        for st in studies:
-            check_study(st)
-        per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
-        sources, memo = {st.name: st.source for st in studies}, {}
-        for w in work:
-            check_case(w.case, sources[w.case.study], memo)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    for st in studies:  # bad input raises ConfigError here, before anything is written
+        check_study(st)
+    per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
+    sources = {st.name: st.source for st in studies}
+    memo: dict = {}
+    for w in work:
+        check_case(w.case, sources[w.case.study], memo)
     n_cases = sum(len(c) for c in per_study.values())
     capped = jobs > len(work) > 1
     jobs = max(min(jobs, len(work)), 1)  # no more workers than distinct cases
@@ -230,9 +238,8 @@ def run_studies(
         except ValueError as e:
             if session is not None:
                 session.close()
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-    if scheduler is not None:
+            raise ConfigError(str(e)) from None
+    if scheduler is not None and session is not None:
         par = f" (Dask scheduler {scheduler}, {session.threads()} worker threads now)"
     else:
         par = f" ({jobs} jobs{', one per distinct case' if capped else ''})" if jobs > 1 else ""
@@ -269,7 +276,9 @@ def run_studies(
         if session is not None:
             from pipeline.run.executor import run_on_dask
 
-            run_on_dask(work, out, force, session, live, bar, finished, estimated_cost_s)
+            run_on_dask(
+                work, out, force, session, live, bar, finished, estimated_cost_s, stage=stage
+            )
         else:
             from pipeline.run.progress import ProgressObserver
 
@@ -281,6 +290,7 @@ def run_studies(
                         force=force,
                         live=live,
                         progress=ProgressObserver(w.case.case_id, bar.event),
+                        stage=stage,
                     )
                 except Exception as e:  # e.g. OSError writing its archive: this case only,
                     o = Outcome.crashed(w.case, out, e)
@@ -297,7 +307,9 @@ def run_studies(
             bar.close()
             if live is not None:
                 live.close()
-            not_ok = {}  # case id -> (outcome, studies): every case that did not converge
+            not_ok: dict[
+                str, tuple
+            ] = {}  # case id -> (outcome, studies): every case that did not converge
             outs_of = {}
             for st in studies:
                 outs_of[st.name] = outs = [

@@ -1,6 +1,6 @@
 """``python -m pipeline verify STUDY``: every finished case of an SCA study flown through
 instantaneous channels (:mod:`pipeline.model.delivery`), one verification archive per case and
-setting (docs/design.md section 3).
+setting (docs/design.md sections 3 and 8).
 
 A verification archive is an MCAP file of kind ``verify`` under ``<out>/<study>/verify/``,
 named ``<technique>_Q<Q>_<los>-<blockage>[<cell>m]_<id>.mcap``, with the same integrity rules

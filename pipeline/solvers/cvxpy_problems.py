@@ -22,7 +22,7 @@ near 0.
 linearization point l changes.  With DPP (cp.Parameter for every array of the point) cvxpy
 compiles once and each iteration only refills the parameters; with constants it compiles a
 new problem every iteration.  Measured at N = 328 (default scenario, Q = 100 Mbit, two
-iterations at the paper's initial point; ``python -m pipeline.solvers.cvxpy_problems``), on
+iterations at the paper's initial point; ``python -m pipeline bench --compile``), on
 the 2-core machine shared with four other jobs (load average 2.6 in run 1, 6-8 in run 2), so
 contended.  Build: run 1 counted the formulation and cvxpy's ``compilation_time``; run 2
 (the code now) everything of the step but the solver call (also cvxpy's checks, unpacking):
@@ -349,36 +349,3 @@ class CvxpyBackend:
         if values["eta"] is not None:
             values["eta"] = values["eta"].reshape(N, -1, values["tau"].shape[1])
         return Step(values, float(self._problem.value), status, build_s, solve_s, ipm, recovery)
-
-
-def _measure_compile() -> None:  # pragma: no cover - a measurement
-    """Print the compile / per-iteration times behind :data:`USE_DPP` (default scenario,
-    Q = 100 Mbit, from the paper's initial point): ``python -m pipeline.solvers.cvxpy_problems``."""
-    from pipeline.model.channel import link_gains
-    from pipeline.solvers.initial import initial_point
-    from pipeline.solvers.sca import tighten
-    from pipeline.study.schema import Scenario, SolverOptions
-
-    sc = Scenario()
-    for technique in ("no_irs", "general", "matching"):
-        g = link_gains(sc)
-        if technique == "no_irs":
-            g = g.without_irs()
-        Q = np.full(sc.K, 100.0)
-        st = tighten(sc, technique, g, initial_point(sc, technique, Q, SolverOptions(), g))
-        N = st.lin.q_l.shape[0] - 1
-        row = [f"{technique:<9} N = {N}"]
-        for dpp in (False, True):
-            b = CvxpyBackend(sc, technique, Q, dpp=dpp)
-            first = b.step(st.lin)
-            again = b.step(st.lin)
-            row.append(
-                f"{'DPP' if dpp else 'constants'}: first build {first.build_s:.2f} s "
-                f"solve {first.solve_s:.2f} s, next build {again.build_s:.3f} s "
-                f"solve {again.solve_s:.2f} s"
-            )
-        print("; ".join(row), flush=True)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _measure_compile()

@@ -2,11 +2,11 @@
 
 The cvxpy backend keeps a zone (x, y, r) [m] out of the trajectory by asking every waypoint
 to be at least r_safe = sqrt(r^2 + (Delta_max / 2)^2) [m] from its centre
-(config.no_fly_safe_radius; docs/design.md section 9): then a chord of length <= Delta_max
+(model/nofly.no_fly_safe_radius; docs/design.md section 9): then a chord of length <= Delta_max
 between two waypoints stays outside the circle of radius r.  That restriction is linearised
 at each SCA iterate, so the iterate it starts from must meet it.  This module makes the
 points that do not come out of a subproblem meet it.  One definition of "outside" holds
-throughout, the one config.check_no_fly applies to q_0 and q_F: at least r_safe from the
+throughout, the one study/values.check_no_fly applies to q_0 and q_F: at least r_safe from the
 centre (to :data:`RTOL` relative).
 
 - :func:`push_out` moves a waypoint that is nearer to the nearest point outside every

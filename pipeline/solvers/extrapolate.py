@@ -8,7 +8,7 @@ exact solution), :func:`extrapolate` tries x_l + beta (x_l - x_prev) for a few b
 makes each candidate feasible for the ORIGINAL problem (P1)/(P4)/(P6) by
 :func:`pipeline.solvers.initial.with_data`, and
 returns the one with the lowest E_tot if it is lower than E_tot(x_l).  The SCA verifies the
-returned point like every iterate (solvers/verify.py) and linearizes the next subproblem
+returned point like every iterate (solvers/feasibility.py) and linearizes the next subproblem
 there; the stopping test stays the paper's, on the decrease achieved by an exact solve
 (solvers/sca.py).  The path's move is shortened (:func:`_retract`) so that no segment grows
 beyond Delta_max; with no-fly zones (``solver.no_fly``, cvxpy backend) a candidate with a

@@ -36,6 +36,8 @@ import numpy as np
 from pipeline.model.power import max_range_speed, segment_lengths
 from pipeline.model.rate import delivered_mbit, segment_rates
 from pipeline.solvers import detour
+from pipeline.solvers.lowcomplexity import plan
+from pipeline.solvers.path import discretize_path
 from pipeline.solvers.tsp import open_path_order
 
 # Each hover segment flies at least this long [s]: a segment with T = 0 and y = 0 could never
@@ -87,44 +89,6 @@ def with_data(sc, technique: str, p: Point, Q_mbit, gains) -> Point:
     return with_feasible_times(sc, p.q, p.T, tau * scale, None if eta is None else eta * scale)
 
 
-def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments=None):
-    """Split a polyline [P x 2] [m] into straight segments of equal length within each leg:
-    the path discretization of Algorithm 1's initial point and of Algorithm 2.
-
-    A leg of length L gets ceil((1 + headroom) L / Delta_max) segments: the smallest count
-    keeping segments <= Delta_max, times (1 + headroom) so that the SCA can bend and lengthen
-    the trajectory without exceeding Delta_max (Algorithm 2 uses headroom 0).  A zero-length
-    leg adds no segment.  Each waypoint is copied exactly (not a + (b - a)), so a hover
-    segment inserted at it has length 0 and the path ends at q_F to the bit.  Returns the
-    points [(N+1) x 2] and, for each waypoint, its row in them [P].
-
-    ``segments``: a given total N instead, shared by the legs in proportion to their lengths
-    (at least one per leg of nonzero length, largest remainders first); used only if no
-    segment then exceeds Delta_max, else the rule above applies.
-    """
-    wp = np.asarray(waypoints, float)
-    L_leg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
-    counts = [
-        max(1, int(np.ceil((1.0 + headroom) * L / Delta_max - 1e-9))) if L > 0 else 0 for L in L_leg
-    ]
-    if segments is not None and L_leg.sum() > 0:
-        share = segments * L_leg / L_leg.sum()
-        given = np.where(L_leg > 0, np.maximum(np.floor(share), 1), 0).astype(int)
-        for i in np.argsort(-(share - np.floor(share)))[: max(segments - given.sum(), 0)]:
-            given[i] += 1 if L_leg[i] > 0 else 0
-        if given.sum() == segments and np.all(L_leg <= given * Delta_max):
-            counts = list(given)
-    pts = [wp[:1]]
-    at = [0]
-    for (a, b), n in zip(zip(wp[:-1], wp[1:]), counts):
-        if n:
-            leg = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
-            leg[-1] = b
-            pts.append(leg)
-        at.append(at[-1] + n)
-    return np.vstack(pts), np.array(at)
-
-
 def _stops(sc, Q_mbit, options):
     """Where the starts of ``options.initial`` hover and in which order: a list of (stops
     [K x 2] [m], order, hover_s [K] [s] or None, what a stop is), the paper's first
@@ -133,9 +97,6 @@ def _stops(sc, Q_mbit, options):
     paper = (q_U, open_path_order(sc.q_0, q_U, sc.q_F, options.tsp_heuristic_above), None, "UE")
     if options.initial == "paper":
         return [paper]
-    from pipeline.solvers.lowcomplexity import (
-        plan,
-    )  # lowcomplexity imports discretize_path from here
 
     p = plan(sc, Q_mbit, options)
     order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F, options.tsp_heuristic_above)

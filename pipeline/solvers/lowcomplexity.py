@@ -43,7 +43,7 @@ from pipeline.model.channel import LinkGains, link_gains
 from pipeline.model.power import max_range_speed, segment_lengths, trajectory_energy
 from pipeline.model.rate import carrier_technique, delivered_mbit, segment_rates
 from pipeline.solvers.feasibility import verify
-from pipeline.solvers.initial import discretize_path
+from pipeline.solvers.path import discretize_path
 from pipeline.solvers.tsp import open_path_order
 from pipeline.study.outcomes import CLOSED_FORM
 from pipeline.study.stage import Iterate, Record, Result
@@ -306,7 +306,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
 
     objective_j = energy_j = E_tot of (q, T, tau) [J] (model.power.trajectory_energy);
     feasibility, residuals and delivered data from verify() against (P6), with the no-fly
-    zones of ``options`` (config refuses them with this technique; a plan is still judged
+    zones of ``options`` (the study checks refuse them with this technique; a plan is still judged
     against every constraint it was given).  The plan is made
     for Q + chi (``options.chi_mbit``, the data margin of Sec. III-B, as the SCA techniques
     plan it) and judged against Q.

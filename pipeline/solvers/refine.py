@@ -12,7 +12,7 @@ next N would exceed ``solver.N_max`` (``not_discretization_converged``,
 :mod:`pipeline.study.outcomes`).
 
 :func:`resample` keeps the point feasible for the original problem (P1)/(P4)/(P6): see its
-docstring.  The SCA verifies every iterate after it like any other (solvers/verify.py).
+docstring.  The SCA verifies every iterate after it like any other (solvers/feasibility.py).
 """
 
 from __future__ import annotations

@@ -59,8 +59,17 @@ _CODE_SOURCES = (
     ("study/stage.py", None, ()),
     ("study/schema.py", ("Scenario", "SolverOptions", "RateCurve"), ()),
     ("study/outcomes.py", ("SOLVED_STATUSES",), ()),
-    ("study/techniques.py", ("Technique", "REGISTRY"), ()),
 )
+
+
+def _stage_modules() -> list[str]:
+    """Which stage module computes each technique (the technique registry, as it is at run
+    time): part of the code fingerprint; a technique's label, colour or cost estimate is not."""
+    from pipeline.study.techniques import REGISTRY
+
+    return sorted(f"technique {t.name} -> {t.stage_module}" for t in REGISTRY.values())
+
+
 #: what determines a verification's numbers: the model and its delivery verifier
 _VERIFIER_SOURCES = (("model", None, ("nofly.py",)),)
 #: the libraries whose versions change numbers: part of both fingerprints
@@ -243,13 +252,14 @@ def definition_digests(source: str, names=None, where: str = "source") -> list[s
     return out
 
 
-def _fingerprint(sources, root: Path | None = None) -> str:
+def _fingerprint(sources, root: Path | None = None, extra=()) -> str:
     """sha256 (16 hex) of the sorted :func:`definition_digests` of ``sources`` ((path under
-    ``root``, names or None, file names left out), ``root`` defaulting to ``pipeline/``) and of the
-    versions of :data:`_LIBRARIES`: by content, so a moved module, a reworded docstring or
-    an edited message of config's checks keep it; another numpy or Clarabel changes it."""
+    ``root``, names or None, file names left out), ``root`` defaulting to ``pipeline/``), of
+    the versions of :data:`_LIBRARIES` and of the lines ``extra``: by content, so a moved
+    module, a reworded docstring or an edited message of the study checks keep it; another
+    numpy or Clarabel changes it."""
     root = Path(root) if root is not None else Path(__file__).resolve().parent.parent
-    digests = [f"{lib}=={_version(lib)}" for lib in _LIBRARIES]
+    digests = [f"{lib}=={_version(lib)}" for lib in _LIBRARIES] + list(extra)
     for name, names, left_out in sources:
         p = root / name
         for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
@@ -275,7 +285,7 @@ def code_fingerprint() -> str:
     ``diff`` can match the cases of an old and a new run, while the runner recomputes an
     archive whose fingerprint differs from the running code instead of serving it stale."""
     if not _CODE_CACHE:
-        _CODE_CACHE.append(_fingerprint(_CODE_SOURCES))
+        _CODE_CACHE.append(_fingerprint(_CODE_SOURCES, extra=_stage_modules()))
     return _CODE_CACHE[0]
 
 

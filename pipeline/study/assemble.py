@@ -57,7 +57,7 @@ def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) 
     from pipeline.study.limits import (
         BLOCKAGE_CELL_MIN_M,
         MAX_FLIGHTS,
-    )  # local: config stays import-light
+    )  # local: the study checks stay import-light
 
     table = dict(table)
     models = {}
@@ -219,7 +219,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         # Delta_max are the [scenario]'s, shared by all of them)
         check_no_fly(src, study)
         return study
-    from pipeline.study.limits import cases_problem  # local: config must stay import-light
+    from pipeline.study.limits import cases_problem  # local: the study checks stay import-light
 
     too_many = cases_problem(
         src, len(study.techniques), len(study.Q_mbit), [(k, len(v)) for k, v in study.axes]
@@ -307,7 +307,7 @@ def _sweep_axes(
     not repeat.  ``sizes``: (techniques, Q values); an axis that would take the study beyond
     the cases limit is refused before its values are checked (that check is quadratic in
     their number).  Returns ``((full key, (value, ...)), ...)`` in file order."""
-    from pipeline.study.limits import cases_problem  # local: config must stay import-light
+    from pipeline.study.limits import cases_problem  # local: the study checks stay import-light
 
     flat: list[tuple[str, str, Any]] = []
     for key, v in sweep.items():

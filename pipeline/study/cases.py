@@ -13,8 +13,8 @@ stored in its ``case`` metadata, and the id recomputed here from its own ``case`
 whose metadata was edited, is therefore never served as another case.
 
 It also holds what a study expands into: :class:`Case` (one technique at one data
-constraint, with its id and archive file name) and :func:`expand_study`.  This module sits just
-above ``config`` (it imports config and ``jsonvalues``) so that the archive
+constraint, with its id and archive file name) and :func:`expand_study`.  It sits above the
+study schema (it imports ``schema``, ``deployments`` and ``jsonvalues``) so that the archive
 reader, the runner, the sweep and the report share one definition.
 """
 
@@ -41,7 +41,7 @@ DEFAULT_ACCELERATIONS = {
 _NAME_ID = re.compile(r"_([0-9a-f]{12})\.mcap$")
 
 
-def identity(
+def identity_from_dicts(
     technique: str,
     scenario: dict,
     Q_mbit,
@@ -49,7 +49,8 @@ def identity(
     rate: dict | None = None,
     legacy_version: str | None = None,
 ) -> dict:
-    """Everything that determines a case's result (hashed into its id).
+    """Everything that determines a case's result (hashed into its id), from the plain dicts
+    an archive records (:func:`case_identity` takes the typed objects).
 
     ``scenario`` and ``solver`` are the plain dicts of :class:`pipeline.study.schema.Scenario` and
     :class:`pipeline.study.schema.SolverOptions` (``to_dict()``), ``Q_mbit`` the per-UE data
@@ -120,7 +121,7 @@ def _ids_from_metadata(case: dict, scenario: dict, provenance: dict) -> tuple[st
 
     def one(legacy):
         cid = case_id(
-            identity(
+            identity_from_dicts(
                 case["technique"], scenario, Q, case["solver"], rate=rate, legacy_version=legacy
             )
         )
@@ -187,7 +188,8 @@ class Case:
     case_id: str
     filename: str
     kind: str = "sca"
-    study_obj: Study | None = field(default=None, compare=False, repr=False)  # rate cases only
+    #: the rate study itself (its [rate] curve settings), for a kind = "rate" case only
+    rate_study: Study | None = field(default=None, compare=False, repr=False)
     #: the point of the study's ``[sweep]`` axes other than Q_mbit: ``(("solver.N_headroom",
     #: 0.5), ...)``; empty for a study without axes
     axes: tuple = ()
@@ -221,7 +223,7 @@ class Case:
             "technique": self.technique,
             "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
             "solver": self.solver.to_dict(),
-            **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {}),
+            **({"rate": self.rate_study.rate.to_dict()} if self.kind == "rate" else {}),
             **({"deployment": self.deployment} if self.deployment is not None else {}),
         }
 
@@ -232,8 +234,9 @@ class Case:
 def case_identity(
     technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions, rate: dict | None = None
 ) -> dict:
-    """Everything that determines a case's result (hashed into its id; :mod:`pipeline.study.cases`)."""
-    return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
+    """Everything that determines a case's result (hashed into its id), from the typed
+    Scenario and SolverOptions (:func:`identity_from_dicts` of their ``to_dict()``)."""
+    return identity_from_dicts(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
 
 
 def q_tag(q: float) -> str:
@@ -296,7 +299,7 @@ def _rate_cases(study: Study) -> list[Case]:
             cid,
             f"rate_curve_{cid}.mcap",
             kind="rate",
-            study_obj=study,
+            rate_study=study,
         )
     ]
 

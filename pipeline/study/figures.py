@@ -27,6 +27,10 @@ class Figure:
     #: a second study whose cases of the same (technique, Q) it draws too, or ""
     companion: str = ""
     paper: bool = False  # a figure of the paper (Sec. V)
+    #: drawn by every ``report`` (its missing archives are an error): the paper's figures and
+    #: the convergence figure; any other figure is drawn once its study has a folder under
+    #: ``--out`` (it has been run)
+    always: bool = False
     #: the kind of data it draws: "map" (a scenario), "rate" (Fig. 2's curve), "matching"
     #: (IRS matching's cases, else all), "cases" (every case of its studies)
     data: str = "cases"
@@ -45,6 +49,7 @@ REGISTRY: dict[str, Figure] = {
             _R + "fig1:draw_fig1",
             "Single UAV downlink system with K UEs and W IRSs (our deployment, README).",
             paper=True,
+            always=True,
             data="map",
         ),
         Figure(
@@ -54,6 +59,7 @@ REGISTRY: dict[str, Figure] = {
             _R + "fig2:draw",
             "Achievable rate: closed-form approximation vs simulation (SISU).",
             paper=True,
+            always=True,
             data="rate",
         ),
         Figure(
@@ -63,6 +69,7 @@ REGISTRY: dict[str, Figure] = {
             _R + "trajectories:draw_fig3",
             "UAV trajectories for the IRS matching case for different data constraints.",
             paper=True,
+            always=True,
             data="matching",
         ),
         Figure(
@@ -73,6 +80,7 @@ REGISTRY: dict[str, Figure] = {
             "UAV flight speed with respect to the path segment n for the IRS matching case "
             "with different data constraints.",
             paper=True,
+            always=True,
             data="matching",
         ),
         Figure(
@@ -83,6 +91,7 @@ REGISTRY: dict[str, Figure] = {
             "UAV flight time with respect to the path segment n for the IRS matching case "
             "with different data constraints.",
             paper=True,
+            always=True,
             data="matching",
         ),
         Figure(
@@ -92,6 +101,7 @@ REGISTRY: dict[str, Figure] = {
             _R + "trajectories:draw_fig6",
             "UAV trajectories in extreme data constraints.",
             paper=True,
+            always=True,
         ),
         Figure(
             "fig7",
@@ -100,6 +110,7 @@ REGISTRY: dict[str, Figure] = {
             _R + "energy:draw_fig7",
             "UAV energy consumption with respect to the data constraint.",
             paper=True,
+            always=True,
         ),
         Figure(
             "convergence",
@@ -108,6 +119,7 @@ REGISTRY: dict[str, Figure] = {
             _R + "energy:draw_convergence",
             "E_tot of each SCA iterate (iteration 0: hover and transmit at the UEs) per "
             "technique and data constraint (ours, not in the paper).",
+            always=True,
         ),
         Figure(
             "discretization",

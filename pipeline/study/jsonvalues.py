@@ -1,8 +1,8 @@
 """JSON-safe values and canonical JSON, the one encoding of the case id (docs/design.md
 section 1) and of the archive's messages (section 3).
 
-A leaf module that never imports numpy itself: ``config`` (which must stay numpy-free, so that
-``--help`` and ``list`` start in well under 0.1 s) and ``messages`` share it.  A numpy value can
+A leaf module that never imports numpy itself: the study checks (which must stay numpy-free,
+so that ``--help`` and ``list`` start in well under 0.1 s) and ``messages`` share it.  A numpy value can
 only reach :func:`plain` when numpy is loaded already, so its branch imports numpy lazily.
 """
 

@@ -69,8 +69,8 @@ MC_WORK_MAX = 10**10
 MAX_FLIGHTS = 100_000
 #: smallest side of a static-blockage cell [m]: far below any building (a cell this small
 #: already gives every segment its own LoS state, i.e. ``independent`` blockage), and it keeps
-#: q / cell a plain number (a 1e-300 m cell once overflowed the cell index and put every
-#: segment into one cell, the opposite of what was asked)
+#: q / cell a plain number (far smaller cells overflow the cell index, which would put every
+#: segment into one cell)
 BLOCKAGE_CELL_MIN_M = 0.01
 #: largest number of cases of one study, techniques x Q_mbit x every other [sweep] axis [-].
 #: Fig. 7 is 36 cases in about 7 CPU-minutes, so 2,000 such cases are about 6.5 CPU-hours;
@@ -199,13 +199,13 @@ def monte_carlo_bytes(sc, draws: int) -> int:
     return int(_BASE_BYTES + _MC_ARRAYS * 8 * draws * max(len(sc.q_I), 1) * sc.M)
 
 
-#: Fig. 2 positions per rate study [-]: every per-position array is allocated at once (a
-#: billion positions took 10 GB within 31 s); Fig. 2 uses 51
+#: Fig. 2 positions per rate study [-]: every per-position array is allocated at once, about
+#: 10 bytes per position; Fig. 2 uses 51
 RATE_POINTS_MAX = 100_000
 #: largest length [m] the model takes: Delta_max, the UAV positions of a rate study, and the
-#: centres and radii of solver.no_fly (a centre at 1e300 m overflowed the no-fly margin)
-#: (Delta_max = 1e308 made Clarabel fail on overflowing data; 1e6 m solves; the paper's
-#: scenario is 100 m x 100 m)
+#: centres and radii of solver.no_fly.  Squares of lengths enter the no-fly margins and the
+#: subproblem data, which overflow far above this; 1e6 m solves, and the paper's scenario is
+#: 100 m x 100 m
 LENGTH_MAX_M = 1e6
 
 
@@ -218,11 +218,11 @@ def _gib(b: float) -> str:
 
 
 def study_size_problem(study, cause) -> str | None:
-    """The one-line reason why ``study`` exceeds a limit, or None (config.py raises it as a
-    :class:`pipeline.study.schema.ConfigError`; this module imports nothing of config).
+    """The one-line reason why ``study`` exceeds a limit, or None (the study checks raise it as a
+    :class:`pipeline.study.schema.ConfigError`; this module imports nothing of the study schema).
 
     ``cause(fails, keys)`` names the study keys among ``keys`` that make the predicate
-    ``fails(scenario, solver)`` true (config.py), for the message.
+    ``fails(scenario, solver)`` true (:func:`pipeline.study.values.cause_finder`), for the message.
     """
     src = study.source or study.name
     opt = study.solver

@@ -165,7 +165,7 @@ def physics_problem(sc, cause) -> str | None:
     """The first problem of scenario ``sc`` as ``"<keys>: <what>"``, or None if it is sound.
 
     ``cause(fails, keys)`` names the keys among ``keys`` that make ``fails(scenario, solver)``
-    true (config.py)."""
+    true (:func:`pipeline.study.values.cause_finder`)."""
     for check, what, keys in CHECKS:
         problem = _run(check, what, sc)
         if problem is not None:

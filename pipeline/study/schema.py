@@ -235,7 +235,7 @@ class Study:
 
 
 #: the models of [verify] los and blockage (pipeline.model.delivery.LOS_MODELS, BLOCKAGE_MODELS,
-#: kept equal by a test; config stays import-light)
+#: kept equal by a test; the study checks stay import-light)
 VERIFY_MODELS = {"los": ("fixed", "geometric"), "blockage": ("independent", "static")}
 
 

@@ -133,7 +133,7 @@ def check_zones(src, key, v):
     from pipeline.study.limits import (
         LENGTH_MAX_M,
         NO_FLY_MAX,
-    )  # local: config must stay import-light
+    )  # local: the study checks stay import-light
 
     if not isinstance(v, (list, tuple)):
         raise bad_value(src, key, v, "a list of circles [[x, y, radius], ...] in metres")
@@ -242,7 +242,7 @@ def validate_scenario(src: str, sc: Scenario) -> Scenario:
     """Cross-field checks of the physics (LoS probabilities, heights)."""
     import numpy as np
 
-    from pipeline.model.channel import los_probability  # local: config must stay import-light
+    from pipeline.model.channel import los_probability  # local: the study checks stay import-light
 
     if sc.H_I >= sc.H_A:
         raise bad_value(
@@ -276,7 +276,7 @@ def validate_scenario(src: str, sc: Scenario) -> Scenario:
 
 
 def cause_finder(sc: Scenario, opt: SolverOptions):
-    """``cause(fails, keys)`` for the load-time checks (physics_checks.py, limits.py): the keys
+    """``cause(fails, keys)`` for the load-time checks (study/physics.py, study/limits.py): the keys
     among ``keys`` ("scenario.X", "solver.X") that differ from their default and whose reset
     to the default alone makes ``fails(scenario, solver)`` false, as "key = value, ...";
     failing that, every key of ``keys`` that differs from its default."""

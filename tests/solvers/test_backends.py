@@ -97,11 +97,11 @@ def test_dpp_and_constants_give_the_same_iterates():
 
 
 def test_backend_is_part_of_the_case_identity():
-    from pipeline.study.cases import case_id, identity
+    from pipeline.study.cases import case_id, identity_from_dicts
 
     ids = {
         b: case_id(
-            identity(
+            identity_from_dicts(
                 "general", Scenario().to_dict(), [100.0] * 3, SolverOptions(backend=b).to_dict()
             )
         )
@@ -116,7 +116,7 @@ def test_accelerations_at_their_defaults_keep_the_case_id_of_the_code_before_the
     left out of the case id, so a case keeps the id an archive written before the keys had
     (diff compares the two code versions case by case); another value is another case; low
     complexity ignores the keys."""
-    from pipeline.study.cases import case_id, identity
+    from pipeline.study.cases import case_id, identity_from_dicts
 
     sc = Scenario().to_dict()
     before = {
@@ -126,7 +126,7 @@ def test_accelerations_at_their_defaults_keep_the_case_id_of_the_code_before_the
     }
 
     def cid(technique, solver):
-        return case_id(identity(technique, sc, [100.0] * 3, solver))
+        return case_id(identity_from_dicts(technique, sc, [100.0] * 3, solver))
 
     default = SolverOptions().to_dict()
     plain = SolverOptions(**{key: other}).to_dict()

@@ -10,8 +10,9 @@ import pytest
 from pipeline.model.channel import link_gains
 from pipeline.solvers import sca
 from pipeline.solvers.feasibility import verify
-from pipeline.solvers.initial import discretize_path, initial_point
+from pipeline.solvers.initial import initial_point
 from pipeline.solvers.lowcomplexity import plan
+from pipeline.solvers.path import discretize_path
 from pipeline.study.schema import Scenario, SolverOptions
 from pipeline.study.stage import Result
 
