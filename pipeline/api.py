@@ -131,11 +131,27 @@ TRAJECTORY_UNITS = {
 class StudyTables:
     """The archived cases of one SCA study, as pandas tables (see the module docstring).
 
-    ``name``: the study's name (its file name without ``.toml``); ``study``: the validated
-    study file; ``out``: the artifact root; ``cases``: the archives read (verified);
-    ``missing``: the cases without a complete archive, each a
-    :class:`pipeline.report.sources.Missing` whose ``line()`` names the study, the case and
-    the file.
+    Parameters
+    ----------
+    name : str
+        The study's name (its file name without ``.toml``).
+    study : pipeline.study.schema.Study
+        The validated study file.
+    out : pathlib.Path
+        The artifact root (``--out``).
+    cases : list of pipeline.report.sources.CaseData
+        The archives read (verified), one per case.
+    missing : list of pipeline.report.sources.Missing
+        The cases without a complete archive; each ``line()`` names the study, the case and
+        the file.
+
+    Attributes
+    ----------
+    results : pandas.DataFrame
+        One row per archived case: technique, Q_mbit [Mbit], the sweep axes, E_tot [J],
+        flight time [s], iterations, outcome (columns in the module docstring).
+    K : int
+        The most UEs of any archived case [-].
     """
 
     name: str
@@ -509,15 +525,36 @@ def parquet_problem() -> str:
 def open_study(path_or_name: str, out="artifacts", allow_missing: bool = True) -> StudyTables:
     """Open the archives of an SCA or deployments study as tables (see the module docstring).
 
-    ``path_or_name``: a study name (``"fig7"``, a bundled study file) or the path of a study
-    file (``"tests/reference/study.toml"``); ``out``: the artifact root the study was run
-    into (``--out`` of ``run``; its archives are ``<out>/<study>/*.mcap``).  Only reads.
+    Only reads.  A case is read from its study's folder, else from the same case id archived
+    under another study's folder (:meth:`pipeline.store.casestore.CaseStore.archived`).
 
-    Raises :class:`pipeline.study.schema.ConfigError` for an unknown or invalid study and for a
-    study of another kind (``rate``, ``map``: no SCA cases), and
-    :class:`pipeline.store.archive.ArchiveError` naming the file for an archive that fails
-    verification.  A case whose archive is absent or incomplete is listed in ``.missing``
-    (``allow_missing=False``: an ArchiveError naming every such case instead).
+    Parameters
+    ----------
+    path_or_name : str
+        A study name (``"fig7"``: a bundled study file) or the path of a study file
+        (``"tests/reference/study.toml"``).
+    out : str or path-like, default ``"artifacts"``
+        The artifact root the study was run into (``--out`` of ``run``; its archives are
+        ``<out>/<study>/*.mcap``).
+    allow_missing : bool, default True
+        List a case whose archive is absent or incomplete in ``.missing``; if False, raise
+        an ArchiveError naming every such case instead.
+
+    Returns
+    -------
+    StudyTables
+        The verified archives of the study's cases as pandas tables: per case
+        (``results``: E_tot [J], flight time [s], iterations, outcome, ...), per segment
+        (``trajectory``: q [m], T [s], V [m/s], tau [s]), per SCA iterate (``iterates``).
+
+    Raises
+    ------
+    pipeline.study.schema.ConfigError
+        An unknown or invalid study, or a study of another kind (``rate``, ``map``: no SCA
+        cases).
+    pipeline.store.archive.ArchiveError
+        An archive that fails verification (naming the file), or missing cases with
+        ``allow_missing=False``.
     """
     study = load_study(str(path_or_name))
     if study.kind not in ("sca", "deployments"):

@@ -12,7 +12,7 @@ from pipeline.report.sources import ArchiveStore
 from pipeline.run import sweep as S
 from pipeline.run.synthetic import demo_study
 from pipeline.store import archive as A
-from pipeline.store.casestore import Busy, CaseStore, Claim, Found
+from pipeline.store.casestore import Busy, CaseStore, Claim, Found, link_archive
 from pipeline.study import outcomes as O
 from pipeline.study.cases import expand_study
 
@@ -125,3 +125,18 @@ def test_a_stage_passed_explicitly_computes_the_cases(tmp_path):
     assert S.run_study(study, tmp_path, rerun="off", stage=counting) == 0
     assert sorted(calls) == ["general", "matching"]
     assert all(c.path(tmp_path).is_file() for c in expand_study(study))
+
+
+def test_link_falls_back_to_an_atomic_copy(tmp_path, monkeypatch):
+    src = tmp_path / "a" / "x.mcap"
+    src.parent.mkdir()
+    src.write_bytes(b"archive bytes")
+
+    def no_link(*a, **k):
+        raise OSError(18, "Invalid cross-device link")
+
+    monkeypatch.setattr(os, "link", no_link)
+    dst = tmp_path / "b" / "x.mcap"
+    assert link_archive(src, dst) == "copy"
+    assert dst.read_bytes() == b"archive bytes" and not os.path.samefile(src, dst)
+    assert sorted(p.name for p in dst.parent.iterdir()) == ["x.mcap"]  # no temp file left

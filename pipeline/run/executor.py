@@ -48,6 +48,7 @@ from pipeline.store import safeio
 from pipeline.store.casestore import Busy, CaseStore, Found
 from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import Case
+from pipeline.study.stage import Stage
 
 #: the environment variable read when ``--scheduler`` is not given
 SCHEDULER_ENV = "PIPELINE_SCHEDULER"
@@ -358,7 +359,9 @@ def open_client(
 # ---------------------------------------------------------------------------- on a worker
 
 
-def compute_on_worker(case: Case, stage, rerun: str, rerun_url: str | None, topic: str) -> dict:
+def compute_on_worker(
+    case: Case, stage: Stage, rerun: str, rerun_url: str | None, topic: str
+) -> dict:
     """Run on a Dask worker: compute ``case`` in a private temporary folder and return
     ``{"outcome": <Outcome fields>, "archive": <the archive's bytes or None>, "worker":
     <address>}``.  ``stage`` is the client's stage function (the registry's dispatcher,
@@ -514,7 +517,7 @@ def run_on_dask(
     bar,
     finished,
     cost,
-    stage=None,
+    stage: Stage | None = None,
 ) -> None:
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
     ``finished(work, outcome)`` is called for each as it ends.  ``live``: the run's

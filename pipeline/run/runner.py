@@ -30,8 +30,8 @@ from pipeline.store import safeio
 from pipeline.store.casestore import Busy, CaseStore, Claim, Found
 from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import Case
-from pipeline.study.schema import ConfigError, Study
-from pipeline.study.stage import Result
+from pipeline.study.schema import ConfigError
+from pipeline.study.stage import Result, Stage
 
 
 @contextmanager
@@ -56,15 +56,6 @@ def sigint_deferred(act: bool = True):
         signal.signal(signal.SIGINT, old)
     if seen and act:
         old(signal.SIGINT, None)  # Python's default handler raises KeyboardInterrupt
-
-
-def check_study(study: Study) -> None:
-    """What the executor checks before anything is written beyond the study's own validation
-    (raises :class:`ConfigError`): a rate study's LoS probabilities."""
-    if study.kind == "rate":
-        from pipeline.solvers.ratecurve import check_rate_study
-
-        check_rate_study(study)
 
 
 def check_case(case: Case, src: str, memo: dict | None = None) -> None:
@@ -208,7 +199,7 @@ def case_base(case: Case, path: Path) -> dict:
     )
 
 
-def default_stage():
+def default_stage() -> Stage:
     """The stage function of a run that names none: the technique registry's dispatch,
     :func:`pipeline.solvers.stage` (as it is when the run starts)."""
     from pipeline import solvers
@@ -232,7 +223,7 @@ def run_case(
     argv=None,
     log=print,
     progress=None,
-    stage=None,
+    stage: Stage | None = None,
 ) -> Outcome:
     """Run one case into its archive ``case.path(out)``, unless a finished archive of the
     same case id exists (and not ``force``): in this study's folder (obtained ``archived``)

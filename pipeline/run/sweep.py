@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.run.runner import Outcome, check_case, check_study, run_case, sigint_deferred
+from pipeline.run.runner import Outcome, check_case, run_case, sigint_deferred
 from pipeline.store import archive as _archive
 from pipeline.store import safeio
 from pipeline.store.casestore import CaseStore
@@ -27,6 +27,7 @@ from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import Case, expand_study, q_tag
 from pipeline.study.jsonvalues import plain
 from pipeline.study.schema import ConfigError, Study
+from pipeline.study.stage import Stage
 from pipeline.study.techniques import REGISTRY
 
 # ---------------------------------------------------------------------------- sweeps
@@ -159,19 +160,53 @@ def run_study(
     rerun_url: str | None = None,
     progress_stream=None,
     scheduler: str | None = None,
-    stage=None,
+    stage: Stage | None = None,
 ) -> int:
-    """Run every case of ``study`` into ``<out>/<study>/``.  Returns the exit code:
-    0 every case converged to a feasible result, 1 some case did not (or failed), 130
-    interrupted (Ctrl-C); bad input raises :class:`pipeline.study.schema.ConfigError`.
+    """Run every case of ``study`` into ``<out>/<study>/`` (``python -m pipeline run``).
 
-    ``rerun``: live-view sink, one of ``save`` (an .rrd beside each archive), ``spawn``,
-    ``connect`` (to ``rerun_url``), ``serve`` (web viewer on 127.0.0.1), ``off``.
-    ``jobs``: Dask worker processes of an embedded LocalCluster (None or 1: one case after
-    another in this process); ``scheduler``: the address of a running Dask scheduler instead.
-    With ``serve``, the server is started here and the workers connect to it.  ``stage``:
-    the function that computes a case (:func:`pipeline.run.runner.run_case`), None for the
-    technique registry's.
+    A case archived anywhere under ``out`` by the running code is reused, not recomputed
+    (:class:`pipeline.store.casestore.CaseStore`), unless ``force``.
+
+    Parameters
+    ----------
+    study : pipeline.study.schema.Study
+        A validated study (:func:`pipeline.study.load.load_study`).
+    out : path-like
+        The artifact root (``--out``); nothing is written outside it.
+    force : bool, default False
+        Recompute every case even where a current archive exists.
+    jobs : int or None
+        Dask worker processes of an embedded LocalCluster; None or 1: one case after
+        another in this process.
+    rerun : {"save", "spawn", "connect", "serve", "off"}, default "save"
+        The live view's sink (:data:`pipeline.run.RERUN_SINKS`): an ``.rrd`` beside each
+        archive, a local viewer, a running viewer at ``rerun_url``, a web viewer on
+        127.0.0.1 (started here; the workers connect to it), or none.
+    rerun_url : str or None
+        The viewer of ``connect``.
+    progress_stream : file-like or None
+        Where the progress bars go (stderr).
+    scheduler : str or None
+        The address (``tcp://host:port``) of a running Dask scheduler instead of ``jobs``.
+    stage : callable or None
+        ``stage(technique, scenario, Q_mbit [Mbit], options)``, the generator of Iterates and
+        one Result that computes a case (:mod:`pipeline.study.stage`), sent to every worker;
+        None for the technique registry's (:func:`pipeline.run.runner.default_stage`).
+
+    Returns
+    -------
+    int
+        The exit code: 0 every case converged to a feasible result, 1 some case did not
+        (not converged, solver stopped, infeasible, failed, or busy in another run), 130
+        interrupted (Ctrl-C; finished cases stay archived).
+
+    Raises
+    ------
+    pipeline.study.schema.ConfigError
+        Bad input found before anything is written (a no-fly zone that encloses a UE, a
+        live-view sink that cannot start).
+    OSError
+        A scheduler that does not answer, or has no worker in time.
     """
     return run_studies(
         [study], out, force, jobs, rerun, rerun_url, progress_stream, scheduler, stage=stage
@@ -188,7 +223,7 @@ def run_studies(
     progress_stream=None,
     scheduler: str | None = None,
     wait_workers_s: float | None = None,
-    stage=None,
+    stage: Stage | None = None,
 ) -> int:
     """Run the cases of several studies, each distinct case id once (``run all``).
 
@@ -211,8 +246,8 @@ def run_studies(
 
     out = Path(out)
     jobs = 1 if jobs is None else max(int(jobs), 1)
-    for st in studies:  # bad input raises ConfigError here, before anything is written
-        check_study(st)
+    # bad input raises ConfigError here, before anything is written (the study checks ran
+    # when the studies were loaded)
     per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
     sources = {st.name: st.source for st in studies}
     memo: dict = {}

@@ -11,8 +11,32 @@ from pipeline.study.stage import Record
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
-    """The stage of one case: ``technique`` at per-UE data constraints ``Q_mbit`` [Mbit] [K],
-    from the module the registry names (:mod:`pipeline.study.techniques`)."""
+    """The stage of one case, from the module the technique registry names.
+
+    Parameters
+    ----------
+    technique : str
+        A key of :data:`pipeline.study.techniques.REGISTRY` (``general``, ``matching``,
+        ``low_complexity``, ``no_irs``).
+    sc : pipeline.study.schema.Scenario
+        The scenario (positions [m], powers [W], bandwidth [Hz], ...; paper Sec. V).
+    Q_mbit : array of float, shape (K,)
+        The per-UE data constraints [Mbit].
+    options : pipeline.study.schema.SolverOptions
+        The solver settings (epsilon, backend, discretization, ...).
+
+    Returns
+    -------
+    iterator of pipeline.study.stage.Record
+        The stage's generator: an Iterate per SCA iteration (iteration 0: the start), then
+        one Result (q [m], T [s], tau [s], eta [s], E_tot [J], residuals against the
+        original problem (P1)).
+
+    Raises
+    ------
+    ValueError
+        ``technique`` is not in the registry.
+    """
     import importlib
 
     from pipeline.study.techniques import REGISTRY

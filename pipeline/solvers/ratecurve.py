@@ -11,8 +11,6 @@ import time
 
 import numpy as np
 
-from pipeline.study.schema import ConfigError
-
 
 def rate_curve(study) -> dict:
     """Rate of UE 1 [Mbit/s] with the UAV at (x, 0), x on ``study.rate`` [m].
@@ -26,11 +24,11 @@ def rate_curve(study) -> dict:
     ``p_I`` and timing.
     """
     from pipeline.model.channel import distances, link_gains, los_probability
-    from pipeline.model.montecarlo import monte_carlo_rates
+    from pipeline.model.montecarlo import geometric_los, monte_carlo_rates
     from pipeline.model.rate import rate_general
 
     sc, rc = study.scenario, study.rate
-    q = uav_positions(study)
+    q = rc.positions()
     x = q[:, 0]
     q_U = np.asarray(sc.q_U, float)[:1]
     q_I = np.asarray(sc.q_I, float).reshape(-1, 2)
@@ -42,7 +40,10 @@ def rate_curve(study) -> dict:
 
     p_U = float(los_probability(sc.theta_U, sc.a_U, sc.b_U))
     p_I = float(los_probability(sc.theta_I, sc.a_I, sc.b_I))
-    pg_U, pg_I = check_rate_study(study)
+    # in (0, 1] along the curve: the study checks refuse a scenario that gives others
+    # (pipeline.study.physics.rate_curve_problem)
+    with np.errstate(over="ignore"):
+        pg_U, pg_I = geometric_los(sc, q)
     t0 = time.perf_counter()
     mc = monte_carlo_rates(
         sc, q, {"fixed": (p_U, p_I), "geometric": (pg_U, pg_I)}, k=0, draws=rc.draws, seed=rc.seed
@@ -66,26 +67,3 @@ def rate_curve(study) -> dict:
         "seed": int(rc.seed),
         "monte_carlo_time_s": mc_s,
     }
-
-
-def uav_positions(study) -> np.ndarray:
-    """[points x 2] UAV positions (x, 0) of the curve [m]."""
-    rc = study.rate
-    x = np.linspace(rc.x_min, rc.x_max, rc.points)
-    return np.column_stack([x, np.zeros_like(x)])
-
-
-def check_rate_study(study):
-    """Raise :class:`ConfigError` (bad input, before anything is written) if the scenario
-    gives geometric LoS probabilities outside (0, 1] along the curve; else return them
-    (p_U [points x K], p_I [points x W])."""
-    from pipeline.model.montecarlo import geometric_los
-
-    with np.errstate(over="ignore"):
-        pg_U, pg_I = geometric_los(study.scenario, uav_positions(study))
-    if not (np.all((pg_U > 0) & (pg_U <= 1)) and np.all((pg_I > 0) & (pg_I <= 1))):
-        raise ConfigError(
-            f"{study.source}: scenario.a_U/b_U/a_I/b_I give geometric LoS "
-            f"probabilities outside (0, 1] along the curve; expected (0, 1]"
-        )
-    return pg_U, pg_I

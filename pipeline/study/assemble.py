@@ -230,6 +230,12 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
         point = dataclasses.replace(study, scenario=sc, solver=opt, axes=())
         _check_sweep_point(point, axes)
     _check_refinement_axes(src, study)
+    if study.kind == "rate":
+        from pipeline.study.physics import rate_curve_problem
+
+        problem = rate_curve_problem(study.scenario, study.rate)
+        if problem is not None:
+            raise ConfigError(f"{src}: {problem}")
     if study.kind == "map":  # a figure of the scenario itself (Fig. 1): nothing to solve
         extra = [k for k in ("techniques", "sweep", "rate", "solver", "verify") if k in doc]
         if extra:

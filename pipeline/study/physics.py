@@ -174,3 +174,19 @@ def physics_problem(sc, cause) -> str | None:
             )
             return f"{blame}: {problem}"
     return None
+
+
+def rate_curve_problem(scenario, rate) -> str | None:
+    """Why the Fig. 2 curve of a rate study cannot be computed, or None: the scenario's
+    a_U/b_U/a_I/b_I must give geometric LoS probabilities (eq. (6)) in (0, 1] at every UAV
+    position of the curve (``rate``: :class:`pipeline.study.schema.RateCurve`)."""
+    from pipeline.model.montecarlo import geometric_los
+
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        pg_U, pg_I = geometric_los(scenario, rate.positions())
+    if np.all((pg_U > 0) & (pg_U <= 1)) and np.all((pg_I > 0) & (pg_I <= 1)):
+        return None
+    return (
+        "scenario.a_U/b_U/a_I/b_I give geometric LoS probabilities outside (0, 1] along "
+        "the curve; expected (0, 1]"
+    )

@@ -139,6 +139,14 @@ class RateCurve:
     draws: int = 2000  # Monte Carlo draws per position [-]
     seed: int = 20210805  # Monte Carlo seed [-]
 
+    def positions(self):
+        """[points x 2] UAV positions (x, 0) of the curve [m] (numpy, imported here: the
+        schema itself stays numpy-free)."""
+        import numpy as np
+
+        x = np.linspace(self.x_min, self.x_max, self.points)
+        return np.column_stack([x, np.zeros_like(x)])
+
     def to_dict(self) -> dict:
         return plain(dataclasses.asdict(self))
 

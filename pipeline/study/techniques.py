@@ -18,6 +18,23 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Technique:
+    """One technique of the registry.
+
+    Parameters
+    ----------
+    name : str
+        The key in study files (``techniques = [...]``) and archive names.
+    label : str
+        The paper's name for it, the legend label of every figure.
+    stage_module : str
+        The module whose ``stage(technique, scenario, Q_mbit [Mbit], options)`` computes a
+        case (:func:`pipeline.solvers.stage` imports it by name).
+    color, linestyle, marker : str
+        Its matplotlib style in every figure.
+    cost_weight : float
+        The scheduling estimate of a case's wall time, ``cost_weight * (10 + Q [Mbit])`` [s].
+    """
+
     name: str
     label: str  # the paper's name for it, the legend label of every figure
     stage_module: str  # the module whose ``stage(technique, sc, Q_mbit, options)`` runs it
