@@ -8,11 +8,13 @@ repos:
         entry: ruff check
         language: system
         types: [python]
+        files: ^(pipeline|tests)/  # as `ruff check pipeline tests` (docs/ is not linted)
       - id: ruff-format
         name: ruff format --check
         entry: ruff format --check
         language: system
         types: [python]
+        files: ^(pipeline|tests)/
       - id: mypy
         name: mypy
         # the files and settings are those of [tool.mypy] in pyproject.toml: the whole package,
