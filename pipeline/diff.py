@@ -305,7 +305,7 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
             if len(a.records) != len(b.records):
                 diffs.append(f"iterates: {len(a.records)} vs {len(b.records)} iterations")
             bad: list[str] = []
-            for ia, ib in zip(a.records, b.records):
+            for ia, ib in zip(a.records, b.records, strict=False):
                 _compare_iterates(ia, ib, f"iterate[{ia.iteration}]", p, bad)
             if bad:
                 more = f" (and {len(bad) - 1} later iterates differ)" if len(bad) > 1 else ""

@@ -72,7 +72,7 @@ def test_round_trip_is_bit_identical(tmp_path):
     _write(p, recs)
     arch = _read(p)
     assert [r.iteration for r in arch.records] == [r.iteration for r in recs[:-1]]
-    for a, b in zip(recs[:-1], arch.records):
+    for a, b in zip(recs[:-1], arch.records, strict=True):
         for f in ("q_m", "T_s", "tau_s", "eta_s", "A"):
             assert _same(getattr(a, f), getattr(b, f)), f
         for f in ("objective_j", "energy_j", "solve_time_s", "build_time_s"):

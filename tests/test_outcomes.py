@@ -222,7 +222,7 @@ def _levels(rrd: Path) -> list[tuple[str, str]]:
         names = rb.schema.names
         text = next(n for n in names if n.endswith("TextLog:text"))
         level = next(n for n in names if n.endswith("TextLog:level"))
-        for t, lv in zip(rb.column(text).to_pylist(), rb.column(level).to_pylist()):
+        for t, lv in zip(rb.column(text).to_pylist(), rb.column(level).to_pylist(), strict=True):
             got.append((_flat(lv), _flat(t)))
     return got
 

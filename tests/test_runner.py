@@ -458,7 +458,7 @@ def test_two_concurrent_runs_compute_each_case_once(tmp_path, names, jobs):
             stderr=subprocess.PIPE,
             text=True,
         )
-        for n, j in zip(names, jobs)
+        for n, j in zip(names, jobs, strict=True)
     ]
     res = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], res

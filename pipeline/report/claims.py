@@ -88,7 +88,7 @@ def shift_towards_ues(matching: list[CaseData]) -> Claim:
     step = float(cs[0].scenario["Delta_max"])
     rises = [d[i + 1] - d[i] for i in range(len(d) - 1)]
     ok = max(rises) <= step / 2 and d[-1] < d[0] - step
-    series = ", ".join(f"{c.Q_mbit:g}: {x:.1f}" for c, x in zip(cs, d))
+    series = ", ".join(f"{c.Q_mbit:g}: {x:.1f}" for c, x in zip(cs, d, strict=True))
     ours = (
         f"mean over UEs of the closest approach [m] by Q [Mbit]: {series}; largest rise "
         f"between consecutive Q {max(rises):+.2f} m (limit +{step / 2:g} m)"
@@ -119,7 +119,7 @@ def slows_down(matching: list[CaseData]) -> Claim:
     v_e, mean_v, _ = _speed_profile(cs)
     v_me = cs[0].V_me
     rises = max(mean_v[i + 1] - mean_v[i] for i in range(len(mean_v) - 1))
-    series = ", ".join(f"{c.Q_mbit:g}: {v:.2f}" for c, v in zip(cs, mean_v))
+    series = ", ".join(f"{c.Q_mbit:g}: {v:.2f}" for c, v in zip(cs, mean_v, strict=True))
     ours = (
         f"mean speed (path length / mission time) [m/s] by Q [Mbit]: {series}; "
         f"V_e = {v_e:.2f}, V_me (minimum power) = {v_me:.2f} m/s; largest rise between "
@@ -135,7 +135,9 @@ def hovers(matching: list[CaseData]) -> Claim:
     if not cs:
         return Claim("fig4-5", paper, "no archived IRS matching case", NO_DATA)
     v_e, _, slow_share = _speed_profile(cs)
-    series = ", ".join(f"{c.Q_mbit:g}: {100 * s:.0f} %" for c, s in zip(cs, slow_share))
+    series = ", ".join(
+        f"{c.Q_mbit:g}: {100 * s:.0f} %" for c, s in zip(cs, slow_share, strict=True)
+    )
     ours = (
         f"share of mission time below V_e/4 = {v_e / 4:.1f} m/s by Q [Mbit]: {series} "
         f"(PASS: >= {100 * SLOW_TIME_SHARE:g} % at the highest Q)"

@@ -151,7 +151,7 @@ def _draw_savings(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
         squeeze=False,
         sharey=True,
     )
-    for ax, Q in zip(axes[0], Qs):
+    for ax, Q in zip(axes[0], Qs, strict=True):
         counts = []
         for t in de.techniques:
             if t == "no_irs":
@@ -178,7 +178,7 @@ def _draw_savings(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
 
 def _draw_gap(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
-    for Q, color in zip(Qs, q_colors(len(Qs))):
+    for Q, color in zip(Qs, q_colors(len(Qs)), strict=True):
         gap, sm = de.gap(Q), de.saving("matching", Q)
         ds = [d for d in gap if d in sm]
         ax.scatter(

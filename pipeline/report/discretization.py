@@ -69,7 +69,7 @@ def draw_discretization(
         constrained_layout=True,
         squeeze=False,
     )
-    for ax, Q in zip(axes[0], Qs):
+    for ax, Q in zip(axes[0], Qs, strict=False):
         here = [c for c in cases if c.Q_mbit == Q]
         for t in _ordered(c.technique for c in here):
             col = TECHNIQUE_COLOR.get(t)
@@ -329,7 +329,7 @@ def discretization_section(
         "|---|---|---|---|---|",
     ]
     changed, same = [], []
-    for p, c in zip(claims, conv_claims):
+    for p, c in zip(claims, conv_claims, strict=True):
         L.append(
             f"| {p.figure} | {cell(p.paper)} | **{p.verdict}** | **{c.verdict}** | {cell(c.ours)} |"
         )

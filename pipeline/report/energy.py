@@ -80,7 +80,7 @@ def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path
                 mew=0.8,
                 label=None if ok.any() else f"{line} (hollow)",
             )
-        shown += [e for e, g in zip(E, ok) if g or span[0] <= e <= span[1]]
+        shown += [e for e, g in zip(E, ok, strict=True) if g or span[0] <= e <= span[1]]
     if any_hollow:
         ax.plot([], [], "o", ls="none", ms=4.5, mfc="none", mec="0.3", mew=0.8, label=HOLLOW_LABEL)
         if good:  # else every point is hollow: matplotlib's own range
@@ -287,8 +287,8 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
         squeeze=False,
     )
     Qs = sorted({c.Q_mbit for c in cases})
-    colors = dict(zip(Qs, q_colors(len(Qs))))
-    for ax, t in zip(axes[:, 0], techniques):
+    colors = dict(zip(Qs, q_colors(len(Qs)), strict=True))
+    for ax, t in zip(axes[:, 0], techniques, strict=False):
         for c in sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit):
             it = c.archive.iterates
             col = colors[c.Q_mbit]

@@ -28,7 +28,7 @@ def _draw(cases: list[CaseData], out: Path, name: str, ylabel: str, values, v_e=
     plt = pyplot()
     cases = sorted(cases, key=lambda c: c.Q_mbit)
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
-    for c, col in zip(cases, q_colors(len(cases))):
+    for c, col in zip(cases, q_colors(len(cases)), strict=True):
         y = values(c)
         n = np.arange(1, len(y) + 1)
         ax.plot(

@@ -215,7 +215,7 @@ def legend_above(fig, ax, ncol: int = 3, handlelength: float = 1.8) -> None:
     ``ax`` or of several axes (each label once: the panels of one figure share it)."""
     by_label: dict = {}
     for a in ax if isinstance(ax, (list, tuple)) else [ax]:
-        for h, lab in zip(*a.get_legend_handles_labels()):
+        for h, lab in zip(*a.get_legend_handles_labels(), strict=True):
             by_label.setdefault(lab, h)
     labels = list(by_label)
     fig.legend(

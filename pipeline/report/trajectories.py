@@ -52,7 +52,7 @@ def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path
     cases = sorted(cases, key=lambda c: c.Q_mbit)
     points = list(dict.fromkeys(c.axes for c in cases)) or [()]
     Qs = sorted({c.Q_mbit for c in cases})
-    color = dict(zip(Qs, q_colors(len(Qs))))
+    color = dict(zip(Qs, q_colors(len(Qs)), strict=True))
     ncol = min(len(points), 3)
     nrow = -(-len(points) // ncol)
     size = (
@@ -63,7 +63,7 @@ def draw_fig3(cases: list[CaseData], out: Path, name: str = "fig3") -> list[Path
     fig, axes = plt.subplots(nrow, ncol, figsize=size, constrained_layout=True, squeeze=False)
     for ax in axes.flat[len(points) :]:
         ax.set_visible(False)
-    for ax, point, title in zip(axes.flat, points, point_titles(points)):
+    for ax, point, title in zip(axes.flat, points, point_titles(points), strict=False):
         here = [c for c in cases if c.axes == point]
         for c in here:
             q = np.asarray(c.result.q_m)
@@ -106,8 +106,8 @@ def draw_fig6(cases: list[CaseData], out: Path, name: str = "fig6") -> list[Path
         squeeze=False,
         sharey=True,
     )
-    for row, point, ptitle in zip(axes, points, titles):
-        for ax, Q, tag in zip(row, panels, "ab"):
+    for row, point, ptitle in zip(axes, points, titles, strict=True):
+        for ax, Q, tag in zip(row, panels, "ab", strict=False):
             here = [c for c in cases if c.Q_mbit == Q and c.axes == point]
             if not here:
                 ax.set_visible(False)

@@ -364,7 +364,7 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
         layout="constrained",
         squeeze=False,
     )
-    for ax, s in zip(axes.flat, settings):
+    for ax, s in zip(axes.flat, settings, strict=False):
         for t in techs:
             pts = [
                 (x.Q, x.p_min, x.p_min_se)
@@ -372,7 +372,7 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
                 for x in _by(vs, technique=t, Q=Q, chi=0.0, setting=s)
             ]
             if pts:
-                q, p, se = map(np.array, zip(*pts))
+                q, p, se = map(np.array, zip(*pts, strict=True))
                 ax.errorbar(
                     q,
                     p,
@@ -540,7 +540,7 @@ def robustness_statement(vs: list[Verification]) -> str:
 
     def fmt(t):
         parts = []
-        for Q, r in zip(Qs, rows[t]):
+        for Q, r in zip(Qs, rows[t], strict=True):
             chi = f"> {r['max_chi']:g}" if r["chi"] is None else f"{r['chi']:g}"
             p0 = "-" if r["p0"] is None else f"{r['p0']:.3f}"
             p5 = "-" if r["p5_0"] is None else f"{100 * r['p5_0']:.1f} %"
@@ -556,9 +556,11 @@ def robustness_statement(vs: list[Verification]) -> str:
     ok = all(
         (a["p0"] or 0.0) >= (b["p0"] or 0.0) and not worse(a, b)
         for t in irs
-        for a, b in zip(rows[t], rows["no_irs"])
+        for a, b in zip(rows[t], rows["no_irs"], strict=True)
     )
-    some = [t for t in irs if all(not worse(a, b) for a, b in zip(rows[t], rows["no_irs"]))]
+    some = [
+        t for t in irs if all(not worse(a, b) for a, b in zip(rows[t], rows["no_irs"], strict=True))
+    ]
 
     def names(ts):
         return ", ".join(technique_label(t) for t in ts) or "no IRS technique"
@@ -569,7 +571,10 @@ def robustness_statement(vs: list[Verification]) -> str:
     p_worse = [
         t
         for t in irs
-        if any((a["p0"] or 0.0) < (b["p0"] or 0.0) for a, b in zip(rows[t], rows["no_irs"]))
+        if any(
+            (a["p0"] or 0.0) < (b["p0"] or 0.0)
+            for a, b in zip(rows[t], rows["no_irs"], strict=True)
+        )
     ]
     verdict = (
         "Yes: every IRS technique meets Q at least as often as no IRS at chi = 0 and "
@@ -582,11 +587,14 @@ def robustness_statement(vs: list[Verification]) -> str:
     spread = [
         t
         for t in irs
-        if all((a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0) for a, b in zip(rows[t], rows["no_irs"]))
+        if all(
+            (a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0)
+            for a, b in zip(rows[t], rows["no_irs"], strict=True)
+        )
     ]
     low = [
         Q
-        for Q, a in zip(Qs, rows["no_irs"])
+        for Q, a in zip(Qs, rows["no_irs"], strict=True)
         if all(
             (r[Qs.index(Q)]["p5_0"] or 0.0) >= (a["p5_0"] or 0.0)
             for t, r in rows.items()

@@ -128,7 +128,7 @@ def _visible(P, Q, centres, radii) -> np.ndarray:
     d = Q - P
     L2 = np.einsum("ijk,ijk->ij", d, d)
     ok = np.ones(L2.shape, bool)
-    for c, R in zip(centres, radii):
+    for c, R in zip(centres, radii, strict=True):
         t = np.einsum("ijk,ijk->ij", c - P, d) / np.where(L2 > 0, L2, 1.0)
         t = np.clip(t, 0.0, 1.0)
         gap = np.linalg.norm(P + t[..., None] * d - c, axis=2)
@@ -159,7 +159,9 @@ class _Graph:
         self.centres, self.radii = centres, radii
         angles = 2.0 * np.pi * np.arange(SIDES) / SIDES
         ring = np.column_stack([np.cos(angles), np.sin(angles)]) / np.cos(np.pi / SIDES)
-        corners = np.vstack([c + R * (1.0 + CLEARANCE) * ring for c, R in zip(centres, radii)])
+        corners = np.vstack(
+            [c + R * (1.0 + CLEARANCE) * ring for c, R in zip(centres, radii, strict=True)]
+        )
         self.corners = corners[_outside(corners, centres, radii)]
         self.among = _visible(self.corners, self.corners, centres, radii)
         # a point far outside every zone: whoever reaches it is not enclosed

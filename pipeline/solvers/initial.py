@@ -116,7 +116,7 @@ def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments
             counts = list(given)
     pts = [wp[:1]]
     at = [0]
-    for (a, b), n in zip(zip(wp[:-1], wp[1:]), counts):
+    for (a, b), n in zip(zip(wp[:-1], wp[1:], strict=True), counts, strict=True):
         if n:
             leg = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
             leg[-1] = b

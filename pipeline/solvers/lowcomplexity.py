@@ -254,7 +254,7 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
     serve = [k for k in order if hover[k] > 0.0]
     q = np.insert(q_mov, rows[serve], q_star[serve], axis=0)
     seg = np.insert(np.arange(T_mov.size), rows[serve], -1)  # -1 marks a hover segment
-    hover_n = {k: n for k, n in zip(serve, np.flatnonzero(seg == -1))}
+    hover_n = {k: n for k, n in zip(serve, np.flatnonzero(seg == -1), strict=True)}
     T = np.zeros(seg.size)
     tau = np.zeros((seg.size, K))
     T[seg >= 0], tau[seg >= 0] = T_mov, tau_mov

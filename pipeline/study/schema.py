@@ -221,7 +221,7 @@ class Study:
 
         points = []
         for combo in itertools.product(*(vals for _, vals in self.axes)):
-            chosen = tuple(zip((k for k, _ in self.axes), combo))
+            chosen = tuple(zip((k for k, _ in self.axes), combo, strict=True))
             sc = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("scenario.")}
             opt = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("solver.")}
             points.append(

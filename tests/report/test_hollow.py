@@ -166,7 +166,7 @@ def test_fig3_of_a_swept_deployment_draws_a_panel_per_point_with_its_ues(monkeyp
     far = dict(SC, q_U=[[20.0, 70.0], [80.0, 60.0]])
     pts = ((("scenario.q_U", ((50.0, 30.0),)),), (("scenario.q_U", ((20.0, 70.0), (80.0, 60.0))),))
     cases = []
-    for axes, sc in zip(pts, (SC, far)):
+    for axes, sc in zip(pts, (SC, far), strict=True):
         for Q in (10, 100):
             c = _case("matching", Q, 1000.0 + Q)
             cases.append(
@@ -181,7 +181,7 @@ def test_fig3_of_a_swept_deployment_draws_a_panel_per_point_with_its_ues(monkeyp
         "scenario.q_U = [[50, 30]]",
         "scenario.q_U = [[20, 70], [80, 60]]",
     ]
-    for ax, sc in zip(panels, (SC, far)):
+    for ax, sc in zip(panels, (SC, far), strict=True):
         ues = sorted(
             (float(l.get_xdata()[0]), float(l.get_ydata()[0]))
             for l in ax.lines

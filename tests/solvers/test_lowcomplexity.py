@@ -132,7 +132,7 @@ def test_large_Q_hovers_on_the_ue_irs_segments():
     assert H.size == SC.K
     served = [int(np.flatnonzero(res.tau_s[n])[0]) for n in H]
     assert sorted(served) == list(range(SC.K))
-    for n, k in zip(H, served):
+    for n, k in zip(H, served, strict=True):
         np.testing.assert_array_equal(res.q_m[n], p.q_star[k])
         off = np.linalg.norm(p.q_star[k] - p.q_hat[k])
         assert off <= p.g[k] * np.linalg.norm(p.q_bar[k] - p.q_hat[k]) * (1 + 1e-12)
