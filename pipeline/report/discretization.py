@@ -340,7 +340,7 @@ def discretization_section(
     L += _observations(data.get("fig7") or [], conv)
     L.append("")
     if changed:
-        for p, c in changed:
+        for p, _c in changed:
             how = (
                 "holds only because N is finite: with a converged N it does not"
                 if p.verdict == PASS

@@ -286,7 +286,9 @@ class _CaseView:
         except Exception as e:
             if not self.logger._broken:
                 warnings.warn(
-                    f"live view of {self.logger.name}: closing failed: {e}", RuntimeWarning
+                    f"live view of {self.logger.name}: closing failed: {e}",
+                    RuntimeWarning,
+                    stacklevel=2,
                 )
 
     def finish(self) -> None:
@@ -297,7 +299,7 @@ class _CaseView:
                 if part.exists():
                     os.replace(part, self.rrd)
             except OSError as e:
-                warnings.warn(f"live view: cannot rename {part}: {e}", RuntimeWarning)
+                warnings.warn(f"live view: cannot rename {part}: {e}", RuntimeWarning, stacklevel=2)
 
     def abort(self) -> None:
         self._close()
@@ -406,6 +408,7 @@ class LiveSession:
                     f"live view ({self.mode}) unavailable: {type(e).__name__}: {e}; "
                     f"archives are still written",
                     RuntimeWarning,
+                    stacklevel=2,
                 )
             return None
 

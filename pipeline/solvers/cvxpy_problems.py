@@ -145,7 +145,7 @@ def point_data(sc, technique: str, lin: Linearization, no_fly) -> dict:
     d["two_y_l"] = 2.0 * lin.y_l
     d["Y_0"] = -(lin.y_l**2) - (dq_l**2).sum(axis=1) / sc.v_0**2
     d["dq_l_k2"] = (2.0 / sc.v_0**2) * dq_l
-    for i, (x, y, r) in enumerate(no_fly):
+    for i, (x, y, _r) in enumerate(no_fly):
         g = lin.q_l - np.array([x, y])
         d[f"nofly_{i}"] = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
     return d

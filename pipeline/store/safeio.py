@@ -212,7 +212,7 @@ def open_locked(path: Path, wait: bool = False, private: bool = False) -> int:
             if not stat.S_ISREG(st.st_mode) or (private and st.st_nlink != 1):
                 os.close(fd)
                 if not private:
-                    raise UnsafePath(f"{path}: not a regular file; cannot take its lock")
+                    raise UnsafePath(f"{path}: not a regular file; cannot take its lock") from None
                 clear_name(path)  # not ours to write into (another name of some file)
                 continue
         try:

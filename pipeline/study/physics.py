@@ -76,7 +76,7 @@ def _noise(sc) -> str | None:
 def _gains(sc) -> str | None:
     for option in ("paper", "exact"):
         g = link_gains(sc, option)
-        for name, what, v in (
+        for _name, what, v in (
             ("eps_U", "gamma_U^2 = beta_0 P_c / (B sigma^2)", g.eps_U),
             ("zeta_U", "gamma'_U", g.zeta_U),
             ("eps_I", f"gamma_I^2 (E_C2 = {option!r})", g.eps_I),
