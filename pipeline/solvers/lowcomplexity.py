@@ -117,6 +117,11 @@ def _rate_at(g, sc, pts, pair) -> np.ndarray:
     return paired_rates(g, sc, np.vstack([pts, pts[-1:]]), pair)
 
 
+def _minus_rate_on_segment(s: float, g, sc, a, b, pair, k: int) -> float:
+    """-R_k [Mbit/s] with the UAV at a + s (b - a) [m]: what the q_hat polish minimises."""
+    return -_rate_at(g, sc, a + s * (b - a), pair)[0, k]
+
+
 def find_q_hat(g: LinkGains, sc, pair) -> np.ndarray:
     """Step 2: q_hat_k [K x 2] [m], the largest-rate point on the segment UE k -- IRS pair(k).
 
@@ -139,8 +144,9 @@ def find_q_hat(g: LinkGains, sc, pair) -> np.ndarray:
         i = int(np.argmax(R))
         lo, hi = t[max(i - 1, 0)], t[min(i + 1, t.size - 1)]
         r = minimize_scalar(
-            lambda s: -_rate_at(g, sc, a + s * (b - a), pair)[0, k],
+            _minus_rate_on_segment,
             bounds=(lo, hi),
+            args=(g, sc, a, b, pair, k),
             method="bounded",
             options={"xatol": Q_HAT_XATOL},
         )

@@ -426,6 +426,14 @@ def _deployments(src: str, doc: dict, kind: str) -> Deployments:
     return dep
 
 
+def _deployment_keys(i: int, sc):
+    """``cause(fails, keys)`` for the size check of deployment ``i`` (scenario ``sc``): the
+    deployment and the keys that drew it, whichever limit fails."""
+    return lambda fails, keys: (
+        f"deployment {i} (deployments.K = {sc.K}, deployments.W = {sc.W}, deployments.area_m)"
+    )
+
+
 def _check_deployment_study(src: str, study: Study) -> None:
     """Every deployment of the study checked like the scenario of an SCA study: the
     problem-size limits (K, W and the flight path of each drawn layout) and the physics."""
@@ -449,13 +457,7 @@ def _check_deployment_study(src: str, study: Study) -> None:
         raise ConfigError(too_big)
     for i, sc in enumerate(scenarios(study)):
         one = dataclasses.replace(study, kind="sca", scenario=sc)
-        too_big = study_size_problem(
-            one,
-            lambda fails, keys: (
-                f"deployment {i} (deployments.K = {sc.K}, deployments.W = {sc.W}, "
-                f"deployments.area_m)"
-            ),
-        )
+        too_big = study_size_problem(one, _deployment_keys(i, sc))
         if too_big is not None:
             raise ConfigError(too_big)
         validate_scenario(f"{src}: deployment {i}", sc)

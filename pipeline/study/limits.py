@@ -217,6 +217,20 @@ def _gib(b: float) -> str:
     return f"{b / 2**30:.1f} GiB"
 
 
+def _too_many_cones(t: str):
+    """``fails(scenario, solver)`` for ``cause``: technique ``t``'s conic program has more
+    than :data:`CONES_MAX` cones."""
+    return lambda s, o: (
+        conic_size(segments_bound(s, o), len(s.q_U), len(s.q_I), t).cones > CONES_MAX
+    )
+
+
+def _too_much_memory(t: str):
+    """``fails(scenario, solver)`` for ``cause``: technique ``t``'s conic program needs more
+    than :data:`MEMORY_MAX` bytes."""
+    return lambda s, o: memory_bytes(segments_bound(s, o), len(s.q_U), len(s.q_I), t) > MEMORY_MAX
+
+
 def study_size_problem(study, cause) -> str | None:
     """The one-line reason why ``study`` exceeds a limit, or None (config.py raises it as a
     :class:`pipeline.study.schema.ConfigError`; this module imports nothing of config).
@@ -289,12 +303,7 @@ def study_size_problem(study, cause) -> str | None:
     for t in study.techniques:
         cones = conic_size(N, K, W, t).cones
         if cones > CONES_MAX:
-            blame = cause(
-                lambda s, o: (
-                    conic_size(segments_bound(s, o), len(s.q_U), len(s.q_I), t).cones > CONES_MAX
-                ),
-                size_keys,
-            )
+            blame = cause(_too_many_cones(t), size_keys)
             return (
                 f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
                 f"K = {K} UEs, W = {W} IRSs has {_num(cones)} cones (estimate), "
@@ -302,12 +311,7 @@ def study_size_problem(study, cause) -> str | None:
             )
         mem = memory_bytes(N, K, W, t)
         if mem > MEMORY_MAX:
-            blame = cause(
-                lambda s, o: (
-                    memory_bytes(segments_bound(s, o), len(s.q_U), len(s.q_I), t) > MEMORY_MAX
-                ),
-                size_keys,
-            )
+            blame = cause(_too_much_memory(t), size_keys)
             return (
                 f"{src}: {blame}: technique {t!r} with N = {_num(N)} segments, "
                 f"K = {K} UEs, W = {W} IRSs needs about {_gib(mem)} (estimate), "

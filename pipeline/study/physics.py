@@ -161,6 +161,11 @@ def _run(check, what: str, sc) -> str | None:
         return f"evaluating {what} fails: {e.args[-1]}"
 
 
+def _fails(check, what: str):
+    """``fails(scenario, solver)`` for ``cause``: whether ``check`` finds a problem."""
+    return lambda s, o: _run(check, what, s) is not None
+
+
 def physics_problem(sc, cause) -> str | None:
     """The first problem of scenario ``sc`` as ``"<keys>: <what>"``, or None if it is sound.
 
@@ -169,8 +174,6 @@ def physics_problem(sc, cause) -> str | None:
     for check, what, keys in CHECKS:
         problem = _run(check, what, sc)
         if problem is not None:
-            blame = cause(
-                lambda s, o: _run(check, what, s) is not None, tuple(f"scenario.{k}" for k in keys)
-            )
+            blame = cause(_fails(check, what), tuple(f"scenario.{k}" for k in keys))
             return f"{blame}: {problem}"
     return None

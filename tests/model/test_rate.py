@@ -1,6 +1,8 @@
 """pipeline.model.rate: closed-form R-hat (eq. single IRS rate, MIMU form), its gradient
 (Appendix B) and Lemma 1."""
 
+from functools import partial
+
 import numpy as np
 import pytest
 
@@ -55,16 +57,26 @@ def test_wrapper_gradients_match_finite_differences():
     N = 6
     d_U = RNG.uniform(30.0, 300.0, size=(N, SC.K))
     d_I = RNG.uniform(30.0, 300.0, size=(N, SC.W))
+
+    def general_of_d_U(k):
+        """R_k of rate_general against UE k's direct distances x [N x 1]."""
+        return lambda x: rate_general(
+            G, np.column_stack([x if j == k else d_U[:, j : j + 1] for j in range(SC.K)]), d_I
+        )[:, k]
+
+    def general_of_d_I(k):
+        """R_k of rate_general against the IRS-UAV distances x [N x W]."""
+        return lambda x: rate_general(G, d_U, x)[:, k]
+
+    def no_irs_of_d_U(k):
+        """R_k of rate_no_irs against UE k's direct distances x [N x 1]."""
+        return lambda x: rate_no_irs(G, np.where(np.arange(SC.K) == k, x, d_U))[:, k]
+
     _, gU, gI = rate_general(G, d_U, d_I, grad=True)
     for k in range(SC.K):
-        fdU = _fd(
-            lambda x: rate_general(
-                G, np.column_stack([x if j == k else d_U[:, j : j + 1] for j in range(SC.K)]), d_I
-            )[:, k],
-            d_U[:, k : k + 1].copy(),
-        )
+        fdU = _fd(general_of_d_U(k), d_U[:, k : k + 1].copy())
         np.testing.assert_allclose(gU[:, k : k + 1], fdU, rtol=FD_RTOL)
-        fdI = _fd(lambda x: rate_general(G, d_U, x)[:, k], d_I.copy())
+        fdI = _fd(general_of_d_I(k), d_I.copy())
         np.testing.assert_allclose(gI[:, k, :], fdI, rtol=FD_RTOL)
     _, mU, mI = rate_matching(G, d_U, d_I, grad=True)
     for w in range(SC.W):
@@ -82,10 +94,7 @@ def test_wrapper_gradients_match_finite_differences():
             )
     _, nU = rate_no_irs(G, d_U, grad=True)
     for k in range(SC.K):
-        fd = _fd(
-            lambda x: rate_no_irs(G, np.where(np.arange(SC.K) == k, x, d_U))[:, k],
-            d_U[:, k : k + 1].copy(),
-        )
+        fd = _fd(no_irs_of_d_U(k), d_U[:, k : k + 1].copy())
         np.testing.assert_allclose(nU[:, k : k + 1], fd, rtol=FD_RTOL)
 
 
@@ -103,7 +112,7 @@ def test_lemma1_convexity_in_the_distances(L):
             alpha = RNG.uniform(1.0, 4.0, L)
         u1 = RNG.uniform(10.0, 500.0, size=(500, L))
         u2 = RNG.uniform(10.0, 500.0, size=(500, L))
-        f = lambda u: expected_rate(u, p, eps, zeta, alpha, G.B)  # noqa: E731
+        f = partial(expected_rate, p=p, eps=eps, zeta=zeta, alpha=alpha, B=G.B)
         mid, avg = f((u1 + u2) / 2), (f(u1) + f(u2)) / 2
         assert np.all(mid <= avg * (1 + 1e-12))
         # and the gradient gives a global under-estimator (what SCA relies on)
