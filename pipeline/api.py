@@ -13,8 +13,9 @@ truncated, another case's file) raises :class:`pipeline.store.archive.ArchiveErr
 and is never served.  A case without a complete archive (never run, or interrupted: only a
 ``.partial``) is left out of every table and listed in :attr:`StudyTables.missing`.
 
-This module is the top reader layer, above the report: it reads archives and study files and never imports a
-solver, cvxpy or clarabel, so opening a study is quick and needs no solver installed.
+This module is the top reader layer, above the report: it reads archives and study files and
+never imports a solver, cvxpy or clarabel, so opening a study is quick and needs no solver
+installed.
 
 Tables (units in the column names: ``_j`` [J], ``_mbit`` [Mbit], ``_s`` [s], ``_m`` [m]; UEs
 numbered k = 1..K as in the paper):

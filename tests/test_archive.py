@@ -1,4 +1,5 @@
-"""MCAP archive contract (docs/design.md section 3): round trip, durability, and one clear error type."""
+"""MCAP archive contract (docs/design.md section 3): round trip, durability, and one clear error
+type."""
 
 import json
 import math

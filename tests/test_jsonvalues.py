@@ -1,4 +1,5 @@
-"""The one JSON encoding (pipeline/study/jsonvalues.py), shared by config, the case id and messages."""
+"""The one JSON encoding (pipeline/study/jsonvalues.py), shared by config, the case id and
+messages."""
 
 import json
 import subprocess

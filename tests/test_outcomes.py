@@ -3,7 +3,8 @@ run.json, the progress line, list, the exit code and the live view.
 
 The real-solver cases use the reduced reference scenario (2 UEs, 2 IRSs, 40 m x 40 m), where
 a solve takes well under a second: Q = 1e9 Mbit makes Clarabel stop at the first subproblem
-(InsufficientProgress on the machines we measured), max_iterations = 1 stops the SCA at its iteration limit.
+(InsufficientProgress on the machines we measured), max_iterations = 1 stops the SCA at its
+iteration limit.
 """
 
 import dataclasses

@@ -1,4 +1,4 @@
-"""Reference archives in CI: rerun the reduced study with the real solver and diff it against
+r"""Reference archives in CI: rerun the reduced study with the real solver and diff it against
 the committed archives under the ``physical`` profile, so any numerical change shows up on any
 machine with the pinned versions (tests/reference/constraints.txt), while the last-bit
 differences of another CPU's SIMD code paths do not (pipeline/diff.py, ``PHYSICAL``, gives
@@ -9,7 +9,8 @@ also changes the package versions recorded in the archives), review the diff out
 commit the new archives:
 
     python -m pipeline diff <fresh run>/study tests/reference/archives/study   # what changed
-    python -m pipeline run tests/reference/study.toml --out tests/reference/archives --force --rerun off
+    python -m pipeline run tests/reference/study.toml --out tests/reference/archives \
+        --force --rerun off
     git add tests/reference/archives/study/*.mcap   (and git rm the stale ones)
 """
 

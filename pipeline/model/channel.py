@@ -22,7 +22,8 @@ def los_probability(theta_deg, a: float, b: float):
 
 
 def elevation_deg(d, dh):
-    """Elevation angle theta = (180/pi) asin(dh / d) [deg] for distance ``d`` and height gap ``dh`` [m]."""
+    """Elevation angle theta = (180/pi) asin(dh / d) [deg] for distance ``d`` and height gap
+    ``dh`` [m]."""
     return np.degrees(np.arcsin(np.clip(np.asarray(dh, float) / np.asarray(d, float), -1.0, 1.0)))
 
 

@@ -162,8 +162,9 @@ def carrier_technique(technique: str, eta) -> str:
 
 
 def delivered_mbit(sc, technique: str, q, tau, eta, gains=None, R_mbps=None) -> np.ndarray:
-    """Data delivered to each UE [Mbit], the left side of eqs. (53)/(73): sum_n tau_nk R-hat_nk(q[n]) (general, no IRS) or
-    sum_{n,w} eta_nwk R-hat_nwk(q[n]) (matching, low complexity).  ``R_mbps`` may pass the
+    """Data delivered to each UE [Mbit], the left side of eqs. (53)/(73): sum_n tau_nk
+    R-hat_nk(q[n]) (general, no IRS) or sum_{n,w} eta_nwk R-hat_nwk(q[n]) (matching, low
+    complexity).  ``R_mbps`` may pass the
     rates at q [Mbit/s] when the caller has them already."""
     if R_mbps is None:
         g = gains or link_gains(sc)

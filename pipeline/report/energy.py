@@ -267,10 +267,10 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     hover and transmit at the UEs) against the iteration, one panel per SCA technique, one
     line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``; the iterates of the coarse
     phase of ``solver.coarse_to_fine`` (solvers/coarse.py: merged segments, not plans of the
-    problem at N) are drawn dotted, up to the ``resampled`` iterate that goes back to N.  The last iterate (the
-    result) is a filled marker for a case that converged to a feasible result, a hollow one
-    (and no iterate markers) for any other.  A technique
-    whose archives hold a single iterate (low complexity: no SCA loop) has no panel."""
+    problem at N) are drawn dotted, up to the ``resampled`` iterate that goes back to N.  The last
+    iterate (the result) is a filled marker for a case that converged to a feasible result, a hollow
+    one (and no iterate markers) for any other.  A technique whose archives hold a single iterate
+    (low complexity: no SCA loop) has no panel."""
     plt = pyplot()
     techniques = [
         t

@@ -95,8 +95,8 @@ def list_studies(out: Path) -> int:
     )
     for name, kind, n, done, part, rejected, other, outs, sweep, title in rows:
         print(
-            f"{name:<16} {kind:<{wk}} {'-' if n is None else n:>5} {done:>8} {part:>7} {rejected:>8} "
-            f"{other:>9}  {outs:<{w}}  {sweep:<{ws}}  {title}"
+            f"{name:<16} {kind:<{wk}} {'-' if n is None else n:>5} {done:>8} {part:>7} "
+            f"{rejected:>8} {other:>9}  {outs:<{w}}  {sweep:<{ws}}  {title}"
         )
     return rc
 

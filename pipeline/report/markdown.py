@@ -147,8 +147,9 @@ def write_report_md(
     L += [
         "## Energy table",
         "",
-        f"E_tot [J] (iterations: the archived SCA iterates, extrapolated points included) per technique and per-UE data constraint Q. Full "
-        f"precision, with feasibility, outcome and case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
+        "E_tot [J] (iterations: the archived SCA iterates, extrapolated points included) per "
+        "technique and per-UE data constraint Q. Full precision, with feasibility, outcome and "
+        f"case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
         "",
         table_md.read_text(encoding="utf-8"),
         "",
@@ -173,7 +174,8 @@ def write_report_md(
         "",
         "Each archive's `provenance` metadata record (docs/design.md section 3).",
         "",
-        "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",
+        "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit "
+        "| Run started (UTC) | Archive |",
         "|---|---|---:|---|---|---|---|---|",
     ]
     L += _provenance_rows(store, rate, out)

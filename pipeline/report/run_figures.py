@@ -1,8 +1,8 @@
 """Figures after a run (``python -m pipeline run``): each study's figures, redrawn only when
 its archives changed (stamp ``<out>/<study>/figures.json``), and Fig. 2 in numbers.
 
-Reads archives only (:mod:`pipeline.store.archive`, :mod:`pipeline.study.cases`); the sweep that made them
-knows nothing of figures.
+Reads archives only (:mod:`pipeline.store.archive`, :mod:`pipeline.study.cases`); the sweep
+that made them knows nothing of figures.
 """
 
 from __future__ import annotations
@@ -152,6 +152,7 @@ def _print_rate_summary(st: Study, out: Path) -> None:
         f"at x = {s['at_x_m']:g} m ({s['max_gap_in_stderr']:.1f} standard errors at most)"
     )
     print(
-        f"  E[C^2] exact vs paper: largest gap {100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
+        "  E[C^2] exact vs paper: largest gap "
+        f"{100 * s['max_rel_gap_exact_vs_paper_moment']:.2e} % "
         f"({s['max_abs_gap_exact_vs_paper_moment_mbps'] * 1e6:.0f} bit/s)"
     )

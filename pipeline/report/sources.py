@@ -3,11 +3,11 @@
 A study's cases are found the way the runner names them: ``cases.expand_study`` gives the
 cases, and the case store (:meth:`pipeline.store.casestore.CaseStore.archived`) the archive of
 each: ``<out>/<study>/<technique>_Q<Q>_<id>.mcap``, else the same case id archived under
-another study's folder (after ``run fig7``, Figs. 3-6 read fig7's cases).  Nothing here computes a result: a case without a complete archive is a
-:class:`Missing` record naming the study and the case.  :class:`ArchiveStore` caches every
-archive it has read by file identity (device, inode), so figures that share cases (Figs. 3-5,
-Fig. 7) read each file once, also when the runner hard-links a shared case into several
-study folders.
+another study's folder (after ``run fig7``, Figs. 3-6 read fig7's cases).  Nothing here
+computes a result: a case without a complete archive is a :class:`Missing` record naming the
+study and the case.  :class:`ArchiveStore` caches every archive it has read by file identity
+(device, inode), so figures that share cases (Figs. 3-5, Fig. 7) read each file once, also
+when the runner hard-links a shared case into several study folders.
 """
 
 from __future__ import annotations

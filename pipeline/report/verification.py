@@ -163,10 +163,10 @@ def _describe(x: Verification) -> str:
 
 def _one_per_key(found: list[Verification], problems: list[str]):
     """One verification per study, verified case and LoS/blockage setting (a case fixes the
-    technique, Q and chi; two points of a swept study are two cases): of several (``verify`` run again with other flights, seed or cell
-    size) the one with the most flights, then the newest; the others are listed, not drawn
-    (drawing all of them would double points and fill table cells from whichever file sorts
-    first)."""
+    technique, Q and chi; two points of a swept study are two cases): of several (``verify``
+    run again with other flights, seed or cell size) the one with the most flights, then the newest;
+    the others are listed, not drawn (drawing all of them would double points and fill table cells
+    from whichever file sorts first)."""
     groups: dict[tuple, list] = {}
     for x in found:
         groups.setdefault((x.study, x.source, x.setting), []).append(x)

@@ -413,7 +413,8 @@ class LiveSession:
             return None
 
     def close(self) -> None:
-        """Nothing to tear down: a ``serve`` server stays up for the viewer (its pid was printed)."""
+        """Nothing to tear down: a ``serve`` server stays up for the viewer (its pid was
+        printed)."""
 
 
 # --------------------------------------------------------------------------------- replay

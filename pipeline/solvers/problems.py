@@ -43,7 +43,8 @@ Implied rows:
     and does not raise the objective, so some optimum has tau_nk = sum_w eta_nwk (every
     optimum when P_c > 0): we substitute it, and the matching program has no tau variable;
     ``Step.values["tau"]`` is sum_w eta.
-with objective  sum_n P_c sum_k tau_nk (matching: sum_w,k eta_nwk) + P_0 (T_n + delta_b t1_n) + delta_p t2_n + P_i y_n.
+with objective  sum_n P_c sum_k tau_nk (matching: sum_w,k eta_nwk) + P_0 (T_n + delta_b t1_n)
++ delta_p t2_n + P_i y_n.
 Units: q, D, u, v [m]; T, tau, eta, y, w [s]; A [sqrt(Mbit)]; rates [Mbit/s]; energy [J].
 """
 

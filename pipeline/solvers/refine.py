@@ -82,15 +82,14 @@ def resample(sc, technique: str, p: Point, M: int, Q_mbit, gains, edges=None, no
     Delta'_j <= sum of the covered parts of the old segments, which keeps
     Delta'_j <= (N / M) Delta_max (<= Delta_max_n / s_n for the split) and
     Delta'_j <= V_max T'_j (eq. (27)), and the TDMA and matching sums stay within T'_j and
-    tau'_j.  With ``no_fly`` zones (x, y, r) [m] a new chord may cut an old corner into a zone:
-    the waypoints are then moved out to r_safe (solvers/detour.push_out; zones that overlap so that no waypoint position
-    helps are left to the verification), and a segment made
-    longer is flown slower, T'_j >= Delta'_j / V_max (eq. (27)); a moved segment longer than
-    Delta_max is left to the verification that follows.  Then :data:`SHARE_ALL` of every
-    segment's
-    time goes to every UE (and IRS), T' is at least :data:`T_MIN_S`, and since the rate is
-    evaluated at the new q'[j], every time is scaled by the smallest factor >= 1 that
-    delivers ``Q_mbit`` [Mbit] per UE again (eq. (28); slower flight keeps eq. (27)).
+    tau'_j.  With ``no_fly`` zones (x, y, r) [m] a new chord may cut an old corner into a zone: the
+    waypoints are then moved out to r_safe (solvers/detour.push_out; zones that overlap so that no
+    waypoint position helps are left to the verification), and a segment made longer is flown
+    slower, T'_j >= Delta'_j / V_max (eq. (27)); a moved segment longer than Delta_max is left to
+    the verification that follows.  Then :data:`SHARE_ALL` of every segment's time goes to every UE
+    (and IRS), T' is at least :data:`T_MIN_S`, and since the rate is evaluated at the new q'[j],
+    every time is scaled by the smallest factor >= 1 that delivers ``Q_mbit`` [Mbit] per UE again
+    (eq. (28); slower flight keeps eq. (27)).
     """
     q, T, tau = np.asarray(p.q, float), np.asarray(p.T, float), np.asarray(p.tau, float)
     N = T.size

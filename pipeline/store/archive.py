@@ -238,7 +238,8 @@ class ArchiveWriter:
         return self.path
 
     def on_start(self) -> None:
-        """The :class:`pipeline.study.stage.Observer` start: the file exists from the constructor."""
+        """The :class:`pipeline.study.stage.Observer` start: the file exists from the
+        constructor."""
 
     def close(self, completed: bool) -> None:
         """The :class:`pipeline.study.stage.Observer` end: :meth:`finish` if ``completed``, else

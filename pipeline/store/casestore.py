@@ -106,9 +106,10 @@ def safe_source(p: Path, out: Path) -> bool:
 
 
 def link_archive(src: Path, dst: Path, root: Path | None = None) -> str:
-    """Make ``dst`` the same finished archive as ``src`` (:func:`pipeline.store.safeio.link_or_copy`:
-    a hard link, or a copy where links are not possible; atomic, a symlink at ``dst`` is
-    replaced, not followed).  An ``.rrd`` view beside ``src`` comes along (unless it is a link).
+    """Make ``dst`` the same finished archive as ``src``
+    (:func:`pipeline.store.safeio.link_or_copy`: a hard link, or a copy where links are not
+    possible; atomic, a symlink at ``dst`` is replaced, not followed).  An ``.rrd`` view beside
+    ``src`` comes along (unless it is a link).
     ``root``: the artifact root; ``src`` must be a regular file (not a symlink) inside it and
     ``dst`` must resolve inside it, else :class:`pipeline.store.safeio.UnsafePath`.  Returns
     ``"link"``, ``"copy"`` or ``"same"`` (``dst`` already is ``src``)."""

@@ -119,7 +119,9 @@ ITERATE_SCHEMA = {
 RESULT_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.run_result",
-    "description": "Final outcome of a case, judged on the original problem (docs/design.md section 3)",
+    "description": (
+        "Final outcome of a case, judged on the original problem (docs/design.md section 3)"
+    ),
     "type": "object",
     "properties": {
         "technique": {"type": "string"},

@@ -280,7 +280,8 @@ def code_fingerprint() -> str:
 
 
 def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:
-    """Provenance record of a run (docs/design.md section 3).  The git commit is looked up once per process."""
+    """Provenance record of a run (docs/design.md section 3).  The git commit is looked up
+    once per process."""
     if not _GIT_CACHE:
         _GIT_CACHE.append(_git_commit())
     return {

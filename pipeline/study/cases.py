@@ -158,7 +158,8 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
 
 def verification_identity(source_case_id: str, settings: dict) -> dict:
     """What determines a verification (``python -m pipeline verify``): the verified case's id
-    and the settings of :meth:`pipeline.study.schema.VerifySettings.settings` (hashed into its id)."""
+    and the settings of :meth:`pipeline.study.schema.VerifySettings.settings` (hashed into its
+    id)."""
     return {"verifies": str(source_case_id), "settings": dict(settings)}
 
 
@@ -232,7 +233,8 @@ class Case:
 def case_identity(
     technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions, rate: dict | None = None
 ) -> dict:
-    """Everything that determines a case's result (hashed into its id; :mod:`pipeline.study.cases`)."""
+    """Everything that determines a case's result (hashed into its id;
+    :mod:`pipeline.study.cases`)."""
     return identity(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
 
 
@@ -312,9 +314,9 @@ def _sca_cases(study: Study) -> list[Case]:
 
 
 def _deployment_cases(study: Study) -> list[Case]:
-    """Deployment-major, then techniques x Q_mbit on each drawn layout (pipeline/study/deployments.py:
-    deployment i from default_rng([seed, i])); the layout is in the case's scenario, so in its
-    id, and its index is a label only."""
+    """Deployment-major, then techniques x Q_mbit on each drawn layout
+    (pipeline/study/deployments.py: deployment i from default_rng([seed, i])); the layout is in
+    the case's scenario, so in its id, and its index is a label only."""
     from pipeline.study.deployments import scenarios
 
     return [

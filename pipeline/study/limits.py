@@ -1,8 +1,9 @@
 """Problem-size limits: the work a study asks for, estimated from its scenario before anything
 is solved, and the limits it must stay within (README, "Limits").
 
-Pure computation on :class:`~pipeline.study.schema.Scenario` / :class:`~pipeline.study.schema.SolverOptions`
-(no solver import).  The estimates follow the construction of the solvers:
+Pure computation on :class:`~pipeline.study.schema.Scenario` /
+:class:`~pipeline.study.schema.SolverOptions` (no solver import).  The estimates follow the
+construction of the solvers:
 
 * N, the segments of the SCA initial point (solvers/initial.py): every leg of the path
   q_0 -> UEs -> q_F gets ceil((1 + N_headroom) L_leg / Delta_max) segments, and each UE

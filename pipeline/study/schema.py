@@ -35,7 +35,8 @@ def show_value(v: Any) -> str:
 
 @dataclass(frozen=True)
 class Scenario:
-    """Every value the model uses.  Paper Sec. V unless marked [ours] (README, docs/design.md section 2)."""
+    """Every value the model uses.  Paper Sec. V unless marked [ours] (README, docs/design.md
+    section 2)."""
 
     # geometry
     H_A: float = 100.0  # UAV altitude [m]

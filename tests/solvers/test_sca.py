@@ -74,8 +74,8 @@ def test_small_instance_pinned_monotone_verified(technique):
 @pytest.mark.parametrize("technique", TECHS)
 def test_tiny_Q_is_the_straight_line_at_V_e(technique):
     """Default scenario (N = 328, the paper's scale): at a tiny Q the optimum is the straight
-    line q_0 -> q_F at V_e = argmin P(V)/V: E = 141.42 m x 8.829 J/m = 1248.6 J (docs/design.md section 2).
-    The 0.05 % tolerance covers P_c tau (0.1 W x ~1 s) and the discretization."""
+    line q_0 -> q_F at V_e = argmin P(V)/V: E = 141.42 m x 8.829 J/m = 1248.6 J (docs/design.md
+    section 2).  The 0.05 % tolerance covers P_c tau (0.1 W x ~1 s) and the discretization."""
     sc = Scenario()
     its, res = run(sc, technique, 1e-3)
     assert res.feasible and res.converged
