@@ -95,7 +95,7 @@ class ContentDigest:
     """sha256 over an archive's content (see :data:`COVERS`).  The writer and the reader feed
     it the same records in any order; :meth:`hexdigest` sorts them first."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._parts: list[bytes] = []
         self.messages = 0
 

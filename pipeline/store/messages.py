@@ -9,6 +9,7 @@ back to floats.  Arrays are nested lists of float64.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -44,20 +45,33 @@ def dec_array(x) -> np.ndarray | None:
         return np.asarray(map_nested(x, dec_float), dtype=np.float64)
 
 
+def dec_required_array(x) -> np.ndarray:
+    """:func:`dec_array` of a field its schema does not let be null: a null there is a message
+    that does not match its schema (ValueError, as :func:`dec_float` raises for a number)."""
+    a = dec_array(x)
+    if a is None:
+        raise ValueError("null where an array was expected")
+    return a
+
+
 # ------------------------------------------------------------------------------- schemas
 
-_NUM = {
+_NUM: dict[str, Any] = {
     "type": ["number", "string"],
     "description": "float64; 'NaN'/'Infinity'/'-Infinity' for non-finite",
 }
 
 
-def _arr(desc: str, nullable: bool = False) -> dict:
-    s = {"type": ["array", "null"] if nullable else "array", "items": {}, "description": desc}
+def _arr(desc: str, nullable: bool = False) -> dict[str, Any]:
+    s: dict[str, Any] = {
+        "type": ["array", "null"] if nullable else "array",
+        "items": {},
+        "description": desc,
+    }
     return s
 
 
-ITERATE_SCHEMA = {
+ITERATE_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.sca_iterate",
     "description": "One SCA iteration; iteration 0 is the initial point (docs/design.md section 3)",
@@ -116,7 +130,7 @@ ITERATE_SCHEMA = {
     ],
 }
 
-RESULT_SCHEMA = {
+RESULT_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.run_result",
     "description": (
@@ -169,7 +183,7 @@ RESULT_SCHEMA = {
     ],
 }
 
-RATE_SCHEMA = {
+RATE_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.rate_curve",
     "description": "Fig. 2: SISU expected rate along y = 0 (docs/design.md sections 2-3)",
@@ -190,7 +204,7 @@ RATE_SCHEMA = {
     ],
 }
 
-VERIFY_SCHEMA = {
+VERIFY_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "pipeline.verify_delivered",
     "description": "Data a plan delivers under instantaneous channels, over simulated flights "
@@ -235,7 +249,7 @@ VERIFY_SCHEMA = {
     ],
 }
 
-SCHEMAS = {
+SCHEMAS: dict[str, dict[str, Any]] = {
     TOPIC_ITERATE: ITERATE_SCHEMA,
     TOPIC_RESULT: RESULT_SCHEMA,
     TOPIC_RATE: RATE_SCHEMA,
@@ -314,7 +328,7 @@ def verification_message(
 
 def verification_from_message(m: dict) -> dict:
     """A ``/verify/delivered`` message decoded: arrays as numpy, numbers as floats."""
-    out = {}
+    out: dict[str, Any] = {}
     for key in VERIFY_SCHEMA["required"]:
         v = m[key]
         if key in ("technique",):
@@ -331,9 +345,9 @@ def verification_from_message(m: dict) -> dict:
 def iterate_from_message(m: dict) -> Iterate:
     return Iterate(
         iteration=int(m["iteration"]),
-        q_m=dec_array(m["q_m"]),
-        T_s=dec_array(m["T_s"]),
-        tau_s=dec_array(m["tau_s"]),
+        q_m=dec_required_array(m["q_m"]),
+        T_s=dec_required_array(m["T_s"]),
+        tau_s=dec_required_array(m["tau_s"]),
         eta_s=dec_array(m["eta_s"]),
         A=dec_array(m["A"]),
         objective_j=dec_float(m["objective_j"]),
@@ -351,13 +365,13 @@ def iterate_from_message(m: dict) -> Iterate:
 def result_from_message(m: dict) -> Result:
     return Result(
         technique=str(m["technique"]),
-        Q_mbit=dec_array(m["Q_mbit"]),
+        Q_mbit=dec_required_array(m["Q_mbit"]),
         energy_j=dec_float(m["energy_j"]),
-        q_m=dec_array(m["q_m"]),
-        T_s=dec_array(m["T_s"]),
-        tau_s=dec_array(m["tau_s"]),
+        q_m=dec_required_array(m["q_m"]),
+        T_s=dec_required_array(m["T_s"]),
+        tau_s=dec_required_array(m["tau_s"]),
         eta_s=dec_array(m["eta_s"]),
-        data_mbit=dec_array(m["data_mbit"]),
+        data_mbit=dec_required_array(m["data_mbit"]),
         feasible=bool(m["feasible"]),
         converged=bool(m["converged"]),
         iterations=int(m["iterations"]),

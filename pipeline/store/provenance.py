@@ -125,7 +125,8 @@ def _imports_in_order(body: list) -> list:
     hashed, as at the top level): the order of imports that bind distinct names cannot
     change a number, and an import sorter reorders them.  A run in which two imports bind
     one name keeps its order (the later binding wins)."""
-    out, run = [], []
+    out: list[ast.stmt] = []
+    run: list[ast.Import | ast.ImportFrom] = []
 
     def flush():
         kept = [
