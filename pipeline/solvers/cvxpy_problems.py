@@ -99,6 +99,8 @@ class _Data:
     ``data(name)`` is the numpy constant, or with DPP a cp.Parameter that :meth:`refill` sets
     to the next point's value."""
 
+    params: dict[str, cp.Parameter]
+
     def __init__(self, point: dict, dpp: bool):
         self.point, self.dpp, self.params = point, dpp, {}
 
@@ -123,6 +125,8 @@ def point_data(sc, technique: str, lin: Linearization, no_fly) -> dict:
     matching = technique == "matching"
     d = {}
     if matching:  # [N, W, K] -> [(N W), K]
+        # matching needs an IRS (W > 0, checked at load): u and dR/du exist
+        assert lin.dR_du is not None and lin.u_l is not None
         W = lin.A_l.shape[1]
         A_l = lin.A_l.reshape(N * W, K)
         d["dR_dv"] = lin.dR_dv.reshape(N * W, K)
@@ -135,6 +139,7 @@ def point_data(sc, technique: str, lin: Linearization, no_fly) -> dict:
         d["dR_dv"] = lin.dR_dv
         R_0 = lin.R_l - lin.dR_dv * lin.v_l
         if technique == "general" and lin.u_l is not None:  # W > 0: the u_nw terms
+            assert lin.dR_du is not None  # the general rate has its IRS gradient
             R_0 = R_0 - np.einsum("nkw,nw->nk", lin.dR_du, lin.u_l)
             # [N, K, W] -> [N, W K], block w = columns w K ... (w + 1) K - 1
             d["dR_du"] = lin.dR_du.transpose(0, 2, 1).reshape(N, -1)
@@ -219,6 +224,7 @@ def formulate(sc, technique: str, Q_mbit, N: int, data, no_fly=()):
     else:
         R_tilde = data("R_0") + cp.multiply(data("dR_dv"), v)
         if use_u:
+            assert u is not None
             dR_du = data("dR_du")
             for j in range(W):  # the W IRSs (not the segments)
                 u_j = cp.reshape(u[:, j], (N, 1), order="C") @ ones_K
@@ -268,6 +274,11 @@ class CvxpyBackend:
     :func:`formulate` and solved by Clarabel through cvxpy; :data:`USE_DPP` says whether it
     is compiled once (parameters refilled) or rebuilt with constants each iteration."""
 
+    _problem: cp.Problem | None
+    _vars: dict | None
+    _data: _Data | None
+    _N: int | None
+
     def __init__(self, sc, technique: str, Q_mbit, no_fly=(), dpp: bool | None = None):
         self.sc, self.technique, self.Q, self.no_fly = sc, technique, Q_mbit, tuple(no_fly)
         self.dpp = USE_DPP[technique] if dpp is None else dpp
@@ -277,6 +288,7 @@ class CvxpyBackend:
     def _solve(self, settings: dict) -> None:
         with warnings.catch_warnings():  # an inaccurate solution is AlmostSolved below
             warnings.filterwarnings("ignore", "Solution may be inaccurate")
+            assert self._problem is not None  # step() formulates before it solves
             self._problem.solve(solver=cp.CLARABEL, ignore_dpp=not self.dpp, **settings)
 
     def step(self, lin: Linearization) -> Step:
@@ -291,6 +303,7 @@ class CvxpyBackend:
         N = lin.q_l.shape[0] - 1
         point = point_data(self.sc, self.technique, lin, self.no_fly)
         if self.dpp and self._problem is not None and N == self._N:
+            assert self._data is not None and self._vars is not None  # set with _problem
             self._data.refill(point)
         else:
             self._data = _Data(point, self.dpp)
@@ -347,6 +360,7 @@ class CvxpyBackend:
             k: None if x is None else np.asarray(x.value, float) for k, x in self._vars.items()
         }  # tau of matching: the expression's value
         if values["eta"] is not None:
+            assert values["tau"] is not None  # matching's tau is the expression sum_w eta
             values["eta"] = values["eta"].reshape(N, -1, values["tau"].shape[1])
         return Step(values, float(self._problem.value), status, build_s, solve_s, ipm, recovery)
 

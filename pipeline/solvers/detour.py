@@ -189,7 +189,10 @@ class _Graph:
         if not len(points):
             return np.zeros(0, bool)
         targets = np.vstack([self.far, self.corners[self.open]])
-        return _visible(points, targets, self.centres, self.radii).any(axis=1)
+        seen = _visible(points, targets, self.centres, self.radii)  # [len(points), targets]
+        # numpy's stubs type any(axis=...) as a scalar or an array (they do not know the
+        # rank); of this 2-D array it is an array
+        return seen.any(axis=1)  # type: ignore[return-value]
 
     def path(self, a, b):
         """The corners of the shortest path a -> b [m], or None if b cannot be reached."""

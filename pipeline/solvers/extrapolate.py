@@ -100,4 +100,5 @@ def extrapolate(
             best, best_E, best_b = cand, E, b
     if best is None:
         return None, max(0.5 * beta, BETA_MIN)
+    assert best_b is not None  # set with best
     return best, min(2.0 * best_b, BETA_MAX) if best_b >= beta else best_b

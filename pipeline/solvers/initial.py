@@ -125,7 +125,7 @@ def discretize_path(waypoints, Delta_max: float, headroom: float = 0.0, segments
     return np.vstack(pts), np.array(at)
 
 
-def _stops(sc, Q_mbit, options):
+def _stops(sc, Q_mbit, options) -> list[tuple[np.ndarray, list[int], np.ndarray | None, str]]:
     """Where the starts of ``options.initial`` hover and in which order: a list of (stops
     [K x 2] [m], order, hover_s [K] [s] or None, what a stop is), the paper's first
     (module docstring)."""

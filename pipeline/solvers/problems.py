@@ -208,11 +208,17 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     # written; tau >= 0 is implied too but written (module docstring).
     rows.block([(sc.Delta_max, [(iD, -1.0)])], N, "nonneg")
     rows.block([(0.0, [(iT, sc.V_max), (iD, -1.0)])], N, "nonneg")
-    carrier = ieta.reshape(N, W * K) if matching else itau
+    if matching:
+        assert ieta is not None
+        carrier = ieta.reshape(N, W * K)
+    else:
+        assert itau is not None
+        carrier = itau
     rows.block(
         [(0.0, [(iT, 1.0)] + [(carrier[:, j], -1.0) for j in range(carrier.shape[1])])], N, "nonneg"
     )
     if not matching:  # tau >= 0: implied by the rate cone, kept for accuracy (docstring)
+        assert itau is not None
         rows.block([(0.0, [(itau.ravel(), 1.0)])], N * K, "nonneg")
     # (P3) eq. (45) with A-tilde of eq. (47), (P5) eq. (61) linearized:
     # Q_k <= sum A-tilde = sum (2 A_l A - A_l^2)
@@ -241,6 +247,7 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     # (P3) eq. (44), (P5) eq. (60): d_{I_w,n} <= u_nw ; d_{U_k,n} <= v_nk  (channel of
     # segment n at q[n], eqs. (36)-(37))
     if use_u:
+        assert iu is not None
         qw = np.repeat(iq[:-1][:, None, :], W, axis=1)  # [N,W,2]
         rows.block(
             [
@@ -268,6 +275,9 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     # (P3) eq. (45) with R-tilde of eq. (49), (P5) eq. (62) linearized:
     # A^2 / tau <= R-tilde = R_l + dR/dv (v - v_l) + sum_w dR/du_w (u_w - u_l,w)
     if matching:
+        # matching needs an IRS (W > 0, checked at load), so u and its linearization exist
+        assert ieta is not None and iu is not None
+        assert lin.u_l is not None and lin.dR_du is not None
         vcol = np.repeat(iv[:, None, :], W, axis=1)  # [N,W,K]
         ucol = np.repeat(iu[:, :, None], K, axis=2)
         vv_l = np.repeat(lin.v_l[:, None, :], W, axis=1)
@@ -281,9 +291,11 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
             N * W * K,
         )
     else:
+        assert itau is not None
         constR = lin.R_l - lin.dR_dv * lin.v_l
         termsR = [(iv.ravel(), lin.dR_dv.ravel())]
         if use_u:
+            assert iu is not None and lin.u_l is not None and lin.dR_du is not None
             constR = constR - np.einsum("nkw,nw->nk", lin.dR_du, lin.u_l)
             for w in range(W):
                 termsR.append(
@@ -314,7 +326,7 @@ def build(sc, technique: str, Q_mbit, lin: Linearization) -> Subproblem:
     rows.block([(0.0, [(it2, 1.0)]), (0.0, [(iT, 1.0)]), (0.0, [(iD, 1.0)])], N, "pow")
 
     c = np.zeros(X.n)
-    c[(ieta if matching else itau).ravel()] = sc.P_c
+    c[carrier.ravel()] = sc.P_c
     c[iT] = sc.P_0
     c[it1] = sc.P_0 * delta_b(sc)
     c[it2] = delta_p(sc)
@@ -329,6 +341,7 @@ def values_of(sub: Subproblem, x: np.ndarray) -> dict:
     sum_w eta (substituted, module docstring)."""
     values = {k: (None if sub.idx[k] is None else x[sub.idx[k]]) for k in ("q", "T", "tau", "eta")}
     if values["tau"] is None:
+        assert values["eta"] is not None  # tau is substituted only in matching, which has eta
         values["tau"] = values["eta"].sum(axis=1)
     return values
 
@@ -366,6 +379,7 @@ class DirectBackend:
             return Step(
                 {}, float("nan"), out.status, build_s, out.solve_s, out.ipm_iterations, out.recovery
             )
+        assert out.x is not None  # ConicSolver returns x for every solved status
         return Step(
             values_of(sub, out.x),
             out.objective_j,

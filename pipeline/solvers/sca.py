@@ -50,7 +50,11 @@ def tighten(sc, technique: str, gains, p: Point) -> _State:
     out = segment_rates(gains, sc, q, technique, grad=True)
     R_l, dR_dv = out[0] / 1e6, out[1] / 1e6
     dR_du = out[2] / 1e6 if len(out) == 3 else None
-    carrier = p.eta if technique == "matching" else p.tau
+    if technique == "matching":
+        assert p.eta is not None  # a matching point carries its eta
+        carrier = p.eta
+    else:
+        carrier = p.tau
     A_l = np.sqrt(np.maximum(carrier, 0.0) * R_l)
     y_l = _y_equality(p.T, segment_lengths(q), sc.v_0)
     lin = problems.Linearization(A_l, y_l, q, R_l, dR_dv, dR_du, u_l, v_l)
@@ -370,6 +374,7 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
             f"a constraint: {_bad(res)}"
         )
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
+    l_st: int | None  # None: _sca starts at iterate l
     l, l_st, note, fallback = 0, 0, "", None
     if coarse.applies(sc, st.point, options):
         initial = st
