@@ -482,14 +482,14 @@ def main(
                     f"{A.path} (kind {ka}) and {B.path} (kind {kb}): compare "
                     f"two archives of one kind"
                 )
-        only = [(_load(p), d) for p, d in only]  # a case in one folder only must be sound too
+        alone = [(_load(p), d) for p, d in only]  # a case in one folder only must be sound too
     except Unusable as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(prof.describe(), file=out)
-    n_diff = len(only)
-    for arch, d in only:
-        print(f"DIFF case {arch.case_id}: only in {d} ({arch.path.name})", file=out)
+    n_diff = len(alone)
+    for arch, folder in alone:
+        print(f"DIFF case {arch.case_id}: only in {folder} ({arch.path.name})", file=out)
     for _c, A, B in loaded:
         cid = A.case_id
         label = (
@@ -506,6 +506,6 @@ def main(
         for d in diffs:
             print(f"DIFF case {cid}: {d}", file=out)
         n_diff += bool(diffs)
-    total = len(loaded) + len(only)
+    total = len(loaded) + len(alone)
     print(f"{total - n_diff} of {total} cases agree (profile {prof.name})", file=out)
     return 1 if n_diff else 0

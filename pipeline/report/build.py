@@ -13,6 +13,7 @@ import importlib
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from pipeline.report.sources import ArchiveStore, CaseData, Missing, source_study
 from pipeline.report.style import keep_cache_under
@@ -62,7 +63,7 @@ class _Report:
         """Data of each figure (reads every archive it needs, once)."""
         from pipeline.report.sources import map_scenario
 
-        got = {}
+        got: dict[str, Any] = {}  # a scenario, a rate curve or cases, by the figure's data
         for f in figures:
             if FIGURES[f].data == "map":
                 got[f] = map_scenario(self.store, self.src("fig1"))
@@ -235,8 +236,8 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
         hollow=hollow_cases(data),
         sections=section + verification_md + deployment_md,
     )
-    for line in rep.missing:
-        print(f"missing: {line.line()}", file=sys.stderr)
+    for m in rep.missing:
+        print(f"missing: {m.line()}", file=sys.stderr)
     n_fig = sum(1 for p in rep.drawn.values() if p)
     print(
         f"report: {n_fig} figures, {len(table)} cases in the energy table, "
@@ -310,6 +311,7 @@ def draw_study(
     for f in figs:
         if FIGURES[f].data == "map" and (given is not None or names[f] != f):  # this scenario
             study = given if given is not None else rep.store.load(study_name)
+            assert study is not None  # given, or names[f] != f: loaded above
             data[f] = study.scenario.to_dict()
             rep.sources[f] = study_name
         elif names[f] != f:  # a non-paper study drawn as one figure

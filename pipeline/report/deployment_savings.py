@@ -81,10 +81,12 @@ class DeploymentEnergies:
         those not judged because a case of the three did not converge)."""
         holds, fails, unjudged = [], [], []
         for d in range(self.count):
-            e = [self.energy.get((d, t, Q)) for t in ("general", "matching", "no_irs")]
-            if any(x is None for x in e):
+            general, matching, no_irs = (
+                self.energy.get((d, t, Q)) for t in ("general", "matching", "no_irs")
+            )
+            if general is None or matching is None or no_irs is None:
                 unjudged.append(d)
-            elif e[0] <= e[1] * (1 + ORDER_RTOL) and e[1] <= e[2] * (1 + ORDER_RTOL):
+            elif general <= matching * (1 + ORDER_RTOL) and matching <= no_irs * (1 + ORDER_RTOL):
                 holds.append(d)
             else:
                 fails.append(d)
@@ -101,7 +103,7 @@ def energies(data: StudyData, count: int, techniques=None, Q_values=None) -> Dep
     Qs = data.Q_values if Q_values is None else sorted({float(q) for q in Q_values})
     de = DeploymentEnergies(data.name, ts, Qs, count, missing=list(data.missing))
     for c in data.cases:
-        d = c.archive.case.get("deployment")
+        d = c.archive.case["deployment"]  # every case of a deployments study has one
         key = (int(d), c.technique, c.Q_mbit)
         de.case_ids[key] = c.case_id
         if c.ok:

@@ -148,7 +148,7 @@ def measured_table(cases: list[CaseData], Qs=None) -> str:
     keys = {(t, q) for t, q, _ in by}
     techniques = _ordered(t for t, _ in keys)
     if Qs is not None:
-        keys = [k for k in keys if k[1] in set(Qs)]
+        keys = {k for k in keys if k[1] in set(Qs)}
     lines = [
         "| technique | Q [Mbit] | paper: E_tot [J] | N | path [m] | wall [s] "
         "| converged: E_tot [J] | N | path [m] | refinements | wall [s] | change | outcome |",
@@ -263,7 +263,7 @@ def discretization_section(
     that change named in plain words.  ``data``: the report's figure data (``fig4``,
     ``fig6``, ``fig7``, ``discretization``, ``fig7_converged``); ``claims``: the claims
     under the paper's discretization."""
-    from pipeline.report.claims import NO_DATA, PASS, paper_claims
+    from pipeline.report.claims import NO_DATA, PASS, Claim, paper_claims
 
     conv = [c for c in data.get("fig7_converged") or [] if setting(c) == CONVERGED]
     L = [
@@ -328,7 +328,8 @@ def discretization_section(
         "| Figure | The paper says | paper N | converged N | Ours, converged N |",
         "|---|---|---|---|---|",
     ]
-    changed, same = [], []
+    changed: list[tuple[Claim, Claim]] = []
+    same: list[tuple[Claim, Claim]] = []
     for p, c in zip(claims, conv_claims, strict=True):
         L.append(
             f"| {p.figure} | {cell(p.paper)} | **{p.verdict}** | **{c.verdict}** | {cell(c.ours)} |"

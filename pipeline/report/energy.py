@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from pipeline.report.style import (
 from pipeline.store import safeio
 from pipeline.study.cases import axes_label, axes_value_text
 from pipeline.study.outcomes import CONVERGED, TEXT
+
+if TYPE_CHECKING:  # imported where a table is made: the figures alone do without it
+    import pandas as pd
 
 
 def _ordered(techniques) -> list[str]:
@@ -243,7 +247,7 @@ def _text(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, object]:
+def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, pd.DataFrame]:
     """``<out>/energy_table.csv`` (long, full precision) and ``<out>/energy_table.md``."""
     df = energy_table(cases)
     out = Path(out)

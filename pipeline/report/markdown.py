@@ -141,7 +141,7 @@ def write_report_md(
         L.append("")
         extra = f" [PDF]({relative(pdf, out)})." if pdf else ""
         L += [f"{title}: {captions.get(f, '')} Data: study `{src}`.{extra}", ""]
-        if (hollow or {}).get(f):
+        if hollow is not None and hollow.get(f):
             L += ["Drawn hollow (the result did not converge to a feasible result):", ""]
             L += [f"- {cell(x)}" for x in hollow[f]] + [""]
     L += [

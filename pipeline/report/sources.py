@@ -203,7 +203,8 @@ class ArchiveStore:
         #: finds a case's archive in its own study folder, else under another study's
         self.cases = CaseStore(self.out)
         self.studies_dir = Path(studies_dir or STUDIES_DIR)
-        self._archives: dict[Path, Archive | ArchiveError] = {}
+        #: by file identity (device, inode), or by absolute path where the file is absent
+        self._archives: dict[tuple[int, int] | str, Archive | ArchiveError] = {}
         self._studies: dict[str, StudyData] = {}
         #: files read elsewhere for the report (verification archives and their sources,
         #: pipeline/report/verification.py), by file identity
@@ -212,6 +213,7 @@ class ArchiveStore:
     def read(self, path: Path) -> Archive:
         """The archive at ``path`` (cached by file identity, so hard links of one archive are
         read once); raises :class:`ArchiveError` like read_archive."""
+        key: tuple[int, int] | str
         try:
             st = os.stat(path)
             key = (st.st_dev, st.st_ino)

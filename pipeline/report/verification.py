@@ -149,6 +149,9 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
                 f"constraint of the original problem ({verdict.detail()}); not drawn"
             )
             continue
+        if arch.verification is None:  # an archive of another kind (a plan) in the folder
+            problems.append(f"rejected: {path}: not a verification archive")
+            continue
         found.append(
             Verification(path.parent.parent.name, path, arch.case, arch.verification, arch.scenario)
         )
@@ -254,7 +257,7 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
         vs = [x for x in verifs if x.study == study]
         settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
         flights = sorted({int(x.v["settings"]["flights"]) for x in vs})
-        cells = sorted(
+        cell_sizes = sorted(
             {
                 float(x.v["settings"]["blockage_cell_m"])
                 for x in vs
@@ -262,7 +265,9 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
             }
         )
         cell_txt = (
-            f"; static blockage cells of {', '.join(f'{c:g}' for c in cells)} m" if cells else ""
+            f"; static blockage cells of {', '.join(f'{c:g}' for c in cell_sizes)} m"
+            if cell_sizes
+            else ""
         )
         keys = sorted(
             {
