@@ -327,7 +327,8 @@ def _sweep_axes(
                 f"{src}: unknown key 'sweep.{key}'{hint}; the sweep takes "
                 f"Q_mbit and scenario.KEY or solver.KEY lists"
             )
-    axes, seen = [], set()
+    axes: list[tuple[str, tuple]] = []
+    seen: set[str] = set()
     for section, name, vals in flat:
         full = f"{section}.{name}"
         cls = _SWEPT[section]

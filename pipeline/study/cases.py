@@ -216,13 +216,17 @@ class Case:
 
     def meta(self) -> dict:
         """The ``case`` metadata record of the archive."""
+        rate = {}
+        if self.kind == "rate":
+            assert self.study_obj is not None  # every rate case carries its study (_rate_cases)
+            rate = {"rate": self.study_obj.rate.to_dict()}
         return {
             "study": self.study,
             "case_id": self.case_id,
             "technique": self.technique,
             "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
             "solver": self.solver.to_dict(),
-            **({"rate": self.study_obj.rate.to_dict()} if self.kind == "rate" else {}),
+            **rate,
             **({"deployment": self.deployment} if self.deployment is not None else {}),
         }
 

@@ -280,8 +280,11 @@ def cause_finder(sc: Scenario, opt: SolverOptions):
     among ``keys`` ("scenario.X", "solver.X") that differ from their default and whose reset
     to the default alone makes ``fails(scenario, solver)`` false, as "key = value, ...";
     failing that, every key of ``keys`` that differs from its default."""
-    objs = {"scenario": sc, "solver": opt}
-    defaults = {"scenario": Scenario(), "solver": SolverOptions()}
+    objs: dict[str, Scenario | SolverOptions] = {"scenario": sc, "solver": opt}
+    defaults: dict[str, Scenario | SolverOptions] = {
+        "scenario": Scenario(),
+        "solver": SolverOptions(),
+    }
 
     def cause(fails, keys) -> str:
         changed = [
