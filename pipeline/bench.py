@@ -144,7 +144,7 @@ def _print_fast_parts(sc: Scenario, options: SolverOptions, repeat: int = 10) ->
 
     for Q in (BENCH_Q_MBIT, 3 * BENCH_Q_MBIT):
         med, worst = _median_wall_s(
-            lambda: list(stage("low_complexity", sc, np.full(sc.K, Q), options)), repeat
+            lambda Q=Q: list(stage("low_complexity", sc, np.full(sc.K, Q), options)), repeat
         )
         print(
             f"low complexity (Alg. 2), K = {sc.K}, W = {sc.W}, Q = {Q:g} Mbit: "
@@ -188,7 +188,9 @@ def bench_verifier(
         for los in LOS_MODELS:
             for bl in BLOCKAGE_MODELS:
                 med, worst = _median_wall_s(
-                    lambda: verify_plan(sc, t, p.q, p.tau, p.eta, Q, flights, los, bl, 10.0, 0),
+                    lambda t=t, p=p, los=los, bl=bl: verify_plan(
+                        sc, t, p.q, p.tau, p.eta, Q, flights, los, bl, 10.0, 0
+                    ),
                     repeat,
                 )
                 print(
@@ -314,23 +316,27 @@ def bench_studies(out=None, jobs: int | None = None, as_json: bool = False) -> i
         return rc
     print(f"run paper + report ({' '.join(run_cmd[2:])}; {' '.join(rep_cmd[2:])})")
     print(
-        f"{'cache':<6} {'run paper [s]':>13} {'report [s]':>10} {'total [s]':>9} {'target [s]':>10}  load avg before -> after"
+        f"{'cache':<6} {'run paper [s]':>13} {'report [s]':>10} {'total [s]':>9} "
+        f"{'target [s]':>10}  load avg before -> after"
     )
     for r in rows:
         ok = "ok" if r["total_s"] <= r["target_s"] else "OVER"
         print(
-            f"{r['cache']:<6} {r['run_paper_s']:>13.1f} {r['report_s']:>10.1f} {r['total_s']:>9.1f} "
+            f"{r['cache']:<6} {r['run_paper_s']:>13.1f} {r['report_s']:>10.1f} "
+            f"{r['total_s']:>9.1f} "
             f"{r['target_s']:>10.0f} {ok:<4} {r['loadavg_before']} -> {r['loadavg_after']}"
         )
     print(
-        f"{len(slow)} cases computed: {wall_total:.0f} s wall, {cpu_total:.0f} s CPU summed over cases"
+        f"{len(slow)} cases computed: {wall_total:.0f} s wall, "
+        f"{cpu_total:.0f} s CPU summed over cases"
     )
     print(f"{'slowest cases':<28} {'wall [s]':>8} {'CPU [s]':>8} {'iter':>5} {'E [J]':>9}")
     for c in slow[:8]:
         q = f"Q={c['Q_mbit']:g}" if c["technique"] != "rate_curve" else ""
         e = f"{c['energy_j']:.1f}" if c.get("energy_j") is not None else "-"
         print(
-            f"{c['technique'] + ' ' + q:<28} {c['wall_time_s']:>8.1f} {c.get('cpu_time_s', 0.0):>8.1f} "
+            f"{c['technique'] + ' ' + q:<28} {c['wall_time_s']:>8.1f} "
+            f"{c.get('cpu_time_s', 0.0):>8.1f} "
             f"{c.get('iterations') or 0:>5} {e:>9}"
         )
     return rc
@@ -382,7 +388,8 @@ def bench_initial(study: str = "fig7", as_json: bool = False) -> int:
             if not as_json:
                 p, w = row["paper"], row["low_complexity"]
                 print(
-                    f"{technique:<9} Q={Q:>5g}  paper: {p['iterations']:>3} it {p['wall_s']:>6.1f} s "
+                    f"{technique:<9} Q={Q:>5g}  paper: {p['iterations']:>3} it "
+                    f"{p['wall_s']:>6.1f} s "
                     f"{p['energy_j']:>9.2f} J   low_complexity: {w['iterations']:>3} it "
                     f"{w['wall_s']:>6.1f} s {w['energy_j']:>9.2f} J   "
                     f"{100 * row['energy_change']:+.3f} %",
@@ -691,7 +698,8 @@ def bench_executor(
 
 
 def measure_compile() -> None:  # pragma: no cover - a measurement
-    """Print the compile / per-iteration times behind :data:`pipeline.solvers.cvxpy_problems.USE_DPP` (default scenario,
+    """Print the compile / per-iteration times behind
+    :data:`pipeline.solvers.cvxpy_problems.USE_DPP` (default scenario,
     Q = 100 Mbit, from the paper's initial point): ``python -m pipeline bench --compile``."""
     from pipeline.model.channel import link_gains
     from pipeline.solvers.cvxpy_problems import CvxpyBackend

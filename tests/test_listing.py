@@ -1,4 +1,5 @@
-"""``python -m pipeline list`` (pipeline/report/listing.py): every study, its cases and how many are archived."""
+"""``python -m pipeline list`` (pipeline/report/listing.py): every study, its cases and how
+many are archived."""
 
 from __future__ import annotations
 

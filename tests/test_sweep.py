@@ -1,4 +1,5 @@
-"""Sweeps of one or several studies (pipeline/run/sweep.py): each distinct case once, linked into every study that has it, in order or in parallel."""
+"""Sweeps of one or several studies (pipeline/run/sweep.py): each distinct case once, linked
+into every study that has it, in order or in parallel."""
 
 from __future__ import annotations
 
@@ -152,7 +153,7 @@ def test_two_concurrent_runs_compute_each_case_once(tmp_path, names, jobs):
             stderr=subprocess.PIPE,
             text=True,
         )
-        for n, j in zip(names, jobs)
+        for n, j in zip(names, jobs, strict=True)
     ]
     res = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], res

@@ -81,10 +81,12 @@ class DeploymentEnergies:
         those not judged because a case of the three did not converge)."""
         holds, fails, unjudged = [], [], []
         for d in range(self.count):
-            e = [self.energy.get((d, t, Q)) for t in ("general", "matching", "no_irs")]
-            if any(x is None for x in e):
+            general, matching, no_irs = (
+                self.energy.get((d, t, Q)) for t in ("general", "matching", "no_irs")
+            )
+            if general is None or matching is None or no_irs is None:
                 unjudged.append(d)
-            elif e[0] <= e[1] * (1 + ORDER_RTOL) and e[1] <= e[2] * (1 + ORDER_RTOL):
+            elif general <= matching * (1 + ORDER_RTOL) and matching <= no_irs * (1 + ORDER_RTOL):
                 holds.append(d)
             else:
                 fails.append(d)
@@ -101,7 +103,7 @@ def energies(data: StudyData, count: int, techniques=None, Q_values=None) -> Dep
     Qs = data.Q_values if Q_values is None else sorted({float(q) for q in Q_values})
     de = DeploymentEnergies(data.name, ts, Qs, count, missing=list(data.missing))
     for c in data.cases:
-        d = c.archive.case.get("deployment")
+        d = c.archive.case["deployment"]  # every case of a deployments study has one
         key = (int(d), c.technique, c.Q_mbit)
         de.case_ids[key] = c.case_id
         if c.ok:
@@ -151,7 +153,7 @@ def _draw_savings(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
         squeeze=False,
         sharey=True,
     )
-    for ax, Q in zip(axes[0], Qs):
+    for ax, Q in zip(axes[0], Qs, strict=True):
         counts = []
         for t in de.techniques:
             if t == "no_irs":
@@ -178,7 +180,7 @@ def _draw_savings(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
 
 def _draw_gap(plt, de: DeploymentEnergies, Qs, out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN), constrained_layout=True)
-    for Q, color in zip(Qs, q_colors(len(Qs))):
+    for Q, color in zip(Qs, q_colors(len(Qs)), strict=True):
         gap, sm = de.gap(Q), de.saving("matching", Q)
         ds = [d for d in gap if d in sm]
         ax.scatter(

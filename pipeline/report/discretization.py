@@ -69,7 +69,7 @@ def draw_discretization(
         constrained_layout=True,
         squeeze=False,
     )
-    for ax, Q in zip(axes[0], Qs):
+    for ax, Q in zip(axes[0], Qs, strict=False):
         here = [c for c in cases if c.Q_mbit == Q]
         for t in _ordered(c.technique for c in here):
             col = TECHNIQUE_COLOR.get(t)
@@ -148,7 +148,7 @@ def measured_table(cases: list[CaseData], Qs=None) -> str:
     keys = {(t, q) for t, q, _ in by}
     techniques = _ordered(t for t, _ in keys)
     if Qs is not None:
-        keys = [k for k in keys if k[1] in set(Qs)]
+        keys = {k for k in keys if k[1] in set(Qs)}
     lines = [
         "| technique | Q [Mbit] | paper: E_tot [J] | N | path [m] | wall [s] "
         "| converged: E_tot [J] | N | path [m] | refinements | wall [s] | change | outcome |",
@@ -263,7 +263,7 @@ def discretization_section(
     that change named in plain words.  ``data``: the report's figure data (``fig4``,
     ``fig6``, ``fig7``, ``discretization``, ``fig7_converged``); ``claims``: the claims
     under the paper's discretization."""
-    from pipeline.report.claims import NO_DATA, PASS, paper_claims
+    from pipeline.report.claims import NO_DATA, PASS, Claim, paper_claims
 
     conv = [c for c in data.get("fig7_converged") or [] if setting(c) == CONVERGED]
     L = [
@@ -328,8 +328,9 @@ def discretization_section(
         "| Figure | The paper says | paper N | converged N | Ours, converged N |",
         "|---|---|---|---|---|",
     ]
-    changed, same = [], []
-    for p, c in zip(claims, conv_claims):
+    changed: list[tuple[Claim, Claim]] = []
+    same: list[tuple[Claim, Claim]] = []
+    for p, c in zip(claims, conv_claims, strict=True):
         L.append(
             f"| {p.figure} | {cell(p.paper)} | **{p.verdict}** | **{c.verdict}** | {cell(c.ours)} |"
         )
@@ -340,7 +341,7 @@ def discretization_section(
     L += _observations(data.get("fig7") or [], conv)
     L.append("")
     if changed:
-        for p, c in changed:
+        for p, _c in changed:
             how = (
                 "holds only because N is finite: with a converged N it does not"
                 if p.verdict == PASS

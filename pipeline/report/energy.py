@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from pipeline.report.style import (
 from pipeline.store import safeio
 from pipeline.study.cases import axes_label, axes_value_text
 from pipeline.study.outcomes import CONVERGED, TEXT
+
+if TYPE_CHECKING:  # imported where a table is made: the figures alone do without it
+    import pandas as pd
 
 
 def _ordered(techniques) -> list[str]:
@@ -80,7 +84,7 @@ def draw_fig7(cases: list[CaseData], out: Path, name: str = "fig7") -> list[Path
                 mew=0.8,
                 label=None if ok.any() else f"{line} (hollow)",
             )
-        shown += [e for e, g in zip(E, ok) if g or span[0] <= e <= span[1]]
+        shown += [e for e, g in zip(E, ok, strict=True) if g or span[0] <= e <= span[1]]
     if any_hollow:
         ax.plot([], [], "o", ls="none", ms=4.5, mfc="none", mec="0.3", mew=0.8, label=HOLLOW_LABEL)
         if good:  # else every point is hollow: matplotlib's own range
@@ -243,7 +247,7 @@ def _text(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, object]:
+def write_energy_table(cases: list[CaseData], out: Path) -> tuple[Path, Path, pd.DataFrame]:
     """``<out>/energy_table.csv`` (long, full precision) and ``<out>/energy_table.md``."""
     df = energy_table(cases)
     out = Path(out)
@@ -267,10 +271,10 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
     hover and transmit at the UEs) against the iteration, one panel per SCA technique, one
     line per Q [Mbit], to ``<out>/figures/<name>.{png,pdf}``; the iterates of the coarse
     phase of ``solver.coarse_to_fine`` (solvers/coarse.py: merged segments, not plans of the
-    problem at N) are drawn dotted, up to the ``resampled`` iterate that goes back to N.  The last iterate (the
-    result) is a filled marker for a case that converged to a feasible result, a hollow one
-    (and no iterate markers) for any other.  A technique
-    whose archives hold a single iterate (low complexity: no SCA loop) has no panel."""
+    problem at N) are drawn dotted, up to the ``resampled`` iterate that goes back to N.  The last
+    iterate (the result) is a filled marker for a case that converged to a feasible result, a hollow
+    one (and no iterate markers) for any other.  A technique whose archives hold a single iterate
+    (low complexity: no SCA loop) has no panel."""
     plt = pyplot()
     techniques = [
         t
@@ -287,8 +291,8 @@ def draw_convergence(cases: list[CaseData], out: Path, name: str = "convergence"
         squeeze=False,
     )
     Qs = sorted({c.Q_mbit for c in cases})
-    colors = dict(zip(Qs, q_colors(len(Qs))))
-    for ax, t in zip(axes[:, 0], techniques):
+    colors = dict(zip(Qs, q_colors(len(Qs)), strict=True))
+    for ax, t in zip(axes[:, 0], techniques, strict=False):
         for c in sorted((c for c in cases if c.technique == t), key=lambda c: c.Q_mbit):
             it = c.archive.iterates
             col = colors[c.Q_mbit]

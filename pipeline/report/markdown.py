@@ -141,14 +141,15 @@ def write_report_md(
         L.append("")
         extra = f" [PDF]({relative(pdf, out)})." if pdf else ""
         L += [f"{title}: {captions.get(f, '')} Data: study `{src}`.{extra}", ""]
-        if (hollow or {}).get(f):
+        if hollow is not None and hollow.get(f):
             L += ["Drawn hollow (the result did not converge to a feasible result):", ""]
             L += [f"- {cell(x)}" for x in hollow[f]] + [""]
     L += [
         "## Energy table",
         "",
-        f"E_tot [J] (iterations: the archived SCA iterates, extrapolated points included) per technique and per-UE data constraint Q. Full "
-        f"precision, with feasibility, outcome and case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
+        "E_tot [J] (iterations: the archived SCA iterates, extrapolated points included) per "
+        "technique and per-UE data constraint Q. Full precision, with feasibility, outcome and "
+        f"case ids: [{relative(table_csv, out)}]({relative(table_csv, out)}).",
         "",
         table_md.read_text(encoding="utf-8"),
         "",
@@ -173,7 +174,8 @@ def write_report_md(
         "",
         "Each archive's `provenance` metadata record (docs/design.md section 3).",
         "",
-        "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit | Run started (UTC) | Archive |",
+        "| Studies | Technique | Q [Mbit] | Case id | Package version | Git commit "
+        "| Run started (UTC) | Archive |",
         "|---|---|---:|---|---|---|---|---|",
     ]
     L += _provenance_rows(store, rate, out)

@@ -3,11 +3,11 @@
 A study's cases are found the way the runner names them: ``cases.expand_study`` gives the
 cases, and the case store (:meth:`pipeline.store.casestore.CaseStore.archived`) the archive of
 each: ``<out>/<study>/<technique>_Q<Q>_<id>.mcap``, else the same case id archived under
-another study's folder (after ``run fig7``, Figs. 3-6 read fig7's cases).  Nothing here computes a result: a case without a complete archive is a
-:class:`Missing` record naming the study and the case.  :class:`ArchiveStore` caches every
-archive it has read by file identity (device, inode), so figures that share cases (Figs. 3-5,
-Fig. 7) read each file once, also when the runner hard-links a shared case into several
-study folders.
+another study's folder (after ``run fig7``, Figs. 3-6 read fig7's cases).  Nothing here
+computes a result: a case without a complete archive is a :class:`Missing` record naming the
+study and the case.  :class:`ArchiveStore` caches every archive it has read by file identity
+(device, inode), so figures that share cases (Figs. 3-5, Fig. 7) read each file once, also
+when the runner hard-links a shared case into several study folders.
 """
 
 from __future__ import annotations
@@ -203,7 +203,8 @@ class ArchiveStore:
         #: finds a case's archive in its own study folder, else under another study's
         self.cases = CaseStore(self.out)
         self.studies_dir = Path(studies_dir or STUDIES_DIR)
-        self._archives: dict[Path, Archive | ArchiveError] = {}
+        #: by file identity (device, inode), or by absolute path where the file is absent
+        self._archives: dict[tuple[int, int] | str, Archive | ArchiveError] = {}
         self._studies: dict[str, StudyData] = {}
         #: files read elsewhere for the report (verification archives and their sources,
         #: pipeline/report/verification.py), by file identity
@@ -212,6 +213,7 @@ class ArchiveStore:
     def read(self, path: Path) -> Archive:
         """The archive at ``path`` (cached by file identity, so hard links of one archive are
         read once); raises :class:`ArchiveError` like read_archive."""
+        key: tuple[int, int] | str
         try:
             st = os.stat(path)
             key = (st.st_dev, st.st_ino)

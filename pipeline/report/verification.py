@@ -149,6 +149,9 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
                 f"constraint of the original problem ({verdict.detail()}); not drawn"
             )
             continue
+        if arch.verification is None:  # an archive of another kind (a plan) in the folder
+            problems.append(f"rejected: {path}: not a verification archive")
+            continue
         found.append(
             Verification(path.parent.parent.name, path, arch.case, arch.verification, arch.scenario)
         )
@@ -163,10 +166,10 @@ def _describe(x: Verification) -> str:
 
 def _one_per_key(found: list[Verification], problems: list[str]):
     """One verification per study, verified case and LoS/blockage setting (a case fixes the
-    technique, Q and chi; two points of a swept study are two cases): of several (``verify`` run again with other flights, seed or cell
-    size) the one with the most flights, then the newest; the others are listed, not drawn
-    (drawing all of them would double points and fill table cells from whichever file sorts
-    first)."""
+    technique, Q and chi; two points of a swept study are two cases): of several (``verify``
+    run again with other flights, seed or cell size) the one with the most flights, then the newest;
+    the others are listed, not drawn (drawing all of them would double points and fill table cells
+    from whichever file sorts first)."""
     groups: dict[tuple, list] = {}
     for x in found:
         groups.setdefault((x.study, x.source, x.setting), []).append(x)
@@ -254,7 +257,7 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
         vs = [x for x in verifs if x.study == study]
         settings = [s for s in SETTINGS_ORDER if any(x.setting == s for x in vs)]
         flights = sorted({int(x.v["settings"]["flights"]) for x in vs})
-        cells = sorted(
+        cell_sizes = sorted(
             {
                 float(x.v["settings"]["blockage_cell_m"])
                 for x in vs
@@ -262,7 +265,9 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
             }
         )
         cell_txt = (
-            f"; static blockage cells of {', '.join(f'{c:g}' for c in cells)} m" if cells else ""
+            f"; static blockage cells of {', '.join(f'{c:g}' for c in cell_sizes)} m"
+            if cell_sizes
+            else ""
         )
         keys = sorted(
             {
@@ -364,7 +369,7 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
         layout="constrained",
         squeeze=False,
     )
-    for ax, s in zip(axes.flat, settings):
+    for ax, s in zip(axes.flat, settings, strict=False):
         for t in techs:
             pts = [
                 (x.Q, x.p_min, x.p_min_se)
@@ -372,7 +377,7 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
                 for x in _by(vs, technique=t, Q=Q, chi=0.0, setting=s)
             ]
             if pts:
-                q, p, se = map(np.array, zip(*pts))
+                q, p, se = map(np.array, zip(*pts, strict=True))
                 ax.errorbar(
                     q,
                     p,
@@ -540,7 +545,7 @@ def robustness_statement(vs: list[Verification]) -> str:
 
     def fmt(t):
         parts = []
-        for Q, r in zip(Qs, rows[t]):
+        for Q, r in zip(Qs, rows[t], strict=True):
             chi = f"> {r['max_chi']:g}" if r["chi"] is None else f"{r['chi']:g}"
             p0 = "-" if r["p0"] is None else f"{r['p0']:.3f}"
             p5 = "-" if r["p5_0"] is None else f"{100 * r['p5_0']:.1f} %"
@@ -556,9 +561,11 @@ def robustness_statement(vs: list[Verification]) -> str:
     ok = all(
         (a["p0"] or 0.0) >= (b["p0"] or 0.0) and not worse(a, b)
         for t in irs
-        for a, b in zip(rows[t], rows["no_irs"])
+        for a, b in zip(rows[t], rows["no_irs"], strict=True)
     )
-    some = [t for t in irs if all(not worse(a, b) for a, b in zip(rows[t], rows["no_irs"]))]
+    some = [
+        t for t in irs if all(not worse(a, b) for a, b in zip(rows[t], rows["no_irs"], strict=True))
+    ]
 
     def names(ts):
         return ", ".join(technique_label(t) for t in ts) or "no IRS technique"
@@ -569,7 +576,10 @@ def robustness_statement(vs: list[Verification]) -> str:
     p_worse = [
         t
         for t in irs
-        if any((a["p0"] or 0.0) < (b["p0"] or 0.0) for a, b in zip(rows[t], rows["no_irs"]))
+        if any(
+            (a["p0"] or 0.0) < (b["p0"] or 0.0)
+            for a, b in zip(rows[t], rows["no_irs"], strict=True)
+        )
     ]
     verdict = (
         "Yes: every IRS technique meets Q at least as often as no IRS at chi = 0 and "
@@ -582,11 +592,14 @@ def robustness_statement(vs: list[Verification]) -> str:
     spread = [
         t
         for t in irs
-        if all((a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0) for a, b in zip(rows[t], rows["no_irs"]))
+        if all(
+            (a["p5_0"] or 0.0) >= (b["p5_0"] or 0.0)
+            for a, b in zip(rows[t], rows["no_irs"], strict=True)
+        )
     ]
     low = [
         Q
-        for Q, a in zip(Qs, rows["no_irs"])
+        for Q, a in zip(Qs, rows["no_irs"], strict=True)
         if all(
             (r[Qs.index(Q)]["p5_0"] or 0.0) >= (a["p5_0"] or 0.0)
             for t, r in rows.items()

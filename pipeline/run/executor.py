@@ -469,7 +469,9 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
             rebuild_rrd(path, out)
         except Exception as e:  # a view: one warning, the archive is the record
             warnings.warn(
-                f"{path.with_suffix('.rrd')}: not rebuilt ({type(e).__name__}: {e})", RuntimeWarning
+                f"{path.with_suffix('.rrd')}: not rebuilt ({type(e).__name__}: {e})",
+                RuntimeWarning,
+                stacklevel=2,
             )
     summary = Outcome.archived(case, Found(path, res, _outcomes.COMPUTED))
     return dataclasses.replace(summary, client_time_s=client_s, **times)

@@ -230,7 +230,8 @@ def run_case(
     or in another study's folder under ``out`` (hard-linked here, ``linked``); either way
     the Outcome is that of the archived result.
 
-    Concurrency: the case id is claimed first (:meth:`pipeline.store.casestore.CaseStore.obtain`).  If another process holds
+    Concurrency: the case id is claimed first
+    (:meth:`pipeline.store.casestore.CaseStore.obtain`).  If another process holds
     the claim, this blocks until the other process is done and then reuses its archive (or
     computes the case if it failed).
     ``live`` is a :class:`pipeline.run.live.LiveSession` or None; ``progress`` an extra observer

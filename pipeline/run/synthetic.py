@@ -2,7 +2,8 @@
 
 It follows the stage contract of :mod:`pipeline.study.stage` with plausible shapes and values but
 solves nothing; its statuses are the real ones (``initial``, then Clarabel's ``Solved``) and
-its Result converges and is feasible.  Behaviour is controlled by arguments or, for subprocess tests, by the
+its Result converges and is feasible.  Behaviour is controlled by arguments or, for subprocess
+tests, by the
 environment: ``PIPELINE_FAKE_SLEEP_S`` (seconds per iteration), ``PIPELINE_FAKE_FAIL_Q``
 (raise at this Q [Mbit]), ``PIPELINE_FAKE_KILL_Q`` (the process computing this Q [Mbit] kills
 itself with SIGKILL at iteration 2, as an out-of-memory kill would), ``PIPELINE_FAKE_ITERATIONS``.

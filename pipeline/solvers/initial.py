@@ -89,7 +89,7 @@ def with_data(sc, technique: str, p: Point, Q_mbit, gains) -> Point:
     return with_feasible_times(sc, p.q, p.T, tau * scale, None if eta is None else eta * scale)
 
 
-def _stops(sc, Q_mbit, options):
+def _stops(sc, Q_mbit, options) -> list[tuple[np.ndarray, list[int], np.ndarray | None, str]]:
     """Where the starts of ``options.initial`` hover and in which order: a list of (stops
     [K x 2] [m], order, hover_s [K] [s] or None, what a stop is), the paper's first
     (module docstring)."""

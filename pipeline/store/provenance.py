@@ -134,7 +134,8 @@ def _imports_in_order(body: list) -> list:
     hashed, as at the top level): the order of imports that bind distinct names cannot
     change a number, and an import sorter reorders them.  A run in which two imports bind
     one name keeps its order (the later binding wins)."""
-    out, run = [], []
+    out: list[ast.stmt] = []
+    run: list[ast.Import | ast.ImportFrom] = []
 
     def flush():
         kept = [
@@ -290,7 +291,8 @@ def code_fingerprint() -> str:
 
 
 def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:
-    """Provenance record of a run (docs/design.md section 3).  The git commit is looked up once per process."""
+    """Provenance record of a run (docs/design.md section 3).  The git commit is looked up
+    once per process."""
     if not _GIT_CACHE:
         _GIT_CACHE.append(_git_commit())
     return {

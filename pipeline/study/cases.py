@@ -159,7 +159,8 @@ def identity_problem(path: Path, case: dict, scenario: dict, provenance: dict) -
 
 def verification_identity(source_case_id: str, settings: dict) -> dict:
     """What determines a verification (``python -m pipeline verify``): the verified case's id
-    and the settings of :meth:`pipeline.study.schema.VerifySettings.settings` (hashed into its id)."""
+    and the settings of :meth:`pipeline.study.schema.VerifySettings.settings` (hashed into its
+    id)."""
     return {"verifies": str(source_case_id), "settings": dict(settings)}
 
 
@@ -217,13 +218,17 @@ class Case:
 
     def meta(self) -> dict:
         """The ``case`` metadata record of the archive."""
+        rate = {}
+        if self.kind == "rate":
+            assert self.rate_study is not None  # every rate case carries its study (_rate_cases)
+            rate = {"rate": self.rate_study.rate.to_dict()}
         return {
             "study": self.study,
             "case_id": self.case_id,
             "technique": self.technique,
             "Q_mbit": self.Q_vector.tolist() if self.kind == "sca" else None,
             "solver": self.solver.to_dict(),
-            **({"rate": self.rate_study.rate.to_dict()} if self.kind == "rate" else {}),
+            **rate,
             **({"deployment": self.deployment} if self.deployment is not None else {}),
         }
 
@@ -315,9 +320,9 @@ def _sca_cases(study: Study) -> list[Case]:
 
 
 def _deployment_cases(study: Study) -> list[Case]:
-    """Deployment-major, then techniques x Q_mbit on each drawn layout (pipeline/study/deployments.py:
-    deployment i from default_rng([seed, i])); the layout is in the case's scenario, so in its
-    id, and its index is a label only."""
+    """Deployment-major, then techniques x Q_mbit on each drawn layout
+    (pipeline/study/deployments.py: deployment i from default_rng([seed, i])); the layout is in
+    the case's scenario, so in its id, and its index is a label only."""
     from pipeline.study.deployments import scenarios
 
     return [

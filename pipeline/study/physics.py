@@ -76,7 +76,7 @@ def _noise(sc) -> str | None:
 def _gains(sc) -> str | None:
     for option in ("paper", "exact"):
         g = link_gains(sc, option)
-        for name, what, v in (
+        for _name, what, v in (
             ("eps_U", "gamma_U^2 = beta_0 P_c / (B sigma^2)", g.eps_U),
             ("zeta_U", "gamma'_U", g.zeta_U),
             ("eps_I", f"gamma_I^2 (E_C2 = {option!r})", g.eps_I),
@@ -161,6 +161,11 @@ def _run(check, what: str, sc) -> str | None:
         return f"evaluating {what} fails: {e.args[-1]}"
 
 
+def _fails(check, what: str):
+    """``fails(scenario, solver)`` for ``cause``: whether ``check`` finds a problem."""
+    return lambda s, o: _run(check, what, s) is not None
+
+
 def physics_problem(sc, cause) -> str | None:
     """The first problem of scenario ``sc`` as ``"<keys>: <what>"``, or None if it is sound.
 
@@ -169,9 +174,7 @@ def physics_problem(sc, cause) -> str | None:
     for check, what, keys in CHECKS:
         problem = _run(check, what, sc)
         if problem is not None:
-            blame = cause(
-                lambda s, o: _run(check, what, s) is not None, tuple(f"scenario.{k}" for k in keys)
-            )
+            blame = cause(_fails(check, what), tuple(f"scenario.{k}" for k in keys))
             return f"{blame}: {problem}"
     return None
 

@@ -35,7 +35,8 @@ def show_value(v: Any) -> str:
 
 @dataclass(frozen=True)
 class Scenario:
-    """Every value the model uses.  Paper Sec. V unless marked [ours] (README, docs/design.md section 2)."""
+    """Every value the model uses.  Paper Sec. V unless marked [ours] (README, docs/design.md
+    section 2)."""
 
     # geometry
     H_A: float = 100.0  # UAV altitude [m]
@@ -229,7 +230,7 @@ class Study:
 
         points = []
         for combo in itertools.product(*(vals for _, vals in self.axes)):
-            chosen = tuple(zip((k for k, _ in self.axes), combo))
+            chosen = tuple(zip((k for k, _ in self.axes), combo, strict=True))
             sc = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("scenario.")}
             opt = {k.split(".", 1)[1]: v for k, v in chosen if k.startswith("solver.")}
             points.append(
