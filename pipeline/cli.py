@@ -558,8 +558,11 @@ def cmd_diff(a) -> int:
 
 def cmd_bench(a) -> int:
     if a.compile:
-        if a.out is not None or a.jobs is not None:
-            raise UsageError("--compile takes no --out or --jobs")
+        if a.out is not None or a.jobs is not None or a.overrides or a.as_json:
+            raise UsageError(
+                "--compile takes no --out, --jobs, --set or --json (it measures the default "
+                "scenario and prints a table)"
+            )
         from pipeline.bench import measure_compile
 
         measure_compile()

@@ -17,6 +17,14 @@ from pipeline.study import outcomes as O
 from pipeline.study.cases import expand_study
 
 
+def _store(out):
+    """The case store of runs with the fake stage (its archives carry its fingerprint)."""
+    from pipeline.run.synthetic import fake_stage
+    from pipeline.store.provenance import stage_fingerprint
+
+    return CaseStore(out, fingerprint=stage_fingerprint(fake_stage))
+
+
 @pytest.fixture
 def ran(tmp_path, fake_solver):
     """Study "wide" run (two techniques, two Q); study "narrow" has one of its cases and was
@@ -30,7 +38,7 @@ def ran(tmp_path, fake_solver):
 def test_a_case_of_another_study_is_found_served_and_linked(ran):
     out, wide, narrow = ran
     (case,) = expand_study(narrow)
-    store = CaseStore(out)
+    store = _store(out)
     assert store.places(case)[0] == case.path(out)
     path, res = store.find(case)
     assert path.parent.name == "wide" and res is not None
@@ -46,7 +54,7 @@ def test_obtain_claims_what_is_not_archived_and_reports_a_held_claim_busy(ran):
     out, wide, _ = ran
     other = demo_study(("no_irs",), (1.0,), name="other")
     (case,) = expand_study(other)
-    store = CaseStore(out)
+    store = _store(out)
     got = store.obtain(case)
     assert isinstance(got, Claim)
     try:
@@ -66,10 +74,11 @@ def test_a_damaged_archive_is_moved_aside_and_not_served(ran, capsys):
     out, wide, narrow = ran
     (case,) = expand_study(narrow)
     src = out / "wide" / case.filename
+    store = _store(out)
+    assert store.find(case, reject=False)[0] == src  # served while intact
     data = bytearray(src.read_bytes())
     data[len(data) // 2] ^= 0xFF
     src.write_bytes(bytes(data))
-    store = CaseStore(out)
     assert store.find(case, reject=False) is None and src.exists()
     assert store.find(case) is None
     assert not src.exists() and (out / "wide" / (case.filename + ".rejected")).exists()
@@ -98,15 +107,20 @@ def test_a_run_of_the_second_study_links_instead_of_computing(ran, capsys):
     assert A.read_verified(case.path(out))[1].energy_j > 0
 
 
-def test_verify_links_a_case_archived_under_another_study(ran, capsys):
+def test_verify_reads_a_case_archived_under_another_study(ran, capsys):
+    """verify reads the case where it is archived (it links nothing into the study's folder),
+    and the report finds the verified plan there by its digest."""
+    from pipeline.report.verification import read_verifications
     from pipeline.run.verify import verify_study
 
     out, wide, narrow = ran
     settings = [narrow.verify.settings()[0] | {"flights": 20}]
     assert verify_study(narrow, out, settings) == 0
     (case,) = expand_study(narrow)
-    assert os.path.samefile(case.path(out), out / "wide" / case.filename)
+    assert not case.path(out).exists()
     assert list((out / "narrow" / "verify").glob("*.mcap"))
+    found, problems = read_verifications(out)
+    assert problems == [] and len(found) == 1
 
 
 def test_a_stage_passed_explicitly_computes_the_cases(tmp_path):
@@ -140,3 +154,83 @@ def test_link_falls_back_to_an_atomic_copy(tmp_path, monkeypatch):
     assert link_archive(src, dst) == "copy"
     assert dst.read_bytes() == b"archive bytes" and not os.path.samefile(src, dst)
     assert sorted(p.name for p in dst.parent.iterdir()) == ["x.mcap"]  # no temp file left
+
+
+def test_the_report_reads_the_current_codes_copy_and_passes_over_a_corrupt_one(ran, monkeypatch):
+    """A reviewer's report: with copies in several folders the first by name was read, an
+    older code's or a corrupt one (report then exited 2 though a good copy existed)."""
+    import shutil
+
+    from pipeline.store import provenance
+
+    out, wide, narrow = ran
+    (case,) = expand_study(narrow)
+    good = out / "wide" / case.filename
+    # "aaa" sorts first: a corrupt copy there is passed over
+    (out / "aaa").mkdir()
+    data = bytearray(good.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (out / "aaa" / case.filename).write_bytes(bytes(data))
+    assert CaseStore(out).archived(case) == good
+    assert ArchiveStore(out).study("narrow", narrow).missing == []
+    # a copy made by other code in "abc" is read only when no current one exists
+    (out / "aaa" / case.filename).unlink()
+    (out / "abc").mkdir()
+    shutil.copy(good, out / "abc" / case.filename)
+    monkeypatch.setattr(provenance, "_CODE_CACHE", ["0000000000000000"])
+    assert CaseStore(out).archived(case) == out / "abc" / case.filename
+    (out / "abc" / case.filename).unlink()
+    assert CaseStore(out).archived(case) == good  # older code, still data to read
+    # the study's own partial: its own path is reported, not another folder's copy
+    own = case.path(out)
+    own.parent.mkdir()
+    A.partial_path(own).write_bytes(b"half")
+    assert CaseStore(out).archived(case) == own
+
+
+def test_an_archive_of_a_custom_stage_is_not_served_to_the_registrys(tmp_path, capsys):
+    """A reviewer's report: run_study(..., stage=fake) archives carried the registry's code
+    fingerprint, and a plain run then served the fake numbers."""
+    from pipeline.run.synthetic import fake_stage
+
+    def doubled(technique, sc, Q, options):
+        return fake_stage(technique, sc, Q, options, iterations=2)
+
+    study = demo_study(("general",), (1.0,), name="custom")
+    assert S.run_study(study, tmp_path, rerun="off", stage=doubled) == 0
+    (case,) = expand_study(study)
+    assert CaseStore(tmp_path).find(case) is None  # not the registry's stage's archive
+    assert S.run_study(study, tmp_path, rerun="off", stage=doubled) == 0
+    assert "[archived]" in capsys.readouterr().out  # but the same stage reuses it
+
+
+def test_a_claim_is_released_when_linking_the_found_archive_fails(ran, monkeypatch):
+    from pipeline.store import casestore
+
+    out, wide, narrow = ran
+    (case,) = expand_study(narrow)
+    calls = []
+
+    def reuse(self, c):
+        calls.append(1)
+        if len(calls) == 2:  # the look after the claim
+            raise OSError(21, "Is a directory")
+        return None
+
+    monkeypatch.setattr(casestore.CaseStore, "reuse", reuse)
+    with pytest.raises(OSError):
+        CaseStore(out).obtain(case)
+    got = CaseStore(out).obtain(case)  # the claim was released
+    assert isinstance(got, Claim)
+    got.release()
+
+
+def test_a_study_folder_that_verify_made_is_not_a_run(ran, tmp_path):
+    from pipeline.report.build import _has_run
+    from pipeline.run.verify import verify_study
+
+    out, wide, narrow = ran
+    settings = [narrow.verify.settings()[0] | {"flights": 20}]
+    assert verify_study(narrow, out, settings) == 0
+    assert (out / "narrow" / "verify").is_dir()
+    assert not _has_run(out, "narrow") and _has_run(out, "wide")

@@ -248,3 +248,12 @@ def test_ctrl_c_while_the_figures_are_drawn_says_the_cases_are_archived(
         f"recomputing"
     )
     assert len(list((out / "mine").glob("*.mcap"))) == 1
+
+
+@pytest.mark.parametrize("extra", [["--set", "scenario.M=10"], ["--json"], ["--jobs", "2"]])
+def test_bench_compile_refuses_what_it_does_not_take(extra, capsys):
+    """A reviewer's report: bench --compile ran (a minute) ignoring --set and --json."""
+    from pipeline.cli import main
+
+    assert main(["bench", "--compile", *extra]) == 2
+    assert "--compile takes no" in capsys.readouterr().err

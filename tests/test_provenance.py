@@ -207,3 +207,24 @@ def test_a_techniques_stage_module_counts_its_colour_does_not(monkeypatch):
     moved = dataclasses.replace(t, stage_module="pipeline.solvers.other")
     monkeypatch.setitem(techniques.REGISTRY, "general", moved)
     assert P._stage_modules() != before
+
+
+def test_a_package_import_that_shadows_another_keeps_the_order():
+    """A reviewer's report: the plain package import was dropped before the check for two
+    imports of one name, so these two functions (sqrt from math, then the package's sqrt,
+    and the reverse) hashed alike."""
+    D = P.definition_digests
+    f = "def f():\n    {}\n    {}\n    return sqrt(4.0)\n"
+    a, b = "from math import sqrt", "from pipeline.model.channel import sqrt"
+    assert D(f.format(a, b)) != D(f.format(b, a))
+
+
+def test_a_custom_stage_has_its_own_fingerprint():
+    """A reviewer's report: archives made by run_study(..., stage=fake) carried the
+    registry's fingerprint, so a plain run served them."""
+    from pipeline import solvers
+    from pipeline.run.synthetic import fake_stage
+
+    assert P.stage_fingerprint(solvers.stage) == P.code_fingerprint()
+    assert P.stage_fingerprint(fake_stage) != P.code_fingerprint()
+    assert P.stage_fingerprint(fake_stage) == P.stage_fingerprint(fake_stage)

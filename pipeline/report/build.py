@@ -99,6 +99,14 @@ class _Report:
         return paths
 
 
+def _has_run(out: Path, study: str) -> bool:
+    """Whether ``run`` has run study ``study`` into ``out`` (its ``run.json`` is there; a
+    folder that ``verify`` or ``export`` made is not a run)."""
+    from pipeline.store.casestore import RUN_LOG
+
+    return (out / study / RUN_LOG).is_file()
+
+
 def hollow_cases(data: dict) -> dict[str, list[str]]:
     """Figure -> one line per case drawn hollow in it (its result did not converge to a
     feasible result): technique, Q, id, outcome in words and E_tot [J]."""
@@ -152,7 +160,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
             f
             for f, fig in FIGURES.items()
             if fig.always
-            or (rep.store.load(rep.src(f)) is not None and (rep.out / rep.src(f)).is_dir())
+            or (rep.store.load(rep.src(f)) is not None and _has_run(rep.out, rep.src(f)))
         ]
         data = rep.gather(figures)
         # like those on the discretization: a deployments study that has a folder under

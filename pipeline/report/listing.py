@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from pipeline.store import archive as _archive
-from pipeline.store.casestore import REJECTED_SUFFIX, CaseStore
+from pipeline.store.casestore import REJECTED_SUFFIX, RUN_LOG, CaseStore
 from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import expand_study
 from pipeline.study.schema import ConfigError
@@ -102,10 +102,9 @@ def list_studies(out: Path) -> int:
 
 
 def _run_log(folder: Path) -> dict:
-    """The folder's ``run.json`` (sweep.py), or {} if it is absent or unreadable."""
-
+    """The folder's ``run.json`` (written by run/sweep.py), or {} if absent or unreadable."""
     try:
-        doc = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+        doc = json.loads((folder / RUN_LOG).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return {}
     return doc if isinstance(doc, dict) else {}

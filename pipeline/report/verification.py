@@ -16,6 +16,7 @@ recorded) is stale: it is listed, not drawn.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +33,7 @@ from pipeline.report.style import (
     technique_label,
 )
 from pipeline.store import archive as _archive
+from pipeline.store.casestore import CaseStore
 from pipeline.study.cases import VERIFY_DIR, id_from_filename, id_from_metadata
 from pipeline.study.outcomes import INFEASIBLE, judge_result
 
@@ -101,6 +103,24 @@ class Verification:
         return int(self.v["settings"]["flights"])
 
 
+def _source_record(src: Path, note) -> tuple:
+    """(sha256 digest, Verdict) of the plan archive ``src``, (None, None) if it is missing,
+    fails verification, or is named by the id of an older identity (it held the package
+    version: not the plan run writes now, so its verification is stale)."""
+    if not os.path.lexists(src):
+        return None, None
+    note(src)
+    try:
+        meta, res = _archive.read_verified(src)
+        current = id_from_metadata(meta["case"], meta["scenario"], meta["provenance"])
+        digest = (
+            meta[_archive.INTEGRITY_RECORD]["sha256"] if current == id_from_filename(src) else None
+        )
+        return digest, judge_result(res)
+    except (_archive.ArchiveError, KeyError, TypeError, ValueError):
+        return None, None
+
+
 def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[str]]:
     """Every verification archive under ``out`` that verifies and whose source archive is
     the one it verified, one per case and setting (:func:`_one_per_key`); and one line per
@@ -118,24 +138,18 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
         except _archive.ArchiveError as e:
             problems.append(f"rejected: {e}")
             continue
-        src = path.parent.parent / str(arch.case.get("source_archive", ""))
-        if src not in sources:
-            note(src)
-            try:
-                meta, res = _archive.read_verified(src)
-                current = id_from_metadata(meta["case"], meta["scenario"], meta["provenance"])
-                # a plan named by the id of an older identity (it held the package version)
-                # is not the plan run writes now: its verification is stale
-                sources[src] = (
-                    (
-                        meta[_archive.INTEGRITY_RECORD]["sha256"]
-                        if current == id_from_filename(src)
-                        else None
-                    ),
-                    judge_result(res),
-                )
-            except (_archive.ArchiveError, KeyError, TypeError, ValueError):
-                sources[src] = (None, None)
+        # the verified plan: in this study's folder, else the same case id archived under
+        # another study's (verify reads it there), the one with the recorded digest
+        study = path.parent.parent.name
+        name = str(arch.case.get("source_archive", ""))
+        places = CaseStore(out).places_named(study, name) if name else [path.parent.parent]
+        for src in places:
+            if src not in sources:
+                sources[src] = _source_record(src, note)
+            if sources[src][0] == arch.case.get("source_sha256"):
+                break
+        else:
+            src = places[0]
         digest, verdict = sources[src]
         if digest is None or digest != arch.case.get("source_sha256"):
             problems.append(

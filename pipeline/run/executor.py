@@ -413,11 +413,14 @@ def compute_on_worker(
 # ---------------------------------------------------------------------------- the client
 
 
-def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) -> Outcome:
+def _install(
+    case: Case, got: dict, out: Path, save_rrd: bool, attempts: int, fingerprint: str
+) -> Outcome:
     """What a worker sent for ``case``, checked and written under ``out``: the archive is
     verified as the file it will be (bytes, digest, identity, and made by the code running
     here), written atomically, and the outcome judged from it; a case that failed on the
-    worker has no archive and keeps the worker's ``failed`` outcome."""
+    worker has no archive and keeps the worker's ``failed`` outcome.  ``fingerprint``: the code
+    fingerprint the run's stage gives (:func:`pipeline.store.provenance.stage_fingerprint`)."""
     t0 = time.perf_counter()
     path = case.path(out)
     sent = Outcome(**got["outcome"])
@@ -441,13 +444,13 @@ def _install(case: Case, got: dict, out: Path, save_rrd: bool, attempts: int) ->
             ),
             **times,
         )
-    if meta["provenance"].get("code_fingerprint") != _provenance.code_fingerprint():
+    if meta["provenance"].get("code_fingerprint") != fingerprint:
         return Outcome.judged(
             base,
             _outcomes.failure(
                 f"worker {times['worker']} runs other pipeline code (code fingerprint "
                 f"{meta['provenance'].get('code_fingerprint')}, here "
-                f"{_provenance.code_fingerprint()}); install the same pipeline code and numpy, "
+                f"{fingerprint}); install the same pipeline code and numpy, "
                 f"scipy, cvxpy and clarabel versions on every worker"
             ),
             **times,
@@ -549,7 +552,7 @@ def run_on_dask(
 
     subscribed: list = []
     queue, waiting = deque(work), []  # waiting: cases another run holds
-    store = CaseStore(out)
+    store = CaseStore(out, fingerprint=_provenance.stage_fingerprint(stage))
     inflight: dict = {}  # future -> (work item, claim)
 
     def submit(w, claim) -> None:
@@ -572,7 +575,11 @@ def run_on_dask(
         inflight[fut] = (w, claim)
 
     def admit(w, block: bool) -> None:
-        got = store.obtain(w.case, force, wait=block)
+        try:
+            got = store.obtain(w.case, force, wait=block)
+        except OSError as e:  # e.g. its archive cannot be linked here: this case only
+            finished(w, Outcome.crashed(w.case, out, e))
+            return
         if isinstance(got, Busy):
             waiting.append((w, got.message))
         elif isinstance(got, Found):
@@ -592,7 +599,7 @@ def run_on_dask(
                 o = _lost(c, out, e, tries)
             else:
                 try:
-                    o = _install(c, got, out, mode == "save", tries)
+                    o = _install(c, got, out, mode == "save", tries, store.fingerprint)
                 except OSError as e:  # its archive cannot be written here: this case only
                     o = Outcome.crashed(c, out, e)
         finally:
@@ -643,6 +650,7 @@ def run_on_dask(
                     out,
                     mode == "save",
                     max(starts[w.case.case_id], 1),
+                    store.fingerprint,
                 )
             except Exception:  # not readable in time: it is computed by the next run
                 inflight[fut] = (w, claim)

@@ -241,7 +241,8 @@ def run_case(
     SCA case (a generator of Iterates, then one Result: :mod:`pipeline.study.stage`); None
     for :func:`default_stage`.
     """
-    store = CaseStore(out, log)
+    stage = stage if stage is not None else default_stage()
+    store = CaseStore(out, log, _provenance.stage_fingerprint(stage))
     got = store.obtain(case, force)
     if isinstance(got, Busy):  # wait for the other process; what it made is fresh
         got = store.obtain(case, force, wait=True)
@@ -250,7 +251,6 @@ def run_case(
     assert isinstance(got, Claim)
     try:
         path = case.path(out)
-        stage = stage if stage is not None else default_stage()
         return _compute(case, out, path, case_base(case, path), live, argv, log, progress, stage)
     finally:
         got.release()
@@ -320,6 +320,7 @@ def _compute_watched(case, out, path, base, live, argv, log, progress, stage, si
         # the subproblem formulation that computed it (also in the case's solver options)
         prov = dict(
             _provenance.provenance(argv),
+            code_fingerprint=_provenance.stage_fingerprint(stage),
             model=reference_values(case.scenario),
             solver_backend=case.solver.backend,
         )

@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.run.runner import Outcome, check_case, run_case, sigint_deferred
+from pipeline.run.runner import Outcome, check_case, default_stage, run_case, sigint_deferred
 from pipeline.store import archive as _archive
 from pipeline.store import safeio
-from pipeline.store.casestore import CaseStore
+from pipeline.store.casestore import RUN_LOG, CaseStore
+from pipeline.store.provenance import stage_fingerprint
 from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import Case, expand_study, q_tag
 from pipeline.study.jsonvalues import plain
@@ -54,9 +55,7 @@ def _write_run_log(
         "outcomes": _outcomes.counts(o.outcome for o in outcomes),
         "cases": [dict(o.__dict__, outcome_text=o.outcome_text) for o in outcomes],
     }
-    safeio.atomic_write_text(
-        out / study.name / "run.json", json.dumps(plain(doc), indent=1), root=out
-    )
+    safeio.atomic_write_text(out / study.name / RUN_LOG, json.dumps(plain(doc), indent=1), root=out)
 
 
 def _fmt(o: Outcome) -> str:
@@ -120,9 +119,10 @@ def plan(studies: list[Study], parallel: bool) -> tuple[dict, list[_Work]]:
     return per_study, items
 
 
-def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Outcome:
+def _alias_outcome(primary: Outcome, alias: Case, store: CaseStore, force: bool) -> Outcome:
     """Outcome of ``alias`` once its primary case is done: hard-link the primary's archive
     into the alias's study folder (re-link after a recompute under ``force``)."""
+    out = store.out
     dst = alias.path(out)
     src = Path(primary.archive)
     same: dict[str, Any] = dict(
@@ -139,7 +139,10 @@ def _alias_outcome(primary: Outcome, alias: Case, out: Path, force: bool) -> Out
         or not src.is_file()
     ):
         return dataclasses.replace(primary, **same)
-    obtained, origin = CaseStore(out).share(src, alias, force)
+    try:
+        obtained, origin = store.share(src, alias, force)
+    except OSError as e:  # its archive cannot be linked there: this study's case only
+        return Outcome.crashed(alias, out, e)
     return dataclasses.replace(primary, **same, obtained=obtained, origin=origin)
 
 
@@ -246,6 +249,9 @@ def run_studies(
 
     out = Path(out)
     jobs = 1 if jobs is None else max(int(jobs), 1)
+    stage = stage if stage is not None else default_stage()
+    # the archives this run serves and links carry its stage's code fingerprint
+    store = CaseStore(out, fingerprint=stage_fingerprint(stage))
     # bad input raises ConfigError here, before anything is written (the study checks ran
     # when the studies were loaded)
     per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
@@ -297,7 +303,7 @@ def run_studies(
     def finished(w: _Work, o: Outcome) -> None:
         results[(w.case.study, w.case.case_id)] = o
         for a in w.aliases:
-            results[(a.study, a.case_id)] = _alias_outcome(o, a, out, force)
+            results[(a.study, a.case_id)] = _alias_outcome(o, a, store, force)
         n_done[0] += 1
         bar.event(("done", w.case.case_id))
         where = f"{w.case.study}: " if len(studies) > 1 else ""

@@ -23,8 +23,7 @@ from pathlib import Path
 
 from pipeline.model.delivery import verify_plan
 from pipeline.store import archive as _archive
-from pipeline.store import safeio
-from pipeline.store.casestore import CaseStore, link_archive
+from pipeline.store.casestore import CaseStore
 from pipeline.store.messages import verification_message
 from pipeline.store.provenance import provenance, verifier_fingerprint
 from pipeline.study.cases import (
@@ -141,8 +140,10 @@ def verify_study(
 ) -> int:
     """Verify every finished case of ``study`` under ``out`` with each of ``settings``
     (:meth:`pipeline.study.schema.VerifySettings.settings`).  A case archived only in another
-    study's folder (fig7's cases are fig3's) is hard-linked into this study's folder first,
-    so that its verification names its source beside it.  Prints one line per case and
+    study's folder (fig7's cases are fig3's) is read from there
+    (:meth:`pipeline.store.casestore.CaseStore.archived`); its verification records the
+    source's file name and sha256 digest, by which the report finds it again.  Prints one
+    line per case and
     setting.  Returns 0 when every case was verified, 1 when some case has no finished,
     verified archive, or another process was writing one of its verifications (each named
     on stderr)."""
@@ -159,13 +160,8 @@ def verify_study(
     )
     store = CaseStore(out)
     for case in cases:
-        src = store.archived(case)
+        src = store.archived(case)  # its own folder's, else another study's copy
         try:
-            if src != case.path(out):  # only in another study's folder: verified here
-                _archive.read_verified(src)
-                safeio.ensure_dir(case.path(out).parent, out)
-                link_archive(src, case.path(out), out)
-                src = case.path(out)
             meta, res = _archive.read_verified(src)
         except _archive.ArchiveError as e:
             missing.append(str(e))

@@ -289,24 +289,9 @@ class Archive:
         return str(self.case.get("case_id"))
 
 
-_ITERATE_COLS = (
-    "iteration",
-    "q_m",
-    "T_s",
-    "tau_s",
-    "eta_s",
-    "A",
-    "objective_j",
-    "energy_j",
-    "solver_status",
-    "solve_time_s",
-    "build_time_s",
-    "N",
-    "refinement",
-    "coarsening",
-    "ipm_iterations",
-    "recovery",
-)
+#: the columns of :func:`iterates_frame`: the fields of the iterate message, in its schema's
+#: order (pipeline/store/messages.py)
+_ITERATE_COLS = tuple(SCHEMAS[TOPIC_ITERATE]["properties"])
 
 
 def _fail(path: Path, why: str) -> ArchiveError:

@@ -35,6 +35,8 @@ from pipeline.study.stage import Result
 
 #: folder under ``out`` of the per-case claim locks (hidden: not a study)
 CLAIMS_DIR = ".claims"
+#: the run log of a study folder, ``<out>/<study>/run.json``, written by every ``run``
+RUN_LOG = "run.json"
 #: suffix of an archive that failed verification, moved aside so that it is never served
 REJECTED_SUFFIX = ".rejected"
 
@@ -138,11 +140,16 @@ def _origin(how: str, src: Path) -> str:
 
 class CaseStore:
     """The archived cases under the artifact root ``out``.  ``log``: where the one-line
-    notices go (an archive moved aside), ``print`` to stderr by default."""
+    notices go (an archive moved aside), ``print`` to stderr by default; ``fingerprint``: the
+    code fingerprint of the archives it serves (default: the running code's)."""
 
-    def __init__(self, out: Path, log=print):
+    def __init__(self, out: Path, log=print, fingerprint: str | None = None):
         self.out = Path(out)
         self.log = log
+        #: the code fingerprint an archive must carry to be served: the running code's
+        #: (:func:`pipeline.store.provenance.code_fingerprint`) unless a run computes with
+        #: another stage (:func:`pipeline.store.provenance.stage_fingerprint`)
+        self.fingerprint = fingerprint or _provenance.code_fingerprint()
 
     # ------------------------------------------------------------------ looking up
 
@@ -150,16 +157,19 @@ class CaseStore:
         """Where an archive of ``case`` may be: its own study folder's file first, then the
         same file name (same case id) in every other study folder under ``out``, in name
         order (hidden folders are the pipeline's, not studies)."""
-        own = case.path(self.out)
-        out = [own]
+        return self.places_named(case.study, case.filename)
+
+    def places_named(self, study: str, filename: str) -> list[Path]:
+        """:meth:`places` of the archive ``filename`` of study ``study``."""
+        out = [self.out / study / filename]
         try:
             folders = sorted(self.out.iterdir())
         except OSError:
             return out
         for d in folders:
-            if d.name.startswith(".") or d.name == case.study or not d.is_dir():
+            if d.name.startswith(".") or d.name == study or not d.is_dir():
                 continue
-            out.append(d / case.filename)
+            out.append(d / filename)
         return out
 
     def checked(self, path: Path, reject: bool = False):
@@ -187,7 +197,7 @@ class CaseStore:
                         moved = f"could not move it aside ({oe.strerror})"
                 self.log(f"rejected {e}; {moved}; the case is computed again", file=sys.stderr)
             return None
-        if meta["provenance"].get("code_fingerprint") != _provenance.code_fingerprint():
+        if meta["provenance"].get("code_fingerprint") != self.fingerprint:
             return None
         return meta, res
 
@@ -207,19 +217,34 @@ class CaseStore:
         return None
 
     def archived(self, case: Case) -> Path:
-        """The archive to read for ``case``: its own path if anything is there (a complete
-        archive, a damaged one, a rejected one: the reader reports what it finds), else the
-        first complete archive of the same case id in another study folder (the report after
-        ``run fig7`` reads fig7's cases for Figs. 3-6), else its own path (missing).  Any code
-        version: reading is not serving a cached result."""
+        """The archive to read for ``case`` (the report's, the API's and ``verify``'s look-up).
+
+        Its own path if anything of it is there (a complete archive, a damaged one, a
+        ``.partial`` or ``.rejected`` one: the reader reports what it finds, as before there
+        was a store).  Else, among the same case id archived under other study folders (after
+        ``run fig7``, Figs. 3-6 read fig7's cases), one that verifies: the first made by the
+        running code, else the first of any code (reading is not serving a cached result, so
+        an older archive is still data); corrupt copies are passed over, never moved.  Else
+        its own path (missing)."""
         places = self.places(case)
         own = places[0]
-        if os.path.lexists(own):
+        if any(
+            os.path.lexists(p)
+            for p in (own, _archive.partial_path(own), Path(str(own) + REJECTED_SUFFIX))
+        ):
             return own
+        older = None
         for p in places[1:]:
-            if safe_source(p, self.out):
+            if not safe_source(p, self.out):
+                continue
+            try:
+                meta, _ = _archive.read_verified(p)
+            except _archive.ArchiveError:
+                continue
+            if meta["provenance"].get("code_fingerprint") == self.fingerprint:
                 return p
-        return own
+            older = older or p
+        return older or own
 
     # ------------------------------------------------------------------ serving
 
@@ -254,7 +279,11 @@ class CaseStore:
         except _archive.ArchiveBusy as e:
             return Busy(str(e))
         if not force or wait:
-            found = self.reuse(case)
+            try:
+                found = self.reuse(case)
+            except BaseException:  # a link that cannot be made: the claim is not kept
+                claim.release()
+                raise
             if found is not None:
                 claim.release()
                 return found

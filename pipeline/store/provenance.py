@@ -133,27 +133,33 @@ def _imports_in_order(body: list) -> list:
     plain imports of package definitions (``from ..model.rate import f``: ``f`` itself is
     hashed, as at the top level): the order of imports that bind distinct names cannot
     change a number, and an import sorter reorders them.  A run in which two imports bind
-    one name keeps its order (the later binding wins)."""
+    one name is kept whole and in order (the later binding wins).  Left as a limit: an
+    import with side effects at import time would commute all the same."""
     out: list[ast.stmt] = []
     run: list[ast.Import | ast.ImportFrom] = []
 
     def flush():
+        # two imports of one name: the run keeps its order and every import (the later
+        # binding wins, also over a package definition of that name)
+        bound = [a.asname or a.name.split(".")[0] for n in run for a in n.names]
+        if len(set(bound)) != len(bound):
+            out.extend(run)
+            run.clear()
+            return
         kept = [
             n
             for n in run
             if not (_is_inside(n) and all(a.asname in (None, a.name) for a in n.names))
         ]
-        bound = [a.asname or a.name.split(".")[0] for n in kept for a in n.names]
-        if len(set(bound)) == len(bound):
-            # by the text an import has once normalised: where a package module lives
-            # does not decide the order
-            kept.sort(
-                key=lambda n: (
-                    _text(ast.ImportFrom(module=None, names=n.names, level=0))
-                    if _is_inside(n)
-                    else _text(n)
-                )
+        # by the text an import has once normalised: where a package module lives does not
+        # decide the order
+        kept.sort(
+            key=lambda n: (
+                _text(ast.ImportFrom(module=None, names=n.names, level=0))
+                if _is_inside(n)
+                else _text(n)
             )
+        )
         out.extend(kept)
         run.clear()
 
@@ -288,6 +294,18 @@ def code_fingerprint() -> str:
     if not _CODE_CACHE:
         _CODE_CACHE.append(_fingerprint(_CODE_SOURCES, extra=_stage_modules()))
     return _CODE_CACHE[0]
+
+
+def stage_fingerprint(stage) -> str:
+    """The code fingerprint of the archives that ``stage`` computes: :func:`code_fingerprint`
+    for the technique registry's dispatch (``pipeline.solvers.stage``); for any other stage
+    function (``run_study(..., stage=...)``) that and the function's ``module:qualname``
+    hashed together, so that its archives are never served to a run of the registry's
+    stages, nor the other way round."""
+    name = f"{getattr(stage, '__module__', '?')}:{getattr(stage, '__qualname__', repr(stage))}"
+    if name == "pipeline.solvers:stage":
+        return code_fingerprint()
+    return hashlib.sha256(f"{code_fingerprint()} {name}".encode()).hexdigest()[:16]
 
 
 def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:
