@@ -412,16 +412,22 @@ def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solve
     flipped byte, or the archive of another case, fails the case and writes nothing."""
     study = demo_study(("matching",), (1.0, 2.0))
     c1, c2 = C.expand_study(study)
+    from pipeline.store.provenance import stage_fingerprint
+
     got1 = X.compute_on_worker(c1, fake_solver(), "off", None, "t")
     got2 = X.compute_on_worker(c2, fake_solver(), "off", None, "t")
     assert got1["outcome"]["outcome"] == "converged" and got1["archive"]
-    ok = X._install(c1, got1, tmp_path, False, 1)
+    fp = stage_fingerprint(fake_solver())
+    ok = X._install(c1, got1, tmp_path, False, 1, fp)
+    # an archive of another stage (or other code) than the client's is refused
+    other = X._install(c1, got1, tmp_path / "o", False, 1, "0" * 16)
+    assert other.outcome == "failed" and "runs other pipeline code" in other.message
     assert ok.outcome == "converged" and A.read_archive(c1.path(tmp_path)).result.converged
     bad = bytearray(got2["archive"])
     bad[len(bad) // 2] ^= 0x01
-    o = X._install(c2, dict(got2, archive=bytes(bad)), tmp_path, False, 1)
+    o = X._install(c2, dict(got2, archive=bytes(bad)), tmp_path, False, 1, fp)
     assert o.outcome == "failed" and "failed verification" in o.message
-    o = X._install(c2, dict(got2, archive=got1["archive"]), tmp_path, False, 1)
+    o = X._install(c2, dict(got2, archive=got1["archive"]), tmp_path, False, 1, fp)
     assert o.outcome == "failed" and "case id mismatch" in o.message
     assert not c2.path(tmp_path).exists()
 
