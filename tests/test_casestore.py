@@ -211,7 +211,7 @@ def test_a_claim_is_released_when_linking_the_found_archive_fails(ran, monkeypat
     (case,) = expand_study(narrow)
     calls = []
 
-    def reuse(self, c):
+    def reuse(self, c, since_ns=None):
         calls.append(1)
         if len(calls) == 2:  # the look after the claim
             raise OSError(21, "Is a directory")
@@ -234,3 +234,32 @@ def test_a_study_folder_that_verify_made_is_not_a_run(ran, tmp_path):
     assert verify_study(narrow, out, settings) == 0
     assert (out / "narrow" / "verify").is_dir()
     assert not _has_run(out, "narrow") and _has_run(out, "wide")
+
+
+def test_under_force_a_wait_serves_only_what_was_archived_meanwhile(ran):
+    """A reviewer's report: after waiting for another run's claim under --force, the case's
+    own older archive (the one --force was to replace) was served as fresh."""
+    out, wide, _ = ran
+    case = expand_study(wide)[0]
+    store = _store(out)
+    other = Claim(out, case.case_id, wait=False)  # another run computes the case
+    assert isinstance(store.obtain(case, force=True), Busy)
+    other.release()  # it ends without writing a new archive
+    got = store.obtain(case, force=True, wait=True)
+    assert isinstance(got, Claim)  # the old archive is not served: it is computed again
+    got.release()
+    # an archive written while we waited is served
+    other = Claim(out, case.case_id, wait=False)
+    import threading
+    import time as _time
+
+    def finish():
+        _time.sleep(0.2)
+        os.utime(case.path(out))  # as a fresh archive written by the other run
+        other.release()
+
+    t = threading.Thread(target=finish)
+    t.start()
+    got = store.obtain(case, force=True, wait=True)
+    t.join()
+    assert isinstance(got, Found) and got.path == case.path(out)

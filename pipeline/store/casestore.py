@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import stat
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,6 +87,13 @@ def _file_state(path: Path):
     except OSError:
         return None
     return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def _mtime_ns(p: Path) -> int:
+    try:
+        return os.lstat(p).st_mtime_ns
+    except OSError:
+        return -1
 
 
 def same_file(a: Path, b: Path) -> bool:
@@ -205,12 +213,15 @@ class CaseStore:
         """Whether ``path`` is a verified archive of the running code; reads only."""
         return self.checked(path) is not None
 
-    def find(self, case: Case, reject: bool = True) -> tuple[Path, Result | None] | None:
+    def find(
+        self, case: Case, reject: bool = True, since_ns: int | None = None
+    ) -> tuple[Path, Result | None] | None:
         """``(path, result)`` of a finished, verified archive of ``case`` computed by the
         running code, the first of :meth:`places` that has one; None if there is none.  With
-        ``reject``, archives that fail verification on the way are moved aside."""
+        ``reject``, archives that fail verification on the way are moved aside; with
+        ``since_ns``, only an archive written at or after that time (``time.time_ns()``)."""
         for p in self.places(case):
-            if safe_source(p, self.out):
+            if safe_source(p, self.out) and (since_ns is None or _mtime_ns(p) >= since_ns):
                 got = self.checked(p, reject)
                 if got is not None:
                     return p, got[1]
@@ -248,10 +259,11 @@ class CaseStore:
 
     # ------------------------------------------------------------------ serving
 
-    def reuse(self, case: Case) -> Found | None:
+    def reuse(self, case: Case, since_ns: int | None = None) -> Found | None:
         """A finished archive of ``case`` in its own folder: there already (``archived``), or
-        linked from another study folder (``linked``); None if there is none."""
-        found = self.find(case)
+        linked from another study folder (``linked``); None if there is none.  ``since_ns``:
+        only one written at or after that time (:meth:`find`)."""
+        found = self.find(case, since_ns=since_ns)
         if found is None:
             return None
         src, res = found
@@ -267,20 +279,22 @@ class CaseStore:
         holds the claim and ``wait`` is False).
 
         ``wait``: block on another process's claim; only after an ``obtain`` that found the
-        case busy, so what that process archived is fresh and served even under ``force``.
-        The archive is looked for again once the claim is held: another run may have
-        finished the case between the look and the claim."""
+        case busy, so what that process archived while we waited is fresh and served even
+        under ``force`` (an older archive of the case is not).  The archive is looked for
+        again once the claim is held: another run may have finished the case between the
+        look and the claim."""
         if not force:
             found = self.reuse(case)
             if found is not None:
                 return found
+        waited_since = time.time_ns() if force and wait else None
         try:
             claim = Claim(self.out, case.case_id, wait=wait)
         except _archive.ArchiveBusy as e:
             return Busy(str(e))
         if not force or wait:
             try:
-                found = self.reuse(case)
+                found = self.reuse(case, since_ns=waited_since)
             except BaseException:  # a link that cannot be made: the claim is not kept
                 claim.release()
                 raise
