@@ -568,8 +568,8 @@ def cmd_bench(a) -> int:
         measure_compile()
         return 0
     if a.initial:
-        if a.out is not None or a.jobs is not None:
-            raise UsageError("--initial takes no --out or --jobs")
+        if a.out is not None or a.jobs is not None or a.overrides:
+            raise UsageError("--initial takes no --out, --jobs or --set (it runs fig7 as it is)")
         from pipeline.bench import bench_initial
 
         return int(bench_initial("fig7", a.as_json))
@@ -615,6 +615,8 @@ def cmd_bench(a) -> int:
     if a.out is not None or a.jobs is not None:
         raise UsageError("--out and --jobs apply to bench --studies")
     if a.verifier:
+        if a.as_json:
+            raise UsageError("--verifier takes no --json (it prints a table)")
         from pipeline.bench import bench_verifier
         from pipeline.study.schema import Scenario, SolverOptions
 

@@ -19,8 +19,8 @@ from pipeline.study.cases import expand_study
 
 def _store(out):
     """The case store of runs with the fake stage (its archives carry its fingerprint)."""
+    from pipeline.run.runner import stage_fingerprint
     from pipeline.run.synthetic import fake_stage
-    from pipeline.store.provenance import stage_fingerprint
 
     return CaseStore(out, fingerprint=stage_fingerprint(fake_stage))
 
@@ -181,11 +181,17 @@ def test_the_report_reads_the_current_codes_copy_and_passes_over_a_corrupt_one(r
     assert CaseStore(out).archived(case) == out / "abc" / case.filename
     (out / "abc" / case.filename).unlink()
     assert CaseStore(out).archived(case) == good  # older code, still data to read
-    # the study's own partial: its own path is reported, not another folder's copy
+    # the study's own .partial or .rejected: a good copy elsewhere is read (a reviewer's
+    # report: the report had exited 2 "incomplete archive" though fig7 held the case)
     own = case.path(out)
     own.parent.mkdir()
     A.partial_path(own).write_bytes(b"half")
+    assert CaseStore(out).archived(case) == good
+    # with no good copy anywhere, the study's own .partial is named; else a corrupt copy
+    good.write_bytes(bytes(data))
     assert CaseStore(out).archived(case) == own
+    A.partial_path(own).unlink()
+    assert CaseStore(out).archived(case) == good  # the corrupt copy: the reader names it
 
 
 def test_an_archive_of_a_custom_stage_is_not_served_to_the_registrys(tmp_path, capsys):
@@ -263,3 +269,27 @@ def test_under_force_a_wait_serves_only_what_was_archived_meanwhile(ran):
     got = store.obtain(case, force=True, wait=True)
     t.join()
     assert isinstance(got, Found) and got.path == case.path(out)
+
+
+def test_the_report_judges_the_verification_of_the_plan_the_study_reads(ran, monkeypatch):
+    """A reviewer's report: a verification was drawn as current because a copy with its
+    digest survived in another study's folder, although the study now reads another plan."""
+    import shutil
+
+    from pipeline.report.verification import read_verifications
+    from pipeline.run.verify import verify_study
+
+    out, wide, narrow = ran
+    (case,) = expand_study(narrow)
+    settings = [narrow.verify.settings()[0] | {"flights": 20}]
+    assert verify_study(narrow, out, settings) == 0
+    assert len(read_verifications(out)[0]) == 1
+    # "older code" copy in another folder, then the study's own newer plan
+    (out / "old").mkdir()
+    shutil.copy(out / "wide" / case.filename, out / "old" / case.filename)
+    data = (out / "wide" / case.filename).read_bytes()
+    case.path(out).parent.mkdir(exist_ok=True)
+    S.run_study(narrow, out, rerun="off", force=True)  # a fresh plan in narrow/
+    assert case.path(out).read_bytes() != data
+    found, problems = read_verifications(out)
+    assert found == [] and any("stale" in p for p in problems)

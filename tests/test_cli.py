@@ -250,10 +250,20 @@ def test_ctrl_c_while_the_figures_are_drawn_says_the_cases_are_archived(
     assert len(list((out / "mine").glob("*.mcap"))) == 1
 
 
-@pytest.mark.parametrize("extra", [["--set", "scenario.M=10"], ["--json"], ["--jobs", "2"]])
-def test_bench_compile_refuses_what_it_does_not_take(extra, capsys):
-    """A reviewer's report: bench --compile ran (a minute) ignoring --set and --json."""
+@pytest.mark.parametrize(
+    "mode,extra",
+    [
+        ("--compile", ["--set", "scenario.M=10"]),
+        ("--compile", ["--json"]),
+        ("--compile", ["--jobs", "2"]),
+        ("--initial", ["--set", "scenario.nonexistent=1"]),
+        ("--verifier", ["--json"]),
+    ],
+)
+def test_bench_refuses_what_a_mode_does_not_take(mode, extra, capsys):
+    """Reviewers' reports: bench --compile and --initial ran (minutes) ignoring --set,
+    --compile and --verifier printed text under --json."""
     from pipeline.cli import main
 
-    assert main(["bench", "--compile", *extra]) == 2
-    assert "--compile takes no" in capsys.readouterr().err
+    assert main(["bench", mode, *extra]) == 2
+    assert f"{mode} takes no" in capsys.readouterr().err

@@ -412,12 +412,12 @@ def test_the_client_refuses_an_archive_that_is_not_the_case(tmp_path, fake_solve
     flipped byte, or the archive of another case, fails the case and writes nothing."""
     study = demo_study(("matching",), (1.0, 2.0))
     c1, c2 = C.expand_study(study)
-    from pipeline.store.provenance import stage_fingerprint
+    from pipeline.run.runner import stage_fingerprint
 
-    got1 = X.compute_on_worker(c1, fake_solver(), "off", None, "t")
-    got2 = X.compute_on_worker(c2, fake_solver(), "off", None, "t")
-    assert got1["outcome"]["outcome"] == "converged" and got1["archive"]
     fp = stage_fingerprint(fake_solver())
+    got1 = X.compute_on_worker(c1, fake_solver(), "off", None, "t", fp)
+    got2 = X.compute_on_worker(c2, fake_solver(), "off", None, "t", fp)
+    assert got1["outcome"]["outcome"] == "converged" and got1["archive"]
     ok = X._install(c1, got1, tmp_path, False, 1, fp)
     # an archive of another stage (or other code) than the client's is refused
     other = X._install(c1, got1, tmp_path / "o", False, 1, "0" * 16)

@@ -220,11 +220,34 @@ def test_a_package_import_that_shadows_another_keeps_the_order():
 
 
 def test_a_custom_stage_has_its_own_fingerprint():
-    """A reviewer's report: archives made by run_study(..., stage=fake) carried the
-    registry's fingerprint, so a plain run served them."""
+    """Reviewers' reports: archives made by run_study(..., stage=f) carried the registry's
+    fingerprint (a plain run served them); then a functools.wraps copy of the dispatcher
+    passed for it, two lambdas of one name shared one, and a functools.partial's differed
+    in every process (its repr holds an address), failing every case on Dask workers."""
+    import functools
+
     from pipeline import solvers
+    from pipeline.run.runner import stage_fingerprint
     from pipeline.run.synthetic import fake_stage
 
-    assert P.stage_fingerprint(solvers.stage) == P.code_fingerprint()
-    assert P.stage_fingerprint(fake_stage) != P.code_fingerprint()
-    assert P.stage_fingerprint(fake_stage) == P.stage_fingerprint(fake_stage)
+    assert stage_fingerprint(solvers.DISPATCH) == P.code_fingerprint()
+    fp = stage_fingerprint(fake_stage)
+    assert fp != P.code_fingerprint() and fp == stage_fingerprint(fake_stage)
+    wrapped = functools.wraps(solvers.DISPATCH)(lambda *a: fake_stage(*a))
+    assert stage_fingerprint(wrapped) != P.code_fingerprint()
+    two = lambda *a: fake_stage(*a, iterations=2)  # noqa: E731
+    five = lambda *a: fake_stage(*a, iterations=5)  # noqa: E731
+    assert stage_fingerprint(two) != stage_fingerprint(five)
+    p3, p3_again = (functools.partial(fake_stage, iterations=3) for _ in range(2))
+    assert stage_fingerprint(p3) == stage_fingerprint(p3_again)
+    assert stage_fingerprint(p3) != stage_fingerprint(functools.partial(fake_stage, iterations=4))
+
+
+def test_two_top_level_imports_of_one_name_keep_their_order():
+    """A reviewer's report: at module level `from math import sqrt` then `from numpy import
+    sqrt` hashed like the reverse, though another sqrt runs."""
+    D = P.definition_digests
+    a, b = "from math import sqrt\n", "from numpy import sqrt\n"
+    assert sorted(D(a + b)) != sorted(D(b + a))
+    c, d = "from math import pi\n", "from numpy import e\n"
+    assert sorted(D(c + d)) == sorted(D(d + c))  # distinct names: the order does not count

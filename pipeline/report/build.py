@@ -256,10 +256,10 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
 
 def _deployment_studies(rep: _Report) -> list:
     """Every random-deployment study (kind = "deployments") that has been run into
-    ``rep.out`` (its folder exists; ``run paper`` does not run them)."""
+    ``rep.out`` (its run.json is there: :func:`_has_run`; ``run paper`` does not run them)."""
     found = []
     for path in sorted(rep.studies_dir.glob("*.toml")):
-        if not (rep.out / path.stem).is_dir():
+        if not _has_run(rep.out, path.stem):
             continue
         study = rep.store.load(path.stem)
         if study is not None and study.kind == "deployments":

@@ -131,6 +131,7 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
     note = store.note_read if store is not None else (lambda path: None)
     found, problems = [], []
     sources: dict[Path, tuple] = {}  # source archive -> (sha256 digest, its Verdict)
+    cases = CaseStore(out)
     for path in sorted(out.glob(f"*/{VERIFY_DIR}/*.mcap")):
         note(path)
         try:
@@ -138,18 +139,12 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
         except _archive.ArchiveError as e:
             problems.append(f"rejected: {e}")
             continue
-        # the verified plan: in this study's folder, else the same case id archived under
-        # another study's (verify reads it there), the one with the recorded digest
-        study = path.parent.parent.name
+        # the plan this study reads (its own folder's, else the same case id archived under
+        # another study's: CaseStore.archived), which must be the one verified (its digest)
         name = str(arch.case.get("source_archive", ""))
-        places = CaseStore(out).places_named(study, name) if name else [path.parent.parent]
-        for src in places:
-            if src not in sources:
-                sources[src] = _source_record(src, note)
-            if sources[src][0] == arch.case.get("source_sha256"):
-                break
-        else:
-            src = places[0]
+        src = cases.archived_named(path.parent.parent.name, name) if name else path.parent.parent
+        if src not in sources:
+            sources[src] = _source_record(src, note)
         digest, verdict = sources[src]
         if digest is None or digest != arch.case.get("source_sha256"):
             problems.append(

@@ -41,7 +41,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from pipeline.run.runner import Outcome, case_base, default_stage, run_case, sigint_deferred
+from pipeline.run.runner import (
+    Outcome,
+    case_base,
+    default_stage,
+    run_case,
+    sigint_deferred,
+    stage_fingerprint,
+)
 from pipeline.store import archive as _archive
 from pipeline.store import provenance as _provenance
 from pipeline.store import safeio
@@ -360,7 +367,7 @@ def open_client(
 
 
 def compute_on_worker(
-    case: Case, stage: Stage, rerun: str, rerun_url: str | None, topic: str
+    case: Case, stage: Stage, rerun: str, rerun_url: str | None, topic: str, fingerprint: str
 ) -> dict:
     """Run on a Dask worker: compute ``case`` in a private temporary folder and return
     ``{"outcome": <Outcome fields>, "archive": <the archive's bytes or None>, "worker":
@@ -402,6 +409,7 @@ def compute_on_worker(
             live=live,
             progress=ProgressObserver(case.case_id, send),
             stage=stage,
+            fingerprint=fingerprint,
         )
         path = case.path(tmp)
         data = path.read_bytes() if path.is_file() else None
@@ -552,7 +560,12 @@ def run_on_dask(
 
     subscribed: list = []
     queue, waiting = deque(work), []  # waiting: cases another run holds
-    store = CaseStore(out, fingerprint=_provenance.stage_fingerprint(stage))
+    # the fingerprint is the client's, computed once: the workers' archives must carry it
+    store = CaseStore(out, fingerprint=stage_fingerprint(stage))
+
+    def _fingerprint_of(c: Case) -> str:
+        return _provenance.code_fingerprint() if c.kind == "rate" else store.fingerprint
+
     inflight: dict = {}  # future -> (work item, claim)
 
     def submit(w, claim) -> None:
@@ -568,6 +581,7 @@ def run_on_dask(
             mode,
             url,
             topic,
+            _fingerprint_of(c),
             key=f"{c.technique}-{c.case_id}-{secrets.token_hex(4)}",
             priority=int(cost(c)),
             pure=False,
@@ -599,7 +613,7 @@ def run_on_dask(
                 o = _lost(c, out, e, tries)
             else:
                 try:
-                    o = _install(c, got, out, mode == "save", tries, store.fingerprint)
+                    o = _install(c, got, out, mode == "save", tries, _fingerprint_of(c))
                 except OSError as e:  # its archive cannot be written here: this case only
                     o = Outcome.crashed(c, out, e)
         finally:
@@ -650,7 +664,7 @@ def run_on_dask(
                     out,
                     mode == "save",
                     max(starts[w.case.case_id], 1),
-                    store.fingerprint,
+                    _fingerprint_of(w.case),
                 )
             except Exception:  # not readable in time: it is computed by the next run
                 inflight[fut] = (w, claim)

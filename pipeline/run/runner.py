@@ -199,6 +199,15 @@ def case_base(case: Case, path: Path) -> dict:
     )
 
 
+def stage_fingerprint(stage: Stage) -> str:
+    """The code fingerprint of the archives ``stage`` computes
+    (:func:`pipeline.store.provenance.stage_fingerprint`): the running code's for the
+    registry's dispatch, another for any other stage function."""
+    from pipeline import solvers
+
+    return _provenance.stage_fingerprint(stage, registry=stage is solvers.DISPATCH)
+
+
 def default_stage() -> Stage:
     """The stage function of a run that names none: the technique registry's dispatch,
     :func:`pipeline.solvers.stage` (as it is when the run starts)."""
@@ -224,6 +233,7 @@ def run_case(
     log=print,
     progress=None,
     stage: Stage | None = None,
+    fingerprint: str | None = None,
 ) -> Outcome:
     """Run one case into its archive ``case.path(out)``, unless a finished archive of the
     same case id exists (and not ``force``): in this study's folder (obtained ``archived``)
@@ -239,10 +249,16 @@ def run_case(
     after the writer is closed (the ``.partial`` stays); any other exception fails the case.
     ``stage``: the function ``stage(technique, scenario, Q_mbit, options)`` that computes an
     SCA case (a generator of Iterates, then one Result: :mod:`pipeline.study.stage`); None
-    for :func:`default_stage`.
+    for :func:`default_stage`.  ``fingerprint``: the code fingerprint its archive carries and
+    a reused archive must carry (None: :func:`stage_fingerprint` of ``stage``; the rate curve
+    is the running code's whatever the stage); a worker gets the client's.
     """
     stage = stage if stage is not None else default_stage()
-    store = CaseStore(out, log, _provenance.stage_fingerprint(stage))
+    if fingerprint is None:
+        fingerprint = (
+            _provenance.code_fingerprint() if case.kind == "rate" else stage_fingerprint(stage)
+        )
+    store = CaseStore(out, log, fingerprint)
     got = store.obtain(case, force)
     if isinstance(got, Busy):  # wait for the other process; what it made is fresh
         got = store.obtain(case, force, wait=True)
@@ -251,7 +267,9 @@ def run_case(
     assert isinstance(got, Claim)
     try:
         path = case.path(out)
-        return _compute(case, out, path, case_base(case, path), live, argv, log, progress, stage)
+        return _compute(
+            case, out, path, case_base(case, path), live, argv, log, progress, stage, fingerprint
+        )
     finally:
         got.release()
 
@@ -309,18 +327,22 @@ class _SigintSeen:
         return False
 
 
-def _compute(case, out, path, base, live, argv, log, progress, stage) -> Outcome:
+def _compute(case, out, path, base, live, argv, log, progress, stage, fingerprint) -> Outcome:
     with _SigintSeen() as sigint:
-        return _compute_watched(case, out, path, base, live, argv, log, progress, stage, sigint)
+        return _compute_watched(
+            case, out, path, base, live, argv, log, progress, stage, fingerprint, sigint
+        )
 
 
-def _compute_watched(case, out, path, base, live, argv, log, progress, stage, sigint) -> Outcome:
+def _compute_watched(
+    case, out, path, base, live, argv, log, progress, stage, fingerprint, sigint
+) -> Outcome:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         # the subproblem formulation that computed it (also in the case's solver options)
         prov = dict(
             _provenance.provenance(argv),
-            code_fingerprint=_provenance.stage_fingerprint(stage),
+            code_fingerprint=fingerprint,
             model=reference_values(case.scenario),
             solver_backend=case.solver.backend,
         )

@@ -19,11 +19,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.run.runner import Outcome, check_case, default_stage, run_case, sigint_deferred
+from pipeline.run.runner import (
+    Outcome,
+    check_case,
+    default_stage,
+    run_case,
+    sigint_deferred,
+    stage_fingerprint,
+)
 from pipeline.store import archive as _archive
 from pipeline.store import safeio
 from pipeline.store.casestore import RUN_LOG, CaseStore
-from pipeline.store.provenance import stage_fingerprint
 from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import Case, expand_study, q_tag
 from pipeline.study.jsonvalues import plain

@@ -45,3 +45,8 @@ def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
         raise ValueError(f"unknown technique {technique!r}")
     module = importlib.import_module(REGISTRY[technique].stage_module)
     return module.stage(technique, sc, Q_mbit, options)
+
+
+#: the registry's dispatch itself, :func:`stage` as defined here (a test may put another
+#: function at ``pipeline.solvers.stage``; a run tells them apart by this object)
+DISPATCH = stage

@@ -203,7 +203,7 @@ class CaseStore:
                         moved = f"moved aside to {aside.name}"
                     except OSError as oe:
                         moved = f"could not move it aside ({oe.strerror})"
-                self.log(f"rejected {e}; {moved}; the case is computed again", file=sys.stderr)
+                self.log(f"rejected {e}; {moved}; it is not served", file=sys.stderr)
             return None
         if meta["provenance"].get("code_fingerprint") != self.fingerprint:
             return None
@@ -228,34 +228,44 @@ class CaseStore:
         return None
 
     def archived(self, case: Case) -> Path:
-        """The archive to read for ``case`` (the report's, the API's and ``verify``'s look-up).
+        """The archive to read for ``case`` (the report's, the API's and ``verify``'s look-up):
+        :meth:`archived_named` of its study and file name."""
+        return self.archived_named(case.study, case.filename)
 
-        Its own path if anything of it is there (a complete archive, a damaged one, a
-        ``.partial`` or ``.rejected`` one: the reader reports what it finds, as before there
-        was a store).  Else, among the same case id archived under other study folders (after
+    def archived_named(self, study: str, filename: str) -> Path:
+        """The archive ``filename`` of study ``study`` to read.
+
+        Its own path if a file is there (complete or damaged: the reader reports what it
+        finds).  Else, among the same case id archived under other study folders (after
         ``run fig7``, Figs. 3-6 read fig7's cases), one that verifies: the first made by the
         running code, else the first of any code (reading is not serving a cached result, so
-        an older archive is still data); corrupt copies are passed over, never moved.  Else
-        its own path (missing)."""
-        places = self.places(case)
+        an older archive is still data).  Else its own path if its ``.partial`` or
+        ``.rejected`` is there, else the first corrupt copy elsewhere (the reader names it),
+        else its own path (missing).  Corrupt copies are never moved here."""
+        places = self.places_named(study, filename)
         own = places[0]
-        if any(
-            os.path.lexists(p)
-            for p in (own, _archive.partial_path(own), Path(str(own) + REJECTED_SUFFIX))
-        ):
+        if os.path.lexists(own):
             return own
-        older = None
+        older = corrupt = None
         for p in places[1:]:
             if not safe_source(p, self.out):
                 continue
             try:
                 meta, _ = _archive.read_verified(p)
             except _archive.ArchiveError:
+                corrupt = corrupt or p
                 continue
             if meta["provenance"].get("code_fingerprint") == self.fingerprint:
                 return p
             older = older or p
-        return older or own
+        if older is not None:
+            return older
+        if any(
+            os.path.lexists(p)
+            for p in (_archive.partial_path(own), Path(str(own) + REJECTED_SUFFIX))
+        ):
+            return own
+        return corrupt or own
 
     # ------------------------------------------------------------------ serving
 

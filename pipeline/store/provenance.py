@@ -236,12 +236,19 @@ def definition_digests(source: str, names=None, where: str = "source") -> list[s
     between modules keeps them."""
     tree = ast.parse(source)
     out, found = [], []
+    imported: dict[str, list[str]] = {}  # name -> where each top-level import takes it from
     for i, node in enumerate(tree.body):
         if i == 0 and _is_docstring(node):
             continue
         if isinstance(node, (ast.Import, ast.ImportFrom)):
             if names is None:
                 out += _import_bindings(node)
+                inside = _is_inside(node)
+                for a in node.names:
+                    origin = "(package)" if inside else getattr(node, "module", None) or ""
+                    imported.setdefault(a.asname or a.name.split(".")[0], []).append(
+                        f"{origin}.{a.name}"
+                    )
             continue
         if names is not None:
             hit = [n for n in _bound(node) if n in names]
@@ -250,6 +257,8 @@ def definition_digests(source: str, names=None, where: str = "source") -> list[s
             found += hit
         node = _Normalised().visit(node)
         out.append(hashlib.sha256(_text(node).encode()).hexdigest())
+    # a name that two top-level imports bind: the later wins, so their order counts
+    out += [f"shadowed {n} <- {' then '.join(w)}" for n, w in imported.items() if len(w) > 1]
     if names is not None and sorted(found) != sorted(names):
         raise ValueError(
             f"{where}: the code fingerprint needs {', '.join(sorted(names))} "
@@ -296,16 +305,41 @@ def code_fingerprint() -> str:
     return _CODE_CACHE[0]
 
 
-def stage_fingerprint(stage) -> str:
+def stage_fingerprint(stage, registry: bool) -> str:
     """The code fingerprint of the archives that ``stage`` computes: :func:`code_fingerprint`
-    for the technique registry's dispatch (``pipeline.solvers.stage``); for any other stage
-    function (``run_study(..., stage=...)``) that and the function's ``module:qualname``
-    hashed together, so that its archives are never served to a run of the registry's
-    stages, nor the other way round."""
-    name = f"{getattr(stage, '__module__', '?')}:{getattr(stage, '__qualname__', repr(stage))}"
-    if name == "pipeline.solvers:stage":
+    for the technique registry's dispatch (``registry``: ``stage`` is
+    ``pipeline.solvers.DISPATCH``); for any other stage function (``run_study(...,
+    stage=...)``) that and a digest of the function hashed together (:func:`_callable_digest`),
+    so that its archives are never served to a run of the registry's stages, nor the other
+    way round, nor to another such function.  Computed once by the client of a run and
+    handed to its workers."""
+    if registry:
         return code_fingerprint()
-    return hashlib.sha256(f"{code_fingerprint()} {name}".encode()).hexdigest()[:16]
+    return hashlib.sha256(f"{code_fingerprint()} {_callable_digest(stage)}".encode()).hexdigest()[
+        :16
+    ]
+
+
+def _callable_digest(f) -> str:
+    """sha256 of what a stage function is: its pickle by cloudpickle (a module-level function
+    by reference, a lambda or closure by value: its code and constants; a
+    ``functools.partial`` with its arguments) and the source of the function(s) behind it
+    where it can be read (a module-level function's body too)."""
+    import inspect
+
+    import cloudpickle
+
+    h = hashlib.sha256(cloudpickle.dumps(f, protocol=5))
+    seen = set()
+    for g in (f, getattr(f, "func", None), getattr(f, "__wrapped__", None)):
+        if g is None or id(g) in seen:
+            continue
+        seen.add(id(g))
+        try:
+            h.update(inspect.getsource(g).encode())
+        except (OSError, TypeError):
+            pass
+    return h.hexdigest()
 
 
 def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:
