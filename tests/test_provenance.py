@@ -251,3 +251,34 @@ def test_two_top_level_imports_of_one_name_keep_their_order():
     assert sorted(D(a + b)) != sorted(D(b + a))
     c, d = "from math import pi\n", "from numpy import e\n"
     assert sorted(D(c + d)) == sorted(D(d + c))  # distinct names: the order does not count
+
+
+def test_a_stage_closures_state_does_not_change_its_fingerprint():
+    """The digest of a stage is of its code, not of what it holds: a counting closure's
+    list grows between runs (its archives were recomputed by every run), a callable
+    object's attributes change."""
+    from pipeline.run.runner import stage_fingerprint
+    from pipeline.run.synthetic import fake_stage
+
+    calls: list = []
+
+    def counting(technique, sc, Q, options):
+        calls.append(technique)
+        return fake_stage(technique, sc, Q, options)
+
+    before = stage_fingerprint(counting)
+    calls.extend(["general"] * 3)
+    assert stage_fingerprint(counting) == before
+
+    class Stage:
+        def __init__(self):
+            self.n = 0
+
+        def __call__(self, technique, sc, Q, options):
+            self.n += 1
+            return fake_stage(technique, sc, Q, options)
+
+    s = Stage()
+    fp = stage_fingerprint(s)
+    s.n = 7
+    assert stage_fingerprint(s) == fp != stage_fingerprint(counting)

@@ -321,25 +321,54 @@ def stage_fingerprint(stage, registry: bool) -> str:
 
 
 def _callable_digest(f) -> str:
-    """sha256 of what a stage function is: its pickle by cloudpickle (a module-level function
-    by reference, a lambda or closure by value: its code and constants; a
-    ``functools.partial`` with its arguments) and the source of the function(s) behind it
-    where it can be read (a module-level function's body too)."""
+    """sha256 of what a stage function is, not of the state it holds (a closure's list of
+    calls grows between runs): for a function its ``module:qualname``, its code (bytecode,
+    constants, names; nested code too) and its source where it can be read; for a
+    ``functools.partial`` that of its function and its arguments; for a callable object that
+    of its class's ``__call__``; then what ``functools.wraps`` wrapped."""
+    import functools
     import inspect
 
-    import cloudpickle
+    parts: list[str] = []
+    seen: set[int] = set()
 
-    h = hashlib.sha256(cloudpickle.dumps(f, protocol=5))
-    seen = set()
-    for g in (f, getattr(f, "func", None), getattr(f, "__wrapped__", None)):
-        if g is None or id(g) in seen:
-            continue
+    def code_text(code) -> str:
+        consts = [code_text(c) if hasattr(c, "co_code") else repr(c) for c in code.co_consts]
+        return f"{code.co_code.hex()} {consts} {code.co_names}"
+
+    def add(g, depth: int = 0) -> None:
+        if g is None or id(g) in seen or depth > 8:
+            return
         seen.add(id(g))
+        if isinstance(g, functools.partial):
+            import cloudpickle
+
+            parts.append(
+                "partial "
+                + hashlib.sha256(
+                    cloudpickle.dumps((g.args, sorted(g.keywords.items())), protocol=5)
+                ).hexdigest()
+            )
+            add(g.func, depth + 1)
+            return
+        parts.append(f"{getattr(g, '__module__', None)}:{getattr(g, '__qualname__', None)}")
+        code = getattr(g, "__code__", None)
+        if code is None and not isinstance(g, type):  # a callable object: its class's code
+            call = next(
+                (vars(k)["__call__"] for k in type(g).__mro__ if "__call__" in vars(k)), None
+            )
+            parts.append(f"{type(g).__module__}:{type(g).__qualname__}")
+            code = getattr(call, "__code__", None)
+        if code is not None:
+            parts.append(code_text(code))
         try:
-            h.update(inspect.getsource(g).encode())
+            parts.append(inspect.getsource(g if code is getattr(g, "__code__", None) else type(g)))
         except (OSError, TypeError):
             pass
-    return h.hexdigest()
+        add(getattr(g, "__wrapped__", None), depth + 1)
+
+    add(f)
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
 def provenance(argv: list[str] | None = None, start: datetime | None = None) -> dict:

@@ -384,7 +384,9 @@ def test_a_deployments_study_run_into_out_without_all_its_archives_is_missing(tm
         "[deployments]\ncount = 2\nK = 2\nW = 2\n",
         encoding="utf-8",
     )
-    (out / "dep").mkdir()
+    (out / "dep").mkdir()  # a folder alone (made by verify or export, say) is not a run
+    assert build_report(out, False, studies) == 0
+    (out / "dep" / "run.json").write_text("{}")  # a run that ended before any archive
     capsys.readouterr()
     assert build_report(out, False, studies) == 2
     err = capsys.readouterr().err
