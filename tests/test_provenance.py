@@ -243,6 +243,39 @@ def test_a_custom_stage_has_its_own_fingerprint():
     assert stage_fingerprint(p3) != stage_fingerprint(functools.partial(fake_stage, iterations=4))
 
 
+def test_a_custom_stage_is_never_served_to_another_process(tmp_path):
+    """A reviewer's report: a custom stage defined in a module kept its fingerprint when a
+    helper it calls changed, and a stale archive was served.  The pipeline cannot see that
+    code: a custom stage's archives are not served to another process."""
+    import subprocess
+    import sys
+
+    code = (
+        "from pipeline.run.runner import stage_fingerprint\n"
+        "from pipeline.run.synthetic import fake_stage\n"
+        "print(stage_fingerprint(fake_stage))\n"
+    )
+    fps = {
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout
+        for _ in range(2)
+    }
+    assert len(fps) == 2
+
+
+def test_two_imports_of_one_name_from_the_package_keep_their_modules_and_order():
+    """A reviewer's report: two package imports of f from two modules were both recorded as
+    (package).f, so swapping them (another f runs) kept the fingerprint."""
+    D = P.definition_digests
+    a, b = "from pipeline.model.power import f\n", "from pipeline.model.rate import f\n"
+    assert sorted(D(a + b)) != sorted(D(b + a))
+    fa, fb = "    from .power import f\n", "    from .rate import f\n"
+    assert D("def g():\n" + fa + fb + "    return f()\n") != D(
+        "def g():\n" + fb + fa + "    return f()\n"
+    )
+
+
 def test_two_top_level_imports_of_one_name_keep_their_order():
     """A reviewer's report: at module level `from math import sqrt` then `from numpy import
     sqrt` hashed like the reverse, though another sqrt runs."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import hashlib
 import platform
+import secrets
 import subprocess
 import sys
 from datetime import datetime, timezone
@@ -143,7 +144,9 @@ def _imports_in_order(body: list) -> list:
         # binding wins, also over a package definition of that name)
         bound = [a.asname or a.name.split(".")[0] for n in run for a in n.names]
         if len(set(bound)) != len(bound):
-            out.extend(run)
+            for n in run:  # in order, each with its module (normalising drops a package's)
+                where = "." * getattr(n, "level", 0) + (getattr(n, "module", None) or "")
+                out.extend([ast.Expr(ast.Constant(f"import from {where}")), n])
             run.clear()
             return
         kept = [
@@ -245,7 +248,9 @@ def definition_digests(source: str, names=None, where: str = "source") -> list[s
                 out += _import_bindings(node)
                 inside = _is_inside(node)
                 for a in node.names:
-                    origin = "(package)" if inside else getattr(node, "module", None) or ""
+                    origin = getattr(node, "module", None) or ""
+                    if inside:  # where it comes from, for a name that two imports bind
+                        origin = "." * getattr(node, "level", 0) + origin
                     imported.setdefault(a.asname or a.name.split(".")[0], []).append(
                         f"{origin}.{a.name}"
                     )
@@ -308,16 +313,22 @@ def code_fingerprint() -> str:
 def stage_fingerprint(stage, registry: bool) -> str:
     """The code fingerprint of the archives that ``stage`` computes: :func:`code_fingerprint`
     for the technique registry's dispatch (``registry``: ``stage`` is
-    ``pipeline.solvers.DISPATCH``); for any other stage function (``run_study(...,
-    stage=...)``) that and a digest of the function hashed together (:func:`_callable_digest`),
-    so that its archives are never served to a run of the registry's stages, nor the other
-    way round, nor to another such function.  Computed once by the client of a run and
-    handed to its workers."""
+    ``pipeline.solvers.DISPATCH``).  For any other stage function (``run_study(...,
+    stage=...)``) the pipeline cannot tell whether its code, or code it calls, changed
+    between two runs: its fingerprint is that of this process (the code fingerprint, a token
+    drawn once per process, and :func:`_callable_digest` of the function, which tells two
+    stages of one process apart), computed by the client and handed to its workers.  Its
+    archives are used within the process (a case shared by two studies), never served to a
+    run of another process, nor to a run of the registry's stages, nor the other way round."""
     if registry:
         return code_fingerprint()
-    return hashlib.sha256(f"{code_fingerprint()} {_callable_digest(stage)}".encode()).hexdigest()[
-        :16
-    ]
+    if not _RUN_TOKEN:
+        _RUN_TOKEN.append(secrets.token_hex(8))
+    mark = f"{code_fingerprint()} stage {_RUN_TOKEN[0]} {_callable_digest(stage)}"
+    return hashlib.sha256(mark.encode()).hexdigest()[:16]
+
+
+_RUN_TOKEN: list[str] = []
 
 
 def _callable_digest(f) -> str:
