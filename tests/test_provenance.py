@@ -243,25 +243,35 @@ def test_a_custom_stage_has_its_own_fingerprint():
     assert stage_fingerprint(p3) != stage_fingerprint(functools.partial(fake_stage, iterations=4))
 
 
-def test_a_custom_stage_is_never_served_to_another_process(tmp_path):
-    """A reviewer's report: a custom stage defined in a module kept its fingerprint when a
-    helper it calls changed, and a stale archive was served.  The pipeline cannot see that
-    code: a custom stage's archives are not served to another process."""
+def test_a_custom_stages_fingerprint_follows_its_module_and_holds_across_processes(tmp_path):
+    """A reviewer's report: a stage defined in a module kept its fingerprint when a helper
+    beside it changed, and the old archive was served.  Its whole module is part of it now,
+    and it is the same in every process (a killed run of it resumes)."""
     import subprocess
     import sys
 
-    code = (
-        "from pipeline.run.runner import stage_fingerprint\n"
+    mod = tmp_path / "mystage.py"
+    text = (
         "from pipeline.run.synthetic import fake_stage\n"
-        "print(stage_fingerprint(fake_stage))\n"
+        "ITER = 3\n"
+        "def helper():\n    return ITER\n"
+        "def stage(t, sc, Q, o):\n    return fake_stage(t, sc, Q, o, iterations=helper())\n"
     )
-    fps = {
-        subprocess.run(
-            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    code = (
+        "import mystage\nfrom pipeline.run.runner import stage_fingerprint\n"
+        "print(stage_fingerprint(mystage.stage))\n"
+    )
+
+    def fp():
+        return subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tmp_path
         ).stdout
-        for _ in range(2)
-    }
-    assert len(fps) == 2
+
+    mod.write_text(text)
+    first = fp()
+    assert first == fp()
+    mod.write_text(text.replace("ITER = 3", "ITER = 5"))
+    assert fp() != first
 
 
 def test_two_imports_of_one_name_from_the_package_keep_their_modules_and_order():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import ast
 import hashlib
 import platform
-import secrets
 import subprocess
 import sys
 from datetime import datetime, timezone
@@ -313,30 +312,25 @@ def code_fingerprint() -> str:
 def stage_fingerprint(stage, registry: bool) -> str:
     """The code fingerprint of the archives that ``stage`` computes: :func:`code_fingerprint`
     for the technique registry's dispatch (``registry``: ``stage`` is
-    ``pipeline.solvers.DISPATCH``).  For any other stage function (``run_study(...,
-    stage=...)``) the pipeline cannot tell whether its code, or code it calls, changed
-    between two runs: its fingerprint is that of this process (the code fingerprint, a token
-    drawn once per process, and :func:`_callable_digest` of the function, which tells two
-    stages of one process apart), computed by the client and handed to its workers.  Its
-    archives are used within the process (a case shared by two studies), never served to a
-    run of another process, nor to a run of the registry's stages, nor the other way round."""
+    ``pipeline.solvers.DISPATCH``); for any other stage function (``run_study(...,
+    stage=...)``) that and :func:`_callable_digest` of the function hashed together, so that
+    its archives are never served to a run of the registry's stages, nor the other way
+    round, nor to another function, and are served to the next run of the same function
+    (a killed run resumes).  Computed by the client and handed to the workers."""
     if registry:
         return code_fingerprint()
-    if not _RUN_TOKEN:
-        _RUN_TOKEN.append(secrets.token_hex(8))
-    mark = f"{code_fingerprint()} stage {_RUN_TOKEN[0]} {_callable_digest(stage)}"
+    mark = f"{code_fingerprint()} stage {_callable_digest(stage)}"
     return hashlib.sha256(mark.encode()).hexdigest()[:16]
-
-
-_RUN_TOKEN: list[str] = []
 
 
 def _callable_digest(f) -> str:
     """sha256 of what a stage function is, not of the state it holds (a closure's list of
     calls grows between runs): for a function its ``module:qualname``, its code (bytecode,
-    constants, names; nested code too) and its source where it can be read; for a
-    ``functools.partial`` that of its function and its arguments; for a callable object that
-    of its class's ``__call__``; then what ``functools.wraps`` wrapped."""
+    constants, names; nested code too), its source and the whole source file it is defined
+    in (the helpers and constants beside it); for a ``functools.partial`` that of its
+    function and its arguments; for a callable object that of its class; then what
+    ``functools.wraps`` wrapped.  Code in other modules that the function calls is not seen:
+    after changing it, run with ``--force`` (``force=True``)."""
     import functools
     import inspect
 
@@ -372,8 +366,13 @@ def _callable_digest(f) -> str:
             code = getattr(call, "__code__", None)
         if code is not None:
             parts.append(code_text(code))
+        owner = g if code is getattr(g, "__code__", None) else type(g)
         try:
-            parts.append(inspect.getsource(g if code is getattr(g, "__code__", None) else type(g)))
+            parts.append(inspect.getsource(owner))
+        except (OSError, TypeError):
+            pass
+        try:  # the whole module it is defined in: the helpers and constants beside it
+            parts.append(Path(inspect.getsourcefile(owner) or "").read_text(encoding="utf-8"))
         except (OSError, TypeError):
             pass
         add(getattr(g, "__wrapped__", None), depth + 1)
