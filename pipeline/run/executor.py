@@ -137,6 +137,24 @@ class _SyncCancelBug(logging.Filter):
         )
 
 
+def _quiet_worker_logs():
+    """A worker plugin (distributed is imported only when a cluster starts)."""
+    from distributed import WorkerPlugin
+
+    class QuietWorkerLogs(WorkerPlugin):
+        """On every worker of the embedded cluster, started now or later (after a worker is
+        lost): distributed logs errors only.  ``silence_logs`` does not reach a worker
+        process's own loggers, and a worker torn down by a Ctrl-C logged "Batched Comm
+        Closed" with a traceback at INFO level to the user's terminal."""
+
+        name = "pipeline-quiet-logs"
+
+        def setup(self, worker) -> None:
+            logging.getLogger("distributed").setLevel(logging.ERROR)
+
+    return QuietWorkerLogs()
+
+
 def _quiet_sync_cancel_bug() -> None:
     """Install :class:`_SyncCancelBug` on tornado's callback logger (once)."""
     log = logging.getLogger("tornado.application")
@@ -354,6 +372,7 @@ def open_client(
                 env={"TMPDIR": scratch},
             )
             session._client = Client(session.cluster, set_as_default=False)
+            session._client.register_plugin(_quiet_worker_logs())
         if seen:  # Ctrl-C while the cluster started: stop it, then act on the Ctrl-C
             raise KeyboardInterrupt
     except BaseException:
