@@ -43,6 +43,7 @@ from typing import Any
 
 from pipeline.run.runner import (
     Outcome,
+    archive_fingerprint,
     case_base,
     default_stage,
     run_case,
@@ -50,7 +51,6 @@ from pipeline.run.runner import (
     stage_fingerprint,
 )
 from pipeline.store import archive as _archive
-from pipeline.store import provenance as _provenance
 from pipeline.store import safeio
 from pipeline.store.casestore import Busy, CaseStore, Found
 from pipeline.study import outcomes as _outcomes
@@ -582,9 +582,6 @@ def run_on_dask(
     # the fingerprint is the client's, computed once: the workers' archives must carry it
     store = CaseStore(out, fingerprint=stage_fingerprint(stage))
 
-    def _fingerprint_of(c: Case) -> str:
-        return _provenance.code_fingerprint() if c.kind == "rate" else store.fingerprint
-
     inflight: dict = {}  # future -> (work item, claim)
 
     def submit(w, claim) -> None:
@@ -600,7 +597,7 @@ def run_on_dask(
             mode,
             url,
             topic,
-            _fingerprint_of(c),
+            store.fingerprint,
             key=f"{c.technique}-{c.case_id}-{secrets.token_hex(4)}",
             priority=int(cost(c)),
             pure=False,
@@ -632,7 +629,14 @@ def run_on_dask(
                 o = _lost(c, out, e, tries)
             else:
                 try:
-                    o = _install(c, got, out, mode == "save", tries, _fingerprint_of(c))
+                    o = _install(
+                        c,
+                        got,
+                        out,
+                        mode == "save",
+                        tries,
+                        archive_fingerprint(c, store.fingerprint),
+                    )
                 except OSError as e:  # its archive cannot be written here: this case only
                     o = Outcome.crashed(c, out, e)
         finally:
@@ -683,7 +687,7 @@ def run_on_dask(
                     out,
                     mode == "save",
                     max(starts[w.case.case_id], 1),
-                    _fingerprint_of(w.case),
+                    archive_fingerprint(w.case, store.fingerprint),
                 )
             except Exception:  # not readable in time: it is computed by the next run
                 inflight[fut] = (w, claim)

@@ -208,6 +208,13 @@ def stage_fingerprint(stage: Stage) -> str:
     return _provenance.stage_fingerprint(stage, registry=stage is solvers.DISPATCH)
 
 
+def archive_fingerprint(case: Case, stage_fp: str) -> str:
+    """The code fingerprint that the archive of ``case`` carries in a run whose stage has
+    fingerprint ``stage_fp``: that one, but the running code's for a rate curve (computed by
+    ``solvers.ratecurve`` whatever the stage)."""
+    return _provenance.code_fingerprint() if case.kind == "rate" else stage_fp
+
+
 def default_stage() -> Stage:
     """The stage function of a run that names none: the technique registry's dispatch,
     :func:`pipeline.solvers.stage` (as it is when the run starts)."""
@@ -249,15 +256,14 @@ def run_case(
     after the writer is closed (the ``.partial`` stays); any other exception fails the case.
     ``stage``: the function ``stage(technique, scenario, Q_mbit, options)`` that computes an
     SCA case (a generator of Iterates, then one Result: :mod:`pipeline.study.stage`); None
-    for :func:`default_stage`.  ``fingerprint``: the code fingerprint its archive carries and
-    a reused archive must carry (None: :func:`stage_fingerprint` of ``stage``; the rate curve
-    is the running code's whatever the stage); a worker gets the client's.
+    for :func:`default_stage`.  ``fingerprint``: :func:`stage_fingerprint` of ``stage``, as the
+    client of a run computed it once (a worker gets the client's); None computes it.  The
+    archive carries :func:`archive_fingerprint` of it, and a reused archive must.
     """
     stage = stage if stage is not None else default_stage()
-    if fingerprint is None:
-        fingerprint = (
-            _provenance.code_fingerprint() if case.kind == "rate" else stage_fingerprint(stage)
-        )
+    fingerprint = archive_fingerprint(
+        case, fingerprint if fingerprint is not None else stage_fingerprint(stage)
+    )
     store = CaseStore(out, log, fingerprint)
     got = store.obtain(case, force)
     if isinstance(got, Busy):  # wait for the other process; what it made is fresh

@@ -338,6 +338,7 @@ def run_studies(
                         live=live,
                         progress=ProgressObserver(w.case.case_id, bar.event),
                         stage=stage,
+                        fingerprint=store.fingerprint,
                     )
                 except Exception as e:  # e.g. OSError writing its archive: this case only,
                     o = Outcome.crashed(w.case, out, e)

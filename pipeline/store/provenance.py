@@ -117,7 +117,7 @@ class _Normalised(ast.NodeTransformer):
         return node
 
     def visit_ImportFrom(self, node):
-        inside = node.level > 0 or (node.module or "").split(".")[0] == "pipeline"
+        inside = _is_inside(node)
         return ast.ImportFrom(module=None if inside else node.module, names=node.names, level=0)
 
 
@@ -213,9 +213,7 @@ def _import_bindings(node) -> list[str]:
     outside the package; from inside only an alias (``g <- f``): a plain import of a package
     definition adds nothing (the definition itself is hashed), so moving code between
     modules, which adds and removes such imports, keeps the fingerprint."""
-    inside = isinstance(node, ast.ImportFrom) and (
-        node.level > 0 or (node.module or "").split(".")[0] == "pipeline"
-    )
+    inside = _is_inside(node)
     out = []
     for a in node.names:
         bound = a.asname or a.name.split(".")[0]
