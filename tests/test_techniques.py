@@ -18,7 +18,13 @@ from pipeline.study.stage import Result
 def test_every_entry_has_a_stage_in_the_solvers_layer():
     """solvers.stage imports the module by name, which import-linter cannot see: every
     registered stage must be a module of pipeline.solvers (the layer of the stages)."""
-    assert techniques.NAMES == ("general", "matching", "low_complexity", "no_irs")
+    assert techniques.NAMES == (
+        "general",
+        "matching",
+        "low_complexity",
+        "low_complexity_speed",
+        "no_irs",
+    )
     for name, t in techniques.REGISTRY.items():
         assert t.stage_module.startswith("pipeline.solvers."), name
         assert callable(importlib.import_module(t.stage_module).stage), name
@@ -28,6 +34,7 @@ def test_every_entry_has_a_stage_in_the_solvers_layer():
         "General IRS usage",
         "IRS matching",
         "Low complexity",
+        "Low complexity, optimised speed and g",
         "No IRS",
     ]
 

@@ -22,6 +22,39 @@ def flight_power(V, sc):
     return blade + induced + parasite
 
 
+def flight_power_slope(V, sc):
+    """dP/dV [W s/m] of eq. (11) at speed ``V`` [m/s] (analytic; Table I values in ``sc``).
+
+    With x = V^2/(2 v_0^2) and z = sqrt(1 + x^2) - x: d/dV of P_i z^{1/2} is
+    -P_i z^{1/2} V / (2 v_0^2 sqrt(1 + x^2)).
+    """
+    V = np.asarray(V, dtype=float)
+    x = V**2 / (2.0 * sc.v_0**2)
+    z = 1.0 / (np.sqrt(1.0 + x * x) + x)
+    blade = 6.0 * sc.P_0 * V / sc.U_tip**2
+    induced = -sc.P_i * np.sqrt(z) * V / (2.0 * sc.v_0**2 * np.sqrt(1.0 + x * x))
+    parasite = 1.5 * sc.d_0 * sc.rho * sc.s * sc.A_p * V**2
+    return blade + induced + parasite
+
+
+def segment_energy(D, T, sc, V_me: float | None = None):
+    """h-tilde(T) [J]: the least energy of covering a segment of length ``D`` [m] in time
+    ``T`` [s] when the UAV may fly more than D, the lower convex envelope in T of the
+    segment term T P(D/T) of eq. (12): T P(max(D/T, V_me)).
+
+    D/T >= V_me (:func:`max_endurance_speed`): flown at the one speed D/T.  D/T < V_me:
+    flying at V_me, the least power min_V P(V), for the whole time T and so a distance
+    V_me T >= D (the extra distance back and forth at the segment's start: eq. (11) has no
+    turning cost, and it beats hovering, P(V_me) < P(0)).  Convex in T for each D >= 0,
+    because P is convex above V_me.  ``D``, ``T`` broadcast; T > 0 where D > 0.
+    """
+    V_me = max_endurance_speed(sc) if V_me is None else V_me
+    D = np.asarray(D, dtype=float)
+    T = np.asarray(T, dtype=float)
+    V = np.divide(D, T, out=np.zeros(np.broadcast(D, T).shape), where=T > 0)
+    return T * flight_power(np.maximum(V, V_me), sc)
+
+
 def delta_b(sc) -> float:
     """delta_b = 3 / U_tip^2 [s^2/m^2] of (P2)."""
     return 3.0 / sc.U_tip**2

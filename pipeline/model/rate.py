@@ -80,6 +80,17 @@ def rate_general(g: LinkGains, d_U, d_I, grad: bool = False):
     return (R, gU, gI) if grad else R
 
 
+def _pair_rate(g: LinkGains, d_U_k, d_I_w, w: int, k: int, grad: bool):
+    """eq. (19) of UE k through IRS w alone (plus direct), d_U_k, d_I_w [N] [m]: R [N]
+    [bit/s], with ``grad`` also (R, dR/dd [N, 2]) (direct, IRS)."""
+    d = np.stack([d_U_k, d_I_w], axis=1)
+    p = np.array([g.p_U[k], g.p_I[w]])
+    eps = np.array([g.eps_U, g.eps_I[w, k]])
+    zeta = np.array([g.zeta_U, g.zeta_I[w, k]])
+    alpha = np.array([g.alpha_U, g.alpha_I])
+    return expected_rate(d, p, eps, zeta, alpha, g.B, grad)
+
+
 def rate_matching(g: LinkGains, d_U, d_I, grad: bool = False):
     """IRS matching (Sec. IV-B, (P6)-(P7)): R-hat_{nwk} = eq. (19) for IRS w alone: UE k
     served through IRS w only (plus direct).
@@ -94,20 +105,27 @@ def rate_matching(g: LinkGains, d_U, d_I, grad: bool = False):
     R = np.empty((N, W, K))
     gU = np.empty((N, W, K))
     gI = np.empty((N, W, K))
-    alpha = np.array([g.alpha_U, g.alpha_I])
     for w in range(W):
         for k in range(K):
-            d = np.stack([d_U[:, k], d_I[:, w]], axis=1)
-            p = np.array([g.p_U[k], g.p_I[w]])
-            eps = np.array([g.eps_U, g.eps_I[w, k]])
-            zeta = np.array([g.zeta_U, g.zeta_I[w, k]])
-            out = expected_rate(d, p, eps, zeta, alpha, g.B, grad)
+            out = _pair_rate(g, d_U[:, k], d_I[:, w], w, k, grad)
             if grad:
                 R[:, w, k], dd = out
                 gU[:, w, k], gI[:, w, k] = dd[:, 0], dd[:, 1]
             else:
                 R[:, w, k] = out
     return (R, gU, gI) if grad else R
+
+
+def rate_paired(g: LinkGains, d_U, d_I, pair):
+    """R-hat_{n, pair(k), k} [N,K] [bit/s]: each UE k through its one IRS ``pair[k]`` (the
+    pairing of Algorithm 2), the entries of :func:`rate_matching` for those pairs only (the
+    same arithmetic, so the same numbers, at 1/W of the cost).  d_U [N,K], d_I [N,W] [m]."""
+    d_U = np.asarray(d_U, float)
+    d_I = np.asarray(d_I, float)
+    R = np.empty(d_U.shape)
+    for k, w in enumerate(pair):
+        R[:, k] = _pair_rate(g, d_U[:, k], d_I[:, int(w)], int(w), k, False)
+    return R
 
 
 def rate_no_irs(g: LinkGains, d_U, grad: bool = False):
@@ -154,11 +172,30 @@ def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
     raise ValueError(f"unknown technique {technique!r}")
 
 
+def segment_rates_paired(g: LinkGains, sc, q, pair):
+    """:func:`segment_rates` of ``matching`` for the IRS pair[k] of each UE only: [N,K]
+    [bit/s] at q[n] of the segments of q [(N+1) x 2] [m] (:func:`rate_paired`)."""
+    from pipeline.model.channel import distances  # noqa: PLC0415 (same package)
+
+    qn = np.asarray(q, float)[:-1]
+    d_U = distances(qn, sc.q_U, sc.H_A, sc.H_U)
+    d_I = distances(qn, np.asarray(sc.q_I, float).reshape(-1, 2), sc.H_A, sc.H_I)
+    return rate_paired(g, d_U, d_I, pair)
+
+
+#: the techniques whose data eta carries through one IRS at a time, at matching's rate
+#: R-hat_nwk (Algorithm 2 and its optimised variant, solvers/lowcomplexity*.py)
+PAIRED = ("low_complexity", "low_complexity_speed")
+
+
 def carrier_technique(technique: str, eta) -> str:
     """The closed-form rate that counts a stored solution's data: the technique's own, except
-    a low-complexity plan without eta (W = 0: Algorithm 2 had no IRS to pair), whose data goes
-    over the direct link only (``no_irs``)."""
-    return "no_irs" if technique == "low_complexity" and eta is None else technique
+    that the Algorithm 2 techniques (:data:`PAIRED`) count as ``low_complexity`` (the
+    matching rate carried by eta), or without eta (W = 0: no IRS to pair) over the direct
+    link only (``no_irs``)."""
+    if technique in PAIRED:
+        return "no_irs" if eta is None else "low_complexity"
+    return technique
 
 
 def delivered_mbit(sc, technique: str, q, tau, eta, gains=None, R_mbps=None) -> np.ndarray:

@@ -213,7 +213,9 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     sca_studies = list(
         dict.fromkeys(rep.sources[f] for f in ("fig3", "fig4", "fig5", "fig6", "fig7"))
     )
-    sca_studies += [rep.sources[f] for f in DISCRETIZATION_FIGURES if f in rep.sources]
+    sca_studies += [
+        rep.sources[f] for f in (*DISCRETIZATION_FIGURES, "fig7_plus") if f in rep.sources
+    ]
     all_cases = [c for s in dict.fromkeys(sca_studies) for c in rep.store.study(s).cases]
     csv, md, table = write_energy_table(all_cases, rep.out)
     claims = paper_claims(data["fig4"], data["fig6"], data["fig7"])
@@ -222,6 +224,10 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
         if all(f in data for f in DISCRETIZATION_FIGURES)
         else []
     )
+    if "fig7_plus" in data:
+        from pipeline.report.fig7_plus import fig7_plus_section
+
+        section += fig7_plus_section(data["fig7_plus"], rep.drawn, rep.sources, rep.out)
     notes = outcome_notes(all_cases)
     deployment_md = _deployment_sections(rep, deployment_studies)
     elapsed = time.perf_counter() - t0

@@ -196,8 +196,9 @@ def ordering(cases: list[CaseData]) -> Claim:
     return Claim("fig7", paper, ours, _verdict(n_ok == n))
 
 
-def low_complexity_gap(cases: list[CaseData]) -> Claim:
-    """Fig. 7 text: low complexity has a marginal loss w.r.t. matching at high Q."""
+def low_complexity_gap(cases: list[CaseData], technique: str = "low_complexity") -> Claim:
+    """Fig. 7 text: low complexity has a marginal loss w.r.t. matching at high Q
+    (``technique``: Algorithm 2, or another technique judged in its place)."""
     paper = (
         "Fig. 7: low complexity loses a little at low Q (constant speed) and is close to "
         "IRS matching at high Q"
@@ -205,13 +206,13 @@ def low_complexity_gap(cases: list[CaseData]) -> Claim:
     gaps = []
     for Q in sorted({c.Q_mbit for c in cases}):
         e = {c.technique: c.result.energy_j for c in cases if c.Q_mbit == Q}
-        if "low_complexity" in e and "matching" in e:
-            gaps.append((Q, (e["low_complexity"] - e["matching"]) / e["matching"]))
+        if technique in e and "matching" in e:
+            gaps.append((Q, (e[technique] - e["matching"]) / e["matching"]))
     if not gaps:
-        return Claim("fig7", paper, "no Q with both low complexity and matching archived", NO_DATA)
+        return Claim("fig7", paper, f"no Q with both {technique} and matching archived", NO_DATA)
     series = ", ".join(f"{Q:g}: {100 * g:+.2f} %" for Q, g in gaps)
     ours = (
-        f"(E_low_complexity - E_matching) / E_matching by Q [Mbit]: {series}; at the "
+        f"(E_{technique} - E_matching) / E_matching by Q [Mbit]: {series}; at the "
         f"highest Q {100 * gaps[-1][1]:+.2f} % (limit {100 * CLOSE_RTOL:g} %)"
     )
     return Claim("fig7", paper, ours, _verdict(abs(gaps[-1][1]) <= CLOSE_RTOL))

@@ -11,6 +11,11 @@ segments of the paper's start (the same N, so both starts solve problems of one 
 made feasible for the technique the same way: hover at q_star_k longer where the
 technique's own rates leave data missing.
 
+``low_complexity_speed``: the same through the transmit points q_star_k of the optimised
+variant (solvers/lowcomplexity_speed.py: its best g, its TSP order), hovering at each as
+long as the technique's rates need; its speed profile and loiters do not fit N segments and
+are not carried over.
+
 ``paper`` is the default.  Measured on the 27 SCA cases of fig7 (``python -m pipeline bench
 --initial``, contended machine): the warm start took 814 SCA iterations in all against 833
 (-2.3 %), 587 s against 581 s of wall time, and its energies lay within -0.013 % ... +0.25 %
@@ -35,7 +40,7 @@ import numpy as np
 
 from pipeline.model.power import max_range_speed, segment_lengths
 from pipeline.model.rate import delivered_mbit, segment_rates
-from pipeline.solvers import detour
+from pipeline.solvers import detour, lowcomplexity_speed
 from pipeline.solvers.lowcomplexity import plan
 from pipeline.solvers.path import discretize_path
 from pipeline.solvers.tsp import open_path_order
@@ -98,6 +103,11 @@ def _stops(sc, Q_mbit, options) -> list[tuple[np.ndarray, list[int], np.ndarray 
     if options.initial == "paper":
         return [paper]
 
+    if options.initial == "low_complexity_speed":
+        best = lowcomplexity_speed.plan(sc, Q_mbit, options).best
+        q_star = best.q_star
+        order = best.order or open_path_order(sc.q_0, q_star, sc.q_F, options.tsp_heuristic_above)
+        return [paper, (q_star, order, None, "the transmit point of UE")]
     p = plan(sc, Q_mbit, options)
     order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F, options.tsp_heuristic_above)
     return [paper, (p.q_star, order, p.hover_s, "the transmit point of UE")]

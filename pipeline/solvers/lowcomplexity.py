@@ -41,7 +41,12 @@ from scipy.optimize import minimize_scalar
 
 from pipeline.model.channel import LinkGains, link_gains
 from pipeline.model.power import max_range_speed, segment_lengths, trajectory_energy
-from pipeline.model.rate import carrier_technique, delivered_mbit, segment_rates
+from pipeline.model.rate import (
+    carrier_technique,
+    delivered_mbit,
+    segment_rates,
+    segment_rates_paired,
+)
 from pipeline.solvers.feasibility import verify
 from pipeline.solvers.path import discretize_path
 from pipeline.solvers.tsp import open_path_order
@@ -107,8 +112,7 @@ def paired_rates(g: LinkGains, sc, q, pair) -> np.ndarray:
     """
     if pair is None:
         return segment_rates(g.without_irs(), sc, q, "no_irs") / 1e6
-    R = segment_rates(g, sc, q, "low_complexity") / 1e6  # [N, W, K]
-    return R[:, pair, np.arange(R.shape[2])]
+    return segment_rates_paired(g, sc, q, pair) / 1e6
 
 
 def _rate_at(g, sc, pts, pair) -> np.ndarray:

@@ -114,6 +114,11 @@ ITERATE_SCHEMA: dict[str, Any] = {
             "description": "how a subproblem the conic solver did not solve at once "
             "was recovered, e.g. 'fresh solver' (absent or '': none)",
         },
+        "g": _arr(
+            "transmit-point weights g_k of eq. (76) [K] [-] (low_complexity_speed; "
+            "absent or null: none)",
+            nullable=True,
+        ),
     },
     "required": [
         "iteration",
@@ -277,6 +282,7 @@ def iterate_message(it: Iterate) -> dict:
         "coarsening": int(it.coarsening),
         "ipm_iterations": int(it.ipm_iterations),
         "recovery": str(it.recovery),
+        "g": enc_array(it.g),
     }
 
 
@@ -359,6 +365,7 @@ def iterate_from_message(m: dict) -> Iterate:
         coarsening=int(m.get("coarsening", 1)),
         ipm_iterations=int(m.get("ipm_iterations", 0)),
         recovery=str(m.get("recovery", "")),
+        g=dec_array(m.get("g")),
     )
 
 

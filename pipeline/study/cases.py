@@ -60,7 +60,7 @@ def identity_from_dicts(
     provenance tells the code apart).  ``legacy_version``: the identity of an archive
     written before that, whose id included its package version."""
     solver = determining_solver(solver)
-    if technique == "low_complexity":  # Algorithm 2 runs no SCA: the SCA's accelerations
+    if technique in ("low_complexity", "low_complexity_speed"):  # no SCA: the SCA's accelerations
         for key in DEFAULT_ACCELERATIONS:  # do not determine its result
             solver.pop(key, None)
     d = {

@@ -140,6 +140,16 @@ REGISTRY: dict[str, Figure] = {
             "(ours, not in the paper).",
             companion="fig7",
         ),
+        Figure(
+            "fig7_plus",
+            "sca",
+            ("fig7_plus",),
+            _R + "fig7_plus:draw_fig7_plus",
+            "Fig. 7 with Algorithm 2's speed profile and transmit points optimised "
+            "(low_complexity_speed), the paper's N; IRS matching under the converged N "
+            "dotted (ours, not in the paper).",
+            companion="fig7_converged",
+        ),
     )
 }
 

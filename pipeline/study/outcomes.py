@@ -82,6 +82,9 @@ SOLVED_STATUSES = ("Solved", "AlmostSolved")
 INITIAL = "initial"
 #: status of the closed form of Algorithm 2 (its one iterate and its result)
 CLOSED_FORM = "closed_form"
+#: status of the transmit-point search of ``low_complexity_speed`` (its iterates and its
+#: result: fixed-path solves, no conic solver; solvers/lowcomplexity_speed.py)
+SEARCHED = "searched"
 #: status of the iterate that starts a refinement: the converged path resampled to 1.5 N
 #: segments (solvers/refine.py), before the SCA goes on from it
 REFINED = "refined"
@@ -92,7 +95,7 @@ RESAMPLED = "resampled"
 #: (solvers/extrapolate.py), made feasible and verified; the next subproblem is linearized there
 EXTRAPOLATED = "extrapolated"
 #: statuses of iterates that no conic solver produced
-NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, REFINED, RESAMPLED, EXTRAPOLATED)
+NO_SOLVER_STATUSES = (INITIAL, CLOSED_FORM, SEARCHED, REFINED, RESAMPLED, EXTRAPOLATED)
 
 #: the constraint of the original problem behind each residual of
 #: :func:`pipeline.solvers.feasibility.verify` (unit from the name's suffix)
@@ -190,11 +193,11 @@ class Verdict:
             else ""
         )
         if outcome == CONVERGED:
-            return (
-                "converged (closed form)"
-                if self.solver_status == CLOSED_FORM
-                else f"converged{at}{refined}"
-            )
+            if self.solver_status == CLOSED_FORM:
+                return "converged (closed form)"
+            if self.solver_status == SEARCHED:
+                return f"converged (search of {self.iterations} fixed-path solves)"
+            return f"converged{at}{refined}"
         if outcome == NOT_DISCRETIZATION_CONVERGED:
             return (
                 f"not discretization-converged: the N limit solver.N_max stopped the "

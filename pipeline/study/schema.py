@@ -107,7 +107,8 @@ class SolverOptions:
     #: hand, solvers/problems.py) or "cvxpy" (cvxpy atoms, solvers/cvxpy_problems.py)
     backend: str = "direct"
     #: start of Algorithm 1: "paper" (hover and transmit at the UEs, Sec. V) or
-    #: "low_complexity" (Algorithm 2's plan resampled onto the N segments)
+    #: "low_complexity" (Algorithm 2's plan resampled onto the N segments) or
+    #: "low_complexity_speed" (through that variant's transmit points, solvers/initial.py)
     initial: str = "paper"
     #: between SCA iterations of Algorithm 1: "extrapolation" tries the point beyond the last
     #: two iterates, made feasible and verified, and keeps it when E_tot is lower

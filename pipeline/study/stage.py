@@ -48,6 +48,9 @@ class Iterate:
     #: how a subproblem the conic solver did not solve at once was recovered
     #: (solvers/problems.ConicSolver; "": solved at once)
     recovery: str = ""
+    #: the transmit-point weights g_k of eq. (76) of this iterate [K] [-]
+    #: (``low_complexity_speed``'s search; None for every other stage)
+    g: np.ndarray | None = None
 
     @property
     def N(self) -> int:

@@ -62,6 +62,15 @@ REGISTRY: dict[str, Technique] = {
             "^",
             0.005,
         ),
+        Technique(
+            "low_complexity_speed",
+            "Low complexity, optimised speed and g",
+            "pipeline.solvers.lowcomplexity_speed",
+            "C4",
+            "-",
+            "D",
+            0.01,
+        ),
         Technique("no_irs", "No IRS", "pipeline.solvers.sca", "C3", ":", "v", 0.1),
     )
 }

@@ -66,7 +66,7 @@ CHOICES = {
     "kind": ("sca", "rate", "map", "deployments"),
     "placement": ("near_ue", "uniform"),
     "backend": ("direct", "cvxpy"),
-    "initial": ("paper", "low_complexity"),
+    "initial": ("paper", "low_complexity", "low_complexity_speed"),
     "acceleration": ("extrapolation", "none"),
     "discretization": ("paper", "converged"),
 }
@@ -176,11 +176,12 @@ def check_no_fly(src: str, study: "Study") -> None:
             "no zone with solver.backend = 'direct' (a no-fly zone is a constraint of "
             "the cvxpy backend: set solver.backend = 'cvxpy')",
         )
-    if "low_complexity" in study.techniques:
-        raise ConfigError(
-            f"{src}: techniques: 'low_complexity' (Algorithm 2) ignores "
-            f"solver.no_fly; remove it or the zones"
-        )
+    for name in ("low_complexity", "low_complexity_speed"):
+        if name in study.techniques:
+            raise ConfigError(
+                f"{src}: techniques: {name!r} (Algorithm 2's path) ignores "
+                f"solver.no_fly; remove it or the zones"
+            )
     for i, (x, y, r) in enumerate(zones):
         r_safe = no_fly_safe_radius(r, study.scenario.Delta_max)
         for name in ("q_0", "q_F"):

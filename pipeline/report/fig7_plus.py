@@ -1,0 +1,304 @@
+"""The paper's future work, measured: Fig. 7 with ``low_complexity_speed`` (Algorithm 2 with
+an optimised speed profile and transmit points, solvers/lowcomplexity_speed.py) and the
+report.md section that answers the two questions Sec. V leaves open, from archives only:
+study ``fig7_plus`` (the paper's N) and, where it has been run, ``fig7_converged`` (IRS
+matching under the converged N)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.report.claims import CLOSE_RTOL, NO_DATA, low_complexity_gap
+from pipeline.report.discretization import CONVERGED, PAPER, setting
+from pipeline.report.energy import _ordered
+from pipeline.report.markdown import relative
+from pipeline.report.sources import CaseData
+from pipeline.report.style import (
+    COLUMN_IN,
+    HEIGHT_IN,
+    TECHNIQUE_COLOR,
+    TECHNIQUE_MARKER,
+    TECHNIQUE_STYLE,
+    pyplot,
+    save_figure,
+    technique_label,
+)
+
+LCS = "low_complexity_speed"
+#: the targets of the technique: within this fraction of matching's E_tot at every Q [-],
+#: in at most this fraction of matching's case time [-]
+ENERGY_TARGET = 0.03
+TIME_TARGET = 0.1
+#: E(low_complexity_speed) may exceed E(low_complexity) by its certified fixed-path gap and
+#: rounding only [-] (the search starts where Algorithm 2's plan is feasible)
+ORDER_RTOL = 1e-5
+
+
+def draw_fig7_plus(cases: list[CaseData], out: Path, name: str = "fig7_plus") -> list[Path]:
+    """Fig. 7 (E_tot [kJ] against Q [Mbit]) with the optimised low-complexity line, under the
+    paper's N; IRS matching under the converged N (study fig7_converged) thin and dotted
+    where archived.  Cases that did not end ``converged`` are hollow markers."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(COLUMN_IN, 1.2 * HEIGHT_IN), constrained_layout=True)
+    for t in _ordered(c.technique for c in cases):
+        for s in (PAPER, CONVERGED):
+            if s == CONVERGED and t != "matching":
+                continue
+            cs = sorted(
+                (c for c in cases if c.technique == t and setting(c) == s), key=lambda c: c.Q_mbit
+            )
+            if not cs:
+                continue
+            Q = np.array([c.Q_mbit for c in cs])
+            E = np.array([c.result.energy_j for c in cs]) / 1e3
+            ok = np.array([c.ok for c in cs], dtype=bool)
+            col = TECHNIQUE_COLOR.get(t)
+            conv = s == CONVERGED
+            label = technique_label(t) + (" (converged N)" if conv else "")
+            ax.plot(
+                Q,
+                E,
+                ":" if conv else TECHNIQUE_STYLE.get(t, "-"),
+                color=col,
+                lw=0.8 if conv else 1.1,
+                label=label,
+            )
+            mk = TECHNIQUE_MARKER.get(t, "o")
+            ax.plot(Q[ok], E[ok], mk, ls="none", color=col, ms=2.4 if conv else 3.0)
+            ax.plot(Q[~ok], E[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col)
+    ax.set_xlabel("Data constraint $Q$ [Mbit]")
+    ax.set_ylabel("UAV energy consumption [kJ]")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    fig.legend(loc="outside lower center", ncol=2, fontsize=5.5, frameon=False)
+    return save_figure(fig, out, name)
+
+
+def _by(cases, technique, s=PAPER) -> dict[float, CaseData]:
+    return {c.Q_mbit: c for c in cases if c.technique == technique and setting(c) == s}
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:+.2f} %"
+
+
+def _rel(a: CaseData | None, b: CaseData | None) -> float | None:
+    """(E_a - E_b) / E_b [-], or None when either is missing or not converged."""
+    if a is None or b is None or not (a.ok and b.ok):
+        return None
+    return a.result.energy_j / b.result.energy_j - 1.0
+
+
+def certified_gap(c: CaseData) -> float:
+    """(E_tot - dual bound) / E_tot [-] of the plan's fixed-path problem: its last iterate's
+    ``energy_j`` and ``objective_j`` (solvers/speedprofile.py)."""
+    it = c.archive.records[-1]
+    return (it.energy_j - it.objective_j) / it.energy_j
+
+
+def fig7_plus_section(cases: list[CaseData], drawn: dict, sources: dict, out: Path) -> list[str]:
+    """report.md's section on the optimised low-complexity algorithm: the figure, the table
+    per Q (energies, gaps to matching under both N, times, the search's g), the paper's two
+    questions answered, its claim on low complexity judged for both algorithms, and the
+    targets and invariants checked, every number from the archives in ``cases`` (the
+    fig7_plus cases and fig7_converged's matching cases of the same Q)."""
+    L = [
+        "## The paper's future work: low complexity with an optimised speed and g",
+        "",
+        "Sec. V leaves two questions about Algorithm 2 open: its speed (it flies at V_e and "
+        'hovers, "it can be further improved by optimizing the speed of UAV for the low '
+        'data constraint region") and the transmit points g_k(f) ("determining the optimal '
+        'g_k(f) is itself another area of study"). Technique `low_complexity_speed` '
+        "(pipeline/solvers/lowcomplexity_speed.py) keeps Algorithm 2's closed-form points "
+        "and TSP tour and optimises both: the speed and time split on the fixed path to a "
+        "certified optimum (a Lagrangian dual bound, pipeline/solvers/speedprofile.py), "
+        "and g in [0, 1]^K by a compass search. Its plans are feasible points of (P7) "
+        "(matching's rates, each UE on its best IRS per segment) and are verified like "
+        "every stage. They are not bound by N (like Algorithm 2's): where a segment gets "
+        "more time than it needs at V_me, the UAV flies at V_me back and forth at its start "
+        "(the least power, P(V_me) < P(0): the model has no turning cost).",
+        "",
+    ]
+    paths = drawn.get("fig7_plus") or []
+    png = next((p for p in paths if p.suffix == ".png"), None)
+    if png is not None:
+        L += [
+            f"![fig7_plus]({relative(png, out)})",
+            "",
+            f"Data: studies `{sources.get('fig7_plus', 'fig7_plus')}` and `fig7_converged` "
+            "(IRS matching under the converged N, where archived).",
+            "",
+        ]
+    lcs, lc, m = _by(cases, LCS), _by(cases, "low_complexity"), _by(cases, "matching")
+    m_conv = _by(cases, "matching", CONVERGED)
+    if not lcs:
+        return L + [
+            "*No archived case of `low_complexity_speed`: run `python -m pipeline run fig7_plus`.*",
+            "",
+        ]
+    Qs = sorted(lcs)
+    L += [
+        "| Q [Mbit] | E LC [J] | E LC speed [J] | E matching, paper N [J] | vs matching, "
+        "paper N | E matching, converged N [J] | vs matching, converged N | LC vs "
+        "matching, converged N | certified gap | g | fixed-path solves | time LC speed "
+        "[s] | time matching [s] | ratio |",
+        "|" + "---|" * 14,
+    ]
+    rows = []
+    for Q in Qs:
+        c, a, mp, mc = lcs[Q], lc.get(Q), m.get(Q), m_conv.get(Q)
+        g = c.archive.records[-1].g
+        t_ratio = c.result.wall_time_s / mp.result.wall_time_s if mp is not None else None
+        rows.append((Q, c, a, mp, mc, t_ratio))
+        L.append(f"| {Q:g} | {a.result.energy_j:.2f} | " if a is not None else f"| {Q:g} | - | ")
+        L[-1] += (
+            f"{c.result.energy_j:.2f} | {mp.result.energy_j:.2f} | {_pct(_rel(c, mp))} | "
+            if mp is not None
+            else f"{c.result.energy_j:.2f} | - | - | "
+        )
+        L[-1] += (
+            f"{mc.result.energy_j:.2f} | {_pct(_rel(c, mc))} | {_pct(_rel(a, mc))} | "
+            if mc is not None
+            else "- | - | - | "
+        )
+        L[-1] += (
+            f"{certified_gap(c):.1e} | "
+            f"{', '.join(f'{x:.3g}' for x in g) if g is not None else '-'} | "
+            f"{c.result.iterations} | {c.result.wall_time_s:.3f} | "
+            + (f"{mp.result.wall_time_s:.2f} | {t_ratio:.3f} |" if mp is not None else "- | - |")
+        )
+    L += [""]
+    L += _answers(rows, lc)
+    L += _claims(cases, m_conv)
+    L += _targets(rows)
+    return L
+
+
+def _answers(rows, lc) -> list[str]:
+    """The paper's two questions, answered from each case's iterates: iteration 0 is the
+    paper's g on Algorithm 2's path with the optimised speed profile, the last the searched
+    g."""
+    L = ["### The paper's two questions", ""]
+    speed, points = [], []
+    for Q, c, a, _mp, _mc, _r in rows:
+        first, last = c.archive.records[0], c.archive.records[-1]
+        if a is not None and a.ok and c.ok:
+            speed.append((Q, 1.0 - first.energy_j / a.result.energy_j))
+            points.append((Q, 1.0 - last.energy_j / first.energy_j))
+    if not speed:
+        return L + ["*No Q with both low-complexity techniques converged.*", ""]
+    L += [
+        "- **Optimising the speed** on Algorithm 2's own path and transmit points (the "
+        "paper's g) saves, per Q [Mbit]: "
+        + ", ".join(f"{Q:g}: {100 * s:.1f} %" for Q, s in speed)
+        + f" of Algorithm 2's E_tot (largest {100 * max(s for _, s in speed):.1f} % at Q = "
+        f"{max(speed, key=lambda x: x[1])[0]:g}).",
+        "- **Optimising g_k** on top of that saves a further "
+        + ", ".join(f"{Q:g}: {100 * s:.1f} %" for Q, s in points)
+        + ".",
+        "",
+    ]
+    return L
+
+
+def _claims(cases, m_conv) -> list[str]:
+    """The paper's claim "low complexity is close to matching at high Q" for both
+    algorithms, under the paper's N and the converged N (claims.py's threshold)."""
+    L = [
+        '### "Low complexity is close to IRS matching at high Q", for both algorithms',
+        "",
+        f"The claim of Fig. 7 as pipeline/report/claims.py judges it (|gap| <= "
+        f"{100 * CLOSE_RTOL:g} % at the highest Q), with Algorithm 2 and with its optimised "
+        "variant in the place of low complexity.",
+        "",
+        "| algorithm | matching under | verdict | ours |",
+        "|---|---|---|---|",
+    ]
+    paper_m = [c for c in cases if setting(c) == PAPER]
+    for t in ("low_complexity", LCS):
+        for label, ms in (("paper N", paper_m), ("converged N", list(m_conv.values()))):
+            pool = [c for c in paper_m if c.technique == t] + [
+                c for c in ms if c.technique == "matching"
+            ]
+            if label == "converged N" and not m_conv:
+                L.append(f"| {technique_label(t)} | {label} | {NO_DATA} | run fig7_converged |")
+                continue
+            claim = low_complexity_gap(pool, technique=t)
+            L.append(f"| {technique_label(t)} | {label} | **{claim.verdict}** | {claim.ours} |")
+    return L + [""]
+
+
+def _targets(rows) -> list[str]:
+    """The targets (within ENERGY_TARGET of matching at every Q under both N, at most
+    TIME_TARGET of its case time) and the invariants E(LCS) <= E(LC), E(matching) <=
+    E(LCS), checked case by case; where the second fails by more than the SCA's own
+    stopping tolerance (``solver.epsilon`` of the matching case), both plans are listed."""
+    L = ["### Targets and invariants", ""]
+    for label, col in (("the paper's N", 3), ("the converged N", 4)):
+        gaps = [(r[0], _rel(r[1], r[col])) for r in rows if r[col] is not None]
+        gaps = [(Q, g) for Q, g in gaps if g is not None]
+        if not gaps:
+            L.append(
+                f"- Energy within {100 * ENERGY_TARGET:g} % of matching under {label}: "
+                f"{NO_DATA} (no converged matching case archived)."
+            )
+            continue
+        hi = max(gaps, key=lambda x: x[1])
+        lo = min(gaps, key=lambda x: x[1])
+        met = all(g <= ENERGY_TARGET for _, g in gaps)
+        L.append(
+            f"- Energy within {100 * ENERGY_TARGET:g} % of matching under {label}, at "
+            f"{len(gaps)} Q: **{'met' if met else 'missed'}**; (E_LC_speed - E_matching) / "
+            f"E_matching runs from {_pct(lo[1])} (Q = {lo[0]:g} Mbit) to {_pct(hi[1])} "
+            f"(Q = {hi[0]:g} Mbit)."
+        )
+    ratios = [(r[0], r[5]) for r in rows if r[5] is not None]
+    if ratios:
+        worst = max(ratios, key=lambda x: x[1])
+        met = all(x <= TIME_TARGET for _, x in ratios)
+        L.append(
+            f"- Case time at most {TIME_TARGET:g} of matching's under the paper's N (wall "
+            f"times as each archive recorded them): **{'met' if met else 'missed'}** "
+            f"(largest ratio {worst[1]:.3f}, at Q = {worst[0]:g} Mbit)."
+        )
+    above = [(Q, _rel(c, a)) for Q, c, a, *_ in rows if (_rel(c, a) or 0.0) > ORDER_RTOL]
+    L.append(
+        "- E(low_complexity_speed) <= E(low_complexity) at every Q: "
+        + (
+            "**holds**."
+            if not above
+            else "**fails** at " + ", ".join(f"Q = {Q:g} ({_pct(g)})" for Q, g in above) + "."
+        )
+    )
+    for label, col in (("the paper's N", 3), ("the converged N", 4)):
+        beats = [
+            (r[0], r[1], r[col])
+            for r in rows
+            if r[col] is not None
+            and (_rel(r[1], r[col]) or 0.0) < -float(r[col].value("solver.epsilon"))
+        ]
+        if not beats:
+            L.append(
+                f"- E(matching, {label}) <= E(low_complexity_speed) within the SCA's "
+                "tolerance epsilon at every Q: **holds**."
+            )
+            continue
+        L += [
+            f"- E(matching, {label}) <= E(low_complexity_speed) **fails** at "
+            + ", ".join(f"Q = {Q:g} Mbit ({_pct(_rel(c, mc))})" for Q, c, mc in beats)
+            + ": there Algorithm 1 stopped at a local optimum, or at its path budget N "
+            "Delta_max (the optimised plan is not bound by N). Both plans, each verified "
+            'against (P7); `solver.initial = "low_complexity_speed"` starts the SCA from '
+            "the optimised plan's transmit points:",
+            "",
+            "| Q [Mbit] | low_complexity_speed | outcome | matching | outcome |",
+            "|---|---|---|---|---|",
+        ]
+        L += [
+            f"| {Q:g} | `{c.path.parent.name}/{c.path.name}` | {c.verdict.detail()} | "
+            f"`{mc.path.parent.name}/{mc.path.name}` | {mc.verdict.detail()} |"
+            for Q, c, mc in beats
+        ]
+        L.append("")
+    return L + [""]
