@@ -176,11 +176,14 @@ def check_no_fly(src: str, study: "Study") -> None:
             "no zone with solver.backend = 'direct' (a no-fly zone is a constraint of "
             "the cvxpy backend: set solver.backend = 'cvxpy')",
         )
-    for name in ("low_complexity", "low_complexity_speed"):
+    for name, what in (
+        ("low_complexity", "Algorithm 2"),
+        ("low_complexity_speed", "Algorithm 2's path, optimised"),
+    ):
         if name in study.techniques:
             raise ConfigError(
-                f"{src}: techniques: {name!r} (Algorithm 2's path) ignores "
-                f"solver.no_fly; remove it or the zones"
+                f"{src}: techniques: {name!r} ({what}) ignores solver.no_fly; remove it or "
+                f"the zones"
             )
     for i, (x, y, r) in enumerate(zones):
         r_safe = no_fly_safe_radius(r, study.scenario.Delta_max)

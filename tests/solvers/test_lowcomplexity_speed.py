@@ -229,3 +229,30 @@ def test_sca_starts_from_its_transmit_points():
         assert np.min(np.linalg.norm(p.q - best.q_star[k], axis=1)) < 1e-9
     ok, _, _ = verify(sc, "matching", Qv, p.q, p.T, p.tau, p.eta)
     assert ok
+
+
+def test_study_checks_and_case_identity():
+    """Like Algorithm 2: refused with no-fly zones (it ignores them), and the SCA's
+    accelerations do not enter its case id (it runs no SCA)."""
+    from pipeline.study.assemble import study_from_dict
+    from pipeline.study.cases import identity_from_dicts
+    from pipeline.study.schema import ConfigError
+
+    with pytest.raises(ConfigError, match="'low_complexity_speed' .* ignores solver.no_fly"):
+        study_from_dict(
+            {
+                "techniques": ["low_complexity_speed"],
+                "sweep": {"Q_mbit": [10.0]},
+                "solver": {"backend": "cvxpy", "no_fly": [[50.0, 50.0, 5.0]]},
+            },
+            "t",
+            "t.toml",
+        )
+    sc = Scenario().to_dict()
+    plain = SolverOptions().to_dict()
+    other = SolverOptions(acceleration="none", coarse_to_fine=1).to_dict()
+    same = identity_from_dicts("low_complexity_speed", sc, [10.0] * 3, plain)
+    assert same == identity_from_dicts("low_complexity_speed", sc, [10.0] * 3, other)
+    assert identity_from_dicts("matching", sc, [10.0] * 3, plain) != identity_from_dicts(
+        "matching", sc, [10.0] * 3, other
+    )
