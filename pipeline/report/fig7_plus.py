@@ -236,8 +236,11 @@ def _targets(rows) -> list[str]:
     stopping tolerance (``solver.epsilon`` of the matching case), both plans are listed."""
     L = ["### Targets and invariants", ""]
     for label, col in (("the paper's N", 3), ("the converged N", 4)):
-        gaps = [(r[0], _rel(r[1], r[col])) for r in rows if r[col] is not None]
-        gaps = [(Q, g) for Q, g in gaps if g is not None]
+        gaps: list[tuple[float, float]] = []
+        for r in rows:
+            g = _rel(r[1], r[col])
+            if g is not None:
+                gaps.append((r[0], g))
         if not gaps:
             L.append(
                 f"- Energy within {100 * ENERGY_TARGET:g} % of matching under {label}: "
