@@ -77,6 +77,9 @@ class _Report:
                 got[f] = _matching_or_all(self.cases(f))
             elif FIGURES[f].companion:  # this study's cases and its companion's alike
                 own = self.cases(f)
+                if FIGURES[f].companion_optional and not _has_run(self.out, FIGURES[f].companion):
+                    got[f] = own
+                    continue
                 keys = {(c.technique, c.Q_mbit) for c in own}
                 got[f] = own + [
                     c

@@ -26,6 +26,9 @@ class Figure:
     caption: str
     #: a second study whose cases of the same (technique, Q) it draws too, or ""
     companion: str = ""
+    #: the companion is read only once it has been run into --out (else the figure is drawn
+    #: without it, and its cases are not missing)
+    companion_optional: bool = False
     paper: bool = False  # a figure of the paper (Sec. V)
     #: drawn by every ``report`` (its missing archives are an error): the paper's figures and
     #: the convergence figure; any other figure is drawn once its study has a folder under
@@ -149,6 +152,7 @@ REGISTRY: dict[str, Figure] = {
             "(low_complexity_speed), the paper's N; IRS matching under the converged N "
             "dotted (ours, not in the paper).",
             companion="fig7_converged",
+            companion_optional=True,
         ),
     )
 }

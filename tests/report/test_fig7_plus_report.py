@@ -90,3 +90,28 @@ def test_archives_carry_the_search_and_its_certificate(tree):
         assert all(it.objective_j <= it.energy_j for it in its)
         assert 0.0 <= certified_gap(c) <= 1e-5
         assert c.archive.iterates["g"].iloc[-1].shape == (3,)
+
+
+def test_fig7_converged_is_optional_for_fig7_plus(tmp_path):
+    """Without a run of fig7_converged, fig7_plus is drawn from its own cases and nothing is
+    missing; the section says where the converged N's numbers would come from."""
+    from pipeline.report.build import _Report
+    from pipeline.report.fig7_plus import fig7_plus_section
+
+    studies, out = tmp_path / "studies", tmp_path / "out"
+    studies.mkdir()
+    (studies / "fig7_plus.toml").write_text(
+        PLUS.replace(
+            '["matching", "low_complexity", "low_complexity_speed"]',
+            '["low_complexity", "low_complexity_speed"]',
+        ).replace("[100, 300]", "[10, 150]"),
+        encoding="utf-8",
+    )
+    (studies / "fig7_converged.toml").write_text(CONVERGED, encoding="utf-8")
+    assert run_studies([load_study(str(studies / "fig7_plus.toml"))], out, rerun="off") == 0
+    rep = _Report(out, studies)
+    data = rep.gather(["fig7_plus"])
+    assert rep.missing == [] and len(data["fig7_plus"]) == 4
+    sec = "\n".join(fig7_plus_section(data["fig7_plus"], {}, rep.sources, out))
+    assert "no converged matching case archived" in sec
+    assert "| Low complexity | converged N | NO DATA | run fig7_converged |" in sec
