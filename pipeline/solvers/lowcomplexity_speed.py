@@ -225,13 +225,13 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
     paper = objective(g0)
     starts = [paper, objective(np.zeros(sc.K)), objective(np.ones(sc.K))]
     start = min(starts, key=lambda c: c.energy_j)
-    path, evaluations, exhausted = compass_search(
+    path, _, exhausted = compass_search(
         lambda g: objective(g).energy_j,
         start.g,
-        max_evaluations=G_MAX_EVALUATIONS - 2,
+        max_evaluations=G_MAX_EVALUATIONS - len(objective.cache) + 1,  # x0 is one of them
     )
     moves = [paper] + [objective(g) for g in path if objective(g) is not paper]
-    return Plan(moves, g0, False, evaluations + 2, exhausted)
+    return Plan(moves, g0, False, len(objective.cache), exhausted)
 
 
 def realise(sc, c: Candidate, V_me: float, Q, gains):
