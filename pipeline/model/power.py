@@ -39,8 +39,9 @@ def flight_power_slope(V, sc):
 
 def segment_energy(D, T, sc, V_me: float | None = None):
     """h-tilde(T) [J]: the least energy of covering a segment of length ``D`` [m] in time
-    ``T`` [s] when the UAV may fly more than D, the lower convex envelope in T of the
-    segment term T P(D/T) of eq. (12): T P(max(D/T, V_me)).
+    ``T`` [s] when the UAV may fly more than D: T P(max(D/T, V_me)), a convex function of
+    T never above the segment term T P(D/T) of eq. (12) (not its convex envelope: that one
+    lies above it where D/T < V_me; this one lets the UAV fly further).
 
     D/T >= V_me (:func:`max_endurance_speed`): flown at the one speed D/T.  D/T < V_me:
     flying at V_me, the least power min_V P(V), for the whole time T and so a distance

@@ -150,6 +150,17 @@ def rate_no_irs(g: LinkGains, d_U, grad: bool = False):
     return (R, gU) if grad else R
 
 
+def segment_distances(sc, q):
+    """The link distances of each segment n of q [(N+1) x 2] [m], its channel taken at q[n]
+    (docs/design.md section 2): UAV-UE d_U [N,K] and UAV-IRS d_I [N,W] [m]."""
+    from pipeline.model.channel import distances  # noqa: PLC0415 (same package)
+
+    qn = np.asarray(q, float)[:-1]
+    d_U = distances(qn, sc.q_U, sc.H_A, sc.H_U)
+    d_I = distances(qn, np.asarray(sc.q_I, float).reshape(-1, 2), sc.H_A, sc.H_I)
+    return d_U, d_I
+
+
 def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
     """Closed-form rates R-hat_nk of each segment n (eqs. (36)-(39)), with its channel taken at
     q[n] (docs/design.md section 2).
@@ -158,13 +169,9 @@ def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
     ``general`` and ``no_irs``, [N,W,K] for ``matching`` and ``low_complexity`` (one IRS per
     UE at a time).  With ``grad`` also the distance gradients of the wrapped function.
     """
-    from pipeline.model.channel import distances  # noqa: PLC0415 (same package)
-
-    qn = np.asarray(q, float)[:-1]
-    d_U = distances(qn, sc.q_U, sc.H_A, sc.H_U)
+    d_U, d_I = segment_distances(sc, q)
     if technique == "no_irs":
         return rate_no_irs(g, d_U, grad)
-    d_I = distances(qn, np.asarray(sc.q_I, float).reshape(-1, 2), sc.H_A, sc.H_I)
     if technique == "general":
         return rate_general(g, d_U, d_I, grad)
     if technique in ("matching", "low_complexity"):
@@ -175,11 +182,7 @@ def segment_rates(g: LinkGains, sc, q, technique: str, grad: bool = False):
 def segment_rates_paired(g: LinkGains, sc, q, pair):
     """:func:`segment_rates` of ``matching`` for the IRS pair[k] of each UE only: [N,K]
     [bit/s] at q[n] of the segments of q [(N+1) x 2] [m] (:func:`rate_paired`)."""
-    from pipeline.model.channel import distances  # noqa: PLC0415 (same package)
-
-    qn = np.asarray(q, float)[:-1]
-    d_U = distances(qn, sc.q_U, sc.H_A, sc.H_U)
-    d_I = distances(qn, np.asarray(sc.q_I, float).reshape(-1, 2), sc.H_A, sc.H_I)
+    d_U, d_I = segment_distances(sc, q)
     return rate_paired(g, d_U, d_I, pair)
 
 

@@ -31,8 +31,9 @@ LCS = "low_complexity_speed"
 #: in at most this fraction of matching's case time [-]
 ENERGY_TARGET = 0.03
 TIME_TARGET = 0.1
-#: E(low_complexity_speed) may exceed E(low_complexity) by its certified fixed-path gap and
-#: rounding only [-] (the search starts where Algorithm 2's plan is feasible)
+#: E(low_complexity_speed) may exceed E(low_complexity) by the paper candidate's certified
+#: gap and the loiters' turning points only, each a few 1e-6 on fig7 [-]: the search starts
+#: where Algorithm 2's plan is feasible (docs/design.md section 11)
 ORDER_RTOL = 1e-5
 
 
@@ -116,8 +117,11 @@ def fig7_plus_section(cases: list[CaseData], drawn: dict, sources: dict, out: Pa
         "and g in [0, 1]^K by a compass search. Its plans are feasible points of (P7) "
         "(matching's rates, each UE on its best IRS per segment) and are verified like "
         "every stage. They are not bound by N (like Algorithm 2's): where a segment gets "
-        "more time than it needs at V_me, the UAV flies at V_me back and forth at its start "
-        "(the least power, P(V_me) < P(0): the model has no turning cost).",
+        "more time than it needs at V_me, the UAV flies at V_me back and forth at its start, "
+        "on legs of up to Delta_max, turning about every Delta_max / V_me seconds. That "
+        "is the least power, P(V_me) against P(0) for hovering, and it pays only because the "
+        "power model eq. (11) has no acceleration or turning cost; at high Q most of the "
+        "saving below is 1 - P(V_me)/P(0).",
         "",
     ]
     paths = drawn.get("fig7_plus") or []
@@ -226,15 +230,29 @@ def _claims(cases, m_conv) -> list[str]:
                 continue
             claim = low_complexity_gap(pool, technique=t)
             L.append(f"| {technique_label(t)} | {label} | **{claim.verdict}** | {claim.ours} |")
-    return L + [""]
+    return L + [
+        "",
+        "A gap beyond the limit in either direction DIFFERS: a negative one means the "
+        "algorithm needs less energy than the SCA of IRS matching.",
+        "",
+    ]
+
+
+def _budget_used(c: CaseData) -> bool:
+    """Whether an SCA case's path uses its whole budget N Delta_max (within 1 %)."""
+    q = np.asarray(c.result.q_m, float)
+    length = float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
+    return length >= 0.99 * len(c.result.T_s) * float(c.value("scenario.Delta_max"))
 
 
 def _targets(rows) -> list[str]:
-    """The targets (within ENERGY_TARGET of matching at every Q under both N, at most
-    TIME_TARGET of its case time) and the invariants E(LCS) <= E(LC), E(matching) <=
-    E(LCS), checked case by case; where the second fails by more than the SCA's own
-    stopping tolerance (``solver.epsilon`` of the matching case), both plans are listed."""
+    """The targets (at most ENERGY_TARGET above matching at every Q under both N, at most
+    TIME_TARGET of its case time) and the invariants E(LCS) <= E(LC) and E(matching) <=
+    E(LCS), checked on the Q where both cases converged (n of m said); where the second
+    fails by more than the SCA's own stopping tolerance (``solver.epsilon`` of the matching
+    case), both plans are listed, with whether matching's path used its budget."""
     L = ["### Targets and invariants", ""]
+    m = len(rows)
     for label, col in (("the paper's N", 3), ("the converged N", 4)):
         gaps: list[tuple[float, float]] = []
         for r in rows:
@@ -243,64 +261,75 @@ def _targets(rows) -> list[str]:
                 gaps.append((r[0], g))
         if not gaps:
             L.append(
-                f"- Energy within {100 * ENERGY_TARGET:g} % of matching under {label}: "
-                f"{NO_DATA} (no converged matching case archived)."
+                f"- At most {100 * ENERGY_TARGET:g} % above IRS matching under {label}: "
+                f"{NO_DATA} (no Q with both cases archived and converged)."
             )
             continue
         hi = max(gaps, key=lambda x: x[1])
         lo = min(gaps, key=lambda x: x[1])
         met = all(g <= ENERGY_TARGET for _, g in gaps)
         L.append(
-            f"- Energy within {100 * ENERGY_TARGET:g} % of matching under {label}, at "
-            f"{len(gaps)} Q: **{'met' if met else 'missed'}**; (E_LC_speed - E_matching) / "
-            f"E_matching runs from {_pct(lo[1])} (Q = {lo[0]:g} Mbit) to {_pct(hi[1])} "
-            f"(Q = {hi[0]:g} Mbit)."
+            f"- At most {100 * ENERGY_TARGET:g} % above IRS matching under {label}, at "
+            f"{len(gaps)} of {m} Q: **{'met' if met else 'missed'}**; (E_LC_speed - "
+            f"E_matching) / E_matching runs from {_pct(lo[1])} (Q = {lo[0]:g} Mbit) to "
+            f"{_pct(hi[1])} (Q = {hi[0]:g} Mbit)."
         )
     ratios = [(r[0], r[5]) for r in rows if r[5] is not None]
     if ratios:
         worst = max(ratios, key=lambda x: x[1])
         met = all(x <= TIME_TARGET for _, x in ratios)
         L.append(
-            f"- Case time at most {TIME_TARGET:g} of matching's under the paper's N (wall "
-            f"times as each archive recorded them): **{'met' if met else 'missed'}** "
-            f"(largest ratio {worst[1]:.3f}, at Q = {worst[0]:g} Mbit)."
+            f"- Case time at most {TIME_TARGET:g} of IRS matching's under the paper's N, at "
+            f"{len(ratios)} of {m} Q (wall times as each archive recorded them): "
+            f"**{'met' if met else 'missed'}** (largest ratio {worst[1]:.3f}, at Q = "
+            f"{worst[0]:g} Mbit)."
         )
-    above = [(Q, _rel(c, a)) for Q, c, a, *_ in rows if (_rel(c, a) or 0.0) > ORDER_RTOL]
-    L.append(
-        "- E(low_complexity_speed) <= E(low_complexity) at every Q: "
-        + (
-            "**holds**."
-            if not above
-            else "**fails** at " + ", ".join(f"Q = {Q:g} ({_pct(g)})" for Q, g in above) + "."
+    pairs = [(Q, _rel(c, a)) for Q, c, a, *_ in rows if _rel(c, a) is not None]
+    above = [(Q, g) for Q, g in pairs if g is not None and g > ORDER_RTOL]
+    if not pairs:
+        L.append(f"- E(low_complexity_speed) <= E(low_complexity): {NO_DATA}.")
+    else:
+        L.append(
+            f"- E(low_complexity_speed) <= E(low_complexity), at {len(pairs)} of {m} Q: "
+            + (
+                "**holds**."
+                if not above
+                else "**fails** at " + ", ".join(f"Q = {Q:g} ({_pct(g)})" for Q, g in above) + "."
+            )
         )
-    )
     for label, col in (("the paper's N", 3), ("the converged N", 4)):
+        both = [(r[0], r[1], r[col]) for r in rows if _rel(r[1], r[col]) is not None]
+        if not both:
+            L.append(f"- E(matching, {label}) <= E(low_complexity_speed): {NO_DATA}.")
+            continue
         beats = [
-            (r[0], r[1], r[col])
-            for r in rows
-            if r[col] is not None
-            and (_rel(r[1], r[col]) or 0.0) < -float(r[col].value("solver.epsilon"))
+            (Q, c, mc)
+            for Q, c, mc in both
+            if (_rel(c, mc) or 0.0) < -float(mc.value("solver.epsilon"))
         ]
         if not beats:
             L.append(
                 f"- E(matching, {label}) <= E(low_complexity_speed) within the SCA's "
-                "tolerance epsilon at every Q: **holds**."
+                f"tolerance epsilon, at {len(both)} of {m} Q: **holds**."
             )
             continue
         L += [
-            f"- E(matching, {label}) <= E(low_complexity_speed) **fails** at "
+            f"- E(matching, {label}) <= E(low_complexity_speed), at {len(both)} of {m} Q: "
+            "**fails** at "
             + ", ".join(f"Q = {Q:g} Mbit ({_pct(_rel(c, mc))})" for Q, c, mc in beats)
-            + ": there Algorithm 1 stopped at a local optimum, or at its path budget N "
-            "Delta_max (the optimised plan is not bound by N). Both plans, each verified "
-            'against (P7); `solver.initial = "low_complexity_speed"` starts the SCA from '
-            "the optimised plan's transmit points:",
+            + ". Where matching's path uses its whole budget N Delta_max, N limits the SCA "
+            "(the optimised plan is not bound by N); elsewhere Algorithm 1 stopped at a local "
+            "optimum. Both plans, each verified against (P7) (`solver.initial = "
+            '"low_complexity_speed"` starts the SCA through the optimised transmit points):',
             "",
-            "| Q [Mbit] | low_complexity_speed | outcome | matching | outcome |",
-            "|---|---|---|---|---|",
+            "| Q [Mbit] | low_complexity_speed | outcome | matching | outcome | "
+            "matching's budget N Delta_max |",
+            "|---|---|---|---|---|---|",
         ]
         L += [
             f"| {Q:g} | `{c.path.parent.name}/{c.path.name}` | {c.verdict.detail()} | "
-            f"`{mc.path.parent.name}/{mc.path.name}` | {mc.verdict.detail()} |"
+            f"`{mc.path.parent.name}/{mc.path.name}` | {mc.verdict.detail()} | "
+            f"{'used' if _budget_used(mc) else 'slack'} |"
             for Q, c, mc in beats
         ]
         L.append("")

@@ -14,7 +14,7 @@ technique's own rates leave data missing.
 ``low_complexity_speed``: the same through the transmit points q_star_k of the optimised
 variant (solvers/lowcomplexity_speed.py: its best g, its TSP order), hovering at each as
 long as the technique's rates need; its speed profile and loiters do not fit N segments and
-are not carried over.
+are not carried over.  Where its plan is the toy line (no transmit points), Algorithm 2's.
 
 ``paper`` is the default.  Measured on the 27 SCA cases of fig7 (``python -m pipeline bench
 --initial``, contended machine): the warm start took 814 SCA iterations in all against 833
@@ -105,9 +105,8 @@ def _stops(sc, Q_mbit, options) -> list[tuple[np.ndarray, list[int], np.ndarray 
 
     if options.initial == "low_complexity_speed":
         best = lowcomplexity_speed.plan(sc, Q_mbit, options).best
-        q_star = best.q_star
-        order = best.order or open_path_order(sc.q_0, q_star, sc.q_F, options.tsp_heuristic_above)
-        return [paper, (q_star, order, None, "the transmit point of UE")]
+        if best.q_star is not None:  # else the toy line: Algorithm 2's points, below
+            return [paper, (best.q_star, best.order, None, "the transmit point of UE")]
     p = plan(sc, Q_mbit, options)
     order = list(p.order) or open_path_order(sc.q_0, p.q_star, sc.q_F, options.tsp_heuristic_above)
     return [paper, (p.q_star, order, p.hover_s, "the transmit point of UE")]

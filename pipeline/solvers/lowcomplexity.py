@@ -199,14 +199,42 @@ def moving_shares(R, T, Q, rule: str) -> tuple[np.ndarray, np.ndarray]:
     return tau, got
 
 
-def _eta(tau, pair, W: int) -> np.ndarray | None:
-    """eta [N x W x K] [s]: all of tau_nk on the paired IRS (the matching constraint of (P7))."""
-    if pair is None:
+def eta_on(tau, irs, W: int) -> np.ndarray | None:
+    """eta [N x W x K] [s]: all of tau_nk on one IRS, ``irs`` [K] (the pairing) or [N x K]
+    (one per segment), which meets (P7)'s matching constraint sum_w eta_nwk <= tau_nk with
+    equality; None when ``irs`` is None (W = 0: no IRS to carry it)."""
+    if irs is None:
         return None
     N, K = tau.shape
     eta = np.zeros((N, W, K))
-    eta[:, pair, np.arange(K)] = tau
+    w = np.broadcast_to(np.asarray(irs), (N, K))
+    eta[np.arange(N)[:, None], w, np.arange(K)[None, :]] = tau
     return eta
+
+
+def toy_fractions(sc, Q, options, gains: LinkGains, pair):
+    """Step 3, the toy scenario: the line q_0 -> q_F at V_e with equal shares on every
+    segment.  Returns its path q [(N+1) x 2] [m], T [N] [s], paired rates R [N x K]
+    [Mbit/s], the fractions f_k = delivered_k / Q_k [K] [-] and g_k(f) [K] [-]
+    (``options.g_rule``, eq. (76))."""
+    q_toy, _ = discretize_path([sc.q_0, sc.q_F], sc.Delta_max)
+    T_toy = segment_lengths(q_toy) / max_range_speed(sc)
+    R_toy = paired_rates(gains, sc, q_toy, pair)
+    _, got_toy = moving_shares(R_toy, T_toy, np.full(sc.K, np.inf), "equal")
+    f = got_toy / Q
+    return q_toy, T_toy, R_toy, f, G_RULES[options.g_rule](f)
+
+
+def tour(sc, q_star, options):
+    """Step 8: the shortest open path q_0 -> {q_star_k} -> q_F (solvers/tsp.py) and its
+    discretization into segments of at most Delta_max: the order [K], the path
+    [(N+1) x 2] [m] and the row of each waypoint in it [K + 2]."""
+    order = open_path_order(sc.q_0, q_star, sc.q_F, exact_up_to=options.tsp_heuristic_above)
+    q, at = discretize_path(
+        np.vstack([np.asarray(sc.q_0, float), q_star[order], np.asarray(sc.q_F, float)]),
+        sc.Delta_max,
+    )
+    return order, q, at
 
 
 def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
@@ -223,12 +251,7 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
     q_bar = find_q_bar(q_hat, q_0, q_F)
 
     # step 3: the toy scenario, equal shares on every segment
-    q_toy, _ = discretize_path([q_0, q_F], sc.Delta_max)
-    T_toy = segment_lengths(q_toy) / V_e
-    R_toy = paired_rates(g, sc, q_toy, pair)
-    _, got_toy = moving_shares(R_toy, T_toy, np.full(K, np.inf), "equal")
-    f = got_toy / Q
-    gk = G_RULES[options.g_rule](f)
+    q_toy, T_toy, R_toy, f, gk = toy_fractions(sc, Q, options, g, pair)
     q_star = q_hat + gk[:, None] * (q_bar - q_hat)  # step 7, eq. (76)
     if np.all(f >= 1.0):  # steps 4-5
         tau, _ = moving_shares(R_toy, T_toy, Q, "equal")
@@ -244,14 +267,13 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
             q_toy,
             T_toy,
             tau,
-            _eta(tau, pair, W),
+            eta_on(tau, pair, W),
             np.zeros(K),
             V_e,
         )
 
     # step 8: the shortest open path through the transmit locations, flown at V_e
-    order = open_path_order(q_0, q_star, q_F, exact_up_to=options.tsp_heuristic_above)
-    q_mov, at = discretize_path(np.vstack([q_0, q_star[order], q_F]), sc.Delta_max)
+    order, q_mov, at = tour(sc, q_star, options)
     T_mov = segment_lengths(q_mov) / V_e
     R_mov = paired_rates(g, sc, q_mov, pair)
     tau_mov, got = moving_shares(R_mov, T_mov, Q, options.moving_share)
@@ -284,7 +306,7 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
         q,
         T,
         tau,
-        _eta(tau, pair, W),
+        eta_on(tau, pair, W),
         hover_s,
         V_e,
     )
@@ -300,7 +322,7 @@ def _exact_data(g, sc, pair, q, T, tau, Q, hover_n) -> None:
     """
     R = paired_rates(g, sc, q, pair)
     for _ in range(16):
-        eta = _eta(tau, pair, sc.W)
+        eta = eta_on(tau, pair, sc.W)
         data = delivered_mbit(sc, carrier_technique("low_complexity", eta), q, tau, eta, g)
         short = [k for k in hover_n if data[k] < Q[k]]
         if not short:

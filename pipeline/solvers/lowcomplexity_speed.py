@@ -5,39 +5,42 @@ of UAV for the low data constraint region" and "determining the optimal g_k(f)")
 It keeps what makes Algorithm 2 cheap: the closed-form points q_hat_k and q_bar_k
 (solvers/lowcomplexity.py, steps 1-2), transmit points q_star_k = q_hat_k + g_k (q_bar_k -
 q_hat_k) (eq. (76)), the shortest open path q_0 -> {q_star_k} -> q_F (TSP, re-solved for
-every g) discretized into segments of at most Delta_max, and no trajectory SCA.  It
-optimises the rest:
+every g) discretized into segments of at most Delta_max (``lowcomplexity.tour``), and no
+trajectory SCA.  It optimises the rest:
 
 1. **Speed and time split on the fixed path** (solvers/speedprofile.py): the durations T_n
-   (hovering at the path's points included) and the transmit times tau_nk, to the optimum
-   of the fixed-path problem within a certified gap (dual bound, archived per iterate as
-   ``objective_j``).
+   and the transmit times tau_nk, to the optimum of the fixed-path problem in which the UAV
+   may loiter at the path's points, within a certified gap (the dual bound is archived per
+   iterate as ``objective_j``).
 2. **Transmit points**: a compass search (Kolda, Lewis & Torczon, SIAM Review 2003) over g
    in [0, 1]^K with the fixed-path optimum as its objective.  It starts from the best of the
    paper's g_k(f) = min(f_k, 1) (``solver.g_rule``), g = 0 (q_star = q_hat) and g = 1
    (q_star = q_bar); each coordinate is tried at +-step, clipped to [0, 1]; the first move
    that lowers E_tot by more than G_IMPROVE of it is taken, and when none does the step
    halves, from G_STEP_FIRST until it is below G_STEP_MIN; G_MAX_EVALUATIONS bounds the
-   fixed-path solves (reaching it: ``not_converged``).  When Algorithm 2's toy trajectory
-   already delivers every Q_k (steps 4-5: all f_k >= 1) there is no search: the straight
-   line q_0 -> q_F is kept (g = 1), only its speed and time split are optimised.  No other
-   path has less flight energy (the line at V_e is the minimum of E over paths); what a
-   search could still save is bounded by the line's transmit energy P_c sum tau.
+   fixed-path solves (reaching it: ``not_converged``).  A g whose fixed-path solve fails is
+   skipped (infinite energy); only the paper's g must solve.  When Algorithm 2's toy
+   trajectory already delivers every Q_k (steps 4-5: all f_k >= 1) there is no search: the
+   straight line q_0 -> q_F is kept, only its speed and time split are optimised.  No path
+   has less flight energy than the line at V_e, so a search there could save at most the
+   line's transmit energy P_c sum tau (it is in the archive).
 
 Rate model: (P7)'s matching rates R-hat_nwk (eq. (19) for IRS w alone, channel at q[n]).
 On each segment UE k uses the IRS with the highest rate there (eta_{n,w*,k} = tau_nk), a
-feasible choice of (P7)'s eta, so the plan is a feasible point of (P7) (with more segments
-than N: the hovers are zero-length segments, as in Algorithm 2).  W = 0: the direct link
-only (the no-IRS rate), eta None.  The plan is verified as ``low_complexity`` (the matching
-rate carried by eta) against the original problem.
+feasible choice of (P7)'s eta, so the plan is a feasible point of (P7), with more segments
+than N (the loiters, see :func:`realise`).  W = 0: the direct link only (the no-IRS rate),
+eta None.  The result is verified as ``low_complexity`` (the matching rate carried by eta)
+against the original problem.
 
-Expected order (docs/design.md section 7): E(matching) <= E(low_complexity_speed) <=
-E(low_complexity).  The second holds by construction, up to the certified gap: the search
-starts from the paper's g on Algorithm 2's path, where Algorithm 2's own plan (V_e, hovers
-at q_star_k, the paired IRS) is a feasible point of the fixed-path problem, and it keeps a
-move only when E_tot falls.  The first is not guaranteed (the SCA finds a local optimum at
-a fixed N); where it fails, the report lists both verified plans, and this plan can start
-the SCA (``solver.initial = "low_complexity_speed"``, solvers/initial.py).
+Expected order (docs/design.md section 11): E(matching) <= E(low_complexity_speed) <=
+E(low_complexity).  The second holds up to the paper candidate's certified gap and
+:func:`realise`'s loss at the loiters' turning points: the search starts from the paper's g
+on Algorithm 2's own path, where Algorithm 2's plan (V_e, hovers at q_star_k, the paired
+IRS) is a feasible point of the fixed-path problem (but for a q_star_k at q_F, where no
+segment starts), and it keeps a move only when E_tot falls.  The first is not guaranteed
+(the SCA finds a local optimum at a fixed N); where it fails, the report lists both
+verified plans, and this plan's transmit points can start the SCA
+(``solver.initial = "low_complexity_speed"``, solvers/initial.py).
 """
 
 from __future__ import annotations
@@ -51,7 +54,6 @@ import numpy as np
 from pipeline.model.channel import LinkGains, link_gains
 from pipeline.model.power import (
     max_endurance_speed,
-    max_range_speed,
     segment_lengths,
     trajectory_energy,
 )
@@ -60,7 +62,6 @@ from pipeline.solvers import lowcomplexity
 from pipeline.solvers.feasibility import verify
 from pipeline.solvers.path import discretize_path
 from pipeline.solvers.speedprofile import SpeedModel, SpeedPlan, solve_fixed_path
-from pipeline.solvers.tsp import open_path_order
 from pipeline.study.outcomes import SEARCHED
 from pipeline.study.stage import Iterate, Record, Result
 
@@ -71,6 +72,9 @@ G_STEP_MIN = 1.0 / 16.0
 G_IMPROVE = 1e-6
 #: a bound on the fixed-path solves of one case [-]
 G_MAX_EVALUATIONS = 100
+#: the largest certified gap of a converged result, (E_tot - dual bound) / E_tot [-]
+#: (measured on fig7: at most 3.3e-6, mostly the loiters' turning points)
+GAP_ACCEPT = 1e-4
 #: a segment slower than V_me by more than this fraction loiters [-] (below it the loiter
 #: would last microseconds)
 LOITER_RTOL = 1e-9
@@ -79,34 +83,29 @@ LOITER_RTOL = 1e-9
 @dataclass(frozen=True)
 class Candidate:
     """One evaluation of the search: transmit-point weights ``g`` [K] [-], the transmit
-    points ``q_star`` [K x 2] [m] (eq. (76); on the toy line, the points nearest the UEs),
-    the TSP ``order``, the path ``q`` [(N+1) x 2] [m], each segment's best IRS ``w_best``
-    [N x K] (None if W = 0), the rates ``R`` [N x K] [Mbit/s] and the fixed-path optimum."""
+    points ``q_star`` [K x 2] [m] (eq. (76); None on the toy line), the TSP ``order``, the
+    path ``q`` [(N+1) x 2] [m], the fixed-path optimum and the time of its solve [s]."""
 
     g: np.ndarray
-    q_star: np.ndarray
+    q_star: np.ndarray | None
     order: list
     q: np.ndarray
-    w_best: np.ndarray | None
-    R: np.ndarray
     speed: SpeedPlan
+    solve_s: float
 
     @property
     def energy_j(self) -> float:
-        """The fixed-path optimum's energy (its upper bound) [J]."""
+        """The fixed-path optimum's energy (its upper bound) [J]; inf where it failed."""
         return self.speed.upper_j
 
 
 @dataclass(frozen=True)
 class Plan:
     """What the search found.  ``moves``: the paper's g's candidate, then every candidate
-    the search moved to (the last is the best); ``g_paper`` [K] the paper's g_k(f);
-    ``toy``: the toy trajectory sufficed (no search); ``evaluations`` fixed-path solves [-];
+    the search moved to (the last is the best); ``evaluations`` fixed-path solves [-];
     ``exhausted``: G_MAX_EVALUATIONS stopped the search."""
 
     moves: list
-    g_paper: np.ndarray
-    toy: bool
     evaluations: int
     exhausted: bool
 
@@ -134,45 +133,42 @@ class _Objective:
         self.q_hat, self.q_bar = q_hat, q_bar
         self.model = SpeedModel(sc)
         self.cache: dict[tuple, Candidate] = {}
-        self.best: Candidate | None = None
 
-    def __call__(self, g) -> Candidate:
+    def __call__(self, g, must_solve: bool = False) -> Candidate:
+        """The candidate of g; a failed solve is infinite energy, unless ``must_solve``
+        (the paper's g), where it raises naming g and Q."""
         g = np.clip(np.asarray(g, float), 0.0, 1.0)
         key = tuple(g)
-        if key in self.cache:
-            return self.cache[key]
-        sc = self.sc
-        q_star = self.q_hat + g[:, None] * (self.q_bar - self.q_hat)  # eq. (76)
-        order = open_path_order(sc.q_0, q_star, sc.q_F, self.options.tsp_heuristic_above)
-        q, _ = discretize_path(np.vstack([sc.q_0, q_star[order], sc.q_F]), sc.Delta_max)
-        return self._solve(g, q_star, list(order), q)
+        if key not in self.cache:
+            q_star = self.q_hat + g[:, None] * (self.q_bar - self.q_hat)  # eq. (76)
+            order, q, _ = lowcomplexity.tour(self.sc, q_star, self.options)
+            self.cache[key] = self._solve(g, q_star, list(order), q, must_solve)
+        return self.cache[key]
 
-    def line(self) -> Candidate:
-        """The toy trajectory q_0 -> q_F (g = 1 with every q_star on the line)."""
-        sc = self.sc
-        q, _ = discretize_path(np.vstack([sc.q_0, sc.q_F]), sc.Delta_max)
-        q_star = lowcomplexity.find_q_bar(np.asarray(sc.q_U, float), sc.q_0, sc.q_F)
-        return self._solve(np.ones(sc.K), q_star, [], q)
+    def line(self, g) -> Candidate:
+        """The toy trajectory q_0 -> q_F (Algorithm 2's steps 4-5), with the paper's g."""
+        q, _ = discretize_path([self.sc.q_0, self.sc.q_F], self.sc.Delta_max)
+        return self._solve(np.asarray(g, float), None, [], q, True)
 
-    def _solve(self, g, q_star, order, q) -> Candidate:
-        R, w = best_irs_rates(self.gains, self.sc, q)
-        speed = solve_fixed_path(self.model, segment_lengths(q), R, self.Q)
-        c = Candidate(g, q_star, order, q, w, R, speed)
-        self.cache[tuple(g)] = c
-        if self.best is None or c.energy_j < self.best.energy_j:
-            self.best = c
-        return c
-
-
-def paper_g(sc, Q, options, gains, pair):
-    """Algorithm 2's step 3: the toy fractions f_k (the line at V_e, equal shares, the paired
-    rate) and g_k(f) (``options.g_rule``) [K] [-]."""
-    q_toy, _ = discretize_path([sc.q_0, sc.q_F], sc.Delta_max)
-    T_toy = segment_lengths(q_toy) / max_range_speed(sc)
-    R_toy = lowcomplexity.paired_rates(gains, sc, q_toy, pair)
-    _, got = lowcomplexity.moving_shares(R_toy, T_toy, np.full(sc.K, np.inf), "equal")
-    f = got / Q
-    return f, lowcomplexity.G_RULES[options.g_rule](f)
+    def _solve(self, g, q_star, order, q, must_solve: bool) -> Candidate:
+        t0 = time.perf_counter()
+        R, _ = best_irs_rates(self.gains, self.sc, q)
+        try:
+            speed = solve_fixed_path(self.model, segment_lengths(q), R, self.Q)
+        except FloatingPointError as e:
+            if must_solve:
+                raise FloatingPointError(
+                    f"the fixed-path solve at g = {np.round(g, 6).tolist()} for Q = "
+                    f"{np.round(self.Q, 6).tolist()} Mbit failed: {e}"
+                ) from None
+            n, K = R.shape
+            speed = SpeedPlan(np.zeros(n), np.zeros((n, K)), np.inf, -np.inf, "failed")
+        if speed.status == "infeasible" and must_solve:
+            raise ValueError(
+                f"a UE gets no data on the path at g = {np.round(g, 6).tolist()}: its rate "
+                f"is 0 on every segment"
+            )
+        return Candidate(g, q_star, order, q, speed, time.perf_counter() - t0)
 
 
 def compass_search(f, x0, max_evaluations: int, step: float | None = None):
@@ -215,14 +211,14 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
     if Q.shape != (sc.K,):
         raise ValueError(f"Q_mbit has {Q.size} entries; the scenario has K = {sc.K} UEs")
     pair = lowcomplexity.pair_irs(sc)
-    f, g0 = paper_g(sc, Q, options, gains, pair)
+    *_, f, g0 = lowcomplexity.toy_fractions(sc, Q, options, gains, pair)
     if np.all(f >= 1.0):  # Algorithm 2, steps 4-5: the toy trajectory
         objective = _Objective(sc, Q, options, gains, None, None)
-        return Plan([objective.line()], g0, True, 1, False)
+        return Plan([objective.line(g0)], 1, False)
     q_hat = lowcomplexity.find_q_hat(gains, sc, pair)
     q_bar = lowcomplexity.find_q_bar(q_hat, sc.q_0, sc.q_F)
     objective = _Objective(sc, Q, options, gains, q_hat, q_bar)
-    paper = objective(g0)
+    paper = objective(g0, must_solve=True)
     starts = [paper, objective(np.zeros(sc.K)), objective(np.ones(sc.K))]
     start = min(starts, key=lambda c: c.energy_j)
     path, _, exhausted = compass_search(
@@ -231,7 +227,7 @@ def plan(sc, Q_mbit, options, gains: LinkGains | None = None) -> Plan:
         max_evaluations=G_MAX_EVALUATIONS - len(objective.cache) + 1,  # x0 is one of them
     )
     moves = [paper] + [objective(g) for g in path if objective(g) is not paper]
-    return Plan(moves, g0, False, len(objective.cache), exhausted)
+    return Plan(moves, len(objective.cache), exhausted)
 
 
 def realise(sc, c: Candidate, V_me: float, Q, gains):
@@ -241,9 +237,12 @@ def realise(sc, c: Candidate, V_me: float, Q, gains):
     (so it ends at q[n]; towards whichever neighbouring side has the higher rate for the
     UEs served), then flies segment n at V_me; each piece keeps segment n's time shares.
     eta on each segment's best IRS; data made >= Q exactly by scaling tau_k by
-    Q_k / delivered_k where that is above 1 (the turning points' rates differ slightly from
-    q[n]'s).  Returns q [(N'+1) x 2] [m], T [N'] [s], tau [N' x K] [s], eta [N' x W x K] [s]
-    or None."""
+    Q_k / delivered_k where that is above 1.  The turning points' rates differ slightly
+    from q[n]'s (a loiter sits where the rate peaks, so they are lower), which the scaling
+    pays for: the realised E_tot is above the candidate's by a few 1e-6 at the fig7 Q
+    (measured up to 3.3e-6 at Q = 600); the archived dual bound still bounds the realised
+    plan's distance to the fixed path's optimum.  Returns q [(N'+1) x 2] [m], T [N'] [s],
+    tau [N' x K] [s], eta [N' x W x K] [s] or None."""
     q, T, tau = c.q, c.speed.T, c.speed.tau
     D = segment_lengths(q)
     t_fly = D / V_me
@@ -292,26 +291,18 @@ def realise(sc, c: Candidate, V_me: float, Q, gains):
         scale = np.where(data < Q, Q / np.maximum(data, 1e-300), 1.0)
         tau_out = tau_out * np.nextafter(scale, np.inf)[None, :]
         T_out = np.maximum(T_out, tau_out.sum(axis=1))
-    return q_out, T_out, tau_out, _eta(tau_out, w_out, sc.W)
-
-
-def _eta(tau, w_best, W: int):
-    """eta [N x W x K] [s]: tau_nk on UE k's best IRS of segment n; None when W = 0."""
-    if w_best is None:
-        return None
-    N, K = tau.shape
-    eta = np.zeros((N, W, K))
-    eta[np.arange(N)[:, None], w_best, np.arange(K)[None, :]] = tau
-    return eta
+    return q_out, T_out, tau_out, lowcomplexity.eta_on(tau_out, w_out, sc.W)
 
 
 def solve(sc, Q_mbit, options) -> Iterator[Record]:
     """Stage ``low_complexity_speed``: one Iterate per candidate the search moved to
     (iteration 0: the paper's g on Algorithm 2's path, with the optimal speed profile; in
-    the toy case the line), each realised and verified; ``objective_j`` is the dual bound of
-    its fixed-path problem [J] (its true optimum lies between it and ``energy_j``).  Then one
-    Result: the last candidate, verified against (P7) like every stage.  Planned for
-    Q + chi (``options.chi_mbit``, Sec. III-B), judged against Q."""
+    the toy case the line), each realised; ``objective_j`` is the dual bound of its
+    fixed-path problem [J] (the fixed path's true optimum lies between it and
+    ``energy_j``), ``solve_time_s`` the time of its fixed-path solve [s].  Then one Result:
+    the last candidate, verified against (P7) like every stage; converged unless the
+    evaluation bound stopped the search or its certified gap exceeds GAP_ACCEPT.  Planned
+    for Q + chi (``options.chi_mbit``, Sec. III-B), judged against Q."""
     t0 = time.perf_counter()
     gains = link_gains(sc)
     Q_plan = np.asarray(Q_mbit, float) + options.chi_mbit
@@ -330,7 +321,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
             objective_j=c.speed.lower_j,
             energy_j=energy,
             solver_status=SEARCHED,
-            solve_time_s=time.perf_counter() - t0,
+            solve_time_s=c.solve_s,
             build_time_s=0.0,
             g=c.g,
         )
@@ -348,7 +339,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
         eta_s=eta,
         data_mbit=data,
         feasible=feasible,
-        converged=not p.exhausted,
+        converged=not p.exhausted and energy - c.speed.lower_j <= GAP_ACCEPT * energy,
         iterations=p.evaluations,
         status=SEARCHED,
         wall_time_s=time.perf_counter() - t0,

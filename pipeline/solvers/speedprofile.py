@@ -8,13 +8,14 @@ q[n], as every stage and the verification take them) are constants, and (P7) red
 
 a problem in T [N] and tau [N x K] only: no positions, no distance cones.  Its only
 nonconvexity is the segment term T P(D/T), not convex in T where P(V) is not (the induced
-power near hover, which the paper lower-bounds by Y-tilde in (P2)).  It is replaced by its
-lower convex envelope h-tilde(T) = T P(max(D/T, V_me)) (model.power.segment_energy), which
-is *attained*: a segment given more time than D/V_me is flown at V_me, the least power, the
-extra distance back and forth at its start (solvers/lowcomplexity_speed.realise; eq. (11)
-has no turning cost, and loitering at P(V_me) beats hovering at P(0)).  So the convex
-problem's optimum is that of the fixed path on which the UAV may loiter at the path's
-points, and never above the optimum of (F) itself.
+power near hover, which the paper lower-bounds by Y-tilde in (P2)).  It is replaced by
+h-tilde(T) = T P(max(D/T, V_me)) (model.power.segment_energy): the least energy of a segment
+when the UAV may fly more than its length D, convex in T and never above T P(D/T).  It is
+what the UAV spends when a segment given more time than D/V_me is flown at V_me, the least
+power, the extra distance back and forth at its start (solvers/lowcomplexity_speed.realise;
+eq. (11) has no turning cost, and loitering at P(V_me) beats hovering at P(0)).  So the
+convex problem is the fixed-path problem in which the UAV may loiter at the path's points:
+a relaxation of (F) that the plans realise, its optimum never above (F)'s.
 
 Method: Lagrangian duality in the K data constraints.  For multipliers lambda_k >= 0
 [J/Mbit] the Lagrangian separates into N one-dimensional problems: segment n serves the UE
@@ -79,19 +80,18 @@ TABLE_POINTS = 20001
 class SpeedPlan:
     """The speed and time split on a fixed path.
 
-    ``T`` [N] segment durations [s] (hover part included), ``tau`` [N x K] [s],
-    ``upper_j`` the true cost of (T, tau) under h-tilde [J] (what the realised plan costs),
-    ``lower_j`` the dual bound G(lambda) on the fixed path's optimum [J], ``lam`` [K] the
-    multipliers [J/Mbit], ``newton_steps`` [-].  ``status``: "optimal" or "infeasible" (a UE
-    with data to get has no positive rate on the path).
+    ``T`` [N] segment durations [s] (loiter time included), ``tau`` [N x K] [s],
+    ``upper_j`` the true cost of (T, tau) under h-tilde [J] (what the plan costs before
+    solvers/lowcomplexity_speed.realise lays out its loiters), ``lower_j`` the dual bound
+    G(lambda) on the fixed path's optimum [J].  ``status``: "optimal", "infeasible" (a UE
+    with data to get has no positive rate on the path) or "failed" (set by a caller whose
+    solve raised).
     """
 
     T: np.ndarray
     tau: np.ndarray
     upper_j: float
     lower_j: float
-    lam: np.ndarray
-    newton_steps: int
     status: str
 
     @property
@@ -134,17 +134,17 @@ class SpeedModel:
         a(V) = c, clamped to [V_me, V_max] (c above P(V_me) is the loiter price, met at
         the cap by :func:`_recover`); it is interpolated in a table of TABLE_POINTS speeds
         (an error of second order in the minimum), and ``exact`` polishes it by Newton's
-        method on the analytic a(V) (for the dual bound, which must not exceed the true
-        minimum)."""
+        method on the analytic a(V) (for the dual bound: a minimum evaluated at an
+        approximate minimiser is above the true one, and the polish makes the excess of
+        second order in the table's error, about 1e-20 of it)."""
         V = np.interp(c, self._a, self._V)
+        inside = (c > self.a_min) & (c < self.P_me)
         if exact:
-            inside = (c > self.a_min) & (c < self.P_me)
             V = np.where(inside, V - (self.a(V) - c) / (-V * self.P2(V)), V)
             P, P2 = flight_power(V, self.sc), self.P2(V)
         else:
             P, P2 = np.interp(c, self._a, self._P), np.interp(c, self._a, self._P2)
         T = D / V
-        inside = (c > self.a_min) & (c < self.P_me)
         dT = np.where(inside, D / (V**3 * P2), 0.0)
         return T, dT, D * (P - c) / V
 
@@ -185,7 +185,7 @@ def solve_fixed_path(model: SpeedModel, D, R, Q) -> SpeedPlan:
     N, K = R.shape
     if np.any((R.max(axis=0, initial=0.0) <= 0.0) & (Q > 0.0)):
         z = np.zeros(N)
-        return SpeedPlan(z, np.zeros((N, K)), np.inf, -np.inf, np.zeros(K), 0, "infeasible")
+        return SpeedPlan(z, np.zeros((N, K)), np.inf, -np.inf, "infeasible")
     cap = caps(model, R)
     values = [dual_bound(model, D, R, Q, f * cap, exact=False) for f in START_FRACTIONS]
     lam0 = START_FRACTIONS[int(np.argmax(values))] * cap
@@ -211,16 +211,12 @@ def _sound(plan: SpeedPlan, R, Q) -> bool:
 def _continuation(model, D, R, Q, lam, cap, levels) -> SpeedPlan:
     """Newton at each temperature of ``levels`` (the last to NEWTON_RTOL), then the primal
     plan of the last with its true cost and the dual bound."""
-    steps = 0
     scale = max(float((lam[None, :] * R).max()) - model.P_c, model.P_c)
     levels = [f * scale for f in levels]
     with np.errstate(all="ignore"):
         while True:
             mu = levels.pop(0)
-            lam, n = _newton(
-                model, D, R, Q, lam, cap, mu, NEWTON_RTOL if not levels else LEVEL_RTOL
-            )
-            steps += n
+            lam = _newton(model, D, R, Q, lam, cap, mu, NEWTON_RTOL if not levels else LEVEL_RTOL)
             if levels:
                 continue
             T, tau = _recover(model, D, R, Q, lam, mu)
@@ -228,7 +224,7 @@ def _continuation(model, D, R, Q, lam, cap, levels) -> SpeedPlan:
                 np.sum(segment_energy(D, T, model.sc, model.V_me)) + model.P_c * tau.sum()
             )
             lower = dual_bound(model, D, R, Q, lam)
-            plan = SpeedPlan(T, tau, upper, lower, lam, steps, "optimal")
+            plan = SpeedPlan(T, tau, upper, lower, "optimal")
             if plan.gap <= GAP_RTOL or mu / 10.0 < MU_MIN * scale:
                 return plan
             levels.append(mu / 10.0)
@@ -240,12 +236,13 @@ def _recover(model, D, R, Q, lam, mu):
     leaves least determined).  A UE k still short of Q_k takes, in this order: time of a UE
     j with data to spare, on the segments where that costs least in the Lagrangian
     (lam_j R_nj / (lam_k R_nk) smallest), until j is down to Q_j; the idle time of the
-    segments where its rate is highest (P_c per second); a loiter at its best segment,
-    serving it alone.  Returns T [N] [s], tau [N x K] [s]."""
+    segments where its rate is highest (P_c per second), where that is cheaper than a
+    loiter; a loiter at its best segment, serving it alone.  Returns T [N] [s], tau [N x K] [s]."""
     c, s = _shares(lam, R, model.P_c, mu)
     T, _, _ = model.time(D, c)
     tau = s * T[:, None]
     data = np.einsum("nk,nk->k", tau, R)
+    cap = caps(model, R)
     value = np.maximum(lam, 1e-300)[None, :] * R  # [N, K]
     for k in np.flatnonzero(data < Q):
         for j in np.flatnonzero(data > Q):
@@ -264,7 +261,10 @@ def _recover(model, D, R, Q, lam, mu):
                     break
         if data[k] >= Q[k]:
             continue
+        # idle time costs P_c per R_nk Mbit, a loiter cap_k per Mbit: idle time only where
+        # it is the cheaper of the two
         order = np.argsort(-R[:, k])
+        order = order[R[order, k] * cap[k] >= model.P_c]
         idle = np.maximum(T - tau.sum(axis=1), 0.0)[order]
         gets = np.cumsum(idle * R[order, k])
         full = int(np.searchsorted(gets, Q[k] - data[k]))  # order[:full] give all idle time
@@ -275,7 +275,7 @@ def _recover(model, D, R, Q, lam, mu):
             tau[order[full], k] += use
             rest -= use * R[order[full], k]
         if rest > 0.0:
-            n = order[0]
+            n = int(np.argmax(R[:, k]))
             T[n] += rest / R[n, k]
             tau[n, k] += rest / R[n, k]
         data = np.einsum("nk,nk->k", tau, R)
@@ -318,10 +318,10 @@ def _newton(model, D, R, Q, lam, cap, mu, rtol):
     below it, is at its optimum and stays out of the Newton system.  Stops when every other
     UE's |Q_k - data_k| <= rtol Q_k, when the line search stalls, or after NEWTON_STEPS."""
     value, grad, H = _smoothed(model, D, R, Q, lam, mu)
-    for step in range(1, NEWTON_STEPS + 1):
+    for _ in range(NEWTON_STEPS):
         free = ~(((lam <= 0.0) & (grad < 0.0)) | ((lam >= cap) & (grad > 0.0)))
         if np.all(np.abs(grad[free]) <= rtol * np.maximum(Q[free], 1e-12)):
-            return lam, step - 1
+            return lam
         d = np.zeros_like(lam)
         Hf = H[np.ix_(free, free)]
         scale = np.sqrt(np.maximum(-np.diag(Hf), 1e-300))
@@ -336,11 +336,11 @@ def _newton(model, D, R, Q, lam, cap, mu, rtol):
             new = _line_maximum(model, D, R, Q, lam, d, cap, mu)
             v_new, g_new, H_new = _smoothed(model, D, R, Q, new, mu)
             if not (np.isfinite(v_new) and v_new > value):
-                return lam, step
+                return lam
             lam, value, grad, H = new, v_new, g_new, H_new
             continue
         if 0.5 * float(grad @ d) <= DECREMENT_RTOL * abs(value):
-            return lam, step  # Newton's predicted ascent is below what the bounds resolve
+            return lam  # Newton's predicted ascent is below what the bounds resolve
         t = 1.0
         for _ in range(BACKTRACKS):
             new = np.clip(lam + t * d, 0.0, cap)
@@ -352,6 +352,6 @@ def _newton(model, D, R, Q, lam, cap, mu, rtol):
             new = _line_maximum(model, D, R, Q, lam, d, cap, mu)
             v_new, g_new, H_new = _smoothed(model, D, R, Q, new, mu)
             if not (np.isfinite(v_new) and v_new > value):
-                return lam, step  # no ascent left at this precision
+                return lam  # no ascent left at this precision
         lam, value, grad, H = new, v_new, g_new, H_new
-    return lam, NEWTON_STEPS
+    return lam

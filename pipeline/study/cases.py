@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.model.rate import PAIRED
 from pipeline.study.jsonvalues import dumps, plain
 from pipeline.study.schema import REFINEMENT_KEYS, Scenario, SolverOptions, Study
 
@@ -60,7 +61,7 @@ def identity_from_dicts(
     provenance tells the code apart).  ``legacy_version``: the identity of an archive
     written before that, whose id included its package version."""
     solver = determining_solver(solver)
-    if technique in ("low_complexity", "low_complexity_speed"):  # no SCA: the SCA's accelerations
+    if technique in PAIRED:  # Algorithm 2 and its variant run no SCA: the SCA's accelerations
         for key in DEFAULT_ACCELERATIONS:  # do not determine its result
             solver.pop(key, None)
     d = {

@@ -82,6 +82,10 @@ CASES_MAX = 2_000
 #: 3-50 s each; 10,000 x 8 cases is about 4 CPU-days, a cluster's job, not an accident
 DEPLOYMENTS_MAX = 10_000
 
+#: bytes per realised segment of a low_complexity_speed plan (its path, times, eta and
+#: rates; measured: 963 MB peak RSS at 1.33 M segments, Q = 1e5 Mbit, Delta_max = 0.1 m)
+LOITER_BYTES_PER_SEGMENT = 800
+
 _BASE_BYTES = 100 * 2**20  # interpreter, numpy, scipy, clarabel, cvxpy-free solver stage
 _BYTES_PER_NNZ = 600
 _STATE_ARRAYS = 6  # [N x states] float arrays alive at once in model.rate.expected_rate
@@ -195,6 +199,30 @@ def memory_bytes(N: int, K: int, W: int, technique: str) -> int:
     return int(_BASE_BYTES + _BYTES_PER_NNZ * size.nnz + _STATE_ARRAYS * 8 * N * states)
 
 
+def loiter_segments(sc, options, Q_mbit: float) -> int:
+    """Segments of a ``low_complexity_speed`` plan at Q_mbit (+ chi) per UE [-], an
+    estimate: its tour (at most the nearest-neighbour path's length) and its loiters, which
+    last at most the time of each UE's data at the rate with the UAV right above it
+    (through its nearest IRS, model.rate eq. (19)), flown at V_me in legs of Delta_max."""
+    from pipeline.model.channel import link_gains
+    from pipeline.model.power import max_endurance_speed
+    from pipeline.model.rate import rate_no_irs, rate_paired, segment_distances
+
+    q_U = np.asarray(sc.q_U, float).reshape(-1, 2)
+    above = np.vstack([q_U, q_U[-1:]])  # the UAV above each UE (segment k at q_U[k])
+    with np.errstate(all="ignore"):
+        d_U, d_I = segment_distances(sc, above)
+        g = link_gains(sc)
+        if len(sc.q_I):
+            pair = np.argmin(np.linalg.norm(q_U[:, None] - np.asarray(sc.q_I)[None], axis=2), 1)
+            R = np.diag(rate_paired(g, d_U, d_I, pair)) / 1e6
+        else:
+            R = np.diag(rate_no_irs(g.without_irs(), d_U)) / 1e6
+        loiter_s = float(np.sum((Q_mbit + options.chi_mbit) / R))
+        metres = nearest_neighbour_length(sc) + max_endurance_speed(sc) * loiter_s
+    return _segments(metres, 0.0, sc.Delta_max)
+
+
 def monte_carlo_bytes(sc, draws: int) -> int:
     """Estimated peak memory of the Monte Carlo at one position [bytes]."""
     return int(_BASE_BYTES + _MC_ARRAYS * 8 * draws * max(len(sc.q_I), 1) * sc.M)
@@ -301,6 +329,17 @@ def study_size_problem(study, cause) -> str | None:
             )
         N = max(N, opt.N_max)  # a refinement may reach N_max: size the problem there
     size_keys = path_keys + ("scenario.q_I",)
+    if "low_complexity_speed" in study.techniques and study.Q_mbit:
+        Q = max(study.Q_mbit)
+        n = loiter_segments(sc, opt, Q)
+        mem = _BASE_BYTES + LOITER_BYTES_PER_SEGMENT * n
+        if n >= _UNBOUNDED or mem > MEMORY_MAX:
+            return (
+                f"{src}: technique 'low_complexity_speed' at Q = {Q:g} Mbit: its plan has "
+                f"about {_num(n)} segments (the tour and its loiters at V_me, estimate), "
+                f"which need about {_gib(mem)}, more than the limit of {_gib(MEMORY_MAX)} "
+                f"(README, Limits); lower sweep.Q_mbit or raise scenario.Delta_max"
+            )
     for t in study.techniques:
         cones = conic_size(N, K, W, t).cones
         if cones > CONES_MAX:

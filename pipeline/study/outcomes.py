@@ -205,6 +205,11 @@ class Verdict:
                 f"or E_tot still changing; SCA converged{at}"
             )
         if outcome == NOT_CONVERGED:
+            if self.solver_status == SEARCHED:
+                return (
+                    f"not converged: the search stopped at its bound of fixed-path solves, "
+                    f"or its certified gap exceeds its tolerance ({self.iterations} solves)"
+                )
             return f"not converged: iteration limit reached{at}"
         if outcome == SOLVER_STOPPED:
             return f"solver stopped ({self.solver_status}){at}"

@@ -66,8 +66,10 @@ def test_report_has_the_fig7_plus_figure_and_section(tree):
     assert "### The paper's two questions" in sec and "**Optimising the speed**" in sec
     claims = [x for x in sec.splitlines() if x.startswith("| Low complexity")]
     assert len(claims) == 4 and all("**" in x for x in claims)
-    assert "E(low_complexity_speed) <= E(low_complexity) at every Q: **holds**" in sec
-    assert "Energy within 3 % of matching under the paper's N, at 2 Q: **met**" in sec
+    assert "E(low_complexity_speed) <= E(low_complexity), at 2 of 2 Q: **holds**" in sec
+    assert "At most 3 % above IRS matching under the paper's N, at 2 of 2 Q: **met**" in sec
+    # fig7_converged has matching at Q = 100 only: the converged-N checks say so
+    assert "under the converged N, at 1 of 2 Q:" in sec
 
 
 def test_archives_carry_the_search_and_its_certificate(tree):
@@ -113,5 +115,7 @@ def test_fig7_converged_is_optional_for_fig7_plus(tmp_path):
     data = rep.gather(["fig7_plus"])
     assert rep.missing == [] and len(data["fig7_plus"]) == 4
     sec = "\n".join(fig7_plus_section(data["fig7_plus"], {}, rep.sources, out))
-    assert "no converged matching case archived" in sec
+    assert "under the paper's N: NO DATA (no Q with both cases archived and converged)" in sec
+    assert "E(matching, the converged N) <= E(low_complexity_speed): NO DATA." in sec
+    assert "E(low_complexity_speed) <= E(low_complexity), at 2 of 2 Q: **holds**" in sec
     assert "| Low complexity | converged N | NO DATA | run fig7_converged |" in sec
