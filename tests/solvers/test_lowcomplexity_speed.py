@@ -256,3 +256,96 @@ def test_study_checks_and_case_identity():
     assert identity_from_dicts("matching", sc, [10.0] * 3, plain) != identity_from_dicts(
         "matching", sc, [10.0] * 3, other
     )
+
+
+def test_realise_lays_out_the_loiters_it_was_given():
+    """realise() keeps the candidate's energy but for the turning points' rates (within
+    1e-5), every loiter is an even number of legs of at most Delta_max that come back to
+    its start, the path still ends at q_F, and the data is met."""
+    sc = Scenario()
+    Qv = np.full(sc.K, 300.0)
+    best = lowcomplexity_speed.plan(sc, Qv, SolverOptions()).best
+    V_me = max_endurance_speed(sc)
+    q, T, tau, eta = lowcomplexity_speed.realise(sc, best, V_me, Qv, link_gains(sc))
+    E = trajectory_energy(q, T, tau, sc)
+    assert best.energy_j <= E <= best.energy_j * (1 + 1e-5)
+    D = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    assert D.max() <= sc.Delta_max * (1 + 1e-12)
+    assert np.array_equal(q[-1], np.asarray(sc.q_F, float)) and np.array_equal(q[0], sc.q_0)
+    # the candidate's path points are all still there, in order
+    idx = [int(np.flatnonzero(np.all(q == p, axis=1))[0]) for p in best.q[[0, -1]]]
+    assert idx == [0, len(q) - 1]
+    ok, _, _ = verify(sc, "low_complexity", Qv, q, T, tau, eta)
+    assert ok
+    n_slow = int(np.sum(best.speed.T > segment_lengths_of(best.q) / V_me * (1 + 1e-9)))
+    assert n_slow > 0 and len(T) > len(best.speed.T) + 2 * n_slow - 1
+
+
+def segment_lengths_of(q):
+    return np.linalg.norm(np.diff(q, axis=0), axis=1)
+
+
+def test_a_failed_solve_skips_its_g_but_not_the_papers(monkeypatch):
+    """A fixed-path solve that raises makes its g infinitely expensive (the search goes
+    on); at the paper's g it fails the case with g and Q in the message."""
+    from pipeline.solvers import speedprofile
+
+    real = speedprofile.solve_fixed_path
+    calls = []
+
+    def flaky(model, D, R, Q):
+        calls.append(1)
+        if len(calls) == 2:  # the second candidate: g = 0
+            raise FloatingPointError("did not converge")
+        return real(model, D, R, Q)
+
+    monkeypatch.setattr(lowcomplexity_speed, "solve_fixed_path", flaky)
+    sc = Scenario()
+    p = lowcomplexity_speed.plan(sc, np.full(sc.K, 200.0), SolverOptions())
+    assert np.isfinite(p.best.energy_j) and len(calls) == p.evaluations
+    calls.clear()
+
+    def always(model, D, R, Q):
+        raise FloatingPointError("did not converge")
+
+    monkeypatch.setattr(lowcomplexity_speed, "solve_fixed_path", always)
+    with pytest.raises(FloatingPointError, match=r"at g = \[.*\] for Q = \[200.0, 200.0, 200.0\]"):
+        lowcomplexity_speed.plan(sc, np.full(sc.K, 200.0), SolverOptions())
+
+
+def test_power_slope_and_paired_rates_agree_with_their_definitions():
+    """dP/dV against a central difference of eq. (11); the paired rates are matching's
+    entries for the pairs, exactly (the same arithmetic)."""
+    from pipeline.model.rate import segment_rates, segment_rates_paired
+
+    sc = Scenario()
+    V = np.linspace(0.5, 29.0, 58)
+    h = 1e-6
+    fd = (flight_power(V + h, sc) - flight_power(V - h, sc)) / (2 * h)
+    assert np.allclose(flight_power_slope(V, sc), fd, rtol=1e-6, atol=1e-6)
+    q = np.column_stack([np.linspace(0, 100, 41), np.linspace(0, 60, 41)])
+    pair = lowcomplexity.pair_irs(sc)
+    full = segment_rates(link_gains(sc), sc, q, "matching")
+    paired = segment_rates_paired(link_gains(sc), sc, q, pair)
+    assert np.array_equal(paired, full[:, pair, np.arange(sc.K)])
+
+
+def test_a_plan_too_large_for_memory_is_refused_at_load():
+    """Its loiters grow with Q / Delta_max: a study whose plan would not fit is refused
+    before anything runs, naming the technique and Q."""
+    from pipeline.study.assemble import study_from_dict
+    from pipeline.study.schema import ConfigError
+
+    with pytest.raises(ConfigError, match=r"'low_complexity_speed' at Q = 1e\+06 Mbit: .* GiB"):
+        study_from_dict(
+            {
+                "techniques": ["low_complexity_speed"],
+                "sweep": {"Q_mbit": [1e6]},
+                "scenario": {"Delta_max": 0.1},
+            },
+            "t",
+            "t.toml",
+        )
+    study_from_dict(
+        {"techniques": ["low_complexity_speed"], "sweep": {"Q_mbit": [600.0]}}, "t", "t.toml"
+    )
