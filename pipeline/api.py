@@ -61,7 +61,10 @@ solvers/extrapolate.py), ``N``, ``refinement`` (how many refinements came before
 ``solver.coarse_to_fine``), ``flight_time_s`` (sum_n T_n [s]), ``tau_total_s`` (sum of tau
 over segments and UEs [s]), ``path_length_m`` [m], ``solve_time_s``, ``build_time_s`` [s],
 ``ipm_iterations`` (interior-point iterations of the subproblem solve [-]), ``recovery``
-(how a subproblem the solver did not solve at once was recovered; "" for none).
+(how a subproblem the solver did not solve at once was recovered; "" for none), ``g``
+(``low_complexity_speed``: the iterate's transmit-point weights g_k of eq. (76) [-],
+comma-separated; "" for every other technique; its ``objective_j`` is the dual bound of
+its fixed-path problem [J]).
 
 :meth:`StudyTables.trajectory`, one row per path segment: see its docstring.
 """
@@ -107,6 +110,7 @@ ITERATE_COLUMNS = (
     "build_time_s",
     "ipm_iterations",
     "recovery",
+    "g",
 )
 
 #: formats of :meth:`StudyTables.export` (``python -m pipeline export --format``)
@@ -282,6 +286,9 @@ class StudyTables:
                         "build_time_s": float(it.build_time_s),
                         "ipm_iterations": int(it.ipm_iterations),
                         "recovery": str(it.recovery),
+                        "g": ""
+                        if it.g is None
+                        else ",".join(f"{x:.17g}" for x in np.asarray(it.g).ravel()),
                     }
                 )
         df = pd.DataFrame(rows, columns=list(ITERATE_COLUMNS))

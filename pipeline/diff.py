@@ -138,7 +138,7 @@ def custom(rtol: float, atol: float) -> Profile:
 
 _RESULT_NUMBERS = ("Q_mbit", "energy_j", "q_m", "T_s", "tau_s", "eta_s", "data_mbit")
 _RESULT_EXACT = ("technique", "feasible", "converged")
-_ITERATE_FIELDS = ("q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j")
+_ITERATE_FIELDS = ("q_m", "T_s", "tau_s", "eta_s", "A", "objective_j", "energy_j", "g")
 
 
 class Unusable(Exception):

@@ -145,7 +145,7 @@ def fig7_plus_section(cases: list[CaseData], drawn: dict, sources: dict, out: Pa
     L += [
         "| Q [Mbit] | E LC [J] | E LC speed [J] | E matching, paper N [J] | vs matching, "
         "paper N | E matching, converged N [J] | vs matching, converged N | LC vs "
-        "matching, converged N | certified gap | g | fixed-path solves | time LC speed "
+        "matching, converged N | certified gap | g | search moves | time LC speed "
         "[s] | time matching [s] | ratio |",
         "|" + "---|" * 14,
     ]

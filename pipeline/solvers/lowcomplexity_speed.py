@@ -62,7 +62,8 @@ from pipeline.solvers import lowcomplexity
 from pipeline.solvers.feasibility import verify
 from pipeline.solvers.path import discretize_path
 from pipeline.solvers.speedprofile import SpeedModel, SpeedPlan, solve_fixed_path
-from pipeline.study.outcomes import SEARCHED
+from pipeline.study.limits import N_MAX
+from pipeline.study.outcomes import SEARCHED, UNCERTIFIED
 from pipeline.study.stage import Iterate, Record, Result
 
 TECHNIQUE = "low_complexity_speed"
@@ -295,22 +296,35 @@ def realise(sc, c: Candidate, V_me: float, Q, gains):
 
 
 def solve(sc, Q_mbit, options) -> Iterator[Record]:
-    """Stage ``low_complexity_speed``: one Iterate per candidate the search moved to
-    (iteration 0: the paper's g on Algorithm 2's path, with the optimal speed profile; in
-    the toy case the line), each realised; ``objective_j`` is the dual bound of its
-    fixed-path problem [J] (the fixed path's true optimum lies between it and
-    ``energy_j``), ``solve_time_s`` the time of its fixed-path solve [s].  Then one Result:
-    the last candidate, verified against (P7) like every stage; converged unless the
-    evaluation bound stopped the search or its certified gap exceeds GAP_ACCEPT.  Planned
-    for Q + chi (``options.chi_mbit``, Sec. III-B), judged against Q."""
+    """Stage ``low_complexity_speed``: one Iterate per candidate the search moved to whose
+    realised E_tot is below the one before (iteration 0: the paper's g on Algorithm 2's
+    path, with the optimal speed profile; in the toy case the line); ``objective_j`` is the
+    dual bound of its fixed-path problem [J] (the fixed path's true optimum lies between it
+    and ``energy_j``), ``solve_time_s`` the time of its fixed-path solve [s].  Then one
+    Result: the last iterate, verified against (P7) like every stage, ``iterations`` its
+    number.  Status ``searched``, converged unless the search reached G_MAX_EVALUATIONS
+    (``not_converged``); status ``uncertified`` (``solver_stopped``) when its certified gap
+    exceeds GAP_ACCEPT.  A plan of more than N_MAX segments (README, Limits) raises.
+    Planned for Q + chi (``options.chi_mbit``, Sec. III-B), judged against Q."""
     t0 = time.perf_counter()
     gains = link_gains(sc)
     Q_plan = np.asarray(Q_mbit, float) + options.chi_mbit
     p = plan(sc, Q_plan, options, gains)
     V_me = max_endurance_speed(sc)
-    for i, c in enumerate(p.moves):
-        q, T, tau, eta = realise(sc, c, V_me, Q_plan, gains)
-        energy = trajectory_energy(q, T, tau, sc)
+    kept: list = []  # (candidate, its realised plan, E_tot [J]), realised E_tot falling
+    for c in p.moves:
+        segments = realised_segments(sc, c, V_me)
+        if segments > N_MAX:
+            raise ValueError(
+                f"the plan at Q + chi = {np.round(Q_plan, 6).tolist()} Mbit needs {segments:,} "
+                f"segments (its loiters at V_me in legs of Delta_max = {sc.Delta_max:g} m), "
+                f"more than the limit of {N_MAX:,} (README, Limits)"
+            )
+        realised = realise(sc, c, V_me, Q_plan, gains)
+        energy = trajectory_energy(realised[0], realised[1], realised[2], sc)
+        if not kept or energy < kept[-1][2]:
+            kept.append((c, realised, energy))
+    for i, (c, (q, T, tau, eta), energy) in enumerate(kept):
         yield Iterate(
             iteration=i,
             q_m=q,
@@ -325,10 +339,12 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
             build_time_s=0.0,
             g=c.g,
         )
+    c, (q, T, tau, eta), energy = kept[-1]
     technique = carrier_technique("low_complexity", eta)
     feasible, residuals, data = verify(
         sc, technique, Q_mbit, q, T, tau, eta, gains, no_fly=options.no_fly
     )
+    certified = energy - c.speed.lower_j <= GAP_ACCEPT * energy
     yield Result(
         technique=TECHNIQUE,
         Q_mbit=np.asarray(Q_mbit, float),
@@ -339,12 +355,24 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
         eta_s=eta,
         data_mbit=data,
         feasible=feasible,
-        converged=not p.exhausted and energy - c.speed.lower_j <= GAP_ACCEPT * energy,
-        iterations=p.evaluations,
-        status=SEARCHED,
+        converged=certified and not p.exhausted,
+        iterations=len(kept) - 1,
+        status=SEARCHED if certified else UNCERTIFIED,
         wall_time_s=time.perf_counter() - t0,
         residuals=residuals,
     )
+
+
+def realised_segments(sc, c: Candidate, V_me: float) -> int:
+    """How many segments :func:`realise` makes of candidate ``c`` [-]: the path's and an
+    even number of loiter legs of at most Delta_max per slow segment."""
+    D = segment_lengths(c.q)
+    slow = (D > 0) & (c.speed.T > D / V_me * (1.0 + LOITER_RTOL))
+    L = V_me * (c.speed.T[slow] - D[slow] / V_me)
+    with np.errstate(over="ignore", invalid="ignore"):
+        legs = 2.0 * np.ceil(L / (2.0 * sc.Delta_max))
+    total = float(D.size + legs.sum())
+    return int(total) if np.isfinite(total) and total < 1e18 else 10**18
 
 
 def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:

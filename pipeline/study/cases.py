@@ -61,7 +61,9 @@ def identity_from_dicts(
     provenance tells the code apart).  ``legacy_version``: the identity of an archive
     written before that, whose id included its package version."""
     solver = determining_solver(solver)
-    if technique in PAIRED:  # Algorithm 2 and its variant run no SCA: the SCA's accelerations
+    if technique == "low_complexity_speed":  # only these keys reach its stage
+        solver = {k: v for k, v in solver.items() if k in LOW_COMPLEXITY_SPEED_KEYS}
+    elif technique in PAIRED:  # Algorithm 2 and its variant run no SCA: the SCA's accelerations
         for key in DEFAULT_ACCELERATIONS:  # do not determine its result
             solver.pop(key, None)
     d = {
@@ -75,6 +77,12 @@ def identity_from_dicts(
     if rate is not None:
         d["rate"] = rate
     return d
+
+
+#: the solver keys that determine a ``low_complexity_speed`` result (its case id): the
+#: margin, Algorithm 2's g rule and the TSP (the SCA's keys never reach its stage;
+#: solver.no_fly is refused with it)
+LOW_COMPLEXITY_SPEED_KEYS = ("chi_mbit", "g_rule", "tsp_heuristic_above")
 
 
 def determining_solver(solver: dict) -> dict:

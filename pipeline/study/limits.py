@@ -82,10 +82,6 @@ CASES_MAX = 2_000
 #: 3-50 s each; 10,000 x 8 cases is about 4 CPU-days, a cluster's job, not an accident
 DEPLOYMENTS_MAX = 10_000
 
-#: bytes per realised segment of a low_complexity_speed plan (its path, times, eta and
-#: rates; measured: 963 MB peak RSS at 1.33 M segments, Q = 1e5 Mbit, Delta_max = 0.1 m)
-LOITER_BYTES_PER_SEGMENT = 800
-
 _BASE_BYTES = 100 * 2**20  # interpreter, numpy, scipy, clarabel, cvxpy-free solver stage
 _BYTES_PER_NNZ = 600
 _STATE_ARRAYS = 6  # [N x states] float arrays alive at once in model.rate.expected_rate
@@ -330,15 +326,19 @@ def study_size_problem(study, cause) -> str | None:
         N = max(N, opt.N_max)  # a refinement may reach N_max: size the problem there
     size_keys = path_keys + ("scenario.q_I",)
     if "low_complexity_speed" in study.techniques and study.Q_mbit:
+        # its plan's segments grow with the data (the loiters), like an SCA's N: the same
+        # limit (a plan of N_MAX segments peaks near 1 GB through archive and verification:
+        # measured 6.45 GB at 1.33 M segments)
         Q = max(study.Q_mbit)
         n = loiter_segments(sc, opt, Q)
-        mem = _BASE_BYTES + LOITER_BYTES_PER_SEGMENT * n
-        if n >= _UNBOUNDED or mem > MEMORY_MAX:
+        if n > N_MAX:
+            chi = f" + solver.chi_mbit = {opt.chi_mbit:g}" if opt.chi_mbit else ""
             return (
-                f"{src}: technique 'low_complexity_speed' at Q = {Q:g} Mbit: its plan has "
-                f"about {_num(n)} segments (the tour and its loiters at V_me, estimate), "
-                f"which need about {_gib(mem)}, more than the limit of {_gib(MEMORY_MAX)} "
-                f"(README, Limits); lower sweep.Q_mbit or raise scenario.Delta_max"
+                f"{src}: technique 'low_complexity_speed' at Q = {Q:g}{chi} Mbit: its plan "
+                f"has about {_num(n)} segments (the tour and its loiters at V_me in legs of "
+                f"Delta_max, estimate), more than the limit of {_num(N_MAX)} (README, "
+                f"Limits); lower sweep.Q_mbit{' or solver.chi_mbit' if chi else ''} or raise "
+                f"scenario.Delta_max"
             )
     for t in study.techniques:
         cones = conic_size(N, K, W, t).cones

@@ -85,6 +85,9 @@ CLOSED_FORM = "closed_form"
 #: status of the transmit-point search of ``low_complexity_speed`` (its iterates and its
 #: result: fixed-path solves, no conic solver; solvers/lowcomplexity_speed.py)
 SEARCHED = "searched"
+#: status of a ``low_complexity_speed`` result whose fixed-path dual bound does not certify
+#: it within its tolerance (solvers/lowcomplexity_speed.GAP_ACCEPT): ``solver_stopped``
+UNCERTIFIED = "uncertified"
 #: status of the iterate that starts a refinement: the converged path resampled to 1.5 N
 #: segments (solvers/refine.py), before the SCA goes on from it
 REFINED = "refined"
@@ -196,7 +199,7 @@ class Verdict:
             if self.solver_status == CLOSED_FORM:
                 return "converged (closed form)"
             if self.solver_status == SEARCHED:
-                return f"converged (search of {self.iterations} fixed-path solves)"
+                return f"converged (transmit-point search, {self.iterations} moves)"
             return f"converged{at}{refined}"
         if outcome == NOT_DISCRETIZATION_CONVERGED:
             return (
@@ -207,11 +210,16 @@ class Verdict:
         if outcome == NOT_CONVERGED:
             if self.solver_status == SEARCHED:
                 return (
-                    f"not converged: the search stopped at its bound of fixed-path solves, "
-                    f"or its certified gap exceeds its tolerance ({self.iterations} solves)"
+                    f"not converged: the transmit-point search reached its bound of "
+                    f"fixed-path solves after {self.iterations} moves"
                 )
             return f"not converged: iteration limit reached{at}"
         if outcome == SOLVER_STOPPED:
+            if self.solver_status == UNCERTIFIED:
+                return (
+                    "solver stopped (uncertified): the fixed-path dual bound does not "
+                    "certify the plan within its tolerance"
+                )
             return f"solver stopped ({self.solver_status}){at}"
         return TEXT[outcome]
 

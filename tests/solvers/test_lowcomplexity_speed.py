@@ -253,6 +253,10 @@ def test_study_checks_and_case_identity():
     other = SolverOptions(acceleration="none", coarse_to_fine=1).to_dict()
     same = identity_from_dicts("low_complexity_speed", sc, [10.0] * 3, plain)
     assert same == identity_from_dicts("low_complexity_speed", sc, [10.0] * 3, other)
+    sca_only = SolverOptions(max_iterations=7, epsilon=1e-3, N_hover=2, initial="low_complexity")
+    assert same == identity_from_dicts("low_complexity_speed", sc, [10.0] * 3, sca_only.to_dict())
+    chi = SolverOptions(chi_mbit=5.0).to_dict()
+    assert same != identity_from_dicts("low_complexity_speed", sc, [10.0] * 3, chi)
     assert identity_from_dicts("matching", sc, [10.0] * 3, plain) != identity_from_dicts(
         "matching", sc, [10.0] * 3, other
     )
@@ -336,7 +340,9 @@ def test_a_plan_too_large_for_memory_is_refused_at_load():
     from pipeline.study.assemble import study_from_dict
     from pipeline.study.schema import ConfigError
 
-    with pytest.raises(ConfigError, match=r"'low_complexity_speed' at Q = 1e\+06 Mbit: .* GiB"):
+    with pytest.raises(
+        ConfigError, match=r"'low_complexity_speed' at Q = 1e\+06 Mbit: .* limit of 20,000"
+    ):
         study_from_dict(
             {
                 "techniques": ["low_complexity_speed"],
@@ -349,3 +355,12 @@ def test_a_plan_too_large_for_memory_is_refused_at_load():
     study_from_dict(
         {"techniques": ["low_complexity_speed"], "sweep": {"Q_mbit": [600.0]}}, "t", "t.toml"
     )
+
+
+def test_a_plan_beyond_the_segment_limit_fails_with_one_line(monkeypatch):
+    """Where the load-time estimate falls short, the stage refuses to lay out a plan of more
+    than N_MAX segments, naming Q and the limit (the runner records it as failed)."""
+    monkeypatch.setattr(lowcomplexity_speed, "N_MAX", 500)
+    sc = Scenario()
+    with pytest.raises(ValueError, match=r"needs [\d,]+ segments .* more than the limit of 500"):
+        list(lowcomplexity_speed.solve(sc, np.full(sc.K, 600.0), SolverOptions()))
