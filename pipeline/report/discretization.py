@@ -110,6 +110,24 @@ def draw_discretization(
     return save_figure(fig, out, name)
 
 
+def energy_series(ax, cases, technique: str, s: str, ls: str, lw: float, ms: float, label):
+    """One line of E_tot [kJ] against Q [Mbit]: ``technique``'s cases of discretization
+    setting ``s``, filled markers where converged, hollow elsewhere (nothing if none)."""
+    cs = sorted(
+        (c for c in cases if c.technique == technique and setting(c) == s),
+        key=lambda c: c.Q_mbit,
+    )
+    if not cs:
+        return
+    col, mk = TECHNIQUE_COLOR.get(technique), TECHNIQUE_MARKER.get(technique, "o")
+    Q = np.array([c.Q_mbit for c in cs])
+    E = np.array([c.result.energy_j for c in cs]) / 1e3
+    ok = np.array([c.ok for c in cs], dtype=bool)
+    ax.plot(Q, E, ls, color=col, lw=lw, label=label)
+    ax.plot(Q[ok], E[ok], mk, ls="none", color=col, ms=ms)
+    ax.plot(Q[~ok], E[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col)
+
+
 def draw_fig7_converged(
     cases: list[CaseData], out: Path, name: str = "fig7_converged"
 ) -> list[Path]:
@@ -119,20 +137,9 @@ def draw_fig7_converged(
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(COLUMN_IN, 1.35 * HEIGHT_IN), constrained_layout=True)
     for t in _ordered(c.technique for c in cases):
-        col = TECHNIQUE_COLOR.get(t)
-        mk = TECHNIQUE_MARKER.get(t, "o")
         for s, ls, lw in ((PAPER, "--", 0.8), (CONVERGED, "-", 1.2)):
-            cs = sorted(
-                (c for c in cases if c.technique == t and setting(c) == s), key=lambda c: c.Q_mbit
-            )
-            if not cs:
-                continue
-            Q = np.array([c.Q_mbit for c in cs])
-            E = np.array([c.result.energy_j for c in cs]) / 1e3
-            ok = np.array([c.ok for c in cs], dtype=bool)
-            ax.plot(Q, E, ls, color=col, lw=lw, label=f"{technique_label(t)} ({s} N)")
-            ax.plot(Q[ok], E[ok], mk, ls="none", color=col, ms=2.8 if s == PAPER else 3.4)
-            ax.plot(Q[~ok], E[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col)
+            label = f"{technique_label(t)} ({s} N)"
+            energy_series(ax, cases, t, s, ls, lw, 2.8 if s == PAPER else 3.4, label)
     ax.set_xlabel("Data constraint $Q$ [Mbit]")
     ax.set_ylabel("UAV energy consumption [kJ]")
     ax.grid(True, lw=0.3, alpha=0.5)

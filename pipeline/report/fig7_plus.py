@@ -11,15 +11,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.report.claims import CLOSE_RTOL, NO_DATA, low_complexity_gap
-from pipeline.report.discretization import CONVERGED, PAPER, setting
+from pipeline.report.discretization import CONVERGED, PAPER, energy_series, setting
 from pipeline.report.energy import _ordered
 from pipeline.report.markdown import relative
 from pipeline.report.sources import CaseData
 from pipeline.report.style import (
     COLUMN_IN,
     HEIGHT_IN,
-    TECHNIQUE_COLOR,
-    TECHNIQUE_MARKER,
     TECHNIQUE_STYLE,
     pyplot,
     save_figure,
@@ -44,31 +42,12 @@ def draw_fig7_plus(cases: list[CaseData], out: Path, name: str = "fig7_plus") ->
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(COLUMN_IN, 1.2 * HEIGHT_IN), constrained_layout=True)
     for t in _ordered(c.technique for c in cases):
-        for s in (PAPER, CONVERGED):
-            if s == CONVERGED and t != "matching":
-                continue
-            cs = sorted(
-                (c for c in cases if c.technique == t and setting(c) == s), key=lambda c: c.Q_mbit
-            )
-            if not cs:
-                continue
-            Q = np.array([c.Q_mbit for c in cs])
-            E = np.array([c.result.energy_j for c in cs]) / 1e3
-            ok = np.array([c.ok for c in cs], dtype=bool)
-            col = TECHNIQUE_COLOR.get(t)
-            conv = s == CONVERGED
-            label = technique_label(t) + (" (converged N)" if conv else "")
-            ax.plot(
-                Q,
-                E,
-                ":" if conv else TECHNIQUE_STYLE.get(t, "-"),
-                color=col,
-                lw=0.8 if conv else 1.1,
-                label=label,
-            )
-            mk = TECHNIQUE_MARKER.get(t, "o")
-            ax.plot(Q[ok], E[ok], mk, ls="none", color=col, ms=2.4 if conv else 3.0)
-            ax.plot(Q[~ok], E[~ok], mk, ls="none", ms=4.5, mfc="none", mec=col)
+        energy_series(
+            ax, cases, t, PAPER, TECHNIQUE_STYLE.get(t, "-"), 1.1, 3.0, technique_label(t)
+        )
+        if t == "matching":
+            label = technique_label(t) + " (converged N)"
+            energy_series(ax, cases, t, CONVERGED, ":", 0.8, 2.4, label)
     ax.set_xlabel("Data constraint $Q$ [Mbit]")
     ax.set_ylabel("UAV energy consumption [kJ]")
     ax.grid(True, lw=0.3, alpha=0.5)
