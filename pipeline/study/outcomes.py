@@ -199,7 +199,8 @@ class Verdict:
             if self.solver_status == CLOSED_FORM:
                 return "converged (closed form)"
             if self.solver_status == SEARCHED:
-                return f"converged (transmit-point search, {self.iterations} moves)"
+                n = self.iterations
+                return f"converged (transmit-point search, {n} move{'' if n == 1 else 's'})"
             return f"converged{at}{refined}"
         if outcome == NOT_DISCRETIZATION_CONVERGED:
             return (
