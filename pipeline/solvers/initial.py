@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.model.channel import link_gains
 from pipeline.model.power import max_range_speed, segment_lengths
 from pipeline.model.rate import delivered_mbit, segment_rates
 from pipeline.solvers import detour, lowcomplexity_speed
@@ -104,7 +105,9 @@ def _stops(sc, Q_mbit, options) -> list[tuple[np.ndarray, list[int], np.ndarray 
         return [paper]
 
     if options.initial == "low_complexity_speed":
-        best = lowcomplexity_speed.plan(sc, Q_mbit, options).best
+        gains = link_gains(sc)
+        found = lowcomplexity_speed.plan(sc, Q_mbit, options, gains)
+        best = lowcomplexity_speed.realised_moves(sc, found, Q_mbit, gains)[-1][0]
         if best.q_star is not None:  # else the toy line: Algorithm 2's points, below
             return [paper, (best.q_star, best.order, None, "the transmit point of UE")]
     p = plan(sc, Q_mbit, options)

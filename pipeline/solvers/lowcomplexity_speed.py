@@ -74,7 +74,7 @@ G_IMPROVE = 1e-6
 #: a bound on the fixed-path solves of one case [-]
 G_MAX_EVALUATIONS = 100
 #: the largest certified gap of a converged result, (E_tot - dual bound) / E_tot [-]
-#: (measured on fig7: at most 3.3e-6, mostly the loiters' turning points)
+#: (measured on fig7: at most 3.2e-6, mostly the loiters' turning points)
 GAP_ACCEPT = 1e-4
 #: a segment slower than V_me by more than this fraction loiters [-] (below it the loiter
 #: would last microseconds)
@@ -241,7 +241,7 @@ def realise(sc, c: Candidate, V_me: float, Q, gains):
     Q_k / delivered_k where that is above 1.  The turning points' rates differ slightly
     from q[n]'s (a loiter sits where the rate peaks, so they are lower), which the scaling
     pays for: the realised E_tot is above the candidate's by a few 1e-6 at the fig7 Q
-    (measured up to 3.3e-6 at Q = 600); the archived dual bound still bounds the realised
+    (measured up to 3.2e-6 at Q = 600); the archived dual bound still bounds the realised
     plan's distance to the fixed path's optimum.  Returns q [(N'+1) x 2] [m], T [N'] [s],
     tau [N' x K] [s], eta [N' x W x K] [s] or None."""
     q, T, tau = c.q, c.speed.T, c.speed.tau
@@ -310,20 +310,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     gains = link_gains(sc)
     Q_plan = np.asarray(Q_mbit, float) + options.chi_mbit
     p = plan(sc, Q_plan, options, gains)
-    V_me = max_endurance_speed(sc)
-    kept: list = []  # (candidate, its realised plan, E_tot [J]), realised E_tot falling
-    for c in p.moves:
-        segments = realised_segments(sc, c, V_me)
-        if segments > N_MAX:
-            raise ValueError(
-                f"the plan at Q + chi = {np.round(Q_plan, 6).tolist()} Mbit needs {segments:,} "
-                f"segments (its loiters at V_me in legs of Delta_max = {sc.Delta_max:g} m), "
-                f"more than the limit of {N_MAX:,} (README, Limits)"
-            )
-        realised = realise(sc, c, V_me, Q_plan, gains)
-        energy = trajectory_energy(realised[0], realised[1], realised[2], sc)
-        if not kept or energy < kept[-1][2]:
-            kept.append((c, realised, energy))
+    kept = realised_moves(sc, p, Q_plan, gains)
     for i, (c, (q, T, tau, eta), energy) in enumerate(kept):
         yield Iterate(
             iteration=i,
@@ -361,6 +348,28 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
         wall_time_s=time.perf_counter() - t0,
         residuals=residuals,
     )
+
+
+def realised_moves(sc, p: Plan, Q_plan, gains) -> list:
+    """The search's moves whose realised E_tot falls, each as (candidate, its realised plan
+    (q, T, tau, eta) from :func:`realise`, E_tot [J]): the stage's iterates, the last one
+    its result (and the SCA's start, solvers/initial.py).  The first is the paper's g.
+    Raises ValueError for a plan of more than N_MAX segments (README, Limits)."""
+    V_me = max_endurance_speed(sc)
+    kept: list = []
+    for c in p.moves:
+        segments = realised_segments(sc, c, V_me)
+        if segments > N_MAX:
+            raise ValueError(
+                f"the plan at Q + chi = {np.round(Q_plan, 6).tolist()} Mbit needs {segments:,} "
+                f"segments (its loiters at V_me in legs of Delta_max = {sc.Delta_max:g} m), "
+                f"more than the limit of {N_MAX:,} (README, Limits)"
+            )
+        realised = realise(sc, c, V_me, Q_plan, gains)
+        energy = trajectory_energy(realised[0], realised[1], realised[2], sc)
+        if not kept or energy < kept[-1][2]:
+            kept.append((c, realised, energy))
+    return kept
 
 
 def realised_segments(sc, c: Candidate, V_me: float) -> int:

@@ -200,6 +200,8 @@ class Verdict:
                 return "converged (closed form)"
             if self.solver_status == SEARCHED:
                 n = self.iterations
+                if not n:
+                    return "converged (transmit-point search: no move beyond its start)"
                 return f"converged (transmit-point search, {n} move{'' if n == 1 else 's'})"
             return f"converged{at}{refined}"
         if outcome == NOT_DISCRETIZATION_CONVERGED:
@@ -210,9 +212,10 @@ class Verdict:
             )
         if outcome == NOT_CONVERGED:
             if self.solver_status == SEARCHED:
+                n = self.iterations
                 return (
                     f"not converged: the transmit-point search reached its bound of "
-                    f"fixed-path solves after {self.iterations} moves"
+                    f"fixed-path solves after {n} move{'' if n == 1 else 's'}"
                 )
             return f"not converged: iteration limit reached{at}"
         if outcome == SOLVER_STOPPED:

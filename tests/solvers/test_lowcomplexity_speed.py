@@ -223,7 +223,10 @@ def test_sca_starts_from_its_transmit_points():
     sc = Scenario()
     Qv = np.full(sc.K, 150.0)
     options = SolverOptions(initial="low_complexity_speed")
-    best = lowcomplexity_speed.plan(sc, Qv, options).best
+    found = lowcomplexity_speed.plan(sc, Qv, options)
+    best = lowcomplexity_speed.realised_moves(sc, found, Qv, link_gains(sc))[-1][0]
+    its, _ = _solve(sc, Qv)
+    assert np.array_equal(best.g, its[-1].g)  # the archived result's transmit points
     p = initial_point(sc, "matching", Qv, options, link_gains(sc))
     for k in range(sc.K):
         assert np.min(np.linalg.norm(p.q - best.q_star[k], axis=1)) < 1e-9
