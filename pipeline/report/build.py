@@ -207,7 +207,8 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
     keep_cache_under(rep.out)  # before matplotlib is first imported
     for f in figures:
         rep.draw(f, data[f])
-    robust = [x for x in verifs if x.study == ROBUSTNESS_STUDY]
+    # the robustness figures sweep one margin for every UE (a per-UE chi is not on its axis)
+    robust = [x for x in verifs if x.study == ROBUSTNESS_STUDY and isinstance(x.chi, float)]
     robust_drawn = draw_robustness(robust, rep.out) if robust and chi_is_the_axis(robust) else {}
     rep.drawn.update(robust_drawn)
     verification_md = delivery_section(verifs, v_left_out) + robustness_section(
@@ -233,6 +234,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
         section += fig7_plus_section(data["fig7_plus"], rep.drawn, rep.sources, rep.out)
     notes = outcome_notes(all_cases)
     deployment_md = _deployment_sections(rep, deployment_studies)
+    deployment_md += _reliability_sections(rep)
     elapsed = time.perf_counter() - t0
     report = write_report_md(
         rep.out,
@@ -274,6 +276,26 @@ def _deployment_studies(rep: _Report) -> list:
         if study is not None and study.kind == "deployments":
             found.append(study)
     return found
+
+
+def _reliability_sections(rep: _Report) -> list[str]:
+    """Figures and report.md lines of every study with ``[reliability]`` that has been run
+    into ``rep.out`` (pipeline/report/reliability.py)."""
+    from pipeline.report import reliability as R
+
+    lines = []
+    for path in sorted(rep.studies_dir.glob("*.toml")):
+        if not _has_run(rep.out, path.stem):
+            continue
+        study = rep.store.load(path.stem)
+        if study is None or study.reliability is None:
+            continue
+        d = R.load(study, rep.out, rep.store)
+        paths = R.draw(d, rep.out)
+        if paths:
+            rep.drawn[study.name] = paths
+        lines += R.section(d, paths, rep.out)
+    return lines
 
 
 def _deployment_sections(rep: _Report, studies: list) -> list[str]:

@@ -26,8 +26,11 @@ def _archive_state(out: Path, study: Study) -> list:
     """What a study's figures depend on: (file name, inode, size, mtime_ns) of each of its
     archives (None where missing) and the study file's mtime_ns."""
     rows = []
-    for c in expand_study(study):
-        p = c.path(out)
+    paths = [c.path(out) for c in expand_study(study)]
+    if study.reliability is not None:  # its searches' steps and verifications too
+        folder = out / study.name
+        paths = sorted(set(paths) | set(folder.glob("*.mcap")) | set(folder.glob("verify/*.mcap")))
+    for p in paths:
         try:
             st = p.stat()
             rows.append([p.name, st.st_ino, st.st_size, st.st_mtime_ns])
@@ -76,6 +79,8 @@ def draw_figures(
                 paths = _draw_fig2(st, out)
             elif st.kind == "deployments":
                 paths = _draw_deployments(st, out)
+            elif st.reliability is not None:
+                paths = _draw_reliability(st, out)
             else:
                 paths = draw_study(st, out)  # the Study itself: its cases, also after --set
         except Exception as e:  # a figure that cannot be drawn fails the command, not the data
@@ -118,6 +123,23 @@ def _draw_deployments(st: Study, out: Path) -> list:
     for line in D.ordering_lines(de):
         if line.startswith("- "):  # the bullet per Q, not the deployments that fail it
             print(f"{st.name}: {line[2:]}")
+    return paths + [out / st.name / "summary.md"]
+
+
+def _draw_reliability(st: Study, out: Path) -> list:
+    """The figure of a study with ``[reliability]``, its report section as
+    ``<out>/<study>/summary.md`` (the lines ``report`` puts in report.md) and its targets
+    and ranking on stdout."""
+    from pipeline.report import reliability as R
+
+    d = R.load(st, out)
+    paths = R.draw(d, out)
+    safeio.atomic_write_text(
+        out / st.name / "summary.md", "\n".join(R.section(d, paths, out)), root=out
+    )
+    for line in R.targets_lines(d) + R.ranking_lines(d):
+        if line.strip():
+            print(f"{st.name}: {line.lstrip('- ')}")
     return paths + [out / st.name / "summary.md"]
 
 

@@ -71,8 +71,27 @@ class Verification:
         return float(np.max(self.v["Q_mbit"]))
 
     @property
-    def chi(self) -> float:
-        return float(self.v["chi_mbit"])
+    def chi(self) -> float | tuple:
+        """The plan's margin chi [Mbit]: a float (every UE alike) or one per UE (a tuple)."""
+        c = self.v["chi_mbit"]
+        return tuple(float(x) for x in c) if isinstance(c, tuple) else float(c)
+
+    @property
+    def chi_max(self) -> float:
+        """The largest margin of :attr:`chi` [Mbit] (chi itself when one number)."""
+        c = self.chi
+        return c if isinstance(c, float) else max(c)
+
+    @property
+    def chi_text(self) -> str:
+        c = self.chi
+        return f"{c:g}" if isinstance(c, float) else "[" + ", ".join(f"{x:.3g}" for x in c) + "]"
+
+    @property
+    def chi_key(self) -> tuple:
+        """A sort key of :attr:`chi` (one number before per-UE lists)."""
+        c = self.chi
+        return (0, (c,)) if isinstance(c, float) else (1, c)
 
     @property
     def source(self) -> str:
@@ -284,12 +303,13 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
                     TECHNIQUE_ORDER.index(x.technique) if x.technique in TECHNIQUE_ORDER else 99,
                     x.technique,
                     x.Q,
-                    x.chi,
+                    x.chi_key,
                     x.source,
                 )
                 for x in vs
             }
         )
+        chi_of = {x.source: x.chi_text for x in vs}
         # a swept study may verify several cases of one technique, Q and chi: a case column
         shared = len({k[:4] for k in keys}) < len(keys)
         points = _points(vs) if shared else {}
@@ -304,7 +324,7 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
             + " |",
             "|---|---:|---:|" + ("---|---|" if shared else "") + "---|" * len(settings),
         ]
-        for _o, t, Q, chi, case in keys:
+        for _o, t, Q, _chi, case in keys:
             cells = [case, points.get(case, "") or "-"] if shared else []
             for s in settings:
                 m = [x for x in vs if (x.source, x.setting) == (case, s)]
@@ -315,7 +335,9 @@ def delivery_section(verifs: list[Verification], problems: list[str]) -> list[st
                 k = x.worst
                 ratio = x.v["mean_mbit"][k] / x.v["planned_mbit"][k]
                 cells.append(f"{_pct(x.p_min, x.p_min_se, x.flights)}, {ratio:.4f}")
-            L.append(f"| {technique_label(t)} | {Q:g} | {chi:g} | " + " | ".join(cells) + " |")
+            L.append(
+                f"| {technique_label(t)} | {Q:g} | {chi_of[case]} | " + " | ".join(cells) + " |"
+            )
         L.append("")
     if problems:
         L += ["Left out:", ""] + [f"- {p}" for p in problems] + [""]
@@ -335,14 +357,14 @@ def chi_needed(vs: list[Verification], technique: str, Q: float, setting) -> dic
     at chi = 0 and at chi [J] and the energy cost [%]; ``p5_0``: the lowest 5th percentile
     over the UEs at chi = 0, as a fraction of Q [-]; ``max_chi``: the largest chi swept.  The
     swept chi are a grid, so the chi found bounds the margin needed from above."""
-    xs = sorted(_by(vs, technique=technique, Q=Q, setting=setting), key=lambda x: x.chi)
+    xs = sorted(_by(vs, technique=technique, Q=Q, setting=setting), key=lambda x: x.chi_key)
     base = next((x for x in xs if x.chi == 0.0), None)
     hit = next((x for x in xs if x.p_min >= TARGET), None)
     p5 = float(np.min(base.v["p5_mbit"] / base.v["Q_mbit"])) if base else None
     e0 = float(base.v["energy_j"]) if base else float("nan")
     e = float(hit.v["energy_j"]) if hit else float("nan")
     return {
-        "chi": hit.chi if hit else None,
+        "chi": hit.chi_max if hit else None,
         "p": hit.p_min if hit else None,
         "p0": base.p_min if base else None,
         "p0_se": base.p_min_se if base else None,
@@ -351,7 +373,7 @@ def chi_needed(vs: list[Verification], technique: str, Q: float, setting) -> dic
         "E0": e0,
         "E": e,
         "cost_pct": 100.0 * (e / e0 - 1.0) if hit and base else None,
-        "max_chi": xs[-1].chi if xs else None,
+        "max_chi": xs[-1].chi_max if xs else None,
     }
 
 
@@ -417,7 +439,7 @@ def draw_robustness(vs: list[Verification], out: Path) -> dict[str, list[Path]]:
     s = HEADLINE if HEADLINE in settings else settings[-1]
     fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.6), layout="constrained")
     width = 0.8 / max(len(techs), 1)
-    max_chi = max(x.chi for x in vs)
+    max_chi = max(x.chi_max for x in vs)
     for i, t in enumerate(techs):
         for j, Q in enumerate(Qs):
             r = chi_needed(vs, t, Q, s)

@@ -552,7 +552,8 @@ def run_on_dask(
     stage: Stage | None = None,
 ) -> None:
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
-    ``finished(work, outcome)`` is called for each as it ends.  ``live``: the run's
+    ``finished(work, outcome)`` is called for each as it ends; the work items it returns
+    (the next steps of reliability searches, if any) are queued too.  ``live``: the run's
     :class:`pipeline.run.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
     (the scheduler's priority).  KeyboardInterrupt archives the cases whose workers have
     finished, cancels every other future, releases the claims and propagates.  ``stage``: the
@@ -584,6 +585,11 @@ def run_on_dask(
 
     inflight: dict = {}  # future -> (work item, claim)
 
+    def _finished(w, o) -> None:
+        more = finished(w, o)  # the caller's; what it returns is queued
+        if more:
+            queue.extend(more)
+
     def submit(w, claim) -> None:
         c = w.case
         client = session.client  # an embedded cluster starts with the first case to compute
@@ -608,12 +614,12 @@ def run_on_dask(
         try:
             got = store.obtain(w.case, force, wait=block)
         except OSError as e:  # e.g. its archive cannot be linked here: this case only
-            finished(w, Outcome.crashed(w.case, out, e))
+            _finished(w, Outcome.crashed(w.case, out, e))
             return
         if isinstance(got, Busy):
             waiting.append((w, got.message))
         elif isinstance(got, Found):
-            finished(w, Outcome.archived(w.case, got))
+            _finished(w, Outcome.archived(w.case, got))
         else:
             submit(w, got)
 
@@ -642,7 +648,7 @@ def run_on_dask(
         finally:
             claim.release()
         fut.release()
-        finished(w, o)
+        _finished(w, o)
 
     try:
         window = IN_FLIGHT_PER_THREAD * session.threads()
@@ -693,7 +699,7 @@ def run_on_dask(
                 inflight[fut] = (w, claim)
                 continue
             claim.release()
-            finished(w, o)
+            _finished(w, o)
         futs = list(inflight)
         try:
             if futs:

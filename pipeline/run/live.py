@@ -412,9 +412,172 @@ class LiveSession:
                 )
             return None
 
+    def search_view(self, base, out: Path):
+        """A recording of the reliability search of ``base`` (the margins chi_k and P(Q met)
+        per UE at each step, :class:`SearchView`), or None when the sink is off or unusable.
+        ``save``: ``<out>/<study>/reliability_<technique>_Q<Q>_<id>.rrd``."""
+        if self.mode == "off":
+            return None
+        try:
+            rec = _new_stream(recording_id(f"reliability:{base.case_id}"))
+            bp = search_blueprint()
+            rrd = None
+            if self.mode == "save":
+                rrd = Path(out) / base.study / search_rrd_name(base)
+                part = Path(str(rrd) + ".partial")
+                safeio.clear_name(part)
+                os.close(safeio.create_exclusive(part))
+                rec.save(str(part), default_blueprint=bp)
+            elif self.mode == "spawn":
+                rec.spawn(default_blueprint=bp)
+            else:  # connect, serve: the server of the run (started with its first case)
+                url = (
+                    self.url
+                    if self.mode == "connect"
+                    else (f"rerun+http://127.0.0.1:{self.grpc_port}/proxy")
+                )
+                if self.mode == "serve":
+                    self._start_server()
+                rec.connect_grpc(url, default_blueprint=bp)
+            rec.send_recording_name(f"{base.study}/reliability {base.label()}")
+            return SearchView(rec, rrd, base)
+        except Exception as e:
+            warnings.warn(
+                f"live view of the search of {base.label()} unavailable: {type(e).__name__}: {e}",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return None
+
     def close(self) -> None:
         """Nothing to tear down: a ``serve`` server stays up for the viewer (its pid was
         printed)."""
+
+
+# ------------------------------------------------------------------- reliability searches
+
+#: the timeline of a reliability search's recording: its plan-verify step
+SEARCH_TIMELINE = "reliability_step"
+
+
+def search_rrd_name(base) -> str:
+    """The ``.rrd`` of the search of ``base`` in its study's folder (not an archive name)."""
+    return f"reliability_{base.technique}_Q{base.Q_mbit:g}_{base.case_id}.rrd"
+
+
+def search_blueprint():
+    """Margins | P(Q met) with the target | energy and the search's log."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="margin chi_k [Mbit]", origin="reliability/chi"),
+            rrb.TimeSeriesView(name="P(Q met) per UE [-]", origin="reliability/p_met"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="energy E_tot [J]", origin="reliability/energy"),
+                rrb.TextLogView(name="search", origin="reliability/log"),
+            ),
+        ),
+        collapse_panels=True,
+    )
+
+
+class SearchView:
+    """The recording of one reliability search (timeline :data:`SEARCH_TIMELINE`):
+
+    * ``reliability/chi/ue<k>``: the margin chi_k the step planned with [Mbit]
+    * ``reliability/p_met/ue<k>``: P(Q met) of UE k on the search's flights [-];
+      ``reliability/p_met/target`` and ``.../stop_level`` the search's levels
+    * ``reliability/energy``: E_tot of the step's plan [J]
+    * ``reliability/log``: a line per step and the search's end
+
+    Like every view it never breaks a run: its first error is one warning, then it is inert.
+    """
+
+    def __init__(self, rec, rrd: Path | None, base):
+        self.rec, self.rrd, self.base = rec, rrd, base
+        self._broken = False
+        self._step = 0
+
+    def _guard(self, fn, *args) -> None:
+        if self._broken:
+            return
+        try:
+            fn(*args)
+        except Exception as e:  # a view's failure of any kind
+            self._broken = True
+            warnings.warn(
+                f"live view of the search of {self.base.label()} disabled after "
+                f"{type(e).__name__}: {e}",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+
+    def on_step(self, case, msg: dict, rel) -> None:
+        """A step's plan verified on the search's flights (its verification ``msg``)."""
+        self._guard(self._log_step, case, msg, rel)
+
+    def _log_step(self, case, msg: dict, rel) -> None:
+        import rerun as rr
+
+        from pipeline.study.reliability import stop_level
+
+        step = case.step or 0
+        self._step = step
+        rec = self.rec
+        rec.set_time(SEARCH_TIMELINE, sequence=step)
+        chi = case.solver.chi_per_ue(case.scenario.K)
+        p = np.asarray(msg["p_met"], float)
+        for k, c in enumerate(chi):
+            rec.log(f"reliability/chi/ue{k + 1}", rr.Scalars(float(c)))
+            rec.log(f"reliability/p_met/ue{k + 1}", rr.Scalars(float(p[k])))
+        rec.log("reliability/p_met/target", rr.Scalars(float(rel.target)))
+        rec.log("reliability/p_met/stop_level", rr.Scalars(stop_level(rel.target, rel.flights)))
+        rec.log("reliability/energy", rr.Scalars(float(msg["energy_j"])))
+        rec.log(
+            "reliability/log",
+            rr.TextLog(
+                f"step {step}: chi = [{', '.join(f'{c:.4g}' for c in chi)}] Mbit, P(Q met) = "
+                f"[{', '.join(f'{x:.3f}' for x in p)}], E_tot = {float(msg['energy_j']):.6g} J",
+                level="INFO",
+            ),
+        )
+
+    def finish(self, s) -> None:
+        """The search ended (its :class:`pipeline.study.reliability.Search`): its outcome
+        logged, the recording closed and the ``.rrd`` renamed into place."""
+        self._guard(self._log_end, s)
+        self._close(rename=True)
+
+    def _log_end(self, s) -> None:
+        import rerun as rr
+
+        self.rec.set_time(SEARCH_TIMELINE, sequence=self._step)
+        self.rec.log(
+            "reliability/log",
+            rr.TextLog(s.text(), level="INFO" if s.ok else "WARN"),
+        )
+
+    def abort(self) -> None:
+        """The run stopped before the search ended: the ``.rrd`` stays ``.partial``."""
+        self._close(rename=False)
+
+    def _close(self, rename: bool) -> None:
+        try:
+            self.rec.flush(timeout_sec=30.0)
+            self.rec.disconnect()
+        except Exception as e:
+            if not self._broken:
+                warnings.warn(f"search view: closing failed: {e}", RuntimeWarning, stacklevel=2)
+        if rename and self.rrd is not None:
+            part = Path(str(self.rrd) + ".partial")
+            try:
+                if part.exists():
+                    os.replace(part, self.rrd)
+            except OSError as e:
+                warnings.warn(
+                    f"search view: cannot rename {part}: {e}", RuntimeWarning, stacklevel=2
+                )
 
 
 # --------------------------------------------------------------------------------- replay

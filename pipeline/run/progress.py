@@ -87,6 +87,14 @@ class Progress:
         self._drawn = 0  # characters of the bar currently on the terminal
         self._last_draw = 0.0
 
+    def add(self, study: str, cid: str, label: str) -> None:
+        """A case that joins ``study`` during the run (the next step of a reliability
+        search): its bar's total grows by one."""
+        with self._lock:
+            if cid not in self.studies.setdefault(study, []):
+                self.studies[study].append(cid)
+            self.labels[cid] = label
+
     # ------------------------------------------------------------------- events
     def event(self, ev: tuple) -> None:
         """Handle ``("start", cid)``, ``("iter", cid, l, E)``, ``("result", cid, l, E,
@@ -114,6 +122,17 @@ class Progress:
         with self._lock:
             self._clear()
             print(text, file=self.out, flush=True)
+            self._draw(force=True)
+
+    def result_line_to(self, text: str, file=None) -> None:
+        """:meth:`result_line`, or to ``file`` (stderr) with the bar kept below it: a
+        ``log`` function for what happens between cases (a reliability search's steps)."""
+        if file is None:
+            self.result_line(text)
+            return
+        with self._lock:
+            self._clear()
+            print(text, file=file, flush=True)
             self._draw(force=True)
 
     def close(self) -> None:

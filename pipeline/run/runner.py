@@ -228,6 +228,10 @@ def _stage_records(case: Case, stage):
         from pipeline.solvers.ratecurve import rate_curve
 
         return rate_curve(case.rate_study)
+    if case.start_plan is not None:  # a step of a reliability search: from the last plan
+        return stage(
+            case.technique, case.scenario, case.Q_vector, case.solver, start=case.start_plan
+        )
     return stage(case.technique, case.scenario, case.Q_vector, case.solver)
 
 

@@ -41,10 +41,17 @@ from pipeline.study.techniques import REGISTRY
 
 
 def _write_run_log(
-    out: Path, study: Study, outcomes: list[Outcome], interrupted: bool, n_cases: int
+    out: Path,
+    study: Study,
+    outcomes: list[Outcome],
+    interrupted: bool,
+    n_cases: int,
+    searches: list[dict] | None = None,
 ) -> None:
     """``<out>/<study>/run.json``, atomically (:mod:`pipeline.store.safeio`).  ``all_converged``
-    only when every one of the study's ``n_cases`` cases has an outcome and converged."""
+    only when every one of the study's ``n_cases`` cases has an outcome and converged (and,
+    with ``[reliability]``, every search ended ``reliable``; ``searches``: their records,
+    :func:`pipeline.run.reliability.search_record`)."""
     complete = len(outcomes) == n_cases and not interrupted
     src = Path(study.source)
     source = str(src.resolve()) if src.is_file() else study.source  # list finds it from anywhere
@@ -57,10 +64,14 @@ def _write_run_log(
         "complete": complete,
         "cases_with_outcome": len(outcomes),
         "cases_in_study": n_cases,
-        "all_converged": complete and all(o.ok for o in outcomes),
+        "all_converged": complete
+        and all(o.ok for o in outcomes)
+        and all(x["outcome"] == _outcomes.RELIABLE for x in searches or []),
         "outcomes": _outcomes.counts(o.outcome for o in outcomes),
         "cases": [dict(o.__dict__, outcome_text=o.outcome_text) for o in outcomes],
     }
+    if searches is not None:
+        doc["searches"] = searches
     safeio.atomic_write_text(out / study.name / RUN_LOG, json.dumps(plain(doc), indent=1), root=out)
 
 
@@ -304,9 +315,14 @@ def run_studies(
         stream=progress_stream,
     )
     results: dict[tuple, Outcome] = {}  # (study, case id) -> outcome
-    n_done = [0]
+    n_done, n_work = [0], [len(work)]
+    from pipeline.run.reliability import Searches
 
-    def finished(w: _Work, o: Outcome) -> None:
+    searches = Searches(studies, per_study, out, force, live, log=bar.result_line_to)
+
+    def finished(w: _Work, o: Outcome) -> list[_Work]:
+        """Record the outcome of ``w`` (and link its aliases); returns the next steps of the
+        reliability searches that waited for it."""
         results[(w.case.study, w.case.case_id)] = o
         for a in w.aliases:
             results[(a.study, a.case_id)] = _alias_outcome(o, a, store, force)
@@ -315,8 +331,16 @@ def run_studies(
         where = f"{w.case.study}: " if len(studies) > 1 else ""
         also = f" (also {', '.join(a.study for a in w.aliases)})" if w.aliases else ""
         bar.result_line(
-            f"[{n_done[0]}/{len(work)}] {where}{w.case.label()} {w.case.case_id} {_fmt(o)}{also}"
+            f"[{n_done[0]}/{n_work[0]}] {where}{w.case.label()} {w.case.case_id} {_fmt(o)}{also}"
         )
+        more = []
+        for c in (w.case, *w.aliases):
+            for nc in searches.on_finished(c, results[(c.study, c.case_id)]):
+                per_study[nc.study].append(nc)
+                bar.add(nc.study, nc.case_id, nc.label())
+                more.append(_Work(nc))
+        n_work[0] += len(more)
+        return more
 
     interrupted = False
     try:
@@ -327,9 +351,13 @@ def run_studies(
                 work, out, force, session, live, bar, finished, estimated_cost_s, stage=stage
             )
         else:
+            from collections import deque
+
             from pipeline.run.progress import ProgressObserver
 
-            for w in work:
+            queue = deque(work)
+            while queue:
+                w = queue.popleft()
                 try:
                     o = run_case(
                         w.case,
@@ -342,7 +370,7 @@ def run_studies(
                     )
                 except Exception as e:  # e.g. OSError writing its archive: this case only,
                     o = Outcome.crashed(w.case, out, e)
-                finished(w, o)
+                queue.extend(finished(w, o))
     except KeyboardInterrupt:
         interrupted = True
         bar.close()
@@ -352,6 +380,7 @@ def run_studies(
         with sigint_deferred(act=not interrupted):
             if session is not None:
                 session.close(fast=interrupted)
+            searches.close()
             bar.close()
             if live is not None:
                 live.close()
@@ -369,10 +398,35 @@ def run_studies(
                     if not o.ok:
                         not_ok.setdefault(o.case_id, (o, []))[1].append(st.name)
                 if per_study[st.name]:
-                    _write_run_log(out, st, outs, interrupted, len(per_study[st.name]))
+                    _write_run_log(
+                        out,
+                        st,
+                        outs,
+                        interrupted,
+                        len(per_study[st.name]),
+                        searches.record(st.name) if st.reliability is not None else None,
+                    )
     for name, outs in outs_of.items():
         if outs:
             print(f"study {name}: {_count_line(outs)}")
+    unreliable = []
+    for st in studies:
+        if st.reliability is None:
+            continue
+        found = searches.of_study(st.name)
+        n = _outcomes.counts_searches(x.outcome for x in found)
+        left = searches.unfinished(st.name)
+        print(
+            f"study {st.name}: searches: "
+            + ", ".join(f"{k} {_outcomes.SEARCH_TEXT[o]}" for o, k in n.items() if k)
+            + (f", {left} unfinished" if left else "")
+        )
+        unreliable += [(st.name, x) for x in found if not x.ok]
+    for name, x in unreliable:
+        print(
+            f"{x.outcome.upper()} {x.base.label()} {x.base.case_id} ({name}): {x.text()}",
+            file=sys.stderr,
+        )
     for o, names in not_ok.values():
         print(
             f"{(o.outcome or o.obtained).upper()} {o.technique} Q={q_tag(o.Q_mbit)} "
@@ -382,7 +436,7 @@ def run_studies(
     if interrupted:
         print(_interrupted_line(work, results, out), file=sys.stderr)
         return 130
-    return 1 if not_ok else 0
+    return 1 if not_ok or unreliable else 0
 
 
 def _interrupted_line(work: list, results: dict, out: Path) -> str:

@@ -25,6 +25,7 @@ def fake_stage(
     sc,
     Q_mbit,
     options,
+    start=None,
     *,
     iterations: int | None = None,
     N: int = 40,

@@ -68,10 +68,20 @@ def _current(path: Path, source_sha256: str) -> dict | None:
 
 
 def verify_case(
-    case: Case, meta: dict, res, settings: dict, out: Path, force: bool = False, argv=None
+    case: Case,
+    meta: dict,
+    res,
+    settings: dict,
+    out: Path,
+    force: bool = False,
+    argv=None,
+    role: str | None = None,
 ) -> tuple[dict, str]:
     """Verify one archived case (its verified metadata ``meta`` and Result ``res``) with one
-    setting; returns (the verification message, ``"computed"`` or ``"cached"``)."""
+    setting; returns (the verification message, ``"computed"`` or ``"cached"``).
+    ``role``: "search" or "check" for a verification of a reliability search
+    (pipeline/study/reliability.py), recorded in its ``case`` record (a label: the id is
+    the case's and the settings')."""
     path = verification_path(case, settings, out)
     source_sha = meta[_archive.INTEGRITY_RECORD]["sha256"]
     if not force:
@@ -107,6 +117,10 @@ def verify_case(
         "source_archive": case.filename,
         "source_sha256": source_sha,
         **({"deployment": case.deployment} if case.deployment is not None else {}),
+        # the verified case's start is in its id, which this archive's id hashes
+        **({"start_case_id": case.start_id} if case.start_id is not None else {}),
+        **({"reliability": role} if role is not None else {}),
+        **({"reliability_step": case.step} if case.step is not None else {}),
     }
     prov = dict(provenance(argv), verifier_fingerprint=verifier_fingerprint())
     w = _archive.ArchiveWriter(path, rec, case.scenario.to_dict(), prov, kind="verify", root=out)

@@ -10,7 +10,7 @@ from typing import Iterator
 from pipeline.study.stage import Record
 
 
-def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
+def stage(technique: str, sc, Q_mbit, options, start=None) -> Iterator[Record]:
     """The stage of one case, from the module the technique registry names.
 
     Parameters
@@ -24,6 +24,10 @@ def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
         The per-UE data constraints [Mbit].
     options : pipeline.study.schema.SolverOptions
         The solver settings (epsilon, backend, discretization, ...).
+    start : tuple or None
+        A plan (q [m], T [s], tau [s], eta [s] or None) that the SCA starts from instead of
+        ``options.initial`` (a step of a reliability search); only the SCA techniques'
+        stages take it.
 
     Returns
     -------
@@ -44,6 +48,8 @@ def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
     if technique not in REGISTRY:
         raise ValueError(f"unknown technique {technique!r}")
     module = importlib.import_module(REGISTRY[technique].stage_module)
+    if start is not None:
+        return module.stage(technique, sc, Q_mbit, options, start=start)
     return module.stage(technique, sc, Q_mbit, options)
 
 

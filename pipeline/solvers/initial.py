@@ -95,6 +95,35 @@ def with_data(sc, technique: str, p: Point, Q_mbit, gains) -> Point:
     return with_feasible_times(sc, p.q, p.T, tau * scale, None if eta is None else eta * scale)
 
 
+#: the warm start's time share that every UE gets on every segment with time [-]: a
+#: plan's tau_nk = 0 would keep A_nk = 0 (no first-order growth), so that no UE could be
+#: given time where it had none (the paper start's HOVER_SHARE_OTHERS, for a plan)
+WARM_SHARE = 0.05
+#: each segment of a warm start flies at least this long [s] (cf. T_HOVER_MIN: a segment of
+#: T = 0 could never grow again; this one costs about P(0) * 1e-3 s = 0.17 J)
+T_WARM_MIN = 1e-3
+
+
+def warm_start(sc, technique: str, plan, Q_mbit, gains) -> Point:
+    """The start of Algorithm 1 from a plan of the same case at other margins (a step of
+    the reliability search, pipeline/study/reliability.py): ``plan`` = (q [m], T [s], tau
+    [s], eta [s] or None) on its own N segments.  Each segment keeps at least
+    :data:`T_WARM_MIN`; each UE's share is mixed with an equal share of the segment,
+    tau' = (1 - s) tau + s T / K (s = :data:`WARM_SHARE`; eta likewise over the W IRSs),
+    then :func:`with_data` makes it meet ``Q_mbit`` (eq. (28)/(73)) and the linear
+    constraints (raising times never lowers the data delivered).  The path is the plan's."""
+    q, T, tau = (np.array(a, float) for a in plan[:3])
+    eta = None if plan[3] is None else np.array(plan[3], float)
+    K = tau.shape[1]
+    T = np.maximum(T, T_WARM_MIN)
+    tau = (1.0 - WARM_SHARE) * np.maximum(tau, 0.0) + WARM_SHARE * T[:, None] / K
+    if eta is not None:
+        W = eta.shape[1]
+        eta = (1.0 - WARM_SHARE) * np.maximum(eta, 0.0) + WARM_SHARE * T[:, None, None] / (K * W)
+        tau = np.maximum(tau, eta.sum(axis=1))
+    return with_data(sc, technique, with_feasible_times(sc, q, T, tau, eta), Q_mbit, gains)
+
+
 def _stops(sc, Q_mbit, options) -> list[tuple[np.ndarray, list[int], np.ndarray | None, str]]:
     """Where the starts of ``options.initial`` hover and in which order: a list of (stops
     [K x 2] [m], order, hover_s [K] [s] or None, what a stop is), the paper's first

@@ -345,7 +345,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     """
     t0 = time.perf_counter()
     g = link_gains(sc)
-    p = plan(sc, np.asarray(Q_mbit, float) + options.chi_mbit, options, g)
+    p = plan(sc, np.asarray(Q_mbit, float) + np.asarray(options.chi_mbit, float), options, g)
     energy = trajectory_energy(p.q, p.T, p.tau, sc)
     feasible, residuals, data = verify(
         sc, p.technique_for_verify, Q_mbit, p.q, p.T, p.tau, p.eta, g, no_fly=options.no_fly

@@ -308,7 +308,7 @@ def solve(sc, Q_mbit, options) -> Iterator[Record]:
     Planned for Q + chi (``options.chi_mbit``, Sec. III-B), judged against Q."""
     t0 = time.perf_counter()
     gains = link_gains(sc)
-    Q_plan = np.asarray(Q_mbit, float) + options.chi_mbit
+    Q_plan = np.asarray(Q_mbit, float) + np.asarray(options.chi_mbit, float)
     p = plan(sc, Q_plan, options, gains)
     kept = realised_moves(sc, p, Q_plan, gains)
     for i, (c, (q, T, tau, eta), energy) in enumerate(kept):

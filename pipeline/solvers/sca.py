@@ -18,7 +18,13 @@ from pipeline.model.power import segment_lengths, trajectory_energy
 from pipeline.model.rate import segment_rates
 from pipeline.solvers import coarse, extrapolate, problems, refine
 from pipeline.solvers.feasibility import verify
-from pipeline.solvers.initial import Point, initial_point, with_data, with_feasible_times
+from pipeline.solvers.initial import (
+    Point,
+    initial_point,
+    warm_start,
+    with_data,
+    with_feasible_times,
+)
 from pipeline.study.outcomes import EXTRAPOLATED, INITIAL, REFINED, RESAMPLED, SOLVED_STATUSES
 from pipeline.study.stage import Iterate, Record, Result
 
@@ -332,7 +338,7 @@ def _bad(res: dict) -> str:
     return ", ".join(f"{k}={v:.3g}" for k, v in res.items() if not v <= 0.0)
 
 
-def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
+def solve(sc, technique: str, Q_mbit, options, start=None) -> Iterator[Record]:
     """Algorithm 1 for ``technique`` in {general, matching, no_irs} at data ``Q_mbit`` [Mbit].
 
     Stops when E_tot decreases by a fraction below ``options.epsilon`` (``converged``) or
@@ -357,26 +363,38 @@ def solve(sc, technique: str, Q_mbit, options) -> Iterator[Record]:
     budget binds (every segment at Delta_max: measured, matching at Q = 600 Mbit and
     N = 492 returned AlmostSolved with a segment 7.6e-6 m too long) is refined from the
     last verified iterate too; with a slack budget it ends the run like any solver stop.
+
+    ``start``: a plan (q, T, tau, eta) of the same case at other margins to start from
+    instead of ``options.initial`` (:func:`pipeline.solvers.initial.warm_start`, a step of
+    the reliability search), on its own N and without the coarse phase (it starts near
+    its optimum already).
     """
     t0 = time.perf_counter()
     Q = np.asarray(Q_mbit, float)
-    Q_eff = Q + options.chi_mbit
+    Q_eff = Q + np.asarray(options.chi_mbit, float)  # [K] or all alike
     gains = link_gains(sc)
     if technique == "no_irs":
         gains = gains.without_irs()
     tb = time.perf_counter()
-    st = tighten(sc, technique, gains, initial_point(sc, technique, Q_eff, options, gains))
+    first = (
+        initial_point(sc, technique, Q_eff, options, gains)
+        if start is None
+        else warm_start(sc, technique, start, Q_eff, gains)
+    )
+    st = tighten(sc, technique, gains, first)
     # verified like any iterate: a start that misses a constraint is a bug
     ok, res, _ = _verify(sc, technique, Q_eff, st, options)
     if not ok:
         raise ValueError(
-            f"the initial point (solver.initial = {options.initial!r}) misses "
+            "the initial point ("
+            + (f"solver.initial = {options.initial!r}" if start is None else "warm start")
+            + ") misses "
             f"a constraint: {_bad(res)}"
         )
     yield _iterate(0, st, np.nan, INITIAL, 0.0, time.perf_counter() - tb)
     l_st: int | None  # None: _sca starts at iterate l
     l, l_st, note, fallback = 0, 0, "", None
-    if coarse.applies(sc, st.point, options):
+    if start is None and coarse.applies(sc, st.point, options):
         initial = st
         st, l_st, l, note = yield from _coarse_phase(sc, technique, gains, options, st, Q_eff)
         fallback = initial if st is not initial else None
@@ -465,6 +483,6 @@ def _backend(sc, technique: str, Q_eff, options):
     return problems.DirectBackend(sc, technique, Q_eff)
 
 
-def stage(technique: str, sc, Q_mbit, options) -> Iterator[Record]:
+def stage(technique: str, sc, Q_mbit, options, start=None) -> Iterator[Record]:
     """The registry's entry point (:mod:`pipeline.study.techniques`): :func:`solve`."""
-    return solve(sc, technique, Q_mbit, options)
+    return solve(sc, technique, Q_mbit, options, start)

@@ -218,7 +218,12 @@ VERIFY_SCHEMA: dict[str, Any] = {
     "properties": {
         "technique": {"type": "string"},
         "Q_mbit": _arr("data constraint per UE [K] [Mbit]"),
-        "chi_mbit": dict(_NUM, description="the plan's data margin chi [Mbit]"),
+        "chi_mbit": {
+            "type": ["number", "string", "array"],
+            "items": {},
+            "description": "the plan's data margin chi [Mbit]: one number (every UE alike) or "
+            "one per UE [K]",
+        },
         "energy_j": dict(_NUM, description="E_tot of the plan [J]"),
         "planned_mbit": _arr("closed-form data of the plan, sum tau R-hat, per UE [K] [Mbit]"),
         "delivered_mbit": _arr("data delivered in each flight [F x K] [Mbit]"),
@@ -310,13 +315,17 @@ def result_message(res: Result) -> dict:
 
 
 def verification_message(
-    d, technique: str, chi_mbit: float, energy_j: float, settings: dict, wall_time_s: float
+    d, technique: str, chi_mbit, energy_j: float, settings: dict, wall_time_s: float
 ) -> dict:
     """The ``/verify/delivered`` message of a :class:`pipeline.model.delivery.Delivery` ``d``."""
     return {
         "technique": str(technique),
         "Q_mbit": enc_array(d.Q_mbit),
-        "chi_mbit": enc_float(chi_mbit),
+        "chi_mbit": (
+            enc_array(np.asarray(chi_mbit, float))
+            if isinstance(chi_mbit, (tuple, list))
+            else enc_float(chi_mbit)
+        ),
         "energy_j": enc_float(energy_j),
         "planned_mbit": enc_array(d.planned_mbit),
         "delivered_mbit": enc_array(d.delivered_mbit),
@@ -341,6 +350,10 @@ def verification_from_message(m: dict) -> dict:
             out[key] = str(v)
         elif key == "settings":
             out[key] = dict(v)
+        elif key == "chi_mbit":  # one number, or one per UE
+            out[key] = (
+                tuple(dec_required_array(v).tolist()) if isinstance(v, list) else dec_float(v)
+            )
         elif VERIFY_SCHEMA["properties"][key].get("type") == "array":
             out[key] = dec_array(v)
         else:

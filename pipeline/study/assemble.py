@@ -18,6 +18,7 @@ from pipeline.study.schema import (
     ConfigError,
     Deployments,
     RateCurve,
+    Reliability,
     Scenario,
     SolverOptions,
     Study,
@@ -29,6 +30,7 @@ from pipeline.study.values import (
     as_float,
     bad_value,
     cause_finder,
+    check_chi_count,
     check_no_fly,
     check_number,
     closest_keys,
@@ -47,6 +49,7 @@ _TOP = {
     "rate",
     "verify",
     "deployments",
+    "reliability",
 }
 
 
@@ -94,6 +97,75 @@ def verify_from_dict(src: str, table: dict, base: VerifySettings | None = None) 
             f"a value >= {BLOCKAGE_CELL_MIN_M:g} [m]",
         )
     return dataclasses.replace(out, **models)
+
+
+def reliability_from_dict(src: str, table: dict) -> Reliability:
+    """A validated :class:`Reliability` from a ``[reliability]`` table."""
+    from pipeline.study.limits import BLOCKAGE_CELL_MIN_M, MAX_FLIGHTS, MAX_RELIABILITY_STEPS
+    from pipeline.study.reliability import TAIL_FLIGHTS_MIN, aim_level
+
+    table = dict(table)
+    for key, allowed in VERIFY_MODELS.items():
+        if key in table and (not isinstance(table[key], str) or table[key] not in allowed):
+            raise bad_value(
+                src, f"reliability.{key}", table[key], f"one of {', '.join(allowed)} (one model)"
+            )
+    out = coerce_table(src, "reliability", Reliability, table, Reliability())
+    if not 0.0 < out.target < 1.0:
+        raise bad_value(src, "reliability.target", out.target, "a probability in (0, 1)")
+    if out.flights < 2 or out.flights > MAX_FLIGHTS:
+        raise bad_value(
+            src, "reliability.flights", out.flights, f"an integer from 2 to {MAX_FLIGHTS:,}"
+        )
+    tail = (1.0 - aim_level(out.target, out.flights)) * out.flights
+    if not tail >= TAIL_FLIGHTS_MIN:
+        raise bad_value(
+            src,
+            "reliability.flights",
+            out.flights,
+            f"enough flights that at least {TAIL_FLIGHTS_MIN} fall below the quantile the "
+            f"search aims at (reliability.target = {out.target:g} leaves {tail:.3g}); raise "
+            f"reliability.flights or lower reliability.target",
+        )
+    if not out.blockage_cell_m >= BLOCKAGE_CELL_MIN_M:
+        raise bad_value(
+            src,
+            "reliability.blockage_cell_m",
+            out.blockage_cell_m,
+            f"a value >= {BLOCKAGE_CELL_MIN_M:g} [m]",
+        )
+    if out.check_seed == out.seed:
+        raise bad_value(
+            src,
+            "reliability.check_seed",
+            out.check_seed,
+            f"a seed other than reliability.seed = {out.seed} (the final check flies fresh "
+            f"flights, not the search's)",
+        )
+    if out.max_steps > MAX_RELIABILITY_STEPS:
+        raise bad_value(
+            src,
+            "reliability.max_steps",
+            out.max_steps,
+            f"an integer from 1 to {MAX_RELIABILITY_STEPS} (README, Limits)",
+        )
+    return out
+
+
+def _check_reliability_study(src: str, study: Study) -> None:
+    """``[reliability]`` searches the margins of an SCA study's cases: it needs kind =
+    'sca', and sets solver.chi_mbit itself (a swept chi_mbit would start the same search
+    again at each value)."""
+    if study.kind != "sca":
+        raise ConfigError(
+            f"{src}: [reliability] searches the cases of a kind = 'sca' study; this one has "
+            f"kind = {study.kind!r}"
+        )
+    if any(k == "solver.chi_mbit" for k, _ in study.axes):
+        raise ConfigError(
+            f"{src}: sweep.solver.chi_mbit: [reliability] finds the margins itself; set "
+            f"[solver] chi_mbit for the search's first step, or remove [reliability]"
+        )
 
 
 def _check_figure(src: str, figure: str, kind: str) -> None:
@@ -156,7 +228,7 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
             if key in CHOICES and doc[key] not in CHOICES[key]:
                 raise bad_value(src, key, doc[key], "one of " + ", ".join(CHOICES[key]))
             kw[key] = doc[key]
-    for section in ("scenario", "solver", "rate", "sweep", "verify", "deployments"):
+    for section in ("scenario", "solver", "rate", "sweep", "verify", "deployments", "reliability"):
         if section in doc and not isinstance(doc[section], dict):
             raise bad_value(src, section, doc[section], f"a [{section}] table")
     techniques = doc.get("techniques", [])
@@ -204,7 +276,11 @@ def study_from_dict(doc: dict, name: str, src: str) -> Study:
     kw["rate"] = rate
     kw["verify"] = verify_from_dict(src, doc.get("verify", {}))
     kw["deployments"] = _deployments(src, doc, kw.get("kind", "sca"))
+    if "reliability" in doc:
+        kw["reliability"] = reliability_from_dict(src, doc["reliability"])
     study = Study(**kw)
+    if study.reliability is not None:
+        _check_reliability_study(src, study)
     _check_figure(src, study.figure, study.kind)
     if study.kind in ("sca", "deployments") and (not study.techniques or not study.Q_mbit):
         raise ConfigError(f"{src}: an SCA study needs 'techniques' and '[sweep] Q_mbit'")
@@ -261,6 +337,7 @@ def _check_sweep_point(study: Study, axes: tuple) -> None:
         else (" (at " + ", ".join(f"sweep.{k} = {show_value(v)}" for k, v in axes) + ")")
     )
     try:
+        check_chi_count(src, study.solver.chi_mbit, study.scenario.K, " (scenario.q_U)")
         # the size first: it bounds K and W, which the physics checks loop over
         too_big = study_size_problem(study, cause_finder(study.scenario, study.solver))
         if too_big is not None:
@@ -462,6 +539,7 @@ def _check_deployment_study(src: str, study: Study) -> None:
     )
     if too_big is not None:
         raise ConfigError(too_big)
+    check_chi_count(src, study.solver.chi_mbit, dep.K, " (deployments.K)")
     for i, sc in enumerate(scenarios(study)):
         one = dataclasses.replace(study, kind="sca", scenario=sc)
         too_big = study_size_problem(one, _deployment_keys(i, sc))

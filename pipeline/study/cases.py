@@ -49,6 +49,7 @@ def identity_from_dicts(
     solver: dict,
     rate: dict | None = None,
     legacy_version: str | None = None,
+    start: str | None = None,
 ) -> dict:
     """Everything that determines a case's result (hashed into its id), from the plain dicts
     an archive records (:func:`case_identity` takes the typed objects).
@@ -59,7 +60,9 @@ def identity_from_dicts(
     case (Fig. 2).  The package version is not part of it: a version bump keeps every id,
     so that ``diff`` compares two versions case by case (the code fingerprint of the
     provenance tells the code apart).  ``legacy_version``: the identity of an archive
-    written before that, whose id included its package version."""
+    written before that, whose id included its package version.  ``start``: the id of the
+    case whose plan starts this one's SCA (a step of a reliability search,
+    pipeline/study/reliability.py), None for the start ``solver.initial`` names."""
     solver = determining_solver(solver)
     if technique == "low_complexity_speed":  # only these keys reach its stage
         solver = {k: v for k, v in solver.items() if k in LOW_COMPLEXITY_SPEED_KEYS}
@@ -76,6 +79,8 @@ def identity_from_dicts(
         d["package_version"] = str(legacy_version)
     if rate is not None:
         d["rate"] = rate
+    if start is not None:
+        d["start"] = str(start)
     return d
 
 
@@ -131,7 +136,13 @@ def _ids_from_metadata(case: dict, scenario: dict, provenance: dict) -> tuple[st
     def one(legacy):
         cid = case_id(
             identity_from_dicts(
-                case["technique"], scenario, Q, case["solver"], rate=rate, legacy_version=legacy
+                case["technique"],
+                scenario,
+                Q,
+                case["solver"],
+                rate=rate,
+                legacy_version=legacy,
+                start=case.get("start_case_id"),
             )
         )
         if kind == "verify":  # the id of the verification of case cid with these settings
@@ -204,6 +215,14 @@ class Case:
     #: 0.5), ...)``; empty for a study without axes
     axes: tuple = ()
     deployment: int | None = None  # its deployment in a kind = "deployments" study
+    #: its step of a reliability search (pipeline/study/reliability.py; a label only), None
+    #: for a case of the study itself
+    step: int | None = None
+    #: the id of the case whose plan starts its SCA (in its id), None: ``solver.initial``
+    start_id: str | None = None
+    #: that plan, (q [m], T [s], tau [s], eta [s] or None), carried to the worker that
+    #: computes the case (workers need no shared file system)
+    start_plan: tuple | None = field(default=None, compare=False, repr=False)
 
     def label(self) -> str:
         """``matching Q=300``, with the case's deployment and its point of the other sweep
@@ -212,8 +231,12 @@ class Case:
         if self.kind != "sca":
             return self.technique
         where = f"d{self.deployment} " if self.deployment is not None else ""
+        step = f"step {self.step}" if self.step is not None else ""
         return " ".join(
-            filter(None, (f"{where}{self.technique} Q={q_tag(self.Q_mbit)}", self.axes_label()))
+            filter(
+                None,
+                (f"{where}{self.technique} Q={q_tag(self.Q_mbit)}", self.axes_label(), step),
+            )
         )
 
     def axes_label(self) -> str:
@@ -239,6 +262,8 @@ class Case:
             "solver": self.solver.to_dict(),
             **rate,
             **({"deployment": self.deployment} if self.deployment is not None else {}),
+            **({"reliability_step": self.step} if self.step is not None else {}),
+            **({"start_case_id": self.start_id} if self.start_id is not None else {}),
         }
 
     def path(self, out: Path) -> Path:
@@ -246,11 +271,18 @@ class Case:
 
 
 def case_identity(
-    technique: str, scenario: Scenario, Q_mbit, solver: SolverOptions, rate: dict | None = None
+    technique: str,
+    scenario: Scenario,
+    Q_mbit,
+    solver: SolverOptions,
+    rate: dict | None = None,
+    start: str | None = None,
 ) -> dict:
     """Everything that determines a case's result (hashed into its id), from the typed
     Scenario and SolverOptions (:func:`identity_from_dicts` of their ``to_dict()``)."""
-    return identity_from_dicts(technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate)
+    return identity_from_dicts(
+        technique, scenario.to_dict(), Q_mbit, solver.to_dict(), rate=rate, start=start
+    )
 
 
 def q_tag(q: float) -> str:

@@ -68,6 +68,8 @@ MC_WORK_MAX = 10**10
 #: 100,000 flights take 15 s to 3 min per case and setting; the standard error of P(Q met)
 #: is then at most 0.0016
 MAX_FLIGHTS = 100_000
+#: most plan-verify steps of one reliability search ([reliability] max_steps) [-]
+MAX_RELIABILITY_STEPS = 20
 #: smallest side of a static-blockage cell [m]: far below any building (a cell this small
 #: already gives every segment its own LoS state, i.e. ``independent`` blockage), and it keeps
 #: q / cell a plain number (far smaller cells overflow the cell index, which would put every
@@ -214,7 +216,7 @@ def loiter_segments(sc, options, Q_mbit: float) -> int:
             R = np.diag(rate_paired(g, d_U, d_I, pair)) / 1e6
         else:
             R = np.diag(rate_no_irs(g.without_irs(), d_U)) / 1e6
-        loiter_s = float(np.sum((Q_mbit + options.chi_mbit) / R))
+        loiter_s = float(np.sum((Q_mbit + np.asarray(options.chi_mbit, float)) / R))
         metres = nearest_neighbour_length(sc) + max_endurance_speed(sc) * loiter_s
     return _segments(metres, 0.0, sc.Delta_max)
 
@@ -332,7 +334,13 @@ def study_size_problem(study, cause) -> str | None:
         Q = max(study.Q_mbit)
         n = loiter_segments(sc, opt, Q)
         if n > N_MAX:
-            chi = f" + solver.chi_mbit = {opt.chi_mbit:g}" if opt.chi_mbit else ""
+            margins = opt.chi_per_ue(sc.K)
+            shown = (
+                f"{margins[0]:g}"
+                if not isinstance(opt.chi_mbit, tuple)
+                else "[" + ", ".join(f"{c:g}" for c in margins) + "]"
+            )
+            chi = f" + solver.chi_mbit = {shown}" if any(margins) else ""
             return (
                 f"{src}: technique 'low_complexity_speed' at Q = {Q:g}{chi} Mbit: its plan "
                 f"has about {_num(n)} segments (the tour and its loiters at V_me in legs of "

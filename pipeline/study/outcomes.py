@@ -334,3 +334,43 @@ def counts(outcomes) -> dict:
         if o in c:
             c[o] += 1
     return c
+
+
+# ------------------------------------------------------------------ reliability searches
+
+#: How a reliability search ended (pipeline/study/reliability.py), one per searched case;
+#: only ``reliable`` keeps a run's exit code 0:
+#:
+#: * ``reliable``: every UE met the stopping level on the search's flights, and then
+#:   P(Q met) >= target on the final check's fresh flights;
+#: * ``unconfirmed``: the search's flights met the stopping level, the fresh flights did
+#:   not (some UE below target there);
+#: * ``not_reached``: ``max_steps`` plan-verify steps without meeting the stopping level;
+#: * ``stalled``: the next margins equal the last (no UE's margin can move the tail);
+#: * ``plan_failed``: a step's plan did not converge (its case outcome says how);
+#: * ``incomplete``: a step's archive or verification is not there (the report's view of
+#:   a search not run to its end).
+RELIABLE = "reliable"
+UNCONFIRMED = "unconfirmed"
+NOT_REACHED = "not_reached"
+STALLED = "stalled"
+PLAN_FAILED = "plan_failed"
+INCOMPLETE = "incomplete"
+SEARCH_OUTCOMES = (RELIABLE, UNCONFIRMED, NOT_REACHED, STALLED, PLAN_FAILED, INCOMPLETE)
+SEARCH_TEXT = {
+    RELIABLE: "reliable",
+    UNCONFIRMED: "not confirmed on fresh flights",
+    NOT_REACHED: "target not reached",
+    STALLED: "stalled",
+    PLAN_FAILED: "plan failed",
+    INCOMPLETE: "incomplete",
+}
+
+
+def counts_searches(outcomes) -> dict:
+    """Number of searches per outcome (every one present, in :data:`SEARCH_OUTCOMES` order)."""
+    c = {o: 0 for o in SEARCH_OUTCOMES}
+    for o in outcomes:
+        if o in c:
+            c[o] += 1
+    return c

@@ -97,7 +97,9 @@ class SolverOptions:
 
     epsilon: float = 1e-4  # stop when E_tot decreases by a fraction below this [-]
     max_iterations: int = 100  # SCA iteration cap [-]
-    chi_mbit: float = 0.0  # data margin chi of Sec. III-B: constraint Q + chi [Mbit]
+    #: data margin chi of Sec. III-B: the constraint becomes Q_k + chi_k [Mbit]; one number
+    #: (every UE alike) or a tuple of K, one per UE (the reliability search's margins)
+    chi_mbit: float | tuple = 0.0
     N_headroom: float = 0.25  # extra segments beyond the initial path's minimum, fraction [-]
     N_hover: int = 4  # segments per hover point of the initial path [-]
     tsp_heuristic_above: int = 10  # exact open-path TSP up to this many points [-]
@@ -129,6 +131,13 @@ class SolverOptions:
 
     def to_dict(self) -> dict:
         return plain(dataclasses.asdict(self))
+
+    def chi_per_ue(self, K: int) -> tuple:
+        """The margin chi_k of each of K UEs [Mbit] (Sec. III-B): ``chi_mbit`` repeated K
+        times when it is one number."""
+        if isinstance(self.chi_mbit, tuple):
+            return tuple(float(c) for c in self.chi_mbit)
+        return (float(self.chi_mbit),) * K
 
 
 @dataclass(frozen=True)
@@ -187,6 +196,39 @@ class VerifySettings:
 
 
 @dataclass(frozen=True)
+class Reliability:
+    """``[reliability]``: make each case of an SCA study a search for the per-UE margins chi
+    with which its plan meets Q with probability ``target`` (pipeline/study/reliability.py,
+    docs/design.md section 12).  Every step's plan is verified under one LoS and blockage
+    model (:mod:`pipeline.model.delivery`) on the search's flights (``seed``); the final plan
+    again on fresh flights (``check_seed``)."""
+
+    target: float = 0.95  # P(Q met) each UE must reach [-]
+    flights: int = 2000  # simulated flights per verification [-]
+    los: str = "geometric"  # "fixed" | "geometric" (eq. (6) at q[n])
+    blockage: str = "static"  # "independent" (per segment) | "static" (per grid cell)
+    blockage_cell_m: float = 10.0  # side of a static-blockage cell [m]
+    seed: int = 20210807  # [-] the search's flights (the same at every step)
+    check_seed: int = 20210808  # [-] the final check's fresh flights
+    max_steps: int = 6  # plan-verify steps per case at most [-]
+
+    def to_dict(self) -> dict:
+        return plain(dataclasses.asdict(self))
+
+    def settings(self, role: str) -> dict:
+        """The verification settings (as :meth:`VerifySettings.settings` gives them, hashed
+        into a verification's id) of the search's flights (``role`` "search") or of the
+        final check's (``role`` "check")."""
+        return {
+            "flights": self.flights,
+            "los": self.los,
+            "blockage": self.blockage,
+            "seed": self.seed if role == "search" else self.check_seed,
+            "blockage_cell_m": self.blockage_cell_m if self.blockage == "static" else None,
+        }
+
+
+@dataclass(frozen=True)
 class Deployments:
     """``[deployments]`` of a ``kind = "deployments"`` study: ``count`` random layouts of K UEs
     and W IRSs in the area [0, area_m[0]] x [0, area_m[1]] (pipeline/study/deployments.py draws
@@ -218,6 +260,9 @@ class Study:
     rate: RateCurve = field(default_factory=RateCurve)
     verify: VerifySettings = field(default_factory=VerifySettings)
     deployments: Deployments = field(default_factory=Deployments)  # kind = "deployments" only
+    #: ``[reliability]``: every case a search for the margins that meet Q with probability
+    #: target (pipeline/study/reliability.py); None: the cases as they are
+    reliability: Reliability | None = None
     source: str = ""  # path of the study file
     #: the ``[sweep]`` axes other than Q_mbit, in file order: ``(("solver.N_headroom",
     #: (0.0, 0.5)), ...)``, each value validated like the key itself

@@ -43,6 +43,7 @@ POSITIVE = {
     "draws",
     "N_max",
     "coarse_to_fine",
+    "max_steps",
 }
 
 
@@ -56,6 +57,7 @@ NONNEG = {
     "N_headroom",
     "tsp_heuristic_above",
     "seed",
+    "check_seed",
 }
 
 
@@ -160,6 +162,28 @@ def check_zones(src, key, v):
     return tuple(zones)
 
 
+def check_chi(src, key, v):
+    """solver.chi_mbit: one margin >= 0 [Mbit] for every UE (a float), or a list of them, one
+    per UE (a tuple of floats; its length is checked against K with the scenario,
+    :func:`check_chi_count`)."""
+    if isinstance(v, (list, tuple)):
+        if not v:
+            raise bad_value(src, key, v, "a margin >= 0 [Mbit], or a list of one per UE")
+        return tuple(float(check_number(src, f"{key}[{i}]", c, False)) for i, c in enumerate(v))
+    return float(check_number(src, key, v, False))
+
+
+def check_chi_count(src: str, chi, K: int, where: str = "") -> None:
+    """A per-UE solver.chi_mbit has one margin per UE: ConfigError naming both counts."""
+    if isinstance(chi, tuple) and len(chi) != K:
+        raise bad_value(
+            src,
+            "solver.chi_mbit",
+            list(chi),
+            f"one margin [Mbit] per UE: {K} value(s){where}, or one number for every UE",
+        )
+
+
 def check_no_fly(src: str, study: "Study") -> None:
     """solver.no_fly needs the cvxpy backend, SCA techniques only, and q_0, q_F at least
     r_safe (:func:`no_fly_safe_radius`) from every zone's centre: they are fixed points of
@@ -227,6 +251,8 @@ def coerce_table(src: str, section: str, cls, table: dict, base):
             out[key] = check_points(src, full, v, allow_empty=True)
         elif key == "no_fly":
             out[key] = check_zones(src, full, v)
+        elif key == "chi_mbit":
+            out[key] = check_chi(src, full, v)
         elif isinstance(default, str):
             if not isinstance(v, str):
                 raise bad_value(src, full, v, "a string")
