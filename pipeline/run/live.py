@@ -583,16 +583,16 @@ class SearchView:
 # --------------------------------------------------------------------------------- replay
 
 
-def rrd_summary(path: Path) -> dict[str, list[int]]:
-    """Entities of the recording in an .rrd and the ``sca_iteration`` values logged on each
+def rrd_summary(path: Path, timeline: str = TIMELINE) -> dict[str, list[int]]:
+    """Entities of the recording in an .rrd and the ``timeline`` values logged on each
     ([] for static entities).  Used to check replay against the live recording."""
     from rerun.chunk import RrdReader
 
     out: dict[str, set] = {}
     for chunk in RrdReader(str(path)).stream():
         s = out.setdefault(chunk.entity_path, set())
-        if TIMELINE in chunk.timeline_names:
-            col = chunk.to_record_batch().column(TIMELINE).to_pylist()
+        if timeline in chunk.timeline_names:
+            col = chunk.to_record_batch().column(timeline).to_pylist()
             s.update(int(v) for v in col if v is not None)
     return {k: sorted(v) for k, v in sorted(out.items())}
 
