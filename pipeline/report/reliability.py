@@ -39,6 +39,7 @@ from pipeline.store.archive import ArchiveError
 from pipeline.study import outcomes as _outcomes
 from pipeline.study.cases import (
     VERIFY_DIR,
+    axes_label,
     case_id,
     expand_study,
     verification_filename,
@@ -87,11 +88,17 @@ class ReliabilityData:
     def name(self) -> str:
         return self.study.name
 
-    def at(self, technique: str, Q: float) -> Search | None:
+    def at(self, technique: str, Q: float, axes: tuple = ()) -> Search | None:
+        """The search of ``technique`` at ``Q`` [Mbit] and the sweep point ``axes``."""
         for s in self.searches:
-            if s.base.technique == technique and s.base.Q_mbit == Q:
+            if s.base.technique == technique and s.base.Q_mbit == Q and s.base.axes == axes:
                 return s
         return None
+
+    @property
+    def points(self) -> list[tuple]:
+        """The points of the study's other ``[sweep]`` axes, in run order (``[()]``: none)."""
+        return list(dict.fromkeys(s.base.axes for s in self.searches)) or [()]
 
     @property
     def techniques(self) -> list[str]:
@@ -170,9 +177,20 @@ def draw(d: ReliabilityData, out: Path) -> list[Path]:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN * 1.15), constrained_layout=True)
     target = d.study.reliability.target if d.study.reliability else 0.95
-    for t in d.techniques:
+    styles = ["-", "--", "-.", ":"]
+    for (t, axes), ls in (
+        ((t, a), styles[i % len(styles)] if len(d.points) > 1 else TECHNIQUE_STYLE.get(t, "-"))
+        for t in d.techniques
+        for i, a in enumerate(d.points)
+    ):
         col, mk = TECHNIQUE_COLOR.get(t, "k"), TECHNIQUE_MARKER.get(t, "o")
-        ss = sorted((s for s in d.searches if s.base.technique == t), key=lambda s: s.base.Q_mbit)
+        ss = sorted(
+            (s for s in d.searches if s.base.technique == t and s.base.axes == axes),
+            key=lambda s: s.base.Q_mbit,
+        )
+        if not ss:
+            continue
+        label = technique_label(t) + (f", {ss[0].base.axes_label()}" if axes else "")
         zero = [(s.base.Q_mbit, s.steps[0].energy_j) for s in ss if s.steps and s.steps[0].energy_j]
         if zero:
             q0, e0 = zip(*zero, strict=True)
@@ -181,7 +199,7 @@ def draw(d: ReliabilityData, out: Path) -> list[Path]:
         if fin:
             q, e, ok = (np.array(x) for x in zip(*fin, strict=True))
             e = e / 1e3
-            ax.plot(q, e, TECHNIQUE_STYLE.get(t, "-"), color=col, lw=1.0, label=technique_label(t))
+            ax.plot(q, e, ls, color=col, lw=1.0, label=label)
             ax.plot(q[ok], e[ok], mk, color=col, ms=3.2, ls="none")
             if (~ok).any():
                 ax.plot(q[~ok], e[~ok], mk, ls="none", ms=4.5, mfc="white", mec=col, mew=0.8)
@@ -217,10 +235,11 @@ def ranking_lines(d: ReliabilityData) -> list[str]:
         return []
     L = []
     held = []
-    for Q in d.Q_values:
-        ss = {t: d.at(t, Q) for t in ranked}
+    for axes, Q in ((a, Q) for a in d.points for Q in d.Q_values):
+        where = f"Q = {Q:g} Mbit" + (f", {axes_label(axes)}" if axes else "")
+        ss = {t: d.at(t, Q, axes) for t in ranked}
         if not all(s is not None and s.ok and s.final is not None for s in ss.values()):
-            L.append(f"- Q = {Q:g} Mbit: NO DATA (a search is not reliable)")
+            L.append(f"- {where}: NO DATA (a search is not reliable)")
             continue
         e = {
             t: float(s.final.energy_j or np.nan)
@@ -235,7 +254,7 @@ def ranking_lines(d: ReliabilityData) -> list[str]:
         ok0 = all(e0[a] <= e0[b] * (1 + TIE_RTOL) for a, b in pairs)
         held.append(ok)
         L.append(
-            f"- Q = {Q:g} Mbit: at the target "
+            f"- {where}: at the target "
             + " < ".join(f"{technique_label(t)} ({e[t]:.1f} J)" for t in by)
             + (" (Fig. 7's ranking HOLDS)" if ok else " (Fig. 7's ranking DIFFERS)")
             + "; at chi = 0 "
@@ -247,7 +266,7 @@ def ranking_lines(d: ReliabilityData) -> list[str]:
         if not held
         else "HOLDS"
         if all(held)
-        else f"DIFFERS at {held.count(False)} of {len(held)} Q"
+        else f"DIFFERS at {held.count(False)} of {len(held)} points"
     )
     head = (
         "**Which technique is most reliable per joule?** Fig. 7's ranking ("
@@ -285,20 +304,24 @@ def section(d: ReliabilityData, figures: list[Path], out: Path) -> list[str]:
     for p in figures:
         if str(p).endswith(".png"):
             L += [f"![{d.name}]({relative(p, out)})", ""]
+    swept = len(d.points) > 1 or d.points != [()]
     L += [
-        "| technique | Q [Mbit] | E chi=0 [J] | E target [J] | price | steps | chi_k [Mbit] | "
+        "| technique | "
+        + ("point | " if swept else "")
+        + "Q [Mbit] | E chi=0 [J] | E target [J] | price | steps | chi_k [Mbit] | "
         "P(Q met) fresh, per UE [95 % interval] | outcome |",
-        "|---|---:|---:|---:|---:|---:|---|---|---|",
+        "|---|" + ("---|" if swept else "") + "---:|---:|---:|---:|---:|---|---|---|",
     ]
-    for t in d.techniques:
-        for Q in d.Q_values:
-            s = d.at(t, Q)
-            if s is None:
-                continue
-            f, c, pr = s.final, s.check, price(s)
-            e0 = s.steps[0].energy_j if s.steps else None
-            cells = [
-                technique_label(t),
+    for t, axes, Q in ((t, a, Q) for t in d.techniques for a in d.points for Q in d.Q_values):
+        s = d.at(t, Q, axes)
+        if s is None:
+            continue
+        f, c, pr = s.final, s.check, price(s)
+        e0 = s.steps[0].energy_j if s.steps else None
+        cells = (
+            [technique_label(t)]
+            + ([axes_label(axes) or "-"] if swept else [])
+            + [
                 f"{Q:g}",
                 f"{e0:.2f}" if e0 else "-",
                 f"{f.energy_j:.2f}" if f is not None and f.energy_j else "-",
@@ -315,7 +338,8 @@ def section(d: ReliabilityData, figures: list[Path], out: Path) -> list[str]:
                 ),
                 _outcomes.SEARCH_TEXT[s.outcome],
             ]
-            L.append("| " + " | ".join(cells) + " |")
+        )
+        L.append("| " + " | ".join(cells) + " |")
     L.append("")
     L += targets_lines(d)
     L += ranking_lines(d)

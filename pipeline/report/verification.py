@@ -264,7 +264,10 @@ def _points(vs: list[Verification]) -> dict[str, str]:
 
 
 def delivery_section(verifs: list[Verification], problems: list[str]) -> list[str]:
-    """The report.md section on every verified study (empty if there are none)."""
+    """The report.md section on every verified study (empty if there are none).  The
+    verifications of reliability searches (``reliability`` in their ``case`` record) are
+    that study's own section's (pipeline/report/reliability.py), not these tables'."""
+    verifs = [x for x in verifs if not x.case.get("reliability")]
     if not verifs and not problems:
         return []
     L = [

@@ -66,6 +66,10 @@ GROWTH_MAX = 4.0
 TAIL_FLIGHTS_MIN = 5
 #: a margin below this [Mbit] is 0 (a step that would change no margin by more stalls)
 CHI_ATOL_MBIT = 1e-9
+#: margins are rounded to this many decimals [Mbit] (1e-4 Mbit = 100 bit, far below any
+#: margin that matters): a step's case id then holds the same margins on every machine,
+#: unless a value falls on a rounding boundary, so `diff` finds the same steps
+CHI_DIGITS = 4
 #: Wilson score interval: two-sided 95 % [-]
 WILSON_Z = 1.959963984540054
 
@@ -240,7 +244,8 @@ def next_chi(steps: list[Step], Q: float, stop: float, over: float, lower: bool)
       closed-form data of UE k) times Q / x (the delivered data scale with the time a UE
       is served), at most :data:`GROWTH_MAX` times P.
 
-    A margin is never below 0 (a negative margin plans below Q)."""
+    A margin is never below 0 (a negative margin plans below Q), and it is rounded to
+    :data:`CHI_DIGITS` decimals."""
     last = steps[-1]
     assert last.tail_mbit is not None and last.planned_mbit is not None
     assert last.p_met is not None
@@ -263,7 +268,7 @@ def next_chi(steps: list[Step], Q: float, stop: float, over: float, lower: bool)
             x = float(last.tail_mbit[k])
             grown = GROWTH_MAX * P if x <= 0 else min(P * Q / x, GROWTH_MAX * P)
             chi = grown - Q
-        new.append(max(float(chi), 0.0) if chi > CHI_ATOL_MBIT else 0.0)
+        new.append(round(float(chi), CHI_DIGITS) if chi > CHI_ATOL_MBIT else 0.0)
     return tuple(new)
 
 
