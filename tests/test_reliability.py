@@ -147,7 +147,7 @@ def test_next_chi_moves_only_the_ues_that_need_it():
     # band: kept; UE 3 loose with a margin: lowered (the margins cost energy) ...
     s = _step(0, (0.0, 5.0, 10.0), (0.5, 0.965, 0.999), (90.0, 100.0, 120.0), (100, 105, 110))
     new = next_chi([s], 100.0, stop, over, lower=True)
-    assert new[0] == pytest.approx(100.0 * 100.0 / 90.0 - 100.0)
+    assert new[0] == pytest.approx(100.0 * 100.0 / 90.0 - 100.0, abs=0.5e-4)  # rounded
     assert new[1] == 5.0
     assert new[2] == 0.0  # 110 * 100 / 120 - 100 < 0: a margin is never negative
     # ... but kept where they cost nothing
