@@ -209,9 +209,10 @@ def compare(a: Archive, b: Archive, p: Profile = PHYSICAL) -> tuple[list[str], l
     for section in ("case", "scenario"):  # the inputs: equal in every profile
         da, db = getattr(a, section), getattr(b, section)
         for key in sorted(set(da) | set(db)):
-            if section == "case" and key in ("study", "case_id"):
+            if section == "case" and key in ("study", "case_id", "reliability_step"):
                 continue  # a case may live in several study folders, and be named by an
-                # older identity (the pairing is by the current one)
+                # older identity (the pairing is by the current one); a search's step
+                # number is a label (a revisited step of Algorithm 2 is one case)
             va, vb = da.get(key), db.get(key)
             if (
                 section == "case"

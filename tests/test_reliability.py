@@ -25,8 +25,6 @@ from pipeline.study.reliability import (
     Planned,
     Step,
     Verify,
-    aim_level,
-    loose_level,
     next_chi,
     search,
     stop_level,
@@ -273,18 +271,40 @@ def test_a_failed_plan_or_a_missing_archive_ends_the_search_saying_so():
 
 
 def test_the_cheapest_plan_that_met_the_target_is_the_searchs():
-    """A first step that overshoots (margins far above need, costly) is refined down; the
-    plan chosen is the cheapest one that met the stopping level, not merely the last."""
-    rel = Reliability()
-    fresh = _gaussian(sd=0.04)
+    """A first raise that overshoots (a loose, costly margin) is refined down, the refined
+    step misses the target, and the step bound ends the search: its plan is the cheapest
+    step that met the stopping level (step 1), not the last (step 2)."""
+    rel = dataclasses.replace(Reliability(), max_steps=3)
+    noise = _gaussian(sd=0.1)
 
-    def deliver(chi, seed):  # the first raise overshoots: the data grow faster than chi
-        return fresh(chi, seed) * (1.0 + 0.002 * np.minimum(chi, 20.0))
+    def deliver(chi, seed):  # more margin than 18 Mbit serves better, 10-18 worse
+        factor = np.where(chi > 18, 1.05, np.where(chi > 10, 0.9, 1.0))
+        return noise(chi, seed) * factor
+
+    s, reqs = _drive(rel, deliver)
+    stop = stop_level(rel.target, rel.flights)
+    assert [bool(np.all(x.p_met >= stop)) for x in s.steps] == [False, True, False]
+    assert s.chosen == 1 and s.final is s.steps[1] and s.ended_by == "max_steps"
+    assert s.outcome == outcomes.RELIABLE and "while a margin was loose" in s.detail
+    check = [r for r in reqs if isinstance(r, Verify) and r.role == "check"][0]
+    assert check.case.case_id == s.steps[1].case.case_id
+
+
+def test_margins_that_would_repeat_stall_the_search():
+    """UE 1 gets a tenth of Q whatever its margin: its margin grows (4x per step at most,
+    9 Q at most), then the next margins are the last again: stalled, not a loop."""
+    rel = dataclasses.replace(Reliability(), max_steps=20)
+    noise = _gaussian()
+
+    def deliver(chi, seed):
+        D = noise(chi, seed)
+        D[:, 0] = 10.0
+        return D
 
     s, _ = _drive(rel, deliver)
-    met = [x for x in s.steps if np.all(x.p_met >= stop_level(rel.target, rel.flights))]
-    assert s.final.energy_j == min(x.energy_j for x in met)
-    assert aim_level(rel.target, rel.flights) < loose_level(rel.target, rel.flights)
+    assert s.outcome == outcomes.STALLED and s.ended_by == "stalled", s.detail
+    assert s.steps[-1].chi_mbit[0] == 900.0  # CHI_MAX_FACTOR * Q
+    assert len(s.steps) < 20 and "below 0.9597 for UE 1" in s.detail
 
 
 # ----------------------------------------------------------------- [reliability] checks
@@ -477,4 +497,45 @@ def test_on_dask_the_steps_are_queued_and_reach_the_same_searches(searched, tmp_
         assert s["outcome"] == o["outcome"] == outcomes.RELIABLE
         assert len(s["steps"]) == len(o["steps"])
         for a, b in zip(s["steps"], o["steps"], strict=True):
+            # the margins are rounded (1e-4 Mbit), so the steps are the same cases
+            assert a["case_id"] == b["case_id"] and a["chi_mbit"] == b["chi_mbit"]
             assert a["energy_j"] == pytest.approx(b["energy_j"], rel=1e-6)
+
+
+def test_a_busy_or_unreadable_step_leaves_the_search_unfinished_not_failed(searched, tmp_path):
+    """The run's view agrees with the report's: a step another run holds (busy), a plan
+    that cannot be read, or a verification that cannot be made end the search
+    ``incomplete`` with a line on stderr, and never stop the sweep."""
+    from pipeline.run.reliability import Searches
+    from pipeline.run.runner import Outcome
+    from pipeline.study.load import load_study
+
+    study = load_study(str(searched.path))
+    lines = []
+
+    def log(text, file=None):
+        lines.append(text)
+
+    cases = expand_study(study)
+    g = next(c for c in cases if c.technique == "general")
+    base = dict(case_id=g.case_id, technique="general", Q_mbit=100.0)
+
+    def outcome_of(**kw):
+        return Outcome(**{**base, "archive": str(g.path(searched.out)), "outcome": None, **kw})
+
+    # busy in another run
+    s = Searches([study], {study.name: cases}, tmp_path / "o1", False, log=log)
+    assert s.on_finished(g, outcome_of(obtained="busy", message="busy: another run")) == []
+    assert s.done[(study.name, g.case_id)].outcome == outcomes.INCOMPLETE
+    # a converged plan whose archive cannot be read
+    s = Searches([study], {study.name: cases}, tmp_path / "o2", False, log=log)
+    gone = outcome_of(outcome=outcomes.CONVERGED, archive=str(tmp_path / "gone.mcap"))
+    assert s.on_finished(g, gone) == []
+    assert s.done[(study.name, g.case_id)].outcome == outcomes.INCOMPLETE
+    # a plan that reads, but its step cannot be verified under this --out (no archive
+    # there): the verification's failure is this search's, one line
+    s = Searches([study], {study.name: cases}, tmp_path / "o3", False, log=log)
+    assert s.on_finished(g, outcome_of(outcome=outcomes.CONVERGED)) == []
+    done = s.done[(study.name, g.case_id)]
+    assert done.outcome == outcomes.INCOMPLETE and "no verification" in done.detail
+    assert any("not verified" in x for x in lines) and any("busy" in x for x in lines)

@@ -171,6 +171,11 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
         deployment_studies = _deployment_studies(rep)
         for st in deployment_studies:
             rep.missing += rep.store.study(st.name, st).missing
+        # a study with [reliability] that has been run: its searches, followed through the
+        # archives (a step not there, or corrupt, is missing like any case)
+        searched = _reliability_data(rep)
+        for d in searched:
+            rep.missing += [m for m in d.missing if m not in rep.missing]
     except ConfigError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return EXIT_MISSING
@@ -234,7 +239,7 @@ def build_report(out: Path, allow_missing: bool = False, studies_dir: Path | Non
         section += fig7_plus_section(data["fig7_plus"], rep.drawn, rep.sources, rep.out)
     notes = outcome_notes(all_cases)
     deployment_md = _deployment_sections(rep, deployment_studies)
-    deployment_md += _reliability_sections(rep)
+    deployment_md += _reliability_sections(rep, searched)
     elapsed = time.perf_counter() - t0
     report = write_report_md(
         rep.out,
@@ -278,22 +283,31 @@ def _deployment_studies(rep: _Report) -> list:
     return found
 
 
-def _reliability_sections(rep: _Report) -> list[str]:
-    """Figures and report.md lines of every study with ``[reliability]`` that has been run
-    into ``rep.out`` (pipeline/report/reliability.py)."""
+def _reliability_data(rep: _Report) -> list:
+    """The searches of every study with ``[reliability]`` that has been run into ``rep.out``
+    (its run.json is there), read from the archives (pipeline/report/reliability.load)."""
     from pipeline.report import reliability as R
 
-    lines = []
+    found = []
     for path in sorted(rep.studies_dir.glob("*.toml")):
         if not _has_run(rep.out, path.stem):
             continue
         study = rep.store.load(path.stem)
-        if study is None or study.reliability is None:
-            continue
-        d = R.load(study, rep.out, rep.store)
+        if study is not None and study.reliability is not None:
+            found.append(R.load(study, rep.out, rep.store))
+    return found
+
+
+def _reliability_sections(rep: _Report, searched: list) -> list[str]:
+    """Figures and report.md lines of the studies with ``[reliability]``
+    (:func:`_reliability_data`)."""
+    from pipeline.report import reliability as R
+
+    lines = []
+    for d in searched:
         paths = R.draw(d, rep.out)
         if paths:
-            rep.drawn[study.name] = paths
+            rep.drawn[d.name] = paths
         lines += R.section(d, paths, rep.out)
     return lines
 

@@ -133,11 +133,14 @@ def sweep_text(study) -> str:
         return "-"
     n = len(study.techniques)
     dep = [f"{study.deployments.count} deployments"] if study.kind == "deployments" else []
-    return " x ".join(
+    text = " x ".join(
         [f"{n} technique{'s' if n != 1 else ''}", f"{len(study.Q_mbit)} Q_mbit"]
         + [f"{len(v)} {k}" for k, v in study.axes]
         + dep
     )
+    if study.reliability is not None:  # each case a search (its steps are more archives)
+        text += f", each searched to P(Q met) >= {study.reliability.target:g}"
+    return text
 
 
 def _folder_state(paths) -> tuple[int, int, str]:

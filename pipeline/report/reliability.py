@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.report.sources import ArchiveStore
+from pipeline.report.sources import ArchiveStore, Missing, is_rejected, missing_reason
 from pipeline.report.style import (
     COLUMN_IN,
     HEIGHT_IN,
@@ -37,14 +37,7 @@ from pipeline.report.style import (
 )
 from pipeline.store.archive import ArchiveError
 from pipeline.study import outcomes as _outcomes
-from pipeline.study.cases import (
-    VERIFY_DIR,
-    axes_label,
-    case_id,
-    expand_study,
-    verification_filename,
-    verification_identity,
-)
+from pipeline.study.cases import axes_label, expand_study, verification_path
 from pipeline.study.outcomes import judge_result
 from pipeline.study.reliability import (
     AIM_Z,
@@ -81,6 +74,9 @@ class ReliabilityData:
     study: Study
     searches: list[Search] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    #: the archives a search needs that are not there or fail verification (``report``
+    #: exits 2 on a rejected one, and on a missing one without ``--allow-missing``)
+    missing: list[Missing] = field(default_factory=list)
     plan_s: dict = field(default_factory=dict)  # case id -> its stage's wall time [s]
     verify_s: dict = field(default_factory=dict)  # verification path -> its wall time [s]
 
@@ -118,12 +114,26 @@ def load(study: Study, out: Path, store: ArchiveStore | None = None) -> Reliabil
     assert rel is not None, "a study with [reliability]"
     digests: dict[str, str] = {}  # plan case id -> the sha256 of its archive
 
+    def lost(case, path, e, what=""):
+        data.problems.append(f"{case.label()}{what}: {e}")
+        data.missing.append(
+            Missing(
+                study.name,
+                missing_reason(path, e) + what,
+                case.technique,
+                case.Q_mbit,
+                case.case_id,
+                path,
+                rejected=is_rejected(path),
+            )
+        )
+
     def planned(case):
         path = store.cases.archived(case)
         try:
             arch = store.read(path)
         except ArchiveError as e:
-            data.problems.append(f"{case.label()}: {e}")
+            lost(case, path, e)
             return None
         res = arch.result
         if res is None:
@@ -135,13 +145,11 @@ def load(study: Study, out: Path, store: ArchiveStore | None = None) -> Reliabil
         return Planned(v.outcome, v.detail(), res)
 
     def verified(req):
-        vid = case_id(verification_identity(req.case.case_id, req.settings))
-        name = verification_filename(req.case.technique, req.case.Q_mbit, req.settings, vid)
-        path = out / study.name / VERIFY_DIR / name
+        path = verification_path(req.case, req.settings, out)
         try:
             arch = store.read(path)
         except ArchiveError as e:
-            data.problems.append(f"{req.case.label()} ({req.role} flights): {e}")
+            lost(req.case, path, e, f" (its verification on the {req.role} flights)")
             return None
         if arch.case.get("source_sha256") != digests.get(req.case.case_id):
             data.problems.append(
@@ -220,9 +228,10 @@ def _v(x, digits=3) -> str:
 
 
 def price(s: Search) -> float | None:
-    """E_tot at the target over E_tot at step 0 (chi as the study gives it) [-]."""
+    """E_tot at the target over E_tot at step 0 (chi as the study gives it) [-]; None for a
+    search that is not reliable (its last plan is not at the target)."""
     f = s.final
-    if f is None or not s.steps or not s.steps[0].energy_j or f.energy_j is None:
+    if not s.ok or f is None or not s.steps[0].energy_j or f.energy_j is None:
         return None
     return f.energy_j / s.steps[0].energy_j
 
@@ -324,7 +333,7 @@ def section(d: ReliabilityData, figures: list[Path], out: Path) -> list[str]:
             + [
                 f"{Q:g}",
                 f"{e0:.2f}" if e0 else "-",
-                f"{f.energy_j:.2f}" if f is not None and f.energy_j else "-",
+                f"{f.energy_j:.2f}" if s.ok and f is not None and f.energy_j else "-",
                 f"{pr:.4f}" if pr is not None else "-",
                 str(len(s.steps)),
                 _v(f.chi_mbit, 4) if f is not None else "-",
@@ -364,6 +373,7 @@ def targets_lines(d: ReliabilityData) -> list[str]:
     wilson_ok = sum(bool(np.all(s.check.lower >= WILSON_LOWER_BAR)) for s in checked if s.check)
     reliable = sum(s.ok for s in d.searches)
     steps = [len(s.steps) for s in d.searches if s.outcome != _outcomes.INCOMPLETE]
+    cut = [s for s in d.searches if s.ended_by == "max_steps"]
     base_s = sum(d.plan_s.get(s.base.case_id, 0.0) for s in d.searches)
     plans_s = sum(d.plan_s.values())
     ver_s = sum(d.verify_s.values())
@@ -374,13 +384,16 @@ def targets_lines(d: ReliabilityData) -> list[str]:
         "",
         f"- every UE at P(Q met) >= {rel.target:g} on the fresh flights: {fresh_ok} of {n} "
         f"searches ({'MET' if fresh_ok == n else 'NOT MET'}); reliable: {reliable} of {n}",
-        f"- every UE's Wilson 95 % lower bound >= {WILSON_LOWER_BAR:g} ({_flights_text(rel)}): "
+        f"- every UE's Wilson 95 % lower bound >= {WILSON_LOWER_BAR:g} ({_flights_text(rel)}; "
+        f"implied by the line above at 2,000 flights, not at fewer): "
         f"{wilson_ok} of {n} ({'MET' if wilson_ok == n else 'NOT MET'})"
         + (f"; the lowest is {lo:.4f}" if lo is not None else ""),
         (
             f"- plan-verify steps per search: at most {max(steps)}, mean {np.mean(steps):.2f} "
-            f"over {len(steps)} finished searches (target <= {STEPS_TARGET}: "
-            f"{'MET' if max(steps) <= STEPS_TARGET else 'NOT MET'})"
+            f"over {len(steps)} finished searches; {len(cut)} ended by reliability.max_steps "
+            f"= {rel.max_steps} rather than by the stopping rule (target: every search ends "
+            f"by its rule within {STEPS_TARGET} steps: "
+            f"{'MET' if not cut and max(steps) <= STEPS_TARGET else 'NOT MET'})"
             if steps
             else "- plan-verify steps per search: NO DATA"
         ),

@@ -179,7 +179,7 @@ class RateCurveData:
     provenance: dict
 
 
-def _missing_reason(path: Path, err: ArchiveError | None) -> str:
+def missing_reason(path: Path, err: ArchiveError | None) -> str:
     if partial_path(path).is_file() or str(path).endswith(PARTIAL_SUFFIX):
         return f"incomplete archive {partial_path(path)} (interrupted or failed run)"
     if err is not None and os.path.lexists(path):
@@ -188,7 +188,7 @@ def _missing_reason(path: Path, err: ArchiveError | None) -> str:
     return f"no archive {path}"
 
 
-def _is_rejected(path: Path) -> bool:
+def is_rejected(path: Path) -> bool:
     """Whether the archive at ``path`` exists (a file, or anything that is not absent) but
     could not be verified: never drawn, and an error even with ``--allow-missing``."""
     return os.path.lexists(path) and not str(path).endswith(PARTIAL_SUFFIX)
@@ -281,12 +281,12 @@ class ArchiveStore:
                     data.missing.append(
                         Missing(
                             name,
-                            _missing_reason(path, e),
+                            missing_reason(path, e),
                             case.technique,
                             case.Q_mbit,
                             case.case_id,
                             path,
-                            rejected=_is_rejected(path),
+                            rejected=is_rejected(path),
                         )
                     )
                     continue
@@ -319,12 +319,12 @@ class ArchiveStore:
         return None, [
             Missing(
                 name,
-                _missing_reason(path, err),
+                missing_reason(path, err),
                 case.technique,
                 None,
                 case.case_id,
                 path,
-                rejected=_is_rejected(path),
+                rejected=is_rejected(path),
             )
         ]
 

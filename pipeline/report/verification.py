@@ -144,7 +144,10 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
     """Every verification archive under ``out`` that verifies and whose source archive is
     the one it verified, one per case and setting (:func:`_one_per_key`); and one line per
     archive left out (rejected, stale, superseded, or the verification of an infeasible
-    plan: one that misses Q in closed form already says nothing about the channel).
+    plan: one that misses Q in closed form already says nothing about the channel).  The
+    verifications of reliability searches (``reliability`` in their ``case`` record) are left
+    to their study's section (pipeline/report/reliability.py); a corrupt one is rejected here
+    like any other.
     ``store`` (a report/sources.ArchiveStore): every file read is counted there."""
     out = Path(out)
     note = store.note_read if store is not None else (lambda path: None)
@@ -158,6 +161,8 @@ def read_verifications(out: Path, store=None) -> tuple[list[Verification], list[
         except _archive.ArchiveError as e:
             problems.append(f"rejected: {e}")
             continue
+        if arch.case.get("reliability"):  # a search's: its study's section reads it
+            continue  # (pipeline/report/reliability.py), by the search's own ids
         # the plan this study reads (its own folder's, else the same case id archived under
         # another study's: CaseStore.archived), which must be the one verified (its digest)
         name = str(arch.case.get("source_archive", ""))
@@ -264,10 +269,7 @@ def _points(vs: list[Verification]) -> dict[str, str]:
 
 
 def delivery_section(verifs: list[Verification], problems: list[str]) -> list[str]:
-    """The report.md section on every verified study (empty if there are none).  The
-    verifications of reliability searches (``reliability`` in their ``case`` record) are
-    that study's own section's (pipeline/report/reliability.py), not these tables'."""
-    verifs = [x for x in verifs if not x.case.get("reliability")]
+    """The report.md section on every verified study (empty if there are none)."""
     if not verifs and not problems:
         return []
     L = [

@@ -552,8 +552,11 @@ def run_on_dask(
     stage: Stage | None = None,
 ) -> None:
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
-    ``finished(work, outcome)`` is called for each as it ends; the work items it returns
-    (the next steps of reliability searches, if any) are queued too.  ``live``: the run's
+    ``finished(work, outcome)`` is called for each as it ends, outside the deferral of
+    Ctrl-C that archiving a case has; the work items it returns (the next steps of
+    reliability searches, if any) are queued too.  After a Ctrl-C, the cases still archived
+    are reported with ``finished(work, outcome, interrupted=True)``, whose return is
+    ignored.  ``live``: the run's
     :class:`pipeline.run.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
     (the scheduler's priority).  KeyboardInterrupt archives the cases whose workers have
     finished, cancels every other future, releases the claims and propagates.  ``stage``: the
@@ -623,8 +626,9 @@ def run_on_dask(
         else:
             submit(w, got)
 
-    def _take(fut) -> None:
-        """Archive the case of the finished future ``fut`` and report its outcome."""
+    def _take(fut) -> tuple:
+        """Archive the case of the finished future ``fut``; returns (its work item, its
+        outcome)."""
         w, claim = inflight.pop(fut)
         c = w.case
         try:
@@ -648,7 +652,7 @@ def run_on_dask(
         finally:
             claim.release()
         fut.release()
-        _finished(w, o)
+        return w, o
 
     try:
         window = IN_FLIGHT_PER_THREAD * session.threads()
@@ -666,7 +670,8 @@ def run_on_dask(
                 time.sleep(POLL_S)
             for fut in done:
                 with sigint_deferred():  # a case being archived is archived, then Ctrl-C acts
-                    _take(fut)
+                    taken = _take(fut)
+                _finished(*taken)  # may verify and queue a search's next step: interruptible
             if done:
                 window = IN_FLIGHT_PER_THREAD * session.threads()
     except KeyboardInterrupt:
@@ -699,7 +704,7 @@ def run_on_dask(
                 inflight[fut] = (w, claim)
                 continue
             claim.release()
-            _finished(w, o)
+            finished(w, o, interrupted=True)  # recorded; no search goes on
         futs = list(inflight)
         try:
             if futs:

@@ -39,6 +39,8 @@ class Searches:
         #: (study, case id) -> (generator, study, base case): searches waiting for that case
         self.waiting: dict[tuple, tuple] = {}
         self.done: dict[tuple, Search] = {}  # (study, base case id) -> its search
+        #: (study, base case id) of the searches being driven now (verifying a step)
+        self.active: set[tuple] = set()
         self.views: dict[tuple, Any] = {}  # (study, base case id) -> its SearchView
         self.studies = {st.name: st for st in studies if st.reliability is not None}
         for st in self.studies.values():
@@ -58,17 +60,25 @@ class Searches:
         if key not in self.waiting:
             return []
         gen, st, base = self.waiting.pop(key)
-        result = None
-        if o.outcome == _outcomes.CONVERGED:
+        answer: Planned | None
+        if o.outcome is None:  # busy in another run: no plan yet (the search is unfinished)
+            self.log(f"{st.name}: {case.label()}: {o.message}", file=sys.stderr)
+            answer = None
+        elif o.outcome == _outcomes.CONVERGED:
             try:
                 _meta, result = _archive.read_verified(Path(o.archive))
             except _archive.ArchiveError as e:
-                answer = Planned(_outcomes.FAILED, f"its archive cannot be read: {e}")
+                self.log(f"{st.name}: {case.label()}: cannot read it: {e}", file=sys.stderr)
+                answer = None
             else:
                 answer = Planned(o.outcome, o.message, result)
         else:
-            answer = Planned(o.outcome or o.obtained, o.message)
-        return self._drive(gen, st, base, answer)
+            answer = Planned(o.outcome, o.message)
+        self.active.add((st.name, base.case_id))
+        try:
+            return self._drive(gen, st, base, answer)
+        finally:
+            self.active.discard((st.name, base.case_id))
 
     def _drive(self, gen, st, base: Case, answer) -> list[Case]:
         while True:
@@ -94,8 +104,12 @@ class Searches:
             msg, how = verify_case(
                 req.case, meta, res, req.settings, self.out, self.force, role=req.role
             )
-        except (_archive.ArchiveError, OSError) as e:
-            self.log(f"{st.name}: {req.case.label()}: not verified: {e}", file=sys.stderr)
+        except Exception as e:  # busy, unreadable, a failed simulation: this search only
+            self.log(
+                f"{st.name}: {req.case.label()}: not verified ({type(e).__name__}: {e}); "
+                f"the search is unfinished, run the study again",
+                file=sys.stderr,
+            )
             return None
         p = np.asarray(msg["p_met"], float)
         what = "search" if req.role == "search" else "fresh"
@@ -129,6 +143,7 @@ class Searches:
     def unfinished(self, name: str) -> int:
         """Searches of study ``name`` without an end (a case not finished: interrupted)."""
         bases = {b.case_id for (st, _), (_, _, b) in self.waiting.items() if st == name}
+        bases |= {b for st, b in self.active if st == name}  # stopped while verifying
         return len(bases)
 
     def record(self, name: str) -> list[dict]:
@@ -192,6 +207,8 @@ def search_record(s: Search) -> dict:
         "Q_mbit": s.base.Q_mbit,
         "outcome": s.outcome,
         "outcome_text": s.text(),
+        "chosen_step": s.chosen,
+        "ended_by": s.ended_by,
         "steps": [step(x) for x in s.steps],
         "check": None
         if c is None

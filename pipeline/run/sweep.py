@@ -320,9 +320,11 @@ def run_studies(
 
     searches = Searches(studies, per_study, out, force, live, log=bar.result_line_to)
 
-    def finished(w: _Work, o: Outcome) -> list[_Work]:
+    all_work = list(work)  # with the steps that searches add
+
+    def finished(w: _Work, o: Outcome, interrupted: bool = False) -> list[_Work]:
         """Record the outcome of ``w`` (and link its aliases); returns the next steps of the
-        reliability searches that waited for it."""
+        reliability searches that waited for it (none once ``interrupted``)."""
         results[(w.case.study, w.case.case_id)] = o
         for a in w.aliases:
             results[(a.study, a.case_id)] = _alias_outcome(o, a, store, force)
@@ -334,12 +336,15 @@ def run_studies(
             f"[{n_done[0]}/{n_work[0]}] {where}{w.case.label()} {w.case.case_id} {_fmt(o)}{also}"
         )
         more = []
-        for c in (w.case, *w.aliases):
+        for c in (w.case, *w.aliases) if not interrupted else ():
             for nc in searches.on_finished(c, results[(c.study, c.case_id)]):
-                per_study[nc.study].append(nc)
+                if all(x.case_id != nc.case_id for x in per_study[nc.study]):
+                    per_study[nc.study].append(nc)  # a step revisited is one case
                 bar.add(nc.study, nc.case_id, nc.label())
                 more.append(_Work(nc))
         n_work[0] += len(more)
+        seen = {x.case.case_id for x in all_work}
+        all_work.extend(x for x in more if x.case.case_id not in seen)
         return more
 
     interrupted = False
@@ -414,7 +419,7 @@ def run_studies(
         if st.reliability is None:
             continue
         found = searches.of_study(st.name)
-        n = _outcomes.counts_searches(x.outcome for x in found)
+        n = _outcomes.counts((x.outcome for x in found), _outcomes.SEARCH_OUTCOMES)
         left = searches.unfinished(st.name)
         print(
             f"study {st.name}: searches: "
@@ -434,7 +439,7 @@ def run_studies(
             file=sys.stderr,
         )
     if interrupted:
-        print(_interrupted_line(work, results, out), file=sys.stderr)
+        print(_interrupted_line(all_work, results, out), file=sys.stderr)
         return 130
     return 1 if not_ok or unreliable else 0
 

@@ -31,23 +31,12 @@ from pipeline.study.cases import (
     Case,
     case_id,
     expand_study,
-    verification_filename,
     verification_identity,
+    verification_path,
 )
 from pipeline.study.schema import Study
 
 EXIT_OK, EXIT_INCOMPLETE = 0, 1
-
-
-def verification_path(case: Case, settings: dict, out: Path) -> Path:
-    """Where the verification of ``case`` with ``settings`` lives."""
-    vid = case_id(verification_identity(case.case_id, settings))
-    return (
-        Path(out)
-        / case.study
-        / VERIFY_DIR
-        / verification_filename(case.technique, case.Q_mbit, settings, vid)
-    )
 
 
 def _current(path: Path, source_sha256: str) -> dict | None:

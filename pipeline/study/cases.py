@@ -197,6 +197,18 @@ def verification_filename(technique: str, Q_mbit: float, settings: dict, vid: st
     return f"{technique}_Q{q_tag(float(Q_mbit))}_{tag}_{vid}.mcap"
 
 
+def verification_path(case: "Case", settings: dict, out: Path) -> Path:
+    """Where the verification of ``case`` with ``settings`` lives under ``out``:
+    ``<out>/<study>/verify/<technique>_Q<Q>_<los>-<blockage>[<cell>m]_<id>.mcap``."""
+    vid = case_id(verification_identity(case.case_id, settings))
+    return (
+        Path(out)
+        / case.study
+        / VERIFY_DIR
+        / verification_filename(case.technique, case.Q_mbit, settings, vid)
+    )
+
+
 @dataclass(frozen=True)
 class Case:
     """One technique at one data constraint.  ``Q_mbit`` is per UE [Mbit], the same for all K."""
@@ -312,13 +324,18 @@ def sca_case(
     solver: SolverOptions,
     axes: tuple = (),
     deployment: int | None = None,
+    step: int | None = None,
+    start: str | None = None,
+    start_plan: tuple | None = None,
 ) -> Case:
     """The SCA case of ``technique`` at per-UE data constraint ``Q_mbit`` [Mbit] on
     ``scenario`` with ``solver``, its id and archive file name; ``axes``: its point of the
-    study's sweep (a label only: the id depends on the values, not on which were swept)."""
+    study's sweep (a label only: the id depends on the values, not on which were swept).
+    ``step``, ``start``, ``start_plan``: a step of a reliability search, the id of the case
+    whose plan ``start_plan`` starts its SCA (in its id)."""
     K = len(scenario.q_U)
     q = float(Q_mbit)
-    cid = case_id(case_identity(technique, scenario, np.full(K, q), solver))
+    cid = case_id(case_identity(technique, scenario, np.full(K, q), solver, start=start))
     return Case(
         study_name,
         technique,
@@ -329,6 +346,9 @@ def sca_case(
         f"{technique}_Q{q_tag(q)}_{cid}.mcap",
         axes=tuple(axes),
         deployment=deployment,
+        step=step,
+        start_id=start,
+        start_plan=start_plan,
     )
 
 

@@ -327,9 +327,10 @@ def iterate_level(solver_status: str) -> str:
     return INFO if s in SOLVED_STATUSES or s in NO_SOLVER_STATUSES else WARN
 
 
-def counts(outcomes) -> dict:
-    """Number of cases per outcome (every outcome present, in :data:`OUTCOMES` order)."""
-    c = {o: 0 for o in OUTCOMES}
+def counts(outcomes, vocabulary: tuple = OUTCOMES) -> dict:
+    """Number of cases per outcome (every outcome present, in :data:`OUTCOMES` order; of
+    searches with ``vocabulary`` :data:`SEARCH_OUTCOMES`)."""
+    c = {o: 0 for o in vocabulary}
     for o in outcomes:
         if o in c:
             c[o] += 1
@@ -365,12 +366,3 @@ SEARCH_TEXT = {
     PLAN_FAILED: "plan failed",
     INCOMPLETE: "incomplete",
 }
-
-
-def counts_searches(outcomes) -> dict:
-    """Number of searches per outcome (every one present, in :data:`SEARCH_OUTCOMES` order)."""
-    c = {o: 0 for o in SEARCH_OUTCOMES}
-    for o in outcomes:
-        if o in c:
-            c[o] += 1
-    return c

@@ -49,7 +49,7 @@ import numpy as np
 
 from pipeline.model.rate import PAIRED
 from pipeline.study import outcomes as _outcomes
-from pipeline.study.cases import Case, case_id, case_identity, q_tag
+from pipeline.study.cases import Case, sca_case
 
 #: the search aims each UE at P(Q met) = target + AIM_Z se [-]
 AIM_Z = 3.0
@@ -62,10 +62,11 @@ LOOSE_Z = 5.0
 FREE_RTOL = 1e-3
 #: one step raises a UE's planned data at most this factor [-] (a quantile near 0)
 GROWTH_MAX = 4.0
+#: a margin is at most this many times Q [-]: a UE that a plan for 10 Q does not serve
+#: reliably is not served by more of the same (the search then stalls, saying so)
+CHI_MAX_FACTOR = 9.0
 #: flights below the aimed quantile at least (an order statistic, not the minimum) [-]
 TAIL_FLIGHTS_MIN = 5
-#: a margin below this [Mbit] is 0 (a step that would change no margin by more stalls)
-CHI_ATOL_MBIT = 1e-9
 #: margins are rounded to this many decimals [Mbit] (1e-4 Mbit = 100 bit, far below any
 #: margin that matters): a step's case id then holds the same margins on every machine,
 #: unless a value falls on a rounding boundary, so `diff` finds the same steps
@@ -178,6 +179,9 @@ class Search:
     #: the step whose plan is the search's: the cheapest that met the stopping level (None:
     #: none did)
     chosen: int | None = None
+    #: what ended the steps: "met" (the stopping rule), "max_steps", "stalled" (the next
+    #: margins were an earlier step's), "" (a failed plan, or not there)
+    ended_by: str = ""
 
     @property
     def final(self) -> Step | None:
@@ -207,26 +211,27 @@ def step_case(base: Case, index: int, chi: tuple, previous: Case, plan) -> Case:
     its SCA started from ``plan`` (the Result of step ``previous``; its id is in the new
     case's id).  Algorithm 2 and its variant (no SCA) plan from scratch."""
     solver = dataclasses.replace(base.solver, chi_mbit=tuple(float(c) for c in chi))
-    start = None if base.technique in PAIRED else previous.case_id
-    start_plan = (
-        None
-        if start is None
-        else (
-            np.asarray(plan.q_m),
-            np.asarray(plan.T_s),
-            np.asarray(plan.tau_s),
-            None if plan.eta_s is None else np.asarray(plan.eta_s),
-        )
-    )
-    cid = case_id(case_identity(base.technique, base.scenario, base.Q_vector, solver, start=start))
-    return dataclasses.replace(
-        base,
-        solver=solver,
-        case_id=cid,
-        filename=f"{base.technique}_Q{q_tag(base.Q_mbit)}_{cid}.mcap",
+    warm = base.technique not in PAIRED
+    return sca_case(
+        base.study,
+        base.technique,
+        base.Q_mbit,
+        base.scenario,
+        solver,
+        base.axes,
+        base.deployment,
         step=index,
-        start_id=start,
-        start_plan=start_plan,
+        start=previous.case_id if warm else None,
+        start_plan=(
+            (
+                np.asarray(plan.q_m),
+                np.asarray(plan.T_s),
+                np.asarray(plan.tau_s),
+                None if plan.eta_s is None else np.asarray(plan.eta_s),
+            )
+            if warm
+            else None
+        ),
     )
 
 
@@ -244,8 +249,8 @@ def next_chi(steps: list[Step], Q: float, stop: float, over: float, lower: bool)
       closed-form data of UE k) times Q / x (the delivered data scale with the time a UE
       is served), at most :data:`GROWTH_MAX` times P.
 
-    A margin is never below 0 (a negative margin plans below Q), and it is rounded to
-    :data:`CHI_DIGITS` decimals."""
+    A margin is never below 0 (a negative margin plans below Q) nor above
+    :data:`CHI_MAX_FACTOR` Q, and it is rounded to :data:`CHI_DIGITS` decimals."""
     last = steps[-1]
     assert last.tail_mbit is not None and last.planned_mbit is not None
     assert last.p_met is not None
@@ -268,7 +273,8 @@ def next_chi(steps: list[Step], Q: float, stop: float, over: float, lower: bool)
             x = float(last.tail_mbit[k])
             grown = GROWTH_MAX * P if x <= 0 else min(P * Q / x, GROWTH_MAX * P)
             chi = grown - Q
-        new.append(round(float(chi), CHI_DIGITS) if chi > CHI_ATOL_MBIT else 0.0)
+        chi = min(chi, CHI_MAX_FACTOR * Q)
+        new.append(round(max(float(chi), 0.0), CHI_DIGITS) + 0.0)  # + 0.0: never -0.0
     return tuple(new)
 
 
@@ -286,9 +292,10 @@ def search(base: Case, rel) -> Generator[Plan | Verify, Any, Search]:
     case = base
     steps: list[Step] = []
     chosen: int | None = None
+    ended_by, stalled_at = "", 0
 
     def ended(outcome, detail, check=None):
-        return Search(base, rel.target, tuple(steps), outcome, detail, check, chosen)
+        return Search(base, rel.target, tuple(steps), outcome, detail, check, chosen, ended_by)
 
     def met(x: Step) -> bool:
         return x.p_met is not None and bool(np.all(x.p_met >= stop))
@@ -343,8 +350,10 @@ def search(base: Case, rel) -> Generator[Plan | Verify, Any, Search]:
             ended_by = "max_steps"
             break
         new = next_chi(steps, Q, stop, over, costs(last))
-        if all(abs(a - b) <= CHI_ATOL_MBIT for a, b in zip(new, chi, strict=True)):
+        again = [x.index for x in steps if x.chi_mbit == new]
+        if again:  # the same margins again: the same plan and flights (a cycle)
             ended_by = "stalled"
+            stalled_at = again[0]
             break
         case = step_case(base, len(steps), new, case, got.result)
         chi = new
@@ -360,6 +369,8 @@ def search(base: Case, rel) -> Generator[Plan | Verify, Any, Search]:
             + (
                 "; reliability.max_steps ended the search while a margin was loose"
                 if ended_by == "max_steps"
+                else f"; the next margins were those of step {stalled_at} again"
+                if ended_by == "stalled"
                 else ""
             )
         )
@@ -372,7 +383,7 @@ def search(base: Case, rel) -> Generator[Plan | Verify, Any, Search]:
         if ended_by == "stalled":
             outcome = _outcomes.STALLED
             detail = (
-                f"step {len(steps)} would plan with the same margins {_fmt(chi)} Mbit; "
+                f"step {len(steps)} would plan with the margins of step {stalled_at} again; "
                 f"P(Q met) {_fmt(p)}, below {stop:.4g} for UE {low}"
             )
         else:

@@ -87,9 +87,12 @@ Record = Union[Iterate, Result]
 
 
 class Stage(Protocol):
-    """A technique's stage (:mod:`pipeline.study.techniques`): yields Iterates, then one Result."""
+    """A technique's stage (:mod:`pipeline.study.techniques`): yields Iterates, then one Result.
+    ``start``: a plan (q [m], T [s], tau [s], eta [s] or None) to start an SCA from (a step of
+    a reliability search, pipeline/study/reliability.py); the runner passes it only to the
+    cases that have one, so a stage without the argument runs every other case."""
 
-    def __call__(self, technique: str, sc, Q_mbit, options) -> Iterator[Record]: ...
+    def __call__(self, technique: str, sc, Q_mbit, options, start=None) -> Iterator[Record]: ...
 
 
 class Observer(Protocol):
