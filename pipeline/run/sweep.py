@@ -211,7 +211,9 @@ def run_study(
     stage : callable or None
         ``stage(technique, scenario, Q_mbit [Mbit], options)``, the generator of Iterates and
         one Result that computes a case (:mod:`pipeline.study.stage`), sent to every worker;
-        None for the technique registry's (:func:`pipeline.run.runner.default_stage`).
+        None for the technique registry's (:func:`pipeline.run.runner.default_stage`).  The
+        steps of a reliability search after step 0 are called with ``start=`` (the plan
+        their SCA starts from) as well.
 
     Returns
     -------

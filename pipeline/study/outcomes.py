@@ -350,7 +350,8 @@ def counts(outcomes, vocabulary: tuple = OUTCOMES) -> dict:
 #: * ``stalled``: the next margins equal the last (no UE's margin can move the tail);
 #: * ``plan_failed``: a step's plan did not converge (its case outcome says how);
 #: * ``incomplete``: a step's archive or verification is not there (the report's view of
-#:   a search not run to its end).
+#:   a search not run to its end; the run's when a step is busy in another run, cannot be
+#:   read or cannot be verified).
 RELIABLE = "reliable"
 UNCONFIRMED = "unconfirmed"
 NOT_REACHED = "not_reached"
