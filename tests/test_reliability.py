@@ -318,7 +318,12 @@ def test_margins_that_would_repeat_stall_the_search():
         ({"los": ["fixed", "geometric"]}, {}, "one of fixed, geometric (one model)"),
         ({"max_steps": 0}, {}, "reliability.max_steps = 0 is not allowed; expected a value > 0"),
         ({"max_steps": 21}, {}, "an integer from 1 to 20"),
-        ({"flights": 50}, {}, "at least 5 fall below the quantile"),
+        (
+            {"flights": 50},
+            {},
+            "fewer than 5 flights below the quantile the search aims at; "
+            "reliability.flights must be at least 342",
+        ),
         ({"taget": 0.9}, {}, "did you mean reliability.target?"),
         ({}, {"kind": "rate"}, "kind = 'sca' study"),
     ],
@@ -435,10 +440,18 @@ def test_the_report_follows_the_same_searches_and_a_rerun_computes_nothing(searc
     summary = (searched.out / "small" / "summary.md").read_text()
     assert "Meeting Q with probability 0.95" in summary
     assert (searched.out / "figures" / "small.png").is_file()
+    from pipeline.run.live import search_rrd_name
+
+    rrds = [searched.out / "small" / search_rrd_name(c) for c in expand_study(study)]
+    before = [p.stat().st_mtime_ns for p in rrds]
     again = _cli("run", str(searched.path), "--out", str(searched.out), "--jobs", "1")
     assert again.returncode == 0, again.stderr[-2000:]
-    assert "[computed]" not in again.stdout
+    assert "[computed]" not in again.stdout and "verified on the" in again.stdout
+    assert "[computed]" not in again.stdout.replace("[cached]", "")
     assert "searches: 2 reliable" in again.stdout
+    # a rerun that made nothing keeps the recordings as they were (and leaves no .partial)
+    assert [p.stat().st_mtime_ns for p in rrds] == before
+    assert not list((searched.out / "small").glob("*.partial"))
 
 
 def test_the_search_view_records_margins_and_p_per_step(searched):
@@ -539,3 +552,68 @@ def test_a_busy_or_unreadable_step_leaves_the_search_unfinished_not_failed(searc
     done = s.done[(study.name, g.case_id)]
     assert done.outcome == outcomes.INCOMPLETE and "no verification" in done.detail
     assert any("not verified" in x for x in lines) and any("busy" in x for x in lines)
+
+
+def test_report_names_a_missing_step_and_refuses_a_corrupt_one(searched, tmp_path, capsys):
+    """``report`` follows the searches of a study it has a file of: a step archive that is
+    not there is missing (exit 2 unless --allow-missing, then listed), one that fails
+    verification is an error even with --allow-missing."""
+    import shutil
+
+    from pipeline.report.build import build_report
+
+    studies = tmp_path / "studies"
+    studies.mkdir()
+    shutil.copy(searched.path, studies / "small.toml")
+    doc = json.loads((searched.out / "small" / "run.json").read_text())
+    g = next(s for s in doc["searches"] if s["technique"] == "general")
+    step1 = g["steps"][1]["archive"]
+
+    gone = tmp_path / "gone"
+    shutil.copytree(searched.out, gone)
+    (gone / "small" / step1).unlink()
+    capsys.readouterr()
+    assert build_report(gone, allow_missing=False, studies_dir=studies) == 2
+    assert step1 in capsys.readouterr().err
+    assert build_report(gone, allow_missing=True, studies_dir=studies) == 0
+    err = capsys.readouterr().err
+    assert "small" in err and step1 in err
+
+    bad = tmp_path / "bad"
+    shutil.copytree(searched.out, bad)
+    f = bad / "small" / step1
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    f.write_bytes(bytes(data))
+    assert build_report(bad, allow_missing=True, studies_dir=studies) == 2
+    assert "failed verification" in capsys.readouterr().err
+
+
+def test_two_runs_at_once_share_the_steps_and_their_verifications(searched, tmp_path):
+    """Two runs of one study into one --out: each step is computed once (the case claim)
+    and each verification once (the other run waits for it and reuses it); both end with
+    every search reliable, no traceback."""
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONWARNINGS="default")
+    cmd = [sys.executable, "-m", "pipeline", "run", str(searched.path), "--out", str(out)]
+    procs = [
+        subprocess.Popen(
+            [*cmd, "--jobs", "1", "--rerun", "off"],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    got = [p.communicate(timeout=600) for p in procs]
+    for p, (so, se) in zip(procs, got, strict=True):
+        assert p.returncode == 0, se[-3000:]
+        assert "Traceback" not in se and "searches: 2 reliable" in so
+    computed = sum(so.count("[computed]") for so, _ in got)
+    doc = json.loads((out / "small" / "run.json").read_text())
+    n_steps = sum(len(s["steps"]) for s in doc["searches"])
+    n_ver = len(list((out / "small" / "verify").glob("*.mcap")))
+    # every step's plan once, and every verification once, over both runs
+    assert computed <= n_steps + n_ver, (computed, n_steps, n_ver)

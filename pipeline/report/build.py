@@ -285,12 +285,16 @@ def _deployment_studies(rep: _Report) -> list:
 
 def _reliability_data(rep: _Report) -> list:
     """The searches of every study with ``[reliability]`` that has been run into ``rep.out``
-    (its run.json is there), read from the archives (pipeline/report/reliability.load)."""
+    (its run.json is there, or archives in its folder), read from the archives
+    (pipeline/report/reliability.load)."""
     from pipeline.report import reliability as R
 
     found = []
     for path in sorted(rep.studies_dir.glob("*.toml")):
-        if not _has_run(rep.out, path.stem):
+        folder = rep.out / path.stem
+        # run (its run.json), or its archives there without one (a run killed before it
+        # wrote run.json): the searches are followed through the archives either way
+        if not (_has_run(rep.out, path.stem) or any(folder.glob("*.mcap"))):
             continue
         study = rep.store.load(path.stem)
         if study is not None and study.reliability is not None:

@@ -377,7 +377,9 @@ def targets_lines(d: ReliabilityData) -> list[str]:
     base_s = sum(d.plan_s.get(s.base.case_id, 0.0) for s in d.searches)
     plans_s = sum(d.plan_s.values())
     ver_s = sum(d.verify_s.values())
-    ratio = (plans_s + ver_s) / base_s if base_s > 0 else None
+    unfinished = sum(s.outcome == _outcomes.INCOMPLETE for s in d.searches)
+    # the study's time is known when every search has ended (else it is a part of it)
+    ratio = (plans_s + ver_s) / base_s if base_s > 0 and not unfinished else None
     lo = min((float(np.min(s.check.lower)) for s in checked if s.check), default=None)
     L = [
         "Targets:",
@@ -404,7 +406,7 @@ def targets_lines(d: ReliabilityData) -> list[str]:
             f"{'MET' if ratio <= TIME_RATIO_TARGET else 'NOT MET'}); archived wall times of "
             f"each stage and verification, whoever computed them"
             if ratio is not None
-            else "- case time: NO DATA"
+            else f"- case time: NO DATA ({unfinished} search(es) not ended)"
         ),
         "",
     ]

@@ -498,6 +498,7 @@ class SearchView:
         self.rec, self.rrd, self.base = rec, rrd, base
         self._broken = False
         self._step = 0
+        self._computed = False  # some step verified now (not all read from archives)
 
     def _guard(self, fn, *args) -> None:
         if self._broken:
@@ -513,8 +514,10 @@ class SearchView:
                 stacklevel=3,
             )
 
-    def on_step(self, case, msg: dict, rel) -> None:
-        """A step's plan verified on the search's flights (its verification ``msg``)."""
+    def on_step(self, case, msg: dict, rel, how: str = "computed") -> None:
+        """A step's plan verified on the search's flights (its verification ``msg``;
+        ``how``: "computed" now or "cached")."""
+        self._computed = self._computed or how != "cached"
         self._guard(self._log_step, case, msg, rel)
 
     def _log_step(self, case, msg: dict, rel) -> None:
@@ -572,7 +575,9 @@ class SearchView:
         if rename and self.rrd is not None:
             part = Path(str(self.rrd) + ".partial")
             try:
-                if part.exists():
+                if not self._computed and self.rrd.is_file():  # a rerun that made nothing
+                    safeio.clear_name(part)  # new: the recording there is the same
+                elif part.exists():
                     os.replace(part, self.rrd)
             except OSError as e:
                 warnings.warn(

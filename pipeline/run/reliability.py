@@ -13,15 +13,22 @@ the same cases and reuses them, and an interrupted search goes on where it stopp
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pipeline.store import archive as _archive
+from pipeline.store.casestore import Claim
 from pipeline.study import outcomes as _outcomes
-from pipeline.study.cases import Case
+from pipeline.study.cases import Case, verification_path
 from pipeline.study.reliability import Plan, Planned, Search, Step, Verify, search
+
+#: how long a search waits for another run that is writing the same verification [s] (a
+#: verification of 100,000 flights, the limit, takes up to about 3 minutes)
+VERIFY_WAIT_S = 600.0
+BUSY_POLL_S = 0.5
 
 
 def _fmt(v, digits: int = 4) -> str:
@@ -39,8 +46,8 @@ class Searches:
         #: (study, case id) -> (generator, study, base case): searches waiting for that case
         self.waiting: dict[tuple, tuple] = {}
         self.done: dict[tuple, Search] = {}  # (study, base case id) -> its search
-        #: (study, base case id) of the searches being driven now (verifying a step)
-        self.active: set[tuple] = set()
+        #: (study, base case id) -> base case, of the searches being driven now (verifying)
+        self.active: dict[tuple, Case] = {}
         self.views: dict[tuple, Any] = {}  # (study, base case id) -> its SearchView
         self.studies = {st.name: st for st in studies if st.reliability is not None}
         for st in self.studies.values():
@@ -74,11 +81,10 @@ class Searches:
                 answer = Planned(o.outcome, o.message, result)
         else:
             answer = Planned(o.outcome, o.message)
-        self.active.add((st.name, base.case_id))
-        try:
-            return self._drive(gen, st, base, answer)
-        finally:
-            self.active.discard((st.name, base.case_id))
+        self.active[(st.name, base.case_id)] = base  # kept if a Ctrl-C stops it here
+        more = self._drive(gen, st, base, answer)
+        self.active.pop((st.name, base.case_id), None)
+        return more
 
     def _drive(self, gen, st, base: Case, answer) -> list[Case]:
         while True:
@@ -99,11 +105,24 @@ class Searches:
         from pipeline.run.verify import verify_case
 
         path = req.case.path(self.out)
+        claim = None
         try:
             meta, res = _archive.read_verified(path)
-            msg, how = verify_case(
-                req.case, meta, res, req.settings, self.out, self.force, role=req.role
-            )
+            # claimed like a case, so that two runs at once verify it once: the other waits
+            # here, then reads what this one archived
+            claim = Claim(self.out, verification_path(req.case, req.settings, self.out).stem, True)
+            waited = 0.0
+            while True:
+                try:
+                    msg, how = verify_case(
+                        req.case, meta, res, req.settings, self.out, self.force, role=req.role
+                    )
+                    break
+                except _archive.ArchiveBusy:  # another run is writing it: wait, then reuse
+                    if waited >= VERIFY_WAIT_S:
+                        raise
+                    time.sleep(BUSY_POLL_S)
+                    waited += BUSY_POLL_S
         except Exception as e:  # busy, unreadable, a failed simulation: this search only
             self.log(
                 f"{st.name}: {req.case.label()}: not verified ({type(e).__name__}: {e}); "
@@ -111,6 +130,9 @@ class Searches:
                 file=sys.stderr,
             )
             return None
+        finally:
+            if claim is not None:
+                claim.release()
         p = np.asarray(msg["p_met"], float)
         what = "search" if req.role == "search" else "fresh"
         self.log(
@@ -119,7 +141,7 @@ class Searches:
             f"{_fmt(p, 3)}"
         )
         if req.role == "search":
-            self._view(st, base).on_step(req.case, msg, st.reliability)
+            self._view(st, base).on_step(req.case, msg, st.reliability, how)
         return msg
 
     def _view(self, st, base: Case):
@@ -147,8 +169,23 @@ class Searches:
         return len(bases)
 
     def record(self, name: str) -> list[dict]:
-        """The ``searches`` of ``run.json``: one entry per finished search."""
-        return [search_record(s) for s in self.of_study(name)]
+        """The ``searches`` of ``run.json``: one entry per finished search, then one per
+        search without an end (interrupted: outcome ``incomplete``, the next run goes on)."""
+        done = [search_record(s) for s in self.of_study(name)]
+        bases = {b.case_id: b for (st, _), (_, _, b) in self.waiting.items() if st == name}
+        bases.update({b.case_id: b for (st, _), b in self.active.items() if st == name})
+        left = [
+            {
+                "case_id": b.case_id,
+                "technique": b.technique,
+                "Q_mbit": b.Q_mbit,
+                "outcome": _outcomes.INCOMPLETE,
+                "outcome_text": "incomplete: the run stopped before this search ended",
+            }
+            for b in bases.values()
+        ]
+        done_ids = {x["case_id"] for x in done}
+        return done + [x for x in left if x["case_id"] not in done_ids]
 
     def close(self) -> None:
         for v in self.views.values():
@@ -157,7 +194,7 @@ class Searches:
 
 
 class _NoView:
-    def on_step(self, case, msg, rel) -> None:
+    def on_step(self, case, msg, rel, how="computed") -> None:
         pass
 
     def finish(self, s) -> None:

@@ -117,15 +117,23 @@ def reliability_from_dict(src: str, table: dict) -> Reliability:
         raise bad_value(
             src, "reliability.flights", out.flights, f"an integer from 2 to {MAX_FLIGHTS:,}"
         )
-    tail = (1.0 - aim_level(out.target, out.flights)) * out.flights
-    if not tail >= TAIL_FLIGHTS_MIN:
-        raise bad_value(
-            src,
-            "reliability.flights",
-            out.flights,
-            f"enough flights that at least {TAIL_FLIGHTS_MIN} fall below the quantile the "
-            f"search aims at (reliability.target = {out.target:g} leaves {tail:.3g}); raise "
-            f"reliability.flights or lower reliability.target",
+
+    def tail(F: int) -> float:  # flights below the quantile the search aims at
+        return (1.0 - aim_level(out.target, F)) * F
+
+    if not tail(out.flights) >= TAIL_FLIGHTS_MIN:
+        lo, hi = out.flights, MAX_FLIGHTS  # tail(F) grows with F: the least F that is enough
+        if tail(hi) >= TAIL_FLIGHTS_MIN:
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                lo, hi = (lo, mid) if tail(mid) >= TAIL_FLIGHTS_MIN else (mid, hi)
+            enough = f"at least {hi:,}"
+        else:
+            enough = f"more than the limit of {MAX_FLIGHTS:,}: lower reliability.target"
+        raise ConfigError(
+            f"{src}: reliability.target = {out.target:g} with reliability.flights = "
+            f"{out.flights:,} leaves fewer than {TAIL_FLIGHTS_MIN} flights below the "
+            f"quantile the search aims at; reliability.flights must be {enough}"
         )
     if not out.blockage_cell_m >= BLOCKAGE_CELL_MIN_M:
         raise bad_value(

@@ -325,7 +325,9 @@ def search(base: Case, rel) -> Generator[Plan | Verify, Any, Search]:
             )
         v = yield Verify(case, rel.settings("search"), "search")
         if v is None:
-            steps.append(Step(len(steps), case, chi, got.outcome, got.message))
+            steps.append(
+                Step(len(steps), case, chi, got.outcome, got.message, float(got.result.energy_j))
+            )
             return ended(_outcomes.INCOMPLETE, f"step {len(steps) - 1} has no verification")
         p = np.asarray(v["p_met"], float)
         tail = np.quantile(np.asarray(v["delivered_mbit"], float), 1.0 - aim, axis=0)

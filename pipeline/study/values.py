@@ -169,8 +169,10 @@ def check_chi(src, key, v):
     if isinstance(v, (list, tuple)):
         if not v:
             raise bad_value(src, key, v, "a margin >= 0 [Mbit], or a list of one per UE")
-        return tuple(float(check_number(src, f"{key}[{i}]", c, False)) for i, c in enumerate(v))
-    return float(check_number(src, key, v, False))
+        return tuple(
+            float(check_number(src, f"{key}[{i}]", c, False)) + 0.0 for i, c in enumerate(v)
+        )
+    return float(check_number(src, key, v, False)) + 0.0  # + 0.0: -0.0 is 0.0 (one id)
 
 
 def check_chi_count(src: str, chi, K: int, where: str = "") -> None:
@@ -261,8 +263,8 @@ def coerce_table(src: str, section: str, cls, table: dict, base):
             out[key] = v
         elif isinstance(default, int) and not isinstance(default, bool):
             out[key] = check_number(src, full, v, True)
-        elif isinstance(default, float):  # 0 and 0.0 are one value (and one case id)
-            out[key] = float(check_number(src, full, v, False))
+        elif isinstance(default, float):  # 0, 0.0 and -0.0 are one value (and one case id)
+            out[key] = float(check_number(src, full, v, False)) + 0.0
         else:  # pragma: no cover - every field is covered above
             out[key] = v
     return dataclasses.replace(base, **out)
