@@ -550,13 +550,13 @@ def run_on_dask(
     finished,
     cost,
     stage: Stage | None = None,
+    advance=None,
 ) -> None:
     """Compute the work items of a sweep (``sweep._Work``, longest first) on ``session``;
-    ``finished(work, outcome)`` is called for each as it ends, outside the deferral of
-    Ctrl-C that archiving a case has; the work items it returns (the next steps of
-    reliability searches, if any) are queued too.  After a Ctrl-C, the cases still archived
-    are reported with ``finished(work, outcome, interrupted=True)``, whose return is
-    ignored.  ``live``: the run's
+    ``finished(work, outcome)`` is called for each as it ends (with the case's archiving,
+    under the deferral of Ctrl-C), then ``advance(work)``, outside it: the work items it
+    returns (the next steps of reliability searches, if any) are queued too; after a
+    Ctrl-C, only ``finished``.  ``live``: the run's
     :class:`pipeline.run.live.LiveSession` or None; ``cost(case)``: its estimated time [s]
     (the scheduler's priority).  KeyboardInterrupt archives the cases whose workers have
     finished, cancels every other future, releases the claims and propagates.  ``stage``: the
@@ -589,9 +589,9 @@ def run_on_dask(
     inflight: dict = {}  # future -> (work item, claim)
 
     def _finished(w, o) -> None:
-        more = finished(w, o)  # the caller's; what it returns is queued
-        if more:
-            queue.extend(more)
+        finished(w, o)
+        if advance is not None:
+            queue.extend(advance(w))
 
     def submit(w, claim) -> None:
         c = w.case
@@ -670,8 +670,10 @@ def run_on_dask(
                 time.sleep(POLL_S)
             for fut in done:
                 with sigint_deferred():  # a case being archived is archived, then Ctrl-C acts
-                    taken = _take(fut)
-                _finished(*taken)  # may verify and queue a search's next step: interruptible
+                    w, o = _take(fut)
+                    finished(w, o)
+                if advance is not None:  # may verify a search's step: interruptible
+                    queue.extend(advance(w))
             if done:
                 window = IN_FLIGHT_PER_THREAD * session.threads()
     except KeyboardInterrupt:
@@ -704,7 +706,7 @@ def run_on_dask(
                 inflight[fut] = (w, claim)
                 continue
             claim.release()
-            finished(w, o, interrupted=True)  # recorded; no search goes on
+            finished(w, o)  # recorded; no search goes on
         futs = list(inflight)
         try:
             if futs:

@@ -324,9 +324,8 @@ def run_studies(
 
     all_work = list(work)  # with the steps that searches add
 
-    def finished(w: _Work, o: Outcome, interrupted: bool = False) -> list[_Work]:
-        """Record the outcome of ``w`` (and link its aliases); returns the next steps of the
-        reliability searches that waited for it (none once ``interrupted``)."""
+    def finished(w: _Work, o: Outcome) -> None:
+        """Record the outcome of ``w`` (and link its aliases)."""
         results[(w.case.study, w.case.case_id)] = o
         for a in w.aliases:
             results[(a.study, a.case_id)] = _alias_outcome(o, a, store, force)
@@ -337,8 +336,13 @@ def run_studies(
         bar.result_line(
             f"[{n_done[0]}/{n_work[0]}] {where}{w.case.label()} {w.case.case_id} {_fmt(o)}{also}"
         )
+
+    def advance(w: _Work) -> list[_Work]:
+        """The next steps of the reliability searches that waited for ``w`` (finished): it
+        may verify a step (pipeline/run/reliability.py), so it runs outside the deferral of
+        Ctrl-C that archiving a case has."""
         more = []
-        for c in (w.case, *w.aliases) if not interrupted else ():
+        for c in (w.case, *w.aliases):
             for nc in searches.on_finished(c, results[(c.study, c.case_id)]):
                 if all(x.case_id != nc.case_id for x in per_study[nc.study]):
                     per_study[nc.study].append(nc)  # a step revisited is one case
@@ -355,7 +359,16 @@ def run_studies(
             from pipeline.run.executor import run_on_dask
 
             run_on_dask(
-                work, out, force, session, live, bar, finished, estimated_cost_s, stage=stage
+                work,
+                out,
+                force,
+                session,
+                live,
+                bar,
+                finished,
+                estimated_cost_s,
+                stage=stage,
+                advance=advance,
             )
         else:
             from collections import deque
@@ -377,7 +390,8 @@ def run_studies(
                     )
                 except Exception as e:  # e.g. OSError writing its archive: this case only,
                     o = Outcome.crashed(w.case, out, e)
-                queue.extend(finished(w, o))
+                finished(w, o)
+                queue.extend(advance(w))
     except KeyboardInterrupt:
         interrupted = True
         bar.close()
