@@ -6,9 +6,9 @@ with the archived ones (by their ids), so the report reaches exactly the cases a
 verifications the run made, and an unfinished search is ``incomplete`` at its first missing
 archive.  Nothing is recomputed but the search's own arithmetic on archived numbers.
 
-* ``figures/<study>.{png,pdf}``: E_tot against Q per technique, at the target (solid, filled
+* ``figures/<study>.{png,pdf}``: left, E_tot against Q per technique at the target (filled
   markers: reliable searches; hollow: a search that ended otherwise) beside chi = 0 (step 0,
-  the paper's plan; dotted);
+  the paper's plan; dotted); right, the price E(target) / E(chi = 0) - 1 [%] against Q;
 * :func:`section`: the price of reliability E(target) / E(chi = 0) per technique and Q, the
   margins found per UE, P(Q met) on the fresh flights with its Wilson 95 % interval, the
   steps, the targets (every UE at P >= target on the fresh flights, the steps per search,
@@ -183,7 +183,9 @@ def draw(d: ReliabilityData, out: Path) -> list[Path]:
     if not d.searches:
         return []
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(COLUMN_IN, HEIGHT_IN * 1.15), constrained_layout=True)
+    fig, (ax, axp) = plt.subplots(
+        1, 2, figsize=(2 * COLUMN_IN, HEIGHT_IN * 1.15), constrained_layout=True
+    )
     target = d.study.reliability.target if d.study.reliability else 0.95
     styles = ["-", "--", "-.", ":"]
     for (t, axes), ls in (
@@ -211,12 +213,21 @@ def draw(d: ReliabilityData, out: Path) -> list[Path]:
             ax.plot(q[ok], e[ok], mk, color=col, ms=3.2, ls="none")
             if (~ok).any():
                 ax.plot(q[~ok], e[~ok], mk, ls="none", ms=4.5, mfc="white", mec=col, mew=0.8)
+        priced = [(s.base.Q_mbit, 100 * (p - 1)) for s in ss if (p := price(s)) is not None]
+        if priced:
+            qp, pp = zip(*priced, strict=True)
+            axp.plot(qp, pp, ls, color=col, lw=1.0, marker=mk, ms=3.2, label=label)
     ax.plot([], [], ":", color="0.4", lw=0.8, label=r"$\chi$ = 0 (step 0)")
     ax.set_xlabel("Data constraint $Q$ [Mbit]")
     ax.set_ylabel("Energy $E_{tot}$ [kJ]")
     ax.set_title(f"P(Q met) $\\geq$ {target:g} for every UE (hollow: not reliable)", fontsize=7)
     ax.legend(fontsize=6)
     ax.grid(True, lw=0.3, alpha=0.5)
+    axp.set_xscale("log")
+    axp.set_xlabel("Data constraint $Q$ [Mbit]")
+    axp.set_ylabel(r"price: $E(P \geq$" + f" {target:g}" + r"$) / E(\chi = 0) - 1$ [%]")
+    axp.set_title("the energy of reliability (reliable searches)", fontsize=7)
+    axp.grid(True, lw=0.3, alpha=0.5)
     return save_figure(fig, out, d.name)
 
 

@@ -16,6 +16,7 @@ from pipeline.report.fig2 import curve_summary, draw_fig2
 from pipeline.report.style import keep_cache_under
 from pipeline.store import archive as _archive
 from pipeline.store import safeio
+from pipeline.store.casestore import RUN_LOG
 from pipeline.study.cases import expand_study
 from pipeline.study.schema import Study
 
@@ -40,6 +41,12 @@ def _archive_state(out: Path, study: Study) -> list:
         rows.append(["study file", Path(study.source).stat().st_mtime_ns])
     except OSError:
         pass
+    if study.reliability is not None:  # what the searches made of them (the code's rule)
+        try:
+            doc = json.loads((out / study.name / RUN_LOG).read_text(encoding="utf-8"))
+            rows.append(["searches", doc.get("searches")])
+        except (OSError, json.JSONDecodeError):
+            pass
     return rows
 
 

@@ -15,7 +15,9 @@ A searched case is a sequence of ordinary cases, each one plan and its verificat
    stops; else each UE's margin moves so that its (1 - aim) quantile of the delivered
    data, aim = ``target + AIM_Z se``, reaches Q (:func:`next_chi`), and the next step
    re-plans from the last plan (its SCA starts there: the case id holds the start's id);
-   ``max_steps`` steps, or margins that would not change, end it too;
+   lowering loose margins ends after ``REFINE_PATIENCE`` steps without a cheaper plan that
+   meets the stopping level; ``max_steps`` steps, or margins an earlier step had, end it
+   too;
 4. the search's plan is the cheapest step that met the stopping level; it is flown again
    on fresh flights (``check_seed``), and the search is ``reliable`` when every UE has
    P(Q met) >= target there.
@@ -60,6 +62,10 @@ LOOSE_Z = 5.0
 #: margins that raise E_tot by less than this fraction over step 0 cost nothing: a loose
 #: one is not refined [-] (the straight-line region, where the data constraint is slack)
 FREE_RTOL = 1e-3
+#: lowering loose margins stops after this many steps without a cheaper plan that meets
+#: the stopping level [-] (the data of coupled UEs, or Algorithm 2's plans, need not
+#: follow one margin smoothly)
+REFINE_PATIENCE = 2
 #: one step raises a UE's planned data at most this factor [-] (a quantile near 0)
 GROWTH_MAX = 4.0
 #: a margin is at most this many times Q [-]: a UE that a plan for 10 Q does not serve
@@ -179,7 +185,8 @@ class Search:
     #: the step whose plan is the search's: the cheapest that met the stopping level (None:
     #: none did)
     chosen: int | None = None
-    #: what ended the steps: "met" (the stopping rule), "max_steps", "stalled" (the next
+    #: what ended the steps: "met" (the stopping rule), "refined" (lowering loose margins
+    #: found no cheaper plan in REFINE_PATIENCE steps), "max_steps", "stalled" (the next
     #: margins were an earlier step's), "" (a failed plan, or not there)
     ended_by: str = ""
 
@@ -348,6 +355,12 @@ def search(base: Case, rel) -> Generator[Plan | Verify, Any, Search]:
         if met(last) and not loose(last):
             ended_by = "met"
             break
+        good = [x for x in steps if met(x)]
+        if good:  # lowering loose margins: give up when it no longer finds a cheaper plan
+            best = min(good, key=lambda x: float(x.energy_j or np.inf)).index
+            if last.index - best >= REFINE_PATIENCE:
+                ended_by = "refined"
+                break
         if len(steps) >= rel.max_steps:
             ended_by = "max_steps"
             break
@@ -371,6 +384,9 @@ def search(base: Case, rel) -> Generator[Plan | Verify, Any, Search]:
             + (
                 "; reliability.max_steps ended the search while a margin was loose"
                 if ended_by == "max_steps"
+                else f"; lowering the loose margins found no cheaper plan in {REFINE_PATIENCE} "
+                "steps"
+                if ended_by == "refined"
                 else f"; the next margins were those of step {stalled_at} again"
                 if ended_by == "stalled"
                 else ""
