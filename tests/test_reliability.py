@@ -617,3 +617,42 @@ def test_two_runs_at_once_share_the_steps_and_their_verifications(searched, tmp_
     n_ver = len(list((out / "small" / "verify").glob("*.mcap")))
     # every step's plan once, and every verification once, over both runs
     assert computed <= n_steps + n_ver, (computed, n_steps, n_ver)
+
+
+def test_lowering_loose_margins_gives_up_when_it_finds_no_cheaper_plan():
+    """Margins of 20 Mbit and more serve UE k well, any smaller positive margin badly: the
+    first raise is loose and costly, lowering it misses the target, and after
+    REFINE_PATIENCE steps without a cheaper plan that meets the stopping level the search
+    ends ("refined") with the cheapest one that did."""
+    from pipeline.study.reliability import REFINE_PATIENCE
+
+    rel = dataclasses.replace(Reliability(), max_steps=20)
+    noise = _gaussian(sd=0.1)
+
+    def deliver(chi, seed):
+        return noise(chi, seed) * np.where(chi >= 20, 1.05, np.where(chi > 0, 0.8, 1.0))
+
+    s, _ = _drive(rel, deliver)
+    stop = stop_level(rel.target, rel.flights)
+    met = [x for x in s.steps if np.all(x.p_met >= stop)]
+    assert s.ended_by == "refined" and s.outcome == outcomes.RELIABLE, s.detail
+    assert len(s.steps) < rel.max_steps
+    assert s.final.energy_j == min(x.energy_j for x in met)
+    assert s.steps[-1].index - s.chosen == REFINE_PATIENCE
+    assert "found no cheaper plan in 2 steps" in s.detail
+
+
+def test_run_json_lists_unfinished_searches_like_finished_ones(searched):
+    """A search without an end (the run stopped) has every key of a finished one, in the
+    study's case order."""
+    from pipeline.run.reliability import Searches
+    from pipeline.study.load import load_study
+
+    study = load_study(str(searched.path))
+    cases = expand_study(study)
+    s = Searches([study], {study.name: cases}, searched.out, False, log=lambda *a, **k: None)
+    rec = s.record(study.name)  # nothing ran: both searches wait for their step 0
+    done = json.loads((searched.out / "small" / "run.json").read_text())["searches"]
+    assert [x["case_id"] for x in rec] == [c.case_id for c in cases]
+    assert all(set(x) == set(done[0]) for x in rec)
+    assert all(x["outcome"] == outcomes.INCOMPLETE and x["steps"] == [] for x in rec)

@@ -116,10 +116,11 @@ def load(study: Study, out: Path, store: ArchiveStore | None = None) -> Reliabil
 
     def lost(case, path, e, what=""):
         data.problems.append(f"{case.label()}{what}: {e}")
+        step = f"step {case.step}{what} of its search: " if case.step is not None else ""
         data.missing.append(
             Missing(
                 study.name,
-                missing_reason(path, e) + what,
+                step + missing_reason(path, e) + ("" if step else what),
                 case.technique,
                 case.Q_mbit,
                 case.case_id,
@@ -383,8 +384,10 @@ def targets_lines(d: ReliabilityData) -> list[str]:
     fresh_ok = sum(bool(np.all(s.check.p_met >= rel.target)) for s in checked if s.check)
     wilson_ok = sum(bool(np.all(s.check.lower >= WILSON_LOWER_BAR)) for s in checked if s.check)
     reliable = sum(s.ok for s in d.searches)
-    steps = [len(s.steps) for s in d.searches if s.outcome != _outcomes.INCOMPLETE]
-    cut = [s for s in d.searches if s.ended_by == "max_steps"]
+    finished = [s for s in d.searches if s.outcome != _outcomes.INCOMPLETE]
+    steps = [len(s.steps) for s in finished]
+    # by its rule: the stopping level met (and the loose margins settled) or refined
+    cut = [s for s in finished if s.ended_by not in ("met", "refined")]
     base_s = sum(d.plan_s.get(s.base.case_id, 0.0) for s in d.searches)
     plans_s = sum(d.plan_s.values())
     ver_s = sum(d.verify_s.values())
@@ -403,9 +406,9 @@ def targets_lines(d: ReliabilityData) -> list[str]:
         + (f"; the lowest is {lo:.4f}" if lo is not None else ""),
         (
             f"- plan-verify steps per search: at most {max(steps)}, mean {np.mean(steps):.2f} "
-            f"over {len(steps)} finished searches; {len(cut)} ended by reliability.max_steps "
-            f"= {rel.max_steps} rather than by the stopping rule (target: every search ends "
-            f"by its rule within {STEPS_TARGET} steps: "
+            f"over {len(steps)} finished searches; {len(cut)} ended otherwise than by the "
+            f"stopping rule (at reliability.max_steps = {rel.max_steps}, stalled or a failed "
+            f"plan) (target: every search ends by its rule within {STEPS_TARGET} steps: "
             f"{'MET' if not cut and max(steps) <= STEPS_TARGET else 'NOT MET'})"
             if steps
             else "- plan-verify steps per search: NO DATA"

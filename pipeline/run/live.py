@@ -520,6 +520,11 @@ class SearchView:
         self._computed = self._computed or how != "cached"
         self._guard(self._log_step, case, msg, rel)
 
+    def mark_computed(self) -> None:
+        """Something of the search was computed now (its final check): the recording is
+        replaced at its end, not kept as it was."""
+        self._computed = True
+
     def _log_step(self, case, msg: dict, rel) -> None:
         import rerun as rr
 

@@ -50,7 +50,10 @@ class Searches:
         self.active: dict[tuple, Case] = {}
         self.views: dict[tuple, Any] = {}  # (study, base case id) -> its SearchView
         self.studies = {st.name: st for st in studies if st.reliability is not None}
+        #: study -> its searches' base case ids, in the study's case order (run.json's order)
+        self.order: dict[str, list[str]] = {}
         for st in self.studies.values():
+            self.order[st.name] = [c.case_id for c in per_study[st.name]]
             for c in per_study[st.name]:
                 gen = search(c, st.reliability)
                 first = next(gen)
@@ -140,8 +143,11 @@ class Searches:
             f"{_fmt(req.case.solver.chi_per_ue(req.case.scenario.K))} Mbit, P(Q met) "
             f"{_fmt(p, 3)}"
         )
+        view = self._view(st, base)
         if req.role == "search":
-            self._view(st, base).on_step(req.case, msg, st.reliability, how)
+            view.on_step(req.case, msg, st.reliability, how)
+        elif how != "cached":
+            view.mark_computed()  # a new final check: the recording's end is new
         return msg
 
     def _view(self, st, base: Case):
@@ -153,6 +159,7 @@ class Searches:
 
     def _ended(self, st, base: Case, s: Search) -> None:
         self.done[(st.name, base.case_id)] = s
+        self.active.pop((st.name, base.case_id), None)  # ended, even if a Ctrl-C comes now
         v = self.views.pop((st.name, base.case_id), None)
         if v is not None:
             v.finish(s)
@@ -166,26 +173,31 @@ class Searches:
         """Searches of study ``name`` without an end (a case not finished: interrupted)."""
         bases = {b.case_id for (st, _), (_, _, b) in self.waiting.items() if st == name}
         bases |= {b for st, b in self.active if st == name}  # stopped while verifying
-        return len(bases)
+        return len(bases - {b for st, b in self.done if st == name})
 
     def record(self, name: str) -> list[dict]:
         """The ``searches`` of ``run.json``: one entry per finished search, then one per
         search without an end (interrupted: outcome ``incomplete``, the next run goes on)."""
-        done = [search_record(s) for s in self.of_study(name)]
+        got = {s.base.case_id: search_record(s) for s in self.of_study(name)}
         bases = {b.case_id: b for (st, _), (_, _, b) in self.waiting.items() if st == name}
         bases.update({b.case_id: b for (st, _), b in self.active.items() if st == name})
-        left = [
-            {
-                "case_id": b.case_id,
-                "technique": b.technique,
-                "Q_mbit": b.Q_mbit,
-                "outcome": _outcomes.INCOMPLETE,
-                "outcome_text": "incomplete: the run stopped before this search ended",
-            }
-            for b in bases.values()
-        ]
-        done_ids = {x["case_id"] for x in done}
-        return done + [x for x in left if x["case_id"] not in done_ids]
+        for cid, b in bases.items():
+            got.setdefault(
+                cid,
+                {
+                    "case_id": b.case_id,
+                    "technique": b.technique,
+                    "Q_mbit": b.Q_mbit,
+                    "outcome": _outcomes.INCOMPLETE,
+                    "outcome_text": "incomplete: the run stopped before this search ended "
+                    "(the next run goes on from its archived steps)",
+                    "chosen_step": None,
+                    "ended_by": "",
+                    "steps": [],  # those archived are followed again by the next run
+                    "check": None,
+                },
+            )
+        return [got[c] for c in self.order.get(name, []) if c in got]
 
     def close(self) -> None:
         for v in self.views.values():
@@ -195,6 +207,9 @@ class Searches:
 
 class _NoView:
     def on_step(self, case, msg, rel, how="computed") -> None:
+        pass
+
+    def mark_computed(self) -> None:
         pass
 
     def finish(self, s) -> None:

@@ -437,10 +437,9 @@ def run_studies(
         found = searches.of_study(st.name)
         n = _outcomes.counts((x.outcome for x in found), _outcomes.SEARCH_OUTCOMES)
         left = searches.unfinished(st.name)
+        parts = [f"{k} {_outcomes.SEARCH_TEXT[o]}" for o, k in n.items() if k]
         print(
-            f"study {st.name}: searches: "
-            + ", ".join(f"{k} {_outcomes.SEARCH_TEXT[o]}" for o, k in n.items() if k)
-            + (f", {left} unfinished" if left else "")
+            f"study {st.name}: searches: " + ", ".join(parts + [f"{left} unfinished"] * bool(left))
         )
         unreliable += [(st.name, x) for x in found if not x.ok]
     for name, x in unreliable:

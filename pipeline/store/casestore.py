@@ -65,7 +65,8 @@ class Busy:
 
 class Claim:
     """Exclusive claim of one case id under ``out`` (``<out>/.claims/<case id>.lock``, an
-    ``flock``): whoever holds it computes the case; the kernel releases it when the holder
+    ``flock``; a reliability search claims a verification by its file stem the same way):
+    whoever holds it computes the case; the kernel releases it when the holder
     dies, even by SIGKILL.  Lock files are never deleted (deleting one that another process
     waits on would let a third process claim a fresh file).  Raises
     :class:`pipeline.store.archive.ArchiveBusy` if ``wait`` is False and it is held."""

@@ -347,7 +347,8 @@ def counts(outcomes, vocabulary: tuple = OUTCOMES) -> dict:
 #: * ``unconfirmed``: the search's flights met the stopping level, the fresh flights did
 #:   not (some UE below target there);
 #: * ``not_reached``: ``max_steps`` plan-verify steps without meeting the stopping level;
-#: * ``stalled``: the next margins equal the last (no UE's margin can move the tail);
+#: * ``stalled``: the next margins are an earlier step's (a cycle), without meeting the
+#:   stopping level;
 #: * ``plan_failed``: a step's plan did not converge (its case outcome says how);
 #: * ``incomplete``: a step's archive or verification is not there (the report's view of
 #:   a search not run to its end; the run's when a step is busy in another run, cannot be

@@ -119,7 +119,7 @@ def check_point(src, key, v):
         raise bad_value(src, key, v, "a 2-D point [x, y] in metres")
     if not all(math.isfinite(as_float(src, key, c, given=v)) for c in v):
         raise bad_value(src, key, v, "a 2-D point with finite coordinates")
-    return (float(v[0]), float(v[1]))
+    return (float(v[0]) + 0.0, float(v[1]) + 0.0)  # + 0.0: -0.0 is 0.0 (one case id)
 
 
 def check_points(src, key, v, allow_empty: bool):
@@ -158,7 +158,7 @@ def check_zones(src, key, v):
                 f"a circle [x, y, radius] in metres, finite, "
                 f"radius > 0, each within {LENGTH_MAX_M:g} m (README, Limits)",
             )
-        zones.append(tuple(float(c) for c in z))
+        zones.append(tuple(float(c) + 0.0 for c in z))
     return tuple(zones)
 
 
