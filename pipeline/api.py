@@ -67,6 +67,13 @@ comma-separated; "" for every other technique; its ``objective_j`` is the dual b
 its fixed-path problem [J]).
 
 :meth:`StudyTables.trajectory`, one row per path segment: see its docstring.
+
+``layouts``, one row per UE and IRS of each layout the archived cases were solved on (the
+positions that the deployment statistics need): ``study``, ``deployment`` (a ``kind =
+"deployments"`` study: the deployment's number i, one layout each; else ``layout``, 0, 1,
+... in the order the cases first use them, one for a study whose sweep does not move a
+node), ``node`` (``UE`` or ``IRS``), ``k`` (its number, 1..K or 1..W), ``x_m``, ``y_m``,
+``height_m`` (H_U or H_I) [m], and ``cases`` (how many archived cases were solved on it).
 """
 
 from __future__ import annotations
@@ -183,6 +190,49 @@ class StudyTables:
     @property
     def _deployments(self) -> list[str]:
         return ["deployment"] if self.study.kind == "deployments" else []
+
+    # ------------------------------------------------------------------ layouts
+
+    @cached_property
+    def layouts(self):
+        """One row per UE and IRS of each layout (pandas DataFrame; module docstring)."""
+        import pandas as pd
+
+        key = "deployment" if self.study.kind == "deployments" else "layout"
+        found: dict = {}  # (q_U, q_I, heights) -> [its label, its cases]
+        for c in self.cases:
+            sc = c.archive.scenario or {}
+            nodes = (
+                tuple(map(tuple, sc.get("q_U") or ())),
+                tuple(map(tuple, sc.get("q_I") or ())),
+                float(sc.get("H_U", 0.0)),
+                float(sc.get("H_I", 0.0)),
+            )
+            if key == "deployment":
+                label = c.archive.case.get("deployment")
+                nodes = (label, *nodes)
+            else:
+                label = found[nodes][0] if nodes in found else len(found)
+            found.setdefault(nodes, [label, 0])[1] += 1
+        rows = []
+        for nodes, (label, n) in found.items():
+            q_U, q_I, H_U, H_I = nodes[-4:]
+            for name, pts, h in (("UE", q_U, H_U), ("IRS", q_I, H_I)):
+                for k, (x, y) in enumerate(pts):
+                    rows.append(
+                        {
+                            "study": self.name,
+                            key: label,
+                            "node": name,
+                            "k": k + 1,
+                            "x_m": float(x),
+                            "y_m": float(y),
+                            "height_m": h,
+                            "cases": n,
+                        }
+                    )
+        cols = ["study", key, "node", "k", "x_m", "y_m", "height_m", "cases"]
+        return pd.DataFrame(rows, columns=cols)
 
     # ------------------------------------------------------------------ results, iterates
 
@@ -481,8 +531,8 @@ class StudyTables:
         return self.out / self.name / EXPORT_DIR
 
     def export(self, fmt: str = "csv") -> list[Path]:
-        """Write :attr:`results`, :attr:`iterates` and :meth:`trajectories` as
-        ``results.<fmt>``, ``iterates.<fmt>``, ``trajectories.<fmt>`` into
+        """Write :attr:`results`, :attr:`iterates`, :meth:`trajectories` and :attr:`layouts`
+        as ``results.<fmt>``, ``iterates.<fmt>``, ``trajectories.<fmt>``, ``layouts.<fmt>`` into
         :meth:`export_folder` (``fmt``: ``csv`` or ``parquet``; parquet needs pyarrow, see
         :func:`parquet_problem`), each atomically and only under ``out``
         (:mod:`pipeline.store.safeio`).  Returns the paths written."""
@@ -497,6 +547,7 @@ class StudyTables:
             "results": self.results,
             "iterates": self.iterates,
             "trajectories": self.trajectories(),
+            "layouts": self.layouts,
         }
         written = []
         for name, df in tables.items():

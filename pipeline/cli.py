@@ -628,7 +628,7 @@ def cmd_bench(a) -> int:
 
 def cmd_export(a) -> int:
     """``export STUDY``: every archive of the study verified and present (else exit 2 naming
-    them), then results/iterates/trajectories.<fmt> in <out>/<study>/export/."""
+    them), then results/iterates/trajectories/layouts.<fmt> in <out>/<study>/export/."""
     from pipeline.api import EXPORT_DIR, open_study, parquet_problem
     from pipeline.store.archive import ArchiveError
 

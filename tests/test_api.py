@@ -250,7 +250,7 @@ def test_export_csv_writes_the_same_tables(copy_out, capsys, ref):
     before = _files(copy_out)
     assert main(["export", str(STUDY), "--out", str(copy_out)]) == 0
     folder = copy_out / "study" / "export"
-    names = ["results.csv", "iterates.csv", "trajectories.csv"]
+    names = ["results.csv", "iterates.csv", "trajectories.csv", "layouts.csv"]
     assert capsys.readouterr().out.split() == [str(folder / n) for n in names]
     assert _files(copy_out) - before == {Path("study/export")} | {
         Path("study/export") / n for n in names
@@ -263,6 +263,11 @@ def test_export_csv_writes_the_same_tables(copy_out, capsys, ref):
     assert len(it) == 69 and list(it.columns) == list(ref.iterates.columns)
     tr = pd.read_csv(folder / "trajectories.csv")
     assert len(tr) == int(ref.results.N.sum())
+    lay = pd.read_csv(folder / "layouts.csv")  # the study's one layout: its 2 UEs, 2 IRSs
+    assert list(lay.node) == ["UE", "UE", "IRS", "IRS"] and (lay.layout == 0).all()
+    assert (lay.cases == 8).all()
+    sc = ref.study.scenario
+    assert lay[["x_m", "y_m"]].to_numpy().tolist() == [list(p) for p in (*sc.q_U, *sc.q_I)]
     # again: the tables are replaced, nothing else appears
     assert main(["export", str(STUDY), "--out", str(copy_out)]) == 0
     assert _files(copy_out) - before == {Path("study/export")} | {

@@ -270,3 +270,39 @@ def test_a_partly_run_study_says_its_cases_are_missing_not_absent():
         "holds in 0 of 0 deployments (-); 2 not judged (0 with a case that did not "
         "converge, 2 with a case not archived)" in text
     )
+
+
+def test_the_layouts_table_gives_each_deployments_positions(tmp_path, fake_solver):
+    """``open_study(...).layouts``: one row per UE and IRS of each deployment, read from the
+    archives, equal to the drawn layouts (so the deployment statistics can be redone in a
+    notebook); ``export`` writes it beside the other tables."""
+    import tomllib
+
+    from pipeline.api import open_study
+    from pipeline.study.deployments import scenarios
+
+    doc = _doc()
+    path = tmp_path / "dep.toml"
+    lines = ['kind = "deployments"', f"techniques = {doc['techniques']!r}".replace("'", '"')]
+    lines += ["[sweep]", "Q_mbit = [5, 20]", "[deployments]"]
+    for k, v in doc["deployments"].items():
+        lines.append(f"{k} = {v!r}".replace("'", '"'))
+    path.write_text("\n".join(lines) + "\n")
+    assert tomllib.loads(path.read_text())["deployments"]["count"] == 3
+    study = load_study(str(path))
+    fake_solver(_stage_for(study))
+    out = tmp_path / "out"
+    S.run_study(study, out, rerun="off")
+    s = open_study(str(path), out=out)
+    lay = s.layouts
+    assert sorted(lay.deployment.unique()) == [0, 1, 2]
+    assert set(lay.columns) >= {"deployment", "node", "k", "x_m", "y_m", "height_m", "cases"}
+    for i, sc in enumerate(scenarios(study)):
+        ue = lay[(lay.deployment == i) & (lay.node == "UE")].sort_values("k")
+        irs = lay[(lay.deployment == i) & (lay.node == "IRS")].sort_values("k")
+        assert ue[["x_m", "y_m"]].to_numpy().tolist() == [list(p) for p in sc.q_U]
+        assert irs[["x_m", "y_m"]].to_numpy().tolist() == [list(p) for p in sc.q_I]
+        assert (irs.height_m == sc.H_I).all() and (ue.height_m == sc.H_U).all()
+        assert (ue.cases == 8).all()  # 4 techniques x 2 Q on each deployment
+    written = s.export()
+    assert (out / "dep" / "export" / "layouts.csv") in written
