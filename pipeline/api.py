@@ -71,9 +71,10 @@ its fixed-path problem [J]).
 ``layouts``, one row per UE and IRS of each layout the archived cases were solved on (the
 positions that the deployment statistics need): ``study``, ``deployment`` (a ``kind =
 "deployments"`` study: the deployment's number i, one layout each; else ``layout``, 0, 1,
-... in the order the cases first use them, one for a study whose sweep does not move a
-node), ``node`` (``UE`` or ``IRS``), ``k`` (its number, 1..K or 1..W), ``x_m``, ``y_m``,
-``height_m`` (H_U or H_I) [m], and ``cases`` (how many archived cases were solved on it).
+... in the order the cases first use them, one per distinct (q_U, q_I, H_U, H_I) of the
+archived cases), ``node`` (``UE`` or ``IRS``), ``k`` (its number, 1..K or 1..W), ``x_m``,
+``y_m``, ``height_m`` (H_U or H_I) [m], and ``cases`` (how many archived cases were solved
+on it).
 """
 
 from __future__ import annotations
@@ -162,6 +163,9 @@ class StudyTables:
     results : pandas.DataFrame
         One row per archived case: technique, Q_mbit [Mbit], the sweep axes, E_tot [J],
         flight time [s], iterations, outcome (columns in the module docstring).
+    layouts : pandas.DataFrame
+        One row per UE and IRS of each layout the cases were solved on: positions and
+        heights [m], per deployment in a deployments study (module docstring).
     K : int
         The most UEs of any archived case [-].
     """
@@ -201,15 +205,15 @@ class StudyTables:
         key = "deployment" if self.study.kind == "deployments" else "layout"
         found: dict = {}  # (q_U, q_I, heights) -> [its label, its cases]
         for c in self.cases:
-            sc = c.archive.scenario or {}
+            sc = c.archive.scenario  # every archive records its whole scenario
             nodes = (
-                tuple(map(tuple, sc.get("q_U") or ())),
-                tuple(map(tuple, sc.get("q_I") or ())),
-                float(sc.get("H_U", 0.0)),
-                float(sc.get("H_I", 0.0)),
+                tuple(map(tuple, sc["q_U"])),
+                tuple(map(tuple, sc["q_I"])),
+                float(sc["H_U"]),
+                float(sc["H_I"]),
             )
             if key == "deployment":
-                label = c.archive.case.get("deployment")
+                label = c.deployment
                 nodes = (label, *nodes)
             else:
                 label = found[nodes][0] if nodes in found else len(found)
@@ -232,7 +236,15 @@ class StudyTables:
                         }
                     )
         cols = ["study", key, "node", "k", "x_m", "y_m", "height_m", "cases"]
-        return pd.DataFrame(rows, columns=cols)
+        return pd.DataFrame(rows, columns=cols).astype(
+            {
+                "k": "int64",
+                "x_m": "float64",
+                "y_m": "float64",
+                "height_m": "float64",
+                "cases": "int64",
+            }
+        )
 
     # ------------------------------------------------------------------ results, iterates
 
@@ -286,7 +298,7 @@ class StudyTables:
             "technique": c.technique,
             "Q_mbit": float(c.Q_mbit),
             **{k: c.value(k) for k in self.axes},
-            **{k: c.archive.case.get(k) for k in self._deployments},
+            **{k: c.deployment for k in self._deployments},
             "energy_j": float(r.energy_j),
             "outcome": v.outcome,
             "outcome_detail": v.detail(),

@@ -266,7 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser(
         "export",
-        help="write a study's results, iterates and trajectories as tables (<out>/<study>/export/)",
+        help="write a study's results, iterates, trajectories and layouts as tables "
+        "(<out>/<study>/export/)",
     )
     e.add_argument("study", metavar="STUDY", help="study name or path to a .toml (an SCA study)")
     e.add_argument(

@@ -392,3 +392,33 @@ def test_each_case_has_its_own_K_in_the_tables(tmp_path):
             else:
                 assert t[f"tau_ue{k + 1}"].isna().all() and t[f"eta_ue{k + 1}"].isna().all()
     assert len(s.trajectories()) == sum(c.result.T_s.size for c in s.cases)
+
+
+def test_layouts_are_one_per_distinct_set_of_positions(tmp_path, fake_solver):
+    """A study whose sweep moves the UEs has a layout per position set (numbered in the
+    order the cases first use them), not per case; another axis does not add layouts."""
+    from pipeline.api import open_study
+    from pipeline.run.sweep import run_study
+    from pipeline.study.load import load_study
+
+    path = tmp_path / "lay.toml"
+    path.write_text(
+        'techniques = ["general", "no_irs"]\n'
+        "[sweep]\n"
+        "Q_mbit = [5, 10]\n"
+        '"scenario.q_U" = [[[10, 70], [70, 10]], [[20, 20], [80, 80]]]\n'
+        '"solver.N_headroom" = [0.25, 0.5]\n'
+    )
+    out = tmp_path / "out"
+    assert run_study(load_study(str(path)), out, rerun="off") == 0
+    lay = open_study(str(path), out=out, allow_missing=False).layouts
+    assert sorted(lay.layout.unique()) == [0, 1]
+    assert (lay.cases == 2 * 2 * 2).all()  # techniques x Q x N_headroom on each layout
+    ues = {
+        i: lay[(lay.layout == i) & (lay.node == "UE")][["x_m", "y_m"]].to_numpy().tolist()
+        for i in (0, 1)
+    }
+    assert ues == {0: [[10.0, 70.0], [70.0, 10.0]], 1: [[20.0, 20.0], [80.0, 80.0]]}
+    irs = lay[lay.node == "IRS"]
+    assert len(irs) == 2 * 4 and (irs.height_m == 20.0).all()  # the default H_I, 4 IRSs
+    assert lay.dtypes["x_m"] == "float64" and lay.dtypes["cases"] == "int64"

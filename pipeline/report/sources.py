@@ -76,6 +76,9 @@ class CaseData:
     archive: Archive
     #: the case's point of its study's ``[sweep]`` axes other than Q (``cases.Case.axes``)
     axes: tuple = ()
+    #: its deployment in a kind = "deployments" study (``cases.Case.deployment``: this
+    #: study's, whichever study's folder its archive was read from)
+    deployment: int | None = None
 
     def value(self, key: str):
         """The archived value of a study key ``scenario.X`` or ``solver.X`` of this case (a
@@ -291,7 +294,16 @@ class ArchiveStore:
                     )
                     continue
                 data.cases.append(
-                    CaseData(name, case.technique, case.Q_mbit, case.case_id, path, arch, case.axes)
+                    CaseData(
+                        name,
+                        case.technique,
+                        case.Q_mbit,
+                        case.case_id,
+                        path,
+                        arch,
+                        case.axes,
+                        case.deployment,
+                    )
                 )
         self._studies[name] = data
         return data
