@@ -515,7 +515,9 @@ def test_on_dask_the_steps_are_queued_and_reach_the_same_searches(searched, tmp_
             assert a["energy_j"] == pytest.approx(b["energy_j"], rel=1e-6)
 
 
-def test_a_busy_or_unreadable_step_leaves_the_search_unfinished_not_failed(searched, tmp_path):
+def test_a_busy_or_unreadable_step_leaves_the_search_unfinished_not_failed(
+    searched, tmp_path, monkeypatch
+):
     """The run's view agrees with the report's: a step another run holds (busy), a plan
     that cannot be read, or a verification that cannot be made end the search
     ``incomplete`` with a line on stderr, and never stop the sweep."""
@@ -545,8 +547,13 @@ def test_a_busy_or_unreadable_step_leaves_the_search_unfinished_not_failed(searc
     gone = outcome_of(outcome=outcomes.CONVERGED, archive=str(tmp_path / "gone.mcap"))
     assert s.on_finished(g, gone) == []
     assert s.done[(study.name, g.case_id)].outcome == outcomes.INCOMPLETE
-    # a plan that reads, but its step cannot be verified under this --out (no archive
-    # there): the verification's failure is this search's, one line
+    # a plan that reads, but whose verification fails: the failure is this search's, one line
+    import pipeline.run.verify as V
+
+    def broken(*a, **k):
+        raise RuntimeError("the simulation failed (test)")
+
+    monkeypatch.setattr(V, "verify_case", broken)
     s = Searches([study], {study.name: cases}, tmp_path / "o3", False, log=log)
     assert s.on_finished(g, outcome_of(outcome=outcomes.CONVERGED)) == []
     done = s.done[(study.name, g.case_id)]

@@ -400,8 +400,9 @@ def targets_lines(d: ReliabilityData) -> list[str]:
         "",
         f"- every UE at P(Q met) >= {rel.target:g} on the fresh flights: {fresh_ok} of {n} "
         f"searches ({'MET' if fresh_ok == n else 'NOT MET'}); reliable: {reliable} of {n}",
-        f"- every UE's Wilson 95 % lower bound >= {WILSON_LOWER_BAR:g} ({_flights_text(rel)}; "
-        f"implied by the line above at 2,000 flights, not at fewer): "
+        f"- every UE's Wilson 95 % lower bound >= {WILSON_LOWER_BAR:g} "
+        f"({rel.flights:,} fresh flights; implied by the line above at 2,000 flights, not "
+        f"at fewer): "
         f"{wilson_ok} of {n} ({'MET' if wilson_ok == n else 'NOT MET'})"
         + (f"; the lowest is {lo:.4f}" if lo is not None else ""),
         (
@@ -425,7 +426,3 @@ def targets_lines(d: ReliabilityData) -> list[str]:
         "",
     ]
     return L
-
-
-def _flights_text(rel) -> str:
-    return f"{rel.flights:,} fresh flights"

@@ -49,6 +49,8 @@ class Searches:
         #: (study, base case id) -> base case, of the searches being driven now (verifying)
         self.active: dict[tuple, Case] = {}
         self.views: dict[tuple, Any] = {}  # (study, base case id) -> its SearchView
+        #: case id -> (metadata, Result) of a plan just read, for its verification (read once)
+        self._read: dict[str, tuple] = {}
         self.studies = {st.name: st for st in studies if st.reliability is not None}
         #: study -> its searches' base case ids, in the study's case order (run.json's order)
         self.order: dict[str, list[str]] = {}
@@ -59,9 +61,6 @@ class Searches:
                 first = next(gen)
                 assert isinstance(first, Plan) and first.case.case_id == c.case_id
                 self.waiting[(st.name, c.case_id)] = (gen, st, c)
-
-    def __bool__(self) -> bool:
-        return bool(self.studies)
 
     def on_finished(self, case: Case, o) -> list[Case]:
         """``case`` (of study ``case.study``) is finished with Outcome ``o``: the next cases
@@ -76,7 +75,8 @@ class Searches:
             answer = None
         elif o.outcome == _outcomes.CONVERGED:
             try:
-                _meta, result = _archive.read_verified(Path(o.archive))
+                meta, result = _archive.read_verified(Path(o.archive))
+                self._read[case.case_id] = (meta, result)
             except _archive.ArchiveError as e:
                 self.log(f"{st.name}: {case.label()}: cannot read it: {e}", file=sys.stderr)
                 answer = None
@@ -110,7 +110,10 @@ class Searches:
         path = req.case.path(self.out)
         claim = None
         try:
-            meta, res = _archive.read_verified(path)
+            # the plan read by on_finished (this study's archive of it, a link of the one
+            # computed), else read here (the final check of an earlier step)
+            got = self._read.pop(req.case.case_id, None)
+            meta, res = got if got is not None else _archive.read_verified(path)
             # claimed like a case, so that two runs at once verify it once: the other waits
             # here, then reads what this one archived
             claim = Claim(self.out, verification_path(req.case, req.settings, self.out).stem, True)

@@ -323,6 +323,7 @@ def run_studies(
     searches = Searches(studies, per_study, out, force, live, log=bar.result_line_to)
 
     all_work = list(work)  # with the steps that searches add
+    known = {(c.study, c.case_id) for cs in per_study.values() for c in cs}
 
     def finished(w: _Work, o: Outcome) -> None:
         """Record the outcome of ``w`` (and link its aliases)."""
@@ -344,13 +345,13 @@ def run_studies(
         more = []
         for c in (w.case, *w.aliases):
             for nc in searches.on_finished(c, results[(c.study, c.case_id)]):
-                if all(x.case_id != nc.case_id for x in per_study[nc.study]):
-                    per_study[nc.study].append(nc)  # a step revisited is one case
+                if (nc.study, nc.case_id) not in known:  # a step revisited is one case
+                    known.add((nc.study, nc.case_id))
+                    per_study[nc.study].append(nc)
+                    all_work.append(_Work(nc))
                 bar.add(nc.study, nc.case_id, nc.label())
                 more.append(_Work(nc))
         n_work[0] += len(more)
-        seen = {x.case.case_id for x in all_work}
-        all_work.extend(x for x in more if x.case.case_id not in seen)
         return more
 
     interrupted = False
