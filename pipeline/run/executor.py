@@ -155,6 +155,25 @@ def _quiet_worker_logs():
     return QuietWorkerLogs()
 
 
+@contextmanager
+def _quiet_new_workers():
+    """The worker processes started in the block log distributed's errors only from their
+    first line: ``DASK_LOGGING__DISTRIBUTED`` in the environment they inherit (dask reads it
+    when it is imported there).  The plugin of :func:`_quiet_worker_logs` comes only once the
+    cluster is up, and a Ctrl-C while it starts made a worker log "Batched Comm Closed" with
+    a traceback at INFO level to the terminal.  The client's own environment is restored."""
+    key = "DASK_LOGGING__DISTRIBUTED"
+    old = os.environ.get(key)
+    os.environ[key] = "error"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = old
+
+
 def _quiet_sync_cancel_bug() -> None:
     """Install :class:`_SyncCancelBug` on tornado's callback logger (once)."""
     log = logging.getLogger("tornado.application")
@@ -358,6 +377,7 @@ def open_client(
                 }
             ),
             _sigint_held() as seen,
+            _quiet_new_workers(),
         ):
             # dashboard on a free port (it needs bokeh, which is not installed: nothing is
             # served); the workers' own temporary folders (a case's, which a killed worker
