@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.run import live as L
+from pipeline.run import scene
 from pipeline.run import sweep as S
 from pipeline.run.synthetic import demo_study, fake_stage
 from pipeline.store import archive as A
@@ -32,7 +33,8 @@ def test_live_recording_has_the_documented_entities(live_case):
     iters = list(range(7))  # fake stage: iterations 0..6
     for e in (
         "world/trajectory",
-        "world/scheduled",
+        "top/trajectory",
+        "top/scheduled",
         "profile/speed",
         "profile/tau/ue1",
         "profile/tau/ue3",
@@ -45,8 +47,13 @@ def test_live_recording_has_the_documented_entities(live_case):
     ):
         assert s["/" + e] == iters, e
     assert s["/metrics/objective"] == iters[1:]  # NaN at iteration 0 is not plotted
-    for e in ("world/ue", "world/irs", "world/endpoints"):
+    for e in ("world", "world/ue", "world/irs", "world/irs_mast", "world/endpoints", "top/ue"):
         assert s["/" + e] == [], e  # static
+    f = L.rrd_summary(rrd, "flight_segment")  # the final plan's flight, segments 0..N
+    N = len(A.read_archive(mcap).result.T_s)
+    for e in ("world/uav", "top/uav", "world/links/direct", "world/links/irs", "flight/status"):
+        assert f["/" + e] == list(range(N + 1)), e
+    assert f["/flight/speed"] == list(range(N))
 
 
 def test_replay_rebuilds_the_same_recording(live_case, tmp_path):
@@ -86,7 +93,7 @@ class _Broken:
 def test_logger_failure_is_one_warning_and_then_inert():
     sc = demo_study().scenario.to_dict()
     with pytest.warns(RuntimeWarning, match="viewer went away") as rec:
-        lg = L.RerunLogger(_Broken(), sc, name="c1")
+        lg = L.SceneLogger(_Broken(), sc, name="c1")
     recs = list(fake_stage("general", demo_study().scenario, np.full(3, 1.0), None))
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no second warning
@@ -121,6 +128,8 @@ def test_sink_choices():
 
 def test_profiles():
     q = np.array([[0.0, 0.0], [3.0, 4.0], [3.0, 4.0]])
-    assert np.array_equal(L.speeds(q, np.array([0.5, 0.0])), [10.0, 0.0])
+    from pipeline.model.power import speeds
+
+    assert np.array_equal(speeds(q, np.array([0.5, 0.0])), [10.0, 0.0])
     tau = np.array([[0.0, 0.2], [0.0, 0.0]])
-    assert list(L.scheduled_ue(tau, np.array([0.5, 1.0]))) == [1, -1]
+    assert list(scene.scheduled_ue(tau, np.array([0.5, 1.0]))) == [1, -1]

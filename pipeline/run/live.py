@@ -1,29 +1,11 @@
-"""Rerun live view of a case (an Observer), its sinks, and replay from an archive.
+"""Rerun sinks of a case's recording (an Observer), the recording of a reliability search, and
+replay from an archive.
 
 ``.rrd`` files are views, not archives (docs/design.md section 4): the MCAP is the record, and
-:func:`replay` rebuilds the same recording from it.  Logging never breaks a run: the first
-exception inside the logger is one warning, after which the logger of that case is inert.
-
-Entities (timeline ``sca_iteration`` = the SCA iteration; static entities carry no time):
-
-* ``world/ue``, ``world/irs``, ``world/endpoints``  static labelled points [m]
-* ``world/trajectory``   the trajectory q [m] (one strip)
-* ``world/scheduled``    one strip per segment, coloured by the UE with the largest tau_n,k
-  (grey: nobody is served)
-* ``profile/speed``      bar chart of V_n = |q[n+1] - q[n]| / T_n [m/s] against segment n
-* ``profile/tau/ue<k>``  bar chart of tau_n,k [s]; ``profile/eta/ue<k>`` sum over IRSs of
-  eta_n,w,k [s] (matching only); ``profile/eta_full`` the tensor eta [N x W x K] [s]
-* ``metrics/energy``, ``metrics/objective`` [J], ``metrics/flight_time`` [s], ``metrics/N``
-  (path segments of the iterate [-]: N / 4 in the coarse phase of ``solver.coarse_to_fine``,
-  back to N at the ``resampled`` iterate, up at each refinement of the "converged"
-  discretization, on the same timeline, which runs on across all of them)
-* ``solver/status``      text log per iteration (INFO for Clarabel's Solved/AlmostSolved, the
-  initial point and a closed form, WARN for a status that stops the SCA) and the final
-  result (its outcome, :mod:`pipeline.study.outcomes`: INFO converged, WARN not converged, ERROR
-  solver stopped or infeasible)
-
-Note: Rerun's 2-D views draw y downwards, so the map is mirrored top/bottom with respect to
-the paper's figures; coordinates are logged unchanged [m].
+:func:`replay` rebuilds the same recording from it.  What a case's recording shows (its
+entities, timelines and blueprint) is :mod:`pipeline.run.scene`.  Logging never breaks a run:
+the first exception inside the logger is one warning, after which the logger of that case is
+inert.
 """
 
 from __future__ import annotations
@@ -39,58 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.model.power import speeds
 from pipeline.run import RERUN_SINKS
+from pipeline.run.scene import (
+    APP_ID,
+    TIMELINE,
+    SceneLogger,
+    blueprint,
+    log_verification,
+    verification_blueprint,
+)
 from pipeline.store import safeio
-from pipeline.study.outcomes import iterate_level, judge_result
-from pipeline.study.stage import Iterate, Result
-
-APP_ID = "irs_uav_pipeline"
-TIMELINE = "sca_iteration"
-
-# UE colours (RGB), then IRS / endpoint / idle colours
-_UE_COLORS = [
-    (31, 119, 180),
-    (255, 127, 14),
-    (44, 160, 44),
-    (214, 39, 40),
-    (148, 103, 189),
-    (140, 86, 75),
-    (227, 119, 194),
-    (188, 189, 34),
-    (23, 190, 207),
-]
-_IRS_COLOR = (120, 120, 120)
-_END_COLOR = (0, 0, 0)
-_IDLE_COLOR = (190, 190, 190)
-
-
-def _ue_color(k: int):
-    return _UE_COLORS[k % len(_UE_COLORS)]
-
-
-def blueprint():
-    """Default layout: trajectory | energy, objective, solver log | speed, tau, eta."""
-    import rerun.blueprint as rrb
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(name="trajectory [m]", origin="world"),
-            rrb.Vertical(
-                rrb.TimeSeriesView(name="energy E_tot [J]", origin="metrics/energy"),
-                rrb.TimeSeriesView(name="objective [J]", origin="metrics/objective"),
-                rrb.TimeSeriesView(name="segments N", origin="metrics/N"),
-                rrb.TextLogView(name="solver", origin="solver"),
-            ),
-            rrb.Vertical(
-                rrb.BarChartView(name="speed V_n [m/s]", origin="profile/speed"),
-                rrb.BarChartView(name="tau_n,k [s]", origin="profile/tau"),
-                rrb.BarChartView(name="eta_n,k (sum over IRSs) [s]", origin="profile/eta"),
-            ),
-            column_shares=[2, 1, 1],
-        ),
-        collapse_panels=True,
-    )
 
 
 def recording_id(case_id: str, replay: bool = False) -> str:
@@ -98,162 +38,6 @@ def recording_id(case_id: str, replay: bool = False) -> str:
     return str(
         uuid.uuid5(uuid.NAMESPACE_URL, f"pipeline:{case_id}:{'replay' if replay else 'live'}")
     )
-
-
-def scheduled_ue(tau_s: np.ndarray, T_s: np.ndarray) -> np.ndarray:
-    """Index of the UE with the largest tau_n,k per segment, -1 where nobody is served."""
-    tau = np.asarray(tau_s, float)
-    k = np.argmax(tau, axis=1)
-    served = tau[np.arange(len(k)), k] > 1e-9 * np.maximum(np.asarray(T_s, float), 1e-12)
-    return np.where(served, k, -1)
-
-
-class RerunLogger:
-    """Observer that logs one case to a :class:`rerun.RecordingStream` (already given sinks).
-
-    ``scenario`` is the resolved scenario as a dict (``Scenario.to_dict()`` or the archive's
-    ``scenario`` metadata), so live and replay log identical entities.
-    """
-
-    def __init__(self, rec, scenario: dict, name: str = "case"):
-        self.rec = rec
-        self.name = name
-        self._broken = False
-        self.K = len(scenario["q_U"])
-        self._guard(self._log_static, scenario)
-
-    # -- failure policy
-    def _guard(self, fn, *args):
-        if self._broken:
-            return
-        try:
-            fn(*args)
-        except Exception as e:  # the live view must never break a run
-            self._broken = True
-            warnings.warn(
-                f"live view of {self.name} disabled after {type(e).__name__}: {e}; "
-                f"the archive is still written",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-
-    def on_iterate(self, it: Iterate) -> None:
-        self._guard(self._log_iterate, it)
-
-    def on_result(self, res: Result) -> None:
-        self._guard(self._log_result, res)
-
-    # -- logging
-    def _log_static(self, sc: dict) -> None:
-        import rerun as rr
-
-        rec = self.rec
-        ue = np.asarray(sc["q_U"], float).reshape(-1, 2)
-        rec.log(
-            "world/ue",
-            rr.Points2D(
-                ue,
-                radii=2.0,
-                colors=[_ue_color(k) for k in range(len(ue))],
-                labels=[f"UE {k + 1}" for k in range(len(ue))],
-                show_labels=True,
-            ),
-            static=True,
-        )
-        irs = np.asarray(sc["q_I"], float).reshape(-1, 2)
-        if len(irs):
-            rec.log(
-                "world/irs",
-                rr.Points2D(
-                    irs,
-                    radii=1.5,
-                    colors=_IRS_COLOR,
-                    labels=[f"IRS {w + 1}" for w in range(len(irs))],
-                    show_labels=True,
-                ),
-                static=True,
-            )
-        rec.log(
-            "world/endpoints",
-            rr.Points2D(
-                [sc["q_0"], sc["q_F"]],
-                radii=1.0,
-                colors=_END_COLOR,
-                labels=["q_0", "q_F"],
-                show_labels=True,
-            ),
-            static=True,
-        )
-        rec.log(
-            "metrics/energy", rr.SeriesLines(names="E_tot [J]", colors=(31, 119, 180)), static=True
-        )
-        rec.log(
-            "metrics/objective",
-            rr.SeriesLines(names="subproblem objective [J]", colors=(255, 127, 14)),
-            static=True,
-        )
-        rec.log("metrics/flight_time", rr.SeriesLines(names="total flight time [s]"), static=True)
-        rec.log("metrics/N", rr.SeriesLines(names="path segments N"), static=True)
-
-    def _log_iterate(self, it: Iterate) -> None:
-        import rerun as rr
-
-        rec = self.rec
-        rec.set_time(TIMELINE, sequence=int(it.iteration))
-        q = np.asarray(it.q_m, float)
-        T = np.asarray(it.T_s, float)
-        tau = np.asarray(it.tau_s, float)
-        rec.log("world/trajectory", rr.LineStrips2D([q], radii=0.15, colors=(60, 60, 60)))
-        sched = scheduled_ue(tau, T)
-        strips = np.stack([q[:-1], q[1:]], axis=1)
-        colors = [_IDLE_COLOR if k < 0 else _ue_color(int(k)) for k in sched]
-        rec.log("world/scheduled", rr.LineStrips2D(strips, radii=0.5, colors=colors))
-        n = np.arange(len(T), dtype=float)
-        rec.log("profile/speed", rr.BarChart(speeds(q, T), abscissa=n, color=(90, 90, 90)))
-        for k in range(tau.shape[1]):
-            rec.log(
-                f"profile/tau/ue{k + 1}", rr.BarChart(tau[:, k], abscissa=n, color=_ue_color(k))
-            )
-        if it.eta_s is not None:
-            eta = np.asarray(it.eta_s, float)
-            for k in range(eta.shape[2]):
-                rec.log(
-                    f"profile/eta/ue{k + 1}",
-                    rr.BarChart(eta[:, :, k].sum(axis=1), abscissa=n, color=_ue_color(k)),
-                )
-            rec.log("profile/eta_full", rr.Tensor(eta, dim_names=["segment", "irs", "ue"]))
-        if np.isfinite(it.energy_j):
-            rec.log("metrics/energy", rr.Scalars(float(it.energy_j)))
-        if np.isfinite(it.objective_j):
-            rec.log("metrics/objective", rr.Scalars(float(it.objective_j)))
-        rec.log("metrics/flight_time", rr.Scalars(float(np.sum(T))))
-        rec.log("metrics/N", rr.Scalars(float(len(T))))
-        refined = f", refinement {it.refinement}" if it.refinement else ""
-        if it.coarsening > 1:  # solvers/coarse.py: not a plan of the problem at N
-            refined += f", coarse phase ({it.coarsening} segments merged)"
-        rec.log(
-            "solver/status",
-            rr.TextLog(
-                f"iteration {it.iteration}: {it.solver_status}, E_tot = {it.energy_j:.6g} J, "
-                f"objective = {it.objective_j:.6g} J, N = {len(T)}{refined}",
-                level=iterate_level(it.solver_status),
-            ),
-        )
-
-    def _log_result(self, res: Result) -> None:
-        import rerun as rr
-
-        self.rec.set_time(TIMELINE, sequence=int(res.iterations))
-        data = ", ".join(f"{d:.6g}" for d in np.atleast_1d(res.data_mbit))
-        verdict = judge_result(res)
-        self.rec.log(
-            "solver/status",
-            rr.TextLog(
-                f"result: {verdict.detail()}; status {res.status}, E_tot = {res.energy_j:.6g} J, "
-                f"data = [{data}] Mbit",
-                level=verdict.level,
-            ),
-        )
 
 
 def _new_stream(rid: str):
@@ -270,7 +54,7 @@ def _new_stream(rid: str):
 class _CaseView:
     """The live logger of one case plus what its sink needs at the end."""
 
-    def __init__(self, logger: RerunLogger, rec, rrd: Path | None):
+    def __init__(self, logger: SceneLogger, rec, rrd: Path | None):
         self.logger, self.rec, self.rrd = logger, rec, rrd
 
     def on_iterate(self, it):
@@ -400,7 +184,7 @@ class LiveSession:
             rec.send_recording_name(
                 f"{case.study}/{case.technique}_Q{case.Q_mbit:g}_{case.case_id}"
             )
-            return _CaseView(RerunLogger(rec, case.scenario.to_dict(), name=case.case_id), rec, rrd)
+            return _CaseView(SceneLogger(rec, case.scenario.to_dict(), name=case.case_id), rec, rrd)
         except Exception as e:
             if not self._warned:
                 self._warned = True
@@ -622,15 +406,15 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     except ArchiveError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if arch.case.get("kind", "sca") != "sca":
+    kind = arch.case.get("kind", "sca")
+    if kind not in ("sca", "verify"):
         print(
-            f"error: {archive}: a {arch.case.get('kind')!r} archive has no SCA iterations to "
-            f"replay",
+            f"error: {archive}: a {kind!r} archive has no SCA iterations or verification to replay",
             file=sys.stderr,
         )
         return 2
     rec = _new_stream(recording_id(arch.case_id, replay=True))
-    bp = blueprint()
+    bp = blueprint() if kind == "sca" else verification_blueprint()
     if spawn:
         rec.spawn(default_blueprint=bp)
         logger = _replay_into(rec, arch, archive)
@@ -639,13 +423,18 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
         safeio.check_target(target)
         logger, data = _encoded(rec, bp, arch, archive)
         safeio.atomic_write_bytes(target, data)
-        print(f"replayed {len(arch.records)} iterates of {archive} -> {target}")
+        what = (
+            f"{len(arch.records)} iterates"
+            if kind == "sca"
+            else f"the verification ({logger.plan_note})"
+        )
+        print(f"replayed {what} of {archive} -> {target}")
     if logger._broken:
         return 1
     return 0
 
 
-def _encoded(rec, bp, arch, archive: Path) -> tuple[RerunLogger, bytes]:
+def _encoded(rec, bp, arch, archive: Path) -> tuple[SceneLogger, bytes]:
     """The recording of ``arch`` encoded in memory (then written by the caller, so an OSError
     such as a full disk is ours to report, and the file is created exclusively and renamed,
     never through a link)."""
@@ -671,15 +460,49 @@ def rebuild_rrd(archive: Path, root: Path | None = None) -> Path | None:
     return safeio.atomic_write_bytes(archive.with_suffix(".rrd"), data, root)
 
 
-def _replay_into(rec, arch, archive: Path) -> RerunLogger:
-    """Log every iterate and the result of ``arch`` to ``rec``; flush and disconnect."""
+def _replay_into(rec, arch, archive: Path) -> SceneLogger:
+    """Log ``arch`` to ``rec`` (a case: every iterate and the result; a verification: the
+    scene, the verified plan's flight when its archive lies beside the verification, and the
+    delivered data); flush and disconnect."""
     c = arch.case
-    rec.send_recording_name(f"{c.get('study')}/{c.get('technique')} {arch.case_id} (replay)")
-    logger = RerunLogger(rec, arch.scenario, name=f"replay of {archive.name}")
-    for it in arch.records:
-        logger.on_iterate(it)
-    if arch.result is not None:
-        logger.on_result(arch.result)
+    if c.get("kind", "sca") == "verify":
+        rec.send_recording_name(
+            f"{c.get('study')}/{c.get('technique')} verification {arch.case_id} (replay)"
+        )
+        logger = SceneLogger(rec, arch.scenario, name=f"replay of {archive.name}")
+        plan, logger.plan_note = _verified_plan(arch, archive)
+        if plan is not None:
+            logger.on_flight(plan)
+        log_verification(rec, arch.verification, f"{archive.name}: {logger.plan_note}")
+    else:
+        rec.send_recording_name(f"{c.get('study')}/{c.get('technique')} {arch.case_id} (replay)")
+        logger = SceneLogger(rec, arch.scenario, name=f"replay of {archive.name}")
+        for it in arch.records:
+            logger.on_iterate(it)
+        if arch.result is not None:
+            logger.on_result(arch.result)
     rec.flush(timeout_sec=60.0)
     rec.disconnect()
     return logger
+
+
+def _verified_plan(arch, archive: Path):
+    """The Result of the case a verification archive verified, read from the study folder
+    that holds the verification (``<study>/verify/NAME.mcap`` -> ``<study>/<source>``) when it
+    is there and is the archive verified (its digest); else None.  Returns (result, a note
+    saying which)."""
+    from pipeline.store.archive import ArchiveError, read_archive
+
+    name = str(arch.case.get("source_archive", ""))
+    src = archive.parent.parent / name
+    if not name or Path(name).name != name or not src.is_file():
+        return None, f"the plan's archive {name or '(unnamed)'} is not beside it: no flight"
+    try:
+        plan = read_archive(src)
+    except ArchiveError as e:
+        return None, f"the plan's archive is unusable ({e}): no flight"
+    if plan.integrity.get("sha256") != arch.case.get("source_sha256"):
+        return None, f"{name} is not the archive verified (another digest): no flight"
+    if plan.result is None:
+        return None, f"{name} has no result: no flight"
+    return plan.result, f"the flight of {name}"
