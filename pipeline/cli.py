@@ -150,8 +150,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip figures whose archives are missing instead of failing",
     )
 
-    rp = sub.add_parser("replay", help="replay an MCAP archive into Rerun")
-    rp.add_argument("archive", type=Path, metavar="ARCHIVE")
+    rp = sub.add_parser(
+        "replay",
+        help="replay an MCAP archive into Rerun: a case's SCA iterates and flight, or a "
+        "verification's delivered data",
+    )
+    rp.add_argument(
+        "archive",
+        type=Path,
+        metavar="ARCHIVE",
+        help="a case's archive (<out>/<study>/NAME.mcap) or a verification archive "
+        "(<out>/<study>/verify/NAME.mcap)",
+    )
     g = rp.add_mutually_exclusive_group()
     g.add_argument("--save", type=_path, default=None, metavar="OUT.rrd", help="write an .rrd file")
     g.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
