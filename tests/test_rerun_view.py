@@ -314,3 +314,24 @@ def test_a_plan_with_another_digest_is_not_the_plan_verified(verified):
     arch.case["source_sha256"] = "0" * 64  # as if the plan was recomputed since
     plan, note = L._verified_plan(arch, v)
     assert plan is None and "another digest" in note
+
+
+def test_every_recording_makes_its_blueprint_active(tmp_path, monkeypatch, fake_solver):
+    """A blueprint sent only as the default is not shown by the web viewer when it opens the
+    file by URL (it draws its own automatic layout): every sink sends it active."""
+    import rerun as rr
+
+    from pipeline.run import sweep
+    from pipeline.run.synthetic import demo_study
+
+    sent = []
+    orig = rr.RecordingStream.send_blueprint
+
+    def spy(self, bp, *a, **k):
+        sent.append(k)
+        return orig(self, bp, *a, **k)
+
+    monkeypatch.setattr(rr.RecordingStream, "send_blueprint", spy)
+    assert L.replay(_arch("matching"), save=tmp_path / "r.rrd") == 0
+    assert sweep.run_study(demo_study(("matching",), (2.0,)), tmp_path, rerun="save") == 0
+    assert len(sent) == 2 and all(k.get("make_active") is True for k in sent), sent

@@ -156,6 +156,31 @@ class LiveSession:
                 f"(server pid {self._server.pid}; stop it with kill {self._server.pid})"
             )
 
+    def _attach(self, rec, bp, rrd: Path) -> Path | None:
+        """Give ``rec`` this session's sink and its blueprint ``bp``; returns the ``.rrd``
+        it is saved to (``save``: written as ``rrd.partial`` until the end), else None.  The
+        blueprint is made active, not only the default: a viewer that opens the file (the web
+        viewer, loading it by URL) shows its own automatic layout otherwise."""
+        path = None
+        if self.mode == "save":
+            path = rrd
+            part = Path(str(rrd) + ".partial")
+            safeio.clear_name(part)  # stale, or a symlink: removed, never followed
+            os.close(safeio.create_exclusive(part))
+            rec.save(str(part))
+        elif self.mode == "spawn":
+            rec.spawn()
+        else:  # connect, serve: the server of the run (started with its first case)
+            if self.mode == "serve":
+                self._start_server()
+            rec.connect_grpc(
+                self.url
+                if self.mode == "connect"
+                else f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
+            )
+        rec.send_blueprint(bp, make_active=True, make_default=True)
+        return path
+
     def observer(self, case, archive_path: Path):
         """An observer for ``case`` (a :class:`pipeline.study.cases.Case`), or None if the sink is
         off, the case has no SCA iterations to show (a rate curve), or the sink is unusable
@@ -164,23 +189,7 @@ class LiveSession:
             return None
         try:
             rec = _new_stream(recording_id(case.case_id))
-            bp = blueprint()
-            rrd = None
-            if self.mode == "save":
-                rrd = Path(archive_path).with_suffix(".rrd")
-                part = Path(str(rrd) + ".partial")
-                safeio.clear_name(part)  # stale, or a symlink: removed, never followed
-                os.close(safeio.create_exclusive(part))
-                rec.save(str(part), default_blueprint=bp)
-            elif self.mode == "spawn":
-                rec.spawn(default_blueprint=bp)
-            elif self.mode == "connect":
-                rec.connect_grpc(self.url, default_blueprint=bp)
-            elif self.mode == "serve":
-                self._start_server()
-                rec.connect_grpc(
-                    f"rerun+http://127.0.0.1:{self.grpc_port}/proxy", default_blueprint=bp
-                )
+            rrd = self._attach(rec, blueprint(), Path(archive_path).with_suffix(".rrd"))
             rec.send_recording_name(
                 f"{case.study}/{case.technique}_Q{case.Q_mbit:g}_{case.case_id}"
             )
@@ -204,25 +213,9 @@ class LiveSession:
             return None
         try:
             rec = _new_stream(recording_id(f"reliability:{base.case_id}"))
-            bp = search_blueprint()
-            rrd = None
-            if self.mode == "save":
-                rrd = Path(out) / base.study / search_rrd_name(base)
-                part = Path(str(rrd) + ".partial")
-                safeio.clear_name(part)
-                os.close(safeio.create_exclusive(part))
-                rec.save(str(part), default_blueprint=bp)
-            elif self.mode == "spawn":
-                rec.spawn(default_blueprint=bp)
-            else:  # connect, serve: the server of the run (started with its first case)
-                url = (
-                    self.url
-                    if self.mode == "connect"
-                    else (f"rerun+http://127.0.0.1:{self.grpc_port}/proxy")
-                )
-                if self.mode == "serve":
-                    self._start_server()
-                rec.connect_grpc(url, default_blueprint=bp)
+            rrd = self._attach(
+                rec, search_blueprint(), Path(out) / base.study / search_rrd_name(base)
+            )
             rec.send_recording_name(f"{base.study}/reliability {base.label()}")
             return SearchView(rec, rrd, base)
         except Exception as e:
@@ -416,7 +409,8 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     rec = _new_stream(recording_id(arch.case_id, replay=True))
     bp = blueprint() if kind == "sca" else verification_blueprint()
     if spawn:
-        rec.spawn(default_blueprint=bp)
+        rec.spawn()
+        rec.send_blueprint(bp, make_active=True, make_default=True)
         logger = _replay_into(rec, arch, archive)
     else:
         target = Path(save) if save is not None else archive.with_suffix(".replay.rrd")
@@ -439,7 +433,7 @@ def _encoded(rec, bp, arch, archive: Path) -> tuple[SceneLogger, bytes]:
     such as a full disk is ours to report, and the file is created exclusively and renamed,
     never through a link)."""
     stream = rec.binary_stream()
-    rec.send_blueprint(bp, make_active=False, make_default=True)
+    rec.send_blueprint(bp, make_active=True, make_default=True)  # see LiveSession._attach
     logger = _replay_into(rec, arch, archive)
     return logger, b"".join(iter(lambda: stream.read(flush=True) or b"", b""))
 
@@ -472,7 +466,7 @@ def _replay_into(rec, arch, archive: Path) -> SceneLogger:
         logger = SceneLogger(rec, arch.scenario, name=f"replay of {archive.name}")
         plan, logger.plan_note = _verified_plan(arch, archive)
         if plan is not None:
-            logger.on_flight(plan)
+            logger.on_flight(plan, static_plan=True)
         log_verification(rec, arch.verification, f"{archive.name}: {logger.plan_note}")
     else:
         rec.send_recording_name(f"{c.get('study')}/{c.get('technique')} {arch.case_id} (replay)")

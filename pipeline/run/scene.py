@@ -91,8 +91,8 @@ def ue_color(k: int) -> tuple:
 
 
 def blueprint():
-    """Default layout: 3-D view over the top view | energy, objective, N, solver log |
-    speed, tau, eta per segment, the flight's speed and shares, the flight log.  The time
+    """Default layout: 3-D view over the top view | energy, objective, N, solver log, the
+    flight log | speed, tau, eta per segment, the flight's speed and time shares.  The time
     panel opens on ``sca_iteration``; choose ``flight_time`` there to fly the final plan."""
     import rerun.blueprint as rrb
 
@@ -100,7 +100,7 @@ def blueprint():
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial3DView(name="model, z up [m]", origin="world"),
-                rrb.Spatial2DView(name="top view, x right, y up [m]", origin="top"),
+                _top_view(),
                 row_shares=[3, 2],
             ),
             rrb.Vertical(
@@ -108,13 +108,16 @@ def blueprint():
                 rrb.TimeSeriesView(name="objective [J]", origin="metrics/objective"),
                 rrb.TimeSeriesView(name="segments N", origin="metrics/N"),
                 rrb.TextLogView(name="solver", origin="solver"),
+                rrb.TextLogView(name="flight: links of segment n", origin="flight/status"),
             ),
             rrb.Vertical(
                 rrb.BarChartView(name="speed V_n [m/s]", origin="profile/speed"),
                 rrb.BarChartView(name="tau_n,k [s]", origin="profile/tau"),
                 rrb.BarChartView(name="eta_n,k (sum over IRSs) [s]", origin="profile/eta"),
-                rrb.TimeSeriesView(name="flight: V [m/s], tau_n,k / T_n [-]", origin="flight"),
-                rrb.TextLogView(name="flight: links of segment n", origin="flight/status"),
+                rrb.TimeSeriesView(name="flight: speed V_n [m/s]", origin="flight/speed"),
+                rrb.TimeSeriesView(
+                    name="flight: time share tau_n,k / T_n [-]", origin="flight/share"
+                ),
             ),
             column_shares=[2, 1, 1],
         ),
@@ -122,6 +125,14 @@ def blueprint():
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
+
+
+def _top_view():
+    """The top view: rooted at ``/`` so that the transform of ``top`` (mirroring y) applies
+    (a view's own origin is its frame, whose transform it ignores); ``top/**`` only."""
+    import rerun.blueprint as rrb
+
+    return rrb.Spatial2DView(name="top view, x right, y up [m]", origin="/", contents=["+ top/**"])
 
 
 def verification_blueprint():
@@ -133,7 +144,7 @@ def verification_blueprint():
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial3DView(name="model, z up [m]", origin="world"),
-                rrb.Spatial2DView(name="top view, x right, y up [m]", origin="top"),
+                _top_view(),
                 row_shares=[3, 2],
             ),
             rrb.Vertical(
@@ -243,10 +254,11 @@ class SceneLogger:
     def on_result(self, res: Result) -> None:
         self._guard(self._log_result, res)
 
-    def on_flight(self, res: Result) -> None:
-        """Log the flight of ``res``'s plan (done by :meth:`on_result`; a verification's
-        recording calls it alone)."""
-        self._guard(self._log_flight, res)
+    def on_flight(self, res: Result, static_plan: bool = False) -> None:
+        """Log the flight of ``res``'s plan (done by :meth:`on_result`).  A verification's
+        recording calls it alone, with ``static_plan``: its trajectory is then static, so it
+        shows on every timeline (``verify_flight`` too)."""
+        self._guard(self._log_flight, res, static_plan)
 
     # -- geometry
     def _xyz(self, xy, h: float) -> np.ndarray:
@@ -351,8 +363,11 @@ class SceneLogger:
                 static=True,
             )
 
-    def _log_plan(self, q: np.ndarray, T: np.ndarray, tau: np.ndarray) -> None:
-        """The trajectory of a plan, in 3-D and in the top view, at the stream's time."""
+    def _log_plan(
+        self, q: np.ndarray, T: np.ndarray, tau: np.ndarray, static: bool = False
+    ) -> None:
+        """The trajectory of a plan, in 3-D and in the top view, at the stream's time (or
+        static)."""
         import rerun as rr
 
         rec = self.rec
@@ -363,11 +378,17 @@ class SceneLogger:
         rec.log(
             "world/trajectory",
             rr.LineStrips3D(np.stack([q3[:-1], q3[1:]], axis=1), radii=0.004 * ext, colors=colors),
+            static=static,
         )
-        rec.log("top/trajectory", rr.LineStrips2D([q], radii=0.0015 * ext, colors=(60, 60, 60)))
+        rec.log(
+            "top/trajectory",
+            rr.LineStrips2D([q], radii=0.0015 * ext, colors=(60, 60, 60)),
+            static=static,
+        )
         rec.log(
             "top/scheduled",
             rr.LineStrips2D(np.stack([q[:-1], q[1:]], axis=1), radii=0.005 * ext, colors=colors),
+            static=static,
         )
 
     def _log_iterate(self, it: Iterate) -> None:
@@ -425,7 +446,7 @@ class SceneLogger:
         )
         self._log_flight(res)
 
-    def _log_flight(self, res: Result) -> None:
+    def _log_flight(self, res: Result, static_plan: bool = False) -> None:
         """The flight of the final plan on ``flight_time``/``flight_segment``: the UAV at q[n]
         during segment n, its links, its speed and the time shares; then the UAV at q_F."""
         import rerun as rr
@@ -445,11 +466,13 @@ class SceneLogger:
         V = speeds(q, T)
         t = np.concatenate([[0.0], np.cumsum(T)])
         rec.reset_time()  # the flight rows carry the flight timelines only
+        if static_plan:
+            self._log_plan(q, T, tau, static=True)
         for n in range(len(T) + 1):
             rec.set_time(FLIGHT_TIME, duration=float(t[n]))
             rec.set_time(FLIGHT_SEGMENT, sequence=n)
             uav = np.array([q[n, 0], q[n, 1], H_A])
-            if n == 0:
+            if n == 0 and not static_plan:
                 self._log_plan(q, T, tau)
             rec.log(
                 "world/uav",
@@ -536,7 +559,7 @@ def log_verification(rec, v: dict, name: str) -> None:
             columns=rr.Scalars.columns(scalars=np.full(len(ends), Q[k])),
         )
     p = np.asarray(v["p_met"], float)
-    rec.log("verify/p_met", rr.BarChart(p, abscissa=np.arange(1, K + 1, dtype=float)), static=True)
+    rec.log("verify/p_met", rr.BarChart(p, abscissa=np.arange(K) + 0.5), static=True)
     chi = v["chi_mbit"]
     chi_k = np.broadcast_to(np.asarray(chi, float), (K,))
     rows = [
