@@ -22,7 +22,8 @@ Entities.  Timeline ``sca_iteration`` = the SCA iteration; ``flight_time`` [s] a
   :func:`link_radius`).
 * ``top``: the 2-D top view (Figs. 3-6 of the paper), with x right and y up: ``top`` carries a
   static transform that mirrors y (Rerun's 2-D views draw y downwards), so the entities under
-  it keep the model's coordinates.  ``top/ue``, ``top/irs``, ``top/endpoints`` (static),
+  it keep the model's coordinates; the view is rooted at ``/`` (a view ignores the transform
+  of its own origin).  ``top/ue``, ``top/irs``, ``top/endpoints`` (static),
   ``top/trajectory`` (one strip) and ``top/scheduled`` (one strip per segment, coloured as
   above) on both timelines, ``top/uav`` on the flight timelines.
 * ``profile/speed`` bar chart of V_n = |q[n+1] - q[n]| / T_n [m/s] against n;
