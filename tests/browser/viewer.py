@@ -1,0 +1,693 @@
+"""Does the Rerun web viewer load a recording without errors?  Checked in headless Chromium.
+
+    python tests/browser/viewer.py RECORDING.rrd [--screenshot OUT.png]
+    python tests/browser/viewer.py ARCHIVE.mcap --screenshot OUT.png   (replayed first)
+
+Everything runs on 127.0.0.1 and is started and stopped here by its own PID:
+
+* the recording is served by a small HTTP server (a thread of this process) that counts the
+  bytes of each response, so "the viewer fetched the whole .rrd" is observed, not assumed;
+* the web viewer bundled with rerun-sdk is served by its own CLI binary (``rerun --serve-web
+  --bind 127.0.0.1 --web-viewer-port 0 URL``: with an http URL it hosts only the viewer, no
+  gRPC server), with its usage analytics off through a private config directory;
+* headless Chromium, driven through the DevTools protocol (tornado's websocket client, which
+  dask.distributed already installs), opens ``http://127.0.0.1:PORT/?url=<the .rrd>``.  Its
+  host resolver maps every name but 127.0.0.1 to "not found", so nothing leaves the machine;
+  every request it makes is recorded and one to another host is reported.
+
+The recording has loaded when the whole file was sent and the viewer's own copy of the
+active recording (``WebHandle.save_recording()``, read back with ``rerun.chunk.RrdReader``)
+holds every entity and every time point of the file.  Then screenshots are taken until two in
+a row are identical (the viewer has finished drawing) and checked not to be one colour.
+
+Exit status of the command line: 0 on success, 1 with one line naming what went wrong
+(console errors, an exception, the recording never loaded, a blank screenshot, a request
+that left 127.0.0.1), 3 when no Chromium is installed (``apt-get install chromium``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import base64
+import contextlib
+import http.server
+import io
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.parse
+import urllib.request
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+HOST = "127.0.0.1"
+SIZE = (1600, 900)
+#: how long the viewer may take to start and load the recording (software rendering on two
+#: cores takes ~10 s); reaching it is a failure ("never loaded"), never a timing assertion
+LOAD_DEADLINE_S = 120.0
+
+#: Chromium's executables, in the order they are looked for (``$CHROMIUM`` first)
+CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+
+# Console messages at warning/error level that are expected and harmless, each with why.
+# A message is benign when its text matches one of these patterns (re.search).  Anything at
+# error level that no pattern matches is a failure; warnings are reported, never failures.
+BENIGN: tuple[tuple[str, str], ...] = (
+    # The viewer's index.html links the "Inter" web font of its loading screen from Google
+    # Fonts; the host resolver here blocks every host but 127.0.0.1, so the stylesheet fails
+    # to load.  The viewer itself draws with fonts compiled into its wasm.
+    (r"fonts\.(googleapis|gstatic)\.com", "the loading screen's web font, blocked on purpose"),
+)
+
+#: hosts besides 127.0.0.1 that the page is known to ask for (and is refused by the resolver)
+KNOWN_EXTERNAL_HOSTS = ("fonts.googleapis.com", "fonts.gstatic.com")
+
+
+class ViewerError(Exception):
+    """The check could not be run or went wrong; the message is one line."""
+
+
+class NoChromium(ViewerError):
+    """No Chromium executable was found."""
+
+
+@dataclass
+class Message:
+    """A console message, log entry or exception of the page."""
+
+    kind: str  # "console", "log" or "exception"
+    level: str  # "error", "warning", "info", "debug", ...
+    text: str
+    url: str = ""
+
+    def line(self) -> str:
+        where = f" ({self.url})" if self.url else ""
+        return f"[{self.kind} {self.level}] {self.text}{where}"
+
+    def benign(self) -> str | None:
+        """Why this message is harmless, or None if it is not listed in :data:`BENIGN`."""
+        for pattern, why in BENIGN:
+            if re.search(pattern, f"{self.text} {self.url}"):
+                return why
+        return None
+
+
+@dataclass
+class Fetch:
+    """One response of the recording's HTTP server."""
+
+    path: str
+    status: int
+    sent: int
+    size: int
+
+    @property
+    def complete(self) -> bool:
+        return self.status == 200 and self.sent == self.size
+
+
+@dataclass
+class Report:
+    """What the browser showed and logged."""
+
+    recording: Path
+    viewer_url: str = ""
+    messages: list[Message] = field(default_factory=list)
+    fetches: list[Fetch] = field(default_factory=list)
+    requests: list[str] = field(default_factory=list)
+    #: entity path -> time points (timeline, value) in the file and in the viewer's copy
+    expected: dict[str, set[tuple[str, int]]] = field(default_factory=dict)
+    loaded: dict[str, set[tuple[str, int]]] = field(default_factory=dict)
+    panic: str | None = None
+    screenshot: bytes | None = None
+
+    @property
+    def errors(self) -> list[Message]:
+        """Error-level messages and exceptions that :data:`BENIGN` does not list."""
+        return [m for m in self.messages if m.level == "error" and m.benign() is None]
+
+    @property
+    def exceptions(self) -> list[Message]:
+        return [m for m in self.messages if m.kind == "exception"]
+
+    @property
+    def fetched(self) -> bool:
+        """The viewer received the whole .rrd from the HTTP server."""
+        return any(f.complete for f in self.fetches)
+
+    @property
+    def missing(self) -> dict[str, set[tuple[str, int]]]:
+        """Entities / time points of the file that the viewer's recording lacks."""
+        out = {}
+        for entity, points in self.expected.items():
+            if entity not in self.loaded:
+                out[entity] = points or {("static", 0)}
+            elif points - self.loaded[entity]:
+                out[entity] = points - self.loaded[entity]
+        return out
+
+    @property
+    def external_requests(self) -> list[str]:
+        """Requests of the page to another host than 127.0.0.1."""
+        return [u for u in self.requests if _is_external(u)]
+
+    def problems(self) -> list[str]:
+        """One line per thing that went wrong; empty when the check passed."""
+        out = []
+        if self.panic is not None:
+            out.append(f"the viewer panicked: {self.panic}")
+        if self.errors:
+            out.append(f"{len(self.errors)} console error(s), first: {self.errors[0].line()}")
+        unknown = [u for u in self.external_requests if _host(u) not in KNOWN_EXTERNAL_HOSTS]
+        if unknown:
+            out.append(f"{len(unknown)} request(s) to hosts other than {HOST}: {unknown[0]}")
+        if not self.fetched:
+            got = ", ".join(f"{f.path} {f.status} {f.sent}/{f.size} B" for f in self.fetches)
+            out.append(f"the recording was never fetched completely ({got or 'no request'})")
+        elif not self.loaded:
+            out.append("the viewer never had an active recording")
+        elif self.missing:
+            entity, points = next(iter(sorted(self.missing.items())))
+            out.append(
+                f"the viewer's recording lacks {len(self.missing)} entit(y/ies) of the file, "
+                f"first {entity} ({len(points)} time point(s))"
+            )
+        if self.screenshot is None:
+            out.append("no screenshot was taken")
+        else:
+            spread = pixel_spread(self.screenshot)
+            if spread == 0.0:
+                out.append("the screenshot is blank (one colour)")
+        return out
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _host(url: str) -> str:
+    return urllib.parse.urlsplit(url).hostname or ""
+
+
+def _is_external(url: str) -> bool:
+    scheme = urllib.parse.urlsplit(url).scheme
+    return scheme in ("http", "https", "ws", "wss") and _host(url) != HOST
+
+
+def find_chromium() -> str:
+    """The Chromium executable: ``$CHROMIUM`` or the first of :data:`CHROMIUM_NAMES` on PATH."""
+    env = os.environ.get("CHROMIUM")
+    candidates = [env] if env else []
+    candidates += [shutil.which(n) or "" for n in CHROMIUM_NAMES]
+    for c in candidates:
+        if c and os.access(c, os.X_OK):
+            return c
+    raise NoChromium(
+        "no chromium found (apt-get install chromium, or set CHROMIUM=/path/to/chromium)"
+    )
+
+
+def rerun_binary() -> Path:
+    """The ``rerun`` CLI binary of rerun-sdk itself (not the Python wrapper in bin/, which
+    runs it as a child, so its PID would not be the server's)."""
+    import rerun_cli
+
+    exe = Path(rerun_cli.__file__).with_name("rerun")
+    if not exe.is_file():
+        raise ViewerError(f"rerun-sdk ships no CLI binary at {exe}")
+    return exe
+
+
+def time_points(rrd: Path | str) -> dict[str, set[tuple[str, int]]]:
+    """Entity path -> the (timeline, value) pairs logged on it, of the first recording of
+    ``rrd`` (an empty set for static-only entities)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, set[tuple[str, int]]] = {}
+    for chunk in RrdReader(str(rrd)).stream():
+        points = out.setdefault(chunk.entity_path, set())
+        if chunk.timeline_names:
+            batch = chunk.to_record_batch()
+            for name in chunk.timeline_names:
+                points.update(
+                    (name, int(v)) for v in batch.column(name).cast("int64").to_pylist()
+                )
+    return out
+
+
+def decode_png(png: bytes):
+    """The pixels of a PNG as a float array (rows, columns, channels) in [0, 1]."""
+    import matplotlib.image
+
+    return matplotlib.image.imread(io.BytesIO(png), format="png")
+
+
+def pixel_spread(png: bytes) -> float:
+    """Standard deviation of the pixel values of a PNG: 0 for a one-colour image."""
+    return float(decode_png(png)[..., :3].std())
+
+
+# ---------------------------------------------------------------- the recording's server
+
+
+class _RecordingServer:
+    """Serves one file at ``/<name>`` on 127.0.0.1 (a thread), counting what it sends."""
+
+    def __init__(self, path: Path):
+        self.data = path.read_bytes()
+        self.name = urllib.parse.quote(path.name)
+        self.fetches: list[Fetch] = []
+        self.origin = "*"
+        server = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def log_message(self, format, *args):  # noqa: A002 - silence the access log
+                pass
+
+            def do_GET(self):  # noqa: N802
+                if self.path.split("?")[0] != f"/{server.name}":
+                    body = b"not found"
+                    self.send_response(404)
+                    self._headers(len(body))
+                    self.wfile.write(body)
+                    server.fetches.append(Fetch(self.path, 404, 0, 0))
+                    return
+                fetch = Fetch(self.path, 200, 0, len(server.data))
+                server.fetches.append(fetch)
+                self.send_response(200)
+                self._headers(len(server.data), "application/octet-stream")
+                for i in range(0, len(server.data), 1 << 16):
+                    self.wfile.write(server.data[i : i + (1 << 16)])
+                    fetch.sent += len(server.data[i : i + (1 << 16)])
+                self.wfile.flush()
+
+            def _headers(self, length: int, ctype: str = "text/plain") -> None:
+                self.send_header("Content-Type", ctype)
+                self.send_header("Content-Length", str(length))
+                self.send_header("Access-Control-Allow-Origin", server.origin)
+                self.send_header("Cache-Control", "no-store")
+                self.end_headers()
+
+        self.httpd = http.server.ThreadingHTTPServer((HOST, 0), Handler)
+        self.httpd.daemon_threads = True
+        self.url = f"http://{HOST}:{self.httpd.server_address[1]}/{self.name}"
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def __enter__(self) -> _RecordingServer:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self.thread.join()
+
+
+# ------------------------------------------------------------------------- processes
+
+
+def _stop(proc: subprocess.Popen, group: bool = False) -> None:
+    """Stop a process started here, by its PID (and its own process group, which it leads:
+    Chromium's renderer and GPU processes)."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+    if group:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def _lines(stream, sink: list[str]) -> None:
+    for raw in iter(stream.readline, b""):
+        sink.append(re.sub(r"\x1b\[[0-9;]*m", "", raw.decode(errors="replace")).rstrip())
+
+
+@contextmanager
+def _web_viewer(rrd_url: str, home: Path, deadline: float) -> Iterator[str]:
+    """The rerun-sdk web viewer on 127.0.0.1 (a free port); yields its base URL."""
+    exe = rerun_binary()
+    env = dict(
+        os.environ,
+        XDG_CONFIG_HOME=str(home / "config"),
+        XDG_DATA_HOME=str(home / "data"),
+        XDG_CACHE_HOME=str(home / "cache"),
+    )
+    # usage analytics off in this private config (the user's own is not touched)
+    subprocess.run(
+        [exe, "analytics", "disable"],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        check=True,
+        timeout=60,
+    )
+    cmd = [exe, "--serve-web", "--bind", HOST, "--web-viewer-port", "0", rrd_url]
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    out: list[str] = []
+    reader = threading.Thread(target=_lines, args=(proc.stderr, out), daemon=True)
+    reader.start()
+    try:
+        pattern = re.compile(rf"web-viewer at (http://{re.escape(HOST)}:\d+)")
+        while True:
+            found = [m.group(1) for m in map(pattern.search, out) if m]
+            if found:
+                break
+            if proc.poll() is not None or time.monotonic() > deadline:
+                last = out[-1] if out else "no output"
+                raise ViewerError(f"the rerun web viewer did not start: {last}")
+            time.sleep(0.1)
+        yield found[0]
+    finally:
+        _stop(proc)
+        reader.join(5)
+
+
+@contextmanager
+def _chromium(exe: str, home: Path, size: tuple[int, int], deadline: float) -> Iterator[int]:
+    """Headless Chromium with its DevTools endpoint on 127.0.0.1; yields the port."""
+    profile = home / "chromium"
+    profile.mkdir()
+    cmd = [exe, *chromium_flags(profile, size), "about:blank"]
+    log = (home / "chromium.log").open("wb")
+    proc = subprocess.Popen(
+        cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True
+    )
+    try:
+        port_file = profile / "DevToolsActivePort"
+        while not (port_file.is_file() and port_file.read_text().strip()):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                tail = (home / "chromium.log").read_text(errors="replace").strip().splitlines()
+                raise ViewerError(f"chromium did not start: {tail[-1] if tail else 'no output'}")
+            time.sleep(0.1)
+        yield int(port_file.read_text().split()[0])
+    finally:
+        _stop(proc, group=True)
+        log.close()
+
+
+def chromium_flags(profile: Path, size: tuple[int, int]) -> list[str]:
+    """Chromium's flags: headless, software GPU (SwiftShader) for the viewer's WebGL, DevTools
+    on 127.0.0.1 only, and no traffic to any other host."""
+    return [
+        "--headless=new",
+        # WebGL through ANGLE on SwiftShader, Chromium's CPU implementation of the GPU: there
+        # is no GPU here, and without it Chromium refuses WebGL (the viewer then cannot start)
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist",
+        "--remote-debugging-address=" + HOST,
+        "--remote-debugging-port=0",  # the port chosen is written to DevToolsActivePort
+        f"--user-data-dir={profile}",
+        f"--window-size={size[0]},{size[1]}",
+        # every host but 127.0.0.1 resolves to nothing, and no proxy is used
+        f"--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE {HOST}",
+        "--no-proxy-server",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-domain-reliability",
+        "--disable-sync",
+        "--disable-extensions",
+        "--disable-default-apps",
+        "--disable-breakpad",
+        "--no-first-run",
+        "--no-default-browser-check",
+        "--password-store=basic",
+        "--use-mock-keychain",
+        "--disable-dev-shm-usage",  # /dev/shm of a container is small
+        "--hide-scrollbars",
+        "--mute-audio",
+        # root (a container) cannot use Chromium's sandbox
+        *(["--no-sandbox"] if hasattr(os, "geteuid") and os.geteuid() == 0 else []),
+    ]
+
+
+# ------------------------------------------------------------------- DevTools protocol
+
+
+class _DevTools:
+    """A minimal Chrome DevTools Protocol client on tornado's websocket."""
+
+    def __init__(self, ws):
+        self.ws = ws
+        self.next_id = 0
+        self.pending: dict[int, asyncio.Future] = {}
+        self.listeners: list = []
+        self.reader = asyncio.ensure_future(self._read())
+
+    @classmethod
+    async def connect(cls, url: str) -> _DevTools:
+        from tornado.websocket import websocket_connect
+
+        # a screenshot arrives as one message of a few MB (base64)
+        return cls(await websocket_connect(url, max_message_size=256 << 20))
+
+    async def _read(self) -> None:
+        while True:
+            raw = await self.ws.read_message()
+            if raw is None:
+                for fut in self.pending.values():
+                    if not fut.done():
+                        fut.set_exception(ViewerError("chromium closed the DevTools connection"))
+                return
+            msg = json.loads(raw)
+            if "id" in msg:
+                fut = self.pending.pop(msg["id"], None)
+                if fut is None or fut.done():
+                    continue
+                if "error" in msg:
+                    fut.set_exception(ViewerError(f"DevTools: {msg['error'].get('message')}"))
+                else:
+                    fut.set_result(msg.get("result", {}))
+            else:
+                for listener in self.listeners:
+                    listener(msg.get("method", ""), msg.get("params", {}))
+
+    async def send(self, method: str, timeout: float = 60.0, **params: Any) -> dict:
+        self.next_id += 1
+        fut = asyncio.get_running_loop().create_future()
+        self.pending[self.next_id] = fut
+        await self.ws.write_message(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        return await asyncio.wait_for(fut, timeout)
+
+    async def evaluate(self, expression: str) -> Any:
+        res = await self.send(
+            "Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True
+        )
+        if "exceptionDetails" in res:
+            raise ViewerError(f"evaluating in the page failed: {_exception_text(res['exceptionDetails'])}")
+        return res["result"].get("value")
+
+    def close(self) -> None:
+        self.ws.close()
+        self.reader.cancel()
+
+
+def _exception_text(details: dict) -> str:
+    exc = details.get("exception") or {}
+    return str(exc.get("description") or details.get("text") or exc).splitlines()[0]
+
+
+def _console_text(params: dict) -> str:
+    parts = []
+    for arg in params.get("args", []):
+        if "value" in arg:
+            parts.append(str(arg["value"]))
+        else:
+            parts.append(str(arg.get("description") or arg.get("type")))
+    return " ".join(parts)
+
+
+# JS: the viewer's state as JSON-able values; `recording` the active recording as base64
+_STATE_JS = """(() => {
+  const h = window._handle;
+  if (!h) return {started: false};
+  if (h.has_panicked()) return {started: true, panic: String(h.panic_message())};
+  let bytes = null;
+  try { bytes = h.save_recording(); } catch (e) { return {started: true, recording: null}; }
+  let s = '';
+  for (let i = 0; i < bytes.length; i += 0x8000)
+    s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+  return {started: true, recording: btoa(s)};
+})()"""
+
+
+async def _drive(
+    port: int, viewer_url: str, report: Report, home: Path,
+    size: tuple[int, int], deadline: float,
+) -> None:
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # no proxy: 127.0.0.1
+    with opener.open(f"http://{HOST}:{port}/json/list", timeout=30) as r:
+        pages = [t for t in json.load(r) if t.get("type") == "page"]
+    if not pages:
+        raise ViewerError("chromium has no page to drive")
+    cdp = await _DevTools.connect(pages[0]["webSocketDebuggerUrl"])
+
+    def on_event(method: str, p: dict) -> None:
+        if os.environ.get("VIEWER_DEBUG") and p.get("type") == "error" or method == "Log.entryAdded":
+            print("RAW", method, json.dumps(p)[:3000])
+        if method == "Runtime.consoleAPICalled":
+            level = {"warning": "warning", "error": "error", "assert": "error"}.get(
+                p.get("type", ""), p.get("type", "")
+            )
+            frame = (p.get("stackTrace") or {}).get("callFrames") or [{}]
+            report.messages.append(
+                Message("console", level, _console_text(p), frame[0].get("url", ""))
+            )
+        elif method == "Runtime.exceptionThrown":
+            d = p.get("exceptionDetails", {})
+            report.messages.append(Message("exception", "error", _exception_text(d), d.get("url", "")))
+        elif method == "Log.entryAdded":
+            e = p.get("entry", {})
+            report.messages.append(
+                Message("log", e.get("level", ""), e.get("text", ""), e.get("url", ""))
+            )
+        elif method == "Network.requestWillBeSent":
+            report.requests.append(p.get("request", {}).get("url", ""))
+
+    cdp.listeners.append(on_event)
+    try:
+        for domain in ("Runtime", "Log", "Network", "Page"):
+            await cdp.send(f"{domain}.enable")
+        await cdp.send(
+            "Emulation.setDeviceMetricsOverride",
+            width=size[0], height=size[1], deviceScaleFactor=1, mobile=False,
+        )
+        await cdp.send("Page.navigate", url=viewer_url)
+        report.expected = time_points(report.recording)
+        copy = home / "viewer-copy.rrd"
+        while True:
+            state = await cdp.evaluate(_STATE_JS)
+            if state.get("panic") is not None:
+                report.panic = state["panic"].splitlines()[0] if state["panic"] else "(no message)"
+                return
+            if state.get("recording"):
+                copy.write_bytes(base64.b64decode(state["recording"]))
+                try:
+                    report.loaded = time_points(copy)
+                except ValueError:  # "No recording store found": nothing received yet
+                    report.loaded = {}
+                if report.fetched and not report.missing:
+                    break
+            if time.monotonic() > deadline:
+                return  # report.problems() names what is missing
+            await asyncio.sleep(0.5)
+        # the viewer draws the data over the next frames: screenshot until two agree
+        previous = None
+        while time.monotonic() < deadline:
+            shot = await cdp.send("Page.captureScreenshot", format="png", fromSurface=True)
+            png = base64.b64decode(shot["data"])
+            report.screenshot = png
+            if previous is not None and png == previous and pixel_spread(png) > 0:
+                break
+            previous = png
+            await asyncio.sleep(1.0)
+        # late messages of the last frames
+        await asyncio.sleep(0.5)
+    finally:
+        try:
+            await cdp.send("Browser.close", timeout=10)
+        except (ViewerError, asyncio.TimeoutError):
+            pass
+        cdp.close()
+
+
+def check_recording(
+    recording: Path | str,
+    screenshot: Path | str | None = None,
+    size: tuple[int, int] = SIZE,
+    deadline_s: float = LOAD_DEADLINE_S,
+) -> Report:
+    """Open ``recording`` (an .rrd) in the rerun-sdk web viewer in headless Chromium and
+    report what it logged and showed (:meth:`Report.problems` is empty when all is well);
+    ``screenshot``: also write the last screenshot (PNG) there.  Raises :class:`NoChromium`
+    without a Chromium, :class:`ViewerError` when a server or the browser does not start."""
+    recording = Path(recording)
+    chromium = find_chromium()
+    report = Report(recording)
+    deadline = time.monotonic() + deadline_s
+    with tempfile.TemporaryDirectory(prefix="viewer-check-") as tmp:
+        home = Path(tmp)
+        with (
+            _RecordingServer(recording) as server,
+            _web_viewer(server.url, home, deadline) as viewer,
+        ):
+            server.origin = viewer
+            report.fetches = server.fetches  # the same list: filled as the viewer fetches
+            report.viewer_url = f"{viewer}/?url={urllib.parse.quote(server.url, safe='')}"
+            with _chromium(chromium, home, size, deadline) as port:
+                asyncio.run(_drive(port, report.viewer_url, report, home, size, deadline))
+    if screenshot is not None and report.screenshot is not None:
+        Path(screenshot).parent.mkdir(parents=True, exist_ok=True)
+        Path(screenshot).write_bytes(report.screenshot)
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("recording", type=Path, help="an .rrd, or an .mcap archive to replay first")
+    ap.add_argument("--screenshot", type=Path, help="write the viewer's screenshot (PNG) here")
+    ap.add_argument("--size", default=f"{SIZE[0]}x{SIZE[1]}", help="viewport WxH [px]")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print every console message")
+    args = ap.parse_args(argv)
+    size = tuple(int(v) for v in args.size.lower().split("x"))
+    try:
+        with tempfile.TemporaryDirectory(prefix="viewer-replay-") as tmp:
+            rrd = args.recording
+            if rrd.suffix == ".mcap":
+                from pipeline.run.live import replay
+
+                rrd = Path(tmp) / rrd.with_suffix(".rrd").name
+                with contextlib.redirect_stdout(io.StringIO()):
+                    if replay(args.recording, save=rrd) != 0:
+                        raise ViewerError(f"replaying {args.recording} failed")
+            report = check_recording(rrd, args.screenshot, size=(size[0], size[1]))
+    except NoChromium as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    except (ViewerError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    if args.verbose:
+        for m in report.messages:
+            why = m.benign()
+            print(m.line() + (f"  [benign: {why}]" if why else ""))
+    problems = report.problems()
+    if problems:
+        print(f"error: {'; '.join(problems)}", file=sys.stderr)
+        return 1
+    shot = f", screenshot {args.screenshot}" if args.screenshot else ""
+    print(
+        f"ok: {report.recording.name} loaded in the web viewer ({len(report.loaded)} entities, "
+        f"{len(report.messages)} console message(s), none an error){shot}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
