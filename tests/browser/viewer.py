@@ -32,6 +32,7 @@ import asyncio
 import base64
 import contextlib
 import http.server
+import importlib.util
 import io
 import json
 import os
@@ -60,18 +61,38 @@ LOAD_DEADLINE_S = 120.0
 #: Chromium's executables, in the order they are looked for (``$CHROMIUM`` first)
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 
-# Console messages at warning/error level that are expected and harmless, each with why.
-# A message is benign when its text matches one of these patterns (re.search).  Anything at
-# error level that no pattern matches is a failure; warnings are reported, never failures.
-BENIGN: tuple[tuple[str, str], ...] = (
-    # The viewer's index.html links the "Inter" web font of its loading screen from Google
-    # Fonts; the host resolver here blocks every host but 127.0.0.1, so the stylesheet fails
-    # to load.  The viewer itself draws with fonts compiled into its wasm.
-    (r"fonts\.(googleapis|gstatic)\.com", "the loading screen's web font, blocked on purpose"),
+# The page asks for these hosts besides 127.0.0.1; Chromium's resolver refuses them (nothing
+# leaves the machine), and each refusal is logged at error level.  (pattern of the URL, why)
+REFUSED_HOSTS: tuple[tuple[str, str], ...] = (
+    # index.html of the viewer links the "Inter" web font of its loading screen from Google
+    # Fonts; the viewer itself draws with fonts compiled into its wasm
+    (r"^https://fonts\.(googleapis|gstatic)\.com/", "the loading screen's web font"),
+    # the web viewer's usage analytics: rerun 0.41's web viewer has no switch for them (the
+    # `rerun analytics disable` done here covers the native server process only)
+    (r"^https://tel\.rerun\.io/", "the web viewer's usage analytics"),
+    # the viewer's check for a newer release (an app option index.html does not take from
+    # the URL, so it cannot be turned off without changing the page)
+    (r"^https://api\.github\.com/repos/rerun-io/rerun/releases/latest$", "its update check"),
 )
 
-#: hosts besides 127.0.0.1 that the page is known to ask for (and is refused by the resolver)
-KNOWN_EXTERNAL_HOSTS = ("fonts.googleapis.com", "fonts.gstatic.com")
+# Console messages that are expected and harmless: (kind, level, pattern of the text, why).
+# A message at error level is a failure unless listed here; so is an unlisted exception.
+# Warnings are listed to say why they appear; an unlisted warning is reported (-v), not failed.
+BENIGN: tuple[tuple[str, str, str, str], ...] = (
+    # each refused request above, as Chromium logs it (the URL is checked separately)
+    ("log", "error", r"^Failed to load resource: net::ERR_NAME_NOT_RESOLVED$", "refused host"),
+    # the viewer's own console.error for a refused fetch() (analytics, update check): it names
+    # no URL, so it is benign only as many times as such a fetch was refused (see errors)
+    ("console", "error", r"^TypeError: Failed to fetch\b", "refused fetch of the viewer"),
+    # no WebGPU adapter in headless Chromium on SwiftShader: the viewer falls back to WebGL
+    ("log", "warning", r"^No available adapters\.$", "no WebGPU, WebGL is used"),
+    # rendering on the CPU (SwiftShader) is what this check does on purpose
+    ("console", "warning", r"Software rasterizer detected", "software rendering on purpose"),
+    # eframe's web backend ignores window commands of the native viewer
+    ("console", "warning", r"Unhandled egui viewport command: .* not implemented in web", "web"),
+    # wasm-bindgen's glue as called by rerun's own index.html
+    ("console", "warning", r"^using deprecated parameters for the initialization function", ""),
+)
 
 
 class ViewerError(Exception):
@@ -96,11 +117,25 @@ class Message:
         return f"[{self.kind} {self.level}] {self.text}{where}"
 
     def benign(self) -> str | None:
-        """Why this message is harmless, or None if it is not listed in :data:`BENIGN`."""
-        for pattern, why in BENIGN:
-            if re.search(pattern, f"{self.text} {self.url}"):
-                return why
+        """Why this message is harmless, or None if :data:`BENIGN` does not list it (or it is
+        a failed load of a URL that :data:`REFUSED_HOSTS` does not list)."""
+        for kind, level, pattern, why in BENIGN:
+            if (kind, level) == (self.kind, self.level) and re.search(pattern, self.text):
+                if kind == "log" and level == "error" and refused(self.url) is None:
+                    return None
+                return why or "listed"
         return None
+
+    @property
+    def failed_fetch(self) -> bool:
+        """A refused fetch() of the viewer (a request it sends itself, not a <link> of the
+        page): it is followed by the viewer's "TypeError: Failed to fetch"."""
+        return (
+            self.kind == "log"
+            and self.level == "error"
+            and refused(self.url) is not None
+            and not re.search(REFUSED_HOSTS[0][0], self.url)
+        )
 
 
 @dataclass
@@ -129,13 +164,40 @@ class Report:
     #: entity path -> time points (timeline, value) in the file and in the viewer's copy
     expected: dict[str, set[tuple[str, int]]] = field(default_factory=dict)
     loaded: dict[str, set[tuple[str, int]]] = field(default_factory=dict)
+    #: names of the views in the file's blueprint and in the viewer's active blueprint
+    expected_views: set[str] = field(default_factory=set)
+    shown_views: set[str] = field(default_factory=set)
     panic: str | None = None
     screenshot: bytes | None = None
 
     @property
+    def blueprint_shown(self) -> bool:
+        """The viewer lays the recording out by the file's blueprint (its views, by name),
+        not by its own heuristics."""
+        return bool(self.expected_views) and self.expected_views <= self.shown_views
+
+    @property
     def errors(self) -> list[Message]:
-        """Error-level messages and exceptions that :data:`BENIGN` does not list."""
-        return [m for m in self.messages if m.level == "error" and m.benign() is None]
+        """Error-level messages and exceptions that :data:`BENIGN` does not list; the viewer's
+        "Failed to fetch" counts as benign only as often as one of its fetches was refused."""
+        allowance = sum(m.failed_fetch for m in self.messages)
+        out = []
+        for m in self.messages:
+            if m.level != "error":
+                continue
+            why = m.benign()
+            if why is not None and m.kind == "console":
+                allowance -= 1
+                if allowance < 0:
+                    why = None
+            if why is None:
+                out.append(m)
+        return out
+
+    @property
+    def warnings(self) -> list[Message]:
+        """Warnings that :data:`BENIGN` does not list (reported, not failed)."""
+        return [m for m in self.messages if m.level == "warning" and m.benign() is None]
 
     @property
     def exceptions(self) -> list[Message]:
@@ -169,7 +231,7 @@ class Report:
             out.append(f"the viewer panicked: {self.panic}")
         if self.errors:
             out.append(f"{len(self.errors)} console error(s), first: {self.errors[0].line()}")
-        unknown = [u for u in self.external_requests if _host(u) not in KNOWN_EXTERNAL_HOSTS]
+        unknown = [u for u in self.external_requests if refused(u) is None]
         if unknown:
             out.append(f"{len(unknown)} request(s) to hosts other than {HOST}: {unknown[0]}")
         if not self.fetched:
@@ -195,13 +257,17 @@ class Report:
 # --------------------------------------------------------------------------- helpers
 
 
-def _host(url: str) -> str:
-    return urllib.parse.urlsplit(url).hostname or ""
-
-
 def _is_external(url: str) -> bool:
-    scheme = urllib.parse.urlsplit(url).scheme
-    return scheme in ("http", "https", "ws", "wss") and _host(url) != HOST
+    parts = urllib.parse.urlsplit(url)
+    return parts.scheme in ("http", "https", "ws", "wss") and parts.hostname != HOST
+
+
+def refused(url: str) -> str | None:
+    """Why the page may ask for ``url`` on another host (:data:`REFUSED_HOSTS`), or None."""
+    for pattern, why in REFUSED_HOSTS:
+        if re.search(pattern, url):
+            return why
+    return None
 
 
 def find_chromium() -> str:
@@ -220,9 +286,10 @@ def find_chromium() -> str:
 def rerun_binary() -> Path:
     """The ``rerun`` CLI binary of rerun-sdk itself (not the Python wrapper in bin/, which
     runs it as a child, so its PID would not be the server's)."""
-    import rerun_cli
-
-    exe = Path(rerun_cli.__file__).with_name("rerun")
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        raise ViewerError("rerun-sdk's rerun_cli is not installed")
+    exe = Path(spec.origin).with_name("rerun")
     if not exe.is_file():
         raise ViewerError(f"rerun-sdk ships no CLI binary at {exe}")
     return exe
@@ -239,10 +306,25 @@ def time_points(rrd: Path | str) -> dict[str, set[tuple[str, int]]]:
         if chunk.timeline_names:
             batch = chunk.to_record_batch()
             for name in chunk.timeline_names:
-                points.update(
-                    (name, int(v)) for v in batch.column(name).cast("int64").to_pylist()
-                )
+                points.update((name, int(v)) for v in batch.column(name).cast("int64").to_pylist())
     return out
+
+
+def view_names(rrd: Path | str) -> set[str]:
+    """The names of the views of the first blueprint in ``rrd`` (none without one)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(rrd))
+    stores = reader.blueprints()
+    names: set[str] = set()
+    if not stores:
+        return names
+    for chunk in reader.stream(store=stores[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            for row in batch.column("ViewBlueprint:display_name").to_pylist():
+                names.update(n for n in row or [] if n)
+    return names
 
 
 def decode_png(png: bytes):
@@ -360,7 +442,7 @@ def _web_viewer(rrd_url: str, home: Path, deadline: float) -> Iterator[str]:
         check=True,
         timeout=60,
     )
-    cmd = [exe, "--serve-web", "--bind", HOST, "--web-viewer-port", "0", rrd_url]
+    cmd = [str(exe), "--serve-web", "--bind", HOST, "--web-viewer-port", "0", rrd_url]
     proc = subprocess.Popen(
         cmd,
         env=env,
@@ -477,8 +559,10 @@ class _DevTools:
                 return
             msg = json.loads(raw)
             if "id" in msg:
-                fut = self.pending.pop(msg["id"], None)
-                if fut is None or fut.done():
+                if msg["id"] not in self.pending:
+                    continue
+                fut = self.pending.pop(msg["id"])
+                if fut.done():  # timed out
                     continue
                 if "error" in msg:
                     fut.set_exception(ViewerError(f"DevTools: {msg['error'].get('message')}"))
@@ -492,7 +576,9 @@ class _DevTools:
         self.next_id += 1
         fut = asyncio.get_running_loop().create_future()
         self.pending[self.next_id] = fut
-        await self.ws.write_message(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        await self.ws.write_message(
+            json.dumps({"id": self.next_id, "method": method, "params": params})
+        )
         return await asyncio.wait_for(fut, timeout)
 
     async def evaluate(self, expression: str) -> Any:
@@ -500,7 +586,9 @@ class _DevTools:
             "Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True
         )
         if "exceptionDetails" in res:
-            raise ViewerError(f"evaluating in the page failed: {_exception_text(res['exceptionDetails'])}")
+            raise ViewerError(
+                f"evaluating in the page failed: {_exception_text(res['exceptionDetails'])}"
+            )
         return res["result"].get("value")
 
     def close(self) -> None:
@@ -523,23 +611,32 @@ def _console_text(params: dict) -> str:
     return " ".join(parts)
 
 
-# JS: the viewer's state as JSON-able values; `recording` the active recording as base64
+# JS: the viewer's state as JSON-able values; `recording` and `blueprint` the active
+# recording and blueprint encoded as .rrd by the viewer itself, in base64
 _STATE_JS = """(() => {
   const h = window._handle;
   if (!h) return {started: false};
   if (h.has_panicked()) return {started: true, panic: String(h.panic_message())};
-  let bytes = null;
-  try { bytes = h.save_recording(); } catch (e) { return {started: true, recording: null}; }
-  let s = '';
-  for (let i = 0; i < bytes.length; i += 0x8000)
-    s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
-  return {started: true, recording: btoa(s)};
+  const b64 = (bytes) => {
+    let s = '';
+    for (let i = 0; i < bytes.length; i += 0x8000)
+      s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+    return btoa(s);
+  };
+  const out = {started: true, recording: null, blueprint: null};
+  try { out.recording = b64(h.save_recording()); } catch (e) { return out; }
+  try { out.blueprint = b64(h.save_blueprint()); } catch (e) {}
+  return out;
 })()"""
 
 
 async def _drive(
-    port: int, viewer_url: str, report: Report, home: Path,
-    size: tuple[int, int], deadline: float,
+    port: int,
+    viewer_url: str,
+    report: Report,
+    home: Path,
+    size: tuple[int, int],
+    deadline: float,
 ) -> None:
     opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # no proxy: 127.0.0.1
     with opener.open(f"http://{HOST}:{port}/json/list", timeout=30) as r:
@@ -549,8 +646,6 @@ async def _drive(
     cdp = await _DevTools.connect(pages[0]["webSocketDebuggerUrl"])
 
     def on_event(method: str, p: dict) -> None:
-        if os.environ.get("VIEWER_DEBUG") and p.get("type") == "error" or method == "Log.entryAdded":
-            print("RAW", method, json.dumps(p)[:3000])
         if method == "Runtime.consoleAPICalled":
             level = {"warning": "warning", "error": "error", "assert": "error"}.get(
                 p.get("type", ""), p.get("type", "")
@@ -561,7 +656,9 @@ async def _drive(
             )
         elif method == "Runtime.exceptionThrown":
             d = p.get("exceptionDetails", {})
-            report.messages.append(Message("exception", "error", _exception_text(d), d.get("url", "")))
+            report.messages.append(
+                Message("exception", "error", _exception_text(d), d.get("url", ""))
+            )
         elif method == "Log.entryAdded":
             e = p.get("entry", {})
             report.messages.append(
@@ -576,10 +673,14 @@ async def _drive(
             await cdp.send(f"{domain}.enable")
         await cdp.send(
             "Emulation.setDeviceMetricsOverride",
-            width=size[0], height=size[1], deviceScaleFactor=1, mobile=False,
+            width=size[0],
+            height=size[1],
+            deviceScaleFactor=1,
+            mobile=False,
         )
         await cdp.send("Page.navigate", url=viewer_url)
         report.expected = time_points(report.recording)
+        report.expected_views = view_names(report.recording)
         copy = home / "viewer-copy.rrd"
         while True:
             state = await cdp.evaluate(_STATE_JS)
@@ -593,6 +694,9 @@ async def _drive(
                 except ValueError:  # "No recording store found": nothing received yet
                     report.loaded = {}
                 if report.fetched and not report.missing:
+                    if state.get("blueprint"):
+                        copy.write_bytes(base64.b64decode(state["blueprint"]))
+                        report.shown_views = view_names(copy)
                     break
             if time.monotonic() > deadline:
                 return  # report.problems() names what is missing
@@ -639,7 +743,10 @@ def check_recording(
         ):
             server.origin = viewer
             report.fetches = server.fetches  # the same list: filled as the viewer fetches
-            report.viewer_url = f"{viewer}/?url={urllib.parse.quote(server.url, safe='')}"
+            # persist=0: no viewer state kept between runs; both set, so index.html does not
+            # warn that they are missing
+            query = urllib.parse.urlencode({"url": server.url, "persist": "0", "notebook": "0"})
+            report.viewer_url = f"{viewer}/?{query}"
             with _chromium(chromium, home, size, deadline) as port:
                 asyncio.run(_drive(port, report.viewer_url, report, home, size, deadline))
     if screenshot is not None and report.screenshot is not None:
@@ -677,6 +784,14 @@ def main(argv: list[str] | None = None) -> int:
         for m in report.messages:
             why = m.benign()
             print(m.line() + (f"  [benign: {why}]" if why else ""))
+    for m in report.warnings:
+        print(f"warning (not listed as benign): {m.line()}", file=sys.stderr)
+    if not report.blueprint_shown:
+        print(
+            "note: the viewer lays the recording out by its own heuristics, not by the "
+            "recording's blueprint",
+            file=sys.stderr,
+        )
     problems = report.problems()
     if problems:
         print(f"error: {'; '.join(problems)}", file=sys.stderr)
