@@ -46,6 +46,7 @@ import threading
 import time
 import urllib.parse
 import urllib.request
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -679,8 +680,6 @@ async def _drive(
             mobile=False,
         )
         await cdp.send("Page.navigate", url=viewer_url)
-        report.expected = time_points(report.recording)
-        report.expected_views = view_names(report.recording)
         copy = home / "viewer-copy.rrd"
         while True:
             state = await cdp.evaluate(_STATE_JS)
@@ -690,13 +689,12 @@ async def _drive(
             if state.get("recording"):
                 copy.write_bytes(base64.b64decode(state["recording"]))
                 try:
-                    report.loaded = time_points(copy)
-                except ValueError:  # "No recording store found": nothing received yet
+                    with warnings.catch_warnings():  # a partial copy has no footer yet
+                        warnings.simplefilter("ignore")
+                        report.loaded = time_points(copy)
+                except (ValueError, RuntimeError):  # no recording store yet, or a partial one
                     report.loaded = {}
                 if report.fetched and not report.missing:
-                    if state.get("blueprint"):
-                        copy.write_bytes(base64.b64decode(state["blueprint"]))
-                        report.shown_views = view_names(copy)
                     break
             if time.monotonic() > deadline:
                 return  # report.problems() names what is missing
@@ -713,6 +711,11 @@ async def _drive(
             await asyncio.sleep(1.0)
         # late messages of the last frames
         await asyncio.sleep(0.5)
+        # the blueprint the viewer shows now, after it has drawn the recording
+        state = await cdp.evaluate(_STATE_JS)
+        if state.get("blueprint"):
+            copy.write_bytes(base64.b64decode(state["blueprint"]))
+            report.shown_views = view_names(copy)
     finally:
         try:
             await cdp.send("Browser.close", timeout=10)
@@ -734,6 +737,11 @@ def check_recording(
     recording = Path(recording)
     chromium = find_chromium()
     report = Report(recording)
+    try:
+        report.expected = time_points(recording)
+        report.expected_views = view_names(recording)
+    except (ValueError, RuntimeError, OSError) as e:
+        raise ViewerError(f"{recording} is not a readable recording: {e}") from e
     deadline = time.monotonic() + deadline_s
     with tempfile.TemporaryDirectory(prefix="viewer-check-") as tmp:
         home = Path(tmp)
