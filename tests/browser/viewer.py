@@ -114,8 +114,11 @@ class Message:
     url: str = ""
 
     def line(self) -> str:
+        """The message on one line (its first two lines, at most 300 characters)."""
+        text = " ".join(self.text.splitlines()[:2])
+        text = text if len(text) <= 300 else text[:297] + "..."
         where = f" ({self.url})" if self.url else ""
-        return f"[{self.kind} {self.level}] {self.text}{where}"
+        return f"[{self.kind} {self.level}] {text}{where}"
 
     def benign(self) -> str | None:
         """Why this message is harmless, or None if :data:`BENIGN` does not list it (or it is
@@ -499,8 +502,13 @@ def chromium_flags(profile: Path, size: tuple[int, int]) -> list[str]:
     on 127.0.0.1 only, and no traffic to any other host."""
     return [
         "--headless=new",
-        # WebGL through ANGLE on SwiftShader, Chromium's CPU implementation of the GPU: there
-        # is no GPU here, and without it Chromium refuses WebGL (the viewer then cannot start)
+        # WebGL through ANGLE on SwiftShader, Chromium's CPU implementation of the GPU (there
+        # is no GPU here). Without these two flags Chromium 156 still falls back to it, with
+        # a warning that this automatic fallback is deprecated. WebGPU stays off: headless
+        # Chromium offers no adapter ("No available adapters.") and the viewer uses WebGL;
+        # forced onto SwiftShader (--enable-unsafe-webgpu --enable-features=Vulkan
+        # --use-webgpu-adapter=swiftshader) the viewer panics in createBuffer (32 MiB
+        # mappedAtCreation is too large for that implementation)
         "--use-angle=swiftshader",
         "--enable-unsafe-swiftshader",
         "--ignore-gpu-blocklist",
@@ -684,7 +692,8 @@ async def _drive(
         while True:
             state = await cdp.evaluate(_STATE_JS)
             if state.get("panic") is not None:
-                report.panic = state["panic"].splitlines()[0] if state["panic"] else "(no message)"
+                # "panicked at FILE:LINE:" then the message: both, on one line
+                report.panic = " ".join(state["panic"].splitlines()[:2]) or "(no message)"
                 return
             if state.get("recording"):
                 copy.write_bytes(base64.b64decode(state["recording"]))
@@ -794,7 +803,7 @@ def main(argv: list[str] | None = None) -> int:
             print(m.line() + (f"  [benign: {why}]" if why else ""))
     for m in report.warnings:
         print(f"warning (not listed as benign): {m.line()}", file=sys.stderr)
-    if not report.blueprint_shown:
+    if report.screenshot is not None and not report.blueprint_shown:
         print(
             "note: the viewer lays the recording out by its own heuristics, not by the "
             "recording's blueprint",
