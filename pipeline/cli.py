@@ -405,6 +405,9 @@ def _check_save(path: Path) -> None:
         raise UsageError(
             f"--save {path}: is a directory; expected a file name such as {path / 'replay.rrd'}"
         )
+    if path.suffix != ".rrd":
+        # a typo such as --save <the archive>.mcap replaced the record with a view
+        raise UsageError(f"--save {path}: expected a file name ending in .rrd")
     anc = _existing_ancestor("--save", path, path.parent)
     _check_writable(anc)
 

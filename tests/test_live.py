@@ -15,6 +15,21 @@ from pipeline.run import sweep as S
 from pipeline.run.synthetic import demo_study, fake_stage
 from pipeline.store import archive as A
 
+
+def rrd_rows(path: Path) -> list:
+    """Every row of a recording but its row id, as (entity, timelines and values), sorted."""
+    from rerun.chunk import RrdReader
+
+    rows = []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path == "/__properties":
+            continue
+        for r in chunk.to_record_batch().to_pylist():
+            r.pop("rerun.controls.RowId", None)
+            rows.append((chunk.entity_path, repr(sorted(r.items()))))
+    return sorted(rows)
+
+
 RERUN = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
 
@@ -61,6 +76,8 @@ def test_replay_rebuilds_the_same_recording(live_case, tmp_path):
     out = tmp_path / "replay.rrd"
     assert L.replay(mcap, save=out, spawn=False) == 0
     assert L.rrd_summary(out) == L.rrd_summary(rrd)
+    # the same rows, entity by entity (the chunks' batching and row ids differ)
+    assert rrd_rows(out) == rrd_rows(rrd)
     v = subprocess.run(
         [RERUN, "rrd", "verify", str(out), str(rrd)], capture_output=True, text=True, timeout=120
     )
@@ -132,4 +149,4 @@ def test_profiles():
 
     assert np.array_equal(speeds(q, np.array([0.5, 0.0])), [10.0, 0.0])
     tau = np.array([[0.0, 0.2], [0.0, 0.0]])
-    assert list(scene.scheduled_ue(tau, np.array([0.5, 1.0]))) == [1, -1]
+    assert list(scene.scheduled_ue(np.array([0.5, 1.0]), tau)) == [1, -1]

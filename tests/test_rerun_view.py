@@ -4,6 +4,7 @@ oriented like the paper, the flight of the final plan with its links, and the ve
 delivered data.  Real SCA solutions: the committed reference archives (tests/reference: 4
 techniques x Q = 2, 40 Mbit, K = 2 UEs, W = 2 IRSs).  File sinks only, never a viewer."""
 
+import os
 import shutil
 import subprocess
 import sys
@@ -102,7 +103,7 @@ def test_strips_are_coloured_by_the_scheduled_ue(replays):
     arch, rrd = replays["general"]
     it = arch.records[-1]
     row = _on(rrd, "/world/trajectory", S.TIMELINE)[-1]
-    sched = S.scheduled_ue(it.tau_s, it.T_s)
+    sched = S.scheduled_ue(it.T_s, it.tau_s, it.eta_s)
     want = [
         (0xBEBEBEFF if k < 0 else int.from_bytes(bytes([*S.ue_color(int(k)), 255]), "big"))
         for k in sched
@@ -161,31 +162,50 @@ def _which(points, xy) -> int:
     return int(np.argmin(np.linalg.norm(np.asarray(xy) - points[:2], axis=1)))
 
 
-def test_matching_links_are_the_paired_irs_with_their_time_share(replays):
+def test_the_drawn_links_are_segment_links_at_their_places_and_widths(replays):
+    """Every technique: the strips of each segment are :func:`scene.segment_links` of the
+    archived plan, from the UAV at q[n] (H_A) through the IRS (H_I) to the UE (H_U), each as
+    thick as its share."""
+    for tech in ("matching", "general", "no_irs", "low_complexity"):
+        arch, rrd = replays[tech]
+        res, sc = arch.result, arch.scenario
+        r1 = S.link_radius(sc)
+        want = S.segment_links(res.technique, res.T_s, res.tau_s, res.eta_s, len(sc["q_I"]))
+        via, direct = _links(rrd, "/world/links/irs"), _links(rrd, "/world/links/direct")
+        for n in range(len(res.T_s)):
+            got = []
+            for strip, radius in direct[n] + via[n]:
+                np.testing.assert_allclose(strip[0], [*res.q_m[n], sc["H_A"]], atol=1e-4)
+                assert strip[-1, 2] == sc["H_U"]
+                k = _which(strip[-1], sc["q_U"])
+                w = -1 if len(strip) == 2 else _which(strip[1], sc["q_I"])
+                if w >= 0:
+                    assert strip.shape == (3, 3) and strip[1, 2] == sc["H_I"]
+                got.append((k, w, radius))
+            assert sorted((k, w) for k, w, _ in got) == sorted((k, w) for k, w, _ in want[n])
+            share = {(k, w): x for k, w, x in want[n]}
+            for k, w, radius in got:
+                assert radius == pytest.approx(max(r1 * share[k, w], S.LINK_FLOOR * r1), rel=1e-5)
+        assert direct[len(res.T_s)] == [] and via[len(res.T_s)] == []  # at q_F, nobody
+        assert sum(map(len, direct.values())) > 0, tech
+
+
+def test_matching_serves_every_ue_through_an_irs(replays):
+    """Matching's data ride on eta (eq. (19) per pair): a UE served in a segment has at
+    least one IRS link there, and each IRS link carries eta_n,w,k of it."""
     arch, rrd = replays["matching"]
     res, sc = arch.result, arch.scenario
-    r1 = S.link_radius(sc)
-    via = _links(rrd, "/world/links/irs")
-    direct = _links(rrd, "/world/links/direct")
-    T, tau, eta = res.T_s, res.tau_s, res.eta_s
-    seen_pairs = 0
-    for n in range(len(T)):
-        want = {(w, k) for w, k in np.argwhere(eta[n] / T[n] >= S.MIN_SHARE)}
-        got = {}
-        for strip, radius in via[n]:
-            assert strip.shape == (3, 3)  # UAV -> IRS -> UE
-            np.testing.assert_allclose(strip[0, :2], res.q_m[n], atol=1e-4)
-            assert strip[1, 2] == sc["H_I"] and strip[2, 2] == sc["H_U"]
-            w, k = _which(strip[1], sc["q_I"]), _which(strip[2], sc["q_U"])
-            got[(w, k)] = radius
-        assert set(got) == want, n
-        for (w, k), radius in got.items():
-            assert radius == pytest.approx(max(r1 * eta[n, w, k] / T[n], 0.1 * r1), rel=1e-5)
-        seen_pairs += len(got)
-        served = {_which(s[1], sc["q_U"]) for s, _ in direct[n]}
-        assert served == set(np.flatnonzero(tau[n] / T[n] >= S.MIN_SHARE))
-    assert seen_pairs > 0
-    assert direct[len(T)] == [] and via[len(T)] == []  # at q_F nobody is served
+    via, direct = _links(rrd, "/world/links/irs"), _links(rrd, "/world/links/direct")
+    pairs = 0
+    for n in range(len(res.T_s)):
+        served = {_which(s[-1], sc["q_U"]) for s, _ in direct[n]}
+        through = {_which(s[2], sc["q_U"]) for s, _ in via[n]}
+        assert served == through, n
+        for s, _ in via[n]:
+            w, k = _which(s[1], sc["q_I"]), _which(s[2], sc["q_U"])
+            assert res.eta_s[n, w, k] > 0
+        pairs += len(via[n])
+    assert pairs > len(res.T_s)  # several IRSs share a segment
 
 
 def test_general_links_go_through_every_irs_and_no_irs_through_none(replays):
@@ -199,10 +219,14 @@ def test_general_links_go_through_every_irs_and_no_irs_through_none(replays):
     _, rrd0 = replays["no_irs"]
     assert all(v == [] for v in _links(rrd0, "/world/links/irs").values())
     assert any(_links(rrd0, "/world/links/direct").values())
-    # Algorithm 2: each UE through its one paired IRS
+    # Algorithm 2: each UE through its one paired IRS, the one whose eta carries its data
     arch2, rrd2 = replays["low_complexity"]
+    sc2, eta2 = arch2.scenario, arch2.result.eta_s
     for n, strips in _links(rrd2, "/world/links/irs").items():
-        ks = [_which(s[2], arch2.scenario["q_U"]) for s, _ in strips]
+        for s, _ in strips:
+            w, k = _which(s[1], sc2["q_I"]), _which(s[2], sc2["q_U"])
+            assert w == int(np.argmax(eta2[n, :, k])) and eta2[n, w, k] > 0, n
+        ks = [_which(s[2], sc2["q_U"]) for s, _ in strips]
         assert len(ks) == len(set(ks)), n  # one IRS per served UE
 
 
@@ -212,16 +236,35 @@ def test_segment_links_follow_the_closed_form_link_sets():
     eta = np.zeros((2, 3, 2))
     eta[0, 1, 0] = 0.4
     eta[1, 2, 1] = 1.5
-    eta[1, 0, 1] = 0.001  # below MIN_SHARE
+    eta[1, 0, 1] = 0.001  # under 1 % of UE 2's served time: not drawn
+    # matching: the data ride on eta; a UE's share is sum_w eta / T
     assert S.segment_links("matching", T, tau, eta, 3) == [
-        [(0, -1, 0.5), (0, 1, 0.4)],
-        [(1, -1, 1.0), (1, 2, 0.75)],
+        [(0, -1, 0.4), (0, 1, 0.4)],
+        [(1, -1, 0.7505), (1, 2, 0.75)],
     ]
+    # general IRS usage: every IRS with the served UE; no IRS: the direct link only
     assert S.segment_links("general", T, tau, None, 2) == [
         [(0, -1, 0.5), (0, 0, 0.5), (0, 1, 0.5)],
         [(1, -1, 1.0), (1, 0, 1.0), (1, 1, 1.0)],
     ]
     assert S.segment_links("no_irs", T, tau, None, 0) == [[(0, -1, 0.5)], [(1, -1, 1.0)]]
+    # Algorithm 2 without IRSs (eta None): the direct link only, like the closed form
+    assert S.segment_links("low_complexity", T, tau, None, 0) == [[(0, -1, 0.5)], [(1, -1, 1.0)]]
+
+
+def test_a_ue_whose_time_is_split_over_irss_keeps_its_irs_links():
+    """eta spread thinly over four IRSs (each 0.5 % of T_n, 2 % in all): UE 1 is served, and
+    through all four (each carries 25 % of its time), not over the direct link alone."""
+    T = np.array([1.0])
+    tau = np.array([[0.02]])
+    eta = np.full((1, 4, 1), 0.005)
+    links = S.segment_links("matching", T, tau, eta, 4)
+    assert [w for _, w, _ in links[0]] == [-1, 0, 1, 2, 3]
+    assert S.scheduled_ue(T, tau, eta).tolist() == [0]
+    # under 1 % in all: nobody is served, and the strip is grey
+    thin = np.full((1, 4, 1), 0.002)
+    assert S.segment_links("matching", T, tau, thin, 4) == [[]]
+    assert S.scheduled_ue(T, tau, thin).tolist() == [-1]
 
 
 def test_live_and_replay_recordings_carry_the_same_flight(tmp_path, fake_solver):
@@ -231,9 +274,14 @@ def test_live_and_replay_recordings_carry_the_same_flight(tmp_path, fake_solver)
     assert sweep.run_study(demo_study(("matching",), (2.0,)), tmp_path, rerun="save") == 0
     mcap = next((tmp_path / "demo").glob("*.mcap"))
     assert L.replay(mcap, save=tmp_path / "r.rrd") == 0
-    for tl in (S.FLIGHT_SEGMENT, S.TIMELINE):
-        assert L.rrd_summary(mcap.with_suffix(".rrd"), tl) == L.rrd_summary(tmp_path / "r.rrd", tl)
-    assert L.rrd_summary(tmp_path / "r.rrd", S.FLIGHT_SEGMENT)["/world/uav"]
+    from test_live import rrd_rows
+
+    live, again = mcap.with_suffix(".rrd"), tmp_path / "r.rrd"
+    for tl in (S.FLIGHT_SEGMENT, S.FLIGHT_TIME, S.TIMELINE):
+        assert L.rrd_summary(live, tl) == L.rrd_summary(again, tl)
+    assert L.rrd_summary(again, S.FLIGHT_SEGMENT)["/world/uav"]
+    # positions, radii, colours and texts alike, row by row
+    assert rrd_rows(live) == rrd_rows(again)
 
 
 @pytest.fixture(scope="module")
@@ -298,8 +346,16 @@ def test_a_verification_without_its_plan_replays_without_the_flight(verified, tm
     rrd = read_rrd(tmp_path / "v.rrd")
     assert "/world/uav" not in rrd and "/verify/delivered/ue1" in rrd
     assert "not beside it" in _static(rrd, "/verify/summary")["TextDocument:text"][0]
-    # another archive under the plan's name is not the plan verified
-    shutil.copy(_arch("no_irs"), tmp_path / "study" / read_archive(v).case["source_archive"])
+    # a link to the plan is not read (like every reader of a study folder)
+    plan = tmp_path / "study" / read_archive(v).case["source_archive"]
+    plan.symlink_to(_arch("general"))
+    assert L.replay(copy, save=tmp_path / "s.rrd") == 0
+    rrd = read_rrd(tmp_path / "s.rrd")
+    assert "/world/uav" not in rrd
+    assert "symbolic link" in _static(rrd, "/verify/summary")["TextDocument:text"][0]
+    # an archive of another case under the plan's name is unusable (its id is not its name's)
+    plan.unlink()
+    shutil.copy(_arch("no_irs"), plan)
     assert L.replay(copy, save=tmp_path / "w.rrd") == 0
     rrd = read_rrd(tmp_path / "w.rrd")
     assert "/world/uav" not in rrd
@@ -335,3 +391,17 @@ def test_every_recording_makes_its_blueprint_active(tmp_path, monkeypatch, fake_
     assert L.replay(_arch("matching"), save=tmp_path / "r.rrd") == 0
     assert sweep.run_study(demo_study(("matching",), (2.0,)), tmp_path, rerun="save") == 0
     assert len(sent) == 2 and all(k.get("make_active") is True for k in sent), sent
+
+
+def test_replay_save_must_name_an_rrd(tmp_path, capsys):
+    """``--save <the archive>.mcap`` replaced the record with a view; a name that does not end
+    in .rrd is exit 2, one line, nothing written."""
+    from pipeline.cli import main
+
+    target = tmp_path / "plan.mcap"
+    shutil.copy(_arch("matching"), target)
+    before = target.read_bytes()
+    assert main(["replay", str(_arch("general")), "--save", str(target)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "expected a file name ending in .rrd" in err[0]
+    assert target.read_bytes() == before and sorted(os.listdir(tmp_path)) == ["plan.mcap"]

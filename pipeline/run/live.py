@@ -372,15 +372,19 @@ class SearchView:
 
 def rrd_summary(path: Path, timeline: str = TIMELINE) -> dict[str, list[int]]:
     """Entities of the recording in an .rrd and the ``timeline`` values logged on each
-    ([] for static entities).  Used to check replay against the live recording."""
+    ([] for static entities; a duration timeline such as ``flight_time`` in ns).  Used to
+    check replay against the live recording."""
+    import pyarrow as pa
     from rerun.chunk import RrdReader
 
     out: dict[str, set] = {}
     for chunk in RrdReader(str(path)).stream():
         s = out.setdefault(chunk.entity_path, set())
         if timeline in chunk.timeline_names:
-            col = chunk.to_record_batch().column(timeline).to_pylist()
-            s.update(int(v) for v in col if v is not None)
+            col = chunk.to_record_batch().column(timeline)
+            if pa.types.is_duration(col.type):
+                col = col.cast(pa.int64())
+            s.update(int(v) for v in col.to_pylist() if v is not None)
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 
@@ -389,8 +393,12 @@ def replay(archive: Path, save: Path | None = None, spawn: bool = False) -> int:
     ``spawn``: stream to a local viewer; neither: ``NAME.replay.rrd`` beside the archive.
     The recording is encoded in memory and written through an exclusively created temporary,
     renamed at the end.
-    Returns 0, or 2 if the archive is unusable (one-line error on stderr); an OSError while
-    writing (disk full, read-only folder) propagates after the temporary is removed."""
+    A verification archive replays to its delivered data
+    (:func:`pipeline.run.scene.log_verification`) and, when the archive it verified lies in its
+    study folder, that plan's flight.
+    Returns 0; 1 when the logger failed (one warning); 2 if the archive is unusable (one-line
+    error on stderr).  An OSError while writing (disk full, read-only folder) propagates after
+    the temporary is removed."""
     from pipeline.store.archive import ArchiveError, read_archive
 
     archive = Path(archive)
@@ -440,8 +448,8 @@ def _encoded(rec, bp, arch, archive: Path) -> tuple[SceneLogger, bytes]:
 
 def rebuild_rrd(archive: Path, root: Path | None = None) -> Path | None:
     """The ``save`` sink of a case computed elsewhere (a Dask worker): ``NAME.rrd`` beside the
-    verified archive ``NAME.mcap``, rebuilt from the archive alone (the replay is
-    deterministic) under the live recording id, atomically (:mod:`pipeline.store.safeio`).
+    verified archive ``NAME.mcap``, rebuilt from the archive alone (the replay logs the
+    same rows) under the live recording id, atomically (:mod:`pipeline.store.safeio`).
     Returns the path, or None for an archive with no SCA iterations (a rate curve)."""
     from pipeline.store.archive import read_archive
 
@@ -463,11 +471,13 @@ def _replay_into(rec, arch, archive: Path) -> SceneLogger:
         rec.send_recording_name(
             f"{c.get('study')}/{c.get('technique')} verification {arch.case_id} (replay)"
         )
-        logger = SceneLogger(rec, arch.scenario, name=f"replay of {archive.name}")
+        logger = SceneLogger(rec, arch.scenario, name=f"replay of {archive.name}", iterates=False)
         plan, logger.plan_note = _verified_plan(arch, archive)
         if plan is not None:
             logger.on_flight(plan, static_plan=True)
-        log_verification(rec, arch.verification, f"{archive.name}: {logger.plan_note}")
+        logger._guard(
+            log_verification, rec, arch.verification, f"{archive.name}: {logger.plan_note}"
+        )
     else:
         rec.send_recording_name(f"{c.get('study')}/{c.get('technique')} {arch.case_id} (replay)")
         logger = SceneLogger(rec, arch.scenario, name=f"replay of {archive.name}")
@@ -489,8 +499,10 @@ def _verified_plan(arch, archive: Path):
 
     name = str(arch.case.get("source_archive", ""))
     src = archive.parent.parent / name
-    if not name or Path(name).name != name or not src.is_file():
+    if not name or Path(name).name != name or not (src.is_file() or src.is_symlink()):
         return None, f"the plan's archive {name or '(unnamed)'} is not beside it: no flight"
+    if src.is_symlink():  # like every reader of a study folder: a link is not its archive
+        return None, f"{name} is a symbolic link, not the archive verified: no flight"
     try:
         plan = read_archive(src)
     except ArchiveError as e:

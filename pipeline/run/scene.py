@@ -10,16 +10,15 @@ Entities.  Timeline ``sca_iteration`` = the SCA iteration; ``flight_time`` [s] a
 
 * ``world``: the 3-D view, right-handed with z up (``rr.ViewCoordinates.RIGHT_HAND_Z_UP``).
   Static: ``world/ue`` (UEs at H_U), ``world/irs`` (each IRS a small square panel at H_I,
-  ``world/irs_mast`` its mast from the ground), ``world/endpoints`` (q_0, q_F at H_A).
-  ``world/trajectory``: the trajectory at H_A, one strip per segment, coloured by the UE with
-  the largest tau_n,k (grey: nobody is served); on ``sca_iteration`` each iterate, on the
-  flight timelines the final plan.  On the flight timelines only: ``world/uav`` (the UAV at
-  q[n], H_A: the point at which eq. (19)'s rate of segment n is evaluated),
-  ``world/links/direct`` (UAV-UE k for each UE with tau_n,k / T_n >= :data:`MIN_SHARE`) and
-  ``world/links/irs`` (UAV-IRS w-UE k: general IRS usage, every IRS with the served UE, share
-  tau_n,k / T_n; matching and Algorithm 2, the pairs (w, k) with eta_n,w,k / T_n >=
-  :data:`MIN_SHARE`, share eta_n,w,k / T_n), each as thick as its share (at most
-  :func:`link_radius`).
+  ``world/irs_mast`` its mast down to H_U), ``world/endpoints`` (q_0, q_F at H_A).
+  ``world/trajectory``: the trajectory at H_A, one strip per segment, coloured by
+  :func:`scheduled_ue` (the UE with the largest served share, grey: nobody has
+  :data:`MIN_SHARE`); on ``sca_iteration`` each iterate, on the flight timelines the final
+  plan.  On the flight timelines only: ``world/uav`` (the UAV at q[n], H_A, for the T_n of
+  segment n: the model evaluates segment n's rate there, eq. (19)), ``world/links/direct``
+  and ``world/links/irs`` (UAV-IRS w-UE k), the links of :func:`segment_links`, each as
+  thick as its time share (a full share: :func:`link_radius`; at least :data:`LINK_FLOOR`
+  of it).
 * ``top``: the 2-D top view (Figs. 3-6 of the paper), with x right and y up: ``top`` carries a
   static transform that mirrors y (Rerun's 2-D views draw y downwards), so the entities under
   it keep the model's coordinates; the view is rooted at ``/`` (a view ignores the transform
@@ -28,17 +27,20 @@ Entities.  Timeline ``sca_iteration`` = the SCA iteration; ``flight_time`` [s] a
   above) on both timelines, ``top/uav`` on the flight timelines.
 * ``profile/speed`` bar chart of V_n = |q[n+1] - q[n]| / T_n [m/s] against n;
   ``profile/tau/ue<k>`` tau_n,k [s]; ``profile/eta/ue<k>`` the sum over IRSs of eta_n,w,k [s]
-  (matching); ``profile/eta_full`` the tensor eta [N x W x K] [s] (``sca_iteration``).
+  and ``profile/eta_full`` the tensor eta [N x W x K] [s] (the techniques with eta: matching,
+  Algorithm 2 and its optimised variant) (``sca_iteration``).
 * ``metrics/energy``, ``metrics/objective`` [J], ``metrics/flight_time`` [s], ``metrics/N``
-  (path segments of the iterate [-]: N / 4 in the coarse phase of ``solver.coarse_to_fine``,
+  (path segments of the iterate [-]: ceil(N / c) in the coarse phase of
+  ``solver.coarse_to_fine = c``,
   back to N at the ``resampled`` iterate, up at each refinement of the "converged"
   discretization, on the same timeline, which runs on across all of them).
 * ``solver/status`` text log per iteration (INFO for Clarabel's Solved/AlmostSolved, the
   initial point and a closed form, WARN for a status that stops the SCA) and the final result
   (its outcome, :mod:`pipeline.study.outcomes`: INFO converged, WARN not converged, ERROR
   solver stopped or infeasible).
-* ``flight/speed`` V_n [m/s] and ``flight/share/ue<k>`` tau_n,k / T_n [-] along the flight;
-  ``flight/status`` one line per segment (who is served, through which IRSs).
+* ``flight/speed`` V_n [m/s] and ``flight/share/ue<k>`` the served share of T_n [-]
+  (:func:`served_share`) along the flight; ``flight/status`` the plan's outcome, then one
+  line per segment (who is served, through which IRSs).
 
 A verification archive (:mod:`pipeline.run.verify`) adds, besides the static scene and, when
 the plan's archive lies beside it and is the one verified, the plan's flight:
@@ -54,6 +56,7 @@ import warnings
 import numpy as np
 
 from pipeline.model.power import speeds
+from pipeline.model.rate import carrier_technique
 from pipeline.study.outcomes import iterate_level, judge_result
 from pipeline.study.stage import Iterate, Result
 
@@ -67,8 +70,12 @@ VERIFY_FLIGHT = "verify_flight"
 #: a link is drawn for segment n when its time share tau_n,k / T_n (eta_n,w,k / T_n) is at
 #: least this [-]: an interior-point solution leaves shares of ~1e-9 where nobody is served
 MIN_SHARE = 0.01
+#: the thinnest link drawn, as a fraction of a full-share link's radius (so that a 1 % share
+#: stays visible: shares from 1 % to 10 % are drawn alike) [-]
+LINK_FLOOR = 0.1
 
-# UE colours (RGB), then IRS / endpoint / idle / UAV colours
+# UE colours (RGB; matplotlib's tab10, then the darker and lighter halves of tab20b/tab20c:
+# 20 distinct colours, repeating beyond), then IRS / endpoint / idle / UAV colours
 _UE_COLORS = [
     (31, 119, 180),
     (255, 127, 14),
@@ -79,6 +86,17 @@ _UE_COLORS = [
     (227, 119, 194),
     (188, 189, 34),
     (23, 190, 207),
+    (57, 59, 121),
+    (99, 121, 57),
+    (140, 109, 49),
+    (132, 60, 57),
+    (123, 65, 115),
+    (49, 130, 189),
+    (230, 85, 13),
+    (49, 163, 84),
+    (117, 107, 177),
+    (82, 82, 82),
+    (158, 202, 225),
 ]
 _IRS_COLOR = (120, 120, 120)
 _END_COLOR = (0, 0, 0)
@@ -107,7 +125,10 @@ def blueprint():
             rrb.Vertical(
                 rrb.TimeSeriesView(name="energy E_tot [J]", origin="metrics/energy"),
                 rrb.TimeSeriesView(name="objective [J]", origin="metrics/objective"),
-                rrb.TimeSeriesView(name="segments N", origin="metrics/N"),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(name="segments N", origin="metrics/N"),
+                    rrb.TimeSeriesView(name="flight time [s]", origin="metrics/flight_time"),
+                ),
                 rrb.TextLogView(name="solver", origin="solver"),
                 rrb.TextLogView(name="flight: links of segment n", origin="flight/status"),
             ),
@@ -165,12 +186,23 @@ def verification_blueprint():
     )
 
 
-def scheduled_ue(tau_s: np.ndarray, T_s: np.ndarray) -> np.ndarray:
-    """Index of the UE with the largest tau_n,k per segment, -1 where nobody is served."""
-    tau = np.asarray(tau_s, float)
-    k = np.argmax(tau, axis=1)
-    served = tau[np.arange(len(k)), k] > 1e-9 * np.maximum(np.asarray(T_s, float), 1e-12)
-    return np.where(served, k, -1)
+def served_share(T_s, tau_s, eta_s=None) -> np.ndarray:
+    """The share of segment n in which UE k receives data [-], [N x K]: sum_w eta_n,w,k / T_n
+    where the plan has eta (matching, Algorithm 2: the data ride on eta, eq. (19) per pair,
+    and tau_n,k only bounds their sum), else tau_n,k / T_n (general IRS usage, no IRS)."""
+    T = np.maximum(np.asarray(T_s, float), 1e-12)
+    t = np.asarray(tau_s, float) if eta_s is None else np.asarray(eta_s, float).sum(axis=1)
+    return t / T[:, None]
+
+
+def scheduled_ue(T_s, tau_s, eta_s=None) -> np.ndarray:
+    """Index of the UE with the largest :func:`served_share` per segment, -1 where nobody
+    has :data:`MIN_SHARE` of it (the colour of a segment; its links use the same rule)."""
+    share = served_share(T_s, tau_s, eta_s)
+    if share.shape[1] == 0:
+        return np.full(len(share), -1)
+    k = np.argmax(share, axis=1)
+    return np.where(share[np.arange(len(k)), k] >= MIN_SHARE, k, -1)
 
 
 def scene_extent(sc: dict) -> float:
@@ -194,24 +226,33 @@ def segment_links(technique: str, T_s, tau_s, eta_s, W: int) -> list[list[tuple[
     """The links of every segment n: ``links[n] = [(k, w, share), ...]``, UE k served through
     IRS w (``w = -1``: the direct UAV-UE k link) for the time share ``share`` [-] of T_n.
 
-    The link sets are those the closed form counts (:func:`pipeline.model.rate.delivered_mbit`):
-    the direct link of UE k with share tau_n,k / T_n; general IRS usage (eqs. (55)-(56)) adds
-    every IRS w with the same share; matching and Algorithm 2 (eq. (19) per pair) add the
-    pairs (w, k) with share eta_n,w,k / T_n; no IRS, none.  Shares below :data:`MIN_SHARE`
-    are left out."""
+    The link sets are those the closed form counts (:func:`pipeline.model.rate.delivered_mbit`,
+    by :func:`pipeline.model.rate.carrier_technique`).  UE k is served in segment n when its
+    :func:`served_share` is at least :data:`MIN_SHARE`; it then has its direct link (that
+    share), and
+    - general IRS usage (eqs. (55)-(56)): every IRS w, with the same share;
+    - matching and Algorithm 2 (eq. (19) per pair (w, k)): each IRS w with eta_n,w,k at least
+      :data:`MIN_SHARE` of UE k's served time (share eta_n,w,k / T_n), the largest one
+      always;
+    - no IRS: none."""
+    carrier = carrier_technique(technique, eta_s)
+    share = served_share(T_s, tau_s, None if carrier in ("general", "no_irs") else eta_s)
     T = np.maximum(np.asarray(T_s, float), 1e-12)
-    share = np.asarray(tau_s, float) / T[:, None]
-    eta_share = None if eta_s is None else np.asarray(eta_s, float) / T[:, None, None]
+    pair = None
+    if carrier in ("matching", "low_complexity"):
+        pair = np.asarray(eta_s, float) / T[:, None, None]  # [N x W x K]
     links: list = []
     for n in range(len(T)):
         seg: list[tuple[int, int, float]] = []
-        for k in np.flatnonzero(share[n] >= MIN_SHARE):
-            seg.append((int(k), -1, float(share[n, k])))
-            if technique == "general":
-                seg.extend((int(k), w, float(share[n, k])) for w in range(W))
-        if eta_share is not None and technique != "general":
-            for w, k in np.argwhere(eta_share[n] >= MIN_SHARE):
-                seg.append((int(k), int(w), float(eta_share[n, w, k])))
+        for k in np.flatnonzero(share[n] >= MIN_SHARE).tolist():
+            seg.append((k, -1, float(share[n, k])))
+            if carrier == "general":
+                seg.extend((k, w, float(share[n, k])) for w in range(W))
+            elif pair is not None:
+                x = pair[n, :, k]
+                ws = set(np.flatnonzero(x >= MIN_SHARE * share[n, k]).tolist())
+                ws.add(int(np.argmax(x)))
+                seg.extend((k, w, float(x[w])) for w in sorted(ws))
         links.append(seg)
     return links
 
@@ -224,8 +265,10 @@ class SceneLogger:
     one warning, after which the logger is inert (the live view must never break a run).
     """
 
-    def __init__(self, rec, scenario: dict, name: str = "case"):
+    def __init__(self, rec, scenario: dict, name: str = "case", iterates: bool = True):
         self.rec = rec
+        #: False for a verification's recording: no SCA iterates, so no styles of their series
+        self.iterates = iterates
         self.name = name
         self._broken = False
         self.sc = scenario
@@ -346,6 +389,20 @@ class SceneLogger:
             ),
             static=True,
         )
+        if self.iterates:
+            self._log_series_styles()
+        rec.log("flight/speed", rr.SeriesLines(names="V_n [m/s]", colors=(90, 90, 90)), static=True)
+        for k in range(len(ue)):
+            rec.log(
+                f"flight/share/ue{k + 1}",
+                rr.SeriesLines(names=f"UE {k + 1} served share", colors=ue_color(k)),
+                static=True,
+            )
+
+    def _log_series_styles(self) -> None:
+        import rerun as rr
+
+        rec = self.rec
         rec.log(
             "metrics/energy", rr.SeriesLines(names="E_tot [J]", colors=(31, 119, 180)), static=True
         )
@@ -356,24 +413,15 @@ class SceneLogger:
         )
         rec.log("metrics/flight_time", rr.SeriesLines(names="total flight time [s]"), static=True)
         rec.log("metrics/N", rr.SeriesLines(names="path segments N"), static=True)
-        rec.log("flight/speed", rr.SeriesLines(names="V_n [m/s]", colors=(90, 90, 90)), static=True)
-        for k in range(len(ue)):
-            rec.log(
-                f"flight/share/ue{k + 1}",
-                rr.SeriesLines(names=f"tau_n,{k + 1} / T_n", colors=ue_color(k)),
-                static=True,
-            )
 
-    def _log_plan(
-        self, q: np.ndarray, T: np.ndarray, tau: np.ndarray, static: bool = False
-    ) -> None:
-        """The trajectory of a plan, in 3-D and in the top view, at the stream's time (or
-        static)."""
+    def _log_plan(self, q: np.ndarray, T: np.ndarray, tau: np.ndarray, eta, static=False) -> None:
+        """The trajectory of a plan, in 3-D and in the top view, coloured by
+        :func:`scheduled_ue`, at the stream's time (or static)."""
         import rerun as rr
 
         rec = self.rec
         ext = scene_extent(self.sc)
-        sched = scheduled_ue(tau, T)
+        sched = scheduled_ue(T, tau, eta)
         colors = [_IDLE_COLOR if k < 0 else ue_color(int(k)) for k in sched]
         q3 = self._xyz(q, float(self.sc["H_A"]))
         rec.log(
@@ -400,7 +448,7 @@ class SceneLogger:
         q = np.asarray(it.q_m, float)
         T = np.asarray(it.T_s, float)
         tau = np.asarray(it.tau_s, float)
-        self._log_plan(q, T, tau)
+        self._log_plan(q, T, tau, it.eta_s)
         n = np.arange(len(T), dtype=float)
         rec.log("profile/speed", rr.BarChart(speeds(q, T), abscissa=n, color=(90, 90, 90)))
         for k in range(tau.shape[1]):
@@ -449,7 +497,8 @@ class SceneLogger:
 
     def _log_flight(self, res: Result, static_plan: bool = False) -> None:
         """The flight of the final plan on ``flight_time``/``flight_segment``: the UAV at q[n]
-        during segment n, its links, its speed and the time shares; then the UAV at q_F."""
+        for the T_n of segment n (the model evaluates segment n's rate there), its links, its
+        speed and the served shares; then the UAV at q_F."""
         import rerun as rr
 
         rec = self.rec
@@ -462,34 +511,42 @@ class SceneLogger:
         irs = self._xyz(sc["q_I"], float(sc["H_I"]))
         ue = self._xyz(sc["q_U"], float(sc["H_U"]))
         H_A = float(sc["H_A"])
-        r1 = link_radius(sc)
+        ext, r1 = scene_extent(sc), link_radius(sc)
         links = segment_links(res.technique, T, tau, res.eta_s, len(irs))
+        share = served_share(T, tau, res.eta_s)
         V = speeds(q, T)
         t = np.concatenate([[0.0], np.cumsum(T)])
+        verdict = judge_result(res)
         rec.reset_time()  # the flight rows carry the flight timelines only
         if static_plan:
-            self._log_plan(q, T, tau, static=True)
+            self._log_plan(q, T, tau, res.eta_s, static=True)
         for n in range(len(T) + 1):
             rec.set_time(FLIGHT_TIME, duration=float(t[n]))
             rec.set_time(FLIGHT_SEGMENT, sequence=n)
             uav = np.array([q[n, 0], q[n, 1], H_A])
-            if n == 0 and not static_plan:
-                self._log_plan(q, T, tau)
+            if n == 0:
+                if not static_plan:
+                    self._log_plan(q, T, tau, res.eta_s)
+                rec.log(
+                    "flight/status",
+                    rr.TextLog(
+                        f"the final plan ({verdict.detail()}): N = {len(T)} segments, "
+                        f"{t[-1]:.6g} s, E_tot = {res.energy_j:.6g} J",
+                        level=verdict.level,
+                    ),
+                )
             rec.log(
-                "world/uav",
-                rr.Points3D([uav], radii=0.012 * scene_extent(sc), colors=_UAV_COLOR, labels="UAV"),
+                "world/uav", rr.Points3D([uav], radii=0.012 * ext, colors=_UAV_COLOR, labels="UAV")
             )
-            rec.log(
-                "top/uav", rr.Points2D([q[n]], radii=0.02 * scene_extent(sc), colors=_UAV_COLOR)
-            )
+            rec.log("top/uav", rr.Points2D([q[n]], radii=0.02 * ext, colors=_UAV_COLOR))
             seg = links[n] if n < len(T) else []
-            direct = [(k, s) for k, w, s in seg if w < 0]
-            via = [(k, w, s) for k, w, s in seg if w >= 0]
+            direct = [(k, x) for k, w, x in seg if w < 0]
+            via = [(k, w, x) for k, w, x in seg if w >= 0]
             rec.log(
                 "world/links/direct",
                 rr.LineStrips3D(
                     [[uav, ue[k]] for k, _ in direct],
-                    radii=[max(r1 * s, 0.1 * r1) for _, s in direct],
+                    radii=[max(r1 * x, LINK_FLOOR * r1) for _, x in direct],
                     colors=[ue_color(k) for k, _ in direct],
                 ),
             )
@@ -497,7 +554,7 @@ class SceneLogger:
                 "world/links/irs",
                 rr.LineStrips3D(
                     [[uav, irs[w], ue[k]] for k, w, _ in via],
-                    radii=[max(r1 * s, 0.1 * r1) for _, _, s in via],
+                    radii=[max(r1 * x, LINK_FLOOR * r1) for _, _, x in via],
                     colors=[ue_color(k) for k, _, _ in via],
                 ),
             )
@@ -506,8 +563,8 @@ class SceneLogger:
                 continue
             rec.log("flight/speed", rr.Scalars(float(V[n])))
             for k in range(self.K):
-                rec.log(f"flight/share/ue{k + 1}", rr.Scalars(float(tau[n, k] / max(T[n], 1e-12))))
-            served = ", ".join(_served_text(k, s, via, res.technique, len(irs)) for k, s in direct)
+                rec.log(f"flight/share/ue{k + 1}", rr.Scalars(float(share[n, k])))
+            served = ", ".join(_served_text(k, x, via, res.technique, len(irs)) for k, x in direct)
             rec.log(
                 "flight/status",
                 rr.TextLog(
@@ -519,7 +576,7 @@ class SceneLogger:
 
 
 def _served_text(k: int, share: float, via: list, technique: str, W: int) -> str:
-    """``UE k (tau share; through IRS w: eta share, ...)`` for the flight log."""
+    """``UE k (served share; IRS w: eta share, ...)`` for the flight log."""
     if technique == "general":
         how = f"; through all {W} IRSs" if W else ""
     else:
