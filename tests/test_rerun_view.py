@@ -405,3 +405,19 @@ def test_replay_save_must_name_an_rrd(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "expected a file name ending in .rrd" in err[0]
     assert target.read_bytes() == before and sorted(os.listdir(tmp_path)) == ["plan.mcap"]
+
+
+def test_a_recording_made_again_in_one_thread_starts_with_no_time(tmp_path):
+    """Rerun keeps set_time per thread and recording id: rebuilding the same case's recording
+    twice in one thread (a client serving several runs) must not carry the first one's last
+    flight time into the second's SCA rows."""
+    from test_live import rrd_rows
+
+    mcap = _arch("matching")
+    assert L.rebuild_rrd(shutil.copy(mcap, tmp_path / mcap.name), tmp_path) is not None
+    first = rrd_rows(tmp_path / mcap.with_suffix(".rrd").name)
+    assert L.rebuild_rrd(tmp_path / mcap.name, tmp_path) is not None
+    again = rrd_rows(tmp_path / mcap.with_suffix(".rrd").name)
+    assert again == first
+    sca = [r for e, r in again if e == "/metrics/N"]
+    assert sca and not any("flight_segment', " in r and "sca_iteration', " in r for r in sca)

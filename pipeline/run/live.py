@@ -48,6 +48,10 @@ def _new_stream(rid: str):
     # log identical data
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
+    # Rerun keeps the time of set_time per thread and recording id: a stream with the id of
+    # one made earlier in this thread (the same case rebuilt again) starts with its last
+    # times, so rows of sca_iteration 0 carried the last flight_segment
+    rec.reset_time()
     return rec
 
 

@@ -573,6 +573,7 @@ class SceneLogger:
                     level="INFO",
                 ),
             )
+        rec.reset_time()  # nothing after the flight carries its times
 
 
 def _served_text(k: int, share: float, via: list, technique: str, W: int) -> str:
