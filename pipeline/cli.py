@@ -116,12 +116,39 @@ def build_parser() -> argparse.ArgumentParser:
         "need no shared file system, archives are written here",
     )
     r.add_argument(
+        "--cluster",
+        choices=("slurm", "pbs", "sge"),
+        default=None,
+        help="run the cases on batch jobs started here through dask-jobqueue "
+        "(pip install 'pipeline[cluster]'): one worker of one thread per job, "
+        "cancelled at the end and on Ctrl-C; job logs in <out>/cluster-jobs/ "
+        "(slurm is tested on a single node; pbs and sge are not)",
+    )
+    r.add_argument(
+        "--cluster-jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --cluster: worker jobs to submit (default 2; never more than distinct cases)",
+    )
+    r.add_argument(
+        "--cluster-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with --cluster: a keyword of dask-jobqueue's job, e.g. memory=4GiB, "
+        "walltime=04:00:00, queue=NAME, account=NAME, interface=ib0 (repeatable; "
+        "a list-valued key such as job_extra_directives=--exclusive repeated "
+        "builds a list; defaults cores=1 processes=1 memory=4GiB "
+        "job_name=pipeline-worker)",
+    )
+    r.add_argument(
         "--wait-workers",
         type=float,
         default=None,
         metavar="SECONDS",
-        help="with --scheduler: how long to wait for its first worker before "
-        "giving up with exit 1 (default 600; a cluster job may take minutes "
+        help="with --scheduler or --cluster: how long to wait for the first worker "
+        "before giving up with exit 1 (default 600; a cluster job may take minutes "
         "to start)",
     )
     r.add_argument(
@@ -399,6 +426,40 @@ def _check_save(path: Path) -> None:
     _check_writable(anc)
 
 
+def _cluster_spec(a, scheduler: str | None):
+    """``--cluster``, ``--cluster-jobs`` and ``--cluster-option`` of ``run`` checked (a
+    UsageError naming what is wrong): a :class:`pipeline.run.executor.JobQueueSpec`, or None
+    without ``--cluster``."""
+    if a.cluster is None:
+        for flag, given in (
+            ("--cluster-jobs", a.cluster_jobs is not None),
+            ("--cluster-option", bool(a.cluster_option)),
+        ):
+            if given:
+                raise UsageError(f"{flag} needs --cluster (e.g. --cluster slurm)")
+        return None
+    if a.jobs is not None:
+        raise UsageError(
+            f"--jobs {a.jobs} and --cluster {a.cluster} exclude each other: the cluster's "
+            f"jobs run the cases (--cluster-jobs N sets how many)"
+        )
+    if a.scheduler is not None:  # $PIPELINE_SCHEDULER is a default that --cluster overrides
+        raise UsageError(
+            f"--scheduler {scheduler} and --cluster {a.cluster} exclude each other: "
+            f"--cluster starts its own scheduler"
+        )
+    from pipeline.run import executor
+
+    n = a.cluster_jobs if a.cluster_jobs is not None else executor.DEFAULT_CLUSTER_JOBS
+    if n < 1:
+        raise UsageError(f"--cluster-jobs {n}: expected an integer >= 1")
+    try:
+        options = executor.jobqueue_options(a.cluster, a.cluster_option)
+    except (ImportError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    return executor.JobQueueSpec(a.cluster, n, options)
+
+
 def cmd_run(a) -> int:
     from pipeline.study.load import load_study
 
@@ -413,9 +474,13 @@ def cmd_run(a) -> int:
         raise UsageError(f"{where}: {e}") from None
     if a.wait_workers is not None and not (a.wait_workers >= 0 and a.wait_workers < 1e7):
         raise UsageError(f"--wait-workers {a.wait_workers:g}: expected seconds from 0 to 1e7")
-    if a.wait_workers is not None and scheduler is None:
+    cluster = _cluster_spec(a, scheduler)
+    if cluster is not None:
+        scheduler = None
+    if a.wait_workers is not None and scheduler is None and cluster is None:
         raise UsageError(
-            "--wait-workers needs --scheduler (the embedded cluster starts its own workers)"
+            "--wait-workers needs --scheduler or --cluster (the embedded cluster starts its "
+            "own workers)"
         )
     if scheduler is not None and a.jobs is not None:
         raise UsageError(
@@ -449,6 +514,7 @@ def cmd_run(a) -> int:
             rerun_url=a.rerun_url,
             scheduler=scheduler,
             wait_workers_s=a.wait_workers,
+            cluster=cluster,
         )
     )
     if rc not in (0, 1):  # bad input or interrupted: no figures

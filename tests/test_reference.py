@@ -46,7 +46,7 @@ def _diff_lines(out: str) -> str:
 
 #: pinned in constraints.txt for the executor's fault handling, not for numbers: archives
 #: do not record them (pipeline/store/provenance.py)
-EXECUTOR_PINS = ("dask", "distributed")
+EXECUTOR_PINS = ("dask", "distributed", "dask-jobqueue")
 
 
 def test_committed_archives_are_the_reference_study_made_with_the_pinned_versions():

@@ -1,9 +1,12 @@
-"""Cases on dask.distributed: an embedded LocalCluster or a running scheduler (docs/design.md
-section 10).
+"""Cases on dask.distributed: an embedded LocalCluster, a running scheduler or a batch
+system's jobs (docs/design.md section 10).
 
 :func:`open_client` starts a ``LocalCluster`` of ``jobs`` worker processes, one thread each
 (Clarabel and numpy are not to be oversubscribed), or connects to a scheduler
-(``tcp://host:8786``).  :func:`run_on_dask` computes the distinct cases of a sweep there:
+(``tcp://host:8786``); :func:`open_jobqueue` starts a dask-jobqueue cluster (Slurm; PBS and
+SGE untested) whose scheduler runs in this process and whose workers are batch jobs of one
+process and one thread each, cancelled when the session closes.  :func:`run_on_dask`
+computes the distinct cases of a sweep there:
 
 * the cache check and the claim of each case id (``<out>/.claims/<id>.lock``) happen here, in
   the client, before a case is submitted, so two runs into one ``--out`` never compute a case
@@ -74,6 +77,39 @@ HANDSHAKE_GRACE_S = 5.0
 #: [s]: a Slurm or PBS job may take minutes to start, and a scheduler with no worker would
 #: otherwise wait forever
 WAIT_WORKERS_S = 600.0
+
+#: the batch systems of ``run --cluster``: dask-jobqueue's cluster class of each (only Slurm
+#: is tested, on a single-node Slurm: tests/test_slurm.py)
+JOBQUEUE_CLUSTERS = {"slurm": "SLURMCluster", "pbs": "PBSCluster", "sge": "SGECluster"}
+#: the batch systems' names as the messages give them
+JOBQUEUE_NAMES = {"slurm": "Slurm", "pbs": "PBS", "sge": "SGE"}
+#: the worker jobs' settings unless ``--cluster-option`` gives others: one worker process of
+#: one thread per job (Clarabel and numpy are not to be oversubscribed, as on the embedded
+#: cluster), 4 GiB (a case takes a few hundred MiB; 4 GiB a core is a common share of a
+#: node), and a job name that ``squeue -n`` finds
+JOB_DEFAULTS: dict[str, Any] = {
+    "cores": 1,
+    "processes": 1,
+    "memory": "4GiB",
+    "job_name": "pipeline-worker",
+}
+#: the folder under ``--out`` of the jobs' own logs (``<job_name>-<job id>.out/.err``): kept,
+#: a failed job's log is the only clue to why it failed
+JOB_LOGS_DIR = "cluster-jobs"
+#: worker jobs of ``--cluster`` when ``--cluster-jobs`` is not given: a forgotten flag does
+#: not flood a shared queue; no more jobs than distinct cases are started anyway
+DEFAULT_CLUSTER_JOBS = 2
+#: dask-jobqueue's keywords that ``--cluster-option`` does not take: set by the pipeline
+#: (``scheduler``, ``name``, ``config_name``), objects that KEY=VALUE cannot give
+#: (``security``: TLS is not supported), and the deprecated names of others
+JOBQUEUE_REFUSED = frozenset(
+    {"self", "scheduler", "name", "config_name", "security"}
+    | {"extra", "job_extra", "env_extra", "header_skip", "project"}
+)
+#: the cluster's own keywords that ``--cluster-option`` takes besides the Job class's
+JOBQUEUE_CLUSTER_KEYS = frozenset({"interface", "protocol"})
+#: how long closing a dask-jobqueue cluster (cancelling its jobs) may take [s]
+JOBQUEUE_CLOSE_S = 20.0
 
 #: cases in flight per worker thread: enough to keep every worker busy while the client
 #: installs a result, few enough that Ctrl-C has little to cancel and claims stay few
@@ -222,11 +258,15 @@ class DaskSession:
         where: str = "",
         lazy: int | None = None,
         scratch: str | None = None,
+        jobqueue: bool = False,
     ):
         self._client, self.cluster, self.where, self.lazy = client, cluster, where, lazy
         #: the embedded cluster's private scratch folder (Dask's lock files and worker
         #: space), removed by :meth:`close`
         self.scratch = scratch
+        #: ``cluster`` is a dask-jobqueue cluster: its workers are batch jobs, cancelled by
+        #: :meth:`close`, not processes of this one
+        self.jobqueue = jobqueue
 
     @property
     def client(self):
@@ -255,6 +295,9 @@ class DaskSession:
 
                 shutil.rmtree(self.scratch, ignore_errors=True)
             return
+        if self.jobqueue:
+            self._close_jobqueue()
+            return
         if fast and self.cluster is not None:
             self._kill_local_workers()
         timeout = 2 if fast else 20
@@ -272,6 +315,39 @@ class DaskSession:
             import shutil
 
             shutil.rmtree(self.scratch, ignore_errors=True)
+
+    def _close_jobqueue(self) -> None:
+        """Disconnect and cancel every batch job of the dask-jobqueue cluster (also after
+        Ctrl-C: its workers run elsewhere, and their cancelled cases stop with the job).
+        ``cluster.close`` cancels them (``scancel``); the ids known beforehand are cancelled
+        once more afterwards in case it did not finish in its time (a job already gone is
+        not an error)."""
+        import subprocess
+
+        jobs = list(getattr(self.cluster, "workers", {}).values())
+        ids = [str(j.job_id) for j in jobs if getattr(j, "job_id", None)]
+        cancel = getattr(type(jobs[0]), "cancel_command", None) if jobs else None
+        try:
+            if self._client is not None:
+                self._client.close(timeout=JOBQUEUE_CLOSE_S)
+        except Exception:
+            pass
+        try:
+            if self.cluster is not None:
+                self.cluster.close(timeout=JOBQUEUE_CLOSE_S)
+        except Exception:
+            pass
+        if ids and cancel:
+            try:
+                subprocess.run(
+                    [*cancel.split(), *ids],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    timeout=JOBQUEUE_CLOSE_S,
+                    check=False,
+                )
+            except (OSError, subprocess.TimeoutExpired):
+                pass
 
     def _kill_local_workers(self) -> None:
         """SIGKILL the worker processes of the embedded cluster, which this process started
@@ -397,6 +473,203 @@ def open_client(
             raise KeyboardInterrupt
     except BaseException:
         with _sigint_held():  # a second Ctrl-C waits until the cluster is stopped
+            session.close(fast=True)
+        raise
+    return session
+
+
+# ---------------------------------------------------------------------------- batch jobs
+
+
+@dataclasses.dataclass(frozen=True)
+class JobQueueSpec:
+    """``run --cluster KIND --cluster-jobs JOBS --cluster-option ...``: the batch system
+    (a key of :data:`JOBQUEUE_CLUSTERS`), the worker jobs to start, and dask-jobqueue's
+    keyword arguments of each job (checked by :func:`jobqueue_options`, without
+    :data:`JOB_DEFAULTS`, which :func:`open_jobqueue` adds)."""
+
+    kind: str
+    jobs: int
+    options: dict
+
+
+def _jobqueue(kind: str):
+    """dask-jobqueue's cluster class of ``kind``; ImportError naming the install when
+    dask-jobqueue is missing."""
+    try:
+        import dask_jobqueue
+    except ImportError:
+        raise ImportError(
+            f"--cluster {kind} needs dask-jobqueue: pip install 'pipeline[cluster]' "
+            f"(or pip install dask-jobqueue)"
+        ) from None
+    return getattr(dask_jobqueue, JOBQUEUE_CLUSTERS[kind])
+
+
+def jobqueue_keys(kind: str) -> dict[str, Any]:
+    """The keys ``--cluster-option`` takes for ``kind``, each with its default from
+    dask-jobqueue's configuration (``jobqueue.<kind>.<key>``; a list there makes the key
+    list-valued): the keyword parameters of the Job class (``SLURMJob``...) and of its base
+    ``Job``, read from their signatures, and :data:`JOBQUEUE_CLUSTER_KEYS`, less
+    :data:`JOBQUEUE_REFUSED`."""
+    import inspect
+
+    import dask
+    from dask_jobqueue.core import Job
+
+    cls = _jobqueue(kind)
+    names: set[str] = set(JOBQUEUE_CLUSTER_KEYS)
+    for f in (cls.job_cls.__init__, Job.__init__):
+        for p in inspect.signature(f).parameters.values():
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+                names.add(p.name)
+    config = cls.job_cls.config_name
+    return {
+        n: dask.config.get(f"jobqueue.{config}.{n.replace('_', '-')}", None)
+        for n in sorted(names - JOBQUEUE_REFUSED)
+    }
+
+
+def _scalar(text: str) -> Any:
+    """A ``--cluster-option`` value: an integer, a float, true/false, else the text."""
+    if re.fullmatch(r"[+-]?\d+", text):
+        return int(text)
+    if re.fullmatch(r"[+-]?(\d+\.\d*|\.\d+)([eE][+-]?\d+)?", text):
+        return float(text)
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    return text
+
+
+def jobqueue_options(kind: str, pairs: list[str]) -> dict[str, Any]:
+    """``--cluster-option KEY=VALUE`` (repeatable) as dask-jobqueue keyword arguments for
+    ``kind``; a list-valued key (``job_extra_directives``...) repeated builds a list.  Raises
+    ImportError without dask-jobqueue, ValueError naming the bad pair otherwise: no ``=``,
+    a key the Job class does not take (listing those it takes), a scalar key given twice, a
+    value the Job class refuses (it is built once here, writing nothing: a bad ``memory``,
+    say), or an ``interface`` this machine does not have."""
+    keys = jobqueue_keys(kind)
+    got: dict[str, Any] = {}
+    for pair in pairs:
+        key, eq, value = pair.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ValueError(f"--cluster-option {pair!r}: expected KEY=VALUE, e.g. memory=4GiB")
+        if key not in keys:
+            raise ValueError(
+                f"--cluster-option {pair!r}: {key!r} is not a keyword of dask-jobqueue's "
+                f"{JOBQUEUE_CLUSTERS[kind]} jobs; expected one of {', '.join(keys)}"
+            )
+        if isinstance(keys[key], list):
+            got.setdefault(key, []).append(value)
+        elif key in got:
+            raise ValueError(
+                f"--cluster-option {pair!r}: {key} is given twice (it takes one value)"
+            )
+        else:
+            got[key] = _scalar(value)
+    if "interface" in got:
+        import psutil
+
+        have = sorted(psutil.net_if_addrs())
+        if got["interface"] not in have:
+            raise ValueError(
+                f"--cluster-option interface={got['interface']}: no such network interface "
+                f"here; expected one of {', '.join(have)}"
+            )
+    job_kw = {k: v for k, v in {**JOB_DEFAULTS, **got}.items() if k not in ("protocol",)}
+    job_kw.pop("log_directory", None)  # the check must not create it
+    cls = _jobqueue(kind)
+    try:
+        job = cls.job_cls("tcp://127.0.0.1:8786", name="pipeline-check", **job_kw)
+        job.job_script()
+    except (TypeError, ValueError, KeyError) as e:
+        raise ValueError(
+            f"--cluster-option: dask-jobqueue's {JOBQUEUE_CLUSTERS[kind]} refuses "
+            f"{', '.join(pairs) or 'the defaults'}: {' '.join(str(e).split())}"
+        ) from None
+    return got
+
+
+def _sbatch_error(e: BaseException) -> str:
+    """The last line of a failed submission's stderr (dask-jobqueue's RuntimeError quotes
+    the command, its stdout and stderr), else the error."""
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(e).__name__
+
+
+def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskSession:
+    """Start a dask-jobqueue cluster of ``spec`` (its scheduler in this process, with
+    :data:`WORKER_LOSSES_ALLOWED`), submit ``spec.jobs`` worker jobs of
+    :data:`JOB_DEFAULTS` overridden by ``spec.options``, and wait up to ``wait_workers_s``
+    [s] for the first worker (saying on stderr that it waits).  The jobs' logs go to
+    ``<out>/cluster-jobs/``; each job works in its node's temporary directory
+    (``$TMPDIR`` or /tmp: its current folder and the worker's ``local_directory``), so
+    nothing is written in this process's current folder.  Raises OSError (the jobs
+    cancelled) when the batch system refuses a job or no worker comes in time; on Ctrl-C
+    (KeyboardInterrupt) the jobs are cancelled too."""
+    import shutil
+
+    import dask
+    from distributed import Client
+
+    name = JOBQUEUE_NAMES[spec.kind]
+    cls = _jobqueue(spec.kind)
+    submit = cls.job_cls.submit_command
+    if shutil.which(submit) is None:
+        raise OSError(f"--cluster {spec.kind}: {submit} is not on PATH (is this a {name} host?)")
+    opts = {**JOB_DEFAULTS, **spec.options}
+    logs = out / JOB_LOGS_DIR
+    opts.setdefault("log_directory", str(logs.absolute()))
+    opts.setdefault("local_directory", "${TMPDIR:-/tmp}")
+    # the job's current folder: the node's temporary directory, not the one sbatch was run
+    # from (this process's, which gets nothing)
+    opts["job_script_prologue"] = ['cd "${TMPDIR:-/tmp}"', *opts.get("job_script_prologue", [])]
+    session = DaskSession(None, None, "", jobqueue=True)
+    try:
+        with (
+            dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSSES_ALLOWED}),
+            _sigint_held() as seen,
+        ):
+            # the cluster's event loop thread and the sbatch/scancel it runs inherit the
+            # blocked SIGINT: a Ctrl-C in the terminal cannot interrupt a scancel
+            session.cluster = cluster = cls(
+                scheduler_options={"dashboard_address": ":0"}, silence_logs="error", **opts
+            )
+            session._client = Client(cluster, set_as_default=False)
+            cluster.scale(jobs=spec.jobs)
+            try:
+                cluster.sync(cluster._correct_state)  # the submissions, with their errors
+            except Exception as e:
+                raise OSError(
+                    f"{name} refused a worker job ({submit}): {_sbatch_error(e)}"
+                ) from None
+        if seen:
+            raise KeyboardInterrupt
+        ids = [str(j.job_id) for j in cluster.workers.values()]
+        session.where = (
+            f"{name} cluster {cluster.scheduler_address}, {spec.jobs} jobs "
+            f"{opts['job_name']} {','.join(ids)}, logs in {logs}"
+        )
+        if not session._client.nthreads():
+            import sys
+
+            print(
+                f"the {name} cluster has no worker yet: waiting up to {wait_workers_s:g} s "
+                f"(--wait-workers) for its jobs {','.join(ids)}",
+                file=sys.stderr,
+                flush=True,
+            )
+            try:
+                session._client.wait_for_workers(1, timeout=wait_workers_s)
+            except (TimeoutError, OSError):
+                raise OSError(
+                    f"no worker of the {name} cluster after {wait_workers_s:g} s "
+                    f"(--wait-workers); its jobs {','.join(ids)} were cancelled; their logs "
+                    f"are in {logs}"
+                ) from None
+    except BaseException:
+        with _sigint_held():  # a second Ctrl-C waits until the jobs are cancelled
             session.close(fast=True)
         raise
     return session

@@ -246,6 +246,7 @@ def run_studies(
     scheduler: str | None = None,
     wait_workers_s: float | None = None,
     stage: Stage | None = None,
+    cluster=None,
 ) -> int:
     """Run the cases of several studies, each distinct case id once (``run all``).
 
@@ -262,7 +263,11 @@ def run_studies(
     read from a reused archive) or 130 (Ctrl-C); bad input raises
     :class:`pipeline.study.schema.ConfigError` before anything is written.  ``stage``:
     the function that computes a case, passed to every worker (None: the registry's,
-    :func:`pipeline.run.runner.default_stage`).
+    :func:`pipeline.run.runner.default_stage`).  ``cluster``: a
+    :class:`pipeline.run.executor.JobQueueSpec` instead of ``jobs`` and ``scheduler``: the
+    cases run on batch jobs (Slurm) of a dask-jobqueue cluster started here before anything
+    else is written (no more jobs than distinct cases; an OSError, exit 1, when none starts
+    within ``wait_workers_s``) and cancelled at the end, on an error and on Ctrl-C.
     """
     from pipeline.run.progress import Progress
 
@@ -273,7 +278,8 @@ def run_studies(
     store = CaseStore(out, fingerprint=stage_fingerprint(stage))
     # bad input raises ConfigError here, before anything is written (the study checks ran
     # when the studies were loaded)
-    per_study, work = plan(studies, parallel=jobs > 1 or scheduler is not None)
+    remote = scheduler is not None or cluster is not None  # not the embedded cluster
+    per_study, work = plan(studies, parallel=jobs > 1 or remote)
     sources = {st.name: st.source for st in studies}
     memo: dict = {}
     for w in work:
@@ -282,13 +288,20 @@ def run_studies(
     capped = jobs > len(work) > 1
     jobs = max(min(jobs, len(work)), 1)  # no more workers than distinct cases
     session = None
-    if scheduler is not None or (jobs > 1 and len(work) > 1):
-        from pipeline.run.executor import WAIT_WORKERS_S, DaskSession, open_client
+    if remote or (jobs > 1 and len(work) > 1):
+        from pipeline.run.executor import WAIT_WORKERS_S, DaskSession, open_client, open_jobqueue
 
-        # a scheduler is connected to before anything is written (an OSError if it does not
-        # answer); an embedded cluster starts with the first case that is not archived
+        # a scheduler is connected to (a batch cluster started) before anything else is
+        # written (an OSError if it does not answer); an embedded cluster starts with the
+        # first case that is not archived
         wait = WAIT_WORKERS_S if wait_workers_s is None else wait_workers_s
-        session = open_client(jobs, scheduler, wait) if scheduler else DaskSession(lazy=jobs)
+        if cluster is not None:
+            n_jobs = max(min(cluster.jobs, len(work)), 1)  # no more jobs than distinct cases
+            session = open_jobqueue(dataclasses.replace(cluster, jobs=n_jobs), out, wait)
+        elif scheduler:
+            session = open_client(jobs, scheduler, wait)
+        else:
+            session = DaskSession(lazy=jobs)
     live = None
     if rerun != "off":
         from pipeline.run.live import LiveSession
@@ -299,7 +312,9 @@ def run_studies(
             if session is not None:
                 session.close()
             raise ConfigError(str(e)) from None
-    if scheduler is not None and session is not None:
+    if cluster is not None and session is not None:
+        par = f" ({session.where})"
+    elif scheduler is not None and session is not None:
         par = f" (Dask scheduler {scheduler}, {session.threads()} worker threads now)"
     else:
         par = f" ({jobs} jobs{', one per distinct case' if capped else ''})" if jobs > 1 else ""
