@@ -108,6 +108,8 @@ JOBQUEUE_REFUSED = frozenset(
 )
 #: the cluster's own keywords that ``--cluster-option`` takes besides the Job class's
 JOBQUEUE_CLUSTER_KEYS = frozenset({"interface", "protocol"})
+#: how often ``run --cluster`` looks for its first worker [s]
+JOBQUEUE_POLL_S = 0.5
 #: how long closing a dask-jobqueue cluster (cancelling its jobs) may take [s]
 JOBQUEUE_CLOSE_S = 20.0
 
@@ -324,9 +326,12 @@ class DaskSession:
         not an error)."""
         import subprocess
 
-        jobs = list(getattr(self.cluster, "workers", {}).values())
-        ids = [str(j.job_id) for j in jobs if getattr(j, "job_id", None)]
-        cancel = getattr(type(jobs[0]), "cancel_command", None) if jobs else None
+        # ids only: a Job object still referenced when the cluster closes fails its check
+        # that every job it created is closed (dask-jobqueue's Job.close leaves its status),
+        # and the process then waited 10 s at exit for distributed to close it again
+        workers = getattr(self.cluster, "workers", {})
+        ids = [str(j.job_id) for j in workers.values() if getattr(j, "job_id", None)]
+        cancel = getattr(getattr(self.cluster, "job_cls", None), "cancel_command", None)
         try:
             if self._client is not None:
                 self._client.close(timeout=JOBQUEUE_CLOSE_S)
@@ -496,6 +501,13 @@ class JobQueueSpec:
 def _jobqueue(kind: str):
     """dask-jobqueue's cluster class of ``kind``; ImportError naming the install when
     dask-jobqueue is missing."""
+    # importing dask_jobqueue (its runner module) replaces the SIGINT handler with one that
+    # calls sys.exit(): a Ctrl-C would end the run with exit 0, not cancel it (exit 130);
+    # the handler in place before is put back
+    try:
+        before = signal.getsignal(signal.SIGINT)
+    except ValueError:  # pragma: no cover - no signals here
+        before = None
     try:
         import dask_jobqueue
     except ImportError:
@@ -503,6 +515,12 @@ def _jobqueue(kind: str):
             f"--cluster {kind} needs dask-jobqueue: pip install 'pipeline[cluster]' "
             f"(or pip install dask-jobqueue)"
         ) from None
+    finally:
+        if before is not None and signal.getsignal(signal.SIGINT) is not before:
+            try:
+                signal.signal(signal.SIGINT, before)
+            except ValueError:  # not the main thread: it cannot have been replaced
+                pass
     return getattr(dask_jobqueue, JOBQUEUE_CLUSTERS[kind])
 
 
@@ -515,9 +533,10 @@ def jobqueue_keys(kind: str) -> dict[str, Any]:
     import inspect
 
     import dask
+
+    cls = _jobqueue(kind)  # first: it imports dask_jobqueue
     from dask_jobqueue.core import Job
 
-    cls = _jobqueue(kind)
     names: set[str] = set(JOBQUEUE_CLUSTER_KEYS)
     for f in (cls.job_cls.__init__, Job.__init__):
         for p in inspect.signature(f).parameters.values():
@@ -637,16 +656,23 @@ def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskS
                 scheduler_options={"dashboard_address": ":0"}, silence_logs="error", **opts
             )
             session._client = Client(cluster, set_as_default=False)
-            cluster.scale(jobs=spec.jobs)
+
+            async def submit_jobs() -> None:
+                # what cluster.scale(jobs=...) does, but awaited here, so that a refused
+                # submission raises to us (scale leaves it to a callback that only logs it)
+                while len(cluster.worker_spec) < spec.jobs:
+                    cluster.worker_spec.update(cluster.new_worker_spec())
+                await cluster._correct_state()
+
             try:
-                cluster.sync(cluster._correct_state)  # the submissions, with their errors
+                cluster.sync(submit_jobs)
             except Exception as e:
                 raise OSError(
                     f"{name} refused a worker job ({submit}): {_sbatch_error(e)}"
                 ) from None
         if seen:
             raise KeyboardInterrupt
-        ids = [str(j.job_id) for j in cluster.workers.values()]
+        ids = sorted((str(j.job_id) for j in cluster.workers.values()), key=lambda i: (len(i), i))
         session.where = (
             f"{name} cluster {cluster.scheduler_address}, {spec.jobs} jobs "
             f"{opts['job_name']} {','.join(ids)}, logs in {logs}"
@@ -660,9 +686,12 @@ def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskS
                 file=sys.stderr,
                 flush=True,
             )
-            try:
-                session._client.wait_for_workers(1, timeout=wait_workers_s)
-            except (TimeoutError, OSError):
+            # polled, not Client.wait_for_workers: a Ctrl-C in that wait came out as its
+            # timeout
+            deadline = time.monotonic() + wait_workers_s
+            while not session._client.nthreads() and time.monotonic() < deadline:
+                time.sleep(JOBQUEUE_POLL_S)
+            if not session._client.nthreads():
                 raise OSError(
                     f"no worker of the {name} cluster after {wait_workers_s:g} s "
                     f"(--wait-workers); its jobs {','.join(ids)} were cancelled; their logs "
