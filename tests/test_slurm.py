@@ -142,6 +142,24 @@ def test_cluster_options_follow_the_job_class_signature():
     assert {"cores", "processes", "memory", "job_name"} <= set(X.JOB_DEFAULTS)
 
 
+def test_importing_dask_jobqueue_keeps_ctrl_c_a_keyboard_interrupt():
+    """dask_jobqueue's runner module sets a SIGINT handler that calls sys.exit() when it is
+    imported (a Ctrl-C would end a run with exit 0 instead of cancelling it, exit 130); the
+    executor puts the one before back.  In a fresh interpreter, where it is not imported
+    yet."""
+    code = (
+        "import signal\n"
+        "from pipeline.run import executor as X\n"
+        "before = signal.getsignal(signal.SIGINT)\n"
+        "X.jobqueue_keys('slurm')\n"
+        "import dask_jobqueue\n"
+        "assert signal.getsignal(signal.SIGINT) is before, signal.getsignal(signal.SIGINT)\n"
+        "print('kept')\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.strip() == "kept", p.stdout + p.stderr
+
+
 def test_wait_workers_is_taken_with_cluster(tmp_path, capsys):
     """--wait-workers with --cluster passes the usage checks (a bad value still does not)."""
     from pipeline.cli import main
