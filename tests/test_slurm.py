@@ -215,6 +215,9 @@ def _cancel_mid_case(address: str, run: subprocess.Popen, lines: list, out: Path
 
     pattern = re.compile(r": \S+ Q=\S+ ([0-9a-f]{12}): it ([0-9]+) E=")
     with Client(address, timeout=30, set_as_default=False) as c:
+        # the run's own scheduler allows the embedded cluster's worker losses per case
+        allowed = c.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+        assert allowed == X.WORKER_LOSSES_ALLOWED
         for _ in range(2400):
             assert run.poll() is None, "the run ended before a job was cancelled"
             archived = {p.stem.rsplit("_", 1)[-1] for p in out.glob("ex/*.mcap")}
