@@ -638,8 +638,8 @@ def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskS
     if shutil.which(submit) is None:
         raise OSError(f"--cluster {spec.kind}: {submit} is not on PATH (is this a {name} host?)")
     opts = {**JOB_DEFAULTS, **spec.options}
-    logs = out / JOB_LOGS_DIR
-    opts.setdefault("log_directory", str(logs.absolute()))
+    opts.setdefault("log_directory", str((out / JOB_LOGS_DIR).absolute()))
+    logs = Path(opts["log_directory"])
     opts.setdefault("local_directory", "${TMPDIR:-/tmp}")
     # the job's current folder: the node's temporary directory, not the one sbatch was run
     # from (this process's, which gets nothing)
@@ -686,8 +686,7 @@ def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskS
                 file=sys.stderr,
                 flush=True,
             )
-            # polled, not Client.wait_for_workers: a Ctrl-C in that wait came out as its
-            # timeout
+            # polled in short sleeps, which a Ctrl-C interrupts at once
             deadline = time.monotonic() + wait_workers_s
             while not session._client.nthreads() and time.monotonic() < deadline:
                 time.sleep(JOBQUEUE_POLL_S)

@@ -157,4 +157,8 @@ case "$state" in
 idle | mixed | allocated) ;;
 *) die "node $host is '${state:-not known to sinfo}' after ${IDLE_TIMEOUT_S} s (see /var/log/slurm/slurmctld.log and slurmd.log)" ;;
 esac
-echo "single-node Slurm up: node $host $state, partition $(sinfo --noheader --format=%R | head -n 1), $(sinfo --noheader --format=%c | head -n 1) CPUs"
+if [ "$own" = 1 ]; then
+    echo "single-node Slurm up: node $host $state, partition $(sinfo --noheader --format=%R | head -n 1), $(sinfo --noheader --format=%c | head -n 1) CPUs"
+else
+    echo "single-node Slurm up: the existing configuration $CONF (not this script's) has a node $state"
+fi
