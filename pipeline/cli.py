@@ -8,7 +8,9 @@ error (a :class:`pipeline.study.schema.ConfigError`, a bad argument) prints exac
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import stat
 import sys
 from pathlib import Path
@@ -481,7 +483,8 @@ def cmd_run(a) -> int:
     from pipeline.run.executor import SCHEDULER_ENV, scheduler_address
 
     try:
-        scheduler = scheduler_address(a.scheduler)
+        # $PIPELINE_SCHEDULER is a default that --cluster overrides: not even read then
+        scheduler = None if a.cluster and a.scheduler is None else scheduler_address(a.scheduler)
     except ValueError as e:
         where = "--scheduler" if a.scheduler is not None else f"${SCHEDULER_ENV}"
         raise UsageError(f"{where}: {e}") from None
@@ -517,6 +520,48 @@ def cmd_run(a) -> int:
     from pipeline.run import sweep
 
     jobs = a.jobs if a.jobs is not None else sweep.default_jobs()
+    with _terminate_as_interrupt() as got:
+        try:
+            rc = _run_and_draw(a, studies, jobs, scheduler, cluster)
+        except KeyboardInterrupt:
+            if not got:
+                raise
+            print(f"error: stopped by signal {got[0]}", file=sys.stderr)
+            rc = 130
+    return 128 + got[0] if got and rc == 130 else rc
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM and SIGHUP (a batch allocation's end, ``timeout``, a lost ssh session) stop a
+    run as a Ctrl-C does: they send this process SIGINT, so that its deferral while a case is
+    archived and while a cluster starts applies, run.json is written and a cluster's jobs
+    are cancelled.  Yields the signals received; the run's exit code is then 128 + it."""
+    got: list[int] = []
+
+    def handler(signum, frame):
+        got.append(signum)
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # a background job
+            raise KeyboardInterrupt
+        os.kill(os.getpid(), signal.SIGINT)
+
+    old = {}
+    try:
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            old[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread (an API caller's thread): left as they are
+        pass
+    try:
+        yield got
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _run_and_draw(a, studies, jobs: int, scheduler, cluster) -> int:
+    """``run``'s sweep, then its figures."""
+    from pipeline.run import sweep
+
     rc = int(
         sweep.run_studies(
             studies,

@@ -83,13 +83,19 @@ FAKE_ENV = {"PIPELINE_FAKE_SLEEP_S": "0.5", "PIPELINE_FAKE_ITERATIONS": "8"}
         ),
         (
             ["--cluster", "slurm", "--cluster-option", "memory=lots"],
-            "dask-jobqueue's SLURMCluster refuses memory=lots",
+            "--cluster-option memory=lots: expected a positive size",
         ),
         (
             ["--cluster", "slurm", "--cluster-option", "interface=nosuchif0"],
             "interface=nosuchif0: no such network interface here; expected one of",
         ),
         (["--cluster", "lsf"], "argument --cluster: invalid choice: 'lsf'"),
+        (["--cluster", "slurm", "--cluster-option", "processes=0"], "expected an integer >= 1"),
+        (["--cluster", "slurm", "--cluster-option", "cores=-2"], "expected an integer >= 1"),
+        (["--cluster", "slurm", "--cluster-option", "protocol=tls://"], "not a keyword"),
+        (["--cluster", "slurm", "--cluster-option", "memory=0"], "expected a positive size"),
+        (["--cluster", "slurm", "--cluster-option", "nanny=maybe"], "expected true or false"),
+        (["--cluster", "slurm", "--cluster-option", "death_timeout=x"], "expected a number"),
     ],
 )
 def test_a_bad_cluster_flag_is_one_line_exit_2_and_nothing_written(tmp_path, args, needle, capsys):
@@ -140,6 +146,25 @@ def test_cluster_options_follow_the_job_class_signature():
         "memory": "2GiB",
     }
     assert {"cores", "processes", "memory", "job_name"} <= set(X.JOB_DEFAULTS)
+    # typed by the key, not by the look: an account or partition of digits stays a string
+    assert X.jobqueue_options("slurm", ["account=00123", "queue=007", "nanny=no"]) == {
+        "account": "00123",
+        "queue": "007",
+        "nanny": False,
+    }
+    # SGE's project is its qsub -P; only Slurm's deprecated alias of account is refused
+    assert X.jobqueue_options("sge", ["project=x"]) == {"project": "x"}
+
+
+def test_an_invalid_scheduler_variable_does_not_stop_cluster(tmp_path, monkeypatch, capsys):
+    """$PIPELINE_SCHEDULER is a default that --cluster overrides: it is not read then."""
+    from pipeline.cli import main
+
+    monkeypatch.setenv(X.SCHEDULER_ENV, "tls://x:1")
+    out = tmp_path / "o"
+    args = ["run", "fig7", "--out", str(out), "--cluster", "slurm"]
+    assert main(args + ["--cluster-option", "colour=blue"]) == 2
+    assert "colour" in capsys.readouterr().err  # the option's error, not the variable's
 
 
 def test_importing_dask_jobqueue_keeps_ctrl_c_a_keyboard_interrupt():
@@ -204,6 +229,94 @@ def _squeue(name: str) -> list[str]:
         check=True,
     )
     return p.stdout.split()
+
+
+def _left_after_completing(name: str, tries: int = 60) -> list[str]:
+    """The jobs named ``name`` still in Slurm once those completing (state CG, a cancelled
+    job's processes being stopped) are through, waiting up to ``tries`` s."""
+    for _ in range(tries):
+        left = _squeue(name)
+        if not left:
+            return []
+        time.sleep(1)
+    return left
+
+
+def _job_state(job: str) -> str:
+    """Slurm's state of a job that ended a moment ago (kept for MinJobAge, 300 s)."""
+    p = subprocess.run(
+        ["scontrol", "-o", "show", "job", job], capture_output=True, text=True, timeout=30
+    )
+    m = re.search(r"JobState=(\S+)", p.stdout)
+    return m.group(1) if m else p.stderr.strip()
+
+
+def _start_run(tmp_path, name: str, out: Path, jobs: int, fake: dict) -> subprocess.Popen:
+    """The driver's ``run --cluster slurm`` of :data:`STUDY` into ``out`` in the background,
+    in its own session, stdout and stderr to files of tmp_path."""
+    study = tmp_path / "ex.toml"
+    study.write_text(STUDY)
+    driver = tmp_path / "driver.py"
+    driver.write_text(DRIVER)
+    cwd = tmp_path / "cwd"
+    cwd.mkdir(exist_ok=True)
+    args = [sys.executable, str(driver), "run", str(study), "--out", str(out)]
+    args += ["--cluster", "slurm", "--cluster-jobs", str(jobs), "--rerun", "off"]
+    args += ["--cluster-option", "interface=lo", "--cluster-option", f"job_name={name}"]
+    args += ["--wait-workers", "120"]
+    return subprocess.Popen(
+        args,
+        env=dict(os.environ, **fake),
+        stdout=open(tmp_path / "stdout", "w"),  # noqa: SIM115 - closed with the process
+        stderr=open(tmp_path / "stderr", "w"),  # noqa: SIM115
+        cwd=cwd,
+        start_new_session=True,
+    )
+
+
+def _wait_for(cond, run: subprocess.Popen, what: str, tries: int = 2400) -> None:
+    for _ in range(tries):
+        if cond():
+            return
+        assert run.poll() is None, f"the run ended before {what}"
+        time.sleep(0.05)
+    raise AssertionError(f"never: {what}")
+
+
+@pytest.mark.parametrize("how", ["sigterm", "jobs_gone"])
+def test_a_terminated_run_or_one_whose_jobs_are_gone_stops_cleanly(tmp_path, slurm, how):
+    """SIGTERM (an allocation's end, ``timeout``) stops a --cluster run as Ctrl-C does: exit
+    143, run.json written, its jobs cancelled.  A run whose jobs all end (walltime, a
+    cancel) does not wait forever: exit 1 with one line naming the jobs, run.json written."""
+    name = f"pipeline-test-{secrets.token_hex(4)}"
+    out = tmp_path / "o"
+    run = _start_run(tmp_path, name, out, 2, {**FAKE_ENV, "PIPELINE_FAKE_ITERATIONS": "16"})
+    try:
+        _wait_for(lambda: any(out.glob("ex/*.mcap")), run, "a first archive")
+        ids = _squeue(name)
+        assert len(ids) == 2
+        if how == "sigterm":
+            os.kill(run.pid, signal.SIGTERM)
+        else:
+            subprocess.run(["scancel", *ids], check=True, timeout=30)
+        run.wait(timeout=120)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+        if _squeue(name):
+            subprocess.run(["scancel", "--name", name], timeout=30)
+    err = (tmp_path / "stderr").read_text()
+    log = json.loads((out / "ex" / "run.json").read_text())
+    assert not log["complete"] and 1 <= len(log["cases"]) < 6, log
+    assert _left_after_completing(name) == []
+    if how == "sigterm":
+        assert run.returncode == 128 + signal.SIGTERM, err
+        assert {_job_state(i) for i in ids} == {"CANCELLED"}
+    else:
+        assert run.returncode == 1, err
+        assert f"error: no worker of the Slurm cluster is left: its jobs {','.join(ids)}" in err
+    assert "interrupted: " in err and os.listdir(tmp_path / "cwd") == []
 
 
 def _cancel_mid_case(address: str, run: subprocess.Popen, lines: list, out: Path, name: str):
@@ -303,7 +416,7 @@ def test_a_run_on_slurm_survives_a_cancelled_job_and_matches_a_local_run(tmp_pat
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)
             run.wait()
-        leftover = _squeue(name)
+        leftover = _left_after_completing(name, tries=30)
         if leftover:  # only this test's jobs: they carry its own name
             subprocess.run(["scancel", "--name", name], timeout=30)
     out = first + rest
@@ -311,6 +424,9 @@ def test_a_run_on_slurm_survives_a_cancelled_job_and_matches_a_local_run(tmp_pat
     assert run.returncode == 0, out + err
     assert leftover == [], f"jobs of the run left in Slurm: {leftover}"
     assert job in ids
+    # the run cancelled its other job at the end (a job whose worker merely lost the
+    # scheduler would have COMPLETED)
+    assert {_job_state(i) for i in ids if i != job} == {"CANCELLED"}
     assert os.listdir(cwd) == []  # Slurm's slurm-JOBID.out, Dask's scratch: none here
     log = json.loads((a / "ex" / "run.json").read_text())
     assert log["complete"] and log["all_converged"] and len(log["cases"]) == 6

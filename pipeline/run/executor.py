@@ -101,13 +101,21 @@ JOB_LOGS_DIR = "cluster-jobs"
 DEFAULT_CLUSTER_JOBS = 2
 #: dask-jobqueue's keywords that ``--cluster-option`` does not take: set by the pipeline
 #: (``scheduler``, ``name``, ``config_name``), objects that KEY=VALUE cannot give
-#: (``security``: TLS is not supported), and the deprecated names of others
+#: (``security``; ``protocol``: TLS is not supported, tcp is the default), and the
+#: deprecated names of others
 JOBQUEUE_REFUSED = frozenset(
-    {"self", "scheduler", "name", "config_name", "security"}
-    | {"extra", "job_extra", "env_extra", "header_skip", "project"}
+    {"scheduler", "name", "config_name", "security", "protocol"}
+    | {"extra", "job_extra", "env_extra", "header_skip"}
 )
-#: the cluster's own keywords that ``--cluster-option`` takes besides the Job class's
-JOBQUEUE_CLUSTER_KEYS = frozenset({"interface", "protocol"})
+#: refused for one batch system only: Slurm's deprecated name of ``account`` (SGE's
+#: ``project`` is its ``qsub -P``)
+JOBQUEUE_REFUSED_OF = {"slurm": frozenset({"project"})}
+#: the types of the keys that are not strings (dask-jobqueue's Job arguments); a value is
+#: converted by its key, never by its look (``account=00123`` stays "00123")
+JOBQUEUE_INTS = frozenset({"cores", "processes", "job_cpu"})
+JOBQUEUE_FLOATS = frozenset({"death_timeout"})
+JOBQUEUE_BOOLS = frozenset({"nanny", "shared_temp_directory"})
+_TRUE, _FALSE = ("true", "yes", "1", "on"), ("false", "no", "0", "off")
 #: how often ``run --cluster`` looks for its first worker [s]
 JOBQUEUE_POLL_S = 0.5
 #: how long closing a dask-jobqueue cluster (cancelling its jobs) may take [s]
@@ -248,6 +256,12 @@ def _sigint_held():
         signal.signal(signal.SIGINT, old_handler)
 
 
+class NoWorkers(Exception):
+    """A ``run --cluster`` whose batch jobs are all gone (walltime, cancelled, failed at
+    start): the run stops as after a Ctrl-C (finished cases kept, run.json written), with
+    this one line and exit 1."""
+
+
 class DaskSession:
     """A Dask client with the cluster it started (None for a remote scheduler).  ``lazy``:
     a LocalCluster of that many workers started only when the first case is submitted, so a
@@ -269,6 +283,71 @@ class DaskSession:
         #: ``cluster`` is a dask-jobqueue cluster: its workers are batch jobs, cancelled by
         #: :meth:`close`, not processes of this one
         self.jobqueue = jobqueue
+        #: a dask-jobqueue session's batch system ("slurm"...), its job ids, the folder of
+        #: their logs and how long the run waits without a worker [s] (:func:`open_jobqueue`)
+        self.kind: str = ""
+        self.job_ids: list[str] = []
+        self.logs: Path | None = None
+        self.wait_workers_s: float = WAIT_WORKERS_S
+
+    def jobs_alive(self) -> bool | None:
+        """Whether any job of a dask-jobqueue session is still queued or running: asked of
+        Slurm (``squeue``); None when unknown (PBS, SGE, or squeue failing)."""
+        if self.kind != "slurm" or not self.job_ids:
+            return None
+        import subprocess
+
+        try:
+            r = subprocess.run(
+                ["squeue", "-h", "-o", "%i", "-j", ",".join(self.job_ids)],
+                capture_output=True,
+                text=True,
+                timeout=30,
+                check=False,
+            )
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        if r.returncode != 0:
+            # squeue -j with ids that have all left the queue is an error on some versions
+            return False if "Invalid job id" in r.stderr else None
+        return bool(set(r.stdout.split()) & set(self.job_ids))
+
+    def check_workers(self, state: dict) -> None:
+        """Called while a dask-jobqueue run waits for its cases: raises :class:`NoWorkers`
+        when no worker is left and none can come (Slurm lists none of the jobs), or when none
+        came back within ``wait_workers_s`` [s]; says once on stderr that it waits.
+        ``state`` keeps the time since when no worker is seen (and when it last looked)."""
+        now = time.monotonic()
+        if now - state.get("looked", 0.0) < JOBQUEUE_POLL_S * 2:
+            return
+        state["looked"] = now
+        if self.client.nthreads():
+            state.pop("since", None)
+            return
+        name = JOBQUEUE_NAMES.get(self.kind, self.kind)
+        since = state.setdefault("since", now)
+        alive = self.jobs_alive()
+        gone = (
+            f"its jobs {','.join(self.job_ids)} ended (walltime? cancelled? their logs: "
+            f"{self.logs})"
+        )
+        if alive is False:
+            raise NoWorkers(f"no worker of the {name} cluster is left: {gone}")
+        if now - since > self.wait_workers_s:
+            raise NoWorkers(
+                f"no worker of the {name} cluster for {self.wait_workers_s:g} s "
+                f"(--wait-workers): {gone}"
+            )
+        if not state.get("said"):
+            state["said"] = True
+            import sys
+
+            print(
+                f"the {name} cluster has no worker now: waiting up to {self.wait_workers_s:g} s "
+                f"(--wait-workers) for one",
+                file=sys.stderr,
+                flush=True,
+            )
 
     @property
     def client(self):
@@ -528,8 +607,8 @@ def jobqueue_keys(kind: str) -> dict[str, Any]:
     """The keys ``--cluster-option`` takes for ``kind``, each with its default from
     dask-jobqueue's configuration (``jobqueue.<kind>.<key>``; a list there makes the key
     list-valued): the keyword parameters of the Job class (``SLURMJob``...) and of its base
-    ``Job``, read from their signatures, and :data:`JOBQUEUE_CLUSTER_KEYS`, less
-    :data:`JOBQUEUE_REFUSED`."""
+    ``Job``, read from their signatures, less :data:`JOBQUEUE_REFUSED` (and those of
+    :data:`JOBQUEUE_REFUSED_OF` for ``kind``)."""
     import inspect
 
     import dask
@@ -537,26 +616,41 @@ def jobqueue_keys(kind: str) -> dict[str, Any]:
     cls = _jobqueue(kind)  # first: it imports dask_jobqueue
     from dask_jobqueue.core import Job
 
-    names: set[str] = set(JOBQUEUE_CLUSTER_KEYS)
+    names: set[str] = set()
     for f in (cls.job_cls.__init__, Job.__init__):
-        for p in inspect.signature(f).parameters.values():
-            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+        for i, p in enumerate(inspect.signature(f).parameters.values()):
+            if i and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):  # not self
                 names.add(p.name)
     config = cls.job_cls.config_name
+    refused = JOBQUEUE_REFUSED | JOBQUEUE_REFUSED_OF.get(kind, frozenset())
     return {
         n: dask.config.get(f"jobqueue.{config}.{n.replace('_', '-')}", None)
-        for n in sorted(names - JOBQUEUE_REFUSED)
+        for n in sorted(names - refused)
     }
 
 
-def _scalar(text: str) -> Any:
-    """A ``--cluster-option`` value: an integer, a float, true/false, else the text."""
-    if re.fullmatch(r"[+-]?\d+", text):
+def _typed(key: str, text: str, default: Any) -> Any:
+    """A ``--cluster-option`` value converted by its key: an integer >= 1 (``cores``,
+    ``processes``), a number > 0 (``death_timeout``), a bool (``nanny``...: true/false,
+    yes/no, 1/0, on/off), a number where dask-jobqueue's configuration has one, else the
+    text as given.  ValueError naming the pair."""
+    pair = f"--cluster-option {key}={text}"
+    if key in JOBQUEUE_INTS:
+        if not re.fullmatch(r"\+?\d+", text) or int(text) < 1:
+            raise ValueError(f"{pair}: expected an integer >= 1")
         return int(text)
-    if re.fullmatch(r"[+-]?(\d+\.\d*|\.\d+)([eE][+-]?\d+)?", text):
-        return float(text)
-    if text.lower() in ("true", "false"):
-        return text.lower() == "true"
+    if key in JOBQUEUE_BOOLS or isinstance(default, bool):
+        if text.lower() not in _TRUE + _FALSE:
+            raise ValueError(f"{pair}: expected true or false")
+        return text.lower() in _TRUE
+    if key in JOBQUEUE_FLOATS or isinstance(default, (int, float)):
+        try:
+            v = float(text)
+        except ValueError:
+            v = float("nan")
+        if not (v > 0 and v < float("inf")):
+            raise ValueError(f"{pair}: expected a number > 0")
+        return int(v) if isinstance(default, int) and v == int(v) else v
     return text
 
 
@@ -586,7 +680,18 @@ def jobqueue_options(kind: str, pairs: list[str]) -> dict[str, Any]:
                 f"--cluster-option {pair!r}: {key} is given twice (it takes one value)"
             )
         else:
-            got[key] = _scalar(value)
+            got[key] = _typed(key, value, keys[key])
+    if "memory" in got:
+        from dask.utils import parse_bytes
+
+        try:
+            ok = parse_bytes(str(got["memory"])) > 0
+        except (ValueError, TypeError):
+            ok = False
+        if not ok:
+            raise ValueError(
+                f"--cluster-option memory={got['memory']}: expected a positive size, e.g. 4GiB"
+            )
     if "interface" in got:
         import psutil
 
@@ -596,13 +701,13 @@ def jobqueue_options(kind: str, pairs: list[str]) -> dict[str, Any]:
                 f"--cluster-option interface={got['interface']}: no such network interface "
                 f"here; expected one of {', '.join(have)}"
             )
-    job_kw = {k: v for k, v in {**JOB_DEFAULTS, **got}.items() if k not in ("protocol",)}
+    job_kw = {**JOB_DEFAULTS, **got}
     job_kw.pop("log_directory", None)  # the check must not create it
     cls = _jobqueue(kind)
     try:
         job = cls.job_cls("tcp://127.0.0.1:8786", name="pipeline-check", **job_kw)
         job.job_script()
-    except (TypeError, ValueError, KeyError) as e:
+    except Exception as e:  # whatever dask-jobqueue raises for a value it cannot use
         raise ValueError(
             f"--cluster-option: dask-jobqueue's {JOBQUEUE_CLUSTERS[kind]} refuses "
             f"{', '.join(pairs) or 'the defaults'}: {' '.join(str(e).split())}"
@@ -638,7 +743,8 @@ def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskS
     if shutil.which(submit) is None:
         raise OSError(f"--cluster {spec.kind}: {submit} is not on PATH (is this a {name} host?)")
     opts = {**JOB_DEFAULTS, **spec.options}
-    opts.setdefault("log_directory", str((out / JOB_LOGS_DIR).absolute()))
+    # a relative log_directory is under --out, like the default (nothing in the current folder)
+    opts["log_directory"] = str((out / opts.get("log_directory", JOB_LOGS_DIR)).absolute())
     logs = Path(opts["log_directory"])
     opts.setdefault("local_directory", "${TMPDIR:-/tmp}")
     # the job's current folder: the node's temporary directory, not the one sbatch was run
@@ -673,6 +779,8 @@ def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskS
         if seen:
             raise KeyboardInterrupt
         ids = sorted((str(j.job_id) for j in cluster.workers.values()), key=lambda i: (len(i), i))
+        session.kind, session.job_ids, session.logs = spec.kind, ids, logs
+        session.wait_workers_s = wait_workers_s
         session.where = (
             f"{name} cluster {cluster.scheduler_address}, {spec.jobs} jobs "
             f"{opts['job_name']} {','.join(ids)}, logs in {logs}"
@@ -690,6 +798,11 @@ def open_jobqueue(spec: JobQueueSpec, out: Path, wait_workers_s: float) -> DaskS
             deadline = time.monotonic() + wait_workers_s
             while not session._client.nthreads() and time.monotonic() < deadline:
                 time.sleep(JOBQUEUE_POLL_S)
+                if not session._client.nthreads() and session.jobs_alive() is False:
+                    raise OSError(
+                        f"the {name} jobs {','.join(ids)} ended before a worker started; "
+                        f"their logs are in {logs}"
+                    )
             if not session._client.nthreads():
                 raise OSError(
                     f"no worker of the {name} cluster after {wait_workers_s:g} s "
@@ -975,6 +1088,7 @@ def run_on_dask(
         fut.release()
         return w, o
 
+    watch: dict = {}  # DaskSession.check_workers's state
     try:
         window = IN_FLIGHT_PER_THREAD * session.threads()
         while queue or inflight or waiting:
@@ -989,6 +1103,8 @@ def run_on_dask(
             done = [f for f in inflight if f.done()]
             if not done:
                 time.sleep(POLL_S)
+                if session.jobqueue:
+                    session.check_workers(watch)
             for fut in done:
                 with sigint_deferred():  # a case being archived is archived, then Ctrl-C acts
                     w, o = _take(fut)
@@ -997,7 +1113,7 @@ def run_on_dask(
                     queue.extend(advance(w))
             if done:
                 window = IN_FLIGHT_PER_THREAD * session.threads()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, NoWorkers):
         # a case whose worker has its Result is installed, not cancelled: a Ctrl-C loses no
         # finished case (the worker, still alive here, closes the archive and returns it)
         ending = [

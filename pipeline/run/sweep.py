@@ -370,6 +370,7 @@ def run_studies(
         return more
 
     interrupted = False
+    stopped = ""  # why a --cluster run stopped without workers (executor.NoWorkers)
     try:
         if session is not None:
             from pipeline.run.executor import run_on_dask
@@ -410,6 +411,13 @@ def run_studies(
                 queue.extend(advance(w))
     except KeyboardInterrupt:
         interrupted = True
+        bar.close()
+    except Exception as e:
+        from pipeline.run.executor import NoWorkers
+
+        if not isinstance(e, NoWorkers):
+            raise
+        interrupted, stopped = True, str(e)
         bar.close()
     finally:
         # a (second) Ctrl-C waits until the cluster is stopped and every run.json written;
@@ -470,8 +478,10 @@ def run_studies(
             file=sys.stderr,
         )
     if interrupted:
+        if stopped:
+            print(f"error: {stopped}", file=sys.stderr)
         print(_interrupted_line(all_work, results, out), file=sys.stderr)
-        return 130
+        return 1 if stopped else 130
     return 1 if not_ok or unreliable else 0
 
 
