@@ -117,11 +117,7 @@ def blueprint():
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial3DView(name="model, z up [m]", origin="world"),
-                _top_view(),
-                row_shares=[3, 2],
-            ),
+            _scene_column(),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="energy E_tot [J]", origin="metrics/energy"),
                 rrb.TimeSeriesView(name="objective [J]", origin="metrics/objective"),
@@ -149,12 +145,17 @@ def blueprint():
     )
 
 
-def _top_view():
-    """The top view: rooted at ``/`` so that the transform of ``top`` (mirroring y) applies
-    (a view's own origin is its frame, whose transform it ignores); ``top/**`` only."""
+def _scene_column():
+    """The 3-D view over the top view.  The top view is rooted at ``/`` so that the
+    transform of ``top`` (mirroring y) applies (a view's own origin is its frame, whose
+    transform it ignores), with ``top/**`` only."""
     import rerun.blueprint as rrb
 
-    return rrb.Spatial2DView(name="top view, x right, y up [m]", origin="/", contents=["+ top/**"])
+    return rrb.Vertical(
+        rrb.Spatial3DView(name="model, z up [m]", origin="world"),
+        rrb.Spatial2DView(name="top view, x right, y up [m]", origin="/", contents=["+ top/**"]),
+        row_shares=[3, 2],
+    )
 
 
 def verification_blueprint():
@@ -164,11 +165,7 @@ def verification_blueprint():
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial3DView(name="model, z up [m]", origin="world"),
-                _top_view(),
-                row_shares=[3, 2],
-            ),
+            _scene_column(),
             rrb.Vertical(
                 rrb.TimeSeriesView(
                     name="delivered data per flight [Mbit] against Q",
