@@ -191,6 +191,14 @@ def slurm():
     if p.returncode != 0:
         why = (p.stderr.strip().splitlines() or ["no message"])[-1]
         pytest.skip(f"no single-node Slurm: {why}")
+    # jobs go only to the script's own Slurm, never to a real cluster's configuration
+    marker = re.search(r'^MARKER="(.+)"$', SCRIPT.read_text(), re.M).group(1)
+    conf = Path("/etc/slurm/slurm.conf")
+    first = conf.read_text().split("\n", 1)[0] if conf.is_file() else ""
+    if first != marker:
+        pytest.skip(f"{conf} has no marker line of tests/slurm/single-node.sh: not its Slurm")
+    if os.environ.get("SLURM_CONF", str(conf)) != str(conf):
+        pytest.skip(f"SLURM_CONF={os.environ['SLURM_CONF']}: not tests/slurm/single-node.sh's")
     assert "single-node Slurm up" in p.stdout
 
 

@@ -5,18 +5,30 @@
 # daemons munged, slurmctld and slurmd started directly (no systemd needed), then it waits
 # until `sinfo` shows the node idle and prints one line.
 #
-# Idempotent: a second run finds everything in place and running and only prints that line.
-# Root only.  It never overwrites a slurm.conf it did not write (the marker line below): on
-# a machine with a real Slurm configuration it uses that one and only checks that a node is
-# idle.  `apt-get update` runs only when a package must be installed.  The daemons are left
+# Idempotent: a second run finds everything in place and running and only prints that line;
+# with its own configuration in place and its daemons dead it starts them again.  Root only.
+#
+# It takes over nothing: it refuses (one line on stderr, non-zero exit, nothing changed, not
+# even a package installed) wherever Slurm may be someone else's:
+#   - SLURM_CONF is set to a path other than the configuration this script writes;
+#   - /etc/slurm/slurm.conf exists without the marker line below (a real configuration);
+#   - without its configuration, a configless cache exists (/var/spool/slurmd/conf-cache,
+#     /run/slurm/conf), a controller answers (`scontrol ping`, `sinfo`), or a slurmd or
+#     slurmctld process runs (a configless node: slurmd --conf-server, no local conf).
+# `apt-get update` runs only when a package must be installed.  The daemons are left
 # running; their logs are /var/log/slurm/*.log and /var/log/munge/munged.log.
+#
+# SINGLE_NODE_SLURM_CONF=PATH (for testing these refusals only, e.g. with a copy of the
+# configuration without its marker, or a path that does not exist) makes PATH the
+# configuration it checks, writes and uses (SLURM_CONF=PATH for the Slurm commands) in place
+# of /etc/slurm/slurm.conf.
 #
 # Exit 0 with one line on stdout when the node is idle; non-zero with one line on stderr
 # saying why otherwise (the output of the failing command goes to a log named in it).
 set -euo pipefail
 
 MARKER="# written by pipeline tests/slurm/single-node.sh (a single-node test Slurm)"
-CONF=/etc/slurm/slurm.conf
+CONF=${SINGLE_NODE_SLURM_CONF:-/etc/slurm/slurm.conf}
 LOG=/var/log/pipeline-slurm-single-node.log
 #: how long to wait for the node to be idle [s]
 IDLE_TIMEOUT_S=${SLURM_IDLE_TIMEOUT_S:-60}
@@ -28,13 +40,53 @@ die() {
 
 [ "$(id -u)" -eq 0 ] || die "must run as root (it installs packages and starts daemons)"
 
+# ---------------------------------------------------------------- someone else's Slurm?
+# Every check before anything is installed, written, started or killed.
+export PATH="$PATH:/usr/sbin:/sbin"
+if [ -n "${SLURM_CONF:-}" ] && [ "$SLURM_CONF" != "$CONF" ]; then
+    die "refusing: SLURM_CONF=$SLURM_CONF is not this script's configuration $CONF (a real Slurm?)"
+fi
+if [ -n "${SINGLE_NODE_SLURM_CONF:-}" ]; then
+    export SLURM_CONF="$CONF"
+fi
+ours() { # the configuration is the one this script writes
+    [ -f "$CONF" ] && head -n 1 "$CONF" | grep -qxF "$MARKER"
+}
+daemon_pids() { # pids of the processes named slurmd or slurmctld
+    local p comm
+    for p in /proc/[0-9]*; do
+        comm="$(cat "$p/comm" 2>/dev/null)" || continue
+        case "$comm" in slurmd | slurmctld) printf '%s(%s) ' "$comm" "${p#/proc/}" ;; esac
+    done
+}
+if ! ours; then
+    if [ -e "$CONF" ]; then
+        die "refusing: $CONF exists and was not written by this script (no marker line: a real Slurm configuration)"
+    fi
+    for d in /var/spool/slurmd/conf-cache /run/slurm/conf; do
+        if [ -e "$d" ]; then
+            die "refusing: no $CONF but a configless cache $d exists (a configless Slurm node)"
+        fi
+    done
+    if command -v scontrol >/dev/null 2>&1 \
+        && timeout 5 scontrol ping 2>/dev/null | grep -q 'is UP'; then
+        die "refusing: no $CONF but a Slurm controller answers \`scontrol ping\` (a configless Slurm)"
+    fi
+    if command -v sinfo >/dev/null 2>&1 && timeout 5 sinfo --noheader >/dev/null 2>&1; then
+        die "refusing: no $CONF but \`sinfo\` answers (a configless Slurm)"
+    fi
+    procs="$(daemon_pids)"
+    if [ -n "$procs" ]; then
+        die "refusing: no $CONF but Slurm daemons run: ${procs% } (a configless Slurm node?)"
+    fi
+fi
+
 # ---------------------------------------------------------------- packages
 missing=()
 for cmd in munged mungekey slurmctld slurmd sinfo; do
     command -v "$cmd" >/dev/null 2>&1 || PATH="$PATH:/usr/sbin:/sbin" command -v "$cmd" \
         >/dev/null 2>&1 || missing+=("$cmd")
 done
-export PATH="$PATH:/usr/sbin:/sbin"
 if [ "${#missing[@]}" -gt 0 ]; then
     command -v apt-get >/dev/null 2>&1 || die "no apt-get to install slurm-wlm and munge (missing: ${missing[*]})"
     echo "== $(date -u +%FT%TZ) apt-get install slurm-wlm munge" >>"$LOG"
@@ -69,9 +121,8 @@ fi
 
 # ---------------------------------------------------------------- slurm.conf
 host="$(hostname -s)"
-own=0
-if [ ! -e "$CONF" ] || head -n 1 "$CONF" | grep -qxF "$MARKER"; then
-    own=1
+# $CONF is this script's or absent here (anything else was refused above)
+{
     # this host as slurmd sees it: CPUs, sockets, cores, threads, RealMemory [MiB]
     node="$(slurmd -C 2>>"$LOG" | head -n 1)"
     case "$node" in
@@ -107,7 +158,7 @@ SlurmdLogFile=/var/log/slurm/slurmd.log
 $node State=UNKNOWN
 PartitionName=test Nodes=$host Default=YES MaxTime=INFINITE State=UP
 EOF
-    install -d -m 0755 /etc/slurm
+    install -d -m 0755 "$(dirname "$CONF")"
     if [ -e "$CONF" ] && cmp -s "$new" "$CONF"; then
         rm -f "$new"
     else
@@ -115,26 +166,32 @@ EOF
         rm -f "$new"
         changed=1
     fi
-fi
+}
 install -d -m 0755 /var/spool/slurmctld /var/spool/slurmd /var/log/slurm
 
 # ---------------------------------------------------------------- daemons
-running() { # the process of pid file $1 is alive and is $2
-    [ -s "$1" ] && [ "$(cat "/proc/$(cat "$1")/comm" 2>/dev/null)" = "$2" ]
+running() { # the process of pid file $1 is alive (not a zombie) and is $2
+    local pid st
+    pid="$(cat "$1" 2>/dev/null)" && [ -n "$pid" ] || return 1
+    [ "$(cat "/proc/$pid/comm" 2>/dev/null)" = "$2" ] || return 1
+    read -r _ _ st _ <"/proc/$pid/stat" 2>/dev/null && [ "$st" != Z ]
 }
 if [ "${changed:-0}" = 1 ]; then # a new configuration: restart what runs with the old one
     for d in slurmd slurmctld; do
         if running "/run/$d.pid" "$d"; then
-            kill "$(cat "/run/$d.pid")" && sleep 1
+            kill "$(cat "/run/$d.pid")" || true
+            for _ in $(seq 100); do # up to 10 s for it to exit
+                running "/run/$d.pid" "$d" || break
+                sleep 0.1
+            done
+            ! running "/run/$d.pid" "$d" || die "$d (pid $(cat "/run/$d.pid")) did not exit within 10 s of a kill"
         fi
     done
 fi
-# a configuration of someone else's (a real cluster): its daemons are its own business; only
-# an idle node is waited for below
-if [ "$own" = 1 ] && ! running /run/slurmctld.pid slurmctld; then
+if ! running /run/slurmctld.pid slurmctld; then
     slurmctld >>"$LOG" 2>&1 || die "slurmctld did not start (see /var/log/slurm/slurmctld.log)"
 fi
-if [ "$own" = 1 ] && ! running /run/slurmd.pid slurmd; then
+if ! running /run/slurmd.pid slurmd; then
     slurmd >>"$LOG" 2>&1 || die "slurmd did not start (see /var/log/slurm/slurmd.log)"
 fi
 
@@ -142,14 +199,10 @@ fi
 state=""
 deadline=$((SECONDS + IDLE_TIMEOUT_S))
 while [ "$SECONDS" -lt "$deadline" ]; do
-    if [ "$own" = 1 ]; then
-        state="$(sinfo --noheader --nodes="$host" --format=%T 2>/dev/null | head -n 1 || true)"
-    else # any node of the existing cluster
-        state="$(sinfo --noheader --format=%T 2>/dev/null | grep -m 1 -E '^(idle|mixed)' || true)"
-    fi
+    state="$(sinfo --noheader --nodes="$host" --format=%T 2>/dev/null | head -n 1 || true)"
     case "$state" in
     idle | mixed | allocated) break ;;
-    down* | drain* | fail*) [ "$own" = 1 ] && scontrol update NodeName="$host" State=RESUME >>"$LOG" 2>&1 || true ;;
+    down* | drain* | fail*) scontrol update NodeName="$host" State=RESUME >>"$LOG" 2>&1 || true ;;
     esac
     sleep 0.5
 done
@@ -157,8 +210,4 @@ case "$state" in
 idle | mixed | allocated) ;;
 *) die "node $host is '${state:-not known to sinfo}' after ${IDLE_TIMEOUT_S} s (see /var/log/slurm/slurmctld.log and slurmd.log)" ;;
 esac
-if [ "$own" = 1 ]; then
-    echo "single-node Slurm up: node $host $state, partition $(sinfo --noheader --format=%R | head -n 1), $(sinfo --noheader --format=%c | head -n 1) CPUs"
-else
-    echo "single-node Slurm up: the existing configuration $CONF (not this script's) has a node $state"
-fi
+echo "single-node Slurm up: node $host $state, partition $(sinfo --noheader --format=%R | head -n 1), $(sinfo --noheader --format=%c | head -n 1) CPUs"
