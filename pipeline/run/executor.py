@@ -220,11 +220,27 @@ def _quiet_new_workers():
             os.environ[key] = old
 
 
+class _ClosedCommNote(logging.Filter):
+    """Drops distributed's INFO record "Batched Comm Closed" (with the CommClosedError's
+    traceback) in this process: the embedded scheduler logs it when a worker's connection
+    closes as a Ctrl-C stops the cluster while it starts, which is expected, not an error."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (
+            record.levelno < logging.WARNING and str(record.msg).startswith("Batched Comm Closed")
+        )
+
+
 def _quiet_sync_cancel_bug() -> None:
-    """Install :class:`_SyncCancelBug` on tornado's callback logger (once)."""
-    log = logging.getLogger("tornado.application")
-    if not any(isinstance(f, _SyncCancelBug) for f in log.filters):
-        log.addFilter(_SyncCancelBug())
+    """Install :class:`_SyncCancelBug` on tornado's callback logger and
+    :class:`_ClosedCommNote` on distributed's batched-comm logger (once each)."""
+    for name, cls in (
+        ("tornado.application", _SyncCancelBug),
+        ("distributed.batched", _ClosedCommNote),
+    ):
+        log = logging.getLogger(name)
+        if not any(isinstance(f, cls) for f in log.filters):
+            log.addFilter(cls())
 
 
 @contextmanager
