@@ -269,3 +269,23 @@ def test_the_sigint_recorder_keeps_an_ignored_sigint_and_chains_a_handler():
         assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # restored: the lambda
     finally:
         signal.signal(signal.SIGINT, prev)
+
+
+def test_an_interrupted_forced_run_counts_only_its_own_archives(tmp_path):
+    """With --force an older archive on the disk is not this run's: the last line of an
+    interrupted run counts the cases it finished, so archived + left add up to all."""
+    from types import SimpleNamespace
+
+    from pipeline.run.sweep import _interrupted_line
+
+    def work(cid):
+        p = tmp_path / f"c_{cid}.mcap"
+        p.write_bytes(b"old")  # every case has an archive of an earlier run
+        return SimpleNamespace(case=SimpleNamespace(case_id=cid, path=lambda out, p=p: p))
+
+    w = [work(c) for c in ("a", "b", "c")]
+    results = {("s", "a"): object()}  # this run finished case a only
+    assert _interrupted_line(w, results, tmp_path, force=True).startswith(
+        "interrupted: 1 of 3 case(s) archived, 2 without an outcome"
+    )
+    assert _interrupted_line(w, results, tmp_path).startswith("interrupted: 3 of 3 case(s)")

@@ -480,18 +480,21 @@ def run_studies(
     if interrupted:
         if stopped:
             print(f"error: {stopped}", file=sys.stderr)
-        print(_interrupted_line(all_work, results, out), file=sys.stderr)
+        print(_interrupted_line(all_work, results, out, force), file=sys.stderr)
         return 1 if stopped else 130
     return 1 if not_ok or unreliable else 0
 
 
-def _interrupted_line(work: list, results: dict, out: Path) -> str:
+def _interrupted_line(work: list, results: dict, out: Path, force: bool = False) -> str:
     """What a Ctrl-C left, read from the disk after the workers stopped: the cases archived
-    (a finished archive in the folder of the study that computed it), the ones without an
+    (a finished archive in the folder of the study that computed it; with ``force``, only
+    those this run finished: an older archive is not this run's), the ones without an
     outcome (computed by the next run), and the ``.partial`` files that exist (a case
     interrupted while writing; with Dask, a case not started leaves none)."""
     done = {cid for _, cid in results}
-    archived = sum(w.case.path(out).is_file() for w in work)
+    archived = sum(
+        w.case.path(out).is_file() and (not force or w.case.case_id in done) for w in work
+    )
     left = [w for w in work if w.case.case_id not in done]
     partials = [p for p in (_archive.partial_path(w.case.path(out)) for w in left) if p.exists()]
     named = ", ".join(str(p) for p in partials[:3]) + (" ..." if len(partials) > 3 else "")
