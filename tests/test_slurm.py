@@ -271,7 +271,9 @@ def _start_run(tmp_path, name: str, out: Path, jobs: int, fake: dict) -> subproc
     args = [sys.executable, str(driver), "run", str(study), "--out", str(out)]
     args += ["--cluster", "slurm", "--cluster-jobs", str(jobs), "--rerun", "off"]
     args += ["--cluster-option", "interface=lo", "--cluster-option", f"job_name={name}"]
-    args += ["--wait-workers", "120"]
+    # longer than the test waits for the run: a run whose jobs are gone must stop because
+    # Slurm lists none of them, not because --wait-workers ran out
+    args += ["--wait-workers", "600"]
     return subprocess.Popen(
         args,
         env=dict(os.environ, **fake),

@@ -307,15 +307,27 @@ class DaskSession:
         self.wait_workers_s: float = WAIT_WORKERS_S
 
     def jobs_alive(self) -> bool | None:
-        """Whether any job of a dask-jobqueue session is still queued or running: asked of
-        Slurm (``squeue``); None when unknown (PBS, SGE, or squeue failing)."""
+        """Whether any job of a dask-jobqueue session is still queued or running (not
+        completing): asked of Slurm (``squeue -t``); None when unknown (PBS, SGE, or squeue
+        failing)."""
         if self.kind != "slurm" or not self.job_ids:
             return None
         import subprocess
 
         try:
             r = subprocess.run(
-                ["squeue", "-h", "-o", "%i", "-j", ",".join(self.job_ids)],
+                # queued, running or suspended: a job that is completing (CG, its
+                # processes being stopped after a cancel or its walltime) is gone
+                [
+                    "squeue",
+                    "-h",
+                    "-o",
+                    "%i",
+                    "-t",
+                    "PD,CF,R,S,RQ,RS,RH,RF,SO",
+                    "-j",
+                    ",".join(self.job_ids),
+                ],
                 capture_output=True,
                 text=True,
                 timeout=30,
