@@ -8,27 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rrd_rows import rrd_rows
 
 from pipeline.run import live as L
 from pipeline.run import scene
 from pipeline.run import sweep as S
 from pipeline.run.synthetic import demo_study, fake_stage
 from pipeline.store import archive as A
-
-
-def rrd_rows(path: Path) -> list:
-    """Every row of a recording but its row id, as (entity, timelines and values), sorted."""
-    from rerun.chunk import RrdReader
-
-    rows = []
-    for chunk in RrdReader(str(path)).stream():
-        if chunk.entity_path == "/__properties":
-            continue
-        for r in chunk.to_record_batch().to_pylist():
-            r.pop("rerun.controls.RowId", None)
-            rows.append((chunk.entity_path, repr(sorted(r.items()))))
-    return sorted(rows)
-
 
 RERUN = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 

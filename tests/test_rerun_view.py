@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rrd_rows import rrd_rows
 
 from pipeline.run import live as L
 from pipeline.run import scene as S
@@ -274,8 +275,6 @@ def test_live_and_replay_recordings_carry_the_same_flight(tmp_path, fake_solver)
     assert sweep.run_study(demo_study(("matching",), (2.0,)), tmp_path, rerun="save") == 0
     mcap = next((tmp_path / "demo").glob("*.mcap"))
     assert L.replay(mcap, save=tmp_path / "r.rrd") == 0
-    from test_live import rrd_rows
-
     live, again = mcap.with_suffix(".rrd"), tmp_path / "r.rrd"
     for tl in (S.FLIGHT_SEGMENT, S.FLIGHT_TIME, S.TIMELINE):
         assert L.rrd_summary(live, tl) == L.rrd_summary(again, tl)
@@ -411,8 +410,6 @@ def test_a_recording_made_again_in_one_thread_starts_with_no_time(tmp_path):
     """Rerun keeps set_time per thread and recording id: rebuilding the same case's recording
     twice in one thread (a client serving several runs) must not carry the first one's last
     flight time into the second's SCA rows."""
-    from test_live import rrd_rows
-
     mcap = _arch("matching")
     assert L.rebuild_rrd(shutil.copy(mcap, tmp_path / mcap.name), tmp_path) is not None
     first = rrd_rows(tmp_path / mcap.with_suffix(".rrd").name)
